@@ -1,0 +1,88 @@
+// The thin CLI: parses options into one options struct per command and calls stream.
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <string>
+
+#include "core/error.h"
+#include "stream/stream.h"
+
+namespace ss = shiftstack;
+
+namespace {
+
+void parse_range(const std::string& s, int* a, int* b) {
+  const auto colon = s.find(':');
+  try {
+    if (colon == std::string::npos) throw std::invalid_argument("no colon");
+    size_t used = 0;
+    *a = std::stoi(s.substr(0, colon), &used);
+    if (used != colon) throw std::invalid_argument("junk");
+    const std::string rest = s.substr(colon + 1);
+    *b = std::stoi(rest, &used);
+    if (used != rest.size()) throw std::invalid_argument("junk");
+  } catch (const std::exception&) {
+    throw ss::Error("--pass-range", "expected A:B (passes A..B-1), got '" + s + "'");
+  }
+}
+
+void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::string& shift,
+                        std::string& range, std::string& compression) {
+  app->add_option("--passes", o.passes, "number of passes N")->capture_default_str();
+  app->add_option("--spp", o.settings.spp, "samples per pixel in each pass")->capture_default_str();
+  app->add_option("--width", o.settings.width, "image width")->capture_default_str();
+  app->add_option("--height", o.settings.height, "image height")->capture_default_str();
+  app->add_option("--shift", shift, "camera shift of each pass: hammersley|none")
+      ->capture_default_str();
+  app->add_option("--seed", o.settings.seed, "random seed")->capture_default_str();
+  app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
+  app->add_option("--threads", o.threads, "worker threads, 0 = all cores")->capture_default_str();
+  app->add_option("--max-depth", o.settings.max_depth, "path vertices after the camera")
+      ->capture_default_str();
+  app->add_option("--compression", compression, "pass file compression: none|rle|zips|zip|piz")
+      ->capture_default_str();
+  app->add_flag("--quiet", o.quiet, "no progress output");
+}
+
+void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& shift,
+                           const std::string& range, const std::string& compression) {
+  if (!ss::parse_shift_scheme(shift, &o.shift))
+    throw ss::Error("--shift", "expected hammersley or none, got '" + shift + "'");
+  if (!ss::stream::parse_compression(compression, &o.compression))
+    throw ss::Error("--compression", "expected none, rle, zips, zip or piz, got '" + compression + "'");
+  if (!range.empty()) parse_range(range, &o.pass_begin, &o.pass_end);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"shiftstack: out-of-core multi-image filtering of Monte Carlo renders"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", SHIFTSTACK_VERSION);
+
+  ss::stream::RenderJobOptions render_opts;
+  std::string r_shift = "hammersley", r_range, r_comp = "piz";
+  auto* render = app.add_subcommand("render", "render N shifted passes with AOVs to EXR files");
+  render->add_option("scene", render_opts.scene, "scene: builtin:cornell")->capture_default_str();
+  render->add_option("--out", render_opts.out_dir, "output folder")->required();
+  add_render_options(render, render_opts, r_shift, r_range, r_comp);
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+
+  try {
+    if (render->parsed()) {
+      finish_render_options(render_opts, r_shift, r_range, r_comp);
+      ss::stream::run_render(render_opts);
+    }
+  } catch (const ss::Interrupted& e) {
+    std::fprintf(stderr, "shiftstack: interrupted; rerun the same command to resume\n");
+    return 128 + e.signal();
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "shiftstack: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

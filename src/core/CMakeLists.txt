@@ -1,0 +1,7 @@
+add_library(shiftstack_core STATIC
+  channels.cpp
+  pass_meta.cpp
+  progress.cpp
+)
+target_include_directories(shiftstack_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(shiftstack_core PUBLIC SHIFTSTACK_VERSION="${PROJECT_VERSION}")

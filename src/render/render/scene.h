@@ -1,0 +1,80 @@
+// The scene as plain data. Loaders (the builtin scenes now, files later) fill a Scene; the
+// renderer compiles it for Embree and never needs to know where it came from.
+#pragma once
+
+#include <glm/glm.hpp>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace shiftstack::render {
+
+struct Camera {
+  glm::vec3 position{0, 0, 5};
+  glm::vec3 look_at{0, 0, 0};
+  glm::vec3 up{0, 1, 0};
+  float vfov_degrees = 40.0f;  // vertical field of view
+};
+
+// Procedural textures (image textures come with the scene-file loaders).
+struct Texture {
+  enum class Type { Checker } type = Type::Checker;
+  glm::vec3 a{0.8f}, b{0.2f};
+  float scale = 8.0f;  // checks per unit of uv
+};
+
+struct Material {
+  enum class Type { Diffuse, Conductor, Dielectric } type = Type::Diffuse;
+  glm::vec3 albedo{0.8f};  // Diffuse: reflectance; Conductor: Fresnel reflectance at normal (F0)
+  int texture = -1;        // Diffuse only: index into Scene::textures, replaces albedo
+  float roughness = 0.0f;  // Conductor: GGX alpha (clamped to >= 1e-4)
+  float ior = 1.5f;        // Dielectric: index of refraction (outside is vacuum)
+  glm::vec3 emission{0.0f};  // radiance emitted from the front face (triangle winding normal)
+  bool emits() const { return emission.x > 0 || emission.y > 0 || emission.z > 0; }
+  bool is_delta() const {
+    return type == Type::Dielectric || (type == Type::Conductor && roughness < 1e-4f);
+  }
+};
+
+struct Mesh {
+  std::vector<glm::vec3> positions;
+  std::vector<glm::uvec3> triangles;
+  std::vector<glm::vec2> uvs;       // per vertex, optional
+  std::vector<glm::vec3> normals;   // per vertex, optional (smooth shading)
+  int material = 0;
+};
+
+struct Sphere {
+  glm::vec3 center{0.0f};
+  float radius = 1.0f;
+  int material = 0;
+};
+
+struct Scene {
+  std::string name;
+  Camera camera;
+  glm::vec3 environment{0.0f};  // constant radiance of rays that escape
+  std::vector<Material> materials;
+  std::vector<Texture> textures;
+  std::vector<Mesh> meshes;
+  std::vector<Sphere> spheres;
+
+  // A canonical text of everything that changes the pixels, for the settings hash.
+  std::string description() const;
+  // Axis-aligned bounds of all geometry.
+  void bounds(glm::vec3* lo, glm::vec3* hi) const;
+  // Throws shiftstack::Error naming `where` if indices, sizes or values are invalid.
+  void validate(const std::string& where) const;
+};
+
+// Adds an axis-aligned-ish quad p0,p1,p2,p3 (counter-clockwise seen from the front) with uvs.
+void add_quad(Mesh& m, glm::vec3 p0, glm::vec3 p1, glm::vec3 p2, glm::vec3 p3);
+
+// Builtin scenes by name ("cornell", "furnace", ...). Throws shiftstack::Error for unknown names.
+Scene builtin_scene(const std::string& name);
+std::vector<std::string> builtin_scene_names();
+
+// Resolves a SCENE argument ("builtin:NAME"); throws with a one-line reason otherwise.
+std::shared_ptr<const Scene> load_scene(const std::string& spec);
+
+}  // namespace shiftstack::render

@@ -1,0 +1,405 @@
+#include "stream/pass_io.h"
+
+#include <Iex.h>
+#include <ImfChannelList.h>
+#include <ImfFrameBuffer.h>
+#include <ImfHeader.h>
+#include <ImfIO.h>
+#include <ImfInputFile.h>
+#include <ImfIntAttribute.h>
+#include <ImfOutputFile.h>
+#include <ImfStringAttribute.h>
+#include <ImfVecAttribute.h>
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <filesystem>
+#include <vector>
+
+#include "core/error.h"
+#include "stream/atomic_file.h"
+
+namespace shiftstack::stream {
+
+namespace {
+
+constexpr const char* kAttrPass = "shiftstack/pass";
+constexpr const char* kAttrPasses = "shiftstack/passes";
+constexpr const char* kAttrShift = "shiftstack/shift";
+constexpr const char* kAttrScheme = "shiftstack/shiftScheme";
+constexpr const char* kAttrSpp = "shiftstack/spp";
+constexpr const char* kAttrSeed = "shiftstack/seed";
+constexpr const char* kAttrScene = "shiftstack/scene";
+constexpr const char* kAttrVersion = "shiftstack/version";
+constexpr const char* kAttrChannels = "shiftstack/channels";
+
+// An OStream over a file descriptor that remembers the first error: OpenEXR's OutputFile
+// destructor writes the line-offset table and swallows exceptions, so the writer must ask.
+class FdOStream : public Imf::OStream {
+ public:
+  explicit FdOStream(const std::string& path) : Imf::OStream(path.c_str()), path_(path) {
+    fd_ = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    if (fd_ < 0) err_ = errno;
+  }
+  ~FdOStream() override {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  void write(const char c[], int n) override {
+    while (n > 0) {
+      const ssize_t w = ::write(fd_, c, size_t(n));
+      if (w < 0) {
+        if (errno == EINTR) continue;
+        fail(errno);
+      }
+      c += w;
+      n -= int(w);
+    }
+  }
+  uint64_t tellp() override {
+    const off_t p = ::lseek(fd_, 0, SEEK_CUR);
+    if (p < 0) fail(errno);
+    return uint64_t(p);
+  }
+  void seekp(uint64_t pos) override {
+    if (::lseek(fd_, off_t(pos), SEEK_SET) < 0) fail(errno);
+  }
+  int error() const { return err_; }
+  int close_fd() {
+    if (fd_ >= 0 && ::close(fd_) != 0 && err_ == 0) err_ = errno;
+    fd_ = -1;
+    return err_;
+  }
+
+ private:
+  [[noreturn]] void fail(int e) {
+    if (err_ == 0) err_ = e;
+    throw Iex::IoExc(errno_text(e));
+  }
+  std::string path_;
+  int fd_ = -1;
+  int err_ = 0;
+};
+
+Imf::Compression to_imf(Compression c) {
+  switch (c) {
+    case Compression::None:
+      return Imf::NO_COMPRESSION;
+    case Compression::Rle:
+      return Imf::RLE_COMPRESSION;
+    case Compression::Zips:
+      return Imf::ZIPS_COMPRESSION;
+    case Compression::Zip:
+      return Imf::ZIP_COMPRESSION;
+    case Compression::Piz:
+      return Imf::PIZ_COMPRESSION;
+  }
+  return Imf::PIZ_COMPRESSION;
+}
+
+int imf_chunk_lines(Imf::Compression c) {
+  switch (c) {
+    case Imf::NO_COMPRESSION:
+    case Imf::RLE_COMPRESSION:
+    case Imf::ZIPS_COMPRESSION:
+      return 1;
+    case Imf::ZIP_COMPRESSION:
+    case Imf::PXR24_COMPRESSION:
+      return 16;
+    case Imf::PIZ_COMPRESSION:
+    case Imf::B44_COMPRESSION:
+    case Imf::B44A_COMPRESSION:
+    case Imf::DWAA_COMPRESSION:
+      return 32;
+    case Imf::DWAB_COMPRESSION:
+      return 256;
+    default:
+      return 1;
+  }
+}
+
+const char* imf_compression_name(Imf::Compression c) {
+  switch (c) {
+    case Imf::NO_COMPRESSION: return "none";
+    case Imf::RLE_COMPRESSION: return "rle";
+    case Imf::ZIPS_COMPRESSION: return "zips";
+    case Imf::ZIP_COMPRESSION: return "zip";
+    case Imf::PIZ_COMPRESSION: return "piz";
+    case Imf::PXR24_COMPRESSION: return "pxr24";
+    case Imf::B44_COMPRESSION: return "b44";
+    case Imf::B44A_COMPRESSION: return "b44a";
+    case Imf::DWAA_COMPRESSION: return "dwaa";
+    case Imf::DWAB_COMPRESSION: return "dwab";
+    default: return "other";
+  }
+}
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+// Finds the EXR channel for each logical channel: our names, then Blender Cycles multilayer names
+// (any view layer), then pbrt-v4's. Throws if a suffix matches channels of several layers.
+void find_channels(const Imf::ChannelList& list, const std::string& path, PassHeader* h) {
+  struct Candidates {
+    std::vector<std::string> exact, suffix;
+  };
+  const std::array<Candidates, kNumChannels> cand = {{
+      {{"R"}, {".Combined.R"}},
+      {{"G"}, {".Combined.G"}},
+      {{"B"}, {".Combined.B"}},
+      {{"Z"}, {".Depth.Z", ".Denoising Depth.Z"}},
+      {{"N.X"}, {".Denoising Normal.X", ".Normal.X"}},
+      {{"N.Y"}, {".Denoising Normal.Y", ".Normal.Y"}},
+      {{"N.Z"}, {".Denoising Normal.Z", ".Normal.Z"}},
+      {{"albedo.R", "Albedo.R"}, {".Denoising Albedo.R"}},
+      {{"albedo.G", "Albedo.G"}, {".Denoising Albedo.G"}},
+      {{"albedo.B", "Albedo.B"}, {".Denoising Albedo.B"}},
+  }};
+  for (int c = 0; c < kNumChannels; ++c) {
+    std::string found;
+    for (auto& e : cand[c].exact)
+      if (list.findChannel(e.c_str())) {
+        found = e;
+        break;
+      }
+    for (size_t si = 0; found.empty() && si < cand[c].suffix.size(); ++si) {
+      std::vector<std::string> hits;
+      for (auto it = list.begin(); it != list.end(); ++it)
+        if (ends_with(it.name(), cand[c].suffix[si])) hits.push_back(it.name());
+      if (hits.size() > 1)
+        throw Error(path, "ambiguous channel: both '" + hits[0] + "' and '" + hits[1] +
+                              "' could be " + std::string(channel_name(channel_at(c))) +
+                              " (name the channels in a passes.json)");
+      if (hits.size() == 1) found = hits[0];
+    }
+    if (found.empty()) continue;
+    const Imf::Channel* ch = list.findChannel(found.c_str());
+    if (ch->type == Imf::UINT)
+      throw Error(path, "channel '" + found + "' has pixel type UINT; expected FLOAT or HALF");
+    if (ch->xSampling != 1 || ch->ySampling != 1)
+      throw Error(path, "channel '" + found + "' is subsampled; expected full resolution");
+    h->names[c] = found;
+    h->channels.add(channel_at(c));
+  }
+}
+
+}  // namespace
+
+const char* compression_name(Compression c) { return imf_compression_name(to_imf(c)); }
+
+bool parse_compression(const std::string& s, Compression* out) {
+  for (Compression c : {Compression::None, Compression::Rle, Compression::Zips, Compression::Zip,
+                        Compression::Piz})
+    if (s == compression_name(c)) {
+      *out = c;
+      return true;
+    }
+  return false;
+}
+
+int compression_chunk_lines(Compression c) { return imf_chunk_lines(to_imf(c)); }
+
+std::string pass_file_name(int index) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "pass_%04d.exr", index);
+  return buf;
+}
+
+// ---- PassWriter --------------------------------------------------------------------------------
+
+struct PassWriter::Impl {
+  std::string path;
+  PassMeta meta;
+  AtomicFile atomic;
+  FdOStream stream;
+  std::unique_ptr<Imf::OutputFile> file;
+  int chunk = 1;
+  int next_row = 0;
+  Impl(const std::string& p, const PassMeta& m) : path(p), meta(m), atomic(p), stream(atomic.temp_path()) {}
+};
+
+PassWriter::PassWriter(const std::string& path, const PassMeta& meta, Compression compression)
+    : impl_(std::make_unique<Impl>(path, meta)) {
+  auto& I = *impl_;
+  if (I.stream.error())
+    throw Error(path, "cannot create pass file: " + errno_text(I.stream.error()));
+  Imf::Header header(meta.width, meta.height);
+  header.compression() = to_imf(compression);
+  header.lineOrder() = Imf::INCREASING_Y;
+  for (Channel c : meta.channels.list())
+    header.channels().insert(std::string(channel_name(c)), Imf::Channel(Imf::FLOAT));
+  header.insert(kAttrPass, Imf::IntAttribute(meta.index));
+  header.insert(kAttrPasses, Imf::IntAttribute(meta.passes));
+  header.insert(kAttrShift, Imf::V2fAttribute(Imath::V2f(meta.shift.x, meta.shift.y)));
+  header.insert(kAttrScheme, Imf::StringAttribute(shift_scheme_name(meta.scheme)));
+  header.insert(kAttrSpp, Imf::IntAttribute(meta.spp));
+  header.insert(kAttrSeed, Imf::StringAttribute(std::to_string(meta.seed)));
+  header.insert(kAttrScene, Imf::StringAttribute(meta.scene_hash));
+  header.insert(kAttrVersion, Imf::StringAttribute(meta.version));
+  header.insert(kAttrChannels, Imf::StringAttribute(meta.channels.str()));
+  I.chunk = imf_chunk_lines(header.compression());
+  try {
+    I.file = std::make_unique<Imf::OutputFile>(I.stream, header, 0);
+  } catch (const std::exception& e) {
+    throw Error(path, std::string("cannot start pass file: ") + e.what());
+  }
+}
+
+PassWriter::~PassWriter() {
+  if (impl_ && impl_->file) {
+    try {
+      impl_->file.reset();
+    } catch (...) {
+    }
+  }
+}
+
+int PassWriter::chunk_lines() const { return impl_->chunk; }
+
+void PassWriter::write_rows(const PlanarImage& rows) {
+  auto& I = *impl_;
+  const Region r = rows.region();
+  if (r.y0 != I.next_row || r.x0 != 0 || r.x1 != I.meta.width || r.y1 > I.meta.height)
+    throw Error(I.path, "internal: rows " + r.str() + " out of order");
+  Imf::FrameBuffer fb;
+  for (Channel c : I.meta.channels.list()) {
+    if (!rows.channels().has(c)) throw Error(I.path, "internal: strip lacks a channel");
+    fb.insert(std::string(channel_name(c)),
+              Imf::Slice::Make(Imf::FLOAT, rows.row(c, r.y0), Imath::V2i(0, r.y0), r.width(),
+                               r.height(), sizeof(float), sizeof(float) * size_t(r.width())));
+  }
+  try {
+    I.file->setFrameBuffer(fb);
+    I.file->writePixels(r.height());
+  } catch (const std::exception& e) {
+    const int err = I.stream.error();
+    throw Error(I.path, "write failed: " + (err ? errno_text(err) : std::string(e.what())));
+  }
+  I.next_row = r.y1;
+}
+
+void PassWriter::commit() {
+  auto& I = *impl_;
+  if (I.next_row != I.meta.height)
+    throw Error(I.path, "internal: commit before all rows were written");
+  try {
+    I.file.reset();  // writes the line-offset table; errors land in the stream
+  } catch (...) {
+  }
+  const int err = I.stream.close_fd();
+  if (err) throw Error(I.path, "write failed: " + errno_text(err));
+  I.atomic.commit();
+}
+
+// ---- headers -----------------------------------------------------------------------------------
+
+PassHeader read_pass_header(const std::string& path) {
+  PassHeader h;
+  h.path = path;
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) throw Error(path, "no such file");
+  try {
+    Imf::InputFile in(path.c_str(), 0);
+    if (!in.isComplete())
+      throw Error(path, "incomplete EXR file (its writer did not finish; delete it or re-render)");
+    const Imf::Header& hd = in.header();
+    const Imath::Box2i dw = hd.dataWindow();
+    h.data_window = {dw.min.x, dw.min.y, dw.max.x + 1, dw.max.y + 1};
+    h.tiled = hd.hasTileDescription();
+    h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
+    h.compression = imf_compression_name(hd.compression());
+    find_channels(hd.channels(), path, &h);
+    if (auto* a = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPass)) {
+      h.has_meta = true;
+      h.meta.index = a->value();
+      if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPasses)) h.meta.passes = b->value();
+      if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
+        h.meta.shift = {b->value().x, b->value().y};
+      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))
+        parse_shift_scheme(b->value(), &h.meta.scheme);
+      if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrSpp)) h.meta.spp = b->value();
+      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrSeed))
+        h.meta.seed = std::stoull(b->value());
+      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScene))
+        h.meta.scene_hash = b->value();
+      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrVersion))
+        h.meta.version = b->value();
+      h.meta.channels = h.channels;
+      h.meta.width = h.data_window.width();
+      h.meta.height = h.data_window.height();
+    }
+  } catch (const Error&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw Error(path, std::string("not a readable EXR file: ") + e.what());
+  }
+  return h;
+}
+
+bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not) {
+  auto no = [&](const std::string& w) {
+    if (why_not) *why_not = w;
+    return false;
+  };
+  std::error_code ec;
+  if (!std::filesystem::exists(path, ec)) return no("missing");
+  PassHeader h;
+  try {
+    h = read_pass_header(path);
+  } catch (const Error& e) {
+    return no(e.what());
+  }
+  if (!h.has_meta) return no("not written by shiftstack");
+  if (h.meta.scene_hash != meta.scene_hash) return no("scene or settings differ");
+  if (h.meta.index != meta.index || h.meta.passes != meta.passes) return no("pass index differs");
+  if (!(h.meta.shift == meta.shift)) return no("shift differs");
+  if (h.data_window != Region::of_size(meta.width, meta.height)) return no("size differs");
+  if (!(h.channels == meta.channels)) return no("channels differ");
+  return true;
+}
+
+// ---- PassReader --------------------------------------------------------------------------------
+
+struct PassReader::Impl {
+  PassHeader header;
+  std::unique_ptr<Imf::InputFile> file;
+};
+
+PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>()) {
+  impl_->header = header;
+  try {
+    impl_->file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+  } catch (const std::exception& e) {
+    throw Error(header.path, std::string("cannot open: ") + e.what());
+  }
+}
+
+PassReader::~PassReader() = default;
+
+const PassHeader& PassReader::header() const { return impl_->header; }
+
+void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels],
+                           size_t stride) {
+  auto& I = *impl_;
+  const Region dw = I.header.data_window;
+  if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
+    throw Error(I.header.path, "internal: rows outside the data window");
+  Imf::FrameBuffer fb;
+  for (Channel c : want.list()) {
+    if (!I.header.channels.has(c)) continue;
+    fb.insert(I.header.names[int(c)],
+              Imf::Slice::Make(Imf::FLOAT, dst[int(c)], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
+                               sizeof(float), sizeof(float) * stride));
+  }
+  try {
+    I.file->setFrameBuffer(fb);
+    I.file->readPixels(y0, y1 - 1);
+  } catch (const std::exception& e) {
+    throw Error(I.header.path, std::string("cannot decode rows ") + std::to_string(y0) + ".." +
+                                   std::to_string(y1 - 1) + ": " + e.what());
+  }
+}
+
+}  // namespace shiftstack::stream
