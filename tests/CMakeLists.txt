@@ -1,1 +1,17 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
 
+function(shiftstack_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE shiftstack_stream shiftstack_filter GTest::gtest_main
+                        TBB::tbb OpenEXR::OpenEXR)
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_definitions(${name} PRIVATE SHIFTSTACK_BIN="$<TARGET_FILE:shiftstack>")
+  add_dependencies(${name} shiftstack)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endfunction()
+
+shiftstack_test(test_core test_core.cpp)
+shiftstack_test(test_render test_render.cpp)
+shiftstack_test(test_pass_io test_pass_io.cpp)
+shiftstack_test(test_cli test_cli.cpp)

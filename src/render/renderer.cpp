@@ -506,11 +506,11 @@ struct Tracer {
       const bool delta = m.is_delta();
       const bool aov_stop = m.type == Material::Type::Diffuse ||
                             (m.type == Material::Type::Conductor && m.roughness >= 0.1f);
-      if (!albedo_done && (aov_stop || depth + 1 >= max_depth)) {
+      if (!albedo_done && (aov_stop || depth >= max_depth)) {
         out.albedo = aov_tint * (m.type == Material::Type::Dielectric ? vec3(1.0f) : albedo);
         albedo_done = true;
       }
-      if (depth + 1 >= max_depth) break;
+      if (depth >= max_depth) break;
 
       const Frame frame(h.ns);
       const vec3 wo = frame.to_local(-dir);
@@ -538,7 +538,9 @@ struct Tracer {
                                 (lt.area * cos_l);
             if (max3(fc) > 0 && pdf_l > 0 && std::isfinite(pdf_l)) {
               const vec3 o = offset(h, d);
-              if (!occluded(o, d, glm::length(q - o) * (1.0f - 1e-4f)))
+              // Aim from the offset origin at q itself (an unnormalised direction, t in [0, 1)),
+              // so the ray stops just short of the light whatever the offset.
+              if (!occluded(o, q - o, 1.0f - 1e-4f))
                 L += beta * fc * lt.le * (power_heuristic_other(pdf_l, pdf_b) / pdf_l);
             }
           }

@@ -1,0 +1,79 @@
+// End-to-end tests of the shiftstack binary: what a user types, what a user sees.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+
+#include "stream/pass_io.h"
+#include "test_util.h"
+
+using testutil::run_cli;
+namespace fs = std::filesystem;
+
+TEST(CliRender, WritesOnePassFilePerPassWithItsShift) {
+  testutil::TempDir dir;
+  auto r = run_cli("render builtin:cornell --out " + dir.path() +
+                   " --passes 4 --spp 2 --width 40 --height 30 --quiet");
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (int k = 0; k < 4; ++k) {
+    const auto h = shiftstack::stream::read_pass_header(dir / shiftstack::stream::pass_file_name(k));
+    EXPECT_EQ(h.meta.index, k);
+    EXPECT_EQ(h.meta.passes, 4);
+    EXPECT_EQ(h.meta.shift, shiftstack::hammersley_shift(k, 4));
+  }
+  EXPECT_FALSE(fs::exists(dir / "pass_0004.exr"));
+}
+
+TEST(CliRender, PassRangeInAnotherProcessGivesIdenticalFiles) {
+  testutil::TempDir a, b;
+  const std::string common = " --passes 3 --spp 2 --width 33 --height 21 --seed 9 --quiet";
+  ASSERT_EQ(run_cli("render --out " + a.path() + common + " --threads 1").code, 0);
+  ASSERT_EQ(run_cli("render --out " + b.path() + common + " --pass-range 2:3 --threads 2").code, 0);
+  ASSERT_EQ(run_cli("render --out " + b.path() + common + " --pass-range 0:2").code, 0);
+  for (int k = 0; k < 3; ++k) {
+    const std::string f = shiftstack::stream::pass_file_name(k);
+    EXPECT_EQ(testutil::read_file(a / f), testutil::read_file(b / f)) << f;
+  }
+}
+
+TEST(CliRender, RerunReusesCompletePasses) {
+  testutil::TempDir dir;
+  const std::string cmd = "render --out " + dir.path() + " --passes 2 --spp 1 --width 16 --height 16";
+  ASSERT_EQ(run_cli(cmd).code, 0);
+  auto r = run_cli(cmd);
+  ASSERT_EQ(r.code, 0);
+  EXPECT_NE(r.output.find("reused"), std::string::npos) << r.output;
+}
+
+TEST(CliRender, BadArgumentsGiveOneLineErrorsAndNonZeroExit) {
+  testutil::TempDir dir;
+  struct Case {
+    std::string args, must_contain;
+  };
+  const Case cases[] = {
+      {"render builtin:nope --out " + dir.path(), "builtin:nope"},
+      {"render scene.xyz --out " + dir.path(), "scene.xyz"},
+      {"render --out " + dir.path() + " --passes 0", "--passes"},
+      {"render --out " + dir.path() + " --width -3", "--width"},
+      {"render --out " + dir.path() + " --spp 0", "--spp"},
+      {"render --out " + dir.path() + " --width 3000000 --height 2", "too large"},
+      {"render --out " + dir.path() + " --pass-range 5:2", "--pass-range"},
+      {"render --out " + dir.path() + " --pass-range x", "--pass-range"},
+      {"render --out " + dir.path() + " --shift sideways", "--shift"},
+      {"render --out /proc/shiftstack_cannot_write_here", "/proc/shiftstack_cannot_write_here"},
+  };
+  for (const auto& c : cases) {
+    auto r = run_cli(c.args);
+    EXPECT_NE(r.code, 0) << c.args;
+    EXPECT_NE(r.output.find(c.must_contain), std::string::npos) << c.args << "\n" << r.output;
+    EXPECT_EQ(testutil::count_lines(r.output), 1) << c.args << "\n" << r.output;
+  }
+  EXPECT_TRUE(fs::is_empty(dir.path()));
+}
+
+TEST(CliRender, HelpPrintsEveryDefault) {
+  auto r = run_cli("render --help");
+  EXPECT_EQ(r.code, 0);
+  for (const char* s : {"--passes INT=8", "--spp INT=8", "--width INT=320", "--height INT=240",
+                        "--shift TEXT=hammersley", "--compression TEXT=piz"})
+    EXPECT_NE(r.output.find(s), std::string::npos) << s;
+}

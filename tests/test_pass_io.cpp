@@ -1,0 +1,192 @@
+#include <gtest/gtest.h>
+#include <sys/mount.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "core/error.h"
+#include "stream/atomic_file.h"
+#include "stream/pass_io.h"
+#include "test_util.h"
+
+using namespace shiftstack;
+using namespace shiftstack::stream;
+namespace fs = std::filesystem;
+
+namespace {
+
+PassMeta test_meta(int w, int h) {
+  PassMeta m;
+  m.index = 5;
+  m.passes = 16;
+  m.shift = hammersley_shift(5, 16);
+  m.scheme = ShiftScheme::Hammersley;
+  m.spp = 32;
+  m.seed = 1234567890123ull;
+  m.scene_hash = "00deadbeef00cafe";
+  m.width = w;
+  m.height = h;
+  return m;
+}
+
+PlanarImage random_image(int w, int h, unsigned seed) {
+  PlanarImage img(Region::of_size(w, h), ChannelSet::all());
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-100.0f, 1e6f);
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int i = 0; i < w * h; ++i) img.plane(channel_at(c))[i] = u(rng);
+  img.at(Channel::Z, 0, 0) = INFINITY;
+  return img;
+}
+
+void write_pass(const std::string& path, const PassMeta& m, const PlanarImage& img,
+                Compression comp, int strip) {
+  PassWriter w(path, m, comp);
+  for (int y0 = 0; y0 < m.height; y0 += strip) {
+    const int y1 = std::min(m.height, y0 + strip);
+    PlanarImage s({0, y0, m.width, y1}, ChannelSet::all());
+    for (int c = 0; c < kNumChannels; ++c)
+      std::copy(img.row(channel_at(c), y0), img.row(channel_at(c), y1), s.plane(channel_at(c)));
+    w.write_rows(s);
+  }
+  w.commit();
+}
+
+int files_in(const std::string& dir) {
+  int n = 0;
+  for (auto& e : fs::directory_iterator(dir)) n += e.is_regular_file();
+  return n;
+}
+
+}  // namespace
+
+TEST(PassIo, RoundTripEveryChannelAndAttribute) {
+  testutil::TempDir dir;
+  for (Compression comp : {Compression::None, Compression::Zip, Compression::Piz, Compression::Zips}) {
+    const int W = 37, H = 70;
+    const PassMeta m = test_meta(W, H);
+    const PlanarImage img = random_image(W, H, 3);
+    const std::string path = dir / "p.exr";
+    write_pass(path, m, img, comp, compression_chunk_lines(comp));
+    const PassHeader h = read_pass_header(path);
+    ASSERT_TRUE(h.has_meta);
+    EXPECT_EQ(h.data_window, Region::of_size(W, H));
+    EXPECT_EQ(h.channels, ChannelSet::all());
+    EXPECT_EQ(h.meta.index, 5);
+    EXPECT_EQ(h.meta.passes, 16);
+    EXPECT_EQ(h.meta.shift, m.shift);
+    EXPECT_EQ(h.meta.spp, 32);
+    EXPECT_EQ(h.meta.seed, m.seed);
+    EXPECT_EQ(h.meta.scene_hash, m.scene_hash);
+    EXPECT_EQ(h.compression, compression_name(comp));
+    EXPECT_EQ(h.chunk_lines, compression_chunk_lines(comp));
+    EXPECT_TRUE(pass_matches(path, m));
+    PassMeta other = m;
+    other.scene_hash = "different";
+    std::string why;
+    EXPECT_FALSE(pass_matches(path, other, &why));
+    EXPECT_EQ(why, "scene or settings differ");
+
+    PlanarImage back(Region::of_size(W, H), ChannelSet::all());
+    float* dst[kNumChannels];
+    for (int c = 0; c < kNumChannels; ++c) dst[c] = back.plane(channel_at(c));
+    PassReader reader(h);
+    reader.read_rows(0, H, ChannelSet::all(), dst, W);
+    for (int c = 0; c < kNumChannels; ++c)
+      for (int i = 0; i < W * H; ++i)
+        ASSERT_EQ(back.plane(channel_at(c))[i], img.plane(channel_at(c))[i]) << c << " " << i;
+  }
+}
+
+TEST(PassIo, AbandonedWriterLeavesNothingAndKeepsTheOldFile) {
+  testutil::TempDir dir;
+  const PassMeta m = test_meta(16, 64);
+  const std::string path = dir / "p.exr";
+  write_pass(path, m, random_image(16, 64, 1), Compression::Piz, 32);
+  const std::string before = testutil::read_file(path);
+  {
+    PassWriter w(path, m, Compression::Piz);
+    PlanarImage s({0, 0, 16, 32}, ChannelSet::all());
+    w.write_rows(s);
+    // destroyed without commit, as when rendering throws or is interrupted
+  }
+  EXPECT_EQ(files_in(dir.path()), 1);
+  EXPECT_EQ(testutil::read_file(path), before);
+}
+
+TEST(PassIo, TruncatedAndForeignFilesAreRejectedNamingTheFile) {
+  testutil::TempDir dir;
+  const PassMeta m = test_meta(64, 64);
+  const std::string path = dir / "p.exr";
+  write_pass(path, m, random_image(64, 64, 2), Compression::Zip, 16);
+  const std::string bytes = testutil::read_file(path);
+  const std::string cut = dir / "cut.exr";
+  std::ofstream(cut, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size() / 2));
+  bool threw = false;
+  try {
+    PassHeader h = read_pass_header(cut);
+    PassReader r(h);
+    std::vector<float> buf(64 * 64);
+    float* dst[kNumChannels];
+    for (auto& d : dst) d = buf.data();
+    r.read_rows(0, 64, ChannelSet::of_groups({ChannelGroup::Color}), dst, 64);
+  } catch (const Error& e) {
+    threw = true;
+    EXPECT_NE(std::string(e.what()).find(cut), std::string::npos) << e.what();
+  }
+  EXPECT_TRUE(threw);
+
+  const std::string fake = dir / "fake.exr";
+  std::ofstream(fake) << "this is not an EXR file\n";
+  try {
+    read_pass_header(fake);
+    FAIL() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find(fake), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("not a readable EXR"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(read_pass_header(dir / "missing.exr"), Error);
+}
+
+TEST(PassIo, UnwritableFolderIsAnError) {
+  if (geteuid() == 0) {
+    // root ignores permission bits; use a path below a regular file instead
+    testutil::TempDir dir;
+    std::ofstream(dir / "file") << "x";
+    EXPECT_THROW(ensure_writable_dir(dir / "file/sub"), Error);
+    EXPECT_THROW(PassWriter(dir / "file/p.exr", test_meta(4, 4), Compression::Piz), Error);
+    return;
+  }
+  testutil::TempDir dir;
+  fs::permissions(dir.path(), fs::perms::owner_read | fs::perms::owner_exec);
+  EXPECT_THROW(ensure_writable_dir(dir.path()), Error);
+}
+
+TEST(PassIo, FullDiskFailsCleanlyAndKeepsExistingPasses) {
+  testutil::TempDir dir;
+  const std::string mnt = dir / "small";
+  fs::create_directory(mnt);
+  if (geteuid() != 0 || mount("tmpfs", mnt.c_str(), "tmpfs", 0, "size=1m") != 0)
+    GTEST_SKIP() << "needs root to mount a 1 MiB tmpfs";
+  struct Unmount {
+    std::string p;
+    ~Unmount() { umount(p.c_str()); }
+  } unmount{mnt};
+  const PassMeta small = test_meta(32, 32);
+  const std::string keep = mnt + "/pass_0000.exr";
+  write_pass(keep, small, random_image(32, 32, 4), Compression::None, 1);
+  const std::string before = testutil::read_file(keep);
+  const PassMeta big = test_meta(256, 256);  // 2.6 MB uncompressed: cannot fit
+  try {
+    write_pass(mnt + "/pass_0001.exr", big, random_image(256, 256, 5), Compression::None, 1);
+    FAIL() << "writing past the end of the disk did not fail";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("pass_0001.exr"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("No space left"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(mnt + "/pass_0001.exr"));
+  EXPECT_EQ(files_in(mnt), 1);
+  EXPECT_EQ(testutil::read_file(keep), before);
+}

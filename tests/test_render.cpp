@@ -1,0 +1,258 @@
+// Statistical and exact tests of the path tracer on scenes with known answers.
+#include <gtest/gtest.h>
+#include <tbb/task_arena.h>
+
+#include <cmath>
+#include <cstring>
+
+#include "render/render.h"
+
+using namespace shiftstack;
+using namespace shiftstack::render;
+using glm::vec3;
+
+namespace {
+
+PlanarImage render_full(const Scene& scene, RenderSettings st, int pass = 0, Shift shift = {}) {
+  Renderer r(std::make_shared<Scene>(scene), st);
+  PlanarImage img(Region::of_size(st.width, st.height), ChannelSet::all());
+  r.render_rows(pass, shift, img);
+  return img;
+}
+
+struct MeanSe {
+  double mean = 0, se = 0;
+};
+MeanSe mean_se(const std::vector<double>& v) {
+  MeanSe m;
+  for (double x : v) m.mean += x;
+  m.mean /= double(v.size());
+  double var = 0;
+  for (double x : v) var += (x - m.mean) * (x - m.mean);
+  var /= double(v.size() - 1);
+  m.se = std::sqrt(var / double(v.size()));
+  return m;
+}
+
+Scene furnace_sphere(Material::Type type, vec3 albedo) {
+  Scene s;
+  s.name = "furnace";
+  s.environment = vec3(1.0f);
+  Material m;
+  m.type = type;
+  m.albedo = albedo;
+  m.ior = 1.5f;
+  s.materials.push_back(m);
+  s.spheres.push_back({vec3(0.0f), 1.0f, 0});
+  s.camera.position = {0, 0, 4};
+  s.camera.look_at = {0, 0, 0};
+  s.camera.vfov_degrees = 20.0f;  // the sphere covers the centre of the image
+  return s;
+}
+
+}  // namespace
+
+TEST(Furnace, DiffuseConvexObjectReflectsAlbedoTimesEnvironment) {
+  // Every bounce off a convex Lambertian sphere escapes: L = albedo * L_env exactly.
+  RenderSettings st{32, 32, 4, 16, 1};
+  auto img = render_full(furnace_sphere(Material::Type::Diffuse, vec3(0.5f, 0.25f, 0.8f)), st);
+  for (int y = 12; y < 20; ++y)
+    for (int x = 12; x < 20; ++x) {
+      EXPECT_NEAR(img.at(Channel::R, x, y), 0.5f, 1e-5f);
+      EXPECT_NEAR(img.at(Channel::G, x, y), 0.25f, 1e-5f);
+      EXPECT_NEAR(img.at(Channel::B, x, y), 0.8f, 1e-5f);
+    }
+}
+
+TEST(Furnace, GlassSphereConservesEnergyWithinStandardErrors) {
+  // A smooth dielectric neither absorbs nor emits: in a uniform environment L = L_env.
+  RenderSettings st{32, 32, 64, 64, 7};
+  auto img = render_full(furnace_sphere(Material::Type::Dielectric, vec3(1.0f)), st);
+  std::vector<double> v;
+  for (int y = 10; y < 22; ++y)
+    for (int x = 10; x < 22; ++x) v.push_back(img.at(Channel::G, x, y));
+  const auto m = mean_se(v);
+  EXPECT_NEAR(m.mean, 1.0, 3.0 * m.se + 1e-6) << "se " << m.se;
+}
+
+TEST(DirectLight, SquareAreaLightOverDiffusePlaneMatchesFormFactor) {
+  // A Lambertian plane (albedo rho) under a parallel square emitter of radiance Le, side 1 at
+  // height 1: radiance right below the centre is rho * Le * F, F the point-to-rectangle form factor.
+  Scene s;
+  s.name = "formfactor";
+  Material plane;
+  plane.albedo = vec3(0.5f);
+  Material light;
+  light.albedo = vec3(0.0f);
+  light.emission = vec3(2.0f);
+  s.materials = {plane, light};
+  Mesh floor;
+  floor.material = 0;
+  add_quad(floor, {-50, 0, 50}, {50, 0, 50}, {50, 0, -50}, {-50, 0, -50});
+  Mesh lamp;
+  lamp.material = 1;
+  add_quad(lamp, {-0.5f, 1, -0.5f}, {0.5f, 1, -0.5f}, {0.5f, 1, 0.5f}, {-0.5f, 1, 0.5f});
+  s.meshes = {floor, lamp};
+  s.camera.position = {0, 0.5f, 0};
+  s.camera.look_at = {0, 0, 0};
+  s.camera.up = {0, 0, -1};
+  s.camera.vfov_degrees = 0.5f;
+  auto quarter = [](double X, double Y) {
+    const double a = std::sqrt(1 + X * X), b = std::sqrt(1 + Y * Y);
+    return (X / a * std::atan(Y / a) + Y / b * std::atan(X / b)) / (2 * M_PI);
+  };
+  const double expect = 0.5 * 2.0 * 4.0 * quarter(0.5, 0.5);
+  RenderSettings st{16, 16, 64, 4, 3};
+  auto img = render_full(s, st);
+  std::vector<double> v;
+  for (int i = 0; i < 16 * 16; ++i) v.push_back(img.plane(Channel::R)[i]);
+  const auto m = mean_se(v);
+  EXPECT_NEAR(m.mean, expect, 3.0 * m.se + 1e-4 * expect) << "se " << m.se;
+  EXPECT_GT(m.se, 0.0);  // the estimator really is stochastic (NEE + BSDF sampling with MIS)
+}
+
+TEST(Aov, PlaneFacingCameraHasExactDepthNormalAndAlbedo) {
+  Scene s;
+  s.name = "wall";
+  Material m;
+  m.albedo = vec3(0.2f, 0.4f, 0.6f);
+  s.materials = {m};
+  Mesh wall;
+  add_quad(wall, {-10, -10, 0}, {10, -10, 0}, {10, 10, 0}, {-10, 10, 0});
+  s.meshes = {wall};
+  s.camera.position = {0, 0, 3};
+  s.camera.look_at = {0, 0, 0};
+  s.camera.vfov_degrees = 60;
+  auto img = render_full(s, {24, 16, 8, 2, 0});
+  for (int y = 0; y < 16; ++y)
+    for (int x = 0; x < 24; ++x) {
+      EXPECT_NEAR(img.at(Channel::Z, x, y), 3.0f, 3e-6f);
+      EXPECT_NEAR(img.at(Channel::NZ, x, y), 1.0f, 1e-6f);
+      EXPECT_NEAR(img.at(Channel::NX, x, y), 0.0f, 1e-6f);
+      EXPECT_NEAR(img.at(Channel::AlbedoR, x, y), 0.2f, 1e-6f);
+      EXPECT_NEAR(img.at(Channel::AlbedoB, x, y), 0.6f, 1e-6f);
+    }
+}
+
+TEST(Aov, SphereNormalsMatchAnalyticNormalsAndMissesAreMarked) {
+  Scene s = furnace_sphere(Material::Type::Diffuse, vec3(0.5f));
+  s.environment = vec3(0.0f);
+  s.camera.vfov_degrees = 40;
+  const int W = 64, H = 64;
+  auto img = render_full(s, {W, H, 16, 2, 0});
+  const vec3 cam(0, 0, 4);
+  const float th = std::tan(0.5f * 40.0f * float(M_PI) / 180.0f);
+  int checked = 0, misses = 0;
+  for (int y = 1; y < H - 1; ++y)
+    for (int x = 1; x < W - 1; ++x) {
+      bool all_hit = true, all_miss = true;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const bool hit = std::isfinite(img.at(Channel::Z, x + dx, y + dy));
+          all_hit &= hit;
+          all_miss &= !hit;
+        }
+      if (all_miss) {
+        EXPECT_EQ(img.at(Channel::Z, x, y), kMissDepth);
+        EXPECT_EQ(img.at(Channel::NX, x, y), 0.0f);
+        EXPECT_EQ(img.at(Channel::AlbedoG, x, y), 0.0f);
+        ++misses;
+      }
+      if (!all_hit) continue;
+      // Analytic normal where the ray through the pixel centre meets the unit sphere.
+      const float sx = (2.0f * (x + 0.5f) / W - 1.0f) * th, sy = (1.0f - 2.0f * (y + 0.5f) / H) * th;
+      const vec3 d = glm::normalize(vec3(sx, sy, -1.0f));
+      const float b = glm::dot(cam, d), c = glm::dot(cam, cam) - 1.0f;
+      const float t = -b - std::sqrt(b * b - c);
+      const vec3 n = glm::normalize(cam + t * d);
+      EXPECT_NEAR(img.at(Channel::NX, x, y), n.x, 0.03f);
+      EXPECT_NEAR(img.at(Channel::NY, x, y), n.y, 0.03f);
+      EXPECT_NEAR(img.at(Channel::NZ, x, y), n.z, 0.03f);
+      EXPECT_NEAR(img.at(Channel::Z, x, y), t * -d.z, 0.02f);
+      ++checked;
+    }
+  EXPECT_GT(checked, 500);
+  EXPECT_GT(misses, 500);
+}
+
+TEST(Shift, ShiftedPassSamplesTheEdgeAtPixelPlusShift) {
+  // A white half-plane x < 0 seen head on: its edge falls exactly on the image's centre column,
+  // so the albedo of column c is the covered fraction of [c + s, c + s + 1), i.e. the unshifted
+  // render sampled at +s.
+  Scene s;
+  s.name = "edge";
+  Material m;
+  m.albedo = vec3(1.0f);
+  s.materials = {m};
+  Mesh half;
+  add_quad(half, {-20, -20, 0}, {0, -20, 0}, {0, 20, 0}, {-20, 20, 0});
+  s.meshes = {half};
+  s.camera.position = {0, 0, 5};
+  s.camera.look_at = {0, 0, 0};
+  s.camera.vfov_degrees = 30;
+  const int W = 16, H = 4, spp = 64;
+  for (float sx : {-0.4f, -0.25f, 0.0f, 0.3f, 0.45f}) {
+    auto img = render_full(s, {W, H, spp, 1, 0}, 0, Shift{sx, 0.2f});
+    for (int x = 0; x < W; ++x) {
+      const double cover = std::clamp(W / 2.0 - (x + sx), 0.0, 1.0);
+      for (int y = 0; y < H; ++y)
+        EXPECT_NEAR(img.at(Channel::AlbedoR, x, y), cover, 1.0 / spp + 1e-5)
+            << "column " << x << " shift " << sx;
+    }
+  }
+}
+
+TEST(Determinism, SameBitsWhateverTheThreadCountOrStripSplit) {
+  const Scene s = builtin_scene("cornell");
+  RenderSettings st{48, 40, 4, 6, 11};
+  Renderer r(std::make_shared<Scene>(s), st);
+  const Shift sh = hammersley_shift(3, 8);
+  PlanarImage one(Region::of_size(48, 40), ChannelSet::all());
+  tbb::task_arena(1).execute([&] { r.render_rows(3, sh, one); });
+  PlanarImage two(Region::of_size(48, 40), ChannelSet::all());
+  tbb::task_arena(2).execute([&] { r.render_rows(3, sh, two); });
+  PlanarImage top({0, 0, 48, 13}, ChannelSet::all()), bottom({0, 13, 48, 40}, ChannelSet::all());
+  r.render_rows(3, sh, bottom);
+  r.render_rows(3, sh, top);
+  for (int c = 0; c < kNumChannels; ++c) {
+    const Channel ch = channel_at(c);
+    ASSERT_EQ(0, std::memcmp(one.plane(ch), two.plane(ch), 48 * 40 * sizeof(float))) << c;
+    ASSERT_EQ(0, std::memcmp(one.plane(ch), top.plane(ch), 48 * 13 * sizeof(float))) << c;
+    ASSERT_EQ(0, std::memcmp(one.row(ch, 13), bottom.plane(ch), 48 * 27 * sizeof(float))) << c;
+  }
+  // A different pass index gives different noise.
+  PlanarImage other(Region::of_size(48, 40), ChannelSet::all());
+  r.render_rows(4, sh, other);
+  EXPECT_NE(0, std::memcmp(one.plane(Channel::R), other.plane(Channel::R), 48 * 40 * 4));
+}
+
+TEST(Cornell, EveryChannelIsFiniteAndAlbedoWithinRange) {
+  auto img = render_full(builtin_scene("cornell"), {40, 30, 8, 8, 5});
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int i = 0; i < 40 * 30; ++i) {
+      const float v = img.plane(channel_at(c))[i];
+      if (channel_at(c) == Channel::Z)
+        EXPECT_TRUE(std::isfinite(v) || v == kMissDepth);
+      else
+        EXPECT_TRUE(std::isfinite(v)) << c;
+      if (c >= int(Channel::AlbedoR)) {
+        EXPECT_GE(v, 0.0f);
+        EXPECT_LE(v, 1.0f);
+      }
+    }
+}
+
+TEST(SceneValidation, RejectsBrokenScenes) {
+  Scene s = furnace_sphere(Material::Type::Diffuse, vec3(0.5f));
+  s.spheres[0].material = 3;
+  EXPECT_THROW(s.validate("x"), std::exception);
+  s = furnace_sphere(Material::Type::Diffuse, vec3(0.5f));
+  s.camera.look_at = s.camera.position;
+  EXPECT_THROW(s.validate("x"), std::exception);
+  s = furnace_sphere(Material::Type::Diffuse, vec3(0.5f));
+  s.spheres[0].radius = -1;
+  EXPECT_THROW(s.validate("x"), std::exception);
+  EXPECT_THROW(load_scene("builtin:nope"), std::exception);
+  EXPECT_THROW(load_scene("nope.xyz"), std::exception);
+  EXPECT_NO_THROW(load_scene("builtin:cornell"));
+}
