@@ -1,6 +1,7 @@
 #include <tbb/global_control.h>
 
 #include <filesystem>
+#include <future>
 #include <memory>
 #include <optional>
 
@@ -76,13 +77,25 @@ void run_render(const RenderJobOptions& o) {
     }
     progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes));
     PassWriter writer(path, meta, o.compression);
-    PlanarImage strip;
-    for (int y0 = 0; y0 < H; y0 += strip_h) {
-      const int y1 = std::min(H, y0 + strip_h);
-      strip.reset({0, y0, W, y1}, meta.channels);
-      renderer.render_rows(k, meta.shift, strip);
-      writer.write_rows(strip);
-      progress.add(y1 - y0);
+    // Double buffer: strip i is encoded and written on a helper thread while strip i+1 renders.
+    PlanarImage strips[2];
+    std::future<void> pending;
+    int cur = 0;
+    try {
+      for (int y0 = 0; y0 < H; y0 += strip_h) {
+        const int y1 = std::min(H, y0 + strip_h);
+        strips[cur].reset({0, y0, W, y1}, meta.channels);
+        renderer.render_rows(k, meta.shift, strips[cur]);
+        if (pending.valid()) pending.get();
+        pending = std::async(std::launch::async,
+                             [&writer, &s = strips[cur]] { writer.write_rows(s); });
+        progress.add(y1 - y0);
+        cur ^= 1;
+      }
+      pending.get();
+    } catch (...) {
+      if (pending.valid()) pending.wait();
+      throw;
     }
     writer.commit();
   }
