@@ -1,1 +1,529 @@
+// The paper's cross-bilateral filter with a 3D window (section 5), its no-shift variant
+// (section 6), and their plain reference implementations.
+//
+// Fast path layout: for one output row and one tap offset (pass j, dy, dx) the inner loop runs
+// over contiguous x with branch-free selects and an inline exp, so the compiler vectorises it;
+// each pixel still sums its taps in the fixed order (j, dy, dx), so results do not depend on the
+// tile size, the tile position or the thread count.
+#include "filter/filter.h"
 
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+
+#include "core/error.h"
+
+namespace shiftstack::filter {
+
+const char* mode_name(Mode m) {
+  switch (m) {
+    case Mode::Progressive: return "progressive";
+    case Mode::Full: return "full";
+    case Mode::NoShift: return "noshift";
+    case Mode::Average: return "average";
+  }
+  return "?";
+}
+
+bool parse_mode(const std::string& s, Mode* out) {
+  for (Mode m : {Mode::Progressive, Mode::Full, Mode::NoShift, Mode::Average})
+    if (s == mode_name(m)) {
+      *out = m;
+      return true;
+    }
+  return false;
+}
+
+const char* spatial_name(Spatial s) { return s == Spatial::Linear ? "linear" : "gauss"; }
+
+bool parse_spatial(const std::string& s, Spatial* out) {
+  if (s == "linear") {
+    *out = Spatial::Linear;
+    return true;
+  }
+  if (s == "gauss") {
+    *out = Spatial::Gauss;
+    return true;
+  }
+  return false;
+}
+
+void FilterParams::validate() const {
+  auto positive = [](float v) { return std::isfinite(v) && v > 0.0f; };
+  if (radius < 0 || radius > 64) throw Error("--radius", "must be in 0..64");
+  if (!positive(kc)) throw Error("--kc", "must be finite and > 0");
+  if (!positive(ka)) throw Error("--ka", "must be finite and > 0");
+  if (!positive(zmax)) throw Error("--zmax", "must be finite and > 0");
+  if (!positive(nmax)) throw Error("--nmax", "must be finite and > 0");
+  if (!positive(ks)) throw Error("--ks", "must be finite and > 0");
+  if (!(std::isfinite(sigma) && sigma >= 0.0f)) throw Error("--sigma", "must be finite and >= 0");
+  if (!positive(exposure)) throw Error("--exposure", "must be finite and > 0");
+}
+
+unsigned char srgb8(float ldr) {
+  const float v = to_ldr(ldr, 1.0f);
+  const float s = v <= 0.0031308f ? 12.92f * v : 1.055f * std::pow(v, 1.0f / 2.4f) - 0.055f;
+  return static_cast<unsigned char>(std::clamp(int(s * 255.0f + 0.5f), 0, 255));
+}
+
+namespace {
+
+// exp(-a) for a in [0, 87]: Cody-Waite reduction and a degree-7 polynomial; relative error
+// about 1e-7. Plain arithmetic only, so scalar and vector code give the same bits.
+inline float exp_neg(float a) {
+  const float x = -a;
+  const float t = x * 1.44269504088896341f;
+  const int i = int(t - 0.5f);  // t <= 0: truncation of t - 0.5 rounds to nearest
+  const float fi = float(i);
+  float r = x - fi * 0.693359375f;
+  r = r - fi * -2.12194440e-4f;
+  float p = 1.98412698e-4f;
+  p = p * r + 1.38888889e-3f;
+  p = p * r + 8.33333333e-3f;
+  p = p * r + 4.16666667e-2f;
+  p = p * r + 1.66666667e-1f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  const float scale = std::bit_cast<float>(uint32_t(i + 127) << 23);
+  return p * scale;
+}
+
+inline float clamp_arg(float a) { return a < 87.0f ? a : 87.0f; }  // NaN -> 87 as well
+
+struct Consts {
+  float inv_kc, inv_ka, inv_nmax, inv_zmax, inv_ks;
+  explicit Consts(const FilterParams& p)
+      : inv_kc(p.exposure * p.exposure / p.kc),
+        inv_ka(1.0f / p.ka),
+        inv_nmax(1.0f / p.nmax),
+        inv_zmax(1.0f / p.zmax),
+        inv_ks(p.exposure * p.exposure / p.ks) {}
+};
+
+double spatial_weight(const FilterParams& p, double dx, double dy) {
+  const double s = p.sigma_value();
+  const double d2 = dx * dx + dy * dy;
+  const double d = p.spatial == Spatial::Linear ? std::sqrt(d2) : d2;
+  return std::exp(-d / (2.0 * s * s));
+}
+
+struct RowPtrs {
+  const float *r, *g, *b, *ar, *ag, *ab, *nx, *ny, *nz, *z;
+};
+
+RowPtrs row_ptrs(const PassView& v, int y, int xoff) {
+  auto get = [&](Channel c) -> const float* {
+    return v.base[int(c)] ? v.row(c, y) + xoff : nullptr;
+  };
+  return {get(Channel::R),       get(Channel::G),       get(Channel::B),  get(Channel::AlbedoR),
+          get(Channel::AlbedoG), get(Channel::AlbedoB), get(Channel::NX), get(Channel::NY),
+          get(Channel::NZ),      get(Channel::Z)};
+}
+
+// Accumulates one tap offset over x in [0, n): centre row c (indexed like the accumulators) and
+// neighbour row q (already offset by dx).
+template <bool kA, bool kN, bool kZ>
+void accumulate(int n, float wg, const Consts& k, const RowPtrs& c, const RowPtrs& q,
+                float* __restrict nr, float* __restrict ng, float* __restrict nb,
+                float* __restrict den) {
+  for (int x = 0; x < n; ++x) {
+    float qr = q.r[x], qg = q.g[x], qb = q.b[x];
+    const float s = qr + qg + qb;
+    const bool ok = (s - s) == 0.0f;  // false for NaN and +-Inf
+    qr = ok ? qr : 0.0f;
+    qg = ok ? qg : 0.0f;
+    qb = ok ? qb : 0.0f;
+    const float dr = c.r[x] - qr, dg = c.g[x] - qg, db = c.b[x] - qb;
+    const float dc = (dr * dr + dg * dg + db * db) * k.inv_kc;
+    // A non-finite centre colour cannot be compared: its colour term is dropped.
+    const float cs = c.r[x] + c.g[x] + c.b[x];
+    float arg = (cs - cs) == 0.0f ? dc : 0.0f;
+    if constexpr (kA) {
+      const float ar = c.ar[x] - q.ar[x], ag = c.ag[x] - q.ag[x], ab = c.ab[x] - q.ab[x];
+      arg = arg + (ar * ar + ag * ag + ab * ab) * k.inv_ka;
+    }
+    float w = wg * exp_neg(clamp_arg(arg));
+    if constexpr (kN) {
+      const float ex = c.nx[x] - q.nx[x], ey = c.ny[x] - q.ny[x], ez = c.nz[x] - q.nz[x];
+      const float t = 1.0f - std::sqrt(ex * ex + ey * ey + ez * ez) * k.inv_nmax;
+      w = w * (t > 0.0f ? t : 0.0f);
+    }
+    if constexpr (kZ) {
+      const float zp = c.z[x], zq = q.z[x];
+      const float m = std::max(std::abs(zp), std::abs(zq));
+      const float t = 1.0f - std::abs(zp - zq) / m * k.inv_zmax;
+      w = w * (zp == zq ? 1.0f : (t > 0.0f ? t : 0.0f));
+    }
+    w = ok ? w : 0.0f;
+    nr[x] += w * qr;
+    ng[x] += w * qg;
+    nb[x] += w * qb;
+    den[x] += w;
+  }
+}
+
+using AccumFn = void (*)(int, float, const Consts&, const RowPtrs&, const RowPtrs&, float*, float*,
+                         float*, float*);
+
+AccumFn pick(Features f) {
+  static const AccumFn table[8] = {
+      accumulate<false, false, false>, accumulate<false, false, true>,
+      accumulate<false, true, false>,  accumulate<false, true, true>,
+      accumulate<true, false, false>,  accumulate<true, false, true>,
+      accumulate<true, true, false>,   accumulate<true, true, true>};
+  return table[(f.albedo ? 4 : 0) | (f.normal ? 2 : 0) | (f.depth ? 1 : 0)];
+}
+
+// Finalises num/den into the output row; where no tap had weight (centre not finite, or its
+// features NaN) the centre colour itself is kept, or 0 if that is not finite either.
+void finish_row(int n, const float* nr, const float* ng, const float* nb, const float* den,
+                const RowPtrs& c, float* o0, float* o1, float* o2) {
+  for (int x = 0; x < n; ++x) {
+    if (den[x] > 0.0f) {
+      o0[x] = nr[x] / den[x];
+      o1[x] = ng[x] / den[x];
+      o2[x] = nb[x] / den[x];
+    } else {
+      const float s = c.r[x] + c.g[x] + c.b[x];
+      const bool ok = (s - s) == 0.0f;
+      o0[x] = ok ? c.r[x] : 0.0f;
+      o1[x] = ok ? c.g[x] : 0.0f;
+      o2[x] = ok ? c.b[x] : 0.0f;
+    }
+  }
+}
+
+bool finite3(float a, float b, float c) {
+  const float s = a + b + c;
+  return (s - s) == 0.0f;
+}
+
+}  // namespace
+
+// ---- shifted 3D-window filter ------------------------------------------------------------------
+
+void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
+                 Features f, const Region& image, const TileOut& out) {
+  const int R = p.radius, K = int(passes.size()), D = 2 * R + 1;
+  const Consts k(p);
+  const Region o = out.region;
+  const int n = o.width();
+  if (n <= 0 || o.height() <= 0) return;
+  const PassView& ci = passes[target];
+  // Spatial weights per (pass, dy, dx): they depend only on the offset and the two shifts.
+  std::vector<float> wg(size_t(K) * D * D);
+  for (int j = 0; j < K; ++j)
+    for (int dy = -R; dy <= R; ++dy)
+      for (int dx = -R; dx <= R; ++dx) {
+        const double ex = double(ci.shift.x) - double(passes[j].shift.x) - dx;
+        const double ey = double(ci.shift.y) - double(passes[j].shift.y) - dy;
+        wg[(size_t(j) * D + (dy + R)) * D + (dx + R)] = float(spatial_weight(p, ex, ey));
+      }
+  std::vector<float> acc(size_t(4) * n);
+  float *nr = acc.data(), *ng = nr + n, *nb = ng + n, *den = nb + n;
+  const AccumFn fn = pick(f);
+  for (int y = o.y0; y < o.y1; ++y) {
+    std::fill(acc.begin(), acc.end(), 0.0f);
+    const RowPtrs c = row_ptrs(ci, y, o.x0 - ci.x_origin);
+    for (int j = 0; j < K; ++j) {
+      const PassView& v = passes[j];
+      for (int dy = -R; dy <= R; ++dy) {
+        const int yq = y + dy;
+        if (yq < image.y0 || yq >= image.y1) continue;
+        for (int dx = -R; dx <= R; ++dx) {
+          // x range of output pixels whose neighbour x + dx lies inside the image
+          const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
+          if (xa >= xb) continue;
+          const int a = xa - o.x0;
+          RowPtrs q = row_ptrs(v, yq, xa + dx - v.x_origin);
+          RowPtrs cc = row_ptrs(ci, y, xa - ci.x_origin);
+          fn(xb - xa, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)], k, cc, q, nr + a, ng + a,
+             nb + a, den + a);
+        }
+      }
+    }
+    finish_row(n, nr, ng, nb, den, c, out.row(0, y), out.row(1, y), out.row(2, y));
+  }
+}
+
+void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,
+                           Features f, const Region& image, const TileOut& out) {
+  const int R = p.radius;
+  const PassView& ci = passes[target];
+  const double E = p.exposure;
+  for (int y = out.region.y0; y < out.region.y1; ++y)
+    for (int x = out.region.x0; x < out.region.x1; ++x) {
+      double num[3] = {0, 0, 0}, den = 0;
+      auto C = [&](const PassView& v, Channel ch, int xx, int yy) { return double(v.at(ch, xx, yy)); };
+      const double pc[3] = {C(ci, Channel::R, x, y), C(ci, Channel::G, x, y), C(ci, Channel::B, x, y)};
+      for (size_t j = 0; j < passes.size(); ++j) {
+        const PassView& v = passes[j];
+        for (int dy = -R; dy <= R; ++dy)
+          for (int dx = -R; dx <= R; ++dx) {
+            const int qx = x + dx, qy = y + dy;
+            if (!image.contains(qx, qy)) continue;
+            const double qc[3] = {C(v, Channel::R, qx, qy), C(v, Channel::G, qx, qy),
+                                  C(v, Channel::B, qx, qy)};
+            if (!std::isfinite(qc[0] + qc[1] + qc[2])) continue;  // a non-finite sample is missing
+            const double ex = double(ci.shift.x) - v.shift.x - dx;
+            const double ey = double(ci.shift.y) - v.shift.y - dy;
+            double w = spatial_weight(p, ex, ey);
+            double dc = 0;
+            for (int c = 0; c < 3; ++c) dc += (E * pc[c] - E * qc[c]) * (E * pc[c] - E * qc[c]);
+            double arg = std::isfinite(pc[0] + pc[1] + pc[2]) ? dc / p.kc : 0.0;
+            if (f.albedo) {
+              double da = 0;
+              for (int c = 0; c < 3; ++c) {
+                const Channel ch = channel_at(int(Channel::AlbedoR) + c);
+                const double d = C(ci, ch, x, y) - C(v, ch, qx, qy);
+                da += d * d;
+              }
+              arg += da / p.ka;
+            }
+            w *= std::exp(-(arg < 87.0 ? arg : 87.0));  // NaN features give the floor weight too
+            if (f.normal) {
+              double dn = 0;
+              for (int c = 0; c < 3; ++c) {
+                const Channel ch = channel_at(int(Channel::NX) + c);
+                const double d = C(ci, ch, x, y) - C(v, ch, qx, qy);
+                dn += d * d;
+              }
+              const double t = 1.0 - std::sqrt(dn) / p.nmax;
+              w *= std::isnan(t) ? 0.0 : std::max(0.0, t);
+            }
+            if (f.depth) {
+              const double zp = C(ci, Channel::Z, x, y), zq = C(v, Channel::Z, qx, qy);
+              double wz;
+              if (zp == zq)
+                wz = 1.0;  // equal, both 0 or both +inf (sky matches only sky)
+              else if (std::isinf(zp) || std::isinf(zq) || std::isnan(zp) || std::isnan(zq))
+                wz = 0.0;
+              else
+                wz = std::max(0.0, 1.0 - std::abs(zp - zq) / std::max(std::abs(zp), std::abs(zq)) / p.zmax);
+              w *= wz;
+            }
+            for (int c = 0; c < 3; ++c) num[c] += w * qc[c];
+            den += w;
+          }
+      }
+      for (int c = 0; c < 3; ++c) {
+        double v = den > 0 ? num[c] / den : (std::isfinite(pc[0] + pc[1] + pc[2]) ? pc[c] : 0.0);
+        out.row(c, y)[x - out.region.x0] = float(v);
+      }
+    }
+}
+
+// ---- no-shift variant --------------------------------------------------------------------------
+
+namespace {
+
+// Per-pixel statistics over the passes, for the window around a tile.
+struct Stats {
+  Region win;
+  int w = 0;
+  std::vector<float> c[3], a[3], n[3], z, spread2, valid;
+  void reset(Region r) {
+    win = r;
+    w = r.width();
+    const size_t sz = size_t(r.area());
+    for (int i = 0; i < 3; ++i) {
+      c[i].assign(sz, 0.f);
+      a[i].assign(sz, 0.f);
+      n[i].assign(sz, 0.f);
+    }
+    z.assign(sz, 0.f);
+    spread2.assign(sz, 0.f);
+    valid.assign(sz, 0.f);
+  }
+  size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
+};
+
+void compute_stats(const std::vector<PassView>& passes, Features f, Stats& s) {
+  const int K = int(passes.size());
+  for (int y = s.win.y0; y < s.win.y1; ++y)
+    for (int x = s.win.x0; x < s.win.x1; ++x) {
+      const size_t i = s.idx(x, y);
+      float sum[3] = {0, 0, 0}, lo[3] = {INFINITY, INFINITY, INFINITY},
+            hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+      float as[3] = {0, 0, 0}, ns[3] = {0, 0, 0}, zs = 0;
+      int cnt = 0;
+      for (int j = 0; j < K; ++j) {
+        const PassView& v = passes[j];
+        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y), b = v.at(Channel::B, x, y);
+        if (f.albedo)
+          for (int c = 0; c < 3; ++c) as[c] += v.at(channel_at(int(Channel::AlbedoR) + c), x, y);
+        if (f.normal)
+          for (int c = 0; c < 3; ++c) ns[c] += v.at(channel_at(int(Channel::NX) + c), x, y);
+        if (f.depth) zs += v.at(Channel::Z, x, y);
+        if (!finite3(r, g, b)) continue;
+        const float col[3] = {r, g, b};
+        for (int c = 0; c < 3; ++c) {
+          sum[c] += col[c];
+          lo[c] = std::min(lo[c], col[c]);
+          hi[c] = std::max(hi[c], col[c]);
+        }
+        ++cnt;
+      }
+      float sp = 0;
+      for (int c = 0; c < 3; ++c) {
+        s.c[c][i] = cnt ? sum[c] / float(cnt) : 0.0f;
+        s.a[c][i] = as[c] / float(K);
+        s.n[c][i] = ns[c] / float(K);
+        if (cnt) sp = std::max(sp, hi[c] - lo[c]);
+      }
+      s.z[i] = zs / float(K);
+      s.spread2[i] = sp * sp;
+      s.valid[i] = cnt ? 1.0f : 0.0f;
+    }
+}
+
+}  // namespace
+
+void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                  const Region& image, const TileOut& out) {
+  const int R = p.radius, D = 2 * R + 1;
+  const Consts k(p);
+  const Region o = out.region;
+  if (o.empty()) return;
+  Stats s;
+  s.reset(o.expand(R).intersect(image));
+  compute_stats(passes, f, s);
+  std::vector<float> wg(size_t(D) * D);
+  for (int dy = -R; dy <= R; ++dy)
+    for (int dx = -R; dx <= R; ++dx) wg[(dy + R) * D + dx + R] = float(spatial_weight(p, dx, dy));
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      const size_t ip = s.idx(x, y);
+      float num[3] = {0, 0, 0}, den = 0;
+      for (int dy = -R; dy <= R; ++dy) {
+        const int qy = y + dy;
+        if (qy < image.y0 || qy >= image.y1) continue;
+        for (int dx = -R; dx <= R; ++dx) {
+          const int qx = x + dx;
+          if (qx < image.x0 || qx >= image.x1) continue;
+          const size_t iq = s.idx(qx, qy);
+          if (s.valid[iq] == 0.0f) continue;
+          float dc = 0;
+          for (int c = 0; c < 3; ++c) dc += (s.c[c][ip] - s.c[c][iq]) * (s.c[c][ip] - s.c[c][iq]);
+          float arg = dc * k.inv_kc + s.spread2[iq] * k.inv_ks;
+          if (f.albedo) {
+            float da = 0;
+            for (int c = 0; c < 3; ++c) da += (s.a[c][ip] - s.a[c][iq]) * (s.a[c][ip] - s.a[c][iq]);
+            arg = arg + da * k.inv_ka;
+          }
+          float w = wg[(dy + R) * D + dx + R] * exp_neg(clamp_arg(arg));
+          if (f.normal) {
+            float dn = 0;
+            for (int c = 0; c < 3; ++c) dn += (s.n[c][ip] - s.n[c][iq]) * (s.n[c][ip] - s.n[c][iq]);
+            const float t = 1.0f - std::sqrt(dn) * k.inv_nmax;
+            w = w * (t > 0.0f ? t : 0.0f);
+          }
+          if (f.depth) {
+            const float zp = s.z[ip], zq = s.z[iq];
+            const float m = std::max(std::abs(zp), std::abs(zq));
+            const float t = 1.0f - std::abs(zp - zq) / m * k.inv_zmax;
+            w = w * (zp == zq ? 1.0f : (t > 0.0f ? t : 0.0f));
+          }
+          for (int c = 0; c < 3; ++c) num[c] += w * s.c[c][iq];
+          den += w;
+        }
+      }
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x - o.x0] = den > 0.0f ? num[c] / den : s.c[c][ip];
+    }
+}
+
+void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& passes,
+                            Features f, const Region& image, const TileOut& out) {
+  const int R = p.radius;
+  const double E = p.exposure;
+  const int K = int(passes.size());
+  struct Px {
+    double c[3] = {0, 0, 0}, a[3] = {0, 0, 0}, n[3] = {0, 0, 0}, z = 0, spread = 0;
+    bool valid = false;
+  };
+  auto stats = [&](int x, int y) {
+    Px s;
+    int cnt = 0;
+    double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+    for (int j = 0; j < K; ++j) {
+      const PassView& v = passes[j];
+      const double col[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
+      for (int c = 0; c < 3; ++c) {
+        if (f.albedo) s.a[c] += v.at(channel_at(int(Channel::AlbedoR) + c), x, y) / double(K);
+        if (f.normal) s.n[c] += v.at(channel_at(int(Channel::NX) + c), x, y) / double(K);
+      }
+      if (f.depth) s.z += v.at(Channel::Z, x, y) / double(K);
+      if (!std::isfinite(col[0] + col[1] + col[2])) continue;
+      ++cnt;
+      for (int c = 0; c < 3; ++c) {
+        s.c[c] += col[c];
+        lo[c] = std::min(lo[c], col[c]);
+        hi[c] = std::max(hi[c], col[c]);
+      }
+    }
+    for (int c = 0; c < 3; ++c) {
+      if (cnt) s.c[c] /= cnt;
+      if (cnt) s.spread = std::max(s.spread, hi[c] - lo[c]);
+    }
+    s.valid = cnt > 0;
+    return s;
+  };
+  for (int y = out.region.y0; y < out.region.y1; ++y)
+    for (int x = out.region.x0; x < out.region.x1; ++x) {
+      const Px sp = stats(x, y);
+      double num[3] = {0, 0, 0}, den = 0;
+      for (int dy = -R; dy <= R; ++dy)
+        for (int dx = -R; dx <= R; ++dx) {
+          if (!image.contains(x + dx, y + dy)) continue;
+          const Px sq = stats(x + dx, y + dy);
+          if (!sq.valid) continue;
+          double dc = 0, da = 0, dn = 0;
+          for (int c = 0; c < 3; ++c) {
+            dc += E * E * (sp.c[c] - sq.c[c]) * (sp.c[c] - sq.c[c]);
+            da += (sp.a[c] - sq.a[c]) * (sp.a[c] - sq.a[c]);
+            dn += (sp.n[c] - sq.n[c]) * (sp.n[c] - sq.n[c]);
+          }
+          double arg = dc / p.kc + E * E * sq.spread * sq.spread / p.ks;
+          if (f.albedo) arg += da / p.ka;
+          double w = spatial_weight(p, dx, dy) * std::exp(-std::min(arg, 87.0));
+          if (f.normal) w *= std::max(0.0, 1.0 - std::sqrt(dn) / p.nmax);
+          if (f.depth) {
+            double wz;
+            if (sp.z == sq.z)
+              wz = 1.0;
+            else if (!std::isfinite(sp.z) || !std::isfinite(sq.z))
+              wz = 0.0;
+            else
+              wz = std::max(0.0, 1.0 - std::abs(sp.z - sq.z) / std::max(std::abs(sp.z), std::abs(sq.z)) / p.zmax);
+            w *= wz;
+          }
+          for (int c = 0; c < 3; ++c) num[c] += w * sq.c[c];
+          den += w;
+        }
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x - out.region.x0] = float(den > 0 ? num[c] / den : sp.c[c]);
+    }
+}
+
+void average_tile(const std::vector<PassView>& passes, const TileOut& out) {
+  for (int y = out.region.y0; y < out.region.y1; ++y)
+    for (int x = out.region.x0; x < out.region.x1; ++x) {
+      float sum[3] = {0, 0, 0};
+      int cnt = 0;
+      for (const PassView& v : passes) {
+        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y), b = v.at(Channel::B, x, y);
+        if (!finite3(r, g, b)) continue;
+        sum[0] += r;
+        sum[1] += g;
+        sum[2] += b;
+        ++cnt;
+      }
+      for (int c = 0; c < 3; ++c) out.row(c, y)[x - out.region.x0] = cnt ? sum[c] / float(cnt) : 0.0f;
+    }
+}
+
+}  // namespace shiftstack::filter

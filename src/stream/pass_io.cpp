@@ -10,6 +10,7 @@
 #include <ImfOutputFile.h>
 #include <ImfStringAttribute.h>
 #include <ImfVecAttribute.h>
+#include <OpenImageIO/imageio.h>
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -185,6 +186,22 @@ void find_channels(const Imf::ChannelList& list, const std::string& path, PassHe
   }
 }
 
+void apply_channel_map(const Imf::ChannelList& list, const std::string& path, const ChannelMap& map,
+                       PassHeader* h) {
+  for (auto& [canon, name] : map) {
+    int idx = -1;
+    for (int c = 0; c < kNumChannels; ++c)
+      if (channel_name(channel_at(c)) == canon) idx = c;
+    if (idx < 0) throw Error(path, "unknown channel '" + canon + "' in the channel map");
+    const Imf::Channel* ch = list.findChannel(name.c_str());
+    if (!ch) throw Error(path, "channel '" + name + "' (mapped to " + canon + ") is not in the file");
+    if (ch->type == Imf::UINT)
+      throw Error(path, "channel '" + name + "' has pixel type UINT; expected FLOAT or HALF");
+    h->names[idx] = name;
+    h->channels.add(channel_at(idx));
+  }
+}
+
 }  // namespace
 
 const char* compression_name(Compression c) { return imf_compression_name(to_imf(c)); }
@@ -207,47 +224,43 @@ std::string pass_file_name(int index) {
   return buf;
 }
 
-// ---- PassWriter --------------------------------------------------------------------------------
+// ---- ExrWriter / PassWriter ---------------------------------------------------------------------
 
-struct PassWriter::Impl {
+struct ExrWriter::Impl {
   std::string path;
-  PassMeta meta;
+  std::vector<std::string> channels;
+  int width, height;
   AtomicFile atomic;
   FdOStream stream;
   std::unique_ptr<Imf::OutputFile> file;
   int chunk = 1;
   int next_row = 0;
-  Impl(const std::string& p, const PassMeta& m) : path(p), meta(m), atomic(p), stream(atomic.temp_path()) {}
+  Impl(const std::string& p, int w, int h, std::vector<std::string> ch)
+      : path(p), channels(std::move(ch)), width(w), height(h), atomic(p), stream(atomic.temp_path()) {}
 };
 
-PassWriter::PassWriter(const std::string& path, const PassMeta& meta, Compression compression)
-    : impl_(std::make_unique<Impl>(path, meta)) {
+ExrWriter::ExrWriter(const std::string& path, int width, int height,
+                     std::vector<std::string> channels, Compression compression,
+                     const ExrAttributes& attrs)
+    : impl_(std::make_unique<Impl>(path, width, height, std::move(channels))) {
   auto& I = *impl_;
-  if (I.stream.error())
-    throw Error(path, "cannot create pass file: " + errno_text(I.stream.error()));
-  Imf::Header header(meta.width, meta.height);
+  if (I.stream.error()) throw Error(path, "cannot create file: " + errno_text(I.stream.error()));
+  Imf::Header header(width, height);
   header.compression() = to_imf(compression);
   header.lineOrder() = Imf::INCREASING_Y;
-  for (Channel c : meta.channels.list())
-    header.channels().insert(std::string(channel_name(c)), Imf::Channel(Imf::FLOAT));
-  header.insert(kAttrPass, Imf::IntAttribute(meta.index));
-  header.insert(kAttrPasses, Imf::IntAttribute(meta.passes));
-  header.insert(kAttrShift, Imf::V2fAttribute(Imath::V2f(meta.shift.x, meta.shift.y)));
-  header.insert(kAttrScheme, Imf::StringAttribute(shift_scheme_name(meta.scheme)));
-  header.insert(kAttrSpp, Imf::IntAttribute(meta.spp));
-  header.insert(kAttrSeed, Imf::StringAttribute(std::to_string(meta.seed)));
-  header.insert(kAttrScene, Imf::StringAttribute(meta.scene_hash));
-  header.insert(kAttrVersion, Imf::StringAttribute(meta.version));
-  header.insert(kAttrChannels, Imf::StringAttribute(meta.channels.str()));
+  for (auto& c : I.channels) header.channels().insert(c, Imf::Channel(Imf::FLOAT));
+  for (auto& [k, v] : attrs.ints) header.insert(k, Imf::IntAttribute(v));
+  for (auto& [k, v] : attrs.strings) header.insert(k, Imf::StringAttribute(v));
+  for (auto& [k, v] : attrs.v2f) header.insert(k, Imf::V2fAttribute(Imath::V2f(v.x, v.y)));
   I.chunk = imf_chunk_lines(header.compression());
   try {
     I.file = std::make_unique<Imf::OutputFile>(I.stream, header, 0);
   } catch (const std::exception& e) {
-    throw Error(path, std::string("cannot start pass file: ") + e.what());
+    throw Error(path, std::string("cannot start EXR file: ") + e.what());
   }
 }
 
-PassWriter::~PassWriter() {
+ExrWriter::~ExrWriter() {
   if (impl_ && impl_->file) {
     try {
       impl_->file.reset();
@@ -256,34 +269,30 @@ PassWriter::~PassWriter() {
   }
 }
 
-int PassWriter::chunk_lines() const { return impl_->chunk; }
+int ExrWriter::chunk_lines() const { return impl_->chunk; }
 
-void PassWriter::write_rows(const PlanarImage& rows) {
+void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t stride) {
   auto& I = *impl_;
-  const Region r = rows.region();
-  if (r.y0 != I.next_row || r.x0 != 0 || r.x1 != I.meta.width || r.y1 > I.meta.height)
-    throw Error(I.path, "internal: rows " + r.str() + " out of order");
+  if (y0 != I.next_row || y1 > I.height || y1 <= y0)
+    throw Error(I.path, "internal: rows " + std::to_string(y0) + ".." + std::to_string(y1) +
+                            " out of order");
   Imf::FrameBuffer fb;
-  for (Channel c : I.meta.channels.list()) {
-    if (!rows.channels().has(c)) throw Error(I.path, "internal: strip lacks a channel");
-    fb.insert(std::string(channel_name(c)),
-              Imf::Slice::Make(Imf::FLOAT, rows.row(c, r.y0), Imath::V2i(0, r.y0), r.width(),
-                               r.height(), sizeof(float), sizeof(float) * size_t(r.width())));
-  }
+  for (size_t i = 0; i < I.channels.size(); ++i)
+    fb.insert(I.channels[i], Imf::Slice::Make(Imf::FLOAT, planes[i], Imath::V2i(0, y0), I.width,
+                                              y1 - y0, sizeof(float), sizeof(float) * stride));
   try {
     I.file->setFrameBuffer(fb);
-    I.file->writePixels(r.height());
+    I.file->writePixels(y1 - y0);
   } catch (const std::exception& e) {
     const int err = I.stream.error();
     throw Error(I.path, "write failed: " + (err ? errno_text(err) : std::string(e.what())));
   }
-  I.next_row = r.y1;
+  I.next_row = y1;
 }
 
-void PassWriter::commit() {
+void ExrWriter::commit() {
   auto& I = *impl_;
-  if (I.next_row != I.meta.height)
-    throw Error(I.path, "internal: commit before all rows were written");
+  if (I.next_row != I.height) throw Error(I.path, "internal: commit before all rows were written");
   try {
     I.file.reset();  // writes the line-offset table; errors land in the stream
   } catch (...) {
@@ -293,9 +302,87 @@ void PassWriter::commit() {
   I.atomic.commit();
 }
 
+namespace {
+std::vector<std::string> channel_names_of(ChannelSet s) {
+  std::vector<std::string> v;
+  for (Channel c : s.list()) v.emplace_back(channel_name(c));
+  return v;
+}
+ExrAttributes pass_attributes(const PassMeta& m) {
+  ExrAttributes a;
+  a.ints = {{kAttrPass, m.index}, {kAttrPasses, m.passes}, {kAttrSpp, m.spp}};
+  a.v2f = {{kAttrShift, m.shift}};
+  a.strings = {{kAttrScheme, shift_scheme_name(m.scheme)}, {kAttrSeed, std::to_string(m.seed)},
+               {kAttrScene, m.scene_hash}, {kAttrVersion, m.version},
+               {kAttrChannels, m.channels.str()}};
+  return a;
+}
+}  // namespace
+
+PassWriter::PassWriter(const std::string& path, const PassMeta& meta, Compression compression)
+    : meta_(meta),
+      exr_(path, meta.width, meta.height, channel_names_of(meta.channels), compression,
+           pass_attributes(meta)) {}
+
+void PassWriter::write_rows(const PlanarImage& rows) {
+  const Region r = rows.region();
+  if (r.x0 != 0 || r.x1 != meta_.width)
+    throw Error("pass writer", "internal: strip " + r.str() + " is not full width");
+  std::vector<const float*> planes;
+  for (Channel c : meta_.channels.list()) {
+    if (!rows.channels().has(c)) throw Error("pass writer", "internal: strip lacks a channel");
+    planes.push_back(rows.row(c, r.y0));
+  }
+  exr_.write_rows(r.y0, r.y1, planes.data(), size_t(r.width()));
+}
+
+// ---- PngWriter ---------------------------------------------------------------------------------
+
+struct PngWriter::Impl {
+  std::string path;
+  AtomicFile atomic;
+  std::unique_ptr<OIIO::ImageOutput> out;
+  int width, height, next_row = 0;
+  Impl(const std::string& p, int w, int h) : path(p), atomic(p), width(w), height(h) {}
+};
+
+PngWriter::PngWriter(const std::string& path, int width, int height,
+                     const std::vector<std::pair<std::string, std::string>>& text)
+    : impl_(std::make_unique<Impl>(path, width, height)) {
+  auto& I = *impl_;
+  I.out = OIIO::ImageOutput::create("png");
+  if (!I.out) throw Error(path, "OpenImageIO has no PNG writer: " + OIIO::geterror());
+  OIIO::ImageSpec spec(width, height, 3, OIIO::TypeDesc::UINT8);
+  for (auto& [k, v] : text) spec.attribute(k, v);
+  if (!I.out->open(I.atomic.temp_path(), spec))
+    throw Error(path, "cannot create file: " + I.out->geterror());
+}
+
+PngWriter::~PngWriter() {
+  if (impl_ && impl_->out) impl_->out->close();
+}
+
+void PngWriter::write_rows(int y0, int y1, const unsigned char* rgb) {
+  auto& I = *impl_;
+  if (y0 != I.next_row) throw Error(I.path, "internal: rows out of order");
+  if (!I.out->write_scanlines(y0, y1, 0, OIIO::TypeDesc::UINT8, rgb))
+    throw Error(I.path, "write failed: " + I.out->geterror());
+  I.next_row = y1;
+}
+
+void PngWriter::commit() {
+  auto& I = *impl_;
+  if (I.next_row != I.height) throw Error(I.path, "internal: commit before all rows were written");
+  const bool ok = I.out->close();
+  const std::string err = ok ? "" : I.out->geterror();
+  I.out.reset();
+  if (!ok) throw Error(I.path, "write failed: " + err);
+  I.atomic.commit();
+}
+
 // ---- headers -----------------------------------------------------------------------------------
 
-PassHeader read_pass_header(const std::string& path) {
+PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_map) {
   PassHeader h;
   h.path = path;
   std::error_code ec;
@@ -311,6 +398,13 @@ PassHeader read_pass_header(const std::string& path) {
     h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
+    if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
+    for (auto it = hd.begin(); it != hd.end(); ++it) {
+      if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))
+        h.int_attrs[it.name()] = ia->value();
+      else if (auto* sa = dynamic_cast<const Imf::StringAttribute*>(&it.attribute()))
+        h.string_attrs[it.name()] = sa->value();
+    }
     if (auto* a = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPass)) {
       h.has_meta = true;
       h.meta.index = a->value();

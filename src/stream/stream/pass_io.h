@@ -3,6 +3,8 @@
 #pragma once
 
 #include <array>
+#include <map>
+#include <vector>
 #include <memory>
 #include <string>
 
@@ -19,20 +21,57 @@ int compression_chunk_lines(Compression c);
 
 std::string pass_file_name(int index);  // "pass_0000.exr"
 
-// Writes one pass file under a temp name; commit() moves it into place. Destroying an uncommitted
-// writer removes the temp file, so a failed or interrupted pass leaves nothing under its name.
-class PassWriter {
+// Extra header attributes of an EXR file.
+struct ExrAttributes {
+  std::vector<std::pair<std::string, int>> ints;
+  std::vector<std::pair<std::string, std::string>> strings;
+  std::vector<std::pair<std::string, Shift>> v2f;
+};
+
+// Writes a FLOAT scanline EXR of the given channels, rows in order, under a temp name; commit()
+// moves it into place (see AtomicFile). I/O errors (full disk) are reported, never swallowed.
+class ExrWriter {
  public:
-  PassWriter(const std::string& path, const PassMeta& meta, Compression compression);
-  ~PassWriter();
+  ExrWriter(const std::string& path, int width, int height, std::vector<std::string> channels,
+            Compression compression, const ExrAttributes& attrs);
+  ~ExrWriter();
   int chunk_lines() const;
-  // Rows must arrive in order, full width, with every channel of meta.channels.
-  void write_rows(const PlanarImage& rows);
+  // Rows [y0, y1) of every channel, in the order given to the constructor: planes[i] + row * stride.
+  void write_rows(int y0, int y1, const float* const* planes, size_t stride);
   void commit();
 
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
+};
+
+// Writes an 8-bit RGB PNG (through OpenImageIO) row band by row band, atomically.
+class PngWriter {
+ public:
+  PngWriter(const std::string& path, int width, int height,
+            const std::vector<std::pair<std::string, std::string>>& text);
+  ~PngWriter();
+  void write_rows(int y0, int y1, const unsigned char* rgb);  // interleaved, width * 3 per row
+  void commit();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// Writes one pass file under a temp name; commit() moves it into place. Destroying an uncommitted
+// writer removes the temp file, so a failed or interrupted pass leaves nothing under its name.
+class PassWriter {
+ public:
+  PassWriter(const std::string& path, const PassMeta& meta, Compression compression);
+  int chunk_lines() const { return exr_.chunk_lines(); }
+  // Rows must arrive in order, full width, with every channel of meta.channels.
+  void write_rows(const PlanarImage& rows);
+  void commit() { exr_.commit(); }
+
+ private:
+  PassMeta meta_;
+  ExrWriter exr_;
 };
 
 struct PassHeader {
@@ -45,11 +84,16 @@ struct PassHeader {
   int chunk_lines = 1;  // scanlines per chunk (tile height for tiled files)
   bool tiled = false;
   std::string compression;
+  std::map<std::string, int> int_attrs;              // every int attribute
+  std::map<std::string, std::string> string_attrs;   // every string attribute
 };
+
+// Explicit channel names (canonical name -> EXR channel name), e.g. from a passes.json.
+using ChannelMap = std::map<std::string, std::string>;
 
 // Opens `path`, checks that it is a complete EXR (line offsets present), finds the channels and
 // reads the shiftstack attributes. Throws Error("path", reason) on any problem.
-PassHeader read_pass_header(const std::string& path);
+PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_map = nullptr);
 
 // True if `path` exists and is a complete pass of exactly `meta` (index, scene hash, shift...).
 bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not = nullptr);

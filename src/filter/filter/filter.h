@@ -1,0 +1,105 @@
+// Public interface of the filter library: windows of pixels from k passes (with their shifts) in,
+// filtered tiles and LDR values out. Pure compute: no file I/O, no knowledge of EXR, the renderer
+// or the stream. The plain reference kernels live beside the fast ones, as the tests' oracle.
+#pragma once
+
+#include <cmath>
+#include <cstddef>
+#include <string>
+#include <vector>
+
+#include "core/channels.h"
+#include "core/pass_meta.h"
+#include "core/region.h"
+
+namespace shiftstack::filter {
+
+enum class Mode { Progressive, Full, NoShift, Average };
+const char* mode_name(Mode m);
+bool parse_mode(const std::string& s, Mode* out);
+
+// The spatial term: the paper prints exp(-d / (2 sigma^2)) with d the distance between shifted
+// sample positions (Linear); the usual Gaussian is exp(-d^2 / (2 sigma^2)) (Gauss).
+enum class Spatial { Linear, Gauss };
+const char* spatial_name(Spatial s);
+bool parse_spatial(const std::string& s, Spatial* out);
+
+struct FilterParams {
+  int radius = 3;
+  float kc = 0.1f;    // colour: w_c = exp(-sum_rgb (E c_i(p) - E c_j(q))^2 / kc), E = exposure
+  float ka = 0.002f;  // albedo: w_a = exp(-sum_rgb (a_i(p) - a_j(q))^2 / ka)
+  float zmax = 0.1f;  // depth: w_z = max(0, 1 - dz / zmax), dz = |z_p - z_q| / max(|z_p|, |z_q|)
+  float nmax = 0.1f;  // normal: w_n = max(0, 1 - |n_p - n_q| / nmax)
+  float sigma = 0.0f;  // spatial sigma in pixels; <= 0 means the paper's (2r + 1) / 4
+  Spatial spatial = Spatial::Linear;
+  float ks = 0.1f;    // no-shift mode: w_s = exp(-spread(q)^2 / ks), spread = max_rgb(max_j - min_j)
+  float exposure = 1.0f;
+  float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
+  // Throws shiftstack::Error naming the option if a value is out of range.
+  void validate() const;
+};
+
+// Read-only view of the window of one pass held in memory: full-width rows of the image stored
+// in a ring of `ring_rows` rows (row y lives in slot (y - y_origin) mod ring_rows).
+struct PassView {
+  const float* base[kNumChannels] = {};  // slot 0, column x_origin of each channel (or null)
+  size_t row_stride = 0;                 // floats between consecutive slots
+  int ring_rows = 1;
+  int y_origin = 0, x_origin = 0;
+  Region rows;  // rows (and columns) of the image that are loaded now
+  Shift shift;
+  const float* row(Channel c, int y) const {
+    int slot = (y - y_origin) % ring_rows;
+    if (slot < 0) slot += ring_rows;
+    return base[int(c)] + size_t(slot) * row_stride;
+  }
+  float at(Channel c, int x, int y) const { return row(c, y)[x - x_origin]; }
+};
+
+// Output of one tile: 3 colour planes, row-major over `region`, `stride` floats per row.
+struct TileOut {
+  Region region;
+  float* rgb[3] = {};
+  size_t stride = 0;
+  float* row(int c, int y) const { return rgb[c] + size_t(y - region.y0) * stride; }
+};
+
+// Which AOV weight terms to evaluate (a term is left out when its channels are absent).
+struct Features {
+  bool albedo = true, normal = true, depth = true;
+  static Features from(ChannelSet s) {
+    return {s.has(ChannelGroup::Albedo), s.has(ChannelGroup::Normal), s.has(ChannelGroup::Depth)};
+  }
+};
+
+// Cross-bilateral filter of pass `target` with the 3D window over passes[0..k): F_i(p) for every
+// p in out.region, HDR colour. `image` is the full image's region: taps outside it are skipped.
+// Every tap inside the image must be loaded in the views. Deterministic: each pixel's sum runs
+// over (pass, dy, dx) in the same order whatever the tile, so results do not depend on tiling.
+void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
+                 Features f, const Region& image, const TileOut& out);
+void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,
+                           Features f, const Region& image, const TileOut& out);
+
+// Paper section 6: bilateral filter of the pass average, each neighbour's weight lowered by the
+// spread of its values over the passes. Shifts are ignored.
+void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                  const Region& image, const TileOut& out);
+void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                            const Region& image, const TileOut& out);
+
+// Plain HDR average of the passes' colour over out.region.
+void average_tile(const std::vector<PassView>& passes, const TileOut& out);
+
+// Tone mapping to LDR: exposure, then clamp to [0, 1]; non-finite values map to 0.
+inline float to_ldr(float v, float exposure) {
+  const float x = v * exposure;
+  return x > 0.0f ? (x < 1.0f ? x : 1.0f) : 0.0f;  // NaN fails x > 0 and maps to 0
+}
+// sRGB transfer of an LDR value in [0, 1] to 8 bits.
+unsigned char srgb8(float ldr);
+
+// Running average: mean_k = mean_{k-1} + (x - mean_{k-1}) / k, k counted from 1.
+inline float fold_mean(float mean, float x, int k) { return mean + (x - mean) / float(k); }
+
+}  // namespace shiftstack::filter
