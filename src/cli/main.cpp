@@ -52,6 +52,36 @@ void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& s
   if (!range.empty()) parse_range(range, &o.pass_begin, &o.pass_end);
 }
 
+void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::string& mode,
+                        std::string& spatial) {
+  auto& p = o.params;
+  app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
+      ->capture_default_str();
+  app->add_option("--mem-mb", o.mem_mb, "memory budget of the tile cache and band buffers, MB")
+      ->capture_default_str();
+  app->add_option("--mode", mode, "progressive|full|noshift|average")->capture_default_str();
+  app->add_option("--kc", p.kc, "colour constant k_c")->capture_default_str();
+  app->add_option("--ka", p.ka, "albedo constant k_a")->capture_default_str();
+  app->add_option("--zmax", p.zmax, "relative depth threshold")->capture_default_str();
+  app->add_option("--nmax", p.nmax, "normal distance threshold")->capture_default_str();
+  app->add_option("--sigma", p.sigma, "spatial sigma in pixels (0: (2r+1)/4)")->capture_default_str();
+  app->add_option("--spatial", spatial, "spatial term: linear (as printed) | gauss")
+      ->capture_default_str();
+  app->add_option("--ks", p.ks, "no-shift spread constant")->capture_default_str();
+  app->add_option("--exposure", p.exposure, "exposure before the clamp to [0,1]")
+      ->capture_default_str();
+  app->add_option("--threads", o.threads, "worker threads, 0 = all cores")->capture_default_str();
+  app->add_flag("--quiet", o.quiet, "no progress output");
+}
+
+void finish_filter_options(ss::stream::FilterJobOptions& o, const std::string& mode,
+                           const std::string& spatial) {
+  if (!ss::filter::parse_mode(mode, &o.mode))
+    throw ss::Error("--mode", "expected progressive, full, noshift or average, got '" + mode + "'");
+  if (!ss::filter::parse_spatial(spatial, &o.params.spatial))
+    throw ss::Error("--spatial", "expected linear or gauss, got '" + spatial + "'");
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -66,6 +96,13 @@ int main(int argc, char** argv) {
   render->add_option("--out", render_opts.out_dir, "output folder")->required();
   add_render_options(render, render_opts, r_shift, r_range, r_comp);
 
+  ss::stream::FilterJobOptions filter_opts;
+  std::string f_mode = "progressive", f_spatial = "linear";
+  auto* filt = app.add_subcommand("filter", "filter N passes out of core into progressive previews");
+  filt->add_option("input", filter_opts.input, "folder of pass_*.exr, or a passes.json")->required();
+  filt->add_option("--out", filter_opts.out_dir, "output folder")->required();
+  add_filter_options(filt, filter_opts, f_mode, f_spatial);
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -76,6 +113,10 @@ int main(int argc, char** argv) {
     if (render->parsed()) {
       finish_render_options(render_opts, r_shift, r_range, r_comp);
       ss::stream::run_render(render_opts);
+    }
+    if (filt->parsed()) {
+      finish_filter_options(filter_opts, f_mode, f_spatial);
+      ss::stream::run_filter(filter_opts);
     }
   } catch (const ss::Interrupted& e) {
     std::fprintf(stderr, "shiftstack: interrupted; rerun the same command to resume\n");

@@ -2,8 +2,10 @@ add_library(shiftstack_stream STATIC
   atomic_file.cpp
   pass_io.cpp
   render_job.cpp
+  band_cache.cpp
+  filter_job.cpp
 )
 target_link_libraries(shiftstack_stream
-  PUBLIC shiftstack_core shiftstack_render
-  PRIVATE shiftstack_filter OpenEXR::OpenEXR OpenImageIO::OpenImageIO TBB::tbb nlohmann_json::nlohmann_json)
+  PUBLIC shiftstack_core shiftstack_render shiftstack_filter
+  PRIVATE OpenEXR::OpenEXR OpenImageIO::OpenImageIO TBB::tbb nlohmann_json::nlohmann_json)
 target_include_directories(shiftstack_stream PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

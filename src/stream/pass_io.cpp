@@ -398,6 +398,7 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
+    for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) ++h.file_channels;
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
     for (auto it = hd.begin(); it != hd.end(); ++it) {
       if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))

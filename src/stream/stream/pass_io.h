@@ -84,6 +84,7 @@ struct PassHeader {
   int chunk_lines = 1;  // scanlines per chunk (tile height for tiled files)
   bool tiled = false;
   std::string compression;
+  int file_channels = 0;  // channels in the file, found or not (decoder buffers scale with it)
   std::map<std::string, int> int_attrs;              // every int attribute
   std::map<std::string, std::string> string_attrs;   // every string attribute
 };

@@ -34,3 +34,68 @@ void run_render(const RenderJobOptions& opts);
 void validate_render_options(const RenderJobOptions& opts);
 
 }  // namespace shiftstack::stream
+
+#include "filter/filter.h"
+
+namespace shiftstack::stream {
+
+// One pass as the filter sees it: its file's header and its camera shift.
+struct PassInput {
+  PassHeader header;
+  Shift shift;
+};
+
+// Reads the inputs of `shiftstack filter`: a folder of pass_*.exr (shift from the header, ordered
+// by pass index) or a passes.json ({"passes": [{"file", "shift": [x, y], "channels": {...}}]}).
+// Checks every pass before any work (complete, same data window, colour channels, the same AOV
+// groups) and throws Error naming the file at fault.
+std::vector<PassInput> collect_inputs(const std::string& input);
+// Checks a list of passes for consistency (as collect_inputs does); throws Error.
+void check_inputs(const std::vector<PassInput>& passes);
+
+struct FilterJobOptions {
+  std::string input;
+  std::string out_dir;
+  filter::FilterParams params;
+  filter::Mode mode = filter::Mode::Progressive;
+  int mem_mb = 512;
+  int threads = 0;
+  bool quiet = false;
+};
+
+// What a sweep did, for logs, tests and benchmarks.
+struct SweepStats {
+  int passes = 0;       // passes in the window
+  int band_rows = 0;
+  size_t budget_bytes = 0;
+  size_t peak_accounted_bytes = 0;  // cache + band buffers, the figure held to the budget
+  double taps = 0;      // weight evaluations
+  double seconds = 0;
+};
+
+// Writes OUTDIR/preview.{exr,png} and OUTDIR/average.{exr,png} for passes[0..k), folding pass k
+// into the running preview (progressive) or filtering all k (other modes). Outputs are atomic;
+// preview.exr, the state a later sweep or a resumed run reads, is committed last.
+class PreviewBuilder {
+ public:
+  PreviewBuilder(std::string out_dir, const filter::FilterParams& params, filter::Mode mode,
+                 size_t mem_bytes);
+  // Passes already folded into an existing preview made from the same inputs and settings
+  // (0 if none): a rerun resumes after them.
+  int resume_point(const std::vector<PassInput>& passes) const;
+  // Builds the outputs for passes (all of them): progressive mode folds in the last one.
+  SweepStats sweep(const std::vector<PassInput>& passes);
+  // Smallest budget (bytes) with which a sweep over `passes` can run.
+  size_t minimum_bytes(const std::vector<PassInput>& passes) const;
+
+ private:
+  std::string out_dir_;
+  filter::FilterParams params_;
+  filter::Mode mode_;
+  size_t mem_bytes_;
+};
+
+// The `shiftstack filter` command.
+void run_filter(const FilterJobOptions& opts);
+
+}  // namespace shiftstack::stream

@@ -1,0 +1,103 @@
+#include "stream/band_cache.h"
+
+#include <tbb/parallel_for.h>
+
+#include <memory>
+
+#include "core/error.h"
+
+namespace shiftstack::stream {
+
+namespace {
+int round_up(int v, int m) { return (v + m - 1) / m * m; }
+
+int ring_rows(const PassHeader& h, int radius, int band_rows) {
+  const int chunk = std::max(1, h.chunk_lines);
+  const int need = 2 * band_rows + 2 * radius + chunk - 1;
+  return std::min(round_up(need, chunk), round_up(h.data_window.height(), chunk));
+}
+
+int present(const PassHeader& h, ChannelSet want) {
+  int n = 0;
+  for (Channel c : want.list()) n += h.channels.has(c);
+  return n;
+}
+}  // namespace
+
+struct BandCache::Ring {
+  std::unique_ptr<PassReader> reader;
+  Shift shift;
+  int cap = 0, chunk = 1, hi = 0;
+  std::vector<float> data;  // channel-major: [channel slot][ring row][x]
+  float* plane[kNumChannels] = {};
+};
+
+size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet want, int radius,
+                            int band_rows) {
+  size_t total = 0;
+  for (const auto& h : passes) {
+    const size_t w = size_t(h.data_window.width());
+    total += size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) * sizeof(float);
+    // OpenEXR keeps a compressed and an uncompressed buffer of one chunk of all channels.
+    total += 2 * size_t(std::max(1, h.chunk_lines)) * w * size_t(h.file_channels) * sizeof(float);
+  }
+  return total;
+}
+
+BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Shift>& shifts,
+                     ChannelSet want, int radius, int band_rows)
+    : rings_(passes.size()), radius_(radius), band_rows_(band_rows), want_(want) {
+  if (passes.empty()) throw Error("band cache", "internal: no passes");
+  image_ = passes[0].data_window;
+  bytes_ = bytes_for(passes, want, radius, band_rows);
+  for (size_t j = 0; j < passes.size(); ++j) {
+    Ring& r = rings_[j];
+    r.reader = std::make_unique<PassReader>(passes[j]);
+    r.shift = shifts[j];
+    r.chunk = std::max(1, passes[j].chunk_lines);
+    r.cap = ring_rows(passes[j], radius, band_rows);
+    r.hi = image_.y0;
+    const size_t plane = size_t(r.cap) * size_t(image_.width());
+    r.data.assign(plane * size_t(present(passes[j], want)), 0.0f);
+    size_t slot = 0;
+    for (Channel c : want.list())
+      if (passes[j].channels.has(c)) r.plane[int(c)] = r.data.data() + plane * slot++;
+  }
+}
+
+BandCache::~BandCache() = default;
+
+void BandCache::load(int y0, int y1) {
+  if (y1 - y0 > band_rows_) throw Error("band cache", "internal: band larger than planned");
+  const int need_hi = std::min(image_.y1, y1 + radius_);
+  const size_t W = size_t(image_.width());
+  tbb::parallel_for(size_t(0), rings_.size(), [&](size_t j) {
+    Ring& r = rings_[j];
+    while (r.hi < need_hi) {
+      const int c0 = r.hi, c1 = std::min(image_.y1, c0 + r.chunk);
+      const size_t slot = size_t((c0 - image_.y0) % r.cap);
+      float* dst[kNumChannels] = {};
+      for (int c = 0; c < kNumChannels; ++c)
+        if (r.plane[c]) dst[c] = r.plane[c] + slot * W;
+      r.reader->read_rows(c0, c1, want_, dst, W);
+      r.hi = c1;
+    }
+  });
+}
+
+std::vector<filter::PassView> BandCache::views() const {
+  std::vector<filter::PassView> v(rings_.size());
+  for (size_t j = 0; j < rings_.size(); ++j) {
+    const Ring& r = rings_[j];
+    for (int c = 0; c < kNumChannels; ++c) v[j].base[c] = r.plane[c];
+    v[j].row_stride = size_t(image_.width());
+    v[j].ring_rows = r.cap;
+    v[j].y_origin = image_.y0;
+    v[j].x_origin = image_.x0;
+    v[j].rows = {image_.x0, std::max(image_.y0, r.hi - r.cap), image_.x1, r.hi};
+    v[j].shift = r.shift;
+  }
+  return v;
+}
+
+}  // namespace shiftstack::stream

@@ -1,0 +1,438 @@
+// Filtering out of core: inputs checked up front, a memory plan, then sweeps down the image in
+// bands through the BandCache, with the next band prefetched while the current one is filtered.
+#include <tbb/global_control.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_group.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+
+#include "core/error.h"
+#include "core/progress.h"
+#include "stream/atomic_file.h"
+#include "stream/band_cache.h"
+#include "stream/stream.h"
+
+namespace shiftstack::stream {
+
+namespace fs = std::filesystem;
+using filter::Mode;
+
+namespace {
+
+constexpr const char* kAttrPassesIn = "shiftstack/passesIn";
+constexpr const char* kAttrInputs = "shiftstack/inputs";
+constexpr const char* kAttrMode = "shiftstack/mode";
+constexpr int kTileRows = 16, kTileCols = 128;
+
+std::string fmt_mb(size_t bytes) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.1f", double(bytes) / (1024.0 * 1024.0));
+  return buf;
+}
+
+PassInput input_from_file(const std::string& path, const ChannelMap* map,
+                          const std::optional<Shift>& shift) {
+  PassInput in;
+  in.header = read_pass_header(path, map);
+  if (shift)
+    in.shift = *shift;
+  else if (in.header.has_meta)
+    in.shift = in.header.meta.shift;
+  else
+    throw Error(path, "no shiftstack/shift attribute; give its shift in a passes.json");
+  return in;
+}
+
+std::vector<PassInput> inputs_from_json(const std::string& path) {
+  nlohmann::json j;
+  {
+    std::ifstream f(path);
+    if (!f) throw Error(path, "cannot open");
+    try {
+      j = nlohmann::json::parse(f);
+    } catch (const std::exception& e) {
+      throw Error(path, std::string("malformed JSON: ") + e.what());
+    }
+  }
+  if (!j.is_object() || !j.contains("passes") || !j["passes"].is_array())
+    throw Error(path, "expected an object with a \"passes\" array");
+  const fs::path dir = fs::path(path).parent_path();
+  std::vector<PassInput> out;
+  int i = 0;
+  for (const auto& e : j["passes"]) {
+    const std::string where = path + ": passes[" + std::to_string(i++) + "]";
+    if (!e.is_object() || !e.contains("file") || !e["file"].is_string())
+      throw Error(where, "needs a \"file\" string");
+    std::optional<Shift> shift;
+    if (e.contains("shift")) {
+      const auto& s = e["shift"];
+      if (!s.is_array() || s.size() != 2 || !s[0].is_number() || !s[1].is_number())
+        throw Error(where, "\"shift\" must be [x, y] in pixels");
+      shift = Shift{s[0].get<float>(), s[1].get<float>()};
+      if (!std::isfinite(shift->x) || !std::isfinite(shift->y))
+        throw Error(where, "\"shift\" must be finite");
+    }
+    ChannelMap map;
+    if (e.contains("channels")) {
+      if (!e["channels"].is_object()) throw Error(where, "\"channels\" must be an object");
+      for (auto it = e["channels"].begin(); it != e["channels"].end(); ++it) {
+        if (!it.value().is_string()) throw Error(where, "channel names must be strings");
+        map[it.key()] = it.value().get<std::string>();
+      }
+    }
+    fs::path file = e["file"].get<std::string>();
+    if (file.is_relative()) file = dir / file;
+    out.push_back(input_from_file(file.string(), map.empty() ? nullptr : &map, shift));
+  }
+  if (out.empty()) throw Error(path, "\"passes\" is empty");
+  return out;
+}
+
+std::vector<PassInput> inputs_from_folder(const std::string& dir) {
+  std::vector<std::string> files;
+  std::error_code ec;
+  for (auto& e : fs::directory_iterator(dir, ec)) {
+    const std::string name = e.path().filename().string();
+    if (name.rfind("pass_", 0) == 0 && name.size() > 9 && name.substr(name.size() - 4) == ".exr")
+      files.push_back(e.path().string());
+  }
+  if (ec) throw Error(dir, "cannot list folder: " + ec.message());
+  if (files.empty()) throw Error(dir, "no pass_*.exr files in the folder");
+  std::sort(files.begin(), files.end());
+  std::vector<PassInput> out;
+  std::map<int, std::string> by_index;
+  for (auto& f : files) {
+    PassInput in = input_from_file(f, nullptr, std::nullopt);
+    const int k = in.header.meta.index;
+    if (auto it = by_index.find(k); it != by_index.end())
+      throw Error(f, "claims pass index " + std::to_string(k) + ", as does " + it->second);
+    by_index[k] = f;
+    out.push_back(std::move(in));
+  }
+  std::sort(out.begin(), out.end(), [](const PassInput& a, const PassInput& b) {
+    return a.header.meta.index < b.header.meta.index;
+  });
+  return out;
+}
+
+ChannelSet common_channels(const std::vector<PassInput>& passes) {
+  ChannelSet s = ChannelSet::of_groups({ChannelGroup::Color});
+  for (auto g : {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo})
+    if (passes[0].header.channels.has(g)) s.add(g);
+  return s;
+}
+
+std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
+                             const filter::FilterParams& p, Mode mode) {
+  std::string s = std::string(filter::mode_name(mode)) + " r" + std::to_string(p.radius) + " " +
+                  std::to_string(p.kc) + " " + std::to_string(p.ka) + " " + std::to_string(p.zmax) +
+                  " " + std::to_string(p.nmax) + " " + std::to_string(p.sigma) + " " +
+                  filter::spatial_name(p.spatial) + " " + std::to_string(p.ks) + " " +
+                  std::to_string(p.exposure);
+  for (size_t i = 0; i < k && i < passes.size(); ++i) {
+    const auto& h = passes[i].header;
+    char buf[64];
+    std::snprintf(buf, sizeof buf, " %.9g,%.9g ", passes[i].shift.x, passes[i].shift.y);
+    s += "\n" + fs::path(h.path).filename().string() + buf + h.meta.scene_hash + " " +
+         h.data_window.str() + " " + std::to_string(fs::file_size(h.path));
+  }
+  return hex64(fnv1a64(s));
+}
+
+// Buffers of one band, accounted in the budget.
+struct BandBuffers {
+  int W = 0, B = 0;
+  std::vector<float> prev, preview, average;  // 3 planes each, W x B
+  std::vector<unsigned char> png_preview, png_average;
+  static size_t bytes_for(int W, int B) {
+    return size_t(W) * size_t(B) * (3 * 3 * sizeof(float) + 2 * 3);
+  }
+  void allocate(int w, int b) {
+    W = w;
+    B = b;
+    const size_t n = size_t(w) * size_t(b);
+    prev.assign(3 * n, 0.f);
+    preview.assign(3 * n, 0.f);
+    average.assign(3 * n, 0.f);
+    png_preview.assign(3 * n, 0);
+    png_average.assign(3 * n, 0);
+  }
+  float* plane(std::vector<float>& v, int c) { return v.data() + size_t(c) * W * B; }
+};
+
+}  // namespace
+
+void check_inputs(const std::vector<PassInput>& passes) {
+  if (passes.empty()) throw Error("filter", "no passes");
+  const PassHeader& first = passes[0].header;
+  for (const auto& p : passes) {
+    const PassHeader& h = p.header;
+    if (!h.channels.has(ChannelGroup::Color))
+      throw Error(h.path, "missing colour channels (R, G, B or <layer>.Combined.R/G/B)");
+    if (!(h.data_window == first.data_window))
+      throw Error(h.path, "data window " + h.data_window.str() + " differs from " +
+                              first.data_window.str() + " of " + first.path);
+    for (auto g : {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo})
+      if (h.channels.has(g) != first.channels.has(g))
+        throw Error(h.channels.has(g) ? first.path : h.path,
+                    std::string("missing the ") + std::string(group_name(g)) +
+                        " channels that other passes have");
+    if (h.data_window.width() > (1 << 20) || h.data_window.height() > (1 << 20))
+      throw Error(h.path, "image too large (each side at most 1048576 pixels)");
+  }
+}
+
+std::vector<PassInput> collect_inputs(const std::string& input) {
+  std::error_code ec;
+  std::vector<PassInput> v;
+  if (fs::is_directory(input, ec))
+    v = inputs_from_folder(input);
+  else if (input.size() > 5 && input.substr(input.size() - 5) == ".json")
+    v = inputs_from_json(input);
+  else if (!fs::exists(input, ec))
+    throw Error(input, "no such file or folder");
+  else
+    throw Error(input, "expected a folder of pass_*.exr files or a passes.json");
+  check_inputs(v);
+  return v;
+}
+
+PreviewBuilder::PreviewBuilder(std::string out_dir, const filter::FilterParams& params, Mode mode,
+                               size_t mem_bytes)
+    : out_dir_(std::move(out_dir)), params_(params), mode_(mode), mem_bytes_(mem_bytes) {}
+
+int PreviewBuilder::resume_point(const std::vector<PassInput>& passes) const {
+  const std::string path = (fs::path(out_dir_) / "preview.exr").string();
+  std::error_code ec;
+  if (!fs::exists(path, ec)) return 0;
+  try {
+    const PassHeader h = read_pass_header(path);
+    auto n = h.int_attrs.find(kAttrPassesIn);
+    auto sig = h.string_attrs.find(kAttrInputs);
+    if (n == h.int_attrs.end() || sig == h.string_attrs.end()) return 0;
+    const int k = n->second;
+    if (k < 1 || k > int(passes.size())) return 0;
+    if (sig->second != inputs_signature(passes, size_t(k), params_, mode_)) return 0;
+    const Region& dw = passes[0].header.data_window;
+    if (h.data_window != Region::of_size(dw.width(), dw.height())) return 0;
+    return k;
+  } catch (const Error&) {
+    return 0;  // unreadable or half-written by a foreign tool: rebuild
+  }
+}
+
+size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
+  std::vector<PassHeader> headers;
+  for (auto& p : passes) headers.push_back(p.header);
+  const int r = mode_ == Mode::Average ? 0 : params_.radius;
+  return BandCache::bytes_for(headers, common_channels(passes), r, 1) +
+         BandBuffers::bytes_for(passes[0].header.data_window.width(), 1);
+}
+
+SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const int K = int(passes.size());
+  const Region image = passes[0].header.data_window;
+  const int W = image.width(), H = image.height();
+  const ChannelSet want = common_channels(passes);
+  const filter::Features feat = filter::Features::from(want);
+  const int R = mode_ == Mode::Average ? 0 : params_.radius;
+  std::vector<PassHeader> headers;
+  std::vector<Shift> shifts;
+  for (auto& p : passes) {
+    headers.push_back(p.header);
+    shifts.push_back(p.shift);
+  }
+
+  // Memory plan: the tallest band (<= 256 rows) whose cache and buffers fit the budget.
+  auto need = [&](int b) { return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b); };
+  if (need(1) > mem_bytes_)
+    throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
+                                std::to_string(K) + " passes of " + std::to_string(W) +
+                                " pixels width at radius " + std::to_string(R) + ": at least " +
+                                fmt_mb(need(1)) + " MB needed");
+  int B = 1;
+  for (int b = std::min(H, 256); b >= 1; --b)
+    if (need(b) <= mem_bytes_) {
+      B = b;
+      break;
+    }
+  if (B >= 16) B -= B % 16;  // whole chunks of the ZIP-compressed previews
+
+  SweepStats st;
+  st.passes = K;
+  st.band_rows = B;
+  st.budget_bytes = mem_bytes_;
+  BandCache cache(headers, shifts, want, R, B);
+  BandBuffers buf;
+  buf.allocate(W, B);
+  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B);
+
+  const bool fold = mode_ == Mode::Progressive && K > 1;
+  const fs::path dir(out_dir_);
+  std::unique_ptr<PassReader> prev;
+  if (fold) {
+    const PassHeader ph = read_pass_header((dir / "preview.exr").string());
+    if (ph.data_window != Region::of_size(W, H))
+      throw Error(ph.path, "previous preview has another size");
+    prev = std::make_unique<PassReader>(ph);
+  }
+  ExrAttributes attrs;
+  attrs.ints = {{kAttrPassesIn, K}};
+  attrs.strings = {{kAttrMode, filter::mode_name(mode_)},
+                   {kAttrInputs, inputs_signature(passes, size_t(K), params_, mode_)}};
+  const std::vector<std::pair<std::string, std::string>> text = {
+      {"shiftstack:passes", std::to_string(K)}, {"shiftstack:mode", filter::mode_name(mode_)}};
+  ExrWriter preview_exr((dir / "preview.exr").string(), W, H, {"R", "G", "B"},
+                        Compression::Zip, attrs);
+  ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"},
+                        Compression::Zip, attrs);
+  PngWriter preview_png((dir / "preview.png").string(), W, H, text);
+  PngWriter average_png((dir / "average.png").string(), W, H, text);
+
+  const float E = params_.exposure;
+  std::atomic<double> taps{0};
+  cache.load(image.y0, std::min(image.y1, image.y0 + B));
+  for (int y0 = image.y0; y0 < image.y1; y0 += B) {
+    const int y1 = std::min(image.y1, y0 + B);
+    const std::vector<filter::PassView> views = cache.views();
+    tbb::task_group prefetch;
+    if (y1 < image.y1) prefetch.run([&, y1] { cache.load(y1, std::min(image.y1, y1 + B)); });
+    if (prev) {
+      float* dst[kNumChannels] = {};
+      for (int c = 0; c < 3; ++c) dst[c] = buf.plane(buf.prev, c);
+      prev->read_rows(y0 - image.y0, y1 - image.y0, ChannelSet::of_groups({ChannelGroup::Color}),
+                      dst, size_t(W));
+    }
+    const int tiles_x = (W + kTileCols - 1) / kTileCols, tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
+    tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
+      const int tx = t % tiles_x, ty = t / tiles_x;
+      const Region tile{image.x0 + tx * kTileCols, y0 + ty * kTileRows,
+                        std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
+                        std::min(y1, y0 + (ty + 1) * kTileRows)};
+      auto band_out = [&](std::vector<float>& v) {
+        filter::TileOut o;
+        o.region = tile;
+        o.stride = size_t(W);
+        for (int c = 0; c < 3; ++c)
+          o.rgb[c] = buf.plane(v, c) + size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
+        return o;
+      };
+      const filter::TileOut avg = band_out(buf.average), pre = band_out(buf.preview);
+      filter::average_tile(views, avg);
+      const double tile_px = double(tile.area()), win = double((2 * R + 1) * (2 * R + 1));
+      switch (mode_) {
+        case Mode::Progressive:
+          filter::filter_tile(params_, views, K - 1, feat, image, pre);
+          taps = taps + tile_px * K * win;
+          break;
+        case Mode::NoShift:
+          filter::noshift_tile(params_, views, feat, image, pre);
+          taps = taps + tile_px * win;
+          break;
+        case Mode::Average:
+          for (int c = 0; c < 3; ++c)
+            for (int y = tile.y0; y < tile.y1; ++y)
+              std::copy(avg.row(c, y), avg.row(c, y) + tile.width(), pre.row(c, y));
+          break;
+        case Mode::Full: {
+          std::vector<float> tmp(3 * size_t(tile.area()));
+          filter::TileOut f;
+          f.region = tile;
+          f.stride = size_t(tile.width());
+          for (int c = 0; c < 3; ++c) f.rgb[c] = tmp.data() + size_t(c) * tile.area();
+          for (int i = 0; i < K; ++i) {
+            filter::filter_tile(params_, views, i, feat, image, f);
+            for (int c = 0; c < 3; ++c)
+              for (int y = tile.y0; y < tile.y1; ++y)
+                for (int x = 0; x < tile.width(); ++x) {
+                  float& m = pre.row(c, y)[x];
+                  const float l = filter::to_ldr(f.row(c, y)[x], E);
+                  m = i == 0 ? l : filter::fold_mean(m, l, i + 1);
+                }
+          }
+          taps = taps + tile_px * K * K * win;
+          break;
+        }
+      }
+      // To LDR, fold into the running preview, and 8-bit sRGB.
+      for (int y = tile.y0; y < tile.y1; ++y)
+        for (int x = 0; x < tile.width(); ++x) {
+          const size_t band_i = size_t(y - y0) * W + size_t(tile.x0 - image.x0 + x);
+          for (int c = 0; c < 3; ++c) {
+            float& v = pre.row(c, y)[x];
+            if (mode_ != Mode::Full) v = filter::to_ldr(v, E);
+            if (fold) v = filter::fold_mean(buf.plane(buf.prev, c)[band_i], v, K);
+            buf.png_preview[band_i * 3 + c] = filter::srgb8(v);
+            buf.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
+          }
+        }
+    });
+    prefetch.wait();
+    const float* pp[3] = {buf.plane(buf.preview, 0), buf.plane(buf.preview, 1), buf.plane(buf.preview, 2)};
+    const float* ap[3] = {buf.plane(buf.average, 0), buf.plane(buf.average, 1), buf.plane(buf.average, 2)};
+    preview_exr.write_rows(y0 - image.y0, y1 - image.y0, pp, size_t(W));
+    average_exr.write_rows(y0 - image.y0, y1 - image.y0, ap, size_t(W));
+    preview_png.write_rows(y0 - image.y0, y1 - image.y0, buf.png_preview.data());
+    average_png.write_rows(y0 - image.y0, y1 - image.y0, buf.png_average.data());
+  }
+  average_exr.commit();
+  average_png.commit();
+  preview_png.commit();
+  preview_exr.commit();  // last: it is the state a resumed run trusts
+  st.taps = taps;
+  st.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return st;
+}
+
+void run_filter(const FilterJobOptions& o) {
+  o.params.validate();
+  if (o.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
+  if (o.threads < 0) throw Error("--threads", "must be >= 0");
+  if (o.out_dir.empty()) throw Error("--out", "an output folder is required");
+  std::vector<PassInput> passes = collect_inputs(o.input);
+  ensure_writable_dir(o.out_dir);
+  std::optional<tbb::global_control> limit;
+  if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
+
+  PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024);
+  const size_t min_bytes = builder.minimum_bytes(passes);
+  if (min_bytes > size_t(o.mem_mb) * 1024 * 1024)
+    throw Error("--mem-mb", "budget of " + std::to_string(o.mem_mb) + " MB is too small for " +
+                                std::to_string(passes.size()) + " passes: at least " +
+                                fmt_mb(min_bytes) + " MB needed");
+  const int N = int(passes.size());
+  ProgressReporter progress("filter", o.mode == Mode::Progressive ? N : 1, o.quiet);
+  auto report = [&](const SweepStats& s, int k) {
+    char buf[256];
+    std::snprintf(buf, sizeof buf, "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB",
+                  k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
+                  fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str());
+    progress.set_status(buf);
+  };
+  if (o.mode == Mode::Progressive) {
+    const int done = builder.resume_point(passes);
+    if (done > 0) {
+      progress.add(done);
+      progress.set_status("resuming after pass " + std::to_string(done) + " (preview.exr)");
+    }
+    for (int k = done + 1; k <= N; ++k) {
+      const std::vector<PassInput> first(passes.begin(), passes.begin() + k);
+      report(builder.sweep(first), k);
+      progress.add(1);
+    }
+  } else {
+    report(builder.sweep(passes), N);
+    progress.add(1);
+  }
+  progress.done();
+}
+
+}  // namespace shiftstack::stream
