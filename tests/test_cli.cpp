@@ -15,7 +15,8 @@ TEST(CliRender, WritesOnePassFilePerPassWithItsShift) {
                    " --passes 4 --spp 2 --width 40 --height 30 --quiet");
   ASSERT_EQ(r.code, 0) << r.output;
   for (int k = 0; k < 4; ++k) {
-    const auto h = shiftstack::stream::read_pass_header(dir / shiftstack::stream::pass_file_name(k));
+    const auto h =
+        shiftstack::stream::read_pass_header(dir / shiftstack::stream::pass_file_name(k));
     EXPECT_EQ(h.meta.index, k);
     EXPECT_EQ(h.meta.passes, 4);
     EXPECT_EQ(h.meta.shift, shiftstack::hammersley_shift(k, 4));
@@ -31,13 +32,14 @@ TEST(CliRender, PassRangeInAnotherProcessGivesIdenticalFiles) {
   ASSERT_EQ(run_cli("render --out " + b.path() + common + " --pass-range 0:2").code, 0);
   for (int k = 0; k < 3; ++k) {
     const std::string f = shiftstack::stream::pass_file_name(k);
-    EXPECT_EQ(testutil::read_file(a / f), testutil::read_file(b / f)) << f;
+    EXPECT_TRUE(testutil::read_file(a / f) == testutil::read_file(b / f)) << f;
   }
 }
 
 TEST(CliRender, RerunReusesCompletePasses) {
   testutil::TempDir dir;
-  const std::string cmd = "render --out " + dir.path() + " --passes 2 --spp 1 --width 16 --height 16";
+  const std::string cmd =
+      "render --out " + dir.path() + " --passes 2 --spp 1 --width 16 --height 16";
   ASSERT_EQ(run_cli(cmd).code, 0);
   auto r = run_cli(cmd);
   ASSERT_EQ(r.code, 0);

@@ -64,7 +64,8 @@ int files_in(const std::string& dir) {
 
 TEST(PassIo, RoundTripEveryChannelAndAttribute) {
   testutil::TempDir dir;
-  for (Compression comp : {Compression::None, Compression::Zip, Compression::Piz, Compression::Zips}) {
+  for (Compression comp :
+       {Compression::None, Compression::Zip, Compression::Piz, Compression::Zips}) {
     const int W = 37, H = 70;
     const PassMeta m = test_meta(W, H);
     const PlanarImage img = random_image(W, H, 3);
@@ -113,7 +114,7 @@ TEST(PassIo, AbandonedWriterLeavesNothingAndKeepsTheOldFile) {
     // destroyed without commit, as when rendering throws or is interrupted
   }
   EXPECT_EQ(files_in(dir.path()), 1);
-  EXPECT_EQ(testutil::read_file(path), before);
+  EXPECT_TRUE(testutil::read_file(path) == before);
 }
 
 TEST(PassIo, TruncatedAndForeignFilesAreRejectedNamingTheFile) {
@@ -188,5 +189,5 @@ TEST(PassIo, FullDiskFailsCleanlyAndKeepsExistingPasses) {
   }
   EXPECT_FALSE(fs::exists(mnt + "/pass_0001.exr"));
   EXPECT_EQ(files_in(mnt), 1);
-  EXPECT_EQ(testutil::read_file(keep), before);
+  EXPECT_TRUE(testutil::read_file(keep) == before);
 }

@@ -77,7 +77,8 @@ TEST(Furnace, GlassSphereConservesEnergyWithinStandardErrors) {
 
 TEST(DirectLight, SquareAreaLightOverDiffusePlaneMatchesFormFactor) {
   // A Lambertian plane (albedo rho) under a parallel square emitter of radiance Le, side 1 at
-  // height 1: radiance right below the centre is rho * Le * F, F the point-to-rectangle form factor.
+  // height 1: radiance right below the centre is rho * Le * F, F the point-to-rectangle form
+  // factor.
   Scene s;
   s.name = "formfactor";
   Material plane;
@@ -160,7 +161,8 @@ TEST(Aov, SphereNormalsMatchAnalyticNormalsAndMissesAreMarked) {
       }
       if (!all_hit) continue;
       // Analytic normal where the ray through the pixel centre meets the unit sphere.
-      const float sx = (2.0f * (x + 0.5f) / W - 1.0f) * th, sy = (1.0f - 2.0f * (y + 0.5f) / H) * th;
+      const float sx = (2.0f * (x + 0.5f) / W - 1.0f) * th,
+                  sy = (1.0f - 2.0f * (y + 0.5f) / H) * th;
       const vec3 d = glm::normalize(vec3(sx, sy, -1.0f));
       const float b = glm::dot(cam, d), c = glm::dot(cam, cam) - 1.0f;
       const float t = -b - std::sqrt(b * b - c);

@@ -48,7 +48,8 @@ void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& s
   if (!ss::parse_shift_scheme(shift, &o.shift))
     throw ss::Error("--shift", "expected hammersley or none, got '" + shift + "'");
   if (!ss::stream::parse_compression(compression, &o.compression))
-    throw ss::Error("--compression", "expected none, rle, zips, zip or piz, got '" + compression + "'");
+    throw ss::Error("--compression",
+                    "expected none, rle, zips, zip or piz, got '" + compression + "'");
   if (!range.empty()) parse_range(range, &o.pass_begin, &o.pass_end);
 }
 
@@ -64,7 +65,8 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::str
   app->add_option("--ka", p.ka, "albedo constant k_a")->capture_default_str();
   app->add_option("--zmax", p.zmax, "relative depth threshold")->capture_default_str();
   app->add_option("--nmax", p.nmax, "normal distance threshold")->capture_default_str();
-  app->add_option("--sigma", p.sigma, "spatial sigma in pixels (0: (2r+1)/4)")->capture_default_str();
+  app->add_option("--sigma", p.sigma, "spatial sigma in pixels (0: (2r+1)/4)")
+      ->capture_default_str();
   app->add_option("--spatial", spatial, "spatial term: linear (as printed) | gauss")
       ->capture_default_str();
   app->add_option("--ks", p.ks, "no-shift spread constant")->capture_default_str();
@@ -98,8 +100,10 @@ int main(int argc, char** argv) {
 
   ss::stream::FilterJobOptions filter_opts;
   std::string f_mode = "progressive", f_spatial = "linear";
-  auto* filt = app.add_subcommand("filter", "filter N passes out of core into progressive previews");
-  filt->add_option("input", filter_opts.input, "folder of pass_*.exr, or a passes.json")->required();
+  auto* filt =
+      app.add_subcommand("filter", "filter N passes out of core into progressive previews");
+  filt->add_option("input", filter_opts.input, "folder of pass_*.exr, or a passes.json")
+      ->required();
   filt->add_option("--out", filter_opts.out_dir, "output folder")->required();
   add_filter_options(filt, filter_opts, f_mode, f_spatial);
 

@@ -11,8 +11,12 @@ constexpr std::array<std::pair<int, int>, kNumGroups> kGroupRange = {
     std::pair{0, 3}, std::pair{3, 4}, std::pair{4, 7}, std::pair{7, 10}};
 }  // namespace
 
-std::string_view channel_name(Channel c) { return kNames[static_cast<int>(c)]; }
-std::string_view group_name(ChannelGroup g) { return kGroupNames[static_cast<int>(g)]; }
+std::string_view channel_name(Channel c) {
+  return kNames[static_cast<int>(c)];
+}
+std::string_view group_name(ChannelGroup g) {
+  return kGroupNames[static_cast<int>(g)];
+}
 
 ChannelSet ChannelSet::of_groups(std::initializer_list<ChannelGroup> groups) {
   ChannelSet s;

@@ -37,7 +37,9 @@ ProgressReporter::ProgressReporter(std::string label, int64_t total, bool quiet)
       start_(std::chrono::steady_clock::now()),
       last_print_(start_) {}
 
-ProgressReporter::~ProgressReporter() { done(); }
+ProgressReporter::~ProgressReporter() {
+  done();
+}
 
 void ProgressReporter::add(int64_t units) {
   done_units_.fetch_add(units, std::memory_order_relaxed);

@@ -19,10 +19,14 @@ namespace shiftstack::filter {
 
 const char* mode_name(Mode m) {
   switch (m) {
-    case Mode::Progressive: return "progressive";
-    case Mode::Full: return "full";
-    case Mode::NoShift: return "noshift";
-    case Mode::Average: return "average";
+    case Mode::Progressive:
+      return "progressive";
+    case Mode::Full:
+      return "full";
+    case Mode::NoShift:
+      return "noshift";
+    case Mode::Average:
+      return "average";
   }
   return "?";
 }
@@ -36,7 +40,9 @@ bool parse_mode(const std::string& s, Mode* out) {
   return false;
 }
 
-const char* spatial_name(Spatial s) { return s == Spatial::Linear ? "linear" : "gauss"; }
+const char* spatial_name(Spatial s) {
+  return s == Spatial::Linear ? "linear" : "gauss";
+}
 
 bool parse_spatial(const std::string& s, Spatial* out) {
   if (s == "linear") {
@@ -91,7 +97,9 @@ inline float exp_neg(float a) {
   return p * scale;
 }
 
-inline float clamp_arg(float a) { return a < 87.0f ? a : 87.0f; }  // NaN -> 87 as well
+inline float clamp_arg(float a) {
+  return a < 87.0f ? a : 87.0f;
+}  // NaN -> 87 as well
 
 struct Consts {
   float inv_kc, inv_ka, inv_nmax, inv_zmax, inv_ks;
@@ -169,11 +177,10 @@ using AccumFn = void (*)(int, float, const Consts&, const RowPtrs&, const RowPtr
                          float*, float*);
 
 AccumFn pick(Features f) {
-  static const AccumFn table[8] = {
-      accumulate<false, false, false>, accumulate<false, false, true>,
-      accumulate<false, true, false>,  accumulate<false, true, true>,
-      accumulate<true, false, false>,  accumulate<true, false, true>,
-      accumulate<true, true, false>,   accumulate<true, true, true>};
+  static const AccumFn table[8] = {accumulate<false, false, false>, accumulate<false, false, true>,
+                                   accumulate<false, true, false>,  accumulate<false, true, true>,
+                                   accumulate<true, false, false>,  accumulate<true, false, true>,
+                                   accumulate<true, true, false>,   accumulate<true, true, true>};
   return table[(f.albedo ? 4 : 0) | (f.normal ? 2 : 0) | (f.depth ? 1 : 0)];
 }
 
@@ -205,8 +212,8 @@ bool finite3(float a, float b, float c) {
 
 // ---- shifted 3D-window filter ------------------------------------------------------------------
 
-void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
-                 Features f, const Region& image, const TileOut& out) {
+void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target, Features f,
+                 const Region& image, const TileOut& out) {
   const int R = p.radius, K = int(passes.size()), D = 2 * R + 1;
   const Consts k(p);
   const Region o = out.region;
@@ -257,8 +264,11 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
   for (int y = out.region.y0; y < out.region.y1; ++y)
     for (int x = out.region.x0; x < out.region.x1; ++x) {
       double num[3] = {0, 0, 0}, den = 0;
-      auto C = [&](const PassView& v, Channel ch, int xx, int yy) { return double(v.at(ch, xx, yy)); };
-      const double pc[3] = {C(ci, Channel::R, x, y), C(ci, Channel::G, x, y), C(ci, Channel::B, x, y)};
+      auto C = [&](const PassView& v, Channel ch, int xx, int yy) {
+        return double(v.at(ch, xx, yy));
+      };
+      const double pc[3] = {C(ci, Channel::R, x, y), C(ci, Channel::G, x, y),
+                            C(ci, Channel::B, x, y)};
       for (size_t j = 0; j < passes.size(); ++j) {
         const PassView& v = passes[j];
         for (int dy = -R; dy <= R; ++dy)
@@ -302,7 +312,8 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
               else if (std::isinf(zp) || std::isinf(zq) || std::isnan(zp) || std::isnan(zq))
                 wz = 0.0;
               else
-                wz = std::max(0.0, 1.0 - std::abs(zp - zq) / std::max(std::abs(zp), std::abs(zq)) / p.zmax);
+                wz = std::max(
+                    0.0, 1.0 - std::abs(zp - zq) / std::max(std::abs(zp), std::abs(zq)) / p.zmax);
               w *= wz;
             }
             for (int c = 0; c < 3; ++c) num[c] += w * qc[c];
@@ -352,7 +363,8 @@ void compute_stats(const std::vector<PassView>& passes, Features f, Stats& s) {
       int cnt = 0;
       for (int j = 0; j < K; ++j) {
         const PassView& v = passes[j];
-        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y), b = v.at(Channel::B, x, y);
+        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y),
+                    b = v.at(Channel::B, x, y);
         if (f.albedo)
           for (int c = 0; c < 3; ++c) as[c] += v.at(channel_at(int(Channel::AlbedoR) + c), x, y);
         if (f.normal)
@@ -431,13 +443,12 @@ void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Fe
           den += w;
         }
       }
-      for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x - o.x0] = den > 0.0f ? num[c] / den : s.c[c][ip];
+      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = den > 0.0f ? num[c] / den : s.c[c][ip];
     }
 }
 
-void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& passes,
-                            Features f, const Region& image, const TileOut& out) {
+void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                            const Region& image, const TileOut& out) {
   const int R = p.radius;
   const double E = p.exposure;
   const int K = int(passes.size());
@@ -451,7 +462,8 @@ void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& 
     double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
     for (int j = 0; j < K; ++j) {
       const PassView& v = passes[j];
-      const double col[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
+      const double col[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y),
+                             v.at(Channel::B, x, y)};
       for (int c = 0; c < 3; ++c) {
         if (f.albedo) s.a[c] += v.at(channel_at(int(Channel::AlbedoR) + c), x, y) / double(K);
         if (f.normal) s.n[c] += v.at(channel_at(int(Channel::NX) + c), x, y) / double(K);
@@ -498,7 +510,8 @@ void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& 
             else if (!std::isfinite(sp.z) || !std::isfinite(sq.z))
               wz = 0.0;
             else
-              wz = std::max(0.0, 1.0 - std::abs(sp.z - sq.z) / std::max(std::abs(sp.z), std::abs(sq.z)) / p.zmax);
+              wz = std::max(0.0, 1.0 - std::abs(sp.z - sq.z) /
+                                           std::max(std::abs(sp.z), std::abs(sq.z)) / p.zmax);
             w *= wz;
           }
           for (int c = 0; c < 3; ++c) num[c] += w * sq.c[c];
@@ -515,14 +528,16 @@ void average_tile(const std::vector<PassView>& passes, const TileOut& out) {
       float sum[3] = {0, 0, 0};
       int cnt = 0;
       for (const PassView& v : passes) {
-        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y), b = v.at(Channel::B, x, y);
+        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y),
+                    b = v.at(Channel::B, x, y);
         if (!finite3(r, g, b)) continue;
         sum[0] += r;
         sum[1] += g;
         sum[2] += b;
         ++cnt;
       }
-      for (int c = 0; c < 3; ++c) out.row(c, y)[x - out.region.x0] = cnt ? sum[c] / float(cnt) : 0.0f;
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x - out.region.x0] = cnt ? sum[c] / float(cnt) : 0.0f;
     }
 }
 

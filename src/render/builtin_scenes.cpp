@@ -19,8 +19,8 @@ Scene cornell() {
   s.camera.up = {0.0f, 1.0f, 0.0f};
   s.camera.vfov_degrees = 39.0f;
 
-  s.textures.push_back({Texture::Type::Checker, vec3(0.85f, 0.82f, 0.75f), vec3(0.12f, 0.12f, 0.14f),
-                        8.0f});
+  s.textures.push_back(
+      {Texture::Type::Checker, vec3(0.85f, 0.82f, 0.75f), vec3(0.12f, 0.12f, 0.14f), 8.0f});
   enum { kWhite, kRed, kGreen, kChecker, kLight, kMetal, kGlass };
   s.materials.resize(7);
   s.materials[kWhite].albedo = vec3(0.73f);
@@ -56,7 +56,9 @@ Scene cornell() {
 
 }  // namespace
 
-std::vector<std::string> builtin_scene_names() { return {"cornell"}; }
+std::vector<std::string> builtin_scene_names() {
+  return {"cornell"};
+}
 
 Scene builtin_scene(const std::string& name) {
   if (name == "cornell") return cornell();

@@ -52,9 +52,15 @@ class Pcg32 {
   uint64_t state_, inc_;
 };
 
-float max3(vec3 v) { return std::max(v.x, std::max(v.y, v.z)); }
-float luminance(vec3 c) { return 0.2126f * c.x + 0.7152f * c.y + 0.0722f * c.z; }
-bool finite3(vec3 v) { return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z); }
+float max3(vec3 v) {
+  return std::max(v.x, std::max(v.y, v.z));
+}
+float luminance(vec3 c) {
+  return 0.2126f * c.x + 0.7152f * c.y + 0.0722f * c.z;
+}
+bool finite3(vec3 v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
 
 // Orthonormal basis around unit n (Duff et al. 2017).
 struct Frame {
@@ -195,17 +201,15 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   for (size_t mi = 0; mi < s.meshes.size(); ++mi) {
     const Mesh& m = s.meshes[mi];
     RTCGeometry g = rtcNewGeometry(I.device, RTC_GEOMETRY_TYPE_TRIANGLE);
-    auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                          RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                          m.positions.size()));
+    auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(
+        g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), m.positions.size()));
     for (size_t i = 0; i < m.positions.size(); ++i) {
       v[3 * i] = m.positions[i].x;
       v[3 * i + 1] = m.positions[i].y;
       v[3 * i + 2] = m.positions[i].z;
     }
-    auto* idx = static_cast<unsigned*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0,
-                                                               RTC_FORMAT_UINT3, 3 * sizeof(unsigned),
-                                                               m.triangles.size()));
+    auto* idx = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
+        g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), m.triangles.size()));
     for (size_t i = 0; i < m.triangles.size(); ++i) {
       idx[3 * i] = m.triangles[i].x;
       idx[3 * i + 1] = m.triangles[i].y;
@@ -237,8 +241,8 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   for (size_t si = 0; si < s.spheres.size(); ++si) {
     const Sphere& sp = s.spheres[si];
     RTCGeometry g = rtcNewGeometry(I.device, RTC_GEOMETRY_TYPE_SPHERE_POINT);
-    auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(
-        g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT4, 4 * sizeof(float), 1));
+    auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                          RTC_FORMAT_FLOAT4, 4 * sizeof(float), 1));
     v[0] = sp.center.x;
     v[1] = sp.center.y;
     v[2] = sp.center.z;
@@ -366,7 +370,8 @@ struct Tracer {
       hit->ng = hit->ns = n;
       // Spherical uv: u = azimuth, v = polar angle.
       const vec3 o = hit->front ? n : -n;
-      hit->uv = vec2(0.5f + std::atan2(o.z, o.x) / (2 * kPi), std::acos(std::clamp(o.y, -1.f, 1.f)) / kPi);
+      hit->uv = vec2(0.5f + std::atan2(o.z, o.x) / (2 * kPi),
+                     std::acos(std::clamp(o.y, -1.f, 1.f)) / kPi);
       hit->material = sp.material;
     }
     return true;
@@ -519,8 +524,8 @@ struct Tracer {
       // Next-event estimation.
       if (have_lights && !delta) {
         const float ul = rng.uniform(), ua = rng.uniform(), ub = rng.uniform();
-        const int li = int(std::lower_bound(I.light_cdf.begin(), I.light_cdf.end(), ul) -
-                           I.light_cdf.begin());
+        const int li =
+            int(std::lower_bound(I.light_cdf.begin(), I.light_cdf.end(), ul) - I.light_cdf.begin());
         const LightTri& lt = I.lights[std::min(li, int(I.lights.size()) - 1)];
         const float su = std::sqrt(ua);
         const vec3 q = lt.p0 + (su * (1.0f - ub)) * lt.e1 + (su * ub) * lt.e2;
@@ -534,8 +539,8 @@ struct Tracer {
           if (cos_l > 0 && wi.z > 0 && glm::dot(d, h.ng) > 0) {
             float pdf_b;
             const vec3 fc = eval(m, albedo, wo, wi, &pdf_b);
-            const float pdf_l = I.light_pmf[std::min(li, int(I.lights.size()) - 1)] * dist2 /
-                                (lt.area * cos_l);
+            const float pdf_l =
+                I.light_pmf[std::min(li, int(I.lights.size()) - 1)] * dist2 / (lt.area * cos_l);
             if (max3(fc) > 0 && pdf_l > 0 && std::isfinite(pdf_l)) {
               const vec3 o = offset(h, d);
               // Aim from the offset origin at q itself (an unnormalised direction, t in [0, 1)),

@@ -8,8 +8,12 @@
 namespace shiftstack::render {
 
 namespace {
-void put(std::ostringstream& o, glm::vec3 v) { o << v.x << ' ' << v.y << ' ' << v.z << ' '; }
-bool finite3(glm::vec3 v) { return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z); }
+void put(std::ostringstream& o, glm::vec3 v) {
+  o << v.x << ' ' << v.y << ' ' << v.z << ' ';
+}
+bool finite3(glm::vec3 v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
 }  // namespace
 
 void add_quad(Mesh& m, glm::vec3 p0, glm::vec3 p1, glm::vec3 p2, glm::vec3 p3) {
@@ -87,7 +91,8 @@ void Scene::validate(const std::string& where) const {
     auto& m = materials[i];
     const std::string id = "material " + std::to_string(i);
     if (!finite3(m.albedo) || !finite3(m.emission)) fail(id + " has a non-finite value");
-    if (m.emission.x < 0 || m.emission.y < 0 || m.emission.z < 0) fail(id + " has negative emission");
+    if (m.emission.x < 0 || m.emission.y < 0 || m.emission.z < 0)
+      fail(id + " has negative emission");
     if (m.texture >= int(textures.size())) fail(id + " refers to a missing texture");
     if (m.type == Material::Type::Dielectric && !(m.ior > 0.0f && std::isfinite(m.ior)))
       fail(id + " has an invalid index of refraction");

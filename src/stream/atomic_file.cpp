@@ -16,7 +16,9 @@ namespace shiftstack::stream {
 
 namespace fs = std::filesystem;
 
-std::string errno_text(int err) { return std::strerror(err); }
+std::string errno_text(int err) {
+  return std::strerror(err);
+}
 
 namespace {
 std::string temp_name_for(const std::string& final_path) {

@@ -9,7 +9,9 @@
 namespace shiftstack::stream {
 
 namespace {
-int round_up(int v, int m) { return (v + m - 1) / m * m; }
+int round_up(int v, int m) {
+  return (v + m - 1) / m * m;
+}
 
 int ring_rows(const PassHeader& h, int radius, int band_rows) {
   const int chunk = std::max(1, h.chunk_lines);

@@ -167,6 +167,20 @@ struct BandBuffers {
   float* plane(std::vector<float>& v, int c) { return v.data() + size_t(c) * W * B; }
 };
 
+void verify_ends_readable(const PassHeader& h) {
+  const Region dw = h.data_window;
+  const int chunk = std::max(1, h.chunk_lines);
+  const size_t W = size_t(dw.width());
+  std::vector<float> buf(W * size_t(chunk));
+  float* dst[kNumChannels] = {};
+  dst[int(Channel::R)] = buf.data();  // decoding one channel decodes (and checks) the whole chunk
+  ChannelSet red;
+  red.add(Channel::R);
+  PassReader reader(h);
+  const int last0 = dw.y0 + (dw.height() - 1) / chunk * chunk;
+  for (int y0 : {dw.y0, last0}) reader.read_rows(y0, std::min(dw.y1, y0 + chunk), red, dst, W);
+}
+
 }  // namespace
 
 void check_inputs(const std::vector<PassInput>& passes) {
@@ -187,6 +201,10 @@ void check_inputs(const std::vector<PassInput>& passes) {
     if (h.data_window.width() > (1 << 20) || h.data_window.height() > (1 << 20))
       throw Error(h.path, "image too large (each side at most 1048576 pixels)");
   }
+  // A file truncated after it was completed still has its offset table: decoding its first and
+  // last chunks (whichever order it was written in, truncation cuts one of them) finds it now,
+  // before any output is touched.
+  for (const auto& p : passes) verify_ends_readable(p.header);
 }
 
 std::vector<PassInput> collect_inputs(const std::string& input) {
@@ -252,7 +270,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   }
 
   // Memory plan: the tallest band (<= 256 rows) whose cache and buffers fit the budget.
-  auto need = [&](int b) { return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b); };
+  auto need = [&](int b) {
+    return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b);
+  };
   if (need(1) > mem_bytes_)
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
                                 std::to_string(K) + " passes of " + std::to_string(W) +
@@ -290,10 +310,10 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
                    {kAttrInputs, inputs_signature(passes, size_t(K), params_, mode_)}};
   const std::vector<std::pair<std::string, std::string>> text = {
       {"shiftstack:passes", std::to_string(K)}, {"shiftstack:mode", filter::mode_name(mode_)}};
-  ExrWriter preview_exr((dir / "preview.exr").string(), W, H, {"R", "G", "B"},
-                        Compression::Zip, attrs);
-  ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"},
-                        Compression::Zip, attrs);
+  ExrWriter preview_exr((dir / "preview.exr").string(), W, H, {"R", "G", "B"}, Compression::Zip,
+                        attrs);
+  ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"}, Compression::Zip,
+                        attrs);
   PngWriter preview_png((dir / "preview.png").string(), W, H, text);
   PngWriter average_png((dir / "average.png").string(), W, H, text);
 
@@ -311,7 +331,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       prev->read_rows(y0 - image.y0, y1 - image.y0, ChannelSet::of_groups({ChannelGroup::Color}),
                       dst, size_t(W));
     }
-    const int tiles_x = (W + kTileCols - 1) / kTileCols, tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
+    const int tiles_x = (W + kTileCols - 1) / kTileCols,
+              tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
     tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
       const int tx = t % tiles_x, ty = t / tiles_x;
       const Region tile{image.x0 + tx * kTileCols, y0 + ty * kTileRows,
@@ -376,8 +397,10 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
         }
     });
     prefetch.wait();
-    const float* pp[3] = {buf.plane(buf.preview, 0), buf.plane(buf.preview, 1), buf.plane(buf.preview, 2)};
-    const float* ap[3] = {buf.plane(buf.average, 0), buf.plane(buf.average, 1), buf.plane(buf.average, 2)};
+    const float* pp[3] = {buf.plane(buf.preview, 0), buf.plane(buf.preview, 1),
+                          buf.plane(buf.preview, 2)};
+    const float* ap[3] = {buf.plane(buf.average, 0), buf.plane(buf.average, 1),
+                          buf.plane(buf.average, 2)};
     preview_exr.write_rows(y0 - image.y0, y1 - image.y0, pp, size_t(W));
     average_exr.write_rows(y0 - image.y0, y1 - image.y0, ap, size_t(W));
     preview_png.write_rows(y0 - image.y0, y1 - image.y0, buf.png_preview.data());

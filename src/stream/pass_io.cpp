@@ -122,22 +122,34 @@ int imf_chunk_lines(Imf::Compression c) {
 
 const char* imf_compression_name(Imf::Compression c) {
   switch (c) {
-    case Imf::NO_COMPRESSION: return "none";
-    case Imf::RLE_COMPRESSION: return "rle";
-    case Imf::ZIPS_COMPRESSION: return "zips";
-    case Imf::ZIP_COMPRESSION: return "zip";
-    case Imf::PIZ_COMPRESSION: return "piz";
-    case Imf::PXR24_COMPRESSION: return "pxr24";
-    case Imf::B44_COMPRESSION: return "b44";
-    case Imf::B44A_COMPRESSION: return "b44a";
-    case Imf::DWAA_COMPRESSION: return "dwaa";
-    case Imf::DWAB_COMPRESSION: return "dwab";
-    default: return "other";
+    case Imf::NO_COMPRESSION:
+      return "none";
+    case Imf::RLE_COMPRESSION:
+      return "rle";
+    case Imf::ZIPS_COMPRESSION:
+      return "zips";
+    case Imf::ZIP_COMPRESSION:
+      return "zip";
+    case Imf::PIZ_COMPRESSION:
+      return "piz";
+    case Imf::PXR24_COMPRESSION:
+      return "pxr24";
+    case Imf::B44_COMPRESSION:
+      return "b44";
+    case Imf::B44A_COMPRESSION:
+      return "b44a";
+    case Imf::DWAA_COMPRESSION:
+      return "dwaa";
+    case Imf::DWAB_COMPRESSION:
+      return "dwab";
+    default:
+      return "other";
   }
 }
 
 bool ends_with(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+  return s.size() >= suffix.size() &&
+         s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
 // Finds the EXR channel for each logical channel: our names, then Blender Cycles multilayer names
@@ -194,7 +206,8 @@ void apply_channel_map(const Imf::ChannelList& list, const std::string& path, co
       if (channel_name(channel_at(c)) == canon) idx = c;
     if (idx < 0) throw Error(path, "unknown channel '" + canon + "' in the channel map");
     const Imf::Channel* ch = list.findChannel(name.c_str());
-    if (!ch) throw Error(path, "channel '" + name + "' (mapped to " + canon + ") is not in the file");
+    if (!ch)
+      throw Error(path, "channel '" + name + "' (mapped to " + canon + ") is not in the file");
     if (ch->type == Imf::UINT)
       throw Error(path, "channel '" + name + "' has pixel type UINT; expected FLOAT or HALF");
     h->names[idx] = name;
@@ -204,11 +217,13 @@ void apply_channel_map(const Imf::ChannelList& list, const std::string& path, co
 
 }  // namespace
 
-const char* compression_name(Compression c) { return imf_compression_name(to_imf(c)); }
+const char* compression_name(Compression c) {
+  return imf_compression_name(to_imf(c));
+}
 
 bool parse_compression(const std::string& s, Compression* out) {
-  for (Compression c : {Compression::None, Compression::Rle, Compression::Zips, Compression::Zip,
-                        Compression::Piz})
+  for (Compression c :
+       {Compression::None, Compression::Rle, Compression::Zips, Compression::Zip, Compression::Piz})
     if (s == compression_name(c)) {
       *out = c;
       return true;
@@ -216,7 +231,9 @@ bool parse_compression(const std::string& s, Compression* out) {
   return false;
 }
 
-int compression_chunk_lines(Compression c) { return imf_chunk_lines(to_imf(c)); }
+int compression_chunk_lines(Compression c) {
+  return imf_chunk_lines(to_imf(c));
+}
 
 std::string pass_file_name(int index) {
   char buf[32];
@@ -236,7 +253,12 @@ struct ExrWriter::Impl {
   int chunk = 1;
   int next_row = 0;
   Impl(const std::string& p, int w, int h, std::vector<std::string> ch)
-      : path(p), channels(std::move(ch)), width(w), height(h), atomic(p), stream(atomic.temp_path()) {}
+      : path(p),
+        channels(std::move(ch)),
+        width(w),
+        height(h),
+        atomic(p),
+        stream(atomic.temp_path()) {}
 };
 
 ExrWriter::ExrWriter(const std::string& path, int width, int height,
@@ -269,7 +291,9 @@ ExrWriter::~ExrWriter() {
   }
 }
 
-int ExrWriter::chunk_lines() const { return impl_->chunk; }
+int ExrWriter::chunk_lines() const {
+  return impl_->chunk;
+}
 
 void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t stride) {
   auto& I = *impl_;
@@ -312,8 +336,10 @@ ExrAttributes pass_attributes(const PassMeta& m) {
   ExrAttributes a;
   a.ints = {{kAttrPass, m.index}, {kAttrPasses, m.passes}, {kAttrSpp, m.spp}};
   a.v2f = {{kAttrShift, m.shift}};
-  a.strings = {{kAttrScheme, shift_scheme_name(m.scheme)}, {kAttrSeed, std::to_string(m.seed)},
-               {kAttrScene, m.scene_hash}, {kAttrVersion, m.version},
+  a.strings = {{kAttrScheme, shift_scheme_name(m.scheme)},
+               {kAttrSeed, std::to_string(m.seed)},
+               {kAttrScene, m.scene_hash},
+               {kAttrVersion, m.version},
                {kAttrChannels, m.channels.str()}};
   return a;
 }
@@ -409,7 +435,8 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     if (auto* a = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPass)) {
       h.has_meta = true;
       h.meta.index = a->value();
-      if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPasses)) h.meta.passes = b->value();
+      if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPasses))
+        h.meta.passes = b->value();
       if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
         h.meta.shift = {b->value().x, b->value().y};
       if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))
@@ -473,7 +500,9 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
 
 PassReader::~PassReader() = default;
 
-const PassHeader& PassReader::header() const { return impl_->header; }
+const PassHeader& PassReader::header() const {
+  return impl_->header;
+}
 
 void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels],
                            size_t stride) {

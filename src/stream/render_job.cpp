@@ -20,9 +20,9 @@ void validate_render_options(const RenderJobOptions& o) {
     throw Error("--width/--height", "image size must be positive, got " + std::to_string(s.width) +
                                         "x" + std::to_string(s.height));
   if (s.width > kMaxImageSide || s.height > kMaxImageSide)
-    throw Error("--width/--height", "image " + std::to_string(s.width) + "x" +
-                                        std::to_string(s.height) + " too large: each side at most " +
-                                        std::to_string(kMaxImageSide) + " pixels");
+    throw Error("--width/--height",
+                "image " + std::to_string(s.width) + "x" + std::to_string(s.height) +
+                    " too large: each side at most " + std::to_string(kMaxImageSide) + " pixels");
   if (s.spp <= 0) throw Error("--spp", "samples per pixel must be positive");
   if (s.spp > (1 << 24)) throw Error("--spp", "at most 16777216 samples per pixel");
   if (s.max_depth < 1 || s.max_depth > 1024) throw Error("--max-depth", "must be in 1..1024");
@@ -87,8 +87,8 @@ void run_render(const RenderJobOptions& o) {
         strips[cur].reset({0, y0, W, y1}, meta.channels);
         renderer.render_rows(k, meta.shift, strips[cur]);
         if (pending.valid()) pending.get();
-        pending = std::async(std::launch::async,
-                             [&writer, &s = strips[cur]] { writer.write_rows(s); });
+        pending =
+            std::async(std::launch::async, [&writer, &s = strips[cur]] { writer.write_rows(s); });
         progress.add(y1 - y0);
         cur ^= 1;
       }

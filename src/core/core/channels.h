@@ -14,9 +14,12 @@ namespace shiftstack {
 enum class Channel : int { R, G, B, Z, NX, NY, NZ, AlbedoR, AlbedoG, AlbedoB };
 inline constexpr int kNumChannels = 10;
 
-// Canonical names written by `shiftstack render`: R,G,B, Z, N.X,N.Y,N.Z, albedo.R,albedo.G,albedo.B.
+// Canonical names written by `shiftstack render`: R,G,B, Z, N.X,N.Y,N.Z,
+// albedo.R,albedo.G,albedo.B.
 std::string_view channel_name(Channel c);
-inline Channel channel_at(int i) { return static_cast<Channel>(i); }
+inline Channel channel_at(int i) {
+  return static_cast<Channel>(i);
+}
 
 // Groups of channels that are present or absent together.
 enum class ChannelGroup : int { Color, Depth, Normal, Albedo };

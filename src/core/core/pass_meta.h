@@ -27,9 +27,9 @@ Shift hammersley_shift(int j, int n);
 Shift pass_shift(ShiftScheme scheme, int j, int n);
 
 struct PassMeta {
-  int index = 0;    // pass number, from 0
-  int passes = 1;   // N, the number of passes in the run
-  Shift shift;      // camera shift of this pass, pixels
+  int index = 0;   // pass number, from 0
+  int passes = 1;  // N, the number of passes in the run
+  Shift shift;     // camera shift of this pass, pixels
   ShiftScheme scheme = ShiftScheme::Hammersley;
   int spp = 1;
   uint64_t seed = 0;

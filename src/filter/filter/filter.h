@@ -26,13 +26,13 @@ bool parse_spatial(const std::string& s, Spatial* out);
 
 struct FilterParams {
   int radius = 3;
-  float kc = 0.1f;    // colour: w_c = exp(-sum_rgb (E c_i(p) - E c_j(q))^2 / kc), E = exposure
-  float ka = 0.002f;  // albedo: w_a = exp(-sum_rgb (a_i(p) - a_j(q))^2 / ka)
-  float zmax = 0.1f;  // depth: w_z = max(0, 1 - dz / zmax), dz = |z_p - z_q| / max(|z_p|, |z_q|)
-  float nmax = 0.1f;  // normal: w_n = max(0, 1 - |n_p - n_q| / nmax)
+  float kc = 0.1f;     // colour: w_c = exp(-sum_rgb (E c_i(p) - E c_j(q))^2 / kc), E = exposure
+  float ka = 0.002f;   // albedo: w_a = exp(-sum_rgb (a_i(p) - a_j(q))^2 / ka)
+  float zmax = 0.1f;   // depth: w_z = max(0, 1 - dz / zmax), dz = |z_p - z_q| / max(|z_p|, |z_q|)
+  float nmax = 0.1f;   // normal: w_n = max(0, 1 - |n_p - n_q| / nmax)
   float sigma = 0.0f;  // spatial sigma in pixels; <= 0 means the paper's (2r + 1) / 4
   Spatial spatial = Spatial::Linear;
-  float ks = 0.1f;    // no-shift mode: w_s = exp(-spread(q)^2 / ks), spread = max_rgb(max_j - min_j)
+  float ks = 0.1f;  // no-shift mode: w_s = exp(-spread(q)^2 / ks), spread = max_rgb(max_j - min_j)
   float exposure = 1.0f;
   float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
   // Throws shiftstack::Error naming the option if a value is out of range.
@@ -76,8 +76,8 @@ struct Features {
 // p in out.region, HDR colour. `image` is the full image's region: taps outside it are skipped.
 // Every tap inside the image must be loaded in the views. Deterministic: each pixel's sum runs
 // over (pass, dy, dx) in the same order whatever the tile, so results do not depend on tiling.
-void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
-                 Features f, const Region& image, const TileOut& out);
+void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target, Features f,
+                 const Region& image, const TileOut& out);
 void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,
                            Features f, const Region& image, const TileOut& out);
 
@@ -100,6 +100,8 @@ inline float to_ldr(float v, float exposure) {
 unsigned char srgb8(float ldr);
 
 // Running average: mean_k = mean_{k-1} + (x - mean_{k-1}) / k, k counted from 1.
-inline float fold_mean(float mean, float x, int k) { return mean + (x - mean) / float(k); }
+inline float fold_mean(float mean, float x, int k) {
+  return mean + (x - mean) / float(k);
+}
 
 }  // namespace shiftstack::filter

@@ -15,8 +15,8 @@ namespace shiftstack::render {
 struct RenderSettings {
   int width = 320;
   int height = 240;
-  int spp = 8;          // samples per pixel in each pass
-  int max_depth = 8;    // path vertices after the camera
+  int spp = 8;        // samples per pixel in each pass
+  int max_depth = 8;  // path vertices after the camera
   uint64_t seed = 0;
 };
 

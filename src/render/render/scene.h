@@ -25,10 +25,10 @@ struct Texture {
 
 struct Material {
   enum class Type { Diffuse, Conductor, Dielectric } type = Type::Diffuse;
-  glm::vec3 albedo{0.8f};  // Diffuse: reflectance; Conductor: Fresnel reflectance at normal (F0)
-  int texture = -1;        // Diffuse only: index into Scene::textures, replaces albedo
-  float roughness = 0.0f;  // Conductor: GGX alpha (clamped to >= 1e-4)
-  float ior = 1.5f;        // Dielectric: index of refraction (outside is vacuum)
+  glm::vec3 albedo{0.8f};    // Diffuse: reflectance; Conductor: Fresnel reflectance at normal (F0)
+  int texture = -1;          // Diffuse only: index into Scene::textures, replaces albedo
+  float roughness = 0.0f;    // Conductor: GGX alpha (clamped to >= 1e-4)
+  float ior = 1.5f;          // Dielectric: index of refraction (outside is vacuum)
   glm::vec3 emission{0.0f};  // radiance emitted from the front face (triangle winding normal)
   bool emits() const { return emission.x > 0 || emission.y > 0 || emission.z > 0; }
   bool is_delta() const {
@@ -39,8 +39,8 @@ struct Material {
 struct Mesh {
   std::vector<glm::vec3> positions;
   std::vector<glm::uvec3> triangles;
-  std::vector<glm::vec2> uvs;       // per vertex, optional
-  std::vector<glm::vec3> normals;   // per vertex, optional (smooth shading)
+  std::vector<glm::vec2> uvs;      // per vertex, optional
+  std::vector<glm::vec3> normals;  // per vertex, optional (smooth shading)
   int material = 0;
 };
 

@@ -4,9 +4,9 @@
 
 #include <array>
 #include <map>
-#include <vector>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "core/image.h"
 #include "core/pass_meta.h"
@@ -36,7 +36,8 @@ class ExrWriter {
             Compression compression, const ExrAttributes& attrs);
   ~ExrWriter();
   int chunk_lines() const;
-  // Rows [y0, y1) of every channel, in the order given to the constructor: planes[i] + row * stride.
+  // Rows [y0, y1) of every channel, in the order given to the constructor: planes[i] + row *
+  // stride.
   void write_rows(int y0, int y1, const float* const* planes, size_t stride);
   void commit();
 
@@ -76,17 +77,17 @@ class PassWriter {
 
 struct PassHeader {
   std::string path;
-  Region data_window;  // absolute pixel coordinates, half open
-  bool has_meta = false;  // shiftstack attributes present
-  PassMeta meta;          // valid when has_meta (shift, index, ...)
-  ChannelSet channels;    // logical channels found
+  Region data_window;                           // absolute pixel coordinates, half open
+  bool has_meta = false;                        // shiftstack attributes present
+  PassMeta meta;                                // valid when has_meta (shift, index, ...)
+  ChannelSet channels;                          // logical channels found
   std::array<std::string, kNumChannels> names;  // EXR channel name of each found channel
-  int chunk_lines = 1;  // scanlines per chunk (tile height for tiled files)
+  int chunk_lines = 1;                          // scanlines per chunk (tile height for tiled files)
   bool tiled = false;
   std::string compression;
   int file_channels = 0;  // channels in the file, found or not (decoder buffers scale with it)
-  std::map<std::string, int> int_attrs;              // every int attribute
-  std::map<std::string, std::string> string_attrs;   // every string attribute
+  std::map<std::string, int> int_attrs;             // every int attribute
+  std::map<std::string, std::string> string_attrs;  // every string attribute
 };
 
 // Explicit channel names (canonical name -> EXR channel name), e.g. from a passes.json.

@@ -65,11 +65,11 @@ struct FilterJobOptions {
 
 // What a sweep did, for logs, tests and benchmarks.
 struct SweepStats {
-  int passes = 0;       // passes in the window
+  int passes = 0;  // passes in the window
   int band_rows = 0;
   size_t budget_bytes = 0;
   size_t peak_accounted_bytes = 0;  // cache + band buffers, the figure held to the budget
-  double taps = 0;      // weight evaluations
+  double taps = 0;                  // weight evaluations
   double seconds = 0;
 };
 

@@ -1,0 +1,255 @@
+// The fast kernels against the plain reference implementations, and the filter's conventions.
+#include <gtest/gtest.h>
+#include <tbb/parallel_for.h>
+
+#include <random>
+
+#include "core/image.h"
+#include "filter/filter.h"
+#include "filter/metrics.h"
+
+using namespace shiftstack;
+using namespace shiftstack::filter;
+
+namespace {
+
+// k random passes over a WxH image: two regions with different features, noisy colour.
+std::vector<PlanarImage> random_passes(int k, int W, int H, unsigned seed, bool with_sky = true) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<PlanarImage> v;
+  const int edge = W / 2 + int(seed % 3);
+  for (int j = 0; j < k; ++j) {
+    PlanarImage img(Region::of_size(W, H), ChannelSet::all());
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const bool left = x < edge;
+        const bool sky = with_sky && y < 2 && !left;
+        const float base = left ? 0.3f : 0.7f;
+        img.at(Channel::R, x, y) = base + 0.3f * (u(rng) - 0.5f);
+        img.at(Channel::G, x, y) = base * 0.8f + 0.3f * (u(rng) - 0.5f);
+        img.at(Channel::B, x, y) = base * 0.5f + 0.3f * (u(rng) - 0.5f);
+        img.at(Channel::AlbedoR, x, y) = (left ? 0.5f : 0.52f) + 0.02f * u(rng);
+        img.at(Channel::AlbedoG, x, y) = 0.4f + 0.02f * u(rng);
+        img.at(Channel::AlbedoB, x, y) = 0.3f;
+        img.at(Channel::NX, x, y) = left ? 0.0f : 0.05f * u(rng);
+        img.at(Channel::NY, x, y) = 0.02f * u(rng);
+        img.at(Channel::NZ, x, y) = 1.0f;
+        img.at(Channel::Z, x, y) = sky ? INFINITY : (left ? 2.0f : 2.1f) + 0.05f * u(rng);
+      }
+    v.push_back(std::move(img));
+  }
+  return v;
+}
+
+std::vector<Shift> random_shifts(int k, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-0.5f, 0.5f);
+  std::vector<Shift> s;
+  for (int j = 0; j < k; ++j) s.push_back({u(rng), u(rng)});
+  return s;
+}
+
+std::vector<PassView> views_of(const std::vector<PlanarImage>& imgs, const std::vector<Shift>& s) {
+  std::vector<PassView> v(imgs.size());
+  for (size_t j = 0; j < imgs.size(); ++j) {
+    for (int c = 0; c < kNumChannels; ++c) v[j].base[c] = imgs[j].plane(channel_at(c));
+    v[j].row_stride = size_t(imgs[j].width());
+    v[j].ring_rows = imgs[j].height();
+    v[j].rows = imgs[j].region();
+    v[j].shift = s[j];
+  }
+  return v;
+}
+
+struct Out {
+  std::vector<float> p[3];
+  TileOut tile;
+  Out(Region r) {
+    tile.region = r;
+    tile.stride = size_t(r.width());
+    for (int c = 0; c < 3; ++c) {
+      p[c].assign(size_t(r.area()), -1.0f);
+      tile.rgb[c] = p[c].data();
+    }
+  }
+};
+
+float max_diff(const Out& a, const Out& b) {
+  float m = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < a.p[c].size(); ++i) m = std::max(m, std::abs(a.p[c][i] - b.p[c][i]));
+  return m;
+}
+
+}  // namespace
+
+TEST(FilterKernel, MatchesReferenceOnRandomInputsForEveryFeatureSet) {
+  const int W = 23, H = 17;
+  for (unsigned seed = 1; seed <= 4; ++seed)
+    for (int radius : {0, 1, 3}) {
+      const int K = 1 + int(seed);
+      auto imgs = random_passes(K, W, H, seed);
+      auto views = views_of(imgs, random_shifts(K, seed * 7));
+      FilterParams p;
+      p.radius = radius;
+      p.spatial = seed % 2 ? Spatial::Linear : Spatial::Gauss;
+      p.exposure = seed == 3 ? 2.0f : 1.0f;
+      for (int fm = 0; fm < 8; ++fm) {
+        const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
+        for (int target : {0, K - 1}) {
+          const Region image = Region::of_size(W, H);
+          Out fast(image), ref(image);
+          filter_tile(p, views, target, f, image, fast.tile);
+          filter_tile_reference(p, views, target, f, image, ref.tile);
+          EXPECT_LE(max_diff(fast, ref), 1e-5f)
+              << "seed " << seed << " r " << radius << " features " << fm << " target " << target;
+        }
+      }
+    }
+}
+
+TEST(FilterKernel, NoShiftMatchesReference) {
+  const int W = 19, H = 15;
+  for (unsigned seed = 1; seed <= 3; ++seed) {
+    const int K = 2 + int(seed);
+    auto imgs = random_passes(K, W, H, seed);
+    auto views = views_of(imgs, std::vector<Shift>(K));
+    FilterParams p;
+    p.radius = int(seed);
+    for (int fm = 0; fm < 8; ++fm) {
+      const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
+      const Region image = Region::of_size(W, H);
+      Out fast(image), ref(image);
+      noshift_tile(p, views, f, image, fast.tile);
+      noshift_tile_reference(p, views, f, image, ref.tile);
+      EXPECT_LE(max_diff(fast, ref), 1e-5f) << "seed " << seed << " features " << fm;
+    }
+  }
+}
+
+TEST(FilterKernel, TilingDoesNotChangeABit) {
+  const int W = 40, H = 31, K = 4;
+  auto imgs = random_passes(K, W, H, 9);
+  auto views = views_of(imgs, random_shifts(K, 3));
+  FilterParams p;
+  p.radius = 3;
+  const Region image = Region::of_size(W, H);
+  Out whole(image);
+  filter_tile(p, views, 2, Features{}, image, whole.tile);
+  for (int ts : {1, 5, 16}) {
+    Out tiled(image);
+    std::vector<Region> tiles;
+    for (int y = 0; y < H; y += ts)
+      for (int x = 0; x < W; x += ts)
+        tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
+    tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
+      TileOut o = tiled.tile;
+      o.region = tiles[t];
+      for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + tiles[t].y0 * W + tiles[t].x0;
+      filter_tile(p, views, 2, Features{}, image, o);
+    });
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(whole.p[c], tiled.p[c]) << "tile size " << ts;
+  }
+}
+
+TEST(FilterKernel, CentreTapAloneReturnsThePixel) {
+  // Radius 0 and one pass: the only tap is the centre, weight 1.
+  auto imgs = random_passes(1, 8, 8, 2);
+  auto views = views_of(imgs, {Shift{0.3f, -0.2f}});
+  FilterParams p;
+  p.radius = 0;
+  Out o(Region::of_size(8, 8));
+  filter_tile(p, views, 0, Features{}, Region::of_size(8, 8), o.tile);
+  for (int i = 0; i < 64; ++i) EXPECT_EQ(o.p[0][i], imgs[0].plane(Channel::R)[i]);
+}
+
+TEST(FilterKernel, ShiftSignFollowsSamplePositions) {
+  // Pass 0 unshifted is black; pass 1, shifted by +0.9 px in x (x right), has one bright column c.
+  // Pass 1's sample of column c sits at c + 0.9, next to pixel c + 1 of pass 0 (distance 0.1) and
+  // far from pixel c - 1 (distance 1.9): so F_0(c + 1) must take much more of it than F_0(c - 1).
+  // The same holds in y (y down).
+  for (int axis = 0; axis < 2; ++axis) {
+    const int W = 9, H = 9, c = 4;
+    std::vector<PlanarImage> imgs;
+    for (int j = 0; j < 2; ++j) {
+      PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+      if (j == 1)
+        for (int i = 0; i < W; ++i) {
+          const int x = axis == 0 ? c : i, y = axis == 0 ? i : c;
+          img.at(Channel::R, x, y) = img.at(Channel::G, x, y) = img.at(Channel::B, x, y) = 1.0f;
+        }
+      imgs.push_back(std::move(img));
+    }
+    for (float sign : {1.0f, -1.0f}) {
+      const Shift s1 = axis == 0 ? Shift{0.9f * sign, 0.0f} : Shift{0.0f, 0.9f * sign};
+      auto views = views_of(imgs, {Shift{}, s1});
+      FilterParams p;
+      p.radius = 1;
+      p.kc = 1e6f;  // colour nearly ignored: the spatial term decides
+      Out o(Region::of_size(W, H));
+      filter_tile(p, views, 0, Features{false, false, false}, Region::of_size(W, H), o.tile);
+      const auto at = [&](int k) { return axis == 0 ? o.p[0][4 * W + k] : o.p[0][k * W + 4]; };
+      const float near = sign > 0 ? at(c + 1) : at(c - 1), far = sign > 0 ? at(c - 1) : at(c + 1);
+      EXPECT_GT(near, 3.0f * far) << "axis " << axis << " sign " << sign;
+    }
+  }
+}
+
+TEST(FilterKernel, SkyMatchesOnlySkyAndDepthIsScaleFree) {
+  // Depth compared relatively: the same scene at scale 1e-3 and 1e4 filters identically.
+  const int W = 16, H = 12, K = 3;
+  auto a = random_passes(K, W, H, 5);
+  auto b = a;
+  for (auto& img : b)
+    for (int i = 0; i < W * H; ++i) img.plane(Channel::Z)[i] *= 1e4f;
+  auto c = a;
+  for (auto& img : c)
+    for (int i = 0; i < W * H; ++i) img.plane(Channel::Z)[i] *= 1e-3f;
+  const auto sh = random_shifts(K, 4);
+  FilterParams p;
+  const Region image = Region::of_size(W, H);
+  Out oa(image), ob(image), oc(image);
+  filter_tile(p, views_of(a, sh), 1, Features{}, image, oa.tile);
+  filter_tile(p, views_of(b, sh), 1, Features{}, image, ob.tile);
+  filter_tile(p, views_of(c, sh), 1, Features{}, image, oc.tile);
+  EXPECT_LE(max_diff(oa, ob), 1e-5f);
+  EXPECT_LE(max_diff(oa, oc), 1e-5f);
+  // A sky pixel (depth +inf) only averages sky: with sky colour 5 and surfaces < 1, it stays 5.
+  auto d = a;
+  for (auto& img : d)
+    for (int y = 0; y < 2; ++y)
+      for (int x = 0; x < W; ++x)
+        if (std::isinf(img.at(Channel::Z, x, y)))
+          img.at(Channel::R, x, y) = img.at(Channel::G, x, y) = img.at(Channel::B, x, y) = 5.0f;
+  Out od(image);
+  filter_tile(p, views_of(d, sh), 0, Features{}, image, od.tile);
+  for (int x = 0; x < W; ++x)
+    if (std::isinf(d[0].at(Channel::Z, x, 0))) EXPECT_FLOAT_EQ(od.p[0][x], 5.0f) << x;
+}
+
+TEST(Ldr, ClampAndSrgb) {
+  EXPECT_EQ(to_ldr(-1.0f, 1.0f), 0.0f);
+  EXPECT_EQ(to_ldr(0.25f, 2.0f), 0.5f);
+  EXPECT_EQ(to_ldr(3.0f, 1.0f), 1.0f);
+  EXPECT_EQ(to_ldr(NAN, 1.0f), 0.0f);
+  EXPECT_EQ(to_ldr(INFINITY, 1.0f), 1.0f);
+  EXPECT_EQ(srgb8(0.0f), 0);
+  EXPECT_EQ(srgb8(1.0f), 255);
+  EXPECT_EQ(srgb8(0.5f), 188);  // 0.5 linear is 187.5 in sRGB
+}
+
+TEST(Metrics, KnownValues) {
+  RgbImage a, b;
+  a.reset(16, 16);
+  b.reset(16, 16);
+  for (int c = 0; c < 3; ++c)
+    for (auto& v : b.c[c]) v = 0.5f;
+  for (int c = 0; c < 3; ++c)
+    for (auto& v : a.c[c]) v = 0.6f;
+  EXPECT_NEAR(rel_mse(a, b), 0.01 / 0.26, 1e-6);
+  EXPECT_NEAR(smape(a, b), 0.1 / 1.11, 1e-6);
+  EXPECT_NEAR(ssim8(b, b), 1.0, 1e-12);
+  EXPECT_EQ(psnr8(b, b), INFINITY);
+  EXPECT_LT(ssim8(a, b), 1.0);
+}

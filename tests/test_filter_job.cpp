@@ -1,0 +1,272 @@
+// The filter job end to end: budgets, determinism, foreign channel names, bad input, quality.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/error.h"
+#include "filter/metrics.h"
+#include "stream/stream.h"
+#include "test_util.h"
+
+using namespace shiftstack;
+using namespace shiftstack::stream;
+using testutil::run_cli;
+namespace fs = std::filesystem;
+
+namespace {
+
+filter::RgbImage read_rgb(const std::string& path) {
+  const PassHeader h = read_pass_header(path);
+  filter::RgbImage img;
+  img.reset(h.data_window.width(), h.data_window.height());
+  float* dst[kNumChannels] = {};
+  for (int c = 0; c < 3; ++c) dst[c] = img.c[c].data();
+  PassReader(h).read_rows(h.data_window.y0, h.data_window.y1,
+                          ChannelSet::of_groups({ChannelGroup::Color}), dst, size_t(img.width));
+  return img;
+}
+
+filter::RgbImage ldr(filter::RgbImage img, float exposure = 1.0f) {
+  for (auto& p : img.c)
+    for (auto& v : p) v = filter::to_ldr(v, exposure);
+  return img;
+}
+
+// Renders once per test binary and reuses: 4 passes of a small Cornell box.
+const std::string& small_passes() {
+  static testutil::TempDir dir;
+  static bool done = false;
+  if (!done) {
+    auto r = run_cli("render --out " + dir.path() +
+                     " --passes 4 --spp 2 --width 96 --height 80 --quiet");
+    EXPECT_EQ(r.code, 0) << r.output;
+    done = true;
+  }
+  return dir.path();
+}
+
+}  // namespace
+
+TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
+  const std::string in = small_passes();
+  for (const char* mode : {"progressive", "full", "noshift", "average"}) {
+    testutil::TempDir a, b;
+    auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
+                      " --mem-mb 3 --threads 1 --quiet");
+    ASSERT_EQ(ra.code, 0) << ra.output;
+    auto rb = run_cli("filter " + in + " --out " + b.path() + " --mode " + mode +
+                      " --mem-mb 900 --threads 2 --quiet");
+    ASSERT_EQ(rb.code, 0) << rb.output;
+    for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+      EXPECT_TRUE(testutil::read_file(a / f) == testutil::read_file(b / f)) << mode << " " << f;
+  }
+}
+
+TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
+  testutil::TempDir dir, out;
+  // One-line chunks (zips) keep the smallest working set small.
+  ASSERT_EQ(run_cli("render --out " + dir.path() +
+                    " --passes 3 --spp 1 --width 400 --height 300 --compression zips --quiet")
+                .code,
+            0);
+  auto passes = collect_inputs(dir.path());
+  const size_t pass_bytes = 400 * 300 * 10 * 4;  // one pass decoded whole
+  const size_t budget = 1u << 20;
+  ASSERT_LT(budget, 3 * pass_bytes);
+  PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
+  for (int k = 1; k <= 3; ++k) {
+    const std::vector<PassInput> first(passes.begin(), passes.begin() + k);
+    const SweepStats s = builder.sweep(first);
+    EXPECT_LE(s.peak_accounted_bytes, budget);
+    EXPECT_LT(s.band_rows, 300);
+    EXPECT_GT(s.band_rows, 0);
+  }
+  // Too small a budget is refused up front with the minimum that would do.
+  auto r = run_cli("filter " + small_passes() + " --out " + out.path() + " --mem-mb 1");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("--mem-mb"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("at least"), std::string::npos) << r.output;
+  EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+}
+
+TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
+  const std::string in = small_passes();
+  testutil::TempDir blender, out_ours, out_blender, out_mapped;
+  auto passes = collect_inputs(in);
+  std::string json = "{\"passes\": [", mapped = "{\"passes\": [";
+  for (size_t j = 0; j < passes.size(); ++j) {
+    const PassHeader& h = passes[j].header;
+    const int W = h.data_window.width(), H = h.data_window.height();
+    PlanarImage img(h.data_window, ChannelSet::all());
+    float* dst[kNumChannels];
+    for (int c = 0; c < kNumChannels; ++c) dst[c] = img.plane(channel_at(c));
+    PassReader(h).read_rows(0, H, ChannelSet::all(), dst, size_t(W));
+    const std::vector<std::string> cycles = {
+        "ViewLayer.Combined.R",         "ViewLayer.Combined.G",
+        "ViewLayer.Combined.B",         "ViewLayer.Depth.Z",
+        "ViewLayer.Denoising Normal.X", "ViewLayer.Denoising Normal.Y",
+        "ViewLayer.Denoising Normal.Z", "ViewLayer.Denoising Albedo.R",
+        "ViewLayer.Denoising Albedo.G", "ViewLayer.Denoising Albedo.B"};
+    const std::vector<std::string> custom = {"beauty.r", "beauty.g", "beauty.b", "depth", "nrm.x",
+                                             "nrm.y",    "nrm.z",    "alb.r",    "alb.g", "alb.b"};
+    std::vector<const float*> planes;
+    for (int c = 0; c < kNumChannels; ++c) planes.push_back(img.plane(channel_at(c)));
+    const std::string name = "cycles_" + std::to_string(j) + ".exr";
+    const std::string cname = "custom_" + std::to_string(j) + ".exr";
+    for (auto [file, names] : {std::pair{name, cycles}, std::pair{cname, custom}}) {
+      ExrWriter w(blender / file, W, H, names, Compression::Zip, {});
+      w.write_rows(0, H, planes.data(), size_t(W));
+      w.commit();
+    }
+    char shift[96];
+    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.x, passes[j].shift.y);
+    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift + "}";
+    std::string map = "{";
+    for (int c = 0; c < kNumChannels; ++c)
+      map += std::string(c ? "," : "") + "\"" + std::string(channel_name(channel_at(c))) +
+             "\": \"" + custom[c] + "\"";
+    mapped += std::string(j ? "," : "") + "{\"file\": \"" + cname + "\", \"shift\": " + shift +
+              ", \"channels\": " + map + "}}";
+  }
+  std::ofstream(blender / "passes.json") << json << "]}";
+  std::ofstream(blender / "mapped.json") << mapped << "]}";
+  auto js = collect_inputs(blender / "passes.json");
+  ASSERT_EQ(js.size(), passes.size());
+  for (size_t j = 0; j < js.size(); ++j) {
+    EXPECT_EQ(js[j].shift, passes[j].shift);
+    EXPECT_EQ(js[j].header.channels, ChannelSet::all());
+  }
+  for (const char* mode : {"progressive", "noshift"}) {
+    ASSERT_EQ(
+        run_cli("filter " + in + " --out " + out_ours.path() + " --quiet --mode " + mode).code, 0);
+    auto r = run_cli("filter " + (blender / "passes.json") + " --out " + out_blender.path() +
+                     " --quiet --mode " + mode);
+    ASSERT_EQ(r.code, 0) << r.output;
+    auto m = run_cli("filter " + (blender / "mapped.json") + " --out " + out_mapped.path() +
+                     " --quiet --mode " + mode);
+    ASSERT_EQ(m.code, 0) << m.output;
+    const auto a = read_rgb(out_ours / "preview.exr"), b = read_rgb(out_blender / "preview.exr"),
+               c = read_rgb(out_mapped / "preview.exr");
+    for (int ch = 0; ch < 3; ++ch) {
+      EXPECT_EQ(a.c[ch], b.c[ch]) << mode;
+      EXPECT_EQ(a.c[ch], c.c[ch]) << mode;
+    }
+  }
+}
+
+TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {
+  const std::string in = small_passes();
+  testutil::TempDir out, bad;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + out.path() + " --quiet").code, 0);
+  const std::string before = testutil::read_file(out / "preview.exr");
+  auto copy_passes = [&](const std::string& dst) {
+    fs::create_directories(dst);
+    for (int k = 0; k < 4; ++k)
+      fs::copy_file(in + "/" + pass_file_name(k), dst + "/" + pass_file_name(k),
+                    fs::copy_options::overwrite_existing);
+  };
+  struct Case {
+    std::string name, input, must_contain;
+  };
+  std::vector<Case> cases;
+  {  // truncated pass
+    const std::string d = bad / "truncated";
+    copy_passes(d);
+    fs::resize_file(d + "/pass_0002.exr", fs::file_size(d + "/pass_0002.exr") / 3);
+    cases.push_back({"truncated", d, "pass_0002.exr"});
+  }
+  {  // a pass of another size
+    const std::string d = bad / "size";
+    copy_passes(d);
+    ASSERT_EQ(run_cli("render --out " + bad.path() +
+                      "/other --passes 4 --spp 1 --width 50 --height 40 --quiet")
+                  .code,
+              0);
+    fs::copy_file(bad / "other/pass_0003.exr", d + "/pass_0003.exr",
+                  fs::copy_options::overwrite_existing);
+    cases.push_back({"size", d, "data window"});
+  }
+  {  // not an EXR
+    const std::string d = bad / "fake";
+    copy_passes(d);
+    std::ofstream(d + "/pass_0001.exr") << "hello";
+    cases.push_back({"fake", d, "pass_0001.exr"});
+  }
+  {  // two files claim the same pass index
+    const std::string d = bad / "dup";
+    copy_passes(d);
+    fs::copy_file(d + "/pass_0001.exr", d + "/pass_0009.exr");
+    cases.push_back({"duplicate", d, "claims pass index 1"});
+  }
+  {  // missing channel
+    const std::string d = bad / "nochan";
+    fs::create_directories(d);
+    const float zero[16] = {};
+    const float* planes[3] = {zero, zero, zero};
+    ExrWriter w(d + "/x.exr", 4, 4, {"R", "G", "Z"}, Compression::None, {});
+    for (int y = 0; y < 4; ++y) w.write_rows(y, y + 1, planes, 4);
+    w.commit();
+    std::ofstream(d + "/passes.json") << R"({"passes": [{"file": "x.exr", "shift": [0, 0]}]})";
+    cases.push_back({"missing channel", d + "/passes.json", "x.exr: missing colour"});
+  }
+  fs::create_directories(bad / "empty");
+  cases.push_back({"empty folder", bad / "empty", "no pass_*.exr"});
+  std::ofstream(bad / "broken.json") << "{\"passes\": [";
+  cases.push_back({"malformed json", bad / "broken.json", "broken.json: malformed JSON"});
+  std::ofstream(bad / "noshift.json") << R"({"passes": [{"file": "../x.exr"}]})";
+  cases.push_back({"json without file", bad / "noshift.json", "x.exr"});
+  cases.push_back({"missing input", bad / "nothing_here", "nothing_here: no such file"});
+  for (const auto& c : cases) {
+    auto r = run_cli("filter " + c.input + " --out " + out.path());
+    EXPECT_EQ(r.code, 1) << c.name << "\n" << r.output;
+    EXPECT_NE(r.output.find(c.must_contain), std::string::npos) << c.name << "\n" << r.output;
+    EXPECT_EQ(testutil::count_lines(r.output), 1) << c.name << "\n" << r.output;
+    EXPECT_TRUE(testutil::read_file(out / "preview.exr") == before) << c.name;
+  }
+  auto r = run_cli("filter " + in + " --out " + out.path() + " --radius -1");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("--radius"), std::string::npos);
+  EXPECT_TRUE(testutil::read_file(out / "preview.exr") == before);
+}
+
+TEST(FilterJob, RerunWithMorePassesResumesAndMatchesAFreshRun) {
+  testutil::TempDir dir, resumed, fresh;
+  const std::string common = " --passes 4 --spp 2 --width 64 --height 48 --quiet";
+  ASSERT_EQ(run_cli("render --out " + dir.path() + common + " --pass-range 0:2").code, 0);
+  ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + resumed.path() + " --quiet").code, 0);
+  ASSERT_EQ(run_cli("render --out " + dir.path() + common).code, 0);
+  auto r = run_cli("filter " + dir.path() + " --out " + resumed.path());
+  ASSERT_EQ(r.code, 0);
+  EXPECT_NE(r.output.find("resuming after pass 2"), std::string::npos) << r.output;
+  ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + fresh.path() + " --quiet").code, 0);
+  for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+    EXPECT_TRUE(testutil::read_file(resumed / f) == testutil::read_file(fresh / f)) << f;
+}
+
+TEST(FilterQuality, FilteredPreviewIsCloserToReferenceThanThePlainAverage) {
+  testutil::TempDir ref, out;
+  const std::string size = " --width 80 --height 60 --quiet";
+  ASSERT_EQ(
+      run_cli("render --out " + ref.path() + size + " --passes 1 --spp 2048 --shift none --seed 99")
+          .code,
+      0);
+  const auto reference = ldr(read_rgb(ref / "pass_0000.exr"));
+  for (int n : {4, 16}) {
+    testutil::TempDir passes;
+    ASSERT_EQ(
+        run_cli("render --out " + passes.path() + size + " --spp 4 --passes " + std::to_string(n))
+            .code,
+        0);
+    ASSERT_EQ(run_cli("filter " + passes.path() + " --out " + out.path() + " --quiet").code, 0);
+    const auto preview = read_rgb(out / "preview.exr");
+    const auto average = ldr(read_rgb(out / "average.exr"));
+    const double e_f = filter::rel_mse(preview, reference),
+                 e_a = filter::rel_mse(average, reference);
+    const double s_f = filter::ssim8(preview, reference), s_a = filter::ssim8(average, reference);
+    std::printf("N=%d relMSE filtered %.5f average %.5f; SSIM filtered %.4f average %.4f\n", n, e_f,
+                e_a, s_f, s_a);
+    EXPECT_LT(e_f, e_a) << "N=" << n;
+    EXPECT_GT(s_f, s_a) << "N=" << n;
+  }
+}
