@@ -63,3 +63,26 @@ inline int count_lines(const std::string& s) {
 }
 
 }  // namespace testutil
+
+namespace testutil {
+
+// Starts `shiftstack ARGS` in the background with output to `log`; returns its pid (the shell
+// execs the binary, so signals reach it directly).
+inline pid_t spawn_cli(const std::string& args, const std::string& log) {
+  const std::string cmd = "exec " + std::string(SHIFTSTACK_BIN) + " " + args + " >" + log + " 2>&1";
+  const pid_t pid = fork();
+  if (pid == 0) {
+    execl("/bin/sh", "sh", "-c", cmd.c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  return pid;
+}
+
+// Waits for pid; returns its exit code, or 128 + signal.
+inline int wait_exit(pid_t pid) {
+  int status = 0;
+  waitpid(pid, &status, 0);
+  return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+}
+
+}  // namespace testutil

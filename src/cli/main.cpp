@@ -54,7 +54,7 @@ void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& s
 }
 
 void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::string& mode,
-                        std::string& spatial) {
+                        std::string& spatial, bool common = true) {
   auto& p = o.params;
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
@@ -72,6 +72,7 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::str
   app->add_option("--ks", p.ks, "no-shift spread constant")->capture_default_str();
   app->add_option("--exposure", p.exposure, "exposure before the clamp to [0,1]")
       ->capture_default_str();
+  if (!common) return;
   app->add_option("--threads", o.threads, "worker threads, 0 = all cores")->capture_default_str();
   app->add_flag("--quiet", o.quiet, "no progress output");
 }
@@ -107,6 +108,28 @@ int main(int argc, char** argv) {
   filt->add_option("--out", filter_opts.out_dir, "output folder")->required();
   add_filter_options(filt, filter_opts, f_mode, f_spatial);
 
+  bool watch = false;
+  int watch_passes = 0;
+  double watch_timeout = 3600;
+  filt->add_flag("--watch", watch, "keep running and fold in pass files as they appear");
+  filt->add_option("--passes", watch_passes,
+                   "with --watch: passes to wait for (0: from the headers)")
+      ->capture_default_str();
+  filt->add_option("--timeout", watch_timeout, "with --watch: give up after this many seconds")
+      ->capture_default_str();
+
+  ss::stream::RunJobOptions run_opts;
+  std::string u_shift = "hammersley", u_range, u_comp = "piz", u_mode = "progressive",
+              u_spatial = "linear";
+  auto* run = app.add_subcommand("run", "render and filter in one flow graph; rerun to resume");
+  run->add_option("scene", run_opts.render.scene, "scene: builtin:cornell")->capture_default_str();
+  run->add_option("--out", run_opts.out_dir, "output folder (passes/ and the previews)")
+      ->required();
+  add_render_options(run, run_opts.render, u_shift, u_range, u_comp);
+  add_filter_options(run, run_opts.filter, u_mode, u_spatial, false);
+  run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
+  run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -120,10 +143,25 @@ int main(int argc, char** argv) {
     }
     if (filt->parsed()) {
       finish_filter_options(filter_opts, f_mode, f_spatial);
-      ss::stream::run_filter(filter_opts);
+      if (watch) {
+        ss::stream::install_signal_handlers();
+        ss::stream::run_watch(filter_opts, watch_passes, watch_timeout);
+      } else {
+        ss::stream::run_filter(filter_opts);
+      }
+    }
+    if (run->parsed()) {
+      if (!u_range.empty()) throw ss::Error("--pass-range", "not supported by run (use render)");
+      finish_render_options(run_opts.render, u_shift, u_range, u_comp);
+      finish_filter_options(run_opts.filter, u_mode, u_spatial);
+      run_opts.filter.threads = run_opts.render.threads;
+      run_opts.filter.quiet = run_opts.render.quiet;
+      ss::stream::install_signal_handlers();
+      ss::stream::run_all(run_opts);
     }
   } catch (const ss::Interrupted& e) {
-    std::fprintf(stderr, "shiftstack: interrupted; rerun the same command to resume\n");
+    std::fprintf(stderr, "shiftstack: interrupted by signal %d; rerun the same command to resume\n",
+                 e.signal());
     return 128 + e.signal();
   } catch (const std::exception& e) {
     std::fprintf(stderr, "shiftstack: error: %s\n", e.what());

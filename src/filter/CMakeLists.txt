@@ -1,4 +1,6 @@
 add_library(shiftstack_filter STATIC filter.cpp metrics.cpp)
 target_link_libraries(shiftstack_filter PUBLIC shiftstack_core PRIVATE TBB::tbb)
-target_compile_options(shiftstack_filter PRIVATE -O3)
+# -fno-math-errno / -fno-trapping-math let GCC vectorise sqrt and the branch-free selects; they
+# change no result (IEEE semantics stay, only errno and FP-exception flags are not kept).
+target_compile_options(shiftstack_filter PRIVATE -O3 -fno-math-errno -fno-trapping-math)
 target_include_directories(shiftstack_filter PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

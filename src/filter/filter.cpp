@@ -134,9 +134,10 @@ RowPtrs row_ptrs(const PassView& v, int y, int xoff) {
 // Accumulates one tap offset over x in [0, n): centre row c (indexed like the accumulators) and
 // neighbour row q (already offset by dx).
 template <bool kA, bool kN, bool kZ>
-void accumulate(int n, float wg, const Consts& k, const RowPtrs& c, const RowPtrs& q,
-                float* __restrict nr, float* __restrict ng, float* __restrict nb,
-                float* __restrict den) {
+[[gnu::always_inline]] inline void accumulate(int n, float wg, const Consts& k, const RowPtrs& c,
+                                              const RowPtrs& q, float* __restrict nr,
+                                              float* __restrict ng, float* __restrict nb,
+                                              float* __restrict den) {
   for (int x = 0; x < n; ++x) {
     float qr = q.r[x], qg = q.g[x], qb = q.b[x];
     const float s = qr + qg + qb;
@@ -173,15 +174,33 @@ void accumulate(int n, float wg, const Consts& k, const RowPtrs& c, const RowPtr
   }
 }
 
-using AccumFn = void (*)(int, float, const Consts&, const RowPtrs&, const RowPtrs&, float*, float*,
-                         float*, float*);
+// One clone per instruction set (AVX-512, AVX2, baseline SSE2), picked at load time. The clones
+// run the same IEEE operations in the same order (no FMA contraction), so they agree bit for bit.
+__attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_any(
+    int feat, int n, float wg, const Consts& k, const RowPtrs& c, const RowPtrs& q, float* nr,
+    float* ng, float* nb, float* den) {
+  switch (feat) {
+    case 0:
+      return accumulate<false, false, false>(n, wg, k, c, q, nr, ng, nb, den);
+    case 1:
+      return accumulate<false, false, true>(n, wg, k, c, q, nr, ng, nb, den);
+    case 2:
+      return accumulate<false, true, false>(n, wg, k, c, q, nr, ng, nb, den);
+    case 3:
+      return accumulate<false, true, true>(n, wg, k, c, q, nr, ng, nb, den);
+    case 4:
+      return accumulate<true, false, false>(n, wg, k, c, q, nr, ng, nb, den);
+    case 5:
+      return accumulate<true, false, true>(n, wg, k, c, q, nr, ng, nb, den);
+    case 6:
+      return accumulate<true, true, false>(n, wg, k, c, q, nr, ng, nb, den);
+    default:
+      return accumulate<true, true, true>(n, wg, k, c, q, nr, ng, nb, den);
+  }
+}
 
-AccumFn pick(Features f) {
-  static const AccumFn table[8] = {accumulate<false, false, false>, accumulate<false, false, true>,
-                                   accumulate<false, true, false>,  accumulate<false, true, true>,
-                                   accumulate<true, false, false>,  accumulate<true, false, true>,
-                                   accumulate<true, true, false>,   accumulate<true, true, true>};
-  return table[(f.albedo ? 4 : 0) | (f.normal ? 2 : 0) | (f.depth ? 1 : 0)];
+int feature_code(Features f) {
+  return (f.albedo ? 4 : 0) | (f.normal ? 2 : 0) | (f.depth ? 1 : 0);
 }
 
 // Finalises num/den into the output row; where no tap had weight (centre not finite, or its
@@ -231,7 +250,7 @@ void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int
       }
   std::vector<float> acc(size_t(4) * n);
   float *nr = acc.data(), *ng = nr + n, *nb = ng + n, *den = nb + n;
-  const AccumFn fn = pick(f);
+  const int fcode = feature_code(f);
   for (int y = o.y0; y < o.y1; ++y) {
     std::fill(acc.begin(), acc.end(), 0.0f);
     const RowPtrs c = row_ptrs(ci, y, o.x0 - ci.x_origin);
@@ -247,8 +266,8 @@ void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int
           const int a = xa - o.x0;
           RowPtrs q = row_ptrs(v, yq, xa + dx - v.x_origin);
           RowPtrs cc = row_ptrs(ci, y, xa - ci.x_origin);
-          fn(xb - xa, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)], k, cc, q, nr + a, ng + a,
-             nb + a, den + a);
+          accumulate_any(fcode, xb - xa, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)], k, cc, q,
+                         nr + a, ng + a, nb + a, den + a);
         }
       }
     }

@@ -4,6 +4,7 @@ add_library(shiftstack_stream STATIC
   render_job.cpp
   band_cache.cpp
   filter_job.cpp
+  run_job.cpp
 )
 target_link_libraries(shiftstack_stream
   PUBLIC shiftstack_core shiftstack_render shiftstack_filter

@@ -13,6 +13,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 
+#include "core/cancel.h"
 #include "core/error.h"
 #include "core/progress.h"
 #include "stream/atomic_file.h"
@@ -246,6 +247,19 @@ int PreviewBuilder::resume_point(const std::vector<PassInput>& passes) const {
   }
 }
 
+int PreviewBuilder::preview_passes() const {
+  const std::string path = (fs::path(out_dir_) / "preview.exr").string();
+  std::error_code ec;
+  if (!fs::exists(path, ec)) return 0;
+  try {
+    const PassHeader h = read_pass_header(path);
+    auto n = h.int_attrs.find(kAttrPassesIn);
+    return n == h.int_attrs.end() ? 0 : std::max(0, n->second);
+  } catch (const Error&) {
+    return 0;
+  }
+}
+
 size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
@@ -321,9 +335,19 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   std::atomic<double> taps{0};
   cache.load(image.y0, std::min(image.y1, image.y0 + B));
   for (int y0 = image.y0; y0 < image.y1; y0 += B) {
+    if (cancelled()) throw Interrupted(cancel_flag().load());
     const int y1 = std::min(image.y1, y0 + B);
     const std::vector<filter::PassView> views = cache.views();
     tbb::task_group prefetch;
+    struct WaitOnExit {  // never leave the prefetch running when this band throws
+      tbb::task_group& g;
+      ~WaitOnExit() {
+        try {
+          g.wait();
+        } catch (...) {  // the first error is the one already propagating
+        }
+      }
+    } wait_on_exit{prefetch};
     if (y1 < image.y1) prefetch.run([&, y1] { cache.load(y1, std::min(image.y1, y1 + B)); });
     if (prev) {
       float* dst[kNumChannels] = {};

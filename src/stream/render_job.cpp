@@ -5,6 +5,7 @@
 #include <memory>
 #include <optional>
 
+#include "core/cancel.h"
 #include "core/error.h"
 #include "core/progress.h"
 #include "stream/atomic_file.h"
@@ -43,8 +44,17 @@ void run_render(const RenderJobOptions& o) {
   ensure_writable_dir(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
-
   render::Renderer renderer(scene, o.settings);
+  const int end = o.pass_end < 0 ? o.passes : o.pass_end;
+  ProgressReporter progress("render", int64_t(end - o.pass_begin) * o.settings.height, o.quiet);
+  render_passes(renderer, o, &progress);
+  progress.done();
+}
+
+void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
+                   ProgressReporter* progress_or_null) {
+  ProgressReporter quiet("render", 1, true);
+  ProgressReporter& progress = progress_or_null ? *progress_or_null : quiet;
   const int W = o.settings.width, H = o.settings.height;
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
 
@@ -62,7 +72,6 @@ void run_render(const RenderJobOptions& o) {
   const int chunk = compression_chunk_lines(o.compression);
   const int strip_h = std::min(H, chunk * std::max(1, (16384 + W * chunk - 1) / (W * chunk)));
 
-  ProgressReporter progress("render", int64_t(end - o.pass_begin) * H, o.quiet);
   for (int k = o.pass_begin; k < end; ++k) {
     PassMeta meta = base;
     meta.index = k;
@@ -83,6 +92,7 @@ void run_render(const RenderJobOptions& o) {
     int cur = 0;
     try {
       for (int y0 = 0; y0 < H; y0 += strip_h) {
+        if (cancelled()) throw Interrupted(cancel_flag().load());
         const int y1 = std::min(H, y0 + strip_h);
         strips[cur].reset({0, y0, W, y1}, meta.channels);
         renderer.render_rows(k, meta.shift, strips[cur]);
@@ -99,7 +109,6 @@ void run_render(const RenderJobOptions& o) {
     }
     writer.commit();
   }
-  progress.done();
 }
 
 }  // namespace shiftstack::stream

@@ -5,6 +5,7 @@
 #include <string>
 
 #include "core/pass_meta.h"
+#include "core/progress.h"
 #include "render/render.h"
 #include "stream/pass_io.h"
 
@@ -29,6 +30,11 @@ inline constexpr int kMaxImageSide = 1 << 20;
 // Renders passes [pass_begin, pass_end) into out_dir/pass_NNNN.exr. Complete passes already there
 // with matching settings are kept. Throws shiftstack::Error on bad options or I/O failure.
 void run_render(const RenderJobOptions& opts);
+
+// Renders passes [pass_begin, pass_end) of opts with an already built renderer (whose settings
+// must be opts.settings), reusing complete matching pass files; progress may be null.
+void render_passes(const render::Renderer& renderer, const RenderJobOptions& opts,
+                   shiftstack::ProgressReporter* progress);
 
 // Checks the options that every job shares; throws Error naming the option.
 void validate_render_options(const RenderJobOptions& opts);
@@ -85,6 +91,8 @@ class PreviewBuilder {
   int resume_point(const std::vector<PassInput>& passes) const;
   // Builds the outputs for passes (all of them): progressive mode folds in the last one.
   SweepStats sweep(const std::vector<PassInput>& passes);
+  // How many passes the existing preview.exr holds (0 if none or unreadable).
+  int preview_passes() const;
   // Smallest budget (bytes) with which a sweep over `passes` can run.
   size_t minimum_bytes(const std::vector<PassInput>& passes) const;
 
@@ -97,5 +105,29 @@ class PreviewBuilder {
 
 // The `shiftstack filter` command.
 void run_filter(const FilterJobOptions& opts);
+
+}  // namespace shiftstack::stream
+
+namespace shiftstack::stream {
+
+struct RunJobOptions {
+  RenderJobOptions render;  // out_dir unused: passes go to out_dir/passes
+  FilterJobOptions filter;  // input unused
+  std::string out_dir;
+  std::string log_path;  // --log FILE.jsonl (empty: none)
+  bool force = false;    // replace a run of other settings in out_dir
+};
+
+// `shiftstack run`: a oneTBB flow graph renders passes into out_dir/passes, validates each, and
+// folds it into the progressive previews in out_dir, rendering pass k+1 while pass k is filtered.
+// Rerunning resumes. Throws Error (bad options, failed pass) or Interrupted (signal).
+void run_all(const RunJobOptions& opts);
+
+// `shiftstack filter --watch`: folds passes into the previews as they appear in `dir`, in index
+// order, until `passes` are in (0: the count their headers give) or `timeout_s` pass.
+void run_watch(const FilterJobOptions& opts, int passes, double timeout_s);
+
+// Installs SIGINT/SIGTERM handlers that set cancel_flag() (a second signal kills at once).
+void install_signal_handlers();
 
 }  // namespace shiftstack::stream

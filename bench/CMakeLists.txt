@@ -1,0 +1,6 @@
+find_package(benchmark CONFIG)
+if(benchmark_FOUND)
+  add_executable(bench_filter_kernel bench_filter_kernel.cpp)
+  target_link_libraries(bench_filter_kernel PRIVATE shiftstack_filter benchmark::benchmark TBB::tbb)
+  set_target_properties(bench_filter_kernel PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})
+endif()

@@ -1,0 +1,78 @@
+// Google Benchmark of the filter kernels on in-memory passes: taps per second of the fast kernel
+// against the plain reference, single thread, for several radii and pass counts.
+#include <benchmark/benchmark.h>
+
+#include <random>
+#include <vector>
+
+#include "core/image.h"
+#include "filter/filter.h"
+
+using namespace shiftstack;
+using namespace shiftstack::filter;
+
+namespace {
+
+struct Fixture {
+  std::vector<PlanarImage> imgs;
+  std::vector<PassView> views;
+  std::vector<float> out[3];
+  TileOut tile;
+  Fixture(int K, int W, int H) {
+    std::mt19937 rng(1);
+    std::uniform_real_distribution<float> u(0.f, 1.f);
+    for (int j = 0; j < K; ++j) {
+      PlanarImage img(Region::of_size(W, H), ChannelSet::all());
+      for (int c = 0; c < kNumChannels; ++c)
+        for (int i = 0; i < W * H; ++i) img.plane(channel_at(c))[i] = 0.5f + 0.05f * u(rng);
+      imgs.push_back(std::move(img));
+    }
+    for (int j = 0; j < K; ++j) {
+      PassView v;
+      for (int c = 0; c < kNumChannels; ++c) v.base[c] = imgs[j].plane(channel_at(c));
+      v.row_stride = size_t(W);
+      v.ring_rows = H;
+      v.rows = Region::of_size(W, H);
+      v.shift = hammersley_shift(j, K);
+      views.push_back(v);
+    }
+    tile.region = Region::of_size(W, H);
+    tile.stride = size_t(W);
+    for (int c = 0; c < 3; ++c) {
+      out[c].assign(size_t(W) * H, 0.f);
+      tile.rgb[c] = out[c].data();
+    }
+  }
+};
+
+void run(benchmark::State& state, bool reference) {
+  const int R = int(state.range(0)), K = int(state.range(1));
+  const int W = 256, H = 64;
+  Fixture f(K, W, H);
+  FilterParams p;
+  p.radius = R;
+  const Region image = Region::of_size(W, H);
+  for (auto _ : state) {
+    if (reference)
+      filter_tile_reference(p, f.views, K - 1, Features{}, image, f.tile);
+    else
+      filter_tile(p, f.views, K - 1, Features{}, image, f.tile);
+    benchmark::DoNotOptimize(f.out[0].data());
+  }
+  const double taps = double(W) * H * K * (2 * R + 1) * (2 * R + 1);
+  state.counters["taps/s"] =
+      benchmark::Counter(taps, benchmark::Counter::kIsIterationInvariantRate);
+}
+
+void BM_Fast(benchmark::State& s) {
+  run(s, false);
+}
+void BM_Reference(benchmark::State& s) {
+  run(s, true);
+}
+
+}  // namespace
+
+BENCHMARK(BM_Fast)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
+BENCHMARK_MAIN();

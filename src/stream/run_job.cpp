@@ -1,0 +1,409 @@
+// The product's main job: a oneTBB flow graph
+//
+//   input_node(pass index) -> limiter(2) -> render -> validate -> sequencer -> filter -> log
+//                                 ^-------------------- decrement ------------------------'
+//
+// Render and filter each run one pass at a time (their inner loops are TBB-parallel), so
+// rendering pass k+1 overlaps filtering pass k on the shared cores without oversubscription; the
+// limiter keeps at most two passes in flight; the sequencer restores index order (the fold is
+// progressive); every pass yields a record, failed or not, so the sequencer never waits forever.
+#include <signal.h>
+#include <sys/resource.h>
+#include <tbb/flow_graph.h>
+#include <tbb/global_control.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <thread>
+
+#include "core/cancel.h"
+#include "core/error.h"
+#include "core/progress.h"
+#include "stream/atomic_file.h"
+#include "stream/stream.h"
+
+namespace shiftstack::stream {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+double seconds_since(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
+
+double peak_rss_mb() {
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  return double(ru.ru_maxrss) / 1024.0;
+}
+
+void on_signal(int sig) {
+  cancel_flag().store(sig);
+}
+
+// The settings that make a run; a rerun in the same folder must match them.
+nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& scene_hash) {
+  const auto& r = o.render;
+  const auto& p = o.filter.params;
+  nlohmann::ordered_json j;
+  j["scene"] = r.scene;
+  j["scene_hash"] = scene_hash;
+  j["passes"] = r.passes;
+  j["spp"] = r.settings.spp;
+  j["width"] = r.settings.width;
+  j["height"] = r.settings.height;
+  j["shift"] = shift_scheme_name(r.shift);
+  j["seed"] = std::to_string(r.settings.seed);
+  j["max_depth"] = r.settings.max_depth;
+  j["compression"] = compression_name(r.compression);
+  j["mode"] = filter::mode_name(o.filter.mode);
+  j["radius"] = p.radius;
+  j["kc"] = p.kc;
+  j["ka"] = p.ka;
+  j["zmax"] = p.zmax;
+  j["nmax"] = p.nmax;
+  j["sigma"] = p.sigma;
+  j["spatial"] = filter::spatial_name(p.spatial);
+  j["ks"] = p.ks;
+  j["exposure"] = p.exposure;
+  return j;
+}
+
+void check_run_settings(const std::string& path, const nlohmann::ordered_json& now, bool force) {
+  std::error_code ec;
+  if (!fs::exists(path, ec)) return;
+  nlohmann::json before;
+  try {
+    std::ifstream f(path);
+    before = nlohmann::json::parse(f);
+  } catch (const std::exception& e) {
+    if (force) return;
+    throw Error(
+        path, std::string("unreadable run settings (") + e.what() + "); use --force to start over");
+  }
+  std::string diff;
+  for (auto it = now.begin(); it != now.end(); ++it) {
+    if (it.key() == "scene_hash") continue;
+    const auto b = before.find(it.key());
+    if (b == before.end() || *b != it.value())
+      diff += (diff.empty() ? "" : ", ") + it.key() + " was " +
+              (b == before.end() ? std::string("unset") : b->dump()) + ", now " + it.value().dump();
+  }
+  if (diff.empty() && before.value("scene_hash", "") != now["scene_hash"])
+    diff = "the scene content changed (same name, other hash)";
+  if (!diff.empty() && !force)
+    throw Error(path, "this folder holds a run with other settings: " + diff +
+                          " (use another --out, or --force to replace it)");
+}
+
+struct PassRecord {
+  int index = 0;
+  bool ok = true;
+  bool reused = false;
+  std::string error;
+  double render_s = 0, filter_s = 0;
+  double samples = 0;
+  std::optional<PassInput> input;
+  SweepStats sweep;
+};
+
+}  // namespace
+
+void install_signal_handlers() {
+  struct sigaction sa {};
+  sa.sa_handler = on_signal;
+  sigemptyset(&sa.sa_mask);
+  sa.sa_flags = SA_RESETHAND;  // a second signal terminates at once
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
+
+void run_all(const RunJobOptions& o) {
+  RenderJobOptions ro = o.render;
+  ro.out_dir = (fs::path(o.out_dir) / "passes").string();
+  ro.pass_begin = 0;
+  ro.pass_end = -1;
+  ro.quiet = true;
+  validate_render_options(ro);
+  o.filter.params.validate();
+  if (o.filter.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
+  auto scene = render::load_scene(ro.scene);
+  ensure_writable_dir(o.out_dir);
+  ensure_writable_dir(ro.out_dir);
+  std::optional<tbb::global_control> limit;
+  if (ro.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, ro.threads);
+
+  render::Renderer renderer(scene, ro.settings);
+  const std::string scene_hash = renderer.settings_hash(ro.shift, ro.passes);
+  const auto settings = run_settings(o, scene_hash);
+  const std::string settings_path = (fs::path(o.out_dir) / "run.json").string();
+  check_run_settings(settings_path, settings, o.force);
+  if (o.force) {
+    std::error_code ec;
+    for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+      fs::remove(fs::path(o.out_dir) / f, ec);
+  }
+  write_file_atomic(settings_path, settings.dump(2) + "\n");
+
+  // Memory: the renderer holds two strips; the filter gets the rest of the budget.
+  const int W = ro.settings.width, H = ro.settings.height, N = ro.passes;
+  const int chunk = compression_chunk_lines(ro.compression);
+  const int strip_h = std::min(H, chunk * std::max(1, (16384 + W * chunk - 1) / (W * chunk)));
+  const size_t render_bytes = 2 * size_t(strip_h) * size_t(W) * kNumChannels * sizeof(float);
+  const size_t budget = size_t(o.filter.mem_mb) * 1024 * 1024;
+  if (render_bytes >= budget)
+    throw Error("--mem-mb", "budget too small: rendering alone needs " +
+                                std::to_string(render_bytes / (1024 * 1024) + 1) + " MB");
+  PreviewBuilder builder(o.out_dir, o.filter.params, o.filter.mode, budget - render_bytes);
+  {  // refuse up front, not after the first pass, if the filter cannot fit what is left
+    PassInput probe;
+    probe.header.data_window = Region::of_size(W, H);
+    probe.header.chunk_lines = chunk;
+    probe.header.file_channels = kNumChannels;
+    probe.header.channels = ChannelSet::all();
+    const size_t need =
+        builder.minimum_bytes(std::vector<PassInput>(size_t(N), probe)) + render_bytes;
+    if (need > budget)
+      throw Error("--mem-mb", "budget of " + std::to_string(o.filter.mem_mb) +
+                                  " MB is too small for " + std::to_string(N) + " passes of " +
+                                  std::to_string(W) + " pixels width: at least " +
+                                  std::to_string(need / (1024 * 1024) + 1) + " MB needed");
+  }
+
+  std::ofstream log;
+  if (!o.log_path.empty()) {
+    log.open(o.log_path, std::ios::app);
+    if (!log) throw Error(o.log_path, "cannot open log file for appending");
+  }
+
+  PassMeta base;
+  base.passes = N;
+  base.scheme = ro.shift;
+  base.spp = ro.settings.spp;
+  base.seed = ro.settings.seed;
+  base.scene_hash = scene_hash;
+  base.channels = ChannelSet::all();
+  base.width = W;
+  base.height = H;
+
+  // Which passes the previews already hold (resume): only a prefix of complete, matching passes.
+  std::vector<PassInput> inputs;
+  int resume = 0;
+  {
+    std::vector<PassInput> have;
+    for (int k = 0; k < N; ++k) {
+      PassMeta m = base;
+      m.index = k;
+      m.shift = pass_shift(ro.shift, k, N);
+      const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
+      if (!pass_matches(path, m)) break;
+      have.push_back({read_pass_header(path), m.shift});
+    }
+    resume = have.empty() ? 0 : builder.resume_point(have);
+  }
+
+  ProgressReporter progress("run", int64_t(N) * 2, o.filter.quiet);
+  const auto t_start = Clock::now();
+  std::atomic<bool> failed{false};  // read by the source, set by the log node
+  std::string first_error;          // written once, by the (serial) log node
+  int folded = 0;
+
+  tbb::flow::graph g;
+  int next = 0;
+  tbb::flow::input_node<int> source(g, [&](tbb::flow_control& fc) -> int {
+    if (next >= N || cancelled() || failed) {
+      fc.stop();
+      return 0;
+    }
+    return next++;
+  });
+  tbb::flow::limiter_node<int> limiter(g, 2);
+  tbb::flow::function_node<int, PassRecord> render_node(g, 1, [&](int k) {
+    PassRecord rec;
+    rec.index = k;
+    const auto t0 = Clock::now();
+    try {
+      PassMeta m = base;
+      m.index = k;
+      m.shift = pass_shift(ro.shift, k, N);
+      const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
+      if (pass_matches(path, m)) {
+        rec.reused = true;
+      } else {
+        RenderJobOptions one = ro;
+        one.pass_begin = k;
+        one.pass_end = k + 1;
+        render_passes(renderer, one, nullptr);
+        rec.samples = double(W) * H * ro.settings.spp;
+      }
+    } catch (const Interrupted&) {
+      rec.ok = false;
+      rec.error = "interrupted";
+    } catch (const std::exception& e) {
+      rec.ok = false;
+      rec.error = e.what();
+    }
+    rec.render_s = seconds_since(t0);
+    return rec;
+  });
+  tbb::flow::function_node<PassRecord, PassRecord> validate_node(g, 1, [&](PassRecord rec) {
+    if (!rec.ok) return rec;
+    try {
+      const std::string path = (fs::path(ro.out_dir) / pass_file_name(rec.index)).string();
+      PassInput in{read_pass_header(path), pass_shift(ro.shift, rec.index, N)};
+      check_inputs({in});
+      rec.input = std::move(in);
+    } catch (const std::exception& e) {
+      rec.ok = false;
+      rec.error = e.what();
+    }
+    return rec;
+  });
+  tbb::flow::sequencer_node<PassRecord> sequencer(
+      g, [](const PassRecord& r) { return size_t(r.index); });
+  tbb::flow::function_node<PassRecord, PassRecord> filter_node(g, 1, [&](PassRecord rec) {
+    if (!rec.ok || failed) return rec;
+    inputs.push_back(*rec.input);
+    if (int(inputs.size()) <= resume) return rec;  // already folded before the restart
+    const auto t0 = Clock::now();
+    try {
+      if (inputs.size() == 1) check_inputs(inputs);
+      rec.sweep = builder.sweep(inputs);
+      folded = int(inputs.size());
+    } catch (const Interrupted&) {
+      rec.ok = false;
+      rec.error = "interrupted";
+    } catch (const std::exception& e) {
+      rec.ok = false;
+      rec.error = e.what();
+    }
+    rec.filter_s = seconds_since(t0);
+    return rec;
+  });
+  tbb::flow::function_node<PassRecord, tbb::flow::continue_msg> log_node(
+      g, 1, [&](const PassRecord& rec) {
+        if (!rec.ok && !failed && rec.error != "interrupted") {
+          first_error = rec.error;
+          failed = true;
+        }
+        progress.add(2);
+        char buf[256];
+        const double el = seconds_since(t_start);
+        if (rec.ok)
+          std::snprintf(
+              buf, sizeof buf, "pass %d/%d %s %.2fs%s, filtered %.2fs", rec.index + 1, N,
+              rec.reused ? "reused" : "rendered", rec.render_s,
+              rec.reused
+                  ? ""
+                  : (" (" + std::to_string(int(rec.samples / std::max(rec.render_s, 1e-9) / 1e3)) +
+                     " ksamples/s)")
+                        .c_str(),
+              rec.filter_s);
+        else
+          std::snprintf(buf, sizeof buf, "pass %d/%d failed: %s", rec.index + 1, N,
+                        rec.error.c_str());
+        progress.set_status(buf);
+        if (log.is_open()) {
+          nlohmann::ordered_json j;
+          j["pass"] = rec.index;
+          j["ok"] = rec.ok;
+          if (!rec.ok) j["error"] = rec.error;
+          j["reused"] = rec.reused;
+          j["render_s"] = rec.render_s;
+          j["filter_s"] = rec.filter_s;
+          j["samples"] = rec.samples;
+          j["taps"] = rec.sweep.taps;
+          j["filter_bytes"] = rec.sweep.peak_accounted_bytes;
+          j["peak_rss_mb"] = peak_rss_mb();
+          j["elapsed_s"] = el;
+          log << j.dump() << "\n";
+          log.flush();
+        }
+        return tbb::flow::continue_msg();
+      });
+  tbb::flow::make_edge(source, limiter);
+  tbb::flow::make_edge(limiter, render_node);
+  tbb::flow::make_edge(render_node, validate_node);
+  tbb::flow::make_edge(validate_node, sequencer);
+  tbb::flow::make_edge(sequencer, filter_node);
+  tbb::flow::make_edge(filter_node, log_node);
+  tbb::flow::make_edge(log_node, limiter.decrementer());
+  source.activate();
+  g.wait_for_all();
+  progress.done();
+
+  if (cancelled()) throw Interrupted(cancel_flag().load());
+  if (!first_error.empty()) throw Error(first_error);
+  if (folded < N && resume < N) throw Error("run", "internal: not every pass was folded");
+  log_line("run: done, " + std::to_string(N) + " passes in " +
+           std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
+}
+
+void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
+  o.params.validate();
+  if (o.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
+  if (!(timeout_s > 0)) throw Error("--timeout", "must be positive");
+  if (passes < 0) throw Error("--passes", "must be >= 0");
+  if (o.mode != filter::Mode::Progressive)
+    throw Error("--watch", "works with --mode progressive only");
+  std::error_code ec;
+  if (!fs::is_directory(o.input, ec)) throw Error(o.input, "--watch needs a folder of pass files");
+  ensure_writable_dir(o.out_dir);
+  std::optional<tbb::global_control> limit;
+  if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
+  PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024);
+  const int held = builder.preview_passes();  // what an earlier run left in the preview
+  const auto t0 = Clock::now();
+  std::vector<PassInput> inputs;
+  int N = passes;
+  ProgressReporter progress("watch", std::max(1, N), o.quiet);
+  auto fold = [&](size_t k) {
+    const std::vector<PassInput> first(inputs.begin(), inputs.begin() + k);
+    const SweepStats s = builder.sweep(first);
+    char buf[160];
+    std::snprintf(buf, sizeof buf, "pass %zu/%d folded in %.2fs", k, N, s.seconds);
+    progress.set_status(buf);
+  };
+  while (N == 0 || int(inputs.size()) < N) {
+    if (cancelled()) throw Interrupted(cancel_flag().load());
+    const int k = int(inputs.size());
+    // Passes are folded in index order (the result then equals the batch filter); a pass under
+    // its final name is complete, since writers rename it into place.
+    const std::string path = (fs::path(o.input) / pass_file_name(k)).string();
+    if (!fs::exists(path, ec)) {
+      if (seconds_since(t0) > timeout_s)
+        throw Error(o.input, "timed out after " + std::to_string(timeout_s) + "s with " +
+                                 std::to_string(k) + " of " + (N ? std::to_string(N) : "?") +
+                                 " passes folded in (the previews hold them)");
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      continue;
+    }
+    PassHeader h = read_pass_header(path);
+    if (!h.has_meta)
+      throw Error(path, "no shiftstack attributes; --watch needs shiftstack pass files");
+    if (N == 0) N = h.meta.passes;
+    inputs.push_back({h, h.meta.shift});
+    check_inputs(inputs);
+    progress.add(1);
+    const int n = int(inputs.size());
+    if (n < held) continue;  // catching up with what the existing preview may already hold
+    if (n == held && builder.resume_point(inputs) == held) {
+      progress.set_status("resuming after pass " + std::to_string(held) + " (preview.exr)");
+      continue;
+    }
+    if (n == held)
+      for (int j = 1; j <= n; ++j) fold(size_t(j));  // the old preview was of other inputs
+    else
+      fold(size_t(n));
+  }
+  progress.done();
+}
+
+}  // namespace shiftstack::stream

@@ -1,0 +1,191 @@
+// `shiftstack run` and `filter --watch`: equality with render + filter, resume after kill -9 and
+// SIGTERM, settings mismatch, concurrent preview readers, passes arriving out of order.
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <random>
+#include <thread>
+
+#include "stream/stream.h"
+#include "test_util.h"
+
+using namespace shiftstack;
+using namespace shiftstack::stream;
+using testutil::run_cli;
+namespace fs = std::filesystem;
+
+namespace {
+
+const char* kOutputs[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
+const std::string kSmall = " --passes 4 --spp 2 --width 64 --height 48 --quiet";
+
+void expect_same_outputs(const std::string& a, const std::string& b) {
+  for (const char* f : kOutputs)
+    EXPECT_TRUE(testutil::read_file(a + "/" + f) == testutil::read_file(b + "/" + f)) << f;
+}
+
+// The reference: one uninterrupted run, made once.
+const std::string& reference_run(const std::string& settings) {
+  static std::map<std::string, std::unique_ptr<testutil::TempDir>> runs;
+  auto& d = runs[settings];
+  if (!d) {
+    d = std::make_unique<testutil::TempDir>();
+    auto r = run_cli("run --out " + d->path() + settings);
+    EXPECT_EQ(r.code, 0) << r.output;
+  }
+  return d->path();
+}
+
+}  // namespace
+
+TEST(Run, EqualsRenderThenFilterBitForBit) {
+  testutil::TempDir sep;
+  const std::string ref = reference_run(kSmall);
+  ASSERT_EQ(run_cli("render --out " + sep.path() + "/passes" + kSmall).code, 0);
+  ASSERT_EQ(run_cli("filter " + sep.path() + "/passes --out " + sep.path() + " --quiet").code, 0);
+  expect_same_outputs(ref, sep.path());
+  for (int k = 0; k < 4; ++k) {
+    const std::string f = "/passes/" + pass_file_name(k);
+    EXPECT_TRUE(testutil::read_file(ref + f) == testutil::read_file(sep.path() + f)) << f;
+  }
+}
+
+TEST(Run, ResumesAfterKillAtRandomMomentsBitIdentical) {
+  const std::string settings = " --passes 6 --spp 4 --width 96 --height 64 --quiet";
+  const std::string ref = reference_run(settings);
+  std::mt19937 rng(12345);
+  for (int trial = 0; trial < 4; ++trial) {
+    testutil::TempDir dir;
+    // Up to three kills at random moments, then a run to the end.
+    for (int kill = 0; kill < 3; ++kill) {
+      const pid_t pid = testutil::spawn_cli("run --out " + dir.path() + settings,
+                                            dir.path() + "/log" + std::to_string(kill));
+      std::this_thread::sleep_for(
+          std::chrono::milliseconds(std::uniform_int_distribution<int>(20, 700)(rng)));
+      ::kill(pid, SIGKILL);
+      testutil::wait_exit(pid);
+    }
+    auto r = run_cli("run --out " + dir.path() + settings);
+    ASSERT_EQ(r.code, 0) << r.output;
+    expect_same_outputs(ref, dir.path());
+    // No temp files left behind under final names; stray temps are hidden dot files only.
+    for (auto& e : fs::directory_iterator(dir.path() + "/passes"))
+      EXPECT_TRUE(e.path().filename().string().rfind("pass_", 0) == 0 ||
+                  e.path().filename().string()[0] == '.');
+  }
+}
+
+TEST(Run, SigtermStopsCleanlyAndTheRerunResumes) {
+  const std::string settings = " --passes 6 --spp 16 --width 160 --height 120 --quiet";
+  const std::string ref = reference_run(settings);
+  testutil::TempDir dir;
+  const pid_t pid = testutil::spawn_cli("run --out " + dir.path() + settings, dir.path() + "/log");
+  const auto t0 = std::chrono::steady_clock::now();
+  while (!fs::exists(dir.path() + "/passes/pass_0000.exr") &&
+         std::chrono::steady_clock::now() - t0 < std::chrono::seconds(60))
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  const auto t_kill = std::chrono::steady_clock::now();
+  ::kill(pid, SIGTERM);
+  const int code = testutil::wait_exit(pid);
+  const double stop_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_kill).count();
+  EXPECT_EQ(code, 143) << testutil::read_file(dir.path() + "/log");
+  EXPECT_LT(stop_s, 5.0);
+  EXPECT_NE(testutil::read_file(dir.path() + "/log").find("rerun the same command to resume"),
+            std::string::npos);
+  auto r =
+      run_cli("run --out " + dir.path() + settings.substr(0, settings.size() - 8));  // not quiet
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("reused"), std::string::npos) << r.output;
+  expect_same_outputs(ref, dir.path());
+}
+
+TEST(Run, OtherSettingsInTheSameFolderAreRefusedUnlessForced) {
+  testutil::TempDir dir;
+  ASSERT_EQ(run_cli("run --out " + dir.path() + kSmall).code, 0);
+  const std::string before = testutil::read_file(dir.path() + "/preview.exr");
+  auto r =
+      run_cli("run --out " + dir.path() + " --passes 4 --spp 3 --width 64 --height 48 --quiet");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("spp was 2, now 3"), std::string::npos) << r.output;
+  EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+  EXPECT_TRUE(testutil::read_file(dir.path() + "/preview.exr") == before);
+  r = run_cli("run --out " + dir.path() +
+              " --passes 4 --spp 3 --width 64 --height 48 --quiet --force");
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_FALSE(testutil::read_file(dir.path() + "/preview.exr") == before);
+}
+
+TEST(Run, ConcurrentReaderAlwaysDecodesThePreview) {
+  testutil::TempDir dir;
+  std::atomic<bool> stop{false};
+  std::atomic<int> reads{0}, failures{0};
+  std::string last_error;
+  std::thread reader([&] {
+    const std::string path = dir.path() + "/preview.exr";
+    while (!stop) {
+      if (!fs::exists(path)) continue;
+      try {
+        PassHeader h = read_pass_header(path);
+        PassReader rd(h);
+        std::vector<float> buf(size_t(h.data_window.area()) * 3);
+        float* dst[kNumChannels] = {buf.data(), buf.data() + h.data_window.area(),
+                                    buf.data() + 2 * h.data_window.area()};
+        rd.read_rows(0, h.data_window.height(), ChannelSet::of_groups({ChannelGroup::Color}), dst,
+                     size_t(h.data_window.width()));
+        ++reads;
+      } catch (const std::exception& e) {
+        if (fs::exists(path)) {  // only a real decode failure counts
+          ++failures;
+          last_error = e.what();
+        }
+      }
+    }
+  });
+  auto r =
+      run_cli("run --out " + dir.path() + " --passes 8 --spp 1 --width 128 --height 96 --quiet");
+  stop = true;
+  reader.join();
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_GT(reads.load(), 5);
+  EXPECT_EQ(failures.load(), 0) << last_error;
+}
+
+TEST(Run, LogHasOneJsonObjectPerPass) {
+  testutil::TempDir dir;
+  auto r = run_cli("run --out " + dir.path() + kSmall + " --log " + dir.path() + "/run.jsonl");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const std::string log = testutil::read_file(dir.path() + "/run.jsonl");
+  EXPECT_EQ(testutil::count_lines(log), 4) << log;
+  for (const char* key :
+       {"\"pass\":", "\"render_s\":", "\"filter_s\":", "\"samples\":", "\"peak_rss_mb\":"})
+    EXPECT_NE(log.find(key), std::string::npos) << key;
+}
+
+TEST(Watch, PassesArrivingOutOfOrderGiveTheBatchResult) {
+  testutil::TempDir src, watched, out, batch;
+  ASSERT_EQ(run_cli("render --out " + src.path() + kSmall).code, 0);
+  const pid_t pid = testutil::spawn_cli(
+      "filter " + watched.path() + " --watch --passes 4 --timeout 60 --out " + out.path(),
+      out.path() + "/../watch.log");
+  for (int k : {2, 0, 3, 1}) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(150));
+    const std::string tmp = watched.path() + "/.incoming.tmp";
+    fs::copy_file(src.path() + "/" + pass_file_name(k), tmp);
+    fs::rename(tmp, watched.path() + "/" + pass_file_name(k));  // arrives atomically, as writers do
+  }
+  EXPECT_EQ(testutil::wait_exit(pid), 0);
+  ASSERT_EQ(run_cli("filter " + src.path() + " --out " + batch.path() + " --quiet").code, 0);
+  expect_same_outputs(batch.path(), out.path());
+}
+
+TEST(Watch, TimesOutWithAClearError) {
+  testutil::TempDir watched, out;
+  auto r =
+      run_cli("filter " + watched.path() + " --watch --passes 2 --timeout 0.3 --out " + out.path());
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("timed out"), std::string::npos) << r.output;
+}
