@@ -4,6 +4,7 @@
 #include <string>
 
 #include "core/error.h"
+#include "stream/eval.h"
 #include "stream/stream.h"
 
 namespace ss = shiftstack;
@@ -130,6 +131,15 @@ int main(int argc, char** argv) {
   run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
   run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
 
+  ss::stream::EvalOptions eval_opts;
+  auto* eval = app.add_subcommand("eval", "error of an image against a reference, also on edges");
+  eval->add_option("image", eval_opts.image, "EXR to measure")->required();
+  eval->add_option("--ref", eval_opts.ref, "reference EXR (its depth/normal AOVs give the edge mask)")
+      ->required();
+  eval->add_flag("--ldr", eval_opts.ldr, "tone-map both (exposure, clamp) before relMSE and SMAPE");
+  eval->add_option("--exposure", eval_opts.exposure, "exposure of the tone mapping")->capture_default_str();
+  eval->add_flag("--json", eval_opts.json, "print one JSON object");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -149,6 +159,10 @@ int main(int argc, char** argv) {
       } else {
         ss::stream::run_filter(filter_opts);
       }
+    }
+    if (eval->parsed()) {
+      const auto r = ss::stream::evaluate(eval_opts);
+      std::fputs(ss::stream::format_eval(r, eval_opts.json).c_str(), stdout);
     }
     if (run->parsed()) {
       if (!u_range.empty()) throw ss::Error("--pass-range", "not supported by run (use render)");

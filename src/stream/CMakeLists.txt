@@ -5,6 +5,7 @@ add_library(shiftstack_stream STATIC
   band_cache.cpp
   filter_job.cpp
   run_job.cpp
+  eval.cpp
 )
 target_link_libraries(shiftstack_stream
   PUBLIC shiftstack_core shiftstack_render shiftstack_filter

@@ -512,7 +512,7 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
     throw Error(I.header.path, "internal: rows outside the data window");
   Imf::FrameBuffer fb;
   for (Channel c : want.list()) {
-    if (!I.header.channels.has(c)) continue;
+    if (!I.header.channels.has(c) || !dst[int(c)]) continue;
     fb.insert(I.header.names[int(c)],
               Imf::Slice::Make(Imf::FLOAT, dst[int(c)], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
                                sizeof(float), sizeof(float) * stride));

@@ -1,0 +1,144 @@
+#include "stream/eval.h"
+
+#include <cmath>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+
+#include "core/error.h"
+#include "filter/filter.h"
+#include "stream/pass_io.h"
+
+namespace shiftstack::stream {
+
+filter::RgbImage read_rgb_exr(const std::string& path) {
+  const PassHeader h = read_pass_header(path);
+  if (!h.channels.has(ChannelGroup::Color)) throw Error(path, "no colour channels");
+  filter::RgbImage img;
+  img.reset(h.data_window.width(), h.data_window.height());
+  float* dst[kNumChannels] = {};
+  for (int c = 0; c < 3; ++c) dst[c] = img.c[c].data();
+  PassReader(h).read_rows(h.data_window.y0, h.data_window.y1,
+                          ChannelSet::of_groups({ChannelGroup::Color}), dst, size_t(img.width));
+  return img;
+}
+
+std::vector<unsigned char> edge_mask(const std::string& ref_path) {
+  const PassHeader h = read_pass_header(ref_path);
+  const bool has_z = h.channels.has(ChannelGroup::Depth), has_n = h.channels.has(ChannelGroup::Normal);
+  if (!has_z && !has_n) return {};
+  const int W = h.data_window.width(), H = h.data_window.height();
+  const size_t n = size_t(W) * size_t(H);
+  std::vector<float> z(has_z ? n : 0), nx(has_n ? n : 0), ny(has_n ? n : 0), nz(has_n ? n : 0);
+  float* dst[kNumChannels] = {};
+  if (has_z) dst[int(Channel::Z)] = z.data();
+  if (has_n) {
+    dst[int(Channel::NX)] = nx.data();
+    dst[int(Channel::NY)] = ny.data();
+    dst[int(Channel::NZ)] = nz.data();
+  }
+  ChannelSet want;
+  if (has_z) want.add(ChannelGroup::Depth);
+  if (has_n) want.add(ChannelGroup::Normal);
+  PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, want, dst, size_t(W));
+  auto differs = [&](size_t a, size_t b) {
+    if (has_z) {
+      const float za = z[a], zb = z[b];
+      if (za != zb) {
+        const float m = std::max(std::abs(za), std::abs(zb));
+        if (!std::isfinite(m) || std::abs(za - zb) > 0.1f * m) return true;
+      }
+    }
+    if (has_n) {
+      const float dx = nx[a] - nx[b], dy = ny[a] - ny[b], dz = nz[a] - nz[b];
+      if (dx * dx + dy * dy + dz * dz > 0.01f) return true;
+    }
+    return false;
+  };
+  std::vector<unsigned char> disc(n, 0), mask(n, 0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const size_t i = size_t(y) * W + x;
+      if ((x + 1 < W && differs(i, i + 1)) || (y + 1 < H && differs(i, i + W))) {
+        disc[i] = 1;
+        if (x + 1 < W) disc[i + 1] = 1;
+        if (y + 1 < H) disc[i + W] = 1;
+      }
+    }
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      bool any = false;
+      for (int dy = -1; dy <= 1 && !any; ++dy)
+        for (int dx = -1; dx <= 1 && !any; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          any = xx >= 0 && yy >= 0 && xx < W && yy < H && disc[size_t(yy) * W + xx];
+        }
+      mask[size_t(y) * W + x] = any;
+    }
+  return mask;
+}
+
+EvalResult evaluate(const EvalOptions& o) {
+  if (!(o.exposure > 0 && std::isfinite(o.exposure))) throw Error("--exposure", "must be > 0");
+  filter::RgbImage x = read_rgb_exr(o.image), ref = read_rgb_exr(o.ref);
+  if (x.width != ref.width || x.height != ref.height)
+    throw Error(o.image, "size " + std::to_string(x.width) + "x" + std::to_string(x.height) +
+                             " differs from the reference's " + std::to_string(ref.width) + "x" +
+                             std::to_string(ref.height));
+  auto tonemap = [&](filter::RgbImage img) {
+    for (auto& p : img.c)
+      for (auto& v : p) v = filter::to_ldr(v, o.exposure);
+    return img;
+  };
+  const filter::RgbImage xl = tonemap(x), rl = tonemap(ref);
+  const filter::RgbImage& xa = o.ldr ? xl : x;
+  const filter::RgbImage& ra = o.ldr ? rl : ref;
+  EvalResult r;
+  r.pixels = long(x.width) * x.height;
+  r.rel_mse = filter::rel_mse(xa, ra);
+  r.smape = filter::smape(xa, ra);
+  r.psnr = filter::psnr8(xl, rl);
+  r.ssim = filter::ssim8(xl, rl);
+  const auto mask = edge_mask(o.ref);
+  if (!mask.empty()) {
+    for (auto m : mask) r.edge_pixels += m;
+    if (r.edge_pixels > 0) {
+      r.edge_rel_mse = filter::rel_mse(xa, ra, &mask);
+      r.edge_smape = filter::smape(xa, ra, &mask);
+      r.edge_psnr = filter::psnr8(xl, rl, &mask);
+      r.edge_ssim = filter::ssim8(xl, rl, &mask);
+    }
+  }
+  return r;
+}
+
+std::string format_eval(const EvalResult& r, bool json) {
+  if (json) {
+    nlohmann::ordered_json j;
+    j["relmse"] = r.rel_mse;
+    j["smape"] = r.smape;
+    j["psnr"] = std::isfinite(r.psnr) ? nlohmann::json(r.psnr) : nlohmann::json("inf");
+    j["ssim"] = r.ssim;
+    j["pixels"] = r.pixels;
+    j["edge_pixels"] = r.edge_pixels;
+    if (r.edge_pixels) {
+      j["edge_relmse"] = r.edge_rel_mse;
+      j["edge_smape"] = r.edge_smape;
+      j["edge_psnr"] = std::isfinite(r.edge_psnr) ? nlohmann::json(r.edge_psnr) : nlohmann::json("inf");
+      j["edge_ssim"] = r.edge_ssim;
+    }
+    return j.dump() + "\n";
+  }
+  char buf[512];
+  std::snprintf(buf, sizeof buf, "relMSE %.6g  SMAPE %.6g  PSNR %.4f dB  SSIM %.6f  (%ld pixels)\n",
+                r.rel_mse, r.smape, r.psnr, r.ssim, r.pixels);
+  std::string s = buf;
+  if (r.edge_pixels) {
+    std::snprintf(buf, sizeof buf,
+                  "edges: relMSE %.6g  SMAPE %.6g  PSNR %.4f dB  SSIM %.6f  (%ld pixels)\n",
+                  r.edge_rel_mse, r.edge_smape, r.edge_psnr, r.edge_ssim, r.edge_pixels);
+    s += buf;
+  }
+  return s;
+}
+
+}  // namespace shiftstack::stream
