@@ -33,4 +33,4 @@ N=$((W * H))
 FULL_MB=$((W * H * 10 * 4 / 1024 / 1024))
 echo "| cornell ${W}x${H}, 1 spp | all | $N | $S | $(echo "$N / $S / 1000000" | bc -l | xargs printf '%.2f') | $((KB / 1024)) (whole pass in RAM would be $FULL_MB) |"
 echo
-echo "pass file size at ${W}x${H}: $(du -m "$OUT/big/pass_0000.exr" | cut -f1) MB (piz)"
+echo "pass file size at ${W}x${H}: $(du -m "$OUT/big/pass_0000.exr" | cut -f1) MB (zip)"

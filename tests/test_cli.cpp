@@ -76,6 +76,6 @@ TEST(CliRender, HelpPrintsEveryDefault) {
   auto r = run_cli("render --help");
   EXPECT_EQ(r.code, 0);
   for (const char* s : {"--passes INT=8", "--spp INT=8", "--width INT=320", "--height INT=240",
-                        "--shift TEXT=hammersley", "--compression TEXT=piz"})
+                        "--shift TEXT=hammersley", "--compression TEXT=zip"})
     EXPECT_NE(r.output.find(s), std::string::npos) << s;
 }

@@ -83,7 +83,7 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
     EXPECT_GT(s.band_rows, 0);
   }
   // Too small a budget is refused up front with the minimum that would do.
-  auto r = run_cli("filter " + small_passes() + " --out " + out.path() + " --mem-mb 1");
+  auto r = run_cli("filter " + small_passes() + " --out " + out.path() + " --mem-mb 1 --radius 16");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("--mem-mb"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("at least"), std::string::npos) << r.output;
@@ -269,4 +269,28 @@ TEST(FilterQuality, FilteredPreviewIsCloserToReferenceThanThePlainAverage) {
     EXPECT_LT(e_f, e_a) << "N=" << n;
     EXPECT_GT(s_f, s_a) << "N=" << n;
   }
+}
+
+TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
+  const std::string in = small_passes();
+  testutil::TempDir tiled, a, b;
+  auto passes = collect_inputs(in);
+  std::string json = "{\"passes\": [";
+  for (size_t j = 0; j < passes.size(); ++j) {
+    const std::string name = "tiled_" + std::to_string(j) + ".exr";
+    const std::string cmd = "oiiotool " + passes[j].header.path + " --tile 32 32 -o " + (tiled / name) + " 2>&1";
+    ASSERT_EQ(std::system(cmd.c_str()), 0) << cmd;
+    char shift[96];
+    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.x, passes[j].shift.y);
+    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift + "}";
+  }
+  std::ofstream(tiled / "passes.json") << json << "]}";
+  const auto t = collect_inputs(tiled / "passes.json");
+  EXPECT_TRUE(t[0].header.tiled);
+  EXPECT_EQ(t[0].header.chunk_lines, 32);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 3").code, 0);
+  auto r = run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 3");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
+  for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);
 }

@@ -94,7 +94,7 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", SHIFTSTACK_VERSION);
 
   ss::stream::RenderJobOptions render_opts;
-  std::string r_shift = "hammersley", r_range, r_comp = "piz";
+  std::string r_shift = "hammersley", r_range, r_comp = "zip";
   auto* render = app.add_subcommand("render", "render N shifted passes with AOVs to EXR files");
   render->add_option("scene", render_opts.scene, "scene: builtin:cornell")->capture_default_str();
   render->add_option("--out", render_opts.out_dir, "output folder")->required();
@@ -120,7 +120,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
 
   ss::stream::RunJobOptions run_opts;
-  std::string u_shift = "hammersley", u_range, u_comp = "piz", u_mode = "progressive",
+  std::string u_shift = "hammersley", u_range, u_comp = "zip", u_mode = "progressive",
               u_spatial = "linear";
   auto* run = app.add_subcommand("run", "render and filter in one flow graph; rerun to resume");
   run->add_option("scene", run_opts.render.scene, "scene: builtin:cornell")->capture_default_str();

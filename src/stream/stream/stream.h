@@ -20,7 +20,7 @@ struct RenderJobOptions {
   int pass_begin = 0;
   int pass_end = -1;  // exclusive; -1 = passes
   int threads = 0;    // 0 = all cores
-  Compression compression = Compression::Piz;
+  Compression compression = Compression::Zip;  // chosen by bench_pass_io (docs/RESULTS.md)
   bool quiet = false;
 };
 
