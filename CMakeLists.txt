@@ -19,6 +19,7 @@ find_package(OpenImageIO CONFIG REQUIRED)
 find_package(TBB CONFIG REQUIRED)
 find_package(embree 3 CONFIG REQUIRED)
 find_package(glm CONFIG REQUIRED)
+find_package(PNG REQUIRED)  # previews; see src/stream/pass_io.cpp for why not OpenImageIO
 find_package(nlohmann_json CONFIG REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 

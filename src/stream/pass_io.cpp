@@ -10,8 +10,8 @@
 #include <ImfOutputFile.h>
 #include <ImfStringAttribute.h>
 #include <ImfVecAttribute.h>
-#include <OpenImageIO/imageio.h>
 #include <fcntl.h>
+#include <png.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -363,47 +363,97 @@ void PassWriter::write_rows(const PlanarImage& rows) {
 }
 
 // ---- PngWriter ---------------------------------------------------------------------------------
+// libpng directly, not OpenImageIO: linking OpenImageIO costs every process about 120 MB of RSS
+// at start-up (its libraries and string table), which a tool for small-memory machines cannot
+// spend on writing a preview.
 
 struct PngWriter::Impl {
   std::string path;
   AtomicFile atomic;
-  std::unique_ptr<OIIO::ImageOutput> out;
+  FILE* file = nullptr;
+  png_structp png = nullptr;
+  png_infop info = nullptr;
   int width, height, next_row = 0;
+  int io_errno = 0;
+  std::string png_message;
   Impl(const std::string& p, int w, int h) : path(p), atomic(p), width(w), height(h) {}
+  ~Impl() {
+    if (png) png_destroy_write_struct(&png, info ? &info : nullptr);
+    if (file) std::fclose(file);
+  }
+  std::string reason() const {
+    return io_errno ? errno_text(io_errno) : (png_message.empty() ? "libpng error" : png_message);
+  }
 };
+
+namespace {
+void png_on_error(png_structp png, png_const_charp msg) {
+  auto* I = static_cast<PngWriter::Impl*>(png_get_error_ptr(png));
+  if (I->png_message.empty()) I->png_message = msg ? msg : "";
+  png_longjmp(png, 1);
+}
+void png_on_warning(png_structp, png_const_charp) {}
+void png_on_write(png_structp png, png_bytep data, size_t n) {
+  auto* I = static_cast<PngWriter::Impl*>(png_get_io_ptr(png));
+  if (std::fwrite(data, 1, n, I->file) != n) {
+    if (!I->io_errno) I->io_errno = errno ? errno : EIO;
+    png_error(png, "write failed");
+  }
+}
+void png_on_flush(png_structp png) {
+  auto* I = static_cast<PngWriter::Impl*>(png_get_io_ptr(png));
+  if (std::fflush(I->file) != 0) {
+    if (!I->io_errno) I->io_errno = errno;
+    png_error(png, "flush failed");
+  }
+}
+}  // namespace
 
 PngWriter::PngWriter(const std::string& path, int width, int height,
                      const std::vector<std::pair<std::string, std::string>>& text)
     : impl_(std::make_unique<Impl>(path, width, height)) {
-  auto& I = *impl_;
-  I.out = OIIO::ImageOutput::create("png");
-  if (!I.out) throw Error(path, "OpenImageIO has no PNG writer: " + OIIO::geterror());
-  OIIO::ImageSpec spec(width, height, 3, OIIO::TypeDesc::UINT8);
-  for (auto& [k, v] : text) spec.attribute(k, v);
-  if (!I.out->open(I.atomic.temp_path(), spec))
-    throw Error(path, "cannot create file: " + I.out->geterror());
+  Impl* I = impl_.get();
+  I->file = std::fopen(I->atomic.temp_path().c_str(), "wb");
+  if (!I->file) throw Error(path, "cannot create file: " + errno_text(errno));
+  I->png = png_create_write_struct(PNG_LIBPNG_VER_STRING, I, png_on_error, png_on_warning);
+  if (!I->png) throw Error(path, "cannot start PNG writer");
+  I->info = png_create_info_struct(I->png);
+  if (!I->info) throw Error(path, "cannot start PNG writer");
+  std::vector<png_text> chunks(text.size());
+  if (setjmp(png_jmpbuf(I->png))) throw Error(path, "write failed: " + I->reason());
+  png_set_write_fn(I->png, I, png_on_write, png_on_flush);
+  png_set_IHDR(I->png, I->info, png_uint_32(width), png_uint_32(height), 8, PNG_COLOR_TYPE_RGB,
+               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+  png_set_compression_level(I->png, 3);  // previews: speed over the last few percent of size
+  for (size_t i = 0; i < text.size(); ++i) {
+    chunks[i].compression = PNG_TEXT_COMPRESSION_NONE;
+    chunks[i].key = const_cast<char*>(text[i].first.c_str());
+    chunks[i].text = const_cast<char*>(text[i].second.c_str());
+  }
+  if (!chunks.empty()) png_set_text(I->png, I->info, chunks.data(), int(chunks.size()));
+  png_write_info(I->png, I->info);
 }
 
-PngWriter::~PngWriter() {
-  if (impl_ && impl_->out) impl_->out->close();
-}
+PngWriter::~PngWriter() = default;
 
 void PngWriter::write_rows(int y0, int y1, const unsigned char* rgb) {
-  auto& I = *impl_;
-  if (y0 != I.next_row) throw Error(I.path, "internal: rows out of order");
-  if (!I.out->write_scanlines(y0, y1, 0, OIIO::TypeDesc::UINT8, rgb))
-    throw Error(I.path, "write failed: " + I.out->geterror());
-  I.next_row = y1;
+  Impl* I = impl_.get();
+  if (y0 != I->next_row || y1 > I->height) throw Error(I->path, "internal: rows out of order");
+  if (setjmp(png_jmpbuf(I->png))) throw Error(I->path, "write failed: " + I->reason());
+  for (int y = y0; y < y1; ++y)
+    png_write_row(I->png, const_cast<png_bytep>(rgb + size_t(y - y0) * 3 * size_t(I->width)));
+  I->next_row = y1;
 }
 
 void PngWriter::commit() {
-  auto& I = *impl_;
-  if (I.next_row != I.height) throw Error(I.path, "internal: commit before all rows were written");
-  const bool ok = I.out->close();
-  const std::string err = ok ? "" : I.out->geterror();
-  I.out.reset();
-  if (!ok) throw Error(I.path, "write failed: " + err);
-  I.atomic.commit();
+  Impl* I = impl_.get();
+  if (I->next_row != I->height) throw Error(I->path, "internal: commit before all rows were written");
+  if (setjmp(png_jmpbuf(I->png))) throw Error(I->path, "write failed: " + I->reason());
+  png_write_end(I->png, I->info);
+  const int rc = std::fclose(I->file);
+  I->file = nullptr;
+  if (rc != 0) throw Error(I->path, "write failed: " + errno_text(errno));
+  I->atomic.commit();
 }
 
 // ---- headers -----------------------------------------------------------------------------------

@@ -54,9 +54,9 @@ class PngWriter {
   ~PngWriter();
   void write_rows(int y0, int y1, const unsigned char* rgb);  // interleaved, width * 3 per row
   void commit();
+  struct Impl;  // public so libpng's C callbacks can reach it
 
  private:
-  struct Impl;
   std::unique_ptr<Impl> impl_;
 };
 
