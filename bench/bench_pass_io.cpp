@@ -50,7 +50,8 @@ void BM_Write(benchmark::State& state) {
   pass_pixels();
   for (auto _ : state) write_once(c);
   const double bytes = double(W) * H * kNumChannels * sizeof(float);
-  state.counters["raw_MB/s"] = benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["raw_MB/s"] =
+      benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["file_MB"] = double(std::filesystem::file_size(path_for(c))) / 1e6;
   state.counters["ratio"] = bytes / double(std::filesystem::file_size(path_for(c)));
   state.SetLabel(compression_name(c));
@@ -67,7 +68,8 @@ void BM_Read(benchmark::State& state) {
     r.read_rows(0, H, ChannelSet::all(), dst, W);
   }
   const double bytes = double(W) * H * kNumChannels * sizeof(float);
-  state.counters["raw_MB/s"] = benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["raw_MB/s"] =
+      benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
   state.SetLabel(compression_name(c));
   std::filesystem::remove(path_for(c));
 }

@@ -278,7 +278,8 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   std::string json = "{\"passes\": [";
   for (size_t j = 0; j < passes.size(); ++j) {
     const std::string name = "tiled_" + std::to_string(j) + ".exr";
-    const std::string cmd = "oiiotool " + passes[j].header.path + " --tile 32 32 -o " + (tiled / name) + " 2>&1";
+    const std::string cmd =
+        "oiiotool " + passes[j].header.path + " --tile 32 32 -o " + (tiled / name) + " 2>&1";
     ASSERT_EQ(std::system(cmd.c_str()), 0) << cmd;
     char shift[96];
     std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.x, passes[j].shift.y);
@@ -289,7 +290,8 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
   ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 3").code, 0);
-  auto r = run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 3");
+  auto r =
+      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 3");
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);

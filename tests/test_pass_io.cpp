@@ -6,6 +6,12 @@
 #include <fstream>
 #include <random>
 
+#include <ImfChannelList.h>
+#include <ImfFrameBuffer.h>
+#include <ImfHeader.h>
+#include <ImfOutputFile.h>
+#include <sys/wait.h>
+
 #include "core/error.h"
 #include "stream/atomic_file.h"
 #include "stream/pass_io.h"
@@ -190,4 +196,87 @@ TEST(PassIo, FullDiskFailsCleanlyAndKeepsExistingPasses) {
   EXPECT_FALSE(fs::exists(mnt + "/pass_0001.exr"));
   EXPECT_EQ(files_in(mnt), 1);
   EXPECT_TRUE(testutil::read_file(keep) == before);
+}
+
+TEST(PassIo, FileOfAKilledWriterIsIncompleteAndRefused) {
+  testutil::TempDir dir;
+  const std::string path = dir / "killed.exr";
+  const pid_t pid = fork();
+  if (pid == 0) {  // a writer that dies after half the rows, before writing the offset table
+    // Noisy data, so that the written chunks leave the stream's buffer and reach the file.
+    Imf::Header h(256, 256);
+    h.channels().insert("R", Imf::Channel(Imf::FLOAT));
+    h.channels().insert("G", Imf::Channel(Imf::FLOAT));
+    h.channels().insert("B", Imf::Channel(Imf::FLOAT));
+    std::vector<float> px(256 * 256);
+    std::mt19937 rng(1);
+    for (auto& v : px) v = std::uniform_real_distribution<float>(0, 1)(rng);
+    Imf::FrameBuffer fb;
+    for (const char* c : {"R", "G", "B"})
+      fb.insert(c, Imf::Slice(Imf::FLOAT, (char*)px.data(), sizeof(float), 256 * sizeof(float)));
+    auto* out = new Imf::OutputFile(path.c_str(), h);
+    out->setFrameBuffer(fb);
+    out->writePixels(128);
+    _exit(0);  // no destructor: the line-offset table is never written
+  }
+  int status = 0;
+  waitpid(pid, &status, 0);
+  ASSERT_TRUE(std::filesystem::exists(path));
+  try {
+    read_pass_header(path);
+    FAIL() << "an incomplete file was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("incomplete"), std::string::npos) << e.what();
+  }
+}
+
+TEST(PassIo, UnexpectedPixelTypeIsRefused) {
+  testutil::TempDir dir;
+  const std::string path = dir / "uint.exr";
+  {
+    Imf::Header h(4, 4);
+    for (const char* c : {"R", "G", "B"}) h.channels().insert(c, Imf::Channel(Imf::UINT));
+    std::vector<unsigned> px(16, 1);
+    Imf::FrameBuffer fb;
+    for (const char* c : {"R", "G", "B"})
+      fb.insert(c, Imf::Slice(Imf::UINT, (char*)px.data(), sizeof(unsigned), 4 * sizeof(unsigned)));
+    Imf::OutputFile out(path.c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writePixels(4);
+  }
+  try {
+    read_pass_header(path);
+    FAIL() << "UINT colour accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("UINT"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
+}
+
+TEST(PassIo, RunIntoAFullDiskFailsCleanlyAndStaysResumable) {
+  testutil::TempDir dir;
+  const std::string mnt = dir / "small";
+  fs::create_directory(mnt);
+  if (geteuid() != 0 || mount("tmpfs", mnt.c_str(), "tmpfs", 0, "size=1m") != 0)
+    GTEST_SKIP() << "needs root to mount a 1 MiB tmpfs";
+  struct Unmount {
+    std::string p;
+    ~Unmount() { umount(p.c_str()); }
+  } unmount{mnt};
+  // Each pass of 96x96 is ~250 KB with ZIP: the disk fills during the third or fourth pass.
+  auto r =
+      testutil::run_cli("run --out " + mnt + " --passes 8 --spp 1 --width 96 --height 96 --quiet");
+  EXPECT_EQ(r.code, 1) << r.output;
+  EXPECT_NE(r.output.find("No space left"), std::string::npos) << r.output;
+  EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+  int complete = 0;
+  for (auto& e : fs::directory_iterator(mnt + "/passes")) {
+    const std::string name = e.path().filename().string();
+    ASSERT_EQ(name.rfind("pass_", 0), 0u) << "left behind: " << name;
+    EXPECT_NO_THROW(read_pass_header(e.path().string())) << name;  // every named pass is complete
+    ++complete;
+  }
+  EXPECT_GT(complete, 0);
+  EXPECT_LT(complete, 8);
 }

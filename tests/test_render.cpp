@@ -149,7 +149,7 @@ TEST(Aov, SphereNormalsMatchAnalyticNormalsAndMissesAreMarked) {
       bool all_hit = true, all_miss = true;
       for (int dy = -1; dy <= 1; ++dy)
         for (int dx = -1; dx <= 1; ++dx) {
-          const bool hit = std::isfinite(img.at(Channel::Z, x + dx, y + dy));
+          const bool hit = img.at(Channel::Z, x + dx, y + dy) < kMissDepth;
           all_hit &= hit;
           all_miss &= !hit;
         }

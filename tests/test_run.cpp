@@ -189,3 +189,53 @@ TEST(Watch, TimesOutWithAClearError) {
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("timed out"), std::string::npos) << r.output;
 }
+
+TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
+  testutil::TempDir ref, dir;
+  ASSERT_EQ(run_cli("render --out " + ref.path() +
+                    " --passes 2 --spp 128 --shift none --width 64 --height 48 --quiet")
+                .code,
+            0);
+  auto r = run_cli("run --out " + dir.path() + kSmall + " --ref " + ref.path() + " --log " +
+                   dir.path() + "/log.jsonl");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const std::string csv = testutil::read_file(dir.path() + "/errors.csv");
+  EXPECT_EQ(testutil::count_lines(csv), 1 + 4 + 4 + 2)
+      << csv;  // header, average and progressive per pass, full, noshift
+  for (const char* m : {"\naverage,4,", "\nprogressive,4,", "\nfull,4,", "\nnoshift,4,"})
+    EXPECT_NE(csv.find(m), std::string::npos) << m << "\n" << csv;
+  // relMSE of the 4-pass average (6th field) against the 4-pass progressive preview.
+  auto field = [&](const std::string& prefix, int col) {
+    const size_t at = csv.find(prefix) + 1;
+    std::string line = csv.substr(at, csv.find('\n', at) - at);
+    for (int i = 0; i < col; ++i) line = line.substr(line.find(',') + 1);
+    return std::stod(line.substr(0, line.find(',')));
+  };
+  EXPECT_LT(field("\nprogressive,4,", 5), field("\naverage,4,", 5));
+  EXPECT_LT(field("\naverage,4,", 5), field("\naverage,1,", 5));
+  EXPECT_GT(field("\nprogressive,4,", 4), field("\nprogressive,1,", 4));  // wall time grows
+  EXPECT_NE(testutil::read_file(dir.path() + "/log.jsonl").find("\"progressive_relmse\":"),
+            std::string::npos);
+}
+
+TEST(Eval, ReferenceFolderReportsItsOwnNoise) {
+  testutil::TempDir ref, img;
+  ASSERT_EQ(run_cli("render --out " + ref.path() +
+                    " --passes 2 --spp 16 --shift none --width 40 --height 30 --quiet")
+                .code,
+            0);
+  auto r = run_cli("eval " + ref.path() + "/pass_0000.exr --ref " + ref.path() + " --json");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"ref_noise_relmse\":"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("\"edge_pixels\":"), std::string::npos) << r.output;
+  ASSERT_EQ(
+      run_cli("render --out " + img.path() + " --passes 2 --spp 16 --width 40 --height 30 --quiet")
+          .code,
+      0);
+  r = run_cli("eval " + img.path() + "/pass_0000.exr --ref " + img.path());  // shifted: refused
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("unshifted"), std::string::npos) << r.output;
+  r = run_cli("eval " + img.path() + "/pass_0000.exr --ref /nonexistent/ref.exr");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("/nonexistent/ref.exr"), std::string::npos) << r.output;
+}

@@ -71,6 +71,8 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::str
   app->add_option("--spatial", spatial, "spatial term: linear (as printed) | gauss")
       ->capture_default_str();
   app->add_option("--ks", p.ks, "no-shift spread constant")->capture_default_str();
+  app->add_option("--ref", o.ref_path,
+                  "reference EXR or folder of unshifted passes: log errors per pass to errors.csv");
   app->add_option("--exposure", p.exposure, "exposure before the clamp to [0,1]")
       ->capture_default_str();
   if (!common) return;
@@ -134,10 +136,12 @@ int main(int argc, char** argv) {
   ss::stream::EvalOptions eval_opts;
   auto* eval = app.add_subcommand("eval", "error of an image against a reference, also on edges");
   eval->add_option("image", eval_opts.image, "EXR to measure")->required();
-  eval->add_option("--ref", eval_opts.ref, "reference EXR (its depth/normal AOVs give the edge mask)")
+  eval->add_option("--ref", eval_opts.ref,
+                   "reference EXR (its depth/normal AOVs give the edge mask)")
       ->required();
   eval->add_flag("--ldr", eval_opts.ldr, "tone-map both (exposure, clamp) before relMSE and SMAPE");
-  eval->add_option("--exposure", eval_opts.exposure, "exposure of the tone mapping")->capture_default_str();
+  eval->add_option("--exposure", eval_opts.exposure, "exposure of the tone mapping")
+      ->capture_default_str();
   eval->add_flag("--json", eval_opts.json, "print one JSON object");
 
   try {

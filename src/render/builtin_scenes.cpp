@@ -54,14 +54,82 @@ Scene cornell() {
   return s;
 }
 
+// A box mesh (12 triangles, outward normals) spanning lo..hi.
+Mesh box(int material, vec3 lo, vec3 hi) {
+  Mesh m;
+  m.material = material;
+  const vec3 p[8] = {{lo.x, lo.y, lo.z}, {hi.x, lo.y, lo.z}, {hi.x, hi.y, lo.z},
+                     {lo.x, hi.y, lo.z}, {lo.x, lo.y, hi.z}, {hi.x, lo.y, hi.z},
+                     {hi.x, hi.y, hi.z}, {lo.x, hi.y, hi.z}};
+  add_quad(m, p[4], p[5], p[6], p[7]);  // +z
+  add_quad(m, p[1], p[0], p[3], p[2]);  // -z
+  add_quad(m, p[5], p[1], p[2], p[6]);  // +x
+  add_quad(m, p[0], p[4], p[7], p[3]);  // -x
+  add_quad(m, p[7], p[6], p[2], p[3]);  // +y
+  add_quad(m, p[0], p[1], p[5], p[4]);  // -y
+  return m;
+}
+
+// Numerically stiff content: a tiny (area 1e-4), very bright (radiance 1e6) light, a glass sphere
+// that focuses it into a caustic, a near-mirror GGX sphere (alpha 1e-3), a thin rod (0.005 wide)
+// and a dark floor under a faint sky: over 1e6 of dynamic range in one image. `scale` multiplies
+// every length (radiance is scale-free, so the image should not change): 1e-4 and 1e5 test the
+// ray epsilons and the depth comparisons.
+Scene stiff(float scale, const std::string& name) {
+  Scene s;
+  s.name = name;
+  const float k = scale;
+  s.camera.position = vec3(0.0f, 0.35f, 2.6f) * k;
+  s.camera.look_at = vec3(0.0f, 0.0f, 0.0f) * k;
+  s.camera.up = {0.0f, 1.0f, 0.0f};
+  s.camera.vfov_degrees = 45.0f;
+  s.environment = vec3(1e-3f);
+  s.textures.push_back({Texture::Type::Checker, vec3(0.5f), vec3(0.05f), 10.0f});
+  enum { kFloor, kWall, kLight, kMirror, kGlass, kRod };
+  s.materials.resize(6);
+  s.materials[kFloor].texture = 0;
+  s.materials[kWall].albedo = vec3(0.4f);
+  s.materials[kLight].albedo = vec3(0.0f);
+  s.materials[kLight].emission = vec3(1e6f);
+  s.materials[kMirror].type = Material::Type::Conductor;
+  s.materials[kMirror].albedo = vec3(0.98f);
+  s.materials[kMirror].roughness = 1e-3f;
+  s.materials[kGlass].type = Material::Type::Dielectric;
+  s.materials[kGlass].ior = 1.5f;
+  s.materials[kRod].albedo = vec3(0.7f, 0.3f, 0.2f);
+  Mesh floor;
+  floor.material = kFloor;
+  add_quad(floor, vec3(-2, -0.5f, 2) * k, vec3(2, -0.5f, 2) * k, vec3(2, -0.5f, -2) * k,
+           vec3(-2, -0.5f, -2) * k);
+  s.meshes.push_back(floor);
+  Mesh wall;
+  wall.material = kWall;
+  add_quad(wall, vec3(-2, -0.5f, -1.2f) * k, vec3(2, -0.5f, -1.2f) * k, vec3(2, 0.6f, -1.2f) * k,
+           vec3(-2, 0.6f, -1.2f) * k);  // low enough that the faint sky shows above it
+  s.meshes.push_back(wall);
+  const float a = 0.005f, h = 0.9f;  // side 0.01: area 1e-4, facing down, in view
+  Mesh light;
+  light.material = kLight;
+  add_quad(light, vec3(0.3f - a, h, -a) * k, vec3(0.3f + a, h, -a) * k, vec3(0.3f + a, h, a) * k,
+           vec3(0.3f - a, h, a) * k);
+  s.meshes.push_back(light);
+  s.meshes.push_back(box(kRod, vec3(-0.6f, -0.5f, 0.2f) * k, vec3(-0.595f, 0.4f, 0.205f) * k));
+  s.spheres.push_back({vec3(0.3f, -0.1f, 0.0f) * k, 0.3f * k, kGlass});
+  s.spheres.push_back({vec3(-0.3f, -0.2f, -0.5f) * k, 0.3f * k, kMirror});
+  return s;
+}
+
 }  // namespace
 
 std::vector<std::string> builtin_scene_names() {
-  return {"cornell"};
+  return {"cornell", "stiff", "stiff-tiny", "stiff-huge"};
 }
 
 Scene builtin_scene(const std::string& name) {
   if (name == "cornell") return cornell();
+  if (name == "stiff") return stiff(1.0f, name);
+  if (name == "stiff-tiny") return stiff(1e-4f, name);
+  if (name == "stiff-huge") return stiff(1e5f, name);
   std::string names;
   for (auto& n : builtin_scene_names()) names += (names.empty() ? "builtin:" : ", builtin:") + n;
   throw Error("builtin:" + name, "unknown builtin scene (known: " + names + ")");

@@ -6,6 +6,7 @@ add_library(shiftstack_stream STATIC
   filter_job.cpp
   run_job.cpp
   eval.cpp
+  error_log.cpp
 )
 target_link_libraries(shiftstack_stream
   PUBLIC shiftstack_core shiftstack_render shiftstack_filter

@@ -2,6 +2,7 @@
 
 #include <tbb/parallel_for.h>
 
+#include <cmath>
 #include <memory>
 
 #include "core/error.h"
@@ -82,6 +83,17 @@ void BandCache::load(int y0, int y1) {
       for (int c = 0; c < kNumChannels; ++c)
         if (r.plane[c]) dst[c] = r.plane[c] + slot * W;
       r.reader->read_rows(c0, c1, want_, dst, W);
+      long bad = 0, neg = 0;
+      for (Channel c : {Channel::R, Channel::G, Channel::B}) {
+        const float* p = dst[int(c)];
+        if (!p) continue;
+        for (size_t i = 0, n = size_t(c1 - c0) * W; i < n; ++i) {
+          bad += !std::isfinite(p[i]);
+          neg += p[i] < 0.0f;
+        }
+      }
+      if (bad) nonfinite_ += bad;
+      if (neg) negative_ += neg;
       r.hi = c1;
     }
   });

@@ -7,6 +7,9 @@
 #include "core/error.h"
 #include "filter/filter.h"
 #include "stream/pass_io.h"
+#include "stream/stream.h"
+
+#include <filesystem>
 
 namespace shiftstack::stream {
 
@@ -24,7 +27,8 @@ filter::RgbImage read_rgb_exr(const std::string& path) {
 
 std::vector<unsigned char> edge_mask(const std::string& ref_path) {
   const PassHeader h = read_pass_header(ref_path);
-  const bool has_z = h.channels.has(ChannelGroup::Depth), has_n = h.channels.has(ChannelGroup::Normal);
+  const bool has_z = h.channels.has(ChannelGroup::Depth),
+             has_n = h.channels.has(ChannelGroup::Normal);
   if (!has_z && !has_n) return {};
   const int W = h.data_window.width(), H = h.data_window.height();
   const size_t n = size_t(W) * size_t(H);
@@ -77,38 +81,96 @@ std::vector<unsigned char> edge_mask(const std::string& ref_path) {
   return mask;
 }
 
-EvalResult evaluate(const EvalOptions& o) {
-  if (!(o.exposure > 0 && std::isfinite(o.exposure))) throw Error("--exposure", "must be > 0");
-  filter::RgbImage x = read_rgb_exr(o.image), ref = read_rgb_exr(o.ref);
-  if (x.width != ref.width || x.height != ref.height)
-    throw Error(o.image, "size " + std::to_string(x.width) + "x" + std::to_string(x.height) +
-                             " differs from the reference's " + std::to_string(ref.width) + "x" +
-                             std::to_string(ref.height));
-  auto tonemap = [&](filter::RgbImage img) {
-    for (auto& p : img.c)
-      for (auto& v : p) v = filter::to_ldr(v, o.exposure);
-    return img;
-  };
-  const filter::RgbImage xl = tonemap(x), rl = tonemap(ref);
-  const filter::RgbImage& xa = o.ldr ? xl : x;
-  const filter::RgbImage& ra = o.ldr ? rl : ref;
+namespace {
+filter::RgbImage tonemapped(filter::RgbImage img, float exposure) {
+  for (auto& p : img.c)
+    for (auto& v : p) v = filter::to_ldr(v, exposure);
+  return img;
+}
+double half_noise(const filter::RgbImage& a, const filter::RgbImage& b,
+                  const filter::RgbImage& ref) {
+  // For independent halves A, B of equal variance, E[(A - B)^2] / 4 is the variance of their mean.
+  double s = 0;
+  size_t n = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < a.c[c].size(); ++i) {
+      const double d = double(a.c[c][i]) - b.c[c][i], y = ref.c[c][i];
+      s += d * d / 4.0 / (y * y + 0.01);
+      ++n;
+    }
+  return n ? s / double(n) : 0.0;
+}
+}  // namespace
+
+Reference load_reference(const std::string& path, float exposure) {
+  if (!(exposure > 0 && std::isfinite(exposure))) throw Error("--exposure", "must be > 0");
+  Reference r;
+  r.path = path;
+  std::error_code ec;
+  if (!std::filesystem::is_directory(path, ec)) {
+    r.hdr = read_rgb_exr(path);
+    r.mask = edge_mask(path);
+    return r;
+  }
+  auto passes = collect_inputs(path);
+  if (passes.size() < 2) throw Error(path, "a reference folder needs at least 2 passes");
+  for (auto& p : passes)
+    if (!(p.shift == Shift{}))
+      throw Error(p.header.path, "a reference pass must be unshifted (--shift none)");
+  // Halves: the mean of the even passes and of the odd passes.
+  filter::RgbImage half[2];
+  int count[2] = {0, 0};
+  for (size_t j = 0; j < passes.size(); ++j) {
+    const filter::RgbImage img = read_rgb_exr(passes[j].header.path);
+    auto& h = half[j % 2];
+    if (count[j % 2]++ == 0) {
+      h = img;
+      continue;
+    }
+    for (int c = 0; c < 3; ++c)
+      for (size_t i = 0; i < img.c[c].size(); ++i)
+        h.c[c][i] = filter::fold_mean(h.c[c][i], img.c[c][i], count[j % 2]);
+  }
+  r.hdr = half[0];
+  const double w1 = double(count[1]) / double(count[0] + count[1]);
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < r.hdr.c[c].size(); ++i)
+      r.hdr.c[c][i] = float((1.0 - w1) * half[0].c[c][i] + w1 * half[1].c[c][i]);
+  r.mask = edge_mask(passes[0].header.path);
+  r.noise_relmse = half_noise(half[0], half[1], r.hdr);
+  r.noise_relmse_ldr = half_noise(tonemapped(half[0], exposure), tonemapped(half[1], exposure),
+                                  tonemapped(r.hdr, exposure));
+  return r;
+}
+
+EvalResult evaluate(const filter::RgbImage& x, const Reference& ref, bool ldr, float exposure) {
+  if (x.width != ref.hdr.width || x.height != ref.hdr.height)
+    throw Error(ref.path, "reference size " + std::to_string(ref.hdr.width) + "x" +
+                              std::to_string(ref.hdr.height) + " differs from the image's " +
+                              std::to_string(x.width) + "x" + std::to_string(x.height));
+  const filter::RgbImage xl = tonemapped(x, exposure), rl = tonemapped(ref.hdr, exposure);
+  const filter::RgbImage& xa = ldr ? xl : x;
+  const filter::RgbImage& ra = ldr ? rl : ref.hdr;
   EvalResult r;
   r.pixels = long(x.width) * x.height;
   r.rel_mse = filter::rel_mse(xa, ra);
   r.smape = filter::smape(xa, ra);
   r.psnr = filter::psnr8(xl, rl);
   r.ssim = filter::ssim8(xl, rl);
-  const auto mask = edge_mask(o.ref);
-  if (!mask.empty()) {
-    for (auto m : mask) r.edge_pixels += m;
-    if (r.edge_pixels > 0) {
-      r.edge_rel_mse = filter::rel_mse(xa, ra, &mask);
-      r.edge_smape = filter::smape(xa, ra, &mask);
-      r.edge_psnr = filter::psnr8(xl, rl, &mask);
-      r.edge_ssim = filter::ssim8(xl, rl, &mask);
-    }
+  r.ref_noise_relmse = ldr ? ref.noise_relmse_ldr : ref.noise_relmse;
+  for (auto m : ref.mask) r.edge_pixels += m;
+  if (r.edge_pixels > 0) {
+    r.edge_rel_mse = filter::rel_mse(xa, ra, &ref.mask);
+    r.edge_smape = filter::smape(xa, ra, &ref.mask);
+    r.edge_psnr = filter::psnr8(xl, rl, &ref.mask);
+    r.edge_ssim = filter::ssim8(xl, rl, &ref.mask);
   }
   return r;
+}
+
+EvalResult evaluate(const EvalOptions& o) {
+  const Reference ref = load_reference(o.ref, o.exposure);
+  return evaluate(read_rgb_exr(o.image), ref, o.ldr, o.exposure);
 }
 
 std::string format_eval(const EvalResult& r, bool json) {
@@ -119,11 +181,13 @@ std::string format_eval(const EvalResult& r, bool json) {
     j["psnr"] = std::isfinite(r.psnr) ? nlohmann::json(r.psnr) : nlohmann::json("inf");
     j["ssim"] = r.ssim;
     j["pixels"] = r.pixels;
+    if (r.ref_noise_relmse >= 0) j["ref_noise_relmse"] = r.ref_noise_relmse;
     j["edge_pixels"] = r.edge_pixels;
     if (r.edge_pixels) {
       j["edge_relmse"] = r.edge_rel_mse;
       j["edge_smape"] = r.edge_smape;
-      j["edge_psnr"] = std::isfinite(r.edge_psnr) ? nlohmann::json(r.edge_psnr) : nlohmann::json("inf");
+      j["edge_psnr"] =
+          std::isfinite(r.edge_psnr) ? nlohmann::json(r.edge_psnr) : nlohmann::json("inf");
       j["edge_ssim"] = r.edge_ssim;
     }
     return j.dump() + "\n";
@@ -132,6 +196,14 @@ std::string format_eval(const EvalResult& r, bool json) {
   std::snprintf(buf, sizeof buf, "relMSE %.6g  SMAPE %.6g  PSNR %.4f dB  SSIM %.6f  (%ld pixels)\n",
                 r.rel_mse, r.smape, r.psnr, r.ssim, r.pixels);
   std::string s = buf;
+  if (r.ref_noise_relmse >= 0) {
+    std::snprintf(
+        buf, sizeof buf,
+        "reference noise: relMSE ~%.3g (estimated from two halves; smaller errors are not "
+        "measurable)\n",
+        r.ref_noise_relmse);
+    s += buf;
+  }
   if (r.edge_pixels) {
     std::snprintf(buf, sizeof buf,
                   "edges: relMSE %.6g  SMAPE %.6g  PSNR %.4f dB  SSIM %.6f  (%ld pixels)\n",

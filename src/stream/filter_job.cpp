@@ -18,6 +18,7 @@
 #include "core/progress.h"
 #include "stream/atomic_file.h"
 #include "stream/band_cache.h"
+#include "stream/error_log.h"
 #include "stream/stream.h"
 
 namespace shiftstack::stream {
@@ -150,17 +151,18 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
 // Buffers of one band, accounted in the budget.
 struct BandBuffers {
   int W = 0, B = 0;
-  std::vector<float> prev, preview, average;  // 3 planes each, W x B
+  // prev and preview: 6 planes (the running mean's hi R,G,B and lo R,G,B); average: 3 planes.
+  std::vector<float> prev, preview, average;
   std::vector<unsigned char> png_preview, png_average;
   static size_t bytes_for(int W, int B) {
-    return size_t(W) * size_t(B) * (3 * 3 * sizeof(float) + 2 * 3);
+    return size_t(W) * size_t(B) * (15 * sizeof(float) + 2 * 3);
   }
   void allocate(int w, int b) {
     W = w;
     B = b;
     const size_t n = size_t(w) * size_t(b);
-    prev.assign(3 * n, 0.f);
-    preview.assign(3 * n, 0.f);
+    prev.assign(6 * n, 0.f);
+    preview.assign(6 * n, 0.f);
     average.assign(3 * n, 0.f);
     png_preview.assign(3 * n, 0);
     png_average.assign(3 * n, 0);
@@ -324,8 +326,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
                    {kAttrInputs, inputs_signature(passes, size_t(K), params_, mode_)}};
   const std::vector<std::pair<std::string, std::string>> text = {
       {"shiftstack:passes", std::to_string(K)}, {"shiftstack:mode", filter::mode_name(mode_)}};
-  ExrWriter preview_exr((dir / "preview.exr").string(), W, H, {"R", "G", "B"}, Compression::Zip,
-                        attrs);
+  ExrWriter preview_exr((dir / "preview.exr").string(), W, H,
+                        {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, Compression::Zip, attrs);
   ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"}, Compression::Zip,
                         attrs);
   PngWriter preview_png((dir / "preview.png").string(), W, H, text);
@@ -350,10 +352,10 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     } wait_on_exit{prefetch};
     if (y1 < image.y1) prefetch.run([&, y1] { cache.load(y1, std::min(image.y1, y1 + B)); });
     if (prev) {
-      float* dst[kNumChannels] = {};
-      for (int c = 0; c < 3; ++c) dst[c] = buf.plane(buf.prev, c);
-      prev->read_rows(y0 - image.y0, y1 - image.y0, ChannelSet::of_groups({ChannelGroup::Color}),
-                      dst, size_t(W));
+      float* dst[6];
+      for (int c = 0; c < 6; ++c) dst[c] = buf.plane(buf.prev, c);
+      prev->read_named_rows(y0 - image.y0, y1 - image.y0,
+                            {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, dst, size_t(W));
     }
     const int tiles_x = (W + kTileCols - 1) / kTileCols,
               tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
@@ -362,15 +364,19 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       const Region tile{image.x0 + tx * kTileCols, y0 + ty * kTileRows,
                         std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
                         std::min(y1, y0 + (ty + 1) * kTileRows)};
-      auto band_out = [&](std::vector<float>& v) {
+      auto band_out = [&](std::vector<float>& v, int first_plane) {
         filter::TileOut o;
         o.region = tile;
         o.stride = size_t(W);
         for (int c = 0; c < 3; ++c)
-          o.rgb[c] = buf.plane(v, c) + size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
+          o.rgb[c] =
+              buf.plane(v, first_plane + c) + size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
         return o;
       };
-      const filter::TileOut avg = band_out(buf.average), pre = band_out(buf.preview);
+      const filter::TileOut avg = band_out(buf.average, 0), pre = band_out(buf.preview, 0),
+                            pre_lo = band_out(buf.preview, 3);
+      for (int c = 0; c < 3; ++c)
+        for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
       filter::average_tile(views, avg);
       const double tile_px = double(tile.area()), win = double((2 * R + 1) * (2 * R + 1));
       switch (mode_) {
@@ -397,11 +403,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
             filter::filter_tile(params_, views, i, feat, image, f);
             for (int c = 0; c < 3; ++c)
               for (int y = tile.y0; y < tile.y1; ++y)
-                for (int x = 0; x < tile.width(); ++x) {
-                  float& m = pre.row(c, y)[x];
-                  const float l = filter::to_ldr(f.row(c, y)[x], E);
-                  m = i == 0 ? l : filter::fold_mean(m, l, i + 1);
-                }
+                for (int x = 0; x < tile.width(); ++x)
+                  filter::fold_mean2(pre.row(c, y)[x], pre_lo.row(c, y)[x],
+                                     filter::to_ldr(f.row(c, y)[x], E), i + 1);
           }
           taps = taps + tile_px * K * K * win;
           break;
@@ -414,15 +418,20 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
           for (int c = 0; c < 3; ++c) {
             float& v = pre.row(c, y)[x];
             if (mode_ != Mode::Full) v = filter::to_ldr(v, E);
-            if (fold) v = filter::fold_mean(buf.plane(buf.prev, c)[band_i], v, K);
+            if (fold) {
+              float hi = buf.plane(buf.prev, c)[band_i], lo = buf.plane(buf.prev, 3 + c)[band_i];
+              filter::fold_mean2(hi, lo, v, K);
+              v = hi;
+              pre_lo.row(c, y)[x] = lo;
+            }
             buf.png_preview[band_i * 3 + c] = filter::srgb8(v);
             buf.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
           }
         }
     });
     prefetch.wait();
-    const float* pp[3] = {buf.plane(buf.preview, 0), buf.plane(buf.preview, 1),
-                          buf.plane(buf.preview, 2)};
+    const float* pp[6];
+    for (int c = 0; c < 6; ++c) pp[c] = buf.plane(buf.preview, c);
     const float* ap[3] = {buf.plane(buf.average, 0), buf.plane(buf.average, 1),
                           buf.plane(buf.average, 2)};
     preview_exr.write_rows(y0 - image.y0, y1 - image.y0, pp, size_t(W));
@@ -435,6 +444,13 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   preview_png.commit();
   preview_exr.commit();  // last: it is the state a resumed run trusts
   st.taps = taps;
+  st.nonfinite_samples = cache.nonfinite_samples();
+  st.negative_samples = cache.negative_samples();
+  if (st.nonfinite_samples || st.negative_samples)
+    log_line("filter: " + std::to_string(st.nonfinite_samples) +
+             " NaN/Inf colour values treated as missing samples, " +
+             std::to_string(st.negative_samples) + " negative values kept, in " +
+             std::to_string(K) + " passes");
   st.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return st;
 }
@@ -464,6 +480,20 @@ void run_filter(const FilterJobOptions& o) {
                   fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str());
     progress.set_status(buf);
   };
+  std::unique_ptr<ErrorLog> elog;
+  if (!o.ref_path.empty())
+    elog = std::make_unique<ErrorLog>(o.ref_path, (fs::path(o.out_dir) / "errors.csv").string(),
+                                      o.params.exposure);
+  const auto t0 = std::chrono::steady_clock::now();
+  double filter_s = 0;
+  auto wall = [&] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
+  auto log_errors = [&](int k, const char* method) {
+    if (!elog) return;
+    elog->add("average", (fs::path(o.out_dir) / "average.exr").string(), k, 0, 0, 0);
+    elog->add(method, (fs::path(o.out_dir) / "preview.exr").string(), k, 0, filter_s, filter_s);
+  };
   if (o.mode == Mode::Progressive) {
     const int done = builder.resume_point(passes);
     if (done > 0) {
@@ -472,13 +502,23 @@ void run_filter(const FilterJobOptions& o) {
     }
     for (int k = done + 1; k <= N; ++k) {
       const std::vector<PassInput> first(passes.begin(), passes.begin() + k);
-      report(builder.sweep(first), k);
+      const SweepStats s = builder.sweep(first);
+      filter_s += s.seconds;
+      report(s, k);
+      log_errors(k, "progressive");
       progress.add(1);
     }
+    if (elog)
+      elog->add_final_modes(passes, o.params, size_t(o.mem_mb) * 1024 * 1024, o.out_dir, 0,
+                            filter_s, filter_s);
   } else {
-    report(builder.sweep(passes), N);
+    const SweepStats s = builder.sweep(passes);
+    filter_s += s.seconds;
+    report(s, N);
+    log_errors(N, filter::mode_name(o.mode));
     progress.add(1);
   }
+  (void)wall;
   progress.done();
 }
 

@@ -447,7 +447,8 @@ void PngWriter::write_rows(int y0, int y1, const unsigned char* rgb) {
 
 void PngWriter::commit() {
   Impl* I = impl_.get();
-  if (I->next_row != I->height) throw Error(I->path, "internal: commit before all rows were written");
+  if (I->next_row != I->height)
+    throw Error(I->path, "internal: commit before all rows were written");
   if (setjmp(png_jmpbuf(I->png))) throw Error(I->path, "write failed: " + I->reason());
   png_write_end(I->png, I->info);
   const int rc = std::fclose(I->file);
@@ -567,6 +568,26 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
               Imf::Slice::Make(Imf::FLOAT, dst[int(c)], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
                                sizeof(float), sizeof(float) * stride));
   }
+  try {
+    I.file->setFrameBuffer(fb);
+    I.file->readPixels(y0, y1 - 1);
+  } catch (const std::exception& e) {
+    throw Error(I.header.path, std::string("cannot decode rows ") + std::to_string(y0) + ".." +
+                                   std::to_string(y1 - 1) + ": " + e.what());
+  }
+}
+
+void PassReader::read_named_rows(int y0, int y1, const std::vector<std::string>& names,
+                                 float* const* dst, size_t stride) {
+  auto& I = *impl_;
+  const Region dw = I.header.data_window;
+  if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
+    throw Error(I.header.path, "internal: rows outside the data window");
+  Imf::FrameBuffer fb;
+  for (size_t i = 0; i < names.size(); ++i)
+    fb.insert(names[i],
+              Imf::Slice::Make(Imf::FLOAT, dst[i], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
+                               sizeof(float), sizeof(float) * stride, 1, 1, 0.0));
   try {
     I.file->setFrameBuffer(fb);
     I.file->readPixels(y0, y1 - 1);

@@ -25,6 +25,7 @@
 #include "core/error.h"
 #include "core/progress.h"
 #include "stream/atomic_file.h"
+#include "stream/error_log.h"
 #include "stream/stream.h"
 
 namespace shiftstack::stream {
@@ -112,6 +113,7 @@ struct PassRecord {
   double samples = 0;
   std::optional<PassInput> input;
   SweepStats sweep;
+  std::string error_fields;  // JSONL fields of the error figures, with --ref
 };
 
 }  // namespace
@@ -176,6 +178,12 @@ void run_all(const RunJobOptions& o) {
                                   std::to_string(W) + " pixels width: at least " +
                                   std::to_string(need / (1024 * 1024) + 1) + " MB needed");
   }
+
+  std::unique_ptr<ErrorLog> elog;
+  if (!o.filter.ref_path.empty())
+    elog = std::make_unique<ErrorLog>(
+        o.filter.ref_path, (fs::path(o.out_dir) / "errors.csv").string(), o.filter.params.exposure);
+  double render_total = 0, filter_total = 0;  // touched by the serial filter node only
 
   std::ofstream log;
   if (!o.log_path.empty()) {
@@ -277,6 +285,17 @@ void run_all(const RunJobOptions& o) {
       if (inputs.size() == 1) check_inputs(inputs);
       rec.sweep = builder.sweep(inputs);
       folded = int(inputs.size());
+      render_total += rec.render_s;
+      filter_total += rec.sweep.seconds;
+      if (elog) {  // here, before the next sweep replaces the previews
+        const int k = int(inputs.size());
+        const double wall = seconds_since(t_start);
+        const auto a = elog->add("average", (fs::path(o.out_dir) / "average.exr").string(), k,
+                                 render_total, 0, render_total);
+        const auto p = elog->add("progressive", (fs::path(o.out_dir) / "preview.exr").string(), k,
+                                 render_total, filter_total, wall);
+        rec.error_fields = ErrorLog::json_fields(a) + "," + ErrorLog::json_fields(p);
+      }
     } catch (const Interrupted&) {
       rec.ok = false;
       rec.error = "interrupted";
@@ -321,9 +340,13 @@ void run_all(const RunJobOptions& o) {
           j["samples"] = rec.samples;
           j["taps"] = rec.sweep.taps;
           j["filter_bytes"] = rec.sweep.peak_accounted_bytes;
+          j["nonfinite_samples"] = rec.sweep.nonfinite_samples;
+          j["negative_samples"] = rec.sweep.negative_samples;
           j["peak_rss_mb"] = peak_rss_mb();
           j["elapsed_s"] = el;
-          log << j.dump() << "\n";
+          std::string line = j.dump();
+          if (!rec.error_fields.empty()) line.insert(line.size() - 1, "," + rec.error_fields);
+          log << line << "\n";
           log.flush();
         }
         return tbb::flow::continue_msg();
@@ -342,6 +365,14 @@ void run_all(const RunJobOptions& o) {
   if (cancelled()) throw Interrupted(cancel_flag().load());
   if (!first_error.empty()) throw Error(first_error);
   if (folded < N && resume < N) throw Error("run", "internal: not every pass was folded");
+  if (elog) {
+    std::vector<PassInput> all;
+    for (int k = 0; k < N; ++k)
+      all.push_back({read_pass_header((fs::path(ro.out_dir) / pass_file_name(k)).string()),
+                     pass_shift(ro.shift, k, N)});
+    elog->add_final_modes(all, o.filter.params, budget - render_bytes, o.out_dir, render_total,
+                          filter_total, seconds_since(t_start));
+  }
   log_line("run: done, " + std::to_string(N) + " passes in " +
            std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
 }

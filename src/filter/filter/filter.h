@@ -103,5 +103,14 @@ unsigned char srgb8(float ldr);
 inline float fold_mean(float mean, float x, int k) {
   return mean + (x - mean) / float(k);
 }
+// The same, with the mean kept as a float pair hi + lo updated in double precision, so that the
+// error does not grow with the number of passes (test_stiff checks 10,000 folds against a long
+// double sum). The previews store hi as their colour and lo in extra channels (fold.R/G/B).
+inline void fold_mean2(float& hi, float& lo, float x, int k) {
+  double m = double(hi) + double(lo);
+  m += (double(x) - m) / double(k);
+  hi = float(m);
+  lo = float(m - double(hi));
+}
 
 }  // namespace shiftstack::filter

@@ -56,7 +56,8 @@ class Renderer {
   std::unique_ptr<Impl> impl_;
 };
 
-// Depth (Z) written for a ray that hits nothing.
-inline constexpr float kMissDepth = __builtin_inff();
+// Depth (Z) written for a pixel whose samples all miss: far beyond any scene yet finite, so pass
+// files hold no Inf (the filter's relative depth test still tells sky from surfaces).
+inline constexpr float kMissDepth = 1e30f;
 
 }  // namespace shiftstack::render

@@ -5,6 +5,7 @@
 // and accounted exactly.
 #pragma once
 
+#include <atomic>
 #include <vector>
 
 #include "filter/filter.h"
@@ -26,6 +27,10 @@ class BandCache {
   void load(int y0, int y1);
   std::vector<filter::PassView> views() const;
   size_t bytes() const { return bytes_; }
+  // Colour samples decoded so far that are NaN or +-Inf (treated as missing by the filter) and
+  // that are negative (kept as they are); each chunk is counted once per sweep.
+  long nonfinite_samples() const { return nonfinite_; }
+  long negative_samples() const { return negative_; }
 
  private:
   struct Ring;
@@ -34,6 +39,7 @@ class BandCache {
   int radius_, band_rows_;
   ChannelSet want_;
   size_t bytes_ = 0;
+  std::atomic<long> nonfinite_{0}, negative_{0};
 };
 
 }  // namespace shiftstack::stream

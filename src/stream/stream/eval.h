@@ -10,7 +10,7 @@ namespace shiftstack::stream {
 
 struct EvalOptions {
   std::string image, ref;
-  bool ldr = false;       // tone-map both (exposure, clamp) before the linear metrics
+  bool ldr = false;  // tone-map both (exposure, clamp) before the linear metrics
   float exposure = 1.0f;
   bool json = false;
 };
@@ -20,7 +20,20 @@ struct EvalResult {
   double edge_rel_mse = 0, edge_smape = 0, edge_psnr = 0, edge_ssim = 0;
   long edge_pixels = 0;  // 0 when the reference has no depth/normal channels
   long pixels = 0;
+  double ref_noise_relmse = -1;  // of the reference, for the metric used (-1: unknown)
 };
+
+// A reference image: an EXR file, or a folder of >= 2 unshifted passes of one render (their mean
+// is the reference; two halves of it estimate its own remaining noise).
+struct Reference {
+  std::string path;
+  filter::RgbImage hdr;             // reference colour
+  std::vector<unsigned char> mask;  // edge mask (empty without depth/normal AOVs)
+  double noise_relmse = -1;         // estimated relMSE of the reference itself (-1: unknown)
+  double noise_relmse_ldr = -1;     // the same after tone mapping
+};
+Reference load_reference(const std::string& path, float exposure);
+EvalResult evaluate(const filter::RgbImage& image, const Reference& ref, bool ldr, float exposure);
 
 // Reads the colour of an EXR (any channel naming stream understands) into an RgbImage.
 filter::RgbImage read_rgb_exr(const std::string& path);

@@ -109,6 +109,10 @@ class PassReader {
   // Decodes rows [y0, y1) (absolute) of the channels in `want` into dst[c] + (y - y0) * stride,
   // full data-window width. Channels absent from the file are not touched.
   void read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels], size_t stride);
+  // Decodes rows [y0, y1) of channels named exactly `names` into dst[i]; a name absent from the
+  // file fills its rows with 0.
+  void read_named_rows(int y0, int y1, const std::vector<std::string>& names, float* const* dst,
+                       size_t stride);
 
  private:
   struct Impl;

@@ -18,8 +18,8 @@ struct RenderJobOptions {
   render::RenderSettings settings;
   ShiftScheme shift = ShiftScheme::Hammersley;
   int pass_begin = 0;
-  int pass_end = -1;  // exclusive; -1 = passes
-  int threads = 0;    // 0 = all cores
+  int pass_end = -1;                           // exclusive; -1 = passes
+  int threads = 0;                             // 0 = all cores
   Compression compression = Compression::Zip;  // chosen by bench_pass_io (docs/RESULTS.md)
   bool quiet = false;
 };
@@ -67,6 +67,7 @@ struct FilterJobOptions {
   int mem_mb = 512;
   int threads = 0;
   bool quiet = false;
+  std::string ref_path;  // --ref: log the error of the outputs after every pass (errors.csv)
 };
 
 // What a sweep did, for logs, tests and benchmarks.
@@ -76,6 +77,8 @@ struct SweepStats {
   size_t budget_bytes = 0;
   size_t peak_accounted_bytes = 0;  // cache + band buffers, the figure held to the budget
   double taps = 0;                  // weight evaluations
+  long nonfinite_samples = 0;       // NaN/Inf colour values in the inputs (treated as missing)
+  long negative_samples = 0;        // negative colour values (kept as they are)
   double seconds = 0;
 };
 

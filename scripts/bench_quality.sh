@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# Error against run time on one scene: the progressive preview, the plain average, the full and
+# noshift modes, and baselines (single-image cross-bilateral on the average, OpenCV bilateral and
+# NL-means on the tone-mapped average), at N = 4 and 16 passes; then plots, crops, and the table
+# in docs/RESULTS.md (written by scripts/plot_error_vs_time.py, not by hand).
+# Usage: scripts/bench_quality.sh [SCENE] [WIDTH] [HEIGHT] [SPP_PER_PASS] [REF_SPP_PER_HALF]
+set -euo pipefail
+SCENE=${1:-builtin:cornell}
+W=${2:-160}
+H=${3:-120}
+SPP=${4:-4}
+REFSPP=${5:-1024}
+BIN=${BIN:-build/shiftstack}
+NAME=${SCENE#builtin:}
+OUT=${OUT:-/tmp/shiftstack_quality_$NAME}
+rm -rf "$OUT"
+mkdir -p "$OUT"
+COMMON="--width $W --height $H --quiet"
+
+echo "reference: 2 unshifted halves of $REFSPP spp ..." >&2
+"$BIN" render "$SCENE" --out "$OUT/ref" --passes 2 --spp "$REFSPP" --shift none --seed 4242 $COMMON
+"$BIN" eval "$OUT/ref/pass_0000.exr" --ref "$OUT/ref" --ldr | sed -n 2p >&2
+
+CSV="$OUT/quality.csv"
+for N in 4 16; do
+  echo "N=$N: run with --ref ..." >&2
+  "$BIN" run "$SCENE" --out "$OUT/run$N" --passes "$N" --spp "$SPP" --ref "$OUT/ref" \
+    --log "$OUT/run$N/log.jsonl" $COMMON
+  # every row of the run, tagged with its N
+  tail -n +2 "$OUT/run$N/errors.csv" | sed "s/^/$N,/" >> "$CSV.body"
+  RENDER_S=$(awk -F, '$1=="average"{r=$3} END{print r}' "$OUT/run$N/errors.csv")
+
+  echo "N=$N: single-image cross-bilateral on the average ..." >&2
+  T0=$(date +%s.%N)
+  "$BIN" filter "$OUT/run$N/passes" --mode noshift --ks 1e30 --out "$OUT/bilateral$N" --quiet
+  T1=$(date +%s.%N)
+  FS=$(echo "$T1 - $T0" | bc -l)
+  "$BIN" eval "$OUT/bilateral$N/preview.exr" --ref "$OUT/ref" --ldr --json |
+    /usr/bin/python3 -c "import json,sys; e=json.load(sys.stdin); print(f\"$N,bilateral_1image,$N,$RENDER_S,$FS,{$RENDER_S+$FS},{e['relmse']},{e['smape']},{e['psnr']},{e['ssim']},{e.get('edge_relmse',0)},{e.get('edge_smape',0)},{e.get('edge_psnr',0)},{e.get('edge_ssim',0)},{e.get('ref_noise_relmse',-1)}\")" >> "$CSV.body"
+
+  echo "N=$N: OpenCV baselines on the tone-mapped average ..." >&2
+  OPENCV_IO_ENABLE_OPENEXR=1 /usr/bin/python3 - "$OUT/run$N/average.exr" "$OUT/cv$N" <<'PY' > "$OUT/cv$N.times"
+import os, sys, time
+import cv2, numpy as np
+src, out = sys.argv[1], sys.argv[2]
+os.makedirs(out, exist_ok=True)
+hdr = cv2.imread(src, cv2.IMREAD_UNCHANGED)  # BGR float
+ldr = np.clip(hdr, 0, 1).astype(np.float32)
+def to8(x):
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.clip(np.round(s * 255), 0, 255).astype(np.uint8)
+def from8(x):
+    s = x.astype(np.float32) / 255
+    return np.where(s <= 0.04045, s / 12.92, np.power((s + 0.055) / 1.055, 2.4)).astype(np.float32)
+t = time.perf_counter(); b = cv2.bilateralFilter(ldr, 7, 0.1, 7 / 4); tb = time.perf_counter() - t
+cv2.imwrite(f"{out}/opencv_bilateral.exr", b)
+t = time.perf_counter(); nl = cv2.fastNlMeansDenoisingColored(to8(ldr), None, 10, 10, 7, 21); tn = time.perf_counter() - t
+cv2.imwrite(f"{out}/opencv_nlmeans.exr", from8(nl))
+print("opencv_bilateral", tb)
+print("opencv_nlmeans", tn)
+PY
+  while read -r METHOD FS; do
+    "$BIN" eval "$OUT/cv$N/$METHOD.exr" --ref "$OUT/ref" --ldr --json |
+      /usr/bin/python3 -c "import json,sys; e=json.load(sys.stdin); print(f\"$N,$METHOD,$N,$RENDER_S,$FS,{$RENDER_S+$FS},{e['relmse']},{e['smape']},{e['psnr']},{e['ssim']},{e.get('edge_relmse',0)},{e.get('edge_smape',0)},{e.get('edge_psnr',0)},{e.get('edge_ssim',0)},{e.get('ref_noise_relmse',-1)}\")" >> "$CSV.body"
+  done < "$OUT/cv$N.times"
+done
+{ echo "run,method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,edge_psnr,edge_ssim,ref_noise_relmse"; cat "$CSV.body"; } > "$CSV"
+rm "$CSV.body"
+/usr/bin/python3 scripts/plot_error_vs_time.py "$OUT" "$NAME" "$W" "$H" "$SPP" "$REFSPP"

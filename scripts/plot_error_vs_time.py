@@ -1,0 +1,149 @@
+#!/usr/bin/python3
+"""Plots error against wall time from scripts/bench_quality.sh's quality.csv, makes an image of
+crops side by side, and writes the scene's table into docs/RESULTS.md (between markers).
+
+Usage: plot_error_vs_time.py OUT NAME WIDTH HEIGHT SPP REFSPP"""
+import csv
+import math
+import os
+import sys
+
+os.environ["OPENCV_IO_ENABLE_OPENEXR"] = "1"
+import cv2  # noqa: E402
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+out, name, width, height, spp, refspp = sys.argv[1:7]
+root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+docs = os.path.join(root, "docs")
+rows = list(csv.DictReader(open(os.path.join(out, "quality.csv"))))
+for r in rows:
+    for k in ("passes", "run"):
+        r[k] = int(r[k])
+    for k in ("render_s", "filter_s", "wall_s", "relmse", "ssim", "edge_relmse", "edge_ssim",
+              "ref_noise_relmse"):
+        r[k] = float(r[k])
+
+LABEL = {"average": "plain average", "progressive": "shiftstack progressive (default)",
+         "full": "shiftstack full", "noshift": "shiftstack noshift (sec. 6)",
+         "bilateral_1image": "cross-bilateral, 1 image", "opencv_bilateral": "OpenCV bilateral",
+         "opencv_nlmeans": "OpenCV NL-means"}
+
+
+def series(method, run=None):
+    pts = [r for r in rows if r["method"] == method and (run is None or r["run"] == run)]
+    return sorted(pts, key=lambda r: r["wall_s"])
+
+
+fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+for ax, key, title in ((axes[0], "relmse", "relMSE (LDR)"), (axes[1], "edge_relmse", "relMSE on edges")):
+    for method in ("average", "progressive"):
+        for run, style in ((16, "-o"), (4, "--x")):
+            pts = series(method, run)
+            ax.plot([p["wall_s"] for p in pts], [p[key] for p in pts], style, ms=3,
+                    label=f"{LABEL[method]}, N={run} run")
+    for method in ("full", "noshift", "bilateral_1image", "opencv_bilateral", "opencv_nlmeans"):
+        pts = series(method)
+        ax.plot([p["wall_s"] for p in pts], [p[key] for p in pts], "-s", ms=4, label=LABEL[method])
+    noise = rows[0]["ref_noise_relmse"]
+    if noise > 0 and key == "relmse":
+        ax.axhline(noise, color="gray", lw=0.8, ls=":", label="reference noise")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time, render + filter (s)")
+    ax.set_ylabel(title)
+    ax.grid(True, which="both", alpha=0.3)
+axes[1].legend(fontsize=7, loc="upper right")
+fig.suptitle(f"builtin:{name}, {width}x{height}, {spp} spp per pass")
+fig.tight_layout()
+plot_path = os.path.join(docs, f"quality_{name}.png")
+fig.savefig(plot_path, dpi=110)
+
+# Crops: tone-mapped images around an edge and a caustic.
+def load(path):
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    return np.clip(img[:, :, ::-1], 0, 1)
+
+
+def srgb(x):
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+ref = 0.5 * (load(f"{out}/ref/pass_0000.exr") + load(f"{out}/ref/pass_0001.exr"))
+images = [("reference", ref), ("plain average", load(f"{out}/run16/average.exr")),
+          ("progressive", load(f"{out}/run16/preview.exr")),
+          ("full", load(f"{out}/run16/modes/full/preview.exr")),
+          ("noshift", load(f"{out}/run16/modes/noshift/preview.exr")),
+          ("bilateral 1 image", load(f"{out}/bilateral16/preview.exr")),
+          ("OpenCV bilateral", load(f"{out}/cv16/opencv_bilateral.exr")),
+          ("OpenCV NL-means", load(f"{out}/cv16/opencv_nlmeans.exr"))]
+h, w = ref.shape[:2]
+boxes = [("sphere edge", (0.18, 0.55, 0.45, 0.85)), ("caustic", (0.55, 0.68, 0.85, 0.98))]
+fig, axes = plt.subplots(len(boxes), len(images), figsize=(2 * len(images), 2.2 * len(boxes)))
+for i, (bname, (x0, y0, x1, y1)) in enumerate(boxes):
+    for j, (iname, img) in enumerate(images):
+        crop = img[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)]
+        axes[i][j].imshow(srgb(crop), interpolation="nearest")
+        axes[i][j].set_xticks([])
+        axes[i][j].set_yticks([])
+        if i == 0:
+            axes[i][j].set_title(iname, fontsize=8)
+        if j == 0:
+            axes[i][j].set_ylabel(bname, fontsize=8)
+fig.tight_layout()
+crops_path = os.path.join(docs, f"crops_{name}.png")
+fig.savefig(crops_path, dpi=110)
+
+# Table at equal time: each method's point against the plain average interpolated (log-log) to the
+# same wall time; beyond the last measured point the average is extrapolated as relMSE ~ 1/time.
+avg = series("average", 16)
+def average_at(t, key):
+    ts = [p["wall_s"] for p in avg]
+    es = [p[key] for p in avg]
+    if t <= ts[0]:
+        return es[0] * ts[0] / t
+    if t >= ts[-1]:
+        return es[-1] * ts[-1] / t
+    for k in range(1, len(ts)):
+        if ts[k] >= t:
+            f = (math.log(t) - math.log(ts[k - 1])) / (math.log(ts[k]) - math.log(ts[k - 1]))
+            return math.exp(math.log(es[k - 1]) + f * (math.log(es[k]) - math.log(es[k - 1])))
+    return es[-1]
+
+lines = [f"<!-- quality:{name} begin -->",
+         f"### builtin:{name}, {width}x{height}, {spp} spp per pass",
+         "",
+         f"Command: `scripts/bench_quality.sh builtin:{name} {width} {height} {spp} {refspp}` "
+         "(this section, the plot and the crops are written by `scripts/plot_error_vs_time.py`). "
+         f"Reference: 2 unshifted halves of {refspp} spp; its own remaining noise, estimated from "
+         f"the halves, is relMSE {rows[0]['ref_noise_relmse']:.2g} (LDR): smaller differences are not "
+         "measurable. Errors are on the tone-mapped (LDR) images; 'edges' is the edge mask of "
+         "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores).",
+         "",
+         "| N | method | time s | relMSE | SSIM | edge relMSE | edge SSIM | plain average at equal time: relMSE |",
+         "|---|---|---|---|---|---|---|---|"]
+for n in (4, 16):
+    for method in ("average", "progressive", "full", "noshift", "bilateral_1image",
+                   "opencv_bilateral", "opencv_nlmeans"):
+        pts = [r for r in rows if r["run"] == n and r["method"] == method and r["passes"] == n]
+        if not pts:
+            continue
+        p = pts[-1]
+        lines.append(f"| {n} | {LABEL[method]} | {p['wall_s']:.2f} | {p['relmse']:.5f} | "
+                     f"{p['ssim']:.4f} | {p['edge_relmse']:.5f} | {p['edge_ssim']:.4f} | "
+                     f"{average_at(p['wall_s'], 'relmse'):.5f} |")
+lines += ["", f"![error against time](quality_{name}.png)", "", f"![crops](crops_{name}.png)",
+          f"<!-- quality:{name} end -->"]
+block = "\n".join(lines) + "\n"
+results = os.path.join(docs, "RESULTS.md")
+text = open(results).read() if os.path.exists(results) else "# Results\n"
+begin, end = f"<!-- quality:{name} begin -->", f"<!-- quality:{name} end -->"
+if begin in text and end in text:
+    text = text[:text.index(begin)] + block + text[text.index(end) + len(end) + 1:]
+else:
+    text = text.rstrip("\n") + "\n\n## Error against run time\n\n" + block
+open(results, "w").write(text)
+print(block)

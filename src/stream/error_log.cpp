@@ -1,0 +1,66 @@
+#include "stream/error_log.h"
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+
+#include "core/error.h"
+#include "stream/atomic_file.h"
+
+namespace shiftstack::stream {
+
+namespace fs = std::filesystem;
+
+ErrorLog::ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure)
+    : ref_(load_reference(ref_path, exposure)), exposure_(exposure), csv_path_(csv_path) {
+  std::error_code ec;
+  const bool fresh = !fs::exists(csv_path, ec) || fs::file_size(csv_path, ec) == 0;
+  csv_.open(csv_path, std::ios::app);
+  if (!csv_) throw Error(csv_path, "cannot open for appending");
+  if (fresh)
+    csv_ << "method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,"
+            "edge_smape,edge_psnr,edge_ssim,ref_noise_relmse\n";
+}
+
+ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int passes,
+                       double render_s, double filter_s, double wall_s) {
+  ErrorRow r{method,   passes, render_s,
+             filter_s, wall_s, evaluate(read_rgb_exr(image), ref_, true, exposure_)};
+  char buf[512];
+  const EvalResult& e = r.eval;
+  std::snprintf(buf, sizeof buf,
+                "%s,%d,%.4f,%.4f,%.4f,%.8g,%.8g,%.6f,%.8f,%.8g,%.8g,%.6f,%.8f,%.6g\n",
+                method.c_str(), passes, render_s, filter_s, wall_s, e.rel_mse, e.smape, e.psnr,
+                e.ssim, e.edge_rel_mse, e.edge_smape, e.edge_psnr, e.edge_ssim, e.ref_noise_relmse);
+  csv_ << buf;
+  csv_.flush();
+  if (!csv_) throw Error(csv_path_, "write failed");
+  return r;
+}
+
+void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
+                               const filter::FilterParams& params, size_t mem_bytes,
+                               const std::string& out_dir, double render_s, double filter_s,
+                               double wall_s) {
+  for (filter::Mode m : {filter::Mode::Full, filter::Mode::NoShift}) {
+    const std::string dir = (fs::path(out_dir) / "modes" / filter::mode_name(m)).string();
+    ensure_writable_dir(dir);
+    PreviewBuilder b(dir, params, m, mem_bytes);
+    const auto t0 = std::chrono::steady_clock::now();
+    b.sweep(passes);
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    // A user who wanted this mode instead would have spent render time plus this filter time.
+    add(filter::mode_name(m), (fs::path(dir) / "preview.exr").string(), int(passes.size()),
+        render_s, s, wall_s - filter_s + s);
+  }
+}
+
+std::string ErrorLog::json_fields(const ErrorRow& r) {
+  char buf[256];
+  std::snprintf(buf, sizeof buf, "\"%s_relmse\":%.8g,\"%s_ssim\":%.8f,\"%s_edge_relmse\":%.8g",
+                r.method.c_str(), r.eval.rel_mse, r.method.c_str(), r.eval.ssim, r.method.c_str(),
+                r.eval.edge_rel_mse);
+  return buf;
+}
+
+}  // namespace shiftstack::stream

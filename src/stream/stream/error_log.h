@@ -1,0 +1,43 @@
+// Error against run time: with --ref, `filter` and `run` evaluate their outputs after every pass
+// and append one CSV row per method (OUTDIR/errors.csv), so a user sees how the error falls as
+// time is spent.
+#pragma once
+
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "stream/eval.h"
+#include "stream/stream.h"
+
+namespace shiftstack::stream {
+
+struct ErrorRow {
+  std::string method;
+  int passes = 0;
+  double render_s = 0, filter_s = 0, wall_s = 0;
+  EvalResult eval;
+};
+
+class ErrorLog {
+ public:
+  // Loads the reference once; rows go to csv_path (created with a header if new).
+  ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure);
+  // Evaluates an image file (LDR comparison, as the previews are LDR) and appends a row.
+  ErrorRow add(const std::string& method, const std::string& image, int passes, double render_s,
+               double filter_s, double wall_s);
+  // After the last pass: filters all passes in the full and noshift modes into out_dir/modes/ and
+  // adds their rows, timed.
+  void add_final_modes(const std::vector<PassInput>& passes, const filter::FilterParams& params,
+                       size_t mem_bytes, const std::string& out_dir, double render_s,
+                       double filter_s, double wall_s);
+  static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log
+
+ private:
+  Reference ref_;
+  float exposure_;
+  std::ofstream csv_;
+  std::string csv_path_;
+};
+
+}  // namespace shiftstack::stream
