@@ -49,9 +49,12 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
     const auto t0 = std::chrono::steady_clock::now();
     b.sweep(passes);
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    // A user who wanted this mode instead would have spent render time plus this filter time.
+    // A user who wanted this mode instead would have spent the render time plus this filter
+    // time (pass render times are summed: their overlap with filtering is not credited).
     add(filter::mode_name(m), (fs::path(dir) / "preview.exr").string(), int(passes.size()),
-        render_s, s, wall_s - filter_s + s);
+        render_s, s, render_s + s);
+    (void)wall_s;
+    (void)filter_s;
   }
 }
 
