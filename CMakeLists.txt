@@ -9,6 +9,27 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 
 option(SHIFTSTACK_BUILD_TESTS "Build the GoogleTest suite" ON)
+set(SHIFTSTACK_SANITIZE "" CACHE STRING "Sanitizers to build with, e.g. address,undefined")
+option(SHIFTSTACK_FUZZ "Build the libFuzzer harnesses (needs clang)" OFF)
+
+if(SHIFTSTACK_SANITIZE)
+  add_compile_options(-fsanitize=${SHIFTSTACK_SANITIZE} -fno-omit-frame-pointer
+                      -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=${SHIFTSTACK_SANITIZE})
+  if(SHIFTSTACK_SANITIZE MATCHES "undefined")
+    # oneTBB's flow graph downcasts task memory before the object is constructed
+    # (_flow_graph_impl.h), which UBSan's vptr check reports; the check is off for that reason.
+    add_compile_options(-fno-sanitize=vptr)
+    add_link_options(-fno-sanitize=vptr)
+  endif()
+endif()
+if(SHIFTSTACK_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "SHIFTSTACK_FUZZ needs clang (e.g. -DCMAKE_CXX_COMPILER=clang++-14)")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 # Results must not depend on how the compiler contracts multiply-adds (vector and scalar paths of
 # the kernels must agree bit for bit), so contraction is off everywhere.
@@ -30,8 +51,15 @@ add_subdirectory(src/filter)
 add_subdirectory(src/stream)
 add_subdirectory(src/cli)
 
-if(SHIFTSTACK_BUILD_TESTS)
+if(SHIFTSTACK_BUILD_TESTS OR SHIFTSTACK_FUZZ)
   enable_testing()
+endif()
+if(SHIFTSTACK_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
-add_subdirectory(bench)
+if(SHIFTSTACK_FUZZ)
+  add_subdirectory(fuzz)
+endif()
+if(NOT SHIFTSTACK_FUZZ)
+  add_subdirectory(bench)
+endif()

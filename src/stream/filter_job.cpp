@@ -171,17 +171,17 @@ struct BandBuffers {
 };
 
 void verify_ends_readable(const PassHeader& h) {
+  // One row of the first and of the last chunk: OpenEXR decodes (and checks) the whole chunk to
+  // hand back a row, and our own buffer stays one row whatever the header claims.
   const Region dw = h.data_window;
-  const int chunk = std::max(1, h.chunk_lines);
   const size_t W = size_t(dw.width());
-  std::vector<float> buf(W * size_t(chunk));
+  std::vector<float> buf(W);
   float* dst[kNumChannels] = {};
-  dst[int(Channel::R)] = buf.data();  // decoding one channel decodes (and checks) the whole chunk
+  dst[int(Channel::R)] = buf.data();
   ChannelSet red;
   red.add(Channel::R);
   PassReader reader(h);
-  const int last0 = dw.y0 + (dw.height() - 1) / chunk * chunk;
-  for (int y0 : {dw.y0, last0}) reader.read_rows(y0, std::min(dw.y1, y0 + chunk), red, dst, W);
+  for (int y : {dw.y0, dw.y1 - 1}) reader.read_rows(y, y + 1, red, dst, W);
 }
 
 }  // namespace

@@ -93,11 +93,11 @@ void check_run_settings(const std::string& path, const nlohmann::ordered_json& n
   for (auto it = now.begin(); it != now.end(); ++it) {
     if (it.key() == "scene_hash") continue;
     const auto b = before.find(it.key());
-    if (b == before.end() || *b != it.value())
+    if (b == before.end() || b->dump() != it.value().dump())
       diff += (diff.empty() ? "" : ", ") + it.key() + " was " +
               (b == before.end() ? std::string("unset") : b->dump()) + ", now " + it.value().dump();
   }
-  if (diff.empty() && before.value("scene_hash", "") != now["scene_hash"])
+  if (diff.empty() && before.value("scene_hash", "") != now["scene_hash"].get<std::string>())
     diff = "the scene content changed (same name, other hash)";
   if (!diff.empty() && !force)
     throw Error(path, "this folder holds a run with other settings: " + diff +

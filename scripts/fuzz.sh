@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Long fuzzing runs of the libFuzzer harnesses (pass reading/validation, passes.json parsing).
+# Usage: scripts/fuzz.sh [SECONDS_EACH]   (default 600). Findings land in build-fuzz/fuzz/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SECS=${1:-600}
+cmake -S . -B build-fuzz -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_COMPILER=clang++-14 \
+  -DSHIFTSTACK_FUZZ=ON -DSHIFTSTACK_BUILD_TESTS=OFF > /dev/null
+cmake --build build-fuzz -j2 > /dev/null
+for h in fuzz_pass_header fuzz_passes_json; do
+  mkdir -p "build-fuzz/fuzz/corpus_$h"
+  echo "== $h, ${SECS}s"
+  "build-fuzz/$h" -max_total_time="$SECS" -max_len=65536 -timeout=20 -print_final_stats=1 \
+    -artifact_prefix=build-fuzz/fuzz/ "build-fuzz/fuzz/corpus_$h" "fuzz/corpus/$h" 2>&1 |
+    grep -E "stat::number_of_executed_units|stat::peak_rss|ERROR|SUMMARY|Done" || true
+  ls build-fuzz/fuzz/ | grep -E "^(crash|leak|timeout|oom)-" || echo "no findings"
+done
