@@ -10,6 +10,7 @@
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
 #include <ImfOutputFile.h>
+#include <ImfStdIO.h>
 #include <sys/wait.h>
 
 #include "core/error.h"
@@ -152,7 +153,7 @@ TEST(PassIo, TruncatedAndForeignFilesAreRejectedNamingTheFile) {
     FAIL() << "no error";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find(fake), std::string::npos);
-    EXPECT_NE(std::string(e.what()).find("not a readable EXR"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("not an EXR file"), std::string::npos) << e.what();
   }
   EXPECT_THROW(read_pass_header(dir / "missing.exr"), Error);
 }
@@ -279,4 +280,25 @@ TEST(PassIo, RunIntoAFullDiskFailsCleanlyAndStaysResumable) {
   }
   EXPECT_GT(complete, 0);
   EXPECT_LT(complete, 8);
+}
+
+TEST(PassIo, HeaderClaimingAHugeImageIsRefusedBeforeAnyAllocation) {
+  // Found by fuzz_pass_header: OpenEXR allocates its offset table from the header's data window.
+  testutil::TempDir dir;
+  const std::string path = dir / "huge.exr";
+  {
+    Imf::StdOFStream os(path.c_str());
+    const char magic_version[8] = {0x76, 0x2f, 0x31, 0x01, 2, 0, 0, 0};
+    os.write(magic_version, 8);
+    const Imath::Box2i dw(Imath::V2i(0, 0), Imath::V2i(9, 1 << 30));
+    Imf::Header h(dw, dw);
+    h.channels().insert("R", Imf::Channel(Imf::FLOAT));
+    h.writeTo(os);
+  }
+  try {
+    read_pass_header(path);
+    FAIL() << "accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
 }

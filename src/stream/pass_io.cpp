@@ -11,12 +11,15 @@
 #include <ImfStringAttribute.h>
 #include <ImfVecAttribute.h>
 #include <fcntl.h>
+#include <openexr.h>
 #include <png.h>
 #include <unistd.h>
 
 #include <cerrno>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
+#include <map>
 #include <vector>
 
 #include "core/error.h"
@@ -213,6 +216,96 @@ void apply_channel_map(const Imf::ChannelList& list, const std::string& path, co
     h->names[idx] = name;
     h->channels.add(channel_at(idx));
   }
+}
+
+// Reads the header alone and refuses absurd sizes before Imf::InputFile, which allocates its
+// line-offset table and chunk buffers from the header's claims (a fuzzed header asked for 2 GB).
+// Parses the header with OpenEXRCore first, with size limits: Imf::InputFile allocates its
+// offset table and attribute values from the header's claims, and fuzzed headers made it ask for
+// 2 GB; OpenEXRCore checks each claim against the file and the limits before allocating.
+// Imf::Header::readFrom trusts the size field of variable-size attributes (it allocates it) and
+// ignores it for fixed-size ones (it reads the type's own size): a header whose fields disagree
+// makes it parse garbage as a size (a fuzzed file made it allocate 2 GB). This walks the
+// attribute list the same way and refuses any attribute whose size field is not what its type
+// says, or larger than the rest of the file, before OpenEXR allocates anything.
+void check_attribute_layout(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  f.seekg(0, std::ios::end);
+  const int64_t file_size = int64_t(f.tellg());
+  f.seekg(0);
+  unsigned char magic[8] = {};
+  if (!f.read(reinterpret_cast<char*>(magic), 8) || magic[0] != 0x76 || magic[1] != 0x2f ||
+      magic[2] != 0x31 || magic[3] != 0x01)
+    throw Error(path, "not an EXR file (no EXR magic number)");
+  if (magic[5] & 0x10) throw Error(path, "multi-part EXR files are not supported");
+  auto bad = [&](const std::string& why) { return Error(path, "corrupt EXR header: " + why); };
+  auto read_name = [&](std::string* out) {
+    out->clear();
+    for (int i = 0; i < 256; ++i) {
+      const int c = f.get();
+      if (c == EOF) throw bad("truncated");
+      if (c == 0) return;
+      out->push_back(char(c));
+    }
+    throw bad("a name longer than 255 characters");
+  };
+  static const std::map<std::string, int> kFixed = {{"box2i", 16},      {"box2f", 16},
+                                                    {"compression", 1}, {"lineOrder", 1},
+                                                    {"envmap", 1},      {"deepImageState", 1},
+                                                    {"int", 4},         {"float", 4},
+                                                    {"double", 8},      {"v2i", 8},
+                                                    {"v2f", 8},         {"v2d", 16},
+                                                    {"v3i", 12},        {"v3f", 12},
+                                                    {"v3d", 24},        {"m33f", 36},
+                                                    {"m33d", 72},       {"m44f", 64},
+                                                    {"m44d", 128},      {"chromaticities", 32},
+                                                    {"keycode", 28},    {"timecode", 8},
+                                                    {"rational", 8},    {"tiledesc", 9}};
+  std::string name, type;
+  for (int n = 0; n < 100000; ++n) {
+    read_name(&name);
+    if (name.empty()) return;  // end of the header
+    read_name(&type);
+    unsigned char b[4];
+    if (!f.read(reinterpret_cast<char*>(b), 4)) throw bad("truncated");
+    const int64_t size =
+        int32_t(uint32_t(b[0]) | uint32_t(b[1]) << 8 | uint32_t(b[2]) << 16 | uint32_t(b[3]) << 24);
+    const int64_t start = int64_t(f.tellg());
+    if (size < 0 || size > file_size - start)
+      throw bad("attribute '" + name + "' claims " + std::to_string(size) + " bytes");
+    if (auto it = kFixed.find(type); it != kFixed.end() && it->second != size)
+      throw bad("attribute '" + name + "' of type " + type + " has size " + std::to_string(size));
+    if (type == "chlist") {  // read until its terminating empty name, as OpenEXR does
+      std::string ch;
+      for (;;) {
+        read_name(&ch);
+        if (ch.empty()) break;
+        f.seekg(16, std::ios::cur);
+      }
+      if (int64_t(f.tellg()) - start != size) throw bad("channel list size mismatch");
+      continue;
+    }
+    f.seekg(size, std::ios::cur);
+  }
+  throw bad("too many attributes");
+}
+
+void precheck_header(const std::string& path) {
+  check_attribute_layout(path);
+  exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
+  init.max_image_width = 1 << 20;
+  init.max_image_height = 1 << 20;
+  init.max_tile_width = 1 << 16;
+  init.max_tile_height = 1 << 16;
+  init.flags = EXR_CONTEXT_FLAG_SILENT_HEADER_PARSE;
+  exr_context_t ctx = nullptr;
+  const exr_result_t rv = exr_start_read(&ctx, path.c_str(), &init);
+  if (ctx) exr_finish(&ctx);
+  if (rv != EXR_ERR_SUCCESS)
+    throw Error(path,
+                rv == EXR_ERR_FILE_BAD_HEADER
+                    ? std::string("not an EXR file, or a corrupt header")
+                    : std::string("not a readable EXR file: ") + exr_get_default_error_message(rv));
 }
 
 }  // namespace
@@ -465,6 +558,7 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) throw Error(path, "no such file");
   try {
+    precheck_header(path);
     Imf::InputFile in(path.c_str(), 0);
     if (!in.isComplete())
       throw Error(path, "incomplete EXR file (its writer did not finish; delete it or re-render)");
