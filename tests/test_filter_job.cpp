@@ -6,6 +6,7 @@
 
 #include "core/error.h"
 #include "filter/metrics.h"
+#include "stream/eval.h"
 #include "stream/stream.h"
 #include "test_util.h"
 
@@ -17,14 +18,7 @@ namespace fs = std::filesystem;
 namespace {
 
 filter::RgbImage read_rgb(const std::string& path) {
-  const PassHeader h = read_pass_header(path);
-  filter::RgbImage img;
-  img.reset(h.data_window.width(), h.data_window.height());
-  float* dst[kNumChannels] = {};
-  for (int c = 0; c < 3; ++c) dst[c] = img.c[c].data();
-  PassReader(h).read_rows(h.data_window.y0, h.data_window.y1,
-                          ChannelSet::of_groups({ChannelGroup::Color}), dst, size_t(img.width));
-  return img;
+  return read_rgb_exr(path);
 }
 
 filter::RgbImage ldr(filter::RgbImage img, float exposure = 1.0f) {

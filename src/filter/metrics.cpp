@@ -56,32 +56,33 @@ std::vector<double> blur(const std::vector<double>& v, int w, int h) {
 }
 }  // namespace
 
-double rel_mse(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask) {
+namespace {
+// Mean over channels and (masked) pixels of f(x, y).
+template <class F>
+double masked_mean(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask,
+                   F f) {
   check(x, ref);
   double s = 0;
   size_t n = 0;
   for (int c = 0; c < 3; ++c)
     for (size_t i = 0; i < x.c[c].size(); ++i) {
       if (!in_mask(mask, i)) continue;
-      const double d = double(x.c[c][i]) - ref.c[c][i];
-      s += d * d / (double(ref.c[c][i]) * ref.c[c][i] + 0.01);
+      s += f(double(x.c[c][i]), double(ref.c[c][i]));
       ++n;
     }
   return n ? s / double(n) : 0.0;
 }
+}  // namespace
+
+double rel_mse(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask) {
+  return masked_mean(x, ref, mask,
+                     [](double a, double y) { return (a - y) * (a - y) / (y * y + 0.01); });
+}
 
 double smape(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask) {
-  check(x, ref);
-  double s = 0;
-  size_t n = 0;
-  for (int c = 0; c < 3; ++c)
-    for (size_t i = 0; i < x.c[c].size(); ++i) {
-      if (!in_mask(mask, i)) continue;
-      const double a = x.c[c][i], b = ref.c[c][i];
-      s += std::abs(a - b) / (std::abs(a) + std::abs(b) + 0.01);
-      ++n;
-    }
-  return n ? s / double(n) : 0.0;
+  return masked_mean(x, ref, mask, [](double a, double b) {
+    return std::abs(a - b) / (std::abs(a) + std::abs(b) + 0.01);
+  });
 }
 
 double psnr8(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask) {

@@ -229,37 +229,45 @@ PreviewBuilder::PreviewBuilder(std::string out_dir, const filter::FilterParams& 
                                size_t mem_bytes)
     : out_dir_(std::move(out_dir)), params_(params), mode_(mode), mem_bytes_(mem_bytes) {}
 
-int PreviewBuilder::resume_point(const std::vector<PassInput>& passes) const {
-  const std::string path = (fs::path(out_dir_) / "preview.exr").string();
+namespace {
+// What an existing preview.exr says about itself; nullopt if absent or unreadable.
+struct PreviewState {
+  int passes_in = 0;
+  std::string signature;
+  Region data_window;
+};
+std::optional<PreviewState> read_preview_state(const std::string& out_dir) {
+  const std::string path = (fs::path(out_dir) / "preview.exr").string();
   std::error_code ec;
-  if (!fs::exists(path, ec)) return 0;
+  if (!fs::exists(path, ec)) return std::nullopt;
   try {
     const PassHeader h = read_pass_header(path);
-    auto n = h.int_attrs.find(kAttrPassesIn);
-    auto sig = h.string_attrs.find(kAttrInputs);
-    if (n == h.int_attrs.end() || sig == h.string_attrs.end()) return 0;
-    const int k = n->second;
-    if (k < 1 || k > int(passes.size())) return 0;
-    if (sig->second != inputs_signature(passes, size_t(k), params_, mode_)) return 0;
-    const Region& dw = passes[0].header.data_window;
-    if (h.data_window != Region::of_size(dw.width(), dw.height())) return 0;
-    return k;
+    PreviewState st;
+    st.data_window = h.data_window;
+    if (auto n = h.int_attrs.find(kAttrPassesIn); n != h.int_attrs.end()) st.passes_in = n->second;
+    if (auto g = h.string_attrs.find(kAttrInputs); g != h.string_attrs.end())
+      st.signature = g->second;
+    return st;
   } catch (const Error&) {
-    return 0;  // unreadable or half-written by a foreign tool: rebuild
+    return std::nullopt;  // unreadable or half-written by a foreign tool: rebuild
   }
+}
+}  // namespace
+
+int PreviewBuilder::resume_point(const std::vector<PassInput>& passes) const {
+  const auto st = read_preview_state(out_dir_);
+  if (!st) return 0;
+  const int k = st->passes_in;
+  if (k < 1 || k > int(passes.size())) return 0;
+  if (st->signature != inputs_signature(passes, size_t(k), params_, mode_)) return 0;
+  const Region& dw = passes[0].header.data_window;
+  if (st->data_window != Region::of_size(dw.width(), dw.height())) return 0;
+  return k;
 }
 
 int PreviewBuilder::preview_passes() const {
-  const std::string path = (fs::path(out_dir_) / "preview.exr").string();
-  std::error_code ec;
-  if (!fs::exists(path, ec)) return 0;
-  try {
-    const PassHeader h = read_pass_header(path);
-    auto n = h.int_attrs.find(kAttrPassesIn);
-    return n == h.int_attrs.end() ? 0 : std::max(0, n->second);
-  } catch (const Error&) {
-    return 0;
-  }
+  const auto st = read_preview_state(out_dir_);
+  return st ? std::max(0, st->passes_in) : 0;
 }
 
 size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {

@@ -116,6 +116,21 @@ struct PassRecord {
   std::string error_fields;  // JSONL fields of the error figures, with --ref
 };
 
+// Runs a node's work; an exception becomes a failure record, never an exception in the graph
+// (which would cancel it) and never a missing record (the sequencer would wait forever).
+template <class F>
+void guarded(PassRecord& rec, F body) {
+  try {
+    body();
+  } catch (const Interrupted&) {
+    rec.ok = false;
+    rec.error = "interrupted";
+  } catch (const std::exception& e) {
+    rec.ok = false;
+    rec.error = e.what();
+  }
+}
+
 }  // namespace
 
 void install_signal_handlers() {
@@ -237,7 +252,7 @@ void run_all(const RunJobOptions& o) {
     PassRecord rec;
     rec.index = k;
     const auto t0 = Clock::now();
-    try {
+    guarded(rec, [&] {
       PassMeta m = base;
       m.index = k;
       m.shift = pass_shift(ro.shift, k, N);
@@ -251,27 +266,18 @@ void run_all(const RunJobOptions& o) {
         render_passes(renderer, one, nullptr);
         rec.samples = double(W) * H * ro.settings.spp;
       }
-    } catch (const Interrupted&) {
-      rec.ok = false;
-      rec.error = "interrupted";
-    } catch (const std::exception& e) {
-      rec.ok = false;
-      rec.error = e.what();
-    }
+    });
     rec.render_s = seconds_since(t0);
     return rec;
   });
   tbb::flow::function_node<PassRecord, PassRecord> validate_node(g, 1, [&](PassRecord rec) {
     if (!rec.ok) return rec;
-    try {
+    guarded(rec, [&] {
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(rec.index)).string();
       PassInput in{read_pass_header(path), pass_shift(ro.shift, rec.index, N)};
       check_inputs({in});
       rec.input = std::move(in);
-    } catch (const std::exception& e) {
-      rec.ok = false;
-      rec.error = e.what();
-    }
+    });
     return rec;
   });
   tbb::flow::sequencer_node<PassRecord> sequencer(
@@ -281,7 +287,7 @@ void run_all(const RunJobOptions& o) {
     inputs.push_back(*rec.input);
     if (int(inputs.size()) <= resume) return rec;  // already folded before the restart
     const auto t0 = Clock::now();
-    try {
+    guarded(rec, [&] {
       if (inputs.size() == 1) check_inputs(inputs);
       rec.sweep = builder.sweep(inputs);
       folded = int(inputs.size());
@@ -296,13 +302,7 @@ void run_all(const RunJobOptions& o) {
                                  render_total, filter_total, wall);
         rec.error_fields = ErrorLog::json_fields(a) + "," + ErrorLog::json_fields(p);
       }
-    } catch (const Interrupted&) {
-      rec.ok = false;
-      rec.error = "interrupted";
-    } catch (const std::exception& e) {
-      rec.ok = false;
-      rec.error = e.what();
-    }
+    });
     rec.filter_s = seconds_since(t0);
     return rec;
   });
