@@ -12,6 +12,7 @@ PKGS=(
   nlohmann-json3-dev libcli11-dev
   python3-numpy python3-skimage python3-opencv python3-matplotlib
   time bc clang-format clang-14 libclang-rt-14-dev
+  slurm-wlm munge
 )
 
 SUDO=""

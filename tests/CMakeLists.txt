@@ -23,3 +23,8 @@ shiftstack_test(test_stiff test_stiff.cpp)
 add_test(NAME Metrics.MatchScikitImage
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_metrics_skimage.py
                  $<TARGET_FILE:shiftstack>)
+
+add_test(NAME Slurm.JobArrayWithWatchingFilter
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/test_slurm.sh $<TARGET_FILE:shiftstack>
+                 ${PROJECT_SOURCE_DIR})
+set_tests_properties(Slurm.JobArrayWithWatchingFilter PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600)
