@@ -390,11 +390,11 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       switch (mode_) {
         case Mode::Progressive:
           filter::filter_tile(params_, views, K - 1, feat, image, pre);
-          taps = taps + tile_px * K * win;
+          taps.fetch_add(tile_px * K * win);
           break;
         case Mode::NoShift:
           filter::noshift_tile(params_, views, feat, image, pre);
-          taps = taps + tile_px * win;
+          taps.fetch_add(tile_px * win);
           break;
         case Mode::Average:
           for (int c = 0; c < 3; ++c)
@@ -415,7 +415,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
                   filter::fold_mean2(pre.row(c, y)[x], pre_lo.row(c, y)[x],
                                      filter::to_ldr(f.row(c, y)[x], E), i + 1);
           }
-          taps = taps + tile_px * K * K * win;
+          taps.fetch_add(tile_px * K * K * win);
           break;
         }
       }
