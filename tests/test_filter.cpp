@@ -253,3 +253,34 @@ TEST(Metrics, KnownValues) {
   EXPECT_EQ(psnr8(b, b), INFINITY);
   EXPECT_LT(ssim8(a, b), 1.0);
 }
+
+TEST(FilterCheapPath, WindowAgreesOnlyWithinTheTolerance) {
+  const int W = 10, H = 6;
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < 3; ++j) {
+    PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+    for (Channel c : {Channel::R, Channel::G, Channel::B})
+      for (int i = 0; i < W * H; ++i) img.plane(c)[i] = 1e-3f;
+    imgs.push_back(std::move(img));
+  }
+  auto views = views_of(imgs, std::vector<Shift>(3));
+  const Region win{2, 1, 8, 5};
+  EXPECT_TRUE(window_agrees(views, win, 0.0f));
+  EXPECT_FALSE(window_agrees(views, win, -1.0f));  // negative: the cheap path is off
+  imgs[2].at(Channel::G, 4, 3) = 1e-3f + 5e-7f;
+  EXPECT_TRUE(window_agrees(views, win, 1e-6f));
+  EXPECT_FALSE(window_agrees(views, win, 1e-7f));
+  imgs[1].at(Channel::B, 7, 4) = NAN;
+  EXPECT_FALSE(window_agrees(views, win, 1.0f));
+  EXPECT_TRUE(window_agrees(views, Region{0, 0, 7, 4}, 1e-6f));  // the NaN is outside
+  // Relative above 1: values around 1e4 may differ by 1e4 * tol.
+  for (auto& img : imgs)
+    for (Channel c : {Channel::R, Channel::G, Channel::B})
+      for (int i = 0; i < W * H; ++i) img.plane(c)[i] = 1e4f;
+  imgs[0].at(Channel::R, 3, 2) = 1e4f + 5e-3f;
+  EXPECT_TRUE(window_agrees(views, win, 1e-6f));
+  // The cheap path's output is the pass's own colour.
+  Out o(win);
+  copy_colour(views[0], o.tile);
+  EXPECT_EQ(o.p[0][(2 - 1) * win.width() + (3 - 2)], 1e4f + 5e-3f);
+}

@@ -43,11 +43,22 @@ const std::string& small_passes() {
 }  // namespace
 
 TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
-  const std::string in = small_passes();
+  // 400 pixels wide with one-line chunks: 2 MB forces bands of a few rows, 900 MB takes the
+  // whole image in one band.
+  static testutil::TempDir wide;
+  ASSERT_EQ(run_cli("render --out " + wide.path() +
+                    " --passes 3 --spp 1 --width 400 --height 120 --compression zips --quiet")
+                .code,
+            0);
+  const std::string in = wide.path();
   for (const char* mode : {"progressive", "full", "noshift", "average"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 3 --threads 1 --quiet");
+                      " --mem-mb 2 --threads 1");
+    const size_t at = ra.output.rfind("-row bands");
+    ASSERT_NE(at, std::string::npos) << ra.output;
+    const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
+    EXPECT_LT(band, 120) << ra.output;  // the small budget really did split the image
     ASSERT_EQ(ra.code, 0) << ra.output;
     auto rb = run_cli("filter " + in + " --out " + b.path() + " --mode " + mode +
                       " --mem-mb 900 --threads 2 --quiet");
@@ -289,4 +300,31 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);
+}
+
+TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {
+  // builtin:stiff has a uniform sky above its back wall: those tiles agree in every pass.
+  testutil::TempDir dir, full, cheap, cheap_small;
+  ASSERT_EQ(
+      run_cli("render builtin:stiff --out " + dir.path() + " --passes 4 --spp 2 --quiet").code, 0);
+  ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + full.path() + " --quiet").code, 0);
+  auto r = run_cli("filter " + dir.path() + " --out " + cheap.path() + " --agree-tol 1e-6");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const size_t at = r.output.rfind(" of 45 tiles left out");
+  ASSERT_NE(at, std::string::npos) << r.output;
+  const int left_out = std::stoi(r.output.substr(r.output.rfind(", ", at) + 2));
+  EXPECT_GT(left_out, 0) << r.output;
+  const auto a = read_rgb(full / "preview.exr"), b = read_rgb(cheap / "preview.exr");
+  double worst = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < a.c[c].size(); ++i)
+      worst = std::max(worst, double(std::abs(a.c[c][i] - b.c[c][i])));
+  EXPECT_LE(worst, 1e-6);  // LDR values in [0, 1]: the tolerance is absolute there
+  // With bands that are whole multiples of 16 rows the decisions are budget-independent.
+  ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + cheap_small.path() +
+                    " --agree-tol 1e-6 --mem-mb 12 --quiet")
+                .code,
+            0);
+  EXPECT_TRUE(testutil::read_file(cheap / "preview.exr") ==
+              testutil::read_file(cheap_small / "preview.exr"));
 }

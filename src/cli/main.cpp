@@ -71,6 +71,9 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::str
   app->add_option("--spatial", spatial, "spatial term: linear (as printed) | gauss")
       ->capture_default_str();
   app->add_option("--ks", p.ks, "no-shift spread constant")->capture_default_str();
+  app->add_option("--agree-tol", p.agree_tol,
+                  "skip the filter on tiles whose passes agree within this (relative); <0: never")
+      ->capture_default_str();
   app->add_option("--ref", o.ref_path,
                   "reference EXR or folder of unshifted passes: log errors per pass to errors.csv");
   app->add_option("--exposure", p.exposure, "exposure before the clamp to [0,1]")

@@ -66,6 +66,7 @@ void FilterParams::validate() const {
   if (!positive(ks)) throw Error("--ks", "must be finite and > 0");
   if (!(std::isfinite(sigma) && sigma >= 0.0f)) throw Error("--sigma", "must be finite and >= 0");
   if (!positive(exposure)) throw Error("--exposure", "must be finite and > 0");
+  if (!std::isfinite(agree_tol)) throw Error("--agree-tol", "must be finite (negative: off)");
 }
 
 unsigned char srgb8(float ldr) {
@@ -538,6 +539,34 @@ void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& 
         }
       for (int c = 0; c < 3; ++c)
         out.row(c, y)[x - out.region.x0] = float(den > 0 ? num[c] / den : sp.c[c]);
+    }
+}
+
+bool window_agrees(const std::vector<PassView>& passes, const Region& window, float tol) {
+  if (!(tol >= 0.0f) || passes.empty() || window.empty()) return false;
+  for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
+    float lo = INFINITY, hi = -INFINITY;
+    for (const PassView& v : passes)
+      for (int y = window.y0; y < window.y1; ++y) {
+        const float* row = v.row(ch, y) - v.x_origin;
+        for (int x = window.x0; x < window.x1; ++x) {
+          const float c = row[x];
+          if (!std::isfinite(c)) return false;
+          lo = std::min(lo, c);
+          hi = std::max(hi, c);
+        }
+      }
+    const float scale = std::max(1.0f, std::max(std::abs(lo), std::abs(hi)));
+    if (hi - lo > tol * scale) return false;
+  }
+  return true;
+}
+
+void copy_colour(const PassView& pass, const TileOut& out) {
+  for (int c = 0; c < 3; ++c)
+    for (int y = out.region.y0; y < out.region.y1; ++y) {
+      const float* src = pass.row(channel_at(c), y) + (out.region.x0 - pass.x_origin);
+      std::copy(src, src + out.region.width(), out.row(c, y));
     }
 }
 

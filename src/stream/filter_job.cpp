@@ -137,7 +137,7 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
                   std::to_string(p.kc) + " " + std::to_string(p.ka) + " " + std::to_string(p.zmax) +
                   " " + std::to_string(p.nmax) + " " + std::to_string(p.sigma) + " " +
                   filter::spatial_name(p.spatial) + " " + std::to_string(p.ks) + " " +
-                  std::to_string(p.exposure);
+                  std::to_string(p.exposure) + " " + std::to_string(p.agree_tol);
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     char buf[64];
@@ -343,6 +343,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
 
   const float E = params_.exposure;
   std::atomic<double> taps{0};
+  std::atomic<long> cheap_tiles{0}, all_tiles{0};
   cache.load(image.y0, std::min(image.y1, image.y0 + B));
   for (int y0 = image.y0; y0 < image.y1; y0 += B) {
     if (cancelled()) throw Interrupted(cancel_flag().load());
@@ -367,6 +368,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     }
     const int tiles_x = (W + kTileCols - 1) / kTileCols,
               tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
+    all_tiles.fetch_add(tiles_x * tiles_y);
     tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
       const int tx = t % tiles_x, ty = t / tiles_x;
       const Region tile{image.x0 + tx * kTileCols, y0 + ty * kTileRows,
@@ -387,8 +389,18 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
       filter::average_tile(views, avg);
       const double tile_px = double(tile.area()), win = double((2 * R + 1) * (2 * R + 1));
+      // Tiles are a fixed 16 x 128 grid of the image when bands are whole multiples of 16 rows;
+      // only then is the cheap path taken, so its decisions do not depend on the budget.
+      const bool cheap =
+          (mode_ == Mode::Progressive || mode_ == Mode::Full) && B % kTileRows == 0 &&
+          filter::window_agrees(views, tile.expand(R).intersect(image), params_.agree_tol);
+      if (cheap) cheap_tiles.fetch_add(1);
       switch (mode_) {
         case Mode::Progressive:
+          if (cheap) {
+            filter::copy_colour(views[K - 1], pre);
+            break;
+          }
           filter::filter_tile(params_, views, K - 1, feat, image, pre);
           taps.fetch_add(tile_px * K * win);
           break;
@@ -408,14 +420,17 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
           f.stride = size_t(tile.width());
           for (int c = 0; c < 3; ++c) f.rgb[c] = tmp.data() + size_t(c) * tile.area();
           for (int i = 0; i < K; ++i) {
-            filter::filter_tile(params_, views, i, feat, image, f);
+            if (cheap)
+              filter::copy_colour(views[i], f);
+            else
+              filter::filter_tile(params_, views, i, feat, image, f);
             for (int c = 0; c < 3; ++c)
               for (int y = tile.y0; y < tile.y1; ++y)
                 for (int x = 0; x < tile.width(); ++x)
                   filter::fold_mean2(pre.row(c, y)[x], pre_lo.row(c, y)[x],
                                      filter::to_ldr(f.row(c, y)[x], E), i + 1);
           }
-          taps.fetch_add(tile_px * K * K * win);
+          if (!cheap) taps.fetch_add(tile_px * K * K * win);
           break;
         }
       }
@@ -452,6 +467,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   preview_png.commit();
   preview_exr.commit();  // last: it is the state a resumed run trusts
   st.taps = taps;
+  st.cheap_tiles = cheap_tiles;
+  st.tiles = all_tiles;
   st.nonfinite_samples = cache.nonfinite_samples();
   st.negative_samples = cache.negative_samples();
   if (st.nonfinite_samples || st.negative_samples)
@@ -483,9 +500,12 @@ void run_filter(const FilterJobOptions& o) {
   ProgressReporter progress("filter", o.mode == Mode::Progressive ? N : 1, o.quiet);
   auto report = [&](const SweepStats& s, int k) {
     char buf[256];
-    std::snprintf(buf, sizeof buf, "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB",
+    std::snprintf(buf, sizeof buf,
+                  "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB, %ld of %ld tiles "
+                  "left out (all passes agree)",
                   k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
-                  fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str());
+                  fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(),
+                  s.cheap_tiles, s.tiles);
     progress.set_status(buf);
   };
   std::unique_ptr<ErrorLog> elog;

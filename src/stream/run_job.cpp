@@ -74,6 +74,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
   j["spatial"] = filter::spatial_name(p.spatial);
   j["ks"] = p.ks;
   j["exposure"] = p.exposure;
+  j["agree_tol"] = p.agree_tol;
   return j;
 }
 
@@ -341,6 +342,7 @@ void run_all(const RunJobOptions& o) {
           j["taps"] = rec.sweep.taps;
           j["filter_bytes"] = rec.sweep.peak_accounted_bytes;
           j["nonfinite_samples"] = rec.sweep.nonfinite_samples;
+          j["tiles_left_out"] = rec.sweep.cheap_tiles;
           j["negative_samples"] = rec.sweep.negative_samples;
           j["peak_rss_mb"] = peak_rss_mb();
           j["elapsed_s"] = el;

@@ -34,6 +34,13 @@ struct FilterParams {
   Spatial spatial = Spatial::Linear;
   float ks = 0.1f;  // no-shift mode: w_s = exp(-spread(q)^2 / ks), spread = max_rgb(max_j - min_j)
   float exposure = 1.0f;
+  // Cheap path (off by default): where every colour value of every pass in a tile's window lies
+  // within agree_tol * max(1, |v|) of every other (per channel), the filter's output, a convex
+  // combination of them, differs from the centre's own colour by at most that much, so the
+  // centre colour is output without evaluating a weight. Negative: never. Off by default because
+  // its last-ulp differences would make results depend on the tile layout when a tiny budget
+  // forces bands of under 16 rows (with bands of 16k rows the tiles are a fixed grid).
+  float agree_tol = -1.0f;
   float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
   // Throws shiftstack::Error naming the option if a value is out of range.
   void validate() const;
@@ -88,6 +95,12 @@ void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Fe
 void noshift_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                             const Region& image, const TileOut& out);
 
+// True if all colour values of all passes over `window` are finite and, per channel, within
+// tol * max(1, max |v|) of each other (the condition of the cheap path, see FilterParams).
+bool window_agrees(const std::vector<PassView>& passes, const Region& window, float tol);
+// Copies the colour of one pass over out.region (the cheap path's output).
+void copy_colour(const PassView& pass, const TileOut& out);
+
 // Plain HDR average of the passes' colour over out.region.
 void average_tile(const std::vector<PassView>& passes, const TileOut& out);
 
@@ -107,6 +120,11 @@ inline float fold_mean(float mean, float x, int k) {
 // error does not grow with the number of passes (test_stiff checks 10,000 folds against a long
 // double sum). The previews store hi as their colour and lo in extra channels (fold.R/G/B).
 inline void fold_mean2(float& hi, float& lo, float x, int k) {
+  if (k <= 1) {  // the first value starts the mean; hi and lo may hold anything before it
+    hi = x;
+    lo = 0.0f;
+    return;
+  }
   double m = double(hi) + double(lo);
   m += (double(x) - m) / double(k);
   hi = float(m);

@@ -79,6 +79,7 @@ struct SweepStats {
   double taps = 0;                  // weight evaluations
   long nonfinite_samples = 0;       // NaN/Inf colour values in the inputs (treated as missing)
   long negative_samples = 0;        // negative colour values (kept as they are)
+  long tiles = 0, cheap_tiles = 0;  // tiles, and those taken by the cheap path (passes agree)
   double seconds = 0;
 };
 
