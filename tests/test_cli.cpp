@@ -79,3 +79,15 @@ TEST(CliRender, HelpPrintsEveryDefault) {
                         "--shift TEXT=hammersley", "--compression TEXT=zip"})
     EXPECT_NE(r.output.find(s), std::string::npos) << s;
 }
+
+TEST(CliRender, SaysWhatTheSceneDoesNotNeedAndRecordsItInThePass) {
+  testutil::TempDir dir;
+  auto r = run_cli("render builtin:cornell --out " + dir.path() +
+                   " --passes 1 --spp 1 --width 8 --height 8");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("left out for builtin:cornell: environment lookups (no environment)"),
+            std::string::npos)
+      << r.output;
+  const auto h = shiftstack::stream::read_pass_header(dir / "pass_0000.exr");
+  EXPECT_EQ(h.string_attrs.at("shiftstack/leftOut"), "environment lookups (no environment)");
+}

@@ -298,6 +298,17 @@ SceneFeatures Renderer::features() const {
   return f;
 }
 
+std::string left_out_summary(const SceneFeatures& f) {
+  std::string s;
+  auto add = [&](const char* what) { s += (s.empty() ? "" : "; ") + std::string(what); };
+  if (f.area_light_triangles == 0) add("light sampling (no area lights)");
+  if (!f.environment) add("environment lookups (no environment)");
+  if (!f.textures) add("texture fetches (no textures)");
+  if (!f.dielectrics) add("dielectric paths (no glass)");
+  if (!f.conductors) add("microfacet sampling (no conductors)");
+  return s;
+}
+
 std::string Renderer::settings_hash(ShiftScheme scheme, int passes) const {
   std::ostringstream o;
   o << scene_->description() << "\nsettings " << settings_.width << ' ' << settings_.height << ' '

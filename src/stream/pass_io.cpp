@@ -434,6 +434,7 @@ ExrAttributes pass_attributes(const PassMeta& m) {
                {kAttrScene, m.scene_hash},
                {kAttrVersion, m.version},
                {kAttrChannels, m.channels.str()}};
+  if (!m.left_out.empty()) a.strings.emplace_back("shiftstack/leftOut", m.left_out);
   return a;
 }
 }  // namespace

@@ -45,6 +45,9 @@ void run_render(const RenderJobOptions& o) {
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
   render::Renderer renderer(scene, o.settings);
+  if (!o.quiet && !render::left_out_summary(renderer.features()).empty())
+    log_line("render: left out for " + o.scene + ": " +
+             render::left_out_summary(renderer.features()));
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
   ProgressReporter progress("render", int64_t(end - o.pass_begin) * o.settings.height, o.quiet);
   render_passes(renderer, o, &progress);
@@ -67,6 +70,7 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
   base.channels = ChannelSet::all();
   base.width = W;
   base.height = H;
+  base.left_out = render::left_out_summary(renderer.features());
 
   // Strips are whole EXR chunks, and at least ~16k pixels so both cores have work.
   const int chunk = compression_chunk_lines(o.compression);

@@ -160,6 +160,9 @@ void run_all(const RunJobOptions& o) {
 
   render::Renderer renderer(scene, ro.settings);
   const std::string scene_hash = renderer.settings_hash(ro.shift, ro.passes);
+  if (!o.filter.quiet && !render::left_out_summary(renderer.features()).empty())
+    log_line("run: left out for " + ro.scene + ": " +
+             render::left_out_summary(renderer.features()));
   const auto settings = run_settings(o, scene_hash);
   const std::string settings_path = (fs::path(o.out_dir) / "run.json").string();
   check_run_settings(settings_path, settings, o.force);
@@ -216,6 +219,7 @@ void run_all(const RunJobOptions& o) {
   base.channels = ChannelSet::all();
   base.width = W;
   base.height = H;
+  base.left_out = render::left_out_summary(renderer.features());
 
   // Which passes the previews already hold (resume): only a prefix of complete, matching passes.
   std::vector<PassInput> inputs;

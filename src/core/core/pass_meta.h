@@ -37,6 +37,7 @@ struct PassMeta {
   std::string version = SHIFTSTACK_VERSION;
   ChannelSet channels = ChannelSet::all();
   int width = 0, height = 0;
+  std::string left_out;  // what the renderer skipped for this scene, and why (may be empty)
 };
 
 // 64-bit FNV-1a, for settings hashes.

@@ -29,6 +29,10 @@ struct SceneFeatures {
   bool conductors = false;
 };
 
+// What the renderer does not do for a scene because the scene gives it nothing to do, e.g.
+// "light sampling (no area lights); environment lookups (no environment)"; empty if nothing.
+std::string left_out_summary(const SceneFeatures& f);
+
 class Renderer {
  public:
   Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& settings);
