@@ -7,6 +7,7 @@
 #include "core/image.h"
 #include "filter/filter.h"
 #include "filter/metrics.h"
+#include "filter_test_util.h"
 
 using namespace shiftstack;
 using namespace shiftstack::filter;
@@ -50,17 +51,7 @@ std::vector<Shift> random_shifts(int k, unsigned seed) {
   return s;
 }
 
-std::vector<PassView> views_of(const std::vector<PlanarImage>& imgs, const std::vector<Shift>& s) {
-  std::vector<PassView> v(imgs.size());
-  for (size_t j = 0; j < imgs.size(); ++j) {
-    for (int c = 0; c < kNumChannels; ++c) v[j].base[c] = imgs[j].plane(channel_at(c));
-    v[j].row_stride = size_t(imgs[j].width());
-    v[j].ring_rows = imgs[j].height();
-    v[j].rows = imgs[j].region();
-    v[j].shift = s[j];
-  }
-  return v;
-}
+using testutil::views_of;
 
 struct Out {
   std::vector<float> p[3];

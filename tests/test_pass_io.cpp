@@ -67,6 +67,20 @@ int files_in(const std::string& dir) {
   return n;
 }
 
+// A real 1 MiB file system (tmpfs), so that writes past it fail with ENOSPC; unmounted after.
+struct SmallDisk {
+  testutil::TempDir dir;
+  std::string path = dir / "small";
+  bool mounted = false;
+  SmallDisk() {
+    fs::create_directory(path);
+    mounted = geteuid() == 0 && mount("tmpfs", path.c_str(), "tmpfs", 0, "size=1m") == 0;
+  }
+  ~SmallDisk() {
+    if (mounted) umount(path.c_str());
+  }
+};
+
 }  // namespace
 
 TEST(PassIo, RoundTripEveryChannelAndAttribute) {
@@ -173,15 +187,9 @@ TEST(PassIo, UnwritableFolderIsAnError) {
 }
 
 TEST(PassIo, FullDiskFailsCleanlyAndKeepsExistingPasses) {
-  testutil::TempDir dir;
-  const std::string mnt = dir / "small";
-  fs::create_directory(mnt);
-  if (geteuid() != 0 || mount("tmpfs", mnt.c_str(), "tmpfs", 0, "size=1m") != 0)
-    GTEST_SKIP() << "needs root to mount a 1 MiB tmpfs";
-  struct Unmount {
-    std::string p;
-    ~Unmount() { umount(p.c_str()); }
-  } unmount{mnt};
+  SmallDisk disk;
+  if (!disk.mounted) GTEST_SKIP() << "needs root to mount a 1 MiB tmpfs";
+  const std::string& mnt = disk.path;
   const PassMeta small = test_meta(32, 32);
   const std::string keep = mnt + "/pass_0000.exr";
   write_pass(keep, small, random_image(32, 32, 4), Compression::None, 1);
@@ -256,15 +264,9 @@ TEST(PassIo, UnexpectedPixelTypeIsRefused) {
 }
 
 TEST(PassIo, RunIntoAFullDiskFailsCleanlyAndStaysResumable) {
-  testutil::TempDir dir;
-  const std::string mnt = dir / "small";
-  fs::create_directory(mnt);
-  if (geteuid() != 0 || mount("tmpfs", mnt.c_str(), "tmpfs", 0, "size=1m") != 0)
-    GTEST_SKIP() << "needs root to mount a 1 MiB tmpfs";
-  struct Unmount {
-    std::string p;
-    ~Unmount() { umount(p.c_str()); }
-  } unmount{mnt};
+  SmallDisk disk;
+  if (!disk.mounted) GTEST_SKIP() << "needs root to mount a 1 MiB tmpfs";
+  const std::string& mnt = disk.path;
   // Each pass of 96x96 is ~250 KB with ZIP: the disk fills during the third or fourth pass.
   auto r =
       testutil::run_cli("run --out " + mnt + " --passes 8 --spp 1 --width 96 --height 96 --quiet");

@@ -7,6 +7,7 @@
 #include <random>
 
 #include "filter/filter.h"
+#include "filter_test_util.h"
 #include "render/render.h"
 
 using namespace shiftstack;
@@ -104,15 +105,10 @@ std::vector<PlanarImage> make_passes(const Case& c, unsigned seed) {
 }
 
 std::vector<PassView> views(const std::vector<PlanarImage>& imgs) {
-  std::vector<PassView> v(imgs.size());
-  for (size_t j = 0; j < imgs.size(); ++j) {
-    for (int c = 0; c < kNumChannels; ++c) v[j].base[c] = imgs[j].plane(channel_at(c));
-    v[j].row_stride = size_t(imgs[j].width());
-    v[j].ring_rows = imgs[j].height();
-    v[j].rows = imgs[j].region();
-    v[j].shift = hammersley_shift(int(j), int(imgs.size()));
-  }
-  return v;
+  std::vector<Shift> shifts;
+  for (size_t j = 0; j < imgs.size(); ++j)
+    shifts.push_back(hammersley_shift(int(j), int(imgs.size())));
+  return testutil::views_of(imgs, shifts);
 }
 
 // Filters every target pass (whole image, then 1-row and 5x5 tiles, on 1 and 2 threads) and checks

@@ -174,6 +174,7 @@ struct Renderer::Impl {
   std::vector<float> light_cdf;  // inclusive, normalised to 1
   std::vector<float> light_pmf;
   float extent = 1.0f;
+  uint64_t scene_digest = 0;  // hash of the scene description, computed once (it is O(scene))
   // camera
   vec3 cam_pos, cam_fwd, cam_right, cam_up;
   float tan_half = 1.0f, aspect = 1.0f;
@@ -272,6 +273,7 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   }
   if (!I.light_cdf.empty()) I.light_cdf.back() = 1.0f;
 
+  I.scene_digest = fnv1a64(s.description());
   vec3 lo, hi;
   s.bounds(&lo, &hi);
   I.extent = std::max(glm::length(hi - lo), 1e-30f);
@@ -311,8 +313,8 @@ std::string left_out_summary(const SceneFeatures& f) {
 
 std::string Renderer::settings_hash(ShiftScheme scheme, int passes) const {
   std::ostringstream o;
-  o << scene_->description() << "\nsettings " << settings_.width << ' ' << settings_.height << ' '
-    << settings_.spp << ' ' << settings_.max_depth << ' ' << settings_.seed << ' '
+  o << hex64(impl_->scene_digest) << "\nsettings " << settings_.width << ' ' << settings_.height
+    << ' ' << settings_.spp << ' ' << settings_.max_depth << ' ' << settings_.seed << ' '
     << shift_scheme_name(scheme) << ' ' << passes << " v" << SHIFTSTACK_VERSION;
   return hex64(fnv1a64(o.str()));
 }

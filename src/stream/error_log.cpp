@@ -40,8 +40,7 @@ ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int 
 
 void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
                                const filter::FilterParams& params, size_t mem_bytes,
-                               const std::string& out_dir, double render_s, double filter_s,
-                               double wall_s) {
+                               const std::string& out_dir, double render_s) {
   for (filter::Mode m : {filter::Mode::Full, filter::Mode::NoShift}) {
     const std::string dir = (fs::path(out_dir) / "modes" / filter::mode_name(m)).string();
     ensure_writable_dir(dir);
@@ -53,8 +52,6 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
     // time (pass render times are summed: their overlap with filtering is not credited).
     add(filter::mode_name(m), (fs::path(dir) / "preview.exr").string(), int(passes.size()),
         render_s, s, render_s + s);
-    (void)wall_s;
-    (void)filter_s;
   }
 }
 

@@ -186,7 +186,7 @@ void verify_ends_readable(const PassHeader& h) {
 
 }  // namespace
 
-void check_inputs(const std::vector<PassInput>& passes) {
+void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
   if (passes.empty()) throw Error("filter", "no passes");
   const PassHeader& first = passes[0].header;
   for (const auto& p : passes) {
@@ -207,7 +207,7 @@ void check_inputs(const std::vector<PassInput>& passes) {
   // A file truncated after it was completed still has its offset table: decoding its first and
   // last chunks (whichever order it was written in, truncation cuts one of them) finds it now,
   // before any output is touched.
-  for (const auto& p : passes) verify_ends_readable(p.header);
+  for (size_t j = verified; j < passes.size(); ++j) verify_ends_readable(passes[j].header);
 }
 
 std::vector<PassInput> collect_inputs(const std::string& input) {
@@ -512,11 +512,7 @@ void run_filter(const FilterJobOptions& o) {
   if (!o.ref_path.empty())
     elog = std::make_unique<ErrorLog>(o.ref_path, (fs::path(o.out_dir) / "errors.csv").string(),
                                       o.params.exposure);
-  const auto t0 = std::chrono::steady_clock::now();
   double filter_s = 0;
-  auto wall = [&] {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  };
   auto log_errors = [&](int k, const char* method) {
     if (!elog) return;
     elog->add("average", (fs::path(o.out_dir) / "average.exr").string(), k, 0, 0, 0);
@@ -536,9 +532,7 @@ void run_filter(const FilterJobOptions& o) {
       log_errors(k, "progressive");
       progress.add(1);
     }
-    if (elog)
-      elog->add_final_modes(passes, o.params, size_t(o.mem_mb) * 1024 * 1024, o.out_dir, 0,
-                            filter_s, filter_s);
+    if (elog) elog->add_final_modes(passes, o.params, size_t(o.mem_mb) * 1024 * 1024, o.out_dir, 0);
   } else {
     const SweepStats s = builder.sweep(passes);
     filter_s += s.seconds;
@@ -546,7 +540,6 @@ void run_filter(const FilterJobOptions& o) {
     log_errors(N, filter::mode_name(o.mode));
     progress.add(1);
   }
-  (void)wall;
   progress.done();
 }
 

@@ -86,68 +86,35 @@ class FdOStream : public Imf::OStream {
   int err_ = 0;
 };
 
+// Every compression OpenEXR has: its name and scanlines per chunk (the writer offers the first
+// five, the reader accepts all).
+struct CompressionInfo {
+  Imf::Compression imf;
+  const char* name;
+  int chunk_lines;
+};
+constexpr CompressionInfo kCompressions[] = {
+    {Imf::NO_COMPRESSION, "none", 1},    {Imf::RLE_COMPRESSION, "rle", 1},
+    {Imf::ZIPS_COMPRESSION, "zips", 1},  {Imf::ZIP_COMPRESSION, "zip", 16},
+    {Imf::PIZ_COMPRESSION, "piz", 32},   {Imf::PXR24_COMPRESSION, "pxr24", 16},
+    {Imf::B44_COMPRESSION, "b44", 32},   {Imf::B44A_COMPRESSION, "b44a", 32},
+    {Imf::DWAA_COMPRESSION, "dwaa", 32}, {Imf::DWAB_COMPRESSION, "dwab", 256}};
+
+// Compression (our enum) is declared in the order of the first five rows.
 Imf::Compression to_imf(Compression c) {
-  switch (c) {
-    case Compression::None:
-      return Imf::NO_COMPRESSION;
-    case Compression::Rle:
-      return Imf::RLE_COMPRESSION;
-    case Compression::Zips:
-      return Imf::ZIPS_COMPRESSION;
-    case Compression::Zip:
-      return Imf::ZIP_COMPRESSION;
-    case Compression::Piz:
-      return Imf::PIZ_COMPRESSION;
-  }
-  return Imf::PIZ_COMPRESSION;
+  return kCompressions[int(c)].imf;
 }
 
+const CompressionInfo* info_of(Imf::Compression c) {
+  for (const auto& i : kCompressions)
+    if (i.imf == c) return &i;
+  return nullptr;
+}
 int imf_chunk_lines(Imf::Compression c) {
-  switch (c) {
-    case Imf::NO_COMPRESSION:
-    case Imf::RLE_COMPRESSION:
-    case Imf::ZIPS_COMPRESSION:
-      return 1;
-    case Imf::ZIP_COMPRESSION:
-    case Imf::PXR24_COMPRESSION:
-      return 16;
-    case Imf::PIZ_COMPRESSION:
-    case Imf::B44_COMPRESSION:
-    case Imf::B44A_COMPRESSION:
-    case Imf::DWAA_COMPRESSION:
-      return 32;
-    case Imf::DWAB_COMPRESSION:
-      return 256;
-    default:
-      return 1;
-  }
+  return info_of(c) ? info_of(c)->chunk_lines : 1;
 }
-
 const char* imf_compression_name(Imf::Compression c) {
-  switch (c) {
-    case Imf::NO_COMPRESSION:
-      return "none";
-    case Imf::RLE_COMPRESSION:
-      return "rle";
-    case Imf::ZIPS_COMPRESSION:
-      return "zips";
-    case Imf::ZIP_COMPRESSION:
-      return "zip";
-    case Imf::PIZ_COMPRESSION:
-      return "piz";
-    case Imf::PXR24_COMPRESSION:
-      return "pxr24";
-    case Imf::B44_COMPRESSION:
-      return "b44";
-    case Imf::B44A_COMPRESSION:
-      return "b44a";
-    case Imf::DWAA_COMPRESSION:
-      return "dwaa";
-    case Imf::DWAB_COMPRESSION:
-      return "dwab";
-    default:
-      return "other";
-  }
+  return info_of(c) ? info_of(c)->name : "other";
 }
 
 bool ends_with(const std::string& s, const std::string& suffix) {

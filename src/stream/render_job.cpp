@@ -45,13 +45,34 @@ void run_render(const RenderJobOptions& o) {
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
   render::Renderer renderer(scene, o.settings);
-  if (!o.quiet && !render::left_out_summary(renderer.features()).empty())
-    log_line("render: left out for " + o.scene + ": " +
-             render::left_out_summary(renderer.features()));
+  const std::string left_out = render::left_out_summary(renderer.features());
+  if (!o.quiet && !left_out.empty()) log_line("render: left out for " + o.scene + ": " + left_out);
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
   ProgressReporter progress("render", int64_t(end - o.pass_begin) * o.settings.height, o.quiet);
   render_passes(renderer, o, &progress);
   progress.done();
+}
+
+PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& o, int k) {
+  PassMeta m;
+  m.index = k;
+  m.passes = o.passes;
+  m.shift = pass_shift(o.shift, k, o.passes);
+  m.scheme = o.shift;
+  m.spp = o.settings.spp;
+  m.seed = o.settings.seed;
+  m.scene_hash = renderer.settings_hash(o.shift, o.passes);
+  m.channels = ChannelSet::all();
+  m.width = o.settings.width;
+  m.height = o.settings.height;
+  m.left_out = render::left_out_summary(renderer.features());
+  return m;
+}
+
+int strip_rows(const RenderJobOptions& o) {
+  const int W = o.settings.width, H = o.settings.height;
+  const int chunk = compression_chunk_lines(o.compression);
+  return std::min(H, chunk * std::max(1, (16384 + W * chunk - 1) / (W * chunk)));
 }
 
 void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
@@ -61,25 +82,13 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
   const int W = o.settings.width, H = o.settings.height;
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
 
-  PassMeta base;
-  base.passes = o.passes;
-  base.scheme = o.shift;
-  base.spp = o.settings.spp;
-  base.seed = o.settings.seed;
-  base.scene_hash = renderer.settings_hash(o.shift, o.passes);
-  base.channels = ChannelSet::all();
-  base.width = W;
-  base.height = H;
-  base.left_out = render::left_out_summary(renderer.features());
-
-  // Strips are whole EXR chunks, and at least ~16k pixels so both cores have work.
-  const int chunk = compression_chunk_lines(o.compression);
-  const int strip_h = std::min(H, chunk * std::max(1, (16384 + W * chunk - 1) / (W * chunk)));
+  const PassMeta base = pass_meta(renderer, o, 0);
+  const int strip_h = strip_rows(o);
 
   for (int k = o.pass_begin; k < end; ++k) {
     PassMeta meta = base;
     meta.index = k;
-    meta.shift = pass_shift(o.shift, k, o.passes);
+    meta.shift = pass_shift(o.shift, k, o.passes);  // the rest is the same for every pass
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
     std::string why;
     if (pass_matches(path, meta, &why)) {

@@ -176,8 +176,7 @@ void run_all(const RunJobOptions& o) {
   // Memory: the renderer holds two strips; the filter gets the rest of the budget.
   const int W = ro.settings.width, H = ro.settings.height, N = ro.passes;
   const int chunk = compression_chunk_lines(ro.compression);
-  const int strip_h = std::min(H, chunk * std::max(1, (16384 + W * chunk - 1) / (W * chunk)));
-  const size_t render_bytes = 2 * size_t(strip_h) * size_t(W) * kNumChannels * sizeof(float);
+  const size_t render_bytes = 2 * size_t(strip_rows(ro)) * size_t(W) * kNumChannels * sizeof(float);
   const size_t budget = size_t(o.filter.mem_mb) * 1024 * 1024;
   if (render_bytes >= budget)
     throw Error("--mem-mb", "budget too small: rendering alone needs " +
@@ -210,26 +209,13 @@ void run_all(const RunJobOptions& o) {
     if (!log) throw Error(o.log_path, "cannot open log file for appending");
   }
 
-  PassMeta base;
-  base.passes = N;
-  base.scheme = ro.shift;
-  base.spp = ro.settings.spp;
-  base.seed = ro.settings.seed;
-  base.scene_hash = scene_hash;
-  base.channels = ChannelSet::all();
-  base.width = W;
-  base.height = H;
-  base.left_out = render::left_out_summary(renderer.features());
-
   // Which passes the previews already hold (resume): only a prefix of complete, matching passes.
   std::vector<PassInput> inputs;
   int resume = 0;
   {
     std::vector<PassInput> have;
     for (int k = 0; k < N; ++k) {
-      PassMeta m = base;
-      m.index = k;
-      m.shift = pass_shift(ro.shift, k, N);
+      const PassMeta m = pass_meta(renderer, ro, k);
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
       if (!pass_matches(path, m)) break;
       have.push_back({read_pass_header(path), m.shift});
@@ -258,9 +244,7 @@ void run_all(const RunJobOptions& o) {
     rec.index = k;
     const auto t0 = Clock::now();
     guarded(rec, [&] {
-      PassMeta m = base;
-      m.index = k;
-      m.shift = pass_shift(ro.shift, k, N);
+      const PassMeta m = pass_meta(renderer, ro, k);
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
       if (pass_matches(path, m)) {
         rec.reused = true;
@@ -293,7 +277,6 @@ void run_all(const RunJobOptions& o) {
     if (int(inputs.size()) <= resume) return rec;  // already folded before the restart
     const auto t0 = Clock::now();
     guarded(rec, [&] {
-      if (inputs.size() == 1) check_inputs(inputs);
       rec.sweep = builder.sweep(inputs);
       folded = int(inputs.size());
       render_total += rec.render_s;
@@ -371,14 +354,8 @@ void run_all(const RunJobOptions& o) {
   if (cancelled()) throw Interrupted(cancel_flag().load());
   if (!first_error.empty()) throw Error(first_error);
   if (folded < N && resume < N) throw Error("run", "internal: not every pass was folded");
-  if (elog) {
-    std::vector<PassInput> all;
-    for (int k = 0; k < N; ++k)
-      all.push_back({read_pass_header((fs::path(ro.out_dir) / pass_file_name(k)).string()),
-                     pass_shift(ro.shift, k, N)});
-    elog->add_final_modes(all, o.filter.params, budget - render_bytes, o.out_dir, render_total,
-                          filter_total, seconds_since(t_start));
-  }
+  if (elog)  // the filter node has collected every pass's header, in order
+    elog->add_final_modes(inputs, o.filter.params, budget - render_bytes, o.out_dir, render_total);
   log_line("run: done, " + std::to_string(N) + " passes in " +
            std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
 }
@@ -427,7 +404,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
       throw Error(path, "no shiftstack attributes; --watch needs shiftstack pass files");
     if (N == 0) N = h.meta.passes;
     inputs.push_back({h, h.meta.shift});
-    check_inputs(inputs);
+    check_inputs(inputs, inputs.size() - 1);  // consistency with all, decode checks of the new one
     progress.add(1);
     const int n = int(inputs.size());
     if (n < held) continue;  // catching up with what the existing preview may already hold

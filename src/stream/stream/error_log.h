@@ -29,8 +29,7 @@ class ErrorLog {
   // After the last pass: filters all passes in the full and noshift modes into out_dir/modes/ and
   // adds their rows, timed.
   void add_final_modes(const std::vector<PassInput>& passes, const filter::FilterParams& params,
-                       size_t mem_bytes, const std::string& out_dir, double render_s,
-                       double filter_s, double wall_s);
+                       size_t mem_bytes, const std::string& out_dir, double render_s);
   static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log
 
  private:

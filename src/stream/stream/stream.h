@@ -36,6 +36,11 @@ void run_render(const RenderJobOptions& opts);
 void render_passes(const render::Renderer& renderer, const RenderJobOptions& opts,
                    shiftstack::ProgressReporter* progress);
 
+// The metadata pass k of these options is written with (settings hash, shift, what was left out).
+PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& opts, int k);
+// Rows per render strip: whole EXR chunks, and at least ~16k pixels so every core has work.
+int strip_rows(const RenderJobOptions& opts);
+
 // Checks the options that every job shares; throws Error naming the option.
 void validate_render_options(const RenderJobOptions& opts);
 
@@ -56,8 +61,9 @@ struct PassInput {
 // Checks every pass before any work (complete, same data window, colour channels, the same AOV
 // groups) and throws Error naming the file at fault.
 std::vector<PassInput> collect_inputs(const std::string& input);
-// Checks a list of passes for consistency (as collect_inputs does); throws Error.
-void check_inputs(const std::vector<PassInput>& passes);
+// Checks a list of passes for consistency (as collect_inputs does); throws Error. The first
+// `verified` passes were checked before: their chunks are not decoded again.
+void check_inputs(const std::vector<PassInput>& passes, size_t verified = 0);
 
 struct FilterJobOptions {
   std::string input;
