@@ -9,7 +9,7 @@
 namespace testutil {
 
 inline std::vector<shiftstack::filter::PassView> views_of(
-    const std::vector<shiftstack::PlanarImage>& imgs, const std::vector<shiftstack::Shift>& s) {
+    const std::vector<shiftstack::PlanarImage>& imgs, const std::vector<shiftstack::PassShift>& s) {
   std::vector<shiftstack::filter::PassView> v(imgs.size());
   for (size_t j = 0; j < imgs.size(); ++j) {
     for (int c = 0; c < shiftstack::kNumChannels; ++c)
@@ -20,6 +20,18 @@ inline std::vector<shiftstack::filter::PassView> views_of(
     v[j].shift = s[j];
   }
   return v;
+}
+
+inline std::vector<shiftstack::filter::PassView> views_of(
+    const std::vector<shiftstack::PlanarImage>& imgs, const std::vector<shiftstack::Shift>& s) {
+  return views_of(imgs, std::vector<shiftstack::PassShift>(s.begin(), s.end()));
+}
+
+// Per-pixel Sobol shifts of passes 0..k of a run with this seed.
+inline std::vector<shiftstack::PassShift> sobol_shifts(int k, uint64_t seed) {
+  std::vector<shiftstack::PassShift> s;
+  for (int j = 0; j < k; ++j) s.push_back(shiftstack::PassShift::sobol(seed, j));
+  return s;
 }
 
 }  // namespace testutil

@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <bit>
 #include <set>
 
 #include "core/channels.h"
@@ -34,7 +36,91 @@ TEST(Hammersley, IsStratifiedInBothAxes) {
 }
 
 TEST(Hammersley, NoneSchemeGivesZeroShift) {
-  for (int j = 0; j < 8; ++j) EXPECT_EQ(pass_shift(ShiftScheme::None, j, 8), Shift{});
+  for (int j = 0; j < 8; ++j) EXPECT_EQ(pass_shift(ShiftScheme::None, j, 8, 7), PassShift());
+}
+
+TEST(Sobol, FirstPointsOfTheUnscrambledSequence) {
+  // (0,2)-sequence: (vdC(i), Pascal(i)); values as fractions of 2^32.
+  const double k = 4294967296.0;
+  const double expect[8][2] = {{0, 0},         {0.5, 0.5},     {0.25, 0.75},   {0.75, 0.25},
+                               {0.125, 0.625}, {0.625, 0.125}, {0.375, 0.375}, {0.875, 0.875}};
+  for (int i = 0; i < 8; ++i) {
+    EXPECT_EQ(sobol_dim0(uint32_t(i)) / k, expect[i][0]) << i;
+    EXPECT_EQ(sobol_dim1(uint32_t(i)) / k, expect[i][1]) << i;
+  }
+}
+
+TEST(Sobol, OwenScrambleIsNested) {
+  // Two values that share their top b bits still share exactly their top b bits after the
+  // scramble: each output bit depends on the same and higher input bits only.
+  uint32_t state = 12345;
+  auto next = [&] { return state = state * 1664525u + 1013904223u; };
+  for (int t = 0; t < 2000; ++t) {
+    const uint32_t seed = next(), u = next();
+    const int b = int(next() % 31);
+    const uint32_t v =
+        u ^ (1u << (31 - b)) ^ (next() >> (b + 1));  // same top b bits, bit b differs
+    const uint32_t su = owen_scramble(u, seed), sv = owen_scramble(v, seed);
+    EXPECT_EQ(std::countl_zero(su ^ sv), b) << "seed " << seed << " u " << u << " b " << b;
+  }
+}
+
+TEST(Sobol, FirstPowerOfTwoPointsOfEveryPixelAreAZeroMTwoNet) {
+  // For every pixel and m, the first 2^m shifts put exactly one point in each elementary
+  // interval of area 2^-m: 2^a columns by 2^(m-a) rows, for every a = 0..m.
+  for (uint64_t seed : {0ull, 1ull, 0xdeadbeefull})
+    for (int y = 0; y < 6; ++y)
+      for (int x = 0; x < 6; ++x)
+        for (int m = 1; m <= 8; ++m) {
+          const int n = 1 << m;
+          for (int a = 0; a <= m; ++a) {
+            std::set<std::pair<int, int>> cells;
+            for (int j = 0; j < n; ++j) {
+              const Shift s = sobol_shift(seed, x, y, j);
+              ASSERT_GE(s.x, -0.5f);
+              ASSERT_LE(s.x, 0.5f);
+              ASSERT_GE(s.y, -0.5f);
+              ASSERT_LE(s.y, 0.5f);
+              const int cx = std::min((1 << a) - 1, int((double(s.x) + 0.5) * (1 << a)));
+              const int cy =
+                  std::min((1 << (m - a)) - 1, int((double(s.y) + 0.5) * (1 << (m - a))));
+              cells.insert({cx, cy});
+            }
+            ASSERT_EQ(int(cells.size()), n)
+                << "seed " << seed << " pixel " << x << "," << y << " m " << m << " a " << a;
+          }
+        }
+}
+
+TEST(Sobol, ScramblesDifferPerPixelAndSeedAndAreDeterministic) {
+  // Pass 0 over 32x32 pixels: spread evenly over [-1/2, 1/2)^2 (4x4 bins of 64 expected), so
+  // the pixels do not share one shift; the same inputs give the same bits.
+  int bins[16] = {};
+  std::set<std::pair<float, float>> distinct;
+  for (int y = 0; y < 32; ++y)
+    for (int x = 0; x < 32; ++x) {
+      const Shift s = sobol_shift(42, x, y, 0);
+      EXPECT_EQ(s, sobol_shift(42, x, y, 0));
+      distinct.insert({s.x, s.y});
+      bins[std::min(3, int((s.x + 0.5f) * 4)) * 4 + std::min(3, int((s.y + 0.5f) * 4))]++;
+    }
+  EXPECT_EQ(distinct.size(), 1024u);
+  for (int b = 0; b < 16; ++b) {
+    EXPECT_GT(bins[b], 30) << b;
+    EXPECT_LT(bins[b], 100) << b;
+  }
+  int same = 0;
+  for (int x = 0; x < 100; ++x) same += sobol_shift(42, x, 3, 5) == sobol_shift(43, x, 3, 5);
+  EXPECT_EQ(same, 0);
+  // The pass shift of the scheme is per pixel and carries seed and index.
+  const PassShift ps = pass_shift(ShiftScheme::Sobol, 5, 16, 42);
+  EXPECT_TRUE(ps.per_pixel);
+  EXPECT_EQ(ps.at(7, 9), sobol_shift(42, 7, 9, 5));
+  EXPECT_EQ(pass_shift(ShiftScheme::Hammersley, 5, 16, 42).at(7, 9), hammersley_shift(5, 16));
+  ShiftScheme sc;
+  ASSERT_TRUE(parse_shift_scheme("sobol", &sc));
+  EXPECT_EQ(sc, ShiftScheme::Sobol);
+  EXPECT_STREQ(shift_scheme_name(ShiftScheme::Sobol), "sobol");
 }
 
 TEST(RadicalInverse, KnownValues) {

@@ -75,13 +75,15 @@ float max_diff(const Out& a, const Out& b) {
 
 }  // namespace
 
-TEST(FilterKernel, MatchesReferenceOnRandomInputsForEveryFeatureSet) {
-  const int W = 23, H = 17;
+// The fast kernel against the reference on random passes, every feature set, radii 0, 1, 3, both
+// spatial terms, first and last target; `shifts(K, seed)` gives the passes' shifts.
+template <class ShiftsOf>
+void expect_kernel_matches_reference(int W, int H, ShiftsOf shifts) {
   for (unsigned seed = 1; seed <= 4; ++seed)
     for (int radius : {0, 1, 3}) {
       const int K = 1 + int(seed);
       auto imgs = random_passes(K, W, H, seed);
-      auto views = views_of(imgs, random_shifts(K, seed * 7));
+      auto views = views_of(imgs, shifts(K, seed));
       FilterParams p;
       p.radius = radius;
       p.spatial = seed % 2 ? Spatial::Linear : Spatial::Gauss;
@@ -98,6 +100,35 @@ TEST(FilterKernel, MatchesReferenceOnRandomInputsForEveryFeatureSet) {
         }
       }
     }
+}
+
+TEST(FilterKernel, MatchesReferenceOnRandomInputsForEveryFeatureSet) {
+  expect_kernel_matches_reference(23, 17,
+                                  [](int K, unsigned seed) { return random_shifts(K, seed * 7); });
+}
+
+TEST(FilterKernel, PerPixelSobolShiftsMatchReference) {
+  // The spatial term with a shift per pass and pixel: centre and neighbour each at their own.
+  expect_kernel_matches_reference(
+      21, 13, [](int K, unsigned seed) { return testutil::sobol_shifts(K, seed * 11); });
+}
+
+TEST(FilterKernel, PerPixelShiftsChangeTheResult) {
+  // Same pixels, Sobol shifts against Hammersley shifts: the spatial weights differ per pixel, so
+  // the outputs must differ (a kernel that ignored the per-pixel shifts would not notice).
+  const int W = 16, H = 12, K = 4;
+  auto imgs = random_passes(K, W, H, 5);
+  std::vector<Shift> ham;
+  for (int j = 0; j < K; ++j) ham.push_back(hammersley_shift(j, K));
+  FilterParams p;
+  p.radius = 2;
+  p.kc = 1e6f;  // the spatial term decides
+  const Region image = Region::of_size(W, H);
+  Out a(image), b(image);
+  filter_tile(p, views_of(imgs, ham), 1, Features{false, false, false}, image, a.tile);
+  filter_tile(p, views_of(imgs, testutil::sobol_shifts(K, 3)), 1, Features{false, false, false},
+              image, b.tile);
+  EXPECT_GT(max_diff(a, b), 1e-3f);
 }
 
 TEST(FilterKernel, NoShiftMatchesReference) {
@@ -120,34 +151,42 @@ TEST(FilterKernel, NoShiftMatchesReference) {
 }
 
 TEST(FilterKernel, TilingDoesNotChangeABit) {
+  // Constant shifts, and per-pixel Sobol shifts (derived per tile from seed and index: tiles
+  // must not see different ones).
   const int W = 40, H = 31, K = 4;
   auto imgs = random_passes(K, W, H, 9);
-  auto views = views_of(imgs, random_shifts(K, 3));
-  FilterParams p;
-  p.radius = 3;
-  const Region image = Region::of_size(W, H);
-  Out whole(image);
-  filter_tile(p, views, 2, Features{}, image, whole.tile);
-  for (int ts : {1, 5, 16}) {
-    Out tiled(image);
-    std::vector<Region> tiles;
-    for (int y = 0; y < H; y += ts)
-      for (int x = 0; x < W; x += ts)
-        tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
-    tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
-      TileOut o = tiled.tile;
-      o.region = tiles[t];
-      for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + tiles[t].y0 * W + tiles[t].x0;
-      filter_tile(p, views, 2, Features{}, image, o);
-    });
-    for (int c = 0; c < 3; ++c) ASSERT_EQ(whole.p[c], tiled.p[c]) << "tile size " << ts;
+  std::vector<PassShift> constant;
+  for (Shift s : random_shifts(K, 3)) constant.push_back(s);
+  for (const auto& shifts : {constant, testutil::sobol_shifts(K, 77)}) {
+    auto views = views_of(imgs, shifts);
+    FilterParams p;
+    p.radius = 3;
+    const Region image = Region::of_size(W, H);
+    Out whole(image);
+    filter_tile(p, views, 2, Features{}, image, whole.tile);
+    for (int ts : {1, 5, 16}) {
+      Out tiled(image);
+      std::vector<Region> tiles;
+      for (int y = 0; y < H; y += ts)
+        for (int x = 0; x < W; x += ts)
+          tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
+      tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
+        TileOut o = tiled.tile;
+        o.region = tiles[t];
+        for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + tiles[t].y0 * W + tiles[t].x0;
+        filter_tile(p, views, 2, Features{}, image, o);
+      });
+      for (int c = 0; c < 3; ++c)
+        ASSERT_EQ(whole.p[c], tiled.p[c])
+            << "tile size " << ts << " per pixel " << shifts[0].per_pixel;
+    }
   }
 }
 
 TEST(FilterKernel, CentreTapAloneReturnsThePixel) {
   // Radius 0 and one pass: the only tap is the centre, weight 1.
   auto imgs = random_passes(1, 8, 8, 2);
-  auto views = views_of(imgs, {Shift{0.3f, -0.2f}});
+  auto views = views_of(imgs, std::vector<Shift>{{0.3f, -0.2f}});
   FilterParams p;
   p.radius = 0;
   Out o(Region::of_size(8, 8));
@@ -174,7 +213,7 @@ TEST(FilterKernel, ShiftSignFollowsSamplePositions) {
     }
     for (float sign : {1.0f, -1.0f}) {
       const Shift s1 = axis == 0 ? Shift{0.9f * sign, 0.0f} : Shift{0.0f, 0.9f * sign};
-      auto views = views_of(imgs, {Shift{}, s1});
+      auto views = views_of(imgs, std::vector<Shift>{Shift{}, s1});
       FilterParams p;
       p.radius = 1;
       p.kc = 1e6f;  // colour nearly ignored: the spatial term decides

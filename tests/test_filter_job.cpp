@@ -125,7 +125,8 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
       w.commit();
     }
     char shift[96];
-    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.x, passes[j].shift.y);
+    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.constant.x,
+                  passes[j].shift.constant.y);
     json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift + "}";
     std::string map = "{";
     for (int c = 0; c < kNumChannels; ++c)
@@ -287,7 +288,8 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
         "oiiotool " + passes[j].header.path + " --tile 32 32 -o " + (tiled / name) + " 2>&1";
     ASSERT_EQ(std::system(cmd.c_str()), 0) << cmd;
     char shift[96];
-    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.x, passes[j].shift.y);
+    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.constant.x,
+                  passes[j].shift.constant.y);
     json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift + "}";
   }
   std::ofstream(tiled / "passes.json") << json << "]}";

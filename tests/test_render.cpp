@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <set>
 
 #include "render/render.h"
 
@@ -13,7 +14,8 @@ using glm::vec3;
 
 namespace {
 
-PlanarImage render_full(const Scene& scene, RenderSettings st, int pass = 0, Shift shift = {}) {
+PlanarImage render_full(const Scene& scene, RenderSettings st, int pass = 0,
+                        const PassShift& shift = {}) {
   Renderer r(std::make_shared<Scene>(scene), st);
   PlanarImage img(Region::of_size(st.width, st.height), ChannelSet::all());
   r.render_rows(pass, shift, img);
@@ -177,10 +179,8 @@ TEST(Aov, SphereNormalsMatchAnalyticNormalsAndMissesAreMarked) {
   EXPECT_GT(misses, 500);
 }
 
-TEST(Shift, ShiftedPassSamplesTheEdgeAtPixelPlusShift) {
-  // A white half-plane x < 0 seen head on: its edge falls exactly on the image's centre column,
-  // so the albedo of column c is the covered fraction of [c + s, c + s + 1), i.e. the unshifted
-  // render sampled at +s.
+// A white half-plane x < 0 seen head on: its edge falls exactly on the image's centre column.
+Scene edge_scene() {
   Scene s;
   s.name = "edge";
   Material m;
@@ -192,6 +192,14 @@ TEST(Shift, ShiftedPassSamplesTheEdgeAtPixelPlusShift) {
   s.camera.position = {0, 0, 5};
   s.camera.look_at = {0, 0, 0};
   s.camera.vfov_degrees = 30;
+  return s;
+}
+
+TEST(Shift, ShiftedPassSamplesTheEdgeAtPixelPlusShift) {
+  // A white half-plane x < 0 seen head on: its edge falls exactly on the image's centre column,
+  // so the albedo of column c is the covered fraction of [c + s, c + s + 1), i.e. the unshifted
+  // render sampled at +s.
+  const Scene s = edge_scene();
   const int W = 16, H = 4, spp = 64;
   for (float sx : {-0.4f, -0.25f, 0.0f, 0.3f, 0.45f}) {
     auto img = render_full(s, {W, H, spp, 1, 0}, 0, Shift{sx, 0.2f});
@@ -204,28 +212,50 @@ TEST(Shift, ShiftedPassSamplesTheEdgeAtPixelPlusShift) {
   }
 }
 
+TEST(Shift, SobolShiftsEveryPixelByItsOwnPoint) {
+  // The same half-plane edge: with per-pixel Sobol shifts each pixel's footprint is
+  // [c + s(c, y), c + s(c, y) + 1), so each pixel of the edge column has its own coverage.
+  const Scene s = edge_scene();
+  const int W = 16, H = 8, spp = 64;
+  for (int pass : {0, 1, 5}) {
+    const PassShift sh = PassShift::sobol(99, pass);
+    auto img = render_full(s, {W, H, spp, 1, 0}, pass, sh);
+    std::set<float> covers;
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const Shift px = sobol_shift(99, x, y, pass);
+        const double cover = std::clamp(W / 2.0 - (x + px.x), 0.0, 1.0);
+        EXPECT_NEAR(img.at(Channel::AlbedoR, x, y), cover, 1.0 / spp + 1e-5)
+            << "pixel " << x << "," << y << " pass " << pass;
+        if (x == W / 2 - 1 || x == W / 2) covers.insert(img.at(Channel::AlbedoR, x, y));
+      }
+    EXPECT_GT(covers.size(), 4u) << "the edge pixels should not all share one shift";
+  }
+}
+
 TEST(Determinism, SameBitsWhateverTheThreadCountOrStripSplit) {
   const Scene s = builtin_scene("cornell");
   RenderSettings st{48, 40, 4, 6, 11};
   Renderer r(std::make_shared<Scene>(s), st);
-  const Shift sh = hammersley_shift(3, 8);
-  PlanarImage one(Region::of_size(48, 40), ChannelSet::all());
-  tbb::task_arena(1).execute([&] { r.render_rows(3, sh, one); });
-  PlanarImage two(Region::of_size(48, 40), ChannelSet::all());
-  tbb::task_arena(2).execute([&] { r.render_rows(3, sh, two); });
-  PlanarImage top({0, 0, 48, 13}, ChannelSet::all()), bottom({0, 13, 48, 40}, ChannelSet::all());
-  r.render_rows(3, sh, bottom);
-  r.render_rows(3, sh, top);
-  for (int c = 0; c < kNumChannels; ++c) {
-    const Channel ch = channel_at(c);
-    ASSERT_EQ(0, std::memcmp(one.plane(ch), two.plane(ch), 48 * 40 * sizeof(float))) << c;
-    ASSERT_EQ(0, std::memcmp(one.plane(ch), top.plane(ch), 48 * 13 * sizeof(float))) << c;
-    ASSERT_EQ(0, std::memcmp(one.row(ch, 13), bottom.plane(ch), 48 * 27 * sizeof(float))) << c;
+  for (const PassShift& sh : {PassShift(hammersley_shift(3, 8)), PassShift::sobol(11, 3)}) {
+    PlanarImage one(Region::of_size(48, 40), ChannelSet::all());
+    tbb::task_arena(1).execute([&] { r.render_rows(3, sh, one); });
+    PlanarImage two(Region::of_size(48, 40), ChannelSet::all());
+    tbb::task_arena(2).execute([&] { r.render_rows(3, sh, two); });
+    PlanarImage top({0, 0, 48, 13}, ChannelSet::all()), bottom({0, 13, 48, 40}, ChannelSet::all());
+    r.render_rows(3, sh, bottom);
+    r.render_rows(3, sh, top);
+    for (int c = 0; c < kNumChannels; ++c) {
+      const Channel ch = channel_at(c);
+      ASSERT_EQ(0, std::memcmp(one.plane(ch), two.plane(ch), 48 * 40 * sizeof(float))) << c;
+      ASSERT_EQ(0, std::memcmp(one.plane(ch), top.plane(ch), 48 * 13 * sizeof(float))) << c;
+      ASSERT_EQ(0, std::memcmp(one.row(ch, 13), bottom.plane(ch), 48 * 27 * sizeof(float))) << c;
+    }
+    // A different pass index gives different noise.
+    PlanarImage other(Region::of_size(48, 40), ChannelSet::all());
+    r.render_rows(4, sh, other);
+    EXPECT_NE(0, std::memcmp(one.plane(Channel::R), other.plane(Channel::R), 48 * 40 * 4));
   }
-  // A different pass index gives different noise.
-  PlanarImage other(Region::of_size(48, 40), ChannelSet::all());
-  r.render_rows(4, sh, other);
-  EXPECT_NE(0, std::memcmp(one.plane(Channel::R), other.plane(Channel::R), 48 * 40 * 4));
 }
 
 TEST(Cornell, EveryChannelIsFiniteAndAlbedoWithinRange) {

@@ -9,6 +9,7 @@
 #include <random>
 #include <thread>
 
+#include "stream/pass_io.h"
 #include "stream/stream.h"
 #include "test_util.h"
 
@@ -51,6 +52,24 @@ TEST(Run, EqualsRenderThenFilterBitForBit) {
     const std::string f = "/passes/" + pass_file_name(k);
     EXPECT_TRUE(testutil::read_file(ref + f) == testutil::read_file(sep.path() + f)) << f;
   }
+}
+
+TEST(Run, SobolShiftsEqualRenderThenFilterAndDifferFromHammersley) {
+  // Per-pixel shifts are not stored: the filter derives them from the header's scheme, seed and
+  // index, so the separate filter must give the run's bits.
+  testutil::TempDir sep;
+  const std::string sobol = kSmall + " --shift sobol --seed 5";
+  const std::string ref = reference_run(sobol);
+  ASSERT_EQ(run_cli("render --out " + sep.path() + "/passes" + sobol).code, 0);
+  ASSERT_EQ(run_cli("filter " + sep.path() + "/passes --out " + sep.path() + " --quiet").code, 0);
+  expect_same_outputs(ref, sep.path());
+  const auto h = read_pass_header(sep.path() + "/passes/" + pass_file_name(2));
+  EXPECT_EQ(h.meta.scheme, ShiftScheme::Sobol);
+  EXPECT_EQ(h.meta.seed, 5u);
+  EXPECT_EQ(h.meta.pixel_shift(), PassShift::sobol(5, 2));
+  const std::string ham = reference_run(kSmall + " --seed 5");
+  EXPECT_FALSE(testutil::read_file(ref + "/preview.exr") ==
+               testutil::read_file(ham + "/preview.exr"));
 }
 
 TEST(Run, ResumesAfterKillAtRandomMomentsBitIdentical) {

@@ -32,7 +32,7 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
   app->add_option("--spp", o.settings.spp, "samples per pixel in each pass")->capture_default_str();
   app->add_option("--width", o.settings.width, "image width")->capture_default_str();
   app->add_option("--height", o.settings.height, "image height")->capture_default_str();
-  app->add_option("--shift", shift, "camera shift of each pass: hammersley|none")
+  app->add_option("--shift", shift, "camera shift of each pass: hammersley|sobol (per pixel)|none")
       ->capture_default_str();
   app->add_option("--seed", o.settings.seed, "random seed")->capture_default_str();
   app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
@@ -47,7 +47,7 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
 void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& shift,
                            const std::string& range, const std::string& compression) {
   if (!ss::parse_shift_scheme(shift, &o.shift))
-    throw ss::Error("--shift", "expected hammersley or none, got '" + shift + "'");
+    throw ss::Error("--shift", "expected hammersley, sobol or none, got '" + shift + "'");
   if (!ss::stream::parse_compression(compression, &o.compression))
     throw ss::Error("--compression",
                     "expected none, rle, zips, zip or piz, got '" + compression + "'");

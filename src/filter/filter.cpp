@@ -132,13 +132,22 @@ RowPtrs row_ptrs(const PassView& v, int y, int xoff) {
           get(Channel::NZ),      get(Channel::Z)};
 }
 
+// Per-pixel shifts (Sobol) for one tap offset: the centre pass's shifts along the output row and
+// the neighbour pass's along the neighbour row (already offset by dx), the offset itself, and
+// 1 / (2 sigma^2).
+struct ShiftRows {
+  const float *cx = nullptr, *cy = nullptr, *qx = nullptr, *qy = nullptr;
+  float dx = 0, dy = 0, inv_2s2 = 0;
+};
+
 // Accumulates one tap offset over x in [0, n): centre row c (indexed like the accumulators) and
-// neighbour row q (already offset by dx).
-template <bool kA, bool kN, bool kZ>
-[[gnu::always_inline]] inline void accumulate(int n, float wg, const Consts& k, const RowPtrs& c,
-                                              const RowPtrs& q, float* __restrict nr,
-                                              float* __restrict ng, float* __restrict nb,
-                                              float* __restrict den) {
+// neighbour row q (already offset by dx). kS: 0 = one spatial weight wg for the whole offset
+// (shifts constant per pass), 1 = per-pixel shifts with the linear term, 2 = with the Gaussian.
+template <bool kA, bool kN, bool kZ, int kS>
+[[gnu::always_inline]] inline void accumulate(int n, float wg, const ShiftRows& sr, const Consts& k,
+                                              const RowPtrs& c, const RowPtrs& q,
+                                              float* __restrict nr, float* __restrict ng,
+                                              float* __restrict nb, float* __restrict den) {
   for (int x = 0; x < n; ++x) {
     float qr = q.r[x], qg = q.g[x], qb = q.b[x];
     const float s = qr + qg + qb;
@@ -155,7 +164,14 @@ template <bool kA, bool kN, bool kZ>
       const float ar = c.ar[x] - q.ar[x], ag = c.ag[x] - q.ag[x], ab = c.ab[x] - q.ab[x];
       arg = arg + (ar * ar + ag * ag + ab * ab) * k.inv_ka;
     }
-    float w = wg * exp_neg(clamp_arg(arg));
+    float ws = wg;
+    if constexpr (kS != 0) {
+      const float ex = sr.cx[x] - sr.qx[x] - sr.dx, ey = sr.cy[x] - sr.qy[x] - sr.dy;
+      const float d2 = ex * ex + ey * ey;
+      const float d = kS == 1 ? std::sqrt(d2) : d2;
+      ws = exp_neg(clamp_arg(d * sr.inv_2s2));
+    }
+    float w = ws * exp_neg(clamp_arg(arg));
     if constexpr (kN) {
       const float ex = c.nx[x] - q.nx[x], ey = c.ny[x] - q.ny[x], ez = c.nz[x] - q.nz[x];
       const float t = 1.0f - std::sqrt(ex * ex + ey * ey + ez * ez) * k.inv_nmax;
@@ -177,28 +193,44 @@ template <bool kA, bool kN, bool kZ>
 
 // One clone per instruction set (AVX-512, AVX2, baseline SSE2), picked at load time. The clones
 // run the same IEEE operations in the same order (no FMA contraction), so they agree bit for bit.
+// code = feature_code | 8 * kS.
+#define SS_ACC_CASE(c)                                                                           \
+  case c:                                                                                        \
+    return accumulate<((c)&4) != 0, ((c)&2) != 0, ((c)&1) != 0, ((c) >> 3)>(n, wg, sr, k, cc, q, \
+                                                                            nr, ng, nb, den)
 __attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_any(
-    int feat, int n, float wg, const Consts& k, const RowPtrs& c, const RowPtrs& q, float* nr,
-    float* ng, float* nb, float* den) {
-  switch (feat) {
-    case 0:
-      return accumulate<false, false, false>(n, wg, k, c, q, nr, ng, nb, den);
-    case 1:
-      return accumulate<false, false, true>(n, wg, k, c, q, nr, ng, nb, den);
-    case 2:
-      return accumulate<false, true, false>(n, wg, k, c, q, nr, ng, nb, den);
-    case 3:
-      return accumulate<false, true, true>(n, wg, k, c, q, nr, ng, nb, den);
-    case 4:
-      return accumulate<true, false, false>(n, wg, k, c, q, nr, ng, nb, den);
-    case 5:
-      return accumulate<true, false, true>(n, wg, k, c, q, nr, ng, nb, den);
-    case 6:
-      return accumulate<true, true, false>(n, wg, k, c, q, nr, ng, nb, den);
+    int code, int n, float wg, const ShiftRows& sr, const Consts& k, const RowPtrs& cc,
+    const RowPtrs& q, float* nr, float* ng, float* nb, float* den) {
+  switch (code) {
+    SS_ACC_CASE(0);
+    SS_ACC_CASE(1);
+    SS_ACC_CASE(2);
+    SS_ACC_CASE(3);
+    SS_ACC_CASE(4);
+    SS_ACC_CASE(5);
+    SS_ACC_CASE(6);
+    SS_ACC_CASE(7);
+    SS_ACC_CASE(8);
+    SS_ACC_CASE(9);
+    SS_ACC_CASE(10);
+    SS_ACC_CASE(11);
+    SS_ACC_CASE(12);
+    SS_ACC_CASE(13);
+    SS_ACC_CASE(14);
+    SS_ACC_CASE(15);
+    SS_ACC_CASE(16);
+    SS_ACC_CASE(17);
+    SS_ACC_CASE(18);
+    SS_ACC_CASE(19);
+    SS_ACC_CASE(20);
+    SS_ACC_CASE(21);
+    SS_ACC_CASE(22);
+    SS_ACC_CASE(23);
     default:
-      return accumulate<true, true, true>(n, wg, k, c, q, nr, ng, nb, den);
+      return;
   }
 }
+#undef SS_ACC_CASE
 
 int feature_code(Features f) {
   return (f.albedo ? 4 : 0) | (f.normal ? 2 : 0) | (f.depth ? 1 : 0);
@@ -240,18 +272,41 @@ void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int
   const int n = o.width();
   if (n <= 0 || o.height() <= 0) return;
   const PassView& ci = passes[target];
-  // Spatial weights per (pass, dy, dx): they depend only on the offset and the two shifts.
-  std::vector<float> wg(size_t(K) * D * D);
-  for (int j = 0; j < K; ++j)
-    for (int dy = -R; dy <= R; ++dy)
-      for (int dx = -R; dx <= R; ++dx) {
-        const double ex = double(ci.shift.x) - double(passes[j].shift.x) - dx;
-        const double ey = double(ci.shift.y) - double(passes[j].shift.y) - dy;
-        wg[(size_t(j) * D + (dy + R)) * D + (dx + R)] = float(spatial_weight(p, ex, ey));
-      }
+  bool per_pixel = false;
+  for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
+  // Constant shifts: spatial weights per (pass, dy, dx), they depend only on the offset and the
+  // two shifts. Per-pixel shifts: every pass's shifts over the tile's window, derived from the
+  // pass's seed and index once per tile (a 1/(2r+1)^2 fraction of the taps' work).
+  std::vector<float> wg(size_t(K) * D * D, 1.0f);
+  const Region win = o.expand(R).intersect(image);
+  const size_t wa = per_pixel ? size_t(win.area()) : 0;
+  std::vector<float> sxy(size_t(K) * 2 * wa);
+  auto sx = [&](int j, int x, int y) {
+    return sxy.data() + size_t(j) * 2 * wa + size_t(y - win.y0) * win.width() + (x - win.x0);
+  };
+  if (per_pixel) {
+    for (int j = 0; j < K; ++j)
+      for (int y = win.y0; y < win.y1; ++y)
+        for (int x = win.x0; x < win.x1; ++x) {
+          const Shift sh = passes[j].shift.at(x, y);
+          sx(j, x, y)[0] = sh.x;
+          sx(j, x, y)[wa] = sh.y;
+        }
+  } else {
+    for (int j = 0; j < K; ++j)
+      for (int dy = -R; dy <= R; ++dy)
+        for (int dx = -R; dx <= R; ++dx) {
+          const double ex = double(ci.shift.constant.x) - double(passes[j].shift.constant.x) - dx;
+          const double ey = double(ci.shift.constant.y) - double(passes[j].shift.constant.y) - dy;
+          wg[(size_t(j) * D + (dy + R)) * D + (dx + R)] = float(spatial_weight(p, ex, ey));
+        }
+  }
+  const double sg = p.sigma_value();
+  ShiftRows sr;
+  sr.inv_2s2 = float(1.0 / (2.0 * sg * sg));
   std::vector<float> acc(size_t(4) * n);
   float *nr = acc.data(), *ng = nr + n, *nb = ng + n, *den = nb + n;
-  const int fcode = feature_code(f);
+  const int fcode = feature_code(f) | (per_pixel ? (p.spatial == Spatial::Linear ? 8 : 16) : 0);
   for (int y = o.y0; y < o.y1; ++y) {
     std::fill(acc.begin(), acc.end(), 0.0f);
     const RowPtrs c = row_ptrs(ci, y, o.x0 - ci.x_origin);
@@ -267,8 +322,16 @@ void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int
           const int a = xa - o.x0;
           RowPtrs q = row_ptrs(v, yq, xa + dx - v.x_origin);
           RowPtrs cc = row_ptrs(ci, y, xa - ci.x_origin);
-          accumulate_any(fcode, xb - xa, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)], k, cc, q,
-                         nr + a, ng + a, nb + a, den + a);
+          if (per_pixel) {
+            sr.cx = sx(target, xa, y);
+            sr.cy = sr.cx + wa;
+            sr.qx = sx(j, xa + dx, yq);
+            sr.qy = sr.qx + wa;
+            sr.dx = float(dx);
+            sr.dy = float(dy);
+          }
+          accumulate_any(fcode, xb - xa, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)], sr, k, cc,
+                         q, nr + a, ng + a, nb + a, den + a);
         }
       }
     }
@@ -298,8 +361,9 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
             const double qc[3] = {C(v, Channel::R, qx, qy), C(v, Channel::G, qx, qy),
                                   C(v, Channel::B, qx, qy)};
             if (!std::isfinite(qc[0] + qc[1] + qc[2])) continue;  // a non-finite sample is missing
-            const double ex = double(ci.shift.x) - v.shift.x - dx;
-            const double ey = double(ci.shift.y) - v.shift.y - dy;
+            const Shift sp = ci.shift.at(x, y), sq = v.shift.at(qx, qy);
+            const double ex = double(sp.x) - sq.x - dx;
+            const double ey = double(sp.y) - sq.y - dy;
             double w = spatial_weight(p, ex, ey);
             double dc = 0;
             for (int c = 0; c < 3; ++c) dc += (E * pc[c] - E * qc[c]) * (E * pc[c] - E * qc[c]);

@@ -587,7 +587,7 @@ struct Tracer {
 
 }  // namespace
 
-void Renderer::render_rows(int pass, Shift shift, PlanarImage& out) const {
+void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) const {
   const Region reg = out.region();
   const int W = settings_.width, H = settings_.height;
   if (reg.x0 != 0 || reg.x1 != W || reg.y0 < 0 || reg.y1 > H)
@@ -607,6 +607,7 @@ void Renderer::render_rows(int pass, Shift shift, PlanarImage& out) const {
       Pcg32 rng(splitmix64(base ^ pix), splitmix64(pix + base));
       // Per-pixel Cranley-Patterson rotation of a Hammersley set: stratified, unbiased.
       const float rx = rng.uniform(), ry = rng.uniform();
+      const Shift sh = shift.at(x, y);
       double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
       int hits = 0;
       for (int k = 0; k < spp; ++k) {
@@ -614,7 +615,7 @@ void Renderer::render_rows(int pass, Shift shift, PlanarImage& out) const {
         float v = float(radical_inverse_base2(uint32_t(k))) + ry;
         u -= std::floor(u);
         v -= std::floor(v);
-        const float fx = float(x) + u + shift.x, fy = float(y) + v + shift.y;
+        const float fx = float(x) + u + sh.x, fy = float(y) + v + sh.y;
         const float sx = (2.0f * fx / float(W) - 1.0f) * I.aspect * I.tan_half;
         const float sy = (1.0f - 2.0f * fy / float(H)) * I.tan_half;
         const vec3 dir = glm::normalize(I.cam_fwd + sx * I.cam_right + sy * I.cam_up);

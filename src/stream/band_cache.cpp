@@ -29,7 +29,7 @@ int present(const PassHeader& h, ChannelSet want) {
 
 struct BandCache::Ring {
   std::unique_ptr<PassReader> reader;
-  Shift shift;
+  PassShift shift;
   int cap = 0, chunk = 1, hi = 0;
   std::vector<float> data;  // channel-major: [channel slot][ring row][x]
   float* plane[kNumChannels] = {};
@@ -47,7 +47,7 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
   return total;
 }
 
-BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Shift>& shifts,
+BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
                      ChannelSet want, int radius, int band_rows)
     : rings_(passes.size()), radius_(radius), band_rows_(band_rows), want_(want) {
   if (passes.empty()) throw Error("band cache", "internal: no passes");

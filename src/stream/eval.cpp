@@ -115,7 +115,7 @@ Reference load_reference(const std::string& path, float exposure) {
   auto passes = collect_inputs(path);
   if (passes.size() < 2) throw Error(path, "a reference folder needs at least 2 passes");
   for (auto& p : passes)
-    if (!(p.shift == Shift{}))
+    if (!(p.shift == PassShift()))
       throw Error(p.header.path, "a reference pass must be unshifted (--shift none)");
   // Halves: the mean of the even passes and of the odd passes.
   filter::RgbImage half[2];

@@ -46,7 +46,7 @@ PassInput input_from_file(const std::string& path, const ChannelMap* map,
   if (shift)
     in.shift = *shift;
   else if (in.header.has_meta)
-    in.shift = in.header.meta.shift;
+    in.shift = in.header.meta.pixel_shift();
   else
     throw Error(path, "no shiftstack/shift attribute; give its shift in a passes.json");
   return in;
@@ -140,10 +140,9 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
                   std::to_string(p.exposure) + " " + std::to_string(p.agree_tol);
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
-    char buf[64];
-    std::snprintf(buf, sizeof buf, " %.9g,%.9g ", passes[i].shift.x, passes[i].shift.y);
-    s += "\n" + fs::path(h.path).filename().string() + buf + h.meta.scene_hash + " " +
-         h.data_window.str() + " " + std::to_string(fs::file_size(h.path));
+    s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +
+         h.meta.scene_hash + " " + h.data_window.str() + " " +
+         std::to_string(fs::file_size(h.path));
   }
   return hex64(fnv1a64(s));
 }
@@ -287,7 +286,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   const filter::Features feat = filter::Features::from(want);
   const int R = mode_ == Mode::Average ? 0 : params_.radius;
   std::vector<PassHeader> headers;
-  std::vector<Shift> shifts;
+  std::vector<PassShift> shifts;
   for (auto& p : passes) {
     headers.push_back(p.header);
     shifts.push_back(p.shift);

@@ -553,7 +553,8 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
       if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
         h.meta.shift = {b->value().x, b->value().y};
       if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))
-        parse_shift_scheme(b->value(), &h.meta.scheme);
+        if (!parse_shift_scheme(b->value(), &h.meta.scheme))
+          throw Error(path, "unknown shift scheme '" + b->value() + "' in " + kAttrScheme);
       if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrSpp)) h.meta.spp = b->value();
       if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrSeed))
         h.meta.seed = std::stoull(b->value());

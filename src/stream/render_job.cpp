@@ -57,7 +57,7 @@ PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& o, 
   PassMeta m;
   m.index = k;
   m.passes = o.passes;
-  m.shift = pass_shift(o.shift, k, o.passes);
+  m.shift = pass_shift(o.shift, k, o.passes, o.settings.seed).constant;
   m.scheme = o.shift;
   m.spp = o.settings.spp;
   m.seed = o.settings.seed;
@@ -88,7 +88,8 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
   for (int k = o.pass_begin; k < end; ++k) {
     PassMeta meta = base;
     meta.index = k;
-    meta.shift = pass_shift(o.shift, k, o.passes);  // the rest is the same for every pass
+    const PassShift shift = pass_shift(o.shift, k, o.passes, o.settings.seed);
+    meta.shift = shift.constant;  // the rest is the same for every pass
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
     std::string why;
     if (pass_matches(path, meta, &why)) {
@@ -108,7 +109,7 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
         if (cancelled()) throw Interrupted(cancel_flag().load());
         const int y1 = std::min(H, y0 + strip_h);
         strips[cur].reset({0, y0, W, y1}, meta.channels);
-        renderer.render_rows(k, meta.shift, strips[cur]);
+        renderer.render_rows(k, shift, strips[cur]);
         if (pending.valid()) pending.get();
         pending =
             std::async(std::launch::async, [&writer, &s = strips[cur]] { writer.write_rows(s); });

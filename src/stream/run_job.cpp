@@ -218,7 +218,7 @@ void run_all(const RunJobOptions& o) {
       const PassMeta m = pass_meta(renderer, ro, k);
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
       if (!pass_matches(path, m)) break;
-      have.push_back({read_pass_header(path), m.shift});
+      have.push_back({read_pass_header(path), m.pixel_shift()});
     }
     resume = have.empty() ? 0 : builder.resume_point(have);
   }
@@ -263,7 +263,7 @@ void run_all(const RunJobOptions& o) {
     if (!rec.ok) return rec;
     guarded(rec, [&] {
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(rec.index)).string();
-      PassInput in{read_pass_header(path), pass_shift(ro.shift, rec.index, N)};
+      PassInput in{read_pass_header(path), pass_shift(ro.shift, rec.index, N, ro.settings.seed)};
       check_inputs({in});
       rec.input = std::move(in);
     });
@@ -403,7 +403,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     if (!h.has_meta)
       throw Error(path, "no shiftstack attributes; --watch needs shiftstack pass files");
     if (N == 0) N = h.meta.passes;
-    inputs.push_back({h, h.meta.shift});
+    inputs.push_back({h, h.meta.pixel_shift()});
     check_inputs(inputs, inputs.size() - 1);  // consistency with all, decode checks of the new one
     progress.add(1);
     const int n = int(inputs.size());

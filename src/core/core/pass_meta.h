@@ -16,7 +16,10 @@ struct Shift {
   bool operator==(const Shift&) const = default;
 };
 
-enum class ShiftScheme { Hammersley, None };
+// Hammersley: one shift per pass (the paper's). None: unshifted. Sobol: one shift per pass and
+// pixel, point `pass` of a (0,2)-sequence scrambled per pixel (the paper's proposed fix for thin
+// objects that appear in some passes only: the artifact becomes noise).
+enum class ShiftScheme { Hammersley, None, Sobol };
 const char* shift_scheme_name(ShiftScheme s);
 bool parse_shift_scheme(const std::string& s, ShiftScheme* out);
 
@@ -24,12 +27,49 @@ bool parse_shift_scheme(const std::string& s, ShiftScheme* out);
 double radical_inverse_base2(uint32_t i);
 // The paper's 2D Hammersley shift of pass j of n: ((j + 1/2)/n - 1/2, radinv2(j) - 1/2).
 Shift hammersley_shift(int j, int n);
-Shift pass_shift(ShiftScheme scheme, int j, int n);
+
+// The first two dimensions of the Sobol sequence, a (0,2)-sequence in base 2, as 32-bit fixed
+// point: dimension 0 is the van der Corput sequence, dimension 1 the Pascal-matrix dimension.
+uint32_t sobol_dim0(uint32_t i);
+uint32_t sobol_dim1(uint32_t i);
+// Hash-based nested uniform (Owen) scramble of a 32-bit fixed-point coordinate: output bit b
+// depends on input bits b and above only, so every elementary interval of the sequence keeps its
+// point count (the first 2^m points of each pixel stay a (0,m,2)-net).
+uint32_t owen_scramble(uint32_t v, uint32_t seed);
+// Point j of pixel (x, y)'s scrambled Sobol set, minus 1/2: a shift in [-1/2, 1/2)^2. The
+// scramble seeds come from the run's seed and the pixel only, so any process, thread or strip
+// layout gives the same shift for the same pixel and pass.
+Shift sobol_shift(uint64_t seed, int x, int y, int j);
+
+// The shift of one pass at every pixel: either the same for the whole pass (`constant`:
+// Hammersley, none, or given by the user in a passes.json), or per pixel (Sobol, from seed and
+// index; nothing per pixel is stored: the filter derives it from the pass header).
+struct PassShift {
+  Shift constant;
+  bool per_pixel = false;
+  uint64_t seed = 0;
+  int index = 0;
+  PassShift() = default;
+  PassShift(Shift s) : constant(s) {}  // NOLINT: a constant shift is a PassShift
+  static PassShift sobol(uint64_t seed, int index) {
+    PassShift p;
+    p.per_pixel = true;
+    p.seed = seed;
+    p.index = index;
+    return p;
+  }
+  Shift at(int x, int y) const { return per_pixel ? sobol_shift(seed, x, y, index) : constant; }
+  bool operator==(const PassShift&) const = default;
+  std::string str() const;  // "0.125,-0.25" or "sobol(seed 7, point 3)"
+};
+
+// The shift of pass j of n for a scheme; seed is the run's seed (Sobol only).
+PassShift pass_shift(ShiftScheme scheme, int j, int n, uint64_t seed);
 
 struct PassMeta {
   int index = 0;   // pass number, from 0
   int passes = 1;  // N, the number of passes in the run
-  Shift shift;     // camera shift of this pass, pixels
+  Shift shift;     // camera shift of this pass, pixels (0 for Sobol: per pixel, from seed)
   ShiftScheme scheme = ShiftScheme::Hammersley;
   int spp = 1;
   uint64_t seed = 0;
@@ -38,6 +78,9 @@ struct PassMeta {
   ChannelSet channels = ChannelSet::all();
   int width = 0, height = 0;
   std::string left_out;  // what the renderer skipped for this scene, and why (may be empty)
+  PassShift pixel_shift() const {
+    return scheme == ShiftScheme::Sobol ? PassShift::sobol(seed, index) : PassShift(shift);
+  }
 };
 
 // 64-bit FNV-1a, for settings hashes.

@@ -53,8 +53,8 @@ struct PassView {
   size_t row_stride = 0;                 // floats between consecutive slots
   int ring_rows = 1;
   int y_origin = 0, x_origin = 0;
-  Region rows;  // rows (and columns) of the image that are loaded now
-  Shift shift;
+  Region rows;      // rows (and columns) of the image that are loaded now
+  PassShift shift;  // the same for every pixel, or per pixel (Sobol)
   const float* row(Channel c, int y) const {
     int slot = (y - y_origin) % ring_rows;
     if (slot < 0) slot += ring_rows;

@@ -41,10 +41,11 @@ class Renderer {
   Renderer& operator=(const Renderer&) = delete;
 
   // Renders rows out.region() (full width expected, any rows) of pass `pass` with camera shift
-  // `shift` into `out` (all channels present in out.channels()). Each value is the mean over the
-  // pass's samples. Deterministic: depends only on scene, settings, pass, shift and pixel,
-  // never on threads or on which rows are rendered together. Parallel over pixels (TBB).
-  void render_rows(int pass, Shift shift, PlanarImage& out) const;
+  // `shift` (per pass, or per pixel for Sobol) into `out` (all channels present in out.channels()).
+  // Each value is the mean over the pass's samples. Deterministic: depends only on scene, settings,
+  // pass, shift and pixel, never on threads or on which rows are rendered together. Parallel over
+  // pixels (TBB).
+  void render_rows(int pass, const PassShift& shift, PlanarImage& out) const;
 
   const RenderSettings& settings() const { return settings_; }
   const Scene& scene() const { return *scene_; }

@@ -15,7 +15,7 @@ namespace shiftstack::stream {
 
 class BandCache {
  public:
-  BandCache(const std::vector<PassHeader>& passes, const std::vector<Shift>& shifts,
+  BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
             ChannelSet want, int radius, int band_rows);
   ~BandCache();
   // Bytes the cache will hold for these passes and settings (ring buffers plus an upper bound on

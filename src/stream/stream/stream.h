@@ -50,10 +50,10 @@ void validate_render_options(const RenderJobOptions& opts);
 
 namespace shiftstack::stream {
 
-// One pass as the filter sees it: its file's header and its camera shift.
+// One pass as the filter sees it: its file's header and its camera shift (per pass or per pixel).
 struct PassInput {
   PassHeader header;
-  Shift shift;
+  PassShift shift;
 };
 
 // Reads the inputs of `shiftstack filter`: a folder of pass_*.exr (shift from the header, ordered
