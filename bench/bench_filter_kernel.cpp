@@ -18,7 +18,7 @@ struct Fixture {
   std::vector<PassView> views;
   std::vector<float> out[3];
   TileOut tile;
-  Fixture(int K, int W, int H) {
+  Fixture(int K, int W, int H, bool sobol) {
     std::mt19937 rng(1);
     std::uniform_real_distribution<float> u(0.f, 1.f);
     for (int j = 0; j < K; ++j) {
@@ -33,7 +33,7 @@ struct Fixture {
       v.row_stride = size_t(W);
       v.ring_rows = H;
       v.rows = Region::of_size(W, H);
-      v.shift = hammersley_shift(j, K);
+      v.shift = sobol ? PassShift::sobol(7, j) : PassShift(hammersley_shift(j, K));
       views.push_back(v);
     }
     tile.region = Region::of_size(W, H);
@@ -45,10 +45,11 @@ struct Fixture {
   }
 };
 
-void run(benchmark::State& state, bool reference) {
+// sobol: per-pixel shifts, derived per 16x128 tile as `shiftstack filter` does.
+void run(benchmark::State& state, bool reference, bool sobol = false) {
   const int R = int(state.range(0)), K = int(state.range(1));
   const int W = 256, H = 64;
-  Fixture f(K, W, H);
+  Fixture f(K, W, H, sobol);
   FilterParams p;
   p.radius = R;
   const Region image = Region::of_size(W, H);
@@ -56,7 +57,13 @@ void run(benchmark::State& state, bool reference) {
     if (reference)
       filter_tile_reference(p, f.views, K - 1, Features{}, image, f.tile);
     else
-      filter_tile(p, f.views, K - 1, Features{}, image, f.tile);
+      for (int y = 0; y < H; y += 16)
+        for (int x = 0; x < W; x += 128) {
+          TileOut t = f.tile;
+          t.region = {x, y, x + 128, y + 16};
+          for (int c = 0; c < 3; ++c) t.rgb[c] = f.out[c].data() + size_t(y) * W + x;
+          filter_tile(p, f.views, K - 1, Features{}, image, t);
+        }
     benchmark::DoNotOptimize(f.out[0].data());
   }
   const double taps = double(W) * H * K * (2 * R + 1) * (2 * R + 1);
@@ -67,6 +74,9 @@ void run(benchmark::State& state, bool reference) {
 void BM_Fast(benchmark::State& s) {
   run(s, false);
 }
+void BM_FastSobol(benchmark::State& s) {
+  run(s, false, true);
+}
 void BM_Reference(benchmark::State& s) {
   run(s, true);
 }
@@ -74,5 +84,6 @@ void BM_Reference(benchmark::State& s) {
 }  // namespace
 
 BENCHMARK(BM_Fast)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_FastSobol)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();

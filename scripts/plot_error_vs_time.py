@@ -8,13 +8,7 @@ import math
 import os
 import sys
 
-os.environ["OPENCV_IO_ENABLE_OPENEXR"] = "1"
-import cv2  # noqa: E402
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from plot_common import crop_grid, load, plt, replace_section
 
 out, name, width, height, spp, refspp = sys.argv[1:7]
 root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -63,15 +57,6 @@ plot_path = os.path.join(docs, f"quality_{name}.png")
 fig.savefig(plot_path, dpi=110)
 
 # Crops: tone-mapped images around an edge and a caustic.
-def load(path):
-    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    return np.clip(img[:, :, ::-1], 0, 1)
-
-
-def srgb(x):
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
 ref = 0.5 * (load(f"{out}/ref/pass_0000.exr") + load(f"{out}/ref/pass_0001.exr"))
 images = [("reference", ref), ("plain average", load(f"{out}/run16/average.exr")),
           ("progressive", load(f"{out}/run16/preview.exr")),
@@ -80,22 +65,8 @@ images = [("reference", ref), ("plain average", load(f"{out}/run16/average.exr")
           ("bilateral 1 image", load(f"{out}/bilateral16/preview.exr")),
           ("OpenCV bilateral", load(f"{out}/cv16/opencv_bilateral.exr")),
           ("OpenCV NL-means", load(f"{out}/cv16/opencv_nlmeans.exr"))]
-h, w = ref.shape[:2]
 boxes = [("sphere edge", (0.18, 0.55, 0.45, 0.85)), ("caustic", (0.55, 0.68, 0.85, 0.98))]
-fig, axes = plt.subplots(len(boxes), len(images), figsize=(2 * len(images), 2.2 * len(boxes)))
-for i, (bname, (x0, y0, x1, y1)) in enumerate(boxes):
-    for j, (iname, img) in enumerate(images):
-        crop = img[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)]
-        axes[i][j].imshow(srgb(crop), interpolation="nearest")
-        axes[i][j].set_xticks([])
-        axes[i][j].set_yticks([])
-        if i == 0:
-            axes[i][j].set_title(iname, fontsize=8)
-        if j == 0:
-            axes[i][j].set_ylabel(bname, fontsize=8)
-fig.tight_layout()
-crops_path = os.path.join(docs, f"crops_{name}.png")
-fig.savefig(crops_path, dpi=110)
+crop_grid(images, boxes, os.path.join(docs, f"crops_{name}.png"), size=(2.0, 2.2))
 
 # Table at equal time: each method's point against the plain average interpolated (log-log) to the
 # same wall time; beyond the last measured point the average is extrapolated as relMSE ~ 1/time.
@@ -138,12 +109,6 @@ for n in (4, 16):
 lines += ["", f"![error against time](quality_{name}.png)", "", f"![crops](crops_{name}.png)",
           f"<!-- quality:{name} end -->"]
 block = "\n".join(lines) + "\n"
-results = os.path.join(docs, "RESULTS.md")
-text = open(results).read() if os.path.exists(results) else "# Results\n"
-begin, end = f"<!-- quality:{name} begin -->", f"<!-- quality:{name} end -->"
-if begin in text and end in text:
-    text = text[:text.index(begin)] + block + text[text.index(end) + len(end) + 1:]
-else:
-    text = text.rstrip("\n") + "\n\n## Error against run time\n\n" + block
-open(results, "w").write(text)
+replace_section(os.path.join(docs, "RESULTS.md"), f"<!-- quality:{name} begin -->",
+                f"<!-- quality:{name} end -->", block, "## Error against run time")
 print(block)

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <bit>
 #include <set>
+#include <vector>
 
 #include "core/channels.h"
 #include "core/pass_meta.h"
@@ -68,19 +69,19 @@ TEST(Sobol, OwenScrambleIsNested) {
 TEST(Sobol, FirstPowerOfTwoPointsOfEveryPixelAreAZeroMTwoNet) {
   // For every pixel and m, the first 2^m shifts put exactly one point in each elementary
   // interval of area 2^-m: 2^a columns by 2^(m-a) rows, for every a = 0..m.
-  for (uint64_t seed : {0ull, 1ull, 0xdeadbeefull})
-    for (int y = 0; y < 6; ++y)
-      for (int x = 0; x < 6; ++x)
-        for (int m = 1; m <= 8; ++m) {
+  for (uint64_t seed : {0ull, 1ull, 0xdeadbeefull, 0x123456789abcdefull})
+    for (int y = 0; y < 10; ++y)
+      for (int x = 0; x < 10; ++x)
+        for (int m = 1; m <= 10; ++m) {
           const int n = 1 << m;
           for (int a = 0; a <= m; ++a) {
             std::set<std::pair<int, int>> cells;
             for (int j = 0; j < n; ++j) {
               const Shift s = sobol_shift(seed, x, y, j);
               ASSERT_GE(s.x, -0.5f);
-              ASSERT_LE(s.x, 0.5f);
+              ASSERT_LT(s.x, 0.5f);
               ASSERT_GE(s.y, -0.5f);
-              ASSERT_LE(s.y, 0.5f);
+              ASSERT_LT(s.y, 0.5f);
               const int cx = std::min((1 << a) - 1, int((double(s.x) + 0.5) * (1 << a)));
               const int cy =
                   std::min((1 << (m - a)) - 1, int((double(s.y) + 0.5) * (1 << (m - a))));
@@ -108,6 +109,13 @@ TEST(Sobol, ScramblesDifferPerPixelAndSeedAndAreDeterministic) {
   for (int b = 0; b < 16; ++b) {
     EXPECT_GT(bins[b], 30) << b;
     EXPECT_LT(bins[b], 100) << b;
+  }
+  // The row function (vectorised) gives the same bits as the single-pixel one.
+  std::vector<float> rx(37), ry(37);
+  sobol_shift_row(42, 11, 6, 5, 37, rx.data(), ry.data());
+  for (int i = 0; i < 37; ++i) {
+    EXPECT_EQ(rx[i], sobol_shift(42, 5 + i, 11, 6).x) << i;
+    EXPECT_EQ(ry[i], sobol_shift(42, 5 + i, 11, 6).y) << i;
   }
   int same = 0;
   for (int x = 0; x < 100; ++x) same += sobol_shift(42, x, 3, 5) == sobol_shift(43, x, 3, 5);

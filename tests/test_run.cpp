@@ -257,4 +257,26 @@ TEST(Eval, ReferenceFolderReportsItsOwnNoise) {
   r = run_cli("eval " + img.path() + "/pass_0000.exr --ref /nonexistent/ref.exr");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("/nonexistent/ref.exr"), std::string::npos) << r.output;
+  // An RGB-only reference has no edge mask of its own; --edges takes it from a pass file, and
+  // a file of another size is refused.
+  testutil::TempDir rgb;
+  ASSERT_EQ(
+      run_cli("filter " + img.path() + " --mode average --out " + rgb.path() + " --quiet").code, 0);
+  r = run_cli("eval " + img.path() + "/pass_0001.exr --ref " + rgb.path() + "/average.exr --json");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"edge_pixels\":0"), std::string::npos) << r.output;
+  r = run_cli("eval " + img.path() + "/pass_0001.exr --ref " + rgb.path() +
+              "/average.exr --edges " + ref.path() + "/pass_0000.exr --json");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"edge_relmse\":"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("\"edge_pixels\":0"), std::string::npos) << r.output;
+  testutil::TempDir other;
+  ASSERT_EQ(
+      run_cli("render --out " + other.path() + " --passes 1 --spp 1 --width 8 --height 8 --quiet")
+          .code,
+      0);
+  r = run_cli("eval " + img.path() + "/pass_0001.exr --ref " + rgb.path() +
+              "/average.exr --edges " + other.path() + "/pass_0000.exr");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("size differs"), std::string::npos) << r.output;
 }

@@ -35,6 +35,22 @@ TEST(Stiff, EveryBuiltinOverManySeedsHasOnlyFiniteValues) {
     }
 }
 
+TEST(Wires, FenceBarsAreThinnerThanAPixel) {
+  // builtin:wires exists for sub-pixel detail: across the sky above the rail, each fence bar
+  // (every 0.2 units) darkens a pixel partly, none fully (sky 1, bar 0.08).
+  const auto img = render_builtin("wires", {320, 240, 64, 4, 3});
+  int partial = 0;
+  float lo = INFINITY;
+  for (int x = 60; x < 260; ++x) {
+    const float g = img.at(Channel::G, x, 70);
+    lo = std::min(lo, g);
+    partial += g < 0.9f;
+  }
+  EXPECT_GE(partial, 18);
+  EXPECT_LE(partial, 26);
+  EXPECT_GT(lo, 0.4f) << "a bar covers a whole pixel";
+}
+
 TEST(Stiff, HasAMillionToOneDynamicRange) {
   // At the default size the light covers about one pixel.
   const auto img = render_builtin("stiff", {320, 240, 4, 8, 1});

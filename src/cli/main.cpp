@@ -146,6 +146,8 @@ int main(int argc, char** argv) {
   eval->add_option("--exposure", eval_opts.exposure, "exposure of the tone mapping")
       ->capture_default_str();
   eval->add_flag("--json", eval_opts.json, "print one JSON object");
+  eval->add_option("--edges", eval_opts.edges,
+                   "EXR whose depth/normal AOVs give the edge mask (default: the reference)");
 
   try {
     app.parse(argc, argv);

@@ -41,11 +41,6 @@ uint32_t reverse_bits(uint32_t i) {
   i = ((i & 0x55555555u) << 1) | ((i & 0xaaaaaaaau) >> 1);
   return i;
 }
-uint64_t mix64(uint64_t z) {  // splitmix64 finaliser
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-  return z ^ (z >> 31);
-}
 }  // namespace
 
 double radical_inverse_base2(uint32_t i) {
@@ -64,27 +59,73 @@ uint32_t sobol_dim1(uint32_t i) {
   return r;
 }
 
-uint32_t owen_scramble(uint32_t v, uint32_t seed) {
-  // In bit-reversed order a nested scramble must let each bit depend on lower bits only: adding
-  // a seed and xoring with multiples by even constants do exactly that (Laine and Karras 2011,
-  // with Burley's 2020 constants).
-  uint32_t x = reverse_bits(v);
+namespace {
+
+inline uint32_t reverse32(uint32_t i) {
+  i = (i << 16) | (i >> 16);
+  i = ((i & 0x00ff00ffu) << 8) | ((i & 0xff00ff00u) >> 8);
+  i = ((i & 0x0f0f0f0fu) << 4) | ((i & 0xf0f0f0f0u) >> 4);
+  i = ((i & 0x33333333u) << 2) | ((i & 0xccccccccu) >> 2);
+  return ((i & 0x55555555u) << 1) | ((i & 0xaaaaaaaau) >> 1);
+}
+
+// In bit-reversed order a nested scramble must let each bit depend on lower bits only: adding a
+// seed and xoring with products by even constants do exactly that (Laine and Karras 2011, with
+// Burley's 2020 constants).
+inline uint32_t lk_permute(uint32_t x, uint32_t seed) {
   x += seed;
   x ^= x * 0x6c50b47cu;
   x ^= x * 0xb82f1e52u;
   x ^= x * 0xc7afe638u;
   x ^= x * 0x8d22f6e6u;
-  return reverse_bits(x);
+  return x;
+}
+
+inline uint32_t hash32(uint32_t x) {  // a 32-bit integer finaliser (two multiply-xorshift rounds)
+  x ^= x >> 16;
+  x *= 0x7feb352du;
+  x ^= x >> 15;
+  x *= 0x846ca68bu;
+  x ^= x >> 16;
+  return x;
+}
+
+// What depends only on the run's seed, the row and the pass: the pixel part is one hash more.
+struct SobolRow {
+  uint32_t row_key;  // from seed and y
+  uint32_t r0, r1;   // the pass's unscrambled point, bit-reversed (the scramble's domain)
+  SobolRow(uint64_t seed, int y, int j)
+      : row_key(hash32(uint32_t(seed) ^
+                       hash32(uint32_t(seed >> 32) ^ hash32(uint32_t(y) + 0x5b0b5b0bu)))),
+        r0(uint32_t(j)),  // reverse(sobol_dim0(j)) = j
+        r1(reverse32(sobol_dim1(uint32_t(j)))) {}
+  // The shift of pixel x: the point truncated to 24 bits, so u / 2^32 - 1/2 is exact in a float
+  // (rounding could carry a point across a stratum's edge; truncation never does) and < 1/2.
+  inline void at(int x, float* sx, float* sy) const {
+    const uint32_t s0 = hash32(row_key ^ uint32_t(x)), s1 = hash32(s0 ^ 0x9e3779b9u);
+    const uint32_t u = reverse32(lk_permute(r0, s0)), v = reverse32(lk_permute(r1, s1));
+    constexpr float k = 1.0f / 4294967296.0f;
+    *sx = float(int32_t((u & 0xffffff00u) ^ 0x80000000u)) * k;
+    *sy = float(int32_t((v & 0xffffff00u) ^ 0x80000000u)) * k;
+  }
+};
+
+}  // namespace
+
+uint32_t owen_scramble(uint32_t v, uint32_t seed) {
+  return reverse32(lk_permute(reverse32(v), seed));
 }
 
 Shift sobol_shift(uint64_t seed, int x, int y, int j) {
-  const uint64_t h =
-      mix64(mix64(seed ^ 0x5b0b5b0bull) ^ (uint64_t(uint32_t(y)) << 32 | uint32_t(x)));
-  const uint32_t s0 = uint32_t(h), s1 = uint32_t(h >> 32);
-  const uint32_t u = owen_scramble(sobol_dim0(uint32_t(j)), s0);
-  const uint32_t v = owen_scramble(sobol_dim1(uint32_t(j)), s1);
-  constexpr double k = 1.0 / 4294967296.0;
-  return {float(double(u) * k - 0.5), float(double(v) * k - 0.5)};
+  Shift s;
+  SobolRow(seed, y, j).at(x, &s.x, &s.y);
+  return s;
+}
+
+__attribute__((target_clones("avx512f", "avx2", "default"))) void sobol_shift_row(
+    uint64_t seed, int y, int j, int x0, int n, float* sx, float* sy) {
+  const SobolRow row(seed, y, j);
+  for (int i = 0; i < n; ++i) row.at(x0 + i, sx + i, sy + i);
 }
 
 std::string PassShift::str() const {

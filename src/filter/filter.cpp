@@ -286,12 +286,16 @@ void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int
   };
   if (per_pixel) {
     for (int j = 0; j < K; ++j)
-      for (int y = win.y0; y < win.y1; ++y)
-        for (int x = win.x0; x < win.x1; ++x) {
-          const Shift sh = passes[j].shift.at(x, y);
-          sx(j, x, y)[0] = sh.x;
-          sx(j, x, y)[wa] = sh.y;
+      for (int y = win.y0; y < win.y1; ++y) {
+        const PassShift& ps = passes[j].shift;
+        float* px = sx(j, win.x0, y);
+        if (ps.per_pixel) {
+          sobol_shift_row(ps.seed, y, ps.index, win.x0, win.width(), px, px + wa);
+        } else {
+          std::fill(px, px + win.width(), ps.constant.x);
+          std::fill(px + wa, px + wa + win.width(), ps.constant.y);
         }
+      }
   } else {
     for (int j = 0; j < K; ++j)
       for (int dy = -R; dy <= R; ++dy)

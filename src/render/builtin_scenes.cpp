@@ -119,10 +119,64 @@ Scene stiff(float scale, const std::string& name) {
   return s;
 }
 
+// Thin and distant objects, the case the paper names as its weakness (one shift per pass makes
+// them appear in some passes and vanish in others): a dark picket fence of bars 1/3 px wide at the
+// default 320x240, a far lattice ("foliage") of bars about 0.3 px wide, and power lines of 0.2
+// to 0.6 px against a bright sky, over a checker ground. Lit by the sky only.
+Scene wires() {
+  Scene s;
+  s.name = "wires";
+  s.camera.position = {0.0f, 1.2f, 6.0f};
+  s.camera.look_at = {0.0f, 1.3f, 0.0f};
+  s.camera.up = {0.0f, 1.0f, 0.0f};
+  s.camera.vfov_degrees = 40.0f;
+  s.environment = vec3(1.0f, 1.0f, 1.05f);
+  s.textures.push_back({Texture::Type::Checker, vec3(0.45f, 0.42f, 0.35f), vec3(0.2f), 1.0f});
+  enum { kGround, kFence, kLine, kLeaf, kPole };
+  s.materials.resize(5);
+  s.materials[kGround].texture = 0;
+  s.materials[kFence].albedo = vec3(0.08f, 0.06f, 0.05f);
+  s.materials[kLine].albedo = vec3(0.03f);
+  s.materials[kLeaf].albedo = vec3(0.12f, 0.35f, 0.08f);
+  s.materials[kPole].albedo = vec3(0.3f, 0.22f, 0.15f);
+  Mesh ground;
+  ground.material = kGround;
+  add_quad(ground, {-60, 0, 10}, {60, 0, 10}, {60, 0, -80}, {-60, 0, -80});
+  s.meshes.push_back(ground);
+  // Fence at distance 6, dark against sky and ground: bars 0.006 wide (0.34 px), every 0.2, and
+  // three rails.
+  const float fw = 0.003f;
+  for (int i = -16; i <= 16; ++i) {
+    const float x = 0.2f * float(i) + 0.037f;  // off the pixel grid
+    s.meshes.push_back(box(kFence, {x - fw, 0.0f, -fw}, {x + fw, 2.4f, fw}));
+  }
+  for (float y : {0.35f, 0.95f, 2.1f})
+    s.meshes.push_back(box(kFence, {-3.3f, y - fw, -fw}, {3.3f, y + fw, fw}));
+  // Lattice at distance 18: bars 0.03 wide (0.58 px) and 0.016 (0.31 px), 0.35 apart.
+  for (int i = -14; i <= 14; ++i) {
+    const float x = 0.35f * float(i) + 0.011f, w = i % 2 ? 0.008f : 0.015f;
+    s.meshes.push_back(box(kLeaf, {x - w, 0.0f, -12.0f - w}, {x + w, 3.2f, -12.0f + w}));
+  }
+  for (int i = 0; i < 9; ++i) {
+    const float y = 0.35f * float(i) + 0.2f, w = i % 2 ? 0.008f : 0.015f;
+    s.meshes.push_back(box(kLeaf, {-5.0f, y - w, -12.0f - w}, {5.0f, y + w, -12.0f + w}));
+  }
+  // Power lines at distance 26, 0.02 to 0.06 thick (0.27 to 0.8 px), and their poles.
+  const float lw[3] = {0.01f, 0.02f, 0.03f};
+  for (int i = 0; i < 3; ++i) {
+    const float y = 3.6f + 0.45f * float(i);
+    s.meshes.push_back(
+        box(kLine, {-40.0f, y - lw[i], -20.0f - lw[i]}, {40.0f, y + lw[i], -20.0f + lw[i]}));
+  }
+  for (float x : {-9.0f, 9.0f})
+    s.meshes.push_back(box(kPole, {x - 0.1f, 0.0f, -20.1f}, {x + 0.1f, 4.7f, -19.9f}));
+  return s;
+}
+
 }  // namespace
 
 std::vector<std::string> builtin_scene_names() {
-  return {"cornell", "stiff", "stiff-tiny", "stiff-huge"};
+  return {"cornell", "stiff", "stiff-tiny", "stiff-huge", "wires"};
 }
 
 Scene builtin_scene(const std::string& name) {
@@ -130,6 +184,7 @@ Scene builtin_scene(const std::string& name) {
   if (name == "stiff") return stiff(1.0f, name);
   if (name == "stiff-tiny") return stiff(1e-4f, name);
   if (name == "stiff-huge") return stiff(1e5f, name);
+  if (name == "wires") return wires();
   std::string names;
   for (auto& n : builtin_scene_names()) names += (names.empty() ? "builtin:" : ", builtin:") + n;
   throw Error("builtin:" + name, "unknown builtin scene (known: " + names + ")");

@@ -169,7 +169,14 @@ EvalResult evaluate(const filter::RgbImage& x, const Reference& ref, bool ldr, f
 }
 
 EvalResult evaluate(const EvalOptions& o) {
-  const Reference ref = load_reference(o.ref, o.exposure);
+  Reference ref = load_reference(o.ref, o.exposure);
+  if (!o.edges.empty()) {
+    const PassHeader h = read_pass_header(o.edges);
+    if (h.data_window.width() != ref.hdr.width || h.data_window.height() != ref.hdr.height)
+      throw Error(o.edges, "size differs from the reference's");
+    ref.mask = edge_mask(o.edges);
+    if (ref.mask.empty()) throw Error(o.edges, "no depth or normal channels for an edge mask");
+  }
   return evaluate(read_rgb_exr(o.image), ref, o.ldr, o.exposure);
 }
 

@@ -36,10 +36,12 @@ uint32_t sobol_dim1(uint32_t i);
 // depends on input bits b and above only, so every elementary interval of the sequence keeps its
 // point count (the first 2^m points of each pixel stay a (0,m,2)-net).
 uint32_t owen_scramble(uint32_t v, uint32_t seed);
-// Point j of pixel (x, y)'s scrambled Sobol set, minus 1/2: a shift in [-1/2, 1/2)^2. The
+// Point j of pixel (x, y)'s scrambled Sobol set (to 24 bits), minus 1/2: in [-1/2, 1/2)^2. The
 // scramble seeds come from the run's seed and the pixel only, so any process, thread or strip
 // layout gives the same shift for the same pixel and pass.
 Shift sobol_shift(uint64_t seed, int x, int y, int j);
+// The same for pixels x0 .. x0 + n - 1 of row y (bit for bit), vectorised: what the filter calls.
+void sobol_shift_row(uint64_t seed, int y, int j, int x0, int n, float* sx, float* sy);
 
 // The shift of one pass at every pixel: either the same for the whole pass (`constant`:
 // Hammersley, none, or given by the user in a passes.json), or per pixel (Sobol, from seed and

@@ -13,6 +13,7 @@ struct EvalOptions {
   bool ldr = false;  // tone-map both (exposure, clamp) before the linear metrics
   float exposure = 1.0f;
   bool json = false;
+  std::string edges;  // take the edge mask from this EXR's depth/normals (default: the reference)
 };
 
 struct EvalResult {
