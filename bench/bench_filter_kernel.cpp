@@ -81,8 +81,22 @@ void BM_Reference(benchmark::State& s) {
   run(s, true);
 }
 
+// Deriving per-pixel Sobol shifts (what the filter does per tile instead of reading them).
+void BM_SobolShiftRow(benchmark::State& state) {
+  std::vector<float> x(4096), y(4096);
+  int row = 0;
+  for (auto _ : state) {
+    sobol_shift_row(7, row++, 3, 0, 4096, x.data(), y.data());
+    benchmark::DoNotOptimize(x.data());
+    benchmark::DoNotOptimize(y.data());
+  }
+  state.counters["shifts/s"] =
+      benchmark::Counter(4096, benchmark::Counter::kIsIterationInvariantRate);
+}
+
 }  // namespace
 
+BENCHMARK(BM_SobolShiftRow);
 BENCHMARK(BM_Fast)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FastSobol)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
