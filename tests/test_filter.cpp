@@ -183,6 +183,66 @@ TEST(FilterKernel, TilingDoesNotChangeABit) {
   }
 }
 
+TEST(FilterKernel, ConstantTermsAndConstantColourAreLeftOutExactly) {
+  // Left of x = 16 the albedo and normals are one value in every pass, and above y = 8 so is the
+  // colour (sky). 8x8 tiles whose window lies there leave those terms out (or every weight);
+  // one whole-image tile cannot; both give the same bits.
+  const int W = 40, H = 24, K = 3;
+  auto imgs = random_passes(K, W, H, 6, false);
+  for (auto& img : imgs)
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < 16; ++x) {
+        img.at(Channel::AlbedoR, x, y) = 0.5f;
+        img.at(Channel::AlbedoG, x, y) = 0.4f;
+        img.at(Channel::AlbedoB, x, y) = 0.3f;
+        img.at(Channel::NX, x, y) = 0.0f;
+        img.at(Channel::NY, x, y) = 0.0f;
+        img.at(Channel::NZ, x, y) = 1.0f;
+        if (y < 8) {
+          img.at(Channel::R, x, y) = 0.9f;
+          img.at(Channel::G, x, y) = 0.8f;
+          img.at(Channel::B, x, y) = 1.1f;
+          img.at(Channel::Z, x, y) = 1e30f;
+        }
+      }
+  for (const auto& shifts :
+       {std::vector<PassShift>{Shift{0.1f, -0.3f}, Shift{}, Shift{-0.4f, 0.2f}},
+        testutil::sobol_shifts(K, 5)}) {
+    auto views = views_of(imgs, shifts);
+    FilterParams p;
+    p.radius = 2;
+    const Region image = Region::of_size(W, H);
+    Out whole(image), tiled(image);
+    const TileWork all = filter_tile(p, views, 1, Features{}, image, whole.tile);
+    EXPECT_TRUE(all.terms.albedo && all.terms.normal && all.terms.depth);
+    EXPECT_FALSE(all.constant_colour);
+    int dropped = 0, constant = 0;
+    for (int y = 0; y < H; y += 8)
+      for (int x = 0; x < W; x += 8) {
+        const Region t{x, y, std::min(W, x + 8), std::min(H, y + 8)};
+        TileOut o = tiled.tile;
+        o.region = t;
+        for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + t.y0 * W + t.x0;
+        const TileWork w = filter_tile(p, views, 1, Features{}, image, o);
+        dropped += !w.terms.albedo + !w.terms.normal;
+        constant += w.constant_colour;
+        if (x == 0 && y == 8) EXPECT_TRUE(!w.terms.albedo && !w.terms.normal && w.terms.depth);
+      }
+    EXPECT_EQ(constant, 0);     // the window of tile (0,0) reaches y = 10: not constant
+    EXPECT_EQ(dropped, 2 * 3);  // column x = 0 of tiles (x = 8 reaches x = 18)
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(whole.p[c], tiled.p[c]) << c;
+    // A window inside the sky: no weight at all, the pass's own colour.
+    Out sky(Region{0, 0, 8, 4});
+    TileOut so = sky.tile;
+    const TileWork w = filter_tile(p, views, 1, Features{}, image, so);
+    EXPECT_TRUE(w.constant_colour);
+    EXPECT_EQ(sky.p[0][0], 0.9f);
+    for (int c = 0; c < 3; ++c)
+      for (int y = 0; y < 4; ++y)
+        for (int x = 0; x < 8; ++x) ASSERT_EQ(sky.p[c][y * 8 + x], whole.p[c][y * W + x]);
+  }
+}
+
 TEST(FilterKernel, CentreTapAloneReturnsThePixel) {
   // Radius 0 and one pass: the only tap is the centre, weight 1.
   auto imgs = random_passes(1, 8, 8, 2);

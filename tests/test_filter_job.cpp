@@ -312,7 +312,7 @@ TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {
   ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + full.path() + " --quiet").code, 0);
   auto r = run_cli("filter " + dir.path() + " --out " + cheap.path() + " --agree-tol 1e-6");
   ASSERT_EQ(r.code, 0) << r.output;
-  const size_t at = r.output.rfind(" of 45 tiles left out");
+  const size_t at = r.output.rfind(" passes agree");
   ASSERT_NE(at, std::string::npos) << r.output;
   const int left_out = std::stoi(r.output.substr(r.output.rfind(", ", at) + 2));
   EXPECT_GT(left_out, 0) << r.output;

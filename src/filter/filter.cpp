@@ -155,11 +155,14 @@ template <bool kA, bool kN, bool kZ, int kS>
     qr = ok ? qr : 0.0f;
     qg = ok ? qg : 0.0f;
     qb = ok ? qb : 0.0f;
-    const float dr = c.r[x] - qr, dg = c.g[x] - qg, db = c.b[x] - qb;
-    const float dc = (dr * dr + dg * dg + db * db) * k.inv_kc;
-    // A non-finite centre colour cannot be compared: its colour term is dropped.
+    // A non-finite centre colour cannot be compared: its colour term is dropped, and the sums
+    // are taken relative to 0 instead of the centre colour.
     const float cs = c.r[x] + c.g[x] + c.b[x];
-    float arg = (cs - cs) == 0.0f ? dc : 0.0f;
+    const bool cok = (cs - cs) == 0.0f;
+    const float cr = cok ? c.r[x] : 0.0f, cg = cok ? c.g[x] : 0.0f, cb = cok ? c.b[x] : 0.0f;
+    const float dr = cr - qr, dg = cg - qg, db = cb - qb;
+    const float dc = (dr * dr + dg * dg + db * db) * k.inv_kc;
+    float arg = cok ? dc : 0.0f;
     if constexpr (kA) {
       const float ar = c.ar[x] - q.ar[x], ag = c.ag[x] - q.ag[x], ab = c.ab[x] - q.ab[x];
       arg = arg + (ar * ar + ag * ag + ab * ab) * k.inv_ka;
@@ -184,9 +187,11 @@ template <bool kA, bool kN, bool kZ, int kS>
       w = w * (zp == zq ? 1.0f : (t > 0.0f ? t : 0.0f));
     }
     w = ok ? w : 0.0f;
-    nr[x] += w * qr;
-    ng[x] += w * qg;
-    nb[x] += w * qb;
+    // Sums of w * (centre - q): the result centre - sum / den is exactly the centre colour
+    // wherever every tap has the centre's colour (what makes the constant-window path exact).
+    nr[x] += w * dr;
+    ng[x] += w * dg;
+    nb[x] += w * db;
     den[x] += w;
   }
 }
@@ -236,23 +241,48 @@ int feature_code(Features f) {
   return (f.albedo ? 4 : 0) | (f.normal ? 2 : 0) | (f.depth ? 1 : 0);
 }
 
-// Finalises num/den into the output row; where no tap had weight (centre not finite, or its
-// features NaN) the centre colour itself is kept, or 0 if that is not finite either.
+// Finalises centre - sum/den into the output row (the centre colour taken as 0 where it is not
+// finite); where no tap had weight (centre not finite, or its features NaN) that is the centre
+// colour itself, or 0.
 void finish_row(int n, const float* nr, const float* ng, const float* nb, const float* den,
                 const RowPtrs& c, float* o0, float* o1, float* o2) {
   for (int x = 0; x < n; ++x) {
+    const float s = c.r[x] + c.g[x] + c.b[x];
+    const bool ok = (s - s) == 0.0f;
+    const float cr = ok ? c.r[x] : 0.0f, cg = ok ? c.g[x] : 0.0f, cb = ok ? c.b[x] : 0.0f;
     if (den[x] > 0.0f) {
-      o0[x] = nr[x] / den[x];
-      o1[x] = ng[x] / den[x];
-      o2[x] = nb[x] / den[x];
+      o0[x] = cr - nr[x] / den[x];
+      o1[x] = cg - ng[x] / den[x];
+      o2[x] = cb - nb[x] / den[x];
     } else {
-      const float s = c.r[x] + c.g[x] + c.b[x];
-      const bool ok = (s - s) == 0.0f;
-      o0[x] = ok ? c.r[x] : 0.0f;
-      o1[x] = ok ? c.g[x] : 0.0f;
-      o2[x] = ok ? c.b[x] : 0.0f;
+      o0[x] = cr;
+      o1[x] = cg;
+      o2[x] = cb;
     }
   }
+}
+
+// True if channel c has one value, the same bits up to the sign of zero, over `win` in every pass
+// (false for NaN; `finite` also rejects infinities).
+bool constant_over(const std::vector<PassView>& passes, const Region& win, Channel c,
+                   bool finite) {
+  const float v0 = passes[0].at(c, win.x0, win.y0);
+  if (!(v0 == v0) || (finite && !std::isfinite(v0))) return false;
+  for (const PassView& v : passes)
+    for (int y = win.y0; y < win.y1; ++y) {
+      const float* row = v.row(c, y) - v.x_origin;
+      bool same = true;
+      for (int x = win.x0; x < win.x1; ++x) same &= row[x] == v0;
+      if (!same) return false;
+    }
+  return true;
+}
+
+bool group_constant(const std::vector<PassView>& passes, const Region& win, ChannelGroup g,
+                    bool finite = false) {
+  for (Channel c : ChannelSet::of_groups({g}).list())
+    if (!constant_over(passes, win, c, finite)) return false;
+  return true;
 }
 
 bool finite3(float a, float b, float c) {
@@ -264,21 +294,34 @@ bool finite3(float a, float b, float c) {
 
 // ---- shifted 3D-window filter ------------------------------------------------------------------
 
-void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target, Features f,
-                 const Region& image, const TileOut& out) {
+TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
+                     Features f, const Region& image, const TileOut& out) {
   const int R = p.radius, K = int(passes.size()), D = 2 * R + 1;
   const Consts k(p);
   const Region o = out.region;
   const int n = o.width();
-  if (n <= 0 || o.height() <= 0) return;
+  TileWork work;
+  if (n <= 0 || o.height() <= 0) return work;
   const PassView& ci = passes[target];
+  // Leave out what cannot change the result (exactly, so tiling never shows): a feature term
+  // whose channels have one value over the whole window weighs every tap by exactly 1, and where
+  // the colour has one finite value every output is that value (the sums are relative to it).
+  const Region win = o.expand(R).intersect(image);
+  if (f.albedo && group_constant(passes, win, ChannelGroup::Albedo)) f.albedo = false;
+  if (f.normal && group_constant(passes, win, ChannelGroup::Normal)) f.normal = false;
+  if (f.depth && group_constant(passes, win, ChannelGroup::Depth)) f.depth = false;
+  work.terms = f;
+  if (group_constant(passes, win, ChannelGroup::Color, true)) {
+    copy_colour(ci, out);
+    work.constant_colour = true;
+    return work;
+  }
   bool per_pixel = false;
   for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
   // Constant shifts: spatial weights per (pass, dy, dx), they depend only on the offset and the
   // two shifts. Per-pixel shifts: every pass's shifts over the tile's window, derived from the
   // pass's seed and index once per tile (a 1/(2r+1)^2 fraction of the taps' work).
   std::vector<float> wg(size_t(K) * D * D, 1.0f);
-  const Region win = o.expand(R).intersect(image);
   const size_t wa = per_pixel ? size_t(win.area()) : 0;
   std::vector<float> sxy(size_t(K) * 2 * wa);
   auto sx = [&](int j, int x, int y) {
@@ -341,6 +384,7 @@ void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int
     }
     finish_row(n, nr, ng, nb, den, c, out.row(0, y), out.row(1, y), out.row(2, y));
   }
+  return work;
 }
 
 void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,

@@ -342,7 +342,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
 
   const float E = params_.exposure;
   std::atomic<double> taps{0};
-  std::atomic<long> cheap_tiles{0}, all_tiles{0};
+  std::atomic<long> cheap_tiles{0}, all_tiles{0}, constant_tiles{0}, terms_left_out{0};
+  const int feat_terms = int(feat.albedo) + int(feat.normal) + int(feat.depth);
   cache.load(image.y0, std::min(image.y1, image.y0 + B));
   for (int y0 = image.y0; y0 < image.y1; y0 += B) {
     if (cancelled()) throw Interrupted(cancel_flag().load());
@@ -388,6 +389,14 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
       filter::average_tile(views, avg);
       const double tile_px = double(tile.area()), win = double((2 * R + 1) * (2 * R + 1));
+      auto count = [&](const filter::TileWork& w, double tile_taps) {
+        terms_left_out.fetch_add(feat_terms - int(w.terms.albedo) - int(w.terms.normal) -
+                                 int(w.terms.depth));
+        if (w.constant_colour)
+          constant_tiles.fetch_add(1);
+        else
+          taps.fetch_add(tile_taps);
+      };
       // Tiles are a fixed 16 x 128 grid of the image when bands are whole multiples of 16 rows;
       // only then is the cheap path taken, so its decisions do not depend on the budget.
       const bool cheap =
@@ -400,8 +409,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
             filter::copy_colour(views[K - 1], pre);
             break;
           }
-          filter::filter_tile(params_, views, K - 1, feat, image, pre);
-          taps.fetch_add(tile_px * K * win);
+          count(filter::filter_tile(params_, views, K - 1, feat, image, pre), tile_px * K * win);
           break;
         case Mode::NoShift:
           filter::noshift_tile(params_, views, feat, image, pre);
@@ -422,14 +430,13 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
             if (cheap)
               filter::copy_colour(views[i], f);
             else
-              filter::filter_tile(params_, views, i, feat, image, f);
+              count(filter::filter_tile(params_, views, i, feat, image, f), tile_px * K * win);
             for (int c = 0; c < 3; ++c)
               for (int y = tile.y0; y < tile.y1; ++y)
                 for (int x = 0; x < tile.width(); ++x)
                   filter::fold_mean2(pre.row(c, y)[x], pre_lo.row(c, y)[x],
                                      filter::to_ldr(f.row(c, y)[x], E), i + 1);
           }
-          if (!cheap) taps.fetch_add(tile_px * K * K * win);
           break;
         }
       }
@@ -467,6 +474,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   preview_exr.commit();  // last: it is the state a resumed run trusts
   st.taps = taps;
   st.cheap_tiles = cheap_tiles;
+  st.constant_tiles = constant_tiles;
+  st.terms_left_out = terms_left_out;
   st.tiles = all_tiles;
   st.nonfinite_samples = cache.nonfinite_samples();
   st.negative_samples = cache.negative_samples();
@@ -500,11 +509,12 @@ void run_filter(const FilterJobOptions& o) {
   auto report = [&](const SweepStats& s, int k) {
     char buf[256];
     std::snprintf(buf, sizeof buf,
-                  "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB, %ld of %ld tiles "
-                  "left out (all passes agree)",
+                  "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB; %ld tiles: %ld of "
+                  "one colour (no weights), %ld feature terms left out (one value over the "
+                  "window), %ld passes agree",
                   k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
-                  fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(),
-                  s.cheap_tiles, s.tiles);
+                  fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(), s.tiles,
+                  s.constant_tiles, s.terms_left_out, s.cheap_tiles);
     progress.set_status(buf);
   };
   std::unique_ptr<ErrorLog> elog;

@@ -330,6 +330,8 @@ void run_all(const RunJobOptions& o) {
           j["filter_bytes"] = rec.sweep.peak_accounted_bytes;
           j["nonfinite_samples"] = rec.sweep.nonfinite_samples;
           j["tiles_left_out"] = rec.sweep.cheap_tiles;
+          j["tiles_one_colour"] = rec.sweep.constant_tiles;
+          j["terms_left_out"] = rec.sweep.terms_left_out;
           j["negative_samples"] = rec.sweep.negative_samples;
           j["peak_rss_mb"] = peak_rss_mb();
           j["elapsed_s"] = el;

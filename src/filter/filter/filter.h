@@ -83,8 +83,16 @@ struct Features {
 // p in out.region, HDR colour. `image` is the full image's region: taps outside it are skipped.
 // Every tap inside the image must be loaded in the views. Deterministic: each pixel's sum runs
 // over (pass, dy, dx) in the same order whatever the tile, so results do not depend on tiling.
-void filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target, Features f,
-                 const Region& image, const TileOut& out);
+// Exact shortcuts (results equal the full evaluation bit for bit): weight terms whose channels
+// have one value over the tile's window in every pass are left out (their weight is exactly 1),
+// and a window whose colour has one finite value gives that value without any weight. Returns
+// what was evaluated.
+struct TileWork {
+  Features terms;                // the feature terms evaluated
+  bool constant_colour = false;  // no weight evaluated: the output is the centre colour
+};
+TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
+                     Features f, const Region& image, const TileOut& out);
 void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,
                            Features f, const Region& image, const TileOut& out);
 

@@ -86,6 +86,10 @@ struct SweepStats {
   long nonfinite_samples = 0;       // NaN/Inf colour values in the inputs (treated as missing)
   long negative_samples = 0;        // negative colour values (kept as they are)
   long tiles = 0, cheap_tiles = 0;  // tiles, and those taken by the cheap path (passes agree)
+  // Exact shortcuts of the kernel (filter::TileWork), counted per tile and filtered pass: windows
+  // of one colour (no weight evaluated), and feature terms left out because their channels have
+  // one value over the window.
+  long constant_tiles = 0, terms_left_out = 0;
   double seconds = 0;
 };
 
