@@ -3,6 +3,7 @@
 
 #include <filesystem>
 
+#include "stream/eval.h"
 #include "stream/pass_io.h"
 #include "test_util.h"
 
@@ -90,4 +91,69 @@ TEST(CliRender, SaysWhatTheSceneDoesNotNeedAndRecordsItInThePass) {
       << r.output;
   const auto h = shiftstack::stream::read_pass_header(dir / "pass_0000.exr");
   EXPECT_EQ(h.string_attrs.at("shiftstack/leftOut"), "environment lookups (no environment)");
+}
+
+TEST(CliRender, ChannelsWithOneValueAreLeftOutAndTheFilterGivesTheSameBits) {
+  // builtin:clay is untextured and all one white: its albedo is one value over every pass.
+  testutil::TempDir lean, full, lean_out, full_out;
+  const std::string common = " --passes 3 --spp 2 --width 64 --height 48 --quiet";
+  ASSERT_EQ(run_cli("render builtin:clay --out " + lean.path() + common).code, 0);
+  ASSERT_EQ(
+      run_cli("render builtin:clay --out " + full.path() + common + " --keep-constant-aovs").code,
+      0);
+  for (int k = 0; k < 3; ++k) {
+    const auto h =
+        shiftstack::stream::read_pass_header(lean / shiftstack::stream::pass_file_name(k));
+    EXPECT_TRUE(h.constant.has(shiftstack::ChannelGroup::Albedo));
+    EXPECT_TRUE(h.channels.has(shiftstack::ChannelGroup::Albedo));  // logically present
+    EXPECT_EQ(h.file_channels, 7);
+    EXPECT_FLOAT_EQ(h.constant_value[int(shiftstack::Channel::AlbedoG)], 0.73f);
+    EXPECT_NE(h.string_attrs.at("shiftstack/leftOut").find("albedo channels (one value"),
+              std::string::npos);
+    const auto f =
+        shiftstack::stream::read_pass_header(full / shiftstack::stream::pass_file_name(k));
+    EXPECT_EQ(f.file_channels, 10);
+    EXPECT_EQ(f.constant.count(), 0);
+  }
+  for (const char* mode : {"progressive", "full", "noshift"}) {
+    ASSERT_EQ(run_cli("filter " + lean.path() + " --mode " + mode + " --out " + lean_out.path() +
+                      " --quiet")
+                  .code,
+              0);
+    ASSERT_EQ(run_cli("filter " + full.path() + " --mode " + mode + " --out " + full_out.path() +
+                      " --quiet")
+                  .code,
+              0);
+    // The same pixels (the files differ only in the input signature, which hashes file sizes).
+    for (const char* f : {"preview.exr", "average.exr"}) {
+      const auto a = shiftstack::stream::read_rgb_exr(lean_out / f),
+                 b = shiftstack::stream::read_rgb_exr(full_out / f);
+      for (int c = 0; c < 3; ++c) EXPECT_EQ(a.c[c], b.c[c]) << mode << " " << f;
+    }
+    EXPECT_TRUE(testutil::read_file(lean_out / "preview.png") ==
+                testutil::read_file(full_out / "preview.png"))
+        << mode;
+  }
+  // --keep-constant-aovs does not reuse lean files.
+  auto r = run_cli("render builtin:clay --out " + lean.path() + common + " --keep-constant-aovs");
+  ASSERT_EQ(r.code, 0);
+  EXPECT_TRUE(testutil::read_file(lean / "pass_0001.exr") ==
+              testutil::read_file(full / "pass_0001.exr"));
+}
+
+TEST(CliRender, AWrongGuessFromTheFirstStripIsRenderedAgainWithTheChannels) {
+  // At 1024 wide a strip is 16 rows: builtin:wires' first strip is all sky (one depth, normal and
+  // albedo), the rest is not. The pass is rendered again with them, giving the very file that
+  // --keep-constant-aovs writes.
+  testutil::TempDir a, b;
+  const std::string common = " --passes 1 --spp 1 --width 1024 --height 96 --seed 3";
+  auto r = run_cli("render builtin:wires --out " + a.path() + common);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("is not one value over the whole pass"), std::string::npos) << r.output;
+  ASSERT_EQ(
+      run_cli("render builtin:wires --out " + b.path() + common + " --keep-constant-aovs --quiet")
+          .code,
+      0);
+  EXPECT_TRUE(testutil::read_file(a / "pass_0000.exr") == testutil::read_file(b / "pass_0000.exr"));
+  EXPECT_EQ(shiftstack::stream::read_pass_header(a / "pass_0000.exr").file_channels, 10);
 }

@@ -330,3 +330,30 @@ TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {
   EXPECT_TRUE(testutil::read_file(cheap / "preview.exr") ==
               testutil::read_file(cheap_small / "preview.exr"));
 }
+
+TEST(FilterJob, ExactShortcutsGiveTheFullPathsBits) {
+  // builtin:wires has a sky (tiles of one colour) and builtin:clay one albedo: with and without
+  // the kernel's shortcuts the previews hold the same bits, in every mode that has them.
+  for (const char* scene : {"builtin:wires", "builtin:clay"}) {
+    testutil::TempDir dir;
+    ASSERT_EQ(run_cli(std::string("render ") + scene + " --out " + dir.path() +
+                      " --passes 3 --spp 1 --quiet")
+                  .code,
+              0);
+    for (const char* mode : {"progressive", "full"}) {
+      testutil::TempDir with, without;
+      auto r = run_cli("filter " + dir.path() + " --mode " + mode + " --out " + with.path());
+      ASSERT_EQ(r.code, 0) << r.output;
+      if (std::string(scene) == "builtin:wires")
+        EXPECT_EQ(r.output.find(" 0 of one colour"), std::string::npos) << r.output;
+      else
+        EXPECT_EQ(r.output.find(" 0 feature terms left out"), std::string::npos) << r.output;
+      ASSERT_EQ(run_cli("filter " + dir.path() + " --mode " + mode + " --out " + without.path() +
+                        " --no-shortcuts --quiet")
+                    .code,
+                0);
+      const auto a = read_rgb(with / "preview.exr"), b = read_rgb(without / "preview.exr");
+      for (int c = 0; c < 3; ++c) EXPECT_EQ(a.c[c], b.c[c]) << scene << " " << mode;
+    }
+  }
+}

@@ -304,3 +304,32 @@ TEST(PassIo, HeaderClaimingAHugeImageIsRefusedBeforeAnyAllocation) {
     EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
   }
 }
+
+TEST(PassIo, MalformedConstantsAttributeIsAOneLineError) {
+  testutil::TempDir dir;
+  struct Case {
+    const char* text;
+    const char* why;
+  } cases[] = {{"albedo.R=abc", "value 'abc'"},      {"albedo.R", "is not name=value"},
+               {"R=1", "colour cannot be constant"}, {"Z=1", "also stored"},
+               {"albedo.Q=1", "unknown channel"},    {"albedo.R=inf", "value 'inf'"}};
+  for (const auto& c : cases) {
+    const std::string path = dir.path() + "/bad.exr";
+    ExrAttributes attrs;
+    attrs.ints = {{"shiftstack/pass", 0}, {"shiftstack/passes", 1}};
+    attrs.strings = {{"shiftstack/constants", c.text}};
+    ExrWriter w(path, 4, 4, {"R", "G", "B", "Z"}, Compression::Zip, attrs);
+    std::vector<float> z(16, 1.0f);
+    const float* planes[4] = {z.data(), z.data(), z.data(), z.data()};
+    w.write_rows(0, 4, planes, 4);
+    w.commit();
+    try {
+      read_pass_header(path);
+      ADD_FAILURE() << c.text << " accepted";
+    } catch (const shiftstack::Error& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find(path), std::string::npos) << m;
+      EXPECT_NE(m.find(c.why), std::string::npos) << m;
+    }
+  }
+}

@@ -42,6 +42,9 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
   app->add_option("--compression", compression, "pass file compression: none|rle|zips|zip|piz")
       ->capture_default_str();
   app->add_flag("--quiet", o.quiet, "no progress output");
+  app->add_flag("--keep-constant-aovs", o.keep_constant_aovs,
+                "store depth/normal/albedo even where one value covers the whole pass (default: "
+                "left out, the value kept in the header)");
 }
 
 void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& shift,
@@ -74,6 +77,10 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::str
   app->add_option("--agree-tol", p.agree_tol,
                   "skip the filter on tiles whose passes agree within this (relative); <0: never")
       ->capture_default_str();
+  app->add_flag_callback(
+      "--no-shortcuts", [&p] { p.shortcuts = false; },
+      "evaluate every weight even where one value over a window makes it exactly 1 (same output; "
+      "to measure what the shortcuts save)");
   app->add_option("--ref", o.ref_path,
                   "reference EXR or folder of unshifted passes: log errors per pass to errors.csv");
   app->add_option("--exposure", p.exposure, "exposure before the clamp to [0,1]")

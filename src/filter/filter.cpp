@@ -264,8 +264,7 @@ void finish_row(int n, const float* nr, const float* ng, const float* nb, const 
 
 // True if channel c has one value, the same bits up to the sign of zero, over `win` in every pass
 // (false for NaN; `finite` also rejects infinities).
-bool constant_over(const std::vector<PassView>& passes, const Region& win, Channel c,
-                   bool finite) {
+bool constant_over(const std::vector<PassView>& passes, const Region& win, Channel c, bool finite) {
   const float v0 = passes[0].at(c, win.x0, win.y0);
   if (!(v0 == v0) || (finite && !std::isfinite(v0))) return false;
   for (const PassView& v : passes)
@@ -307,11 +306,12 @@ TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes,
   // whose channels have one value over the whole window weighs every tap by exactly 1, and where
   // the colour has one finite value every output is that value (the sums are relative to it).
   const Region win = o.expand(R).intersect(image);
-  if (f.albedo && group_constant(passes, win, ChannelGroup::Albedo)) f.albedo = false;
-  if (f.normal && group_constant(passes, win, ChannelGroup::Normal)) f.normal = false;
-  if (f.depth && group_constant(passes, win, ChannelGroup::Depth)) f.depth = false;
+  const bool sc = p.shortcuts;
+  if (sc && f.albedo && group_constant(passes, win, ChannelGroup::Albedo)) f.albedo = false;
+  if (sc && f.normal && group_constant(passes, win, ChannelGroup::Normal)) f.normal = false;
+  if (sc && f.depth && group_constant(passes, win, ChannelGroup::Depth)) f.depth = false;
   work.terms = f;
-  if (group_constant(passes, win, ChannelGroup::Color, true)) {
+  if (sc && group_constant(passes, win, ChannelGroup::Color, true)) {
     copy_colour(ci, out);
     work.constant_colour = true;
     return work;

@@ -54,6 +54,23 @@ Scene cornell() {
   return s;
 }
 
+// The Cornell box as a clay render: every surface the same untextured white, the spheres diffuse
+// too and the light a white emitter, framed so that every pixel sees the box. Its albedo is one
+// value over the whole image: the case of a scene whose albedo carries no information.
+Scene clay() {
+  Scene s = cornell();
+  s.name = "clay";
+  s.camera.vfov_degrees = 27.0f;
+  s.textures.clear();
+  for (Material& m : s.materials) {
+    const glm::vec3 e = m.emission;
+    m = Material{};
+    m.albedo = vec3(0.73f);
+    m.emission = e;
+  }
+  return s;
+}
+
 // A box mesh (12 triangles, outward normals) spanning lo..hi.
 Mesh box(int material, vec3 lo, vec3 hi) {
   Mesh m;
@@ -176,11 +193,12 @@ Scene wires() {
 }  // namespace
 
 std::vector<std::string> builtin_scene_names() {
-  return {"cornell", "stiff", "stiff-tiny", "stiff-huge", "wires"};
+  return {"cornell", "clay", "stiff", "stiff-tiny", "stiff-huge", "wires"};
 }
 
 Scene builtin_scene(const std::string& name) {
   if (name == "cornell") return cornell();
+  if (name == "clay") return clay();
   if (name == "stiff") return stiff(1.0f, name);
   if (name == "stiff-tiny") return stiff(1e-4f, name);
   if (name == "stiff-huge") return stiff(1e5f, name);

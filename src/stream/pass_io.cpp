@@ -15,8 +15,11 @@
 #include <png.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -38,6 +41,7 @@ constexpr const char* kAttrSeed = "shiftstack/seed";
 constexpr const char* kAttrScene = "shiftstack/scene";
 constexpr const char* kAttrVersion = "shiftstack/version";
 constexpr const char* kAttrChannels = "shiftstack/channels";
+constexpr const char* kAttrConstants = "shiftstack/constants";
 
 // An OStream over a file descriptor that remembers the first error: OpenEXR's OutputFile
 // destructor writes the line-offset table and swallows exceptions, so the writer must ask.
@@ -387,6 +391,51 @@ void ExrWriter::commit() {
 }
 
 namespace {
+std::string format_constants(const PassMeta& m) {
+  std::string s;
+  for (Channel c : m.constant.list()) {
+    char buf[48];
+    std::snprintf(buf, sizeof buf, "%s=%.9g", std::string(channel_name(c)).c_str(),
+                  double(m.constant_value[int(c)]));
+    s += (s.empty() ? "" : " ") + std::string(buf);
+  }
+  return s;
+}
+
+// Parses "name=value ..." of shiftstack/constants into h (channels and constant); a name must be
+// a canonical channel not stored in the file, a value a finite float.
+void parse_constants(const std::string& text, const std::string& path, PassHeader* h) {
+  auto bad = [&](const std::string& why) {
+    return Error(path, std::string("malformed ") + kAttrConstants + " attribute: " + why);
+  };
+  size_t i = 0;
+  while (i < text.size()) {
+    if (text[i] == ' ') {
+      ++i;
+      continue;
+    }
+    const size_t end = std::min(text.find(' ', i), text.size());
+    const std::string item = text.substr(i, end - i);
+    i = end;
+    const size_t eq = item.find('=');
+    if (eq == std::string::npos) throw bad("'" + item + "' is not name=value");
+    const std::string name = item.substr(0, eq), value = item.substr(eq + 1);
+    int found = -1;
+    for (int c = 0; c < kNumChannels; ++c)
+      if (channel_name(channel_at(c)) == name) found = c;
+    if (found < 0) throw bad("unknown channel '" + name + "'");
+    if (found <= int(Channel::B)) throw bad("colour cannot be constant");
+    if (h->channels.has(channel_at(found)) && !h->constant.has(channel_at(found)))
+      throw bad("channel '" + name + "' is also stored");
+    char* e = nullptr;
+    const float v = std::strtof(value.c_str(), &e);
+    if (value.empty() || *e != '\0' || !std::isfinite(v)) throw bad("value '" + value + "'");
+    h->channels.add(channel_at(found));
+    h->constant.add(channel_at(found));
+    h->constant_value[found] = v;
+  }
+}
+
 std::vector<std::string> channel_names_of(ChannelSet s) {
   std::vector<std::string> v;
   for (Channel c : s.list()) v.emplace_back(channel_name(c));
@@ -402,13 +451,21 @@ ExrAttributes pass_attributes(const PassMeta& m) {
                {kAttrVersion, m.version},
                {kAttrChannels, m.channels.str()}};
   if (!m.left_out.empty()) a.strings.emplace_back("shiftstack/leftOut", m.left_out);
+  if (m.constant.count()) a.strings.emplace_back(kAttrConstants, format_constants(m));
   return a;
+}
+// The channels stored in the file: the logical ones less those with one value.
+ChannelSet stored_channels(const PassMeta& m) {
+  ChannelSet s;
+  for (Channel c : m.channels.list())
+    if (!m.constant.has(c)) s.add(c);
+  return s;
 }
 }  // namespace
 
 PassWriter::PassWriter(const std::string& path, const PassMeta& meta, Compression compression)
     : meta_(meta),
-      exr_(path, meta.width, meta.height, channel_names_of(meta.channels), compression,
+      exr_(path, meta.width, meta.height, channel_names_of(stored_channels(meta)), compression,
            pass_attributes(meta)) {}
 
 void PassWriter::write_rows(const PlanarImage& rows) {
@@ -416,7 +473,7 @@ void PassWriter::write_rows(const PlanarImage& rows) {
   if (r.x0 != 0 || r.x1 != meta_.width)
     throw Error("pass writer", "internal: strip " + r.str() + " is not full width");
   std::vector<const float*> planes;
-  for (Channel c : meta_.channels.list()) {
+  for (Channel c : stored_channels(meta_).list()) {
     if (!rows.channels().has(c)) throw Error("pass writer", "internal: strip lacks a channel");
     planes.push_back(rows.row(c, r.y0));
   }
@@ -562,7 +619,11 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
         h.meta.scene_hash = b->value();
       if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrVersion))
         h.meta.version = b->value();
+      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrConstants))
+        parse_constants(b->value(), path, &h);
       h.meta.channels = h.channels;
+      h.meta.constant = h.constant;
+      h.meta.constant_value = h.constant_value;
       h.meta.width = h.data_window.width();
       h.meta.height = h.data_window.height();
     }
@@ -627,6 +688,12 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
   Imf::FrameBuffer fb;
   for (Channel c : want.list()) {
     if (!I.header.channels.has(c) || !dst[int(c)]) continue;
+    if (I.header.constant.has(c)) {
+      for (int y = y0; y < y1; ++y)
+        std::fill_n(dst[int(c)] + size_t(y - y0) * stride, dw.width(),
+                    I.header.constant_value[int(c)]);
+      continue;
+    }
     fb.insert(I.header.names[int(c)],
               Imf::Slice::Make(Imf::FLOAT, dst[int(c)], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
                                sizeof(float), sizeof(float) * stride));

@@ -1,5 +1,7 @@
 #include <tbb/global_control.h>
 
+#include <algorithm>
+#include <array>
 #include <filesystem>
 #include <future>
 #include <memory>
@@ -75,11 +77,102 @@ int strip_rows(const RenderJobOptions& o) {
   return std::min(H, chunk * std::max(1, (16384 + W * chunk - 1) / (W * chunk)));
 }
 
+namespace {
+
+// The value of every channel of group g if it has one value (same bits up to the sign of zero)
+// over the strip, else nullopt.
+std::optional<std::array<float, kNumChannels>> one_value(const PlanarImage& strip, ChannelGroup g) {
+  std::array<float, kNumChannels> v{};
+  const size_t n = size_t(strip.region().area());
+  for (Channel c : ChannelSet::of_groups({g}).list()) {
+    const float* p = strip.plane(c);
+    const float v0 = p[0];
+    if (!(v0 == v0)) return std::nullopt;
+    bool same = true;
+    for (size_t i = 0; i < n; ++i) same &= p[i] == v0;
+    if (!same) return std::nullopt;
+    v[int(c)] = v0;
+  }
+  return v;
+}
+
+bool has_value(const PlanarImage& strip, ChannelGroup g, const PassMeta& meta) {
+  const auto v = one_value(strip, g);
+  if (!v) return false;
+  for (Channel c : ChannelSet::of_groups({g}).list())
+    if (!((*v)[int(c)] == meta.constant_value[int(c)])) return false;
+  return true;
+}
+
+// Renders and writes one pass. Groups among `candidates` with one value over the first strip are
+// left out of the file (their value goes in the header); if a later strip breaks that, the
+// partial file is dropped and the group returned, for the caller to render the pass again.
+std::optional<ChannelGroup> render_pass_once(
+    const render::Renderer& renderer, const RenderJobOptions& o, const PassShift& shift,
+    int strip_h, const std::vector<ChannelGroup>& candidates, const std::string& path,
+    PassMeta meta, const std::string& scene_left_out, ProgressReporter& progress) {
+  const int W = o.settings.width, H = o.settings.height, k = meta.index;
+  PlanarImage strips[2];
+  strips[0].reset({0, 0, W, std::min(H, strip_h)}, ChannelSet::all());
+  renderer.render_rows(k, shift, strips[0]);
+  std::string left;
+  for (ChannelGroup g : candidates)
+    if (const auto v = one_value(strips[0], g)) {
+      for (Channel c : ChannelSet::of_groups({g}).list()) {
+        meta.constant.add(c);
+        meta.constant_value[int(c)] = (*v)[int(c)];
+      }
+      left += std::string(left.empty() ? "" : ", ") + std::string(group_name(g));
+    }
+  meta.left_out = scene_left_out;
+  if (!left.empty())
+    meta.left_out += std::string(meta.left_out.empty() ? "" : "; ") + left +
+                     " channels (one value over the whole pass, kept in shiftstack/constants)";
+  std::optional<PassWriter> writer(std::in_place, path, meta, o.compression);
+  // Double buffer: strip i is encoded and written on a helper thread while strip i+1 renders.
+  std::future<void> pending;
+  int cur = 0, rows = 0;
+  try {
+    for (int y0 = 0; y0 < H; y0 += strip_h) {
+      if (cancelled()) throw Interrupted(cancel_flag().load());
+      const int y1 = std::min(H, y0 + strip_h);
+      if (y0 > 0) {
+        strips[cur].reset({0, y0, W, y1}, ChannelSet::all());
+        renderer.render_rows(k, shift, strips[cur]);
+        for (ChannelGroup g : candidates)
+          if (meta.constant.has(g) && !has_value(strips[cur], g, meta)) {
+            if (pending.valid()) pending.get();
+            writer.reset();  // removes the partial file
+            progress.add(-rows);
+            return g;
+          }
+      }
+      if (pending.valid()) pending.get();
+      pending =
+          std::async(std::launch::async, [&w = *writer, &s = strips[cur]] { w.write_rows(s); });
+      progress.add(y1 - y0);
+      rows += y1 - y0;
+      cur ^= 1;
+    }
+    pending.get();
+  } catch (...) {
+    if (pending.valid()) pending.wait();
+    throw;
+  }
+  writer->commit();
+  if (!left.empty())
+    progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes) + ": " +
+                        left + " left out (one value over the pass)");
+  return std::nullopt;
+}
+
+}  // namespace
+
 void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
                    ProgressReporter* progress_or_null) {
   ProgressReporter quiet("render", 1, true);
   ProgressReporter& progress = progress_or_null ? *progress_or_null : quiet;
-  const int W = o.settings.width, H = o.settings.height;
+  const int H = o.settings.height;
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
 
   const PassMeta base = pass_meta(renderer, o, 0);
@@ -92,36 +185,28 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
     meta.shift = shift.constant;  // the rest is the same for every pass
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
     std::string why;
-    if (pass_matches(path, meta, &why)) {
+    if (pass_matches(path, meta, &why) &&
+        !(o.keep_constant_aovs && read_pass_header(path).constant.count())) {
       progress.add(H);
       progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes) +
                           " reused (complete, same settings)");
       continue;
     }
     progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes));
-    PassWriter writer(path, meta, o.compression);
-    // Double buffer: strip i is encoded and written on a helper thread while strip i+1 renders.
-    PlanarImage strips[2];
-    std::future<void> pending;
-    int cur = 0;
-    try {
-      for (int y0 = 0; y0 < H; y0 += strip_h) {
-        if (cancelled()) throw Interrupted(cancel_flag().load());
-        const int y1 = std::min(H, y0 + strip_h);
-        strips[cur].reset({0, y0, W, y1}, meta.channels);
-        renderer.render_rows(k, shift, strips[cur]);
-        if (pending.valid()) pending.get();
-        pending =
-            std::async(std::launch::async, [&writer, &s = strips[cur]] { writer.write_rows(s); });
-        progress.add(y1 - y0);
-        cur ^= 1;
-      }
-      pending.get();
-    } catch (...) {
-      if (pending.valid()) pending.wait();
-      throw;
+    // AOV groups that may turn out to have one value over the whole pass (then they are not
+    // stored). Predicted from the first strip, verified on every later one; a group that breaks
+    // the prediction is kept and the pass rendered again, so the file depends only on the pass.
+    std::vector<ChannelGroup> candidates;
+    if (!o.keep_constant_aovs)
+      candidates = {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo};
+    for (;;) {
+      const std::optional<ChannelGroup> broken = render_pass_once(
+          renderer, o, shift, strip_h, candidates, path, meta, base.left_out, progress);
+      if (!broken) break;
+      log_line("render: pass " + std::to_string(k + 1) + ": " + std::string(group_name(*broken)) +
+               " is not one value over the whole pass; rendering the pass again with it stored");
+      candidates.erase(std::find(candidates.begin(), candidates.end(), *broken));
     }
-    writer.commit();
   }
 }
 

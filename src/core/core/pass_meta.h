@@ -3,6 +3,7 @@
 // filter receives the shifts.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <string>
 
@@ -77,7 +78,11 @@ struct PassMeta {
   uint64_t seed = 0;
   std::string scene_hash;  // hash of the scene and every setting that changes the pixels
   std::string version = SHIFTSTACK_VERSION;
-  ChannelSet channels = ChannelSet::all();
+  ChannelSet channels = ChannelSet::all();  // logical channels (stored or constant)
+  // Channels with one value over the whole pass: not stored in the file, their value is in the
+  // header (shiftstack/constants). A subset of `channels`.
+  ChannelSet constant;
+  std::array<float, kNumChannels> constant_value{};
   int width = 0, height = 0;
   std::string left_out;  // what the renderer skipped for this scene, and why (may be empty)
   PassShift pixel_shift() const {

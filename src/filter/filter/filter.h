@@ -41,6 +41,8 @@ struct FilterParams {
   // its last-ulp differences would make results depend on the tile layout when a tiny budget
   // forces bands of under 16 rows (with bands of 16k rows the tiles are a fixed grid).
   float agree_tol = -1.0f;
+  // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
+  bool shortcuts = true;
   float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
   // Throws shiftstack::Error naming the option if a value is out of range.
   void validate() const;

@@ -77,10 +77,12 @@ class PassWriter {
 
 struct PassHeader {
   std::string path;
-  Region data_window;                           // absolute pixel coordinates, half open
-  bool has_meta = false;                        // shiftstack attributes present
-  PassMeta meta;                                // valid when has_meta (shift, index, ...)
-  ChannelSet channels;                          // logical channels found
+  Region data_window;     // absolute pixel coordinates, half open
+  bool has_meta = false;  // shiftstack attributes present
+  PassMeta meta;          // valid when has_meta (shift, index, ...)
+  ChannelSet channels;    // logical channels found (stored or constant)
+  ChannelSet constant;    // those not stored: one value over the pass
+  std::array<float, kNumChannels> constant_value{};
   std::array<std::string, kNumChannels> names;  // EXR channel name of each found channel
   int chunk_lines = 1;                          // scanlines per chunk (tile height for tiled files)
   bool tiled = false;
@@ -107,7 +109,8 @@ class PassReader {
   ~PassReader();
   const PassHeader& header() const;
   // Decodes rows [y0, y1) (absolute) of the channels in `want` into dst[c] + (y - y0) * stride,
-  // full data-window width. Channels absent from the file are not touched.
+  // full data-window width; constant channels are filled with their value. Channels absent from
+  // the file are not touched.
   void read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels], size_t stride);
   // Decodes rows [y0, y1) of channels named exactly `names` into dst[i]; a name absent from the
   // file fills its rows with 0.

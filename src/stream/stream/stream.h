@@ -22,6 +22,9 @@ struct RenderJobOptions {
   int threads = 0;                             // 0 = all cores
   Compression compression = Compression::Zip;  // chosen by bench_pass_io (docs/RESULTS.md)
   bool quiet = false;
+  // Store every AOV even where it has one value over the whole pass (for tools that expect them);
+  // by default such channels are left out of the file and their value kept in its header.
+  bool keep_constant_aovs = false;
 };
 
 // Largest accepted image side, so pixel indices and EXR windows stay inside their integer types.
