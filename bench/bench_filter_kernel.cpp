@@ -46,7 +46,7 @@ struct Fixture {
 };
 
 // sobol: per-pixel shifts, derived per 16x128 tile as `shiftstack filter` does.
-void run(benchmark::State& state, bool reference, bool sobol = false) {
+void run(benchmark::State& state, bool reference, bool sobol = false, Features feat = {}) {
   const int R = int(state.range(0)), K = int(state.range(1));
   const int W = 256, H = 64;
   Fixture f(K, W, H, sobol);
@@ -55,14 +55,14 @@ void run(benchmark::State& state, bool reference, bool sobol = false) {
   const Region image = Region::of_size(W, H);
   for (auto _ : state) {
     if (reference)
-      filter_tile_reference(p, f.views, K - 1, Features{}, image, f.tile);
+      filter_tile_reference(p, f.views, K - 1, feat, image, f.tile);
     else
       for (int y = 0; y < H; y += 16)
         for (int x = 0; x < W; x += 128) {
           TileOut t = f.tile;
           t.region = {x, y, x + 128, y + 16};
           for (int c = 0; c < 3; ++c) t.rgb[c] = f.out[c].data() + size_t(y) * W + x;
-          filter_tile(p, f.views, K - 1, Features{}, image, t);
+          filter_tile(p, f.views, K - 1, feat, image, t);
         }
     benchmark::DoNotOptimize(f.out[0].data());
   }
@@ -73,6 +73,11 @@ void run(benchmark::State& state, bool reference, bool sobol = false) {
 
 void BM_Fast(benchmark::State& s) {
   run(s, false);
+}
+// Features: 4 * albedo + 2 * normal + depth (range(2)).
+void BM_FastFeatures(benchmark::State& s) {
+  const int m = int(s.range(2));
+  run(s, false, false, Features{bool(m & 4), bool(m & 2), bool(m & 1)});
 }
 void BM_FastSobol(benchmark::State& s) {
   run(s, false, true);
@@ -98,6 +103,10 @@ void BM_SobolShiftRow(benchmark::State& state) {
 
 BENCHMARK(BM_SobolShiftRow);
 BENCHMARK(BM_Fast)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_FastFeatures)
+    ->Apply([](auto* b) {
+      for (int m = 0; m < 8; ++m) b->Args({3, 8, m});
+    }) -> Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FastSobol)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();

@@ -186,7 +186,7 @@ template <bool kA, bool kN, bool kZ, int kS>
       const float t = 1.0f - std::abs(zp - zq) / m * k.inv_zmax;
       w = w * (zp == zq ? 1.0f : (t > 0.0f ? t : 0.0f));
     }
-    w = ok ? w : 0.0f;
+    w = w * (ok ? 1.0f : 0.0f);  // w is finite: the bits of a select, without a branch
     // Sums of w * (centre - q): the result centre - sum / den is exactly the centre colour
     // wherever every tap has the centre's colour (what makes the constant-window path exact).
     nr[x] += w * dr;
