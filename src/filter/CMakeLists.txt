@@ -5,5 +5,6 @@ target_link_libraries(shiftstack_filter PUBLIC shiftstack_core PRIVATE TBB::tbb)
 # -fno-thread-jumps: GCC 12 threads the kernel's "is this tap finite" selects into branches in
 # most of its 24 variants, which then do not vectorise (5x slower; bench_filter_kernel's
 # BM_FastFeatures shows it); a control-flow pass only, no arithmetic changes.
-target_compile_options(shiftstack_filter PRIVATE -O3 -fno-math-errno -fno-trapping-math -fno-thread-jumps)
+target_compile_options(shiftstack_filter PRIVATE -O3 -fno-math-errno -fno-trapping-math
+                                                 $<$<CXX_COMPILER_ID:GNU>:-fno-thread-jumps>)
 target_include_directories(shiftstack_filter PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
