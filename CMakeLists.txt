@@ -43,6 +43,8 @@ find_package(glm CONFIG REQUIRED)
 find_package(PNG REQUIRED)  # previews; see src/stream/pass_io.cpp for why not OpenImageIO
 find_package(nlohmann_json CONFIG REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
+find_package(tinyobjloader CONFIG REQUIRED)  # OBJ/MTL scenes
+find_package(TinyGLTF CONFIG REQUIRED)       # glTF 2.0 scenes
 
 # Dependency direction (checked by the link graph): cli -> stream -> {render, filter} -> core.
 add_subdirectory(src/core)

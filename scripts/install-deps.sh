@@ -9,7 +9,7 @@ PKGS=(
   libopenimageio-dev openimageio-tools libopencv-core-dev
   libtbb-dev libembree-dev libglm-dev libpng-dev
   libgtest-dev libgmock-dev libbenchmark-dev
-  nlohmann-json3-dev libcli11-dev
+  nlohmann-json3-dev libcli11-dev libtinyobjloader-dev libtinygltf-dev
   python3-numpy python3-skimage python3-opencv python3-matplotlib
   time bc clang-format clang-14 libclang-rt-14-dev
   slurm-wlm munge

@@ -19,6 +19,7 @@ shiftstack_test(test_filter test_filter.cpp)
 shiftstack_test(test_filter_job test_filter_job.cpp)
 shiftstack_test(test_run test_run.cpp)
 shiftstack_test(test_stiff test_stiff.cpp)
+shiftstack_test(test_scene_files test_scene_files.cpp)
 
 add_test(NAME Metrics.MatchScikitImage
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_metrics_skimage.py

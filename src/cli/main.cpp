@@ -1,5 +1,6 @@
 // The thin CLI: parses options into one options struct per command and calls stream.
 #include <CLI/CLI.hpp>
+#include <cmath>
 #include <cstdio>
 #include <string>
 
@@ -26,8 +27,30 @@ void parse_range(const std::string& s, int* a, int* b) {
   }
 }
 
+// Camera flags, as typed.
+struct CameraArgs {
+  std::string position, look_at, up;
+  float fov = 0.0f;
+};
+
+glm::vec3 parse_vec3(const std::string& flag, const std::string& s) {
+  float v[3];
+  char tail = 0;
+  if (std::sscanf(s.c_str(), "%f,%f,%f%c", &v[0], &v[1], &v[2], &tail) != 3 ||
+      !std::isfinite(v[0]) || !std::isfinite(v[1]) || !std::isfinite(v[2]))
+    throw ss::Error(flag, "expected X,Y,Z (three finite numbers), got '" + s + "'");
+  return {v[0], v[1], v[2]};
+}
+
 void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::string& shift,
-                        std::string& range, std::string& compression) {
+                        std::string& range, std::string& compression, CameraArgs& cam) {
+  app->add_option("--camera-pos", cam.position, "camera position X,Y,Z (replaces the scene's)");
+  app->add_option("--look-at", cam.look_at, "point the camera looks at, X,Y,Z");
+  app->add_option("--up", cam.up, "camera up vector X,Y,Z");
+  app->add_option("--fov", cam.fov, "vertical field of view, degrees");
+  app->add_option("--texture-cache-mb", o.settings.texture_cache_mb,
+                  "memory for image textures (OpenImageIO cache)")
+      ->capture_default_str();
   app->add_option("--passes", o.passes, "number of passes N")->capture_default_str();
   app->add_option("--spp", o.settings.spp, "samples per pixel in each pass")->capture_default_str();
   app->add_option("--width", o.settings.width, "image width")->capture_default_str();
@@ -47,8 +70,30 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
                 "left out, the value kept in the header)");
 }
 
-void finish_render_options(ss::stream::RenderJobOptions& o, const std::string& shift,
-                           const std::string& range, const std::string& compression) {
+void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const std::string& shift,
+                           const std::string& range, const std::string& compression,
+                           const CameraArgs& cam) {
+  o.given = {app->count("--width") > 0, app->count("--height") > 0, app->count("--spp") > 0,
+             app->count("--passes") > 0, app->count("--max-depth") > 0};
+  if (!cam.position.empty()) {
+    o.camera.has_position = true;
+    o.camera.position = parse_vec3("--camera-pos", cam.position);
+  }
+  if (!cam.look_at.empty()) {
+    o.camera.has_look_at = true;
+    o.camera.look_at = parse_vec3("--look-at", cam.look_at);
+  }
+  if (!cam.up.empty()) {
+    o.camera.has_up = true;
+    o.camera.up = parse_vec3("--up", cam.up);
+  }
+  if (app->count("--fov")) {
+    if (!(cam.fov > 0.0f && cam.fov < 180.0f)) throw ss::Error("--fov", "must be in (0, 180)");
+    o.camera.has_fov = true;
+    o.camera.fov_degrees = cam.fov;
+  }
+  if (!(o.settings.texture_cache_mb >= 1.0f && std::isfinite(o.settings.texture_cache_mb)))
+    throw ss::Error("--texture-cache-mb", "must be at least 1");
   if (!ss::parse_shift_scheme(shift, &o.shift))
     throw ss::Error("--shift", "expected hammersley, sobol or none, got '" + shift + "'");
   if (!ss::stream::parse_compression(compression, &o.compression))
@@ -108,9 +153,13 @@ int main(int argc, char** argv) {
   ss::stream::RenderJobOptions render_opts;
   std::string r_shift = "hammersley", r_range, r_comp = "zip";
   auto* render = app.add_subcommand("render", "render N shifted passes with AOVs to EXR files");
-  render->add_option("scene", render_opts.scene, "scene: builtin:cornell")->capture_default_str();
+  render
+      ->add_option("scene", render_opts.scene,
+                   "scene: builtin:NAME, FILE.obj, FILE.gltf, FILE.glb or FILE.json")
+      ->capture_default_str();
   render->add_option("--out", render_opts.out_dir, "output folder")->required();
-  add_render_options(render, render_opts, r_shift, r_range, r_comp);
+  CameraArgs r_cam, u_cam;
+  add_render_options(render, render_opts, r_shift, r_range, r_comp, r_cam);
 
   ss::stream::FilterJobOptions filter_opts;
   std::string f_mode = "progressive", f_spatial = "linear";
@@ -135,10 +184,12 @@ int main(int argc, char** argv) {
   std::string u_shift = "hammersley", u_range, u_comp = "zip", u_mode = "progressive",
               u_spatial = "linear";
   auto* run = app.add_subcommand("run", "render and filter in one flow graph; rerun to resume");
-  run->add_option("scene", run_opts.render.scene, "scene: builtin:cornell")->capture_default_str();
+  run->add_option("scene", run_opts.render.scene,
+                  "scene: builtin:NAME, FILE.obj, FILE.gltf, FILE.glb or FILE.json")
+      ->capture_default_str();
   run->add_option("--out", run_opts.out_dir, "output folder (passes/ and the previews)")
       ->required();
-  add_render_options(run, run_opts.render, u_shift, u_range, u_comp);
+  add_render_options(run, run_opts.render, u_shift, u_range, u_comp, u_cam);
   add_filter_options(run, run_opts.filter, u_mode, u_spatial, false);
   run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
   run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
@@ -164,7 +215,7 @@ int main(int argc, char** argv) {
 
   try {
     if (render->parsed()) {
-      finish_render_options(render_opts, r_shift, r_range, r_comp);
+      finish_render_options(render, render_opts, r_shift, r_range, r_comp, r_cam);
       ss::stream::run_render(render_opts);
     }
     if (filt->parsed()) {
@@ -182,7 +233,7 @@ int main(int argc, char** argv) {
     }
     if (run->parsed()) {
       if (!u_range.empty()) throw ss::Error("--pass-range", "not supported by run (use render)");
-      finish_render_options(run_opts.render, u_shift, u_range, u_comp);
+      finish_render_options(run, run_opts.render, u_shift, u_range, u_comp, u_cam);
       finish_filter_options(run_opts.filter, u_mode, u_spatial);
       run_opts.filter.threads = run_opts.render.threads;
       run_opts.filter.quiet = run_opts.render.quiet;

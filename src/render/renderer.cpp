@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "core/error.h"
+#include "image_sampler.h"
 #include "render/render.h"
 
 namespace shiftstack::render {
@@ -160,6 +161,7 @@ struct LightTri {
   vec3 p0, e1, e2, n;  // n: unit emitting-side normal
   float area;
   vec3 le;
+  bool two_sided = false;  // emits from both faces
 };
 
 }  // namespace
@@ -178,6 +180,9 @@ struct Renderer::Impl {
   // camera
   vec3 cam_pos, cam_fwd, cam_right, cam_up;
   float tan_half = 1.0f, aspect = 1.0f;
+  // image textures (through the OpenImageIO plugin, opened only if the scene has any)
+  std::unique_ptr<ImageSampler> images;
+  std::vector<int> image_of_texture;  // per texture: index in `images`, or -1
 
   ~Impl() {
     if (rtc) rtcReleaseScene(rtc);
@@ -194,6 +199,16 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   if (settings.spp <= 0) throw Error("render", "samples per pixel must be positive");
   if (settings.max_depth < 1) throw Error("render", "max depth must be at least 1");
 
+  {
+    std::vector<std::string> paths;
+    I.image_of_texture.assign(s.textures.size(), -1);
+    for (size_t t = 0; t < s.textures.size(); ++t)
+      if (s.textures[t].type == Texture::Type::Image) {
+        I.image_of_texture[t] = int(paths.size());
+        paths.push_back(s.textures[t].path);
+      }
+    if (!paths.empty()) I.images = open_image_sampler(paths, settings.texture_cache_mb);
+  }
   I.device = rtcNewDevice(nullptr);
   if (!I.device) throw Error("embree", "cannot create device");
   I.rtc = rtcNewScene(I.device);
@@ -235,6 +250,7 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
         L.area = 0.5f * glm::length(c);
         L.n = L.area > 0 ? glm::normalize(c) : vec3(0, 0, 1);
         L.le = mat.emission;
+        L.two_sided = mat.two_sided_emission;
         I.lights.push_back(L);
       }
     }
@@ -420,6 +436,11 @@ struct Tracer {
   vec3 albedo_of(const Material& m, vec2 uv) const {
     if (m.texture >= 0) {
       const Texture& t = s.textures[m.texture];
+      if (t.type == Texture::Type::Image) {
+        float rgb[3];
+        I.images->sample(I.image_of_texture[size_t(m.texture)], uv.x, uv.y, rgb);
+        return t.factor * vec3(rgb[0], rgb[1], rgb[2]);
+      }
       const int cx = int(std::floor(uv.x * t.scale)), cy = int(std::floor(uv.y * t.scale));
       return ((cx + cy) & 1) ? t.b : t.a;
     }
@@ -510,7 +531,7 @@ struct Tracer {
         out.depth = h.t * glm::dot(dir, I.cam_fwd);
         out.normal = h.ns;
       }
-      if (h.front && m.emits()) {
+      if ((h.front || m.two_sided_emission) && m.emits()) {
         if (prev_delta || h.light < 0) {
           L += beta * m.emission;
         } else {
@@ -547,7 +568,7 @@ struct Tracer {
         const float dist = std::sqrt(dist2);
         if (dist > 0) {
           d /= dist;
-          const float cos_l = -glm::dot(d, lt.n);
+          const float cos_l = lt.two_sided ? std::abs(glm::dot(d, lt.n)) : -glm::dot(d, lt.n);
           const vec3 wi = frame.to_local(d);
           if (cos_l > 0 && wi.z > 0 && glm::dot(d, h.ng) > 0) {
             float pdf_b;

@@ -1,5 +1,6 @@
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <sstream>
 
 #include "core/error.h"
@@ -37,11 +38,16 @@ std::string Scene::description() const {
     o << "\nmat " << int(m.type) << ' ' << m.texture << ' ' << m.roughness << ' ' << m.ior << ' ';
     put(o, m.albedo);
     put(o, m.emission);
+    if (m.two_sided_emission) o << "two-sided";
   }
   for (auto& t : textures) {
     o << "\ntex " << int(t.type) << ' ' << t.scale << ' ';
     put(o, t.a);
     put(o, t.b);
+    if (t.type == Texture::Type::Image) {
+      o << t.path << ' ' << t.identity << ' ';
+      put(o, t.factor);
+    }
   }
   for (auto& m : meshes) {
     o << "\nmesh " << m.material << ' ' << m.positions.size() << ' ' << m.triangles.size();
@@ -127,9 +133,22 @@ std::shared_ptr<const Scene> load_scene(const std::string& spec) {
     scene->validate(spec);
     return scene;
   }
-  std::string names;
-  for (auto& n : builtin_scene_names()) names += (names.empty() ? "builtin:" : ", builtin:") + n;
-  throw Error(spec, "unknown scene (scene files are not supported yet; known: " + names + ")");
+  const std::string ext = std::filesystem::path(spec).extension().string();
+  std::shared_ptr<Scene> scene;
+  if (ext == ".obj" || ext == ".gltf" || ext == ".glb") {
+    scene = std::make_shared<Scene>(ext == ".obj" ? load_obj(spec) : load_gltf(spec));
+    light_fallback(*scene, spec);
+  } else if (ext == ".json") {
+    scene = std::make_shared<Scene>(load_scene_json(spec));
+  } else {
+    std::string names;
+    for (auto& n : builtin_scene_names()) names += (names.empty() ? "builtin:" : ", builtin:") + n;
+    throw Error(
+        spec,
+        "unknown scene: expected FILE.obj, FILE.gltf, FILE.glb, FILE.json or one of " + names);
+  }
+  scene->validate(spec);
+  return scene;
 }
 
 }  // namespace shiftstack::render

@@ -15,6 +15,7 @@
 
 #include "core/cancel.h"
 #include "core/error.h"
+#include "core/json_file.h"
 #include "core/progress.h"
 #include "stream/atomic_file.h"
 #include "stream/band_cache.h"
@@ -53,16 +54,7 @@ PassInput input_from_file(const std::string& path, const ChannelMap* map,
 }
 
 std::vector<PassInput> inputs_from_json(const std::string& path) {
-  nlohmann::json j;
-  {
-    std::ifstream f(path);
-    if (!f) throw Error(path, "cannot open");
-    try {
-      j = nlohmann::json::parse(f);
-    } catch (const std::exception& e) {
-      throw Error(path, std::string("malformed JSON: ") + e.what());
-    }
-  }
+  const nlohmann::json j = read_json_file(path);
   if (!j.is_object() || !j.contains("passes") || !j["passes"].is_array())
     throw Error(path, "expected an object with a \"passes\" array");
   const fs::path dir = fs::path(path).parent_path();

@@ -40,9 +40,25 @@ void validate_render_options(const RenderJobOptions& o) {
   if (o.out_dir.empty()) throw Error("--out", "an output folder is required");
 }
 
-void run_render(const RenderJobOptions& o) {
+std::shared_ptr<const render::Scene> prepare_scene(RenderJobOptions& o) {
+  auto loaded = render::load_scene(o.scene);
+  const render::RenderHints& h = loaded->hints;
+  if (!o.given.width && h.width > 0) o.settings.width = h.width;
+  if (!o.given.height && h.height > 0) o.settings.height = h.height;
+  if (!o.given.spp && h.spp > 0) o.settings.spp = h.spp;
+  if (!o.given.passes && h.passes > 0) o.passes = h.passes;
+  if (!o.given.max_depth && h.max_depth > 0) o.settings.max_depth = h.max_depth;
   validate_render_options(o);
-  auto scene = render::load_scene(o.scene);
+  if (!o.camera.any()) return loaded;
+  auto scene = std::make_shared<render::Scene>(*loaded);
+  render::apply_camera(o.camera, scene.get());
+  scene->validate("--camera-pos/--look-at/--up/--fov");
+  return scene;
+}
+
+void run_render(const RenderJobOptions& opts) {
+  RenderJobOptions o = opts;
+  auto scene = prepare_scene(o);
   ensure_writable_dir(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);

@@ -149,10 +149,9 @@ void run_all(const RunJobOptions& o) {
   ro.pass_begin = 0;
   ro.pass_end = -1;
   ro.quiet = true;
-  validate_render_options(ro);
   o.filter.params.validate();
   if (o.filter.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
-  auto scene = render::load_scene(ro.scene);
+  auto scene = prepare_scene(ro);
   ensure_writable_dir(o.out_dir);
   ensure_writable_dir(ro.out_dir);
   std::optional<tbb::global_control> limit;
@@ -163,7 +162,10 @@ void run_all(const RunJobOptions& o) {
   if (!o.filter.quiet && !render::left_out_summary(renderer.features()).empty())
     log_line("run: left out for " + ro.scene + ": " +
              render::left_out_summary(renderer.features()));
-  const auto settings = run_settings(o, scene_hash);
+  RunJobOptions effective = o;  // with the scene file's render hints applied
+  effective.render.settings = ro.settings;
+  effective.render.passes = ro.passes;
+  const auto settings = run_settings(effective, scene_hash);
   const std::string settings_path = (fs::path(o.out_dir) / "run.json").string();
   check_run_settings(settings_path, settings, o.force);
   if (o.force) {

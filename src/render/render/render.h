@@ -18,6 +18,7 @@ struct RenderSettings {
   int spp = 8;        // samples per pixel in each pass
   int max_depth = 8;  // path vertices after the camera
   uint64_t seed = 0;
+  float texture_cache_mb = 256.0f;  // image texture cache (OpenImageIO), not in the pixels' hash
 };
 
 // What a scene uses, so the renderer can skip what it lacks and say so.

@@ -16,11 +16,16 @@ struct Camera {
   float vfov_degrees = 40.0f;  // vertical field of view
 };
 
-// Procedural textures (image textures come with the scene-file loaders).
+// Textures: a procedural checker, or an image file read through OpenImageIO's TextureSystem
+// (with a bounded cache). uv (0, 0) is the image's top-left corner (glTF's convention; the OBJ
+// loader flips v).
 struct Texture {
-  enum class Type { Checker } type = Type::Checker;
+  enum class Type { Checker, Image } type = Type::Checker;
   glm::vec3 a{0.8f}, b{0.2f};
-  float scale = 8.0f;  // checks per unit of uv
+  float scale = 8.0f;    // checks per unit of uv
+  std::string path;      // Image: the file
+  glm::vec3 factor{1};   // Image: multiplies the texel (glTF baseColorFactor)
+  std::string identity;  // Image: size and modification time of the file, for the settings hash
 };
 
 struct Material {
@@ -30,6 +35,7 @@ struct Material {
   float roughness = 0.0f;    // Conductor: GGX alpha (clamped to >= 1e-4)
   float ior = 1.5f;          // Dielectric: index of refraction (outside is vacuum)
   glm::vec3 emission{0.0f};  // radiance emitted from the front face (triangle winding normal)
+  bool two_sided_emission = false;  // emits from both faces (scene files whose winding is unknown)
   bool emits() const { return emission.x > 0 || emission.y > 0 || emission.z > 0; }
   bool is_delta() const {
     return type == Type::Dielectric || (type == Type::Conductor && roughness < 1e-4f);
@@ -50,8 +56,14 @@ struct Sphere {
   int material = 0;
 };
 
+// Render settings a scene file may suggest (a command-line flag wins); unset: <= 0.
+struct RenderHints {
+  int width = 0, height = 0, spp = 0, passes = 0, max_depth = 0;
+};
+
 struct Scene {
   std::string name;
+  RenderHints hints;
   Camera camera;
   glm::vec3 environment{0.0f};  // constant radiance of rays that escape
   std::vector<Material> materials;
@@ -74,7 +86,26 @@ void add_quad(Mesh& m, glm::vec3 p0, glm::vec3 p1, glm::vec3 p2, glm::vec3 p3);
 Scene builtin_scene(const std::string& name);
 std::vector<std::string> builtin_scene_names();
 
-// Resolves a SCENE argument ("builtin:NAME"); throws with a one-line reason otherwise.
+// Resolves a SCENE argument: "builtin:NAME", FILE.obj (with its .mtl), FILE.gltf / FILE.glb, or
+// FILE.json (a scene file: meshes, camera, environment, render hints). What a file asks for and
+// the renderer does not support is a warning on the log; a missing or malformed file, or a
+// missing texture, throws Error("FILE", reason).
 std::shared_ptr<const Scene> load_scene(const std::string& spec);
+
+// Camera settings from the command line; each set field replaces the scene's.
+struct CameraOverride {
+  bool has_position = false, has_look_at = false, has_up = false, has_fov = false;
+  glm::vec3 position{0}, look_at{0}, up{0, 1, 0};
+  float fov_degrees = 40.0f;
+  bool any() const { return has_position || has_look_at || has_up || has_fov; }
+};
+void apply_camera(const CameraOverride& c, Scene* scene);
+
+// Loaders, one per format (what load_scene dispatches to); `path` names errors and warnings.
+Scene load_obj(const std::string& path);
+Scene load_gltf(const std::string& path);
+Scene load_scene_json(const std::string& path);
+// Gives a scene with neither emitters nor environment a white environment, with a warning.
+void light_fallback(Scene& s, const std::string& where);
 
 }  // namespace shiftstack::render

@@ -25,7 +25,16 @@ struct RenderJobOptions {
   // Store every AOV even where it has one value over the whole pass (for tools that expect them);
   // by default such channels are left out of the file and their value kept in its header.
   bool keep_constant_aovs = false;
+  render::CameraOverride camera;  // --camera-pos, --look-at, --up, --fov
+  // Which of these were set by the caller; those that were not take a scene file's hints.
+  struct Given {
+    bool width = true, height = true, spp = true, passes = true, max_depth = true;
+  } given;
 };
+
+// Loads opts.scene, applies opts.camera and, for settings not given, the scene file's render
+// hints, then validates the options. Throws Error on a bad scene or option.
+std::shared_ptr<const render::Scene> prepare_scene(RenderJobOptions& opts);
 
 // Largest accepted image side, so pixel indices and EXR windows stay inside their integer types.
 inline constexpr int kMaxImageSide = 1 << 20;

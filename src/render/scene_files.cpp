@@ -1,0 +1,661 @@
+// Scene files: Wavefront OBJ/MTL (tinyobjloader), glTF 2.0 (tinygltf) and shiftstack's JSON scene
+// file, all filling the plain-data Scene. What a file asks for that the renderer cannot do is a
+// warning on the log (and the feature is left out); what makes the file unusable is an Error.
+#include <sys/stat.h>
+#include <tiny_gltf.h>
+#include <tiny_obj_loader.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <glm/gtc/matrix_inverse.hpp>
+#include <glm/gtc/quaternion.hpp>
+#include <glm/gtc/type_ptr.hpp>
+#include <map>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/json_file.h"
+#include "core/progress.h"
+#include "render/scene.h"
+
+namespace shiftstack::render {
+
+namespace fs = std::filesystem;
+using glm::vec2;
+using glm::vec3;
+
+namespace {
+
+void warn(const std::string& where, const std::string& what) {
+  log_line("warning: " + where + ": " + what);
+}
+
+std::string first_line(const std::string& s) {
+  std::string l = s.substr(0, s.find('\n'));
+  while (!l.empty() && (l.back() == '\r' || l.back() == ' ')) l.pop_back();
+  return l;
+}
+
+// An image texture for `file`, which must exist; `where` names the referring file.
+Texture image_texture(const fs::path& file, const std::string& where, vec3 factor) {
+  struct stat st {};
+  if (::stat(file.c_str(), &st) != 0 || !S_ISREG(st.st_mode))
+    throw Error(where, "texture " + file.string() + " not found");
+  Texture t;
+  t.type = Texture::Type::Image;
+  t.path = file.string();
+  t.factor = factor;
+  t.identity = std::to_string(st.st_size) + "@" + std::to_string(st.st_mtim.tv_sec) + "." +
+               std::to_string(st.st_mtim.tv_nsec);
+  return t;
+}
+
+bool has_light(const Scene& s) {
+  if (s.environment.x > 0 || s.environment.y > 0 || s.environment.z > 0) return true;
+  for (const auto& m : s.meshes)
+    if (s.materials[size_t(m.material)].emits()) return true;
+  return false;
+}
+
+// A camera that sees the whole scene from +z, for files that bring none.
+Camera framing_camera(const Scene& s) {
+  vec3 lo, hi;
+  s.bounds(&lo, &hi);
+  const vec3 c = 0.5f * (lo + hi);
+  const float r = std::max(1e-6f, 0.5f * glm::length(hi - lo));
+  Camera cam;
+  cam.vfov_degrees = 40.0f;
+  cam.look_at = c;
+  cam.position = c + vec3(0, 0, r / std::tan(glm::radians(20.0f)) * 1.1f + r);
+  cam.up = {0, 1, 0};
+  return cam;
+}
+
+void finish(Scene& s, const std::string& where, bool has_camera) {
+  if (s.meshes.empty()) throw Error(where, "no triangles in the file");
+  if (!has_camera) s.camera = framing_camera(s);
+}
+
+}  // namespace
+
+// No light at all would give a black image: a white environment is used instead, and said.
+void light_fallback(Scene& s, const std::string& where) {
+  if (has_light(s)) return;
+  warn(where,
+       "no emissive material and no environment: lighting it with a white environment "
+       "(radiance 1)");
+  s.environment = vec3(1.0f);
+}
+
+namespace {
+
+// Appends b's materials, textures, meshes and spheres to a, re-indexed.
+void append(Scene& a, const Scene& b) {
+  const int mo = int(a.materials.size()), to = int(a.textures.size());
+  for (Material m : b.materials) {
+    if (m.texture >= 0) m.texture += to;
+    a.materials.push_back(m);
+  }
+  a.textures.insert(a.textures.end(), b.textures.begin(), b.textures.end());
+  for (Mesh m : b.meshes) {
+    m.material += mo;
+    a.meshes.push_back(std::move(m));
+  }
+  for (Sphere sp : b.spheres) {
+    sp.material += mo;
+    a.spheres.push_back(sp);
+  }
+}
+
+// ---- OBJ
+// -----------------------------------------------------------------------------------------
+
+Material obj_material(const tinyobj::material_t& t, const fs::path& dir, const std::string& where,
+                      Scene& s) {
+  Material m;
+  const std::string id = "material '" + t.name + "'";
+  const vec3 kd(t.diffuse[0], t.diffuse[1], t.diffuse[2]);
+  const vec3 ks(t.specular[0], t.specular[1], t.specular[2]);
+  const vec3 ke(t.emission[0], t.emission[1], t.emission[2]);
+  const bool glass = t.illum == 4 || t.illum == 6 || t.illum == 7 || t.dissolve < 1.0f;
+  const float kmax = std::max(kd.x, std::max(kd.y, kd.z)),
+              smax = std::max(ks.x, std::max(ks.y, ks.z));
+  if (glass) {
+    m.type = Material::Type::Dielectric;
+    m.ior = t.ior > 1.0001f ? float(t.ior) : 1.5f;
+    if (!(t.ior > 1.0001f)) warn(where, id + " is transparent without Ni > 1: using 1.5");
+  } else if (smax > kmax && smax > 0.0f) {
+    m.type = Material::Type::Conductor;
+    m.albedo = ks;
+    m.roughness = std::sqrt(2.0f / (std::max(0.0f, float(t.shininess)) + 2.0f));
+  } else {
+    m.albedo = kd;
+    if (smax > 0.05f)
+      warn(where, id + " has both Kd and Ks: rendered as diffuse (no layered materials)");
+  }
+  m.emission = glm::max(ke, vec3(0.0f));
+  m.two_sided_emission = true;  // OBJ says nothing about which side of a face emits
+  if (!t.diffuse_texname.empty() && m.type != Material::Type::Dielectric) {
+    s.textures.push_back(image_texture(dir / t.diffuse_texname, where, m.albedo));
+    m.texture = int(s.textures.size()) - 1;
+  }
+  for (auto [name, what] :
+       {std::pair{&t.bump_texname, "bump map"}, std::pair{&t.normal_texname, "normal map"},
+        std::pair{&t.displacement_texname, "displacement map"},
+        std::pair{&t.alpha_texname, "alpha map (map_d)"},
+        std::pair{&t.specular_texname, "specular map (map_Ks)"}})
+    if (!name->empty()) warn(where, id + ": " + what + " not supported (ignored)");
+  return m;
+}
+
+}  // namespace
+
+Scene load_obj(const std::string& path) {
+  tinyobj::ObjReaderConfig cfg;
+  cfg.triangulate = true;
+  cfg.vertex_color = false;
+  const fs::path dir = fs::path(path).parent_path();
+  cfg.mtl_search_path = dir.string();
+  tinyobj::ObjReader reader;
+  if (!fs::is_regular_file(path)) throw Error(path, "no such file");
+  if (!reader.ParseFromFile(path, cfg))
+    throw Error(path, reader.Error().empty() ? "cannot parse" : first_line(reader.Error()));
+  std::istringstream ws(reader.Warning());
+  for (std::string line; std::getline(ws, line);)
+    if (!line.empty()) warn(path, first_line(line));
+  const auto& a = reader.GetAttrib();
+  Scene s;
+  s.name = fs::path(path).filename().string();
+  for (const auto& t : reader.GetMaterials()) s.materials.push_back(obj_material(t, dir, path, s));
+  const int fallback = int(s.materials.size());
+  s.materials.push_back(Material{});  // for faces without a material
+  for (const auto& shape : reader.GetShapes()) {
+    const auto& mesh = shape.mesh;
+    std::map<int, Mesh> by_material;  // one Mesh per material of the shape
+    std::map<int, std::map<std::array<int, 3>, unsigned>> index;
+    std::map<int, bool> normals_ok;
+    size_t corner = 0;
+    for (size_t f = 0; f < mesh.num_face_vertices.size(); ++f) {
+      const int nv = mesh.num_face_vertices[f];
+      int mat = f < mesh.material_ids.size() ? mesh.material_ids[f] : -1;
+      if (mat < 0 || mat >= fallback) mat = fallback;
+      Mesh& m = by_material[mat];
+      m.material = mat;
+      if (!normals_ok.count(mat)) normals_ok[mat] = true;
+      if (nv != 3) {
+        corner += size_t(nv);
+        continue;  // triangulate = true leaves only triangles; anything else is degenerate
+      }
+      unsigned tri[3];
+      for (int k = 0; k < 3; ++k) {
+        const tinyobj::index_t ix = mesh.indices[corner + size_t(k)];
+        if (ix.vertex_index < 0 || size_t(3 * ix.vertex_index + 2) >= a.vertices.size())
+          throw Error(path, "face of '" + shape.name + "' refers to a missing vertex");
+        const std::array<int, 3> key{ix.vertex_index, ix.normal_index, ix.texcoord_index};
+        auto& idx = index[mat];
+        auto it = idx.find(key);
+        if (it == idx.end()) {
+          const unsigned v = unsigned(m.positions.size());
+          m.positions.push_back({a.vertices[3 * ix.vertex_index],
+                                 a.vertices[3 * ix.vertex_index + 1],
+                                 a.vertices[3 * ix.vertex_index + 2]});
+          if (ix.normal_index >= 0 && size_t(3 * ix.normal_index + 2) < a.normals.size())
+            m.normals.push_back({a.normals[3 * ix.normal_index], a.normals[3 * ix.normal_index + 1],
+                                 a.normals[3 * ix.normal_index + 2]});
+          else
+            normals_ok[mat] = false;
+          if (ix.texcoord_index >= 0 && size_t(2 * ix.texcoord_index + 1) < a.texcoords.size())
+            m.uvs.push_back({a.texcoords[2 * ix.texcoord_index],
+                             1.0f - a.texcoords[2 * ix.texcoord_index + 1]});
+          else
+            m.uvs.push_back({0.0f, 0.0f});
+          it = idx.emplace(key, v).first;
+        }
+        tri[k] = it->second;
+      }
+      m.triangles.push_back({tri[0], tri[1], tri[2]});
+      corner += 3;
+    }
+    for (auto& [mat, m] : by_material) {
+      if (!normals_ok[mat] || m.normals.size() != m.positions.size()) m.normals.clear();
+      for (auto& n : m.normals) n = glm::length(n) > 0 ? glm::normalize(n) : vec3(0, 0, 1);
+      if (!m.triangles.empty()) s.meshes.push_back(std::move(m));
+    }
+  }
+  finish(s, path, false);
+  return s;
+}
+
+// ---- glTF
+// ----------------------------------------------------------------------------------------
+
+namespace {
+
+// Embedded images are written to temporary files for OpenImageIO to read; removed at exit.
+struct TempFiles {
+  std::mutex mutex;
+  std::vector<std::string> paths;
+  ~TempFiles() {
+    for (auto& p : paths) ::unlink(p.c_str());
+  }
+};
+TempFiles& temp_files() {
+  static TempFiles t;
+  return t;
+}
+
+struct ImageBytes {
+  std::map<int, std::vector<unsigned char>> bytes;  // image index -> encoded bytes
+};
+
+bool keep_image_bytes(tinygltf::Image*, const int index, std::string*, std::string*, int, int,
+                      const unsigned char* data, int size, void* user) {
+  static_cast<ImageBytes*>(user)->bytes[index].assign(data, data + size);
+  return true;
+}
+
+template <class T>
+T read_component(const unsigned char* p, int type) {
+  switch (type) {
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE:
+      return T(*p);
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT: {
+      uint16_t v;
+      std::memcpy(&v, p, 2);
+      return T(v);
+    }
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT: {
+      uint32_t v;
+      std::memcpy(&v, p, 4);
+      return T(v);
+    }
+    default: {
+      float v;
+      std::memcpy(&v, p, 4);
+      return T(v);
+    }
+  }
+}
+
+int component_size(int type) {
+  switch (type) {
+    case TINYGLTF_COMPONENT_TYPE_BYTE:
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE:
+      return 1;
+    case TINYGLTF_COMPONENT_TYPE_SHORT:
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT:
+      return 2;
+    default:
+      return 4;
+  }
+}
+
+// Reads accessor `ai` as `n`-component floats (or integers), checking every bound.
+std::vector<float> read_accessor(const tinygltf::Model& g, int ai, int n,
+                                 const std::string& where) {
+  if (ai < 0 || ai >= int(g.accessors.size())) throw Error(where, "accessor out of range");
+  const auto& acc = g.accessors[size_t(ai)];
+  if (acc.sparse.isSparse) throw Error(where, "sparse accessors are not supported");
+  const int comps = tinygltf::GetNumComponentsInType(uint32_t(acc.type));
+  if (comps < n) throw Error(where, "accessor has too few components");
+  std::vector<float> out(acc.count * size_t(n), 0.0f);
+  if (acc.bufferView < 0) return out;  // all zeros, as the spec says
+  const auto& bv = g.bufferViews.at(size_t(acc.bufferView));
+  const auto& buf = g.buffers.at(size_t(bv.buffer));
+  const int cs = component_size(acc.componentType);
+  const size_t stride = bv.byteStride ? bv.byteStride : size_t(cs * comps);
+  const size_t base = bv.byteOffset + acc.byteOffset;
+  if (acc.count > 0 && base + stride * (acc.count - 1) + size_t(cs * comps) >
+                           std::min(buf.data.size(), bv.byteOffset + bv.byteLength + 0))
+    throw Error(where, "accessor reads past its buffer");
+  const float scale =
+      acc.normalized
+          ? (acc.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE    ? 1.0f / 255.0f
+             : acc.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT ? 1.0f / 65535.0f
+                                                                           : 1.0f)
+          : 1.0f;
+  for (size_t i = 0; i < acc.count; ++i)
+    for (int c = 0; c < n; ++c)
+      out[i * size_t(n) + size_t(c)] =
+          read_component<float>(buf.data.data() + base + i * stride + size_t(c * cs),
+                                acc.componentType) *
+          scale;
+  return out;
+}
+
+glm::mat4 node_matrix(const tinygltf::Node& n) {
+  if (n.matrix.size() == 16) {
+    glm::mat4 m;
+    for (int i = 0; i < 16; ++i) glm::value_ptr(m)[i] = float(n.matrix[size_t(i)]);
+    return m;
+  }
+  glm::mat4 t(1.0f), r(1.0f), s(1.0f);
+  if (n.translation.size() == 3)
+    t = glm::translate(glm::mat4(1.0f), vec3(n.translation[0], n.translation[1], n.translation[2]));
+  if (n.rotation.size() == 4)
+    r = glm::mat4_cast(glm::quat(float(n.rotation[3]), float(n.rotation[0]), float(n.rotation[1]),
+                                 float(n.rotation[2])));
+  if (n.scale.size() == 3)
+    s = glm::scale(glm::mat4(1.0f), vec3(n.scale[0], n.scale[1], n.scale[2]));
+  return t * r * s;
+}
+
+struct GltfLoader {
+  const tinygltf::Model& g;
+  const std::string& where;
+  const fs::path dir;
+  ImageBytes& images;
+  Scene s;
+  std::map<int, int> texture_of_image;  // glTF image -> Scene texture
+  bool has_camera = false;
+  std::set<std::string> warned;
+
+  void warn_once(const std::string& what) {
+    if (warned.insert(what).second) warn(where, what);
+  }
+
+  // The file OpenImageIO reads for glTF image i: its URI, or a temporary copy of embedded bytes.
+  fs::path image_file(int i) {
+    const auto& im = g.images.at(size_t(i));
+    if (!im.uri.empty() && im.uri.rfind("data:", 0) != 0) return dir / im.uri;
+    auto it = images.bytes.find(i);
+    if (it == images.bytes.end()) throw Error(where, "image " + std::to_string(i) + " has no data");
+    const char* tmp = std::getenv("TMPDIR");
+    const std::string ext = im.mimeType == "image/jpeg" ? ".jpg" : ".png";
+    std::string p =
+        (fs::path(tmp && *tmp ? tmp : "/tmp") /
+         ("shiftstack-" + std::to_string(::getpid()) + "-" + std::to_string(i) + "-XXXXXX" + ext))
+            .string();
+    std::vector<char> name(p.begin(), p.end());
+    name.push_back('\0');
+    const int fd = ::mkstemps(name.data(), int(ext.size()));
+    if (fd < 0)
+      throw Error(where, "cannot write a temporary copy of embedded image " + std::to_string(i));
+    const auto& b = it->second;
+    const bool ok = ::write(fd, b.data(), b.size()) == ssize_t(b.size());
+    ::close(fd);
+    {
+      std::lock_guard lock(temp_files().mutex);
+      temp_files().paths.emplace_back(name.data());
+    }
+    if (!ok)
+      throw Error(where, "cannot write a temporary copy of embedded image " + std::to_string(i));
+    return name.data();
+  }
+
+  int texture(int gltf_texture, vec3 factor) {
+    const auto& t = g.textures.at(size_t(gltf_texture));
+    if (t.source < 0) return -1;
+    if (t.sampler >= 0) {
+      const auto& smp = g.samplers.at(size_t(t.sampler));
+      if (smp.wrapS != TINYGLTF_TEXTURE_WRAP_REPEAT || smp.wrapT != TINYGLTF_TEXTURE_WRAP_REPEAT)
+        warn_once("texture wrap modes other than repeat are not supported (repeating)");
+    }
+    s.textures.push_back(image_texture(image_file(t.source), where, factor));
+    return int(s.textures.size()) - 1;
+  }
+
+  Material material(int mi) {
+    Material m;
+    if (mi < 0) return m;
+    const auto& gm = g.materials.at(size_t(mi));
+    const auto& pbr = gm.pbrMetallicRoughness;
+    const vec3 base(pbr.baseColorFactor[0], pbr.baseColorFactor[1], pbr.baseColorFactor[2]);
+    m.albedo = base;
+    if (pbr.metallicFactor >= 0.5) {
+      m.type = Material::Type::Conductor;
+      m.roughness = float(pbr.roughnessFactor * pbr.roughnessFactor);
+    }
+    if (pbr.metallicRoughnessTexture.index >= 0)
+      warn_once("metallic-roughness textures are not supported (their factors are used)");
+    if (pbr.baseColorTexture.index >= 0) {
+      if (pbr.baseColorTexture.texCoord != 0) warn_once("only TEXCOORD_0 is supported");
+      m.texture = texture(pbr.baseColorTexture.index, base);
+    }
+    vec3 e(gm.emissiveFactor[0], gm.emissiveFactor[1], gm.emissiveFactor[2]);
+    if (auto it = gm.extensions.find("KHR_materials_emissive_strength"); it != gm.extensions.end())
+      if (it->second.Has("emissiveStrength"))
+        e *= float(it->second.Get("emissiveStrength").GetNumberAsDouble());
+    m.emission = glm::max(e, vec3(0.0f));
+    m.two_sided_emission = gm.doubleSided;
+    if (gm.emissiveTexture.index >= 0)
+      warn_once("emissive textures are not supported (the emissive factor is used)");
+    if (auto it = gm.extensions.find("KHR_materials_transmission"); it != gm.extensions.end())
+      if (it->second.Has("transmissionFactor") &&
+          it->second.Get("transmissionFactor").GetNumberAsDouble() >= 0.5) {
+        m.type = Material::Type::Dielectric;
+        m.ior = 1.5f;
+        if (auto io = gm.extensions.find("KHR_materials_ior"); io != gm.extensions.end())
+          if (io->second.Has("ior")) m.ior = float(io->second.Get("ior").GetNumberAsDouble());
+        m.texture = -1;
+      }
+    if (gm.normalTexture.index >= 0) warn_once("normal maps are not supported (ignored)");
+    if (gm.occlusionTexture.index >= 0) warn_once("occlusion textures are not used");
+    if (gm.alphaMode != "OPAQUE" && !gm.alphaMode.empty())
+      warn_once("alpha mode " + gm.alphaMode + " is not supported (rendered opaque)");
+    for (const auto& [name, value] : gm.extensions)
+      if (name != "KHR_materials_emissive_strength" && name != "KHR_materials_transmission" &&
+          name != "KHR_materials_ior")
+        warn_once("material extension " + name + " is not supported (ignored)");
+    return m;
+  }
+
+  std::map<int, int> material_index;
+  int scene_material(int mi) {
+    auto it = material_index.find(mi);
+    if (it != material_index.end()) return it->second;
+    s.materials.push_back(material(mi));
+    return material_index[mi] = int(s.materials.size()) - 1;
+  }
+
+  void mesh(int mi, const glm::mat4& M) {
+    const auto& gm = g.meshes.at(size_t(mi));
+    const glm::mat3 N = glm::inverseTranspose(glm::mat3(M));
+    for (const auto& p : gm.primitives) {
+      if (p.mode != TINYGLTF_MODE_TRIANGLES && p.mode != -1) {
+        warn_once("primitives other than triangles are not supported (skipped)");
+        continue;
+      }
+      auto pos = p.attributes.find("POSITION");
+      if (pos == p.attributes.end()) continue;
+      const std::string id = where + ": mesh " + std::to_string(mi);
+      const std::vector<float> P = read_accessor(g, pos->second, 3, id);
+      Mesh m;
+      m.material = scene_material(p.material);
+      const size_t nv = P.size() / 3;
+      for (size_t i = 0; i < nv; ++i)
+        m.positions.push_back(vec3(M * glm::vec4(P[3 * i], P[3 * i + 1], P[3 * i + 2], 1.0f)));
+      if (auto n = p.attributes.find("NORMAL"); n != p.attributes.end()) {
+        const std::vector<float> Nn = read_accessor(g, n->second, 3, id);
+        if (Nn.size() == P.size())
+          for (size_t i = 0; i < nv; ++i) {
+            const vec3 v = N * vec3(Nn[3 * i], Nn[3 * i + 1], Nn[3 * i + 2]);
+            m.normals.push_back(glm::length(v) > 0 ? glm::normalize(v) : vec3(0, 0, 1));
+          }
+      }
+      if (auto t = p.attributes.find("TEXCOORD_0"); t != p.attributes.end()) {
+        const std::vector<float> T = read_accessor(g, t->second, 2, id);
+        if (T.size() / 2 == nv)
+          for (size_t i = 0; i < nv; ++i) m.uvs.push_back({T[2 * i], T[2 * i + 1]});
+      }
+      if (p.indices >= 0) {
+        const std::vector<float> I = read_accessor(g, p.indices, 1, id);
+        for (size_t i = 0; i + 2 < I.size(); i += 3) {
+          const unsigned a = unsigned(I[i]), b = unsigned(I[i + 1]), c = unsigned(I[i + 2]);
+          if (a >= nv || b >= nv || c >= nv) throw Error(id, "index out of range");
+          m.triangles.push_back({a, b, c});
+        }
+      } else {
+        for (unsigned i = 0; i + 2 < nv; i += 3) m.triangles.push_back({i, i + 1, i + 2});
+      }
+      if (!m.triangles.empty()) s.meshes.push_back(std::move(m));
+    }
+  }
+
+  void node(int ni, const glm::mat4& parent, int depth) {
+    if (depth > 256) throw Error(where, "node hierarchy deeper than 256 (a cycle?)");
+    const auto& n = g.nodes.at(size_t(ni));
+    const glm::mat4 M = parent * node_matrix(n);
+    if (n.mesh >= 0) mesh(n.mesh, M);
+    if (n.camera >= 0 && !has_camera) {
+      const auto& c = g.cameras.at(size_t(n.camera));
+      if (c.type == "perspective") {
+        s.camera.position = vec3(M * glm::vec4(0, 0, 0, 1));
+        s.camera.look_at = s.camera.position + glm::normalize(vec3(M * glm::vec4(0, 0, -1, 0)));
+        s.camera.up = glm::normalize(vec3(M * glm::vec4(0, 1, 0, 0)));
+        s.camera.vfov_degrees = float(glm::degrees(c.perspective.yfov));
+        has_camera = true;
+      } else {
+        warn_once("orthographic cameras are not supported (ignored)");
+      }
+    }
+    if (n.extensions.count("KHR_lights_punctual"))
+      warn_once(
+          "punctual lights (KHR_lights_punctual) are not supported: the renderer has area "
+          "lights (emissive materials) and a constant environment; ignored");
+    if (n.skin >= 0) warn_once("skins are not supported (rendered in the bind pose)");
+    for (int c : n.children) node(c, M, depth + 1);
+  }
+};
+
+}  // namespace
+
+Scene load_gltf(const std::string& path) {
+  if (!fs::is_regular_file(path)) throw Error(path, "no such file");
+  tinygltf::Model model;
+  tinygltf::TinyGLTF loader;
+  ImageBytes images;
+  loader.SetImageLoader(keep_image_bytes, &images);
+  std::string err, warning;
+  const bool binary = fs::path(path).extension() == ".glb";
+  const bool ok = binary ? loader.LoadBinaryFromFile(&model, &err, &warning, path)
+                         : loader.LoadASCIIFromFile(&model, &err, &warning, path);
+  if (!ok) throw Error(path, err.empty() ? "cannot parse" : first_line(err));
+  std::istringstream ws(warning);
+  for (std::string line; std::getline(ws, line);)
+    if (!line.empty()) warn(path, first_line(line));
+  GltfLoader L{model, path, fs::path(path).parent_path(), images, {}, {}, false, {}, {}};
+  L.s.name = fs::path(path).filename().string();
+  for (const auto& e : model.extensionsUsed)
+    if (e != "KHR_materials_emissive_strength" && e != "KHR_materials_transmission" &&
+        e != "KHR_materials_ior" && e != "KHR_lights_punctual")
+      L.warn_once("extension " + e + " is not supported (ignored)");
+  if (!model.animations.empty()) L.warn_once("animations are not supported (first frame)");
+  const int sc = model.defaultScene >= 0 ? model.defaultScene : 0;
+  if (sc < int(model.scenes.size())) {
+    for (int n : model.scenes[size_t(sc)].nodes) L.node(n, glm::mat4(1.0f), 0);
+  } else {
+    for (size_t n = 0; n < model.nodes.size(); ++n) L.node(int(n), glm::mat4(1.0f), 0);
+  }
+  if (L.s.materials.empty()) L.s.materials.push_back(Material{});
+  finish(L.s, path, L.has_camera);
+  return std::move(L.s);
+}
+
+// ---- JSON scene file
+// -----------------------------------------------------------------------------
+
+namespace {
+
+vec3 json_vec3(const nlohmann::json& j, const std::string& where) {
+  if (!j.is_array() || j.size() != 3 || !j[0].is_number() || !j[1].is_number() || !j[2].is_number())
+    throw Error(where, "expected [x, y, z]");
+  return {j[0].get<float>(), j[1].get<float>(), j[2].get<float>()};
+}
+
+}  // namespace
+
+Scene load_scene_json(const std::string& path) {
+  const nlohmann::json j = read_json_file(path);
+  if (!j.is_object()) throw Error(path, "expected a JSON object");
+  static const std::set<std::string> known = {"meshes", "camera", "environment", "render"};
+  for (auto it = j.begin(); it != j.end(); ++it)
+    if (!known.count(it.key())) warn(path, "unknown key \"" + it.key() + "\" (ignored)");
+  if (!j.contains("meshes") || !j["meshes"].is_array() || j["meshes"].empty())
+    throw Error(path, "needs a \"meshes\" array of mesh files");
+  const fs::path dir = fs::path(path).parent_path();
+  Scene s;
+  s.name = fs::path(path).filename().string();
+  bool camera_from_file = false;
+  int i = 0;
+  for (const auto& e : j["meshes"]) {
+    const std::string where = path + ": meshes[" + std::to_string(i++) + "]";
+    std::string file;
+    if (e.is_string())
+      file = e.get<std::string>();
+    else if (e.is_object() && e.contains("file") && e["file"].is_string())
+      file = e["file"].get<std::string>();
+    else
+      throw Error(where, "expected a file name or {\"file\": ...}");
+    fs::path p = file;
+    if (p.is_relative()) p = dir / p;
+    const std::string ext = p.extension().string();
+    Scene part;
+    if (ext == ".obj")
+      part = load_obj(p.string());
+    else if (ext == ".gltf" || ext == ".glb")
+      part = load_gltf(p.string());
+    else
+      throw Error(where, "unknown mesh format '" + ext + "' (expected .obj, .gltf or .glb)");
+    if (!camera_from_file && ext != ".obj") {  // a glTF camera, if it had one
+      s.camera = part.camera;
+      camera_from_file = true;
+    }
+    append(s, part);
+  }
+  if (j.contains("environment"))
+    s.environment = json_vec3(j["environment"], path + ": environment");
+  bool has_camera = false;
+  if (j.contains("camera")) {
+    const auto& c = j["camera"];
+    const std::string w = path + ": camera";
+    if (!c.is_object()) throw Error(w, "expected an object");
+    Camera cam = framing_camera(s);
+    if (c.contains("position")) cam.position = json_vec3(c["position"], w + ".position");
+    if (c.contains("look_at")) cam.look_at = json_vec3(c["look_at"], w + ".look_at");
+    if (c.contains("up")) cam.up = json_vec3(c["up"], w + ".up");
+    if (c.contains("fov")) {
+      if (!c["fov"].is_number()) throw Error(w + ".fov", "expected degrees");
+      cam.vfov_degrees = c["fov"].get<float>();
+    }
+    s.camera = cam;
+    has_camera = true;
+  }
+  if (j.contains("render")) {
+    const auto& r = j["render"];
+    const std::string w = path + ": render";
+    if (!r.is_object()) throw Error(w, "expected an object");
+    auto get = [&](const char* key, int* out) {
+      if (!r.contains(key)) return;
+      if (!r[key].is_number_integer() || r[key].get<int>() <= 0)
+        throw Error(w + "." + key, "expected a positive integer");
+      *out = r[key].get<int>();
+    };
+    get("width", &s.hints.width);
+    get("height", &s.hints.height);
+    get("spp", &s.hints.spp);
+    get("passes", &s.hints.passes);
+    get("max_depth", &s.hints.max_depth);
+  }
+  if (!j.contains("environment")) light_fallback(s, path);
+  if (!has_camera && !camera_from_file) s.camera = framing_camera(s);
+  return s;
+}
+
+void apply_camera(const CameraOverride& c, Scene* s) {
+  if (c.has_position) s->camera.position = c.position;
+  if (c.has_look_at) s->camera.look_at = c.look_at;
+  if (c.has_up) s->camera.up = c.up;
+  if (c.has_fov) s->camera.vfov_degrees = c.fov_degrees;
+}
+
+}  // namespace shiftstack::render

@@ -1,0 +1,226 @@
+// Scene files: OBJ/MTL, glTF 2.0 and the JSON scene file, against builtin equivalents; camera
+// flags, warnings for what the renderer does not support, one-line errors for broken input.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+
+#include "render/render.h"
+#include "stream/pass_io.h"
+#include "test_util.h"
+
+using namespace shiftstack;
+using namespace shiftstack::render;
+using glm::vec3;
+using testutil::run_cli;
+
+namespace {
+
+void write(const std::string& path, const std::string& text) {
+  std::ofstream(path) << text;
+}
+
+// A 64x64 sRGB checker PNG, 8x8 pixels per check: 8 checks per unit of uv, as Texture::Checker.
+void write_checker_png(const std::string& path, unsigned char a, unsigned char b) {
+  std::vector<unsigned char> px(64 * 64 * 3);
+  for (int y = 0; y < 64; ++y)
+    for (int x = 0; x < 64; ++x)
+      for (int c = 0; c < 3; ++c)
+        px[size_t(y * 64 + x) * 3 + size_t(c)] = ((x / 8 + y / 8) & 1) ? b : a;
+  stream::PngWriter w(path, 64, 64, {});
+  w.write_rows(0, 64, px.data());
+  w.commit();
+}
+
+float srgb_to_linear(unsigned char v) {
+  const float s = v / 255.0f;
+  return s <= 0.04045f ? s / 12.92f : std::pow((s + 0.055f) / 1.055f, 2.4f);
+}
+
+vec3 mean_colour(const Scene& s, RenderSettings st) {
+  Renderer r(std::make_shared<Scene>(s), st);
+  PlanarImage img(Region::of_size(st.width, st.height), ChannelSet::all());
+  r.render_rows(0, Shift{}, img);
+  vec3 m(0.0f);
+  for (int i = 0; i < st.width * st.height; ++i)
+    m += vec3(img.plane(Channel::R)[i], img.plane(Channel::G)[i], img.plane(Channel::B)[i]);
+  return m / float(st.width * st.height);
+}
+
+// The builtin Cornell box without its spheres, with a white floor and a two-sided light (what an
+// OBJ of it gives), and that OBJ, written from the same quads.
+Scene cornell_quads() {
+  Scene s = builtin_scene("cornell");
+  s.spheres.clear();
+  s.textures.clear();
+  s.materials[3] = s.materials[0];  // the checker floor becomes white
+  for (auto& m : s.materials) m.two_sided_emission = m.emits();
+  return s;
+}
+
+void write_obj_of(const Scene& s, const std::string& dir) {
+  std::ofstream obj(dir + "/cornell.obj"), mtl(dir + "/cornell.mtl");
+  obj << "mtllib cornell.mtl\n";
+  for (size_t i = 0; i < s.materials.size(); ++i) {
+    const auto& m = s.materials[i];
+    mtl << "newmtl m" << i << "\nKd " << m.albedo.x << " " << m.albedo.y << " " << m.albedo.z
+        << "\nKe " << m.emission.x << " " << m.emission.y << " " << m.emission.z << "\n";
+  }
+  int base = 1;
+  for (const auto& mesh : s.meshes) {
+    for (auto& p : mesh.positions) obj << "v " << p.x << " " << p.y << " " << p.z << "\n";
+    obj << "usemtl m" << mesh.material << "\n";
+    for (auto& t : mesh.triangles)
+      obj << "f " << base + int(t.x) << " " << base + int(t.y) << " " << base + int(t.z) << "\n";
+    base += int(mesh.positions.size());
+  }
+}
+
+}  // namespace
+
+TEST(SceneFiles, ObjCornellBoxRendersLikeTheBuiltinOne) {
+  testutil::TempDir dir;
+  const Scene ref = cornell_quads();
+  write_obj_of(ref, dir.path());
+  Scene obj = load_obj(dir / "cornell.obj");
+  obj.camera = ref.camera;
+  size_t tris = 0, ref_tris = 0;
+  for (auto& m : obj.meshes) tris += m.triangles.size();
+  for (auto& m : ref.meshes) ref_tris += m.triangles.size();
+  ASSERT_EQ(tris, ref_tris);
+  const RenderSettings st{40, 30, 256, 6, 3};
+  const vec3 a = mean_colour(ref, st), b = mean_colour(obj, st);
+  for (int c = 0; c < 3; ++c) EXPECT_NEAR(b[c], a[c], 0.03f * a[c]) << c;
+  // The command line renders it, with the camera from flags.
+  auto r = run_cli("render " + dir / "cornell.obj" + " --out " + dir / "out" +
+                   " --passes 1 --spp 2 --width 16 --height 12 --camera-pos 0,0,3.9 --look-at 0,0,0"
+                   " --fov 39 --quiet");
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_TRUE(std::filesystem::exists(dir / "out/pass_0000.exr"));
+}
+
+TEST(SceneFiles, TexturedGltfRendersLikeTheBuiltinChecker) {
+  // A floor with a checker image texture, lit by an emissive quad (emissive strength extension),
+  // seen by the file's camera: the builtin equivalent has the procedural checker of the same
+  // (linear) colours.
+  testutil::TempDir dir;
+  write_checker_png(dir / "checker.png", 200, 30);
+  // Two quads: floor y = -1 (uv 0..1) and a light at y = 1 facing down; a camera at z = 4.
+  const float P[] = {-1,    -1, 1,     1,    -1, 1,     1,    -1, -1,   -1,    -1, -1,     // floor
+                     -0.5f, 1,  -0.5f, 0.5f, 1,  -0.5f, 0.5f, 1,  0.5f, -0.5f, 1,  0.5f};  // light
+  const float T[] = {0, 0, 1, 0, 1, 1, 0, 1, 0, 0, 1, 0, 1, 1, 0, 1};
+  const uint16_t I[] = {0, 1, 2, 0, 2, 3, 0, 2, 1, 0, 3, 2};  // floor up, light up (see below)
+  std::string bytes(reinterpret_cast<const char*>(P), sizeof P);
+  bytes += std::string(reinterpret_cast<const char*>(T), sizeof T);
+  bytes += std::string(reinterpret_cast<const char*>(I), sizeof I);
+  std::ofstream(dir / "quads.bin", std::ios::binary) << bytes;
+  write(dir / "scene.gltf", R"({
+    "asset": {"version": "2.0"},
+    "extensionsUsed": ["KHR_materials_emissive_strength", "KHR_lights_punctual"],
+    "buffers": [{"uri": "quads.bin", "byteLength": )" +
+                                std::to_string(bytes.size()) + R"(}],
+    "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 96},
+                    {"buffer": 0, "byteOffset": 96, "byteLength": 64},
+                    {"buffer": 0, "byteOffset": 160, "byteLength": 24}],
+    "accessors": [
+      {"bufferView": 0, "byteOffset": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [-1,-1,-1], "max": [1,-1,1]},
+      {"bufferView": 0, "byteOffset": 48, "componentType": 5126, "count": 4, "type": "VEC3", "min": [-0.5,1,-0.5], "max": [0.5,1,0.5]},
+      {"bufferView": 1, "byteOffset": 0, "componentType": 5126, "count": 4, "type": "VEC2"},
+      {"bufferView": 2, "byteOffset": 0, "componentType": 5123, "count": 6, "type": "SCALAR"},
+      {"bufferView": 2, "byteOffset": 12, "componentType": 5123, "count": 6, "type": "SCALAR"}],
+    "images": [{"uri": "checker.png"}],
+    "textures": [{"source": 0}],
+    "materials": [
+      {"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0}},
+      {"pbrMetallicRoughness": {"baseColorFactor": [0,0,0,1], "metallicFactor": 0},
+       "emissiveFactor": [1, 1, 1], "normalTexture": {"index": 0}, "doubleSided": true,
+       "extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": 5}}}],
+    "meshes": [
+      {"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 2}, "indices": 3, "material": 0}]},
+      {"primitives": [{"attributes": {"POSITION": 1, "TEXCOORD_0": 2}, "indices": 4, "material": 1}]}],
+    "cameras": [{"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.1}}],
+    "extensions": {"KHR_lights_punctual": {"lights": [{"type": "point", "color": [1,1,1]}]}},
+    "nodes": [{"mesh": 0}, {"mesh": 1, "translation": [0, -0.2, 0]},
+              {"camera": 0, "translation": [0, 1.5, 3], "rotation": [-0.2588, 0, 0, 0.9659]},
+              {"extensions": {"KHR_lights_punctual": {"light": 0}}}],
+    "scenes": [{"nodes": [0, 1, 2, 3]}], "scene": 0})");
+  const Scene g = load_gltf(dir / "scene.gltf");
+  ASSERT_EQ(g.meshes.size(), 2u);
+  EXPECT_NEAR(g.meshes[1].positions[0].y, 0.8f, 1e-6f);  // the node's translation
+  EXPECT_NEAR(g.camera.vfov_degrees, 0.8f * 180.0f / 3.14159265f, 1e-3f);
+  EXPECT_EQ(g.camera.position, vec3(0, 1.5f, 3));
+  EXPECT_LT(g.camera.look_at.y, 1.5f - 0.4f);  // tilted down 30 degrees by the node's rotation
+  ASSERT_EQ(g.textures.size(), 1u);
+  EXPECT_EQ(g.textures[0].type, Texture::Type::Image);
+
+  Scene ref = g;  // the same scene with the procedural checker of the decoded colours
+  ref.textures[0] = Texture{};
+  ref.textures[0].a = vec3(srgb_to_linear(200));
+  ref.textures[0].b = vec3(srgb_to_linear(30));
+  ref.textures[0].scale = 8.0f;
+  const RenderSettings st{48, 36, 128, 4, 5};
+  const vec3 a = mean_colour(ref, st), b = mean_colour(g, st);
+  for (int c = 0; c < 3; ++c) EXPECT_NEAR(b[c], a[c], 0.03f * a[c]) << c;
+  EXPECT_GT(a.x, 0.01f);
+
+  // The command line: renders, and warns about what it leaves out.
+  auto r = run_cli("render " + dir / "scene.gltf" + " --out " + dir / "out" +
+                   " --passes 1 --spp 1 --width 16 --height 12");
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("warning: " + dir / "scene.gltf" + ": punctual lights"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("normal maps are not supported"), std::string::npos) << r.output;
+}
+
+TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
+  testutil::TempDir dir;
+  write_obj_of(cornell_quads(), dir.path());
+  write(dir / "scene.json", R"({"meshes": ["cornell.obj"],
+    "camera": {"position": [0, 0, 3.9], "look_at": [0, 0, 0], "fov": 39},
+    "environment": [0.1, 0.1, 0.1],
+    "render": {"width": 20, "height": 10, "spp": 2, "passes": 2},
+    "colour": "blue"})");
+  const Scene s = load_scene_json(dir / "scene.json");
+  EXPECT_EQ(s.camera.position, vec3(0, 0, 3.9f));
+  EXPECT_EQ(s.environment, vec3(0.1f));
+  EXPECT_EQ(s.hints.width, 20);
+  auto r = run_cli("render " + dir / "scene.json" + " --out " + dir / "a" + " --height 12");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("unknown key \"colour\""), std::string::npos) << r.output;
+  const auto h = stream::read_pass_header(dir / "a/pass_0001.exr");  // passes: 2 from the file
+  EXPECT_EQ(h.data_window.width(), 20);                              // from the file
+  EXPECT_EQ(h.data_window.height(), 12);                             // the flag wins
+  EXPECT_FALSE(std::filesystem::exists(dir / "a/pass_0002.exr"));
+}
+
+TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
+  testutil::TempDir dir;
+  struct Case {
+    std::string file, text, expect;
+  } cases[] = {
+      {"missing.obj", "", "no such file"},
+      {"notex.obj", "mtllib notex.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n",
+       "texture " + dir / "nothere.png" + " not found"},
+      {"bad.gltf", "{\"asset\": {\"version\": \"2.0\"}, \"nodes\": [", "bad.gltf"},
+      {"empty.obj", "# nothing\n", "no triangles"},
+      {"bad.json", "{\"meshes\": 3}", "needs a \"meshes\" array"},
+      {"scene.txt", "x", "unknown scene"},
+  };
+  write(dir / "notex.mtl", "newmtl a\nKd 1 1 1\nmap_Kd nothere.png\n");
+  for (const auto& c : cases) {
+    if (!c.text.empty()) write(dir / c.file, c.text);
+    auto r = run_cli("render " + dir / c.file + " --out " + dir / "out --passes 1 --spp 1");
+    EXPECT_EQ(r.code, 1) << c.file << "\n" << r.output;
+    EXPECT_NE(r.output.find("shiftstack: error: " + dir / ""), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find(c.expect), std::string::npos) << c.file << "\n" << r.output;
+    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << r.output;
+  }
+  auto r = run_cli("render builtin:cornell --out " + dir / "out" + " --camera-pos 1,2");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("--camera-pos: expected X,Y,Z"), std::string::npos) << r.output;
+  r = run_cli("render builtin:cornell --out " + dir / "out" +
+              " --camera-pos 0,0,0 --look-at 0,0,0");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("camera position equals look-at point"), std::string::npos) << r.output;
+}
