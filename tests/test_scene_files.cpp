@@ -173,6 +173,60 @@ TEST(SceneFiles, TexturedGltfRendersLikeTheBuiltinChecker) {
   EXPECT_NE(r.output.find("normal maps are not supported"), std::string::npos) << r.output;
 }
 
+TEST(SceneFiles, GlbWithAnEmbeddedTextureRenders) {
+  // A binary glTF whose PNG lives in its own buffer: written to a temporary file for the
+  // TextureSystem, the texture must show (a white texture lights the floor, a black one not).
+  for (unsigned char v : {255, 0}) {
+    testutil::TempDir dir;
+    write_checker_png(dir / "t.png", v, v);
+    const std::string png = testutil::read_file(dir / "t.png");
+    const float P[] = {-1, 0, 1, 1, 0, 1, 1, 0, -1, -1, 0, -1};
+    const float T[] = {0, 0, 1, 0, 1, 1, 0, 1};
+    const uint16_t I[] = {0, 1, 2, 0, 2, 3, 0, 0};  // padded to 4 bytes
+    std::string bin(reinterpret_cast<const char*>(P), sizeof P);
+    bin += std::string(reinterpret_cast<const char*>(T), sizeof T);
+    bin += std::string(reinterpret_cast<const char*>(I), sizeof I);
+    const size_t png_at = bin.size();
+    bin += png;
+    while (bin.size() % 4) bin.push_back('\0');
+    std::string json = R"({"asset": {"version": "2.0"},
+      "buffers": [{"byteLength": )" +
+                       std::to_string(bin.size()) + R"(}],
+      "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48},
+                      {"buffer": 0, "byteOffset": 48, "byteLength": 32},
+                      {"buffer": 0, "byteOffset": 80, "byteLength": 12},
+                      {"buffer": 0, "byteOffset": )" +
+                       std::to_string(png_at) + R"(, "byteLength": )" + std::to_string(png.size()) +
+                       R"(}],
+      "accessors": [
+        {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [-1,0,-1], "max": [1,0,1]},
+        {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC2"},
+        {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"}],
+      "images": [{"bufferView": 3, "mimeType": "image/png"}],
+      "textures": [{"source": 0}],
+      "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0}}],
+      "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+      "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0})";
+    while (json.size() % 4) json.push_back(' ');
+    auto u32 = [](uint32_t x) { return std::string(reinterpret_cast<const char*>(&x), 4); };
+    const std::string glb = u32(0x46546C67) + u32(2) +
+                            u32(uint32_t(12 + 8 + json.size() + 8 + bin.size())) +
+                            u32(uint32_t(json.size())) + u32(0x4E4F534A) + json +
+                            u32(uint32_t(bin.size())) + u32(0x004E4942) + bin;
+    std::ofstream(dir / "plane.glb", std::ios::binary) << glb;
+    Scene g = *load_scene(dir / "plane.glb");
+    ASSERT_EQ(g.textures.size(), 1u);
+    EXPECT_EQ(g.environment, vec3(1.0f));  // no light in the file: the white environment
+    g.camera.position = {0, 1.5f, 0.01f};  // sees only the plane
+    g.camera.look_at = {0, 0, 0};
+    const vec3 m = mean_colour(g, {16, 12, 16, 2, 1});
+    if (v == 255)
+      EXPECT_GT(m.x, 0.3f);
+    else
+      EXPECT_LT(m.x, 1e-6f);
+  }
+}
+
 TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
   testutil::TempDir dir;
   write_obj_of(cornell_quads(), dir.path());
