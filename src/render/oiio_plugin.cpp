@@ -27,7 +27,10 @@ class OiioSampler final : public ImageSampler {
     bool srgb = false;
   };
   explicit OiioSampler(TextureSystem* ts) : ts_(ts) {}
-  ~OiioSampler() override { TextureSystem::destroy(ts_); }
+  // The process-wide TextureSystem is never destroyed: OpenImageIO 2.4's TextureSystem::destroy
+  // deletes through the wrong type (AddressSanitizer: new-delete-type-mismatch), and the shared
+  // instance keeps its cache for the next Renderer of the process.
+  ~OiioSampler() override = default;
   std::vector<Image> images;
 
   void sample(int i, float s, float t, float* rgb) const override {
@@ -57,7 +60,7 @@ extern "C" ImageSampler* shiftstack_create_image_sampler(const char* const* path
     std::snprintf(err, size_t(err_len), "%s", why.c_str());
     return nullptr;
   };
-  TextureSystem* ts = TextureSystem::create(false);
+  TextureSystem* ts = TextureSystem::create(true);
   if (!ts) return fail("cannot create an OpenImageIO TextureSystem");
   ts->attribute("max_memory_MB", cache_mb);
   ts->attribute("autotile", 64);
