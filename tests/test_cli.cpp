@@ -149,7 +149,9 @@ TEST(CliRender, AWrongGuessFromTheFirstStripIsRenderedAgainWithTheChannels) {
   const std::string common = " --passes 1 --spp 1 --width 1024 --height 96 --seed 3";
   auto r = run_cli("render builtin:wires --out " + a.path() + common);
   ASSERT_EQ(r.code, 0) << r.output;
-  EXPECT_NE(r.output.find("is not one value over the whole pass"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("depth, normal, albedo not one value over the whole pass"),
+            std::string::npos)
+      << r.output;  // all three found in one strip: one second try, not three
   ASSERT_EQ(
       run_cli("render builtin:wires --out " + b.path() + common + " --keep-constant-aovs --quiet")
           .code,

@@ -122,11 +122,14 @@ bool has_value(const PlanarImage& strip, ChannelGroup g, const PassMeta& meta) {
 
 // Renders and writes one pass. Groups among `candidates` with one value over the first strip are
 // left out of the file (their value goes in the header); if a later strip breaks that, the
-// partial file is dropped and the group returned, for the caller to render the pass again.
-std::optional<ChannelGroup> render_pass_once(
-    const render::Renderer& renderer, const RenderJobOptions& o, const PassShift& shift,
-    int strip_h, const std::vector<ChannelGroup>& candidates, const std::string& path,
-    PassMeta meta, const std::string& scene_left_out, ProgressReporter& progress) {
+// partial file is dropped and the groups it broke returned, for the caller to render the pass
+// again with them stored (empty: the pass is written).
+std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
+                                           const RenderJobOptions& o, const PassShift& shift,
+                                           int strip_h, const std::vector<ChannelGroup>& candidates,
+                                           const std::string& path, PassMeta meta,
+                                           const std::string& scene_left_out,
+                                           ProgressReporter& progress) {
   const int W = o.settings.width, H = o.settings.height, k = meta.index;
   PlanarImage strips[2];
   strips[0].reset({0, 0, W, std::min(H, strip_h)}, ChannelSet::all());
@@ -155,13 +158,15 @@ std::optional<ChannelGroup> render_pass_once(
       if (y0 > 0) {
         strips[cur].reset({0, y0, W, y1}, ChannelSet::all());
         renderer.render_rows(k, shift, strips[cur]);
+        std::vector<ChannelGroup> broken;
         for (ChannelGroup g : candidates)
-          if (meta.constant.has(g) && !has_value(strips[cur], g, meta)) {
-            if (pending.valid()) pending.get();
-            writer.reset();  // removes the partial file
-            progress.add(-rows);
-            return g;
-          }
+          if (meta.constant.has(g) && !has_value(strips[cur], g, meta)) broken.push_back(g);
+        if (!broken.empty()) {
+          if (pending.valid()) pending.get();
+          writer.reset();  // removes the partial file
+          progress.add(-rows);
+          return broken;
+        }
       }
       if (pending.valid()) pending.get();
       pending =
@@ -179,7 +184,7 @@ std::optional<ChannelGroup> render_pass_once(
   if (!left.empty())
     progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes) + ": " +
                         left + " left out (one value over the pass)");
-  return std::nullopt;
+  return {};
 }
 
 }  // namespace
@@ -216,12 +221,17 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
     if (!o.keep_constant_aovs)
       candidates = {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo};
     for (;;) {
-      const std::optional<ChannelGroup> broken = render_pass_once(
+      const std::vector<ChannelGroup> broken = render_pass_once(
           renderer, o, shift, strip_h, candidates, path, meta, base.left_out, progress);
-      if (!broken) break;
-      log_line("render: pass " + std::to_string(k + 1) + ": " + std::string(group_name(*broken)) +
-               " is not one value over the whole pass; rendering the pass again with it stored");
-      candidates.erase(std::find(candidates.begin(), candidates.end(), *broken));
+      if (broken.empty()) break;
+      std::string names;
+      for (ChannelGroup g : broken) {
+        names += (names.empty() ? "" : ", ") + std::string(group_name(g));
+        candidates.erase(std::find(candidates.begin(), candidates.end(), g));
+      }
+      log_line("render: pass " + std::to_string(k + 1) + ": " + names +
+               " not one value over the whole pass after all; rendering the pass again with "
+               "them stored");
     }
   }
 }
