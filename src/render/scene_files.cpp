@@ -17,7 +17,6 @@
 #include <glm/gtc/quaternion.hpp>
 #include <glm/gtc/type_ptr.hpp>
 #include <map>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
@@ -106,6 +105,7 @@ void append(Scene& a, const Scene& b) {
     a.materials.push_back(m);
   }
   a.textures.insert(a.textures.end(), b.textures.begin(), b.textures.end());
+  a.owned_files.insert(a.owned_files.end(), b.owned_files.begin(), b.owned_files.end());
   for (Mesh m : b.meshes) {
     m.material += mo;
     a.meshes.push_back(std::move(m));
@@ -240,19 +240,6 @@ Scene load_obj(const std::string& path) {
 
 namespace {
 
-// Embedded images are written to temporary files for OpenImageIO to read; removed at exit.
-struct TempFiles {
-  std::mutex mutex;
-  std::vector<std::string> paths;
-  ~TempFiles() {
-    for (auto& p : paths) ::unlink(p.c_str());
-  }
-};
-TempFiles& temp_files() {
-  static TempFiles t;
-  return t;
-}
-
 struct ImageBytes {
   std::map<int, std::vector<unsigned char>> bytes;  // image index -> encoded bytes
 };
@@ -355,7 +342,7 @@ struct GltfLoader {
   const fs::path dir;
   ImageBytes& images;
   Scene s;
-  std::map<int, int> texture_of_image;  // glTF image -> Scene texture
+  std::map<int, fs::path> file_of_image;  // glTF image -> the file OpenImageIO reads
   bool has_camera = false;
   std::set<std::string> warned;
 
@@ -383,10 +370,11 @@ struct GltfLoader {
     const auto& b = it->second;
     const bool ok = ::write(fd, b.data(), b.size()) == ssize_t(b.size());
     ::close(fd);
-    {
-      std::lock_guard lock(temp_files().mutex);
-      temp_files().paths.emplace_back(name.data());
-    }
+    s.owned_files.push_back(std::shared_ptr<const std::string>(
+        new std::string(name.data()), [](const std::string* f) {
+          ::unlink(f->c_str());
+          delete f;
+        }));
     if (!ok)
       throw Error(where, "cannot write a temporary copy of embedded image " + std::to_string(i));
     return name.data();
@@ -400,7 +388,10 @@ struct GltfLoader {
       if (smp.wrapS != TINYGLTF_TEXTURE_WRAP_REPEAT || smp.wrapT != TINYGLTF_TEXTURE_WRAP_REPEAT)
         warn_once("texture wrap modes other than repeat are not supported (repeating)");
     }
-    s.textures.push_back(image_texture(image_file(t.source), where, factor));
+    auto known = file_of_image.find(t.source);
+    const fs::path file =
+        known != file_of_image.end() ? known->second : (file_of_image[t.source] = image_file(t.source));
+    s.textures.push_back(image_texture(file, where, factor));
     return int(s.textures.size()) - 1;
   }
 

@@ -70,6 +70,9 @@ struct Scene {
   std::vector<Texture> textures;
   std::vector<Mesh> meshes;
   std::vector<Sphere> spheres;
+  // Temporary files the scene reads (copies of textures embedded in a glTF), removed when the
+  // last copy of the scene is gone.
+  std::vector<std::shared_ptr<const std::string>> owned_files;
 
   // A canonical text of everything that changes the pixels, for the settings hash.
   std::string description() const;
