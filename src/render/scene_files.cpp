@@ -198,24 +198,24 @@ Scene load_obj(const std::string& path) {
       unsigned tri[3];
       for (int k = 0; k < 3; ++k) {
         const tinyobj::index_t ix = mesh.indices[corner + size_t(k)];
-        if (ix.vertex_index < 0 || size_t(3 * ix.vertex_index + 2) >= a.vertices.size())
+        // Indices are ints from the file: widen before scaling them.
+        const size_t vi = size_t(std::max(ix.vertex_index, 0)) * 3,
+                     ni = size_t(std::max(ix.normal_index, 0)) * 3,
+                     ti = size_t(std::max(ix.texcoord_index, 0)) * 2;
+        if (ix.vertex_index < 0 || vi + 2 >= a.vertices.size())
           throw Error(path, "face of '" + shape.name + "' refers to a missing vertex");
         const std::array<int, 3> key{ix.vertex_index, ix.normal_index, ix.texcoord_index};
         auto& idx = index[mat];
         auto it = idx.find(key);
         if (it == idx.end()) {
           const unsigned v = unsigned(m.positions.size());
-          m.positions.push_back({a.vertices[3 * ix.vertex_index],
-                                 a.vertices[3 * ix.vertex_index + 1],
-                                 a.vertices[3 * ix.vertex_index + 2]});
-          if (ix.normal_index >= 0 && size_t(3 * ix.normal_index + 2) < a.normals.size())
-            m.normals.push_back({a.normals[3 * ix.normal_index], a.normals[3 * ix.normal_index + 1],
-                                 a.normals[3 * ix.normal_index + 2]});
+          m.positions.push_back({a.vertices[vi], a.vertices[vi + 1], a.vertices[vi + 2]});
+          if (ix.normal_index >= 0 && ni + 2 < a.normals.size())
+            m.normals.push_back({a.normals[ni], a.normals[ni + 1], a.normals[ni + 2]});
           else
             normals_ok[mat] = false;
-          if (ix.texcoord_index >= 0 && size_t(2 * ix.texcoord_index + 1) < a.texcoords.size())
-            m.uvs.push_back({a.texcoords[2 * ix.texcoord_index],
-                             1.0f - a.texcoords[2 * ix.texcoord_index + 1]});
+          if (ix.texcoord_index >= 0 && ti + 1 < a.texcoords.size())
+            m.uvs.push_back({a.texcoords[ti], 1.0f - a.texcoords[ti + 1]});
           else
             m.uvs.push_back({0.0f, 0.0f});
           it = idx.emplace(key, v).first;
@@ -294,16 +294,22 @@ std::vector<float> read_accessor(const tinygltf::Model& g, int ai, int n,
   if (acc.sparse.isSparse) throw Error(where, "sparse accessors are not supported");
   const int comps = tinygltf::GetNumComponentsInType(uint32_t(acc.type));
   if (comps < n) throw Error(where, "accessor has too few components");
-  std::vector<float> out(acc.count * size_t(n), 0.0f);
-  if (acc.bufferView < 0) return out;  // all zeros, as the spec says
-  const auto& bv = g.bufferViews.at(size_t(acc.bufferView));
-  const auto& buf = g.buffers.at(size_t(bv.buffer));
+  if (acc.bufferView < 0) {  // all zeros, as the spec says
+    if (acc.count > (size_t(1) << 24)) throw Error(where, "accessor without data is too large");
+    return std::vector<float>(acc.count * size_t(n), 0.0f);
+  }
+  if (acc.bufferView >= int(g.bufferViews.size())) throw Error(where, "buffer view out of range");
+  const auto& bv = g.bufferViews[size_t(acc.bufferView)];
+  if (bv.buffer < 0 || bv.buffer >= int(g.buffers.size()))
+    throw Error(where, "buffer out of range");
+  const auto& buf = g.buffers[size_t(bv.buffer)];
   const int cs = component_size(acc.componentType);
   const size_t stride = bv.byteStride ? bv.byteStride : size_t(cs * comps);
   const size_t base = bv.byteOffset + acc.byteOffset;
   if (acc.count > 0 && base + stride * (acc.count - 1) + size_t(cs * comps) >
                            std::min(buf.data.size(), bv.byteOffset + bv.byteLength + 0))
     throw Error(where, "accessor reads past its buffer");
+  std::vector<float> out(acc.count * size_t(n), 0.0f);
   const float scale =
       acc.normalized
           ? (acc.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE    ? 1.0f / 255.0f
@@ -370,8 +376,8 @@ struct GltfLoader {
     const auto& b = it->second;
     const bool ok = ::write(fd, b.data(), b.size()) == ssize_t(b.size());
     ::close(fd);
-    s.owned_files.push_back(std::shared_ptr<const std::string>(
-        new std::string(name.data()), [](const std::string* f) {
+    s.owned_files.push_back(
+        std::shared_ptr<const std::string>(new std::string(name.data()), [](const std::string* f) {
           ::unlink(f->c_str());
           delete f;
         }));
@@ -389,8 +395,9 @@ struct GltfLoader {
         warn_once("texture wrap modes other than repeat are not supported (repeating)");
     }
     auto known = file_of_image.find(t.source);
-    const fs::path file =
-        known != file_of_image.end() ? known->second : (file_of_image[t.source] = image_file(t.source));
+    const fs::path file = known != file_of_image.end()
+                              ? known->second
+                              : (file_of_image[t.source] = image_file(t.source));
     s.textures.push_back(image_texture(file, where, factor));
     return int(s.textures.size()) - 1;
   }
@@ -492,9 +499,15 @@ struct GltfLoader {
     }
   }
 
+  std::vector<bool> visited;
   void node(int ni, const glm::mat4& parent, int depth) {
     if (depth > 256) throw Error(where, "node hierarchy deeper than 256 (a cycle?)");
     const auto& n = g.nodes.at(size_t(ni));
+    if (visited.empty()) visited.assign(g.nodes.size(), false);
+    if (visited[size_t(ni)])  // glTF node hierarchies are trees: a second parent is malformed
+      throw Error(where,
+                  "node " + std::to_string(ni) + " is reached twice (a node has one parent)");
+    visited[size_t(ni)] = true;
     const glm::mat4 M = parent * node_matrix(n);
     if (n.mesh >= 0) mesh(n.mesh, M);
     if (n.camera >= 0 && !has_camera) {
@@ -534,7 +547,7 @@ Scene load_gltf(const std::string& path) {
   std::istringstream ws(warning);
   for (std::string line; std::getline(ws, line);)
     if (!line.empty()) warn(path, first_line(line));
-  GltfLoader L{model, path, fs::path(path).parent_path(), images, {}, {}, false, {}, {}};
+  GltfLoader L{model, path, fs::path(path).parent_path(), images, {}, {}, false, {}, {}, {}};
   L.s.name = fs::path(path).filename().string();
   for (const auto& e : model.extensionsUsed)
     if (e != "KHR_materials_emissive_strength" && e != "KHR_materials_transmission" &&
@@ -542,10 +555,16 @@ Scene load_gltf(const std::string& path) {
       L.warn_once("extension " + e + " is not supported (ignored)");
   if (!model.animations.empty()) L.warn_once("animations are not supported (first frame)");
   const int sc = model.defaultScene >= 0 ? model.defaultScene : 0;
-  if (sc < int(model.scenes.size())) {
-    for (int n : model.scenes[size_t(sc)].nodes) L.node(n, glm::mat4(1.0f), 0);
-  } else {
-    for (size_t n = 0; n < model.nodes.size(); ++n) L.node(int(n), glm::mat4(1.0f), 0);
+  try {
+    if (sc < int(model.scenes.size())) {
+      for (int n : model.scenes[size_t(sc)].nodes) L.node(n, glm::mat4(1.0f), 0);
+    } else {
+      for (size_t n = 0; n < model.nodes.size(); ++n) L.node(int(n), glm::mat4(1.0f), 0);
+    }
+  } catch (const std::out_of_range&) {  // an index that points at nothing (checked with .at())
+    throw Error(path,
+                "malformed glTF: an index refers to a missing node, mesh, material, "
+                "texture, image, sampler or camera");
   }
   if (L.s.materials.empty()) L.s.materials.push_back(Material{});
   finish(L.s, path, L.has_camera);
