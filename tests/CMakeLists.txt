@@ -8,7 +8,7 @@ function(shiftstack_test name)
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_compile_definitions(${name} PRIVATE SHIFTSTACK_BIN="$<TARGET_FILE:shiftstack>")
   add_dependencies(${name} shiftstack)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 ${SHIFTSTACK_TEST_PROPERTIES})
 endfunction()
 
 shiftstack_test(test_core test_core.cpp)
@@ -19,7 +19,12 @@ shiftstack_test(test_filter test_filter.cpp)
 shiftstack_test(test_filter_job test_filter_job.cpp)
 shiftstack_test(test_run test_run.cpp)
 shiftstack_test(test_stiff test_stiff.cpp)
+# These load OpenImageIO (image textures), whose threads are still alive at exit, where
+# LeakSanitizer's stop-the-world tracer then crashes now and then ("Tracer caught signal 11",
+# an ASan build only): leak checking is off for them, every other sanitizer check stays on.
+set(SHIFTSTACK_TEST_PROPERTIES ENVIRONMENT "ASAN_OPTIONS=detect_leaks=0")
 shiftstack_test(test_scene_files test_scene_files.cpp)
+unset(SHIFTSTACK_TEST_PROPERTIES)
 
 add_test(NAME Metrics.MatchScikitImage
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_metrics_skimage.py
