@@ -11,6 +11,15 @@ constexpr std::array<std::pair<int, int>, kNumGroups> kGroupRange = {
     std::pair{0, 3}, std::pair{3, 4}, std::pair{4, 7}, std::pair{7, 10}};
 }  // namespace
 
+bool channel_from_name(std::string_view name, Channel* out) {
+  for (int c = 0; c < kNumChannels; ++c)
+    if (channel_name(channel_at(c)) == name) {
+      *out = channel_at(c);
+      return true;
+    }
+  return false;
+}
+
 std::string_view channel_name(Channel c) {
   return kNames[static_cast<int>(c)];
 }

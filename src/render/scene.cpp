@@ -136,7 +136,7 @@ std::shared_ptr<const Scene> load_scene(const std::string& spec) {
   const std::string ext = std::filesystem::path(spec).extension().string();
   std::shared_ptr<Scene> scene;
   if (ext == ".obj" || ext == ".gltf" || ext == ".glb") {
-    scene = std::make_shared<Scene>(ext == ".obj" ? load_obj(spec) : load_gltf(spec));
+    scene = std::make_shared<Scene>(load_mesh_file(spec, spec));
     light_fallback(*scene, spec);
   } else if (ext == ".json") {
     scene = std::make_shared<Scene>(load_scene_json(spec));

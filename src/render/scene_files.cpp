@@ -20,6 +20,7 @@
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
+#include <type_traits>
 
 #include "core/error.h"
 #include "core/json_file.h"
@@ -250,6 +251,8 @@ bool keep_image_bytes(tinygltf::Image*, const int index, std::string*, std::stri
   return true;
 }
 
+// One component converted to T: float for attributes, uint32_t for indices (exact beyond the
+// 2^24 a float holds).
 template <class T>
 T read_component(const unsigned char* p, int type) {
   switch (type) {
@@ -268,7 +271,10 @@ T read_component(const unsigned char* p, int type) {
     default: {
       float v;
       std::memcpy(&v, p, 4);
-      return T(v);
+      if constexpr (std::is_integral_v<T>)  // a float index: only a valid one converts
+        return std::isfinite(v) && v >= 0.0f && v < 4294967296.0f ? T(v) : T(0);
+      else
+        return v;
     }
   }
 }
@@ -287,8 +293,8 @@ int component_size(int type) {
 }
 
 // Reads accessor `ai` as `n`-component floats (or integers), checking every bound.
-std::vector<float> read_accessor(const tinygltf::Model& g, int ai, int n,
-                                 const std::string& where) {
+template <class T>
+std::vector<T> read_accessor(const tinygltf::Model& g, int ai, int n, const std::string& where) {
   if (ai < 0 || ai >= int(g.accessors.size())) throw Error(where, "accessor out of range");
   const auto& acc = g.accessors[size_t(ai)];
   if (acc.sparse.isSparse) throw Error(where, "sparse accessors are not supported");
@@ -296,7 +302,7 @@ std::vector<float> read_accessor(const tinygltf::Model& g, int ai, int n,
   if (comps < n) throw Error(where, "accessor has too few components");
   if (acc.bufferView < 0) {  // all zeros, as the spec says
     if (acc.count > (size_t(1) << 24)) throw Error(where, "accessor without data is too large");
-    return std::vector<float>(acc.count * size_t(n), 0.0f);
+    return std::vector<T>(acc.count * size_t(n), T(0));
   }
   if (acc.bufferView >= int(g.bufferViews.size())) throw Error(where, "buffer view out of range");
   const auto& bv = g.bufferViews[size_t(acc.bufferView)];
@@ -309,7 +315,7 @@ std::vector<float> read_accessor(const tinygltf::Model& g, int ai, int n,
   if (acc.count > 0 && base + stride * (acc.count - 1) + size_t(cs * comps) >
                            std::min(buf.data.size(), bv.byteOffset + bv.byteLength + 0))
     throw Error(where, "accessor reads past its buffer");
-  std::vector<float> out(acc.count * size_t(n), 0.0f);
+  std::vector<T> out(acc.count * size_t(n), T(0));
   const float scale =
       acc.normalized
           ? (acc.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE    ? 1.0f / 255.0f
@@ -317,11 +323,14 @@ std::vector<float> read_accessor(const tinygltf::Model& g, int ai, int n,
                                                                            : 1.0f)
           : 1.0f;
   for (size_t i = 0; i < acc.count; ++i)
-    for (int c = 0; c < n; ++c)
-      out[i * size_t(n) + size_t(c)] =
-          read_component<float>(buf.data.data() + base + i * stride + size_t(c * cs),
-                                acc.componentType) *
-          scale;
+    for (int c = 0; c < n; ++c) {
+      const T v = read_component<T>(buf.data.data() + base + i * stride + size_t(c * cs),
+                                    acc.componentType);
+      if constexpr (std::is_integral_v<T>)
+        out[i * size_t(n) + size_t(c)] = v;
+      else
+        out[i * size_t(n) + size_t(c)] = v * scale;
+    }
   return out;
 }
 
@@ -466,14 +475,14 @@ struct GltfLoader {
       auto pos = p.attributes.find("POSITION");
       if (pos == p.attributes.end()) continue;
       const std::string id = where + ": mesh " + std::to_string(mi);
-      const std::vector<float> P = read_accessor(g, pos->second, 3, id);
+      const std::vector<float> P = read_accessor<float>(g, pos->second, 3, id);
       Mesh m;
       m.material = scene_material(p.material);
       const size_t nv = P.size() / 3;
       for (size_t i = 0; i < nv; ++i)
         m.positions.push_back(vec3(M * glm::vec4(P[3 * i], P[3 * i + 1], P[3 * i + 2], 1.0f)));
       if (auto n = p.attributes.find("NORMAL"); n != p.attributes.end()) {
-        const std::vector<float> Nn = read_accessor(g, n->second, 3, id);
+        const std::vector<float> Nn = read_accessor<float>(g, n->second, 3, id);
         if (Nn.size() == P.size())
           for (size_t i = 0; i < nv; ++i) {
             const vec3 v = N * vec3(Nn[3 * i], Nn[3 * i + 1], Nn[3 * i + 2]);
@@ -481,14 +490,14 @@ struct GltfLoader {
           }
       }
       if (auto t = p.attributes.find("TEXCOORD_0"); t != p.attributes.end()) {
-        const std::vector<float> T = read_accessor(g, t->second, 2, id);
+        const std::vector<float> T = read_accessor<float>(g, t->second, 2, id);
         if (T.size() / 2 == nv)
           for (size_t i = 0; i < nv; ++i) m.uvs.push_back({T[2 * i], T[2 * i + 1]});
       }
       if (p.indices >= 0) {
-        const std::vector<float> I = read_accessor(g, p.indices, 1, id);
+        const std::vector<uint32_t> I = read_accessor<uint32_t>(g, p.indices, 1, id);
         for (size_t i = 0; i + 2 < I.size(); i += 3) {
-          const unsigned a = unsigned(I[i]), b = unsigned(I[i + 1]), c = unsigned(I[i + 2]);
+          const unsigned a = I[i], b = I[i + 1], c = I[i + 2];
           if (a >= nv || b >= nv || c >= nv) throw Error(id, "index out of range");
           m.triangles.push_back({a, b, c});
         }
@@ -608,15 +617,8 @@ Scene load_scene_json(const std::string& path) {
       throw Error(where, "expected a file name or {\"file\": ...}");
     fs::path p = file;
     if (p.is_relative()) p = dir / p;
-    const std::string ext = p.extension().string();
-    Scene part;
-    if (ext == ".obj")
-      part = load_obj(p.string());
-    else if (ext == ".gltf" || ext == ".glb")
-      part = load_gltf(p.string());
-    else
-      throw Error(where, "unknown mesh format '" + ext + "' (expected .obj, .gltf or .glb)");
-    if (!camera_from_file && ext != ".obj") {  // a glTF camera, if it had one
+    Scene part = load_mesh_file(p.string(), where);
+    if (!camera_from_file && p.extension() != ".obj") {  // a glTF camera, if it had one
       s.camera = part.camera;
       camera_from_file = true;
     }
@@ -659,6 +661,13 @@ Scene load_scene_json(const std::string& path) {
   if (!j.contains("environment")) light_fallback(s, path);
   if (!has_camera && !camera_from_file) s.camera = framing_camera(s);
   return s;
+}
+
+Scene load_mesh_file(const std::string& path, const std::string& where) {
+  const std::string ext = fs::path(path).extension().string();
+  if (ext == ".obj") return load_obj(path);
+  if (ext == ".gltf" || ext == ".glb") return load_gltf(path);
+  throw Error(where, "unknown mesh format '" + ext + "' (expected .obj, .gltf or .glb)");
 }
 
 void apply_camera(const CameraOverride& c, Scene* s) {

@@ -175,10 +175,10 @@ void find_channels(const Imf::ChannelList& list, const std::string& path, PassHe
 void apply_channel_map(const Imf::ChannelList& list, const std::string& path, const ChannelMap& map,
                        PassHeader* h) {
   for (auto& [canon, name] : map) {
-    int idx = -1;
-    for (int c = 0; c < kNumChannels; ++c)
-      if (channel_name(channel_at(c)) == canon) idx = c;
-    if (idx < 0) throw Error(path, "unknown channel '" + canon + "' in the channel map");
+    Channel found;
+    if (!channel_from_name(canon, &found))
+      throw Error(path, "unknown channel '" + canon + "' in the channel map");
+    const int idx = int(found);
     const Imf::Channel* ch = list.findChannel(name.c_str());
     if (!ch)
       throw Error(path, "channel '" + name + "' (mapped to " + canon + ") is not in the file");
@@ -420,19 +420,17 @@ void parse_constants(const std::string& text, const std::string& path, PassHeade
     const size_t eq = item.find('=');
     if (eq == std::string::npos) throw bad("'" + item + "' is not name=value");
     const std::string name = item.substr(0, eq), value = item.substr(eq + 1);
-    int found = -1;
-    for (int c = 0; c < kNumChannels; ++c)
-      if (channel_name(channel_at(c)) == name) found = c;
-    if (found < 0) throw bad("unknown channel '" + name + "'");
-    if (found <= int(Channel::B)) throw bad("colour cannot be constant");
-    if (h->channels.has(channel_at(found)) && !h->constant.has(channel_at(found)))
+    Channel c;
+    if (!channel_from_name(name, &c)) throw bad("unknown channel '" + name + "'");
+    if (int(c) <= int(Channel::B)) throw bad("colour cannot be constant");
+    if (h->channels.has(c) && !h->constant.has(c))
       throw bad("channel '" + name + "' is also stored");
     char* e = nullptr;
     const float v = std::strtof(value.c_str(), &e);
     if (value.empty() || *e != '\0' || !std::isfinite(v)) throw bad("value '" + value + "'");
-    h->channels.add(channel_at(found));
-    h->constant.add(channel_at(found));
-    h->constant_value[found] = v;
+    h->channels.add(c);
+    h->constant.add(c);
+    h->constant_value[int(c)] = v;
   }
 }
 
@@ -635,7 +633,8 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
   return h;
 }
 
-bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not) {
+bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not,
+                  bool all_stored) {
   auto no = [&](const std::string& w) {
     if (why_not) *why_not = w;
     return false;
@@ -654,6 +653,7 @@ bool pass_matches(const std::string& path, const PassMeta& meta, std::string* wh
   if (!(h.meta.shift == meta.shift)) return no("shift differs");
   if (h.data_window != Region::of_size(meta.width, meta.height)) return no("size differs");
   if (!(h.channels == meta.channels)) return no("channels differ");
+  if (all_stored && h.constant.count()) return no("constant channels left out of the file");
   return true;
 }
 

@@ -112,11 +112,16 @@ std::optional<std::array<float, kNumChannels>> one_value(const PlanarImage& stri
   return v;
 }
 
+// True if every channel of group g is meta's constant value over the whole strip.
 bool has_value(const PlanarImage& strip, ChannelGroup g, const PassMeta& meta) {
-  const auto v = one_value(strip, g);
-  if (!v) return false;
-  for (Channel c : ChannelSet::of_groups({g}).list())
-    if (!((*v)[int(c)] == meta.constant_value[int(c)])) return false;
+  const size_t n = size_t(strip.region().area());
+  for (Channel c : ChannelSet::of_groups({g}).list()) {
+    const float* p = strip.plane(c);
+    const float v = meta.constant_value[int(c)];
+    bool same = true;
+    for (size_t i = 0; i < n; ++i) same &= p[i] == v;
+    if (!same) return false;
+  }
   return true;
 }
 
@@ -128,7 +133,6 @@ std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
                                            const RenderJobOptions& o, const PassShift& shift,
                                            int strip_h, const std::vector<ChannelGroup>& candidates,
                                            const std::string& path, PassMeta meta,
-                                           const std::string& scene_left_out,
                                            ProgressReporter& progress) {
   const int W = o.settings.width, H = o.settings.height, k = meta.index;
   PlanarImage strips[2];
@@ -143,8 +147,7 @@ std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
       }
       left += std::string(left.empty() ? "" : ", ") + std::string(group_name(g));
     }
-  meta.left_out = scene_left_out;
-  if (!left.empty())
+  if (!left.empty())  // meta.left_out holds what the renderer skipped for the scene
     meta.left_out += std::string(meta.left_out.empty() ? "" : "; ") + left +
                      " channels (one value over the whole pass, kept in shiftstack/constants)";
   std::optional<PassWriter> writer(std::in_place, path, meta, o.compression);
@@ -206,8 +209,7 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
     meta.shift = shift.constant;  // the rest is the same for every pass
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
     std::string why;
-    if (pass_matches(path, meta, &why) &&
-        !(o.keep_constant_aovs && read_pass_header(path).constant.count())) {
+    if (pass_matches(path, meta, &why, o.keep_constant_aovs)) {
       progress.add(H);
       progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes) +
                           " reused (complete, same settings)");
@@ -221,8 +223,8 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
     if (!o.keep_constant_aovs)
       candidates = {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo};
     for (;;) {
-      const std::vector<ChannelGroup> broken = render_pass_once(
-          renderer, o, shift, strip_h, candidates, path, meta, base.left_out, progress);
+      const std::vector<ChannelGroup> broken =
+          render_pass_once(renderer, o, shift, strip_h, candidates, path, meta, progress);
       if (broken.empty()) break;
       std::string names;
       for (ChannelGroup g : broken) {

@@ -219,7 +219,7 @@ void run_all(const RunJobOptions& o) {
     for (int k = 0; k < N; ++k) {
       const PassMeta m = pass_meta(renderer, ro, k);
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
-      if (!pass_matches(path, m)) break;
+      if (!pass_matches(path, m, nullptr, ro.keep_constant_aovs)) break;
       have.push_back({read_pass_header(path), m.pixel_shift()});
     }
     resume = have.empty() ? 0 : builder.resume_point(have);
@@ -248,7 +248,7 @@ void run_all(const RunJobOptions& o) {
     guarded(rec, [&] {
       const PassMeta m = pass_meta(renderer, ro, k);
       const std::string path = (fs::path(ro.out_dir) / pass_file_name(k)).string();
-      if (pass_matches(path, m)) {
+      if (pass_matches(path, m, nullptr, ro.keep_constant_aovs)) {
         rec.reused = true;
       } else {
         RenderJobOptions one = ro;

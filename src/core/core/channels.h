@@ -20,6 +20,8 @@ std::string_view channel_name(Channel c);
 inline Channel channel_at(int i) {
   return static_cast<Channel>(i);
 }
+// The channel whose canonical name is `name`; false if there is none.
+bool channel_from_name(std::string_view name, Channel* out);
 
 // Groups of channels that are present or absent together.
 enum class ChannelGroup : int { Color, Depth, Normal, Albedo };

@@ -108,6 +108,8 @@ void apply_camera(const CameraOverride& c, Scene* scene);
 Scene load_obj(const std::string& path);
 Scene load_gltf(const std::string& path);
 Scene load_scene_json(const std::string& path);
+// FILE.obj, FILE.gltf or FILE.glb by its extension; Error(where, ...) for any other.
+Scene load_mesh_file(const std::string& path, const std::string& where);
 // Gives a scene with neither emitters nor environment a white environment, with a warning.
 void light_fallback(Scene& s, const std::string& where);
 

@@ -99,8 +99,10 @@ using ChannelMap = std::map<std::string, std::string>;
 // reads the shiftstack attributes. Throws Error("path", reason) on any problem.
 PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_map = nullptr);
 
-// True if `path` exists and is a complete pass of exactly `meta` (index, scene hash, shift...).
-bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not = nullptr);
+// True if `path` exists and is a complete pass of exactly `meta` (index, scene hash, shift...);
+// with all_stored, also one that stores every channel (none left out as constant).
+bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not = nullptr,
+                  bool all_stored = false);
 
 // Reads rows of a pass into caller buffers, whole chunks at a time.
 class PassReader {
