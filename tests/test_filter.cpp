@@ -2,8 +2,11 @@
 #include <gtest/gtest.h>
 #include <tbb/parallel_for.h>
 
+#include <atomic>
+#include <cmath>
 #include <random>
 
+#include "core/error.h"
 #include "core/image.h"
 #include "filter/filter.h"
 #include "filter/metrics.h"
@@ -316,6 +319,209 @@ TEST(FilterKernel, SkyMatchesOnlySkyAndDepthIsScaleFree) {
   filter_tile(p, views_of(d, sh), 0, Features{}, image, od.tile);
   for (int x = 0; x < W; ++x)
     if (std::isinf(d[0].at(Channel::Z, x, 0))) EXPECT_FLOAT_EQ(od.p[0][x], 5.0f) << x;
+}
+
+// ---- adaptive weights --------------------------------------------------------------------------
+
+namespace {
+// Random passes with a few non-finite samples and a firefly.
+std::vector<PlanarImage> hostile_passes(int K, int W, int H, unsigned seed) {
+  auto imgs = random_passes(K, W, H, seed);
+  std::mt19937 rng(seed + 100);
+  for (int j = 0; j < K; ++j) {
+    imgs[j].at(Channel::R, int(rng() % W), int(rng() % H)) = NAN;
+    imgs[j].at(Channel::G, int(rng() % W), int(rng() % H)) = INFINITY;
+  }
+  imgs[0].at(Channel::R, W / 3, H / 2) = 500.0f;  // one pass's outlier
+  return imgs;
+}
+float max_rel_diff(const Out& a, const Out& b) {
+  float m = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < a.p[c].size(); ++i)
+      m = std::max(m, std::abs(a.p[c][i] - b.p[c][i]) / std::max(1.0f, std::abs(b.p[c][i])));
+  return m;
+}
+}  // namespace
+
+TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
+  const int W = 21, H = 15;
+  for (unsigned seed = 1; seed <= 4; ++seed)
+    for (int radius : {0, 1, 3})
+      for (int patch : {0, 1, 2}) {
+        const int K = 1 + int(seed);
+        auto imgs = hostile_passes(K, W, H, seed);
+        std::vector<PassShift> shifts;
+        for (Shift s : random_shifts(K, seed * 7)) shifts.push_back(s);
+        if (seed % 2 == 0) shifts = testutil::sobol_shifts(K, seed * 11);
+        auto views = views_of(imgs, shifts);
+        FilterParams p;
+        p.radius = radius;
+        p.patch = patch;
+        p.spatial = seed % 2 ? Spatial::Linear : Spatial::Gauss;
+        p.k_var = seed == 3 ? 0.0f : 1.0f;
+        for (int fm = 0; fm < 8; ++fm) {
+          const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
+          const Region image = Region::of_size(W, H);
+          Out fast(image), ref(image);
+          adaptive_tile(p, views, f, image, fast.tile);
+          adaptive_tile_reference(p, views, f, image, ref.tile);
+          EXPECT_LE(max_rel_diff(fast, ref), 2e-4f)
+              << "seed " << seed << " r " << radius << " patch " << patch << " features " << fm;
+          for (int c = 0; c < 3; ++c)
+            for (float v : fast.p[c]) ASSERT_TRUE(std::isfinite(v));
+        }
+      }
+}
+
+TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
+  const int W = 40, H = 31, K = 4;
+  auto imgs = hostile_passes(K, W, H, 9);
+  for (auto& img : imgs)  // a sky band of one colour and a taller region of constant albedo
+    for (int y = 0; y < 20; ++y)
+      for (int x = 0; x < W; ++x) {
+        if (y < 9) {
+          img.at(Channel::R, x, y) = 0.9f;
+          img.at(Channel::G, x, y) = 0.8f;
+          img.at(Channel::B, x, y) = 1.1f;
+        }
+        img.at(Channel::AlbedoR, x, y) = img.at(Channel::AlbedoG, x, y) = 0.5f;
+        img.at(Channel::AlbedoB, x, y) = 0.3f;
+      }
+  std::vector<PassShift> constant;
+  for (Shift s : random_shifts(K, 3)) constant.push_back(s);
+  for (const auto& shifts : {constant, testutil::sobol_shifts(K, 77)}) {
+    auto views = views_of(imgs, shifts);
+    FilterParams p;
+    p.shortcuts = false;
+    const Region image = Region::of_size(W, H);
+    Out whole(image);
+    adaptive_tile(p, views, Features{}, image, whole.tile);
+    p.shortcuts = true;
+    for (int ts : {1, 5, 16}) {
+      Out tiled(image);
+      std::vector<Region> tiles;
+      for (int y = 0; y < H; y += ts)
+        for (int x = 0; x < W; x += ts)
+          tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
+      std::atomic<int> constant_tiles{0}, albedo_left_out{0};
+      tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
+        TileOut o = tiled.tile;
+        o.region = tiles[t];
+        for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + tiles[t].y0 * W + tiles[t].x0;
+        const TileWork w = adaptive_tile(p, views, Features{}, image, o);
+        constant_tiles += w.constant_colour;
+        albedo_left_out += !w.terms.albedo;
+      });
+      if (ts == 1) {
+        EXPECT_GT(constant_tiles.load(), 0);
+        EXPECT_GT(albedo_left_out.load(), constant_tiles.load());
+      }
+      for (int c = 0; c < 3; ++c)
+        ASSERT_EQ(whole.p[c], tiled.p[c])
+            << "tile size " << ts << " per pixel " << shifts[0].per_pixel;
+    }
+  }
+}
+
+TEST(AdaptiveKernel, OutlierInOnePassLosesItsWeight) {
+  // A flat noisy grey; pass 0 has a firefly of 200. With the noise term the firefly's pixel and its
+  // neighbours stay near the grey; without it (k_var 0) the firefly spreads into its neighbours.
+  const int W = 15, H = 15, K = 4;
+  std::mt19937 rng(3);
+  std::normal_distribution<float> noise(0.0f, 0.05f);
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+    for (int i = 0; i < W * H; ++i)
+      for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] = 0.5f + noise(rng);
+    imgs.push_back(std::move(img));
+  }
+  for (Channel c : {Channel::R, Channel::G, Channel::B}) imgs[0].at(c, 7, 7) = 200.0f;
+  auto views = views_of(imgs, std::vector<Shift>(K));
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  Out on(image), off(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, on.tile);
+  p.k_var = 0.0f;
+  adaptive_tile(p, views, Features{false, false, false}, image, off.tile);
+  EXPECT_LT(on.p[0][7 * W + 7], 2.0f);
+  EXPECT_LT(on.p[0][7 * W + 8], 0.8f);
+  EXPECT_GT(off.p[0][7 * W + 8], 2.0f * on.p[0][7 * W + 8]);
+}
+
+TEST(AdaptiveKernel, NoisyFeaturesDoNotStopAveragingAndTrueEdgesHold) {
+  // Left half: albedo that changes from pass to pass (a surface seen through glass); right half:
+  // a clean albedo edge between two colours. The left must be smoothed (its feature noise is
+  // measured, so it does not count as edges); the edge must not bleed.
+  const int W = 24, H = 16, K = 8;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::normal_distribution<float> noise(0.0f, 0.1f);
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(Region::of_size(W, H),
+                    ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Albedo}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const bool left = x < 12, dark = x >= 18;
+        const float base = left ? 0.4f : (dark ? 0.1f : 0.8f);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = base + noise(rng);
+        for (Channel c : {Channel::AlbedoR, Channel::AlbedoG, Channel::AlbedoB})
+          img.at(c, x, y) = left ? u(rng) : (dark ? 0.1f : 0.8f);
+      }
+    imgs.push_back(std::move(img));
+  }
+  auto views = views_of(imgs, std::vector<Shift>(K));
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  Out o(image), avg(image);
+  adaptive_tile(p, views, Features{true, false, false}, image, o.tile);
+  average_tile(views, avg.tile);
+  auto spread = [&](const Out& im) {  // RMS deviation from 0.4 over the inner left part
+    double s = 0;
+    int n = 0;
+    for (int y = 3; y < H - 3; ++y)
+      for (int x = 3; x < 9; ++x, ++n) s += std::pow(im.p[0][y * W + x] - 0.4, 2);
+    return std::sqrt(s / n);
+  };
+  EXPECT_LT(spread(o), 0.5 * spread(avg));
+  for (int y = 0; y < H; ++y) {
+    EXPECT_GT(o.p[0][y * W + 17], 0.65f) << y;  // the bright side of the edge stays bright
+    EXPECT_LT(o.p[0][y * W + 18], 0.25f) << y;  // the dark side stays dark
+  }
+}
+
+TEST(AdaptiveKernel, ColourAndDepthScaleFree) {
+  // Colour weights in units of the measured variance, depth relative to the centre's: scaling
+  // the colour by 1000 scales the output by 1000, and scaling depth changes nothing.
+  const int W = 16, H = 12, K = 3;
+  auto a = random_passes(K, W, H, 5);
+  auto b = a, c = a;
+  for (auto& img : b)
+    for (Channel ch : {Channel::R, Channel::G, Channel::B})
+      for (int i = 0; i < W * H; ++i) img.plane(ch)[i] *= 1000.0f;
+  for (auto& img : c)
+    for (int i = 0; i < W * H; ++i) img.plane(Channel::Z)[i] *= 1e4f;
+  const auto sh = random_shifts(K, 4);
+  FilterParams p;
+  const Region image = Region::of_size(W, H);
+  Out oa(image), ob(image), oc(image);
+  adaptive_tile(p, views_of(a, sh), Features{}, image, oa.tile);
+  adaptive_tile(p, views_of(b, sh), Features{}, image, ob.tile);
+  adaptive_tile(p, views_of(c, sh), Features{}, image, oc.tile);
+  for (int ch = 0; ch < 3; ++ch)
+    for (int i = 0; i < W * H; ++i) ob.p[ch][i] /= 1000.0f;
+  EXPECT_LE(max_diff(oa, ob), 1e-4f);
+  EXPECT_LE(max_diff(oa, oc), 1e-4f);
+}
+
+TEST(AdaptiveKernel, NeedsTwoPasses) {
+  auto imgs = random_passes(1, 8, 8, 2);
+  auto views = views_of(imgs, std::vector<Shift>(1));
+  Out o(Region::of_size(8, 8));
+  FilterParams p;
+  EXPECT_THROW(adaptive_tile(p, views, Features{}, Region::of_size(8, 8), o.tile), Error);
 }
 
 TEST(Ldr, ClampAndSrgb) {

@@ -102,9 +102,29 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
   if (!range.empty()) parse_range(range, &o.pass_begin, &o.pass_end);
 }
 
-void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::string& mode,
-                        std::string& spatial, bool common = true) {
+struct FilterChoices {
+  std::string mode = "progressive", spatial = "linear", weights = "adaptive";
+};
+
+void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterChoices& ch,
+                        bool common = true) {
   auto& p = o.params;
+  std::string& mode = ch.mode;
+  std::string& spatial = ch.spatial;
+  app->add_option("--weights", ch.weights,
+                  "adaptive (scaled by the noise the passes measure) | paper (fixed constants)")
+      ->capture_default_str();
+  app->add_option("--patch", p.patch, "adaptive: colour distance over (2f+1)^2 pixel pairs")
+      ->capture_default_str();
+  app->add_option("--k-colour", p.k_colour, "adaptive: colour distances in units of k^2 variance")
+      ->capture_default_str();
+  app->add_option("--k-feature", p.k_feature,
+                  "adaptive: feature distances in units of k^2 max(tau, variance, gradient^2)")
+      ->capture_default_str();
+  app->add_option("--k-var", p.k_var,
+                  "adaptive: neighbour weight vbar_p / (vbar_p + k v_q) for its noise (0: off)")
+      ->capture_default_str();
+  app->add_option("--tau", p.tau, "adaptive: floor of the feature scale")->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
   app->add_option("--mem-mb", o.mem_mb, "memory budget of the tile cache and band buffers, MB")
@@ -135,8 +155,10 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, std::str
   app->add_flag("--quiet", o.quiet, "no progress output");
 }
 
-void finish_filter_options(ss::stream::FilterJobOptions& o, const std::string& mode,
-                           const std::string& spatial) {
+void finish_filter_options(ss::stream::FilterJobOptions& o, const FilterChoices& ch) {
+  const std::string &mode = ch.mode, &spatial = ch.spatial;
+  if (!ss::filter::parse_weights(ch.weights, &o.params.weights))
+    throw ss::Error("--weights", "expected adaptive or paper, got '" + ch.weights + "'");
   if (!ss::filter::parse_mode(mode, &o.mode))
     throw ss::Error("--mode", "expected progressive, full, noshift or average, got '" + mode + "'");
   if (!ss::filter::parse_spatial(spatial, &o.params.spatial))
@@ -162,13 +184,13 @@ int main(int argc, char** argv) {
   add_render_options(render, render_opts, r_shift, r_range, r_comp, r_cam);
 
   ss::stream::FilterJobOptions filter_opts;
-  std::string f_mode = "progressive", f_spatial = "linear";
+  FilterChoices f_choices;
   auto* filt =
       app.add_subcommand("filter", "filter N passes out of core into progressive previews");
   filt->add_option("input", filter_opts.input, "folder of pass_*.exr, or a passes.json")
       ->required();
   filt->add_option("--out", filter_opts.out_dir, "output folder")->required();
-  add_filter_options(filt, filter_opts, f_mode, f_spatial);
+  add_filter_options(filt, filter_opts, f_choices);
 
   bool watch = false;
   int watch_passes = 0;
@@ -181,8 +203,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
 
   ss::stream::RunJobOptions run_opts;
-  std::string u_shift = "hammersley", u_range, u_comp = "zip", u_mode = "progressive",
-              u_spatial = "linear";
+  std::string u_shift = "hammersley", u_range, u_comp = "zip";
+  FilterChoices u_choices;
   auto* run = app.add_subcommand("run", "render and filter in one flow graph; rerun to resume");
   run->add_option("scene", run_opts.render.scene,
                   "scene: builtin:NAME, FILE.obj, FILE.gltf, FILE.glb or FILE.json")
@@ -190,7 +212,7 @@ int main(int argc, char** argv) {
   run->add_option("--out", run_opts.out_dir, "output folder (passes/ and the previews)")
       ->required();
   add_render_options(run, run_opts.render, u_shift, u_range, u_comp, u_cam);
-  add_filter_options(run, run_opts.filter, u_mode, u_spatial, false);
+  add_filter_options(run, run_opts.filter, u_choices, false);
   run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
   run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
 
@@ -219,7 +241,7 @@ int main(int argc, char** argv) {
       ss::stream::run_render(render_opts);
     }
     if (filt->parsed()) {
-      finish_filter_options(filter_opts, f_mode, f_spatial);
+      finish_filter_options(filter_opts, f_choices);
       if (watch) {
         ss::stream::install_signal_handlers();
         ss::stream::run_watch(filter_opts, watch_passes, watch_timeout);
@@ -234,7 +256,7 @@ int main(int argc, char** argv) {
     if (run->parsed()) {
       if (!u_range.empty()) throw ss::Error("--pass-range", "not supported by run (use render)");
       finish_render_options(run, run_opts.render, u_shift, u_range, u_comp, u_cam);
-      finish_filter_options(run_opts.filter, u_mode, u_spatial);
+      finish_filter_options(run_opts.filter, u_choices);
       run_opts.filter.threads = run_opts.render.threads;
       run_opts.filter.quiet = run_opts.render.quiet;
       ss::stream::install_signal_handlers();

@@ -14,6 +14,8 @@
 #include <cstring>
 
 #include "core/error.h"
+#include "core/fp_mode.h"
+#include "kernel_common.h"
 
 namespace shiftstack::filter {
 
@@ -66,6 +68,11 @@ void FilterParams::validate() const {
   if (!positive(ks)) throw Error("--ks", "must be finite and > 0");
   if (!(std::isfinite(sigma) && sigma >= 0.0f)) throw Error("--sigma", "must be finite and >= 0");
   if (!positive(exposure)) throw Error("--exposure", "must be finite and > 0");
+  if (patch < 0 || patch > 8) throw Error("--patch", "must be in 0..8");
+  if (!positive(k_colour)) throw Error("--k-colour", "must be finite and > 0");
+  if (!positive(k_feature)) throw Error("--k-feature", "must be finite and > 0");
+  if (!positive(tau)) throw Error("--tau", "must be finite and > 0");
+  if (!(std::isfinite(k_var) && k_var >= 0.0f)) throw Error("--k-var", "must be finite and >= 0");
   if (!std::isfinite(agree_tol)) throw Error("--agree-tol", "must be finite (negative: off)");
 }
 
@@ -77,30 +84,8 @@ unsigned char srgb8(float ldr) {
 
 namespace {
 
-// exp(-a) for a in [0, 87]: Cody-Waite reduction and a degree-7 polynomial; relative error
-// about 1e-7. Plain arithmetic only, so scalar and vector code give the same bits.
-inline float exp_neg(float a) {
-  const float x = -a;
-  const float t = x * 1.44269504088896341f;
-  const int i = int(t - 0.5f);  // t <= 0: truncation of t - 0.5 rounds to nearest
-  const float fi = float(i);
-  float r = x - fi * 0.693359375f;
-  r = r - fi * -2.12194440e-4f;
-  float p = 1.98412698e-4f;
-  p = p * r + 1.38888889e-3f;
-  p = p * r + 8.33333333e-3f;
-  p = p * r + 4.16666667e-2f;
-  p = p * r + 1.66666667e-1f;
-  p = p * r + 0.5f;
-  p = p * r + 1.0f;
-  p = p * r + 1.0f;
-  const float scale = std::bit_cast<float>(uint32_t(i + 127) << 23);
-  return p * scale;
-}
-
-inline float clamp_arg(float a) {
-  return a < 87.0f ? a : 87.0f;
-}  // NaN -> 87 as well
+using detail::clamp_arg;
+using detail::exp_neg;
 
 struct Consts {
   float inv_kc, inv_ka, inv_nmax, inv_zmax, inv_ks;
@@ -112,12 +97,8 @@ struct Consts {
         inv_ks(p.exposure * p.exposure / p.ks) {}
 };
 
-double spatial_weight(const FilterParams& p, double dx, double dy) {
-  const double s = p.sigma_value();
-  const double d2 = dx * dx + dy * dy;
-  const double d = p.spatial == Spatial::Linear ? std::sqrt(d2) : d2;
-  return std::exp(-d / (2.0 * s * s));
-}
+using detail::group_constant;
+using detail::spatial_weight;
 
 struct RowPtrs {
   const float *r, *g, *b, *ar, *ag, *ab, *nx, *ny, *nz, *z;
@@ -262,28 +243,6 @@ void finish_row(int n, const float* nr, const float* ng, const float* nb, const 
   }
 }
 
-// True if channel c has one value, the same bits up to the sign of zero, over `win` in every pass
-// (false for NaN; `finite` also rejects infinities).
-bool constant_over(const std::vector<PassView>& passes, const Region& win, Channel c, bool finite) {
-  const float v0 = passes[0].at(c, win.x0, win.y0);
-  if (!(v0 == v0) || (finite && !std::isfinite(v0))) return false;
-  for (const PassView& v : passes)
-    for (int y = win.y0; y < win.y1; ++y) {
-      const float* row = v.row(c, y) - v.x_origin;
-      bool same = true;
-      for (int x = win.x0; x < win.x1; ++x) same &= row[x] == v0;
-      if (!same) return false;
-    }
-  return true;
-}
-
-bool group_constant(const std::vector<PassView>& passes, const Region& win, ChannelGroup g,
-                    bool finite = false) {
-  for (Channel c : ChannelSet::of_groups({g}).list())
-    if (!constant_over(passes, win, c, finite)) return false;
-  return true;
-}
-
 bool finite3(float a, float b, float c) {
   const float s = a + b + c;
   return (s - s) == 0.0f;
@@ -301,6 +260,7 @@ TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes,
   const int n = o.width();
   TileWork work;
   if (n <= 0 || o.height() <= 0) return work;
+  const ScopedFpMode ieee(ScopedFpMode::Ieee);
   const PassView& ci = passes[target];
   // Leave out what cannot change the result (exactly, so tiling never shows): a feature term
   // whose channels have one value over the whole window weighs every tap by exactly 1, and where
@@ -316,30 +276,13 @@ TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes,
     work.constant_colour = true;
     return work;
   }
-  bool per_pixel = false;
-  for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
   // Constant shifts: spatial weights per (pass, dy, dx), they depend only on the offset and the
   // two shifts. Per-pixel shifts: every pass's shifts over the tile's window, derived from the
   // pass's seed and index once per tile (a 1/(2r+1)^2 fraction of the taps' work).
+  const detail::ShiftPlanes planes(passes, win);
+  const bool per_pixel = planes.per_pixel;
   std::vector<float> wg(size_t(K) * D * D, 1.0f);
-  const size_t wa = per_pixel ? size_t(win.area()) : 0;
-  std::vector<float> sxy(size_t(K) * 2 * wa);
-  auto sx = [&](int j, int x, int y) {
-    return sxy.data() + size_t(j) * 2 * wa + size_t(y - win.y0) * win.width() + (x - win.x0);
-  };
-  if (per_pixel) {
-    for (int j = 0; j < K; ++j)
-      for (int y = win.y0; y < win.y1; ++y) {
-        const PassShift& ps = passes[j].shift;
-        float* px = sx(j, win.x0, y);
-        if (ps.per_pixel) {
-          sobol_shift_row(ps.seed, y, ps.index, win.x0, win.width(), px, px + wa);
-        } else {
-          std::fill(px, px + win.width(), ps.constant.x);
-          std::fill(px + wa, px + wa + win.width(), ps.constant.y);
-        }
-      }
-  } else {
+  if (!per_pixel) {
     for (int j = 0; j < K; ++j)
       for (int dy = -R; dy <= R; ++dy)
         for (int dx = -R; dx <= R; ++dx) {
@@ -370,10 +313,10 @@ TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes,
           RowPtrs q = row_ptrs(v, yq, xa + dx - v.x_origin);
           RowPtrs cc = row_ptrs(ci, y, xa - ci.x_origin);
           if (per_pixel) {
-            sr.cx = sx(target, xa, y);
-            sr.cy = sr.cx + wa;
-            sr.qx = sx(j, xa + dx, yq);
-            sr.qy = sr.qx + wa;
+            sr.cx = planes.x(target, xa, y);
+            sr.cy = planes.y(target, xa, y);
+            sr.qx = planes.x(j, xa + dx, yq);
+            sr.qy = planes.y(j, xa + dx, yq);
             sr.dx = float(dx);
             sr.dy = float(dy);
           }
@@ -532,6 +475,7 @@ void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Fe
   const Consts k(p);
   const Region o = out.region;
   if (o.empty()) return;
+  const ScopedFpMode ieee(ScopedFpMode::Ieee);
   Stats s;
   s.reset(o.expand(R).intersect(image));
   compute_stats(passes, f, s);

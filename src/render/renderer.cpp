@@ -2,16 +2,15 @@
 // (power heuristic), Russian roulette, Lambertian (textured) diffuse, GGX conductor with visible-
 // normal sampling, smooth dielectric, constant environment, pinhole camera.
 #include <embree3/rtcore.h>
-#include <pmmintrin.h>
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
-#include <xmmintrin.h>
 
 #include <algorithm>
 #include <cmath>
 #include <sstream>
 
 #include "core/error.h"
+#include "core/fp_mode.h"
 #include "image_sampler.h"
 #include "render/render.h"
 
@@ -620,8 +619,8 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
   ChannelSet ch = out.channels();
 
   tbb::parallel_for(tbb::blocked_range<int64_t>(0, reg.area(), 64), [&](const auto& r) {
-    _MM_SET_FLUSH_ZERO_MODE(_MM_FLUSH_ZERO_ON);
-    _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
+    // Denormals flushed while tracing (Embree's advice), the thread's mode restored after.
+    const ScopedFpMode flush(ScopedFpMode::Flush);
     for (int64_t i = r.begin(); i != r.end(); ++i) {
       const int x = int(i % W), y = reg.y0 + int(i / W);
       const uint64_t pix = uint64_t(y) * uint64_t(W) + uint64_t(x);

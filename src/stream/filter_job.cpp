@@ -15,6 +15,7 @@
 
 #include "core/cancel.h"
 #include "core/error.h"
+#include "core/fp_mode.h"
 #include "core/json_file.h"
 #include "core/progress.h"
 #include "stream/atomic_file.h"
@@ -130,6 +131,10 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
                   " " + std::to_string(p.nmax) + " " + std::to_string(p.sigma) + " " +
                   filter::spatial_name(p.spatial) + " " + std::to_string(p.ks) + " " +
                   std::to_string(p.exposure) + " " + std::to_string(p.agree_tol);
+  if (p.weights == filter::Weights::Adaptive)  // the paper's weights keep their old signature
+    s += std::string(" adaptive p") + std::to_string(p.patch) + " " + std::to_string(p.k_colour) +
+         " " + std::to_string(p.k_feature) + " " + std::to_string(p.tau) + " " +
+         std::to_string(p.k_var);
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +
@@ -264,8 +269,7 @@ int PreviewBuilder::preview_passes() const {
 size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
-  const int r = mode_ == Mode::Average ? 0 : params_.radius;
-  return BandCache::bytes_for(headers, common_channels(passes), r, 1) +
+  return BandCache::bytes_for(headers, common_channels(passes), params_.margin(mode_), 1) +
          BandBuffers::bytes_for(passes[0].header.data_window.width(), 1);
 }
 
@@ -276,7 +280,11 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   const int W = image.width(), H = image.height();
   const ChannelSet want = common_channels(passes);
   const filter::Features feat = filter::Features::from(want);
-  const int R = mode_ == Mode::Average ? 0 : params_.radius;
+  const int R = params_.margin(mode_);  // rows and columns the kernel reads around a tile
+  const int Rw = mode_ == Mode::Average ? 0 : params_.radius;  // the window's radius
+  // Adaptive weights need the spread of at least 2 passes: the first preview uses the paper's.
+  const bool adaptive = params_.weights == filter::Weights::Adaptive &&
+                        (mode_ == Mode::Progressive || mode_ == Mode::Full) && K >= 2;
   std::vector<PassHeader> headers;
   std::vector<PassShift> shifts;
   for (auto& p : passes) {
@@ -310,7 +318,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   buf.allocate(W, B);
   st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B);
 
-  const bool fold = mode_ == Mode::Progressive && K > 1;
+  // The paper's progressive preview is the running mean of each pass filtered as it came in; the
+  // adaptive one is all passes so far filtered together (nothing to fold).
+  const bool fold = mode_ == Mode::Progressive && K > 1 && !adaptive;
   const fs::path dir(out_dir_);
   std::unique_ptr<PassReader> prev;
   if (fold) {
@@ -362,6 +372,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
               tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
     all_tiles.fetch_add(tiles_x * tiles_y);
     tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
+      const ScopedFpMode ieee(ScopedFpMode::Ieee);  // the same bits on every worker
       const int tx = t % tiles_x, ty = t / tiles_x;
       const Region tile{image.x0 + tx * kTileCols, y0 + ty * kTileRows,
                         std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
@@ -380,7 +391,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       for (int c = 0; c < 3; ++c)
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
       filter::average_tile(views, avg);
-      const double tile_px = double(tile.area()), win = double((2 * R + 1) * (2 * R + 1));
+      const double tile_px = double(tile.area()), win = double((2 * Rw + 1) * (2 * Rw + 1));
       auto count = [&](const filter::TileWork& w, double tile_taps) {
         terms_left_out.fetch_add(feat_terms - int(w.terms.albedo) - int(w.terms.normal) -
                                  int(w.terms.depth));
@@ -393,52 +404,60 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       // only then is the cheap path taken, so its decisions do not depend on the budget.
       const bool cheap =
           (mode_ == Mode::Progressive || mode_ == Mode::Full) && B % kTileRows == 0 &&
-          filter::window_agrees(views, tile.expand(R).intersect(image), params_.agree_tol);
+          filter::window_agrees(views, tile.expand(Rw).intersect(image), params_.agree_tol);
       if (cheap) cheap_tiles.fetch_add(1);
-      switch (mode_) {
-        case Mode::Progressive:
-          if (cheap) {
-            filter::copy_colour(views[K - 1], pre);
+      bool in_ldr = false;  // pre already holds LDR values (full mode's mean of LDR outputs)
+      if (adaptive) {
+        if (cheap)
+          filter::copy_colour(views[K - 1], pre);
+        else
+          count(filter::adaptive_tile(params_, views, feat, image, pre), tile_px * K * win);
+      } else
+        switch (mode_) {
+          case Mode::Progressive:
+            if (cheap) {
+              filter::copy_colour(views[K - 1], pre);
+              break;
+            }
+            count(filter::filter_tile(params_, views, K - 1, feat, image, pre), tile_px * K * win);
             break;
-          }
-          count(filter::filter_tile(params_, views, K - 1, feat, image, pre), tile_px * K * win);
-          break;
-        case Mode::NoShift:
-          filter::noshift_tile(params_, views, feat, image, pre);
-          taps.fetch_add(tile_px * win);
-          break;
-        case Mode::Average:
-          for (int c = 0; c < 3; ++c)
-            for (int y = tile.y0; y < tile.y1; ++y)
-              std::copy(avg.row(c, y), avg.row(c, y) + tile.width(), pre.row(c, y));
-          break;
-        case Mode::Full: {
-          std::vector<float> tmp(3 * size_t(tile.area()));
-          filter::TileOut f;
-          f.region = tile;
-          f.stride = size_t(tile.width());
-          for (int c = 0; c < 3; ++c) f.rgb[c] = tmp.data() + size_t(c) * tile.area();
-          for (int i = 0; i < K; ++i) {
-            if (cheap)
-              filter::copy_colour(views[i], f);
-            else
-              count(filter::filter_tile(params_, views, i, feat, image, f), tile_px * K * win);
+          case Mode::NoShift:
+            filter::noshift_tile(params_, views, feat, image, pre);
+            taps.fetch_add(tile_px * win);
+            break;
+          case Mode::Average:
             for (int c = 0; c < 3; ++c)
               for (int y = tile.y0; y < tile.y1; ++y)
-                for (int x = 0; x < tile.width(); ++x)
-                  filter::fold_mean2(pre.row(c, y)[x], pre_lo.row(c, y)[x],
-                                     filter::to_ldr(f.row(c, y)[x], E), i + 1);
+                std::copy(avg.row(c, y), avg.row(c, y) + tile.width(), pre.row(c, y));
+            break;
+          case Mode::Full: {
+            std::vector<float> tmp(3 * size_t(tile.area()));
+            filter::TileOut f;
+            f.region = tile;
+            f.stride = size_t(tile.width());
+            for (int c = 0; c < 3; ++c) f.rgb[c] = tmp.data() + size_t(c) * tile.area();
+            for (int i = 0; i < K; ++i) {
+              if (cheap)
+                filter::copy_colour(views[i], f);
+              else
+                count(filter::filter_tile(params_, views, i, feat, image, f), tile_px * K * win);
+              for (int c = 0; c < 3; ++c)
+                for (int y = tile.y0; y < tile.y1; ++y)
+                  for (int x = 0; x < tile.width(); ++x)
+                    filter::fold_mean2(pre.row(c, y)[x], pre_lo.row(c, y)[x],
+                                       filter::to_ldr(f.row(c, y)[x], E), i + 1);
+            }
+            in_ldr = true;
+            break;
           }
-          break;
         }
-      }
       // To LDR, fold into the running preview, and 8-bit sRGB.
       for (int y = tile.y0; y < tile.y1; ++y)
         for (int x = 0; x < tile.width(); ++x) {
           const size_t band_i = size_t(y - y0) * W + size_t(tile.x0 - image.x0 + x);
           for (int c = 0; c < 3; ++c) {
             float& v = pre.row(c, y)[x];
-            if (mode_ != Mode::Full) v = filter::to_ldr(v, E);
+            if (!in_ldr) v = filter::to_ldr(v, E);
             if (fold) {
               float hi = buf.plane(buf.prev, c)[band_i], lo = buf.plane(buf.prev, 3 + c)[band_i];
               filter::fold_mean2(hi, lo, v, K);

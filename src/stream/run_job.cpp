@@ -75,6 +75,14 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
   j["ks"] = p.ks;
   j["exposure"] = p.exposure;
   j["agree_tol"] = p.agree_tol;
+  j["weights"] = filter::weights_name(p.weights);
+  if (p.weights == filter::Weights::Adaptive) {
+    j["patch"] = p.patch;
+    j["k_colour"] = p.k_colour;
+    j["k_feature"] = p.k_feature;
+    j["tau"] = p.tau;
+    j["k_var"] = p.k_var;
+  }
   return j;
 }
 

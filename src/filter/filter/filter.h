@@ -24,7 +24,15 @@ enum class Spatial { Linear, Gauss };
 const char* spatial_name(Spatial s);
 bool parse_spatial(const std::string& s, Spatial* out);
 
+// The weights of the progressive and full modes: the paper's fixed constants (Paper), or weights
+// scaled by the noise the passes measure at every pixel (Adaptive, the default; see
+// adaptive_tile).
+enum class Weights { Paper, Adaptive };
+const char* weights_name(Weights w);
+bool parse_weights(const std::string& s, Weights* out);
+
 struct FilterParams {
+  Weights weights = Weights::Adaptive;
   int radius = 3;
   float kc = 0.1f;     // colour: w_c = exp(-sum_rgb (E c_i(p) - E c_j(q))^2 / kc), E = exposure
   float ka = 0.002f;   // albedo: w_a = exp(-sum_rgb (a_i(p) - a_j(q))^2 / ka)
@@ -41,8 +49,26 @@ struct FilterParams {
   // its last-ulp differences would make results depend on the tile layout when a tiny budget
   // forces bands of under 16 rows (with bands of 16k rows the tiles are a fixed grid).
   float agree_tol = -1.0f;
+  // Adaptive weights: colour distances averaged over (2 patch + 1)^2 pixel pairs, in units of
+  // k_colour^2 times the two pixels' variances; feature distances in units of k_feature^2 times
+  // the centre's feature variance or squared gradient (at least tau).
+  int patch = 1;
+  float k_colour = 0.45f;
+  float k_feature = 0.6f;
+  float tau = 1e-3f;
+  // Adaptive weights: a neighbour q weighs vbar_p / (vbar_p + k_var v_q), v_q its variance and
+  // vbar_p the centre's smoothed one, so outliers (fireflies) in one pass lose their weight.
+  // 0: off.
+  float k_var = 1.0f;
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
   bool shortcuts = true;
+  // Rows and columns around a tile that the kernel of this mode reads.
+  int margin(Mode m) const {
+    if (m == Mode::Average) return 0;
+    if (weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full))
+      return radius + patch + 1;
+    return radius;
+  }
   float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
   // Throws shiftstack::Error naming the option if a value is out of range.
   void validate() const;
@@ -97,6 +123,27 @@ TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes,
                      Features f, const Region& image, const TileOut& out);
 void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,
                            Features f, const Region& image, const TileOut& out);
+
+// Adaptive weights (Weights::Adaptive): the output at every pixel centre from all passes,
+//   F(p) = sum_j sum_q W(p, q) S_j(p, q) c_j(q) / sum_j sum_q W(p, q) S_j(p, q),
+// with W one weight per pixel pair, from statistics of the passes (so at least 2 are needed):
+//  - colour: per channel d = ((m_p - m_q)^2 - (v_p + min(v_p, v_q))) / (eps + k_colour^2 (v_p +
+//    v_q)), m the mean over the passes and v the variance of that mean (sample variance / n,
+//    smoothed over 3x3 pixels), averaged over the channels and over the (2 patch + 1)^2 pixel
+//    pairs (p + t, q + t): the robust NL-means distance of Rousselle et al. 2012;
+//  - each feature (albedo, normal, depth relative to the centre's): ((f_p - f_q)^2 - (V_p +
+//    min(V_p, V_q))) / (k_feature^2 max(tau, V_p, |grad f_p|^2)), V the variance of the mean over
+//    the passes (large where what is seen through glass or in a mirror changes between passes);
+//  - W = exp(-max(0, colour, features)), i.e. the minimum of the terms' weights (Rousselle et al.
+//    2013);
+//  - S_j: the spatial term of the distance from p's centre to where pass j sampled q (q plus the
+//    pass's shift there), so shifted passes are placed where they were taken.
+// Non-finite samples are missing; exact shortcuts as in filter_tile. Results do not depend on
+// the tiling (bit for bit). Reads out.region.expand(p.margin(Mode::Full)).
+TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out);
+void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                             const Region& image, const TileOut& out);
 
 // Paper section 6: bilateral filter of the pass average, each neighbour's weight lowered by the
 // spread of its values over the passes. Shifts are ignored.

@@ -1,0 +1,620 @@
+// Adaptive weights (Weights::Adaptive, see filter.h): every weight is scaled by the noise the
+// passes measure at the pixels it compares, so one set of constants fits every noise level.
+//
+// Fast path layout, per tile: the passes' per-pixel statistics over the tile's window once;
+// then per tap offset (dy, dx), in a fixed order, a map of the colour distance of every pixel
+// pair (x, x + offset), summed over the patch by a separable box, one weight per pixel pair, and
+// the K passes' samples accumulated with it. Each pixel's values and sums are formed in the same
+// order whatever the tile, so results do not depend on the tiling.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+#include "core/error.h"
+#include "core/fp_mode.h"
+#include "filter/filter.h"
+#include "kernel_common.h"
+
+namespace shiftstack::filter {
+
+using detail::clamp_arg;
+using detail::exp_neg;
+using detail::group_constant;
+using detail::spatial_weight;
+
+const char* weights_name(Weights w) {
+  return w == Weights::Paper ? "paper" : "adaptive";
+}
+
+bool parse_weights(const std::string& s, Weights* out) {
+  for (Weights w : {Weights::Paper, Weights::Adaptive})
+    if (s == weights_name(w)) {
+      *out = w;
+      return true;
+    }
+  return false;
+}
+
+namespace {
+
+constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
+constexpr int kNumFeat = 7;     // feature channels: albedo R, G, B, normal x, y, z, depth
+
+Channel feature_channel(int i) {
+  return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
+                    (i < 6 ? i % 3 : 0));
+}
+
+// Per-pixel statistics of the passes over a region, one plane per quantity.
+struct Stats {
+  Region win;
+  int w = 0;
+  std::vector<float> cnt;           // passes whose colour is finite
+  std::vector<float> m[3];          // mean colour over those (0 where none)
+  std::vector<float> v[3];          // variance of that mean; -1 where unknown (under 2 samples)
+  std::vector<float> fm[kNumFeat];  // feature means over all passes
+  std::vector<float> fv[3];         // variance of the mean, summed over the feature's channels
+  void reset(const Region& r, Features f) {
+    win = r;
+    w = r.width();
+    const size_t n = size_t(r.area());
+    cnt.assign(n, 0.0f);
+    for (int c = 0; c < 3; ++c) {
+      m[c].assign(n, 0.0f);
+      v[c].assign(n, -1.0f);
+    }
+    const bool on[3] = {f.albedo, f.normal, f.depth};
+    for (int i = 0; i < kNumFeat; ++i) fm[i].assign(on[i < 3 ? 0 : (i < 6 ? 1 : 2)] ? n : 0, 0.0f);
+    for (int g = 0; g < 3; ++g) fv[g].assign(on[g] ? n : 0, 0.0f);
+  }
+  size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
+};
+
+// Means relative to the first value (so equal samples give that value exactly), then the sum of
+// squared deviations.
+void compute_stats(const std::vector<PassView>& passes, Stats& s) {
+  const int K = int(passes.size());
+  const Region r = s.win;
+  const int n = r.width();
+  std::vector<float> ref(n), sum(n), ss(n), ok(size_t(K) * n);
+  for (int y = r.y0; y < r.y1; ++y) {
+    const size_t row0 = s.idx(r.x0, y);
+    float* cnt = s.cnt.data() + row0;
+    for (int j = 0; j < K; ++j) {
+      const PassView& pv = passes[j];
+      const float *pr = pv.row(Channel::R, y) + (r.x0 - pv.x_origin),
+                  *pg = pv.row(Channel::G, y) + (r.x0 - pv.x_origin),
+                  *pb = pv.row(Channel::B, y) + (r.x0 - pv.x_origin);
+      float* o = ok.data() + size_t(j) * n;
+      for (int x = 0; x < n; ++x) {
+        const float t = pr[x] + pg[x] + pb[x];
+        o[x] = (t - t) == 0.0f ? 1.0f : 0.0f;
+        cnt[x] += o[x];
+      }
+    }
+    for (int c = 0; c < 3; ++c) {
+      const Channel ch = channel_at(c);
+      std::fill(ref.begin(), ref.end(), 0.0f);
+      std::fill(sum.begin(), sum.end(), 0.0f);
+      std::fill(ss.begin(), ss.end(), 0.0f);
+      std::vector<float> have(n, 0.0f);
+      for (int j = 0; j < K; ++j) {
+        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
+        const float* o = ok.data() + size_t(j) * n;
+        for (int x = 0; x < n; ++x) {
+          const float v = o[x] != 0.0f ? pc[x] : 0.0f;
+          const bool first = o[x] != 0.0f && have[x] == 0.0f;
+          ref[x] = first ? v : ref[x];
+          have[x] = o[x] != 0.0f ? 1.0f : have[x];
+          sum[x] += o[x] != 0.0f ? v - ref[x] : 0.0f;
+        }
+      }
+      float* m = s.m[c].data() + row0;
+      for (int x = 0; x < n; ++x) m[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
+      for (int j = 0; j < K; ++j) {
+        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
+        const float* o = ok.data() + size_t(j) * n;
+        for (int x = 0; x < n; ++x) {
+          const float d = o[x] != 0.0f ? pc[x] - m[x] : 0.0f;
+          ss[x] += d * d;
+        }
+      }
+      float* v = s.v[c].data() + row0;
+      for (int x = 0; x < n; ++x)
+        v[x] = cnt[x] >= 2.0f ? ss[x] / ((cnt[x] - 1.0f) * cnt[x]) : -1.0f;
+    }
+    // Features: over all passes (a non-finite feature makes the mean non-finite, compared below
+    // only for equality).
+    for (int i = 0; i < kNumFeat; ++i) {
+      if (s.fm[i].empty()) continue;
+      const Channel ch = feature_channel(i);
+      // A plain sum: equal samples give equal means (what the comparison needs), and a sample of
+      // +inf (sky) makes the mean +inf.
+      std::fill(sum.begin(), sum.end(), 0.0f);
+      for (int j = 0; j < K; ++j) {
+        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
+        for (int x = 0; x < n; ++x) sum[x] += pc[x];
+      }
+      float* m = s.fm[i].data() + row0;
+      for (int x = 0; x < n; ++x) m[x] = sum[x] / float(K);
+      std::fill(ss.begin(), ss.end(), 0.0f);
+      for (int j = 0; j < K; ++j) {
+        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
+        for (int x = 0; x < n; ++x) ss[x] += (pc[x] - m[x]) * (pc[x] - m[x]);
+      }
+      float* fv = s.fv[i < 3 ? 0 : (i < 6 ? 1 : 2)].data() + row0;
+      const float scale = K >= 2 ? 1.0f / (float(K - 1) * float(K)) : 0.0f;
+      for (int x = 0; x < n; ++x) {
+        const float v = ss[x] * scale;
+        fv[x] += (v - v) == 0.0f ? v : 0.0f;
+      }
+    }
+  }
+}
+
+// Colour variances averaged over the 3x3 pixels (inside `image`) where they are known, for the
+// pixels of `inner` (inside s.win shrunk by 1 where the image goes on); -1 where none is known.
+void smooth_variance(const Stats& s, const Region& inner, const Region& image,
+                     std::vector<float> (&sv)[3]) {
+  for (int c = 0; c < 3; ++c) {
+    sv[c].assign(s.cnt.size(), -1.0f);
+    for (int y = inner.y0; y < inner.y1; ++y)
+      for (int x = inner.x0; x < inner.x1; ++x) {
+        float sum = 0.0f, n = 0.0f;
+        for (int ty = -1; ty <= 1; ++ty) {
+          if (y + ty < image.y0 || y + ty >= image.y1) continue;
+          for (int tx = -1; tx <= 1; ++tx) {
+            if (x + tx < image.x0 || x + tx >= image.x1) continue;
+            const float v = s.v[c][s.idx(x + tx, y + ty)];
+            sum += v >= 0.0f ? v : 0.0f;
+            n += v >= 0.0f ? 1.0f : 0.0f;
+          }
+        }
+        sv[c][s.idx(x, y)] = n > 0.0f ? sum / n : -1.0f;
+      }
+  }
+}
+
+// Squared gradient magnitude of a feature mean at (x, y): central differences, one-sided at the
+// image border, 0 where not finite.
+template <class Get>
+double gradient2(Get get, int x, int y, const Region& image) {
+  auto diff = [&](int ax, int ay, int bx, int by, double h) {
+    return (get(bx, by) - get(ax, ay)) / h;
+  };
+  double gx = 0, gy = 0;
+  if (image.width() > 1) {
+    const int a = std::max(image.x0, x - 1), b = std::min(image.x1 - 1, x + 1);
+    gx = diff(a, y, b, y, double(b - a));
+  }
+  if (image.height() > 1) {
+    const int a = std::max(image.y0, y - 1), b = std::min(image.y1 - 1, y + 1);
+    gy = diff(x, a, x, b, double(b - a));
+  }
+  const double g = gx * gx + gy * gy;
+  return std::isfinite(g) ? g : 0.0;
+}
+
+// Feature term of a pixel pair: the normalised distance (0 if the means are equal, 87 if one is
+// not finite), clamped below at 0 by the caller.
+inline float feature_term(float d2, bool equal, bool finite, float vp, float vq, float denom) {
+  const float t = (d2 - (vp + std::min(vp, vq))) / denom;
+  return equal ? 0.0f : (finite ? t : 87.0f);
+}
+
+// A neighbour's weight for its noise: vbar_p / (vbar_p + k v_q), 1 where a variance is unknown
+// or both are 0.
+inline float noise_factor(float vbar, float vq, float k) {
+  if (!(vbar >= 0.0f) || !(vq >= 0.0f) || k <= 0.0f) return 1.0f;
+  const float d = vbar + k * vq;
+  return d > 0.0f ? vbar / d : 1.0f;
+}
+
+struct Acc {
+  std::vector<float> nr, ng, nb, den;
+  void reset(size_t n) {
+    nr.assign(n, 0.0f);
+    ng.assign(n, 0.0f);
+    nb.assign(n, 0.0f);
+    den.assign(n, 0.0f);
+  }
+};
+
+// The weights of one offset along one output row, then the K passes' samples folded in.
+__attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distance_row(
+    int n, const float* cp, const float* cq, const float* mp0, const float* mp1, const float* mp2,
+    const float* mq0, const float* mq1, const float* mq2, const float* vp0, const float* vp1,
+    const float* vp2, const float* vq0, const float* vq1, const float* vq2, float kc2, float* d,
+    float* valid) {
+  const float* mp[3] = {mp0, mp1, mp2};
+  const float* mq[3] = {mq0, mq1, mq2};
+  const float* vp[3] = {vp0, vp1, vp2};
+  const float* vq[3] = {vq0, vq1, vq2};
+  for (int x = 0; x < n; ++x) {
+    float sum = 0.0f;
+    bool ok = cp[x] > 0.0f && cq[x] > 0.0f;
+    for (int c = 0; c < 3; ++c) {
+      const float a = vp[c][x], b = vq[c][x];
+      ok = ok && a >= 0.0f && b >= 0.0f;
+      const float dm = mp[c][x] - mq[c][x];
+      sum += (dm * dm - (a + std::min(a, b))) / (kEps + kc2 * (a + b));
+    }
+    d[x] = ok ? sum * (1.0f / 3.0f) : 0.0f;
+    valid[x] = ok ? 1.0f : 0.0f;
+  }
+}
+
+__attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pass(
+    int n, const float* w, float ws, float qdx, float qdy, const float* sx, const float* sy,
+    float inv_2s2, bool linear, const float* mp0, const float* mp1, const float* mp2,
+    const float* r, const float* g, const float* b, float* nr, float* ng, float* nb, float* den) {
+  for (int x = 0; x < n; ++x) {
+    float s = ws;
+    if (sx) {
+      const float ex = qdx + sx[x], ey = qdy + sy[x];
+      const float d2 = ex * ex + ey * ey;
+      s = exp_neg(clamp_arg((linear ? std::sqrt(d2) : d2) * inv_2s2));
+    }
+    const float t = r[x] + g[x] + b[x];
+    const bool ok = (t - t) == 0.0f;
+    const float wt = ok ? w[x] * s : 0.0f;
+    const float qr = ok ? r[x] : 0.0f, qg = ok ? g[x] : 0.0f, qb = ok ? b[x] : 0.0f;
+    nr[x] += wt * (mp0[x] - qr);
+    ng[x] += wt * (mp1[x] - qg);
+    nb[x] += wt * (mp2[x] - qb);
+    den[x] += wt;
+  }
+}
+
+}  // namespace
+
+TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out) {
+  const Region o = out.region;
+  TileWork work;
+  if (o.empty()) return work;
+  const ScopedFpMode ieee(ScopedFpMode::Ieee);
+  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
+  const int R = p.radius, F = p.patch, K = int(passes.size());
+  const Region win = o.expand(R).intersect(image);
+  if (p.shortcuts) {
+    if (f.albedo && group_constant(passes, win, ChannelGroup::Albedo, false)) f.albedo = false;
+    if (f.normal && group_constant(passes, win, ChannelGroup::Normal, false)) f.normal = false;
+    if (f.depth && group_constant(passes, win, ChannelGroup::Depth, false)) f.depth = false;
+  }
+  work.terms = f;
+  if (p.shortcuts && group_constant(passes, win, ChannelGroup::Color, true)) {
+    copy_colour(passes[0], out);  // every sample is this value: so is every weighted mean
+    work.constant_colour = true;
+    return work;
+  }
+
+  // Statistics: raw over the window grown by patch + 1, smoothed variance over it grown by patch.
+  Stats st;
+  st.reset(o.expand(R + F + 1).intersect(image), f);
+  compute_stats(passes, st);
+  std::vector<float> sv[3];
+  smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
+
+  // Per centre pixel: feature denominators k_f^2 max(tau, V_p, |grad_p|^2).
+  const int n = o.width(), h = o.height();
+  const size_t tn = size_t(n) * h;
+  const float kf2 = p.k_feature * p.k_feature, kc2 = p.k_colour * p.k_colour;
+  std::vector<float> fden[3];
+  const bool on[3] = {f.albedo, f.normal, f.depth};
+  for (int g = 0; g < 3; ++g) {
+    if (!on[g]) continue;
+    fden[g].assign(tn, 0.0f);
+    const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+    for (int y = o.y0; y < o.y1; ++y)
+      for (int x = o.x0; x < o.x1; ++x) {
+        double g2 = 0;
+        for (int c = c0; c < c1; ++c)
+          g2 += gradient2([&](int xx, int yy) { return double(st.fm[c][st.idx(xx, yy)]); }, x, y,
+                          image);
+        const size_t i = st.idx(x, y);
+        double tau = p.tau;
+        if (g == 2) {
+          const double z = st.fm[6][i];
+          tau *= std::isfinite(z) ? z * z : 0.0;
+        }
+        const double d = double(kf2) * std::max({tau, double(st.fv[g][i]), g2});
+        fden[g][size_t(y - o.y0) * n + (x - o.x0)] = float(d);
+      }
+  }
+
+  // Spatial terms: per (pass, offset) for constant shifts; per-pixel shifts over the window.
+  const detail::ShiftPlanes planes(passes, win);
+  const bool per_pixel = planes.per_pixel;
+  const int D = 2 * R + 1;
+  std::vector<float> wg(size_t(K) * D * D, 1.0f);
+  if (!per_pixel) {
+    for (int j = 0; j < K; ++j)
+      for (int dy = -R; dy <= R; ++dy)
+        for (int dx = -R; dx <= R; ++dx)
+          wg[(size_t(j) * D + (dy + R)) * D + (dx + R)] = float(spatial_weight(
+              p, dx + double(passes[j].shift.constant.x), dy + double(passes[j].shift.constant.y)));
+  }
+  const double sg = p.sigma_value();
+  const float inv_2s2 = float(1.0 / (2.0 * sg * sg));
+  const bool linear = p.spatial == Spatial::Linear;
+
+  // Noise of each neighbour against the centre's: raw variance sums (every pixel of the window)
+  // and the smoothed sum at each centre; a neighbour weighs vbar_p / (vbar_p + k_var v_q).
+  std::vector<float> vraw(st.cnt.size()), vbar(tn);
+  for (size_t i = 0; i < vraw.size(); ++i) {
+    const float a = st.v[0][i], b = st.v[1][i], c = st.v[2][i];
+    vraw[i] = a >= 0.0f && b >= 0.0f && c >= 0.0f ? a + b + c : -1.0f;
+  }
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      const size_t i = st.idx(x, y);
+      const float a = sv[0][i], b = sv[1][i], c = sv[2][i];
+      vbar[size_t(y - o.y0) * n + (x - o.x0)] =
+          a >= 0.0f && b >= 0.0f && c >= 0.0f ? a + b + c : -1.0f;
+    }
+  const float kvar = p.k_var;
+
+  // Centre means over the tile, contiguous rows.
+  std::vector<float> mp(3 * tn);
+  for (int c = 0; c < 3; ++c)
+    for (int y = o.y0; y < o.y1; ++y)
+      std::copy_n(st.m[c].data() + st.idx(o.x0, y), n, mp.data() + c * tn + size_t(y - o.y0) * n);
+
+  // Distance maps over the tile grown by the patch (not clipped: outside the image they are 0).
+  const Region pr = o.expand(F);
+  const int pw = pr.width(), ph = pr.height();
+  std::vector<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
+      hv(size_t(n) * ph), wrow(tn);
+  Acc acc;
+  acc.reset(tn);
+  for (int dy = -R; dy <= R; ++dy)
+    for (int dx = -R; dx <= R; ++dx) {
+      // 1. colour distance of each pixel pair (x, x + offset) over the grown tile
+      std::fill(dmap.begin(), dmap.end(), 0.0f);
+      std::fill(vmap.begin(), vmap.end(), 0.0f);
+      for (int y = pr.y0; y < pr.y1; ++y) {
+        if (y < image.y0 || y >= image.y1 || y + dy < image.y0 || y + dy >= image.y1) continue;
+        const int xa = std::max({pr.x0, image.x0, image.x0 - dx}),
+                  xb = std::min({pr.x1, image.x1, image.x1 - dx});
+        if (xa >= xb) continue;
+        const size_t ip = st.idx(xa, y), iq = st.idx(xa + dx, y + dy);
+        const size_t at = size_t(y - pr.y0) * pw + (xa - pr.x0);
+        colour_distance_row(xb - xa, st.cnt.data() + ip, st.cnt.data() + iq, st.m[0].data() + ip,
+                            st.m[1].data() + ip, st.m[2].data() + ip, st.m[0].data() + iq,
+                            st.m[1].data() + iq, st.m[2].data() + iq, sv[0].data() + ip,
+                            sv[1].data() + ip, sv[2].data() + ip, sv[0].data() + iq,
+                            sv[1].data() + iq, sv[2].data() + iq, kc2, dmap.data() + at,
+                            vmap.data() + at);
+      }
+      // 2. box over the patch: horizontal, then vertical (the same order for every pixel)
+      for (int yy = 0; yy < ph; ++yy)
+        for (int x = 0; x < n; ++x) {
+          float sd = 0.0f, sv = 0.0f;
+          for (int t = 0; t <= 2 * F; ++t) {
+            sd += dmap[size_t(yy) * pw + x + t];
+            sv += vmap[size_t(yy) * pw + x + t];
+          }
+          hd[size_t(yy) * n + x] = sd;
+          hv[size_t(yy) * n + x] = sv;
+        }
+      // 3. one weight per pixel pair
+      for (int y = o.y0; y < o.y1; ++y) {
+        float* w = wrow.data() + size_t(y - o.y0) * n;
+        std::fill_n(w, n, 0.0f);
+        if (y + dy < image.y0 || y + dy >= image.y1) continue;
+        const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
+        for (int x = xa; x < xb; ++x) {
+          const int lx = x - o.x0, ly = y - o.y0;
+          float sd = 0.0f, sv = 0.0f;
+          for (int t = 0; t <= 2 * F; ++t) {
+            sd += hd[size_t(ly + t) * n + lx];
+            sv += hv[size_t(ly + t) * n + lx];
+          }
+          float arg = sv > 0.0f ? sd / sv : 0.0f;
+          const size_t ip = st.idx(x, y), iq = st.idx(x + dx, y + dy);
+          const size_t ti = size_t(ly) * n + lx;
+          for (int g = 0; g < 3; ++g) {
+            if (!on[g]) continue;
+            const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+            float d2 = 0.0f;
+            bool equal = true;
+            for (int c = c0; c < c1; ++c) {
+              const float a = st.fm[c][ip], b = st.fm[c][iq];
+              equal = equal && a == b;
+              d2 += (a - b) * (a - b);
+            }
+            const bool finite = (d2 - d2) == 0.0f;
+            arg = std::max(
+                arg, feature_term(d2, equal, finite, st.fv[g][ip], st.fv[g][iq], fden[g][ti]));
+          }
+          arg = arg > 0.0f ? arg : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
+          w[lx] = st.cnt[iq] > 0.0f
+                      ? exp_neg(clamp_arg(arg)) * noise_factor(vbar[ti], vraw[iq], kvar)
+                      : 0.0f;
+        }
+      }
+      // 4. the K passes' samples at the neighbour, with the spatial term of where each was taken
+      for (int y = o.y0; y < o.y1; ++y) {
+        const int yq = y + dy;
+        if (yq < image.y0 || yq >= image.y1) continue;
+        const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
+        if (xa >= xb) continue;
+        const size_t ti = size_t(y - o.y0) * n + (xa - o.x0);
+        for (int j = 0; j < K; ++j) {
+          const PassView& v = passes[j];
+          const int off = xa + dx - v.x_origin;
+          const float* sxp = per_pixel ? planes.x(j, xa + dx, yq) : nullptr;
+          const float* syp = per_pixel ? planes.y(j, xa + dx, yq) : nullptr;
+          accumulate_pass(xb - xa, wrow.data() + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
+                          float(dx), float(dy), sxp, syp, inv_2s2, linear, mp.data() + ti,
+                          mp.data() + tn + ti, mp.data() + 2 * tn + ti, v.row(Channel::R, yq) + off,
+                          v.row(Channel::G, yq) + off, v.row(Channel::B, yq) + off,
+                          acc.nr.data() + ti, acc.ng.data() + ti, acc.nb.data() + ti,
+                          acc.den.data() + ti);
+        }
+      }
+    }
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = 0; x < n; ++x) {
+      const size_t i = size_t(y - o.y0) * n + x;
+      const float den = acc.den[i];
+      out.row(0, y)[x] = den > 0.0f ? mp[i] - acc.nr[i] / den : mp[i];
+      out.row(1, y)[x] = den > 0.0f ? mp[tn + i] - acc.ng[i] / den : mp[tn + i];
+      out.row(2, y)[x] = den > 0.0f ? mp[2 * tn + i] - acc.nb[i] / den : mp[2 * tn + i];
+    }
+  return work;
+}
+
+// ---- plain reference ---------------------------------------------------------------------------
+
+void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                             const Region& image, const TileOut& out) {
+  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
+  const int R = p.radius, F = p.patch, K = int(passes.size());
+  struct Px {
+    int cnt = 0;
+    double m[3] = {0, 0, 0}, v[3] = {-1, -1, -1};
+    double fm[kNumFeat] = {}, fv[3] = {};
+  };
+  const Region reg = out.region.expand(R + F + 1).intersect(image);
+  std::vector<Px> px(size_t(reg.area()));
+  auto at = [&](int x, int y) -> Px& {
+    return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
+  };
+  for (int y = reg.y0; y < reg.y1; ++y)
+    for (int x = reg.x0; x < reg.x1; ++x) {
+      Px& s = at(x, y);
+      std::vector<int> ok;
+      for (int j = 0; j < K; ++j) {
+        const double t = double(passes[j].at(Channel::R, x, y)) + passes[j].at(Channel::G, x, y) +
+                         passes[j].at(Channel::B, x, y);
+        if (std::isfinite(t)) ok.push_back(j);
+      }
+      s.cnt = int(ok.size());
+      for (int c = 0; c < 3; ++c) {
+        double sum = 0;
+        for (int j : ok) sum += passes[j].at(channel_at(c), x, y);
+        s.m[c] = s.cnt ? sum / s.cnt : 0.0;
+        if (s.cnt >= 2) {
+          double ss = 0;
+          for (int j : ok) ss += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
+          s.v[c] = ss / (s.cnt - 1) / s.cnt;
+        }
+      }
+      for (int i = 0; i < kNumFeat; ++i) {
+        double sum = 0;
+        for (int j = 0; j < K; ++j) sum += passes[j].at(feature_channel(i), x, y);
+        s.fm[i] = sum / K;
+        double ss = 0;
+        for (int j = 0; j < K; ++j)
+          ss += std::pow(passes[j].at(feature_channel(i), x, y) - s.fm[i], 2);
+        const double v = ss / (K - 1) / K;
+        s.fv[i < 3 ? 0 : (i < 6 ? 1 : 2)] += std::isfinite(v) ? v : 0.0;
+      }
+    }
+  auto smoothed = [&](int x, int y, int c) {
+    double sum = 0;
+    int n = 0;
+    for (int ty = -1; ty <= 1; ++ty)
+      for (int tx = -1; tx <= 1; ++tx)
+        if (image.contains(x + tx, y + ty) && at(x + tx, y + ty).v[c] >= 0) {
+          sum += at(x + tx, y + ty).v[c];
+          ++n;
+        }
+    return n ? sum / n : -1.0;
+  };
+  const bool on[3] = {f.albedo, f.normal, f.depth};
+  const double kc2 = double(p.k_colour) * p.k_colour, kf2 = double(p.k_feature) * p.k_feature;
+  for (int y = out.region.y0; y < out.region.y1; ++y)
+    for (int x = out.region.x0; x < out.region.x1; ++x) {
+      const Px& sp = at(x, y);
+      double fden[3] = {};
+      for (int g = 0; g < 3; ++g) {
+        if (!on[g]) continue;
+        const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+        double g2 = 0;
+        for (int c = c0; c < c1; ++c)
+          g2 += gradient2([&](int xx, int yy) { return at(xx, yy).fm[c]; }, x, y, image);
+        const double tau =
+            g == 2 ? p.tau * (std::isfinite(sp.fm[6]) ? sp.fm[6] * sp.fm[6] : 0.0) : double(p.tau);
+        fden[g] = kf2 * std::max({tau, sp.fv[g], g2});
+      }
+      double num[3] = {0, 0, 0}, den = 0;
+      for (int dy = -R; dy <= R; ++dy)
+        for (int dx = -R; dx <= R; ++dx) {
+          const int qx = x + dx, qy = y + dy;
+          if (!image.contains(qx, qy)) continue;
+          const Px& sq = at(qx, qy);
+          if (sq.cnt == 0) continue;
+          // colour: mean over the patch pairs where both pixels have a mean and a variance
+          double sd = 0;
+          int nv = 0;
+          for (int ty = -F; ty <= F; ++ty)
+            for (int tx = -F; tx <= F; ++tx) {
+              const int ax = x + tx, ay = y + ty, bx = qx + tx, by = qy + ty;
+              if (!image.contains(ax, ay) || !image.contains(bx, by)) continue;
+              const Px &a = at(ax, ay), &b = at(bx, by);
+              if (a.cnt == 0 || b.cnt == 0) continue;
+              double d = 0;
+              bool ok = true;
+              for (int c = 0; c < 3; ++c) {
+                const double va = smoothed(ax, ay, c), vb = smoothed(bx, by, c);
+                if (va < 0 || vb < 0) ok = false;
+                d += (std::pow(a.m[c] - b.m[c], 2) - (va + std::min(va, vb))) /
+                     (kEps + kc2 * (va + vb));
+              }
+              if (!ok) continue;
+              sd += d / 3;
+              ++nv;
+            }
+          double arg = nv ? sd / nv : 0.0;
+          for (int g = 0; g < 3; ++g) {
+            if (!on[g]) continue;
+            const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+            double d2 = 0;
+            bool equal = true;
+            for (int c = c0; c < c1; ++c) {
+              equal = equal && sp.fm[c] == sq.fm[c];
+              d2 += std::pow(sp.fm[c] - sq.fm[c], 2);
+            }
+            double t;
+            if (equal)
+              t = 0;
+            else if (!std::isfinite(d2))
+              t = 87;
+            else
+              t = (d2 - (sp.fv[g] + std::min(sp.fv[g], sq.fv[g]))) / fden[g];
+            if (std::isnan(t)) t = 0;
+            arg = std::max(arg, t);
+          }
+          double W = std::exp(-std::clamp(arg, 0.0, 87.0));
+          if (p.k_var > 0) {
+            double vb = 0, vq = 0;
+            bool known = true;
+            for (int c = 0; c < 3; ++c) {
+              const double a = smoothed(x, y, c);
+              known = known && a >= 0 && sq.v[c] >= 0;
+              vb += a;
+              vq += sq.v[c];
+            }
+            if (known && vb + p.k_var * vq > 0) W *= vb / (vb + p.k_var * vq);
+          }
+          for (int j = 0; j < K; ++j) {
+            const PassView& v = passes[j];
+            const double c[3] = {v.at(Channel::R, qx, qy), v.at(Channel::G, qx, qy),
+                                 v.at(Channel::B, qx, qy)};
+            if (!std::isfinite(c[0] + c[1] + c[2])) continue;
+            const Shift s = v.shift.at(qx, qy);
+            const double w = W * spatial_weight(p, dx + double(s.x), dy + double(s.y));
+            for (int k = 0; k < 3; ++k) num[k] += w * c[k];
+            den += w;
+          }
+        }
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x - out.region.x0] = float(den > 0 ? num[c] / den : sp.m[c]);
+    }
+}
+
+}  // namespace shiftstack::filter

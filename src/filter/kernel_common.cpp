@@ -1,0 +1,45 @@
+#include "kernel_common.h"
+
+namespace shiftstack::filter::detail {
+
+namespace {
+bool constant_over(const std::vector<PassView>& passes, const Region& win, Channel c, bool finite) {
+  const float v0 = passes[0].at(c, win.x0, win.y0);
+  if (!(v0 == v0) || (finite && !std::isfinite(v0))) return false;
+  for (const PassView& v : passes)
+    for (int y = win.y0; y < win.y1; ++y) {
+      const float* row = v.row(c, y) - v.x_origin;
+      bool same = true;
+      for (int x = win.x0; x < win.x1; ++x) same &= row[x] == v0;
+      if (!same) return false;
+    }
+  return true;
+}
+}  // namespace
+
+bool group_constant(const std::vector<PassView>& passes, const Region& win, ChannelGroup g,
+                    bool finite) {
+  for (Channel c : ChannelSet::of_groups({g}).list())
+    if (!constant_over(passes, win, c, finite)) return false;
+  return true;
+}
+
+ShiftPlanes::ShiftPlanes(const std::vector<PassView>& passes, const Region& window) : win(window) {
+  for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
+  if (!per_pixel) return;
+  area = size_t(win.area());
+  xy.resize(passes.size() * 2 * area);
+  for (size_t j = 0; j < passes.size(); ++j)
+    for (int py = win.y0; py < win.y1; ++py) {
+      const PassShift& ps = passes[j].shift;
+      float* px = xy.data() + j * 2 * area + size_t(py - win.y0) * win.width();
+      if (ps.per_pixel) {
+        sobol_shift_row(ps.seed, py, ps.index, win.x0, win.width(), px, px + area);
+      } else {
+        std::fill(px, px + win.width(), ps.constant.x);
+        std::fill(px + area, px + area + win.width(), ps.constant.y);
+      }
+    }
+}
+
+}  // namespace shiftstack::filter::detail

@@ -1,0 +1,66 @@
+// Internal to the filter library: what the kernels share (a branch-free exp, the spatial term,
+// per-pixel shift planes, the test for a channel group with one value over a window).
+#pragma once
+
+#include <bit>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "filter/filter.h"
+
+namespace shiftstack::filter::detail {
+
+// exp(-a) for a in [0, 87]: Cody-Waite reduction and a degree-7 polynomial; relative error
+// about 1e-7. Plain arithmetic only, so scalar and vector code give the same bits.
+inline float exp_neg(float a) {
+  const float x = -a;
+  const float t = x * 1.44269504088896341f;
+  const int i = int(t - 0.5f);  // t <= 0: truncation of t - 0.5 rounds to nearest
+  const float fi = float(i);
+  float r = x - fi * 0.693359375f;
+  r = r - fi * -2.12194440e-4f;
+  float p = 1.98412698e-4f;
+  p = p * r + 1.38888889e-3f;
+  p = p * r + 8.33333333e-3f;
+  p = p * r + 4.16666667e-2f;
+  p = p * r + 1.66666667e-1f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  const float scale = std::bit_cast<float>(uint32_t(i + 127) << 23);
+  return p * scale;
+}
+
+inline float clamp_arg(float a) {
+  return a < 87.0f ? a : 87.0f;
+}  // NaN -> 87 as well
+
+// The spatial term for an offset (dx, dy) between a pixel's position and a sample's.
+inline double spatial_weight(const FilterParams& p, double dx, double dy) {
+  const double s = p.sigma_value();
+  const double d2 = dx * dx + dy * dy;
+  const double d = p.spatial == Spatial::Linear ? std::sqrt(d2) : d2;
+  return std::exp(-d / (2.0 * s * s));
+}
+
+// True if every channel of group g has one value (the same bits up to the sign of zero) over
+// `win` in every pass; false for NaN, and with `finite` for infinities too.
+bool group_constant(const std::vector<PassView>& passes, const Region& win, ChannelGroup g,
+                    bool finite = false);
+
+// Every pass's shift at every pixel of a window (from the pass's seed and index where it is per
+// pixel), for the kernels' spatial terms; empty where all passes have constant shifts.
+struct ShiftPlanes {
+  Region win;
+  size_t area = 0;
+  bool per_pixel = false;
+  std::vector<float> xy;  // pass j: x plane, then y plane
+  ShiftPlanes(const std::vector<PassView>& passes, const Region& window);
+  const float* x(int j, int px, int py) const {
+    return xy.data() + size_t(j) * 2 * area + size_t(py - win.y0) * win.width() + (px - win.x0);
+  }
+  const float* y(int j, int px, int py) const { return x(j, px, py) + area; }
+};
+
+}  // namespace shiftstack::filter::detail
