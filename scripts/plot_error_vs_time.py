@@ -21,8 +21,10 @@ for r in rows:
               "ref_noise_relmse"):
         r[k] = float(r[k])
 
-LABEL = {"average": "plain average", "progressive": "shiftstack progressive (default)",
-         "full": "shiftstack full", "noshift": "shiftstack noshift (sec. 6)",
+LABEL = {"average": "plain average", "progressive": "shiftstack default (adaptive weights)",
+         "paper": "paper's filter and constants (progressive)",
+         "paper_full": "paper's constants, full mode", "full": "shiftstack full",
+         "noshift": "shiftstack noshift (sec. 6)",
          "bilateral_1image": "cross-bilateral, 1 image", "opencv_bilateral": "OpenCV bilateral",
          "opencv_nlmeans": "OpenCV NL-means"}
 
@@ -36,11 +38,16 @@ fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
 for ax, key, title in ((axes[0], "relmse", "relMSE (LDR)"), (axes[1], "edge_relmse", "relMSE on edges")):
     for method in ("average", "progressive"):
         for run, style in ((16, "-o"), (4, "--x")):
+            if not series(method, run):
+                continue
             pts = series(method, run)
             ax.plot([p["wall_s"] for p in pts], [p[key] for p in pts], style, ms=3,
                     label=f"{LABEL[method]}, N={run} run")
-    for method in ("full", "noshift", "bilateral_1image", "opencv_bilateral", "opencv_nlmeans"):
+    for method in ("paper", "paper_full", "full", "noshift", "bilateral_1image",
+                   "opencv_bilateral", "opencv_nlmeans"):
         pts = series(method)
+        if not pts:
+            continue
         ax.plot([p["wall_s"] for p in pts], [p[key] for p in pts], "-s", ms=4, label=LABEL[method])
     noise = rows[0]["ref_noise_relmse"]
     if noise > 0 and key == "relmse":
@@ -53,29 +60,31 @@ for ax, key, title in ((axes[0], "relmse", "relMSE (LDR)"), (axes[1], "edge_relm
 axes[1].legend(fontsize=7, loc="upper right")
 fig.suptitle(f"builtin:{name}, {width}x{height}, {spp} spp per pass")
 fig.tight_layout()
-plot_path = os.path.join(docs, f"quality_{name}.png")
+plot_path = os.path.join(docs, f"quality_{name if spp == '4' else name + '-s' + spp}.png")
 fig.savefig(plot_path, dpi=110)
 
 # Crops: tone-mapped images around an edge and a caustic.
 ref = 0.5 * (load(f"{out}/ref/pass_0000.exr") + load(f"{out}/ref/pass_0001.exr"))
 images = [("reference", ref), ("plain average", load(f"{out}/run16/average.exr")),
-          ("progressive", load(f"{out}/run16/preview.exr")),
-          ("full", load(f"{out}/run16/modes/full/preview.exr")),
+          ("shiftstack (adaptive)", load(f"{out}/run16/preview.exr")),
+          ("paper's constants", load(f"{out}/run16/modes/paper/preview.exr")),
           ("noshift", load(f"{out}/run16/modes/noshift/preview.exr")),
           ("bilateral 1 image", load(f"{out}/bilateral16/preview.exr")),
           ("OpenCV bilateral", load(f"{out}/cv16/opencv_bilateral.exr")),
           ("OpenCV NL-means", load(f"{out}/cv16/opencv_nlmeans.exr"))]
 boxes = [("sphere edge", (0.18, 0.55, 0.45, 0.85)), ("caustic", (0.55, 0.68, 0.85, 0.98))]
-crop_grid(images, boxes, os.path.join(docs, f"crops_{name}.png"), size=(2.0, 2.2))
+crop_grid(images, boxes, os.path.join(docs, f"crops_{name if spp == '4' else name + '-s' + spp}.png"),
+          size=(2.0, 2.2))
 
-# Table at equal time: each method's point against the plain average interpolated (log-log) to the
-# same wall time; beyond the last measured point the average is extrapolated as relMSE ~ 1/time.
-avg = series("average", 16)
-def average_at(t, key):
-    ts = [p["wall_s"] for p in avg]
-    es = [p[key] for p in avg]
+# Table at equal time: each method's point against the plain average and against the default
+# (the N = 16 run's progressive previews, one per pass), interpolated (log-log) to the same wall
+# time; beyond the last measured point a curve is extrapolated as error ~ 1/time, before the first
+# it is held at its first value (the default's first preview is the paper's filter of one pass).
+def curve_at(curve, t, key, extrapolate_before=True):
+    ts = [p["wall_s"] for p in curve]
+    es = [p[key] for p in curve]
     if t <= ts[0]:
-        return es[0] * ts[0] / t
+        return es[0] * ts[0] / t if extrapolate_before else es[0]
     if t >= ts[-1]:
         return es[-1] * ts[-1] / t
     for k in range(1, len(ts)):
@@ -84,7 +93,14 @@ def average_at(t, key):
             return math.exp(math.log(es[k - 1]) + f * (math.log(es[k]) - math.log(es[k - 1])))
     return es[-1]
 
-lines = [f"<!-- quality:{name} begin -->",
+
+avg = series("average", 16)
+default = series("progressive", 16)
+average_at = lambda t, key: curve_at(avg, t, key)  # noqa: E731
+default_at = lambda t, key: curve_at(default, t, key, False)  # noqa: E731
+tag = name if spp == "4" else f"{name}-s{spp}"
+
+lines = [f"<!-- quality:{tag} begin -->",
          f"### builtin:{name}, {width}x{height}, {spp} spp per pass",
          "",
          f"Command: `scripts/bench_quality.sh builtin:{name} {width} {height} {spp} {refspp}` "
@@ -94,21 +110,27 @@ lines = [f"<!-- quality:{name} begin -->",
          "measurable. Errors are on the tone-mapped (LDR) images; 'edges' is the edge mask of "
          "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores).",
          "",
-         "| N | method | time s | relMSE | SSIM | edge relMSE | edge SSIM | plain average at equal time: relMSE |",
-         "|---|---|---|---|---|---|---|---|"]
+         "'default at equal time' is the default's relMSE (and edge relMSE) at that method's time: "
+         "where it is lower, the default wins at equal time.",
+         "",
+         "| N | method | time s | relMSE | SSIM | edge relMSE | edge SSIM | plain average at equal "
+         "time: relMSE | default at equal time: relMSE / edge |",
+         "|---|---|---|---|---|---|---|---|---|"]
 for n in (4, 16):
-    for method in ("average", "progressive", "full", "noshift", "bilateral_1image",
-                   "opencv_bilateral", "opencv_nlmeans"):
+    for method in ("average", "progressive", "paper", "paper_full", "full", "noshift",
+                   "bilateral_1image", "opencv_bilateral", "opencv_nlmeans"):
         pts = [r for r in rows if r["run"] == n and r["method"] == method and r["passes"] == n]
         if not pts:
             continue
         p = pts[-1]
         lines.append(f"| {n} | {LABEL[method]} | {p['wall_s']:.2f} | {p['relmse']:.5f} | "
                      f"{p['ssim']:.4f} | {p['edge_relmse']:.5f} | {p['edge_ssim']:.4f} | "
-                     f"{average_at(p['wall_s'], 'relmse'):.5f} |")
-lines += ["", f"![error against time](quality_{name}.png)", "", f"![crops](crops_{name}.png)",
-          f"<!-- quality:{name} end -->"]
+                     f"{average_at(p['wall_s'], 'relmse'):.5f} | "
+                     f"{default_at(p['wall_s'], 'relmse'):.5f} / "
+                     f"{default_at(p['wall_s'], 'edge_relmse'):.5f} |")
+lines += ["", f"![error against time](quality_{tag}.png)", "", f"![crops](crops_{tag}.png)",
+          f"<!-- quality:{tag} end -->"]
 block = "\n".join(lines) + "\n"
-replace_section(os.path.join(docs, "RESULTS.md"), f"<!-- quality:{name} begin -->",
-                f"<!-- quality:{name} end -->", block, "## Error against run time")
+replace_section(os.path.join(docs, "RESULTS.md"), f"<!-- quality:{tag} begin -->",
+                f"<!-- quality:{tag} end -->", block, "## Error against run time")
 print(block)

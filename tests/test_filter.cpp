@@ -438,15 +438,19 @@ TEST(AdaptiveKernel, OutlierInOnePassLosesItsWeight) {
     imgs.push_back(std::move(img));
   }
   for (Channel c : {Channel::R, Channel::G, Channel::B}) imgs[0].at(c, 7, 7) = 200.0f;
+  // On the compressed range the firefly's pixel is far from the rest already; here the noise
+  // term alone must hold it, so the colour term is neutralised by a huge k_colour.
   auto views = views_of(imgs, std::vector<Shift>(K));
   const Region image = Region::of_size(W, H);
   FilterParams p;
+  p.k_colour = 1e3f;
+  p.exposure = 1e-3f;  // LDR = HDR / 1000, no value clamped: what the weights do shows
   Out on(image), off(image);
   adaptive_tile(p, views, Features{false, false, false}, image, on.tile);
   p.k_var = 0.0f;
   adaptive_tile(p, views, Features{false, false, false}, image, off.tile);
-  EXPECT_LT(on.p[0][7 * W + 7], 2.0f);
-  EXPECT_LT(on.p[0][7 * W + 8], 0.8f);
+  EXPECT_LT(on.p[0][7 * W + 7], 2e-3f);
+  EXPECT_LT(on.p[0][7 * W + 8], 0.8e-3f);
   EXPECT_GT(off.p[0][7 * W + 8], 2.0f * on.p[0][7 * W + 8]);
 }
 
@@ -493,8 +497,9 @@ TEST(AdaptiveKernel, NoisyFeaturesDoNotStopAveragingAndTrueEdgesHold) {
 }
 
 TEST(AdaptiveKernel, ColourAndDepthScaleFree) {
-  // Colour weights in units of the measured variance, depth relative to the centre's: scaling
-  // the colour by 1000 scales the output by 1000, and scaling depth changes nothing.
+  // Colour weights in units of the measured variance (on the range the exposure shows), depth
+  // relative to the centre's: scaling the colour by 1000 and the exposure by 1/1000, or the
+  // depth by 1e4, changes nothing.
   const int W = 16, H = 12, K = 3;
   auto a = random_passes(K, W, H, 5);
   auto b = a, c = a;
@@ -508,11 +513,10 @@ TEST(AdaptiveKernel, ColourAndDepthScaleFree) {
   const Region image = Region::of_size(W, H);
   Out oa(image), ob(image), oc(image);
   adaptive_tile(p, views_of(a, sh), Features{}, image, oa.tile);
-  adaptive_tile(p, views_of(b, sh), Features{}, image, ob.tile);
   adaptive_tile(p, views_of(c, sh), Features{}, image, oc.tile);
-  for (int ch = 0; ch < 3; ++ch)
-    for (int i = 0; i < W * H; ++i) ob.p[ch][i] /= 1000.0f;
-  EXPECT_LE(max_diff(oa, ob), 1e-4f);
+  p.exposure = 1e-3f;
+  adaptive_tile(p, views_of(b, sh), Features{}, image, ob.tile);
+  EXPECT_LE(max_diff(oa, ob), 1e-5f);  // LDR outputs: the same image
   EXPECT_LE(max_diff(oa, oc), 1e-4f);
 }
 

@@ -7,6 +7,7 @@
 // the K passes' samples accumulated with it. Each pixel's values and sums are formed in the same
 // order whatever the tile, so results do not depend on the tiling.
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -52,7 +53,8 @@ struct Stats {
   int w = 0;
   std::vector<float> cnt;           // passes whose colour is finite
   std::vector<float> m[3];          // mean colour over those (0 where none)
-  std::vector<float> v[3];          // variance of that mean; -1 where unknown (under 2 samples)
+  std::vector<float> t[3];          // that mean range-compressed: compress(m, exposure)
+  std::vector<float> v[3];          // variance of t (delta method); -1 where unknown (< 2 samples)
   std::vector<float> fm[kNumFeat];  // feature means over all passes
   std::vector<float> fv[3];         // variance of the mean, summed over the feature's channels
   void reset(const Region& r, Features f) {
@@ -62,6 +64,7 @@ struct Stats {
     cnt.assign(n, 0.0f);
     for (int c = 0; c < 3; ++c) {
       m[c].assign(n, 0.0f);
+      t[c].assign(n, 0.0f);
       v[c].assign(n, -1.0f);
     }
     const bool on[3] = {f.albedo, f.normal, f.depth};
@@ -71,9 +74,22 @@ struct Stats {
   size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
 };
 
+// Colour differences are compared on a compressed range, log(1 + E |c|) with the sign of c (E the
+// tone mapping's exposure), and variances carried over by the delta method (times the slope
+// squared): a pixel a million times brighter than its neighbour is then far from it whatever its
+// noise, as it must be for the clamped LDR output, while differences below 1 / E stay as they are.
+template <class T>
+T compress(T c, T exposure) {
+  return std::copysign(std::log1p(exposure * std::abs(c)), c);
+}
+template <class T>
+T compress_slope(T c, T exposure) {
+  return exposure / (T(1) + exposure * std::abs(c));
+}
+
 // Means relative to the first value (so equal samples give that value exactly), then the sum of
 // squared deviations.
-void compute_stats(const std::vector<PassView>& passes, Stats& s) {
+void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s) {
   const int K = int(passes.size());
   const Region r = s.win;
   const int n = r.width();
@@ -121,8 +137,12 @@ void compute_stats(const std::vector<PassView>& passes, Stats& s) {
         }
       }
       float* v = s.v[c].data() + row0;
-      for (int x = 0; x < n; ++x)
-        v[x] = cnt[x] >= 2.0f ? ss[x] / ((cnt[x] - 1.0f) * cnt[x]) : -1.0f;
+      float* t = s.t[c].data() + row0;
+      for (int x = 0; x < n; ++x) {
+        const float d = compress_slope(m[x], exposure);
+        t[x] = compress(m[x], exposure);
+        v[x] = cnt[x] >= 2.0f ? ss[x] / ((cnt[x] - 1.0f) * cnt[x]) * d * d : -1.0f;
+      }
     }
     // Features: over all passes (a non-finite feature makes the mean non-finite, compared below
     // only for equality).
@@ -286,6 +306,9 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   work.terms = f;
   if (p.shortcuts && group_constant(passes, win, ChannelGroup::Color, true)) {
     copy_colour(passes[0], out);  // every sample is this value: so is every weighted mean
+    for (int c = 0; c < 3; ++c)
+      for (int y = o.y0; y < o.y1; ++y)
+        for (int x = 0; x < o.width(); ++x) out.row(c, y)[x] = to_ldr(out.row(c, y)[x], p.exposure);
     work.constant_colour = true;
     return work;
   }
@@ -293,7 +316,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   // Statistics: raw over the window grown by patch + 1, smoothed variance over it grown by patch.
   Stats st;
   st.reset(o.expand(R + F + 1).intersect(image), f);
-  compute_stats(passes, st);
+  compute_stats(passes, p.exposure, st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
 
@@ -366,9 +389,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const Region pr = o.expand(F);
   const int pw = pr.width(), ph = pr.height();
   std::vector<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
-      hv(size_t(n) * ph), wrow(tn);
-  Acc acc;
-  acc.reset(tn);
+      hv(size_t(n) * ph), wall(size_t(D) * D * tn);
+  // A. one weight per pixel pair and offset, shared by every pass
   for (int dy = -R; dy <= R; ++dy)
     for (int dx = -R; dx <= R; ++dx) {
       // 1. colour distance of each pixel pair (x, x + offset) over the grown tile
@@ -381,9 +403,9 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
         if (xa >= xb) continue;
         const size_t ip = st.idx(xa, y), iq = st.idx(xa + dx, y + dy);
         const size_t at = size_t(y - pr.y0) * pw + (xa - pr.x0);
-        colour_distance_row(xb - xa, st.cnt.data() + ip, st.cnt.data() + iq, st.m[0].data() + ip,
-                            st.m[1].data() + ip, st.m[2].data() + ip, st.m[0].data() + iq,
-                            st.m[1].data() + iq, st.m[2].data() + iq, sv[0].data() + ip,
+        colour_distance_row(xb - xa, st.cnt.data() + ip, st.cnt.data() + iq, st.t[0].data() + ip,
+                            st.t[1].data() + ip, st.t[2].data() + ip, st.t[0].data() + iq,
+                            st.t[1].data() + iq, st.t[2].data() + iq, sv[0].data() + ip,
                             sv[1].data() + ip, sv[2].data() + ip, sv[0].data() + iq,
                             sv[1].data() + iq, sv[2].data() + iq, kc2, dmap.data() + at,
                             vmap.data() + at);
@@ -400,8 +422,9 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
           hv[size_t(yy) * n + x] = sv;
         }
       // 3. one weight per pixel pair
+      float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
       for (int y = o.y0; y < o.y1; ++y) {
-        float* w = wrow.data() + size_t(y - o.y0) * n;
+        float* w = wrow + size_t(y - o.y0) * n;
         std::fill_n(w, n, 0.0f);
         if (y + dy < image.y0 || y + dy >= image.y1) continue;
         const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
@@ -435,19 +458,29 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
                       : 0.0f;
         }
       }
-      // 4. the K passes' samples at the neighbour, with the spatial term of where each was taken
-      for (int y = o.y0; y < o.y1; ++y) {
-        const int yq = y + dy;
-        if (yq < image.y0 || yq >= image.y1) continue;
-        const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
-        if (xa >= xb) continue;
-        const size_t ti = size_t(y - o.y0) * n + (xa - o.x0);
-        for (int j = 0; j < K; ++j) {
-          const PassView& v = passes[j];
+    }
+  // B. each pass filtered with those weights and the spatial term of where it sampled each
+  // neighbour, tone-mapped, and the passes' LDR values averaged (as the paper folds its filtered
+  // passes: a sample's excess over the clamp cannot leak into the other passes' estimates)
+  const float E = p.exposure;
+  Acc acc;
+  std::vector<float> ldr(3 * tn, 0.0f), used(tn, 0.0f);
+  for (int j = 0; j < K; ++j) {
+    const PassView& v = passes[j];
+    acc.reset(tn);
+    for (int dy = -R; dy <= R; ++dy)
+      for (int dx = -R; dx <= R; ++dx) {
+        const float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
+        for (int y = o.y0; y < o.y1; ++y) {
+          const int yq = y + dy;
+          if (yq < image.y0 || yq >= image.y1) continue;
+          const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
+          if (xa >= xb) continue;
+          const size_t ti = size_t(y - o.y0) * n + (xa - o.x0);
           const int off = xa + dx - v.x_origin;
           const float* sxp = per_pixel ? planes.x(j, xa + dx, yq) : nullptr;
           const float* syp = per_pixel ? planes.y(j, xa + dx, yq) : nullptr;
-          accumulate_pass(xb - xa, wrow.data() + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
+          accumulate_pass(xb - xa, wrow + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
                           float(dx), float(dy), sxp, syp, inv_2s2, linear, mp.data() + ti,
                           mp.data() + tn + ti, mp.data() + 2 * tn + ti, v.row(Channel::R, yq) + off,
                           v.row(Channel::G, yq) + off, v.row(Channel::B, yq) + off,
@@ -455,14 +488,20 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
                           acc.den.data() + ti);
         }
       }
+    for (size_t i = 0; i < tn; ++i) {
+      const float den = acc.den[i];
+      if (!(den > 0.0f)) continue;  // no finite sample of this pass in the window
+      ldr[i] += to_ldr(mp[i] - acc.nr[i] / den, E);
+      ldr[tn + i] += to_ldr(mp[tn + i] - acc.ng[i] / den, E);
+      ldr[2 * tn + i] += to_ldr(mp[2 * tn + i] - acc.nb[i] / den, E);
+      used[i] += 1.0f;
     }
+  }
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = 0; x < n; ++x) {
       const size_t i = size_t(y - o.y0) * n + x;
-      const float den = acc.den[i];
-      out.row(0, y)[x] = den > 0.0f ? mp[i] - acc.nr[i] / den : mp[i];
-      out.row(1, y)[x] = den > 0.0f ? mp[tn + i] - acc.ng[i] / den : mp[tn + i];
-      out.row(2, y)[x] = den > 0.0f ? mp[2 * tn + i] - acc.nb[i] / den : mp[2 * tn + i];
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x] = used[i] > 0.0f ? ldr[c * tn + i] / used[i] : to_ldr(mp[c * tn + i], E);
     }
   return work;
 }
@@ -473,9 +512,10 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
                              const Region& image, const TileOut& out) {
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   const int R = p.radius, F = p.patch, K = int(passes.size());
+  const double E = p.exposure;
   struct Px {
     int cnt = 0;
-    double m[3] = {0, 0, 0}, v[3] = {-1, -1, -1};
+    double m[3] = {0, 0, 0}, t[3] = {0, 0, 0}, v[3] = {-1, -1, -1};
     double fm[kNumFeat] = {}, fv[3] = {};
   };
   const Region reg = out.region.expand(R + F + 1).intersect(image);
@@ -500,8 +540,9 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
         if (s.cnt >= 2) {
           double ss = 0;
           for (int j : ok) ss += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
-          s.v[c] = ss / (s.cnt - 1) / s.cnt;
+          s.v[c] = ss / (s.cnt - 1) / s.cnt * std::pow(compress_slope(s.m[c], E), 2);
         }
+        s.t[c] = compress(s.m[c], E);
       }
       for (int i = 0; i < kNumFeat; ++i) {
         double sum = 0;
@@ -541,7 +582,8 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
             g == 2 ? p.tau * (std::isfinite(sp.fm[6]) ? sp.fm[6] * sp.fm[6] : 0.0) : double(p.tau);
         fden[g] = kf2 * std::max({tau, sp.fv[g], g2});
       }
-      double num[3] = {0, 0, 0}, den = 0;
+      std::vector<std::array<double, 3>> num(size_t(K), {0, 0, 0});
+      std::vector<double> den(size_t(K), 0.0);
       for (int dy = -R; dy <= R; ++dy)
         for (int dx = -R; dx <= R; ++dx) {
           const int qx = x + dx, qy = y + dy;
@@ -562,7 +604,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
               for (int c = 0; c < 3; ++c) {
                 const double va = smoothed(ax, ay, c), vb = smoothed(bx, by, c);
                 if (va < 0 || vb < 0) ok = false;
-                d += (std::pow(a.m[c] - b.m[c], 2) - (va + std::min(va, vb))) /
+                d += (std::pow(a.t[c] - b.t[c], 2) - (va + std::min(va, vb))) /
                      (kEps + kc2 * (va + vb));
               }
               if (!ok) continue;
@@ -608,12 +650,20 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
             if (!std::isfinite(c[0] + c[1] + c[2])) continue;
             const Shift s = v.shift.at(qx, qy);
             const double w = W * spatial_weight(p, dx + double(s.x), dy + double(s.y));
-            for (int k = 0; k < 3; ++k) num[k] += w * c[k];
-            den += w;
+            for (int k = 0; k < 3; ++k) num[j][k] += w * c[k];
+            den[j] += w;
           }
         }
+      double ldr[3] = {0, 0, 0};
+      int used = 0;
+      for (int j = 0; j < K; ++j) {
+        if (!(den[j] > 0)) continue;
+        for (int c = 0; c < 3; ++c) ldr[c] += to_ldr(float(num[j][c] / den[j]), p.exposure);
+        ++used;
+      }
       for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x - out.region.x0] = float(den > 0 ? num[c] / den : sp.m[c]);
+        out.row(c, y)[x - out.region.x0] =
+            float(used ? ldr[c] / used : to_ldr(float(sp.m[c]), p.exposure));
     }
 }
 

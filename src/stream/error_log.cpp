@@ -41,17 +41,37 @@ ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int 
 void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
                                const filter::FilterParams& params, size_t mem_bytes,
                                const std::string& out_dir, double render_s) {
-  for (filter::Mode m : {filter::Mode::Full, filter::Mode::NoShift}) {
-    const std::string dir = (fs::path(out_dir) / "modes" / filter::mode_name(m)).string();
+  // With adaptive weights the full mode's output is the last progressive preview; the paper's
+  // weights (progressive and full) are filtered instead, so both are always compared.
+  struct Variant {
+    const char* name;
+    filter::Mode mode;
+    filter::Weights weights;
+  };
+  std::vector<Variant> variants;
+  if (params.weights == filter::Weights::Adaptive)
+    variants = {{"paper", filter::Mode::Progressive, filter::Weights::Paper},
+                {"paper_full", filter::Mode::Full, filter::Weights::Paper}};
+  else
+    variants = {{"full", filter::Mode::Full, filter::Weights::Paper}};
+  variants.push_back({"noshift", filter::Mode::NoShift, filter::Weights::Paper});
+  for (const Variant& v : variants) {
+    const std::string dir = (fs::path(out_dir) / "modes" / v.name).string();
     ensure_writable_dir(dir);
-    PreviewBuilder b(dir, params, m, mem_bytes);
+    filter::FilterParams p = params;
+    p.weights = v.weights;
+    PreviewBuilder b(dir, p, v.mode, mem_bytes);
     const auto t0 = std::chrono::steady_clock::now();
-    b.sweep(passes);
+    if (v.mode == filter::Mode::Progressive)
+      for (size_t k = 1; k <= passes.size(); ++k)
+        b.sweep(std::vector<PassInput>(passes.begin(), passes.begin() + long(k)));
+    else
+      b.sweep(passes);
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     // A user who wanted this mode instead would have spent the render time plus this filter
     // time (pass render times are summed: their overlap with filtering is not credited).
-    add(filter::mode_name(m), (fs::path(dir) / "preview.exr").string(), int(passes.size()),
-        render_s, s, render_s + s);
+    add(v.name, (fs::path(dir) / "preview.exr").string(), int(passes.size()), render_s, s,
+        render_s + s);
   }
 }
 

@@ -408,10 +408,12 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       if (cheap) cheap_tiles.fetch_add(1);
       bool in_ldr = false;  // pre already holds LDR values (full mode's mean of LDR outputs)
       if (adaptive) {
-        if (cheap)
+        if (cheap) {
           filter::copy_colour(views[K - 1], pre);
-        else
+        } else {
           count(filter::adaptive_tile(params_, views, feat, image, pre), tile_px * K * win);
+          in_ldr = true;
+        }
       } else
         switch (mode_) {
           case Mode::Progressive:

@@ -124,13 +124,16 @@ TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes,
 void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, int target,
                            Features f, const Region& image, const TileOut& out);
 
-// Adaptive weights (Weights::Adaptive): the output at every pixel centre from all passes,
-//   F(p) = sum_j sum_q W(p, q) S_j(p, q) c_j(q) / sum_j sum_q W(p, q) S_j(p, q),
-// with W one weight per pixel pair, from statistics of the passes (so at least 2 are needed):
-//  - colour: per channel d = ((m_p - m_q)^2 - (v_p + min(v_p, v_q))) / (eps + k_colour^2 (v_p +
-//    v_q)), m the mean over the passes and v the variance of that mean (sample variance / n,
-//    smoothed over 3x3 pixels), averaged over the channels and over the (2 patch + 1)^2 pixel
-//    pairs (p + t, q + t): the robust NL-means distance of Rousselle et al. 2012;
+// Adaptive weights (Weights::Adaptive): every pass filtered with weights from all passes'
+// statistics, tone-mapped, and the passes' LDR values averaged (as the paper folds its passes):
+//   out(p) = mean_j to_ldr(F_j(p)),  F_j(p) = sum_q W(p, q) S_j(p, q) c_j(q) / sum_q W S_j,
+// with W one weight per pixel pair, shared by the passes, from statistics of the passes (so at
+// least 2 are needed):
+//  - colour: per channel d = ((t_p - t_q)^2 - (v_p + min(v_p, v_q))) / (eps + k_colour^2 (v_p +
+//    v_q)), t the mean over the passes on a compressed range (log(1 + E |m|), E the exposure) and
+//    v the variance of t (sample variance / n times the slope squared, smoothed over 3x3 pixels),
+//    averaged over the channels and over the (2 patch + 1)^2 pixel pairs (p + t, q + t): the
+//    robust NL-means distance of Rousselle et al. 2012, on the range the LDR output shows;
 //  - each feature (albedo, normal, depth relative to the centre's): ((f_p - f_q)^2 - (V_p +
 //    min(V_p, V_q))) / (k_feature^2 max(tau, V_p, |grad f_p|^2)), V the variance of the mean over
 //    the passes (large where what is seen through glass or in a mirror changes between passes);
@@ -139,7 +142,7 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //  - S_j: the spatial term of the distance from p's centre to where pass j sampled q (q plus the
 //    pass's shift there), so shifted passes are placed where they were taken.
 // Non-finite samples are missing; exact shortcuts as in filter_tile. Results do not depend on
-// the tiling (bit for bit). Reads out.region.expand(p.margin(Mode::Full)).
+// the tiling (bit for bit). Reads out.region.expand(p.margin(Mode::Full)); writes LDR values.
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out);
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,

@@ -26,8 +26,9 @@ class ErrorLog {
   // Evaluates an image file (LDR comparison, as the previews are LDR) and appends a row.
   ErrorRow add(const std::string& method, const std::string& image, int passes, double render_s,
                double filter_s, double wall_s);
-  // After the last pass: filters all passes in the full and noshift modes into out_dir/modes/ and
-  // adds their rows, timed.
+  // After the last pass: filters all passes with the other methods into out_dir/modes/NAME and
+  // adds their rows, timed: with adaptive weights the paper's (progressive "paper", full
+  // "paper_full"), else the full mode ("full"); and the no-shift mode ("noshift").
   void add_final_modes(const std::vector<PassInput>& passes, const filter::FilterParams& params,
                        size_t mem_bytes, const std::string& out_dir, double render_s);
   static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log

@@ -1,0 +1,163 @@
+#!/usr/bin/python3
+"""Parameter study of the adaptive weights (`filter --weights adaptive`): renders the study scenes
+at N = 4 and 16 passes and several samples per pass, then searches the parameters one at a time
+(coordinate descent, two rounds) for the lowest geometric mean of relMSE (LDR) over every case,
+overall and on the edge mask (equal weight). The held-out scene is not part of the search; it is
+only evaluated with the chosen parameters. Writes OUT/study.csv and the section
+"Adaptive weights: parameter study" of docs/RESULTS.md.
+
+Usage: scripts/study_weights.py [--scenes cornell,stiff,clay] [--held-out wires] [--size 160x120]
+                                [--spps 4,16] [--refspp 1024] [--out /tmp/shiftstack_study]"""
+import argparse
+import csv
+import itertools
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from plot_common import replace_section  # noqa: E402
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--scenes", default="cornell,stiff,clay")
+ap.add_argument("--held-out", default="wires")
+ap.add_argument("--size", default="160x120")
+ap.add_argument("--spps", default="4,16")
+ap.add_argument("--passes", default="4,16")
+ap.add_argument("--refspp", type=int, default=1024)
+ap.add_argument("--out", default="/tmp/shiftstack_study")
+ap.add_argument("--bin", default=os.environ.get("BIN", "build/shiftstack"))
+args = ap.parse_args()
+W, H = (int(v) for v in args.size.split("x"))
+root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+os.makedirs(args.out, exist_ok=True)
+common = ["--width", str(W), "--height", str(H), "--quiet"]
+
+
+def sh(cmd):
+    return subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+
+
+def render(scene, out, passes, spp, extra=()):
+    if os.path.exists(os.path.join(out, "pass_%04d.exr" % (passes - 1))):
+        return
+    sh([args.bin, "render", "builtin:" + scene, "--out", out, "--passes", str(passes), "--spp",
+        str(spp), *extra, *common])
+
+
+cases = []  # (scene, N, spp, passes folder, reference folder)
+scenes = args.scenes.split(",")
+for scene in scenes + [args.held_out]:
+    ref = os.path.join(args.out, scene, "ref")
+    print(f"{scene}: reference, 2 x {args.refspp} spp ...", file=sys.stderr)
+    render(scene, ref, 2, args.refspp, ["--shift", "none", "--seed", "4242"])
+    for spp in (int(s) for s in args.spps.split(",")):
+        for n in (int(v) for v in args.passes.split(",")):
+            d = os.path.join(args.out, scene, f"n{n}_s{spp}")
+            render(scene, d, n, spp)
+            cases.append((scene, n, spp, d, ref))
+
+DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3}
+GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
+        "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5]}
+memo = {}
+rows = []
+
+
+def evaluate(params, case):
+    key = (tuple(sorted(params.items())), case[3])
+    if key in memo:
+        return memo[key]
+    out = os.path.join(args.out, "o")
+    flags = [x for k, v in sorted(params.items()) for x in (f"--{k}", str(v))]
+    t0 = time.perf_counter()
+    sh([args.bin, "filter", case[3], "--out", out, "--mode", "full", "--quiet", *flags])
+    t = time.perf_counter() - t0
+    e = json.loads(sh([args.bin, "eval", os.path.join(out, "preview.exr"), "--ref", case[4],
+                       "--ldr", "--json"]))
+    r = {"scene": case[0], "passes": case[1], "spp": case[2], **params, "filter_s": t,
+         "relmse": e["relmse"], "ssim": e["ssim"], "edge_relmse": e.get("edge_relmse", 0)}
+    rows.append(r)
+    memo[key] = r
+    return r
+
+
+def score(params, study_cases):
+    """Geometric mean over the cases of relMSE and edge relMSE (lower is better)."""
+    logs = []
+    for c in study_cases:
+        r = evaluate(params, c)
+        logs.append(math.log(r["relmse"]))
+        if r["edge_relmse"] > 0:
+            logs.append(math.log(r["edge_relmse"]))
+    return math.exp(sum(logs) / len(logs))
+
+
+study = [c for c in cases if c[0] in scenes]
+held = [c for c in cases if c[0] == args.held_out]
+best = dict(DEFAULTS)
+best_score = score(best, study)
+trace = [("start", dict(best), best_score)]
+for rnd in range(2):
+    for k, values in GRID.items():
+        for v in values:
+            cand = dict(best)
+            cand[k] = v
+            s = score(cand, study)
+            if s < best_score * (1 - 1e-3):
+                best, best_score = cand, s
+        trace.append((f"round {rnd + 1}, {k}", dict(best), best_score))
+        print(f"round {rnd + 1} {k}: {best} -> {best_score:.6f}", file=sys.stderr)
+
+paper = {}  # the paper's weights, for the comparison in the table
+def paper_eval(case):
+    key = ("paper", case[3])
+    if key in memo:
+        return memo[key]
+    out = os.path.join(args.out, "o")
+    sh([args.bin, "filter", case[3], "--out", out, "--mode", "full", "--weights", "paper",
+        "--quiet"])
+    e = json.loads(sh([args.bin, "eval", os.path.join(out, "preview.exr"), "--ref", case[4],
+                       "--ldr", "--json"]))
+    memo[key] = e
+    return e
+
+
+with open(os.path.join(args.out, "study.csv"), "w", newline="") as f:
+    wr = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+    wr.writeheader()
+    wr.writerows(rows)
+
+fmt = lambda p: ", ".join(f"--{k} {v}" for k, v in p.items())  # noqa: E731
+lines = ["<!-- study:weights begin -->",
+         f"Command: `scripts/study_weights.py --scenes {args.scenes} --held-out {args.held_out} "
+         f"--size {args.size} --spps {args.spps} --passes {args.passes} --refspp {args.refspp}` "
+         "(writes this section). Each case is `shiftstack filter --mode full` over the passes "
+         "of one scene at N passes and S samples per pass, measured against 2 unshifted halves "
+         f"of {args.refspp} spp; the score is the geometric mean of relMSE and edge relMSE (LDR) "
+         f"over the {len(study)} study cases. One parameter at a time over its grid "
+         f"({'; '.join(k + ' ' + str(v) for k, v in GRID.items())}), two rounds. The held-out "
+         f"scene ({args.held_out}) took no part in the search.", "",
+         "| step | parameters | score |", "|---|---|---|"]
+for name, p, s in trace:
+    lines.append(f"| {name} | {fmt(p)} | {s:.5f} |")
+lines += ["", f"Chosen: {fmt(best)}. Per case, against the paper's weights (`--weights paper`, "
+          "same passes, same mode):", "",
+          "| scene | N | spp/pass | paper relMSE | adaptive relMSE | paper edge | adaptive edge "
+          "| paper SSIM | adaptive SSIM |", "|---|---|---|---|---|---|---|---|---|"]
+for c in study + held:
+    a = evaluate(best, c)
+    p = paper_eval(c)
+    tag = " (held out)" if c in held else ""
+    lines.append(f"| {c[0]}{tag} | {c[1]} | {c[2]} | {p['relmse']:.5f} | {a['relmse']:.5f} | "
+                 f"{p.get('edge_relmse', 0):.5f} | {a['edge_relmse']:.5f} | {p['ssim']:.4f} | "
+                 f"{a['ssim']:.4f} |")
+lines.append("<!-- study:weights end -->")
+block = "\n".join(lines) + "\n"
+replace_section(os.path.join(root, "docs", "RESULTS.md"), "<!-- study:weights begin -->",
+                "<!-- study:weights end -->", block, "## Adaptive weights: parameter study")
+print(block)
+print("chosen:", json.dumps(best))
