@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Error against run time on one scene: the progressive preview, the plain average, the full and
-# noshift modes, and baselines (single-image cross-bilateral on the average, OpenCV bilateral and
-# NL-means on the tone-mapped average), at N = 4 and 16 passes; then plots, crops, and the table
+# Error against run time on one scene: the progressive preview (adaptive weights, the default),
+# the plain average, the paper's weights (progressive and full), the noshift mode, and baselines
+# (single-image cross-bilateral on the average, OpenCV bilateral and NL-means on the tone-mapped
+# average, a numpy NFOR on the passes), at N = 4 and 16 passes; then plots, crops, and the table
 # in docs/RESULTS.md (written by scripts/plot_error_vs_time.py, not by hand).
 # Usage: scripts/bench_quality.sh [SCENE] [WIDTH] [HEIGHT] [SPP_PER_PASS] [REF_SPP_PER_HALF]
 set -euo pipefail
@@ -59,8 +60,13 @@ cv2.imwrite(f"{out}/opencv_nlmeans.exr", from8(nl))
 print("opencv_bilateral", tb)
 print("opencv_nlmeans", tn)
 PY
+  echo "N=$N: NFOR baseline (numpy, scripts/nfor_baseline.py) ..." >&2
+  mkdir -p "$OUT/nfor$N"
+  echo "nfor $(/usr/bin/python3 scripts/nfor_baseline.py "$OUT/run$N/passes" "$OUT/nfor$N/nfor.exr")" >> "$OUT/cv$N.times"
   while read -r METHOD FS; do
-    "$BIN" eval "$OUT/cv$N/$METHOD.exr" --ref "$OUT/ref" --ldr --json |
+    IMG="$OUT/cv$N/$METHOD.exr"
+    [ "$METHOD" = nfor ] && IMG="$OUT/nfor$N/nfor.exr"
+    "$BIN" eval "$IMG" --ref "$OUT/ref" --ldr --json |
       /usr/bin/python3 -c "import json,sys; e=json.load(sys.stdin); print(f\"$N,$METHOD,$N,$RENDER_S,$FS,{$RENDER_S+$FS},{e['relmse']},{e['smape']},{e['psnr']},{e['ssim']},{e.get('edge_relmse',0)},{e.get('edge_smape',0)},{e.get('edge_psnr',0)},{e.get('edge_ssim',0)},{e.get('ref_noise_relmse',-1)}\")" >> "$CSV.body"
   done < "$OUT/cv$N.times"
 done

@@ -26,7 +26,7 @@ LABEL = {"average": "plain average", "progressive": "shiftstack default (adaptiv
          "paper_full": "paper's constants, full mode", "full": "shiftstack full",
          "noshift": "shiftstack noshift (sec. 6)",
          "bilateral_1image": "cross-bilateral, 1 image", "opencv_bilateral": "OpenCV bilateral",
-         "opencv_nlmeans": "OpenCV NL-means"}
+         "opencv_nlmeans": "OpenCV NL-means", "nfor": "NFOR (numpy, scripts/nfor_baseline.py)"}
 
 
 def series(method, run=None):
@@ -44,7 +44,7 @@ for ax, key, title in ((axes[0], "relmse", "relMSE (LDR)"), (axes[1], "edge_relm
             ax.plot([p["wall_s"] for p in pts], [p[key] for p in pts], style, ms=3,
                     label=f"{LABEL[method]}, N={run} run")
     for method in ("paper", "paper_full", "full", "noshift", "bilateral_1image",
-                   "opencv_bilateral", "opencv_nlmeans"):
+                   "opencv_bilateral", "opencv_nlmeans", "nfor"):
         pts = series(method)
         if not pts:
             continue
@@ -71,7 +71,8 @@ images = [("reference", ref), ("plain average", load(f"{out}/run16/average.exr")
           ("noshift", load(f"{out}/run16/modes/noshift/preview.exr")),
           ("bilateral 1 image", load(f"{out}/bilateral16/preview.exr")),
           ("OpenCV bilateral", load(f"{out}/cv16/opencv_bilateral.exr")),
-          ("OpenCV NL-means", load(f"{out}/cv16/opencv_nlmeans.exr"))]
+          ("OpenCV NL-means", load(f"{out}/cv16/opencv_nlmeans.exr")),
+          ("NFOR (numpy)", load(f"{out}/nfor16/nfor.exr"))]
 boxes = [("sphere edge", (0.18, 0.55, 0.45, 0.85)), ("caustic", (0.55, 0.68, 0.85, 0.98))]
 crop_grid(images, boxes, os.path.join(docs, f"crops_{name if spp == '4' else name + '-s' + spp}.png"),
           size=(2.0, 2.2))
@@ -118,7 +119,7 @@ lines = [f"<!-- quality:{tag} begin -->",
          "|---|---|---|---|---|---|---|---|---|"]
 for n in (4, 16):
     for method in ("average", "progressive", "paper", "paper_full", "full", "noshift",
-                   "bilateral_1image", "opencv_bilateral", "opencv_nlmeans"):
+                   "bilateral_1image", "opencv_bilateral", "opencv_nlmeans", "nfor"):
         pts = [r for r in rows if r["run"] == n and r["method"] == method and r["passes"] == n]
         if not pts:
             continue

@@ -60,6 +60,7 @@ for scene in scenes + [args.held_out]:
             render(scene, d, n, spp)
             cases.append((scene, n, spp, d, ref))
 
+# The study starts from the values of Rousselle et al. (colour k 0.45, features k 0.6).
 DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3}
 GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
         "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5]}

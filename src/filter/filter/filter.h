@@ -52,9 +52,10 @@ struct FilterParams {
   // Adaptive weights: colour distances averaged over (2 patch + 1)^2 pixel pairs, in units of
   // k_colour^2 times the two pixels' variances; feature distances in units of k_feature^2 times
   // the centre's feature variance or squared gradient (at least tau).
+  // Defaults from scripts/study_weights.py (docs/RESULTS.md, "Adaptive weights: parameter study").
   int patch = 1;
-  float k_colour = 0.45f;
-  float k_feature = 0.6f;
+  float k_colour = 1.0f;
+  float k_feature = 1.0f;
   float tau = 1e-3f;
   // Adaptive weights: a neighbour q weighs vbar_p / (vbar_p + k_var v_q), v_q its variance and
   // vbar_p the centre's smoothed one, so outliers (fireflies) in one pass lose their weight.
