@@ -78,16 +78,18 @@ crop_grid(images, boxes, os.path.join(docs, f"crops_{name if spp == '4' else nam
           size=(2.0, 2.2))
 
 # Table at equal time: each method's point against the plain average and against the default
-# (the N = 16 run's progressive previews, one per pass), interpolated (log-log) to the same wall
-# time; beyond the last measured point a curve is extrapolated as error ~ 1/time, before the first
-# it is held at its first value (the default's first preview is the paper's filter of one pass).
-def curve_at(curve, t, key, extrapolate_before=True):
+# (its progressive previews, one per pass), interpolated (log-log) to the same wall time.
+def curve_at(curve, t, key, average=True):
+    """The curve's error at time t, log-log interpolated. Before its first point it is held (the
+    default) or extrapolated as ~1/time (the average); after its last point the average is
+    extrapolated as ~1/time and the default held at its last value (a bound: more time would
+    only help it)."""
     ts = [p["wall_s"] for p in curve]
     es = [p[key] for p in curve]
     if t <= ts[0]:
-        return es[0] * ts[0] / t if extrapolate_before else es[0]
+        return es[0] * ts[0] / t if average else es[0]
     if t >= ts[-1]:
-        return es[-1] * ts[-1] / t
+        return es[-1] * ts[-1] / t if average else es[-1]
     for k in range(1, len(ts)):
         if ts[k] >= t:
             f = (math.log(t) - math.log(ts[k - 1])) / (math.log(ts[k]) - math.log(ts[k - 1]))
@@ -96,9 +98,14 @@ def curve_at(curve, t, key, extrapolate_before=True):
 
 
 avg = series("average", 16)
-default = series("progressive", 16)
 average_at = lambda t, key: curve_at(avg, t, key)  # noqa: E731
-default_at = lambda t, key: curve_at(default, t, key, False)  # noqa: E731
+
+
+def default_at(t, key):
+    """The better of the default's two runs (N = 4 and 16: one preview per pass) at time t."""
+    return min(curve_at(series("progressive", n), t, key, False) for n in (4, 16))
+
+
 tag = name if spp == "4" else f"{name}-s{spp}"
 
 lines = [f"<!-- quality:{tag} begin -->",
@@ -111,8 +118,9 @@ lines = [f"<!-- quality:{tag} begin -->",
          "measurable. Errors are on the tone-mapped (LDR) images; 'edges' is the edge mask of "
          "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores).",
          "",
-         "'default at equal time' is the default's relMSE (and edge relMSE) at that method's time: "
-         "where it is lower, the default wins at equal time.",
+         "'default at equal time' is the default's relMSE (and edge relMSE) at that method's time, "
+         "the better of its two runs (their previews after every pass), held at its last value "
+         "beyond the run: where it is lower, the default wins at equal time.",
          "",
          "| N | method | time s | relMSE | SSIM | edge relMSE | edge SSIM | plain average at equal "
          "time: relMSE | default at equal time: relMSE / edge |",

@@ -40,7 +40,10 @@ bool parse_weights(const std::string& s, Weights* out) {
 namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
-constexpr int kNumFeat = 7;     // feature channels: albedo R, G, B, normal x, y, z, depth
+constexpr int kNumFeat = 7;
+// Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
+// denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
+constexpr float kMaxArg = 60.0f;  // feature channels: albedo R, G, B, normal x, y, z, depth
 
 Channel feature_channel(int i) {
   return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
@@ -265,16 +268,21 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distanc
   }
 }
 
-__attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pass(
-    int n, const float* w, float ws, float qdx, float qdy, const float* sx, const float* sy,
-    float inv_2s2, bool linear, const float* mp0, const float* mp1, const float* mp2,
-    const float* r, const float* g, const float* b, float* nr, float* ng, float* nb, float* den) {
+// kS: 0 = one spatial weight ws for the row (constant shifts), 1 = per-pixel shifts with the
+// linear term, 2 = with the Gaussian. Branch-free, restrict-qualified: it vectorises.
+template <int kS>
+[[gnu::always_inline]] inline void accumulate_pass_t(
+    int n, const float* __restrict w, float ws, float qdx, float qdy, const float* __restrict sx,
+    const float* __restrict sy, float inv_2s2, const float* __restrict mp0,
+    const float* __restrict mp1, const float* __restrict mp2, const float* __restrict r,
+    const float* __restrict g, const float* __restrict b, float* __restrict nr,
+    float* __restrict ng, float* __restrict nb, float* __restrict den) {
   for (int x = 0; x < n; ++x) {
     float s = ws;
-    if (sx) {
+    if constexpr (kS != 0) {
       const float ex = qdx + sx[x], ey = qdy + sy[x];
       const float d2 = ex * ex + ey * ey;
-      s = exp_neg(clamp_arg((linear ? std::sqrt(d2) : d2) * inv_2s2));
+      s = exp_neg(clamp_arg((kS == 1 ? std::sqrt(d2) : d2) * inv_2s2));
     }
     const float t = r[x] + g[x] + b[x];
     const bool ok = (t - t) == 0.0f;
@@ -284,6 +292,23 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pas
     ng[x] += wt * (mp1[x] - qg);
     nb[x] += wt * (mp2[x] - qb);
     den[x] += wt;
+  }
+}
+
+__attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pass(
+    int kS, int n, const float* w, float ws, float qdx, float qdy, const float* sx, const float* sy,
+    float inv_2s2, const float* mp0, const float* mp1, const float* mp2, const float* r,
+    const float* g, const float* b, float* nr, float* ng, float* nb, float* den) {
+  switch (kS) {
+    case 0:
+      return accumulate_pass_t<0>(n, w, ws, qdx, qdy, sx, sy, inv_2s2, mp0, mp1, mp2, r, g, b, nr,
+                                  ng, nb, den);
+    case 1:
+      return accumulate_pass_t<1>(n, w, ws, qdx, qdy, sx, sy, inv_2s2, mp0, mp1, mp2, r, g, b, nr,
+                                  ng, nb, den);
+    default:
+      return accumulate_pass_t<2>(n, w, ws, qdx, qdy, sx, sy, inv_2s2, mp0, mp1, mp2, r, g, b, nr,
+                                  ng, nb, den);
   }
 }
 
@@ -361,7 +386,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   }
   const double sg = p.sigma_value();
   const float inv_2s2 = float(1.0 / (2.0 * sg * sg));
-  const bool linear = p.spatial == Spatial::Linear;
+  const int kS = !per_pixel ? 0 : (p.spatial == Spatial::Linear ? 1 : 2);
 
   // Noise of each neighbour against the centre's: raw variance sums (every pixel of the window)
   // and the smoothed sum at each centre; a neighbour weighs vbar_p / (vbar_p + k_var v_q).
@@ -453,8 +478,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
                 arg, feature_term(d2, equal, finite, st.fv[g][ip], st.fv[g][iq], fden[g][ti]));
           }
           arg = arg > 0.0f ? arg : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
-          w[lx] = st.cnt[iq] > 0.0f
-                      ? exp_neg(clamp_arg(arg)) * noise_factor(vbar[ti], vraw[iq], kvar)
+          w[lx] = st.cnt[iq] > 0.0f && arg < kMaxArg
+                      ? exp_neg(arg) * noise_factor(vbar[ti], vraw[iq], kvar)
                       : 0.0f;
         }
       }
@@ -480,8 +505,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
           const int off = xa + dx - v.x_origin;
           const float* sxp = per_pixel ? planes.x(j, xa + dx, yq) : nullptr;
           const float* syp = per_pixel ? planes.y(j, xa + dx, yq) : nullptr;
-          accumulate_pass(xb - xa, wrow + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
-                          float(dx), float(dy), sxp, syp, inv_2s2, linear, mp.data() + ti,
+          accumulate_pass(kS, xb - xa, wrow + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
+                          float(dx), float(dy), sxp, syp, inv_2s2, mp.data() + ti,
                           mp.data() + tn + ti, mp.data() + 2 * tn + ti, v.row(Channel::R, yq) + off,
                           v.row(Channel::G, yq) + off, v.row(Channel::B, yq) + off,
                           acc.nr.data() + ti, acc.ng.data() + ti, acc.nb.data() + ti,
@@ -631,7 +656,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
             if (std::isnan(t)) t = 0;
             arg = std::max(arg, t);
           }
-          double W = std::exp(-std::clamp(arg, 0.0, 87.0));
+          double W = arg < kMaxArg ? std::exp(-std::max(arg, 0.0)) : 0.0;
           if (p.k_var > 0) {
             double vb = 0, vq = 0;
             bool known = true;
