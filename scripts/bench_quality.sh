@@ -60,12 +60,26 @@ cv2.imwrite(f"{out}/opencv_nlmeans.exr", from8(nl))
 print("opencv_bilateral", tb)
 print("opencv_nlmeans", tn)
 PY
-  echo "N=$N: NFOR baseline (numpy, scripts/nfor_baseline.py) ..." >&2
+  # NFOR does not know sub-pixel shifts (a shifted pass's border rows see beyond the frame): it
+  # gets N unshifted passes of the same samples per pass, and their render time.
+  echo "N=$N: NFOR baseline (numpy, scripts/nfor_baseline.py) on unshifted passes ..." >&2
   mkdir -p "$OUT/nfor$N"
-  echo "nfor $(/usr/bin/python3 scripts/nfor_baseline.py "$OUT/run$N/passes" "$OUT/nfor$N/nfor.exr")" >> "$OUT/cv$N.times"
+  T0=$(date +%s.%N)
+  "$BIN" render "$SCENE" --out "$OUT/nfor$N/passes" --passes "$N" --spp "$SPP" --shift none $COMMON
+  T1=$(date +%s.%N)
+  NFOR_S=$(/usr/bin/python3 scripts/nfor_baseline.py "$OUT/nfor$N/passes" "$OUT/nfor$N/nfor.exr")
+  # the time column adds the run's render time: charge the difference of the two renders here
+  echo "nfor $(echo "$NFOR_S + ($T1 - $T0) - $RENDER_S" | bc -l)" >> "$OUT/cv$N.times"
+  # and shiftstack's own filter on those unshifted passes (against an unshifted reference a
+  # shift widens every pixel's footprint: this row shows what the shifts cost or gain)
+  T2=$(date +%s.%N)
+  "$BIN" filter "$OUT/nfor$N/passes" --mode full --out "$OUT/unshifted$N" --quiet
+  T3=$(date +%s.%N)
+  echo "adaptive_unshifted $(echo "($T3 - $T2) + ($T1 - $T0) - $RENDER_S" | bc -l)" >> "$OUT/cv$N.times"
   while read -r METHOD FS; do
     IMG="$OUT/cv$N/$METHOD.exr"
     [ "$METHOD" = nfor ] && IMG="$OUT/nfor$N/nfor.exr"
+    [ "$METHOD" = adaptive_unshifted ] && IMG="$OUT/unshifted$N/preview.exr"
     "$BIN" eval "$IMG" --ref "$OUT/ref" --ldr --json |
       /usr/bin/python3 -c "import json,sys; e=json.load(sys.stdin); print(f\"$N,$METHOD,$N,$RENDER_S,$FS,{$RENDER_S+$FS},{e['relmse']},{e['smape']},{e['psnr']},{e['ssim']},{e.get('edge_relmse',0)},{e.get('edge_smape',0)},{e.get('edge_psnr',0)},{e.get('edge_ssim',0)},{e.get('ref_noise_relmse',-1)}\")" >> "$CSV.body"
   done < "$OUT/cv$N.times"

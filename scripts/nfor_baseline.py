@@ -7,7 +7,8 @@ a (2r+1)^2 window) with robust NL-means weights computed from the *other* half's
 variance the two halves measure; candidate filters (NL-means k and patch radius) are blended per
 pixel by their error estimated from the halves (the squared difference of the two filtered halves
 plus the squared difference between the filtered and the unfiltered mean beyond its noise, both
-box-smoothed). Left out of the paper's method: the prefiltering of the features and the
+box-smoothed); each filtered half is kept within the range its colours span over 5x5 pixels
+(a first-order fit can overshoot). Depth is compared on a log scale. Left out of the paper's method: the prefiltering of the features and the
 collaborative (overlapping-window) reconstruction.
 
 Usage: nfor_baseline.py PASSES_DIR OUT.exr [--radius 10] [--exposure 1]
@@ -69,12 +70,16 @@ with tempfile.TemporaryDirectory() as tmp:
             passes[g].append(read_group(f, GROUPS[g], tmp))
 t0 = time.perf_counter()
 for g in groups:
-    a = np.stack(passes[g])
-    a[~np.isfinite(a)] = 0.0 if g == "colour" else 1e3  # sky depth: far, finite
+    a = np.stack(passes[g]).astype(np.float64)
+    if g == "depth":  # sky is +inf or huge: compare depths on a log scale, sky at the far end
+        finite = np.isfinite(a) & (np.abs(a) < 1e20)
+        far = np.abs(a[finite]).max() * 10 if finite.any() else 1.0
+        a = np.log1p(np.where(finite, np.abs(a), far))
+    a[~np.isfinite(a)] = 0.0
     passes[g] = a
 col = passes["colour"]
 K, H, W, _ = col.shape
-A, B = col[0::2].mean(0), col[1::2].mean(0)
+A, B = col[0::2].mean(0).astype(np.float32), col[1::2].mean(0).astype(np.float32)
 
 
 def box(x, r):
@@ -141,6 +146,12 @@ candidates = []
 for k, f in ((0.5, 1), (0.5, 3), (1.0, 1), (1.0, 3)):
     FA = regress(A, B, var_half, k, f)  # half A, weighted by half B's colour
     FB = regress(B, A, var_half, k, f)
+    # a first-order fit can overshoot where the window is poorly conditioned: keep each half
+    # within the range its own colours span over the 5x5 pixels around
+    for F_, T_ in ((FA, A), (FB, B)):
+        lo = cv2.erode(T_.astype(np.float32), np.ones((5, 5), np.uint8))
+        hi = cv2.dilate(T_.astype(np.float32), np.ones((5, 5), np.uint8))
+        np.clip(F_, lo, hi, out=F_)
     Fm = 0.5 * (FA + FB)
     # error: the halves' disagreement (variance of the mean of two) and the part of the distance
     # to the unfiltered mean that its own noise (var_half / 2) does not explain (bias)

@@ -23,10 +23,12 @@ for r in rows:
 
 LABEL = {"average": "plain average", "progressive": "shiftstack default (adaptive weights)",
          "paper": "paper's filter and constants (progressive)",
-         "paper_full": "paper's constants, full mode", "full": "shiftstack full",
+         "paper_full": "paper's constants, full mode",
+         "full": "shiftstack --mode full (adaptive, no previews)",
          "noshift": "shiftstack noshift (sec. 6)",
          "bilateral_1image": "cross-bilateral, 1 image", "opencv_bilateral": "OpenCV bilateral",
-         "opencv_nlmeans": "OpenCV NL-means", "nfor": "NFOR (numpy, scripts/nfor_baseline.py)"}
+         "opencv_nlmeans": "OpenCV NL-means", "nfor": "NFOR (numpy, scripts/nfor_baseline.py), unshifted passes",
+         "adaptive_unshifted": "shiftstack --mode full on unshifted passes (--shift none)"}
 
 
 def series(method, run=None):
@@ -44,7 +46,7 @@ for ax, key, title in ((axes[0], "relmse", "relMSE (LDR)"), (axes[1], "edge_relm
             ax.plot([p["wall_s"] for p in pts], [p[key] for p in pts], style, ms=3,
                     label=f"{LABEL[method]}, N={run} run")
     for method in ("paper", "paper_full", "full", "noshift", "bilateral_1image",
-                   "opencv_bilateral", "opencv_nlmeans", "nfor"):
+                   "opencv_bilateral", "opencv_nlmeans", "nfor", "adaptive_unshifted"):
         pts = series(method)
         if not pts:
             continue
@@ -127,7 +129,8 @@ lines = [f"<!-- quality:{tag} begin -->",
          "|---|---|---|---|---|---|---|---|---|"]
 for n in (4, 16):
     for method in ("average", "progressive", "paper", "paper_full", "full", "noshift",
-                   "bilateral_1image", "opencv_bilateral", "opencv_nlmeans", "nfor"):
+                   "bilateral_1image", "opencv_bilateral", "opencv_nlmeans", "nfor",
+                   "adaptive_unshifted"):
         pts = [r for r in rows if r["run"] == n and r["method"] == method and r["passes"] == n]
         if not pts:
             continue

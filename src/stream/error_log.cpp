@@ -41,8 +41,9 @@ ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int 
 void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
                                const filter::FilterParams& params, size_t mem_bytes,
                                const std::string& out_dir, double render_s) {
-  // With adaptive weights the full mode's output is the last progressive preview; the paper's
-  // weights (progressive and full) are filtered instead, so both are always compared.
+  // With adaptive weights the full mode gives the last progressive preview in one sweep (what a
+  // user who wants no previews pays); the paper's weights (progressive and full) are filtered
+  // too, so both are always compared.
   struct Variant {
     const char* name;
     filter::Mode mode;
@@ -50,7 +51,8 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
   };
   std::vector<Variant> variants;
   if (params.weights == filter::Weights::Adaptive)
-    variants = {{"paper", filter::Mode::Progressive, filter::Weights::Paper},
+    variants = {{"full", filter::Mode::Full, filter::Weights::Adaptive},
+                {"paper", filter::Mode::Progressive, filter::Weights::Paper},
                 {"paper_full", filter::Mode::Full, filter::Weights::Paper}};
   else
     variants = {{"full", filter::Mode::Full, filter::Weights::Paper}};

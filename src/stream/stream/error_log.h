@@ -27,8 +27,8 @@ class ErrorLog {
   ErrorRow add(const std::string& method, const std::string& image, int passes, double render_s,
                double filter_s, double wall_s);
   // After the last pass: filters all passes with the other methods into out_dir/modes/NAME and
-  // adds their rows, timed: with adaptive weights the paper's (progressive "paper", full
-  // "paper_full"), else the full mode ("full"); and the no-shift mode ("noshift").
+  // adds their rows, timed: the full mode ("full", one sweep); with adaptive weights also the
+  // paper's (progressive "paper", full "paper_full"); and the no-shift mode ("noshift").
   void add_final_modes(const std::vector<PassInput>& passes, const filter::FilterParams& params,
                        size_t mem_bytes, const std::string& out_dir, double render_s);
   static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log
