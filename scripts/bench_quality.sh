@@ -13,7 +13,7 @@ SPP=${4:-4}
 REFSPP=${5:-1024}
 BIN=${BIN:-build/shiftstack}
 NAME=${SCENE#builtin:}
-OUT=${OUT:-/tmp/shiftstack_quality_$NAME}
+OUT=${OUT:-/tmp/shiftstack_quality_${NAME}_s$SPP}
 rm -rf "$OUT"
 mkdir -p "$OUT"
 COMMON="--width $W --height $H --quiet"

@@ -45,10 +45,18 @@ def crop_grid(images, boxes, path, title=None, size=(2.1, 2.1)):
 
 def replace_section(results, begin, end, block, heading):
     """Puts block (which starts with begin and ends with end) into the file, replacing the old
-    one, or appends it under heading."""
+    one, or else at the end of the section under heading (made at the end of the file if there
+    is none)."""
     text = open(results).read() if os.path.exists(results) else "# Results\n"
     if begin in text and end in text:
         text = text[:text.index(begin)] + block + text[text.index(end) + len(end) + 1:]
+    elif f"\n{heading}\n" in text:
+        at = text.index(f"\n{heading}\n") + len(heading) + 2
+        nxt = text.find("\n## ", at)
+        if nxt < 0:
+            text = text.rstrip("\n") + "\n\n" + block
+        else:
+            text = text[:nxt + 1] + block + "\n" + text[nxt + 1:]
     else:
         text = text.rstrip("\n") + f"\n\n{heading}\n\n" + block
     open(results, "w").write(text)

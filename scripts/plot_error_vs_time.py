@@ -20,6 +20,7 @@ for r in rows:
     for k in ("render_s", "filter_s", "wall_s", "relmse", "ssim", "edge_relmse", "edge_ssim",
               "ref_noise_relmse"):
         r[k] = float(r[k])
+    r["dssim"] = 1.0 - r["ssim"]  # SSIM as an error, to interpolate like the others
 
 LABEL = {"average": "plain average", "progressive": "shiftstack default (adaptive weights)",
          "paper": "paper's filter and constants (progressive)",
@@ -125,7 +126,7 @@ lines = [f"<!-- quality:{tag} begin -->",
          "beyond the run: where it is lower, the default wins at equal time.",
          "",
          "| N | method | time s | relMSE | SSIM | edge relMSE | edge SSIM | plain average at equal "
-         "time: relMSE | default at equal time: relMSE / edge |",
+         "time: relMSE | default at equal time: relMSE / edge relMSE / SSIM |",
          "|---|---|---|---|---|---|---|---|---|"]
 for n in (4, 16):
     for method in ("average", "progressive", "paper", "paper_full", "full", "noshift",
@@ -139,7 +140,8 @@ for n in (4, 16):
                      f"{p['ssim']:.4f} | {p['edge_relmse']:.5f} | {p['edge_ssim']:.4f} | "
                      f"{average_at(p['wall_s'], 'relmse'):.5f} | "
                      f"{default_at(p['wall_s'], 'relmse'):.5f} / "
-                     f"{default_at(p['wall_s'], 'edge_relmse'):.5f} |")
+                     f"{default_at(p['wall_s'], 'edge_relmse'):.5f} / "
+                     f"{1 - default_at(p['wall_s'], 'dssim'):.4f} |")
 lines += ["", f"![error against time](quality_{tag}.png)", "", f"![crops](crops_{tag}.png)",
           f"<!-- quality:{tag} end -->"]
 block = "\n".join(lines) + "\n"

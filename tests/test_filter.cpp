@@ -424,6 +424,30 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
   }
 }
 
+TEST(AdaptiveKernel, LargeRadiusSplitsTheTileWithoutChangingABit) {
+  // Radius 12 over 70 x 60 pixels: the weights of all 625 offsets would take 10.5 MB, so the
+  // kernel splits the region (its working memory stays bounded, kernel_scratch_bytes); the
+  // result must equal that of small tiles bit for bit.
+  const int W = 70, H = 60, K = 2;
+  auto imgs = hostile_passes(K, W, H, 4);
+  auto views = views_of(imgs, random_shifts(K, 8));
+  FilterParams p;
+  p.radius = 12;
+  const Region image = Region::of_size(W, H);
+  Out whole(image), tiled(image);
+  adaptive_tile(p, views, Features{}, image, whole.tile);
+  for (int y = 0; y < H; y += 16)
+    for (int x = 0; x < W; x += 16) {
+      const Region t{x, y, std::min(W, x + 16), std::min(H, y + 16)};
+      TileOut o = tiled.tile;
+      o.region = t;
+      for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + t.y0 * W + t.x0;
+      adaptive_tile(p, views, Features{}, image, o);
+    }
+  for (int c = 0; c < 3; ++c) ASSERT_EQ(whole.p[c], tiled.p[c]) << c;
+  EXPECT_LT(kernel_scratch_bytes(p, Mode::Full, K, W, H), size_t(16) << 20);
+}
+
 TEST(AdaptiveKernel, OutlierInOnePassLosesItsWeight) {
   // A flat noisy grey; pass 0 has a firefly of 200. With the noise term the firefly's pixel and its
   // neighbours stay near the grey; without it (k_var 0) the firefly spreads into its neighbours.

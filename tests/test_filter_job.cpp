@@ -77,7 +77,7 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
             0);
   auto passes = collect_inputs(dir.path());
   const size_t pass_bytes = 400 * 300 * 10 * 4;  // one pass decoded whole
-  const size_t budget = 1u << 20;
+  const size_t budget = 3u << 20;  // the kernels' working memory (per thread) is part of it
   ASSERT_LT(budget, 3 * pass_bytes);
   PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
   for (int k = 1; k <= 3; ++k) {

@@ -43,7 +43,9 @@ constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both var
 constexpr int kNumFeat = 7;
 // Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
 // denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
-constexpr float kMaxArg = 60.0f;  // feature channels: albedo R, G, B, normal x, y, z, depth
+constexpr float kMaxArg = 60.0f;
+// Largest block of per-offset weights one call keeps (bigger regions are split).
+constexpr size_t kMaxWeightBytes = size_t(8) << 20;  // feature channels: albedo R, G, B, normal x, y, z, depth
 
 Channel feature_channel(int i) {
   return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
@@ -314,14 +316,57 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pas
 
 }  // namespace
 
+size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, int h) {
+  const size_t K = size_t(std::max(1, passes)), R = size_t(p.radius), F = size_t(p.patch);
+  const size_t D = 2 * R + 1, tn = size_t(w) * size_t(h);
+  const size_t win = (w + 2 * R) * (h + 2 * R);  // the window: per-pixel shift planes
+  size_t floats = 0;
+  if (p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
+    // adaptive_tile splits its region until the weights of all offsets take at most this
+    const size_t wall = std::min(D * D * tn, std::max(D * D, kMaxWeightBytes / sizeof(float)));
+    const size_t grown = (w + 2 * (R + F + 1)) * (h + 2 * (R + F + 1));
+    floats = 24 * grown + 2 * K * win + wall + 4 * (w + 2 * F) * (h + 2 * F) + 20 * tn + K * D * D;
+  } else if (m != Mode::Average) {
+    // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
+    // noshift_tile: its statistics planes
+    floats = 2 * K * win + K * D * D + 8 * size_t(w) + 3 * tn + 14 * win;
+  }
+  return floats * sizeof(float) + 64 * 1024;  // and the vectors' own bookkeeping, with margin
+}
+
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out) {
   const Region o = out.region;
   TileWork work;
   if (o.empty()) return work;
+  const int R = p.radius, F = p.patch, K = int(passes.size());
+  {
+    // Large radii: halves of the region, so the weights of every offset stay within
+    // kMaxWeightBytes (results do not depend on the split: no value depends on the tile).
+    const size_t D = size_t(2 * R + 1);
+    if (D * D * size_t(o.area()) * sizeof(float) > kMaxWeightBytes && o.area() > 1) {
+      TileOut a = out, b = out;
+      if (o.width() >= o.height()) {
+        const int xm = o.x0 + o.width() / 2;
+        a.region.x1 = xm;
+        b.region.x0 = xm;
+        for (int c = 0; c < 3; ++c) b.rgb[c] = out.rgb[c] + (xm - o.x0);
+      } else {
+        const int ym = o.y0 + o.height() / 2;
+        a.region.y1 = ym;
+        b.region.y0 = ym;
+        for (int c = 0; c < 3; ++c) b.rgb[c] = out.rgb[c] + size_t(ym - o.y0) * out.stride;
+      }
+      const TileWork wa = adaptive_tile(p, passes, f, image, a);
+      const TileWork wb = adaptive_tile(p, passes, f, image, b);
+      work.terms = {wa.terms.albedo || wb.terms.albedo, wa.terms.normal || wb.terms.normal,
+                    wa.terms.depth || wb.terms.depth};
+      work.constant_colour = wa.constant_colour && wb.constant_colour;
+      return work;
+    }
+  }
   const ScopedFpMode ieee(ScopedFpMode::Ieee);
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
-  const int R = p.radius, F = p.patch, K = int(passes.size());
   const Region win = o.expand(R).intersect(image);
   if (p.shortcuts) {
     if (f.albedo && group_constant(passes, win, ChannelGroup::Albedo, false)) f.albedo = false;

@@ -2,6 +2,7 @@
 // bands through the BandCache, with the next band prefetched while the current one is filtered.
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 #include <tbb/task_group.h>
 
 #include <algorithm>
@@ -266,11 +267,26 @@ int PreviewBuilder::preview_passes() const {
   return st ? std::max(0, st->passes_in) : 0;
 }
 
+namespace {
+// Worker threads that may run kernels at once (tbb::global_control caps the arena).
+size_t worker_threads() {
+  return std::min(size_t(tbb::this_task_arena::max_concurrency()),
+                  tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism));
+}
+// The kernels' working memory for a sweep over K passes with bands of b rows: one tile's worth
+// per worker thread.
+size_t kernels_bytes(const filter::FilterParams& p, Mode m, int K, int W, int b) {
+  return worker_threads() *
+         filter::kernel_scratch_bytes(p, m, K, std::min(W, kTileCols), std::min(b, kTileRows));
+}
+}  // namespace
+
 size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
+  const int W = passes[0].header.data_window.width();
   return BandCache::bytes_for(headers, common_channels(passes), params_.margin(mode_), 1) +
-         BandBuffers::bytes_for(passes[0].header.data_window.width(), 1);
+         BandBuffers::bytes_for(W, 1) + kernels_bytes(params_, mode_, int(passes.size()), W, 1);
 }
 
 SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
@@ -292,9 +308,11 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     shifts.push_back(p.shift);
   }
 
-  // Memory plan: the tallest band (<= 256 rows) whose cache and buffers fit the budget.
+  // Memory plan: the tallest band (<= 256 rows) whose cache, buffers and the kernels' working
+  // memory (per worker thread) fit the budget.
   auto need = [&](int b) {
-    return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b);
+    return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b) +
+           kernels_bytes(params_, mode_, K, W, b);
   };
   if (need(1) > mem_bytes_)
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
@@ -316,7 +334,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   BandCache cache(headers, shifts, want, R, B);
   BandBuffers buf;
   buf.allocate(W, B);
-  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B);
+  st.peak_accounted_bytes =
+      cache.bytes() + BandBuffers::bytes_for(W, B) + kernels_bytes(params_, mode_, K, W, B);
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
   // adaptive one is all passes so far filtered together (nothing to fold).

@@ -149,6 +149,10 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                              const Region& image, const TileOut& out);
 
+// Working memory one kernel call takes for a w x h tile over `passes` passes (an upper bound:
+// what the memory plan reserves per worker thread beside the cache and the band buffers).
+size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, int h);
+
 // Paper section 6: bilateral filter of the pass average, each neighbour's weight lowered by the
 // spread of its values over the passes. Shifts are ignored.
 void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
