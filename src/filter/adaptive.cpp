@@ -45,7 +45,8 @@ constexpr int kNumFeat = 7;
 // denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
 constexpr float kMaxArg = 60.0f;
 // Largest block of per-offset weights one call keeps (bigger regions are split).
-constexpr size_t kMaxWeightBytes = size_t(8) << 20;  // feature channels: albedo R, G, B, normal x, y, z, depth
+constexpr size_t kMaxWeightBytes =
+    size_t(8) << 20;  // feature channels: albedo R, G, B, normal x, y, z, depth
 
 Channel feature_channel(int i) {
   return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
@@ -228,14 +229,6 @@ inline float feature_term(float d2, bool equal, bool finite, float vp, float vq,
   return equal ? 0.0f : (finite ? t : 87.0f);
 }
 
-// A neighbour's weight for its noise: vbar_p / (vbar_p + k v_q), 1 where a variance is unknown
-// or both are 0.
-inline float noise_factor(float vbar, float vq, float k) {
-  if (!(vbar >= 0.0f) || !(vq >= 0.0f) || k <= 0.0f) return 1.0f;
-  const float d = vbar + k * vq;
-  return d > 0.0f ? vbar / d : 1.0f;
-}
-
 struct Acc {
   std::vector<float> nr, ng, nb, den;
   void reset(size_t n) {
@@ -267,6 +260,80 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distanc
     }
     d[x] = ok ? sum * (1.0f / 3.0f) : 0.0f;
     valid[x] = ok ? 1.0f : 0.0f;
+  }
+}
+
+// Horizontal patch sums of one row of the distance map and of its validity map (added to hd,
+// hv, which start at 0; the taps in ascending order for every pixel).
+__attribute__((target_clones("avx512f", "avx2", "default"))) void box_row(int n, int taps,
+                                                                          const float* __restrict d,
+                                                                          const float* __restrict v,
+                                                                          float* __restrict hd,
+                                                                          float* __restrict hv) {
+  for (int t = 0; t < taps; ++t)
+    for (int x = 0; x < n; ++x) {
+      hd[x] += d[x + t];
+      hv[x] += v[x + t];
+    }
+}
+
+// What one row of weights reads: patch sums (rows hstride apart), the features at the centres
+// and at the neighbours, their variances and the centres' denominators, the neighbours' counts and
+// variances, the centres' smoothed variances.
+struct WeightRow {
+  const float *hd = nullptr, *hv = nullptr;
+  size_t hstride = 0;
+  int taps = 1;
+  bool on[3] = {false, false, false};
+  const float *fp[kNumFeat] = {}, *fq[kNumFeat] = {};
+  const float *fvp[3] = {}, *fvq[3] = {}, *fden[3] = {};
+  const float *cntq = nullptr, *vbar = nullptr, *vrawq = nullptr;
+  float kvar = 0.0f;
+};
+
+// One weight per pixel pair along a row (see adaptive_tile); scratch holds 2n floats.
+__attribute__((target_clones("avx512f", "avx2", "default"))) void weights_row(
+    int n, const WeightRow& r, float* __restrict scratch, float* __restrict w) {
+  float* __restrict sd = scratch;
+  float* __restrict sv = scratch + n;
+  for (int x = 0; x < n; ++x) sd[x] = sv[x] = 0.0f;
+  for (int t = 0; t < r.taps; ++t) {
+    const float* __restrict a = r.hd + size_t(t) * r.hstride;
+    const float* __restrict b = r.hv + size_t(t) * r.hstride;
+    for (int x = 0; x < n; ++x) {
+      sd[x] += a[x];
+      sv[x] += b[x];
+    }
+  }
+  float* __restrict arg = sd;  // the colour term, then the maximum with every feature term
+  for (int x = 0; x < n; ++x) arg[x] = sv[x] > 0.0f ? sd[x] / sv[x] : 0.0f;
+  for (int g = 0; g < 3; ++g) {
+    if (!r.on[g]) continue;
+    const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+    const float* __restrict vp = r.fvp[g];
+    const float* __restrict vq = r.fvq[g];
+    const float* __restrict den = r.fden[g];
+    for (int x = 0; x < n; ++x) {
+      float d2 = 0.0f;
+      bool equal = true;
+      for (int c = c0; c < c1; ++c) {
+        const float a = r.fp[c][x], b = r.fq[c][x];
+        equal = equal && a == b;
+        d2 += (a - b) * (a - b);
+      }
+      const bool finite = (d2 - d2) == 0.0f;
+      arg[x] = std::max(arg[x], feature_term(d2, equal, finite, vp[x], vq[x], den[x]));
+    }
+  }
+  for (int x = 0; x < n; ++x) {
+    float a = arg[x];
+    a = a > 0.0f ? a : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
+    const float vb = r.vbar[x], vq = r.vrawq[x];
+    const float d = vb + r.kvar * vq;
+    const bool known = vb >= 0.0f && vq >= 0.0f && r.kvar > 0.0f && d > 0.0f;
+    const float noise = known ? vb / d : 1.0f;
+    const bool take = r.cntq[x] > 0.0f && a < kMaxArg;
+    w[x] = take ? exp_neg(take ? a : 0.0f) * noise : 0.0f;
   }
 }
 
@@ -459,7 +526,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const Region pr = o.expand(F);
   const int pw = pr.width(), ph = pr.height();
   std::vector<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
-      hv(size_t(n) * ph), wall(size_t(D) * D * tn);
+      hv(size_t(n) * ph), wall(size_t(D) * D * tn), wscratch(size_t(2) * n);
   // A. one weight per pixel pair and offset, shared by every pass
   for (int dy = -R; dy <= R; ++dy)
     for (int dx = -R; dx <= R; ++dx) {
@@ -481,16 +548,11 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
                             vmap.data() + at);
       }
       // 2. box over the patch: horizontal, then vertical (the same order for every pixel)
+      std::fill(hd.begin(), hd.end(), 0.0f);
+      std::fill(hv.begin(), hv.end(), 0.0f);
       for (int yy = 0; yy < ph; ++yy)
-        for (int x = 0; x < n; ++x) {
-          float sd = 0.0f, sv = 0.0f;
-          for (int t = 0; t <= 2 * F; ++t) {
-            sd += dmap[size_t(yy) * pw + x + t];
-            sv += vmap[size_t(yy) * pw + x + t];
-          }
-          hd[size_t(yy) * n + x] = sd;
-          hv[size_t(yy) * n + x] = sv;
-        }
+        box_row(n, 2 * F + 1, dmap.data() + size_t(yy) * pw, vmap.data() + size_t(yy) * pw,
+                hd.data() + size_t(yy) * n, hv.data() + size_t(yy) * n);
       // 3. one weight per pixel pair
       float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
       for (int y = o.y0; y < o.y1; ++y) {
@@ -498,35 +560,32 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
         std::fill_n(w, n, 0.0f);
         if (y + dy < image.y0 || y + dy >= image.y1) continue;
         const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
-        for (int x = xa; x < xb; ++x) {
-          const int lx = x - o.x0, ly = y - o.y0;
-          float sd = 0.0f, sv = 0.0f;
-          for (int t = 0; t <= 2 * F; ++t) {
-            sd += hd[size_t(ly + t) * n + lx];
-            sv += hv[size_t(ly + t) * n + lx];
-          }
-          float arg = sv > 0.0f ? sd / sv : 0.0f;
-          const size_t ip = st.idx(x, y), iq = st.idx(x + dx, y + dy);
-          const size_t ti = size_t(ly) * n + lx;
-          for (int g = 0; g < 3; ++g) {
-            if (!on[g]) continue;
-            const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
-            float d2 = 0.0f;
-            bool equal = true;
-            for (int c = c0; c < c1; ++c) {
-              const float a = st.fm[c][ip], b = st.fm[c][iq];
-              equal = equal && a == b;
-              d2 += (a - b) * (a - b);
-            }
-            const bool finite = (d2 - d2) == 0.0f;
-            arg = std::max(
-                arg, feature_term(d2, equal, finite, st.fv[g][ip], st.fv[g][iq], fden[g][ti]));
-          }
-          arg = arg > 0.0f ? arg : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
-          w[lx] = st.cnt[iq] > 0.0f && arg < kMaxArg
-                      ? exp_neg(arg) * noise_factor(vbar[ti], vraw[iq], kvar)
-                      : 0.0f;
+        if (xa >= xb) continue;
+        const int lx = xa - o.x0, ly = y - o.y0;
+        const size_t ip = st.idx(xa, y), iq = st.idx(xa + dx, y + dy);
+        const size_t ti = size_t(ly) * n + lx;
+        WeightRow r;
+        r.hd = hd.data() + size_t(ly) * n + lx;
+        r.hv = hv.data() + size_t(ly) * n + lx;
+        r.hstride = size_t(n);
+        r.taps = 2 * F + 1;
+        for (int g = 0; g < 3; ++g) {
+          r.on[g] = on[g];
+          if (!on[g]) continue;
+          r.fvp[g] = st.fv[g].data() + ip;
+          r.fvq[g] = st.fv[g].data() + iq;
+          r.fden[g] = fden[g].data() + ti;
         }
+        for (int c = 0; c < kNumFeat; ++c)
+          if (!st.fm[c].empty()) {
+            r.fp[c] = st.fm[c].data() + ip;
+            r.fq[c] = st.fm[c].data() + iq;
+          }
+        r.cntq = st.cnt.data() + iq;
+        r.vbar = vbar.data() + ti;
+        r.vrawq = vraw.data() + iq;
+        r.kvar = kvar;
+        weights_row(xb - xa, r, wscratch.data(), w + lx);
       }
     }
   // B. each pass filtered with those weights and the spatial term of where it sampled each
