@@ -250,7 +250,7 @@ TEST(FilterJob, RerunWithMorePassesResumesAndMatchesAFreshRun) {
     EXPECT_TRUE(testutil::read_file(resumed / f) == testutil::read_file(fresh / f)) << f;
 }
 
-TEST(FilterQuality, FilteredPreviewIsCloserToReferenceThanThePlainAverage) {
+TEST(FilterQuality, DefaultPreviewBeatsThePlainAverageAndThePapersWeights) {
   testutil::TempDir ref, out;
   const std::string size = " --width 80 --height 60 --quiet";
   ASSERT_EQ(
@@ -267,13 +267,26 @@ TEST(FilterQuality, FilteredPreviewIsCloserToReferenceThanThePlainAverage) {
     ASSERT_EQ(run_cli("filter " + passes.path() + " --out " + out.path() + " --quiet").code, 0);
     const auto preview = read_rgb(out / "preview.exr");
     const auto average = ldr(read_rgb(out / "average.exr"));
+    testutil::TempDir paper_out;
+    ASSERT_EQ(run_cli("filter " + passes.path() + " --out " + paper_out.path() +
+                      " --weights paper --quiet")
+                  .code,
+              0);
+    const auto paper = read_rgb(paper_out / "preview.exr");
     const double e_f = filter::rel_mse(preview, reference),
-                 e_a = filter::rel_mse(average, reference);
-    const double s_f = filter::ssim8(preview, reference), s_a = filter::ssim8(average, reference);
-    std::printf("N=%d relMSE filtered %.5f average %.5f; SSIM filtered %.4f average %.4f\n", n, e_f,
-                e_a, s_f, s_a);
+                 e_a = filter::rel_mse(average, reference), e_p = filter::rel_mse(paper, reference);
+    const double s_f = filter::ssim8(preview, reference), s_a = filter::ssim8(average, reference),
+                 s_p = filter::ssim8(paper, reference);
+    std::printf(
+        "N=%d relMSE adaptive %.5f paper %.5f average %.5f; SSIM adaptive %.4f paper %.4f "
+        "average %.4f\n",
+        n, e_f, e_p, e_a, s_f, s_p, s_a);
     EXPECT_LT(e_f, e_a) << "N=" << n;
     EXPECT_GT(s_f, s_a) << "N=" << n;
+    // The default (adaptive) weights against the paper's on the default scene (docs/RESULTS.md:
+    // 2-3x lower relMSE at 160x120); a regression of the weights shows here first.
+    EXPECT_LT(e_f, 0.8 * e_p) << "N=" << n;
+    EXPECT_GT(s_f, s_p) << "N=" << n;
   }
 }
 
