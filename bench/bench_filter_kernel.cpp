@@ -1,5 +1,6 @@
-// Google Benchmark of the filter kernels on in-memory passes: taps per second of the fast kernel
-// against the plain reference, single thread, for several radii and pass counts.
+// Google Benchmark of the filter kernels on in-memory passes: taps per second of the fast kernels
+// (the paper's weights and the adaptive ones) against their plain references, single thread,
+// for several radii and pass counts.
 #include <benchmark/benchmark.h>
 
 #include <random>
@@ -71,8 +72,41 @@ void run(benchmark::State& state, bool reference, bool sobol = false, Features f
       benchmark::Counter(taps, benchmark::Counter::kIsIterationInvariantRate);
 }
 
+// The adaptive kernel (the default weights) over the same passes: one weight per pixel pair and
+// offset, then every pass accumulated with it (taps = pixels x passes x window, as above).
+void run_adaptive(benchmark::State& state, bool reference) {
+  const int R = int(state.range(0)), K = int(state.range(1));
+  const int W = reference ? 128 : 256, H = reference ? 16 : 64;
+  Fixture f(K, W, H, false);
+  FilterParams p;
+  p.radius = R;
+  const Region image = Region::of_size(W, H);
+  for (auto _ : state) {
+    if (reference)
+      adaptive_tile_reference(p, f.views, Features{}, image, f.tile);
+    else
+      for (int y = 0; y < H; y += 16)
+        for (int x = 0; x < W; x += 128) {
+          TileOut t = f.tile;
+          t.region = {x, y, x + 128, y + 16};
+          for (int c = 0; c < 3; ++c) t.rgb[c] = f.out[c].data() + size_t(y) * W + x;
+          adaptive_tile(p, f.views, Features{}, image, t);
+        }
+    benchmark::DoNotOptimize(f.out[0].data());
+  }
+  const double taps = double(W) * H * K * (2 * R + 1) * (2 * R + 1);
+  state.counters["taps/s"] =
+      benchmark::Counter(taps, benchmark::Counter::kIsIterationInvariantRate);
+}
+
 void BM_Fast(benchmark::State& s) {
   run(s, false);
+}
+void BM_Adaptive(benchmark::State& s) {
+  run_adaptive(s, false);
+}
+void BM_AdaptiveReference(benchmark::State& s) {
+  run_adaptive(s, true);
 }
 // Features: 4 * albedo + 2 * normal + depth (range(2)).
 void BM_FastFeatures(benchmark::State& s) {
@@ -109,4 +143,11 @@ BENCHMARK(BM_FastFeatures)
     }) -> Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FastSobol)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Adaptive)
+    ->Args({3, 8})
+    ->Args({3, 2})
+    ->Args({3, 32})
+    ->Args({8, 4})
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_AdaptiveReference)->Args({3, 8})->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();
