@@ -3,9 +3,10 @@
 //
 // Fast path layout, per tile: the passes' per-pixel statistics over the tile's window once;
 // then per tap offset (dy, dx), in a fixed order, a map of the colour distance of every pixel
-// pair (x, x + offset), summed over the patch by a separable box, one weight per pixel pair, and
-// the K passes' samples accumulated with it. Each pixel's values and sums are formed in the same
-// order whatever the tile, so results do not depend on the tiling.
+// pair (x, x + offset), summed over the patch by a separable box, and one weight per pixel pair
+// (kept for all offsets); then per pass the samples accumulated with those weights, tone-mapped,
+// and averaged over the passes. Each pixel's values and sums are formed in the same order
+// whatever the tile, so results do not depend on the tiling.
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -40,13 +41,12 @@ bool parse_weights(const std::string& s, Weights* out) {
 namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
-constexpr int kNumFeat = 7;
+constexpr int kNumFeat = 7;     // feature channels: albedo R, G, B, normal x, y, z, depth
 // Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
 // denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
 constexpr float kMaxArg = 60.0f;
 // Largest block of per-offset weights one call keeps (bigger regions are split).
-constexpr size_t kMaxWeightBytes =
-    size_t(8) << 20;  // feature channels: albedo R, G, B, normal x, y, z, depth
+constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 
 Channel feature_channel(int i) {
   return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
@@ -133,22 +133,24 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
         }
       }
       float* m = s.m[c].data() + row0;
-      for (int x = 0; x < n; ++x) m[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
+      float* t = s.t[c].data() + row0;
+      for (int x = 0; x < n; ++x) {
+        m[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
+        t[x] = compress(m[x], exposure);
+        ref[x] = compress_slope(m[x], exposure);  // ref now holds the slope at the mean
+      }
+      // deviations scaled by the slope before squaring, so huge HDR values cannot overflow
       for (int j = 0; j < K; ++j) {
         const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
         const float* o = ok.data() + size_t(j) * n;
         for (int x = 0; x < n; ++x) {
-          const float d = o[x] != 0.0f ? pc[x] - m[x] : 0.0f;
+          const float d = o[x] != 0.0f ? (pc[x] - m[x]) * ref[x] : 0.0f;
           ss[x] += d * d;
         }
       }
       float* v = s.v[c].data() + row0;
-      float* t = s.t[c].data() + row0;
-      for (int x = 0; x < n; ++x) {
-        const float d = compress_slope(m[x], exposure);
-        t[x] = compress(m[x], exposure);
-        v[x] = cnt[x] >= 2.0f ? ss[x] / ((cnt[x] - 1.0f) * cnt[x]) * d * d : -1.0f;
-      }
+      for (int x = 0; x < n; ++x)
+        v[x] = cnt[x] >= 2.0f ? ss[x] / ((cnt[x] - 1.0f) * cnt[x]) : -1.0f;
     }
     // Features: over all passes (a non-finite feature makes the mean non-finite, compared below
     // only for equality).
