@@ -43,8 +43,8 @@ const std::string& small_passes() {
 }  // namespace
 
 TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
-  // 400 pixels wide with one-line chunks: 2 MB forces bands of a few rows, 900 MB takes the
-  // whole image in one band.
+  // 400 pixels wide with one-line chunks: 4 MB (the writers' and the kernels' working memory
+  // are in it) forces bands of a few rows, 900 MB takes the whole image in one band.
   static testutil::TempDir wide;
   ASSERT_EQ(run_cli("render --out " + wide.path() +
                     " --passes 3 --spp 1 --width 400 --height 120 --compression zips --quiet")
@@ -54,7 +54,7 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
   for (const char* mode : {"progressive", "full", "noshift", "average"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 2 --threads 1");
+                      " --mem-mb 4 --threads 1");
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
@@ -77,7 +77,7 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
             0);
   auto passes = collect_inputs(dir.path());
   const size_t pass_bytes = 400 * 300 * 10 * 4;  // one pass decoded whole
-  const size_t budget = 3u << 20;  // the kernels' working memory (per thread) is part of it
+  const size_t budget = 6u << 20;  // the kernels' and writers' working memory is part of it
   ASSERT_LT(budget, 3 * pass_bytes);
   PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
   for (int k = 1; k <= 3; ++k) {
@@ -309,9 +309,9 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   const auto t = collect_inputs(tiled / "passes.json");
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
-  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 3").code, 0);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 6").code, 0);
   auto r =
-      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 3");
+      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 6");
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);

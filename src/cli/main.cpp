@@ -127,7 +127,8 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
   app->add_option("--tau", p.tau, "adaptive: floor of the feature scale")->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
-  app->add_option("--mem-mb", o.mem_mb, "memory budget of the tile cache and band buffers, MB")
+  app->add_option("--mem-mb", o.mem_mb,
+                  "memory budget of the filter (cache, band buffers, writers, kernels), MB")
       ->capture_default_str();
   app->add_option("--mode", mode, "progressive|full|noshift|average")->capture_default_str();
   app->add_option("--kc", p.kc, "colour constant k_c")->capture_default_str();

@@ -151,8 +151,12 @@ struct BandBuffers {
   // prev and preview: 6 planes (the running mean's hi R,G,B and lo R,G,B); average: 3 planes.
   std::vector<float> prev, preview, average;
   std::vector<unsigned char> png_preview, png_average;
+  // The band's planes, what the four writers hold while the sweep streams into them, and the
+  // decode buffers of the previous preview's reader (the paper's fold; the same as a writer's).
   static size_t bytes_for(int W, int B) {
-    return size_t(W) * size_t(B) * (15 * sizeof(float) + 2 * 3);
+    return size_t(W) * size_t(B) * (15 * sizeof(float) + 2 * 3) +
+           2 * ExrWriter::buffer_bytes(W, 6, Compression::Zip) +
+           ExrWriter::buffer_bytes(W, 3, Compression::Zip) + 2 * PngWriter::buffer_bytes(W);
   }
   void allocate(int w, int b) {
     W = w;

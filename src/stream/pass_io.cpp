@@ -359,6 +359,13 @@ int ExrWriter::chunk_lines() const {
   return impl_->chunk;
 }
 
+size_t ExrWriter::buffer_bytes(int width, int channels, Compression compression) {
+  const size_t chunk = size_t(imf_chunk_lines(to_imf(compression)));
+  // the uncompressed chunk, the compressed one (at most a little larger), zlib's deflate state
+  // (256 KiB at the default window and memory level)
+  return 2 * chunk * size_t(width) * size_t(channels) * sizeof(float) + (size_t(264) << 10);
+}
+
 void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t stride) {
   auto& I = *impl_;
   if (y0 != I.next_row || y1 > I.height || y1 <= y0)
@@ -551,6 +558,11 @@ PngWriter::PngWriter(const std::string& path, int width, int height,
 }
 
 PngWriter::~PngWriter() = default;
+
+size_t PngWriter::buffer_bytes(int width) {
+  // libpng's current, previous and filtered rows (RGB plus a filter byte), and zlib's state
+  return 4 * (size_t(width) * 3 + 1) + (size_t(264) << 10);
+}
 
 void PngWriter::write_rows(int y0, int y1, const unsigned char* rgb) {
   Impl* I = impl_.get();

@@ -36,6 +36,9 @@ class ExrWriter {
             Compression compression, const ExrAttributes& attrs);
   ~ExrWriter();
   int chunk_lines() const;
+  // Memory the writer holds while open (OpenEXR's line buffer and compressed chunk, the
+  // compressor's state): an upper bound, for memory plans.
+  static size_t buffer_bytes(int width, int channels, Compression compression);
   // Rows [y0, y1) of every channel, in the order given to the constructor: planes[i] + row *
   // stride.
   void write_rows(int y0, int y1, const float* const* planes, size_t stride);
@@ -54,6 +57,8 @@ class PngWriter {
   ~PngWriter();
   void write_rows(int y0, int y1, const unsigned char* rgb);  // interleaved, width * 3 per row
   void commit();
+  // Memory the writer holds while open (libpng's rows and zlib's state): an upper bound.
+  static size_t buffer_bytes(int width);
   struct Impl;  // public so libpng's C callbacks can reach it
 
  private:
