@@ -46,24 +46,27 @@ struct Fixture {
   }
 };
 
-// sobol: per-pixel shifts, derived per 16x128 tile as `shiftstack filter` does.
-void run(benchmark::State& state, bool reference, bool sobol = false, Features feat = {}) {
+// Times one kernel over a W x H image of K passes: `tile` per 16x128 tile as `shiftstack filter`
+// calls it (per-pixel Sobol shifts are then derived per tile), or `whole` once for the image.
+// Taps: pixels x passes x window.
+template <class Tile, class Whole>
+void time_kernel(benchmark::State& state, int W, int H, bool sobol, bool whole_image, Tile tile,
+                 Whole whole) {
   const int R = int(state.range(0)), K = int(state.range(1));
-  const int W = 256, H = 64;
   Fixture f(K, W, H, sobol);
   FilterParams p;
   p.radius = R;
   const Region image = Region::of_size(W, H);
   for (auto _ : state) {
-    if (reference)
-      filter_tile_reference(p, f.views, K - 1, feat, image, f.tile);
+    if (whole_image)
+      whole(p, f.views, image, f.tile);
     else
       for (int y = 0; y < H; y += 16)
         for (int x = 0; x < W; x += 128) {
           TileOut t = f.tile;
           t.region = {x, y, x + 128, y + 16};
           for (int c = 0; c < 3; ++c) t.rgb[c] = f.out[c].data() + size_t(y) * W + x;
-          filter_tile(p, f.views, K - 1, feat, image, t);
+          tile(p, f.views, image, t);
         }
     benchmark::DoNotOptimize(f.out[0].data());
   }
@@ -72,31 +75,24 @@ void run(benchmark::State& state, bool reference, bool sobol = false, Features f
       benchmark::Counter(taps, benchmark::Counter::kIsIterationInvariantRate);
 }
 
-// The adaptive kernel (the default weights) over the same passes: one weight per pixel pair and
-// offset, then every pass accumulated with it (taps = pixels x passes x window, as above).
+// The paper's weights: pass K - 1 against all K.
+void run(benchmark::State& state, bool reference, bool sobol = false, Features feat = {}) {
+  const int target = int(state.range(1)) - 1;
+  auto fast = [&](const FilterParams& p, const std::vector<PassView>& v, const Region& image,
+                  const TileOut& t) { filter_tile(p, v, target, feat, image, t); };
+  auto ref = [&](const FilterParams& p, const std::vector<PassView>& v, const Region& image,
+                 const TileOut& t) { filter_tile_reference(p, v, target, feat, image, t); };
+  time_kernel(state, 256, 64, sobol, reference, fast, ref);
+}
+
+// The adaptive kernel (the default weights): one weight per pixel pair and offset, then every
+// pass accumulated with it. The reference runs on a smaller image (it is slow).
 void run_adaptive(benchmark::State& state, bool reference) {
-  const int R = int(state.range(0)), K = int(state.range(1));
-  const int W = reference ? 128 : 256, H = reference ? 16 : 64;
-  Fixture f(K, W, H, false);
-  FilterParams p;
-  p.radius = R;
-  const Region image = Region::of_size(W, H);
-  for (auto _ : state) {
-    if (reference)
-      adaptive_tile_reference(p, f.views, Features{}, image, f.tile);
-    else
-      for (int y = 0; y < H; y += 16)
-        for (int x = 0; x < W; x += 128) {
-          TileOut t = f.tile;
-          t.region = {x, y, x + 128, y + 16};
-          for (int c = 0; c < 3; ++c) t.rgb[c] = f.out[c].data() + size_t(y) * W + x;
-          adaptive_tile(p, f.views, Features{}, image, t);
-        }
-    benchmark::DoNotOptimize(f.out[0].data());
-  }
-  const double taps = double(W) * H * K * (2 * R + 1) * (2 * R + 1);
-  state.counters["taps/s"] =
-      benchmark::Counter(taps, benchmark::Counter::kIsIterationInvariantRate);
+  auto fast = [](const FilterParams& p, const std::vector<PassView>& v, const Region& image,
+                 const TileOut& t) { adaptive_tile(p, v, Features{}, image, t); };
+  auto ref = [](const FilterParams& p, const std::vector<PassView>& v, const Region& image,
+                const TileOut& t) { adaptive_tile_reference(p, v, Features{}, image, t); };
+  time_kernel(state, reference ? 128 : 256, reference ? 16 : 64, false, reference, fast, ref);
 }
 
 void BM_Fast(benchmark::State& s) {

@@ -23,6 +23,7 @@ namespace shiftstack::filter {
 using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
+using detail::kMaxWeightBytes;
 using detail::spatial_weight;
 
 const char* weights_name(Weights w) {
@@ -45,8 +46,17 @@ constexpr int kNumFeat = 7;     // feature channels: albedo R, G, B, normal x, y
 // Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
 // denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
 constexpr float kMaxArg = 60.0f;
-// Largest block of per-offset weights one call keeps (bigger regions are split).
-constexpr size_t kMaxWeightBytes = size_t(8) << 20;
+
+// Feature group g (0 albedo, 1 normal, 2 depth) holds feature channels [first, end).
+constexpr int group_of(int i) {
+  return i < 3 ? 0 : (i < 6 ? 1 : 2);
+}
+constexpr int group_first(int g) {
+  return g * 3;
+}
+constexpr int group_end(int g) {
+  return g == 2 ? kNumFeat : g * 3 + 3;
+}
 
 Channel feature_channel(int i) {
   return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
@@ -74,7 +84,7 @@ struct Stats {
       v[c].assign(n, -1.0f);
     }
     const bool on[3] = {f.albedo, f.normal, f.depth};
-    for (int i = 0; i < kNumFeat; ++i) fm[i].assign(on[i < 3 ? 0 : (i < 6 ? 1 : 2)] ? n : 0, 0.0f);
+    for (int i = 0; i < kNumFeat; ++i) fm[i].assign(on[group_of(i)] ? n : 0, 0.0f);
     for (int g = 0; g < 3; ++g) fv[g].assign(on[g] ? n : 0, 0.0f);
   }
   size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
@@ -171,7 +181,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
         const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
         for (int x = 0; x < n; ++x) ss[x] += (pc[x] - m[x]) * (pc[x] - m[x]);
       }
-      float* fv = s.fv[i < 3 ? 0 : (i < 6 ? 1 : 2)].data() + row0;
+      float* fv = s.fv[group_of(i)].data() + row0;
       const float scale = K >= 2 ? 1.0f / (float(K - 1) * float(K)) : 0.0f;
       for (int x = 0; x < n; ++x) {
         const float v = ss[x] * scale;
@@ -241,7 +251,8 @@ struct Acc {
   }
 };
 
-// The weights of one offset along one output row, then the K passes' samples folded in.
+// The colour distance of the pixel pairs (p, q) along a row (cp, cq: finite samples at each;
+// mp, mq: compressed means; vp, vq: smoothed variances), and whether each is defined.
 __attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distance_row(
     int n, const float* cp, const float* cq, const float* mp0, const float* mp1, const float* mp2,
     const float* mq0, const float* mq1, const float* mq2, const float* vp0, const float* vp1,
@@ -311,7 +322,7 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void weights_row(
   for (int x = 0; x < n; ++x) arg[x] = sv[x] > 0.0f ? sd[x] / sv[x] : 0.0f;
   for (int g = 0; g < 3; ++g) {
     if (!r.on[g]) continue;
-    const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+    const int c0 = group_first(g), c1 = group_end(g);
     const float* __restrict vp = r.fvp[g];
     const float* __restrict vq = r.fvq[g];
     const float* __restrict den = r.fden[g];
@@ -335,7 +346,7 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void weights_row(
     const bool known = vb >= 0.0f && vq >= 0.0f && r.kvar > 0.0f && d > 0.0f;
     const float noise = known ? vb / d : 1.0f;
     const bool take = r.cntq[x] > 0.0f && a < kMaxArg;
-    w[x] = take ? exp_neg(take ? a : 0.0f) * noise : 0.0f;
+    w[x] = take ? exp_neg(take ? a : 0.0f) * noise : 0.0f;  // exp_neg only sees a in [0, 60)
   }
 }
 
@@ -384,24 +395,6 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pas
 }
 
 }  // namespace
-
-size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, int h) {
-  const size_t K = size_t(std::max(1, passes)), R = size_t(p.radius), F = size_t(p.patch);
-  const size_t D = 2 * R + 1, tn = size_t(w) * size_t(h);
-  const size_t win = (w + 2 * R) * (h + 2 * R);  // the window: per-pixel shift planes
-  size_t floats = 0;
-  if (p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
-    // adaptive_tile splits its region until the weights of all offsets take at most this
-    const size_t wall = std::min(D * D * tn, std::max(D * D, kMaxWeightBytes / sizeof(float)));
-    const size_t grown = (w + 2 * (R + F + 1)) * (h + 2 * (R + F + 1));
-    floats = 24 * grown + 2 * K * win + wall + 4 * (w + 2 * F) * (h + 2 * F) + 20 * tn + K * D * D;
-  } else if (m != Mode::Average) {
-    // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
-    // noshift_tile: its statistics planes
-    floats = 2 * K * win + K * D * D + 8 * size_t(w) + 3 * tn + 14 * win;
-  }
-  return floats * sizeof(float) + 64 * 1024;  // and the vectors' own bookkeeping, with margin
-}
 
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out) {
@@ -468,7 +461,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   for (int g = 0; g < 3; ++g) {
     if (!on[g]) continue;
     fden[g].assign(tn, 0.0f);
-    const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+    const int c0 = group_first(g), c1 = group_end(g);
     for (int y = o.y0; y < o.y1; ++y)
       for (int x = o.x0; x < o.x1; ++x) {
         double g2 = 0;
@@ -683,7 +676,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
         for (int j = 0; j < K; ++j)
           ss += std::pow(passes[j].at(feature_channel(i), x, y) - s.fm[i], 2);
         const double v = ss / (K - 1) / K;
-        s.fv[i < 3 ? 0 : (i < 6 ? 1 : 2)] += std::isfinite(v) ? v : 0.0;
+        s.fv[group_of(i)] += std::isfinite(v) ? v : 0.0;
       }
     }
   auto smoothed = [&](int x, int y, int c) {
@@ -705,7 +698,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
       double fden[3] = {};
       for (int g = 0; g < 3; ++g) {
         if (!on[g]) continue;
-        const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+        const int c0 = group_first(g), c1 = group_end(g);
         double g2 = 0;
         for (int c = c0; c < c1; ++c)
           g2 += gradient2([&](int xx, int yy) { return at(xx, yy).fm[c]; }, x, y, image);
@@ -745,7 +738,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
           double arg = nv ? sd / nv : 0.0;
           for (int g = 0; g < 3; ++g) {
             if (!on[g]) continue;
-            const int c0 = g * 3, c1 = g == 2 ? 7 : c0 + 3;
+            const int c0 = group_first(g), c1 = group_end(g);
             double d2 = 0;
             bool equal = true;
             for (int c = c0; c < c1; ++c) {

@@ -1,5 +1,7 @@
 #include "kernel_common.h"
 
+#include <algorithm>
+
 namespace shiftstack::filter::detail {
 
 namespace {
@@ -43,3 +45,26 @@ ShiftPlanes::ShiftPlanes(const std::vector<PassView>& passes, const Region& wind
 }
 
 }  // namespace shiftstack::filter::detail
+
+namespace shiftstack::filter {
+
+size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, int h) {
+  const size_t K = size_t(std::max(1, passes)), R = size_t(p.radius), F = size_t(p.patch);
+  const size_t D = 2 * R + 1, tn = size_t(w) * size_t(h);
+  const size_t win = (w + 2 * R) * (h + 2 * R);  // the window: per-pixel shift planes
+  size_t floats = 0;
+  if (p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
+    // adaptive_tile splits its region until the weights of all offsets take at most this
+    const size_t wall =
+        std::min(D * D * tn, std::max(D * D, detail::kMaxWeightBytes / sizeof(float)));
+    const size_t grown = (w + 2 * (R + F + 1)) * (h + 2 * (R + F + 1));
+    floats = 24 * grown + 2 * K * win + wall + 4 * (w + 2 * F) * (h + 2 * F) + 20 * tn + K * D * D;
+  } else if (m != Mode::Average) {
+    // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
+    // noshift_tile: its statistics planes
+    floats = 2 * K * win + K * D * D + 8 * size_t(w) + 3 * tn + 14 * win;
+  }
+  return floats * sizeof(float) + 64 * 1024;  // and the vectors' own bookkeeping, with margin
+}
+
+}  // namespace shiftstack::filter

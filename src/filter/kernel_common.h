@@ -44,6 +44,9 @@ inline double spatial_weight(const FilterParams& p, double dx, double dy) {
   return std::exp(-d / (2.0 * s * s));
 }
 
+// Largest block of per-offset weights one adaptive_tile call keeps (bigger regions are split).
+inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
+
 // True if every channel of group g has one value (the same bits up to the sign of zero) over
 // `win` in every pass; false for NaN, and with `finite` for infinities too.
 bool group_constant(const std::vector<PassView>& passes, const Region& win, ChannelGroup g,
