@@ -481,7 +481,9 @@ TEST(AdaptiveKernel, OutlierInOnePassLosesItsWeight) {
 TEST(AdaptiveKernel, NoisyFeaturesDoNotStopAveragingAndTrueEdgesHold) {
   // Left half: albedo that changes from pass to pass (a surface seen through glass); right half:
   // a clean albedo edge between two colours. The left must be smoothed (its feature noise is
-  // measured, so it does not count as edges); the edge must not bleed.
+  // measured, so it does not count as edges); the edge must not bleed. The variance is used twice
+  // (subtracted from the distance, and as a floor of its scale, like the gradient): this fails
+  // only when all of them go; each alone is held to the reference by the test above.
   const int W = 24, H = 16, K = 8;
   std::mt19937 rng(11);
   std::uniform_real_distribution<float> u(0.0f, 1.0f);

@@ -68,6 +68,22 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
   }
 }
 
+TEST(FilterJob, BadWeightOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
+  const std::string in = small_passes();
+  testutil::TempDir out;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + out.path() + " --quiet").code, 0);
+  const std::string before = testutil::read_file(out / "preview.exr");
+  for (const char* bad : {"--weights bogus", "--patch 9", "--k-colour -1", "--k-feature 0",
+                          "--k-var nan", "--tau 0"}) {
+    auto r = run_cli("filter " + in + " --out " + out.path() + " " + bad);
+    const std::string flag = std::string(bad).substr(0, std::string(bad).find(' '));
+    EXPECT_EQ(r.code, 1) << bad << "\n" << r.output;
+    EXPECT_NE(r.output.find(flag), std::string::npos) << bad << "\n" << r.output;
+    EXPECT_EQ(testutil::count_lines(r.output), 1) << bad << "\n" << r.output;
+    EXPECT_TRUE(testutil::read_file(out / "preview.exr") == before) << bad;
+  }
+}
+
 TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
   testutil::TempDir dir, out;
   // One-line chunks (zips) keep the smallest working set small.
