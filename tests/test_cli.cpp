@@ -2,9 +2,11 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <fstream>
 
 #include "stream/eval.h"
 #include "stream/pass_io.h"
+#include "stream/stream.h"
 #include "test_util.h"
 
 using testutil::run_cli;
@@ -141,21 +143,47 @@ TEST(CliRender, ChannelsWithOneValueAreLeftOutAndTheFilterGivesTheSameBits) {
               testutil::read_file(full / "pass_0001.exr"));
 }
 
-TEST(CliRender, AWrongGuessFromTheFirstStripIsRenderedAgainWithTheChannels) {
+TEST(CliRender, ProbeRowsCatchAFirstStripOfSky) {
   // At 1024 wide a strip is 16 rows: builtin:wires' first strip is all sky (one depth, normal and
-  // albedo), the rest is not. The pass is rendered again with them, giving the very file that
-  // --keep-constant-aovs writes.
+  // albedo), the rest is not. The probe rows spread over the rest see the wires, so the pass is
+  // rendered once, with the channels stored: the very file that --keep-constant-aovs writes.
+  EXPECT_EQ(shiftstack::stream::probe_rows(96, 16), (std::vector<int>{24, 40, 56, 72, 88}));
+  EXPECT_TRUE(shiftstack::stream::probe_rows(120, 112).empty());
   testutil::TempDir a, b;
   const std::string common = " --passes 1 --spp 1 --width 1024 --height 96 --seed 3";
   auto r = run_cli("render builtin:wires --out " + a.path() + common);
   ASSERT_EQ(r.code, 0) << r.output;
-  EXPECT_NE(r.output.find("depth, normal, albedo not one value over the whole pass"),
-            std::string::npos)
-      << r.output;  // all three found in one strip: one second try, not three
+  EXPECT_EQ(r.output.find("not one value over the whole pass"), std::string::npos) << r.output;
   ASSERT_EQ(
       run_cli("render builtin:wires --out " + b.path() + common + " --keep-constant-aovs --quiet")
           .code,
       0);
+  EXPECT_TRUE(testutil::read_file(a / "pass_0000.exr") == testutil::read_file(b / "pass_0000.exr"));
+  EXPECT_EQ(shiftstack::stream::read_pass_header(a / "pass_0000.exr").file_channels, 10);
+}
+
+TEST(CliRender, AWrongGuessIsRenderedAgainWithTheChannels) {
+  // One small triangle against the sky, seen only on rows 29-33 of 96: neither the first strip
+  // (rows 0-15) nor a probe row (24, 40, ...) sees it, so depth, normal and albedo are guessed to
+  // have one value; strip 16-31 breaks the guess and the pass is rendered again with them,
+  // giving the very file that --keep-constant-aovs writes.
+  testutil::TempDir dir, a, b;
+  {
+    std::ofstream f(dir / "tri.obj");
+    f << "v -1 0.26 -10\nv 1 0.26 -10\nv 0 0.34 -10\nf 1 2 3\n";
+  }
+  const std::string common =
+      " --passes 1 --spp 1 --width 1024 --height 96 --seed 3 "
+      "--camera-pos 0,0,0 --look-at 0,0,-1 --fov 10";
+  auto r = run_cli("render " + dir / "tri.obj" + " --out " + a.path() + common);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("depth, normal, albedo not one value over the whole pass"),
+            std::string::npos)
+      << r.output;  // all three found in one strip: one second try, not three
+  ASSERT_EQ(run_cli("render " + dir / "tri.obj" + " --out " + b.path() + common +
+                    " --keep-constant-aovs --quiet")
+                .code,
+            0);
   EXPECT_TRUE(testutil::read_file(a / "pass_0000.exr") == testutil::read_file(b / "pass_0000.exr"));
   EXPECT_EQ(shiftstack::stream::read_pass_header(a / "pass_0000.exr").file_channels, 10);
 }

@@ -125,10 +125,23 @@ bool has_value(const PlanarImage& strip, ChannelGroup g, const PassMeta& meta) {
   return true;
 }
 
-// Renders and writes one pass. Groups among `candidates` with one value over the first strip are
-// left out of the file (their value goes in the header); if a later strip breaks that, the
-// partial file is dropped and the groups it broke returned, for the caller to render the pass
-// again with them stored (empty: the pass is written).
+}  // namespace
+
+std::vector<int> probe_rows(int height, int strip_h) {
+  const int rest = height - strip_h;
+  const int n = rest > 0 ? std::min(kProbeRows, rest / strip_h) : 0;
+  std::vector<int> rows;
+  for (int i = 0; i < n; ++i) rows.push_back(strip_h + int(int64_t(2 * i + 1) * rest / (2 * n)));
+  return rows;
+}
+
+namespace {
+
+// Renders and writes one pass. Groups among `candidates` with one value over the first strip and
+// the same value on the probe rows spread over the rest (a first strip of sky or ceiling is
+// common at large sizes) are left out of the file (their value goes in the header); if a later
+// strip breaks that, the partial file is dropped and the groups it broke returned, for the caller
+// to render the pass again with them stored (empty: the pass is written).
 std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
                                            const RenderJobOptions& o, const PassShift& shift,
                                            int strip_h, const std::vector<ChannelGroup>& candidates,
@@ -138,14 +151,31 @@ std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
   PlanarImage strips[2];
   strips[0].reset({0, 0, W, std::min(H, strip_h)}, ChannelSet::all());
   renderer.render_rows(k, shift, strips[0]);
-  std::string left;
+  std::vector<ChannelGroup> guess;
   for (ChannelGroup g : candidates)
     if (const auto v = one_value(strips[0], g)) {
       for (Channel c : ChannelSet::of_groups({g}).list()) {
         meta.constant.add(c);
         meta.constant_value[int(c)] = (*v)[int(c)];
       }
-      left += std::string(left.empty() ? "" : ", ") + std::string(group_name(g));
+      guess.push_back(g);
+    }
+  if (!guess.empty()) {
+    ChannelSet probe;
+    for (ChannelGroup g : guess) probe.add(g);
+    PlanarImage row;
+    for (int y : probe_rows(H, strip_h)) {
+      row.reset({0, y, W, y + 1}, probe);
+      renderer.render_rows(k, shift, row);
+      for (ChannelGroup g : guess)
+        if (meta.constant.has(g) && !has_value(row, g, meta)) meta.constant.remove(g);
+    }
+  }
+  std::string left;
+  for (ChannelGroup g : guess)
+    if (meta.constant.has(g)) {
+      if (!left.empty()) left += ", ";
+      left += group_name(g);
     }
   if (!left.empty())  // meta.left_out holds what the renderer skipped for the scene
     meta.left_out += std::string(meta.left_out.empty() ? "" : "; ") + left +

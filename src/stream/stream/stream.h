@@ -3,6 +3,7 @@
 #pragma once
 
 #include <string>
+#include <vector>
 
 #include "core/pass_meta.h"
 #include "core/progress.h"
@@ -52,6 +53,11 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& opt
 PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& opts, int k);
 // Rows per render strip: whole EXR chunks, and at least ~16k pixels so every core has work.
 int strip_rows(const RenderJobOptions& opts);
+// Rows of a pass of this height (besides its first strip) that confirm an AOV group's one value
+// over the first strip before the group is left out of the file: up to kProbeRows, spread evenly
+// over the rest of the pass, none when the rest is shorter than two strips.
+inline constexpr int kProbeRows = 8;
+std::vector<int> probe_rows(int height, int strip_h);
 
 // Checks the options that every job shares; throws Error naming the option.
 void validate_render_options(const RenderJobOptions& opts);
