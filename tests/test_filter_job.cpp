@@ -68,13 +68,13 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
   }
 }
 
-TEST(FilterJob, BadWeightOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
+TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
   const std::string in = small_passes();
   testutil::TempDir out;
   ASSERT_EQ(run_cli("filter " + in + " --out " + out.path() + " --quiet").code, 0);
   const std::string before = testutil::read_file(out / "preview.exr");
   for (const char* bad : {"--weights bogus", "--patch 9", "--k-colour -1", "--k-feature 0",
-                          "--k-var nan", "--tau 0"}) {
+                          "--k-var nan", "--tau 0", "--preview-compression lzma"}) {
     auto r = run_cli("filter " + in + " --out " + out.path() + " " + bad);
     const std::string flag = std::string(bad).substr(0, std::string(bad).find(' '));
     EXPECT_EQ(r.code, 1) << bad << "\n" << r.output;
@@ -82,6 +82,25 @@ TEST(FilterJob, BadWeightOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
     EXPECT_EQ(testutil::count_lines(r.output), 1) << bad << "\n" << r.output;
     EXPECT_TRUE(testutil::read_file(out / "preview.exr") == before) << bad;
   }
+}
+
+TEST(FilterJob, PreviewCompressionChangesTheBytesNotThePixels) {
+  const std::string in = small_passes();
+  testutil::TempDir rle, zip;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + rle.path() + " --quiet").code, 0);
+  ASSERT_EQ(
+      run_cli("filter " + in + " --out " + zip.path() + " --preview-compression zip --quiet").code,
+      0);
+  for (const char* f : {"preview.exr", "average.exr"}) {
+    EXPECT_FALSE(testutil::read_file(rle / f) == testutil::read_file(zip / f)) << f;
+    const auto a = read_rgb_exr(rle / f), b = read_rgb_exr(zip / f);
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(a.c[c], b.c[c]) << f;
+  }
+  EXPECT_TRUE(testutil::read_file(rle / "preview.png") == testutil::read_file(zip / "preview.png"));
+  // A resumed run trusts a preview whatever its compression: nothing is filtered again.
+  auto r = run_cli("filter " + in + " --out " + zip.path());
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("resuming after pass"), std::string::npos) << r.output;
 }
 
 TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {

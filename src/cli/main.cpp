@@ -104,6 +104,7 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
 
 struct FilterChoices {
   std::string mode = "progressive", spatial = "linear", weights = "adaptive";
+  std::string preview_compression = "rle";
 };
 
 void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterChoices& ch,
@@ -151,6 +152,10 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "reference EXR or folder of unshifted passes: log errors per pass to errors.csv");
   app->add_option("--exposure", p.exposure, "exposure before the clamp to [0,1]")
       ->capture_default_str();
+  app->add_option("--preview-compression", ch.preview_compression,
+                  "compression of preview.exr and average.exr, rewritten after every pass: "
+                  "none|rle|zips|zip|piz")
+      ->capture_default_str();
   if (!common) return;
   app->add_option("--threads", o.threads, "worker threads, 0 = all cores")->capture_default_str();
   app->add_flag("--quiet", o.quiet, "no progress output");
@@ -164,6 +169,9 @@ void finish_filter_options(ss::stream::FilterJobOptions& o, const FilterChoices&
     throw ss::Error("--mode", "expected progressive, full, noshift or average, got '" + mode + "'");
   if (!ss::filter::parse_spatial(spatial, &o.params.spatial))
     throw ss::Error("--spatial", "expected linear or gauss, got '" + spatial + "'");
+  if (!ss::stream::parse_compression(ch.preview_compression, &o.preview_compression))
+    throw ss::Error("--preview-compression",
+                    "expected none, rle, zips, zip or piz, got '" + ch.preview_compression + "'");
 }
 
 }  // namespace

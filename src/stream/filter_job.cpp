@@ -145,31 +145,46 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
   return hex64(fnv1a64(s));
 }
 
-// Buffers of one band, accounted in the budget.
+// Buffers of one band, accounted in the budget: the previous preview's rows (the paper's fold)
+// and two sets of output planes, so the writers stream band b to disk while band b+1 is filtered.
 struct BandBuffers {
   int W = 0, B = 0;
-  // prev and preview: 6 planes (the running mean's hi R,G,B and lo R,G,B); average: 3 planes.
-  std::vector<float> prev, preview, average;
-  std::vector<unsigned char> png_preview, png_average;
+  // The band's outputs: preview, 6 planes (the running mean's hi R,G,B and lo R,G,B); average, 3.
+  struct Out {
+    std::vector<float> preview, average;
+    std::vector<unsigned char> png_preview, png_average;
+  };
+  std::vector<float> prev;  // 6 planes, as the preview
+  Out out[2];
   // The band's planes, what the four writers hold while the sweep streams into them, and the
   // decode buffers of the previous preview's reader (the paper's fold; the same as a writer's).
-  static size_t bytes_for(int W, int B) {
-    return size_t(W) * size_t(B) * (15 * sizeof(float) + 2 * 3) +
-           2 * ExrWriter::buffer_bytes(W, 6, Compression::Zip) +
-           ExrWriter::buffer_bytes(W, 3, Compression::Zip) + 2 * PngWriter::buffer_bytes(W);
+  static size_t bytes_for(int W, int B, Compression previews) {
+    return size_t(W) * size_t(B) * (6 * sizeof(float) + 2 * (9 * sizeof(float) + 2 * 3)) +
+           2 * ExrWriter::buffer_bytes(W, 6, previews) + ExrWriter::buffer_bytes(W, 3, previews) +
+           2 * PngWriter::buffer_bytes(W);
   }
   void allocate(int w, int b) {
     W = w;
     B = b;
     const size_t n = size_t(w) * size_t(b);
     prev.assign(6 * n, 0.f);
-    preview.assign(6 * n, 0.f);
-    average.assign(3 * n, 0.f);
-    png_preview.assign(3 * n, 0);
-    png_average.assign(3 * n, 0);
+    for (Out& o : out) {
+      o.preview.assign(6 * n, 0.f);
+      o.average.assign(3 * n, 0.f);
+      o.png_preview.assign(3 * n, 0);
+      o.png_average.assign(3 * n, 0);
+    }
   }
   float* plane(std::vector<float>& v, int c) { return v.data() + size_t(c) * W * B; }
 };
+
+// Seconds spent in f, added to total.
+template <class F>
+void timed(std::atomic<double>& total, F&& f) {
+  const auto t = std::chrono::steady_clock::now();
+  f();
+  total.fetch_add(std::chrono::duration<double>(std::chrono::steady_clock::now() - t).count());
+}
 
 void verify_ends_readable(const PassHeader& h) {
   // One row of the first and of the last chunk: OpenEXR decodes (and checks) the whole chunk to
@@ -227,8 +242,12 @@ std::vector<PassInput> collect_inputs(const std::string& input) {
 }
 
 PreviewBuilder::PreviewBuilder(std::string out_dir, const filter::FilterParams& params, Mode mode,
-                               size_t mem_bytes)
-    : out_dir_(std::move(out_dir)), params_(params), mode_(mode), mem_bytes_(mem_bytes) {}
+                               size_t mem_bytes, Compression previews)
+    : out_dir_(std::move(out_dir)),
+      params_(params),
+      mode_(mode),
+      mem_bytes_(mem_bytes),
+      previews_(previews) {}
 
 namespace {
 // What an existing preview.exr says about itself; nullopt if absent or unreadable.
@@ -290,7 +309,8 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const
   for (auto& p : passes) headers.push_back(p.header);
   const int W = passes[0].header.data_window.width();
   return BandCache::bytes_for(headers, common_channels(passes), params_.margin(mode_), 1) +
-         BandBuffers::bytes_for(W, 1) + kernels_bytes(params_, mode_, int(passes.size()), W, 1);
+         BandBuffers::bytes_for(W, 1, previews_) +
+         kernels_bytes(params_, mode_, int(passes.size()), W, 1);
 }
 
 SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
@@ -315,7 +335,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   // Memory plan: the tallest band (<= 256 rows) whose cache, buffers and the kernels' working
   // memory (per worker thread) fit the budget.
   auto need = [&](int b) {
-    return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b) +
+    return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b, previews_) +
            kernels_bytes(params_, mode_, K, W, b);
   };
   if (need(1) > mem_bytes_)
@@ -329,7 +349,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       B = b;
       break;
     }
-  if (B >= 16) B -= B % 16;  // whole chunks of the ZIP-compressed previews
+  if (B >= 16) B -= B % 16;  // whole rows of 16-row tiles (the cheap path needs them)
 
   SweepStats st;
   st.passes = K;
@@ -338,8 +358,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   BandCache cache(headers, shifts, want, R, B);
   BandBuffers buf;
   buf.allocate(W, B);
-  st.peak_accounted_bytes =
-      cache.bytes() + BandBuffers::bytes_for(W, B) + kernels_bytes(params_, mode_, K, W, B);
+  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_) +
+                            kernels_bytes(params_, mode_, K, W, B);
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
   // adaptive one is all passes so far filtered together (nothing to fold).
@@ -359,9 +379,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   const std::vector<std::pair<std::string, std::string>> text = {
       {"shiftstack:passes", std::to_string(K)}, {"shiftstack:mode", filter::mode_name(mode_)}};
   ExrWriter preview_exr((dir / "preview.exr").string(), W, H,
-                        {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, Compression::Zip, attrs);
-  ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"}, Compression::Zip,
-                        attrs);
+                        {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, previews_, attrs);
+  ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"}, previews_, attrs);
   PngWriter preview_png((dir / "preview.png").string(), W, H, text);
   PngWriter average_png((dir / "average.png").string(), W, H, text);
 
@@ -369,22 +388,47 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   std::atomic<double> taps{0};
   std::atomic<long> cheap_tiles{0}, all_tiles{0}, constant_tiles{0}, terms_left_out{0};
   const int feat_terms = int(feat.albedo) + int(feat.normal) + int(feat.depth);
-  cache.load(image.y0, std::min(image.y1, image.y0 + B));
-  for (int y0 = image.y0; y0 < image.y1; y0 += B) {
+  std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
+  auto load = [&](int l0, int l1) { timed(decode_s, [&] { cache.load(l0, l1); }); };
+  // Streams band [w0, w1) of output set o to the four files, each on its own task.
+  auto write_band = [&](tbb::task_group& g, BandBuffers::Out* o, int w0, int w1) {
+    const int r0 = w0 - image.y0, r1 = w1 - image.y0;
+    g.run([&, o, r0, r1] {
+      const float* pp[6];
+      for (int c = 0; c < 6; ++c) pp[c] = buf.plane(o->preview, c);
+      timed(write_s, [&] { preview_exr.write_rows(r0, r1, pp, size_t(W)); });
+    });
+    g.run([&, o, r0, r1] {
+      const float* ap[3] = {buf.plane(o->average, 0), buf.plane(o->average, 1),
+                            buf.plane(o->average, 2)};
+      timed(write_s, [&] { average_exr.write_rows(r0, r1, ap, size_t(W)); });
+    });
+    g.run([&, o, r0, r1] {
+      timed(write_s, [&] { preview_png.write_rows(r0, r1, o->png_preview.data()); });
+    });
+    g.run([&, o, r0, r1] {
+      timed(write_s, [&] { average_png.write_rows(r0, r1, o->png_average.data()); });
+    });
+  };
+  tbb::task_group background;  // the next band's decode and the previous band's writes
+  struct WaitOnExit {          // never leave a background task running when a band throws
+    tbb::task_group& g;
+    ~WaitOnExit() {
+      try {
+        g.wait();
+      } catch (...) {  // the first error is the one already propagating
+      }
+    }
+  } wait_on_exit{background};
+  load(image.y0, std::min(image.y1, image.y0 + B));
+  int band = 0;
+  for (int y0 = image.y0; y0 < image.y1; y0 += B, ++band) {
     if (cancelled()) throw Interrupted(cancel_flag().load());
     const int y1 = std::min(image.y1, y0 + B);
+    BandBuffers::Out& out = buf.out[band % 2];
     const std::vector<filter::PassView> views = cache.views();
-    tbb::task_group prefetch;
-    struct WaitOnExit {  // never leave the prefetch running when this band throws
-      tbb::task_group& g;
-      ~WaitOnExit() {
-        try {
-          g.wait();
-        } catch (...) {  // the first error is the one already propagating
-        }
-      }
-    } wait_on_exit{prefetch};
-    if (y1 < image.y1) prefetch.run([&, y1] { cache.load(y1, std::min(image.y1, y1 + B)); });
+    if (y1 < image.y1) background.run([&, y1] { load(y1, std::min(image.y1, y1 + B)); });
+    if (y0 > image.y0) write_band(background, &buf.out[(band + 1) % 2], y0 - B, y0);
     if (prev) {
       float* dst[6];
       for (int c = 0; c < 6; ++c) dst[c] = buf.plane(buf.prev, c);
@@ -394,6 +438,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     const int tiles_x = (W + kTileCols - 1) / kTileCols,
               tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
     all_tiles.fetch_add(tiles_x * tiles_y);
+    const auto filter_t0 = std::chrono::steady_clock::now();
     tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
       const ScopedFpMode ieee(ScopedFpMode::Ieee);  // the same bits on every worker
       const int tx = t % tiles_x, ty = t / tiles_x;
@@ -409,8 +454,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
               buf.plane(v, first_plane + c) + size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
         return o;
       };
-      const filter::TileOut avg = band_out(buf.average, 0), pre = band_out(buf.preview, 0),
-                            pre_lo = band_out(buf.preview, 3);
+      const filter::TileOut avg = band_out(out.average, 0), pre = band_out(out.preview, 0),
+                            pre_lo = band_out(out.preview, 3);
       for (int c = 0; c < 3; ++c)
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
       filter::average_tile(views, avg);
@@ -489,20 +534,19 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
               v = hi;
               pre_lo.row(c, y)[x] = lo;
             }
-            buf.png_preview[band_i * 3 + c] = filter::srgb8(v);
-            buf.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
+            out.png_preview[band_i * 3 + c] = filter::srgb8(v);
+            out.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
           }
         }
     });
-    prefetch.wait();
-    const float* pp[6];
-    for (int c = 0; c < 6; ++c) pp[c] = buf.plane(buf.preview, c);
-    const float* ap[3] = {buf.plane(buf.average, 0), buf.plane(buf.average, 1),
-                          buf.plane(buf.average, 2)};
-    preview_exr.write_rows(y0 - image.y0, y1 - image.y0, pp, size_t(W));
-    average_exr.write_rows(y0 - image.y0, y1 - image.y0, ap, size_t(W));
-    preview_png.write_rows(y0 - image.y0, y1 - image.y0, buf.png_preview.data());
-    average_png.write_rows(y0 - image.y0, y1 - image.y0, buf.png_average.data());
+    filter_s.fetch_add(
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - filter_t0).count());
+    background.wait();
+  }
+  {
+    const int last0 = image.y0 + (band - 1) * B;
+    write_band(background, &buf.out[(band - 1) % 2], last0, image.y1);
+    background.wait();
   }
   average_exr.commit();
   average_png.commit();
@@ -520,6 +564,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
              " NaN/Inf colour values treated as missing samples, " +
              std::to_string(st.negative_samples) + " negative values kept, in " +
              std::to_string(K) + " passes");
+  st.filter_seconds = filter_s;
+  st.decode_seconds = decode_s;
+  st.write_seconds = write_s;
   st.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return st;
 }
@@ -534,7 +581,8 @@ void run_filter(const FilterJobOptions& o) {
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
 
-  PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024);
+  PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,
+                         o.preview_compression);
   const size_t min_bytes = builder.minimum_bytes(passes);
   if (min_bytes > size_t(o.mem_mb) * 1024 * 1024)
     throw Error("--mem-mb", "budget of " + std::to_string(o.mem_mb) + " MB is too small for " +
@@ -543,14 +591,16 @@ void run_filter(const FilterJobOptions& o) {
   const int N = int(passes.size());
   ProgressReporter progress("filter", o.mode == Mode::Progressive ? N : 1, o.quiet);
   auto report = [&](const SweepStats& s, int k) {
-    char buf[256];
+    char buf[512];
     std::snprintf(buf, sizeof buf,
                   "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB; %ld tiles: %ld of "
                   "one colour (no weights), %ld feature terms left out (one value over the "
-                  "window), %ld passes agree",
+                  "window), %ld passes agree; filtering %.2fs, beside it decoding %.2fs and "
+                  "writing %.2fs",
                   k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
                   fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(), s.tiles,
-                  s.constant_tiles, s.terms_left_out, s.cheap_tiles);
+                  s.constant_tiles, s.terms_left_out, s.cheap_tiles, s.filter_seconds,
+                  s.decode_seconds, s.write_seconds);
     progress.set_status(buf);
   };
   std::unique_ptr<ErrorLog> elog;

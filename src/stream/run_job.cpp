@@ -191,7 +191,8 @@ void run_all(const RunJobOptions& o) {
   if (render_bytes >= budget)
     throw Error("--mem-mb", "budget too small: rendering alone needs " +
                                 std::to_string(render_bytes / (1024 * 1024) + 1) + " MB");
-  PreviewBuilder builder(o.out_dir, o.filter.params, o.filter.mode, budget - render_bytes);
+  PreviewBuilder builder(o.out_dir, o.filter.params, o.filter.mode, budget - render_bytes,
+                         o.filter.preview_compression);
   {  // refuse up front, not after the first pass, if the filter cannot fit what is left
     PassInput probe;
     probe.header.data_window = Region::of_size(W, H);
@@ -386,7 +387,8 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
   ensure_writable_dir(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
-  PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024);
+  PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,
+                         o.preview_compression);
   const int held = builder.preview_passes();  // what an earlier run left in the preview
   const auto t0 = Clock::now();
   std::vector<PassInput> inputs;

@@ -92,6 +92,9 @@ struct FilterJobOptions {
   int threads = 0;
   bool quiet = false;
   std::string ref_path;  // --ref: log the error of the outputs after every pass (errors.csv)
+  // preview.exr and average.exr, rewritten after every pass: RLE encodes them 4-12x faster than
+  // ZIP for 5% more bytes with the adaptive weights (docs/RESULTS.md, "Preview compression").
+  Compression preview_compression = Compression::Rle;
 };
 
 // What a sweep did, for logs, tests and benchmarks.
@@ -109,6 +112,9 @@ struct SweepStats {
   // one value over the window.
   long constant_tiles = 0, terms_left_out = 0;
   double seconds = 0;
+  // Where the time went: the bands' filtering (wall time, all threads on it), and the decoding of
+  // pass rows and the writers' encoding on background tasks beside it (each task's time summed).
+  double filter_seconds = 0, decode_seconds = 0, write_seconds = 0;
 };
 
 // Writes OUTDIR/preview.{exr,png} and OUTDIR/average.{exr,png} for passes[0..k), folding pass k
@@ -117,7 +123,7 @@ struct SweepStats {
 class PreviewBuilder {
  public:
   PreviewBuilder(std::string out_dir, const filter::FilterParams& params, filter::Mode mode,
-                 size_t mem_bytes);
+                 size_t mem_bytes, Compression previews = Compression::Rle);
   // Passes already folded into an existing preview made from the same inputs and settings
   // (0 if none): a rerun resumes after them.
   int resume_point(const std::vector<PassInput>& passes) const;
@@ -133,6 +139,7 @@ class PreviewBuilder {
   filter::FilterParams params_;
   filter::Mode mode_;
   size_t mem_bytes_;
+  Compression previews_;
 };
 
 // The `shiftstack filter` command.
