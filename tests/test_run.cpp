@@ -221,9 +221,8 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
   const std::string csv = testutil::read_file(dir.path() + "/errors.csv");
   EXPECT_EQ(testutil::count_lines(csv), 1 + 4 + 4 + 4)
       << csv;  // header, average and progressive per pass, full, paper, paper_full, noshift
-  for (const char* m :
-       {"\naverage,4,", "\nprogressive,4,", "\nfull,4,", "\npaper,4,", "\npaper_full,4,",
-        "\nnoshift,4,"})
+  for (const char* m : {"\naverage,4,", "\nprogressive,4,", "\nfull,4,", "\npaper,4,",
+                        "\npaper_full,4,", "\nnoshift,4,"})
     EXPECT_NE(csv.find(m), std::string::npos) << m << "\n" << csv;
   // relMSE of the 4-pass average (6th field) against the 4-pass progressive preview.
   auto field = [&](const std::string& prefix, int col) {
