@@ -43,9 +43,7 @@ namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
 constexpr int kNumFeat = 7;     // feature channels: albedo R, G, B, normal x, y, z, depth
-// Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
-// denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
-constexpr float kMaxArg = 60.0f;
+using detail::kMaxArg;
 
 // Feature group g (0 albedo, 1 normal, 2 depth) holds feature channels [first, end).
 constexpr int group_of(int i) {
@@ -254,23 +252,24 @@ struct Acc {
 // The colour distance of the pixel pairs (p, q) along a row (cp, cq: finite samples at each;
 // mp, mq: compressed means; vp, vq: smoothed variances), and whether each is defined.
 __attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distance_row(
-    int n, const float* cp, const float* cq, const float* mp0, const float* mp1, const float* mp2,
-    const float* mq0, const float* mq1, const float* mq2, const float* vp0, const float* vp1,
-    const float* vp2, const float* vq0, const float* vq1, const float* vq2, float kc2, float* d,
-    float* valid) {
-  const float* mp[3] = {mp0, mp1, mp2};
-  const float* mq[3] = {mq0, mq1, mq2};
-  const float* vp[3] = {vp0, vp1, vp2};
-  const float* vq[3] = {vq0, vq1, vq2};
+    int n, const float* __restrict cp, const float* __restrict cq, const float* __restrict mp0,
+    const float* __restrict mp1, const float* __restrict mp2, const float* __restrict mq0,
+    const float* __restrict mq1, const float* __restrict mq2, const float* __restrict vp0,
+    const float* __restrict vp1, const float* __restrict vp2, const float* __restrict vq0,
+    const float* __restrict vq1, const float* __restrict vq2, float kc2, float* __restrict d,
+    float* __restrict valid) {
+  // One channel's term; no short-circuit anywhere, so the loop vectorises.
+  auto term = [kc2](float dm, float a, float b) {
+    return (dm * dm - (a + std::min(a, b))) / (kEps + kc2 * (a + b));
+  };
   for (int x = 0; x < n; ++x) {
+    const float a0 = vp0[x], b0 = vq0[x], a1 = vp1[x], b1 = vq1[x], a2 = vp2[x], b2 = vq2[x];
+    const bool ok = (cp[x] > 0.0f) & (cq[x] > 0.0f) & (a0 >= 0.0f) & (b0 >= 0.0f) & (a1 >= 0.0f) &
+                    (b1 >= 0.0f) & (a2 >= 0.0f) & (b2 >= 0.0f);
     float sum = 0.0f;
-    bool ok = cp[x] > 0.0f && cq[x] > 0.0f;
-    for (int c = 0; c < 3; ++c) {
-      const float a = vp[c][x], b = vq[c][x];
-      ok = ok && a >= 0.0f && b >= 0.0f;
-      const float dm = mp[c][x] - mq[c][x];
-      sum += (dm * dm - (a + std::min(a, b))) / (kEps + kc2 * (a + b));
-    }
+    sum += term(mp0[x] - mq0[x], a0, b0);
+    sum += term(mp1[x] - mq1[x], a1, b1);
+    sum += term(mp2[x] - mq2[x], a2, b2);
     d[x] = ok ? sum * (1.0f / 3.0f) : 0.0f;
     valid[x] = ok ? 1.0f : 0.0f;
   }
@@ -304,6 +303,59 @@ struct WeightRow {
   float kvar = 0.0f;
 };
 
+// arg = max(arg, feature term) over a row for a group of C channels (feature means at the centres
+// fp and at the neighbours fq); no short-circuit, so it vectorises.
+template <int C>
+[[gnu::always_inline]] inline void feature_row(int n, const float* const* fp,
+                                               const float* const* fq, const float* __restrict vp,
+                                               const float* __restrict vq,
+                                               const float* __restrict den, float* __restrict arg) {
+  const float* __restrict p0 = fp[0];
+  const float* __restrict q0 = fq[0];
+  const float* __restrict p1 = fp[C > 1 ? 1 : 0];
+  const float* __restrict q1 = fq[C > 1 ? 1 : 0];
+  const float* __restrict p2 = fp[C > 2 ? 2 : 0];
+  const float* __restrict q2 = fq[C > 2 ? 2 : 0];
+  for (int x = 0; x < n; ++x) {
+    float d2 = 0.0f;
+    bool equal = true;
+    auto add = [&](float a, float b) {
+      equal &= a == b;
+      d2 += (a - b) * (a - b);
+    };
+    add(p0[x], q0[x]);
+    if constexpr (C > 1) add(p1[x], q1[x]);
+    if constexpr (C > 2) add(p2[x], q2[x]);
+    const bool finite = (d2 - d2) == 0.0f;
+    arg[x] = std::max(arg[x], feature_term(d2, equal, finite, vp[x], vq[x], den[x]));
+  }
+}
+
+// w = exp(-max(0, arg)) times the noise factor, 0 where the neighbour has no finite sample or the
+// weight would be under exp(-kMaxArg); branch-free.
+[[gnu::always_inline]] inline void finish_weights(int n, const float* __restrict arg,
+                                                  const float* __restrict vbar,
+                                                  const float* __restrict vrawq,
+                                                  const float* __restrict cntq, float kvar,
+                                                  float* __restrict w) {
+  // Written with one condition per select and masks as factors: GCC 12 does not vectorise a
+  // select on a combination of comparisons (`c1 & c2 ? e : 0`) when e comes from exp_neg.
+  for (int x = 0; x < n; ++x) {
+    float a = arg[x];
+    a = a > 0.0f ? a : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
+    const float vb = vbar[x], vq = vrawq[x];
+    const float d = vb + kvar * vq;
+    float noise = vb / d;  // vb / d where both variances are known and d > 0, else 1
+    noise = vb >= 0.0f ? noise : 1.0f;
+    noise = vq >= 0.0f ? noise : 1.0f;
+    noise = d > 0.0f ? noise : 1.0f;
+    noise = kvar > 0.0f ? noise : 1.0f;
+    const float in_range = a < kMaxArg ? 1.0f : 0.0f, has_q = cntq[x] > 0.0f ? 1.0f : 0.0f;
+    const float e = exp_neg(a < kMaxArg ? a : 0.0f) * noise;  // exp_neg only sees [0, 60)
+    w[x] = e * (in_range * has_q);                            // e is finite: the product is e or +0
+  }
+}
+
 // One weight per pixel pair along a row (see adaptive_tile); scratch holds 2n floats.
 __attribute__((target_clones("avx512f", "avx2", "default"))) void weights_row(
     int n, const WeightRow& r, float* __restrict scratch, float* __restrict w) {
@@ -322,32 +374,13 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void weights_row(
   for (int x = 0; x < n; ++x) arg[x] = sv[x] > 0.0f ? sd[x] / sv[x] : 0.0f;
   for (int g = 0; g < 3; ++g) {
     if (!r.on[g]) continue;
-    const int c0 = group_first(g), c1 = group_end(g);
-    const float* __restrict vp = r.fvp[g];
-    const float* __restrict vq = r.fvq[g];
-    const float* __restrict den = r.fden[g];
-    for (int x = 0; x < n; ++x) {
-      float d2 = 0.0f;
-      bool equal = true;
-      for (int c = c0; c < c1; ++c) {
-        const float a = r.fp[c][x], b = r.fq[c][x];
-        equal = equal && a == b;
-        d2 += (a - b) * (a - b);
-      }
-      const bool finite = (d2 - d2) == 0.0f;
-      arg[x] = std::max(arg[x], feature_term(d2, equal, finite, vp[x], vq[x], den[x]));
-    }
+    const int c0 = group_first(g);
+    if (group_end(g) - c0 == 3)
+      feature_row<3>(n, r.fp + c0, r.fq + c0, r.fvp[g], r.fvq[g], r.fden[g], arg);
+    else
+      feature_row<1>(n, r.fp + c0, r.fq + c0, r.fvp[g], r.fvq[g], r.fden[g], arg);
   }
-  for (int x = 0; x < n; ++x) {
-    float a = arg[x];
-    a = a > 0.0f ? a : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
-    const float vb = r.vbar[x], vq = r.vrawq[x];
-    const float d = vb + r.kvar * vq;
-    const bool known = vb >= 0.0f && vq >= 0.0f && r.kvar > 0.0f && d > 0.0f;
-    const float noise = known ? vb / d : 1.0f;
-    const bool take = r.cntq[x] > 0.0f && a < kMaxArg;
-    w[x] = take ? exp_neg(take ? a : 0.0f) * noise : 0.0f;  // exp_neg only sees a in [0, 60)
-  }
+  finish_weights(n, arg, r.vbar, r.vrawq, r.cntq, r.kvar, w);
 }
 
 // kS: 0 = one spatial weight ws for the row (constant shifts), 1 = per-pixel shifts with the
@@ -368,7 +401,9 @@ template <int kS>
     }
     const float t = r[x] + g[x] + b[x];
     const bool ok = (t - t) == 0.0f;
-    const float wt = ok ? w[x] * s : 0.0f;
+    // w and s are finite: the product is w s or +0 (a select on an exp_neg result would not
+    // vectorise with GCC 12)
+    const float wt = w[x] * s * (ok ? 1.0f : 0.0f);
     const float qr = ok ? r[x] : 0.0f, qg = ok ? g[x] : 0.0f, qb = ok ? b[x] : 0.0f;
     nr[x] += wt * (mp0[x] - qr);
     ng[x] += wt * (mp1[x] - qg);

@@ -86,6 +86,7 @@ namespace {
 
 using detail::clamp_arg;
 using detail::exp_neg;
+using detail::kMaxArg;
 
 struct Consts {
   float inv_kc, inv_ka, inv_nmax, inv_zmax, inv_ks;
@@ -155,7 +156,9 @@ template <bool kA, bool kN, bool kZ, int kS>
       const float d = kS == 1 ? std::sqrt(d2) : d2;
       ws = exp_neg(clamp_arg(d * sr.inv_2s2));
     }
-    float w = ws * exp_neg(clamp_arg(arg));
+    // Weights under exp(-kMaxArg) are 0 (no denormal products); a factor, not a select, so
+    // that it vectorises.
+    float w = ws * exp_neg(clamp_arg(arg)) * (arg < kMaxArg ? 1.0f : 0.0f);
     if constexpr (kN) {
       const float ex = c.nx[x] - q.nx[x], ey = c.ny[x] - q.ny[x], ez = c.nz[x] - q.nz[x];
       const float t = 1.0f - std::sqrt(ex * ex + ey * ey + ez * ez) * k.inv_nmax;

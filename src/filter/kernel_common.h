@@ -32,6 +32,10 @@ inline float exp_neg(float a) {
   return p * scale;
 }
 
+// Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
+// denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
+inline constexpr float kMaxArg = 60.0f;
+
 inline float clamp_arg(float a) {
   return a < 87.0f ? a : 87.0f;
 }  // NaN -> 87 as well
