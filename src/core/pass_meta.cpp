@@ -2,6 +2,8 @@
 
 #include <cstdio>
 
+#include "core/simd.h"
+
 namespace shiftstack {
 
 const char* shift_scheme_name(ShiftScheme s) {
@@ -122,8 +124,8 @@ Shift sobol_shift(uint64_t seed, int x, int y, int j) {
   return s;
 }
 
-__attribute__((target_clones("avx512f", "avx2", "default"))) void sobol_shift_row(
-    uint64_t seed, int y, int j, int x0, int n, float* sx, float* sy) {
+SHIFTSTACK_CLONES void sobol_shift_row(uint64_t seed, int y, int j, int x0, int n, float* sx,
+                                       float* sy) {
   const SobolRow row(seed, y, j);
   for (int i = 0; i < n; ++i) row.at(x0 + i, sx + i, sy + i);
 }

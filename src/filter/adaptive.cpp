@@ -15,6 +15,7 @@
 
 #include "core/error.h"
 #include "core/fp_mode.h"
+#include "core/simd.h"
 #include "filter/filter.h"
 #include "kernel_common.h"
 
@@ -251,13 +252,15 @@ struct Acc {
 
 // The colour distance of the pixel pairs (p, q) along a row (cp, cq: finite samples at each;
 // mp, mq: compressed means; vp, vq: smoothed variances), and whether each is defined.
-__attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distance_row(
-    int n, const float* __restrict cp, const float* __restrict cq, const float* __restrict mp0,
-    const float* __restrict mp1, const float* __restrict mp2, const float* __restrict mq0,
-    const float* __restrict mq1, const float* __restrict mq2, const float* __restrict vp0,
-    const float* __restrict vp1, const float* __restrict vp2, const float* __restrict vq0,
-    const float* __restrict vq1, const float* __restrict vq2, float kc2, float* __restrict d,
-    float* __restrict valid) {
+SHIFTSTACK_CLONES void colour_distance_row(int n, const float* __restrict cp,
+                                           const float* __restrict cq, const float* __restrict mp0,
+                                           const float* __restrict mp1, const float* __restrict mp2,
+                                           const float* __restrict mq0, const float* __restrict mq1,
+                                           const float* __restrict mq2, const float* __restrict vp0,
+                                           const float* __restrict vp1, const float* __restrict vp2,
+                                           const float* __restrict vq0, const float* __restrict vq1,
+                                           const float* __restrict vq2, float kc2,
+                                           float* __restrict d, float* __restrict valid) {
   // One channel's term; no short-circuit anywhere, so the loop vectorises.
   auto term = [kc2](float dm, float a, float b) {
     return (dm * dm - (a + std::min(a, b))) / (kEps + kc2 * (a + b));
@@ -277,11 +280,9 @@ __attribute__((target_clones("avx512f", "avx2", "default"))) void colour_distanc
 
 // Horizontal patch sums of one row of the distance map and of its validity map (added to hd,
 // hv, which start at 0; the taps in ascending order for every pixel).
-__attribute__((target_clones("avx512f", "avx2", "default"))) void box_row(int n, int taps,
-                                                                          const float* __restrict d,
-                                                                          const float* __restrict v,
-                                                                          float* __restrict hd,
-                                                                          float* __restrict hv) {
+SHIFTSTACK_CLONES void box_row(int n, int taps, const float* __restrict d,
+                               const float* __restrict v, float* __restrict hd,
+                               float* __restrict hv) {
   for (int t = 0; t < taps; ++t)
     for (int x = 0; x < n; ++x) {
       hd[x] += d[x + t];
@@ -357,8 +358,8 @@ template <int C>
 }
 
 // One weight per pixel pair along a row (see adaptive_tile); scratch holds 2n floats.
-__attribute__((target_clones("avx512f", "avx2", "default"))) void weights_row(
-    int n, const WeightRow& r, float* __restrict scratch, float* __restrict w) {
+SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict scratch,
+                                   float* __restrict w) {
   float* __restrict sd = scratch;
   float* __restrict sv = scratch + n;
   for (int x = 0; x < n; ++x) sd[x] = sv[x] = 0.0f;
@@ -412,10 +413,11 @@ template <int kS>
   }
 }
 
-__attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_pass(
-    int kS, int n, const float* w, float ws, float qdx, float qdy, const float* sx, const float* sy,
-    float inv_2s2, const float* mp0, const float* mp1, const float* mp2, const float* r,
-    const float* g, const float* b, float* nr, float* ng, float* nb, float* den) {
+SHIFTSTACK_CLONES void accumulate_pass(int kS, int n, const float* w, float ws, float qdx,
+                                       float qdy, const float* sx, const float* sy, float inv_2s2,
+                                       const float* mp0, const float* mp1, const float* mp2,
+                                       const float* r, const float* g, const float* b, float* nr,
+                                       float* ng, float* nb, float* den) {
   switch (kS) {
     case 0:
       return accumulate_pass_t<0>(n, w, ws, qdx, qdy, sx, sy, inv_2s2, mp0, mp1, mp2, r, g, b, nr,

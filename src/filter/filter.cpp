@@ -15,6 +15,7 @@
 
 #include "core/error.h"
 #include "core/fp_mode.h"
+#include "core/simd.h"
 #include "kernel_common.h"
 
 namespace shiftstack::filter {
@@ -187,9 +188,9 @@ template <bool kA, bool kN, bool kZ, int kS>
   case c:                                                                                        \
     return accumulate<((c)&4) != 0, ((c)&2) != 0, ((c)&1) != 0, ((c) >> 3)>(n, wg, sr, k, cc, q, \
                                                                             nr, ng, nb, den)
-__attribute__((target_clones("avx512f", "avx2", "default"))) void accumulate_any(
-    int code, int n, float wg, const ShiftRows& sr, const Consts& k, const RowPtrs& cc,
-    const RowPtrs& q, float* nr, float* ng, float* nb, float* den) {
+SHIFTSTACK_CLONES void accumulate_any(int code, int n, float wg, const ShiftRows& sr,
+                                      const Consts& k, const RowPtrs& cc, const RowPtrs& q,
+                                      float* nr, float* ng, float* nb, float* den) {
   switch (code) {
     SS_ACC_CASE(0);
     SS_ACC_CASE(1);
