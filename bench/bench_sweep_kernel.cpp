@@ -1,0 +1,116 @@
+// The in-memory kernel time of the work of one `shiftstack filter DIR --mode full` sweep: every
+// pass of DIR is decoded whole into memory once (not timed), then the sweep's kernels (the
+// default adaptive weights over all passes, and the plain average) run over the same 128x16 tile
+// grid on all threads, writing into an image in memory. With the wall time of the filter command
+// on the same folder this gives the end-to-end / in-memory ratio (scripts/bench_e2e.sh).
+// Usage: bench_sweep_kernel PASS_DIR [Google Benchmark flags]
+#include <benchmark/benchmark.h>
+#include <tbb/parallel_for.h>
+
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "core/fp_mode.h"
+#include "filter/filter.h"
+#include "stream/pass_io.h"
+#include "stream/stream.h"
+
+namespace ss = shiftstack;
+
+namespace {
+
+constexpr int kTileRows = 16, kTileCols = 128;  // the sweep's tile grid (filter_job.cpp)
+
+struct Loaded {
+  ss::Region image;
+  ss::ChannelSet want;
+  std::vector<std::vector<float>> data;  // per pass: channel-major planes of the whole image
+  std::vector<ss::filter::PassView> views;
+};
+
+Loaded load(const std::string& dir) {
+  const std::vector<ss::stream::PassInput> passes = ss::stream::collect_inputs(dir);
+  Loaded L;
+  L.image = passes[0].header.data_window;
+  L.want = ss::ChannelSet::of_groups({ss::ChannelGroup::Color});
+  for (auto g : {ss::ChannelGroup::Depth, ss::ChannelGroup::Normal, ss::ChannelGroup::Albedo})
+    if (passes[0].header.channels.has(g)) L.want.add(g);
+  const size_t W = size_t(L.image.width()), H = size_t(L.image.height());
+  const std::vector<ss::Channel> chans = L.want.list();
+  L.data.resize(passes.size());
+  for (size_t j = 0; j < passes.size(); ++j) {
+    L.data[j].assign(chans.size() * W * H, 0.0f);
+    float* dst[ss::kNumChannels] = {};
+    ss::filter::PassView v;
+    for (size_t i = 0; i < chans.size(); ++i) {
+      dst[int(chans[i])] = L.data[j].data() + i * W * H;
+      v.base[int(chans[i])] = dst[int(chans[i])];
+    }
+    ss::stream::PassReader(passes[j].header).read_rows(L.image.y0, L.image.y1, L.want, dst, W);
+    v.row_stride = W;
+    v.ring_rows = int(H);
+    v.y_origin = L.image.y0;
+    v.x_origin = L.image.x0;
+    v.rows = L.image;
+    v.shift = passes[j].shift;
+    L.views.push_back(v);
+  }
+  return L;
+}
+
+void sweep_kernels(benchmark::State& state, const Loaded* L) {
+  const ss::filter::FilterParams params;  // the defaults: adaptive weights, radius 3
+  const ss::filter::Features feat = ss::filter::Features::from(L->want);
+  const ss::Region& image = L->image;
+  const int W = image.width(), H = image.height();
+  std::vector<float> pre(3 * size_t(W) * H), avg(3 * size_t(W) * H);
+  const int tiles_x = (W + kTileCols - 1) / kTileCols, tiles_y = (H + kTileRows - 1) / kTileRows;
+  for (auto _ : state) {
+    tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
+      const ss::ScopedFpMode ieee(ss::ScopedFpMode::Ieee);
+      const int tx = t % tiles_x, ty = t / tiles_x;
+      const ss::Region tile{image.x0 + tx * kTileCols, image.y0 + ty * kTileRows,
+                            std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
+                            std::min(image.y1, image.y0 + (ty + 1) * kTileRows)};
+      auto out = [&](std::vector<float>& v) {
+        ss::filter::TileOut o;
+        o.region = tile;
+        o.stride = size_t(W);
+        for (int c = 0; c < 3; ++c)
+          o.rgb[c] = v.data() + size_t(c) * W * H + size_t(tile.y0 - image.y0) * W +
+                     size_t(tile.x0 - image.x0);
+        return o;
+      };
+      ss::filter::average_tile(L->views, out(avg));
+      ss::filter::adaptive_tile(params, L->views, feat, image, out(pre));
+    });
+    benchmark::DoNotOptimize(pre.data());
+  }
+  const double px = double(W) * H * double(L->views.size());
+  state.counters["Mpixel-passes/s"] =
+      benchmark::Counter(px / 1e6, benchmark::Counter::kIsIterationInvariantRate);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  if (argc != 2) {
+    std::fprintf(stderr, "usage: bench_sweep_kernel PASS_DIR [benchmark flags]\n");
+    return 2;
+  }
+  try {
+    static const Loaded L = load(argv[1]);
+    benchmark::RegisterBenchmark("BM_SweepKernels/full", sweep_kernels, &L)
+        ->Unit(benchmark::kSecond)
+        ->UseRealTime()
+        ->Iterations(3);
+    benchmark::RunSpecifiedBenchmarks();
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "%s\n", e.what());
+    return 1;
+  }
+  benchmark::Shutdown();
+  return 0;
+}
