@@ -168,7 +168,10 @@ std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
       row.reset({0, y, W, y + 1}, probe);
       renderer.render_rows(k, shift, row);
       for (ChannelGroup g : guess)
-        if (meta.constant.has(g) && !has_value(row, g, meta)) meta.constant.remove(g);
+        if (meta.constant.has(g) && !has_value(row, g, meta)) {
+          meta.constant.remove(g);
+          for (Channel c : ChannelSet::of_groups({g}).list()) meta.constant_value[int(c)] = 0.0f;
+        }
     }
   }
   std::string left;
