@@ -30,6 +30,16 @@ add_test(NAME Metrics.MatchScikitImage
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_metrics_skimage.py
                  $<TARGET_FILE:shiftstack>)
 
+# The kernels' hot loops vectorise (GCC's reports; not under sanitizers, whose checks add
+# branches).
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND NOT SHIFTSTACK_SANITIZE)
+  add_test(NAME Kernels.HotLoopsVectorise
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_vectorised.sh ${CMAKE_CXX_COMPILER}
+                   ${PROJECT_SOURCE_DIR} $<TARGET_PROPERTY:shiftstack_filter,COMPILE_OPTIONS>
+           COMMAND_EXPAND_LISTS)
+  set_tests_properties(Kernels.HotLoopsVectorise PROPERTIES SKIP_RETURN_CODE 77)
+endif()
+
 add_test(NAME Slurm.JobArrayWithWatchingFilter
          COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/test_slurm.sh $<TARGET_FILE:shiftstack>
                  ${PROJECT_SOURCE_DIR})

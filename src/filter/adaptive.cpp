@@ -265,7 +265,7 @@ SHIFTSTACK_CLONES void colour_distance_row(int n, const float* __restrict cp,
   auto term = [kc2](float dm, float a, float b) {
     return (dm * dm - (a + std::min(a, b))) / (kEps + kc2 * (a + b));
   };
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     const float a0 = vp0[x], b0 = vq0[x], a1 = vp1[x], b1 = vq1[x], a2 = vp2[x], b2 = vq2[x];
     const bool ok = (cp[x] > 0.0f) & (cq[x] > 0.0f) & (a0 >= 0.0f) & (b0 >= 0.0f) & (a1 >= 0.0f) &
                     (b1 >= 0.0f) & (a2 >= 0.0f) & (b2 >= 0.0f);
@@ -284,7 +284,7 @@ SHIFTSTACK_CLONES void box_row(int n, int taps, const float* __restrict d,
                                const float* __restrict v, float* __restrict hd,
                                float* __restrict hv) {
   for (int t = 0; t < taps; ++t)
-    for (int x = 0; x < n; ++x) {
+    for (int x = 0; x < n; ++x) {  // [vectorised]
       hd[x] += d[x + t];
       hv[x] += v[x + t];
     }
@@ -317,7 +317,7 @@ template <int C>
   const float* __restrict q1 = fq[C > 1 ? 1 : 0];
   const float* __restrict p2 = fp[C > 2 ? 2 : 0];
   const float* __restrict q2 = fq[C > 2 ? 2 : 0];
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     float d2 = 0.0f;
     bool equal = true;
     auto add = [&](float a, float b) {
@@ -341,7 +341,7 @@ template <int C>
                                                   float* __restrict w) {
   // Written with one condition per select and masks as factors: GCC 12 does not vectorise a
   // select on a combination of comparisons (`c1 & c2 ? e : 0`) when e comes from exp_neg.
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     float a = arg[x];
     a = a > 0.0f ? a : 0.0f;  // NaN (0/0 where a denominator is 0) gives 0 here
     const float vb = vbar[x], vq = vrawq[x];
@@ -366,13 +366,13 @@ SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict 
   for (int t = 0; t < r.taps; ++t) {
     const float* __restrict a = r.hd + size_t(t) * r.hstride;
     const float* __restrict b = r.hv + size_t(t) * r.hstride;
-    for (int x = 0; x < n; ++x) {
+    for (int x = 0; x < n; ++x) {  // [vectorised]
       sd[x] += a[x];
       sv[x] += b[x];
     }
   }
   float* __restrict arg = sd;  // the colour term, then the maximum with every feature term
-  for (int x = 0; x < n; ++x) arg[x] = sv[x] > 0.0f ? sd[x] / sv[x] : 0.0f;
+  for (int x = 0; x < n; ++x) arg[x] = sv[x] > 0.0f ? sd[x] / sv[x] : 0.0f;  // [vectorised]
   for (int g = 0; g < 3; ++g) {
     if (!r.on[g]) continue;
     const int c0 = group_first(g);
@@ -393,7 +393,7 @@ template <int kS>
     const float* __restrict mp1, const float* __restrict mp2, const float* __restrict r,
     const float* __restrict g, const float* __restrict b, float* __restrict nr,
     float* __restrict ng, float* __restrict nb, float* __restrict den) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     float s = ws;
     if constexpr (kS != 0) {
       const float ex = qdx + sx[x], ey = qdy + sy[x];

@@ -131,7 +131,7 @@ template <bool kA, bool kN, bool kZ, int kS>
                                               const RowPtrs& c, const RowPtrs& q,
                                               float* __restrict nr, float* __restrict ng,
                                               float* __restrict nb, float* __restrict den) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     float qr = q.r[x], qg = q.g[x], qb = q.b[x];
     const float s = qr + qg + qb;
     const bool ok = (s - s) == 0.0f;  // false for NaN and +-Inf
