@@ -20,8 +20,6 @@ namespace ss = shiftstack;
 
 namespace {
 
-constexpr int kTileRows = 16, kTileCols = 128;  // the sweep's tile grid (filter_job.cpp)
-
 struct Loaded {
   ss::Region image;
   ss::ChannelSet want;
@@ -33,9 +31,7 @@ Loaded load(const std::string& dir) {
   const std::vector<ss::stream::PassInput> passes = ss::stream::collect_inputs(dir);
   Loaded L;
   L.image = passes[0].header.data_window;
-  L.want = ss::ChannelSet::of_groups({ss::ChannelGroup::Color});
-  for (auto g : {ss::ChannelGroup::Depth, ss::ChannelGroup::Normal, ss::ChannelGroup::Albedo})
-    if (passes[0].header.channels.has(g)) L.want.add(g);
+  L.want = ss::stream::common_channels(passes);
   const size_t W = size_t(L.image.width()), H = size_t(L.image.height());
   const std::vector<ss::Channel> chans = L.want.list();
   L.data.resize(passes.size());
@@ -65,14 +61,11 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
   const ss::Region& image = L->image;
   const int W = image.width(), H = image.height();
   std::vector<float> pre(3 * size_t(W) * H), avg(3 * size_t(W) * H);
-  const int tiles_x = (W + kTileCols - 1) / kTileCols, tiles_y = (H + kTileRows - 1) / kTileRows;
+  const int tiles = ss::stream::band_tiles(image, image.y0, image.y1);
   for (auto _ : state) {
-    tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
+    tbb::parallel_for(0, tiles, [&](int t) {
       const ss::ScopedFpMode ieee(ss::ScopedFpMode::Ieee);
-      const int tx = t % tiles_x, ty = t / tiles_x;
-      const ss::Region tile{image.x0 + tx * kTileCols, image.y0 + ty * kTileRows,
-                            std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
-                            std::min(image.y1, image.y0 + (ty + 1) * kTileRows)};
+      const ss::Region tile = ss::stream::band_tile(image, image.y0, image.y1, t);
       auto out = [&](std::vector<float>& v) {
         ss::filter::TileOut o;
         o.region = tile;

@@ -14,6 +14,7 @@ NS=${4:-1 2 4 8 16 32 64}
 RADII=${5:-0 1 2 3 4 6 8}
 PN=${6:-16}
 BIN=$BUILD/shiftstack
+. "$(dirname "$0")/sweep_log.sh"
 OUT=$(mktemp -d /tmp/shiftstack_scale_XXXXXX)
 trap 'rm -rf "$OUT"' EXIT
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
@@ -95,8 +96,7 @@ subset "$PN"
 read -r FS KB ROWS <<< "$(filt "$OUT/sub" 3)"
 echo "| sweep k | wall s | filtering s | decoding s (beside) | writing s (beside) |"
 echo "|---|---|---|---|---|"
-sed -n 's/.*pass \([0-9]*\)\/[0-9]* in \([0-9.]*\)s.*filtering \([0-9.]*\)s, beside it decoding \([0-9.]*\)s and writing \([0-9.]*\)s.*/| \1 | \2 | \3 | \4 | \5 |/p' \
-  "$OUT/log.txt"
+sweep_rows "$OUT/log.txt" | while read -r K S F D W; do echo "| $K | $S | $F | $D | $W |"; done
 echo
 echo "progressive total: $FS s, peak RSS $KB MB"
 /usr/bin/python3 - "$OUT/log.txt" <<'PY'

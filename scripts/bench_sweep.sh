@@ -14,6 +14,7 @@ shift $(($# < 4 ? $# : 4))
 COMPS=("$@")
 [ ${#COMPS[@]} -gt 0 ] || COMPS=(rle zip)
 BIN=$BUILD/shiftstack
+. "$(dirname "$0")/sweep_log.sh"
 OUT=$(mktemp -d /tmp/shiftstack_benchs_XXXXXX)
 trap 'rm -rf "$OUT"' EXIT
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
@@ -27,8 +28,7 @@ for C in "${COMPS[@]}"; do
   rm -rf "$OUT/f"
   /usr/bin/time -f "%e %U %M" -o "$OUT/time.txt" "$BIN" filter "$OUT/passes" --out "$OUT/f" \
     --mem-mb "$MEM" --preview-compression "$C" 2> "$OUT/log.txt"
-  sed -n 's/.*pass \([0-9]*\)\/[0-9]* in \([0-9.]*\)s.*filtering \([0-9.]*\)s, beside it decoding \([0-9.]*\)s and writing \([0-9.]*\)s.*/\1 \2 \3 \4 \5/p' \
-    "$OUT/log.txt" | while read -r K S F D W; do
+  sweep_rows "$OUT/log.txt" | while read -r K S F D W; do
     echo "| $C | $K | $S | $F | $D | $W |"
   done
   read -r S U KB < "$OUT/time.txt"

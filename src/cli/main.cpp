@@ -104,7 +104,7 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
 
 struct FilterChoices {
   std::string mode = "progressive", spatial = "linear", weights = "adaptive";
-  std::string preview_compression = "rle";
+  std::string preview_compression = ss::stream::compression_name(ss::stream::kPreviewCompression);
 };
 
 void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterChoices& ch,

@@ -34,7 +34,6 @@ namespace {
 constexpr const char* kAttrPassesIn = "shiftstack/passesIn";
 constexpr const char* kAttrInputs = "shiftstack/inputs";
 constexpr const char* kAttrMode = "shiftstack/mode";
-constexpr int kTileRows = 16, kTileCols = 128;
 
 std::string fmt_mb(size_t bytes) {
   char buf[32];
@@ -118,13 +117,6 @@ std::vector<PassInput> inputs_from_folder(const std::string& dir) {
   return out;
 }
 
-ChannelSet common_channels(const std::vector<PassInput>& passes) {
-  ChannelSet s = ChannelSet::of_groups({ChannelGroup::Color});
-  for (auto g : {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo})
-    if (passes[0].header.channels.has(g)) s.add(g);
-  return s;
-}
-
 std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
                              const filter::FilterParams& p, Mode mode) {
   std::string s = std::string(filter::mode_name(mode)) + " r" + std::to_string(p.radius) + " " +
@@ -201,6 +193,25 @@ void verify_ends_readable(const PassHeader& h) {
 }
 
 }  // namespace
+
+ChannelSet common_channels(const std::vector<PassInput>& passes) {
+  ChannelSet s = ChannelSet::of_groups({ChannelGroup::Color});
+  for (auto g : {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo})
+    if (passes[0].header.channels.has(g)) s.add(g);
+  return s;
+}
+
+int band_tiles(const Region& image, int y0, int y1) {
+  return (image.width() + kTileCols - 1) / kTileCols * ((y1 - y0 + kTileRows - 1) / kTileRows);
+}
+
+Region band_tile(const Region& image, int y0, int y1, int t) {
+  const int tiles_x = (image.width() + kTileCols - 1) / kTileCols;
+  const int tx = t % tiles_x, ty = t / tiles_x;
+  return {image.x0 + tx * kTileCols, y0 + ty * kTileRows,
+          std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
+          std::min(y1, y0 + (ty + 1) * kTileRows)};
+}
 
 void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
   if (passes.empty()) throw Error("filter", "no passes");
@@ -435,16 +446,11 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       prev->read_named_rows(y0 - image.y0, y1 - image.y0,
                             {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, dst, size_t(W));
     }
-    const int tiles_x = (W + kTileCols - 1) / kTileCols,
-              tiles_y = (y1 - y0 + kTileRows - 1) / kTileRows;
-    all_tiles.fetch_add(tiles_x * tiles_y);
-    const auto filter_t0 = std::chrono::steady_clock::now();
-    tbb::parallel_for(0, tiles_x * tiles_y, [&](int t) {
+    const int tiles = band_tiles(image, y0, y1);
+    all_tiles.fetch_add(tiles);
+    auto tile_work = [&](int t) {
       const ScopedFpMode ieee(ScopedFpMode::Ieee);  // the same bits on every worker
-      const int tx = t % tiles_x, ty = t / tiles_x;
-      const Region tile{image.x0 + tx * kTileCols, y0 + ty * kTileRows,
-                        std::min(image.x1, image.x0 + (tx + 1) * kTileCols),
-                        std::min(y1, y0 + (ty + 1) * kTileRows)};
+      const Region tile = band_tile(image, y0, y1, t);
       auto band_out = [&](std::vector<float>& v, int first_plane) {
         filter::TileOut o;
         o.region = tile;
@@ -538,9 +544,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
             out.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
           }
         }
-    });
-    filter_s.fetch_add(
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - filter_t0).count());
+    };
+    timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });
     background.wait();
   }
   {

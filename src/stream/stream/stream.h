@@ -74,6 +74,21 @@ struct PassInput {
   PassShift shift;
 };
 
+// The channels the filter reads from these passes: colour and the AOV groups the first has (all
+// have the same, check_inputs sees to it).
+ChannelSet common_channels(const std::vector<PassInput>& passes);
+
+// The sweep's tile grid: each band of rows [y0, y1) of the image in tiles of kTileRows x
+// kTileCols, numbered row by row.
+inline constexpr int kTileRows = 16, kTileCols = 128;
+int band_tiles(const Region& image, int y0, int y1);
+Region band_tile(const Region& image, int y0, int y1, int t);
+
+// The previews' EXR compression unless told otherwise: rewritten after every pass, they are
+// written for speed; RLE encodes them 2.4-3.3x faster than ZIP for 4-6% more bytes with the
+// adaptive weights (docs/RESULTS.md, "Where a sweep's time goes; preview compression").
+inline constexpr Compression kPreviewCompression = Compression::Rle;
+
 // Reads the inputs of `shiftstack filter`: a folder of pass_*.exr (shift from the header, ordered
 // by pass index) or a passes.json ({"passes": [{"file", "shift": [x, y], "channels": {...}}]}).
 // Checks every pass before any work (complete, same data window, colour channels, the same AOV
@@ -92,9 +107,7 @@ struct FilterJobOptions {
   int threads = 0;
   bool quiet = false;
   std::string ref_path;  // --ref: log the error of the outputs after every pass (errors.csv)
-  // preview.exr and average.exr, rewritten after every pass: RLE encodes them 4-12x faster than
-  // ZIP for 5% more bytes with the adaptive weights (docs/RESULTS.md, "Preview compression").
-  Compression preview_compression = Compression::Rle;
+  Compression preview_compression = kPreviewCompression;  // preview.exr and average.exr
 };
 
 // What a sweep did, for logs, tests and benchmarks.
@@ -123,7 +136,7 @@ struct SweepStats {
 class PreviewBuilder {
  public:
   PreviewBuilder(std::string out_dir, const filter::FilterParams& params, filter::Mode mode,
-                 size_t mem_bytes, Compression previews = Compression::Rle);
+                 size_t mem_bytes, Compression previews = kPreviewCompression);
   // Passes already folded into an existing preview made from the same inputs and settings
   // (0 if none): a rerun resumes after them.
   int resume_point(const std::vector<PassInput>& passes) const;
