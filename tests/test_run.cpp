@@ -8,6 +8,8 @@
 #include <filesystem>
 #include <random>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include "stream/pass_io.h"
 #include "stream/stream.h"
@@ -179,9 +181,62 @@ TEST(Run, LogHasOneJsonObjectPerPass) {
   ASSERT_EQ(r.code, 0) << r.output;
   const std::string log = testutil::read_file(dir.path() + "/run.jsonl");
   EXPECT_EQ(testutil::count_lines(log), 4) << log;
-  for (const char* key :
-       {"\"pass\":", "\"render_s\":", "\"filter_s\":", "\"samples\":", "\"peak_rss_mb\":"})
+  for (const char* key : {"\"pass\":", "\"render_s\":", "\"filter_s\":", "\"samples\":",
+                          "\"peak_rss_mb\":", "\"swept\":", "\"preview_passes\":"})
     EXPECT_NE(log.find(key), std::string::npos) << key;
+}
+
+// Which preview holds each pass, from a run's JSONL log (one line per pass, in order), and
+// whether the pass's record started the sweep.
+static std::vector<std::pair<int, bool>> previews_of(const std::string& log) {
+  std::vector<std::pair<int, bool>> v;
+  size_t at = 0;
+  while ((at = log.find("\"swept\":", at)) != std::string::npos) {
+    const bool swept = log.compare(at + 8, 4, "true") == 0;
+    const size_t p = log.find("\"preview_passes\":", at) + 17;
+    v.push_back({std::stoi(log.substr(p)), swept});
+    ++at;
+  }
+  return v;
+}
+
+TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
+  // A filter far slower than the renderer (radius 8, 12 passes of 1 spp): sweeps take several
+  // passes at once, so the preview that holds a pass may be a later one, never an earlier one;
+  // the last holds them all, with the bits of one sweep after every pass.
+  const std::string settings =
+      " --passes 12 --spp 1 --width 96 --height 64 --radius 8 --quiet --log ";
+  testutil::TempDir a, b;
+  ASSERT_EQ(run_cli("run --out " + a.path() + settings + a.path() + "/log.jsonl").code, 0);
+  ASSERT_EQ(run_cli("run --out " + b.path() + settings + b.path() + "/log.jsonl --every-pass").code,
+            0);
+  expect_same_outputs(a.path(), b.path());
+  const auto pa = previews_of(testutil::read_file(a.path() + "/log.jsonl"));
+  const auto pb = previews_of(testutil::read_file(b.path() + "/log.jsonl"));
+  ASSERT_EQ(pa.size(), 12u);
+  ASSERT_EQ(pb.size(), 12u);
+  int last = 0;
+  for (int k = 0; k < 12; ++k) {
+    EXPECT_GE(pa[k].first, k + 1) << k;
+    EXPECT_GE(pa[k].first, last) << k;
+    if (pa[k].second) EXPECT_GT(pa[k].first, last) << k;  // a sweep adds passes
+    last = pa[k].first;
+    EXPECT_EQ(pb[k].first, k + 1) << k;
+    EXPECT_TRUE(pb[k].second) << k;
+  }
+  EXPECT_EQ(pa.back().first, 12);
+  EXPECT_TRUE(pa.front().second);  // the first pass finds the filter free
+}
+
+TEST(Run, ThePapersProgressiveFoldSweepsEveryPass) {
+  testutil::TempDir dir;
+  ASSERT_EQ(run_cli("run --out " + dir.path() + kSmall + " --weights paper --radius 8 --log " +
+                    dir.path() + "/log.jsonl")
+                .code,
+            0);
+  const auto p = previews_of(testutil::read_file(dir.path() + "/log.jsonl"));
+  ASSERT_EQ(p.size(), 4u);
+  for (int k = 0; k < 4; ++k) EXPECT_EQ(p[k], std::make_pair(k + 1, true)) << k;
 }
 
 TEST(Watch, PassesArrivingOutOfOrderGiveTheBatchResult) {
@@ -201,6 +256,35 @@ TEST(Watch, PassesArrivingOutOfOrderGiveTheBatchResult) {
   expect_same_outputs(batch.path(), out.path());
 }
 
+TEST(Watch, PassesAlreadyThereGoIntoOneSweep) {
+  testutil::TempDir src, one, every, paper, batch, batch_paper;
+  ASSERT_EQ(run_cli("render --out " + src.path() + kSmall).code, 0);
+  auto count = [](const std::string& out, const std::string& what) {
+    int n = 0;
+    for (size_t at = 0; (at = out.find(what, at)) != std::string::npos; ++at) ++n;
+    return n;
+  };
+  auto r = run_cli("filter " + src.path() + " --watch --timeout 60 --out " + one.path());
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(count(r.output, "preview of "), 1) << r.output;
+  EXPECT_NE(r.output.find("preview of 4/4 passes"), std::string::npos) << r.output;
+  r = run_cli("filter " + src.path() + " --watch --timeout 60 --every-pass --out " + every.path());
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(count(r.output, "preview of "), 4) << r.output;
+  r = run_cli("filter " + src.path() + " --watch --timeout 60 --weights paper --out " +
+              paper.path());
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(count(r.output, "preview of "), 4) << r.output;  // a fold: every pass in turn
+  ASSERT_EQ(run_cli("filter " + src.path() + " --out " + batch.path() + " --quiet").code, 0);
+  ASSERT_EQ(
+      run_cli("filter " + src.path() + " --weights paper --out " + batch_paper.path() + " --quiet")
+          .code,
+      0);
+  expect_same_outputs(batch.path(), one.path());
+  expect_same_outputs(batch.path(), every.path());
+  expect_same_outputs(batch_paper.path(), paper.path());
+}
+
 TEST(Watch, TimesOutWithAClearError) {
   testutil::TempDir watched, out;
   auto r =
@@ -215,8 +299,8 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
                     " --passes 2 --spp 128 --shift none --width 64 --height 48 --quiet")
                 .code,
             0);
-  auto r = run_cli("run --out " + dir.path() + kSmall + " --ref " + ref.path() + " --log " +
-                   dir.path() + "/log.jsonl");
+  auto r = run_cli("run --out " + dir.path() + kSmall + " --ref " + ref.path() +
+                   " --every-pass --log " + dir.path() + "/log.jsonl");
   ASSERT_EQ(r.code, 0) << r.output;
   const std::string csv = testutil::read_file(dir.path() + "/errors.csv");
   EXPECT_EQ(testutil::count_lines(csv), 1 + 4 + 4 + 4)

@@ -44,7 +44,7 @@ for _ in $(seq 1 300); do
 done
 [ -z "$(squeue -h -j "$ARRAY,$FILTER" 2>/dev/null)" ] || { echo "FAIL: jobs still queued after 300 s"; squeue; exit 1; }
 scontrol show job "$VICTIM" | grep -q "Restarts=1" || { echo "FAIL: $VICTIM was not restarted"; scontrol show job "$VICTIM"; exit 1; }
-grep -q "pass 4/4 folded" "$T/out/slurm/filter_$FILTER.log" || { echo "FAIL: the filter job did not fold 4 passes"; cat "$T/out/slurm/filter_$FILTER.log"; exit 1; }
+grep -q "preview of 4/4 passes" "$T/out/slurm/filter_$FILTER.log" || { echo "FAIL: the filter job did not fold 4 passes"; cat "$T/out/slurm/filter_$FILTER.log"; exit 1; }
 for f in "$T"/out/passes/*; do
   case "$(basename "$f")" in pass_000[0-3].exr) ;; *) echo "FAIL: unexpected file $f"; exit 1 ;; esac
 done

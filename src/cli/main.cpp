@@ -210,6 +210,11 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   filt->add_option("--timeout", watch_timeout, "with --watch: give up after this many seconds")
       ->capture_default_str();
+  const char* every_pass_help =
+      "sweep after every pass, even when later passes are in by the time the filter is free "
+      "(default: one sweep takes them all; always with --weights paper --mode progressive)";
+  filt->add_flag("--every-pass", filter_opts.every_pass,
+                 std::string("with --watch: ") + every_pass_help);
 
   ss::stream::RunJobOptions run_opts;
   std::string u_shift = "hammersley", u_range, u_comp = "zip";
@@ -224,6 +229,7 @@ int main(int argc, char** argv) {
   add_filter_options(run, run_opts.filter, u_choices, false);
   run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
   run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
+  run->add_flag("--every-pass", run_opts.filter.every_pass, every_pass_help);
 
   ss::stream::EvalOptions eval_opts;
   auto* eval = app.add_subcommand("eval", "error of an image against a reference, also on edges");

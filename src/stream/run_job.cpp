@@ -1,12 +1,16 @@
 // The product's main job: a oneTBB flow graph
 //
-//   input_node(pass index) -> limiter(2) -> render -> validate -> sequencer -> filter -> log
-//                                 ^-------------------- decrement ------------------------'
+//   input_node(pass index) -> limiter(2) -> render -> validate -> sequencer -> collect
+//                                 ^------------------- decrement ---------------------'|
+//                                                              log <- filter <---------'
 //
-// Render and filter each run one pass at a time (their inner loops are TBB-parallel), so
-// rendering pass k+1 overlaps filtering pass k on the shared cores without oversubscription; the
-// limiter keeps at most two passes in flight; the sequencer restores index order (the fold is
-// progressive); every pass yields a record, failed or not, so the sequencer never waits forever.
+// Render and filter each run one sweep or pass at a time (their inner loops are TBB-parallel),
+// so rendering goes on while a sweep runs, on the shared cores without oversubscription; the
+// limiter keeps at most two passes in rendering; the sequencer restores index order, and collect
+// appends each validated pass to the list of passes in. A sweep takes every pass in by the time
+// it starts (where the previews allow it, PreviewBuilder::folds): a filter slower than the
+// renderer skips previews instead of holding the renderer back, and the last sweep is the same
+// whatever was skipped. Every pass yields a record, failed or not, so the sequencer never waits.
 #include <signal.h>
 #include <sys/resource.h>
 #include <tbb/flow_graph.h>
@@ -17,7 +21,9 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
 #include <nlohmann/json.hpp>
+#include <numeric>
 #include <optional>
 #include <thread>
 
@@ -121,6 +127,8 @@ struct PassRecord {
   double render_s = 0, filter_s = 0;
   double samples = 0;
   std::optional<PassInput> input;
+  bool swept = false;      // this pass's record started a sweep
+  int preview_passes = 0;  // passes in the preview that holds this one (0: none)
   SweepStats sweep;
   std::string error_fields;  // JSONL fields of the error figures, with --ref
 };
@@ -212,7 +220,7 @@ void run_all(const RunJobOptions& o) {
   if (!o.filter.ref_path.empty())
     elog = std::make_unique<ErrorLog>(
         o.filter.ref_path, (fs::path(o.out_dir) / "errors.csv").string(), o.filter.params.exposure);
-  double render_total = 0, filter_total = 0;  // touched by the serial filter node only
+  double filter_total = 0;  // touched by the serial filter node only
 
   std::ofstream log;
   if (!o.log_path.empty()) {
@@ -282,15 +290,44 @@ void run_all(const RunJobOptions& o) {
   });
   tbb::flow::sequencer_node<PassRecord> sequencer(
       g, [](const PassRecord& r) { return size_t(r.index); });
+  // The passes in so far, in index order: appended by the collect node (up to the first failed
+  // pass), read by the filter node.
+  std::mutex in_mu;
+  std::vector<PassInput> in_passes;
+  std::vector<double> in_render_s;
+  bool broken = false;  // collect node only
+  tbb::flow::function_node<PassRecord, PassRecord> collect_node(g, 1, [&](PassRecord rec) {
+    if (!rec.ok) broken = true;
+    if (broken) return rec;
+    std::lock_guard<std::mutex> lock(in_mu);
+    in_passes.push_back(*rec.input);
+    in_render_s.push_back(rec.render_s);
+    return rec;
+  });
+  tbb::flow::function_node<PassRecord, tbb::flow::continue_msg> rendered_node(
+      g, tbb::flow::unlimited, [](const PassRecord&) { return tbb::flow::continue_msg(); });
+  const bool every_pass = o.filter.every_pass || builder.folds();
+  int in_preview = resume;  // passes the preview holds (filter node only)
   tbb::flow::function_node<PassRecord, PassRecord> filter_node(g, 1, [&](PassRecord rec) {
     if (!rec.ok || failed) return rec;
-    inputs.push_back(*rec.input);
-    if (int(inputs.size()) <= resume) return rec;  // already folded before the restart
+    double render_total = 0;
+    {
+      std::lock_guard<std::mutex> lock(in_mu);
+      const size_t L =
+          std::min(in_passes.size(), every_pass ? size_t(rec.index) + 1 : in_passes.size());
+      inputs.assign(in_passes.begin(), in_passes.begin() + L);
+      for (size_t j = 0; j < L; ++j) render_total += in_render_s[j];
+    }
+    if (int(inputs.size()) <= in_preview) {  // in the preview already (or before the restart)
+      rec.preview_passes = in_preview;
+      return rec;
+    }
     const auto t0 = Clock::now();
     guarded(rec, [&] {
       rec.sweep = builder.sweep(inputs);
-      folded = int(inputs.size());
-      render_total += rec.render_s;
+      rec.swept = true;
+      in_preview = rec.preview_passes = int(inputs.size());
+      folded = in_preview;
       filter_total += rec.sweep.seconds;
       if (elog) {  // here, before the next sweep replaces the previews
         const int k = int(inputs.size());
@@ -314,17 +351,23 @@ void run_all(const RunJobOptions& o) {
         progress.add(2);
         char buf[256];
         const double el = seconds_since(t_start);
-        if (rec.ok)
+        if (rec.ok) {
+          char prev[96];
+          if (rec.swept)
+            std::snprintf(prev, sizeof prev, "preview of %d passes in %.2fs", rec.preview_passes,
+                          rec.filter_s);
+          else
+            std::snprintf(prev, sizeof prev, "in the preview of %d passes", rec.preview_passes);
           std::snprintf(
-              buf, sizeof buf, "pass %d/%d %s %.2fs%s, filtered %.2fs", rec.index + 1, N,
+              buf, sizeof buf, "pass %d/%d %s %.2fs%s, %s", rec.index + 1, N,
               rec.reused ? "reused" : "rendered", rec.render_s,
               rec.reused
                   ? ""
                   : (" (" + std::to_string(int(rec.samples / std::max(rec.render_s, 1e-9) / 1e3)) +
                      " ksamples/s)")
                         .c_str(),
-              rec.filter_s);
-        else
+              prev);
+        } else
           std::snprintf(buf, sizeof buf, "pass %d/%d failed: %s", rec.index + 1, N,
                         rec.error.c_str());
         progress.set_status(buf);
@@ -336,6 +379,8 @@ void run_all(const RunJobOptions& o) {
           j["reused"] = rec.reused;
           j["render_s"] = rec.render_s;
           j["filter_s"] = rec.filter_s;
+          j["swept"] = rec.swept;
+          j["preview_passes"] = rec.preview_passes;
           j["samples"] = rec.samples;
           j["taps"] = rec.sweep.taps;
           j["filter_bytes"] = rec.sweep.peak_accounted_bytes;
@@ -359,9 +404,11 @@ void run_all(const RunJobOptions& o) {
   tbb::flow::make_edge(limiter, render_node);
   tbb::flow::make_edge(render_node, validate_node);
   tbb::flow::make_edge(validate_node, sequencer);
-  tbb::flow::make_edge(sequencer, filter_node);
+  tbb::flow::make_edge(sequencer, collect_node);
+  tbb::flow::make_edge(collect_node, rendered_node);
+  tbb::flow::make_edge(rendered_node, limiter.decrementer());
+  tbb::flow::make_edge(collect_node, filter_node);
   tbb::flow::make_edge(filter_node, log_node);
-  tbb::flow::make_edge(log_node, limiter.decrementer());
   source.activate();
   g.wait_for_all();
   progress.done();
@@ -370,7 +417,8 @@ void run_all(const RunJobOptions& o) {
   if (!first_error.empty()) throw Error(first_error);
   if (folded < N && resume < N) throw Error("run", "internal: not every pass was folded");
   if (elog)  // the filter node has collected every pass's header, in order
-    elog->add_final_modes(inputs, o.filter.params, budget - render_bytes, o.out_dir, render_total);
+    elog->add_final_modes(inputs, o.filter.params, budget - render_bytes, o.out_dir,
+                          std::accumulate(in_render_s.begin(), in_render_s.end(), 0.0));
   log_line("run: done, " + std::to_string(N) + " passes in " +
            std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
 }
@@ -390,6 +438,8 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
   PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,
                          o.preview_compression);
   const int held = builder.preview_passes();  // what an earlier run left in the preview
+  const bool every_pass = o.every_pass || builder.folds();
+  int swept = 0;  // passes of `inputs` the preview holds
   const auto t0 = Clock::now();
   std::vector<PassInput> inputs;
   int N = passes;
@@ -398,7 +448,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     const std::vector<PassInput> first(inputs.begin(), inputs.begin() + k);
     const SweepStats s = builder.sweep(first);
     char buf[160];
-    std::snprintf(buf, sizeof buf, "pass %zu/%d folded in %.2fs", k, N, s.seconds);
+    std::snprintf(buf, sizeof buf, "preview of %zu/%d passes in %.2fs", k, N, s.seconds);
     progress.set_status(buf);
   };
   while (N == 0 || int(inputs.size()) < N) {
@@ -426,12 +476,15 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     if (n < held) continue;  // catching up with what the existing preview may already hold
     if (n == held && builder.resume_point(inputs) == held) {
       progress.set_status("resuming after pass " + std::to_string(held) + " (preview.exr)");
+      swept = held;
       continue;
     }
-    if (n == held)
-      for (int j = 1; j <= n; ++j) fold(size_t(j));  // the old preview was of other inputs
-    else
-      fold(size_t(n));
+    // The next pass is in already: one sweep will take both (where the previews allow it).
+    if (!every_pass && n != N && fs::exists(fs::path(o.input) / pass_file_name(n), ec)) continue;
+    // Every pass the preview does not hold yet (from the first if it was of other inputs), or
+    // straight to the latest.
+    for (int j = every_pass ? swept + 1 : n; j <= n; ++j) fold(size_t(j));
+    swept = n;
   }
   progress.done();
 }

@@ -108,6 +108,10 @@ struct FilterJobOptions {
   bool quiet = false;
   std::string ref_path;  // --ref: log the error of the outputs after every pass (errors.csv)
   Compression preview_compression = kPreviewCompression;  // preview.exr and average.exr
+  // run and --watch: sweep after every pass even when more passes are in by the time the filter
+  // is free (by default a sweep takes all of them, where the previews allow it: see
+  // PreviewBuilder::folds).
+  bool every_pass = false;
 };
 
 // What a sweep did, for logs, tests and benchmarks.
@@ -146,6 +150,12 @@ class PreviewBuilder {
   int preview_passes() const;
   // Smallest budget (bytes) with which a sweep over `passes` can run.
   size_t minimum_bytes(const std::vector<PassInput>& passes) const;
+  // True where a sweep folds its last pass into the previous preview (the paper's progressive
+  // preview), so every pass must be swept in turn. Otherwise the outputs for k passes depend on
+  // those k passes alone, and a sweep may go straight to the latest pass in.
+  bool folds() const {
+    return mode_ == filter::Mode::Progressive && params_.weights == filter::Weights::Paper;
+  }
 
  private:
   std::string out_dir_;
