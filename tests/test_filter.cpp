@@ -4,6 +4,7 @@
 
 #include <atomic>
 #include <cmath>
+#include <functional>
 #include <random>
 
 #include "core/error.h"
@@ -360,6 +361,7 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         p.patch = patch;
         p.spatial = seed % 2 ? Spatial::Linear : Spatial::Gauss;
         p.k_var = seed == 3 ? 0.0f : 1.0f;
+        p.resample = radius == 1 && patch == 1 ? 0.0f : 0.35f * float(seed);  // 0: A alone
         for (int fm = 0; fm < 8; ++fm) {
           const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
           const Region image = Region::of_size(W, H);
@@ -544,6 +546,58 @@ TEST(AdaptiveKernel, ColourAndDepthScaleFree) {
   adaptive_tile(p, views_of(b, sh), Features{}, image, ob.tile);
   EXPECT_LE(max_diff(oa, ob), 1e-5f);  // LDR outputs: the same image
   EXPECT_LE(max_diff(oa, oc), 1e-4f);
+}
+
+TEST(AdaptiveKernel, ResamplingRecoversDetailTheShiftsBlurAndLeavesNoiseAlone) {
+  // A bar of 1/3 px against a dark ground, rendered as N = 16 passes with Hammersley shifts:
+  // each pass's pixel is the box of the bar at its shifted position, plus a little noise. Against
+  // the unshifted boxes the filtered passes alone show the shifts' blur; blending in the
+  // resampled passes must remove most of it. On a flat field of strong noise the blend must
+  // leave the filtered passes nearly as they are (the resampled passes are only noisier there).
+  const int W = 24, H = 12, K = 16;
+  const double bar0 = 10.3, bar1 = 10.3 + 1.0 / 3.0;
+  auto box = [&](double x0) {  // bar coverage of the pixel box [x0, x0 + 1)
+    return std::max(0.0, std::min(x0 + 1.0, bar1) - std::max(x0, bar0));
+  };
+  std::mt19937 rng(5);
+  std::normal_distribution<float> small(0.0f, 0.01f), strong(0.0f, 0.15f);
+  std::vector<PlanarImage> bar, flat;
+  std::vector<Shift> shifts;
+  for (int j = 0; j < K; ++j) {
+    const Shift s = hammersley_shift(j, K);
+    shifts.push_back(s);
+    PlanarImage a(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+    PlanarImage b = a;
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x)
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) {
+          a.at(c, x, y) = float(0.1 + 0.8 * box(x + double(s.x))) + small(rng);
+          b.at(c, x, y) = 0.5f + strong(rng);
+        }
+    bar.push_back(std::move(a));
+    flat.push_back(std::move(b));
+  }
+  const Region image = Region::of_size(W, H);
+  auto err = [&](const Out& o, const std::function<double(int)>& truth) {
+    double e = 0;
+    for (int y = 2; y < H - 2; ++y)
+      for (int x = 2; x < W - 2; ++x) e += std::pow(o.p[0][y * W + x] - truth(x), 2);
+    return e;
+  };
+  auto filtered = [&](const std::vector<PlanarImage>& imgs, float resample) {
+    FilterParams p;
+    p.resample = resample;
+    Out o(image);
+    adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, o.tile);
+    return o;
+  };
+  auto bar_truth = [&](int x) { return 0.1 + 0.8 * box(x); };
+  const double off = err(filtered(bar, 0.0f), bar_truth), on = err(filtered(bar, 0.35f), bar_truth);
+  EXPECT_LT(on, 0.5 * off) << on << " " << off;
+  auto flat_truth = [](int) { return 0.5; };
+  const double f_off = err(filtered(flat, 0.0f), flat_truth);
+  const double f_on = err(filtered(flat, 0.35f), flat_truth);
+  EXPECT_LT(f_on, 1.15 * f_off) << f_on << " " << f_off;
 }
 
 TEST(AdaptiveKernel, NeedsTwoPasses) {

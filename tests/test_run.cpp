@@ -219,7 +219,9 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
   for (int k = 0; k < 12; ++k) {
     EXPECT_GE(pa[k].first, k + 1) << k;
     EXPECT_GE(pa[k].first, last) << k;
-    if (pa[k].second) EXPECT_GT(pa[k].first, last) << k;  // a sweep adds passes
+    if (pa[k].second) {
+      EXPECT_GT(pa[k].first, last) << k;  // a sweep adds passes
+    }
     last = pa[k].first;
     EXPECT_EQ(pb[k].first, k + 1) << k;
     EXPECT_TRUE(pb[k].second) << k;

@@ -431,10 +431,74 @@ SHIFTSTACK_CLONES void accumulate_pass(int kS, int n, const float* w, float ws, 
   }
 }
 
-}  // namespace
+// Per half of the passes (h = pass index & 1) over a region: the sum of the passes' LDR
+// estimates (ldr) and how many passes gave one (used); and the mean colour (HDR; its LDR is the
+// estimate where no pass gave one). Row-major planes, `stride` floats per row.
+struct HalfSums {
+  Region region;
+  float* ldr[2][3] = {};
+  float* used[2] = {};
+  float* mean[3] = {};
+  size_t stride = 0;
+  size_t at(int x, int y) const { return size_t(y - region.y0) * stride + size_t(x - region.x0); }
+  // The same planes for a part of the region.
+  HalfSums part(const Region& r) const {
+    HalfSums s = *this;
+    s.region = r;
+    const size_t off = at(r.x0, r.y0);
+    for (int h = 0; h < 2; ++h) {
+      for (int c = 0; c < 3; ++c) s.ldr[h][c] += off;
+      s.used[h] += off;
+    }
+    for (int c = 0; c < 3; ++c) s.mean[c] += off;
+    return s;
+  }
+};
 
-TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                       const Region& image, const TileOut& out) {
+// Candidate B along a row: one pass's samples at offset (qdx, qdy) weighted by the Gaussian of
+// the distance to where they were taken (gs for a constant shift; per pixel from sx, sy),
+// accumulated in HDR relative to the mean colour a (so a window of one value gives that value
+// exactly). HDR, tone-mapped after: clamping each sample first would lose the energy of rare
+// bright samples (a caustic), and B would then look right to both halves.
+template <bool kPerPixel>
+[[gnu::always_inline]] inline void resample_row_t(
+    int n, float gs, float qdx, float qdy, const float* __restrict sx, const float* __restrict sy,
+    float inv_2s2, const float* __restrict a0, const float* __restrict a1,
+    const float* __restrict a2, const float* __restrict r, const float* __restrict g,
+    const float* __restrict b, float* __restrict n0, float* __restrict n1, float* __restrict n2,
+    float* __restrict den) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    float s = gs;
+    if constexpr (kPerPixel) {
+      const float ex = qdx + sx[x], ey = qdy + sy[x];
+      s = exp_neg(clamp_arg((ex * ex + ey * ey) * inv_2s2));
+    }
+    const float t = r[x] + g[x] + b[x];
+    const bool ok = (t - t) == 0.0f;
+    const float w = s * (ok ? 1.0f : 0.0f);
+    const float qr = ok ? r[x] : 0.0f, qg = ok ? g[x] : 0.0f, qb = ok ? b[x] : 0.0f;
+    n0[x] += w * (a0[x] - qr);
+    n1[x] += w * (a1[x] - qg);
+    n2[x] += w * (a2[x] - qb);
+    den[x] += w;
+  }
+}
+
+SHIFTSTACK_CLONES void resample_row(bool per_pixel, int n, float gs, float qdx, float qdy,
+                                    const float* sx, const float* sy, float inv_2s2,
+                                    const float* a0, const float* a1, const float* a2,
+                                    const float* r, const float* g, const float* b, float* n0,
+                                    float* n1, float* n2, float* den) {
+  if (per_pixel)
+    resample_row_t<true>(n, gs, qdx, qdy, sx, sy, inv_2s2, a0, a1, a2, r, g, b, n0, n1, n2, den);
+  else
+    resample_row_t<false>(n, gs, qdx, qdy, sx, sy, inv_2s2, a0, a1, a2, r, g, b, n0, n1, n2, den);
+}
+
+// Candidate A (the passes filtered with the adaptive weights) over out.region: their LDR mean
+// into out, or with `sums` the per-half sums into it (out.rgb unused).
+TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out, const HalfSums* sums) {
   const Region o = out.region;
   TileWork work;
   if (o.empty()) return work;
@@ -456,8 +520,13 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
         b.region.y0 = ym;
         for (int c = 0; c < 3; ++c) b.rgb[c] = out.rgb[c] + size_t(ym - o.y0) * out.stride;
       }
-      const TileWork wa = adaptive_tile(p, passes, f, image, a);
-      const TileWork wb = adaptive_tile(p, passes, f, image, b);
+      HalfSums sa, sb;
+      if (sums) {
+        sa = sums->part(a.region);
+        sb = sums->part(b.region);
+      }
+      const TileWork wa = adaptive_core(p, passes, f, image, a, sums ? &sa : nullptr);
+      const TileWork wb = adaptive_core(p, passes, f, image, b, sums ? &sb : nullptr);
       work.terms = {wa.terms.albedo || wb.terms.albedo, wa.terms.normal || wb.terms.normal,
                     wa.terms.depth || wb.terms.depth};
       work.constant_colour = wa.constant_colour && wb.constant_colour;
@@ -474,6 +543,20 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   }
   work.terms = f;
   if (p.shortcuts && group_constant(passes, win, ChannelGroup::Color, true)) {
+    work.constant_colour = true;
+    if (sums) {  // every pass's estimate is this value
+      for (int y = o.y0; y < o.y1; ++y)
+        for (int x = o.x0; x < o.x1; ++x) {
+          const size_t i = sums->at(x, y);
+          for (int c = 0; c < 3; ++c) {
+            const float v = passes[0].at(channel_at(c), x, y);
+            sums->ldr[0][c][i] = sums->ldr[1][c][i] = to_ldr(v, p.exposure);
+            sums->mean[c][i] = v;
+          }
+          sums->used[0][i] = sums->used[1][i] = 1.0f;
+        }
+      return work;
+    }
     copy_colour(passes[0], out);  // every sample is this value: so is every weighted mean
     for (int c = 0; c < 3; ++c)
       for (int y = o.y0; y < o.y1; ++y)
@@ -625,9 +708,12 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   // passes: a sample's excess over the clamp cannot leak into the other passes' estimates)
   const float E = p.exposure;
   Acc acc;
-  std::vector<float> ldr(3 * tn, 0.0f), used(tn, 0.0f);
+  const size_t halves = sums ? 2 : 1;  // per half of the passes, or all in one sum
+  std::vector<float> ldr_all(halves * 3 * tn, 0.0f), used_all(halves * tn, 0.0f);
   for (int j = 0; j < K; ++j) {
     const PassView& v = passes[j];
+    float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0);
+    float* used = used_all.data() + (sums ? size_t(j & 1) * tn : 0);
     acc.reset(tn);
     for (int dy = -R; dy <= R; ++dy)
       for (int dx = -R; dx <= R; ++dx) {
@@ -658,6 +744,20 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
       used[i] += 1.0f;
     }
   }
+  if (sums) {
+    for (int y = o.y0; y < o.y1; ++y)
+      for (int x = 0; x < n; ++x) {
+        const size_t i = size_t(y - o.y0) * n + x, d = sums->at(o.x0 + x, y);
+        for (int h = 0; h < 2; ++h) {
+          for (int c = 0; c < 3; ++c) sums->ldr[h][c][d] = ldr_all[(size_t(h) * 3 + c) * tn + i];
+          sums->used[h][d] = used_all[size_t(h) * tn + i];
+        }
+        for (int c = 0; c < 3; ++c) sums->mean[c][d] = mp[c * tn + i];
+      }
+    return work;
+  }
+  const float* ldr = ldr_all.data();
+  const float* used = used_all.data();
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = 0; x < n; ++x) {
       const size_t i = size_t(y - o.y0) * n + x;
@@ -667,19 +767,164 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   return work;
 }
 
+// The blend of candidate B into A (filter.h): the estimated errors e_A, e_B of a pixel (summed
+// over its 5x5 neighbours) give beta.
+constexpr float kSelectGamma = 0.7f, kSelectSlope = 2.0f;
+template <class T>
+T blend_beta(T ea, T eb) {
+  const T s = T(kSelectGamma) * ea + eb;
+  T beta = s > T(0) ? T(0.5) + T(kSelectSlope) * (T(kSelectGamma) * ea - eb) / s : T(0);
+  beta = beta > T(0) ? beta : T(0);  // NaN gives 0
+  return beta < T(1) ? beta : T(1);
+}
+template <class T>
+T rel_err2(T a, T b) {
+  return (a - b) * (a - b) / (b * b + T(0.01));
+}
+
+}  // namespace
+
+TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out) {
+  if (!(p.resample > 0.0f)) return adaptive_core(p, passes, f, image, out, nullptr);
+  const Region o = out.region;
+  if (o.empty()) return TileWork{};
+  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
+  const ScopedFpMode ieee(ScopedFpMode::Ieee);
+  const int K = int(passes.size()), Rb = std::min(FilterParams::kResampleRadius, p.radius);
+  // One colour over the window: A is that colour exactly, and so is B (formed relative to A), so
+  // the blend is too: the shortcut gives the full evaluation's bits.
+  if (p.shortcuts &&
+      group_constant(passes, o.expand(p.radius).intersect(image), ChannelGroup::Color, true))
+    return adaptive_core(p, passes, f, image, out, nullptr);
+
+  // Candidate A per half over the tile grown by the error sums' reach.
+  const Region big = o.expand(FilterParams::kSelectRadius).intersect(image);
+  const int bw = big.width();
+  const size_t bn = size_t(big.area());
+  std::vector<float> planes(11 * bn);
+  HalfSums hs;
+  hs.region = big;
+  hs.stride = size_t(bw);
+  for (int h = 0; h < 2; ++h) {
+    for (int c = 0; c < 3; ++c) hs.ldr[h][c] = planes.data() + (size_t(h) * 3 + c) * bn;
+    hs.used[h] = planes.data() + (6 + size_t(h)) * bn;
+  }
+  for (int c = 0; c < 3; ++c) hs.mean[c] = planes.data() + (8 + size_t(c)) * bn;
+  TileOut grown;
+  grown.region = big;
+  const TileWork work = adaptive_core(p, passes, f, image, grown, &hs);
+  const float E = p.exposure;
+  std::vector<float> a(3 * bn);  // A over all passes
+  for (size_t i = 0; i < bn; ++i) {
+    const float u = hs.used[0][i] + hs.used[1][i];
+    for (int c = 0; c < 3; ++c)
+      a[c * bn + i] = u > 0.0f ? (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u : to_ldr(hs.mean[c][i], E);
+  }
+
+  // Candidate B per half: numerators relative to the mean colour, and the sums of the Gaussian.
+  const double sb = double(p.resample) / std::pow(double(K), 0.25);
+  const float inv_2s2 = float(1.0 / (2.0 * sb * sb));
+  const detail::ShiftPlanes shifts(passes, big.expand(Rb).intersect(image));
+  std::vector<float> bnum(6 * bn, 0.0f), bden(2 * bn, 0.0f);
+  for (int j = 0; j < K; ++j) {
+    const PassView& v = passes[j];
+    const size_t h = size_t(j & 1);
+    for (int dy = -Rb; dy <= Rb; ++dy)
+      for (int dx = -Rb; dx <= Rb; ++dx) {
+        float gs = 1.0f;
+        if (!shifts.per_pixel) {
+          const double ex = dx + double(v.shift.constant.x), ey = dy + double(v.shift.constant.y);
+          gs = float(std::exp(-(ex * ex + ey * ey) / (2.0 * sb * sb)));
+        }
+        for (int y = big.y0; y < big.y1; ++y) {
+          const int yq = y + dy;
+          if (yq < image.y0 || yq >= image.y1) continue;
+          const int xa = std::max(big.x0, image.x0 - dx), xb = std::min(big.x1, image.x1 - dx);
+          if (xa >= xb) continue;
+          const size_t i = size_t(y - big.y0) * bw + size_t(xa - big.x0);
+          const int off = xa + dx - v.x_origin;
+          resample_row(shifts.per_pixel, xb - xa, gs, float(dx), float(dy),
+                       shifts.per_pixel ? shifts.x(j, xa + dx, yq) : nullptr,
+                       shifts.per_pixel ? shifts.y(j, xa + dx, yq) : nullptr, inv_2s2,
+                       hs.mean[0] + i, hs.mean[1] + i, hs.mean[2] + i, v.row(Channel::R, yq) + off,
+                       v.row(Channel::G, yq) + off, v.row(Channel::B, yq) + off,
+                       bnum.data() + (h * 3 + 0) * bn + i, bnum.data() + (h * 3 + 1) * bn + i,
+                       bnum.data() + (h * 3 + 2) * bn + i, bden.data() + h * bn + i);
+        }
+      }
+  }
+
+  // Errors of each candidate against the other half's B, per pixel of the grown tile.
+  std::vector<float> err(2 * bn, 0.0f);  // e_A, then e_B
+  for (size_t i = 0; i < bn; ++i) {
+    const float u0 = hs.used[0][i], u1 = hs.used[1][i], d0 = bden[i], d1 = bden[bn + i];
+    if (!(u0 > 0.0f && u1 > 0.0f && d0 > 0.0f && d1 > 0.0f)) continue;
+    float ea = 0.0f, eb = 0.0f;
+    for (int c = 0; c < 3; ++c) {
+      const float m = hs.mean[c][i];
+      const float b0 = to_ldr(m - bnum[c * bn + i] / d0, E);
+      const float b1 = to_ldr(m - bnum[(3 + c) * bn + i] / d1, E);
+      const float a0 = hs.ldr[0][c][i] / u0, a1 = hs.ldr[1][c][i] / u1;
+      ea += rel_err2(a0, b1) + rel_err2(a1, b0);
+      eb += rel_err2(b0, b1) + rel_err2(b1, b0);
+    }
+    err[i] = ea;
+    err[bn + i] = eb;
+  }
+  // Summed over the 5x5 pixels around each pixel of the tile (rows, then columns, in order).
+  const int S = FilterParams::kSelectRadius, n = o.width();
+  std::vector<float> hsum(2 * size_t(big.height()) * n, 0.0f);
+  for (int y = big.y0; y < big.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      const int x0 = std::max(big.x0, x - S), x1 = std::min(big.x1, x + S + 1);
+      for (int e = 0; e < 2; ++e) {
+        float sum = 0.0f;
+        for (int xx = x0; xx < x1; ++xx)
+          sum += err[e * bn + size_t(y - big.y0) * bw + (xx - big.x0)];
+        hsum[(size_t(e) * big.height() + (y - big.y0)) * n + (x - o.x0)] = sum;
+      }
+    }
+  for (int y = o.y0; y < o.y1; ++y) {
+    const int y0 = std::max(big.y0, y - S), y1 = std::min(big.y1, y + S + 1);
+    for (int x = o.x0; x < o.x1; ++x) {
+      float e[2] = {0.0f, 0.0f};
+      for (int k = 0; k < 2; ++k)
+        for (int yy = y0; yy < y1; ++yy)
+          e[k] += hsum[(size_t(k) * big.height() + (yy - big.y0)) * n + (x - o.x0)];
+      const float beta = blend_beta(e[0], e[1]);
+      const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
+      const float d = bden[i] + bden[bn + i];
+      for (int c = 0; c < 3; ++c) {
+        const float av = a[c * bn + i];
+        const float bv =
+            d > 0.0f ? to_ldr(hs.mean[c][i] - (bnum[c * bn + i] + bnum[(3 + c) * bn + i]) / d, E)
+                     : av;
+        out.row(c, y)[x - o.x0] = av + beta * (bv - av);
+      }
+    }
+  }
+  return work;
+}
+
 // ---- plain reference ---------------------------------------------------------------------------
 
-void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                             const Region& image, const TileOut& out) {
-  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
+namespace {
+// Per pixel of a region: the LDR sums of the even and the odd passes' estimates (0-2, 3-5), how
+// many of each gave one (6, 7), and the LDR of the mean colour (8-10).
+using RefSums = std::array<double, 11>;
+
+void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                    const Region& image, const Region& region, std::vector<RefSums>& sums) {
   const int R = p.radius, F = p.patch, K = int(passes.size());
   const double E = p.exposure;
+  sums.assign(size_t(region.area()), RefSums{});
   struct Px {
     int cnt = 0;
     double m[3] = {0, 0, 0}, t[3] = {0, 0, 0}, v[3] = {-1, -1, -1};
     double fm[kNumFeat] = {}, fv[3] = {};
   };
-  const Region reg = out.region.expand(R + F + 1).intersect(image);
+  const Region reg = region.expand(R + F + 1).intersect(image);
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
@@ -729,8 +974,8 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   };
   const bool on[3] = {f.albedo, f.normal, f.depth};
   const double kc2 = double(p.k_colour) * p.k_colour, kf2 = double(p.k_feature) * p.k_feature;
-  for (int y = out.region.y0; y < out.region.y1; ++y)
-    for (int x = out.region.x0; x < out.region.x1; ++x) {
+  for (int y = region.y0; y < region.y1; ++y)
+    for (int x = region.x0; x < region.x1; ++x) {
       const Px& sp = at(x, y);
       double fden[3] = {};
       for (int g = 0; g < 3; ++g) {
@@ -815,16 +1060,93 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
             den[j] += w;
           }
         }
-      double ldr[3] = {0, 0, 0};
-      int used = 0;
+      RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
       for (int j = 0; j < K; ++j) {
         if (!(den[j] > 0)) continue;
-        for (int c = 0; c < 3; ++c) ldr[c] += to_ldr(float(num[j][c] / den[j]), p.exposure);
-        ++used;
+        for (int c = 0; c < 3; ++c)
+          r[3 * (j & 1) + c] += to_ldr(float(num[j][c] / den[j]), p.exposure);
+        r[6 + (j & 1)] += 1;
       }
-      for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x - out.region.x0] =
-            float(used ? ldr[c] / used : to_ldr(float(sp.m[c]), p.exposure));
+      for (int c = 0; c < 3; ++c) r[8 + c] = to_ldr(float(sp.m[c]), p.exposure);
+    }
+}
+}  // namespace
+
+void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                             const Region& image, const TileOut& out) {
+  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
+  const Region o = out.region;
+  const int K = int(passes.size());
+  auto mean_a = [](const RefSums& r, int c) {
+    const double u = r[6] + r[7];
+    return u > 0 ? (r[c] + r[3 + c]) / u : r[8 + c];
+  };
+  std::vector<RefSums> sums;
+  if (!(p.resample > 0.0f)) {
+    reference_sums(p, passes, f, image, o, sums);
+    for (int y = o.y0; y < o.y1; ++y)
+      for (int x = o.x0; x < o.x1; ++x)
+        for (int c = 0; c < 3; ++c)
+          out.row(c, y)[x - o.x0] =
+              float(mean_a(sums[size_t(y - o.y0) * o.width() + (x - o.x0)], c));
+    return;
+  }
+  // Candidates A (per half and all) and B (per half, directly), errors, blend: see filter.h.
+  const int S = FilterParams::kSelectRadius, Rb = std::min(FilterParams::kResampleRadius, p.radius);
+  const Region big = o.expand(S).intersect(image);
+  reference_sums(p, passes, f, image, big, sums);
+  const double sb = double(p.resample) / std::pow(double(K), 0.25);
+  struct Cand {
+    double num[2][3] = {}, gsum[2] = {}, ea = 0, eb = 0;  // B's HDR sums per half
+  };
+  std::vector<Cand> cand(size_t(big.area()));
+  auto idx = [&](int x, int y) { return size_t(y - big.y0) * big.width() + size_t(x - big.x0); };
+  for (int y = big.y0; y < big.y1; ++y)
+    for (int x = big.x0; x < big.x1; ++x) {
+      Cand& cd = cand[idx(x, y)];
+      for (int j = 0; j < K; ++j)
+        for (int dy = -Rb; dy <= Rb; ++dy)
+          for (int dx = -Rb; dx <= Rb; ++dx) {
+            const int qx = x + dx, qy = y + dy;
+            if (!image.contains(qx, qy)) continue;
+            const PassView& v = passes[j];
+            const double c[3] = {v.at(Channel::R, qx, qy), v.at(Channel::G, qx, qy),
+                                 v.at(Channel::B, qx, qy)};
+            if (!std::isfinite(c[0] + c[1] + c[2])) continue;
+            const Shift s = v.shift.at(qx, qy);
+            const double ex = dx + double(s.x), ey = dy + double(s.y);
+            const double w = std::exp(-(ex * ex + ey * ey) / (2 * sb * sb));
+            for (int k = 0; k < 3; ++k) cd.num[j & 1][k] += w * c[k];
+            cd.gsum[j & 1] += w;
+          }
+      const RefSums& r = sums[idx(x, y)];
+      if (!(r[6] > 0 && r[7] > 0 && cd.gsum[0] > 0 && cd.gsum[1] > 0)) continue;
+      for (int c = 0; c < 3; ++c) {
+        const double a0 = r[c] / r[6], a1 = r[3 + c] / r[7];
+        const double b0 = to_ldr(float(cd.num[0][c] / cd.gsum[0]), p.exposure),
+                     b1 = to_ldr(float(cd.num[1][c] / cd.gsum[1]), p.exposure);
+        cd.ea += rel_err2(a0, b1) + rel_err2(a1, b0);
+        cd.eb += rel_err2(b0, b1) + rel_err2(b1, b0);
+      }
+    }
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      double ea = 0, eb = 0;
+      for (int yy = y - S; yy <= y + S; ++yy)
+        for (int xx = x - S; xx <= x + S; ++xx)
+          if (image.contains(xx, yy)) {
+            ea += cand[idx(xx, yy)].ea;
+            eb += cand[idx(xx, yy)].eb;
+          }
+      const double beta = blend_beta(ea, eb);
+      const Cand& cd = cand[idx(x, y)];
+      const double g = cd.gsum[0] + cd.gsum[1];
+      for (int c = 0; c < 3; ++c) {
+        const double av = mean_a(sums[idx(x, y)], c);
+        // B over all passes: the halves' numerators are their means times their sums
+        const double bv = g > 0 ? to_ldr(float((cd.num[0][c] + cd.num[1][c]) / g), p.exposure) : av;
+        out.row(c, y)[x - o.x0] = float(av + beta * (bv - av));
+      }
     }
 }
 

@@ -74,6 +74,8 @@ void FilterParams::validate() const {
   if (!positive(k_feature)) throw Error("--k-feature", "must be finite and > 0");
   if (!positive(tau)) throw Error("--tau", "must be finite and > 0");
   if (!(std::isfinite(k_var) && k_var >= 0.0f)) throw Error("--k-var", "must be finite and >= 0");
+  if (!(std::isfinite(resample) && resample >= 0.0f && resample <= 4.0f))
+    throw Error("--resample", "must be in 0..4 (0: off)");
   if (!std::isfinite(agree_tol)) throw Error("--agree-tol", "must be finite (negative: off)");
 }
 

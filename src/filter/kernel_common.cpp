@@ -54,11 +54,18 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
   const size_t win = (w + 2 * R) * (h + 2 * R);  // the window: per-pixel shift planes
   size_t floats = 0;
   if (p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
+    // With the resampling candidate, candidate A is formed over the tile grown by the error
+    // sums' reach, and per half; beside it B's planes, the errors and their sums.
+    const size_t S = p.resample > 0.0f ? size_t(FilterParams::kSelectRadius) : 0;
+    const size_t wa = size_t(w) + 2 * S, ha = size_t(h) + 2 * S, ta = wa * ha;
     // adaptive_tile splits its region until the weights of all offsets take at most this
     const size_t wall =
-        std::min(D * D * tn, std::max(D * D, detail::kMaxWeightBytes / sizeof(float)));
-    const size_t grown = (w + 2 * (R + F + 1)) * (h + 2 * (R + F + 1));
-    floats = 24 * grown + 2 * K * win + wall + 4 * (w + 2 * F) * (h + 2 * F) + 20 * tn + K * D * D;
+        std::min(D * D * ta, std::max(D * D, detail::kMaxWeightBytes / sizeof(float)));
+    const size_t grown = (wa + 2 * (R + F + 1)) * (ha + 2 * (R + F + 1));
+    const size_t awin = (wa + 2 * R) * (ha + 2 * R);
+    floats =
+        24 * grown + 2 * K * awin + wall + 4 * (wa + 2 * F) * (ha + 2 * F) + 28 * ta + K * D * D;
+    if (S > 0) floats += 24 * ta + 2 * K * awin;
   } else if (m != Mode::Average) {
     // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
     // noshift_tile: its statistics planes

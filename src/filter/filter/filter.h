@@ -61,13 +61,23 @@ struct FilterParams {
   // vbar_p the centre's smoothed one, so outliers (fireflies) in one pass lose their weight.
   // 0: off.
   float k_var = 1.0f;
+  // Adaptive weights, shift-aware resampling: beside the filtered passes (candidate A), candidate
+  // B takes every pass's samples where they were taken (q plus the pass's shift there), weighted
+  // by a Gaussian of sigma resample / N^(1/4) pixels around the pixel's centre: the nearest of
+  // the N shifted samples, close to an unshifted pixel's footprint, but noisy. Per pixel the
+  // output blends them by their errors estimated from two half sets of passes (even and odd
+  // index; see adaptive_tile). 0: off (candidate A alone). Default from the study in
+  // docs/RESULTS.md ("Shift-aware resampling").
+  float resample = 0.35f;
+  static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
+  static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
   bool shortcuts = true;
   // Rows and columns around a tile that the kernel of this mode reads.
   int margin(Mode m) const {
     if (m == Mode::Average) return 0;
     if (weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full))
-      return radius + patch + 1;
+      return radius + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
     return radius;
   }
   float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
@@ -142,8 +152,17 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //    2013);
 //  - S_j: the spatial term of the distance from p's centre to where pass j sampled q (q plus the
 //    pass's shift there), so shifted passes are placed where they were taken.
-// Non-finite samples are missing; exact shortcuts as in filter_tile. Results do not depend on
-// the tiling (bit for bit). Reads out.region.expand(p.margin(Mode::Full)); writes LDR values.
+// With p.resample > 0 that mean (A) is blended with B(p) = L(sum_j,q G(p, q + s_j) c_j(q) /
+// sum G), G a Gaussian of sigma resample / N^(1/4) over the (2 r_b + 1)^2 pixels around p (r_b =
+// min(kResampleRadius, radius)), L the tone mapping (after the sum: clamping each sample first
+// would lose rare bright samples, a caustic's, in both halves alike): out = A + beta (B - A). Both
+// are also formed over the even and the odd passes alone (A_0, A_1, B_0, B_1), and each candidate's
+// error is estimated against the other half's B, nearly free of the shifts' blur: e_A = sum_h |A_h
+// - B_(1-h)|^2, e_B = sum_h |B_h - B_(1-h)|^2 (relative: over B_(1-h)^2 + 0.01, summed over RGB and
+// the 5x5 pixels around p inside the image); beta = clamp(1/2 + 2 (0.7 e_A - e_B) / (0.7 e_A +
+// e_B), 0, 1). Non-finite samples are missing; exact shortcuts as in filter_tile. Results do not
+// depend on the tiling (bit for bit). Reads out.region.expand(p.margin(Mode::Full)); writes LDR
+// values.
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out);
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
