@@ -61,9 +61,12 @@ for scene in scenes + [args.held_out]:
             cases.append((scene, n, spp, d, ref))
 
 # The study starts from the values of Rousselle et al. (colour k 0.45, features k 0.6).
-DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3}
+# The shift-aware resampling starts off (0).
+DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3,
+            "resample": 0.0}
 GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
-        "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5]}
+        "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
+        "resample": [0.0, 0.25, 0.35, 0.5, 0.7]}
 memo = {}
 rows = []
 
@@ -148,14 +151,17 @@ for name, p, s in trace:
 lines += ["", f"Chosen: {fmt(best)}. Per case, against the paper's weights (`--weights paper`, "
           "same passes, same mode):", "",
           "| scene | N | spp/pass | paper relMSE | adaptive relMSE | paper edge | adaptive edge "
-          "| paper SSIM | adaptive SSIM |", "|---|---|---|---|---|---|---|---|---|"]
+          "| paper SSIM | adaptive SSIM | adaptive, --resample 0: relMSE / edge / SSIM |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
 for c in study + held:
     a = evaluate(best, c)
+    a0 = evaluate({**best, "resample": 0.0}, c)
     p = paper_eval(c)
     tag = " (held out)" if c in held else ""
     lines.append(f"| {c[0]}{tag} | {c[1]} | {c[2]} | {p['relmse']:.5f} | {a['relmse']:.5f} | "
                  f"{p.get('edge_relmse', 0):.5f} | {a['edge_relmse']:.5f} | {p['ssim']:.4f} | "
-                 f"{a['ssim']:.4f} |")
+                 f"{a['ssim']:.4f} | {a0['relmse']:.5f} / {a0['edge_relmse']:.5f} / "
+                 f"{a0['ssim']:.4f} |")
 lines.append("<!-- study:weights end -->")
 block = "\n".join(lines) + "\n"
 replace_section(os.path.join(root, "docs", "RESULTS.md"), "<!-- study:weights begin -->",
