@@ -51,11 +51,12 @@ struct Fixture {
 // Taps: pixels x passes x window.
 template <class Tile, class Whole>
 void time_kernel(benchmark::State& state, int W, int H, bool sobol, bool whole_image, Tile tile,
-                 Whole whole) {
+                 Whole whole, float resample = FilterParams{}.resample) {
   const int R = int(state.range(0)), K = int(state.range(1));
   Fixture f(K, W, H, sobol);
   FilterParams p;
   p.radius = R;
+  p.resample = resample;
   const Region image = Region::of_size(W, H);
   for (auto _ : state) {
     if (whole_image)
@@ -87,12 +88,15 @@ void run(benchmark::State& state, bool reference, bool sobol = false, Features f
 
 // The adaptive kernel (the default weights): one weight per pixel pair and offset, then every
 // pass accumulated with it. The reference runs on a smaller image (it is slow).
-void run_adaptive(benchmark::State& state, bool reference) {
+// resample: the shift-aware resampling blend (default on; 0: candidate A alone).
+void run_adaptive(benchmark::State& state, bool reference,
+                  float resample = FilterParams{}.resample) {
   auto fast = [](const FilterParams& p, const std::vector<PassView>& v, const Region& image,
                  const TileOut& t) { adaptive_tile(p, v, Features{}, image, t); };
   auto ref = [](const FilterParams& p, const std::vector<PassView>& v, const Region& image,
                 const TileOut& t) { adaptive_tile_reference(p, v, Features{}, image, t); };
-  time_kernel(state, reference ? 128 : 256, reference ? 16 : 64, false, reference, fast, ref);
+  time_kernel(state, reference ? 128 : 256, reference ? 16 : 64, false, reference, fast, ref,
+              resample);
 }
 
 void BM_Fast(benchmark::State& s) {
@@ -103,6 +107,9 @@ void BM_Adaptive(benchmark::State& s) {
 }
 void BM_AdaptiveReference(benchmark::State& s) {
   run_adaptive(s, true);
+}
+void BM_AdaptiveNoResample(benchmark::State& s) {
+  run_adaptive(s, false, 0.0f);
 }
 // Features: 4 * albedo + 2 * normal + depth (range(2)).
 void BM_FastFeatures(benchmark::State& s) {
@@ -140,6 +147,12 @@ BENCHMARK(BM_FastFeatures)
 BENCHMARK(BM_FastSobol)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Adaptive)
+    ->Args({3, 8})
+    ->Args({3, 2})
+    ->Args({3, 32})
+    ->Args({8, 4})
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_AdaptiveNoResample)
     ->Args({3, 8})
     ->Args({3, 2})
     ->Args({3, 32})

@@ -827,16 +827,36 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const float inv_2s2 = float(1.0 / (2.0 * sb * sb));
   const detail::ShiftPlanes shifts(passes, big.expand(Rb).intersect(image));
   std::vector<float> bnum(6 * bn, 0.0f), bden(2 * bn, 0.0f);
+  // The Gaussian of each (pass, offset) for constant shifts. An offset whose weight stays under
+  // 1e-7 of the largest of its half adds nothing a float sum keeps, and is skipped (the centre
+  // offset never is): with many passes sigma is small and few offsets count. With per-pixel
+  // shifts (in [-1/2, 1/2)) every pixel has a sample within sqrt(1/2) px in each pass, so an
+  // offset whose nearest possible sample is that much farther is skipped.
+  const int Db = 2 * Rb + 1;
+  std::vector<float> gtab(size_t(K) * Db * Db, 1.0f);
+  float gmax[2] = {0.0f, 0.0f};
+  auto gauss = [&](double ex, double ey) { return std::exp(-(ex * ex + ey * ey) / (2 * sb * sb)); };
+  for (int j = 0; j < K; ++j)
+    for (int dy = -Rb; dy <= Rb; ++dy)
+      for (int dx = -Rb; dx <= Rb; ++dx) {
+        float& g = gtab[(size_t(j) * Db + (dy + Rb)) * Db + (dx + Rb)];
+        if (shifts.per_pixel) {
+          auto near = [](int d) { return std::max(0.0, std::abs(d) - 0.5); };
+          g = float(gauss(near(dx), near(dy)));
+        } else {
+          g = float(gauss(dx + double(passes[j].shift.constant.x),
+                          dy + double(passes[j].shift.constant.y)));
+        }
+        gmax[j & 1] = std::max(gmax[j & 1], g);
+      }
+  if (shifts.per_pixel) gmax[0] = gmax[1] = float(gauss(std::sqrt(0.5), 0.0));
   for (int j = 0; j < K; ++j) {
     const PassView& v = passes[j];
     const size_t h = size_t(j & 1);
     for (int dy = -Rb; dy <= Rb; ++dy)
       for (int dx = -Rb; dx <= Rb; ++dx) {
-        float gs = 1.0f;
-        if (!shifts.per_pixel) {
-          const double ex = dx + double(v.shift.constant.x), ey = dy + double(v.shift.constant.y);
-          gs = float(std::exp(-(ex * ex + ey * ey) / (2.0 * sb * sb)));
-        }
+        const float gs = gtab[(size_t(j) * Db + (dy + Rb)) * Db + (dx + Rb)];
+        if (gs < 1e-7f * gmax[h] && (dx != 0 || dy != 0)) continue;
         for (int y = big.y0; y < big.y1; ++y) {
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;
