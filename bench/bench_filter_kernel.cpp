@@ -146,17 +146,11 @@ BENCHMARK(BM_FastFeatures)
     }) -> Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FastSobol)->Args({3, 8})->Args({1, 8})->Args({8, 4})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Reference)->Args({3, 8})->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_Adaptive)
-    ->Args({3, 8})
-    ->Args({3, 2})
-    ->Args({3, 32})
-    ->Args({8, 4})
-    ->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_AdaptiveNoResample)
-    ->Args({3, 8})
-    ->Args({3, 2})
-    ->Args({3, 32})
-    ->Args({8, 4})
-    ->Unit(benchmark::kMillisecond);
+// radius, passes: the same cases with and without the resampling blend
+void adaptive_cases(benchmark::internal::Benchmark* b) {
+  b->Args({3, 8})->Args({3, 2})->Args({3, 32})->Args({8, 4})->Unit(benchmark::kMillisecond);
+}
+BENCHMARK(BM_Adaptive)->Apply(adaptive_cases);
+BENCHMARK(BM_AdaptiveNoResample)->Apply(adaptive_cases);
 BENCHMARK(BM_AdaptiveReference)->Args({3, 8})->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();
