@@ -341,8 +341,7 @@ struct Tracer {
   const Renderer::Impl& I;
   int max_depth;
 
-  bool intersect(vec3 org, vec3 dir, Hit* hit) const {
-    alignas(16) RTCRayHit rh;
+  static void setup_ray(RTCRayHit& rh, vec3 org, vec3 dir) {
     rh.ray.org_x = org.x;
     rh.ray.org_y = org.y;
     rh.ray.org_z = org.z;
@@ -356,9 +355,19 @@ struct Tracer {
     rh.ray.time = 0.0f;
     rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  }
+
+  bool intersect(vec3 org, vec3 dir, Hit* hit) const {
+    alignas(16) RTCRayHit rh;
+    setup_ray(rh, org, dir);
     RTCIntersectContext ctx;
     rtcInitIntersectContext(&ctx);
     rtcIntersect1(I.rtc, &ctx, &rh);
+    return to_hit(rh, org, dir, hit);
+  }
+
+  // The surface an intersected ray found (false: none).
+  bool to_hit(const RTCRayHit& rh, vec3 org, vec3 dir, Hit* hit) const {
     if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
     const int obj = I.geom_to_object[rh.hit.geomID];
     hit->t = rh.ray.tfar;
@@ -509,7 +518,8 @@ struct Tracer {
     vec3 albedo{0.0f};
   };
 
-  Sample trace(vec3 org, vec3 dir, Pcg32& rng) const {
+  // One path from org along dir; `first`, if given, is the camera ray already intersected.
+  Sample trace(vec3 org, vec3 dir, Pcg32& rng, const RTCRayHit* first = nullptr) const {
     Sample out;
     vec3 beta(1.0f), L(0.0f);
     vec3 aov_tint(1.0f);
@@ -520,7 +530,7 @@ struct Tracer {
     const bool have_env = max3(s.environment) > 0.0f;
     for (int depth = 0;; ++depth) {
       Hit h;
-      if (!intersect(org, dir, &h)) {
+      if (!(depth == 0 && first ? to_hit(*first, org, dir, &h) : intersect(org, dir, &h))) {
         if (have_env) L += beta * s.environment;
         break;
       }
@@ -621,15 +631,20 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
   tbb::parallel_for(tbb::blocked_range<int64_t>(0, reg.area(), 64), [&](const auto& r) {
     // Denormals flushed while tracing (Embree's advice), the thread's mode restored after.
     const ScopedFpMode flush(ScopedFpMode::Flush);
+    // The camera rays of the range's pixels first, intersected as one coherent stream (Embree
+    // forms packets of neighbouring rays); then each path goes on alone. A pixel's random
+    // numbers are drawn in the same order as one ray at a time would draw them.
+    const int64_t np = int64_t(r.size());
+    std::vector<Pcg32> rngs;
+    rngs.reserve(size_t(np));
+    std::vector<RTCRayHit> primary(size_t(np) * size_t(spp));
     for (int64_t i = r.begin(); i != r.end(); ++i) {
       const int x = int(i % W), y = reg.y0 + int(i / W);
       const uint64_t pix = uint64_t(y) * uint64_t(W) + uint64_t(x);
-      Pcg32 rng(splitmix64(base ^ pix), splitmix64(pix + base));
+      Pcg32& rng = rngs.emplace_back(splitmix64(base ^ pix), splitmix64(pix + base));
       // Per-pixel Cranley-Patterson rotation of a Hammersley set: stratified, unbiased.
       const float rx = rng.uniform(), ry = rng.uniform();
       const Shift sh = shift.at(x, y);
-      double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
-      int hits = 0;
       for (int k = 0; k < spp; ++k) {
         float u = float(k) / float(spp) + rx;
         float v = float(radical_inverse_base2(uint32_t(k))) + ry;
@@ -639,7 +654,21 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
         const float sx = (2.0f * fx / float(W) - 1.0f) * I.aspect * I.tan_half;
         const float sy = (1.0f - 2.0f * fy / float(H)) * I.tan_half;
         const vec3 dir = glm::normalize(I.cam_fwd + sx * I.cam_right + sy * I.cam_up);
-        auto smp = tracer.trace(I.cam_pos, dir, rng);
+        Tracer::setup_ray(primary[size_t(i - r.begin()) * spp + k], I.cam_pos, dir);
+      }
+    }
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+    rtcIntersect1M(I.rtc, &ctx, primary.data(), unsigned(primary.size()), sizeof(RTCRayHit));
+    for (int64_t i = r.begin(); i != r.end(); ++i) {
+      Pcg32& rng = rngs[size_t(i - r.begin())];
+      double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
+      int hits = 0;
+      for (int k = 0; k < spp; ++k) {
+        const RTCRayHit& first = primary[size_t(i - r.begin()) * spp + k];
+        const vec3 dir(first.ray.dir_x, first.ray.dir_y, first.ray.dir_z);
+        auto smp = tracer.trace(I.cam_pos, dir, rng, &first);
         if (!finite3(smp.radiance)) smp.radiance = vec3(0.0f);
         for (int j = 0; j < 3; ++j) {
           c[j] += smp.radiance[j];
