@@ -632,69 +632,82 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
     // Denormals flushed while tracing (Embree's advice), the thread's mode restored after.
     const ScopedFpMode flush(ScopedFpMode::Flush);
     // The camera rays of the range's pixels first, intersected as one coherent stream (Embree
-    // forms packets of neighbouring rays); then each path goes on alone. A pixel's random
-    // numbers are drawn in the same order as one ray at a time would draw them.
-    const int64_t np = int64_t(r.size());
-    std::vector<Pcg32> rngs;
-    rngs.reserve(size_t(np));
-    std::vector<RTCRayHit> primary(size_t(np) * size_t(spp));
-    for (int64_t i = r.begin(); i != r.end(); ++i) {
-      const int x = int(i % W), y = reg.y0 + int(i / W);
-      const uint64_t pix = uint64_t(y) * uint64_t(W) + uint64_t(x);
-      Pcg32& rng = rngs.emplace_back(splitmix64(base ^ pix), splitmix64(pix + base));
-      // Per-pixel Cranley-Patterson rotation of a Hammersley set: stratified, unbiased.
-      const float rx = rng.uniform(), ry = rng.uniform();
-      const Shift sh = shift.at(x, y);
-      for (int k = 0; k < spp; ++k) {
-        float u = float(k) / float(spp) + rx;
-        float v = float(radical_inverse_base2(uint32_t(k))) + ry;
+    // forms packets of neighbouring rays), at most kStream at a time (so memory does not grow
+    // with spp); then each path goes on alone. A pixel's random numbers are drawn in the same
+    // order as one ray at a time would draw them.
+    constexpr int64_t kStream = 4096;
+    struct Px {
+      Pcg32 rng{0, 0};
+      float rx = 0, ry = 0;
+      Shift sh;
+      double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
+      int hits = 0;
+    };
+    const int64_t np = int64_t(r.size()), total = np * spp;
+    std::vector<Px> px(static_cast<size_t>(np));
+    std::vector<RTCRayHit> primary(size_t(std::min(kStream, total)));
+    for (int64_t b0 = 0; b0 < total; b0 += kStream) {
+      const int64_t b1 = std::min(total, b0 + kStream);
+      for (int64_t t = b0; t < b1; ++t) {
+        const int64_t i = r.begin() + t / spp;
+        const int k = int(t % spp);
+        const int x = int(i % W), y = reg.y0 + int(i / W);
+        Px& q = px[size_t(t / spp)];
+        if (k == 0) {
+          const uint64_t pix = uint64_t(y) * uint64_t(W) + uint64_t(x);
+          q.rng = Pcg32(splitmix64(base ^ pix), splitmix64(pix + base));
+          // Per-pixel Cranley-Patterson rotation of a Hammersley set: stratified, unbiased.
+          q.rx = q.rng.uniform();
+          q.ry = q.rng.uniform();
+          q.sh = shift.at(x, y);
+        }
+        float u = float(k) / float(spp) + q.rx;
+        float v = float(radical_inverse_base2(uint32_t(k))) + q.ry;
         u -= std::floor(u);
         v -= std::floor(v);
-        const float fx = float(x) + u + sh.x, fy = float(y) + v + sh.y;
+        const float fx = float(x) + u + q.sh.x, fy = float(y) + v + q.sh.y;
         const float sx = (2.0f * fx / float(W) - 1.0f) * I.aspect * I.tan_half;
         const float sy = (1.0f - 2.0f * fy / float(H)) * I.tan_half;
         const vec3 dir = glm::normalize(I.cam_fwd + sx * I.cam_right + sy * I.cam_up);
-        Tracer::setup_ray(primary[size_t(i - r.begin()) * spp + k], I.cam_pos, dir);
+        Tracer::setup_ray(primary[size_t(t - b0)], I.cam_pos, dir);
       }
-    }
-    RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
-    rtcIntersect1M(I.rtc, &ctx, primary.data(), unsigned(primary.size()), sizeof(RTCRayHit));
-    for (int64_t i = r.begin(); i != r.end(); ++i) {
-      Pcg32& rng = rngs[size_t(i - r.begin())];
-      double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
-      int hits = 0;
-      for (int k = 0; k < spp; ++k) {
-        const RTCRayHit& first = primary[size_t(i - r.begin()) * spp + k];
+      RTCIntersectContext ctx;
+      rtcInitIntersectContext(&ctx);
+      ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+      rtcIntersect1M(I.rtc, &ctx, primary.data(), unsigned(b1 - b0), sizeof(RTCRayHit));
+      for (int64_t t = b0; t < b1; ++t) {
+        Px& q = px[size_t(t / spp)];
+        const RTCRayHit& first = primary[size_t(t - b0)];
         const vec3 dir(first.ray.dir_x, first.ray.dir_y, first.ray.dir_z);
-        auto smp = tracer.trace(I.cam_pos, dir, rng, &first);
+        auto smp = tracer.trace(I.cam_pos, dir, q.rng, &first);
         if (!finite3(smp.radiance)) smp.radiance = vec3(0.0f);
         for (int j = 0; j < 3; ++j) {
-          c[j] += smp.radiance[j];
-          n[j] += smp.normal[j];
-          a[j] += smp.albedo[j];
+          q.c[j] += smp.radiance[j];
+          q.n[j] += smp.normal[j];
+          q.a[j] += smp.albedo[j];
         }
         if (smp.hit) {
-          z += smp.depth;
-          ++hits;
+          q.z += smp.depth;
+          ++q.hits;
         }
       }
-      const int64_t o = i;
-      const double inv = 1.0 / spp;
+    }
+    const double inv = 1.0 / spp;
+    for (int64_t i = r.begin(); i != r.end(); ++i) {
+      const Px& q = px[size_t(i - r.begin())];
       auto put = [&](Channel cc, double v) {
-        if (ch.has(cc)) out.plane(cc)[o] = float(v);
+        if (ch.has(cc)) out.plane(cc)[i] = float(v);
       };
-      put(Channel::R, c[0] * inv);
-      put(Channel::G, c[1] * inv);
-      put(Channel::B, c[2] * inv);
-      put(Channel::Z, hits ? z / hits : double(kMissDepth));
-      put(Channel::NX, n[0] * inv);
-      put(Channel::NY, n[1] * inv);
-      put(Channel::NZ, n[2] * inv);
-      put(Channel::AlbedoR, a[0] * inv);
-      put(Channel::AlbedoG, a[1] * inv);
-      put(Channel::AlbedoB, a[2] * inv);
+      put(Channel::R, q.c[0] * inv);
+      put(Channel::G, q.c[1] * inv);
+      put(Channel::B, q.c[2] * inv);
+      put(Channel::Z, q.hits ? q.z / q.hits : double(kMissDepth));
+      put(Channel::NX, q.n[0] * inv);
+      put(Channel::NY, q.n[1] * inv);
+      put(Channel::NZ, q.n[2] * inv);
+      put(Channel::AlbedoR, q.a[0] * inv);
+      put(Channel::AlbedoG, q.a[1] * inv);
+      put(Channel::AlbedoB, q.a[2] * inv);
     }
   });
   (void)H;
