@@ -102,6 +102,48 @@ T compress_slope(T c, T exposure) {
   return exposure / (T(1) + exposure * std::abs(c));
 }
 
+// The row loops of compute_stats, one condition per select and restrict-qualified (so they
+// vectorise). Marks a pass's finite colour samples (o = 1, else 0) and counts them.
+SHIFTSTACK_CLONES void finite_row(int n, const float* __restrict r, const float* __restrict g,
+                                  const float* __restrict b, float* __restrict o,
+                                  float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float t = r[x] + g[x] + b[x];
+    o[x] = (t - t) == 0.0f ? 1.0f : 0.0f;
+    cnt[x] += o[x];
+  }
+}
+// Sums a channel's finite samples relative to each pixel's first one (ref, 0 until it is set).
+SHIFTSTACK_CLONES void mean_row(int n, const float* __restrict pc, const float* __restrict o,
+                                float* __restrict ref, float* __restrict have,
+                                float* __restrict sum) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float v = o[x] != 0.0f ? pc[x] : 0.0f;
+    const float first = o[x] * (1.0f - have[x]);  // 1 at the first finite sample, else 0
+    ref[x] = first != 0.0f ? v : ref[x];
+    have[x] = std::max(have[x], o[x]);
+    sum[x] += o[x] != 0.0f ? v - ref[x] : 0.0f;
+  }
+}
+// Adds the squared deviations of a channel's finite samples from the mean m, scaled by slope.
+SHIFTSTACK_CLONES void deviation_row(int n, const float* __restrict pc, const float* __restrict o,
+                                     const float* __restrict m, const float* __restrict slope,
+                                     float* __restrict ss) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float d0 = (pc[x] - m[x]) * slope[x];
+    const float d = o[x] != 0.0f ? d0 : 0.0f;
+    ss[x] += d * d;
+  }
+}
+// The variance of the mean from the sum of squares; -1 where under 2 samples.
+SHIFTSTACK_CLONES void variance_row(int n, const float* __restrict ss, const float* __restrict cnt,
+                                    float* __restrict v) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = ss[x] / ((cnt[x] - 1.0f) * cnt[x]);
+    v[x] = cnt[x] >= 2.0f ? q : -1.0f;
+  }
+}
+
 // Means relative to the first value (so equal samples give that value exactly), then the sum of
 // squared deviations.
 void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s) {
@@ -117,12 +159,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       const float *pr = pv.row(Channel::R, y) + (r.x0 - pv.x_origin),
                   *pg = pv.row(Channel::G, y) + (r.x0 - pv.x_origin),
                   *pb = pv.row(Channel::B, y) + (r.x0 - pv.x_origin);
-      float* o = ok.data() + size_t(j) * n;
-      for (int x = 0; x < n; ++x) {
-        const float t = pr[x] + pg[x] + pb[x];
-        o[x] = (t - t) == 0.0f ? 1.0f : 0.0f;
-        cnt[x] += o[x];
-      }
+      finite_row(n, pr, pg, pb, ok.data() + size_t(j) * n, cnt);
     }
     for (int c = 0; c < 3; ++c) {
       const Channel ch = channel_at(c);
@@ -132,14 +169,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       std::vector<float> have(n, 0.0f);
       for (int j = 0; j < K; ++j) {
         const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
-        const float* o = ok.data() + size_t(j) * n;
-        for (int x = 0; x < n; ++x) {
-          const float v = o[x] != 0.0f ? pc[x] : 0.0f;
-          const bool first = o[x] != 0.0f && have[x] == 0.0f;
-          ref[x] = first ? v : ref[x];
-          have[x] = o[x] != 0.0f ? 1.0f : have[x];
-          sum[x] += o[x] != 0.0f ? v - ref[x] : 0.0f;
-        }
+        mean_row(n, pc, ok.data() + size_t(j) * n, ref.data(), have.data(), sum.data());
       }
       float* m = s.m[c].data() + row0;
       float* t = s.t[c].data() + row0;
@@ -151,15 +181,9 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       // deviations scaled by the slope before squaring, so huge HDR values cannot overflow
       for (int j = 0; j < K; ++j) {
         const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
-        const float* o = ok.data() + size_t(j) * n;
-        for (int x = 0; x < n; ++x) {
-          const float d = o[x] != 0.0f ? (pc[x] - m[x]) * ref[x] : 0.0f;
-          ss[x] += d * d;
-        }
+        deviation_row(n, pc, ok.data() + size_t(j) * n, m, ref.data(), ss.data());
       }
-      float* v = s.v[c].data() + row0;
-      for (int x = 0; x < n; ++x)
-        v[x] = cnt[x] >= 2.0f ? ss[x] / ((cnt[x] - 1.0f) * cnt[x]) : -1.0f;
+      variance_row(n, ss.data(), cnt, s.v[c].data() + row0);
     }
     // Features: over all passes (a non-finite feature makes the mean non-finite, compared below
     // only for equality).
