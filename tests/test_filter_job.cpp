@@ -73,8 +73,9 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
   testutil::TempDir out;
   ASSERT_EQ(run_cli("filter " + in + " --out " + out.path() + " --quiet").code, 0);
   const std::string before = testutil::read_file(out / "preview.exr");
-  for (const char* bad : {"--weights bogus", "--patch 9", "--k-colour -1", "--k-feature 0",
-                          "--k-var nan", "--tau 0", "--preview-compression lzma"}) {
+  for (const char* bad :
+       {"--weights bogus", "--patch 9", "--k-colour -1", "--k-feature 0", "--k-var nan", "--tau 0",
+        "--preview-compression lzma", "--resample -0.5", "--resample 5", "--resample inf"}) {
     auto r = run_cli("filter " + in + " --out " + out.path() + " " + bad);
     const std::string flag = std::string(bad).substr(0, std::string(bad).find(' '));
     EXPECT_EQ(r.code, 1) << bad << "\n" << r.output;
@@ -283,6 +284,22 @@ TEST(FilterJob, RerunWithMorePassesResumesAndMatchesAFreshRun) {
   ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + fresh.path() + " --quiet").code, 0);
   for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
     EXPECT_TRUE(testutil::read_file(resumed / f) == testutil::read_file(fresh / f)) << f;
+}
+
+TEST(FilterJob, ARerunWithOtherWeightsIsFilteredAgainNotResumed) {
+  // The preview's state names every weight parameter: one of them changed (here the resampling
+  // blend), the rerun must not trust the old preview.
+  const std::string in = small_passes();
+  testutil::TempDir out, fresh;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + out.path() + " --quiet").code, 0);
+  const std::string before = testutil::read_file(out / "preview.exr");
+  auto r = run_cli("filter " + in + " --out " + out.path() + " --resample 0");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(r.output.find("resuming"), std::string::npos) << r.output;
+  EXPECT_FALSE(testutil::read_file(out / "preview.exr") == before);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + fresh.path() + " --resample 0 --quiet").code, 0);
+  EXPECT_TRUE(testutil::read_file(out / "preview.exr") ==
+              testutil::read_file(fresh / "preview.exr"));
 }
 
 TEST(FilterQuality, DefaultPreviewBeatsThePlainAverageAndThePapersWeights) {

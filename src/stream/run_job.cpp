@@ -88,6 +88,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["k_feature"] = p.k_feature;
     j["tau"] = p.tau;
     j["k_var"] = p.k_var;
+    j["resample"] = p.resample;
   }
   return j;
 }
