@@ -816,8 +816,9 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   const ScopedFpMode ieee(ScopedFpMode::Ieee);
   const int K = int(passes.size()), Rb = std::min(FilterParams::kResampleRadius, p.radius);
-  // One colour over the window: A is that colour exactly, and so is B (formed relative to A), so
-  // the blend is too: the shortcut gives the full evaluation's bits.
+  // One colour over the window: A is that colour exactly, and so is B (formed relative to the
+  // mean colour, which is that colour), so the blend is too: the shortcut gives the full
+  // evaluation's bits.
   if (p.shortcuts &&
       group_constant(passes, o.expand(p.radius).intersect(image), ChannelGroup::Color, true))
     return adaptive_core(p, passes, f, image, out, nullptr);
