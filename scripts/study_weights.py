@@ -7,7 +7,8 @@ only evaluated with the chosen parameters. Writes OUT/study.csv and the section
 "Adaptive weights: parameter study" of docs/RESULTS.md.
 
 Usage: scripts/study_weights.py [--scenes cornell,stiff,clay] [--held-out wires] [--size 160x120]
-                                [--spps 4,16] [--refspp 1024] [--out /tmp/shiftstack_study]"""
+                                [--spps 4,16] [--refspp 1024] [--out /tmp/shiftstack_study]
+                                [--score "FLAGS"]"""
 import argparse
 import csv
 import itertools
@@ -30,6 +31,9 @@ ap.add_argument("--passes", default="4,16")
 ap.add_argument("--refspp", type=int, default=1024)
 ap.add_argument("--out", default="/tmp/shiftstack_study")
 ap.add_argument("--bin", default=os.environ.get("BIN", "build/shiftstack"))
+ap.add_argument("--score", metavar="FLAGS", default=None,
+                help="no search: print the score of the binary's defaults plus these filter "
+                     "flags (e.g. \"--blend-gamma 1.0\") on the study and the held-out cases")
 args = ap.parse_args()
 W, H = (int(v) for v in args.size.split("x"))
 root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -102,6 +106,12 @@ def score(params, study_cases):
 
 study = [c for c in cases if c[0] in scenes]
 held = [c for c in cases if c[0] == args.held_out]
+if args.score is not None:
+    flags = args.score.split()
+    given = {flags[i].lstrip("-"): flags[i + 1] for i in range(0, len(flags) - 1, 2)}
+    print(f"{args.score or '(defaults)'}: study score {score(given, study):.6f}, "
+          f"held-out ({args.held_out}) score {score(given, held):.6f}")
+    sys.exit(0)
 best = dict(DEFAULTS)
 best_score = score(best, study)
 trace = [("start", dict(best), best_score)]

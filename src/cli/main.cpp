@@ -130,6 +130,12 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "adaptive: blend in the passes resampled where they were taken, sigma = r / "
                   "N^(1/4) px, by errors estimated from two halves of the passes (0: off)")
       ->capture_default_str();
+  app->add_option("--blend-gamma", p.blend_gamma,
+                  "adaptive: the resampled passes are taken where e_B < g e_A (softly)")
+      ->capture_default_str();
+  app->add_option("--blend-slope", p.blend_slope,
+                  "adaptive: beta = clamp(1/2 + s (g e_A - e_B) / (g e_A + e_B), 0, 1)")
+      ->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
   app->add_option("--mem-mb", o.mem_mb,

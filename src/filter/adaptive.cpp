@@ -793,11 +793,10 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
 
 // The blend of candidate B into A (filter.h): the estimated errors e_A, e_B of a pixel (summed
 // over its 5x5 neighbours) give beta.
-constexpr float kSelectGamma = 0.7f, kSelectSlope = 2.0f;
 template <class T>
-T blend_beta(T ea, T eb) {
-  const T s = T(kSelectGamma) * ea + eb;
-  T beta = s > T(0) ? T(0.5) + T(kSelectSlope) * (T(kSelectGamma) * ea - eb) / s : T(0);
+T blend_beta(const FilterParams& p, T ea, T eb) {
+  const T g = T(p.blend_gamma), s = g * ea + eb;
+  T beta = s > T(0) ? T(0.5) + T(p.blend_slope) * (g * ea - eb) / s : T(0);
   beta = beta > T(0) ? beta : T(0);  // NaN gives 0
   return beta < T(1) ? beta : T(1);
 }
@@ -937,7 +936,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
       for (int k = 0; k < 2; ++k)
         for (int yy = y0; yy < y1; ++yy)
           e[k] += hsum[(size_t(k) * big.height() + (yy - big.y0)) * n + (x - o.x0)];
-      const float beta = blend_beta(e[0], e[1]);
+      const float beta = blend_beta(p, e[0], e[1]);
       const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
       const float d = bden[i] + bden[bn + i];
       for (int c = 0; c < 3; ++c) {
@@ -1183,7 +1182,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
             ea += cand[idx(xx, yy)].ea;
             eb += cand[idx(xx, yy)].eb;
           }
-      const double beta = blend_beta(ea, eb);
+      const double beta = blend_beta(p, ea, eb);
       const Cand& cd = cand[idx(x, y)];
       const double g = cd.gsum[0] + cd.gsum[1];
       for (int c = 0; c < 3; ++c) {

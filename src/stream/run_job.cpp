@@ -89,6 +89,8 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["tau"] = p.tau;
     j["k_var"] = p.k_var;
     j["resample"] = p.resample;
+    j["blend_gamma"] = p.blend_gamma;
+    j["blend_slope"] = p.blend_slope;
   }
   return j;
 }

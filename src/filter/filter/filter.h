@@ -69,6 +69,11 @@ struct FilterParams {
   // index; see adaptive_tile). 0: off (candidate A alone). Default from the study in
   // docs/RESULTS.md ("Shift-aware resampling").
   float resample = 0.35f;
+  // The blend's beta = clamp(1/2 + blend_slope (blend_gamma e_A - e_B) / (blend_gamma e_A +
+  // e_B), 0, 1): gamma < 1 asks B to be clearly better before it is taken (docs/RESULTS.md,
+  // "Shift-aware resampling": 1.0 ties on the study scenes and is better on the held-out one).
+  float blend_gamma = 0.7f;
+  float blend_slope = 2.0f;
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
