@@ -165,9 +165,9 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 // error is estimated against the other half's B, nearly free of the shifts' blur: e_A = sum_h |A_h
 // - B_(1-h)|^2, e_B = sum_h |B_h - B_(1-h)|^2 (relative: over B_(1-h)^2 + 0.01, summed over RGB and
 // the 5x5 pixels around p inside the image); beta = clamp(1/2 + s (g e_A - e_B) / (g e_A + e_B),
-// 0, 1), g = p.blend_gamma, s = p.blend_slope. Non-finite samples are missing; exact shortcuts as in filter_tile. Results do not
-// depend on the tiling (bit for bit). Reads out.region.expand(p.margin(Mode::Full)); writes LDR
-// values.
+// 0, 1), g = p.blend_gamma, s = p.blend_slope. Non-finite samples are missing; exact shortcuts as
+// in filter_tile. Results do not depend on the tiling (bit for bit). Reads
+// out.region.expand(p.margin(Mode::Full)); writes LDR values.
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out);
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
