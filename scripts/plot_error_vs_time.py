@@ -122,7 +122,7 @@ lines = [f"<!-- quality:{tag} begin -->",
          "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores).",
          "",
          "'default at equal time' is the default's relMSE (and edge relMSE) at that method's time, "
-         "the better of its two runs (their previews after every pass), held at its last value "
+         "the better of its two runs (their previews after every sweep), held at its last value "
          "beyond the run: where it is lower, the default wins at equal time.",
          "",
          "| N | method | time s | relMSE | SSIM | edge relMSE | edge SSIM | plain average at equal "
