@@ -839,12 +839,6 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   grown.region = big;
   const TileWork work = adaptive_core(p, passes, f, image, grown, &hs);
   const float E = p.exposure;
-  std::vector<float> a(3 * bn);  // A over all passes
-  for (size_t i = 0; i < bn; ++i) {
-    const float u = hs.used[0][i] + hs.used[1][i];
-    for (int c = 0; c < 3; ++c)
-      a[c * bn + i] = u > 0.0f ? (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u : to_ldr(hs.mean[c][i], E);
-  }
 
   // Candidate B per half: numerators relative to the mean colour, and the sums of the Gaussian.
   const double sb = double(p.resample) / std::pow(double(K), 0.25);
@@ -938,9 +932,11 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
           e[k] += hsum[(size_t(k) * big.height() + (yy - big.y0)) * n + (x - o.x0)];
       const float beta = blend_beta(p, e[0], e[1]);
       const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
-      const float d = bden[i] + bden[bn + i];
+      const float d = bden[i] + bden[bn + i], u = hs.used[0][i] + hs.used[1][i];
       for (int c = 0; c < 3; ++c) {
-        const float av = a[c * bn + i];
+        // A over all passes
+        const float av =
+            u > 0.0f ? (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u : to_ldr(hs.mean[c][i], E);
         const float bv =
             d > 0.0f ? to_ldr(hs.mean[c][i] - (bnum[c * bn + i] + bnum[(3 + c) * bn + i]) / d, E)
                      : av;

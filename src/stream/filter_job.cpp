@@ -375,7 +375,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
   // adaptive one is all passes so far filtered together (nothing to fold).
-  const bool fold = mode_ == Mode::Progressive && K > 1 && !adaptive;
+  const bool fold = folds() && K > 1;
   const fs::path dir(out_dir_);
   std::unique_ptr<PassReader> prev;
   if (fold) {

@@ -232,7 +232,6 @@ void run_all(const RunJobOptions& o) {
   }
 
   // Which passes the previews already hold (resume): only a prefix of complete, matching passes.
-  std::vector<PassInput> inputs;
   int resume = 0;
   {
     std::vector<PassInput> have;
@@ -249,7 +248,6 @@ void run_all(const RunJobOptions& o) {
   const auto t_start = Clock::now();
   std::atomic<bool> failed{false};  // read by the source, set by the log node
   std::string first_error;          // written once, by the (serial) log node
-  int folded = 0;
 
   tbb::flow::graph g;
   int next = 0;
@@ -313,15 +311,18 @@ void run_all(const RunJobOptions& o) {
   int in_preview = resume;  // passes the preview holds (filter node only)
   tbb::flow::function_node<PassRecord, PassRecord> filter_node(g, 1, [&](PassRecord rec) {
     if (!rec.ok || failed) return rec;
+    std::vector<PassInput> inputs;  // the passes this sweep takes
     double render_total = 0;
     {
       std::lock_guard<std::mutex> lock(in_mu);
       const size_t L =
           std::min(in_passes.size(), every_pass ? size_t(rec.index) + 1 : in_passes.size());
-      inputs.assign(in_passes.begin(), in_passes.begin() + L);
-      for (size_t j = 0; j < L; ++j) render_total += in_render_s[j];
+      if (int(L) > in_preview) {
+        inputs.assign(in_passes.begin(), in_passes.begin() + L);
+        render_total = std::accumulate(in_render_s.begin(), in_render_s.begin() + L, 0.0);
+      }
     }
-    if (int(inputs.size()) <= in_preview) {  // in the preview already (or before the restart)
+    if (inputs.empty()) {  // in the preview already (or before the restart)
       rec.preview_passes = in_preview;
       return rec;
     }
@@ -330,7 +331,6 @@ void run_all(const RunJobOptions& o) {
       rec.sweep = builder.sweep(inputs);
       rec.swept = true;
       in_preview = rec.preview_passes = int(inputs.size());
-      folded = in_preview;
       filter_total += rec.sweep.seconds;
       if (elog) {  // here, before the next sweep replaces the previews
         const int k = int(inputs.size());
@@ -418,9 +418,9 @@ void run_all(const RunJobOptions& o) {
 
   if (cancelled()) throw Interrupted(cancel_flag().load());
   if (!first_error.empty()) throw Error(first_error);
-  if (folded < N && resume < N) throw Error("run", "internal: not every pass was folded");
-  if (elog)  // the filter node has collected every pass's header, in order
-    elog->add_final_modes(inputs, o.filter.params, budget - render_bytes, o.out_dir,
+  if (in_preview < N) throw Error("run", "internal: not every pass was folded");
+  if (elog)  // the collect node has every pass's header, in order
+    elog->add_final_modes(in_passes, o.filter.params, budget - render_bytes, o.out_dir,
                           std::accumulate(in_render_s.begin(), in_render_s.end(), 0.0));
   log_line("run: done, " + std::to_string(N) + " passes in " +
            std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
