@@ -333,3 +333,104 @@ TEST(PassIo, MalformedConstantsAttributeIsAOneLineError) {
     }
   }
 }
+
+// The reader decodes whole chunks (OpenEXRCore) straight into the caller's rows where a chunk is
+// asked for whole, through scratch rows where it is not: any row range, any stride and any
+// channel subset must give the same values, for every compression.
+TEST(PassIo, AnyRowRangeAndStrideDecodesTheSameValues) {
+  testutil::TempDir dir;
+  const int W = 37, H = 53;
+  const PassMeta m = test_meta(W, H);
+  const PlanarImage img = random_image(W, H, 7);
+  for (Compression comp : {Compression::None, Compression::Rle, Compression::Zips, Compression::Zip,
+                           Compression::Piz}) {
+    const std::string path = dir / (std::string(compression_name(comp)) + ".exr");
+    write_pass(path, m, img, comp, 11);
+    PassReader r(read_pass_header(path));
+    const size_t stride = W + 5;
+    for (bool skip_depth : {false, true})
+      for (auto [y0, y1] : {std::pair{0, H}, {5, 40}, {16, 32}, {17, 18}, {52, 53}, {31, 49}}) {
+        std::vector<float> buf(size_t(kNumChannels) * stride * size_t(y1 - y0), -7.0f);
+        float* dst[kNumChannels] = {};
+        // all channels, or all but the depth (a channel not asked for must be left alone)
+        for (int c = 0; c < kNumChannels; ++c)
+          if (!skip_depth || channel_at(c) != Channel::Z)
+            dst[c] = buf.data() + size_t(c) * stride * (y1 - y0);
+        r.read_rows(y0, y1, ChannelSet::all(), dst, stride);
+        for (int c = 0; c < kNumChannels; ++c)
+          for (int y = y0; y < y1; ++y)
+            for (int x = 0; x < W; ++x) {
+              const float got = buf[size_t(c) * stride * (y1 - y0) + size_t(y - y0) * stride + x];
+              const float want =
+                  skip_depth && channel_at(c) == Channel::Z ? -7.0f : img.at(channel_at(c), x, y);
+              ASSERT_EQ(got, want) << compression_name(comp) << " rows " << y0 << ".." << y1
+                                   << " channel " << c << " at " << x << "," << y;
+            }
+        for (int c = 0; c < kNumChannels; ++c)  // the stride's padding is not written
+          for (int y = y0; y < y1; ++y)
+            for (size_t x = W; x < stride; ++x)
+              ASSERT_EQ(buf[size_t(c) * stride * (y1 - y0) + size_t(y - y0) * stride + x], -7.0f);
+      }
+  }
+}
+
+TEST(PassIo, HalfChannelsAndAbsentNamesDecodeToFloat) {
+  testutil::TempDir dir;
+  const std::string path = dir / "half.exr";
+  const int W = 9, H = 20;
+  std::vector<Imath::half> px(size_t(W) * H);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = Imath::half(0.25f * float(i) - 3.0f);
+  {
+    Imf::Header h(W, H);
+    h.compression() = Imf::ZIP_COMPRESSION;
+    for (const char* c : {"R", "G", "B"}) h.channels().insert(c, Imf::Channel(Imf::HALF));
+    Imf::FrameBuffer fb;
+    for (const char* c : {"R", "G", "B"})
+      fb.insert(
+          c, Imf::Slice(Imf::HALF, (char*)px.data(), sizeof(Imath::half), W * sizeof(Imath::half)));
+    Imf::OutputFile out(path.c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writePixels(H);
+  }
+  PassReader r(read_pass_header(path));
+  std::vector<float> g(size_t(W) * 7), q(size_t(W) * 7, 5.0f);
+  float* dst[2] = {g.data(), q.data()};
+  r.read_named_rows(3, 10, {"G", "no.such"}, dst, W);
+  for (int y = 3; y < 10; ++y)
+    for (int x = 0; x < W; ++x) {
+      ASSERT_EQ(g[size_t(y - 3) * W + x], float(px[size_t(y) * W + x]));
+      ASSERT_EQ(q[size_t(y - 3) * W + x], 0.0f);
+    }
+}
+
+// A complete file whose compressed data was damaged (bits flipped on disk) must give a one-line
+// error naming the file, never a crash or silently wrong rows.
+TEST(PassIo, DamagedChunkDataIsAnErrorNamingTheFile) {
+  testutil::TempDir dir;
+  const PassMeta m = test_meta(64, 64);
+  const std::string path = dir / "p.exr";
+  // smooth values, which deflate shrinks (a chunk that does not shrink is stored raw, without
+  // any check that could catch a flipped bit, in OpenEXR as in any reader)
+  PlanarImage img(Region::of_size(64, 64), ChannelSet::all());
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int i = 0; i < 64 * 64; ++i) img.plane(channel_at(c))[i] = float(i / 64 + c);
+  write_pass(path, m, img, Compression::Zip, 16);
+  std::string bytes = testutil::read_file(path);
+  for (size_t i = bytes.size() / 2; i < bytes.size() / 2 + 64; ++i) bytes[i] = char(~bytes[i]);
+  const std::string bad = dir / "bad.exr";
+  std::ofstream(bad, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size()));
+  const PassHeader h = read_pass_header(bad);  // the header and the offsets are intact
+  PassReader r(h);
+  std::vector<float> buf(size_t(64) * 64 * kNumChannels);
+  float* dst[kNumChannels];
+  for (int c = 0; c < kNumChannels; ++c) dst[c] = buf.data() + size_t(c) * 64 * 64;
+  try {
+    r.read_rows(0, 64, ChannelSet::all(), dst, 64);
+    FAIL() << "damaged data decoded without an error";
+  } catch (const Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find(bad), std::string::npos) << msg;
+    EXPECT_NE(msg.find("cannot decode rows"), std::string::npos) << msg;
+    EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+  }
+}

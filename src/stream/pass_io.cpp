@@ -671,18 +671,165 @@ bool pass_matches(const std::string& path, const PassMeta& meta, std::string* wh
 
 // ---- PassReader --------------------------------------------------------------------------------
 
+// Scanline files are decoded with OpenEXRCore, chunk by chunk, straight into the caller's planes:
+// Imf::InputFile (3.1) copies every value out of its line buffer through a per-value Xdr call,
+// which took ~40 % of the decode (perf on the filter). Tiled files (which Core would read tile by
+// tile) go through Imf::InputFile, and so do files with HALF or UINT channels: OpenEXRCore 3.1
+// picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes through the null pointer of a channel
+// not asked for (it crashed on an RGB HALF file read for G alone).
 struct PassReader::Impl {
   PassHeader header;
-  std::unique_ptr<Imf::InputFile> file;
+  std::unique_ptr<Imf::InputFile> file;  // tiled files, and files with channels not FLOAT
+  exr_context_t ctx = nullptr;
+  exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
+  bool dec_ready = false;
+  int chunk_lines = 1;
+  int file_channels = 0;
+  std::string last_error;      // the context's last message (its error handler)
+  std::vector<float> scratch;  // one chunk of the channels asked for, for chunks partly asked for
+
+  ~Impl() {
+    if (dec_ready) exr_decoding_destroy(ctx, &dec);
+    if (ctx) exr_finish(&ctx);
+  }
+  [[noreturn]] void fail(int y0, int y1, exr_result_t rv) const {
+    std::string why = last_error.empty() ? exr_get_default_error_message(rv) : last_error;
+    throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
+                                 std::to_string(y1 - 1) + ": " + why);
+  }
+  // Decodes the chunk holding row y; channel i of the file's list goes to dst[i] (rows of
+  // `stride` floats from the chunk's first row), or nowhere where dst[i] is null. The chunk's rows
+  // are returned in [*c0, *c1).
+  void decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0, int* c1);
+  // Index in the file's channel list (Core's order) of each name; -1 where absent.
+  std::vector<int> file_index(const std::vector<std::string>& names) const;
+  void read(int y0, int y1, const std::vector<int>& index, float* const* dst, size_t stride);
 };
 
+namespace {
+void core_error(exr_const_context_t ctx, exr_result_t, const char* msg) {
+  void* user = nullptr;
+  if (exr_get_user_data(ctx, &user) == EXR_ERR_SUCCESS && user)
+    static_cast<std::string*>(user)->assign(msg ? msg : "");
+}
+}  // namespace
+
+void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0,
+                                    int* c1) {
+  last_error.clear();
+  exr_chunk_info_t ci;
+  exr_result_t rv = exr_read_scanline_chunk_info(ctx, 0, y, &ci);
+  if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
+  *c0 = ci.start_y;
+  *c1 = ci.start_y + ci.height;
+  rv = dec_ready ? exr_decoding_update(ctx, 0, &ci, &dec)
+                 : exr_decoding_initialize(ctx, 0, &ci, &dec);
+  if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
+  dec_ready = true;
+  if (size_t(dec.channel_count) != dst.size())
+    throw Error(header.path, "internal: channel count differs between the header and the decoder");
+  for (int c = 0; c < dec.channel_count; ++c) {
+    exr_coding_channel_info_t& ch = dec.channels[c];
+    ch.decode_to_ptr = reinterpret_cast<uint8_t*>(dst[size_t(c)]);
+    ch.user_pixel_stride = int32_t(sizeof(float));
+    ch.user_line_stride = int32_t(sizeof(float) * stride);
+    ch.user_data_type = EXR_PIXEL_FLOAT;
+    ch.user_bytes_per_element = int16_t(sizeof(float));
+  }
+  rv = exr_decoding_choose_default_routines(ctx, 0, &dec);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_decoding_run(ctx, 0, &dec);
+  if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
+}
+
+std::vector<int> PassReader::Impl::file_index(const std::vector<std::string>& names) const {
+  const exr_attr_chlist_t* list = nullptr;
+  if (exr_get_channels(ctx, 0, &list) != EXR_ERR_SUCCESS || !list)
+    throw Error(header.path, "cannot read the channel list");
+  std::vector<int> index(names.size(), -1);
+  for (size_t i = 0; i < names.size(); ++i)
+    for (int c = 0; c < list->num_channels; ++c)
+      if (names[i] == list->entries[c].name.str) index[i] = c;
+  return index;
+}
+
+void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float* const* dst,
+                            size_t stride) {
+  const size_t W = size_t(header.data_window.width());
+  std::vector<float*> to(size_t(file_channels), nullptr);
+  for (int y = y0; y < y1;) {
+    // The chunk holding y: decoded straight into dst where all of it is asked for, else into
+    // the scratch rows and copied from there.
+    const int cs = header.data_window.y0 + (y - header.data_window.y0) / chunk_lines * chunk_lines;
+    const int ce = std::min(header.data_window.y1, cs + chunk_lines);
+    const bool whole = cs >= y0 && ce <= y1;
+    if (!whole) scratch.resize(index.size() * size_t(chunk_lines) * W);
+    std::fill(to.begin(), to.end(), nullptr);
+    for (size_t i = 0; i < index.size(); ++i)
+      if (index[i] >= 0 && index[i] < int(to.size()) && dst[i])
+        to[size_t(index[i])] = whole ? dst[i] + size_t(cs - y0) * stride
+                                     : scratch.data() + i * size_t(chunk_lines) * W;
+    int c0 = 0, c1 = 0;
+    decode_chunk(y, to, whole ? stride : W, &c0, &c1);
+    if (c0 != cs || c1 != ce)
+      throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
+                                   std::to_string(c0) + ".." + std::to_string(c1 - 1));
+    if (!whole)
+      for (size_t i = 0; i < index.size(); ++i) {
+        if (index[i] < 0 || !dst[i]) continue;
+        for (int r = std::max(y0, cs); r < std::min(y1, ce); ++r)
+          std::copy_n(scratch.data() + i * size_t(chunk_lines) * W + size_t(r - cs) * W, W,
+                      dst[i] + size_t(r - y0) * stride);
+      }
+    y = ce;
+  }
+}
+
 PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>()) {
-  impl_->header = header;
+  auto& I = *impl_;
+  I.header = header;
   try {
-    impl_->file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+    if (header.tiled) {
+      I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+      return;
+    }
   } catch (const std::exception& e) {
     throw Error(header.path, std::string("cannot open: ") + e.what());
   }
+  exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
+  init.max_image_width = 1 << 20;
+  init.max_image_height = 1 << 20;
+  init.flags = EXR_CONTEXT_FLAG_SILENT_HEADER_PARSE | EXR_CONTEXT_FLAG_DISABLE_CHUNK_RECONSTRUCTION;
+  init.error_handler_fn = &core_error;
+  init.user_data = &I.last_error;
+  exr_result_t rv = exr_start_read(&I.ctx, header.path.c_str(), &init);
+  int32_t lines = 0;
+  exr_storage_t storage = EXR_STORAGE_LAST_TYPE;
+  exr_attr_box2i_t box{};
+  const exr_attr_chlist_t* list = nullptr;
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_storage(I.ctx, 0, &storage);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_data_window(I.ctx, 0, &box);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_channels(I.ctx, 0, &list);
+  if (rv != EXR_ERR_SUCCESS || !list)
+    throw Error(header.path, "cannot open: " + (I.last_error.empty()
+                                                    ? std::string(exr_get_default_error_message(rv))
+                                                    : I.last_error));
+  if (storage != EXR_STORAGE_SCANLINE) throw Error(header.path, "not a scanline EXR image");
+  if (Region{box.min.x, box.min.y, box.max.x + 1, box.max.y + 1} != header.data_window ||
+      lines != header.chunk_lines)
+    throw Error(header.path, "the file changed since its header was read");
+  I.chunk_lines = std::max(1, int(lines));
+  I.file_channels = list->num_channels;
+  for (int c = 0; c < list->num_channels; ++c)
+    if (list->entries[c].pixel_type != EXR_PIXEL_FLOAT) {  // see above
+      exr_finish(&I.ctx);
+      try {
+        I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+      } catch (const std::exception& e) {
+        throw Error(header.path, std::string("cannot open: ") + e.what());
+      }
+      return;
+    }
 }
 
 PassReader::~PassReader() = default;
@@ -697,7 +844,8 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
   const Region dw = I.header.data_window;
   if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
     throw Error(I.header.path, "internal: rows outside the data window");
-  Imf::FrameBuffer fb;
+  std::vector<std::string> names;
+  std::vector<float*> to;
   for (Channel c : want.list()) {
     if (!I.header.channels.has(c) || !dst[int(c)]) continue;
     if (I.header.constant.has(c)) {
@@ -706,10 +854,21 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
                     I.header.constant_value[int(c)]);
       continue;
     }
-    fb.insert(I.header.names[int(c)],
-              Imf::Slice::Make(Imf::FLOAT, dst[int(c)], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
-                               sizeof(float), sizeof(float) * stride));
+    names.push_back(I.header.names[int(c)]);
+    to.push_back(dst[int(c)]);
   }
+  if (names.empty()) return;
+  if (!I.file) {
+    const std::vector<int> index = I.file_index(names);
+    for (size_t i = 0; i < names.size(); ++i)
+      if (index[i] < 0) throw Error(I.header.path, "channel '" + names[i] + "' not in the file");
+    I.read(y0, y1, index, to.data(), stride);
+    return;
+  }
+  Imf::FrameBuffer fb;
+  for (size_t i = 0; i < names.size(); ++i)
+    fb.insert(names[i], Imf::Slice::Make(Imf::FLOAT, to[i], Imath::V2i(dw.x0, y0), dw.width(),
+                                         y1 - y0, sizeof(float), sizeof(float) * stride));
   try {
     I.file->setFrameBuffer(fb);
     I.file->readPixels(y0, y1 - 1);
@@ -725,6 +884,15 @@ void PassReader::read_named_rows(int y0, int y1, const std::vector<std::string>&
   const Region dw = I.header.data_window;
   if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
     throw Error(I.header.path, "internal: rows outside the data window");
+  if (!I.file) {
+    const std::vector<int> index = I.file_index(names);
+    for (size_t i = 0; i < names.size(); ++i)
+      if (index[i] < 0)
+        for (int y = y0; y < y1; ++y)
+          std::fill_n(dst[i] + size_t(y - y0) * stride, dw.width(), 0.0f);
+    I.read(y0, y1, index, dst, stride);
+    return;
+  }
   Imf::FrameBuffer fb;
   for (size_t i = 0; i < names.size(); ++i)
     fb.insert(names[i],
