@@ -671,12 +671,14 @@ bool pass_matches(const std::string& path, const PassMeta& meta, std::string* wh
 
 // ---- PassReader --------------------------------------------------------------------------------
 
-// Scanline files are decoded with OpenEXRCore, chunk by chunk, straight into the caller's planes:
-// Imf::InputFile (3.1) copies every value out of its line buffer through a per-value Xdr call,
-// which took ~40 % of the decode (perf on the filter). Tiled files (which Core would read tile by
-// tile) go through Imf::InputFile, and so do files with HALF or UINT channels: OpenEXRCore 3.1
-// picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes through the null pointer of a channel
-// not asked for (it crashed on an RGB HALF file read for G alone).
+// Scanline FLOAT files compressed with NONE, RLE, ZIPS or ZIP (every pass shiftstack writes) are
+// decoded with OpenEXRCore, chunk by chunk, straight into the caller's planes: Imf::InputFile
+// (3.1) copies every value out of its line buffer through a per-value Xdr call, ~40 % of the
+// decode in perf. Core reads them 1.6x (ZIP) to 6x (NONE) faster, PIZ 1.6x slower (both readers
+// in one process on one pass of `shiftstack render --compression X` at 1024^2). Everything else
+// goes through Imf::InputFile: tiled files, PIZ and the lossy codecs, and files with HALF or UINT
+// channels (OpenEXRCore 3.1 picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes through
+// the null pointer of a channel not asked for: it crashed on an RGB HALF file read for G alone).
 struct PassReader::Impl {
   PassHeader header;
   std::unique_ptr<Imf::InputFile> file;  // tiled files, and files with channels not FLOAT
@@ -820,16 +822,21 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
     throw Error(header.path, "the file changed since its header was read");
   I.chunk_lines = std::max(1, int(lines));
   I.file_channels = list->num_channels;
+  exr_compression_t comp = EXR_COMPRESSION_LAST_TYPE;
+  exr_get_compression(I.ctx, 0, &comp);
+  bool core = comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
+              comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP;
   for (int c = 0; c < list->num_channels; ++c)
-    if (list->entries[c].pixel_type != EXR_PIXEL_FLOAT) {  // see above
-      exr_finish(&I.ctx);
-      try {
-        I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
-      } catch (const std::exception& e) {
-        throw Error(header.path, std::string("cannot open: ") + e.what());
-      }
-      return;
+    core = core && list->entries[c].pixel_type == EXR_PIXEL_FLOAT;
+  if (!core) {  // see above
+    exr_finish(&I.ctx);
+    try {
+      I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+    } catch (const std::exception& e) {
+      throw Error(header.path, std::string("cannot open: ") + e.what());
     }
+    return;
+  }
 }
 
 PassReader::~PassReader() = default;
