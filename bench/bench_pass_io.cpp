@@ -1,5 +1,10 @@
 // Google Benchmark of pass file compression: encode (write) and decode (read) speed and file size
 // for one rendered builtin:cornell pass, to choose the default compression by measurement.
+// BM_ReadImf is the peer of BM_Read: the same file read whole through Imf::InputFile, which
+// PassReader used for every file before it decoded scanline FLOAT files with OpenEXRCore.
+#include <ImfFrameBuffer.h>
+#include <ImfHeader.h>
+#include <ImfInputFile.h>
 #include <benchmark/benchmark.h>
 #include <unistd.h>
 
@@ -74,8 +79,32 @@ void BM_Read(benchmark::State& state) {
   std::filesystem::remove(path_for(c));
 }
 
+void BM_ReadImf(benchmark::State& state) {
+  const auto c = Compression(state.range(0));
+  write_once(c);
+  const PassHeader h = read_pass_header(path_for(c));
+  PlanarImage back(Region::of_size(W, H), ChannelSet::all());
+  for (auto _ : state) {
+    Imf::InputFile in(path_for(c).c_str(), 0);
+    Imf::FrameBuffer fb;
+    for (Channel ch : h.channels.list())
+      if (!h.constant.has(ch))
+        fb.insert(h.names[int(ch)],
+                  Imf::Slice::Make(Imf::FLOAT, back.plane(ch), Imath::V2i(0, 0), W, H,
+                                   sizeof(float), sizeof(float) * size_t(W)));
+    in.setFrameBuffer(fb);
+    in.readPixels(0, H - 1);
+  }
+  const double bytes = double(W) * H * kNumChannels * sizeof(float);
+  state.counters["raw_MB/s"] =
+      benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
+  state.SetLabel(std::string(compression_name(c)) + ", Imf::InputFile");
+  std::filesystem::remove(path_for(c));
+}
+
 }  // namespace
 
 BENCHMARK(BM_Write)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Read)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ReadImf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();
