@@ -67,20 +67,24 @@ TEST(Furnace, DiffuseConvexObjectReflectsAlbedoTimesEnvironment) {
 }
 
 TEST(Furnace, GlassSphereConservesEnergyWithinStandardErrors) {
-  // A smooth dielectric neither absorbs nor emits: in a uniform environment L = L_env.
-  RenderSettings st{32, 32, 64, 64, 7};
-  auto img = render_full(furnace_sphere(Material::Type::Dielectric, vec3(1.0f)), st);
-  std::vector<double> v;
-  for (int y = 10; y < 22; ++y)
-    for (int x = 10; x < 22; ++x) v.push_back(img.at(Channel::G, x, y));
-  const auto m = mean_se(v);
-  EXPECT_NEAR(m.mean, 1.0, 3.0 * m.se + 1e-6) << "se " << m.se;
+  // A smooth dielectric neither absorbs nor emits: in a uniform environment L = L_env. Almost
+  // every path returns exactly 1; the few that bounce inside long enough for Russian roulette
+  // come back as 1/0.95^n or 0, and a kill is rare: with too few paths (it was 9,216) no kill
+  // happens in about half the seeds, the mean sits above 1 by more than 3 of its tiny standard
+  // errors, and the test passed or failed by its seed. 295,000 paths see about 20 kills.
+  for (uint64_t seed : {7u, 8u, 9u}) {
+    RenderSettings st{64, 64, 512, 64, seed};
+    auto img = render_full(furnace_sphere(Material::Type::Dielectric, vec3(1.0f)), st);
+    std::vector<double> v;
+    for (int y = 20; y < 44; ++y)
+      for (int x = 20; x < 44; ++x) v.push_back(img.at(Channel::G, x, y));
+    const auto m = mean_se(v);
+    EXPECT_NEAR(m.mean, 1.0, 3.0 * m.se + 1e-6) << "seed " << seed << ", se " << m.se;
+  }
 }
-
-TEST(DirectLight, SquareAreaLightOverDiffusePlaneMatchesFormFactor) {
-  // A Lambertian plane (albedo rho) under a parallel square emitter of radiance Le, side 1 at
-  // height 1: radiance right below the centre is rho * Le * F, F the point-to-rectangle form
-  // factor.
+// A Lambertian plane (albedo 0.5) under a parallel square emitter of radiance 2, side 1 at height
+// 1, seen from straight above through a 0.5 degree field of view: every pixel sees the same spot.
+Scene formfactor_scene() {
   Scene s;
   s.name = "formfactor";
   Material plane;
@@ -100,6 +104,12 @@ TEST(DirectLight, SquareAreaLightOverDiffusePlaneMatchesFormFactor) {
   s.camera.look_at = {0, 0, 0};
   s.camera.up = {0, 0, -1};
   s.camera.vfov_degrees = 0.5f;
+  return s;
+}
+
+TEST(DirectLight, SquareAreaLightOverDiffusePlaneMatchesFormFactor) {
+  // Radiance right below the centre is rho * Le * F, F the point-to-rectangle form factor.
+  const Scene s = formfactor_scene();
   auto quarter = [](double X, double Y) {
     const double a = std::sqrt(1 + X * X), b = std::sqrt(1 + Y * Y);
     return (X / a * std::atan(Y / a) + Y / b * std::atan(X / b)) / (2 * M_PI);
@@ -112,6 +122,25 @@ TEST(DirectLight, SquareAreaLightOverDiffusePlaneMatchesFormFactor) {
   const auto m = mean_se(v);
   EXPECT_NEAR(m.mean, expect, 3.0 * m.se + 1e-4 * expect) << "se " << m.se;
   EXPECT_GT(m.se, 0.0);  // the estimator really is stochastic (NEE + BSDF sampling with MIS)
+}
+
+// The first vertices' light and BSDF samples are stratified over a pixel's samples (scrambled
+// Sobol nets): the same direct light, all pixels seeing the same spot, has a pixel spread at
+// 16 spp well under the 1/16 of its spread at 1 spp that independent samples would give, and the
+// same mean.
+TEST(DirectLight, StratifiedSamplesLowerTheNoiseAndKeepTheMean) {
+  const Scene s = formfactor_scene();
+  auto spread = [&](int spp, double* mean) {
+    auto img = render_full(s, RenderSettings{32, 32, spp, 1, 5});
+    std::vector<double> v(img.plane(Channel::R), img.plane(Channel::R) + 32 * 32);
+    const auto m = mean_se(v);
+    *mean = m.mean;
+    return m.se * m.se * double(v.size());  // the variance of one pixel
+  };
+  double m1, m16;
+  const double v1 = spread(1, &m1), v16 = spread(16, &m16);
+  EXPECT_LT(v16, 0.5 * v1 / 16) << "1 spp " << v1 << ", 16 spp " << v16;
+  EXPECT_NEAR(m16, m1, 4.0 * std::sqrt(v1 / (32 * 32)));
 }
 
 TEST(Aov, PlaneFacingCameraHasExactDepthNormalAndAlbedo) {

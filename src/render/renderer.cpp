@@ -52,6 +52,73 @@ class Pcg32 {
   uint64_t state_, inc_;
 };
 
+// The random numbers of one camera sample's path. The 2D samples of its first kNetVertices
+// vertices (the light sample of next-event estimation, then the BSDF sample, at each) come from
+// nets of the pass: for each such pair, the first n = 2^m >= spp points of the Sobol (0,2)-
+// sequence, Owen-scrambled and with their order shuffled (Burley 2020), from the run's seed, the
+// pass and the pair. A pixel takes sample k's point of pair p at index k xor mask_p (a bijection
+// of the n indices) and rotates it by its own offset (Cranley-Patterson): every point is
+// uniform (unbiased), each pair alone is stratified over the pixel's samples, the pairs are not
+// correlated (each net's order is shuffled apart), and a pixel pays a table lookup per sample,
+// not a scramble. Light selection, Russian roulette and deeper vertices draw from PCG. Passes
+// are seeded apart, so they stay independent estimates, as the filter's half sets need.
+constexpr int kNetVertices = 3, kNetPairs = 2 * kNetVertices;
+
+struct PassNets {
+  uint32_t n = 1;         // points per net, a power of two
+  std::vector<float> uv;  // [pair][point][2]
+  PassNets(uint64_t seed, int spp) {
+    while (n < uint32_t(spp) && n < (1u << 16)) n <<= 1;
+    uv.resize(size_t(kNetPairs) * n * 2);
+    for (int p = 0; p < kNetPairs; ++p) {
+      const uint32_t s = uint32_t(splitmix64(seed ^ (0x632be59bd9b4e019ull * uint64_t(p + 1))));
+      for (uint32_t j = 0; j < n; ++j) {
+        const uint32_t k = owen_scramble(j, s);  // keeps the block of n indices (top bits fixed)
+        float* out = &uv[(size_t(p) * n + j) * 2];
+        // 24 bits, so a float below 1 (rounding could reach 1)
+        out[0] = float(owen_scramble(sobol_dim0(k), s * 0x85ebca6bu + 1u) >> 8) * 0x1p-24f;
+        out[1] = float(owen_scramble(sobol_dim1(k), s * 0xc2b2ae35u + 2u) >> 8) * 0x1p-24f;
+      }
+    }
+  }
+};
+
+struct PixelNets {  // a pixel's index masks and rotations, one of each per pair
+  uint32_t mask[kNetPairs];
+  float rot[kNetPairs][2];
+  void draw(Pcg32& rng, uint32_t n) {
+    for (int p = 0; p < kNetPairs; ++p) {
+      mask[p] = rng.next() & (n - 1);
+      rot[p][0] = rng.uniform();
+      rot[p][1] = rng.uniform();
+    }
+  }
+};
+
+struct PathSampler {
+  Pcg32* rng = nullptr;
+  const PassNets* nets = nullptr;
+  const PixelNets* pixel = nullptr;
+  uint32_t index = 0;  // the sample's index in the pixel's spp
+  float uniform() { return rng->uniform(); }
+  // Pair p = 2 * vertex + (0: light, 1: BSDF).
+  void pair(int p, float* u1, float* u2) {
+    if (p >= kNetPairs) {
+      *u1 = rng->uniform();
+      *u2 = rng->uniform();
+      return;
+    }
+    const uint32_t j = (index ^ pixel->mask[p]) & (nets->n - 1);
+    const float* q = &nets->uv[(size_t(p) * nets->n + j) * 2];
+    float a = q[0] + pixel->rot[p][0], b = q[1] + pixel->rot[p][1];
+    a = a < 1.0f ? a : a - 1.0f;
+    b = b < 1.0f ? b : b - 1.0f;
+    // a float sum can round up to exactly 1: keep the unit interval half open
+    *u1 = std::min(a, 0x1.fffffep-1f);
+    *u2 = std::min(b, 0x1.fffffep-1f);
+  }
+};
+
 float max3(vec3 v) {
   return std::max(v.x, std::max(v.y, v.z));
 }
@@ -473,9 +540,8 @@ struct Tracer {
     return f * (dv / (4.0f * wo.z * (1.0f + lo + li)));
   }
 
-  BsdfSample sample(const Material& m, vec3 albedo, vec3 wo, bool front, Pcg32& rng) const {
+  BsdfSample sample(const Material& m, vec3 albedo, vec3 wo, bool front, float u1, float u2) const {
     BsdfSample bs;
-    const float u1 = rng.uniform(), u2 = rng.uniform();
     if (m.type == Material::Type::Diffuse) {
       const float r = std::sqrt(u1), phi = 2.0f * kPi * u2;
       bs.wi = vec3(r * std::cos(phi), r * std::sin(phi), std::sqrt(std::max(0.0f, 1.0f - u1)));
@@ -519,7 +585,7 @@ struct Tracer {
   };
 
   // One path from org along dir; `first`, if given, is the camera ray already intersected.
-  Sample trace(vec3 org, vec3 dir, Pcg32& rng, const RTCRayHit* first = nullptr) const {
+  Sample trace(vec3 org, vec3 dir, PathSampler& rng, const RTCRayHit* first = nullptr) const {
     Sample out;
     vec3 beta(1.0f), L(0.0f);
     vec3 aov_tint(1.0f);
@@ -566,7 +632,9 @@ struct Tracer {
 
       // Next-event estimation.
       if (have_lights && !delta) {
-        const float ul = rng.uniform(), ua = rng.uniform(), ub = rng.uniform();
+        const float ul = rng.uniform();
+        float ua, ub;
+        rng.pair(2 * depth, &ua, &ub);
         const int li =
             int(std::lower_bound(I.light_cdf.begin(), I.light_cdf.end(), ul) - I.light_cdf.begin());
         const LightTri& lt = I.lights[std::min(li, int(I.lights.size()) - 1)];
@@ -595,7 +663,9 @@ struct Tracer {
         }
       }
 
-      const BsdfSample bs = sample(m, albedo, wo, h.front, rng);
+      float u1, u2;
+      rng.pair(2 * depth + 1, &u1, &u2);
+      const BsdfSample bs = sample(m, albedo, wo, h.front, u1, u2);
       if (!bs.valid) break;
       beta *= bs.weight;
       if (!finite3(beta) || max3(beta) <= 0.0f) break;
@@ -626,6 +696,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
   const auto& I = *impl_;
   const int spp = settings_.spp;
   const uint64_t base = splitmix64(settings_.seed ^ splitmix64(uint64_t(pass) + 0x51ed27));
+  const PassNets nets(splitmix64(base + 0x7a3d), spp);
   ChannelSet ch = out.channels();
 
   tbb::parallel_for(tbb::blocked_range<int64_t>(0, reg.area(), 64), [&](const auto& r) {
@@ -638,6 +709,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
     constexpr int64_t kStream = 4096;
     struct Px {
       Pcg32 rng{0, 0};
+      PixelNets nets;
       float rx = 0, ry = 0;
       Shift sh;
       double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
@@ -659,6 +731,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
           // Per-pixel Cranley-Patterson rotation of a Hammersley set: stratified, unbiased.
           q.rx = q.rng.uniform();
           q.ry = q.rng.uniform();
+          q.nets.draw(q.rng, nets.n);
           q.sh = shift.at(x, y);
         }
         float u = float(k) / float(spp) + q.rx;
@@ -679,7 +752,8 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
         Px& q = px[size_t(t / spp)];
         const RTCRayHit& first = primary[size_t(t - b0)];
         const vec3 dir(first.ray.dir_x, first.ray.dir_y, first.ray.dir_z);
-        auto smp = tracer.trace(I.cam_pos, dir, q.rng, &first);
+        PathSampler ps{&q.rng, &nets, &q.nets, uint32_t(t % spp)};
+        auto smp = tracer.trace(I.cam_pos, dir, ps, &first);
         if (!finite3(smp.radiance)) smp.radiance = vec3(0.0f);
         for (int j = 0; j < 3; ++j) {
           q.c[j] += smp.radiance[j];
