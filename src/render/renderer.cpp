@@ -472,11 +472,14 @@ struct Tracer {
       hit->front = glm::dot(dir, n) < 0;
       if (!hit->front) n = -n;
       hit->ng = hit->ns = n;
-      // Spherical uv: u = azimuth, v = polar angle.
-      const vec3 o = hit->front ? n : -n;
-      hit->uv = vec2(0.5f + std::atan2(o.z, o.x) / (2 * kPi),
-                     std::acos(std::clamp(o.y, -1.f, 1.f)) / kPi);
       hit->material = sp.material;
+      // Spherical uv (u = azimuth, v = polar angle), only for a textured material: an atan2 and
+      // an acos per hit were 2 % of a cornell render, whose spheres have no texture.
+      if (s.materials[size_t(sp.material)].texture >= 0) {
+        const vec3 o = hit->front ? n : -n;
+        hit->uv = vec2(0.5f + std::atan2(o.z, o.x) / (2 * kPi),
+                       std::acos(std::clamp(o.y, -1.f, 1.f)) / kPi);
+      }
     }
     return true;
   }
