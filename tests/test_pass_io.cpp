@@ -335,8 +335,9 @@ TEST(PassIo, MalformedConstantsAttributeIsAOneLineError) {
 }
 
 // The reader decodes whole chunks (OpenEXRCore) straight into the caller's rows where a chunk is
-// asked for whole, through scratch rows where it is not: any row range, any stride and any
-// channel subset must give the same values, for every compression.
+// asked for whole, through scratch rows where it is not (kept for the next rows of the same chunk:
+// 17..18 then 18..20): any row range, any stride and any channel subset must give the same values,
+// for every compression.
 TEST(PassIo, AnyRowRangeAndStrideDecodesTheSameValues) {
   testutil::TempDir dir;
   const int W = 37, H = 53;
@@ -349,7 +350,8 @@ TEST(PassIo, AnyRowRangeAndStrideDecodesTheSameValues) {
     PassReader r(read_pass_header(path));
     const size_t stride = W + 5;
     for (bool skip_depth : {false, true})
-      for (auto [y0, y1] : {std::pair{0, H}, {5, 40}, {16, 32}, {17, 18}, {52, 53}, {31, 49}}) {
+      for (auto [y0, y1] :
+           {std::pair{0, H}, {5, 40}, {16, 32}, {17, 18}, {18, 20}, {52, 53}, {31, 49}}) {
         std::vector<float> buf(size_t(kNumChannels) * stride * size_t(y1 - y0), -7.0f);
         float* dst[kNumChannels] = {};
         // all channels, or all but the depth (a channel not asked for must be left alone)

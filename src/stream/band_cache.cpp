@@ -42,9 +42,8 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
   for (const auto& h : passes) {
     const size_t w = size_t(h.data_window.width());
     total += size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) * sizeof(float);
-    // The decoder keeps one chunk of all the file's channels three times: as read (compressed),
-    // as inflated (before the predictor is undone) and unpacked.
-    total += 3 * size_t(std::max(1, h.chunk_lines)) * w * size_t(h.file_channels) * sizeof(float);
+    // The decoder's own buffers (the ring's reads are whole chunks).
+    total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false);
   }
   return total;
 }

@@ -150,10 +150,12 @@ struct BandBuffers {
   std::vector<float> prev;  // 6 planes, as the preview
   Out out[2];
   // The band's planes, what the four writers hold while the sweep streams into them, and the
-  // decode buffers of the previous preview's reader (the paper's fold; the same as a writer's).
+  // decode buffers of the previous preview's reader (the paper's fold: the preview this builder
+  // wrote, so in chunks of the same compression; bands need not line up with its chunks).
   static size_t bytes_for(int W, int B, Compression previews) {
     return size_t(W) * size_t(B) * (6 * sizeof(float) + 2 * (9 * sizeof(float) + 2 * 3)) +
-           2 * ExrWriter::buffer_bytes(W, 6, previews) + ExrWriter::buffer_bytes(W, 3, previews) +
+           ExrWriter::buffer_bytes(W, 6, previews) + ExrWriter::buffer_bytes(W, 3, previews) +
+           PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true) +
            2 * PngWriter::buffer_bytes(W);
   }
   void allocate(int w, int b) {

@@ -18,6 +18,7 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -681,7 +682,7 @@ bool pass_matches(const std::string& path, const PassMeta& meta, std::string* wh
 // the null pointer of a channel not asked for: it crashed on an RGB HALF file read for G alone).
 struct PassReader::Impl {
   PassHeader header;
-  std::unique_ptr<Imf::InputFile> file;  // tiled files, and files with channels not FLOAT
+  std::unique_ptr<Imf::InputFile> file;  // the files OpenEXRCore does not decode (see above)
   exr_context_t ctx = nullptr;
   exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
   bool dec_ready = false;
@@ -689,6 +690,8 @@ struct PassReader::Impl {
   int file_channels = 0;
   std::string last_error;      // the context's last message (its error handler)
   std::vector<float> scratch;  // one chunk of the channels asked for, for chunks partly asked for
+  int scratch_chunk = INT32_MIN;  // the chunk (first row) scratch holds, for scratch_index
+  std::vector<int> scratch_index;
 
   ~Impl() {
     if (dec_ready) exr_decoding_destroy(ctx, &dec);
@@ -764,17 +767,29 @@ void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float
     const int cs = header.data_window.y0 + (y - header.data_window.y0) / chunk_lines * chunk_lines;
     const int ce = std::min(header.data_window.y1, cs + chunk_lines);
     const bool whole = cs >= y0 && ce <= y1;
-    if (!whole) scratch.resize(index.size() * size_t(chunk_lines) * W);
-    std::fill(to.begin(), to.end(), nullptr);
-    for (size_t i = 0; i < index.size(); ++i)
-      if (index[i] >= 0 && index[i] < int(to.size()) && dst[i])
-        to[size_t(index[i])] = whole ? dst[i] + size_t(cs - y0) * stride
-                                     : scratch.data() + i * size_t(chunk_lines) * W;
-    int c0 = 0, c1 = 0;
-    decode_chunk(y, to, whole ? stride : W, &c0, &c1);
-    if (c0 != cs || c1 != ce)
-      throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
-                                   std::to_string(c0) + ".." + std::to_string(c1 - 1));
+    // A chunk asked for in part is kept in scratch, so the next rows of it (a caller going down
+    // the file in bands that do not line up with its chunks) are not decoded again.
+    const bool cached = !whole && scratch_chunk == cs && scratch_index == index;
+    if (!cached) {
+      if (!whole) {
+        scratch.resize(index.size() * size_t(chunk_lines) * W);
+        scratch_chunk = INT32_MIN;  // until the decode succeeds
+      }
+      std::fill(to.begin(), to.end(), nullptr);
+      for (size_t i = 0; i < index.size(); ++i)
+        if (index[i] >= 0 && index[i] < int(to.size()) && dst[i])
+          to[size_t(index[i])] = whole ? dst[i] + size_t(cs - y0) * stride
+                                       : scratch.data() + i * size_t(chunk_lines) * W;
+      int c0 = 0, c1 = 0;
+      decode_chunk(y, to, whole ? stride : W, &c0, &c1);
+      if (c0 != cs || c1 != ce)
+        throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
+                                     std::to_string(c0) + ".." + std::to_string(c1 - 1));
+      if (!whole) {
+        scratch_chunk = cs;
+        scratch_index = index;
+      }
+    }
     if (!whole)
       for (size_t i = 0; i < index.size(); ++i) {
         if (index[i] < 0 || !dst[i]) continue;
@@ -840,6 +855,11 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
 }
 
 PassReader::~PassReader() = default;
+
+size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks) {
+  const size_t chunk = size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
+  return (partial_chunks ? 4 : 3) * chunk;
+}
 
 const PassHeader& PassReader::header() const {
   return impl_->header;

@@ -115,6 +115,11 @@ class PassReader {
   explicit PassReader(const PassHeader& header);
   ~PassReader();
   const PassHeader& header() const;
+  // Memory a reader holds while decoding a file `width` wide with `channels` channels in chunks of
+  // `chunk_lines` lines: the decoder's three copies of one chunk (as read, inflated, unpacked) and,
+  // where rows asked for cover a chunk only in part, one more chunk of the channels asked for (at
+  // most `channels`). An upper bound, for memory plans.
+  static size_t buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks);
   // Decodes rows [y0, y1) (absolute) of the channels in `want` into dst[c] + (y - y0) * stride,
   // full data-window width; constant channels are filled with their value. Channels absent from
   // the file are not touched.
