@@ -103,7 +103,8 @@ struct PathSampler {
   float uniform() { return rng->uniform(); }
   // Pair p = 2 * vertex + (0: light, 1: BSDF).
   void pair(int p, float* u1, float* u2) {
-    if (p >= kNetPairs) {
+    // Beyond the first 2^16 samples of a pixel (nets are at most that large) a point would repeat.
+    if (p >= kNetPairs || index >= nets->n) {
       *u1 = rng->uniform();
       *u2 = rng->uniform();
       return;
