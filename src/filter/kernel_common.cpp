@@ -2,19 +2,26 @@
 
 #include <algorithm>
 
+#include "core/simd.h"
+
 namespace shiftstack::filter::detail {
 
 namespace {
+// Whether all n values equal v. An int accumulation GCC vectorises (a bool `&=` it did not, and
+// these checks, over every tile's window of every pass, were 5 % of a sweep of uncompressed
+// passes).
+SHIFTSTACK_CLONES bool all_equal(const float* __restrict row, int n, float v) {
+  int diff = 0;
+  for (int x = 0; x < n; ++x) diff |= row[x] != v;
+  return diff == 0;
+}
+
 bool constant_over(const std::vector<PassView>& passes, const Region& win, Channel c, bool finite) {
   const float v0 = passes[0].at(c, win.x0, win.y0);
   if (!(v0 == v0) || (finite && !std::isfinite(v0))) return false;
   for (const PassView& v : passes)
-    for (int y = win.y0; y < win.y1; ++y) {
-      const float* row = v.row(c, y) - v.x_origin;
-      bool same = true;
-      for (int x = win.x0; x < win.x1; ++x) same &= row[x] == v0;
-      if (!same) return false;
-    }
+    for (int y = win.y0; y < win.y1; ++y)
+      if (!all_equal(v.row(c, y) - v.x_origin + win.x0, win.width(), v0)) return false;
   return true;
 }
 }  // namespace
