@@ -388,7 +388,7 @@ TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {
     for (size_t i = 0; i < a.c[c].size(); ++i)
       worst = std::max(worst, double(std::abs(a.c[c][i] - b.c[c][i])));
   EXPECT_LE(worst, 1e-6);  // LDR values in [0, 1]: the tolerance is absolute there
-  // With bands that are whole multiples of 16 rows the decisions are budget-independent.
+  // With bands that are whole multiples of the tile height the decisions are budget-independent.
   ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + cheap_small.path() +
                     " --agree-tol 1e-6 --mem-mb 12 --quiet")
                 .code,

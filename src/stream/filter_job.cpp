@@ -363,7 +363,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       B = b;
       break;
     }
-  if (B >= 16) B -= B % 16;  // whole rows of 16-row tiles (the cheap path needs them)
+  if (B >= kTileRows) B -= B % kTileRows;  // whole rows of tiles (the cheap path needs them)
 
   SweepStats st;
   st.passes = K;
@@ -477,7 +477,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
         else
           taps.fetch_add(tile_taps);
       };
-      // Tiles are a fixed 16 x 128 grid of the image when bands are whole multiples of 16 rows;
+      // Tiles are a fixed grid of the image when bands are whole multiples of kTileRows rows;
       // only then is the cheap path taken, so its decisions do not depend on the budget.
       const bool cheap =
           (mode_ == Mode::Progressive || mode_ == Mode::Full) && B % kTileRows == 0 &&

@@ -47,7 +47,8 @@ struct FilterParams {
   // combination of them, differs from the centre's own colour by at most that much, so the
   // centre colour is output without evaluating a weight. Negative: never. Off by default because
   // its last-ulp differences would make results depend on the tile layout when a tiny budget
-  // forces bands of under 16 rows (with bands of 16k rows the tiles are a fixed grid).
+  // forces bands of under 32 rows, the tile height (with bands of 32k rows the tiles are a fixed
+  // grid).
   float agree_tol = -1.0f;
   // Adaptive weights: colour distances averaged over (2 patch + 1)^2 pixel pairs, in units of
   // k_colour^2 times the two pixels' variances; feature distances in units of k_feature^2 times

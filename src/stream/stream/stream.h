@@ -79,8 +79,10 @@ struct PassInput {
 ChannelSet common_channels(const std::vector<PassInput>& passes);
 
 // The sweep's tile grid: each band of rows [y0, y1) of the image in tiles of kTileRows x
-// kTileCols, numbered row by row.
-inline constexpr int kTileRows = 16, kTileCols = 128;
+// kTileCols, numbered row by row. 32 rows, not 16: the resampling blend computes its first
+// candidate over the tile grown by 2 pixels on every side, 1.29x the tile's pixels at 128 x 16 and
+// 1.16x at 128 x 32 (5 % less CPU for a sweep of 2048^2 x 4 passes, docs/RESULTS.md).
+inline constexpr int kTileRows = 32, kTileCols = 128;
 int band_tiles(const Region& image, int y0, int y1);
 Region band_tile(const Region& image, int y0, int y1, int t);
 
