@@ -398,7 +398,12 @@ std::string Renderer::settings_hash(ShiftScheme scheme, int passes) const {
   std::ostringstream o;
   o << hex64(impl_->scene_digest) << "\nsettings " << settings_.width << ' ' << settings_.height
     << ' ' << settings_.spp << ' ' << settings_.max_depth << ' ' << settings_.seed << ' '
-    << shift_scheme_name(scheme) << ' ' << passes << " v" << SHIFTSTACK_VERSION;
+    << shift_scheme_name(scheme) << ' ' << passes << " v"
+    << SHIFTSTACK_VERSION
+    // The renderer's random numbers for a seed: bumped when they change (2: the first vertices'
+    // samples from the pass's Sobol nets), so a resumed render re-renders passes of an older
+    // sampler instead of mixing them in (a pass is bit-identical for the same hash).
+    << " sampler 2";
   return hex64(fnv1a64(o.str()));
 }
 
