@@ -376,6 +376,42 @@ TEST(PassIo, AnyRowRangeAndStrideDecodesTheSameValues) {
   }
 }
 
+// A data window that does not start at the origin (a border render of another tool): chunks are
+// counted from the window's first row, and rows are asked for in absolute coordinates.
+TEST(PassIo, OffsetDataWindowDecodesByAbsoluteRows) {
+  testutil::TempDir dir;
+  const std::string path = dir / "offset.exr";
+  const Imath::Box2i dw(Imath::V2i(10, 7), Imath::V2i(45, 58));  // 36 x 52
+  const int W = 36, H = 52;
+  std::vector<float> px(size_t(W) * H);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = float(i) * 0.5f - 3.0f;
+  {
+    Imf::Header h(Imath::Box2i(Imath::V2i(0, 0), Imath::V2i(99, 99)), dw);
+    h.compression() = Imf::ZIP_COMPRESSION;
+    for (const char* c : {"R", "G", "B"}) h.channels().insert(c, Imf::Channel(Imf::FLOAT));
+    Imf::FrameBuffer fb;
+    // the slice's origin is the data window's corner: base pointer offset back to (0, 0)
+    char* base = reinterpret_cast<char*>(px.data() - (size_t(dw.min.y) * W + size_t(dw.min.x)));
+    for (const char* c : {"R", "G", "B"})
+      fb.insert(c, Imf::Slice(Imf::FLOAT, base, sizeof(float), W * sizeof(float)));
+    Imf::OutputFile out(path.c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writePixels(H);
+  }
+  const PassHeader h = read_pass_header(path);
+  ASSERT_EQ(h.data_window, (Region{10, 7, 46, 59}));
+  PassReader r(h);
+  for (auto [y0, y1] : {std::pair{7, 59}, {20, 23}, {23, 40}, {58, 59}}) {
+    std::vector<float> g(size_t(W) * (y1 - y0), -1.0f);
+    float* dst[kNumChannels] = {};
+    dst[int(Channel::G)] = g.data();
+    r.read_rows(y0, y1, ChannelSet::of_groups({ChannelGroup::Color}), dst, W);
+    for (int y = y0; y < y1; ++y)
+      for (int x = 0; x < W; ++x)
+        ASSERT_EQ(g[size_t(y - y0) * W + x], px[size_t(y - 7) * W + x]) << y << " " << x;
+  }
+}
+
 TEST(PassIo, HalfChannelsAndAbsentNamesDecodeToFloat) {
   testutil::TempDir dir;
   const std::string path = dir / "half.exr";
