@@ -697,10 +697,13 @@ struct PassReader::Impl {
     if (dec_ready) exr_decoding_destroy(ctx, &dec);
     if (ctx) exr_finish(&ctx);
   }
+  // The context's message for rv, or the library's generic one.
+  std::string why(exr_result_t rv) const {
+    return last_error.empty() ? std::string(exr_get_default_error_message(rv)) : last_error;
+  }
   [[noreturn]] void fail(int y0, int y1, exr_result_t rv) const {
-    std::string why = last_error.empty() ? exr_get_default_error_message(rv) : last_error;
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
-                                 std::to_string(y1 - 1) + ": " + why);
+                                 std::to_string(y1 - 1) + ": " + why(rv));
   }
   // Decodes the chunk holding row y; channel i of the file's list goes to dst[i] (rows of
   // `stride` floats from the chunk's first row), or nowhere where dst[i] is null. The chunk's rows
@@ -709,6 +712,10 @@ struct PassReader::Impl {
   // Index in the file's channel list (Core's order) of each name; -1 where absent.
   std::vector<int> file_index(const std::vector<std::string>& names) const;
   void read(int y0, int y1, const std::vector<int>& index, float* const* dst, size_t stride);
+  // Rows [y0, y1) of the channels called `names` into dst[i], through Core or Imf; a name absent
+  // from the file is an error, or else its rows are filled with 0.
+  void read_names(int y0, int y1, const std::vector<std::string>& names, float* const* dst,
+                  size_t stride, bool absent_is_error);
 };
 
 namespace {
@@ -804,14 +811,6 @@ void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float
 PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>()) {
   auto& I = *impl_;
   I.header = header;
-  try {
-    if (header.tiled) {
-      I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
-      return;
-    }
-  } catch (const std::exception& e) {
-    throw Error(header.path, std::string("cannot open: ") + e.what());
-  }
   exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
   init.max_image_width = 1 << 20;
   init.max_image_height = 1 << 20;
@@ -819,38 +818,37 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
   init.error_handler_fn = &core_error;
   init.user_data = &I.last_error;
   exr_result_t rv = exr_start_read(&I.ctx, header.path.c_str(), &init);
-  int32_t lines = 0;
   exr_storage_t storage = EXR_STORAGE_LAST_TYPE;
+  exr_compression_t comp = EXR_COMPRESSION_LAST_TYPE;
   exr_attr_box2i_t box{};
   const exr_attr_chlist_t* list = nullptr;
   if (rv == EXR_ERR_SUCCESS) rv = exr_get_storage(I.ctx, 0, &storage);
-  if (rv == EXR_ERR_SUCCESS) rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_compression(I.ctx, 0, &comp);
   if (rv == EXR_ERR_SUCCESS) rv = exr_get_data_window(I.ctx, 0, &box);
   if (rv == EXR_ERR_SUCCESS) rv = exr_get_channels(I.ctx, 0, &list);
-  if (rv != EXR_ERR_SUCCESS || !list)
-    throw Error(header.path, "cannot open: " + (I.last_error.empty()
-                                                    ? std::string(exr_get_default_error_message(rv))
-                                                    : I.last_error));
-  if (storage != EXR_STORAGE_SCANLINE) throw Error(header.path, "not a scanline EXR image");
-  if (Region{box.min.x, box.min.y, box.max.x + 1, box.max.y + 1} != header.data_window ||
-      lines != header.chunk_lines)
+  if (rv != EXR_ERR_SUCCESS || !list) throw Error(header.path, "cannot open: " + I.why(rv));
+  if (Region{box.min.x, box.min.y, box.max.x + 1, box.max.y + 1} != header.data_window)
     throw Error(header.path, "the file changed since its header was read");
-  I.chunk_lines = std::max(1, int(lines));
-  I.file_channels = list->num_channels;
-  exr_compression_t comp = EXR_COMPRESSION_LAST_TYPE;
-  exr_get_compression(I.ctx, 0, &comp);
-  bool core = comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
-              comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP;
+  bool core = storage == EXR_STORAGE_SCANLINE &&
+              (comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
+               comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP);
   for (int c = 0; c < list->num_channels; ++c)
     core = core && list->entries[c].pixel_type == EXR_PIXEL_FLOAT;
-  if (!core) {  // see above
-    exr_finish(&I.ctx);
-    try {
-      I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
-    } catch (const std::exception& e) {
-      throw Error(header.path, std::string("cannot open: ") + e.what());
-    }
+  if (core) {
+    int32_t lines = 0;
+    rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
+    if (rv != EXR_ERR_SUCCESS) throw Error(header.path, "cannot open: " + I.why(rv));
+    if (lines != header.chunk_lines)
+      throw Error(header.path, "the file changed since its header was read");
+    I.chunk_lines = std::max(1, int(lines));
+    I.file_channels = list->num_channels;
     return;
+  }
+  exr_finish(&I.ctx);  // the rest goes through Imf::InputFile (see above)
+  try {
+    I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+  } catch (const std::exception& e) {
+    throw Error(header.path, std::string("cannot open: ") + e.what());
   }
 }
 
@@ -863,6 +861,36 @@ size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool p
 
 const PassHeader& PassReader::header() const {
   return impl_->header;
+}
+
+void PassReader::Impl::read_names(int y0, int y1, const std::vector<std::string>& names,
+                                  float* const* dst, size_t stride, bool absent_is_error) {
+  const Region dw = header.data_window;
+  if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
+    throw Error(header.path, "internal: rows outside the data window");
+  if (names.empty()) return;
+  if (!file) {
+    const std::vector<int> index = file_index(names);
+    for (size_t i = 0; i < names.size(); ++i) {
+      if (index[i] >= 0) continue;
+      if (absent_is_error) throw Error(header.path, "channel '" + names[i] + "' not in the file");
+      for (int y = y0; y < y1; ++y) std::fill_n(dst[i] + size_t(y - y0) * stride, dw.width(), 0.0f);
+    }
+    read(y0, y1, index, dst, stride);
+    return;
+  }
+  Imf::FrameBuffer fb;  // a name absent from the file gets the slice's fill value, 0
+  for (size_t i = 0; i < names.size(); ++i)
+    fb.insert(names[i],
+              Imf::Slice::Make(Imf::FLOAT, dst[i], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
+                               sizeof(float), sizeof(float) * stride, 1, 1, 0.0));
+  try {
+    file->setFrameBuffer(fb);
+    file->readPixels(y0, y1 - 1);
+  } catch (const std::exception& e) {
+    throw Error(header.path, std::string("cannot decode rows ") + std::to_string(y0) + ".." +
+                                 std::to_string(y1 - 1) + ": " + e.what());
+  }
 }
 
 void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels],
@@ -884,54 +912,12 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
     names.push_back(I.header.names[int(c)]);
     to.push_back(dst[int(c)]);
   }
-  if (names.empty()) return;
-  if (!I.file) {
-    const std::vector<int> index = I.file_index(names);
-    for (size_t i = 0; i < names.size(); ++i)
-      if (index[i] < 0) throw Error(I.header.path, "channel '" + names[i] + "' not in the file");
-    I.read(y0, y1, index, to.data(), stride);
-    return;
-  }
-  Imf::FrameBuffer fb;
-  for (size_t i = 0; i < names.size(); ++i)
-    fb.insert(names[i], Imf::Slice::Make(Imf::FLOAT, to[i], Imath::V2i(dw.x0, y0), dw.width(),
-                                         y1 - y0, sizeof(float), sizeof(float) * stride));
-  try {
-    I.file->setFrameBuffer(fb);
-    I.file->readPixels(y0, y1 - 1);
-  } catch (const std::exception& e) {
-    throw Error(I.header.path, std::string("cannot decode rows ") + std::to_string(y0) + ".." +
-                                   std::to_string(y1 - 1) + ": " + e.what());
-  }
+  I.read_names(y0, y1, names, to.data(), stride, true);
 }
 
 void PassReader::read_named_rows(int y0, int y1, const std::vector<std::string>& names,
                                  float* const* dst, size_t stride) {
-  auto& I = *impl_;
-  const Region dw = I.header.data_window;
-  if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
-    throw Error(I.header.path, "internal: rows outside the data window");
-  if (!I.file) {
-    const std::vector<int> index = I.file_index(names);
-    for (size_t i = 0; i < names.size(); ++i)
-      if (index[i] < 0)
-        for (int y = y0; y < y1; ++y)
-          std::fill_n(dst[i] + size_t(y - y0) * stride, dw.width(), 0.0f);
-    I.read(y0, y1, index, dst, stride);
-    return;
-  }
-  Imf::FrameBuffer fb;
-  for (size_t i = 0; i < names.size(); ++i)
-    fb.insert(names[i],
-              Imf::Slice::Make(Imf::FLOAT, dst[i], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
-                               sizeof(float), sizeof(float) * stride, 1, 1, 0.0));
-  try {
-    I.file->setFrameBuffer(fb);
-    I.file->readPixels(y0, y1 - 1);
-  } catch (const std::exception& e) {
-    throw Error(I.header.path, std::string("cannot decode rows ") + std::to_string(y0) + ".." +
-                                   std::to_string(y1 - 1) + ": " + e.what());
-  }
+  impl_->read_names(y0, y1, names, dst, stride, false);
 }
 
 }  // namespace shiftstack::stream
