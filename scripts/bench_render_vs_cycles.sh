@@ -70,23 +70,10 @@ ours 2 2 "$OUT/n2" > /dev/null
 cycles 2 1 "$OUT/c1.exr" > /dev/null
 cycles 2 2 "$OUT/c2.exr" > /dev/null
 for k in 1 2; do oiiotool "$OUT/n$k/pass_0000.exr" --ch R,G,B -o "$OUT/o$k.exr"; done
-OPENCV_IO_ENABLE_OPENEXR=1 /usr/bin/python3 - "$OUT" "${BEST[ours2]}" "${BEST[cycles2]}" << 'EOF'
-import sys
-import cv2
-import numpy as np
-out, t_ours, t_cyc = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
-def rgb(p):
-    img = cv2.imread(p, cv2.IMREAD_UNCHANGED)
-    return img[..., :3].astype(np.float64)
-def noise(a, b):  # relMSE of one render: the difference of two holds twice its variance
-    m = 0.5 * (a + b)
-    return float(np.mean((a - b) ** 2 / (m * m + 1e-2))) / 2
-n_ours = noise(rgb(f"{out}/o1.exr"), rgb(f"{out}/o2.exr"))
-n_cyc = noise(rgb(f"{out}/c1.exr"), rgb(f"{out}/c2.exr"))
-print(f"noise per render (relMSE, HDR), same samples: shiftstack {n_ours:.4g}, Cycles {n_cyc:.4g}")
+read -r N_OURS MEAN_OURS < <(/usr/bin/python3 "$HERE/render_noise.py" --pair "$OUT/o1.exr" "$OUT/o2.exr")
+read -r N_CYC MEAN_CYC < <(/usr/bin/python3 "$HERE/render_noise.py" --pair "$OUT/c1.exr" "$OUT/c2.exr")
+printf "noise per render (relMSE, HDR), same samples: shiftstack %.4g, Cycles %.4g\n" "$N_OURS" "$N_CYC"
 # Noise falls as 1/samples, so the time for the same noise scales with time x noise.
-print(f"time for the same noise, Cycles / shiftstack (2 threads): {(t_cyc * n_cyc) / (t_ours * n_ours):.2f}")
-mean_o = 0.5 * (rgb(f"{out}/o1.exr") + rgb(f"{out}/o2.exr")).mean()
-mean_c = 0.5 * (rgb(f"{out}/c1.exr") + rgb(f"{out}/c2.exr")).mean()
-print(f"mean radiance: shiftstack {mean_o:.4f}, Cycles {mean_c:.4f} (the same scene: close)")
-EOF
+printf "time for the same noise, Cycles / shiftstack (2 threads): %.2f\n" \
+  "$(echo "(${BEST[cycles2]} * $N_CYC) / (${BEST[ours2]} * $N_OURS)" | bc -l)"
+printf "mean radiance: shiftstack %.4f, Cycles %.4f (the same scene: close)\n" "$MEAN_OURS" "$MEAN_CYC"

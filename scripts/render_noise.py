@@ -3,7 +3,9 @@
 seeds and prints the relMSE of one render (half the mean of (a - b)^2 / (((a + b) / 2)^2 + 0.01)),
 HDR and tone-mapped (clamped to [0, 1]), and the mean radiance (which must not move).
 Usage: OPENCV_IO_ENABLE_OPENEXR=1 /usr/bin/python3 scripts/render_noise.py BINARY SCENE SPP W H
-Compare two builds (say a worktree of an older commit) by running it with each, alternating."""
+Compare two builds (say a worktree of an older commit) by running it with each, alternating.
+With --pair A.exr B.exr it measures two renders made elsewhere (RGB taken from each; what
+scripts/bench_render_vs_cycles.sh does for both renderers): prints "HDR_RELMSE MEAN"."""
 import os
 import subprocess
 import sys
@@ -12,6 +14,22 @@ import tempfile
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+
+
+
+def rgb(path):
+    return cv2.imread(path, cv2.IMREAD_UNCHANGED)[..., :3].astype(np.float64)
+
+
+def noise(a, b):
+    m = 0.5 * (a + b)
+    return float(np.mean((a - b) ** 2 / (m * m + 1e-2))) / 2
+
+
+if sys.argv[1] == "--pair":
+    a, b = rgb(sys.argv[2]), rgb(sys.argv[3])
+    print(f"{noise(a, b):.9f} {0.5 * (a + b).mean():.9f}")
+    sys.exit(0)
 
 binary, scene, spp, width, height = sys.argv[1:6]
 imgs = []
@@ -23,13 +41,7 @@ with tempfile.TemporaryDirectory() as tmp:
                         "none", "--quiet"], check=True)
         subprocess.run(["oiiotool", f"{d}/pass_0000.exr", "--ch", "R,G,B", "-o", f"{d}/rgb.exr"],
                        check=True)
-        imgs.append(cv2.imread(f"{d}/rgb.exr", cv2.IMREAD_UNCHANGED).astype(np.float64))
-
-
-def noise(a, b):
-    m = 0.5 * (a + b)
-    return float(np.mean((a - b) ** 2 / (m * m + 1e-2))) / 2
-
+        imgs.append(rgb(f"{d}/rgb.exr"))
 
 a, b = imgs
 print(f"{scene} {width}x{height} {spp} spp: relMSE HDR {noise(a, b):.5f} "
