@@ -594,7 +594,7 @@ struct Tracer {
   };
 
   // One path from org along dir; `first`, if given, is the camera ray already intersected.
-  Sample trace(vec3 org, vec3 dir, PathSampler& rng, const RTCRayHit* first = nullptr) const {
+  Sample trace(vec3 org, vec3 dir, PathSampler& sampler, const RTCRayHit* first = nullptr) const {
     Sample out;
     vec3 beta(1.0f), L(0.0f);
     vec3 aov_tint(1.0f);
@@ -641,9 +641,9 @@ struct Tracer {
 
       // Next-event estimation.
       if (have_lights && !delta) {
-        const float ul = rng.uniform();
+        const float ul = sampler.uniform();
         float ua, ub;
-        rng.pair(2 * depth, &ua, &ub);
+        sampler.pair(2 * depth, &ua, &ub);
         const int li =
             int(std::lower_bound(I.light_cdf.begin(), I.light_cdf.end(), ul) - I.light_cdf.begin());
         const LightTri& lt = I.lights[std::min(li, int(I.lights.size()) - 1)];
@@ -673,7 +673,7 @@ struct Tracer {
       }
 
       float u1, u2;
-      rng.pair(2 * depth + 1, &u1, &u2);
+      sampler.pair(2 * depth + 1, &u1, &u2);
       const BsdfSample bs = sample(m, albedo, wo, h.front, u1, u2);
       if (!bs.valid) break;
       beta *= bs.weight;
@@ -685,7 +685,7 @@ struct Tracer {
       org = offset(h, dir);
       if (depth >= 3) {
         const float survive = std::min(0.95f, max3(beta));
-        if (rng.uniform() >= survive) break;
+        if (sampler.uniform() >= survive) break;
         beta /= survive;
       }
     }
