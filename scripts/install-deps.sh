@@ -7,7 +7,7 @@ PKGS=(
   build-essential cmake pkg-config git
   libopenexr-dev openexr
   libopenimageio-dev openimageio-tools libopencv-core-dev
-  libtbb-dev libembree-dev libglm-dev libpng-dev
+  libtbb-dev libembree-dev libglm-dev libpng-dev libdeflate-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   nlohmann-json3-dev libcli11-dev libtinyobjloader-dev libtinygltf-dev
   python3-numpy python3-skimage python3-opencv python3-matplotlib

@@ -17,6 +17,7 @@
 #include "stream/atomic_file.h"
 #include "stream/pass_io.h"
 #include "test_util.h"
+#include "zip_chunk.h"
 
 using namespace shiftstack;
 using namespace shiftstack::stream;
@@ -470,5 +471,49 @@ TEST(PassIo, DamagedChunkDataIsAnErrorNamingTheFile) {
     EXPECT_NE(msg.find(bad), std::string::npos) << msg;
     EXPECT_NE(msg.find("cannot decode rows"), std::string::npos) << msg;
     EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+  }
+}
+
+// ZIP and ZIPS chunks that deflate shrinks go through libdeflate and the predictor / merge of
+// zip_chunk.cpp (random floats would be stored raw and test neither).
+TEST(PassIo, CompressedZipChunksDecodeTheValuesWritten) {
+  testutil::TempDir dir;
+  const int W = 37, H = 53;
+  const PassMeta m = test_meta(W, H);
+  PlanarImage img(Region::of_size(W, H), ChannelSet::all());
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x)
+        img.plane(channel_at(c))[size_t(y) * W + x] = float(c) + 0.25f * float(x) - float(y * y);
+  for (Compression comp : {Compression::Zips, Compression::Zip}) {
+    const std::string path = dir / (std::string(compression_name(comp)) + ".exr");
+    write_pass(path, m, img, comp, 11);
+    const size_t raw = size_t(W) * H * kNumChannels * sizeof(float);
+    ASSERT_LT(std::filesystem::file_size(path), raw / 2) << "the chunks were stored raw";
+    PassReader r(read_pass_header(path));
+    for (auto [y0, y1] : {std::pair{0, H}, {3, 29}, {52, 53}}) {
+      std::vector<float> buf(size_t(kNumChannels) * W * size_t(y1 - y0));
+      float* dst[kNumChannels];
+      for (int c = 0; c < kNumChannels; ++c) dst[c] = buf.data() + size_t(c) * W * (y1 - y0);
+      r.read_rows(y0, y1, ChannelSet::all(), dst, W);
+      for (int c = 0; c < kNumChannels; ++c)
+        for (int y = y0; y < y1; ++y)
+          for (int x = 0; x < W; ++x)
+            ASSERT_EQ(buf[size_t(c) * W * (y1 - y0) + size_t(y - y0) * W + x],
+                      img.at(channel_at(c), x, y))
+                << compression_name(comp) << " channel " << c << " at " << x << "," << y;
+    }
+  }
+}
+
+TEST(PassIo, ZipPredictorIsARunningSumAtEveryLength) {
+  std::mt19937 rng(3);
+  for (size_t n : {0, 1, 2, 15, 16, 17, 31, 32, 33, 100, 4099}) {
+    std::vector<uint8_t> t(n);
+    for (auto& b : t) b = uint8_t(rng());
+    std::vector<uint8_t> want = t;
+    for (size_t i = 1; i < n; ++i) want[i] = uint8_t(want[i - 1] + want[i] - 128);
+    shiftstack::stream::detail::undo_predictor(t.data(), n);
+    ASSERT_EQ(t, want) << "n = " << n;
   }
 }

@@ -1,6 +1,7 @@
 add_library(shiftstack_stream STATIC
   atomic_file.cpp
   pass_io.cpp
+  zip_chunk.cpp
   render_job.cpp
   band_cache.cpp
   filter_job.cpp
@@ -10,5 +11,5 @@ add_library(shiftstack_stream STATIC
 )
 target_link_libraries(shiftstack_stream
   PUBLIC shiftstack_core shiftstack_render shiftstack_filter
-  PRIVATE OpenEXR::OpenEXR OpenEXR::OpenEXRCore PNG::PNG TBB::tbb nlohmann_json::nlohmann_json)
+  PRIVATE OpenEXR::OpenEXR OpenEXR::OpenEXRCore PkgConfig::libdeflate PNG::PNG TBB::tbb nlohmann_json::nlohmann_json)
 target_include_directories(shiftstack_stream PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

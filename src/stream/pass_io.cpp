@@ -21,6 +21,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -28,6 +29,7 @@
 
 #include "core/error.h"
 #include "stream/atomic_file.h"
+#include "zip_chunk.h"
 
 namespace shiftstack::stream {
 
@@ -75,6 +77,10 @@ class FdOStream : public Imf::OStream {
     if (::lseek(fd_, off_t(pos), SEEK_SET) < 0) fail(errno);
   }
   int error() const { return err_; }
+  int fd() const { return fd_; }
+  void record(int e) {
+    if (err_ == 0) err_ = e;
+  }
   int close_fd() {
     if (fd_ >= 0 && ::close(fd_) != 0 && err_ == 0) err_ = errno;
     fd_ = -1;
@@ -308,13 +314,25 @@ std::string pass_file_name(int index) {
 
 // ---- ExrWriter / PassWriter ---------------------------------------------------------------------
 
+// None, RLE, ZIPS and ZIP files are written with OpenEXRCore, one chunk at a time (ZIP chunks
+// deflated by libdeflate, zip_chunk.h): 2.4x zlib's speed for ZIP at the same size, and none of
+// Imf::OutputFile's per-value Xdr copies. PIZ goes through Imf::OutputFile. Both write through
+// FdOStream's descriptor, which records the first I/O error.
 struct ExrWriter::Impl {
   std::string path;
   std::vector<std::string> channels;
   int width, height;
   AtomicFile atomic;
   FdOStream stream;
-  std::unique_ptr<Imf::OutputFile> file;
+  std::unique_ptr<Imf::OutputFile> file;  // PIZ
+  exr_context_t ctx = nullptr;            // the rest
+  exr_encode_pipeline_t enc = {};
+  bool enc_ready = false;
+  std::string last_error;  // Core's last message
+  std::vector<int> order;  // Core's channel c is channels[order[c]]
+  std::unique_ptr<detail::ZipChunkEncoder> zip;
+  std::vector<float> pending;  // the rows of a chunk begun but not complete, channel by channel
+  int pending_rows = 0;
   int chunk = 1;
   int next_row = 0;
   Impl(const std::string& p, int w, int h, std::vector<std::string> ch)
@@ -324,7 +342,106 @@ struct ExrWriter::Impl {
         height(h),
         atomic(p),
         stream(atomic.temp_path()) {}
+  ~Impl() {
+    if (enc_ready) exr_encoding_destroy(ctx, &enc);
+    if (ctx) exr_finish(&ctx);  // an abandoned file: the temp file is removed by atomic
+  }
+  [[noreturn]] void write_failed(const std::string& what) const {
+    const int err = stream.error();
+    throw Error(path, "write failed: " + (err ? errno_text(err) : what));
+  }
+  // Encodes and writes the chunk starting at row cy from planes (channels' order, rows of
+  // `stride` floats from row cy).
+  void encode_chunk(int cy, const float* const* planes, size_t stride);
 };
+
+namespace {
+int64_t core_write(exr_const_context_t, void* user, const void* buffer, uint64_t size,
+                   uint64_t offset, exr_stream_error_func_ptr_t) {
+  auto* I = static_cast<ExrWriter::Impl*>(user);
+  const char* p = static_cast<const char*>(buffer);
+  uint64_t left = size;
+  while (left > 0) {
+    const ssize_t w = ::pwrite(I->stream.fd(), p, size_t(left), off_t(offset));
+    if (w < 0) {
+      if (errno == EINTR) continue;
+      I->stream.record(errno);
+      return -1;
+    }
+    p += w;
+    left -= uint64_t(w);
+    offset += uint64_t(w);
+  }
+  return int64_t(size);
+}
+
+void core_write_error(exr_const_context_t ctx, exr_result_t, const char* msg) {
+  void* user = nullptr;
+  if (exr_get_user_data(ctx, &user) == EXR_ERR_SUCCESS && user)
+    static_cast<ExrWriter::Impl*>(user)->last_error.assign(msg ? msg : "");
+}
+
+// Core's compress step for ZIP and ZIPS chunks, through the writer's ZipChunkEncoder; the
+// result stays the encoder's (compressed_alloc_size 0: Core does not free it), or the packed
+// bytes themselves where deflate does not shrink them.
+exr_result_t zip_compress(exr_encode_pipeline_t* e) {
+  auto* zip = static_cast<detail::ZipChunkEncoder*>(e->encoding_user_data);
+  const size_t n = zip->encode(e->packed_buffer, e->packed_bytes);
+  if (e->compressed_buffer && e->compressed_alloc_size > 0) return EXR_ERR_INVALID_ARGUMENT;
+  e->compressed_alloc_size = 0;
+  if (n == 0) {
+    e->compressed_buffer = e->packed_buffer;
+    e->compressed_bytes = e->packed_bytes;
+  } else {
+    e->compressed_buffer = const_cast<uint8_t*>(zip->data());
+    e->compressed_bytes = n;
+  }
+  return EXR_ERR_SUCCESS;
+}
+
+exr_compression_t to_core(Compression c) {
+  switch (c) {
+    case Compression::None:
+      return EXR_COMPRESSION_NONE;
+    case Compression::Rle:
+      return EXR_COMPRESSION_RLE;
+    case Compression::Zips:
+      return EXR_COMPRESSION_ZIPS;
+    case Compression::Zip:
+      return EXR_COMPRESSION_ZIP;
+    default:
+      return EXR_COMPRESSION_LAST_TYPE;  // not written with Core
+  }
+}
+}  // namespace
+
+void ExrWriter::Impl::encode_chunk(int cy, const float* const* planes, size_t stride) {
+  last_error.clear();
+  exr_chunk_info_t ci;
+  exr_result_t rv = exr_write_scanline_chunk_info(ctx, 0, cy, &ci);
+  if (rv == EXR_ERR_SUCCESS)
+    rv = enc_ready ? exr_encoding_update(ctx, 0, &ci, &enc)
+                   : exr_encoding_initialize(ctx, 0, &ci, &enc);
+  if (rv != EXR_ERR_SUCCESS) write_failed(last_error);
+  enc_ready = true;
+  if (size_t(enc.channel_count) != order.size())
+    throw Error(path, "internal: channel count differs between the header and the encoder");
+  for (int c = 0; c < enc.channel_count; ++c) {
+    exr_coding_channel_info_t& ch = enc.channels[c];
+    ch.encode_from_ptr = reinterpret_cast<const uint8_t*>(planes[order[size_t(c)]]);
+    ch.user_pixel_stride = int32_t(sizeof(float));
+    ch.user_line_stride = int32_t(sizeof(float) * stride);
+    ch.user_data_type = EXR_PIXEL_FLOAT;
+    ch.user_bytes_per_element = int16_t(sizeof(float));
+  }
+  rv = exr_encoding_choose_default_routines(ctx, 0, &enc);
+  if (rv == EXR_ERR_SUCCESS && zip && enc.compress_fn) {
+    enc.compress_fn = &zip_compress;
+    enc.encoding_user_data = zip.get();
+  }
+  if (rv == EXR_ERR_SUCCESS) rv = exr_encoding_run(ctx, 0, &enc);
+  if (rv != EXR_ERR_SUCCESS) write_failed(last_error);
+}
 
 ExrWriter::ExrWriter(const std::string& path, int width, int height,
                      std::vector<std::string> channels, Compression compression,
@@ -332,19 +449,61 @@ ExrWriter::ExrWriter(const std::string& path, int width, int height,
     : impl_(std::make_unique<Impl>(path, width, height, std::move(channels))) {
   auto& I = *impl_;
   if (I.stream.error()) throw Error(path, "cannot create file: " + errno_text(I.stream.error()));
-  Imf::Header header(width, height);
-  header.compression() = to_imf(compression);
-  header.lineOrder() = Imf::INCREASING_Y;
-  for (auto& c : I.channels) header.channels().insert(c, Imf::Channel(Imf::FLOAT));
-  for (auto& [k, v] : attrs.ints) header.insert(k, Imf::IntAttribute(v));
-  for (auto& [k, v] : attrs.strings) header.insert(k, Imf::StringAttribute(v));
-  for (auto& [k, v] : attrs.v2f) header.insert(k, Imf::V2fAttribute(Imath::V2f(v.x, v.y)));
-  I.chunk = imf_chunk_lines(header.compression());
-  try {
-    I.file = std::make_unique<Imf::OutputFile>(I.stream, header, 0);
-  } catch (const std::exception& e) {
-    throw Error(path, std::string("cannot start EXR file: ") + e.what());
+  I.chunk = imf_chunk_lines(to_imf(compression));
+  const exr_compression_t core = to_core(compression);
+  if (core == EXR_COMPRESSION_LAST_TYPE) {
+    Imf::Header header(width, height);
+    header.compression() = to_imf(compression);
+    header.lineOrder() = Imf::INCREASING_Y;
+    for (auto& c : I.channels) header.channels().insert(c, Imf::Channel(Imf::FLOAT));
+    for (auto& [k, v] : attrs.ints) header.insert(k, Imf::IntAttribute(v));
+    for (auto& [k, v] : attrs.strings) header.insert(k, Imf::StringAttribute(v));
+    for (auto& [k, v] : attrs.v2f) header.insert(k, Imf::V2fAttribute(Imath::V2f(v.x, v.y)));
+    try {
+      I.file = std::make_unique<Imf::OutputFile>(I.stream, header, 0);
+    } catch (const std::exception& e) {
+      throw Error(path, std::string("cannot start EXR file: ") + e.what());
+    }
+    return;
   }
+  exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
+  init.user_data = &I;
+  init.write_fn = &core_write;
+  init.error_handler_fn = &core_write_error;
+  init.max_image_width = 1 << 20;
+  init.max_image_height = 1 << 20;
+  exr_result_t rv =
+      exr_start_write(&I.ctx, I.atomic.temp_path().c_str(), EXR_WRITE_FILE_DIRECTLY, &init);
+  int part = 0;
+  if (rv == EXR_ERR_SUCCESS) rv = exr_add_part(I.ctx, nullptr, EXR_STORAGE_SCANLINE, &part);
+  if (rv == EXR_ERR_SUCCESS)
+    rv = exr_initialize_required_attr_simple(I.ctx, part, width, height, core);
+  for (auto& c : I.channels)
+    if (rv == EXR_ERR_SUCCESS)
+      rv = exr_add_channel(I.ctx, part, c.c_str(), EXR_PIXEL_FLOAT, EXR_PERCEPTUALLY_LOGARITHMIC, 1,
+                           1);
+  for (auto& [k, v] : attrs.ints)
+    if (rv == EXR_ERR_SUCCESS) rv = exr_attr_set_int(I.ctx, part, k.c_str(), v);
+  for (auto& [k, v] : attrs.strings)
+    if (rv == EXR_ERR_SUCCESS) rv = exr_attr_set_string(I.ctx, part, k.c_str(), v.c_str());
+  for (auto& [k, v] : attrs.v2f)
+    if (rv == EXR_ERR_SUCCESS) {
+      const exr_attr_v2f_t xy{{{v.x, v.y}}};
+      rv = exr_attr_set_v2f(I.ctx, part, k.c_str(), &xy);
+    }
+  const exr_attr_chlist_t* list = nullptr;
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_channels(I.ctx, part, &list);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_write_header(I.ctx);
+  if (rv != EXR_ERR_SUCCESS || !list) {
+    const int err = I.stream.error();
+    throw Error(path, "cannot start EXR file: " + (err ? errno_text(err) : I.last_error));
+  }
+  for (int c = 0; c < list->num_channels; ++c)
+    for (size_t i = 0; i < I.channels.size(); ++i)
+      if (I.channels[i] == list->entries[c].name.str) I.order.push_back(int(i));
+  if (I.order.size() != I.channels.size()) throw Error(path, "internal: duplicate channel names");
+  if (core == EXR_COMPRESSION_ZIP || core == EXR_COMPRESSION_ZIPS)
+    I.zip = std::make_unique<detail::ZipChunkEncoder>();
 }
 
 ExrWriter::~ExrWriter() {
@@ -361,10 +520,16 @@ int ExrWriter::chunk_lines() const {
 }
 
 size_t ExrWriter::buffer_bytes(int width, int channels, Compression compression) {
-  const size_t chunk = size_t(imf_chunk_lines(to_imf(compression)));
-  // the uncompressed chunk, the compressed one (at most a little larger), zlib's deflate state
-  // (256 KiB at the default window and memory level)
-  return 2 * chunk * size_t(width) * size_t(channels) * sizeof(float) + (size_t(264) << 10);
+  const size_t chunk = size_t(imf_chunk_lines(to_imf(compression))) * size_t(width) *
+                       size_t(channels) * sizeof(float);
+  // Core: a chunk begun in one band and ended in the next, the packed chunk, RLE's reordered
+  // bytes and the compressed chunk; ZIP adds libdeflate's split, predicted and compressed bytes and
+  // its state. Imf (PIZ): its line buffer, the compressed chunk and the compressor's tables (within
+  // the same bound).
+  const Compression c = compression;
+  if (c == Compression::Zip || c == Compression::Zips)
+    return 2 * chunk + detail::ZipChunkEncoder::buffer_bytes(chunk);
+  return 4 * chunk + (size_t(264) << 10);
 }
 
 void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t stride) {
@@ -372,16 +537,46 @@ void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t st
   if (y0 != I.next_row || y1 > I.height || y1 <= y0)
     throw Error(I.path, "internal: rows " + std::to_string(y0) + ".." + std::to_string(y1) +
                             " out of order");
-  Imf::FrameBuffer fb;
-  for (size_t i = 0; i < I.channels.size(); ++i)
-    fb.insert(I.channels[i], Imf::Slice::Make(Imf::FLOAT, planes[i], Imath::V2i(0, y0), I.width,
-                                              y1 - y0, sizeof(float), sizeof(float) * stride));
-  try {
-    I.file->setFrameBuffer(fb);
-    I.file->writePixels(y1 - y0);
-  } catch (const std::exception& e) {
-    const int err = I.stream.error();
-    throw Error(I.path, "write failed: " + (err ? errno_text(err) : std::string(e.what())));
+  if (I.file) {
+    Imf::FrameBuffer fb;
+    for (size_t i = 0; i < I.channels.size(); ++i)
+      fb.insert(I.channels[i], Imf::Slice::Make(Imf::FLOAT, planes[i], Imath::V2i(0, y0), I.width,
+                                                y1 - y0, sizeof(float), sizeof(float) * stride));
+    try {
+      I.file->setFrameBuffer(fb);
+      I.file->writePixels(y1 - y0);
+    } catch (const std::exception& e) {
+      I.write_failed(e.what());
+    }
+    I.next_row = y1;
+    return;
+  }
+  const size_t W = size_t(I.width), C = I.channels.size(), L = size_t(I.chunk);
+  std::vector<const float*> at(C);
+  int y = y0;
+  while (y < y1) {
+    const int cs = y - I.pending_rows;  // the chunk's first row
+    const int ce = std::min(I.height, cs + I.chunk);
+    if (I.pending_rows == 0 && ce <= y1) {  // a whole chunk in this band: straight from planes
+      for (size_t i = 0; i < C; ++i) at[i] = planes[i] + size_t(y - y0) * stride;
+      I.encode_chunk(cs, at.data(), stride);
+      y = ce;
+      continue;
+    }
+    // Rows of a chunk that this band does not complete, or completes: through pending.
+    I.pending.resize(C * L * W);
+    const int take = std::min(y1, ce) - y;
+    for (size_t i = 0; i < C; ++i)
+      for (int r = 0; r < take; ++r)
+        std::copy_n(planes[i] + size_t(y - y0 + r) * stride, W,
+                    I.pending.data() + (i * L + size_t(I.pending_rows + r)) * W);
+    I.pending_rows += take;
+    y += take;
+    if (cs + I.pending_rows == ce) {
+      for (size_t i = 0; i < C; ++i) at[i] = I.pending.data() + i * L * W;
+      I.encode_chunk(cs, at.data(), W);
+      I.pending_rows = 0;
+    }
   }
   I.next_row = y1;
 }
@@ -389,9 +584,19 @@ void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t st
 void ExrWriter::commit() {
   auto& I = *impl_;
   if (I.next_row != I.height) throw Error(I.path, "internal: commit before all rows were written");
-  try {
-    I.file.reset();  // writes the line-offset table; errors land in the stream
-  } catch (...) {
+  if (I.file) {
+    try {
+      I.file.reset();  // writes the line-offset table; errors land in the stream
+    } catch (...) {
+    }
+  } else {
+    if (I.enc_ready) exr_encoding_destroy(I.ctx, &I.enc);
+    I.enc_ready = false;
+    I.last_error.clear();
+    const exr_result_t rv = exr_finish(&I.ctx);  // the line-offset table
+    I.ctx = nullptr;
+    if (rv != EXR_ERR_SUCCESS && !I.stream.error())
+      throw Error(I.path, "write failed: " + I.last_error);
   }
   const int err = I.stream.close_fd();
   if (err) throw Error(I.path, "write failed: " + errno_text(err));
@@ -692,6 +897,9 @@ struct PassReader::Impl {
   std::vector<float> scratch;  // one chunk of the channels asked for, for chunks partly asked for
   int scratch_chunk = INT32_MIN;  // the chunk (first row) scratch holds, for scratch_index
   std::vector<int> scratch_index;
+  // ZIP and ZIPS chunks are inflated by libdeflate instead of Core's zlib (zip_chunk.h): 1.6x
+  // faster decode (docs/RESULTS.md, "Pass file compression").
+  std::unique_ptr<detail::ZipChunkDecoder> zip;
 
   ~Impl() {
     if (dec_ready) exr_decoding_destroy(ctx, &dec);
@@ -724,6 +932,25 @@ void core_error(exr_const_context_t ctx, exr_result_t, const char* msg) {
   if (exr_get_user_data(ctx, &user) == EXR_ERR_SUCCESS && user)
     static_cast<std::string*>(user)->assign(msg ? msg : "");
 }
+
+// Core's decompress step for ZIP and ZIPS chunks, through the reader's ZipChunkDecoder. Core has
+// read the chunk into packed_buffer and sized unpacked_buffer (the same buffer where the chunk
+// was stored raw, as a chunk that deflate does not shrink is).
+exr_result_t zip_decompress(exr_decode_pipeline_t* d) {
+  const size_t packed = d->chunk.packed_size, unpacked = d->chunk.unpacked_size;
+  if (packed == 0) return EXR_ERR_SUCCESS;
+  if (packed == unpacked) {
+    if (d->unpacked_buffer != d->packed_buffer)
+      std::memcpy(d->unpacked_buffer, d->packed_buffer, unpacked);
+    return EXR_ERR_SUCCESS;
+  }
+  auto* zip = static_cast<detail::ZipChunkDecoder*>(d->decoding_user_data);
+  if (!d->packed_buffer || !d->unpacked_buffer || d->unpacked_alloc_size < unpacked)
+    return EXR_ERR_INVALID_ARGUMENT;
+  if (!zip->decode(d->packed_buffer, packed, d->unpacked_buffer, unpacked))
+    return EXR_ERR_CORRUPT_CHUNK;
+  return EXR_ERR_SUCCESS;
+}
 }  // namespace
 
 void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0,
@@ -749,7 +976,12 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
     ch.user_bytes_per_element = int16_t(sizeof(float));
   }
   rv = exr_decoding_choose_default_routines(ctx, 0, &dec);
+  if (rv == EXR_ERR_SUCCESS && zip && dec.decompress_fn) {
+    dec.decompress_fn = &zip_decompress;
+    dec.decoding_user_data = zip.get();
+  }
   if (rv == EXR_ERR_SUCCESS) rv = exr_decoding_run(ctx, 0, &dec);
+  if (rv == EXR_ERR_CORRUPT_CHUNK && zip && !zip->why().empty()) last_error = zip->why();
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
 }
 
@@ -842,6 +1074,8 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
       throw Error(header.path, "the file changed since its header was read");
     I.chunk_lines = std::max(1, int(lines));
     I.file_channels = list->num_channels;
+    if (comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP)
+      I.zip = std::make_unique<detail::ZipChunkDecoder>();
     return;
   }
   exr_finish(&I.ctx);  // the rest goes through Imf::InputFile (see above)

@@ -44,8 +44,9 @@ class ExrWriter {
   void write_rows(int y0, int y1, const float* const* planes, size_t stride);
   void commit();
 
+  struct Impl;  // public so OpenEXRCore's C callbacks can reach it
+
  private:
-  struct Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -1,0 +1,128 @@
+#include "zip_chunk.h"
+
+#include <libdeflate.h>
+
+#include <new>
+
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
+
+namespace shiftstack::stream::detail {
+
+// Undoes ZIP's predictor in place: byte i was stored as t[i] - t[i - 1] + 128 (mod 256), so t is
+// a running sum. With SSE2, 16 bytes at a time: their prefix sums in four shifted adds, plus the
+// last sum before them.
+void undo_predictor(uint8_t* t, size_t n) {
+  if (n < 2) return;
+  size_t i = 1;
+#ifdef __SSE2__
+  const __m128i bias = _mm_set1_epi8(char(-128));
+  __m128i carry = _mm_set1_epi8(char(t[0]));
+  for (; i + 16 <= n; i += 16) {
+    __m128i v = _mm_add_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(t + i)), bias);
+    v = _mm_add_epi8(v, _mm_slli_si128(v, 1));
+    v = _mm_add_epi8(v, _mm_slli_si128(v, 2));
+    v = _mm_add_epi8(v, _mm_slli_si128(v, 4));
+    v = _mm_add_epi8(v, _mm_slli_si128(v, 8));
+    v = _mm_add_epi8(v, carry);
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(t + i), v);
+    carry = _mm_set1_epi8(char(t[i + 15]));
+  }
+#endif
+  for (; i < n; ++i) t[i] = uint8_t(t[i - 1] + t[i] - 128);
+}
+
+ZipChunkDecoder::ZipChunkDecoder() : inflater_(libdeflate_alloc_decompressor()) {
+  if (!inflater_) throw std::bad_alloc();
+}
+
+ZipChunkDecoder::~ZipChunkDecoder() {
+  libdeflate_free_decompressor(inflater_);
+}
+
+bool ZipChunkDecoder::decode(const void* packed, size_t packed_size, void* out, size_t unpacked) {
+  why_.clear();
+  tmp_.resize(unpacked);
+  size_t got = 0;
+  const libdeflate_result r =
+      libdeflate_zlib_decompress(inflater_, packed, packed_size, tmp_.data(), unpacked, &got);
+  if (r != LIBDEFLATE_SUCCESS || got != unpacked) {
+    why_ = r == LIBDEFLATE_INSUFFICIENT_SPACE || (r == LIBDEFLATE_SUCCESS && got != unpacked)
+               ? "ZIP data does not inflate to the chunk's size"
+               : "corrupt ZIP data";
+    return false;
+  }
+  uint8_t* t = tmp_.data();
+  undo_predictor(t, unpacked);
+  // Merge the halves: bytes 0, 2, 4, ... were the first (n + 1) / 2, the odd ones the rest.
+  const uint8_t* a = t;
+  const uint8_t* b = t + (unpacked + 1) / 2;
+  uint8_t* o = static_cast<uint8_t*>(out);
+  const size_t pairs = unpacked / 2;
+  size_t i = 0;
+#ifdef __SSE2__
+  for (; i + 16 <= pairs; i += 16) {
+    const __m128i va = _mm_loadu_si128(reinterpret_cast<const __m128i*>(a + i));
+    const __m128i vb = _mm_loadu_si128(reinterpret_cast<const __m128i*>(b + i));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(o + 2 * i), _mm_unpacklo_epi8(va, vb));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(o + 2 * i + 16), _mm_unpackhi_epi8(va, vb));
+  }
+#endif
+  for (; i < pairs; ++i) {
+    o[2 * i] = a[i];
+    o[2 * i + 1] = b[i];
+  }
+  if (unpacked & 1) o[unpacked - 1] = a[pairs];
+  return true;
+}
+
+void split_and_predict(const uint8_t* in, size_t n, uint8_t* __restrict split,
+                       uint8_t* __restrict t) {
+  const size_t pairs = n / 2, half = (n + 1) / 2;
+  uint8_t* a = split;
+  uint8_t* b = split + half;
+  size_t i = 0;
+#ifdef __SSE2__
+  const __m128i lo = _mm_set1_epi16(0x00ff);
+  for (; i + 16 <= pairs; i += 16) {
+    const __m128i v0 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i));
+    const __m128i v1 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i + 16));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(a + i),
+                     _mm_packus_epi16(_mm_and_si128(v0, lo), _mm_and_si128(v1, lo)));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(b + i),
+                     _mm_packus_epi16(_mm_srli_epi16(v0, 8), _mm_srli_epi16(v1, 8)));
+  }
+#endif
+  for (; i < pairs; ++i) {
+    a[i] = in[2 * i];
+    b[i] = in[2 * i + 1];
+  }
+  if (n & 1) a[pairs] = in[n - 1];
+  if (n) t[0] = split[0];
+  for (size_t k = 1; k < n; ++k) t[k] = uint8_t(split[k] - split[k - 1] + 128);  // [vectorised]
+}
+
+ZipChunkEncoder::ZipChunkEncoder() : deflater_(libdeflate_alloc_compressor(kLevel)) {
+  if (!deflater_) throw std::bad_alloc();
+}
+
+ZipChunkEncoder::~ZipChunkEncoder() {
+  libdeflate_free_compressor(deflater_);
+}
+
+size_t ZipChunkEncoder::encode(const void* in, size_t n) {
+  if (n == 0) return 0;
+  split_.resize(n);
+  tmp_.resize(n);
+  split_and_predict(static_cast<const uint8_t*>(in), n, split_.data(), tmp_.data());
+  out_.resize(n);  // a result that does not fit in n bytes is not smaller: stored raw
+  const size_t got = libdeflate_zlib_compress(deflater_, tmp_.data(), n, out_.data(), n);
+  return got < n ? got : 0;
+}
+
+size_t ZipChunkEncoder::buffer_bytes(size_t n) {
+  return 3 * n + (size_t(1) << 20);
+}
+
+}  // namespace shiftstack::stream::detail

@@ -1,0 +1,62 @@
+// EXR's ZIP / ZIPS chunk codec (internal to the stream library): zlib data of the chunk's bytes
+// split into even and odd halves with a delta predictor over them (OpenEXR's ImfZip), through
+// libdeflate, which inflates about 2x and deflates about 2.4x faster than zlib at the same size
+// (OpenEXR uses it itself from 3.2 on; Debian 12 has 3.1; docs/RESULTS.md, "Pass file
+// compression").
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+struct libdeflate_compressor;
+struct libdeflate_decompressor;
+
+namespace shiftstack::stream::detail {
+
+class ZipChunkDecoder {
+ public:
+  ZipChunkDecoder();
+  ~ZipChunkDecoder();
+  ZipChunkDecoder(const ZipChunkDecoder&) = delete;
+  ZipChunkDecoder& operator=(const ZipChunkDecoder&) = delete;
+  // Decodes `packed` bytes into exactly `unpacked` bytes at out. False (with why()) if the data
+  // is not a zlib stream of that many bytes.
+  bool decode(const void* packed, size_t packed_size, void* out, size_t unpacked);
+  const std::string& why() const { return why_; }
+
+ private:
+  libdeflate_decompressor* inflater_ = nullptr;
+  std::vector<uint8_t> tmp_;
+  std::string why_;
+};
+
+class ZipChunkEncoder {
+ public:
+  // libdeflate's level 6: files no larger than zlib's default level gave.
+  static constexpr int kLevel = 6;
+  ZipChunkEncoder();
+  ~ZipChunkEncoder();
+  ZipChunkEncoder(const ZipChunkEncoder&) = delete;
+  ZipChunkEncoder& operator=(const ZipChunkEncoder&) = delete;
+  // Compresses n bytes; returns the size of the result at data(), or 0 where it would not be
+  // smaller than n (EXR then stores the chunk raw).
+  size_t encode(const void* in, size_t n);
+  const uint8_t* data() const { return out_.data(); }
+  // Memory held for chunks of n bytes (the compressor's state measured with mallinfo2 in
+  // ZipChunk tests, plus the split bytes and the output), for memory plans.
+  static size_t buffer_bytes(size_t n);
+
+ private:
+  libdeflate_compressor* deflater_ = nullptr;
+  std::vector<uint8_t> split_, tmp_, out_;
+};
+
+// ZIP's predictor undone in place (exposed for its test): t[i] += t[i - 1] - 128, in order.
+void undo_predictor(uint8_t* t, size_t n);
+// The encoder's first steps (exposed for its test): even bytes of in, then odd ones, into split;
+// into t each of those as its difference to the one before it plus 128.
+void split_and_predict(const uint8_t* in, size_t n, uint8_t* split, uint8_t* t);
+
+}  // namespace shiftstack::stream::detail
