@@ -356,6 +356,14 @@ struct ExrWriter::Impl {
 };
 
 namespace {
+// The caller's side of a channel for OpenEXRCore: FLOAT values, rows of `stride` floats.
+void set_float_rows(exr_coding_channel_info_t& ch, size_t stride) {
+  ch.user_pixel_stride = int32_t(sizeof(float));
+  ch.user_line_stride = int32_t(sizeof(float) * stride);
+  ch.user_data_type = EXR_PIXEL_FLOAT;
+  ch.user_bytes_per_element = int16_t(sizeof(float));
+}
+
 int64_t core_write(exr_const_context_t, void* user, const void* buffer, uint64_t size,
                    uint64_t offset, exr_stream_error_func_ptr_t) {
   auto* I = static_cast<ExrWriter::Impl*>(user);
@@ -429,10 +437,7 @@ void ExrWriter::Impl::encode_chunk(int cy, const float* const* planes, size_t st
   for (int c = 0; c < enc.channel_count; ++c) {
     exr_coding_channel_info_t& ch = enc.channels[c];
     ch.encode_from_ptr = reinterpret_cast<const uint8_t*>(planes[order[size_t(c)]]);
-    ch.user_pixel_stride = int32_t(sizeof(float));
-    ch.user_line_stride = int32_t(sizeof(float) * stride);
-    ch.user_data_type = EXR_PIXEL_FLOAT;
-    ch.user_bytes_per_element = int16_t(sizeof(float));
+    set_float_rows(ch, stride);
   }
   rv = exr_encoding_choose_default_routines(ctx, 0, &enc);
   if (rv == EXR_ERR_SUCCESS && zip && enc.compress_fn) {
@@ -970,10 +975,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   for (int c = 0; c < dec.channel_count; ++c) {
     exr_coding_channel_info_t& ch = dec.channels[c];
     ch.decode_to_ptr = reinterpret_cast<uint8_t*>(dst[size_t(c)]);
-    ch.user_pixel_stride = int32_t(sizeof(float));
-    ch.user_line_stride = int32_t(sizeof(float) * stride);
-    ch.user_data_type = EXR_PIXEL_FLOAT;
-    ch.user_bytes_per_element = int16_t(sizeof(float));
+    set_float_rows(ch, stride);
   }
   rv = exr_decoding_choose_default_routines(ctx, 0, &dec);
   if (rv == EXR_ERR_SUCCESS && zip && dec.decompress_fn) {
