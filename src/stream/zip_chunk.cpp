@@ -27,7 +27,11 @@ void undo_predictor(uint8_t* t, size_t n) {
     v = _mm_add_epi8(v, _mm_slli_si128(v, 8));
     v = _mm_add_epi8(v, carry);
     _mm_storeu_si128(reinterpret_cast<__m128i*>(t + i), v);
-    carry = _mm_set1_epi8(char(t[i + 15]));
+    // the last byte in every lane, without a trip through memory
+    __m128i last = _mm_srli_si128(v, 15);
+    last = _mm_unpacklo_epi8(last, last);
+    last = _mm_unpacklo_epi16(last, last);
+    carry = _mm_shuffle_epi32(last, 0);
   }
 #endif
   for (; i < n; ++i) t[i] = uint8_t(t[i - 1] + t[i] - 128);
