@@ -14,6 +14,7 @@
 #include <openexr.h>
 #include <png.h>
 #include <unistd.h>
+#include <zlib.h>
 
 #include <algorithm>
 #include <cerrno>
@@ -758,7 +759,12 @@ PngWriter::PngWriter(const std::string& path, int width, int height,
   png_set_write_fn(I->png, I, png_on_write, png_on_flush);
   png_set_IHDR(I->png, I->info, png_uint_32(width), png_uint_32(height), 8, PNG_COLOR_TYPE_RGB,
                PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
-  png_set_compression_level(I->png, 3);  // previews: speed over the last few percent of size
+  // Previews: speed over the last few percent of size. The Average filter on every row and zlib's
+  // run-length strategy wrote the two PNGs of a 2048^2 sweep 1.7x faster than libpng's adaptive
+  // filters at level 3, and 4-8 % smaller (docs/RESULTS.md, "Where a sweep's time goes").
+  png_set_compression_level(I->png, 3);
+  png_set_filter(I->png, PNG_FILTER_TYPE_BASE, PNG_FILTER_AVG);
+  png_set_compression_strategy(I->png, Z_RLE);
   for (size_t i = 0; i < text.size(); ++i) {
     chunks[i].compression = PNG_TEXT_COMPRESSION_NONE;
     chunks[i].key = const_cast<char*>(text[i].first.c_str());
