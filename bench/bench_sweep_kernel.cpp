@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "core/alloc.h"
 #include "core/fp_mode.h"
 #include "filter/filter.h"
 #include "stream/pass_io.h"
@@ -88,6 +89,7 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  shiftstack::tune_allocator();  // as the CLI does: the same allocator for both sides of the ratio
   benchmark::Initialize(&argc, argv);
   if (argc != 2) {
     std::fprintf(stderr, "usage: bench_sweep_kernel PASS_DIR [benchmark flags]\n");

@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <string>
 
+#include "core/alloc.h"
 #include "core/error.h"
 #include "stream/eval.h"
 #include "stream/stream.h"
@@ -187,6 +188,7 @@ void finish_filter_options(ss::stream::FilterJobOptions& o, const FilterChoices&
 }  // namespace
 
 int main(int argc, char** argv) {
+  ss::tune_allocator();
   CLI::App app{"shiftstack: out-of-core multi-image filtering of Monte Carlo renders"};
   app.require_subcommand(1);
   app.set_version_flag("--version", SHIFTSTACK_VERSION);

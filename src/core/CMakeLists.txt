@@ -1,4 +1,5 @@
 add_library(shiftstack_core STATIC
+  alloc.cpp
   channels.cpp
   pass_meta.cpp
   progress.cpp
