@@ -517,3 +517,18 @@ TEST(PassIo, ZipPredictorIsARunningSumAtEveryLength) {
     ASSERT_EQ(t, want) << "n = " << n;
   }
 }
+
+TEST(PassIo, ZipSplitAndPredictorMatchTheDefinitionAtEveryLength) {
+  std::mt19937 rng(5);
+  for (size_t n : {1, 2, 3, 4, 5, 31, 32, 33, 34, 35, 63, 64, 65, 66, 67, 100, 4099}) {
+    std::vector<uint8_t> in(n), want(n), got(n, 0xAB);
+    for (auto& v : in) v = uint8_t(rng());
+    std::vector<uint8_t> split;  // even bytes, then odd ones
+    for (size_t k = 0; k < n; k += 2) split.push_back(in[k]);
+    for (size_t k = 1; k < n; k += 2) split.push_back(in[k]);
+    want[0] = split[0];
+    for (size_t k = 1; k < n; ++k) want[k] = uint8_t(split[k] - split[k - 1] + 128);
+    shiftstack::stream::detail::split_and_predict(in.data(), n, got.data());
+    ASSERT_EQ(got, want) << "n = " << n;
+  }
+}

@@ -81,30 +81,40 @@ bool ZipChunkDecoder::decode(const void* packed, size_t packed_size, void* out, 
   return true;
 }
 
-void split_and_predict(const uint8_t* in, size_t n, uint8_t* __restrict split,
-                       uint8_t* __restrict t) {
+// t[k] = s[k] - s[k - 1] + 128 for the split sequence s (even bytes of in, then odd ones), each
+// s[k] read straight from in: no buffer for the split itself.
+void split_and_predict(const uint8_t* in, size_t n, uint8_t* t) {
+  if (n == 0) return;
   const size_t pairs = n / 2, half = (n + 1) / 2;
-  uint8_t* a = split;
-  uint8_t* b = split + half;
-  size_t i = 0;
+  uint8_t* a = t;         // s[0 .. half): in[0], in[2], ...
+  uint8_t* b = t + half;  // s[half ..): in[1], in[3], ...
+  a[0] = in[0];
+  size_t i = 1;
 #ifdef __SSE2__
-  const __m128i lo = _mm_set1_epi16(0x00ff);
-  for (; i + 16 <= pairs; i += 16) {
+  const __m128i lo = _mm_set1_epi16(0x00ff), bias = _mm_set1_epi8(char(-128));
+  auto evens = [&](__m128i v0, __m128i v1) {
+    return _mm_packus_epi16(_mm_and_si128(v0, lo), _mm_and_si128(v1, lo));
+  };
+  auto odds = [](__m128i v0, __m128i v1) {
+    return _mm_packus_epi16(_mm_srli_epi16(v0, 8), _mm_srli_epi16(v1, 8));
+  };
+  for (; i + 16 <= pairs; i += 16) {  // in[2i - 2 .. 2i + 31], all within in[0 .. n)
     const __m128i v0 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i));
     const __m128i v1 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i + 16));
+    const __m128i p0 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i - 2));
+    const __m128i p1 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i + 14));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(a + i),
-                     _mm_packus_epi16(_mm_and_si128(v0, lo), _mm_and_si128(v1, lo)));
+                     _mm_sub_epi8(_mm_add_epi8(evens(v0, v1), bias), evens(p0, p1)));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(b + i),
-                     _mm_packus_epi16(_mm_srli_epi16(v0, 8), _mm_srli_epi16(v1, 8)));
+                     _mm_sub_epi8(_mm_add_epi8(odds(v0, v1), bias), odds(p0, p1)));
   }
 #endif
   for (; i < pairs; ++i) {
-    a[i] = in[2 * i];
-    b[i] = in[2 * i + 1];
+    a[i] = uint8_t(in[2 * i] - in[2 * i - 2] + 128);
+    b[i] = uint8_t(in[2 * i + 1] - in[2 * i - 1] + 128);
   }
-  if (n & 1) a[pairs] = in[n - 1];
-  if (n) t[0] = split[0];
-  for (size_t k = 1; k < n; ++k) t[k] = uint8_t(split[k] - split[k - 1] + 128);  // [vectorised]
+  if ((n & 1) && pairs > 0) a[pairs] = uint8_t(in[n - 1] - in[n - 3] + 128);
+  if (pairs > 0) b[0] = uint8_t(in[1] - in[2 * (half - 1)] + 128);  // after s[half - 1]
 }
 
 ZipChunkEncoder::ZipChunkEncoder() : deflater_(libdeflate_alloc_compressor(kLevel)) {
@@ -117,16 +127,15 @@ ZipChunkEncoder::~ZipChunkEncoder() {
 
 size_t ZipChunkEncoder::encode(const void* in, size_t n) {
   if (n == 0) return 0;
-  split_.resize(n);
   tmp_.resize(n);
-  split_and_predict(static_cast<const uint8_t*>(in), n, split_.data(), tmp_.data());
+  split_and_predict(static_cast<const uint8_t*>(in), n, tmp_.data());
   out_.resize(n);  // a result that does not fit in n bytes is not smaller: stored raw
   const size_t got = libdeflate_zlib_compress(deflater_, tmp_.data(), n, out_.data(), n);
   return got < n ? got : 0;
 }
 
 size_t ZipChunkEncoder::buffer_bytes(size_t n) {
-  return 3 * n + (size_t(1) << 20);
+  return 2 * n + (size_t(1) << 20);
 }
 
 }  // namespace shiftstack::stream::detail

@@ -50,13 +50,13 @@ class ZipChunkEncoder {
 
  private:
   libdeflate_compressor* deflater_ = nullptr;
-  std::vector<uint8_t> split_, tmp_, out_;
+  std::vector<uint8_t> tmp_, out_;
 };
 
 // ZIP's predictor undone in place (exposed for its test): t[i] += t[i - 1] - 128, in order.
 void undo_predictor(uint8_t* t, size_t n);
-// The encoder's first steps (exposed for its test): even bytes of in, then odd ones, into split;
-// into t each of those as its difference to the one before it plus 128.
-void split_and_predict(const uint8_t* in, size_t n, uint8_t* split, uint8_t* t);
+// The encoder's first steps (exposed for its test): the sequence s of in's even bytes, then its
+// odd ones, stored as t[k] = s[k] - s[k - 1] + 128 (t[0] = s[0]).
+void split_and_predict(const uint8_t* in, size_t n, uint8_t* t);
 
 }  // namespace shiftstack::stream::detail
