@@ -529,9 +529,9 @@ size_t ExrWriter::buffer_bytes(int width, int channels, Compression compression)
   const size_t chunk = size_t(imf_chunk_lines(to_imf(compression))) * size_t(width) *
                        size_t(channels) * sizeof(float);
   // Core: a chunk begun in one band and ended in the next, the packed chunk, RLE's reordered
-  // bytes and the compressed chunk; ZIP adds libdeflate's split, predicted and compressed bytes and
-  // its state. Imf (PIZ): its line buffer, the compressed chunk and the compressor's tables (within
-  // the same bound).
+  // bytes and the compressed chunk; for ZIP the encoder's predicted and compressed bytes and
+  // libdeflate's state instead of the last two. Imf (PIZ): its line buffer, the compressed chunk
+  // and the compressor's tables (within the same bound).
   const Compression c = compression;
   if (c == Compression::Zip || c == Compression::Zips)
     return 2 * chunk + detail::ZipChunkEncoder::buffer_bytes(chunk);

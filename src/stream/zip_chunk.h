@@ -44,8 +44,8 @@ class ZipChunkEncoder {
   // smaller than n (EXR then stores the chunk raw).
   size_t encode(const void* in, size_t n);
   const uint8_t* data() const { return out_.data(); }
-  // Memory held for chunks of n bytes (the compressor's state measured with mallinfo2 in
-  // ZipChunk tests, plus the split bytes and the output), for memory plans.
+  // Memory held for chunks of n bytes, for memory plans: the predicted bytes, the output, and
+  // libdeflate's level-6 state (668 KB by mallinfo2 around its allocation; 1 MiB counted).
   static size_t buffer_bytes(size_t n);
 
  private:
