@@ -155,7 +155,8 @@ struct BandBuffers {
   static size_t bytes_for(int W, int B, Compression previews) {
     return size_t(W) * size_t(B) * (6 * sizeof(float) + 2 * (9 * sizeof(float) + 2 * 3)) +
            ExrWriter::buffer_bytes(W, 6, previews) + ExrWriter::buffer_bytes(W, 3, previews) +
-           PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true) +
+           PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
+                                    previews == Compression::Zip || previews == Compression::Zips) +
            2 * PngWriter::buffer_bytes(W);
   }
   void allocate(int w, int b) {

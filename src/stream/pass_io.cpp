@@ -908,9 +908,12 @@ struct PassReader::Impl {
   std::vector<float> scratch;  // one chunk of the channels asked for, for chunks partly asked for
   int scratch_chunk = INT32_MIN;  // the chunk (first row) scratch holds, for scratch_index
   std::vector<int> scratch_index;
-  // ZIP and ZIPS chunks are inflated by libdeflate instead of Core's zlib (zip_chunk.h): 1.6x
-  // faster decode (docs/RESULTS.md, "Pass file compression").
+  // ZIP and ZIPS chunks: read whole by Core, inflated by libdeflate (zip_chunk.h; 2x Core's zlib)
+  // and merged straight into the caller's rows, without Core's unpacked copy of the chunk
+  // (docs/RESULTS.md, "Pass file compression"). Null for the other compressions.
   std::unique_ptr<detail::ZipChunkDecoder> zip;
+  std::vector<uint8_t> packed;  // the chunk as stored
+  void decode_zip_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst, size_t stride);
 
   ~Impl() {
     if (dec_ready) exr_decoding_destroy(ctx, &dec);
@@ -944,24 +947,6 @@ void core_error(exr_const_context_t ctx, exr_result_t, const char* msg) {
     static_cast<std::string*>(user)->assign(msg ? msg : "");
 }
 
-// Core's decompress step for ZIP and ZIPS chunks, through the reader's ZipChunkDecoder. Core has
-// read the chunk into packed_buffer and sized unpacked_buffer (the same buffer where the chunk
-// was stored raw, as a chunk that deflate does not shrink is).
-exr_result_t zip_decompress(exr_decode_pipeline_t* d) {
-  const size_t packed = d->chunk.packed_size, unpacked = d->chunk.unpacked_size;
-  if (packed == 0) return EXR_ERR_SUCCESS;
-  if (packed == unpacked) {
-    if (d->unpacked_buffer != d->packed_buffer)
-      std::memcpy(d->unpacked_buffer, d->packed_buffer, unpacked);
-    return EXR_ERR_SUCCESS;
-  }
-  auto* zip = static_cast<detail::ZipChunkDecoder*>(d->decoding_user_data);
-  if (!d->packed_buffer || !d->unpacked_buffer || d->unpacked_alloc_size < unpacked)
-    return EXR_ERR_INVALID_ARGUMENT;
-  if (!zip->decode(d->packed_buffer, packed, d->unpacked_buffer, unpacked))
-    return EXR_ERR_CORRUPT_CHUNK;
-  return EXR_ERR_SUCCESS;
-}
 }  // namespace
 
 void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0,
@@ -972,6 +957,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
+  if (zip) return decode_zip_chunk(ci, dst, stride);
   rv = dec_ready ? exr_decoding_update(ctx, 0, &ci, &dec)
                  : exr_decoding_initialize(ctx, 0, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
@@ -984,13 +970,37 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
     set_float_rows(ch, stride);
   }
   rv = exr_decoding_choose_default_routines(ctx, 0, &dec);
-  if (rv == EXR_ERR_SUCCESS && zip && dec.decompress_fn) {
-    dec.decompress_fn = &zip_decompress;
-    dec.decoding_user_data = zip.get();
-  }
   if (rv == EXR_ERR_SUCCESS) rv = exr_decoding_run(ctx, 0, &dec);
-  if (rv == EXR_ERR_CORRUPT_CHUNK && zip && !zip->why().empty()) last_error = zip->why();
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
+}
+
+// A scanline chunk holds, line by line, each channel's values in the file's channel order
+// (FLOAT, little-endian, no subsampling: the constructor's conditions for this path).
+void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst,
+                                        size_t stride) {
+  const int y0 = ci.start_y, y1 = ci.start_y + ci.height;
+  const size_t W = size_t(header.data_window.width()), row = W * sizeof(float);
+  const size_t C = dst.size(), size = size_t(ci.height) * C * row;
+  if (ci.unpacked_size != size || ci.packed_size > size || ci.packed_size == 0)
+    throw Error(header.path, "corrupt EXR: chunk of rows " + std::to_string(y0) + ".." +
+                                 std::to_string(y1 - 1) + " has the wrong size");
+  packed.resize(size_t(ci.packed_size));
+  const exr_result_t rv = exr_read_chunk(ctx, 0, &ci, packed.data());
+  if (rv != EXR_ERR_SUCCESS) fail(y0, y1, rv);
+  const bool raw = ci.packed_size == size;  // deflate did not shrink it: stored as it is
+  if (!raw && !zip->inflate(packed.data(), packed.size(), size))
+    throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
+                                 std::to_string(y1 - 1) + ": " + zip->why());
+  for (int l = 0; l < ci.height; ++l)
+    for (size_t c = 0; c < C; ++c) {
+      if (!dst[c]) continue;
+      float* to = dst[c] + size_t(l) * stride;
+      const size_t at = (size_t(l) * C + c) * row;
+      if (raw)
+        std::memcpy(to, packed.data() + at, row);
+      else
+        zip->merge(at, row, to);
+    }
 }
 
 std::vector<int> PassReader::Impl::file_index(const std::vector<std::string>& names) const {
@@ -1082,8 +1092,11 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
       throw Error(header.path, "the file changed since its header was read");
     I.chunk_lines = std::max(1, int(lines));
     I.file_channels = list->num_channels;
-    if (comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP)
-      I.zip = std::make_unique<detail::ZipChunkDecoder>();
+    bool direct = (comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP) &&
+                  __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
+    for (int c = 0; c < list->num_channels; ++c)
+      direct = direct && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
+    if (direct) I.zip = std::make_unique<detail::ZipChunkDecoder>();
     return;
   }
   exr_finish(&I.ctx);  // the rest goes through Imf::InputFile (see above)
@@ -1096,9 +1109,10 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
 
 PassReader::~PassReader() = default;
 
-size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks) {
+size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
+                                bool zip) {
   const size_t chunk = size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
-  return (partial_chunks ? 4 : 3) * chunk;
+  return ((zip ? 2 : 3) + (partial_chunks ? 1 : 0)) * chunk;
 }
 
 const PassHeader& PassReader::header() const {

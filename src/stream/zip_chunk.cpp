@@ -45,7 +45,7 @@ ZipChunkDecoder::~ZipChunkDecoder() {
   libdeflate_free_decompressor(inflater_);
 }
 
-bool ZipChunkDecoder::decode(const void* packed, size_t packed_size, void* out, size_t unpacked) {
+bool ZipChunkDecoder::inflate(const void* packed, size_t packed_size, size_t unpacked) {
   why_.clear();
   tmp_.resize(unpacked);
   size_t got = 0;
@@ -57,13 +57,16 @@ bool ZipChunkDecoder::decode(const void* packed, size_t packed_size, void* out, 
                : "corrupt ZIP data";
     return false;
   }
-  uint8_t* t = tmp_.data();
-  undo_predictor(t, unpacked);
-  // Merge the halves: bytes 0, 2, 4, ... were the first (n + 1) / 2, the odd ones the rest.
-  const uint8_t* a = t;
-  const uint8_t* b = t + (unpacked + 1) / 2;
+  undo_predictor(tmp_.data(), unpacked);
+  return true;
+}
+
+void ZipChunkDecoder::merge(size_t offset, size_t n, void* out) const {
+  // Bytes 0, 2, 4, ... of the chunk were its first (size + 1) / 2, the odd ones the rest.
+  const size_t i0 = offset / 2, pairs = n / 2;
+  const uint8_t* a = tmp_.data() + i0;
+  const uint8_t* b = tmp_.data() + (tmp_.size() + 1) / 2 + i0;
   uint8_t* o = static_cast<uint8_t*>(out);
-  const size_t pairs = unpacked / 2;
   size_t i = 0;
 #ifdef __SSE2__
   for (; i + 16 <= pairs; i += 16) {
@@ -77,8 +80,6 @@ bool ZipChunkDecoder::decode(const void* packed, size_t packed_size, void* out, 
     o[2 * i] = a[i];
     o[2 * i + 1] = b[i];
   }
-  if (unpacked & 1) o[unpacked - 1] = a[pairs];
-  return true;
 }
 
 // t[k] = s[k] - s[k - 1] + 128 for the split sequence s (even bytes of in, then odd ones), each

@@ -21,9 +21,12 @@ class ZipChunkDecoder {
   ~ZipChunkDecoder();
   ZipChunkDecoder(const ZipChunkDecoder&) = delete;
   ZipChunkDecoder& operator=(const ZipChunkDecoder&) = delete;
-  // Decodes `packed` bytes into exactly `unpacked` bytes at out. False (with why()) if the data
-  // is not a zlib stream of that many bytes.
-  bool decode(const void* packed, size_t packed_size, void* out, size_t unpacked);
+  // Inflates `packed` bytes, which must give exactly `unpacked` bytes, and undoes the predictor;
+  // merge() then gives any range of the chunk's bytes. False (with why()) if the data is not a
+  // zlib stream of that many bytes.
+  bool inflate(const void* packed, size_t packed_size, size_t unpacked);
+  // Bytes [offset, offset + n) of the inflated chunk (offset and n even) into out.
+  void merge(size_t offset, size_t n, void* out) const;
   const std::string& why() const { return why_; }
 
  private:

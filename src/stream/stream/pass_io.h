@@ -117,10 +117,12 @@ class PassReader {
   ~PassReader();
   const PassHeader& header() const;
   // Memory a reader holds while decoding a file `width` wide with `channels` channels in chunks of
-  // `chunk_lines` lines: the decoder's three copies of one chunk (as read, inflated, unpacked) and,
-  // where rows asked for cover a chunk only in part, one more chunk of the channels asked for (at
-  // most `channels`). An upper bound, for memory plans.
-  static size_t buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks);
+  // `chunk_lines` lines: the decoder's copies of one chunk (as read and inflated for scanline ZIP
+  // and ZIPS, `zip`, which are merged straight into the caller's rows; as read, inflated and
+  // unpacked for the rest) and, where rows asked for cover a chunk only in part, one more chunk of
+  // the channels asked for (at most `channels`). An upper bound, for memory plans.
+  static size_t buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
+                             bool zip);
   // Decodes rows [y0, y1) (absolute) of the channels in `want` into dst[c] + (y - y0) * stride,
   // full data-window width; constant channels are filled with their value. Channels absent from
   // the file are not touched.
