@@ -156,7 +156,7 @@ struct BandBuffers {
     return size_t(W) * size_t(B) * (6 * sizeof(float) + 2 * (9 * sizeof(float) + 2 * 3)) +
            ExrWriter::buffer_bytes(W, 6, previews) + ExrWriter::buffer_bytes(W, 3, previews) +
            PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
-                                    previews == Compression::Zip || previews == Compression::Zips) +
+                                    is_zip(previews)) +
            2 * PngWriter::buffer_bytes(W);
   }
   void allocate(int w, int b) {

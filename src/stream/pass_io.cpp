@@ -90,7 +90,7 @@ class FdOStream : public Imf::OStream {
 
  private:
   [[noreturn]] void fail(int e) {
-    if (err_ == 0) err_ = e;
+    record(e);
     throw Iex::IoExc(errno_text(e));
   }
   std::string path_;
@@ -408,20 +408,11 @@ exr_result_t zip_compress(exr_encode_pipeline_t* e) {
   return EXR_ERR_SUCCESS;
 }
 
-exr_compression_t to_core(Compression c) {
-  switch (c) {
-    case Compression::None:
-      return EXR_COMPRESSION_NONE;
-    case Compression::Rle:
-      return EXR_COMPRESSION_RLE;
-    case Compression::Zips:
-      return EXR_COMPRESSION_ZIPS;
-    case Compression::Zip:
-      return EXR_COMPRESSION_ZIP;
-    default:
-      return EXR_COMPRESSION_LAST_TYPE;  // not written with Core
-  }
-}
+// OpenEXRCore and Imf number the codecs as the file stores them.
+static_assert(int(EXR_COMPRESSION_NONE) == int(Imf::NO_COMPRESSION) &&
+              int(EXR_COMPRESSION_RLE) == int(Imf::RLE_COMPRESSION) &&
+              int(EXR_COMPRESSION_ZIPS) == int(Imf::ZIPS_COMPRESSION) &&
+              int(EXR_COMPRESSION_ZIP) == int(Imf::ZIP_COMPRESSION));
 }  // namespace
 
 void ExrWriter::Impl::encode_chunk(int cy, const float* const* planes, size_t stride) {
@@ -456,8 +447,7 @@ ExrWriter::ExrWriter(const std::string& path, int width, int height,
   auto& I = *impl_;
   if (I.stream.error()) throw Error(path, "cannot create file: " + errno_text(I.stream.error()));
   I.chunk = imf_chunk_lines(to_imf(compression));
-  const exr_compression_t core = to_core(compression);
-  if (core == EXR_COMPRESSION_LAST_TYPE) {
+  if (compression == Compression::Piz) {  // through Imf::OutputFile (see above)
     Imf::Header header(width, height);
     header.compression() = to_imf(compression);
     header.lineOrder() = Imf::INCREASING_Y;
@@ -483,7 +473,8 @@ ExrWriter::ExrWriter(const std::string& path, int width, int height,
   int part = 0;
   if (rv == EXR_ERR_SUCCESS) rv = exr_add_part(I.ctx, nullptr, EXR_STORAGE_SCANLINE, &part);
   if (rv == EXR_ERR_SUCCESS)
-    rv = exr_initialize_required_attr_simple(I.ctx, part, width, height, core);
+    rv = exr_initialize_required_attr_simple(I.ctx, part, width, height,
+                                             exr_compression_t(to_imf(compression)));
   for (auto& c : I.channels)
     if (rv == EXR_ERR_SUCCESS)
       rv = exr_add_channel(I.ctx, part, c.c_str(), EXR_PIXEL_FLOAT, EXR_PERCEPTUALLY_LOGARITHMIC, 1,
@@ -508,8 +499,7 @@ ExrWriter::ExrWriter(const std::string& path, int width, int height,
     for (size_t i = 0; i < I.channels.size(); ++i)
       if (I.channels[i] == list->entries[c].name.str) I.order.push_back(int(i));
   if (I.order.size() != I.channels.size()) throw Error(path, "internal: duplicate channel names");
-  if (core == EXR_COMPRESSION_ZIP || core == EXR_COMPRESSION_ZIPS)
-    I.zip = std::make_unique<detail::ZipChunkEncoder>();
+  if (is_zip(compression)) I.zip = std::make_unique<detail::ZipChunkEncoder>();
 }
 
 ExrWriter::~ExrWriter() {
@@ -532,9 +522,7 @@ size_t ExrWriter::buffer_bytes(int width, int channels, Compression compression)
   // bytes and the compressed chunk; for ZIP the encoder's predicted and compressed bytes and
   // libdeflate's state instead of the last two. Imf (PIZ): its line buffer, the compressed chunk
   // and the compressor's tables (within the same bound).
-  const Compression c = compression;
-  if (c == Compression::Zip || c == Compression::Zips)
-    return 2 * chunk + detail::ZipChunkEncoder::buffer_bytes(chunk);
+  if (is_zip(compression)) return 2 * chunk + detail::ZipChunkEncoder::buffer_bytes(chunk);
   return 4 * chunk + (size_t(264) << 10);
 }
 

@@ -18,6 +18,10 @@ const char* compression_name(Compression c);
 bool parse_compression(const std::string& s, Compression* out);
 // Scanlines per EXR chunk for each compression.
 int compression_chunk_lines(Compression c);
+// ZIP or ZIPS: the codecs whose chunks go through libdeflate (ExrWriter, PassReader).
+inline bool is_zip(Compression c) {
+  return c == Compression::Zip || c == Compression::Zips;
+}
 
 std::string pass_file_name(int index);  // "pass_0000.exr"
 
