@@ -2,8 +2,11 @@
 #include <gtest/gtest.h>
 #include <tbb/parallel_for.h>
 
+#include <algorithm>
 #include <atomic>
+#include <bit>
 #include <cmath>
+#include <cstdint>
 #include <functional>
 #include <random>
 
@@ -617,6 +620,31 @@ TEST(Ldr, ClampAndSrgb) {
   EXPECT_EQ(srgb8(0.0f), 0);
   EXPECT_EQ(srgb8(1.0f), 255);
   EXPECT_EQ(srgb8(0.5f), 188);  // 0.5 linear is 187.5 in sRGB
+}
+
+// The table gives the formula's bytes: every 61st float of [0, 1] (bit patterns), the 4096 floats
+// on either side of every code step (found by bisection), and what the clamp maps (negative, > 1,
+// Inf, NaN, denormal). An exhaustive run over all 1.07e9 floats of [0, 1] agreed too (RESULTS).
+TEST(ToLdr, Srgb8TableMatchesFormula) {
+  const uint32_t one = std::bit_cast<uint32_t>(1.0f);
+  auto same = [](uint32_t b) {
+    const float v = std::bit_cast<float>(b);
+    return srgb8(v) == srgb8_reference(v);
+  };
+  long checked = 0;
+  for (uint32_t b = 0; b <= one; b += 61, ++checked) ASSERT_TRUE(same(b)) << b;
+  for (int k = 1; k <= 255; ++k) {
+    uint32_t lo = 0, hi = one;
+    while (hi - lo > 1) {
+      const uint32_t mid = lo + (hi - lo) / 2;
+      (srgb8_reference(std::bit_cast<float>(mid)) >= k ? hi : lo) = mid;
+    }
+    for (uint32_t d = hi < 4096 ? 0 : hi - 4096; d <= std::min(one, hi + 4096); ++d, ++checked)
+      ASSERT_TRUE(same(d)) << d << " near code " << k;
+  }
+  for (float v : {-0.0f, -1.0f, 1.5f, 1e30f, INFINITY, -INFINITY, NAN, 1e-45f, 1e-40f})
+    EXPECT_EQ(srgb8(v), srgb8_reference(v)) << v;
+  EXPECT_GT(checked, 17000000);
 }
 
 TEST(Metrics, KnownValues) {

@@ -7,6 +7,7 @@
 #include "core/error.h"
 #include "filter/metrics.h"
 #include "stream/eval.h"
+#include "stream/pass_io.h"
 #include "stream/stream.h"
 #include "test_util.h"
 
@@ -103,6 +104,20 @@ TEST(FilterJob, PreviewCompressionChangesTheBytesNotThePixels) {
   auto r = run_cli("filter " + in + " --out " + zip.path());
   EXPECT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("resuming after pass"), std::string::npos) << r.output;
+}
+
+// preview.exr carries the running mean's low part (fold.R,G,B) only where a later sweep folds
+// into it (the paper's progressive preview); elsewhere it is 0 or not kept, and left out.
+TEST(FilterJob, PreviewHoldsTheFoldChannelsOnlyWhereASweepFoldsIntoIt) {
+  const std::string in = small_passes();
+  for (const char* args : {"", "--mode full", "--mode full --weights paper", "--mode noshift",
+                           "--mode average", "--weights paper"}) {
+    testutil::TempDir out;
+    auto r = run_cli("filter " + in + " --out " + out.path() + " --quiet " + args);
+    ASSERT_EQ(r.code, 0) << args << "\n" << r.output;
+    const PassHeader h = read_pass_header(out / "preview.exr");
+    EXPECT_EQ(h.file_channels, std::string(args) == "--weights paper" ? 6 : 3) << args;
+  }
 }
 
 TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {

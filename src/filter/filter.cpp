@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 
 #include "core/error.h"
 #include "core/fp_mode.h"
@@ -83,10 +84,45 @@ void FilterParams::validate() const {
   if (!std::isfinite(agree_tol)) throw Error("--agree-tol", "must be finite (negative: off)");
 }
 
-unsigned char srgb8(float ldr) {
+unsigned char srgb8_reference(float ldr) {
   const float v = to_ldr(ldr, 1.0f);
   const float s = v <= 0.0031308f ? 12.92f * v : 1.055f * std::pow(v, 1.0f / 2.4f) - 0.055f;
   return static_cast<unsigned char>(std::clamp(int(s * 255.0f + 0.5f), 0, 255));
+}
+
+namespace {
+
+// srgb8 by table, the same bytes as srgb8_reference for every float: `lower[k]` is the smallest
+// value in [0, 1] whose code is >= k (found by bisection over the float bit patterns, in which
+// order the reference is monotonic), and `base[b]` the code of b / kBuckets. The sRGB curve rises
+// at most 0.8 codes over a bucket, so one comparison with the next bound finishes it.
+struct Srgb8Table {
+  static constexpr int kBuckets = 4096;
+  float lower[257];
+  unsigned char base[kBuckets + 1];
+  Srgb8Table() {
+    const uint32_t one = std::bit_cast<uint32_t>(1.0f);
+    lower[0] = 0.0f;
+    for (int k = 1; k <= 255; ++k) {
+      uint32_t lo = 0, hi = one;  // srgb8(bits lo) < k <= srgb8(bits hi)
+      while (hi - lo > 1) {
+        const uint32_t mid = lo + (hi - lo) / 2;
+        (srgb8_reference(std::bit_cast<float>(mid)) >= k ? hi : lo) = mid;
+      }
+      lower[k] = std::bit_cast<float>(hi);
+    }
+    lower[256] = std::numeric_limits<float>::infinity();
+    for (int b = 0; b <= kBuckets; ++b) base[b] = srgb8_reference(float(b) / float(kBuckets));
+  }
+};
+const Srgb8Table kSrgb8;
+
+}  // namespace
+
+unsigned char srgb8(float ldr) {
+  const float v = to_ldr(ldr, 1.0f);  // [0, 1], NaN to 0
+  const int k = kSrgb8.base[int(v * float(Srgb8Table::kBuckets))];
+  return static_cast<unsigned char>(k + int(v >= kSrgb8.lower[k + 1]));
 }
 
 namespace {

@@ -138,8 +138,15 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
   return hex64(fnv1a64(s));
 }
 
-// Buffers of one band, accounted in the budget: the previous preview's rows (the paper's fold)
-// and two sets of output planes, so the writers stream band b to disk while band b+1 is filtered.
+// The preview's channels: the running mean's hi part, and where a later sweep folds into it (the
+// paper's progressive preview) its lo part too; elsewhere the lo part is 0 or not kept, and left
+// out of the file.
+const std::vector<std::string> kPreviewFoldChannels = {"R", "G", "B", "fold.R", "fold.G", "fold.B"};
+const std::vector<std::string> kPreviewChannels = {"R", "G", "B"};
+
+// Buffers of one band, accounted in the budget: the previous preview's rows (the paper's fold
+// only) and two sets of output planes, so the writers stream band b to disk while band b+1 is
+// filtered.
 struct BandBuffers {
   int W = 0, B = 0;
   // The band's outputs: preview, 6 planes (the running mean's hi R,G,B and lo R,G,B); average, 3.
@@ -147,23 +154,27 @@ struct BandBuffers {
     std::vector<float> preview, average;
     std::vector<unsigned char> png_preview, png_average;
   };
-  std::vector<float> prev;  // 6 planes, as the preview
+  std::vector<float> prev;  // 6 planes, as the preview (folds only)
   Out out[2];
-  // The band's planes, what the four writers hold while the sweep streams into them, and the
-  // decode buffers of the previous preview's reader (the paper's fold: the preview this builder
-  // wrote, so in chunks of the same compression; bands need not line up with its chunks).
-  static size_t bytes_for(int W, int B, Compression previews) {
-    return size_t(W) * size_t(B) * (6 * sizeof(float) + 2 * (9 * sizeof(float) + 2 * 3)) +
-           ExrWriter::buffer_bytes(W, 6, previews) + ExrWriter::buffer_bytes(W, 3, previews) +
-           PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
-                                    is_zip(previews)) +
-           2 * PngWriter::buffer_bytes(W);
+  // The band's planes, what the four writers hold while the sweep streams into them, and where
+  // the sweep folds, the previous preview's rows and its reader's decode buffers (the preview
+  // this builder wrote, so in chunks of the same compression; bands need not line up with its
+  // chunks).
+  static size_t bytes_for(int W, int B, Compression previews, bool folds) {
+    const int preview_channels = folds ? 6 : 3;
+    return size_t(W) * size_t(B) * (2 * (9 * sizeof(float) + 2 * 3)) +
+           ExrWriter::buffer_bytes(W, preview_channels, previews) +
+           ExrWriter::buffer_bytes(W, 3, previews) + 2 * PngWriter::buffer_bytes(W) +
+           (folds ? size_t(W) * size_t(B) * 6 * sizeof(float) +
+                        PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
+                                                 is_zip(previews))
+                  : 0);
   }
-  void allocate(int w, int b) {
+  void allocate(int w, int b, bool folds) {
     W = w;
     B = b;
     const size_t n = size_t(w) * size_t(b);
-    prev.assign(6 * n, 0.f);
+    if (folds) prev.assign(6 * n, 0.f);
     for (Out& o : out) {
       o.preview.assign(6 * n, 0.f);
       o.average.assign(3 * n, 0.f);
@@ -324,7 +335,7 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const
   for (auto& p : passes) headers.push_back(p.header);
   const int W = passes[0].header.data_window.width();
   return BandCache::bytes_for(headers, common_channels(passes), params_.margin(mode_), 1) +
-         BandBuffers::bytes_for(W, 1, previews_) +
+         BandBuffers::bytes_for(W, 1, previews_, folds()) +
          kernels_bytes(params_, mode_, int(passes.size()), W, 1);
 }
 
@@ -350,7 +361,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   // Memory plan: the tallest band (<= 256 rows) whose cache, buffers and the kernels' working
   // memory (per worker thread) fit the budget.
   auto need = [&](int b) {
-    return BandCache::bytes_for(headers, want, R, b) + BandBuffers::bytes_for(W, b, previews_) +
+    return BandCache::bytes_for(headers, want, R, b) +
+           BandBuffers::bytes_for(W, b, previews_, folds()) +
            kernels_bytes(params_, mode_, K, W, b);
   };
   if (need(1) > mem_bytes_)
@@ -372,8 +384,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   st.budget_bytes = mem_bytes_;
   BandCache cache(headers, shifts, want, R, B);
   BandBuffers buf;
-  buf.allocate(W, B);
-  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_) +
+  buf.allocate(W, B, folds());
+  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_, folds()) +
                             kernels_bytes(params_, mode_, K, W, B);
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
@@ -393,8 +405,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
                    {kAttrInputs, inputs_signature(passes, size_t(K), params_, mode_)}};
   const std::vector<std::pair<std::string, std::string>> text = {
       {"shiftstack:passes", std::to_string(K)}, {"shiftstack:mode", filter::mode_name(mode_)}};
+  const int preview_planes = folds() ? 6 : 3;
   ExrWriter preview_exr((dir / "preview.exr").string(), W, H,
-                        {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, previews_, attrs);
+                        folds() ? kPreviewFoldChannels : kPreviewChannels, previews_, attrs);
   ExrWriter average_exr((dir / "average.exr").string(), W, H, {"R", "G", "B"}, previews_, attrs);
   PngWriter preview_png((dir / "preview.png").string(), W, H, text);
   PngWriter average_png((dir / "average.png").string(), W, H, text);
@@ -410,7 +423,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     const int r0 = w0 - image.y0, r1 = w1 - image.y0;
     g.run([&, o, r0, r1] {
       const float* pp[6];
-      for (int c = 0; c < 6; ++c) pp[c] = buf.plane(o->preview, c);
+      for (int c = 0; c < preview_planes; ++c) pp[c] = buf.plane(o->preview, c);
       timed(write_s, [&] { preview_exr.write_rows(r0, r1, pp, size_t(W)); });
     });
     g.run([&, o, r0, r1] {
@@ -447,8 +460,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     if (prev) {
       float* dst[6];
       for (int c = 0; c < 6; ++c) dst[c] = buf.plane(buf.prev, c);
-      prev->read_named_rows(y0 - image.y0, y1 - image.y0,
-                            {"R", "G", "B", "fold.R", "fold.G", "fold.B"}, dst, size_t(W));
+      prev->read_named_rows(y0 - image.y0, y1 - image.y0, kPreviewFoldChannels, dst, size_t(W));
     }
     const int tiles = band_tiles(image, y0, y1);
     all_tiles.fetch_add(tiles);

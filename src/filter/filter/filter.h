@@ -199,8 +199,10 @@ inline float to_ldr(float v, float exposure) {
   const float x = v * exposure;
   return x > 0.0f ? (x < 1.0f ? x : 1.0f) : 0.0f;  // NaN fails x > 0 and maps to 0
 }
-// sRGB transfer of an LDR value in [0, 1] to 8 bits.
+// sRGB transfer of an LDR value in [0, 1] to 8 bits (clamped first, NaN to 0): by table, the same
+// bytes as the direct formula, srgb8_reference, for every float (tested).
 unsigned char srgb8(float ldr);
+unsigned char srgb8_reference(float ldr);
 
 // Running average: mean_k = mean_{k-1} + (x - mean_{k-1}) / k, k counted from 1.
 inline float fold_mean(float mean, float x, int k) {

@@ -54,7 +54,7 @@ class ExrWriter {
   std::unique_ptr<Impl> impl_;
 };
 
-// Writes an 8-bit RGB PNG (through OpenImageIO) row band by row band, atomically.
+// Writes an 8-bit RGB PNG (libpng) row band by row band, atomically.
 class PngWriter {
  public:
   PngWriter(const std::string& path, int width, int height,
