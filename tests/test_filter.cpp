@@ -20,6 +20,14 @@ using namespace shiftstack;
 using namespace shiftstack::filter;
 
 namespace {
+// The regions of a grid of ts x ts tiles over a W x H image (the last row and column clipped).
+std::vector<Region> tile_grid(int W, int H, int ts) {
+  std::vector<Region> tiles;
+  for (int y = 0; y < H; y += ts)
+    for (int x = 0; x < W; x += ts)
+      tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
+  return tiles;
+}
 
 // k random passes over a WxH image: two regions with different features, noisy colour.
 std::vector<PlanarImage> random_passes(int k, int W, int H, unsigned seed, bool with_sky = true) {
@@ -173,10 +181,7 @@ TEST(FilterKernel, TilingDoesNotChangeABit) {
     filter_tile(p, views, 2, Features{}, image, whole.tile);
     for (int ts : {1, 5, 16}) {
       Out tiled(image);
-      std::vector<Region> tiles;
-      for (int y = 0; y < H; y += ts)
-        for (int x = 0; x < W; x += ts)
-          tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
+      const std::vector<Region> tiles = tile_grid(W, H, ts);
       tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
         TileOut o = tiled.tile;
         o.region = tiles[t];
@@ -368,13 +373,19 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         for (int fm = 0; fm < 8; ++fm) {
           const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
           const Region image = Region::of_size(W, H);
-          Out fast(image), ref(image);
-          adaptive_tile(p, views, f, image, fast.tile);
-          adaptive_tile_reference(p, views, f, image, ref.tile);
-          EXPECT_LE(max_rel_diff(fast, ref), 2e-4f)
-              << "seed " << seed << " r " << radius << " patch " << patch << " features " << fm;
-          for (int c = 0; c < 3; ++c)
-            for (float v : fast.p[c]) ASSERT_TRUE(std::isfinite(v));
+          // B as a weighted mean (order 0) and as a weighted plane (order 1; the features only
+          // change candidate A, so two of their sets suffice)
+          for (int order = 0; order <= (p.resample > 0.0f && fm % 7 == 0 ? 2 : 0); ++order) {
+            p.resample_order = order;
+            Out fast(image), ref(image);
+            adaptive_tile(p, views, f, image, fast.tile);
+            adaptive_tile_reference(p, views, f, image, ref.tile);
+            EXPECT_LE(max_rel_diff(fast, ref), 2e-4f)
+                << "seed " << seed << " r " << radius << " patch " << patch << " features " << fm
+                << " order " << order;
+            for (int c = 0; c < 3; ++c)
+              for (float v : fast.p[c]) ASSERT_TRUE(std::isfinite(v));
+          }
         }
       }
 }
@@ -395,38 +406,37 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
       }
   std::vector<PassShift> constant;
   for (Shift s : random_shifts(K, 3)) constant.push_back(s);
-  for (const auto& shifts : {constant, testutil::sobol_shifts(K, 77)}) {
-    auto views = views_of(imgs, shifts);
-    FilterParams p;
-    p.shortcuts = false;
-    const Region image = Region::of_size(W, H);
-    Out whole(image);
-    adaptive_tile(p, views, Features{}, image, whole.tile);
-    p.shortcuts = true;
-    for (int ts : {1, 5, 16}) {
-      Out tiled(image);
-      std::vector<Region> tiles;
-      for (int y = 0; y < H; y += ts)
-        for (int x = 0; x < W; x += ts)
-          tiles.push_back(Region{x, y, std::min(W, x + ts), std::min(H, y + ts)});
-      std::atomic<int> constant_tiles{0}, albedo_left_out{0};
-      tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
-        TileOut o = tiled.tile;
-        o.region = tiles[t];
-        for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + tiles[t].y0 * W + tiles[t].x0;
-        const TileWork w = adaptive_tile(p, views, Features{}, image, o);
-        constant_tiles += w.constant_colour;
-        albedo_left_out += !w.terms.albedo;
-      });
-      if (ts == 1) {
-        EXPECT_GT(constant_tiles.load(), 0);
-        EXPECT_GT(albedo_left_out.load(), constant_tiles.load());
+  for (const auto& shifts : {constant, testutil::sobol_shifts(K, 77)})
+    for (int order : {0, 1, 2}) {
+      auto views = views_of(imgs, shifts);
+      FilterParams p;
+      p.resample_order = order;
+      p.shortcuts = false;
+      const Region image = Region::of_size(W, H);
+      Out whole(image);
+      adaptive_tile(p, views, Features{}, image, whole.tile);
+      p.shortcuts = true;
+      for (int ts : {1, 5, 16}) {
+        Out tiled(image);
+        const std::vector<Region> tiles = tile_grid(W, H, ts);
+        std::atomic<int> constant_tiles{0}, albedo_left_out{0};
+        tbb::parallel_for(size_t(0), tiles.size(), [&](size_t t) {
+          TileOut o = tiled.tile;
+          o.region = tiles[t];
+          for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + tiles[t].y0 * W + tiles[t].x0;
+          const TileWork w = adaptive_tile(p, views, Features{}, image, o);
+          constant_tiles += w.constant_colour;
+          albedo_left_out += !w.terms.albedo;
+        });
+        if (ts == 1) {
+          EXPECT_GT(constant_tiles.load(), 0);
+          EXPECT_GT(albedo_left_out.load(), constant_tiles.load());
+        }
+        for (int c = 0; c < 3; ++c)
+          ASSERT_EQ(whole.p[c], tiled.p[c])
+              << "tile size " << ts << " per pixel " << shifts[0].per_pixel << " order " << order;
       }
-      for (int c = 0; c < 3; ++c)
-        ASSERT_EQ(whole.p[c], tiled.p[c])
-            << "tile size " << ts << " per pixel " << shifts[0].per_pixel;
     }
-  }
 }
 
 TEST(AdaptiveKernel, LargeRadiusSplitsTheTileWithoutChangingABit) {
@@ -552,55 +562,106 @@ TEST(AdaptiveKernel, ColourAndDepthScaleFree) {
 }
 
 TEST(AdaptiveKernel, ResamplingRecoversDetailTheShiftsBlurAndLeavesNoiseAlone) {
-  // A bar of 1/3 px against a dark ground, rendered as N = 16 passes with Hammersley shifts:
-  // each pass's pixel is the box of the bar at its shifted position, plus a little noise. Against
-  // the unshifted boxes the filtered passes alone show the shifts' blur; blending in the
-  // resampled passes must remove most of it. On a flat field of strong noise the blend must
-  // leave the filtered passes nearly as they are (the resampled passes are only noisier there).
-  const int W = 24, H = 12, K = 16;
+  // A bar of 1/3 px against a dark ground, rendered as N passes with Hammersley shifts: each
+  // pass's pixel is the box of the bar at its shifted position, plus a little noise. Against the
+  // unshifted boxes the filtered passes alone show the shifts' blur; blending in the resampled
+  // passes must remove most of it. On a flat field of strong noise the blend must leave the
+  // filtered passes nearly as they are (the resampled passes are only noisier there).
+  const int W = 24, H = 12;
   const double bar0 = 10.3, bar1 = 10.3 + 1.0 / 3.0;
   auto box = [&](double x0) {  // bar coverage of the pixel box [x0, x0 + 1)
     return std::max(0.0, std::min(x0 + 1.0, bar1) - std::max(x0, bar0));
   };
-  std::mt19937 rng(5);
-  std::normal_distribution<float> small(0.0f, 0.01f), strong(0.0f, 0.15f);
-  std::vector<PlanarImage> bar, flat;
-  std::vector<Shift> shifts;
-  for (int j = 0; j < K; ++j) {
-    const Shift s = hammersley_shift(j, K);
-    shifts.push_back(s);
-    PlanarImage a(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
-    PlanarImage b = a;
-    for (int y = 0; y < H; ++y)
-      for (int x = 0; x < W; ++x)
-        for (Channel c : {Channel::R, Channel::G, Channel::B}) {
-          a.at(c, x, y) = float(0.1 + 0.8 * box(x + double(s.x))) + small(rng);
-          b.at(c, x, y) = 0.5f + strong(rng);
-        }
-    bar.push_back(std::move(a));
-    flat.push_back(std::move(b));
+  for (int K : {4, 16}) {
+    std::mt19937 rng(5);
+    std::normal_distribution<float> small(0.0f, 0.01f), strong(0.0f, 0.15f);
+    std::vector<PlanarImage> bar, flat;
+    std::vector<Shift> shifts;
+    for (int j = 0; j < K; ++j) {
+      const Shift s = hammersley_shift(j, K);
+      shifts.push_back(s);
+      PlanarImage a(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+      PlanarImage b = a;
+      for (int y = 0; y < H; ++y)
+        for (int x = 0; x < W; ++x)
+          for (Channel c : {Channel::R, Channel::G, Channel::B}) {
+            a.at(c, x, y) = float(0.1 + 0.8 * box(x + double(s.x))) + small(rng);
+            b.at(c, x, y) = 0.5f + strong(rng);
+          }
+      bar.push_back(std::move(a));
+      flat.push_back(std::move(b));
+    }
+    const Region image = Region::of_size(W, H);
+    auto err = [&](const Out& o, const std::function<double(int)>& truth) {
+      double e = 0;
+      for (int y = 2; y < H - 2; ++y)
+        for (int x = 2; x < W - 2; ++x) e += std::pow(o.p[0][y * W + x] - truth(x), 2);
+      return e;
+    };
+    for (int order : {0, 1, 2}) {
+      auto filtered = [&](const std::vector<PlanarImage>& imgs, bool resample) {
+        FilterParams p;
+        p.resample_order = order;
+        if (!resample) p.resample = 0.0f;
+        Out o(image);
+        adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, o.tile);
+        return o;
+      };
+      auto bar_truth = [&](int x) { return 0.1 + 0.8 * box(x); };
+      const double off = err(filtered(bar, false), bar_truth),
+                   on = err(filtered(bar, true), bar_truth);
+      auto flat_truth = [](int) { return 0.5; };
+      const double f_off = err(filtered(flat, false), flat_truth);
+      const double f_on = err(filtered(flat, true), flat_truth);
+      // The plane alone (order 1) is not taken here: each half's passes sample one side of the
+      // pixel (Hammersley's even and odd points), so its halves' planes disagree by more than the
+      // blur it would remove at this noise; order 2 falls back to the weighted mean.
+      if (order == 1)
+        EXPECT_LT(on, 1.01 * off) << "N " << K << ": " << on << " " << off;
+      else
+        EXPECT_LT(on, (K == 16 ? 0.5 : 0.8) * off)
+            << "N " << K << " order " << order << ": " << on << " " << off;
+      EXPECT_LT(f_on, 1.15 * f_off)
+          << "N " << K << " order " << order << ": " << f_on << " " << f_off;
+    }
   }
+}
+
+// Candidate B of order 1 fits a plane to the samples where they were taken: on a noiseless
+// linear ramp (each shifted pixel is the ramp at its shifted centre, which is also its box mean)
+// it gives the unshifted pixels exactly, and the blend takes it, where the weighted mean (order
+// 0) keeps the bias of the shifts' mean position near the pixel.
+TEST(AdaptiveKernel, OrderOneResamplingIsExactOnALinearRamp) {
+  const int W = 20, H = 14;
   const Region image = Region::of_size(W, H);
-  auto err = [&](const Out& o, const std::function<double(int)>& truth) {
-    double e = 0;
-    for (int y = 2; y < H - 2; ++y)
-      for (int x = 2; x < W - 2; ++x) e += std::pow(o.p[0][y * W + x] - truth(x), 2);
-    return e;
-  };
-  auto filtered = [&](const std::vector<PlanarImage>& imgs, float resample) {
-    FilterParams p;
-    p.resample = resample;
-    Out o(image);
-    adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, o.tile);
-    return o;
-  };
-  auto bar_truth = [&](int x) { return 0.1 + 0.8 * box(x); };
-  const double off = err(filtered(bar, 0.0f), bar_truth), on = err(filtered(bar, 0.35f), bar_truth);
-  EXPECT_LT(on, 0.5 * off) << on << " " << off;
-  auto flat_truth = [](int) { return 0.5; };
-  const double f_off = err(filtered(flat, 0.0f), flat_truth);
-  const double f_on = err(filtered(flat, 0.35f), flat_truth);
-  EXPECT_LT(f_on, 1.15 * f_off) << f_on << " " << f_off;
+  auto ramp = [](double x, double y) { return 0.2 + 0.03 * x + 0.02 * y; };
+  for (int K : {4, 16}) {
+    std::vector<PlanarImage> imgs;
+    std::vector<Shift> shifts;
+    for (int j = 0; j < K; ++j) {
+      const Shift s = hammersley_shift(j, K);
+      shifts.push_back(s);
+      PlanarImage a(image, ChannelSet::of_groups({ChannelGroup::Color}));
+      for (int y = 0; y < H; ++y)
+        for (int x = 0; x < W; ++x)
+          for (Channel c : {Channel::R, Channel::G, Channel::B})
+            a.at(c, x, y) = float(ramp(x + 0.5 + double(s.x), y + 0.5 + double(s.y)));
+      imgs.push_back(std::move(a));
+    }
+    double worst[2] = {0, 0};
+    for (int order : {0, 1}) {
+      FilterParams p;
+      p.resample_order = order;
+      Out o(image);
+      adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, o.tile);
+      for (int y = 3; y < H - 3; ++y)
+        for (int x = 3; x < W - 3; ++x)
+          worst[order] =
+              std::max(worst[order], std::abs(o.p[0][y * W + x] - ramp(x + 0.5, y + 0.5)));
+    }
+    EXPECT_LT(worst[1], 2e-5) << "N " << K;
+    EXPECT_GT(worst[0], 10 * worst[1]) << "N " << K;
+  }
 }
 
 TEST(AdaptiveKernel, NeedsTwoPasses) {

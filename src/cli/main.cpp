@@ -131,6 +131,11 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "adaptive: blend in the passes resampled where they were taken, sigma = r / "
                   "N^(1/4) px, by errors estimated from two halves of the passes (0: off)")
       ->capture_default_str();
+  app->add_option("--resample-order", p.resample_order,
+                  "adaptive: the resampled passes' fit around each pixel: 0 weighted mean, 1 "
+                  "weighted plane (no first-order bias from the sample positions), 2 either, "
+                  "per pixel by their estimated errors")
+      ->capture_default_str();
   app->add_option("--blend-gamma", p.blend_gamma,
                   "adaptive: the resampled passes are taken where e_B < g e_A (softly)")
       ->capture_default_str();

@@ -519,6 +519,192 @@ SHIFTSTACK_CLONES void resample_row(bool per_pixel, int n, float gs, float qdx, 
     resample_row_t<false>(n, gs, qdx, qdy, sx, sy, inv_2s2, a0, a1, a2, r, g, b, n0, n1, n2, den);
 }
 
+// Candidate B of order 1 along a row: as resample_row, and beside the Gaussian-weighted sums of
+// the differences d = a - q (n*0) and of the weights (m0), those sums times the sample's position
+// relative to the centre (ex, ey: the offset plus the pass's shift there), n*x, n*y, and the
+// weights' second moments m1 .. m5 = sum w ex, w ey, w ex^2, w ex ey, w ey^2: the normal
+// equations of a weighted plane fit, solved per pixel by plane_row and fit_row.
+template <bool kPerPixel>
+[[gnu::always_inline]] inline void resample_row1_t(
+    int n, float gs, float ex0, float ey0, const float* __restrict sx, const float* __restrict sy,
+    float inv_2s2, const float* __restrict a0, const float* __restrict a1,
+    const float* __restrict a2, const float* __restrict r, const float* __restrict g,
+    const float* __restrict b, float* __restrict r0, float* __restrict rx, float* __restrict ry,
+    float* __restrict g0, float* __restrict gx, float* __restrict gy, float* __restrict b0,
+    float* __restrict bx, float* __restrict by, float* __restrict m0, float* __restrict m1,
+    float* __restrict m2, float* __restrict m3, float* __restrict m4, float* __restrict m5) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    float s = gs, ex = ex0, ey = ey0;
+    if constexpr (kPerPixel) {
+      ex = ex0 + sx[x];
+      ey = ey0 + sy[x];
+      s = exp_neg(clamp_arg((ex * ex + ey * ey) * inv_2s2));
+    }
+    const float t = r[x] + g[x] + b[x];
+    const bool ok = (t - t) == 0.0f;
+    const float w = s * (ok ? 1.0f : 0.0f);
+    const float dr = a0[x] - (ok ? r[x] : 0.0f), dg = a1[x] - (ok ? g[x] : 0.0f),
+                db = a2[x] - (ok ? b[x] : 0.0f);
+    const float wx = w * ex, wy = w * ey;
+    r0[x] += w * dr;
+    rx[x] += wx * dr;
+    ry[x] += wy * dr;
+    g0[x] += w * dg;
+    gx[x] += wx * dg;
+    gy[x] += wy * dg;
+    b0[x] += w * db;
+    bx[x] += wx * db;
+    by[x] += wy * db;
+    m0[x] += w;
+    m1[x] += wx;
+    m2[x] += wy;
+    m3[x] += wx * ex;
+    m4[x] += wx * ey;
+    m5[x] += wy * ey;
+  }
+}
+
+// Planes of one half's order-1 sums: numerators [k * 3 + c] (k = 0 plain, 1 times ex, 2 times
+// ey; c the channel), moments [m] (m0 .. m5 as above).
+struct Order1Planes {
+  float* num[9];
+  float* mom[6];
+};
+
+SHIFTSTACK_CLONES void resample_row1(bool per_pixel, int n, float gs, float ex0, float ey0,
+                                     const float* sx, const float* sy, float inv_2s2,
+                                     const float* a0, const float* a1, const float* a2,
+                                     const float* r, const float* g, const float* b,
+                                     const Order1Planes& o, size_t i) {
+  float* const* q = o.num;
+  float* const* m = o.mom;
+  if (per_pixel)
+    resample_row1_t<true>(n, gs, ex0, ey0, sx, sy, inv_2s2, a0, a1, a2, r, g, b, q[0] + i, q[3] + i,
+                          q[6] + i, q[1] + i, q[4] + i, q[7] + i, q[2] + i, q[5] + i, q[8] + i,
+                          m[0] + i, m[1] + i, m[2] + i, m[3] + i, m[4] + i, m[5] + i);
+  else
+    resample_row1_t<false>(n, gs, ex0, ey0, sx, sy, inv_2s2, a0, a1, a2, r, g, b, q[0] + i,
+                           q[3] + i, q[6] + i, q[1] + i, q[4] + i, q[7] + i, q[2] + i, q[5] + i,
+                           q[8] + i, m[0] + i, m[1] + i, m[2] + i, m[3] + i, m[4] + i, m[5] + i);
+}
+
+// The value at the centre of the weighted plane fit d ~ c0 + cx ex + cy ey is k0 n0 + k1 nx +
+// k2 ny, n0 = sum w d, nx = sum w ex d, ny = sum w ey d, with k the first row of the inverse of
+// the moments' matrix (Cramer's rule on the normal equations). Where the sample positions hardly
+// fix a plane (det(M) under 1e-3 m0 m3 m5: their weighted spread nearly collinear), the weighted
+// mean n0 / m0. m0 > 0 is the caller's.
+inline void plane_coefficients(const double m[6], double k[3]) {
+  const double c00 = m[3] * m[5] - m[4] * m[4], c01 = m[4] * m[2] - m[1] * m[5],
+               c02 = m[1] * m[4] - m[3] * m[2];
+  const double det = m[0] * c00 + m[1] * c01 + m[2] * c02;
+  if (!(det > 1e-3 * m[0] * m[3] * m[5])) {
+    k[0] = 1.0 / m[0];
+    k[1] = k[2] = 0.0;
+    return;
+  }
+  k[0] = c00 / det;
+  k[1] = c01 / det;
+  k[2] = c02 / det;
+}
+inline double plane_intercept(const double m[6], double n0, double nx, double ny) {
+  double k[3];
+  plane_coefficients(m, k);
+  return k[0] * n0 + k[1] * nx + k[2] * ny;
+}
+
+// The mean colour of the passes' finite samples over region r (relative to each pixel's first
+// one, as compute_stats forms it; 0 where none) into m[c], r.width() floats per row.
+void mean_colour(const std::vector<PassView>& passes, const Region& r, float* const m[3]) {
+  const int K = int(passes.size()), n = r.width();
+  std::vector<float> ok(size_t(K) * n), cnt(n), ref(n), have(n), sum(n);
+  for (int y = r.y0; y < r.y1; ++y) {
+    std::fill(cnt.begin(), cnt.end(), 0.0f);
+    for (int j = 0; j < K; ++j) {
+      const PassView& pv = passes[j];
+      const int off = r.x0 - pv.x_origin;
+      finite_row(n, pv.row(Channel::R, y) + off, pv.row(Channel::G, y) + off,
+                 pv.row(Channel::B, y) + off, ok.data() + size_t(j) * n, cnt.data());
+    }
+    for (int c = 0; c < 3; ++c) {
+      std::fill(ref.begin(), ref.end(), 0.0f);
+      std::fill(have.begin(), have.end(), 0.0f);
+      std::fill(sum.begin(), sum.end(), 0.0f);
+      for (int j = 0; j < K; ++j)
+        mean_row(n, passes[j].row(channel_at(c), y) + (r.x0 - passes[j].x_origin),
+                 ok.data() + size_t(j) * n, ref.data(), have.data(), sum.data());
+      float* row = m[c] + size_t(y - r.y0) * n;
+      for (int x = 0; x < n; ++x) row[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
+    }
+  }
+}
+
+// o[x] += a[x] along a row (vectorised).
+SHIFTSTACK_CLONES void add_row(int n, const float* __restrict a, float* __restrict o) {
+  for (int x = 0; x < n; ++x) o[x] += a[x];  // [vectorised]
+}
+
+// Sums of `planes` planes e (over region src, row-major, one after the other) over the (2S + 1)^2
+// pixels around each pixel of dst that lie in src (src must hold every such pixel inside the
+// image), into out (planes of dst's size): along rows, then columns, each in ascending order, so
+// a pixel's sums do not depend on the tile.
+void window_sums(int planes, const float* e, const Region& src, const Region& dst, int S,
+                 float* out) {
+  const int sw = src.width(), sh = src.height(), n = dst.width();
+  const size_t sn = size_t(src.area()), dn = size_t(dst.area());
+  // Adding the offsets in ascending order, 0 for those outside src: the same bits as a sum over
+  // the pixels inside (x + 0 is x, and the first term lands on 0 exactly), and it vectorises.
+  std::vector<float> hsum(size_t(planes) * sh * n, 0.0f);
+  for (int k = 0; k < planes; ++k)
+    for (int y = 0; y < sh; ++y) {
+      const float* row = e + k * sn + size_t(y) * sw;
+      float* h = hsum.data() + (size_t(k) * sh + y) * n;
+      for (int d = -S; d <= S; ++d) {
+        // dst column x reads src column x + d (relative to src.x0) where it lies inside src
+        const int xa = std::max(dst.x0, src.x0 - d), xb = std::min(dst.x1, src.x1 - d);
+        if (xa >= xb) continue;
+        add_row(xb - xa, row + (xa + d - src.x0), h + (xa - dst.x0));
+      }
+    }
+  for (int k = 0; k < planes; ++k)
+    for (int y = dst.y0; y < dst.y1; ++y) {
+      float* o = out + k * dn + size_t(y - dst.y0) * n;
+      std::fill_n(o, n, 0.0f);
+      const int y0 = std::max(src.y0, y - S), y1 = std::min(src.y1, y + S + 1);
+      for (int yy = y0; yy < y1; ++yy)
+        add_row(n, hsum.data() + (size_t(k) * sh + (yy - src.y0)) * n, o);
+    }
+}
+
+// plane_coefficients along a row of moment planes (float in, double inside, float out),
+// branch-free so it vectorises: where det(M) is under the bound (or m0 is 0), k = (1 / m0, 0, 0).
+SHIFTSTACK_CLONES void plane_row(int n, const float* __restrict m0, const float* __restrict m1,
+                                 const float* __restrict m2, const float* __restrict m3,
+                                 const float* __restrict m4, const float* __restrict m5,
+                                 float* __restrict k0, float* __restrict k1, float* __restrict k2) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double a0 = m0[x], a1 = m1[x], a2 = m2[x], a3 = m3[x], a4 = m4[x], a5 = m5[x];
+    const double c00 = a3 * a5 - a4 * a4, c01 = a4 * a2 - a1 * a5, c02 = a1 * a4 - a3 * a2;
+    const double det = a0 * c00 + a1 * c01 + a2 * c02;
+    const bool ok = det > 1e-3 * a0 * a3 * a5;
+    const double inv = 1.0 / (ok ? det : 1.0), mean = 1.0 / (a0 > 0.0 ? a0 : 1.0);
+    k0[x] = float(ok ? c00 * inv : mean);
+    k1[x] = float(ok ? c01 * inv : 0.0);
+    k2[x] = float(ok ? c02 * inv : 0.0);
+  }
+}
+// One channel's weighted mean (n0 / m0) and plane value (k . n) along a row; 0 where m0 is 0.
+SHIFTSTACK_CLONES void fit_row(int n, const float* __restrict m0, const float* __restrict k0,
+                               const float* __restrict k1, const float* __restrict k2,
+                               const float* __restrict n0, const float* __restrict nx,
+                               const float* __restrict ny, float* __restrict mean,
+                               float* __restrict plane) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool ok = m0[x] > 0.0f;
+    mean[x] = ok ? n0[x] / (ok ? m0[x] : 1.0f) : 0.0f;
+    plane[x] = ok ? k0[x] * n0[x] + k1[x] * nx[x] + k2[x] * ny[x] : 0.0f;
+  }
+}
+
 // Candidate A (the passes filtered with the adaptive weights) over out.region: their LDR mean
 // into out, or with `sums` the per-half sums into it (out.rgb unused).
 TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -840,11 +1026,30 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const TileWork work = adaptive_core(p, passes, f, image, grown, &hs);
   const float E = p.exposure;
 
-  // Candidate B per half: numerators relative to the mean colour, and the sums of the Gaussian.
+  // Candidate B. Order 0: per half the Gaussian-weighted sums of the samples relative to the mean
+  // colour, over `big`. Orders 1 and 2: the sums of resample_row1 (which hold order 0's too),
+  // relative to the mean colour, over `bb`: `big` for order 1; for order 2, which takes the
+  // weighted mean or the plane by their errors summed around every pixel of `big`, `big` grown by
+  // those sums' reach.
+  const int order = p.resample_order, S = FilterParams::kSelectRadius;
+  const Region bb = order == 2 ? o.expand(2 * S).intersect(image) : big;
+  const int bbw = bb.width();
+  const size_t bbn = size_t(bb.area());
   const double sb = double(p.resample) / std::pow(double(K), 0.25);
   const float inv_2s2 = float(1.0 / (2.0 * sb * sb));
-  const detail::ShiftPlanes shifts(passes, big.expand(Rb).intersect(image));
-  std::vector<float> bnum(6 * bn, 0.0f), bden(2 * bn, 0.0f);
+  const detail::ShiftPlanes shifts(passes, bb.expand(Rb).intersect(image));
+  std::vector<float> bnum(order == 0 ? 6 * bn : 0, 0.0f), bden(order == 0 ? 2 * bn : 0, 0.0f),
+      b1(order ? 33 * bbn : 0, 0.0f);
+  Order1Planes o1[2];
+  float* bmean[3] = {hs.mean[0], hs.mean[1], hs.mean[2]};  // the reference colour of B's sums
+  if (order) {
+    for (int h = 0; h < 2; ++h) {
+      for (int k = 0; k < 9; ++k) o1[h].num[k] = b1.data() + (size_t(h) * 15 + k) * bbn;
+      for (int m = 0; m < 6; ++m) o1[h].mom[m] = b1.data() + (size_t(h) * 15 + 9 + m) * bbn;
+    }
+    for (int c = 0; c < 3; ++c) bmean[c] = b1.data() + (30 + size_t(c)) * bbn;
+    mean_colour(passes, bb, bmean);
+  }
   // The Gaussian of each (pass, offset) for constant shifts. An offset whose weight stays under
   // 1e-7 of the largest of its half adds nothing a float sum keeps, and is skipped (the centre
   // offset never is): with many passes sigma is small and few offsets count. With per-pixel
@@ -875,34 +1080,133 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
       for (int dx = -Rb; dx <= Rb; ++dx) {
         const float gs = gtab[(size_t(j) * Db + (dy + Rb)) * Db + (dx + Rb)];
         if (gs < 1e-7f * gmax[h] && (dx != 0 || dy != 0)) continue;
-        for (int y = big.y0; y < big.y1; ++y) {
+        for (int y = bb.y0; y < bb.y1; ++y) {
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;
-          const int xa = std::max(big.x0, image.x0 - dx), xb = std::min(big.x1, image.x1 - dx);
+          const int xa = std::max(bb.x0, image.x0 - dx), xb = std::min(bb.x1, image.x1 - dx);
           if (xa >= xb) continue;
-          const size_t i = size_t(y - big.y0) * bw + size_t(xa - big.x0);
+          const size_t i = size_t(y - bb.y0) * bbw + size_t(xa - bb.x0);
           const int off = xa + dx - v.x_origin;
-          resample_row(shifts.per_pixel, xb - xa, gs, float(dx), float(dy),
-                       shifts.per_pixel ? shifts.x(j, xa + dx, yq) : nullptr,
-                       shifts.per_pixel ? shifts.y(j, xa + dx, yq) : nullptr, inv_2s2,
-                       hs.mean[0] + i, hs.mean[1] + i, hs.mean[2] + i, v.row(Channel::R, yq) + off,
-                       v.row(Channel::G, yq) + off, v.row(Channel::B, yq) + off,
-                       bnum.data() + (h * 3 + 0) * bn + i, bnum.data() + (h * 3 + 1) * bn + i,
-                       bnum.data() + (h * 3 + 2) * bn + i, bden.data() + h * bn + i);
+          const float* sx = shifts.per_pixel ? shifts.x(j, xa + dx, yq) : nullptr;
+          const float* sy = shifts.per_pixel ? shifts.y(j, xa + dx, yq) : nullptr;
+          const float *r = v.row(Channel::R, yq) + off, *g = v.row(Channel::G, yq) + off,
+                      *b = v.row(Channel::B, yq) + off;
+          if (order) {
+            const float ex0 = float(dx) + (shifts.per_pixel ? 0.0f : v.shift.constant.x),
+                        ey0 = float(dy) + (shifts.per_pixel ? 0.0f : v.shift.constant.y);
+            resample_row1(shifts.per_pixel, xb - xa, gs, ex0, ey0, sx, sy, inv_2s2, bmean[0] + i,
+                          bmean[1] + i, bmean[2] + i, r, g, b, o1[h], i);
+          } else {
+            resample_row(shifts.per_pixel, xb - xa, gs, float(dx), float(dy), sx, sy, inv_2s2,
+                         bmean[0] + i, bmean[1] + i, bmean[2] + i, r, g, b,
+                         bnum.data() + (h * 3 + 0) * bn + i, bnum.data() + (h * 3 + 1) * bn + i,
+                         bnum.data() + (h * 3 + 2) * bn + i, bden.data() + h * bn + i);
+          }
         }
       }
   }
 
+  // Orders 1 and 2: per half h the HDR values relative to the mean colour of the weighted mean
+  // (rel[h][0][c]) and of the plane (rel[h][1][c]) over bb (h = 0, 1) and over big (h = 2, both
+  // halves' sums), and the sums of the weights w[h].
+  std::vector<float> fitp(order ? 21 * bbn : 0);
+  auto rel = [&](int h, int plane, int c) { return fitp.data() + ((h * 2 + plane) * 3 + c) * bbn; };
+  auto wsum = [&](int h) { return fitp.data() + (18 + size_t(h)) * bbn; };
+  if (order) {
+    std::vector<float> mom2[6], num2[9];  // both halves' sums over big
+    for (auto& v : mom2) v.resize(bn);
+    for (auto& v : num2) v.resize(bn);
+    for (int y = big.y0; y < big.y1; ++y)
+      for (int x = big.x0; x < big.x1; ++x) {
+        const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0),
+                     ib = size_t(y - bb.y0) * bbw + size_t(x - bb.x0);
+        for (int q = 0; q < 6; ++q) mom2[q][i] = o1[0].mom[q][ib] + o1[1].mom[q][ib];
+        for (int q = 0; q < 9; ++q) num2[q][i] = o1[0].num[q][ib] + o1[1].num[q][ib];
+      }
+    for (int h = 0; h < 3; ++h) {
+      const size_t n = h < 2 ? bbn : bn;  // pixels: bb's, or big's for both halves
+      const float* const* mo = h < 2 ? o1[h].mom : nullptr;
+      std::vector<float> k0(n), k1(n), k2(n);
+      const float* m[6];
+      for (int q = 0; q < 6; ++q) m[q] = h < 2 ? mo[q] : mom2[q].data();
+      plane_row(int(n), m[0], m[1], m[2], m[3], m[4], m[5], k0.data(), k1.data(), k2.data());
+      std::copy_n(m[0], n, wsum(h));
+      for (int c = 0; c < 3; ++c) {
+        const float* n0 = h < 2 ? o1[h].num[c] : num2[c].data();
+        const float* nx = h < 2 ? o1[h].num[3 + c] : num2[3 + c].data();
+        const float* ny = h < 2 ? o1[h].num[6 + c] : num2[6 + c].data();
+        fit_row(int(n), m[0], k0.data(), k1.data(), k2.data(), n0, nx, ny, rel(h, 0, c),
+                rel(h, 1, c));
+      }
+    }
+  }
+  // Order 2: the errors of the weighted mean against the other half's plane, and of the plane
+  // against the other half's (as A's and B's below), per pixel of bb, summed around every pixel
+  // of big: their blend beta1 takes the plane where its noise costs less than the mean's bias.
+  std::vector<float> beta1;
+  if (order == 2) {
+    std::vector<float> e1(2 * bbn, 0.0f);
+    for (size_t i = 0; i < bbn; ++i) {
+      if (!(wsum(0)[i] > 0.0f && wsum(1)[i] > 0.0f)) continue;
+      float e0 = 0.0f, ep = 0.0f;
+      for (int c = 0; c < 3; ++c) {
+        const float m = bmean[c][i];
+        const float p0 = to_ldr(m - rel(0, 0, c)[i], E), p1 = to_ldr(m - rel(1, 0, c)[i], E);
+        const float q0 = to_ldr(m - rel(0, 1, c)[i], E), q1 = to_ldr(m - rel(1, 1, c)[i], E);
+        e0 += rel_err2(p0, q1) + rel_err2(p1, q0);
+        ep += rel_err2(q0, q1) + rel_err2(q1, q0);
+      }
+      e1[i] = e0;
+      e1[bbn + i] = ep;
+    }
+    std::vector<float> sums(2 * bn);
+    window_sums(2, e1.data(), bb, big, S, sums.data());
+    beta1.resize(bn);
+    for (size_t i = 0; i < bn; ++i) beta1[i] = blend_beta(p, sums[i], sums[bn + i]);
+  }
+
+  // B over big: per half (2: both) its LDR value and its sum of weights.
+  std::vector<float> bl(12 * bn, 0.0f);
+  auto bval = [&](int h, int c) { return bl.data() + (size_t(h) * 3 + c) * bn; };
+  auto bwt = [&](int h) { return bl.data() + (9 + size_t(h)) * bn; };
+  for (int y = big.y0; y < big.y1; ++y)
+    for (int x = big.x0; x < big.x1; ++x) {
+      const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
+      if (order == 0) {
+        const float d0 = bden[i], d1 = bden[bn + i], d = d0 + d1;
+        bwt(0)[i] = d0;
+        bwt(1)[i] = d1;
+        bwt(2)[i] = d;
+        for (int c = 0; c < 3; ++c) {
+          const float m = hs.mean[c][i];
+          if (d0 > 0.0f) bval(0, c)[i] = to_ldr(m - bnum[c * bn + i] / d0, E);
+          if (d1 > 0.0f) bval(1, c)[i] = to_ldr(m - bnum[(3 + c) * bn + i] / d1, E);
+          if (d > 0.0f)
+            bval(2, c)[i] = to_ldr(m - (bnum[c * bn + i] + bnum[(3 + c) * bn + i]) / d, E);
+        }
+        continue;
+      }
+      const size_t ib = size_t(y - bb.y0) * bbw + size_t(x - bb.x0);
+      const float t = order == 2 ? beta1[i] : 1.0f;
+      for (int h = 0; h < 3; ++h) {
+        const size_t k = h < 2 ? ib : i;  // halves over bb, both over big
+        bwt(h)[i] = wsum(h)[k];
+        if (!(wsum(h)[k] > 0.0f)) continue;
+        for (int c = 0; c < 3; ++c) {
+          const float r0 = rel(h, 0, c)[k], r1 = rel(h, 1, c)[k];
+          bval(h, c)[i] = to_ldr(bmean[c][ib] - (r0 + t * (r1 - r0)), E);
+        }
+      }
+    }
+
   // Errors of each candidate against the other half's B, per pixel of the grown tile.
   std::vector<float> err(2 * bn, 0.0f);  // e_A, then e_B
   for (size_t i = 0; i < bn; ++i) {
-    const float u0 = hs.used[0][i], u1 = hs.used[1][i], d0 = bden[i], d1 = bden[bn + i];
+    const float u0 = hs.used[0][i], u1 = hs.used[1][i], d0 = bwt(0)[i], d1 = bwt(1)[i];
     if (!(u0 > 0.0f && u1 > 0.0f && d0 > 0.0f && d1 > 0.0f)) continue;
     float ea = 0.0f, eb = 0.0f;
     for (int c = 0; c < 3; ++c) {
-      const float m = hs.mean[c][i];
-      const float b0 = to_ldr(m - bnum[c * bn + i] / d0, E);
-      const float b1 = to_ldr(m - bnum[(3 + c) * bn + i] / d1, E);
+      const float b0 = bval(0, c)[i], b1 = bval(1, c)[i];
       const float a0 = hs.ldr[0][c][i] / u0, a1 = hs.ldr[1][c][i] / u1;
       ea += rel_err2(a0, b1) + rel_err2(a1, b0);
       eb += rel_err2(b0, b1) + rel_err2(b1, b0);
@@ -911,39 +1215,23 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
     err[bn + i] = eb;
   }
   // Summed over the 5x5 pixels around each pixel of the tile (rows, then columns, in order).
-  const int S = FilterParams::kSelectRadius, n = o.width();
-  std::vector<float> hsum(2 * size_t(big.height()) * n, 0.0f);
-  for (int y = big.y0; y < big.y1; ++y)
+  std::vector<float> esum(2 * size_t(o.area()));
+  window_sums(2, err.data(), big, o, S, esum.data());
+  const size_t on = size_t(o.area());
+  for (int y = o.y0; y < o.y1; ++y)
     for (int x = o.x0; x < o.x1; ++x) {
-      const int x0 = std::max(big.x0, x - S), x1 = std::min(big.x1, x + S + 1);
-      for (int e = 0; e < 2; ++e) {
-        float sum = 0.0f;
-        for (int xx = x0; xx < x1; ++xx)
-          sum += err[e * bn + size_t(y - big.y0) * bw + (xx - big.x0)];
-        hsum[(size_t(e) * big.height() + (y - big.y0)) * n + (x - o.x0)] = sum;
-      }
-    }
-  for (int y = o.y0; y < o.y1; ++y) {
-    const int y0 = std::max(big.y0, y - S), y1 = std::min(big.y1, y + S + 1);
-    for (int x = o.x0; x < o.x1; ++x) {
-      float e[2] = {0.0f, 0.0f};
-      for (int k = 0; k < 2; ++k)
-        for (int yy = y0; yy < y1; ++yy)
-          e[k] += hsum[(size_t(k) * big.height() + (yy - big.y0)) * n + (x - o.x0)];
-      const float beta = blend_beta(p, e[0], e[1]);
+      const size_t k = size_t(y - o.y0) * o.width() + size_t(x - o.x0);
+      const float beta = blend_beta(p, esum[k], esum[on + k]);
       const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
-      const float d = bden[i] + bden[bn + i], u = hs.used[0][i] + hs.used[1][i];
+      const float d = bwt(2)[i], u = hs.used[0][i] + hs.used[1][i];
       for (int c = 0; c < 3; ++c) {
         // A over all passes
         const float av =
             u > 0.0f ? (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u : to_ldr(hs.mean[c][i], E);
-        const float bv =
-            d > 0.0f ? to_ldr(hs.mean[c][i] - (bnum[c * bn + i] + bnum[(3 + c) * bn + i]) / d, E)
-                     : av;
+        const float bv = d > 0.0f ? bval(2, c)[i] : av;
         out.row(c, y)[x - o.x0] = av + beta * (bv - av);
       }
     }
-  }
   return work;
 }
 
@@ -1138,11 +1426,38 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   const double sb = double(p.resample) / std::pow(double(K), 0.25);
   struct Cand {
     double num[2][3] = {}, gsum[2] = {}, ea = 0, eb = 0;  // B's HDR sums per half
+    // per half the sums times ex and ey, and the moments sum w ex, w ey, w ex^2, w ex ey, w ey^2
+    double numx[2][3] = {}, numy[2][3] = {}, mom[2][5] = {};
+    double e0 = 0, e1 = 0, beta1 = 0;  // order 2: the errors of the mean and the plane, the blend
   };
-  std::vector<Cand> cand(size_t(big.area()));
-  auto idx = [&](int x, int y) { return size_t(y - big.y0) * big.width() + size_t(x - big.x0); };
-  for (int y = big.y0; y < big.y1; ++y)
-    for (int x = big.x0; x < big.x1; ++x) {
+  // B of half h (2: both) for channel c: the weighted mean (plane false) or the weighted plane's
+  // value at the centre.
+  auto bvalue = [&](const Cand& cd, int h, int c, bool plane) {
+    auto sum = [&](const auto& a) { return h < 2 ? a[h] : a[0] + a[1]; };
+    const double n0 = h < 2 ? cd.num[h][c] : cd.num[0][c] + cd.num[1][c];
+    const double g = sum(cd.gsum);
+    if (!plane) return n0 / g;
+    double m[6] = {g};
+    for (int k = 0; k < 5; ++k) m[1 + k] = h < 2 ? cd.mom[h][k] : cd.mom[0][k] + cd.mom[1][k];
+    const double nx = h < 2 ? cd.numx[h][c] : cd.numx[0][c] + cd.numx[1][c];
+    const double ny = h < 2 ? cd.numy[h][c] : cd.numy[0][c] + cd.numy[1][c];
+    return plane_intercept(m, n0, nx, ny);
+  };
+  // The B the blend with A takes: order 0 the mean, 1 the plane, 2 the mean blended towards the
+  // plane by beta1.
+  auto bstar = [&](const Cand& cd, int h, int c) {
+    if (p.resample_order == 0) return bvalue(cd, h, c, false);
+    if (p.resample_order == 1) return bvalue(cd, h, c, true);
+    const double b0 = bvalue(cd, h, c, false);
+    return b0 + cd.beta1 * (bvalue(cd, h, c, true) - b0);
+  };
+  // B's sums over big, grown by the error sums' reach for order 2.
+  const Region r2 = p.resample_order == 2 ? o.expand(2 * S).intersect(image) : big;
+  std::vector<Cand> cand(size_t(r2.area()));
+  auto idx = [&](int x, int y) { return size_t(y - r2.y0) * r2.width() + size_t(x - r2.x0); };
+  auto aidx = [&](int x, int y) { return size_t(y - big.y0) * big.width() + size_t(x - big.x0); };
+  for (int y = r2.y0; y < r2.y1; ++y)
+    for (int x = r2.x0; x < r2.x1; ++x) {
       Cand& cd = cand[idx(x, y)];
       for (int j = 0; j < K; ++j)
         for (int dy = -Rb; dy <= Rb; ++dy)
@@ -1156,35 +1471,57 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
             const Shift s = v.shift.at(qx, qy);
             const double ex = dx + double(s.x), ey = dy + double(s.y);
             const double w = std::exp(-(ex * ex + ey * ey) / (2 * sb * sb));
-            for (int k = 0; k < 3; ++k) cd.num[j & 1][k] += w * c[k];
-            cd.gsum[j & 1] += w;
+            const int h = j & 1;
+            for (int k = 0; k < 3; ++k) {
+              cd.num[h][k] += w * c[k];
+              cd.numx[h][k] += w * ex * c[k];
+              cd.numy[h][k] += w * ey * c[k];
+            }
+            cd.gsum[h] += w;
+            const double mom[5] = {w * ex, w * ey, w * ex * ex, w * ex * ey, w * ey * ey};
+            for (int k = 0; k < 5; ++k) cd.mom[h][k] += mom[k];
           }
-      const RefSums& r = sums[idx(x, y)];
+      if (p.resample_order != 2 || !(cd.gsum[0] > 0 && cd.gsum[1] > 0)) continue;
+      for (int c = 0; c < 3; ++c) {
+        auto ldr = [&](double v) { return double(to_ldr(float(v), p.exposure)); };
+        const double m0 = ldr(bvalue(cd, 0, c, false)), m1 = ldr(bvalue(cd, 1, c, false));
+        const double q0 = ldr(bvalue(cd, 0, c, true)), q1 = ldr(bvalue(cd, 1, c, true));
+        cd.e0 += rel_err2(m0, q1) + rel_err2(m1, q0);
+        cd.e1 += rel_err2(q0, q1) + rel_err2(q1, q0);
+      }
+    }
+  auto window = [&](int x, int y, auto get) {
+    double e = 0;
+    for (int yy = y - S; yy <= y + S; ++yy)
+      for (int xx = x - S; xx <= x + S; ++xx)
+        if (image.contains(xx, yy)) e += get(cand[idx(xx, yy)]);
+    return e;
+  };
+  for (int y = big.y0; y < big.y1; ++y)
+    for (int x = big.x0; x < big.x1; ++x) {
+      Cand& cd = cand[idx(x, y)];
+      if (p.resample_order == 2)
+        cd.beta1 = blend_beta(p, window(x, y, [](const Cand& c) { return c.e0; }),
+                              window(x, y, [](const Cand& c) { return c.e1; }));
+      const RefSums& r = sums[aidx(x, y)];
       if (!(r[6] > 0 && r[7] > 0 && cd.gsum[0] > 0 && cd.gsum[1] > 0)) continue;
       for (int c = 0; c < 3; ++c) {
         const double a0 = r[c] / r[6], a1 = r[3 + c] / r[7];
-        const double b0 = to_ldr(float(cd.num[0][c] / cd.gsum[0]), p.exposure),
-                     b1 = to_ldr(float(cd.num[1][c] / cd.gsum[1]), p.exposure);
+        const double b0 = to_ldr(float(bstar(cd, 0, c)), p.exposure),
+                     b1 = to_ldr(float(bstar(cd, 1, c)), p.exposure);
         cd.ea += rel_err2(a0, b1) + rel_err2(a1, b0);
         cd.eb += rel_err2(b0, b1) + rel_err2(b1, b0);
       }
     }
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = o.x0; x < o.x1; ++x) {
-      double ea = 0, eb = 0;
-      for (int yy = y - S; yy <= y + S; ++yy)
-        for (int xx = x - S; xx <= x + S; ++xx)
-          if (image.contains(xx, yy)) {
-            ea += cand[idx(xx, yy)].ea;
-            eb += cand[idx(xx, yy)].eb;
-          }
-      const double beta = blend_beta(p, ea, eb);
+      const double beta = blend_beta(p, window(x, y, [](const Cand& c) { return c.ea; }),
+                                     window(x, y, [](const Cand& c) { return c.eb; }));
       const Cand& cd = cand[idx(x, y)];
       const double g = cd.gsum[0] + cd.gsum[1];
       for (int c = 0; c < 3; ++c) {
-        const double av = mean_a(sums[idx(x, y)], c);
-        // B over all passes: the halves' numerators are their means times their sums
-        const double bv = g > 0 ? to_ldr(float((cd.num[0][c] + cd.num[1][c]) / g), p.exposure) : av;
+        const double av = mean_a(sums[aidx(x, y)], c);
+        const double bv = g > 0 ? to_ldr(float(bstar(cd, 2, c)), p.exposure) : av;
         out.row(c, y)[x - o.x0] = float(av + beta * (bv - av));
       }
     }

@@ -77,6 +77,8 @@ void FilterParams::validate() const {
   if (!(std::isfinite(k_var) && k_var >= 0.0f)) throw Error("--k-var", "must be finite and >= 0");
   if (!(std::isfinite(resample) && resample >= 0.0f && resample <= 4.0f))
     throw Error("--resample", "must be in 0..4 (0: off)");
+  if (resample_order < 0 || resample_order > 2)
+    throw Error("--resample-order", "must be 0, 1 or 2");
   if (!(std::isfinite(blend_gamma) && blend_gamma > 0.0f && blend_gamma <= 10.0f))
     throw Error("--blend-gamma", "must be in (0, 10]");
   if (!(std::isfinite(blend_slope) && blend_slope > 0.0f && blend_slope <= 100.0f))

@@ -128,7 +128,8 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
     s += std::string(" adaptive p") + std::to_string(p.patch) + " " + std::to_string(p.k_colour) +
          " " + std::to_string(p.k_feature) + " " + std::to_string(p.tau) + " " +
          std::to_string(p.k_var) + " resample " + std::to_string(p.resample) + " " +
-         std::to_string(p.blend_gamma) + " " + std::to_string(p.blend_slope);
+         std::to_string(p.blend_gamma) + " " + std::to_string(p.blend_slope) +
+         (p.resample_order ? " order " + std::to_string(p.resample_order) : "");
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +

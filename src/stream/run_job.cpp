@@ -89,6 +89,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["tau"] = p.tau;
     j["k_var"] = p.k_var;
     j["resample"] = p.resample;
+    j["resample_order"] = p.resample_order;
     j["blend_gamma"] = p.blend_gamma;
     j["blend_slope"] = p.blend_slope;
   }

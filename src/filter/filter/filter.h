@@ -54,22 +54,28 @@ struct FilterParams {
   // k_colour^2 times the two pixels' variances; feature distances in units of k_feature^2 times
   // the centre's feature variance or squared gradient (at least tau).
   // Defaults from scripts/study_weights.py (docs/RESULTS.md, "Adaptive weights: parameter study").
-  int patch = 1;
+  int patch = 2;
   float k_colour = 1.0f;
   float k_feature = 1.0f;
   float tau = 1e-3f;
   // Adaptive weights: a neighbour q weighs vbar_p / (vbar_p + k_var v_q), v_q its variance and
   // vbar_p the centre's smoothed one, so outliers (fireflies) in one pass lose their weight.
   // 0: off.
-  float k_var = 0.5f;
+  float k_var = 1.0f;
   // Adaptive weights, shift-aware resampling: beside the filtered passes (candidate A), candidate
   // B takes every pass's samples where they were taken (q plus the pass's shift there), weighted
   // by a Gaussian of sigma resample / N^(1/4) pixels around the pixel's centre: the nearest of
   // the N shifted samples, close to an unshifted pixel's footprint, but noisy. Per pixel the
   // output blends them by their errors estimated from two half sets of passes (even and odd
-  // index; see adaptive_tile). 0: off (candidate A alone). Default from the study in
-  // docs/RESULTS.md ("Shift-aware resampling").
-  float resample = 0.35f;
+  // index; see adaptive_tile). 0: off (candidate A alone). Defaults (this and the three above)
+  // from the study in docs/RESULTS.md ("Adaptive weights: parameter study").
+  float resample = 0.3f;
+  // How B fits the samples around the pixel's centre: 0, their Gaussian-weighted mean; 1, a
+  // Gaussian-weighted plane in the sample positions (first-order regression), whose value at the
+  // centre has no first-order bias from where the samples were taken, but more noise (the
+  // weighted mean where the positions do not fix a plane); 2, per pixel between the two by
+  // their errors estimated from the halves, as B against A.
+  int resample_order = 2;
   // The blend's beta = clamp(1/2 + blend_slope (blend_gamma e_A - e_B) / (blend_gamma e_A +
   // e_B), 0, 1): gamma < 1 asks B to be clearly better before it is taken (docs/RESULTS.md,
   // "Shift-aware resampling": 1.0 ties on the study scenes and is better on the held-out one).
@@ -161,7 +167,13 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 // With p.resample > 0 that mean (A) is blended with B(p) = L(sum_j,q G(p, q + s_j) c_j(q) /
 // sum G), G a Gaussian of sigma resample / N^(1/4) over the (2 r_b + 1)^2 pixels around p (r_b =
 // min(kResampleRadius, radius)), L the tone mapping (after the sum: clamping each sample first
-// would lose rare bright samples, a caustic's, in both halves alike): out = A + beta (B - A). Both
+// would lose rare bright samples, a caustic's, in both halves alike). With p.resample_order 1 the
+// weighted mean is replaced by the value at p's centre of the G-weighted least-squares plane
+// c ~ b0 + bx ex + by ey over the samples' positions e = q + s_j - p (b0 then has no first-order
+// bias from where the samples were taken; where the positions hardly fix a plane, the weighted
+// mean); with 2, B = B_mean + beta1 (B_plane - B_mean), beta1 from the errors e_mean = sum_h
+// |Bmean_h - Bplane_(1-h)|^2 and e_plane = sum_h |Bplane_h - Bplane_(1-h)|^2 as beta below.
+// out = A + beta (B - A). Both
 // are also formed over the even and the odd passes alone (A_0, A_1, B_0, B_1), and each candidate's
 // error is estimated against the other half's B, nearly free of the shifts' blur: e_A = sum_h |A_h
 // - B_(1-h)|^2, e_B = sum_h |B_h - B_(1-h)|^2 (relative: over B_(1-h)^2 + 0.01, summed over RGB and
