@@ -52,7 +52,11 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
                 .code,
             0);
   const std::string in = wide.path();
-  for (const char* mode : {"progressive", "full", "noshift", "average"}) {
+  // the modes at the default weights, and the adaptive kernel at small radii (where B's reach,
+  // not A's, sets the rows a band needs around it)
+  for (const std::string mode :
+       {"progressive", "full", "noshift", "average", "full --radius 1 --patch 0",
+        "full --radius 0 --patch 0", "full --radius 1 --patch 0 --resample-order 1"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
                       " --mem-mb 4 --threads 1");

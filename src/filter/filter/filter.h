@@ -88,8 +88,15 @@ struct FilterParams {
   // Rows and columns around a tile that the kernel of this mode reads.
   int margin(Mode m) const {
     if (m == Mode::Average) return 0;
-    if (weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full))
-      return radius + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
+    if (weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
+      // A over the tile grown by the error sums' reach; with order 2, B over the tile grown by
+      // twice that, plus its own window
+      const int a = radius + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
+      const int b = resample > 0.0f && resample_order == 2
+                        ? 2 * kSelectRadius + (radius < kResampleRadius ? radius : kResampleRadius)
+                        : 0;
+      return a > b ? a : b;
+    }
     return radius;
   }
   float sigma_value() const { return sigma > 0.0f ? sigma : (2.0f * radius + 1.0f) / 4.0f; }
