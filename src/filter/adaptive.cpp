@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdlib>
 #include <limits>
 #include <vector>
 
@@ -43,7 +44,12 @@ bool parse_weights(const std::string& s, Weights* out) {
 namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
-constexpr int kNumFeat = 7;     // feature channels: albedo R, G, B, normal x, y, z, depth
+// Candidate B leaves out a (pass, offset) whose Gaussian weight is under this fraction of the
+// largest of its half: it adds under 1e-4 of any LDR value, and kept, a sample 1e4 times
+// brighter than the pixel's own (a small light next to it) would swamp the mean, in both halves
+// alike, so that their errors could not tell (builtin:stiff, RESULTS "B as a plane").
+constexpr float kResampleSkip = 1e-4f;
+constexpr int kNumFeat = 7;  // feature channels: albedo R, G, B, normal x, y, z, depth
 using detail::kMaxArg;
 
 // Feature group g (0 albedo, 1 normal, 2 depth) holds feature channels [first, end).
@@ -1051,10 +1057,10 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
     mean_colour(passes, bb, bmean);
   }
   // The Gaussian of each (pass, offset) for constant shifts. An offset whose weight stays under
-  // 1e-7 of the largest of its half adds nothing a float sum keeps, and is skipped (the centre
-  // offset never is): with many passes sigma is small and few offsets count. With per-pixel
-  // shifts (in [-1/2, 1/2)) every pixel has a sample within sqrt(1/2) px in each pass, so an
-  // offset whose nearest possible sample is that much farther is skipped.
+  // kResampleSkip of the largest of its half is skipped (the centre offset never is): with many
+  // passes sigma is small and few offsets count. With per-pixel shifts (in [-1/2, 1/2)) every
+  // pixel has a sample within sqrt(1/2) px in each pass, so an offset whose nearest possible
+  // sample is that much farther is skipped.
   const int Db = 2 * Rb + 1;
   std::vector<float> gtab(size_t(K) * Db * Db, 1.0f);
   float gmax[2] = {0.0f, 0.0f};
@@ -1079,7 +1085,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
     for (int dy = -Rb; dy <= Rb; ++dy)
       for (int dx = -Rb; dx <= Rb; ++dx) {
         const float gs = gtab[(size_t(j) * Db + (dy + Rb)) * Db + (dx + Rb)];
-        if (gs < 1e-7f * gmax[h] && (dx != 0 || dy != 0)) continue;
+        if (gs < kResampleSkip * gmax[h] && (dx != 0 || dy != 0)) continue;
         for (int y = bb.y0; y < bb.y1; ++y) {
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;
@@ -1453,6 +1459,27 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   };
   // B's sums over big, grown by the error sums' reach for order 2.
   const Region r2 = p.resample_order == 2 ? o.expand(2 * S).intersect(image) : big;
+  // The fast kernel's skip rule (kResampleSkip): per half the largest weight an offset can have,
+  // and an offset whose bound stays under that fraction of it is left out.
+  bool per_pixel = false;
+  for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
+  auto bound = [&](int j, int dx, int dy) {
+    if (per_pixel) {
+      auto near = [](int d) { return std::max(0.0, std::abs(d) - 0.5); };
+      return std::exp(-(near(dx) * near(dx) + near(dy) * near(dy)) / (2 * sb * sb));
+    }
+    const double ex = dx + double(passes[j].shift.constant.x),
+                 ey = dy + double(passes[j].shift.constant.y);
+    return std::exp(-(ex * ex + ey * ey) / (2 * sb * sb));
+  };
+  double gmax[2] = {0, 0};
+  for (int j = 0; j < K; ++j)
+    for (int dy = -Rb; dy <= Rb; ++dy)
+      for (int dx = -Rb; dx <= Rb; ++dx) gmax[j & 1] = std::max(gmax[j & 1], bound(j, dx, dy));
+  if (per_pixel) gmax[0] = gmax[1] = std::exp(-0.5 / (2 * sb * sb));
+  auto skipped = [&](int j, int dx, int dy) {
+    return (dx != 0 || dy != 0) && float(bound(j, dx, dy)) < kResampleSkip * float(gmax[j & 1]);
+  };
   std::vector<Cand> cand(size_t(r2.area()));
   auto idx = [&](int x, int y) { return size_t(y - r2.y0) * r2.width() + size_t(x - r2.x0); };
   auto aidx = [&](int x, int y) { return size_t(y - big.y0) * big.width() + size_t(x - big.x0); };
@@ -1463,7 +1490,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
         for (int dy = -Rb; dy <= Rb; ++dy)
           for (int dx = -Rb; dx <= Rb; ++dx) {
             const int qx = x + dx, qy = y + dy;
-            if (!image.contains(qx, qy)) continue;
+            if (!image.contains(qx, qy) || skipped(j, dx, dy)) continue;
             const PassView& v = passes[j];
             const double c[3] = {v.at(Channel::R, qx, qy), v.at(Channel::G, qx, qy),
                                  v.at(Channel::B, qx, qy)};
