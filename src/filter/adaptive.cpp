@@ -681,6 +681,51 @@ void window_sums(int planes, const float* e, const Region& src, const Region& ds
     }
 }
 
+// The relative squared difference the blends' errors sum.
+template <class T>
+T rel_err2(T a, T b) {
+  return (a - b) * (a - b) / (b * b + T(0.01));
+}
+// o = a + b along a row.
+SHIFTSTACK_CLONES void sum_rows(int n, const float* __restrict a, const float* __restrict b,
+                                float* __restrict o) {
+  for (int x = 0; x < n; ++x) o[x] = a[x] + b[x];  // [vectorised]
+}
+// One channel's terms of order 2's errors along a row, added to e0 (the mean against the other
+// half's plane) and ep (the plane against the other half's): m the mean colour, mh / ph the
+// halves' mean and plane relative to it.
+SHIFTSTACK_CLONES void fit_errors_row(int n, float E, const float* __restrict m,
+                                      const float* __restrict m0, const float* __restrict m1,
+                                      const float* __restrict p0, const float* __restrict p1,
+                                      float* __restrict e0, float* __restrict ep) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a0 = to_ldr(m[x] - m0[x], E), a1 = to_ldr(m[x] - m1[x], E);
+    const float q0 = to_ldr(m[x] - p0[x], E), q1 = to_ldr(m[x] - p1[x], E);
+    e0[x] += rel_err2(a0, q1) + rel_err2(a1, q0);
+    ep[x] += rel_err2(q0, q1) + rel_err2(q1, q0);
+  }
+}
+// e0, ep = 0 where either half has no weight.
+SHIFTSTACK_CLONES void mask_rows(int n, const float* __restrict w0, const float* __restrict w1,
+                                 float* __restrict e0, float* __restrict ep) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool ok = w0[x] > 0.0f;
+    const bool ok1 = w1[x] > 0.0f;
+    e0[x] = ok ? (ok1 ? e0[x] : 0.0f) : 0.0f;
+    ep[x] = ok ? (ok1 ? ep[x] : 0.0f) : 0.0f;
+  }
+}
+// B's LDR value along a row: the mean blended towards the plane by t, 0 where w is 0.
+SHIFTSTACK_CLONES void blend_fits_row(int n, float E, const float* __restrict m,
+                                      const float* __restrict r0, const float* __restrict r1,
+                                      const float* __restrict t, const float* __restrict w,
+                                      float* __restrict o) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float v = to_ldr(m[x] - (r0[x] + t[x] * (r1[x] - r0[x])), E);
+    o[x] = w[x] > 0.0f ? v : 0.0f;
+  }
+}
+
 // plane_coefficients along a row of moment planes (float in, double inside, float out),
 // branch-free so it vectorises: where det(M) is under the bound (or m0 is 0), k = (1 / m0, 0, 0).
 SHIFTSTACK_CLONES void plane_row(int n, const float* __restrict m0, const float* __restrict m1,
@@ -992,10 +1037,6 @@ T blend_beta(const FilterParams& p, T ea, T eb) {
   beta = beta > T(0) ? beta : T(0);  // NaN gives 0
   return beta < T(1) ? beta : T(1);
 }
-template <class T>
-T rel_err2(T a, T b) {
-  return (a - b) * (a - b) / (b * b + T(0.01));
-}
 
 }  // namespace
 
@@ -1122,13 +1163,14 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
     std::vector<float> mom2[6], num2[9];  // both halves' sums over big
     for (auto& v : mom2) v.resize(bn);
     for (auto& v : num2) v.resize(bn);
-    for (int y = big.y0; y < big.y1; ++y)
-      for (int x = big.x0; x < big.x1; ++x) {
-        const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0),
-                     ib = size_t(y - bb.y0) * bbw + size_t(x - bb.x0);
-        for (int q = 0; q < 6; ++q) mom2[q][i] = o1[0].mom[q][ib] + o1[1].mom[q][ib];
-        for (int q = 0; q < 9; ++q) num2[q][i] = o1[0].num[q][ib] + o1[1].num[q][ib];
-      }
+    for (int y = big.y0; y < big.y1; ++y) {
+      const size_t i = size_t(y - big.y0) * bw,
+                   ib = size_t(y - bb.y0) * bbw + size_t(big.x0 - bb.x0);
+      for (int q = 0; q < 6; ++q)
+        sum_rows(bw, o1[0].mom[q] + ib, o1[1].mom[q] + ib, mom2[q].data() + i);
+      for (int q = 0; q < 9; ++q)
+        sum_rows(bw, o1[0].num[q] + ib, o1[1].num[q] + ib, num2[q].data() + i);
+    }
     for (int h = 0; h < 3; ++h) {
       const size_t n = h < 2 ? bbn : bn;  // pixels: bb's, or big's for both halves
       const float* const* mo = h < 2 ? o1[h].mom : nullptr;
@@ -1152,19 +1194,10 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   std::vector<float> beta1;
   if (order == 2) {
     std::vector<float> e1(2 * bbn, 0.0f);
-    for (size_t i = 0; i < bbn; ++i) {
-      if (!(wsum(0)[i] > 0.0f && wsum(1)[i] > 0.0f)) continue;
-      float e0 = 0.0f, ep = 0.0f;
-      for (int c = 0; c < 3; ++c) {
-        const float m = bmean[c][i];
-        const float p0 = to_ldr(m - rel(0, 0, c)[i], E), p1 = to_ldr(m - rel(1, 0, c)[i], E);
-        const float q0 = to_ldr(m - rel(0, 1, c)[i], E), q1 = to_ldr(m - rel(1, 1, c)[i], E);
-        e0 += rel_err2(p0, q1) + rel_err2(p1, q0);
-        ep += rel_err2(q0, q1) + rel_err2(q1, q0);
-      }
-      e1[i] = e0;
-      e1[bbn + i] = ep;
-    }
+    for (int c = 0; c < 3; ++c)
+      fit_errors_row(int(bbn), E, bmean[c], rel(0, 0, c), rel(1, 0, c), rel(0, 1, c), rel(1, 1, c),
+                     e1.data(), e1.data() + bbn);
+    mask_rows(int(bbn), wsum(0), wsum(1), e1.data(), e1.data() + bbn);
     std::vector<float> sums(2 * bn);
     window_sums(2, e1.data(), bb, big, S, sums.data());
     beta1.resize(bn);
@@ -1175,10 +1208,10 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   std::vector<float> bl(12 * bn, 0.0f);
   auto bval = [&](int h, int c) { return bl.data() + (size_t(h) * 3 + c) * bn; };
   auto bwt = [&](int h) { return bl.data() + (9 + size_t(h)) * bn; };
-  for (int y = big.y0; y < big.y1; ++y)
-    for (int x = big.x0; x < big.x1; ++x) {
-      const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
-      if (order == 0) {
+  if (order == 0)
+    for (int y = big.y0; y < big.y1; ++y)
+      for (int x = big.x0; x < big.x1; ++x) {
+        const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
         const float d0 = bden[i], d1 = bden[bn + i], d = d0 + d1;
         bwt(0)[i] = d0;
         bwt(1)[i] = d1;
@@ -1190,20 +1223,22 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
           if (d > 0.0f)
             bval(2, c)[i] = to_ldr(m - (bnum[c * bn + i] + bnum[(3 + c) * bn + i]) / d, E);
         }
-        continue;
       }
-      const size_t ib = size_t(y - bb.y0) * bbw + size_t(x - bb.x0);
-      const float t = order == 2 ? beta1[i] : 1.0f;
+  else {
+    const std::vector<float> ones(order == 1 ? bw : 0, 1.0f);
+    for (int y = big.y0; y < big.y1; ++y) {
+      const size_t i = size_t(y - big.y0) * bw,
+                   ib = size_t(y - bb.y0) * bbw + size_t(big.x0 - bb.x0);
+      const float* t = order == 2 ? beta1.data() + i : ones.data();
       for (int h = 0; h < 3; ++h) {
         const size_t k = h < 2 ? ib : i;  // halves over bb, both over big
-        bwt(h)[i] = wsum(h)[k];
-        if (!(wsum(h)[k] > 0.0f)) continue;
-        for (int c = 0; c < 3; ++c) {
-          const float r0 = rel(h, 0, c)[k], r1 = rel(h, 1, c)[k];
-          bval(h, c)[i] = to_ldr(bmean[c][ib] - (r0 + t * (r1 - r0)), E);
-        }
+        std::copy_n(wsum(h) + k, bw, bwt(h) + i);
+        for (int c = 0; c < 3; ++c)
+          blend_fits_row(bw, E, bmean[c] + ib, rel(h, 0, c) + k, rel(h, 1, c) + k, t, wsum(h) + k,
+                         bval(h, c) + i);
       }
     }
+  }
 
   // Errors of each candidate against the other half's B, per pixel of the grown tile.
   std::vector<float> err(2 * bn, 0.0f);  // e_A, then e_B
@@ -1241,7 +1276,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   return work;
 }
 
-// ---- plain reference ---------------------------------------------------------------------------
+// ---- plain reference
+// ---------------------------------------------------------------------------
 
 namespace {
 // Per pixel of a region: the LDR sums of the even and the odd passes' estimates (0-2, 3-5), how
