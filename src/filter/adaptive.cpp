@@ -485,53 +485,17 @@ struct HalfSums {
   }
 };
 
-// Candidate B along a row: one pass's samples at offset (qdx, qdy) weighted by the Gaussian of
-// the distance to where they were taken (gs for a constant shift; per pixel from sx, sy),
-// accumulated in HDR relative to the mean colour a (so a window of one value gives that value
-// exactly). HDR, tone-mapped after: clamping each sample first would lose the energy of rare
-// bright samples (a caustic), and B would then look right to both halves.
+// Candidate B along a row: one pass's samples q at offset (ex0, ey0) weighted by the Gaussian w
+// of the distance from the centre to where they were taken (gs for a constant shift, the offset
+// plus the shift; per pixel from sx, sy), accumulated in HDR relative to the mean colour a (so a
+// window of one value gives that value exactly). HDR, tone-mapped after: clamping each sample
+// first would lose the energy of rare bright samples (a caustic), and B would then look right to
+// both halves. The sums of d = a - q (n*0) and of w (m0) give the weighted mean; those sums times
+// the sample's position (ex, ey), n*x, n*y, and the weights' moments m1 .. m5 = sum w ex, w ey,
+// w ex^2, w ex ey, w ey^2 are the normal equations of a weighted plane fit, solved per pixel by
+// plane_row and fit_row.
 template <bool kPerPixel>
 [[gnu::always_inline]] inline void resample_row_t(
-    int n, float gs, float qdx, float qdy, const float* __restrict sx, const float* __restrict sy,
-    float inv_2s2, const float* __restrict a0, const float* __restrict a1,
-    const float* __restrict a2, const float* __restrict r, const float* __restrict g,
-    const float* __restrict b, float* __restrict n0, float* __restrict n1, float* __restrict n2,
-    float* __restrict den) {
-  for (int x = 0; x < n; ++x) {  // [vectorised]
-    float s = gs;
-    if constexpr (kPerPixel) {
-      const float ex = qdx + sx[x], ey = qdy + sy[x];
-      s = exp_neg(clamp_arg((ex * ex + ey * ey) * inv_2s2));
-    }
-    const float t = r[x] + g[x] + b[x];
-    const bool ok = (t - t) == 0.0f;
-    const float w = s * (ok ? 1.0f : 0.0f);
-    const float qr = ok ? r[x] : 0.0f, qg = ok ? g[x] : 0.0f, qb = ok ? b[x] : 0.0f;
-    n0[x] += w * (a0[x] - qr);
-    n1[x] += w * (a1[x] - qg);
-    n2[x] += w * (a2[x] - qb);
-    den[x] += w;
-  }
-}
-
-SHIFTSTACK_CLONES void resample_row(bool per_pixel, int n, float gs, float qdx, float qdy,
-                                    const float* sx, const float* sy, float inv_2s2,
-                                    const float* a0, const float* a1, const float* a2,
-                                    const float* r, const float* g, const float* b, float* n0,
-                                    float* n1, float* n2, float* den) {
-  if (per_pixel)
-    resample_row_t<true>(n, gs, qdx, qdy, sx, sy, inv_2s2, a0, a1, a2, r, g, b, n0, n1, n2, den);
-  else
-    resample_row_t<false>(n, gs, qdx, qdy, sx, sy, inv_2s2, a0, a1, a2, r, g, b, n0, n1, n2, den);
-}
-
-// Candidate B of order 1 along a row: as resample_row, and beside the Gaussian-weighted sums of
-// the differences d = a - q (n*0) and of the weights (m0), those sums times the sample's position
-// relative to the centre (ex, ey: the offset plus the pass's shift there), n*x, n*y, and the
-// weights' second moments m1 .. m5 = sum w ex, w ey, w ex^2, w ex ey, w ey^2: the normal
-// equations of a weighted plane fit, solved per pixel by plane_row and fit_row.
-template <bool kPerPixel>
-[[gnu::always_inline]] inline void resample_row1_t(
     int n, float gs, float ex0, float ey0, const float* __restrict sx, const float* __restrict sy,
     float inv_2s2, const float* __restrict a0, const float* __restrict a1,
     const float* __restrict a2, const float* __restrict r, const float* __restrict g,
@@ -570,28 +534,28 @@ template <bool kPerPixel>
   }
 }
 
-// Planes of one half's order-1 sums: numerators [k * 3 + c] (k = 0 plain, 1 times ex, 2 times
+// Planes of one half's B sums: numerators [k * 3 + c] (k = 0 plain, 1 times ex, 2 times
 // ey; c the channel), moments [m] (m0 .. m5 as above).
-struct Order1Planes {
+struct BPlanes {
   float* num[9];
   float* mom[6];
 };
 
-SHIFTSTACK_CLONES void resample_row1(bool per_pixel, int n, float gs, float ex0, float ey0,
-                                     const float* sx, const float* sy, float inv_2s2,
-                                     const float* a0, const float* a1, const float* a2,
-                                     const float* r, const float* g, const float* b,
-                                     const Order1Planes& o, size_t i) {
+SHIFTSTACK_CLONES void resample_row(bool per_pixel, int n, float gs, float ex0, float ey0,
+                                    const float* sx, const float* sy, float inv_2s2,
+                                    const float* a0, const float* a1, const float* a2,
+                                    const float* r, const float* g, const float* b,
+                                    const BPlanes& o, size_t i) {
   float* const* q = o.num;
   float* const* m = o.mom;
   if (per_pixel)
-    resample_row1_t<true>(n, gs, ex0, ey0, sx, sy, inv_2s2, a0, a1, a2, r, g, b, q[0] + i, q[3] + i,
+    resample_row_t<true>(n, gs, ex0, ey0, sx, sy, inv_2s2, a0, a1, a2, r, g, b, q[0] + i, q[3] + i,
+                         q[6] + i, q[1] + i, q[4] + i, q[7] + i, q[2] + i, q[5] + i, q[8] + i,
+                         m[0] + i, m[1] + i, m[2] + i, m[3] + i, m[4] + i, m[5] + i);
+  else
+    resample_row_t<false>(n, gs, ex0, ey0, sx, sy, inv_2s2, a0, a1, a2, r, g, b, q[0] + i, q[3] + i,
                           q[6] + i, q[1] + i, q[4] + i, q[7] + i, q[2] + i, q[5] + i, q[8] + i,
                           m[0] + i, m[1] + i, m[2] + i, m[3] + i, m[4] + i, m[5] + i);
-  else
-    resample_row1_t<false>(n, gs, ex0, ey0, sx, sy, inv_2s2, a0, a1, a2, r, g, b, q[0] + i,
-                           q[3] + i, q[6] + i, q[1] + i, q[4] + i, q[7] + i, q[2] + i, q[5] + i,
-                           q[8] + i, m[0] + i, m[1] + i, m[2] + i, m[3] + i, m[4] + i, m[5] + i);
 }
 
 // The value at the centre of the weighted plane fit d ~ c0 + cx ex + cy ey is k0 n0 + k1 nx +
@@ -715,13 +679,15 @@ SHIFTSTACK_CLONES void mask_rows(int n, const float* __restrict w0, const float*
     ep[x] = ok ? (ok1 ? ep[x] : 0.0f) : 0.0f;
   }
 }
-// B's LDR value along a row: the mean blended towards the plane by t, 0 where w is 0.
+// B's LDR value along a row: the mean blended towards the plane by t (the mean itself where t is
+// 0), 0 where w is 0.
 SHIFTSTACK_CLONES void blend_fits_row(int n, float E, const float* __restrict m,
                                       const float* __restrict r0, const float* __restrict r1,
                                       const float* __restrict t, const float* __restrict w,
                                       float* __restrict o) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float v = to_ldr(m[x] - (r0[x] + t[x] * (r1[x] - r0[x])), E);
+    const float r = t[x] > 0.0f ? r0[x] + t[x] * (r1[x] - r0[x]) : r0[x];
+    const float v = to_ldr(m[x] - r, E);
     o[x] = w[x] > 0.0f ? v : 0.0f;
   }
 }
@@ -1073,11 +1039,10 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const TileWork work = adaptive_core(p, passes, f, image, grown, &hs);
   const float E = p.exposure;
 
-  // Candidate B. Order 0: per half the Gaussian-weighted sums of the samples relative to the mean
-  // colour, over `big`. Orders 1 and 2: the sums of resample_row1 (which hold order 0's too),
-  // relative to the mean colour, over `bb`: `big` for order 1; for order 2, which takes the
-  // weighted mean or the plane by their errors summed around every pixel of `big`, `big` grown by
-  // those sums' reach.
+  // Candidate B: per half the sums of resample_row (the weighted mean's and the plane's),
+  // relative to the mean colour, over `bb`: `big`, or for order 2, which takes the weighted mean
+  // or the plane by their errors summed around every pixel of `big`, `big` grown by those sums'
+  // reach.
   const int order = p.resample_order, S = FilterParams::kSelectRadius;
   const Region bb = order == 2 ? o.expand(2 * S).intersect(image) : big;
   const int bbw = bb.width();
@@ -1085,15 +1050,15 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const double sb = double(p.resample) / std::pow(double(K), 0.25);
   const float inv_2s2 = float(1.0 / (2.0 * sb * sb));
   const detail::ShiftPlanes shifts(passes, bb.expand(Rb).intersect(image));
-  std::vector<float> bnum(order == 0 ? 6 * bn : 0, 0.0f), bden(order == 0 ? 2 * bn : 0, 0.0f),
-      b1(order ? 33 * bbn : 0, 0.0f);
-  Order1Planes o1[2];
-  float* bmean[3] = {hs.mean[0], hs.mean[1], hs.mean[2]};  // the reference colour of B's sums
-  if (order) {
-    for (int h = 0; h < 2; ++h) {
-      for (int k = 0; k < 9; ++k) o1[h].num[k] = b1.data() + (size_t(h) * 15 + k) * bbn;
-      for (int m = 0; m < 6; ++m) o1[h].mom[m] = b1.data() + (size_t(h) * 15 + 9 + m) * bbn;
-    }
+  std::vector<float> b1((order == 2 ? 33 : 30) * bbn, 0.0f);
+  BPlanes o1[2];
+  for (int h = 0; h < 2; ++h) {
+    for (int k = 0; k < 9; ++k) o1[h].num[k] = b1.data() + (size_t(h) * 15 + k) * bbn;
+    for (int m = 0; m < 6; ++m) o1[h].mom[m] = b1.data() + (size_t(h) * 15 + 9 + m) * bbn;
+  }
+  // The reference colour of B's sums: A's mean colour, or over bb where that is larger than big.
+  float* bmean[3] = {hs.mean[0], hs.mean[1], hs.mean[2]};
+  if (order == 2) {
     for (int c = 0; c < 3; ++c) bmean[c] = b1.data() + (30 + size_t(c)) * bbn;
     mean_colour(passes, bb, bmean);
   }
@@ -1138,28 +1103,21 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
           const float* sy = shifts.per_pixel ? shifts.y(j, xa + dx, yq) : nullptr;
           const float *r = v.row(Channel::R, yq) + off, *g = v.row(Channel::G, yq) + off,
                       *b = v.row(Channel::B, yq) + off;
-          if (order) {
-            const float ex0 = float(dx) + (shifts.per_pixel ? 0.0f : v.shift.constant.x),
-                        ey0 = float(dy) + (shifts.per_pixel ? 0.0f : v.shift.constant.y);
-            resample_row1(shifts.per_pixel, xb - xa, gs, ex0, ey0, sx, sy, inv_2s2, bmean[0] + i,
-                          bmean[1] + i, bmean[2] + i, r, g, b, o1[h], i);
-          } else {
-            resample_row(shifts.per_pixel, xb - xa, gs, float(dx), float(dy), sx, sy, inv_2s2,
-                         bmean[0] + i, bmean[1] + i, bmean[2] + i, r, g, b,
-                         bnum.data() + (h * 3 + 0) * bn + i, bnum.data() + (h * 3 + 1) * bn + i,
-                         bnum.data() + (h * 3 + 2) * bn + i, bden.data() + h * bn + i);
-          }
+          const float ex0 = float(dx) + (shifts.per_pixel ? 0.0f : v.shift.constant.x),
+                      ey0 = float(dy) + (shifts.per_pixel ? 0.0f : v.shift.constant.y);
+          resample_row(shifts.per_pixel, xb - xa, gs, ex0, ey0, sx, sy, inv_2s2, bmean[0] + i,
+                       bmean[1] + i, bmean[2] + i, r, g, b, o1[h], i);
         }
       }
   }
 
-  // Orders 1 and 2: per half h the HDR values relative to the mean colour of the weighted mean
-  // (rel[h][0][c]) and of the plane (rel[h][1][c]) over bb (h = 0, 1) and over big (h = 2, both
+  // Per half h the HDR values relative to the mean colour of the weighted mean (rel[h][0][c]) and
+  // of the plane (rel[h][1][c]; order 0 leaves it 0) over bb (h = 0, 1) and over big (h = 2, both
   // halves' sums), and the sums of the weights w[h].
-  std::vector<float> fitp(order ? 21 * bbn : 0);
+  std::vector<float> fitp(21 * bbn);
   auto rel = [&](int h, int plane, int c) { return fitp.data() + ((h * 2 + plane) * 3 + c) * bbn; };
   auto wsum = [&](int h) { return fitp.data() + (18 + size_t(h)) * bbn; };
-  if (order) {
+  {
     std::vector<float> mom2[6], num2[9];  // both halves' sums over big
     for (auto& v : mom2) v.resize(bn);
     for (auto& v : num2) v.resize(bn);
@@ -1177,7 +1135,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
       std::vector<float> k0(n), k1(n), k2(n);
       const float* m[6];
       for (int q = 0; q < 6; ++q) m[q] = h < 2 ? mo[q] : mom2[q].data();
-      plane_row(int(n), m[0], m[1], m[2], m[3], m[4], m[5], k0.data(), k1.data(), k2.data());
+      if (order)
+        plane_row(int(n), m[0], m[1], m[2], m[3], m[4], m[5], k0.data(), k1.data(), k2.data());
       std::copy_n(m[0], n, wsum(h));
       for (int c = 0; c < 3; ++c) {
         const float* n0 = h < 2 ? o1[h].num[c] : num2[c].data();
@@ -1208,28 +1167,13 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   std::vector<float> bl(12 * bn, 0.0f);
   auto bval = [&](int h, int c) { return bl.data() + (size_t(h) * 3 + c) * bn; };
   auto bwt = [&](int h) { return bl.data() + (9 + size_t(h)) * bn; };
-  if (order == 0)
-    for (int y = big.y0; y < big.y1; ++y)
-      for (int x = big.x0; x < big.x1; ++x) {
-        const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
-        const float d0 = bden[i], d1 = bden[bn + i], d = d0 + d1;
-        bwt(0)[i] = d0;
-        bwt(1)[i] = d1;
-        bwt(2)[i] = d;
-        for (int c = 0; c < 3; ++c) {
-          const float m = hs.mean[c][i];
-          if (d0 > 0.0f) bval(0, c)[i] = to_ldr(m - bnum[c * bn + i] / d0, E);
-          if (d1 > 0.0f) bval(1, c)[i] = to_ldr(m - bnum[(3 + c) * bn + i] / d1, E);
-          if (d > 0.0f)
-            bval(2, c)[i] = to_ldr(m - (bnum[c * bn + i] + bnum[(3 + c) * bn + i]) / d, E);
-        }
-      }
-  else {
-    const std::vector<float> ones(order == 1 ? bw : 0, 1.0f);
+  {
+    // how far B goes from the weighted mean towards the plane: 0 (order 0), 1, or beta1
+    const std::vector<float> fixed(order == 2 ? 0 : bw, order == 1 ? 1.0f : 0.0f);
     for (int y = big.y0; y < big.y1; ++y) {
       const size_t i = size_t(y - big.y0) * bw,
                    ib = size_t(y - bb.y0) * bbw + size_t(big.x0 - bb.x0);
-      const float* t = order == 2 ? beta1.data() + i : ones.data();
+      const float* t = order == 2 ? beta1.data() + i : fixed.data();
       for (int h = 0; h < 3; ++h) {
         const size_t k = h < 2 ? ib : i;  // halves over bb, both over big
         std::copy_n(wsum(h) + k, bw, bwt(h) + i);

@@ -72,11 +72,11 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
     const size_t awin = (wa + 2 * R) * (ha + 2 * R);
     floats =
         24 * grown + 2 * K * awin + wall + 4 * (wa + 2 * F) * (ha + 2 * F) + 28 * ta + K * D * D;
-    // Orders 1 and 2: B's sums, fits and their errors over the tile grown by twice the reach
-    // (33 + 21 + 3 + 2 planes), and over the grown tile both halves' sums, beta1, B's values and
-    // the error sums (15 + 1 + 12 + 2 + 2).
+    // B's sums, fits and their errors over the tile grown by twice the reach (order 2; the others
+    // over the grown tile: 33 + 21 + 3 + 2 planes), and over the grown tile both halves' sums,
+    // beta1, B's values and the error sums (15 + 1 + 12 + 2 + 2).
     const size_t tb = (wa + 2 * S) * (ha + 2 * S);
-    if (S > 0) floats += 24 * ta + 2 * K * awin + (p.resample_order ? 59 * tb + 32 * ta : 0);
+    if (S > 0) floats += 24 * ta + 2 * K * awin + 59 * tb + 32 * ta;
   } else if (m != Mode::Average) {
     // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
     // noshift_tile: its statistics planes

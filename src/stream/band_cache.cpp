@@ -43,9 +43,7 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
     const size_t w = size_t(h.data_window.width());
     total += size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) * sizeof(float);
     // The decoder's own buffers (the ring's reads are whole chunks).
-    Compression c = Compression::None;
-    const bool zip = !h.tiled && parse_compression(h.compression, &c) && is_zip(c);
-    total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, zip);
+    total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.zip_direct);
   }
   return total;
 }

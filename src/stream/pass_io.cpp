@@ -809,7 +809,15 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
-    for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) ++h.file_channels;
+    h.zip_direct =
+        !h.tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ &&
+        (hd.compression() == Imf::ZIP_COMPRESSION || hd.compression() == Imf::ZIPS_COMPRESSION);
+    for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
+      ++h.file_channels;
+      const Imf::Channel& ch = it.channel();
+      h.zip_direct =
+          h.zip_direct && ch.type == Imf::FLOAT && ch.xSampling == 1 && ch.ySampling == 1;
+    }
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
     for (auto it = hd.begin(); it != hd.end(); ++it) {
       if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))
@@ -1084,6 +1092,8 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
                   __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
     for (int c = 0; c < list->num_channels; ++c)
       direct = direct && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
+    if (direct != header.zip_direct)  // the memory plan counted on the header's decision
+      throw Error(header.path, "the file changed since its header was read");
     if (direct) I.zip = std::make_unique<detail::ZipChunkDecoder>();
     return;
   }

@@ -98,6 +98,10 @@ struct PassHeader {
   bool tiled = false;
   std::string compression;
   int file_channels = 0;  // channels in the file, found or not (decoder buffers scale with it)
+  // Scanline ZIP / ZIPS, every channel FLOAT at full resolution, on a little-endian machine:
+  // PassReader merges its inflated chunks straight into the caller's rows (its buffer_bytes'
+  // `zip`); other files go through OpenEXR's own unpacking.
+  bool zip_direct = false;
   std::map<std::string, int> int_attrs;             // every int attribute
   std::map<std::string, std::string> string_attrs;  // every string attribute
 };
