@@ -13,14 +13,8 @@ H=${3:-240}
 SPP=${4:-64}
 BIN=$BUILD/shiftstack
 HERE=$(cd "$(dirname "$0")" && pwd)
-if ! command -v blender > /dev/null; then
-  if [ "$(id -u)" = 0 ]; then
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -q blender > /dev/null
-  else
-    echo "bench_render_vs_cycles: blender not found (apt-get install blender, as root)" >&2
-    exit 1
-  fi
-fi
+# shellcheck source=need_blender.sh
+source "$HERE/need_blender.sh"
 OUT=$(mktemp -d /tmp/shiftstack_cycles_XXXXXX)
 trap 'rm -rf "$OUT"' EXIT
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"

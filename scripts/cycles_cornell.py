@@ -5,18 +5,24 @@
 #     --width W --height H --spp S --threads T --seed K --out FILE.exr
 # Prints "cycles_render_s SECONDS" (the render call alone: scene sync, BVH build, path tracing and
 # writing FILE.exr, not Blender's start-up) and "cycles_samples N".
+# With `--passes N [--shift hammersley|none] --out DIR` (scripts/bench_cycles_passes.sh): N passes
+# with shiftstack's camera shifts, seeds K .. K + N - 1 and Cycles' Depth and Denoising AOVs, as
+# DIR/pass_NNNN.exr (multilayer) and DIR/passes.json for `shiftstack filter`.
 #
 # Mapping: shiftstack's scenes are y-up with the camera on +z; Blender is z-up, so a point
 # (x, y, z) goes to (x, -z, y) (a rotation). What differs, and why:
 # - the spheres are smooth-shaded UV spheres (128 x 64 faces), not analytic spheres;
 # - the metal is Cycles' GGX Glossy BSDF, roughness sqrt(0.15) (Cycles squares it into the GGX
 #   alpha; shiftstack's alpha is 0.15) and the albedo as a colour tint, not Schlick's Fresnel;
-# - the pixel filter is a box of 0.01 px (shiftstack samples the pixel's square uniformly; Cycles'
-#   default is a 1.5 px Blackman-Harris);
+# - the pixel filter is Cycles' box, which samples the pixel's square whatever its width, as
+#   shiftstack does (160x120, 256 spp at widths 0.01 and 1: 27 of 19,200 pixels differ, by at most
+#   4e-4); Cycles' default is a 1.5 px Blackman-Harris;
 # - the light emits from its lower face only, as in shiftstack (Cycles' emission is two-sided, so
 #   the back face is masked with the Backfacing output).
 import argparse
+import json
 import math
+import os
 import sys
 import time
 
@@ -32,8 +38,30 @@ def parse():
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-depth", type=int, default=8)
+    p.add_argument("--passes", type=int, default=0,
+                   help="render this many passes into the folder --out (multilayer EXR with "
+                        "Depth, Denoising Normal and Denoising Albedo) and write --out/passes.json")
+    p.add_argument("--shift", choices=["hammersley", "none"], default="hammersley",
+                   help="with --passes: sub-pixel camera shift of each pass (shiftstack's)")
+    p.add_argument("--shift-scale", type=float, default=1.0,
+                   help="with --passes: multiplies the camera shift put into Blender (-1 flips "
+                        "it; for checking the sign convention), not the one written to passes.json")
     p.add_argument("--out", required=True)
     return p.parse_args(argv)
+
+
+def radical_inverse2(i):
+    r, f = 0.0, 0.5
+    while i:
+        if i & 1:
+            r += f
+        i >>= 1
+        f *= 0.5
+    return r
+
+
+def hammersley_shift(j, n):  # src/core/pass_meta.cpp: pixels, x right, y down
+    return ((j + 0.5) / n - 0.5, radical_inverse2(j) - 0.5)
 
 
 def b(v):  # shiftstack (x, y, z) -> Blender (x, -z, y)
@@ -195,11 +223,44 @@ def main():
     r.filepath = a.out
     s.view_settings.view_transform = "Standard"
 
+    if a.passes > 0:
+        render_passes(a, s, cam)
+        return
     t0 = time.perf_counter()
     bpy.ops.render.render(write_still=True)
     t1 = time.perf_counter()
     print(f"cycles_render_s {t1 - t0:.3f}")
     print(f"cycles_samples {a.width * a.height * a.spp}")
+
+
+def render_passes(a, s, cam):
+    """N passes as shiftstack would render them, for `shiftstack filter OUT/passes.json`: each with
+    its own seed and camera shift. Blender's shift is in units of the sensor's fitted dimension
+    (the height here: sensor_fit VERTICAL), y up; a shift of (sx, sy) pixels makes pixel q see
+    what the unshifted camera sees at q + (sx, sy)."""
+    vl = s.view_layers[0]
+    vl.use_pass_z = True
+    vl.cycles.denoising_store_passes = True  # Denoising Normal, Denoising Albedo
+    s.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
+    s.render.image_settings.color_depth = "32"
+    s.render.image_settings.exr_codec = "ZIP"
+    os.makedirs(a.out, exist_ok=True)
+    entries = []
+    t0 = time.perf_counter()
+    for j in range(a.passes):
+        sx, sy = hammersley_shift(j, a.passes) if a.shift == "hammersley" else (0.0, 0.0)
+        cam.shift_x = a.shift_scale * sx / a.height
+        cam.shift_y = -a.shift_scale * sy / a.height
+        s.cycles.seed = a.seed + j
+        name = "pass_%04d.exr" % j
+        s.render.filepath = os.path.join(a.out, name)
+        bpy.ops.render.render(write_still=True)
+        entries.append({"file": name, "shift": [sx, sy]})
+    t1 = time.perf_counter()
+    with open(os.path.join(a.out, "passes.json"), "w") as f:
+        json.dump({"passes": entries}, f, indent=1)
+    print(f"cycles_render_s {t1 - t0:.3f}")
+    print(f"cycles_samples {a.width * a.height * a.spp * a.passes}")
 
 
 main()

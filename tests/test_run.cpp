@@ -367,3 +367,62 @@ TEST(Eval, ReferenceFolderReportsItsOwnNoise) {
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("size differs"), std::string::npos) << r.output;
 }
+
+// A reference rendered by another tool comes as a passes.json (shifts [0, 0]): read through the
+// pass headers, so a channel map applies, and the same figures as our own folder of its passes.
+TEST(Eval, ReferenceFromAPassesJsonWithAChannelMap) {
+  testutil::TempDir ref, img, other;
+  ASSERT_EQ(run_cli("render --out " + ref.path() +
+                    " --passes 2 --spp 8 --shift none --width 40 --height 30 --quiet")
+                .code,
+            0);
+  ASSERT_EQ(
+      run_cli("render --out " + img.path() + " --passes 2 --spp 4 --width 40 --height 30 --quiet")
+          .code,
+      0);
+  // The reference's passes under other channel names, listed with a map.
+  const char* names[] = {"beauty.r", "beauty.g", "beauty.b", "z", "n.x", "n.y", "n.z"};
+  const Channel chans[] = {Channel::R,  Channel::G,  Channel::B, Channel::Z,
+                           Channel::NX, Channel::NY, Channel::NZ};
+  std::string json = "{\"passes\": [", shifted = json;
+  for (int j = 0; j < 2; ++j) {
+    const PassHeader h = read_pass_header(ref.path() + "/pass_000" + std::to_string(j) + ".exr");
+    ASSERT_TRUE(h.channels.has(ChannelGroup::Depth) && h.channels.has(ChannelGroup::Normal));
+    const int W = h.data_window.width(), H = h.data_window.height();
+    std::vector<std::vector<float>> planes(7, std::vector<float>(size_t(W) * H));
+    float* dst[kNumChannels] = {};
+    for (int c = 0; c < 7; ++c) dst[int(chans[c])] = planes[c].data();
+    ChannelSet want;
+    for (auto g : {ChannelGroup::Color, ChannelGroup::Depth, ChannelGroup::Normal}) want.add(g);
+    PassReader(h).read_rows(0, H, want, dst, size_t(W));
+    const std::string file = "other_" + std::to_string(j) + ".exr";
+    ExrWriter w(other.path() + "/" + file, W, H, {std::begin(names), std::end(names)},
+                Compression::Zip, {});
+    std::vector<const float*> src;
+    for (auto& p : planes) src.push_back(p.data());
+    w.write_rows(0, H, src.data(), size_t(W));
+    w.commit();
+    std::string map = "{";
+    for (int c = 0; c < 7; ++c)
+      map += std::string(c ? "," : "") + "\"" + std::string(channel_name(chans[c])) + "\": \"" +
+             names[c] + "\"";
+    const std::string sep = j ? "," : "";
+    json += sep + "{\"file\": \"" + file + "\", \"shift\": [0, 0], \"channels\": " + map + "}}";
+    shifted +=
+        sep + "{\"file\": \"" + file + "\", \"shift\": [0.25, 0], \"channels\": " + map + "}}";
+  }
+  std::ofstream(other.path() + "/ref.json") << json << "]}";
+  std::ofstream(other.path() + "/shifted.json") << shifted << "]}";
+  const std::string image = " " + img.path() + "/pass_0000.exr --json --ref ";
+  const auto a = run_cli("eval" + image + ref.path()),
+             b = run_cli("eval" + image + other.path() + "/ref.json");
+  ASSERT_EQ(a.code, 0) << a.output;
+  ASSERT_EQ(b.code, 0) << b.output;
+  EXPECT_EQ(a.output, b.output);  // the same reference, noise estimate and edge mask
+  EXPECT_NE(b.output.find("\"ref_noise_relmse\":"), std::string::npos) << b.output;
+  EXPECT_EQ(b.output.find("\"edge_pixels\":0"), std::string::npos) << b.output;
+  const auto c = run_cli("eval" + image + other.path() + "/shifted.json");
+  EXPECT_EQ(c.code, 1);
+  EXPECT_NE(c.output.find("other_0.exr: a reference pass must be unshifted"), std::string::npos)
+      << c.output;
+}

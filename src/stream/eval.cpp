@@ -14,8 +14,11 @@
 namespace shiftstack::stream {
 
 filter::RgbImage read_rgb_exr(const std::string& path) {
-  const PassHeader h = read_pass_header(path);
-  if (!h.channels.has(ChannelGroup::Color)) throw Error(path, "no colour channels");
+  return read_rgb(read_pass_header(path));
+}
+
+filter::RgbImage read_rgb(const PassHeader& h) {
+  if (!h.channels.has(ChannelGroup::Color)) throw Error(h.path, "no colour channels");
   filter::RgbImage img;
   img.reset(h.data_window.width(), h.data_window.height());
   float* dst[kNumChannels] = {};
@@ -26,7 +29,10 @@ filter::RgbImage read_rgb_exr(const std::string& path) {
 }
 
 std::vector<unsigned char> edge_mask(const std::string& ref_path) {
-  const PassHeader h = read_pass_header(ref_path);
+  return edge_mask(read_pass_header(ref_path));
+}
+
+std::vector<unsigned char> edge_mask(const PassHeader& h) {
   const bool has_z = h.channels.has(ChannelGroup::Depth),
              has_n = h.channels.has(ChannelGroup::Normal);
   if (!has_z && !has_n) return {};
@@ -107,21 +113,23 @@ Reference load_reference(const std::string& path, float exposure) {
   Reference r;
   r.path = path;
   std::error_code ec;
-  if (!std::filesystem::is_directory(path, ec)) {
+  const bool json = path.size() > 5 && path.compare(path.size() - 5, 5, ".json") == 0;
+  if (!json && !std::filesystem::is_directory(path, ec)) {
     r.hdr = read_rgb_exr(path);
     r.mask = edge_mask(path);
     return r;
   }
   auto passes = collect_inputs(path);
-  if (passes.size() < 2) throw Error(path, "a reference folder needs at least 2 passes");
+  if (passes.size() < 2) throw Error(path, "a reference needs at least 2 passes");
   for (auto& p : passes)
     if (!(p.shift == PassShift()))
-      throw Error(p.header.path, "a reference pass must be unshifted (--shift none)");
+      throw Error(p.header.path, json ? "a reference pass must be unshifted (shift [0, 0])"
+                                      : "a reference pass must be unshifted (--shift none)");
   // Halves: the mean of the even passes and of the odd passes.
   filter::RgbImage half[2];
   int count[2] = {0, 0};
   for (size_t j = 0; j < passes.size(); ++j) {
-    const filter::RgbImage img = read_rgb_exr(passes[j].header.path);
+    const filter::RgbImage img = read_rgb(passes[j].header);
     auto& h = half[j % 2];
     if (count[j % 2]++ == 0) {
       h = img;
@@ -136,7 +144,7 @@ Reference load_reference(const std::string& path, float exposure) {
   for (int c = 0; c < 3; ++c)
     for (size_t i = 0; i < r.hdr.c[c].size(); ++i)
       r.hdr.c[c][i] = float((1.0 - w1) * half[0].c[c][i] + w1 * half[1].c[c][i]);
-  r.mask = edge_mask(passes[0].header.path);
+  r.mask = edge_mask(passes[0].header);
   r.noise_relmse = half_noise(half[0], half[1], r.hdr);
   r.noise_relmse_ldr = half_noise(tonemapped(half[0], exposure), tonemapped(half[1], exposure),
                                   tonemapped(r.hdr, exposure));

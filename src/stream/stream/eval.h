@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "filter/metrics.h"
+#include "stream/pass_io.h"
 
 namespace shiftstack::stream {
 
@@ -24,8 +25,9 @@ struct EvalResult {
   double ref_noise_relmse = -1;  // of the reference, for the metric used (-1: unknown)
 };
 
-// A reference image: an EXR file, or a folder of >= 2 unshifted passes of one render (their mean
-// is the reference; two halves of it estimate its own remaining noise).
+// A reference image: an EXR file, or >= 2 unshifted passes of one render, a folder of pass_*.exr
+// or a passes.json (passes from another renderer; shifts [0, 0]): their mean is the reference,
+// and two halves of it estimate its own remaining noise.
 struct Reference {
   std::string path;
   filter::RgbImage hdr;             // reference colour
@@ -38,9 +40,11 @@ EvalResult evaluate(const filter::RgbImage& image, const Reference& ref, bool ld
 
 // Reads the colour of an EXR (any channel naming stream understands) into an RgbImage.
 filter::RgbImage read_rgb_exr(const std::string& path);
+filter::RgbImage read_rgb(const PassHeader& h);  // the same through a header (its channel map)
 // Pixels within one pixel of a depth (relative difference > 0.1) or normal (distance > 0.1)
 // discontinuity of `ref_path`'s AOVs; empty if it has neither channel.
 std::vector<unsigned char> edge_mask(const std::string& ref_path);
+std::vector<unsigned char> edge_mask(const PassHeader& h);
 EvalResult evaluate(const EvalOptions& o);
 std::string format_eval(const EvalResult& r, bool json);
 
