@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Blender Cycles passes into shiftstack, for those who render with other tools: builtin:cornell
 # rebuilt in Blender (scripts/cycles_cornell.py) and rendered by Cycles (CPU) as N passes, each
-# with shiftstack's Hammersley camera shift and Cycles' own Depth, Denoising Normal and Denoising
-# Albedo passes, in multilayer EXR as Blender writes them, listed with their shifts in a
-# passes.json; a reference of 2 unshifted Cycles renders of REFSPP samples (also a passes.json).
+# with shiftstack's default camera shift (hammersley-centred) and Cycles' own Depth, Denoising
+# Normal and Denoising Albedo passes, in multilayer EXR as Blender writes them, listed with their
+# shifts in a passes.json; a reference of 2 unshifted Cycles renders of REFSPP samples (also a passes.json).
 # Then `shiftstack filter passes.json --mode full` with the default weights and with the paper's,
 # the plain average, and the default on N unshifted Cycles passes of the same seeds, each against
 # the reference (`shiftstack eval --ldr`), with Cycles' render time (the render calls, not
@@ -64,7 +64,7 @@ echo "| N | method | Cycles render s | filter s | relMSE | SSIM | edge relMSE | 
 echo "|---|---|---|---|---|---|---|---|"
 for N in $NS; do
   echo "N = $N: Cycles passes ..." >&2
-  RS=$(cycles "$OUT/s$N" "$N" hammersley "$SPP" 0)
+  RS=$(cycles "$OUT/s$N" "$N" hammersley-centred "$SPP" 0)
   RU=$(cycles "$OUT/u$N" "$N" none "$SPP" 0)
   F=$(filt "$OUT/s$N/passes.json" "$OUT/f$N")
   row "$N" "plain average (shifted passes)" "$RS" 0 "$OUT/f$N/average.exr"

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Hammersley (one shift per pass) against Sobol (a shift per pass and pixel) against no shift, on a
+# Hammersley (one shift per pass: the default, moved to a zero mean, and the paper's formula)
+# against Sobol (a shift per pass and pixel) against no shift, on a
 # scene with thin and distant objects (the paper's known weakness), at N = 4 and 16 passes: error
 # against run time overall and on the edge mask, for every filter mode; then a table in
 # docs/RESULTS.md, a plot and crops side by side (written by scripts/plot_shifts.py).
@@ -30,7 +31,7 @@ echo "footprint reference: 64 Sobol-shifted passes of $((REFSPP / 16)) spp, aver
 CSV="$OUT/shifts.csv"
 echo "spp,shift,run,method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,edge_psnr,edge_ssim,ref_noise_relmse" > "$CSV"
 for SPP in $SPPS; do
-  for SHIFT in hammersley sobol none; do
+  for SHIFT in hammersley-centred hammersley sobol none; do
     for N in 4 16; do
       echo "$SPP spp per pass, $SHIFT, N=$N ..." >&2
       D="$OUT/s$SPP/$SHIFT$N"

@@ -5,7 +5,7 @@
 #     --width W --height H --spp S --threads T --seed K --out FILE.exr
 # Prints "cycles_render_s SECONDS" (the render call alone: scene sync, BVH build, path tracing and
 # writing FILE.exr, not Blender's start-up) and "cycles_samples N".
-# With `--passes N [--shift hammersley|none] --out DIR` (scripts/bench_cycles_passes.sh): N passes
+# With `--passes N [--shift hammersley-centred|hammersley|none] --out DIR` (scripts/bench_cycles_passes.sh): N passes
 # with shiftstack's camera shifts, seeds K .. K + N - 1 and Cycles' Depth and Denoising AOVs, as
 # DIR/pass_NNNN.exr (multilayer) and DIR/passes.json for `shiftstack filter`.
 #
@@ -41,7 +41,8 @@ def parse():
     p.add_argument("--passes", type=int, default=0,
                    help="render this many passes into the folder --out (multilayer EXR with "
                         "Depth, Denoising Normal and Denoising Albedo) and write --out/passes.json")
-    p.add_argument("--shift", choices=["hammersley", "none"], default="hammersley",
+    p.add_argument("--shift", choices=["hammersley-centred", "hammersley", "none"],
+                   default="hammersley-centred",
                    help="with --passes: sub-pixel camera shift of each pass (shiftstack's)")
     p.add_argument("--shift-scale", type=float, default=1.0,
                    help="with --passes: multiplies the camera shift put into Blender (-1 flips "
@@ -60,8 +61,12 @@ def radical_inverse2(i):
     return r
 
 
-def hammersley_shift(j, n):  # src/core/pass_meta.cpp: pixels, x right, y down
-    return ((j + 0.5) / n - 0.5, radical_inverse2(j) - 0.5)
+def hammersley_shift(j, n, centred):  # src/core/pass_meta.cpp: pixels, x right, y down
+    c = 0.5
+    if centred:
+        ri = [radical_inverse2(k) for k in range(n)]
+        c = max(sum(ri) / n, max(ri) - 0.5 + 2.0 ** -20)
+    return ((j + 0.5) / n - 0.5, radical_inverse2(j) - c)
 
 
 def b(v):  # shiftstack (x, y, z) -> Blender (x, -z, y)
@@ -248,7 +253,8 @@ def render_passes(a, s, cam):
     entries = []
     t0 = time.perf_counter()
     for j in range(a.passes):
-        sx, sy = hammersley_shift(j, a.passes) if a.shift == "hammersley" else (0.0, 0.0)
+        sx, sy = (0.0, 0.0) if a.shift == "none" else \
+            hammersley_shift(j, a.passes, a.shift == "hammersley-centred")
         cam.shift_x = a.shift_scale * sx / a.height
         cam.shift_y = -a.shift_scale * sy / a.height
         s.cycles.seed = a.seed + j

@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """Parameter study of the adaptive weights (`filter --weights adaptive`): renders the study scenes
 at N = 4 and 16 passes and several samples per pass, then searches the parameters one at a time
-(coordinate descent, two rounds) for the lowest geometric mean of relMSE (LDR) over every case,
+(coordinate descent, two rounds, from two starts) for the lowest geometric mean of relMSE (LDR) over every case,
 overall and on the edge mask (equal weight). The held-out scene is not part of the search; it is
 only evaluated with the chosen parameters. Writes OUT/study.csv and the section
 "Adaptive weights: parameter study" of docs/RESULTS.md.
@@ -64,11 +64,14 @@ for scene in scenes + [args.held_out]:
             render(scene, d, n, spp)
             cases.append((scene, n, spp, d, ref))
 
-# The study starts from the values of Rousselle et al. (colour k 0.45, features k 0.6).
+# The first start: the values of Rousselle et al. (colour k 0.45, features k 0.6).
 # The shift-aware resampling starts off (0).
 # B's fit starts as the weighted mean (order 0) and the blend at its previous default.
 DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3,
             "resample": 0.0, "resample-order": 0, "blend-gamma": 0.7}
+# The defaults before this study (src/filter/filter.h), its second start.
+PREVIOUS = {"k-colour": 1.0, "k-feature": 1.0, "k-var": 1.0, "patch": 2, "radius": 3,
+            "resample": 0.3, "resample-order": 2, "blend-gamma": 0.7}
 GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
         "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
         "resample": [0.0, 0.2, 0.25, 0.3, 0.35, 0.5], "resample-order": [0, 1, 2],
@@ -114,19 +117,29 @@ if args.score is not None:
     print(f"{args.score or '(defaults)'}: study score {score(given, study):.6f}, "
           f"held-out ({args.held_out}) score {score(given, held):.6f}")
     sys.exit(0)
-best = dict(DEFAULTS)
-best_score = score(best, study)
-trace = [("start", dict(best), best_score)]
-for rnd in range(2):
-    for k, values in GRID.items():
-        for v in values:
-            cand = dict(best)
-            cand[k] = v
-            s = score(cand, study)
-            if s < best_score * (1 - 1e-3):
-                best, best_score = cand, s
-        trace.append((f"round {rnd + 1}, {k}", dict(best), best_score))
-        print(f"round {rnd + 1} {k}: {best} -> {best_score:.6f}", file=sys.stderr)
+def descend(start, label):
+    """Coordinate descent from `start`, two rounds: (best parameters, score, trace)."""
+    best = dict(start)
+    best_score = score(best, study)
+    trace = [(f"start ({label})", dict(best), best_score)]
+    for rnd in range(2):
+        for k, values in GRID.items():
+            for v in values:
+                cand = dict(best)
+                cand[k] = v
+                s = score(cand, study)
+                if s < best_score * (1 - 1e-3):
+                    best, best_score = cand, s
+            trace.append((f"round {rnd + 1}, {k}", dict(best), best_score))
+            print(f"{label}: round {rnd + 1} {k}: {best} -> {best_score:.6f}", file=sys.stderr)
+    return best, best_score, trace
+
+
+# One parameter at a time finds a local optimum: the search runs from Rousselle's values and from
+# the previous defaults, and keeps the better end.
+runs = [descend(DEFAULTS, "Rousselle et al."), descend(PREVIOUS, "the previous defaults")]
+best, best_score, trace = min(runs, key=lambda r: r[1])
+other = max(runs, key=lambda r: r[1])
 
 paper = {}  # the paper's weights, for the comparison in the table
 def paper_eval(case):
@@ -152,10 +165,14 @@ lines = ["<!-- study:weights begin -->",
          f"Command: `scripts/study_weights.py --scenes {args.scenes} --held-out {args.held_out} "
          f"--size {args.size} --spps {args.spps} --passes {args.passes} --refspp {args.refspp}` "
          "(writes this section). Each case is `shiftstack filter --mode full` over the passes "
-         "of one scene at N passes and S samples per pass, measured against 2 unshifted halves "
+         "of one scene at N passes and S samples per pass (rendered with the default shifts, "
+         "`hammersley-centred`), measured against 2 unshifted halves "
          f"of {args.refspp} spp; the score is the geometric mean of relMSE and edge relMSE (LDR) "
          f"over the {len(study)} study cases. One parameter at a time over its grid "
-         f"({'; '.join(k + ' ' + str(v) for k, v in GRID.items())}), two rounds. The held-out "
+         f"({'; '.join(k + ' ' + str(v) for k, v in GRID.items())}), two rounds, a change kept "
+         "where it lowers the score by more than 0.1 %; from two starts, Rousselle et al.'s "
+         "values and the previous defaults, the better end kept (the other: "
+         f"{fmt(other[0])}, {other[1]:.5f}). The held-out "
          f"scene ({args.held_out}) took no part in the search.", "",
          "| step | parameters | score |", "|---|---|---|"]
 for name, p, s in trace:

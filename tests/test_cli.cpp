@@ -22,7 +22,8 @@ TEST(CliRender, WritesOnePassFilePerPassWithItsShift) {
         shiftstack::stream::read_pass_header(dir / shiftstack::stream::pass_file_name(k));
     EXPECT_EQ(h.meta.index, k);
     EXPECT_EQ(h.meta.passes, 4);
-    EXPECT_EQ(h.meta.shift, shiftstack::hammersley_shift(k, 4));
+    EXPECT_EQ(h.meta.shift, shiftstack::hammersley_centred_shift(k, 4));  // the default
+    EXPECT_EQ(h.meta.scheme, shiftstack::ShiftScheme::HammersleyCentred);
   }
   EXPECT_FALSE(fs::exists(dir / "pass_0004.exr"));
 }

@@ -36,6 +36,44 @@ TEST(Hammersley, IsStratifiedInBothAxes) {
   }
 }
 
+// The centred set: the paper's points with y moved to a zero mean (within 0.005 px where N is not
+// a power of 2), in the same square; for N a power of 2 each point at the centre of its y stratum
+// (as x is), that is the paper's y + 1/(2N); and one pass is not shifted at all.
+TEST(Hammersley, CentredSetHasZeroMeanForEveryPassCount) {
+  const Shift four[4] = {
+      {-0.375f, -0.375f}, {-0.125f, 0.125f}, {0.125f, -0.125f}, {0.375f, 0.375f}};
+  for (int j = 0; j < 4; ++j) EXPECT_EQ(hammersley_centred_shift(j, 4), four[j]) << j;
+  EXPECT_EQ(hammersley_centred_shift(0, 1), Shift{});
+  for (int n = 1; n <= 4096; n += (n < 300 ? 1 : 97)) {
+    double mx = 0, my = 0;
+    for (int j = 0; j < n; ++j) {
+      const Shift s = hammersley_centred_shift(j, n);
+      ASSERT_GE(s.x, -0.5f) << n;
+      ASSERT_LT(s.x, 0.5f) << n;
+      ASSERT_GE(s.y, -0.5f) << n;
+      ASSERT_LT(s.y, 0.5f) << n;
+      EXPECT_EQ(s.x, hammersley_shift(j, n).x);
+      mx += s.x;
+      my += s.y;
+    }
+    EXPECT_NEAR(mx / n, 0.0, 1e-6) << n;
+    EXPECT_NEAR(my / n, 0.0, (n & (n - 1)) == 0 ? 1e-6 : 0.005) << n;
+  }
+  for (int n : {2, 8, 64, 1024}) {
+    double paper = 0;
+    for (int j = 0; j < n; ++j) {
+      EXPECT_FLOAT_EQ(hammersley_centred_shift(j, n).y, hammersley_shift(j, n).y + 0.5f / n);
+      paper += hammersley_shift(j, n).y;
+    }
+    EXPECT_NEAR(paper / n, -0.5 / n, 1e-6) << n;  // what the centring takes away
+  }
+  EXPECT_EQ(pass_shift(ShiftScheme::HammersleyCentred, 3, 8, 42), hammersley_centred_shift(3, 8));
+  ShiftScheme sc;
+  ASSERT_TRUE(parse_shift_scheme("hammersley-centred", &sc));
+  EXPECT_EQ(sc, ShiftScheme::HammersleyCentred);
+  EXPECT_STREQ(shift_scheme_name(sc), "hammersley-centred");
+}
+
 TEST(Hammersley, NoneSchemeGivesZeroShift) {
   for (int j = 0; j < 8; ++j) EXPECT_EQ(pass_shift(ShiftScheme::None, j, 8, 7), PassShift());
 }

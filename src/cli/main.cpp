@@ -56,7 +56,8 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
   app->add_option("--spp", o.settings.spp, "samples per pixel in each pass")->capture_default_str();
   app->add_option("--width", o.settings.width, "image width")->capture_default_str();
   app->add_option("--height", o.settings.height, "image height")->capture_default_str();
-  app->add_option("--shift", shift, "camera shift of each pass: hammersley|sobol (per pixel)|none")
+  app->add_option("--shift", shift,
+                  "camera shift of each pass: hammersley-centred|hammersley|sobol (per pixel)|none")
       ->capture_default_str();
   app->add_option("--seed", o.settings.seed, "random seed")->capture_default_str();
   app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
@@ -96,7 +97,8 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
   if (!(o.settings.texture_cache_mb >= 1.0f && std::isfinite(o.settings.texture_cache_mb)))
     throw ss::Error("--texture-cache-mb", "must be at least 1");
   if (!ss::parse_shift_scheme(shift, &o.shift))
-    throw ss::Error("--shift", "expected hammersley, sobol or none, got '" + shift + "'");
+    throw ss::Error("--shift",
+                    "expected hammersley-centred, hammersley, sobol or none, got '" + shift + "'");
   if (!ss::stream::parse_compression(compression, &o.compression))
     throw ss::Error("--compression",
                     "expected none, rle, zips, zip or piz, got '" + compression + "'");
@@ -199,7 +201,7 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", SHIFTSTACK_VERSION);
 
   ss::stream::RenderJobOptions render_opts;
-  std::string r_shift = "hammersley", r_range, r_comp = "zip";
+  std::string r_shift = "hammersley-centred", r_range, r_comp = "zip";
   auto* render = app.add_subcommand("render", "render N shifted passes with AOVs to EXR files");
   render
       ->add_option("scene", render_opts.scene,
@@ -234,7 +236,7 @@ int main(int argc, char** argv) {
                  std::string("with --watch: ") + every_pass_help);
 
   ss::stream::RunJobOptions run_opts;
-  std::string u_shift = "hammersley", u_range, u_comp = "zip";
+  std::string u_shift = "hammersley-centred", u_range, u_comp = "zip";
   FilterChoices u_choices;
   auto* run = app.add_subcommand("run", "render and filter in one flow graph; rerun to resume");
   run->add_option("scene", run_opts.render.scene,

@@ -1,5 +1,6 @@
 #include "core/pass_meta.h"
 
+#include <algorithm>
 #include <cstdio>
 
 #include "core/simd.h"
@@ -10,6 +11,8 @@ const char* shift_scheme_name(ShiftScheme s) {
   switch (s) {
     case ShiftScheme::Hammersley:
       return "hammersley";
+    case ShiftScheme::HammersleyCentred:
+      return "hammersley-centred";
     case ShiftScheme::None:
       return "none";
     case ShiftScheme::Sobol:
@@ -21,6 +24,10 @@ const char* shift_scheme_name(ShiftScheme s) {
 bool parse_shift_scheme(const std::string& s, ShiftScheme* out) {
   if (s == "hammersley") {
     *out = ShiftScheme::Hammersley;
+    return true;
+  }
+  if (s == "hammersley-centred") {
+    *out = ShiftScheme::HammersleyCentred;
     return true;
   }
   if (s == "none") {
@@ -144,10 +151,27 @@ Shift hammersley_shift(int j, int n) {
   return {float((j + 0.5) / n - 0.5), float(radical_inverse_base2(uint32_t(j)) - 0.5)};
 }
 
+Shift hammersley_centred_shift(int j, int n) {
+  // The mean and the largest of radinv2(0 .. n - 1), summed in one order: the same for every j.
+  double mean = 0, top = 0;
+  for (int k = 0; k < n; ++k) {
+    const double v = radical_inverse_base2(uint32_t(k));
+    mean += v;
+    top = std::max(top, v);
+  }
+  mean /= n;
+  // Where the mean would move the largest point to 1/2 or beyond (n not a power of 2), as near
+  // it as the square allows.
+  const double c = std::max(mean, top - 0.5 + 0x1p-20);
+  return {float((j + 0.5) / n - 0.5), float(radical_inverse_base2(uint32_t(j)) - c)};
+}
+
 PassShift pass_shift(ShiftScheme scheme, int j, int n, uint64_t seed) {
   switch (scheme) {
     case ShiftScheme::Hammersley:
       return hammersley_shift(j, n);
+    case ShiftScheme::HammersleyCentred:
+      return hammersley_centred_shift(j, n);
     case ShiftScheme::Sobol:
       return PassShift::sobol(seed, j);
     case ShiftScheme::None:

@@ -17,10 +17,12 @@ struct Shift {
   bool operator==(const Shift&) const = default;
 };
 
-// Hammersley: one shift per pass (the paper's). None: unshifted. Sobol: one shift per pass and
-// pixel, point `pass` of a (0,2)-sequence scrambled per pixel (the paper's proposed fix for thin
-// objects that appear in some passes only: the artifact becomes noise).
-enum class ShiftScheme { Hammersley, None, Sobol };
+// Hammersley: one shift per pass, the paper's formula. HammersleyCentred (the default): the same
+// points with y moved so that the shifts average to zero (the paper's average (0, -1/(2N)) for N
+// a power of 2: the mean of its passes is that far off the pixel grid). None: unshifted. Sobol:
+// one shift per pass and pixel, point `pass` of a (0,2)-sequence scrambled per pixel (the paper's
+// proposed fix for thin objects that appear in some passes only: the artifact becomes noise).
+enum class ShiftScheme { Hammersley, None, Sobol, HammersleyCentred };
 const char* shift_scheme_name(ShiftScheme s);
 bool parse_shift_scheme(const std::string& s, ShiftScheme* out);
 
@@ -28,6 +30,12 @@ bool parse_shift_scheme(const std::string& s, ShiftScheme* out);
 double radical_inverse_base2(uint32_t i);
 // The paper's 2D Hammersley shift of pass j of n: ((j + 1/2)/n - 1/2, radinv2(j) - 1/2).
 Shift hammersley_shift(int j, int n);
+// The same point set moved to a zero mean: ((j + 1/2)/n - 1/2, radinv2(j) - c), c the mean of
+// radinv2(k), k = 0 .. n - 1, or where that would move the largest point out of [-1/2, 1/2) (n
+// not a power of 2), the nearest c that does not (the mean then within 0.005 px of 0 up to n =
+// 4096, tested). For n a power of 2, radinv2(j) + 1/(2n) - 1/2: each point at the centre of its y
+// stratum, as x is. n = 1 gives no shift.
+Shift hammersley_centred_shift(int j, int n);
 
 // The first two dimensions of the Sobol sequence, a (0,2)-sequence in base 2, as 32-bit fixed
 // point: dimension 0 is the van der Corput sequence, dimension 1 the Pascal-matrix dimension.
@@ -73,7 +81,7 @@ struct PassMeta {
   int index = 0;   // pass number, from 0
   int passes = 1;  // N, the number of passes in the run
   Shift shift;     // camera shift of this pass, pixels (0 for Sobol: per pixel, from seed)
-  ShiftScheme scheme = ShiftScheme::Hammersley;
+  ShiftScheme scheme = ShiftScheme::HammersleyCentred;
   int spp = 1;
   uint64_t seed = 0;
   std::string scene_hash;  // hash of the scene and every setting that changes the pixels
