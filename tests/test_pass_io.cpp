@@ -11,10 +11,12 @@
 #include <ImfHeader.h>
 #include <ImfOutputFile.h>
 #include <ImfStdIO.h>
+#include <half.h>
 #include <sys/wait.h>
 
 #include "core/error.h"
 #include "stream/atomic_file.h"
+#include "stream/band_cache.h"
 #include "stream/pass_io.h"
 #include "test_util.h"
 #include "zip_chunk.h"
@@ -530,5 +532,50 @@ TEST(PassIo, ZipSplitAndPredictorMatchTheDefinitionAtEveryLength) {
     for (size_t k = 1; k < n; ++k) want[k] = uint8_t(split[k] - split[k - 1] + 128);
     shiftstack::stream::detail::split_and_predict(in.data(), n, got.data());
     ASSERT_EQ(got, want) << "n = " << n;
+  }
+}
+
+// Passes of other tools may be HALF (Blender can write them): ZIP chunks of HALF channels are not
+// merged straight into the rows, so the header says so (zip_direct), the memory plan counts the
+// decoder's extra chunk, and the values come through exactly.
+TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
+  testutil::TempDir dir;
+  const int W = 70, H = 45;
+  std::vector<float> px(size_t(W) * H * 3);
+  std::mt19937 rng(3);
+  for (auto& v : px) v = float(half(std::uniform_real_distribution<float>(0, 4)(rng)));
+  auto write = [&](const std::string& path, Imf::PixelType type) {
+    Imf::Header h(W, H);
+    h.compression() = Imf::ZIP_COMPRESSION;
+    std::vector<half> hp(px.size());
+    for (size_t i = 0; i < px.size(); ++i) hp[i] = half(px[i]);
+    Imf::FrameBuffer fb;
+    const char* names[] = {"R", "G", "B"};
+    for (int c = 0; c < 3; ++c) {
+      h.channels().insert(names[c], Imf::Channel(type));
+      char* base = type == Imf::HALF ? (char*)(hp.data() + size_t(c) * W * H)
+                                     : (char*)(px.data() + size_t(c) * W * H);
+      const size_t sz = type == Imf::HALF ? sizeof(half) : sizeof(float);
+      fb.insert(names[c], Imf::Slice(type, base, sz, sz * W));
+    }
+    Imf::OutputFile out(path.c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writePixels(H);
+  };
+  write(dir / "float.exr", Imf::FLOAT);
+  write(dir / "half.exr", Imf::HALF);
+  const PassHeader f = read_pass_header(dir / "float.exr"), h = read_pass_header(dir / "half.exr");
+  EXPECT_TRUE(f.zip_direct);
+  EXPECT_FALSE(h.zip_direct);
+  const ChannelSet color = ChannelSet::of_groups({ChannelGroup::Color});
+  const size_t chunk = size_t(h.chunk_lines) * W * 3 * sizeof(float);
+  EXPECT_GE(BandCache::bytes_for({h}, color, 3, 16),
+            BandCache::bytes_for({f}, color, 3, 16) + chunk);
+  for (const PassHeader* p : {&f, &h}) {
+    std::vector<float> got(px.size(), -1.0f);
+    float* dst[kNumChannels] = {};
+    for (int c = 0; c < 3; ++c) dst[c] = got.data() + size_t(c) * W * H;
+    PassReader(*p).read_rows(0, H, color, dst, size_t(W));
+    EXPECT_TRUE(got == px) << p->path;
   }
 }
