@@ -6,9 +6,9 @@ overall and on the edge mask (equal weight). The held-out scene is not part of t
 only evaluated with the chosen parameters. Writes OUT/study.csv and the section
 "Adaptive weights: parameter study" of docs/RESULTS.md.
 
-Usage: scripts/study_weights.py [--scenes cornell,stiff,clay] [--held-out wires] [--size 160x120]
+Usage: scripts/study_weights.py [--scenes cornell,stiff,clay,blinds] [--held-out wires] [--size 160x120]
                                 [--spps 4,16] [--refspp 1024] [--out /tmp/shiftstack_study]
-                                [--score "FLAGS"]"""
+                                [--fix radius=3] [--score "FLAGS"]"""
 import argparse
 import csv
 import itertools
@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from plot_common import replace_section  # noqa: E402
 
 ap = argparse.ArgumentParser()
-ap.add_argument("--scenes", default="cornell,stiff,clay")
+ap.add_argument("--scenes", default="cornell,stiff,clay,blinds")
 ap.add_argument("--held-out", default="wires")
 ap.add_argument("--size", default="160x120")
 ap.add_argument("--spps", default="4,16")
@@ -31,6 +31,8 @@ ap.add_argument("--passes", default="4,16")
 ap.add_argument("--refspp", type=int, default=1024)
 ap.add_argument("--out", default="/tmp/shiftstack_study")
 ap.add_argument("--bin", default=os.environ.get("BIN", "build/shiftstack"))
+ap.add_argument("--fix", default="", metavar="K=V,...",
+                help="hold parameters at these values (left out of the search), e.g. radius=3")
 ap.add_argument("--score", metavar="FLAGS", default=None,
                 help="no search: print the score of the binary's defaults plus these filter "
                      "flags (e.g. \"--blend-gamma 1.0\") on the study and the held-out cases")
@@ -76,6 +78,15 @@ GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0
         "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
         "resample": [0.0, 0.2, 0.25, 0.3, 0.35, 0.5], "resample-order": [0, 1, 2],
         "blend-gamma": [0.5, 0.7, 1.0]}
+FIXED = {}
+for kv in filter(None, args.fix.split(",")):
+    k, v = kv.split("=")
+    if k not in GRID:
+        sys.exit(f"--fix: unknown parameter {k} (known: {', '.join(GRID)})")
+    FIXED[k] = type(GRID[k][0])(v)
+    del GRID[k]
+DEFAULTS.update(FIXED)
+PREVIOUS.update(FIXED)
 memo = {}
 rows = []
 
@@ -163,13 +174,16 @@ with open(os.path.join(args.out, "study.csv"), "w", newline="") as f:
 fmt = lambda p: ", ".join(f"--{k} {v}" for k, v in p.items())  # noqa: E731
 lines = ["<!-- study:weights begin -->",
          f"Command: `scripts/study_weights.py --scenes {args.scenes} --held-out {args.held_out} "
-         f"--size {args.size} --spps {args.spps} --passes {args.passes} --refspp {args.refspp}` "
+         f"--size {args.size} --spps {args.spps} --passes {args.passes} --refspp {args.refspp}"
+         f"{' --fix ' + args.fix if args.fix else ''}` "
          "(writes this section). Each case is `shiftstack filter --mode full` over the passes "
          "of one scene at N passes and S samples per pass (rendered with the default shifts, "
          "`hammersley-centred`), measured against 2 unshifted halves "
          f"of {args.refspp} spp; the score is the geometric mean of relMSE and edge relMSE (LDR) "
          f"over the {len(study)} study cases. One parameter at a time over its grid "
-         f"({'; '.join(k + ' ' + str(v) for k, v in GRID.items())}), two rounds, a change kept "
+         f"({'; '.join(k + ' ' + str(v) for k, v in GRID.items())}"
+         f"{'; held: ' + ', '.join(f'{k} {v}' for k, v in FIXED.items()) if FIXED else ''}), "
+         "two rounds, a change kept "
          "where it lowers the score by more than 0.1 %; from two starts, Rousselle et al.'s "
          "values and the previous defaults, the better end kept (the other: "
          f"{fmt(other[0])}, {other[1]:.5f}). The held-out "

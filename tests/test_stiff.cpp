@@ -51,6 +51,22 @@ TEST(Wires, FenceBarsAreThinnerThanAPixel) {
   EXPECT_GT(lo, 0.4f) << "a bar covers a whole pixel";
 }
 
+TEST(Blinds, SlatsAreThinnerThanAPixel) {
+  // builtin:blinds' slats (every 0.06, 0.01 thick) cross the window every 3 rows at 320x240, each
+  // darkening one or two pixels in part against the outside (0.85), none fully.
+  const auto img = render_builtin("blinds", {320, 240, 64, 4, 3});
+  int partial = 0;
+  float lo = INFINITY;
+  for (int y = 56; y < 120; ++y) {
+    const float g = img.at(Channel::G, 160, y);
+    lo = std::min(lo, g);
+    partial += g < 0.8f;
+  }
+  EXPECT_GE(partial, 20);  // 21 slats in these 64 rows
+  EXPECT_LE(partial, 42);
+  EXPECT_GT(lo, 0.3f) << "a slat covers a whole pixel";
+}
+
 TEST(Stiff, HasAMillionToOneDynamicRange) {
   // At the default size the light covers about one pixel.
   const auto img = render_builtin("stiff", {320, 240, 4, 8, 1});

@@ -190,10 +190,66 @@ Scene wires() {
   return s;
 }
 
+// Thin structure indoors, lit through it: a closed room seen from inside, its back wall's window
+// closed by venetian blinds (horizontal slats 0.01 thick, about 0.3 px at 160x120, every 0.06)
+// against a dim overcast outside (an emitter of radiance 0.9), and a bright panel above and
+// behind the window, out of view, whose light comes in only between the slats: thin stripes of
+// sun on the floor, and a room lit mostly indirectly (noisy). Three dark cables of about 0.2 px
+// hang in front of the right wall. Unlike builtin:wires (dark detail on a uniform sky that lights
+// everything), thin detail here is bright as well as dark and the light itself comes through it.
+Scene blinds() {
+  Scene s;
+  s.name = "blinds";
+  s.camera.position = {0.6f, 1.3f, 3.2f};
+  s.camera.look_at = {-0.2f, 0.9f, -3.0f};
+  s.camera.up = {0.0f, 1.0f, 0.0f};
+  s.camera.vfov_degrees = 42.0f;
+  enum { kFloor, kWall, kSlat, kSun, kSky, kCable };
+  s.materials.resize(6);
+  s.materials[kFloor].albedo = vec3(0.55f, 0.45f, 0.35f);
+  s.materials[kWall].albedo = vec3(0.7f);
+  s.materials[kSlat].albedo = vec3(0.35f, 0.33f, 0.3f);
+  s.materials[kSun].albedo = vec3(0.0f);
+  s.materials[kSun].emission = vec3(600.0f, 520.0f, 400.0f);
+  s.materials[kSky].albedo = vec3(0.0f);
+  s.materials[kSky].emission = vec3(0.8f, 0.85f, 0.95f);
+  s.materials[kCable].albedo = vec3(0.04f);
+  auto quad = [&](int mat, vec3 a, vec3 b, vec3 c, vec3 d) {
+    Mesh m;
+    m.material = mat;
+    add_quad(m, a, b, c, d);
+    s.meshes.push_back(std::move(m));
+  };
+  const float W = 2.5f, Ht = 2.6f, Z = -3.0f, F = 3.5f;  // room half width, height, back, front
+  quad(kFloor, {-W, 0, F}, {W, 0, F}, {W, 0, Z}, {-W, 0, Z});     // floor, +y
+  quad(kWall, {-W, Ht, Z}, {W, Ht, Z}, {W, Ht, F}, {-W, Ht, F});  // ceiling, -y
+  quad(kWall, {-W, 0, F}, {-W, 0, Z}, {-W, Ht, Z}, {-W, Ht, F});  // left wall, +x
+  quad(kWall, {W, 0, Z}, {W, 0, F}, {W, Ht, F}, {W, Ht, Z});      // right wall, -x
+  quad(kWall, {W, 0, F}, {-W, 0, F}, {-W, Ht, F}, {W, Ht, F});    // front wall, -z
+  // Back wall (+z) around the window x in [-1.2, 0.8], y in [0.8, 2.2].
+  const float x0 = -1.2f, x1 = 0.8f, y0 = 0.8f, y1 = 2.2f;
+  quad(kWall, {-W, 0, Z}, {W, 0, Z}, {W, y0, Z}, {-W, y0, Z});
+  quad(kWall, {-W, y1, Z}, {W, y1, Z}, {W, Ht, Z}, {-W, Ht, Z});
+  quad(kWall, {-W, y0, Z}, {x0, y0, Z}, {x0, y1, Z}, {-W, y1, Z});
+  quad(kWall, {x1, y0, Z}, {W, y0, Z}, {W, y1, Z}, {x1, y1, Z});
+  // Outside: an overcast backdrop, and the sun, a panel above the window's line of sight facing
+  // the room.
+  quad(kSky, {-8, -2, -9}, {8, -2, -9}, {8, 8, -9}, {-8, 8, -9});
+  quad(kSun, {-1.6f, 3.0f, -6.0f}, {1.2f, 3.0f, -6.0f}, {1.2f, 3.6f, -6.0f}, {-1.6f, 3.6f, -6.0f});
+  // Slats across the window: 0.01 thick, 0.05 deep, every 0.06.
+  for (float y = y0 + 0.03f; y < y1; y += 0.06f)
+    s.meshes.push_back(box(kSlat, {x0, y - 0.005f, Z - 0.025f}, {x1, y + 0.005f, Z + 0.025f}));
+  // Cables hanging in front of the right wall.
+  for (float x : {1.3f, 1.45f, 1.65f})
+    s.meshes.push_back(
+        box(kCable, {x - 0.003f, 0.2f, -1.5f - 0.003f}, {x + 0.003f, Ht, -1.5f + 0.003f}));
+  return s;
+}
+
 }  // namespace
 
 std::vector<std::string> builtin_scene_names() {
-  return {"cornell", "clay", "stiff", "stiff-tiny", "stiff-huge", "wires"};
+  return {"cornell", "clay", "stiff", "stiff-tiny", "stiff-huge", "wires", "blinds"};
 }
 
 Scene builtin_scene(const std::string& name) {
@@ -203,6 +259,7 @@ Scene builtin_scene(const std::string& name) {
   if (name == "stiff-tiny") return stiff(1e-4f, name);
   if (name == "stiff-huge") return stiff(1e5f, name);
   if (name == "wires") return wires();
+  if (name == "blinds") return blinds();
   std::string names;
   for (auto& n : builtin_scene_names()) names += (names.empty() ? "builtin:" : ", builtin:") + n;
   throw Error("builtin:" + name, "unknown builtin scene (known: " + names + ")");

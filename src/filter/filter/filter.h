@@ -61,7 +61,7 @@ struct FilterParams {
   // Adaptive weights: a neighbour q weighs vbar_p / (vbar_p + k_var v_q), v_q its variance and
   // vbar_p the centre's smoothed one, so outliers (fireflies) in one pass lose their weight.
   // 0: off.
-  float k_var = 1.0f;
+  float k_var = 0.5f;
   // Adaptive weights, shift-aware resampling: beside the filtered passes (candidate A), candidate
   // B takes every pass's samples where they were taken (q plus the pass's shift there), weighted
   // by a Gaussian of sigma resample / N^(1/4) pixels around the pixel's centre: the nearest of
