@@ -426,3 +426,24 @@ TEST(Eval, ReferenceFromAPassesJsonWithAChannelMap) {
   EXPECT_NE(c.output.find("other_0.exr: a reference pass must be unshifted"), std::string::npos)
       << c.output;
 }
+
+// Passes whose shifts do not average to zero (the paper's formula, or another tool's) get a
+// warning naming the offset; the default's zero-mean shifts and one pass do not.
+TEST(FilterWarnings, OffGridShiftsAreNamed) {
+  testutil::TempDir paper, centred, out, out2;
+  const std::string common = " --passes 4 --spp 1 --width 24 --height 16 --quiet";
+  ASSERT_EQ(run_cli("render --out " + paper.path() + common + " --shift hammersley").code, 0);
+  ASSERT_EQ(run_cli("render --out " + centred.path() + common).code, 0);
+  auto r = run_cli("filter " + paper.path() + " --out " + out.path() + " --mode full --quiet");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("warning: the passes' shifts average (0, -0.125) px"), std::string::npos)
+      << r.output;
+  r = run_cli("filter " + centred.path() + " --out " + out2.path() + " --mode full --quiet");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(r.output.find("warning"), std::string::npos) << r.output;
+  std::vector<PassInput> one = {collect_inputs(paper.path())[0]};
+  EXPECT_FALSE(off_grid_mean(one));
+  auto all = collect_inputs(paper.path());
+  ASSERT_TRUE(off_grid_mean(all));
+  EXPECT_FLOAT_EQ(off_grid_mean(all)->y, -0.125f);
+}

@@ -41,6 +41,12 @@ std::string fmt_mb(size_t bytes) {
   return buf;
 }
 
+std::string fmt_shift(float v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.4g", double(v));
+  return buf;
+}
+
 PassInput input_from_file(const std::string& path, const ChannelMap* map,
                           const std::optional<Shift>& shift) {
   PassInput in;
@@ -251,6 +257,22 @@ void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
   // last chunks (whichever order it was written in, truncation cuts one of them) finds it now,
   // before any output is touched.
   for (size_t j = verified; j < passes.size(); ++j) verify_ends_readable(passes[j].header);
+}
+
+std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes) {
+  double x = 0, y = 0;
+  int n = 0;
+  for (const PassInput& p : passes) {
+    if (p.shift.per_pixel) continue;  // scrambled per pixel: zero mean by construction
+    x += p.shift.constant.x;
+    y += p.shift.constant.y;
+    ++n;
+  }
+  if (n < 2) return std::nullopt;
+  x /= n;
+  y /= n;
+  if (std::abs(x) <= kOffGridShift && std::abs(y) <= kOffGridShift) return std::nullopt;
+  return Shift{float(x), float(y)};
 }
 
 std::vector<PassInput> collect_inputs(const std::string& input) {
@@ -599,6 +621,11 @@ void run_filter(const FilterJobOptions& o) {
   if (o.threads < 0) throw Error("--threads", "must be >= 0");
   if (o.out_dir.empty()) throw Error("--out", "an output folder is required");
   std::vector<PassInput> passes = collect_inputs(o.input);
+  if (const auto m = off_grid_mean(passes))
+    log_line("filter: warning: the passes' shifts average (" + fmt_shift(m->x) + ", " +
+             fmt_shift(m->y) +
+             ") px, so the result is that far off the pixel grid (zero-mean shifts avoid it: "
+             "shiftstack's default, hammersley-centred)");
   ensure_writable_dir(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);

@@ -2,6 +2,7 @@
 // renderer, the disk and the filter, and decides when; render and filter never see each other.
 #pragma once
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -73,6 +74,12 @@ struct PassInput {
   PassHeader header;
   PassShift shift;
 };
+
+// The mean of the passes' constant shifts where it is more than kOffGridShift px from zero in x or
+// y (then the filtered image is about that far off the pixel grid: `filter` warns), else nullopt;
+// per-pixel (Sobol) shifts are left out, and one pass is never off.
+inline constexpr double kOffGridShift = 0.01;
+std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes);
 
 // The channels the filter reads from these passes: colour and the AOV groups the first has (all
 // have the same, check_inputs sees to it).
