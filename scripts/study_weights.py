@@ -71,13 +71,18 @@ for scene in scenes + [args.held_out]:
 # B's fit starts as the weighted mean (order 0) and the blend at its previous default.
 DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3,
             "resample": 0.0, "resample-order": 0, "blend-gamma": 0.7}
-# The defaults before this study (src/filter/filter.h), its second start.
-PREVIOUS = {"k-colour": 1.0, "k-feature": 1.0, "k-var": 1.0, "patch": 2, "radius": 3,
-            "resample": 0.3, "resample-order": 2, "blend-gamma": 0.7}
 GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
         "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
         "resample": [0.0, 0.2, 0.25, 0.3, 0.35, 0.5], "resample-order": [0, 1, 2],
         "blend-gamma": [0.5, 0.7, 1.0]}
+# The second start: the binary's defaults before this study, as `filter --help` prints them.
+PREVIOUS = {}
+for line in sh([args.bin, "filter", "--help"]).splitlines():
+    f = line.split()
+    if f and f[0].startswith("--") and f[0][2:] in GRID and "=" in f[1]:
+        PREVIOUS[f[0][2:]] = type(GRID[f[0][2:]][0])(f[1].split("=")[1])
+if set(PREVIOUS) != set(GRID):
+    sys.exit(f"{args.bin} filter --help: no default for {', '.join(set(GRID) - set(PREVIOUS))}")
 FIXED = {}
 for kv in filter(None, args.fix.split(",")):
     k, v = kv.split("=")

@@ -150,37 +150,47 @@ SHIFTSTACK_CLONES void variance_row(int n, const float* __restrict ss, const flo
   }
 }
 
-// Means relative to the first value (so equal samples give that value exactly), then the sum of
-// squared deviations.
+// Marks every pass's finite colour samples along row y from column x0 (ok: n floats per pass)
+// and adds their count to cnt.
+void finite_rows(const std::vector<PassView>& passes, int x0, int n, int y, float* ok, float* cnt) {
+  for (size_t j = 0; j < passes.size(); ++j) {
+    const PassView& pv = passes[j];
+    const int off = x0 - pv.x_origin;
+    finite_row(n, pv.row(Channel::R, y) + off, pv.row(Channel::G, y) + off,
+               pv.row(Channel::B, y) + off, ok + j * size_t(n), cnt);
+  }
+}
+// The mean of channel ch's finite samples along row y from column x0, relative to each pixel's
+// first one (so equal samples give that value exactly), into m; 0 where there is none. ok and
+// cnt as finite_rows leaves them; ref, have, sum: n floats of scratch each.
+void mean_rows(const std::vector<PassView>& passes, int x0, int n, int y, Channel ch,
+               const float* ok, const float* cnt, float* ref, float* have, float* sum, float* m) {
+  std::fill_n(ref, n, 0.0f);
+  std::fill_n(have, n, 0.0f);
+  std::fill_n(sum, n, 0.0f);
+  for (size_t j = 0; j < passes.size(); ++j)
+    mean_row(n, passes[j].row(ch, y) + (x0 - passes[j].x_origin), ok + j * size_t(n), ref, have,
+             sum);
+  for (int x = 0; x < n; ++x) m[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
+}
+
+// Means (mean_rows), then the sum of squared deviations.
 void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s) {
   const int K = int(passes.size());
   const Region r = s.win;
   const int n = r.width();
-  std::vector<float> ref(n), sum(n), ss(n), ok(size_t(K) * n);
+  std::vector<float> ref(n), have(n), sum(n), ss(n), ok(size_t(K) * n);
   for (int y = r.y0; y < r.y1; ++y) {
     const size_t row0 = s.idx(r.x0, y);
     float* cnt = s.cnt.data() + row0;
-    for (int j = 0; j < K; ++j) {
-      const PassView& pv = passes[j];
-      const float *pr = pv.row(Channel::R, y) + (r.x0 - pv.x_origin),
-                  *pg = pv.row(Channel::G, y) + (r.x0 - pv.x_origin),
-                  *pb = pv.row(Channel::B, y) + (r.x0 - pv.x_origin);
-      finite_row(n, pr, pg, pb, ok.data() + size_t(j) * n, cnt);
-    }
+    finite_rows(passes, r.x0, n, y, ok.data(), cnt);
     for (int c = 0; c < 3; ++c) {
       const Channel ch = channel_at(c);
-      std::fill(ref.begin(), ref.end(), 0.0f);
-      std::fill(sum.begin(), sum.end(), 0.0f);
-      std::fill(ss.begin(), ss.end(), 0.0f);
-      std::vector<float> have(n, 0.0f);
-      for (int j = 0; j < K; ++j) {
-        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
-        mean_row(n, pc, ok.data() + size_t(j) * n, ref.data(), have.data(), sum.data());
-      }
       float* m = s.m[c].data() + row0;
+      mean_rows(passes, r.x0, n, y, ch, ok.data(), cnt, ref.data(), have.data(), sum.data(), m);
+      std::fill(ss.begin(), ss.end(), 0.0f);
       float* t = s.t[c].data() + row0;
       for (int x = 0; x < n; ++x) {
-        m[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
         t[x] = compress(m[x], exposure);
         ref[x] = compress_slope(m[x], exposure);  // ref now holds the slope at the mean
       }
@@ -589,22 +599,10 @@ void mean_colour(const std::vector<PassView>& passes, const Region& r, float* co
   std::vector<float> ok(size_t(K) * n), cnt(n), ref(n), have(n), sum(n);
   for (int y = r.y0; y < r.y1; ++y) {
     std::fill(cnt.begin(), cnt.end(), 0.0f);
-    for (int j = 0; j < K; ++j) {
-      const PassView& pv = passes[j];
-      const int off = r.x0 - pv.x_origin;
-      finite_row(n, pv.row(Channel::R, y) + off, pv.row(Channel::G, y) + off,
-                 pv.row(Channel::B, y) + off, ok.data() + size_t(j) * n, cnt.data());
-    }
-    for (int c = 0; c < 3; ++c) {
-      std::fill(ref.begin(), ref.end(), 0.0f);
-      std::fill(have.begin(), have.end(), 0.0f);
-      std::fill(sum.begin(), sum.end(), 0.0f);
-      for (int j = 0; j < K; ++j)
-        mean_row(n, passes[j].row(channel_at(c), y) + (r.x0 - passes[j].x_origin),
-                 ok.data() + size_t(j) * n, ref.data(), have.data(), sum.data());
-      float* row = m[c] + size_t(y - r.y0) * n;
-      for (int x = 0; x < n; ++x) row[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
-    }
+    finite_rows(passes, r.x0, n, y, ok.data(), cnt.data());
+    for (int c = 0; c < 3; ++c)
+      mean_rows(passes, r.x0, n, y, channel_at(c), ok.data(), cnt.data(), ref.data(), have.data(),
+                sum.data(), m[c] + size_t(y - r.y0) * n);
   }
 }
 
@@ -1220,8 +1218,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   return work;
 }
 
-// ---- plain reference
-// ---------------------------------------------------------------------------
+// ---- plain reference -------------------------------------------------------------------------
 
 namespace {
 // Per pixel of a region: the LDR sums of the even and the odd passes' estimates (0-2, 3-5), how
