@@ -370,6 +370,10 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         p.spatial = seed % 2 ? Spatial::Linear : Spatial::Gauss;
         p.k_var = seed == 3 ? 0.0f : 1.0f;
         p.resample = radius == 1 && patch == 1 ? 0.0f : 0.35f * float(seed);  // 0: A alone
+        // brighter passes, so that the passes' estimates straddle the clamp (the median cap's
+        // case); the cap at 1 for one seed
+        p.exposure = seed % 2 ? 1.0f : 1.6f;
+        p.fold_cap = seed == 3 ? FoldCap::One : FoldCap::Median;
         for (int fm = 0; fm < 8; ++fm) {
           const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
           const Region image = Region::of_size(W, H);
@@ -491,6 +495,56 @@ TEST(AdaptiveKernel, OutlierInOnePassLosesItsWeight) {
   EXPECT_LT(on.p[0][7 * W + 7], 2e-3f);
   EXPECT_LT(on.p[0][7 * W + 8], 0.8e-3f);
   EXPECT_GT(off.p[0][7 * W + 8], 2.0f * on.p[0][7 * W + 8]);
+}
+
+TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOutlier) {
+  // Left half: the passes straddle 1 (passes 0 and 2 see a light, 1 and 3 the wall beside it, as
+  // shifted passes do at a light's edge; their HDR mean 1.6 shows as 1). Right half: one pass's
+  // outlier (50 in pass 3, 0.2 in the others). Each pass is one colour over its half, so each
+  // pass's estimate is that colour.
+  const int W = 16, H = 9, K = 4;
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x)
+        for (Channel c : {Channel::R, Channel::G, Channel::B})
+          img.at(c, x, y) = x < W / 2 ? (j % 2 ? 0.2f : 3.0f) : (j == 3 ? 50.0f : 0.2f);
+    imgs.push_back(std::move(img));
+  }
+  auto views = views_of(imgs, std::vector<Shift>(K));
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  p.radius = 1;
+  p.resample = 0.0f;  // candidate A alone
+  p.k_colour = 1e3f;  // every neighbour of a half weighs alike (the colour cannot tell them)
+  Out median(image), one(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, median.tile);
+  p.fold_cap = FoldCap::One;
+  adaptive_tile(p, views, Features{false, false, false}, image, one.tile);
+  const int y = H / 2;
+  // straddling: each pass clamped gives (1 + 0.2 + 1 + 0.2) / 4; capped at the median (1.6),
+  // (1.6 + 0.2 + 1.6 + 0.2) / 4
+  EXPECT_NEAR(one.p[1][y * W + 2], 0.6f, 1e-5f);
+  EXPECT_NEAR(median.p[1][y * W + 2], 0.9f, 1e-5f);
+  // the outlier: the median of (0.2, 0.2, 0.2, 50) is 0.2, so the cap stays 1 in both
+  EXPECT_NEAR(one.p[1][y * W + 12], 0.4f, 1e-5f);
+  EXPECT_NEAR(median.p[1][y * W + 12], 0.4f, 1e-5f);
+  // two passes: the cap is the smaller estimate, so one pass's outlier is held there too
+  std::vector<PlanarImage> two;
+  two.push_back(imgs[0]);
+  two.push_back(imgs[3]);
+  auto v2 = views_of(two, std::vector<Shift>(2));
+  Out m2(image);
+  p.fold_cap = FoldCap::Median;
+  adaptive_tile(p, v2, Features{false, false, false}, image, m2.tile);
+  EXPECT_NEAR(m2.p[1][y * W + 2], 0.6f, 1e-5f);   // (min(3, 1) + 0.2) / 2
+  EXPECT_NEAR(m2.p[1][y * W + 12], 0.6f, 1e-5f);  // (0.2 + min(50, 1)) / 2
+  // the helper itself: odd and even counts, none above 1
+  float a[5] = {5, 0.1f, 3, 0.2f, 4}, b[4] = {0.1f, 6, 0.5f, 2}, c[3] = {0.5f, 0.2f, 0.9f};
+  EXPECT_FLOAT_EQ(fold_cap_median(a, 5), 3.0f);
+  EXPECT_FLOAT_EQ(fold_cap_median(b, 4), 1.25f);
+  EXPECT_FLOAT_EQ(fold_cap_median(c, 3), 1.0f);
 }
 
 TEST(AdaptiveKernel, NoisyFeaturesDoNotStopAveragingAndTrueEdgesHold) {

@@ -106,7 +106,7 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
 }
 
 struct FilterChoices {
-  std::string mode = "progressive", spatial = "linear", weights = "adaptive";
+  std::string mode = "progressive", spatial = "linear", weights = "adaptive", fold_cap = "median";
   std::string preview_compression = ss::stream::compression_name(ss::stream::kPreviewCompression);
 };
 
@@ -143,6 +143,11 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
       ->capture_default_str();
   app->add_option("--blend-slope", p.blend_slope,
                   "adaptive: beta = clamp(1/2 + s (g e_A - e_B) / (g e_A + e_B), 0, 1)")
+      ->capture_default_str();
+  app->add_option("--fold-cap", ch.fold_cap,
+                  "adaptive: each pass's estimate capped before the passes are averaged, at 1 "
+                  "(one: tone-mapped before the fold, as the paper) or at max(1, the passes' "
+                  "median) (median: no low bias where the passes straddle 1)")
       ->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
@@ -187,6 +192,8 @@ void finish_filter_options(ss::stream::FilterJobOptions& o, const FilterChoices&
     throw ss::Error("--mode", "expected progressive, full, noshift or average, got '" + mode + "'");
   if (!ss::filter::parse_spatial(spatial, &o.params.spatial))
     throw ss::Error("--spatial", "expected linear or gauss, got '" + spatial + "'");
+  if (!ss::filter::parse_fold_cap(ch.fold_cap, &o.params.fold_cap))
+    throw ss::Error("--fold-cap", "expected median or one, got '" + ch.fold_cap + "'");
   if (!ss::stream::parse_compression(ch.preview_compression, &o.preview_compression))
     throw ss::Error("--preview-compression",
                     "expected none, rle, zips, zip or piz, got '" + ch.preview_compression + "'");

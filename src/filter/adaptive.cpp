@@ -41,9 +41,41 @@ bool parse_weights(const std::string& s, Weights* out) {
   return false;
 }
 
+const char* fold_cap_name(FoldCap c) {
+  return c == FoldCap::One ? "one" : "median";
+}
+
+bool parse_fold_cap(const std::string& s, FoldCap* out) {
+  for (FoldCap c : {FoldCap::One, FoldCap::Median})
+    if (s == fold_cap_name(c)) {
+      *out = c;
+      return true;
+    }
+  return false;
+}
+
+float fold_cap_median(float* v, int m) {
+  float med;
+  if (m <= 2) {
+    med = m == 2 ? std::min(v[0], v[1]) : v[0];
+  } else {
+    const int h = m / 2;
+    std::nth_element(v, v + h, v + m);
+    med = v[h];
+    if (m % 2 == 0) med = 0.5f * (med + *std::max_element(v, v + h));  // the two middle values
+  }
+  return med > 1.0f ? med : 1.0f;
+}
+
 namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
+// A pass's estimate in exposure units for the median cap: negative and NaN values as 0, as
+// to_ldr maps them.
+inline float exposed(float v, float E) {
+  const float x = v * E;
+  return x > 0.0f ? x : 0.0f;
+}
 // Candidate B leaves out a (pass, offset) whose Gaussian weight is under this fraction of the
 // largest of its half: it adds under 1e-4 of any LDR value, and kept, a sample 1e4 times
 // brighter than the pixel's own (a small light next to it) would swamp the mean, in both halves
@@ -471,8 +503,9 @@ SHIFTSTACK_CLONES void accumulate_pass(int kS, int n, const float* w, float ws, 
   }
 }
 
-// Per half of the passes (h = pass index & 1) over a region: the sum of the passes' LDR
-// estimates (ldr) and how many passes gave one (used); and the mean colour (HDR; its LDR is the
+// Per half of the passes (h = pass index & 1) over a region: the sum of the passes' capped
+// estimates (ldr: exposure applied, each capped as p.fold_cap says; their mean clamped to 1 is
+// the half's A) and how many passes gave one (used); and the mean colour (HDR; its LDR is the
 // estimate where no pass gave one). Row-major planes, `stride` floats per row.
 struct HalfSums {
   Region region;
@@ -731,8 +764,10 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   {
     // Large radii: halves of the region, so the weights of every offset stay within
     // kMaxWeightBytes (results do not depend on the split: no value depends on the tile).
-    const size_t D = size_t(2 * R + 1);
-    if (D * D * size_t(o.area()) * sizeof(float) > kMaxWeightBytes && o.area() > 1) {
+    // (and the passes' estimates, which the median cap needs all of before the fold)
+    const size_t D = size_t(2 * R + 1),
+                 per_pixel = D * D + (p.fold_cap == FoldCap::Median ? 3 * size_t(K) : 0);
+    if (per_pixel * size_t(o.area()) * sizeof(float) > kMaxWeightBytes && o.area() > 1) {
       TileOut a = out, b = out;
       if (o.width() >= o.height()) {
         const int xm = o.x0 + o.width() / 2;
@@ -929,12 +964,18 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       }
     }
   // B. each pass filtered with those weights and the spatial term of where it sampled each
-  // neighbour, tone-mapped, and the passes' LDR values averaged (as the paper folds its filtered
-  // passes: a sample's excess over the clamp cannot leak into the other passes' estimates)
+  // neighbour, capped (filter.h: FoldCap), and the passes' capped values summed (per half); the
+  // readers clamp the mean to 1. Every estimate is tone-mapped at once (the cap at 1, as the
+  // paper folds its filtered passes); the median cap also keeps them all (exposure applied,
+  // negative and NaN values as 0, a missing one as -1) and their largest, and sums again, in the
+  // same pass order, the pixels and channels where one exceeds 1 (elsewhere the cap changes
+  // nothing).
   const float E = p.exposure;
+  const bool median = p.fold_cap == FoldCap::Median;
   Acc acc;
   const size_t halves = sums ? 2 : 1;  // per half of the passes, or all in one sum
   std::vector<float> ldr_all(halves * 3 * tn, 0.0f), used_all(halves * tn, 0.0f);
+  std::vector<float> est(median ? size_t(K) * 3 * tn : 0, -1.0f), top(median ? 3 * tn : 0, 0.0f);
   for (int j = 0; j < K; ++j) {
     const PassView& v = passes[j];
     float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0);
@@ -963,10 +1004,35 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     for (size_t i = 0; i < tn; ++i) {
       const float den = acc.den[i];
       if (!(den > 0.0f)) continue;  // no finite sample of this pass in the window
+      used[i] += 1.0f;
       ldr[i] += to_ldr(mp[i] - acc.nr[i] / den, E);
       ldr[tn + i] += to_ldr(mp[tn + i] - acc.ng[i] / den, E);
       ldr[2 * tn + i] += to_ldr(mp[2 * tn + i] - acc.nb[i] / den, E);
-      used[i] += 1.0f;
+      if (median) {
+        float* e = est.data() + size_t(j) * 3 * tn + i;
+        e[0] = exposed(mp[i] - acc.nr[i] / den, E);
+        e[tn] = exposed(mp[tn + i] - acc.ng[i] / den, E);
+        e[2 * tn] = exposed(mp[2 * tn + i] - acc.nb[i] / den, E);
+        for (size_t c = 0; c < 3; ++c) top[c * tn + i] = std::max(top[c * tn + i], e[c * tn]);
+      }
+    }
+  }
+  if (median) {
+    std::vector<float> v(static_cast<size_t>(K));
+    for (size_t ci = 0; ci < 3 * tn; ++ci) {
+      if (!(top[ci] > 1.0f)) continue;
+      // the cap from every pass's estimate (both halves get the same cap), summed in pass order
+      int m = 0;
+      for (int j = 0; j < K; ++j) {
+        const float e = est[size_t(j) * 3 * tn + ci];
+        if (e >= 0.0f) v[m++] = e;
+      }
+      const float cap = fold_cap_median(v.data(), m);
+      for (size_t h = 0; h < halves; ++h) ldr_all[h * 3 * tn + ci] = 0.0f;
+      for (int j = 0; j < K; ++j) {
+        const float e = est[size_t(j) * 3 * tn + ci];
+        if (e >= 0.0f) ldr_all[(sums ? size_t(j & 1) * 3 * tn : 0) + ci] += e < cap ? e : cap;
+      }
     }
   }
   if (sums) {
@@ -987,7 +1053,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     for (int x = 0; x < n; ++x) {
       const size_t i = size_t(y - o.y0) * n + x;
       for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x] = used[i] > 0.0f ? ldr[c * tn + i] / used[i] : to_ldr(mp[c * tn + i], E);
+        out.row(c, y)[x] =
+            used[i] > 0.0f ? std::min(1.0f, ldr[c * tn + i] / used[i]) : to_ldr(mp[c * tn + i], E);
     }
   return work;
 }
@@ -1190,7 +1257,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
     float ea = 0.0f, eb = 0.0f;
     for (int c = 0; c < 3; ++c) {
       const float b0 = bval(0, c)[i], b1 = bval(1, c)[i];
-      const float a0 = hs.ldr[0][c][i] / u0, a1 = hs.ldr[1][c][i] / u1;
+      const float a0 = std::min(1.0f, hs.ldr[0][c][i] / u0),
+                  a1 = std::min(1.0f, hs.ldr[1][c][i] / u1);
       ea += rel_err2(a0, b1) + rel_err2(a1, b0);
       eb += rel_err2(b0, b1) + rel_err2(b1, b0);
     }
@@ -1209,8 +1277,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
       const float d = bwt(2)[i], u = hs.used[0][i] + hs.used[1][i];
       for (int c = 0; c < 3; ++c) {
         // A over all passes
-        const float av =
-            u > 0.0f ? (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u : to_ldr(hs.mean[c][i], E);
+        const float av = u > 0.0f ? std::min(1.0f, (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u)
+                                  : to_ldr(hs.mean[c][i], E);
         const float bv = d > 0.0f ? bval(2, c)[i] : av;
         out.row(c, y)[x - o.x0] = av + beta * (bv - av);
       }
@@ -1221,8 +1289,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
 // ---- plain reference -------------------------------------------------------------------------
 
 namespace {
-// Per pixel of a region: the LDR sums of the even and the odd passes' estimates (0-2, 3-5), how
-// many of each gave one (6, 7), and the LDR of the mean colour (8-10).
+// Per pixel of a region: the sums of the even and the odd passes' capped estimates (0-2, 3-5; as
+// HalfSums::ldr), how many of each gave one (6, 7), and the LDR of the mean colour (8-10).
 using RefSums = std::array<double, 11>;
 
 void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -1372,12 +1440,26 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           }
         }
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
-      for (int j = 0; j < K; ++j) {
-        if (!(den[j] > 0)) continue;
-        for (int c = 0; c < 3; ++c)
-          r[3 * (j & 1) + c] += to_ldr(float(num[j][c] / den[j]), p.exposure);
-        r[6 + (j & 1)] += 1;
+      for (int c = 0; c < 3; ++c) {
+        // each pass's estimate in exposure units, capped at 1 or at max(1, their median)
+        std::vector<double> e;
+        for (int j = 0; j < K; ++j)
+          if (den[j] > 0)
+            e.push_back(std::max(0.0, double(float(num[j][c] / den[j])) * p.exposure));
+        double cap = 1;
+        if (p.fold_cap == FoldCap::Median && !e.empty()) {
+          std::vector<double> s = e;
+          std::sort(s.begin(), s.end());
+          const size_t m = s.size();
+          const double med = m == 2 ? s[0] : m % 2 ? s[m / 2] : (s[m / 2 - 1] + s[m / 2]) / 2;
+          cap = std::max(1.0, med);
+        }
+        size_t i = 0;
+        for (int j = 0; j < K; ++j)
+          if (den[j] > 0) r[3 * (j & 1) + c] += std::min(e[i++], cap);
       }
+      for (int j = 0; j < K; ++j)
+        if (den[j] > 0) r[6 + (j & 1)] += 1;
       for (int c = 0; c < 3; ++c) r[8 + c] = to_ldr(float(sp.m[c]), p.exposure);
     }
 }
@@ -1390,7 +1472,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   const int K = int(passes.size());
   auto mean_a = [](const RefSums& r, int c) {
     const double u = r[6] + r[7];
-    return u > 0 ? (r[c] + r[3 + c]) / u : r[8 + c];
+    return u > 0 ? std::min(1.0, (r[c] + r[3 + c]) / u) : r[8 + c];
   };
   std::vector<RefSums> sums;
   if (!(p.resample > 0.0f)) {
@@ -1510,7 +1592,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
       const RefSums& r = sums[aidx(x, y)];
       if (!(r[6] > 0 && r[7] > 0 && cd.gsum[0] > 0 && cd.gsum[1] > 0)) continue;
       for (int c = 0; c < 3; ++c) {
-        const double a0 = r[c] / r[6], a1 = r[3 + c] / r[7];
+        const double a0 = std::min(1.0, r[c] / r[6]), a1 = std::min(1.0, r[3 + c] / r[7]);
         const double b0 = to_ldr(float(bstar(cd, 0, c)), p.exposure),
                      b1 = to_ldr(float(bstar(cd, 1, c)), p.exposure);
         cd.ea += rel_err2(a0, b1) + rel_err2(a1, b0);

@@ -65,9 +65,11 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
     // sums' reach, and per half; beside it B's planes, the errors and their sums.
     const size_t S = p.resample > 0.0f ? size_t(FilterParams::kSelectRadius) : 0;
     const size_t wa = size_t(w) + 2 * S, ha = size_t(h) + 2 * S, ta = wa * ha;
-    // adaptive_tile splits its region until the weights of all offsets take at most this
+    // adaptive_tile splits its region until the weights of all offsets (and with the median cap
+    // every pass's estimate) take at most this
+    const size_t per_pixel = D * D + (p.fold_cap == FoldCap::Median ? 3 * K : 0);
     const size_t wall =
-        std::min(D * D * ta, std::max(D * D, detail::kMaxWeightBytes / sizeof(float)));
+        std::min(per_pixel * ta, std::max(per_pixel, detail::kMaxWeightBytes / sizeof(float)));
     const size_t grown = (wa + 2 * (R + F + 1)) * (ha + 2 * (R + F + 1));
     const size_t awin = (wa + 2 * R) * (ha + 2 * R);
     floats =

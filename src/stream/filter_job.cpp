@@ -135,7 +135,10 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
          " " + std::to_string(p.k_feature) + " " + std::to_string(p.tau) + " " +
          std::to_string(p.k_var) + " resample " + std::to_string(p.resample) + " " +
          std::to_string(p.blend_gamma) + " " + std::to_string(p.blend_slope) +
-         (p.resample_order ? " order " + std::to_string(p.resample_order) : "");
+         (p.resample_order ? " order " + std::to_string(p.resample_order) : "") +
+         (p.fold_cap != filter::FoldCap::One
+              ? std::string(" cap ") + filter::fold_cap_name(p.fold_cap)
+              : "");
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +

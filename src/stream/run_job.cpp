@@ -92,6 +92,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["resample_order"] = p.resample_order;
     j["blend_gamma"] = p.blend_gamma;
     j["blend_slope"] = p.blend_slope;
+    j["fold_cap"] = filter::fold_cap_name(p.fold_cap);
   }
   return j;
 }

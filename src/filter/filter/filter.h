@@ -31,6 +31,18 @@ enum class Weights { Paper, Adaptive };
 const char* weights_name(Weights w);
 bool parse_weights(const std::string& s, Weights* out);
 
+// Adaptive weights: where each pass's filtered estimate is capped before the passes are averaged
+// (adaptive_tile). One: at 1, i.e. each pass tone-mapped before the fold, as the paper folds its
+// passes. Median (the default): at the larger of 1 and the median of the passes' estimates at
+// that pixel and channel (the smaller of two), the mean then clamped to 1.
+enum class FoldCap { One, Median };
+const char* fold_cap_name(FoldCap c);
+bool parse_fold_cap(const std::string& s, FoldCap* out);
+// The cap of FoldCap::Median in exposure units for the m >= 1 non-negative estimates v[0..m) of
+// one pixel and channel (reorders v): max(1, median), the smaller value where m = 2. Where no
+// estimate exceeds 1 the cap changes nothing.
+float fold_cap_median(float* v, int m);
+
 struct FilterParams {
   Weights weights = Weights::Adaptive;
   int radius = 3;
@@ -81,6 +93,8 @@ struct FilterParams {
   // "Shift-aware resampling": 1.0 ties on the study scenes and is better on the held-out one).
   float blend_gamma = 0.7f;
   float blend_slope = 2.0f;
+  // Candidate A's cap before the fold (FoldCap; docs/RESULTS.md, "The cap before the fold").
+  FoldCap fold_cap = FoldCap::Median;
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
@@ -155,8 +169,14 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
                            Features f, const Region& image, const TileOut& out);
 
 // Adaptive weights (Weights::Adaptive): every pass filtered with weights from all passes'
-// statistics, tone-mapped, and the passes' LDR values averaged (as the paper folds its passes):
-//   out(p) = mean_j to_ldr(F_j(p)),  F_j(p) = sum_q W(p, q) S_j(p, q) c_j(q) / sum_q W S_j,
+// statistics, each estimate capped, the passes averaged and the mean tone-mapped:
+//   out(p) = min(1, mean_j clamp(E F_j(p), 0, C(p))),
+//   F_j(p) = sum_q W(p, q) S_j(p, q) c_j(q) / sum_q W S_j,
+// per channel, E the exposure and C the cap of p.fold_cap: 1 (FoldCap::One: out = mean_j
+// to_ldr(F_j), each pass tone-mapped before the fold, as the paper folds its passes; one pass's
+// outlier cannot leak into the mean beyond 1) or max(1, median_j E F_j(p)) (FoldCap::Median:
+// where the passes straddle 1 because their shifts see different sides of a light's edge, not
+// because of one outlier, the per-pass clamp would bias the mean low);
 // with W one weight per pixel pair, shared by the passes, from statistics of the passes (so at
 // least 2 are needed):
 //  - colour: per channel d = ((t_p - t_q)^2 - (v_p + min(v_p, v_q))) / (eps + k_colour^2 (v_p +
