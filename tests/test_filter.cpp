@@ -333,6 +333,22 @@ TEST(FilterKernel, SkyMatchesOnlySkyAndDepthIsScaleFree) {
 // ---- adaptive weights --------------------------------------------------------------------------
 
 namespace {
+// K colour-only passes whose R, G and B are all value(j, x, y).
+template <class F>
+std::vector<PlanarImage> grey_passes(int K, int W, int H, F value) {
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const float v = value(j, x, y);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+      }
+    imgs.push_back(std::move(img));
+  }
+  return imgs;
+}
+
 // Random passes with a few non-finite samples and a firefly.
 std::vector<PlanarImage> hostile_passes(int K, int W, int H, unsigned seed) {
   auto imgs = random_passes(K, W, H, seed);
@@ -374,6 +390,10 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         // case); the cap at 1 for one seed
         p.exposure = seed % 2 ? 1.0f : 1.6f;
         p.fold_cap = seed == 3 ? FoldCap::One : FoldCap::Median;
+        // the wide window: off, or at two more than the radius from a noise level that these
+        // passes (about 0.2 / K) reach in part
+        p.wide_radius = seed % 2 ? 0 : radius + 2;
+        p.wide_noise = 0.08f;
         for (int fm = 0; fm < 8; ++fm) {
           const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
           const Region image = Region::of_size(W, H);
@@ -443,6 +463,55 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
     }
 }
 
+TEST(AdaptiveKernel, WideWindowTakesOverOnlyWhereThePassesAreVeryNoisyAndKeepsEveryBit) {
+  // One grey (0.3) under heavy noise on the left (sd 0.3: the noise level about 1) and light
+  // noise on the right (sd 0.01: about 1e-3). The wide window must lower the left's error and
+  // leave the right as it was, bit for bit, whatever the tiling.
+  const int W = 48, H = 24, K = 4;
+  std::mt19937 rng(11);
+  std::normal_distribution<float> heavy(0.0f, 0.3f), light(0.0f, 0.01f);
+  auto imgs = grey_passes(K, W, H, [&](int, int x, int) {
+    return std::max(0.0f, 0.3f + (x < W / 2 ? heavy(rng) : light(rng)));
+  });
+  std::vector<PassShift> shifts;
+  for (Shift s : random_shifts(K, 5)) shifts.push_back(s);
+  auto views = views_of(imgs, shifts);
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  std::vector<float> level(size_t(W) * H);
+  noise_level(views, p.exposure, image, image, level.data());
+  EXPECT_GT(level[size_t(H / 2) * W + 4], p.wide_noise);
+  EXPECT_LT(level[size_t(H / 2) * W + W - 4], 0.1f * p.wide_noise);
+  Out on(image), off(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, on.tile);
+  FilterParams p0 = p;
+  p0.wide_radius = 0;
+  adaptive_tile(p0, views, Features{false, false, false}, image, off.tile);
+  double err_on = 0, err_off = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const size_t i = size_t(y) * W + x;
+      if (x < W / 2 - 3) {
+        err_on += (on.p[1][i] - 0.3) * (on.p[1][i] - 0.3);
+        err_off += (off.p[1][i] - 0.3) * (off.p[1][i] - 0.3);
+      } else if (x >= W / 2 + 3) {
+        for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c][i], off.p[c][i]) << x << " " << y;
+      }
+    }
+  EXPECT_LT(err_on, 0.7 * err_off);
+  // the same bits in tiles of 5 and 16 pixels
+  for (int ts : {5, 16}) {
+    Out tiled(image);
+    for (const Region& r : tile_grid(W, H, ts)) {
+      TileOut o = tiled.tile;
+      o.region = r;
+      for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + r.y0 * W + r.x0;
+      adaptive_tile(p, views, Features{false, false, false}, image, o);
+    }
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], tiled.p[c]) << "tile size " << ts;
+  }
+}
+
 TEST(AdaptiveKernel, LargeRadiusSplitsTheTileWithoutChangingABit) {
   // Radius 12 over 70 x 60 pixels: the weights of all 625 offsets would take 10.5 MB, so the
   // kernel splits the region (its working memory stays bounded, kernel_scratch_bytes); the
@@ -503,19 +572,14 @@ TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOut
   // outlier (50 in pass 3, 0.2 in the others). Each pass is one colour over its half, so each
   // pass's estimate is that colour.
   const int W = 16, H = 9, K = 4;
-  std::vector<PlanarImage> imgs;
-  for (int j = 0; j < K; ++j) {
-    PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
-    for (int y = 0; y < H; ++y)
-      for (int x = 0; x < W; ++x)
-        for (Channel c : {Channel::R, Channel::G, Channel::B})
-          img.at(c, x, y) = x < W / 2 ? (j % 2 ? 0.2f : 3.0f) : (j == 3 ? 50.0f : 0.2f);
-    imgs.push_back(std::move(img));
-  }
+  auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
+    return x < W / 2 ? (j % 2 ? 0.2f : 3.0f) : (j == 3 ? 50.0f : 0.2f);
+  });
   auto views = views_of(imgs, std::vector<Shift>(K));
   const Region image = Region::of_size(W, H);
   FilterParams p;
   p.radius = 1;
+  p.wide_radius = 0;  // the window stays within each half
   p.resample = 0.0f;  // candidate A alone
   p.k_colour = 1e3f;  // every neighbour of a half weighs alike (the colour cannot tell them)
   Out median(image), one(image);

@@ -44,7 +44,7 @@ const std::string& small_passes() {
 }  // namespace
 
 TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
-  // 400 pixels wide with one-line chunks: 4 MB (the writers' and the kernels' working memory
+  // 400 pixels wide with one-line chunks: 5 MB (the writers' and the kernels' working memory
   // are in it) forces bands of a few rows, 900 MB takes the whole image in one band.
   static testutil::TempDir wide;
   ASSERT_EQ(run_cli("render --out " + wide.path() +
@@ -59,7 +59,7 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
         "full --radius 0 --patch 0", "full --radius 1 --patch 0 --resample-order 1"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 4 --threads 1");
+                      " --mem-mb 5 --threads 1");
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
@@ -133,7 +133,7 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
             0);
   auto passes = collect_inputs(dir.path());
   const size_t pass_bytes = 400 * 300 * 10 * 4;  // one pass decoded whole
-  const size_t budget = 6u << 20;  // the kernels' and writers' working memory is part of it
+  const size_t budget = 8u << 20;  // the kernels' and writers' working memory is part of it
   ASSERT_LT(budget, 3 * pass_bytes);
   PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
   for (int k = 1; k <= 3; ++k) {
@@ -381,9 +381,9 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   const auto t = collect_inputs(tiled / "passes.json");
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
-  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 6").code, 0);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 8").code, 0);
   auto r =
-      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 6");
+      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 8");
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);

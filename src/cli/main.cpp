@@ -149,6 +149,14 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "(one: tone-mapped before the fold, as the paper) or at max(1, the passes' "
                   "median) (median: no low bias where the passes straddle 1)")
       ->capture_default_str();
+  app->add_option("--wide-radius", p.wide_radius,
+                  "adaptive: where the passes are very noisy, the filter over this wider radius "
+                  "(<= --radius: off)")
+      ->capture_default_str();
+  app->add_option("--wide-noise", p.wide_noise,
+                  "adaptive: the passes' relative variance of the mean (over 5x5 pixels) from "
+                  "which the wide radius is used (blended in from half of it)")
+      ->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
   app->add_option("--mem-mb", o.mem_mb,

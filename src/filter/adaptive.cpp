@@ -1069,10 +1069,105 @@ T blend_beta(const FilterParams& p, T ea, T eb) {
   return beta < T(1) ? beta : T(1);
 }
 
+// adaptive_tile at p.radius (filter.h: all but the wide window).
+TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                            const Region& image, const TileOut& out);
+
+// The wide window's weight per pixel of `o` (wide_weight of noise_level); false if all are 0.
+bool wide_weights(const FilterParams& p, const std::vector<PassView>& passes, const Region& image,
+                  const Region& o, std::vector<float>& g) {
+  g.resize(size_t(o.area()));
+  noise_level(passes, p.exposure, image, o, g.data());
+  bool any = false;
+  for (float& v : g) {
+    v = wide_weight(p, v);
+    any = any || v > 0.0f;
+  }
+  return any;
+}
+
 }  // namespace
+
+void noise_level(const std::vector<PassView>& passes, float exposure, const Region& image,
+                 const Region& region, float* level) {
+  const int K = int(passes.size());
+  const Region w = region.expand(2).intersect(image);
+  if (region.empty()) return;
+  const int ww = w.width();
+  // per pixel of w, then summed over rows and columns of 5 (inside the image)
+  std::vector<float> rel(size_t(w.area()), 0.0f), col(size_t(w.area()), 0.0f), cnt(ww);
+  std::vector<float> v(static_cast<size_t>(K));
+  for (int y = w.y0; y < w.y1; ++y)
+    for (int x = w.x0; x < w.x1; ++x) {
+      float r = 0.0f;
+      for (int c = 0; c < 3; ++c) {
+        int n = 0;
+        float sum = 0.0f;
+        for (int j = 0; j < K; ++j) {
+          const float s = passes[j].at(channel_at(c), x, y);
+          if (std::isfinite(s)) sum += (v[n++] = to_ldr(s, exposure));
+        }
+        if (n < 2) continue;
+        const float m = sum / float(n);
+        float ss = 0.0f;
+        for (int j = 0; j < n; ++j) ss += (v[j] - m) * (v[j] - m);
+        r += ss / (float(n - 1) * float(n)) / (m * m + 0.01f);
+      }
+      rel[size_t(y - w.y0) * ww + (x - w.x0)] = r;
+    }
+  // columns of 5 rows, then rows of 5 columns, each clipped to w (= the image near its border)
+  for (int y = region.y0; y < region.y1; ++y) {
+    const int ya = std::max(w.y0, y - 2), yb = std::min(w.y1, y + 3);
+    for (int x = 0; x < ww; ++x) {
+      float s = 0.0f;
+      for (int yy = ya; yy < yb; ++yy) s += rel[size_t(yy - w.y0) * ww + x];
+      col[size_t(y - w.y0) * ww + x] = s;
+    }
+    for (int x = region.x0; x < region.x1; ++x) {
+      const int xa = std::max(w.x0, x - 2), xb = std::min(w.x1, x + 3);
+      float s = 0.0f;
+      for (int xx = xa; xx < xb; ++xx) s += col[size_t(y - w.y0) * ww + (xx - w.x0)];
+      level[size_t(y - region.y0) * region.width() + (x - region.x0)] =
+          s / float((yb - ya) * (xb - xa));
+    }
+  }
+}
 
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out) {
+  const Region o = out.region;
+  if (!p.wide() || o.empty()) return adaptive_at_radius(p, passes, f, image, out);
+  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
+  std::vector<float> g;
+  const bool any = wide_weights(p, passes, image, o, g);
+  TileWork work = adaptive_at_radius(p, passes, f, image, out);
+  if (!any) return work;
+  FilterParams pw = p;
+  pw.radius = p.wide_radius;
+  std::vector<float> wide(3 * size_t(o.area()));
+  TileOut tw;
+  tw.region = o;
+  tw.stride = size_t(o.width());
+  for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
+  const TileWork ww = adaptive_at_radius(pw, passes, f, image, tw);
+  work.terms = {work.terms.albedo || ww.terms.albedo, work.terms.normal || ww.terms.normal,
+                work.terms.depth || ww.terms.depth};
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = 0; x < o.width(); ++x) {
+      const float gw = g[size_t(y - o.y0) * o.width() + x];
+      if (!(gw > 0.0f)) continue;
+      for (int c = 0; c < 3; ++c) {
+        float& v = out.row(c, y)[x];
+        v += gw * (tw.row(c, y)[x] - v);
+      }
+    }
+  return work;
+}
+
+namespace {
+
+TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                            const Region& image, const TileOut& out) {
   if (!(p.resample > 0.0f)) return adaptive_core(p, passes, f, image, out, nullptr);
   const Region o = out.region;
   if (o.empty()) return TileWork{};
@@ -1286,6 +1381,8 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   return work;
 }
 
+}  // namespace
+
 // ---- plain reference -------------------------------------------------------------------------
 
 namespace {
@@ -1463,10 +1560,65 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
       for (int c = 0; c < 3; ++c) r[8 + c] = to_ldr(float(sp.m[c]), p.exposure);
     }
 }
+
+void reference_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                         const Region& image, const TileOut& out);
+
 }  // namespace
 
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                              const Region& image, const TileOut& out) {
+  reference_at_radius(p, passes, f, image, out);
+  if (!p.wide()) return;
+  // the noise level directly: per pixel of the 5x5 around each pixel, inside the image
+  const Region o = out.region;
+  auto rel = [&](int x, int y) {
+    double r = 0;
+    for (int c = 0; c < 3; ++c) {
+      std::vector<double> v;
+      for (const PassView& pv : passes) {
+        const float s = pv.at(channel_at(c), x, y);
+        if (std::isfinite(s)) v.push_back(to_ldr(s, p.exposure));
+      }
+      if (v.size() < 2) continue;
+      double m = 0, ss = 0;
+      for (double s : v) m += s;
+      m /= double(v.size());
+      for (double s : v) ss += (s - m) * (s - m);
+      r += ss / (double(v.size() - 1) * double(v.size())) / (m * m + 0.01);
+    }
+    return r;
+  };
+  std::vector<float> wide(3 * size_t(o.area()));
+  TileOut tw;
+  tw.region = o;
+  tw.stride = size_t(o.width());
+  for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
+  FilterParams pw = p;
+  pw.radius = p.wide_radius;
+  reference_at_radius(pw, passes, f, image, tw);
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      double s = 0;
+      int n = 0;
+      for (int yy = y - 2; yy <= y + 2; ++yy)
+        for (int xx = x - 2; xx <= x + 2; ++xx)
+          if (image.contains(xx, yy)) {
+            s += rel(xx, yy);
+            ++n;
+          }
+      const double g = wide_weight(p, float(s / n));
+      for (int c = 0; c < 3; ++c) {
+        float& v = out.row(c, y)[x - o.x0];
+        v = float(v + g * (tw.row(c, y)[x - o.x0] - v));
+      }
+    }
+}
+
+namespace {
+
+void reference_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                         const Region& image, const TileOut& out) {
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   const Region o = out.region;
   const int K = int(passes.size());
@@ -1612,5 +1764,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
       }
     }
 }
+
+}  // namespace
 
 }  // namespace shiftstack::filter

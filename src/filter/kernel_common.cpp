@@ -56,6 +56,15 @@ ShiftPlanes::ShiftPlanes(const std::vector<PassView>& passes, const Region& wind
 namespace shiftstack::filter {
 
 size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, int h) {
+  if (p.wide() && p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
+    // the two radii one after the other, the wider one the larger; beside it the weights of the
+    // wide window and its output, and the noise level's planes
+    FilterParams pw = p;
+    pw.radius = p.wide_radius;
+    return kernel_scratch_bytes(pw, m, passes, w, h) +
+           (4 * size_t(w) * size_t(h) + 2 * size_t(w + 4) * size_t(h + 4) + size_t(passes)) *
+               sizeof(float);
+  }
   const size_t K = size_t(std::max(1, passes)), R = size_t(p.radius), F = size_t(p.patch);
   const size_t D = 2 * R + 1, tn = size_t(w) * size_t(h);
   const size_t win = (w + 2 * R) * (h + 2 * R);  // the window: per-pixel shift planes

@@ -93,6 +93,8 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["blend_gamma"] = p.blend_gamma;
     j["blend_slope"] = p.blend_slope;
     j["fold_cap"] = filter::fold_cap_name(p.fold_cap);
+    j["wide_radius"] = p.wide_radius;
+    j["wide_noise"] = p.wide_noise;
   }
   return j;
 }

@@ -95,6 +95,14 @@ struct FilterParams {
   float blend_slope = 2.0f;
   // Candidate A's cap before the fold (FoldCap; docs/RESULTS.md, "The cap before the fold").
   FoldCap fold_cap = FoldCap::Median;
+  // Adaptive weights, the window against the noise: where the passes are very noisy (their
+  // relative variance of the mean, noise_level, at least wide_noise), the output is the same
+  // filter over the wider window of wide_radius; from wide_noise / 2 up to wide_noise a linear
+  // blend of the two (adaptive_tile). wide_radius <= radius: off. Defaults from the study
+  // (docs/RESULTS.md, "The window against the noise").
+  int wide_radius = 8;
+  float wide_noise = 0.2f;
+  bool wide() const { return wide_radius > radius; }
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
@@ -103,9 +111,11 @@ struct FilterParams {
   int margin(Mode m) const {
     if (m == Mode::Average) return 0;
     if (weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
-      // A over the tile grown by the error sums' reach; with order 2, B over the tile grown by
+      // A over the tile grown by the error sums' reach (at the wider radius where that is on:
+      // the noise level's 5x5 pixels are within it); with order 2, B over the tile grown by
       // twice that, plus its own window
-      const int a = radius + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
+      const int r = wide() ? wide_radius : radius;
+      const int a = r + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
       const int b = resample > 0.0f && resample_order == 2
                         ? 2 * kSelectRadius + (radius < kResampleRadius ? radius : kResampleRadius)
                         : 0;
@@ -208,10 +218,27 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 // 0, 1), g = p.blend_gamma, s = p.blend_slope. Non-finite samples are missing; exact shortcuts as
 // in filter_tile. Results do not depend on the tiling (bit for bit). Reads
 // out.region.expand(p.margin(Mode::Full)); writes LDR values.
+// With p.wide() the whole of the above is evaluated at p.radius (out_r) and, in a tile where any
+// pixel's wide_weight(noise_level) g > 0, also at p.wide_radius (out_w); out = out_r + g (out_w -
+// out_r) per pixel (out_r where g = 0, so results still do not depend on the tiling).
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out);
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                              const Region& image, const TileOut& out);
+
+// The window against the noise (FilterParams::wide_radius): the passes' relative variance of the
+// mean, sum_rgb var_j(L_j) / (K (mean_j(L_j)^2 + 0.01)) with L_j = to_ldr of pass j's colour
+// (finite samples only; 0 where fewer than 2), averaged over the 5x5 pixels around each pixel of
+// out.region inside `image`, into `level` (row-major over out.region). Reads out.region grown by
+// 2 pixels.
+void noise_level(const std::vector<PassView>& passes, float exposure, const Region& image,
+                 const Region& region, float* level);
+// Its weight of the wide window at one pixel: 0 up to wide_noise / 2, 1 from wide_noise, linear
+// between.
+inline float wide_weight(const FilterParams& p, float level) {
+  const float lo = 0.5f * p.wide_noise, t = (level - lo) / (p.wide_noise - lo);
+  return t > 0.0f ? (t < 1.0f ? t : 1.0f) : 0.0f;  // NaN gives 0
+}
 
 // Working memory one kernel call takes for a w x h tile over `passes` passes (an upper bound:
 // what the memory plan reserves per worker thread beside the cache and the band buffers).
