@@ -494,7 +494,7 @@ TEST(AdaptiveKernel, WideWindowTakesOverOnlyWhereThePassesAreVeryNoisyAndKeepsEv
       if (x < W / 2 - 3) {
         err_on += (on.p[1][i] - 0.3) * (on.p[1][i] - 0.3);
         err_off += (off.p[1][i] - 0.3) * (off.p[1][i] - 0.3);
-      } else if (x >= W / 2 + 3) {
+      } else if (x > W / 2 + FilterParams::kNoiseRadius) {  // beyond the noise level's reach
         for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c][i], off.p[c][i]) << x << " " << y;
       }
     }

@@ -1091,7 +1091,8 @@ bool wide_weights(const FilterParams& p, const std::vector<PassView>& passes, co
 void noise_level(const std::vector<PassView>& passes, float exposure, const Region& image,
                  const Region& region, float* level) {
   const int K = int(passes.size());
-  const Region w = region.expand(2).intersect(image);
+  constexpr int R = FilterParams::kNoiseRadius;
+  const Region w = region.expand(R).intersect(image);
   if (region.empty()) return;
   const int ww = w.width();
   // per pixel of w, then summed over rows and columns of 5 (inside the image)
@@ -1115,16 +1116,17 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
       }
       rel[size_t(y - w.y0) * ww + (x - w.x0)] = r;
     }
-  // columns of 5 rows, then rows of 5 columns, each clipped to w (= the image near its border)
+  // columns of 2R + 1 rows, then rows of 2R + 1 columns, each clipped to w (= the image near its
+  // border)
   for (int y = region.y0; y < region.y1; ++y) {
-    const int ya = std::max(w.y0, y - 2), yb = std::min(w.y1, y + 3);
+    const int ya = std::max(w.y0, y - R), yb = std::min(w.y1, y + R + 1);
     for (int x = 0; x < ww; ++x) {
       float s = 0.0f;
       for (int yy = ya; yy < yb; ++yy) s += rel[size_t(yy - w.y0) * ww + x];
       col[size_t(y - w.y0) * ww + x] = s;
     }
     for (int x = region.x0; x < region.x1; ++x) {
-      const int xa = std::max(w.x0, x - 2), xb = std::min(w.x1, x + 3);
+      const int xa = std::max(w.x0, x - R), xb = std::min(w.x1, x + R + 1);
       float s = 0.0f;
       for (int xx = xa; xx < xb; ++xx) s += col[size_t(y - w.y0) * ww + (xx - w.x0)];
       level[size_t(y - region.y0) * region.width() + (x - region.x0)] =
@@ -1145,22 +1147,38 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   FilterParams pw = p;
   pw.radius = p.wide_radius;
   std::vector<float> wide(3 * size_t(o.area()));
-  TileOut tw;
-  tw.region = o;
-  tw.stride = size_t(o.width());
-  for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
-  const TileWork ww = adaptive_at_radius(pw, passes, f, image, tw);
-  work.terms = {work.terms.albedo || ww.terms.albedo, work.terms.normal || ww.terms.normal,
-                work.terms.depth || ww.terms.depth};
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = 0; x < o.width(); ++x) {
-      const float gw = g[size_t(y - o.y0) * o.width() + x];
-      if (!(gw > 0.0f)) continue;
-      for (int c = 0; c < 3; ++c) {
-        float& v = out.row(c, y)[x];
-        v += gw * (tw.row(c, y)[x] - v);
+  // The wide window over the smallest box around the pixels that take it, per band of rows of
+  // the tile (a pixel's value does not depend on the region it is evaluated in).
+  constexpr int kBandRows = 8;
+  for (int y0 = o.y0; y0 < o.y1; y0 += kBandRows) {
+    const int y1 = std::min(o.y1, y0 + kBandRows);
+    Region box{o.x1, o.y1, o.x0, o.y0};  // empty until a pixel widens it
+    for (int y = y0; y < y1; ++y)
+      for (int x = o.x0; x < o.x1; ++x)
+        if (g[size_t(y - o.y0) * o.width() + (x - o.x0)] > 0.0f) {
+          box.x0 = std::min(box.x0, x);
+          box.x1 = std::max(box.x1, x + 1);
+          box.y0 = std::min(box.y0, y);
+          box.y1 = std::max(box.y1, y + 1);
+        }
+    if (box.empty()) continue;
+    TileOut tw;
+    tw.region = box;
+    tw.stride = size_t(box.width());
+    for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * box.area();
+    const TileWork ww = adaptive_at_radius(pw, passes, f, image, tw);
+    work.terms = {work.terms.albedo || ww.terms.albedo, work.terms.normal || ww.terms.normal,
+                  work.terms.depth || ww.terms.depth};
+    for (int y = box.y0; y < box.y1; ++y)
+      for (int x = box.x0; x < box.x1; ++x) {
+        const float gw = g[size_t(y - o.y0) * o.width() + (x - o.x0)];
+        if (!(gw > 0.0f)) continue;
+        for (int c = 0; c < 3; ++c) {
+          float& v = out.row(c, y)[x - o.x0];
+          v += gw * (tw.row(c, y)[x - box.x0] - v);
+        }
       }
-    }
+  }
   return work;
 }
 
@@ -1570,7 +1588,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
                              const Region& image, const TileOut& out) {
   reference_at_radius(p, passes, f, image, out);
   if (!p.wide()) return;
-  // the noise level directly: per pixel of the 5x5 around each pixel, inside the image
+  // the noise level directly: per pixel of the 13x13 around each pixel, inside the image
   const Region o = out.region;
   auto rel = [&](int x, int y) {
     double r = 0;
@@ -1601,8 +1619,9 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
     for (int x = o.x0; x < o.x1; ++x) {
       double s = 0;
       int n = 0;
-      for (int yy = y - 2; yy <= y + 2; ++yy)
-        for (int xx = x - 2; xx <= x + 2; ++xx)
+      constexpr int R = FilterParams::kNoiseRadius;
+      for (int yy = y - R; yy <= y + R; ++yy)
+        for (int xx = x - R; xx <= x + R; ++xx)
           if (image.contains(xx, yy)) {
             s += rel(xx, yy);
             ++n;

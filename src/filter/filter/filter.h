@@ -96,26 +96,28 @@ struct FilterParams {
   // Candidate A's cap before the fold (FoldCap; docs/RESULTS.md, "The cap before the fold").
   FoldCap fold_cap = FoldCap::Median;
   // Adaptive weights, the window against the noise: where the passes are very noisy (their
-  // relative variance of the mean, noise_level, at least wide_noise), the output is the same
-  // filter over the wider window of wide_radius; from wide_noise / 2 up to wide_noise a linear
-  // blend of the two (adaptive_tile). wide_radius <= radius: off. Defaults from the study
-  // (docs/RESULTS.md, "The window against the noise").
+  // relative variance of the mean over 13x13 pixels, noise_level, at least wide_noise), the
+  // output is the same filter over the wider window of wide_radius; from wide_noise / 2 up to
+  // wide_noise a linear blend of the two (adaptive_tile). wide_radius <= radius: off. Defaults from
+  // the study (docs/RESULTS.md, "The window against the noise").
   int wide_radius = 8;
   float wide_noise = 0.2f;
   bool wide() const { return wide_radius > radius; }
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
+  static constexpr int kNoiseRadius = 6;     // the noise level is a mean over 13x13 pixels
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
   bool shortcuts = true;
   // Rows and columns around a tile that the kernel of this mode reads.
   int margin(Mode m) const {
     if (m == Mode::Average) return 0;
     if (weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
-      // A over the tile grown by the error sums' reach (at the wider radius where that is on:
-      // the noise level's 5x5 pixels are within it); with order 2, B over the tile grown by
+      // A over the tile grown by the error sums' reach (at the wider radius where that is on,
+      // and then at least the noise level's reach); with order 2, B over the tile grown by
       // twice that, plus its own window
       const int r = wide() ? wide_radius : radius;
-      const int a = r + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
+      int a = r + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
+      if (wide() && a < kNoiseRadius) a = kNoiseRadius;
       const int b = resample > 0.0f && resample_order == 2
                         ? 2 * kSelectRadius + (radius < kResampleRadius ? radius : kResampleRadius)
                         : 0;
@@ -228,9 +230,10 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
 
 // The window against the noise (FilterParams::wide_radius): the passes' relative variance of the
 // mean, sum_rgb var_j(L_j) / (K (mean_j(L_j)^2 + 0.01)) with L_j = to_ldr of pass j's colour
-// (finite samples only; 0 where fewer than 2), averaged over the 5x5 pixels around each pixel of
-// out.region inside `image`, into `level` (row-major over out.region). Reads out.region grown by
-// 2 pixels.
+// (finite samples only; 0 where fewer than 2), averaged over the 13x13 pixels (kNoiseRadius)
+// around each pixel of `region` inside `image`, into `level` (row-major over the region): large
+// where a whole region is that noisy, not at one firefly or edge. Reads the region grown by
+// kNoiseRadius.
 void noise_level(const std::vector<PassView>& passes, float exposure, const Region& image,
                  const Region& region, float* level);
 // Its weight of the wide window at one pixel: 0 up to wide_noise / 2, 1 from wide_noise, linear
