@@ -390,11 +390,12 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         // case); the cap at 1 for one seed
         p.exposure = seed % 2 ? 1.0f : 1.6f;
         p.fold_cap = seed == 3 ? FoldCap::One : FoldCap::Median;
-        // the wide window: off, or at two more than the radius from a noise level that these
-        // passes (about 0.2 / K) reach in part
-        p.wide_radius = seed % 2 ? 0 : radius + 2;
+        // the wide window: off, or (two feature sets of the even seeds: its reference is slow)
+        // at two more than the radius from a noise level that these passes (about 0.2 / K)
+        // reach in part
         p.wide_noise = 0.08f;
         for (int fm = 0; fm < 8; ++fm) {
+          p.wide_radius = seed % 2 == 0 && fm % 7 == 0 ? radius + 2 : 0;
           const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
           const Region image = Region::of_size(W, H);
           // B as a weighted mean (order 0) and as a weighted plane (order 1; the features only

@@ -1095,8 +1095,8 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
   const Region w = region.expand(R).intersect(image);
   if (region.empty()) return;
   const int ww = w.width();
-  // per pixel of w, then summed over rows and columns of 5 (inside the image)
-  std::vector<float> rel(size_t(w.area()), 0.0f), col(size_t(w.area()), 0.0f), cnt(ww);
+  // per pixel of w, then summed over columns and rows of 2R + 1 (inside the image)
+  std::vector<float> rel(size_t(w.area()), 0.0f), col(size_t(w.area()), 0.0f);
   std::vector<float> v(static_cast<size_t>(K));
   for (int y = w.y0; y < w.y1; ++y)
     for (int x = w.x0; x < w.x1; ++x) {

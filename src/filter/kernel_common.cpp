@@ -61,9 +61,10 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
     // wide window and its output, and the noise level's planes
     FilterParams pw = p;
     pw.radius = p.wide_radius;
+    const size_t nw = size_t(w + 2 * FilterParams::kNoiseRadius),
+                 nh = size_t(h + 2 * FilterParams::kNoiseRadius);
     return kernel_scratch_bytes(pw, m, passes, w, h) +
-           (4 * size_t(w) * size_t(h) + 2 * size_t(w + 4) * size_t(h + 4) + size_t(passes)) *
-               sizeof(float);
+           (4 * size_t(w) * size_t(h) + 2 * nw * nh + size_t(passes)) * sizeof(float);
   }
   const size_t K = size_t(std::max(1, passes)), R = size_t(p.radius), F = size_t(p.patch);
   const size_t D = 2 * R + 1, tn = size_t(w) * size_t(h);
