@@ -77,7 +77,7 @@ GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0
         "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
         "resample": [0.0, 0.2, 0.25, 0.3, 0.35, 0.5], "resample-order": [0, 1, 2],
         "blend-gamma": [0.5, 0.7, 1.0], "wide-radius": [0, 5, 8, 10],
-        "wide-noise": [0.1, 0.15, 0.2, 0.3, 0.5]}
+        "wide-noise": [0.1, 0.15, 0.2, 0.3, 0.5, 0.6]}
 # The second start: the binary's defaults before this study, as `filter --help` prints them.
 PREVIOUS = {}
 for line in sh([args.bin, "filter", "--help"]).splitlines():

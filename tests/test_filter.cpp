@@ -479,6 +479,7 @@ TEST(AdaptiveKernel, WideWindowTakesOverOnlyWhereThePassesAreVeryNoisyAndKeepsEv
   auto views = views_of(imgs, shifts);
   const Region image = Region::of_size(W, H);
   FilterParams p;
+  p.wide_noise = 0.2f;  // the mechanism, at a level these passes clearly pass on one side only
   std::vector<float> level(size_t(W) * H);
   noise_level(views, p.exposure, image, image, level.data());
   EXPECT_GT(level[size_t(H / 2) * W + 4], p.wide_noise);

@@ -154,7 +154,7 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "(<= --radius: off)")
       ->capture_default_str();
   app->add_option("--wide-noise", p.wide_noise,
-                  "adaptive: the passes' relative variance of the mean (over 5x5 pixels) from "
+                  "adaptive: the passes' relative variance of the mean (over 13x13 pixels) from "
                   "which the wide radius is used (blended in from half of it)")
       ->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")

@@ -101,7 +101,7 @@ struct FilterParams {
   // wide_noise a linear blend of the two (adaptive_tile). wide_radius <= radius: off. Defaults from
   // the study (docs/RESULTS.md, "The window against the noise").
   int wide_radius = 8;
-  float wide_noise = 0.2f;
+  float wide_noise = 0.6f;
   bool wide() const { return wide_radius > radius; }
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
