@@ -98,8 +98,9 @@ struct FilterParams {
   // Adaptive weights, the window against the noise: where the passes are very noisy (their
   // relative variance of the mean over 13x13 pixels, noise_level, at least wide_noise), the
   // output is the same filter over the wider window of wide_radius; from wide_noise / 2 up to
-  // wide_noise a linear blend of the two (adaptive_tile). wide_radius <= radius: off. Defaults from
-  // the study (docs/RESULTS.md, "The window against the noise").
+  // wide_noise a linear blend of the two (adaptive_tile). wide_radius <= radius: off. The
+  // study's best is 0.2; 0.6 keeps its cost on 1-spp renders at 1.2x the filter time instead of
+  // 2.5x (docs/RESULTS.md, "The window against the noise").
   int wide_radius = 8;
   float wide_noise = 0.6f;
   bool wide() const { return wide_radius > radius; }
