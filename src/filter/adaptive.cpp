@@ -33,12 +33,7 @@ const char* weights_name(Weights w) {
 }
 
 bool parse_weights(const std::string& s, Weights* out) {
-  for (Weights w : {Weights::Paper, Weights::Adaptive})
-    if (s == weights_name(w)) {
-      *out = w;
-      return true;
-    }
-  return false;
+  return detail::parse_named(s, {Weights::Paper, Weights::Adaptive}, weights_name, out);
 }
 
 const char* fold_cap_name(FoldCap c) {
@@ -46,12 +41,7 @@ const char* fold_cap_name(FoldCap c) {
 }
 
 bool parse_fold_cap(const std::string& s, FoldCap* out) {
-  for (FoldCap c : {FoldCap::One, FoldCap::Median})
-    if (s == fold_cap_name(c)) {
-      *out = c;
-      return true;
-    }
-  return false;
+  return detail::parse_named(s, {FoldCap::One, FoldCap::Median}, fold_cap_name, out);
 }
 
 float fold_cap_median(float* v, int m) {
@@ -70,11 +60,14 @@ float fold_cap_median(float* v, int m) {
 namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
-// A pass's estimate in exposure units for the median cap: negative and NaN values as 0, as
-// to_ldr maps them.
+// A pass's estimate in exposure units, negative and NaN values as 0: to_ldr before its clamp to 1.
 inline float exposed(float v, float E) {
   const float x = v * E;
   return x > 0.0f ? x : 0.0f;
+}
+// Candidate A from a sum of capped estimates (HalfSums::ldr) over `used` > 0 passes.
+inline float capped_mean(float sum, float used) {
+  return std::min(1.0f, sum / used);
 }
 // Candidate B leaves out a (pass, offset) whose Gaussian weight is under this fraction of the
 // largest of its half: it adds under 1e-4 of any LDR value, and kept, a sample 1e4 times
@@ -1005,15 +998,15 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       const float den = acc.den[i];
       if (!(den > 0.0f)) continue;  // no finite sample of this pass in the window
       used[i] += 1.0f;
-      ldr[i] += to_ldr(mp[i] - acc.nr[i] / den, E);
-      ldr[tn + i] += to_ldr(mp[tn + i] - acc.ng[i] / den, E);
-      ldr[2 * tn + i] += to_ldr(mp[2 * tn + i] - acc.nb[i] / den, E);
-      if (median) {
-        float* e = est.data() + size_t(j) * 3 * tn + i;
-        e[0] = exposed(mp[i] - acc.nr[i] / den, E);
-        e[tn] = exposed(mp[tn + i] - acc.ng[i] / den, E);
-        e[2 * tn] = exposed(mp[2 * tn + i] - acc.nb[i] / den, E);
-        for (size_t c = 0; c < 3; ++c) top[c * tn + i] = std::max(top[c * tn + i], e[c * tn]);
+      const float e[3] = {exposed(mp[i] - acc.nr[i] / den, E),
+                          exposed(mp[tn + i] - acc.ng[i] / den, E),
+                          exposed(mp[2 * tn + i] - acc.nb[i] / den, E)};
+      for (size_t c = 0; c < 3; ++c) {
+        ldr[c * tn + i] += e[c] < 1.0f ? e[c] : 1.0f;  // = to_ldr of the estimate
+        if (median) {
+          est[(size_t(j) * 3 + c) * tn + i] = e[c];
+          top[c * tn + i] = std::max(top[c * tn + i], e[c]);
+        }
       }
     }
   }
@@ -1054,7 +1047,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       const size_t i = size_t(y - o.y0) * n + x;
       for (int c = 0; c < 3; ++c)
         out.row(c, y)[x] =
-            used[i] > 0.0f ? std::min(1.0f, ldr[c * tn + i] / used[i]) : to_ldr(mp[c * tn + i], E);
+            used[i] > 0.0f ? capped_mean(ldr[c * tn + i], used[i]) : to_ldr(mp[c * tn + i], E);
     }
   return work;
 }
@@ -1139,7 +1132,6 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
                        const Region& image, const TileOut& out) {
   const Region o = out.region;
   if (!p.wide() || o.empty()) return adaptive_at_radius(p, passes, f, image, out);
-  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   std::vector<float> g;
   const bool any = wide_weights(p, passes, image, o, g);
   TileWork work = adaptive_at_radius(p, passes, f, image, out);
@@ -1370,8 +1362,7 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
     float ea = 0.0f, eb = 0.0f;
     for (int c = 0; c < 3; ++c) {
       const float b0 = bval(0, c)[i], b1 = bval(1, c)[i];
-      const float a0 = std::min(1.0f, hs.ldr[0][c][i] / u0),
-                  a1 = std::min(1.0f, hs.ldr[1][c][i] / u1);
+      const float a0 = capped_mean(hs.ldr[0][c][i], u0), a1 = capped_mean(hs.ldr[1][c][i], u1);
       ea += rel_err2(a0, b1) + rel_err2(a1, b0);
       eb += rel_err2(b0, b1) + rel_err2(b1, b0);
     }
@@ -1390,8 +1381,8 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
       const float d = bwt(2)[i], u = hs.used[0][i] + hs.used[1][i];
       for (int c = 0; c < 3; ++c) {
         // A over all passes
-        const float av = u > 0.0f ? std::min(1.0f, (hs.ldr[0][c][i] + hs.ldr[1][c][i]) / u)
-                                  : to_ldr(hs.mean[c][i], E);
+        const float av =
+            u > 0.0f ? capped_mean(hs.ldr[0][c][i] + hs.ldr[1][c][i], u) : to_ldr(hs.mean[c][i], E);
         const float bv = d > 0.0f ? bval(2, c)[i] : av;
         out.row(c, y)[x - o.x0] = av + beta * (bv - av);
       }

@@ -36,12 +36,8 @@ const char* mode_name(Mode m) {
 }
 
 bool parse_mode(const std::string& s, Mode* out) {
-  for (Mode m : {Mode::Progressive, Mode::Full, Mode::NoShift, Mode::Average})
-    if (s == mode_name(m)) {
-      *out = m;
-      return true;
-    }
-  return false;
+  return detail::parse_named(s, {Mode::Progressive, Mode::Full, Mode::NoShift, Mode::Average},
+                             mode_name, out);
 }
 
 const char* spatial_name(Spatial s) {
@@ -49,15 +45,7 @@ const char* spatial_name(Spatial s) {
 }
 
 bool parse_spatial(const std::string& s, Spatial* out) {
-  if (s == "linear") {
-    *out = Spatial::Linear;
-    return true;
-  }
-  if (s == "gauss") {
-    *out = Spatial::Gauss;
-    return true;
-  }
-  return false;
+  return detail::parse_named(s, {Spatial::Linear, Spatial::Gauss}, spatial_name, out);
 }
 
 void FilterParams::validate() const {

@@ -5,11 +5,25 @@
 #include <bit>
 #include <cmath>
 #include <cstdint>
+#include <initializer_list>
+#include <string>
 #include <vector>
 
 #include "filter/filter.h"
 
 namespace shiftstack::filter::detail {
+
+// The value among `all` whose name is s (the parse_* functions of filter.h).
+template <class E>
+bool parse_named(const std::string& s, std::initializer_list<E> all, const char* (*name)(E),
+                 E* out) {
+  for (E e : all)
+    if (s == name(e)) {
+      *out = e;
+      return true;
+    }
+  return false;
+}
 
 // exp(-a) for a in [0, 87]: Cody-Waite reduction and a degree-7 polynomial; relative error
 // about 1e-7. Plain arithmetic only, so scalar and vector code give the same bits.
