@@ -613,6 +613,35 @@ TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOut
   EXPECT_FLOAT_EQ(fold_cap_median(c, 3), 1.0f);
 }
 
+TEST(AdaptiveKernel, ALightsNoiseDoesNotSpreadToTheDarkSideOfItsEdge) {
+  // Rows 0-1: a light that half the passes see (4, as shifted passes do at a light's edge) and
+  // half do not (0.15): a huge variance. Below it a dark wall (0.16, low noise). Smoothed over
+  // 3x3 pixels with the light's, the wall's variance next to the edge would be inflated, its
+  // colour distances shrunk, and the light let into its window (builtin:clay's top rows).
+  const int W = 20, H = 14, K = 4;
+  std::mt19937 rng(5);
+  std::normal_distribution<float> noise(0.0f, 0.01f);
+  auto imgs = grey_passes(K, W, H, [&](int j, int, int y) {
+    return (y < 2 ? (j % 2 ? 0.15f : 4.0f) : 0.16f) + noise(rng);
+  });
+  auto views = views_of(imgs, std::vector<Shift>(K));
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  Out out(image), ref(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, out.tile);
+  for (int y = 2; y < 6; ++y)
+    for (int x = 0; x < W; ++x) EXPECT_NEAR(out.p[1][y * W + x], 0.16f, 0.01f) << x << "," << y;
+  // the rule is the reference's too
+  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+  EXPECT_LE(max_rel_diff(out, ref), 2e-4f);
+  // and the helper: a larger variance across a real difference is left out, noise is not
+  EXPECT_FALSE(shares_variance(0.15f, 1e-4f, 1.0f, 0.1f));  // the light beside the wall
+  EXPECT_TRUE(shares_variance(1.0f, 0.1f, 0.15f, 1e-4f));   // smaller: always in
+  EXPECT_TRUE(shares_variance(0.15f, 1e-4f, 0.3f, 0.1f));   // within kVarEdge
+  EXPECT_TRUE(shares_variance(0.15f, 0.05f, 0.6f, 0.1f));   // within the means' noise
+  EXPECT_FALSE(shares_variance(0.15f, -1.0f, 1.0f, 0.1f));  // unknown as 0
+}
+
 TEST(AdaptiveKernel, NoisyFeaturesDoNotStopAveragingAndTrueEdgesHold) {
   // Left half: albedo that changes from pass to pass (a surface seen through glass); right half:
   // a clean albedo edge between two colours. The left must be smoothed (its feature noise is

@@ -255,26 +255,51 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
   }
 }
 
-// Colour variances averaged over the 3x3 pixels (inside `image`) where they are known, for the
-// pixels of `inner` (inside s.win shrunk by 1 where the image goes on); -1 where none is known.
+// Adds to sum, n the variances vq of the neighbours along a row that shares_variance lets into
+// the pixels' (tp, vp; tq: compressed means), where known (>= 0). Branch-free, so it vectorises.
+SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float* __restrict vp,
+                                 const float* __restrict tq, const float* __restrict vq,
+                                 float* __restrict sum, float* __restrict cnt) {
+  constexpr float edge = FilterParams::kVarEdge, z2 = FilterParams::kVarEdgeZ2;
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float v = vq[x], a = vp[x] > 0.0f ? vp[x] : 0.0f, d = tq[x] - tp[x];
+    // shares_variance, written with one condition per select
+    const float larger = v > a ? 1.0f : 0.0f, far = std::abs(d) > edge ? 1.0f : 0.0f,
+                sig = d * d > z2 * (a + v) ? 1.0f : 0.0f, known = v >= 0.0f ? 1.0f : 0.0f;
+    const float in = known * (1.0f - larger * far * sig);
+    sum[x] += in * (v > 0.0f ? v : 0.0f);
+    cnt[x] += in;
+  }
+}
+
+// Colour variances averaged over the 3x3 pixels (inside `image`) where they are known and
+// shares_variance lets them in, for the pixels of `inner` (inside s.win shrunk by 1 where the
+// image goes on); -1 where none is known. Each pixel's neighbours are summed in the same order
+// (rows, then columns, ascending).
 void smooth_variance(const Stats& s, const Region& inner, const Region& image,
                      std::vector<float> (&sv)[3]) {
+  const int n = inner.width();
+  std::vector<float> sum(static_cast<size_t>(std::max(n, 0))), cnt(sum.size());
   for (int c = 0; c < 3; ++c) {
     sv[c].assign(s.cnt.size(), -1.0f);
-    for (int y = inner.y0; y < inner.y1; ++y)
-      for (int x = inner.x0; x < inner.x1; ++x) {
-        float sum = 0.0f, n = 0.0f;
-        for (int ty = -1; ty <= 1; ++ty) {
-          if (y + ty < image.y0 || y + ty >= image.y1) continue;
-          for (int tx = -1; tx <= 1; ++tx) {
-            if (x + tx < image.x0 || x + tx >= image.x1) continue;
-            const float v = s.v[c][s.idx(x + tx, y + ty)];
-            sum += v >= 0.0f ? v : 0.0f;
-            n += v >= 0.0f ? 1.0f : 0.0f;
-          }
+    if (n <= 0) continue;
+    for (int y = inner.y0; y < inner.y1; ++y) {
+      std::fill(sum.begin(), sum.end(), 0.0f);
+      std::fill(cnt.begin(), cnt.end(), 0.0f);
+      const size_t ip = s.idx(inner.x0, y);
+      for (int ty = -1; ty <= 1; ++ty) {
+        if (y + ty < image.y0 || y + ty >= image.y1) continue;
+        for (int tx = -1; tx <= 1; ++tx) {
+          const int xa = std::max(inner.x0, image.x0 - tx), xb = std::min(inner.x1, image.x1 - tx);
+          if (xa >= xb) continue;
+          const size_t a = ip + size_t(xa - inner.x0), q = s.idx(xa + tx, y + ty);
+          share_row(xb - xa, s.t[c].data() + a, s.v[c].data() + a, s.t[c].data() + q,
+                    s.v[c].data() + q, sum.data() + (xa - inner.x0), cnt.data() + (xa - inner.x0));
         }
-        sv[c][s.idx(x, y)] = n > 0.0f ? sum / n : -1.0f;
       }
+      float* out = sv[c].data() + ip;
+      for (int x = 0; x < n; ++x) out[x] = cnt[x] > 0.0f ? sum[x] / cnt[x] : -1.0f;
+    }
   }
 }
 
@@ -1410,6 +1435,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
     double fm[kNumFeat] = {}, fv[3] = {};
   };
   const Region reg = region.expand(R + F + 1).intersect(image);
+  const bool on[3] = {f.albedo, f.normal, f.depth};
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
@@ -1436,6 +1462,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         s.t[c] = compress(s.m[c], E);
       }
       for (int i = 0; i < kNumFeat; ++i) {
+        if (!on[group_of(i)]) continue;  // the passes may not hold it
         double sum = 0;
         for (int j = 0; j < K; ++j) sum += passes[j].at(feature_channel(i), x, y);
         s.fm[i] = sum / K;
@@ -1449,15 +1476,18 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   auto smoothed = [&](int x, int y, int c) {
     double sum = 0;
     int n = 0;
+    const Px& sp = at(x, y);
     for (int ty = -1; ty <= 1; ++ty)
       for (int tx = -1; tx <= 1; ++tx)
-        if (image.contains(x + tx, y + ty) && at(x + tx, y + ty).v[c] >= 0) {
-          sum += at(x + tx, y + ty).v[c];
-          ++n;
+        if (image.contains(x + tx, y + ty)) {
+          const Px& q = at(x + tx, y + ty);
+          if (q.v[c] >= 0 && shares_variance(sp.t[c], sp.v[c], q.t[c], q.v[c])) {
+            sum += q.v[c];
+            ++n;
+          }
         }
     return n ? sum / n : -1.0;
   };
-  const bool on[3] = {f.albedo, f.normal, f.depth};
   const double kc2 = double(p.k_colour) * p.k_colour, kf2 = double(p.k_feature) * p.k_feature;
   for (int y = region.y0; y < region.y1; ++y)
     for (int x = region.x0; x < region.x1; ++x) {

@@ -107,6 +107,13 @@ struct FilterParams {
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   static constexpr int kNoiseRadius = 6;     // the noise level is a mean over 13x13 pixels
+  // A neighbour's colour variance is left out of a pixel's 3x3 smoothed variance where it is
+  // larger and its mean is farther than kVarEdge (compressed range) and than kVarEdgeZ2 times the
+  // two means' variance, squared: the other side of an edge (a light beside a dark wall) would
+  // inflate the pixel's noise and let that side in (shares_variance; docs/RESULTS.md, "The
+  // variance across edges").
+  static constexpr float kVarEdge = 0.3f;
+  static constexpr float kVarEdgeZ2 = 2.0f;
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
   bool shortcuts = true;
   // Rows and columns around a tile that the kernel of this mode reads.
@@ -194,7 +201,8 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 // least 2 are needed):
 //  - colour: per channel d = ((t_p - t_q)^2 - (v_p + min(v_p, v_q))) / (eps + k_colour^2 (v_p +
 //    v_q)), t the mean over the passes on a compressed range (log(1 + E |m|), E the exposure) and
-//    v the variance of t (sample variance / n times the slope squared, smoothed over 3x3 pixels),
+//    v the variance of t (sample variance / n times the slope squared, averaged over the 3x3
+//    pixels whose variance shares_variance lets in),
 //    averaged over the channels and over the (2 patch + 1)^2 pixel pairs (p + t, q + t): the
 //    robust NL-means distance of Rousselle et al. 2012, on the range the LDR output shows;
 //  - each feature (albedo, normal, depth relative to the centre's): ((f_p - f_q)^2 - (V_p +
@@ -242,6 +250,16 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
 inline float wide_weight(const FilterParams& p, float level) {
   const float lo = 0.5f * p.wide_noise, t = (level - lo) / (p.wide_noise - lo);
   return t > 0.0f ? (t < 1.0f ? t : 1.0f) : 0.0f;  // NaN gives 0
+}
+
+// Whether pixel q's colour variance vq joins pixel p's in p's smoothed variance (tp, tq: the
+// compressed means; vp < 0: unknown, as 0): unless q's variance is larger and its mean farther
+// than FilterParams::kVarEdge and than kVarEdgeZ2 (vp + vq), squared.
+template <class T>
+bool shares_variance(T tp, T vp, T tq, T vq) {
+  const T d = tq - tp, a = vp > T(0) ? vp : T(0);
+  return !(vq > a && (d < T(0) ? -d : d) > T(FilterParams::kVarEdge) &&
+           d * d > T(FilterParams::kVarEdgeZ2) * (a + vq));
 }
 
 // Working memory one kernel call takes for a w x h tile over `passes` passes (an upper bound:
