@@ -8,7 +8,7 @@ only evaluated with the chosen parameters. Writes OUT/study.csv and the section
 
 Usage: scripts/study_weights.py [--scenes cornell,stiff,clay,blinds] [--held-out wires] [--size 160x120]
                                 [--spps 4,16] [--refspp 1024] [--out /tmp/shiftstack_study]
-                                [--fix radius=3] [--score "FLAGS"]"""
+                                [--fix radius=3] [--score "FLAGS" [--cases]]"""
 import argparse
 import csv
 import itertools
@@ -36,6 +36,8 @@ ap.add_argument("--fix", default="", metavar="K=V,...",
 ap.add_argument("--score", metavar="FLAGS", default=None,
                 help="no search: print the score of the binary's defaults plus these filter "
                      "flags (e.g. \"--blend-gamma 1.0\") on the study and the held-out cases")
+ap.add_argument("--cases", action="store_true",
+                help="with --score: also print every case's relMSE, edge relMSE and SSIM")
 args = ap.parse_args()
 W, H = (int(v) for v in args.size.split("x"))
 root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -135,6 +137,11 @@ if args.score is not None:
     given = {flags[i].lstrip("-"): flags[i + 1] for i in range(0, len(flags) - 1, 2)}
     print(f"{args.score or '(defaults)'}: study score {score(given, study):.6f}, "
           f"held-out ({args.held_out}) score {score(given, held):.6f}")
+    if args.cases:
+        for c in study + held:
+            r = evaluate(given, c)
+            print(f"{c[0]} N={c[1]} spp={c[2]} relmse {r['relmse']:.5f} "
+                  f"edge_relmse {r['edge_relmse']:.5f} ssim {r['ssim']:.4f}")
     sys.exit(0)
 def descend(start, label):
     """Coordinate descent from `start`, two rounds: (best parameters, score, trace)."""
