@@ -1106,6 +1106,33 @@ bool wide_weights(const FilterParams& p, const std::vector<PassView>& passes, co
 
 }  // namespace
 
+namespace {
+// noise_level's per-pass sums along a row: n, sum and the samples (to_ldr) of each pass's finite
+// colour (v: n floats per pass; the sample as 0 where not finite). Branch-free, so it vectorises.
+SHIFTSTACK_CLONES void noise_sum_row(int n, const float* __restrict c, float exposure,
+                                     float* __restrict v, float* __restrict ok,
+                                     float* __restrict cnt, float* __restrict sum) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float s = c[x];
+    const bool finite = (s - s) == 0.0f;
+    const float e = s * exposure;
+    const float l = e > 0.0f ? (e < 1.0f ? e : 1.0f) : 0.0f;  // to_ldr
+    v[x] = finite ? l : 0.0f;
+    ok[x] = finite ? 1.0f : 0.0f;
+    cnt[x] += ok[x];
+    sum[x] += v[x];
+  }
+}
+// The squared deviations of one pass's samples from the mean m, where finite.
+SHIFTSTACK_CLONES void noise_dev_row(int n, const float* __restrict v, const float* __restrict ok,
+                                     const float* __restrict m, float* __restrict ss) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float d = v[x] - m[x];
+    ss[x] += ok[x] != 0.0f ? d * d : 0.0f;
+  }
+}
+}  // namespace
+
 void noise_level(const std::vector<PassView>& passes, float exposure, const Region& image,
                  const Region& region, float* level) {
   const int K = int(passes.size());
@@ -1113,27 +1140,31 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
   const Region w = region.expand(R).intersect(image);
   if (region.empty()) return;
   const int ww = w.width();
-  // per pixel of w, then summed over columns and rows of 2R + 1 (inside the image)
+  // per pixel of w (each pixel's sums over the passes in pass order), then summed over columns
+  // and rows of 2R + 1 (inside the image)
   std::vector<float> rel(size_t(w.area()), 0.0f), col(size_t(w.area()), 0.0f);
-  std::vector<float> v(static_cast<size_t>(K));
-  for (int y = w.y0; y < w.y1; ++y)
-    for (int x = w.x0; x < w.x1; ++x) {
-      float r = 0.0f;
-      for (int c = 0; c < 3; ++c) {
-        int n = 0;
-        float sum = 0.0f;
-        for (int j = 0; j < K; ++j) {
-          const float s = passes[j].at(channel_at(c), x, y);
-          if (std::isfinite(s)) sum += (v[n++] = to_ldr(s, exposure));
-        }
-        if (n < 2) continue;
-        const float m = sum / float(n);
-        float ss = 0.0f;
-        for (int j = 0; j < n; ++j) ss += (v[j] - m) * (v[j] - m);
-        r += ss / (float(n - 1) * float(n)) / (m * m + 0.01f);
+  std::vector<float> v(size_t(K) * ww), ok(size_t(K) * ww), cnt(ww), sum(ww), m(ww), ss(ww);
+  for (int y = w.y0; y < w.y1; ++y) {
+    float* r = rel.data() + size_t(y - w.y0) * ww;
+    for (int c = 0; c < 3; ++c) {
+      std::fill(cnt.begin(), cnt.end(), 0.0f);
+      std::fill(sum.begin(), sum.end(), 0.0f);
+      std::fill(ss.begin(), ss.end(), 0.0f);
+      for (int j = 0; j < K; ++j)
+        noise_sum_row(ww, passes[j].row(channel_at(c), y) + (w.x0 - passes[j].x_origin), exposure,
+                      v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, cnt.data(),
+                      sum.data());
+      for (int x = 0; x < ww; ++x) m[x] = cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f;
+      for (int j = 0; j < K; ++j)
+        noise_dev_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, m.data(),
+                      ss.data());
+      for (int x = 0; x < ww; ++x) {
+        const float n = cnt[x];
+        if (n < 2.0f) continue;
+        r[x] += ss[x] / ((n - 1.0f) * n) / (m[x] * m[x] + 0.01f);
       }
-      rel[size_t(y - w.y0) * ww + (x - w.x0)] = r;
     }
+  }
   // columns of 2R + 1 rows, then rows of 2R + 1 columns, each clipped to w (= the image near its
   // border)
   for (int y = region.y0; y < region.y1; ++y) {
