@@ -32,7 +32,9 @@ struct BandCache::Ring {
   std::unique_ptr<PassReader> reader;
   PassShift shift;
   int cap = 0, chunk = 1, hi = 0;
-  std::vector<float> data;  // channel-major: [channel slot][ring row][x]
+  // channel-major: [channel slot][ring row][x]; not zero-filled (every row is read from its pass
+  // before a view shows it, and zeroing the whole budget up front took 5 % of a sweep, serially)
+  std::unique_ptr<float[]> data;
   float* plane[kNumChannels] = {};
 };
 
@@ -62,10 +64,10 @@ BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Pa
     r.cap = ring_rows(passes[j], radius, band_rows);
     r.hi = image_.y0;
     const size_t plane = size_t(r.cap) * size_t(image_.width());
-    r.data.assign(plane * size_t(present(passes[j], want)), 0.0f);
+    r.data.reset(new float[plane * size_t(present(passes[j], want))]);
     size_t slot = 0;
     for (Channel c : want.list())
-      if (passes[j].channels.has(c)) r.plane[int(c)] = r.data.data() + plane * slot++;
+      if (passes[j].channels.has(c)) r.plane[int(c)] = r.data.get() + plane * slot++;
   }
 }
 
