@@ -4,7 +4,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <memory>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 #include "core/error.h"
 
@@ -26,6 +30,27 @@ int present(const PassHeader& h, ChannelSet want) {
   for (Channel c : want.list()) n += h.channels.has(c);
   return n;
 }
+
+// A ring of at least kHugeMin bytes is held in whole 2 MiB pages (Linux transparent huge pages,
+// asked for with madvise: 512x fewer page faults when the rows are first read into it, 6 % of a
+// sweep's samples with 4 KiB pages, and fewer TLB misses for the kernels that read it); its size
+// is then rounded up to whole pages, which the budget counts (ring_bytes).
+constexpr size_t kHugePage = size_t(2) << 20, kHugeMin = size_t(8) << 20;
+size_t ring_bytes(size_t bytes) {
+  return bytes >= kHugeMin ? (bytes + kHugePage - 1) / kHugePage * kHugePage : bytes;
+}
+struct FreeRing {
+  void operator()(float* p) const { std::free(p); }
+};
+float* alloc_ring(size_t bytes) {
+  const size_t n = ring_bytes(bytes);
+  void* p = n == bytes ? std::malloc(std::max<size_t>(n, 1)) : std::aligned_alloc(kHugePage, n);
+  if (!p) throw std::bad_alloc();
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  if (n != bytes) madvise(p, n, MADV_HUGEPAGE);  // a hint: where refused, 4 KiB pages
+#endif
+  return static_cast<float*>(p);
+}
 }  // namespace
 
 struct BandCache::Ring {
@@ -34,7 +59,7 @@ struct BandCache::Ring {
   int cap = 0, chunk = 1, hi = 0;
   // channel-major: [channel slot][ring row][x]; not zero-filled (every row is read from its pass
   // before a view shows it, and zeroing the whole budget up front took 5 % of a sweep, serially)
-  std::unique_ptr<float[]> data;
+  std::unique_ptr<float[], FreeRing> data;
   float* plane[kNumChannels] = {};
 };
 
@@ -43,7 +68,8 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
   size_t total = 0;
   for (const auto& h : passes) {
     const size_t w = size_t(h.data_window.width());
-    total += size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) * sizeof(float);
+    total += ring_bytes(size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) *
+                        sizeof(float));
     // The decoder's own buffers (the ring's reads are whole chunks).
     total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.zip_direct);
   }
@@ -64,7 +90,7 @@ BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Pa
     r.cap = ring_rows(passes[j], radius, band_rows);
     r.hi = image_.y0;
     const size_t plane = size_t(r.cap) * size_t(image_.width());
-    r.data.reset(new float[plane * size_t(present(passes[j], want))]);
+    r.data.reset(alloc_ring(plane * size_t(present(passes[j], want)) * sizeof(float)));
     size_t slot = 0;
     for (Channel c : want.list())
       if (passes[j].channels.has(c)) r.plane[int(c)] = r.data.get() + plane * slot++;
