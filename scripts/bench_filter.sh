@@ -26,15 +26,20 @@ MPIX=$(echo "$SIZE * $SIZE * $N / 1000000" | bc -l)
 OURS=$(echo "$TAPS / $S" | bc -l)
 
 CV=$(/usr/bin/python3 - "$SIZE" "$R" <<'PY'
-import sys, time
+import os, sys, time
 import numpy as np, cv2
 size, r = int(sys.argv[1]), int(sys.argv[2])
-cv2.setNumThreads(0)
+# every core, as shiftstack uses (setNumThreads(0), used here before, runs OpenCV on one thread)
+cv2.setNumThreads(os.cpu_count())
 img = (np.random.default_rng(1).random((size, size, 3), dtype=np.float32) * 0.5).astype(np.float32)
 d = 2 * r + 1
-t = time.perf_counter()
-cv2.bilateralFilter(img, d, 0.3, (2 * r + 1) / 4)
-dt = time.perf_counter() - t
+cv2.bilateralFilter(img, d, 0.3, (2 * r + 1) / 4)  # warm up (its thread pool)
+ts = []
+for _ in range(3):
+    t = time.perf_counter()
+    cv2.bilateralFilter(img, d, 0.3, (2 * r + 1) / 4)
+    ts.append(time.perf_counter() - t)
+dt = sorted(ts)[1]  # the median of three
 print(size * size * d * d / dt, dt)
 PY
 )
