@@ -229,9 +229,10 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 // 0, 1), g = p.blend_gamma, s = p.blend_slope. Non-finite samples are missing; exact shortcuts as
 // in filter_tile. Results do not depend on the tiling (bit for bit). Reads
 // out.region.expand(p.margin(Mode::Full)); writes LDR values.
-// With p.wide() the whole of the above is evaluated at p.radius (out_r) and, in a tile where any
-// pixel's wide_weight(noise_level) g > 0, also at p.wide_radius (out_w); out = out_r + g (out_w -
-// out_r) per pixel (out_r where g = 0, so results still do not depend on the tiling).
+// With p.wide() the whole of the above is evaluated at p.radius (out_r) and also at
+// p.wide_radius (out_w) over the smallest box around the pixels whose wide_weight(noise_level) g
+// is > 0, per band of 8 rows of the tile; out = out_r + g (out_w - out_r) per pixel (out_r where
+// g = 0, so results still do not depend on the tiling).
 TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out);
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
