@@ -260,13 +260,9 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
 SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float* __restrict vp,
                                  const float* __restrict tq, const float* __restrict vq,
                                  float* __restrict sum, float* __restrict cnt) {
-  constexpr float edge = FilterParams::kVarEdge, z2 = FilterParams::kVarEdgeZ2;
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float v = vq[x], a = vp[x] > 0.0f ? vp[x] : 0.0f, d = tq[x] - tp[x];
-    // shares_variance, written with one condition per select
-    const float larger = v > a ? 1.0f : 0.0f, far = std::abs(d) > edge ? 1.0f : 0.0f,
-                sig = d * d > z2 * (a + v) ? 1.0f : 0.0f, known = v >= 0.0f ? 1.0f : 0.0f;
-    const float in = known * (1.0f - larger * far * sig);
+    const float v = vq[x], known = v >= 0.0f ? 1.0f : 0.0f;
+    const float in = known * shares_variance(tp[x], vp[x], tq[x], v);
     sum[x] += in * (v > 0.0f ? v : 0.0f);
     cnt[x] += in;
   }
@@ -1115,9 +1111,7 @@ SHIFTSTACK_CLONES void noise_sum_row(int n, const float* __restrict c, float exp
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float s = c[x];
     const bool finite = (s - s) == 0.0f;
-    const float e = s * exposure;
-    const float l = e > 0.0f ? (e < 1.0f ? e : 1.0f) : 0.0f;  // to_ldr
-    v[x] = finite ? l : 0.0f;
+    v[x] = finite ? to_ldr(s, exposure) : 0.0f;
     ok[x] = finite ? 1.0f : 0.0f;
     cnt[x] += ok[x];
     sum[x] += v[x];
@@ -1512,7 +1506,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
       for (int tx = -1; tx <= 1; ++tx)
         if (image.contains(x + tx, y + ty)) {
           const Px& q = at(x + tx, y + ty);
-          if (q.v[c] >= 0 && shares_variance(sp.t[c], sp.v[c], q.t[c], q.v[c])) {
+          if (q.v[c] >= 0 && shares_variance(sp.t[c], sp.v[c], q.t[c], q.v[c]) > 0) {
             sum += q.v[c];
             ++n;
           }

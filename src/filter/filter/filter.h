@@ -253,14 +253,17 @@ inline float wide_weight(const FilterParams& p, float level) {
   return t > 0.0f ? (t < 1.0f ? t : 1.0f) : 0.0f;  // NaN gives 0
 }
 
-// Whether pixel q's colour variance vq joins pixel p's in p's smoothed variance (tp, tq: the
-// compressed means; vp < 0: unknown, as 0): unless q's variance is larger and its mean farther
-// than FilterParams::kVarEdge and than kVarEdgeZ2 (vp + vq), squared.
+// Whether pixel q's colour variance vq joins pixel p's in p's smoothed variance, as 1 or 0 (tp,
+// tq: the compressed means; vp < 0: unknown, as 0): unless q's variance is larger and its mean
+// farther than FilterParams::kVarEdge and than kVarEdgeZ2 (vp + vq), squared. One condition per
+// select, so the fast kernel's row loop over it vectorises.
 template <class T>
-bool shares_variance(T tp, T vp, T tq, T vq) {
+inline T shares_variance(T tp, T vp, T tq, T vq) {
   const T d = tq - tp, a = vp > T(0) ? vp : T(0);
-  return !(vq > a && (d < T(0) ? -d : d) > T(FilterParams::kVarEdge) &&
-           d * d > T(FilterParams::kVarEdgeZ2) * (a + vq));
+  const T larger = vq > a ? T(1) : T(0);
+  const T far = (d < T(0) ? -d : d) > T(FilterParams::kVarEdge) ? T(1) : T(0);
+  const T sig = d * d > T(FilterParams::kVarEdgeZ2) * (a + vq) ? T(1) : T(0);
+  return T(1) - larger * far * sig;
 }
 
 // Working memory one kernel call takes for a w x h tile over `passes` passes (an upper bound:
