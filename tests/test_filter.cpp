@@ -394,6 +394,7 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         // at two more than the radius from a noise level that these passes (about 0.2 / K)
         // reach in part
         p.wide_noise = 0.08f;
+        p.wide_k_var = seed == 2 ? 0.7f : 0.0f;  // its own noise weight: on for one seed
         for (int fm = 0; fm < 8; ++fm) {
           p.wide_radius = seed % 2 == 0 && fm % 7 == 0 ? radius + 2 : 0;
           const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
@@ -465,9 +466,9 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
 }
 
 TEST(AdaptiveKernel, WideWindowTakesOverOnlyWhereThePassesAreVeryNoisyAndKeepsEveryBit) {
-  // One grey (0.3) under heavy noise on the left (sd 0.3: the noise level about 1) and light
-  // noise on the right (sd 0.01: about 1e-3). The wide window must lower the left's error and
-  // leave the right as it was, bit for bit, whatever the tiling.
+  // One grey (0.3) under heavy noise on the left (sd 0.3, clamped at 0: the noise level about 1)
+  // and light noise on the right (sd 0.01: about 1e-3). The wide window must lower the left's error
+  // and leave the right as it was, bit for bit, whatever the tiling.
   const int W = 48, H = 24, K = 4;
   std::mt19937 rng(11);
   std::normal_distribution<float> heavy(0.0f, 0.3f), light(0.0f, 0.01f);
@@ -489,18 +490,21 @@ TEST(AdaptiveKernel, WideWindowTakesOverOnlyWhereThePassesAreVeryNoisyAndKeepsEv
   FilterParams p0 = p;
   p0.wide_radius = 0;
   adaptive_tile(p0, views, Features{false, false, false}, image, off.tile);
+  // the left's true value: the mean of max(0, 0.3 + 0.3 Z), Z standard normal (0.3250)
+  const double m = 0.3 * 0.5 * std::erfc(-1.0 / std::sqrt(2.0)) +
+                   0.3 * std::exp(-0.5) / std::sqrt(2.0 * 3.14159265358979);
   double err_on = 0, err_off = 0;
   for (int y = 0; y < H; ++y)
     for (int x = 0; x < W; ++x) {
       const size_t i = size_t(y) * W + x;
       if (x < W / 2 - 3) {
-        err_on += (on.p[1][i] - 0.3) * (on.p[1][i] - 0.3);
-        err_off += (off.p[1][i] - 0.3) * (off.p[1][i] - 0.3);
+        err_on += (on.p[1][i] - m) * (on.p[1][i] - m);
+        err_off += (off.p[1][i] - m) * (off.p[1][i] - m);
       } else if (x > W / 2 + FilterParams::kNoiseRadius) {  // beyond the noise level's reach
         for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c][i], off.p[c][i]) << x << " " << y;
       }
     }
-  EXPECT_LT(err_on, 0.7 * err_off);
+  EXPECT_LT(err_on, 0.75 * err_off);
   // the same bits in tiles of 5 and 16 pixels
   for (int ts : {5, 16}) {
     Out tiled(image);
@@ -512,6 +516,49 @@ TEST(AdaptiveKernel, WideWindowTakesOverOnlyWhereThePassesAreVeryNoisyAndKeepsEv
     }
     for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], tiled.p[c]) << "tile size " << ts;
   }
+}
+
+TEST(AdaptiveKernel, TheWideWindowDoesNotDarkenMonteCarloNoise) {
+  // A grey of 0.3 rendered with Monte Carlo's kind of noise: each pass's sample 0.3 times an
+  // exponential variate, so bright samples have the large variances. Over 4 passes that noisy the
+  // wide window takes every pixel; weighing its neighbours by their own variance (k_var) there
+  // would take the bright ones out and the output would come out dark. The wide window leaves
+  // that weight out (wide_k_var 0): the mean stays near 0.3.
+  const int W = 64, H = 40, K = 4;
+  std::mt19937 rng(5);
+  std::exponential_distribution<float> ex(1.0f);
+  auto imgs = grey_passes(K, W, H, [&](int, int, int) { return 0.3f * ex(rng); });
+  std::vector<PassShift> shifts;
+  for (Shift s : random_shifts(K, 3)) shifts.push_back(s);
+  auto views = views_of(imgs, shifts);
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  p.wide_noise = 0.2f;
+  std::vector<float> level(size_t(W) * H);
+  noise_level(views, p.exposure, image, image, level.data());
+  for (float l : level) ASSERT_GT(l, p.wide_noise);  // the wide window everywhere
+  auto mean_and_err = [&](float wide_k_var, double* err) {
+    FilterParams q = p;
+    q.wide_k_var = wide_k_var;
+    Out out(image);
+    adaptive_tile(q, views, Features{false, false, false}, image, out.tile);
+    double sum = 0, e = 0;
+    int n = 0;
+    for (int y = 8; y < H - 8; ++y)
+      for (int x = 8; x < W - 8; ++x, ++n) {
+        const double v = out.p[1][size_t(y) * W + x];
+        sum += v;
+        e += (v - 0.3) * (v - 0.3);
+      }
+    *err = e / n;
+    return sum / n;
+  };
+  double err0 = 0, err_kv = 0;
+  const double m0 = mean_and_err(0.0f, &err0), m_kv = mean_and_err(p.k_var, &err_kv);
+  EXPECT_EQ(p.wide_k_var, 0.0f);  // the default
+  EXPECT_LT(m_kv, 0.3 - 0.02) << "the noise weight darkens it (the test's premise)";
+  EXPECT_LT(std::abs(m0 - 0.3), 0.4 * std::abs(m_kv - 0.3)) << m0 << " " << m_kv;
+  EXPECT_LT(err0, err_kv);
 }
 
 TEST(AdaptiveKernel, LargeRadiusSplitsTheTileWithoutChangingABit) {

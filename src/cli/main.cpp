@@ -157,6 +157,10 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "adaptive: the passes' relative variance of the mean (over 13x13 pixels) from "
                   "which the wide radius is used (blended in from half of it)")
       ->capture_default_str();
+  app->add_option("--wide-k-var", p.wide_k_var,
+                  "adaptive: --k-var within the wide window (0: off; there one pixel's variance "
+                  "over the passes is too noisy to weigh it by)")
+      ->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
   app->add_option("--mem-mb", o.mem_mb,

@@ -1188,6 +1188,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   if (!any) return work;
   FilterParams pw = p;
   pw.radius = p.wide_radius;
+  pw.k_var = p.wide_k_var;
   std::vector<float> wide(3 * size_t(o.area()));
   // The wide window over the smallest box around the pixels that take it, per band of rows of
   // the tile (a pixel's value does not depend on the region it is evaluated in).
@@ -1660,6 +1661,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
   FilterParams pw = p;
   pw.radius = p.wide_radius;
+  pw.k_var = p.wide_k_var;
   reference_at_radius(pw, passes, f, image, tw);
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = o.x0; x < o.x1; ++x) {

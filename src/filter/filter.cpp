@@ -74,6 +74,8 @@ void FilterParams::validate() const {
   if (!std::isfinite(agree_tol)) throw Error("--agree-tol", "must be finite (negative: off)");
   if (wide_radius < 0 || wide_radius > 64) throw Error("--wide-radius", "must be in 0..64");
   if (!positive(wide_noise)) throw Error("--wide-noise", "must be finite and > 0");
+  if (!(std::isfinite(wide_k_var) && wide_k_var >= 0.0f))
+    throw Error("--wide-k-var", "must be finite and >= 0");
 }
 
 unsigned char srgb8_reference(float ldr) {

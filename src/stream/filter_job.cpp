@@ -136,7 +136,8 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
          std::to_string(p.k_var) + " resample " + std::to_string(p.resample) + " " +
          std::to_string(p.blend_gamma) + " " + std::to_string(p.blend_slope) +
          (p.resample_order ? " order " + std::to_string(p.resample_order) : "") +
-         (p.wide() ? " wide " + std::to_string(p.wide_radius) + " " + std::to_string(p.wide_noise)
+         (p.wide() ? " wide " + std::to_string(p.wide_radius) + " " + std::to_string(p.wide_noise) +
+                         (p.wide_k_var != p.k_var ? " wkv " + std::to_string(p.wide_k_var) : "")
                    : "") +
          (p.fold_cap != filter::FoldCap::One
               ? std::string(" cap ") + filter::fold_cap_name(p.fold_cap)

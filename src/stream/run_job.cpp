@@ -95,6 +95,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["fold_cap"] = filter::fold_cap_name(p.fold_cap);
     j["wide_radius"] = p.wide_radius;
     j["wide_noise"] = p.wide_noise;
+    j["wide_k_var"] = p.wide_k_var;
   }
   return j;
 }

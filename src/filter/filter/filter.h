@@ -103,6 +103,11 @@ struct FilterParams {
   // 2.5x (docs/RESULTS.md, "The window against the noise").
   int wide_radius = 8;
   float wide_noise = 0.6f;
+  // k_var of the wide window. 0 (off): where the passes are that noisy, a neighbour's variance
+  // over the N passes (N - 1 degrees of freedom) is mostly its own noise, and bright samples have
+  // the larger variance, so weighing by it darkens the output (blinds, N = 4: its mean 5.7 % under
+  // the reference with 0.5, 1.5 % with 0; docs/RESULTS.md, "The noise weight in the wide window").
+  float wide_k_var = 0.0f;
   bool wide() const { return wide_radius > radius; }
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
