@@ -238,7 +238,9 @@ TEST(FilterKernel, ConstantTermsAndConstantColourAreLeftOutExactly) {
         const TileWork w = filter_tile(p, views, 1, Features{}, image, o);
         dropped += !w.terms.albedo + !w.terms.normal;
         constant += w.constant_colour;
-        if (x == 0 && y == 8) EXPECT_TRUE(!w.terms.albedo && !w.terms.normal && w.terms.depth);
+        if (x == 0 && y == 8) {
+          EXPECT_TRUE(!w.terms.albedo && !w.terms.normal && w.terms.depth);
+        }
       }
     EXPECT_EQ(constant, 0);     // the window of tile (0,0) reaches y = 10: not constant
     EXPECT_EQ(dropped, 2 * 3);  // column x = 0 of tiles (x = 8 reaches x = 18)
@@ -327,7 +329,9 @@ TEST(FilterKernel, SkyMatchesOnlySkyAndDepthIsScaleFree) {
   Out od(image);
   filter_tile(p, views_of(d, sh), 0, Features{}, image, od.tile);
   for (int x = 0; x < W; ++x)
-    if (std::isinf(d[0].at(Channel::Z, x, 0))) EXPECT_FLOAT_EQ(od.p[0][x], 5.0f) << x;
+    if (std::isinf(d[0].at(Channel::Z, x, 0))) {
+      EXPECT_FLOAT_EQ(od.p[0][x], 5.0f) << x;
+    }
 }
 
 // ---- adaptive weights --------------------------------------------------------------------------

@@ -141,6 +141,30 @@ TEST(PassIo, AbandonedWriterLeavesNothingAndKeepsTheOldFile) {
   EXPECT_TRUE(testutil::read_file(path) == before);
 }
 
+TEST(PassIo, PngWriterThatLibpngRefusesThrowsNamingTheFileAndLeavesNothing) {
+  // An image of width 0: libpng's header check fails inside the writer's constructor (its error
+  // path returns through setjmp); the error names the file, the old file stays, no temp file.
+  testutil::TempDir dir;
+  const std::string path = dir / "preview.png";
+  std::ofstream(path) << "old";
+  std::string what;
+  try {
+    PngWriter w(path, 0, 4, {{"Software", "shiftstack"}});
+  } catch (const Error& e) {
+    what = e.what();
+  }
+  EXPECT_NE(what.find(path), std::string::npos) << what;
+  EXPECT_NE(what.find("write failed"), std::string::npos) << what;
+  EXPECT_EQ(files_in(dir.path()), 1);
+  EXPECT_EQ(testutil::read_file(path), "old");
+  // and a good one still writes
+  const std::vector<unsigned char> px(4 * 4 * 3, 200);
+  PngWriter ok(path, 4, 4, {{"Software", "shiftstack"}});
+  ok.write_rows(0, 4, px.data());
+  ok.commit();
+  EXPECT_EQ(testutil::read_file(path).substr(1, 3), "PNG");
+}
+
 TEST(PassIo, TruncatedAndForeignFilesAreRejectedNamingTheFile) {
   testutil::TempDir dir;
   const PassMeta m = test_meta(64, 64);

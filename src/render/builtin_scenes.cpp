@@ -8,6 +8,15 @@ namespace {
 
 using glm::vec3;
 
+Texture checker(vec3 a, vec3 b, float scale) {
+  Texture t;
+  t.type = Texture::Type::Checker;
+  t.a = a;
+  t.b = b;
+  t.scale = scale;
+  return t;
+}
+
 // Cornell box in [-1,1]^3, open towards the camera: checker-textured floor (so albedo carries
 // information the colour does not), red/green side walls, a glossy metal sphere, a glass sphere
 // that throws a caustic on the floor, and a square area light under the ceiling.
@@ -19,8 +28,7 @@ Scene cornell() {
   s.camera.up = {0.0f, 1.0f, 0.0f};
   s.camera.vfov_degrees = 39.0f;
 
-  s.textures.push_back(
-      {Texture::Type::Checker, vec3(0.85f, 0.82f, 0.75f), vec3(0.12f, 0.12f, 0.14f), 8.0f});
+  s.textures.push_back(checker(vec3(0.85f, 0.82f, 0.75f), vec3(0.12f, 0.12f, 0.14f), 8.0f));
   enum { kWhite, kRed, kGreen, kChecker, kLight, kMetal, kGlass };
   s.materials.resize(7);
   s.materials[kWhite].albedo = vec3(0.73f);
@@ -101,7 +109,7 @@ Scene stiff(float scale, const std::string& name) {
   s.camera.up = {0.0f, 1.0f, 0.0f};
   s.camera.vfov_degrees = 45.0f;
   s.environment = vec3(1e-3f);
-  s.textures.push_back({Texture::Type::Checker, vec3(0.5f), vec3(0.05f), 10.0f});
+  s.textures.push_back(checker(vec3(0.5f), vec3(0.05f), 10.0f));
   enum { kFloor, kWall, kLight, kMirror, kGlass, kRod };
   s.materials.resize(6);
   s.materials[kFloor].texture = 0;
@@ -148,7 +156,7 @@ Scene wires() {
   s.camera.up = {0.0f, 1.0f, 0.0f};
   s.camera.vfov_degrees = 40.0f;
   s.environment = vec3(1.0f, 1.0f, 1.05f);
-  s.textures.push_back({Texture::Type::Checker, vec3(0.45f, 0.42f, 0.35f), vec3(0.2f), 1.0f});
+  s.textures.push_back(checker(vec3(0.45f, 0.42f, 0.35f), vec3(0.2f), 1.0f));
   enum { kGround, kFence, kLine, kLeaf, kPole };
   s.materials.resize(5);
   s.materials[kGround].texture = 0;

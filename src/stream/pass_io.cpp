@@ -730,6 +730,24 @@ void png_on_flush(png_structp png) {
     png_error(png, "flush failed");
   }
 }
+// The header and the text chunks; false where libpng fails (the reason in I). No C++ object
+// with a destructor lives in this frame, which libpng's errors longjmp back to.
+bool png_start(PngWriter::Impl* I, png_text* chunks, int n) {
+  if (setjmp(png_jmpbuf(I->png))) return false;
+  png_set_write_fn(I->png, I, png_on_write, png_on_flush);
+  png_set_IHDR(I->png, I->info, png_uint_32(I->width), png_uint_32(I->height), 8,
+               PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
+               PNG_FILTER_TYPE_DEFAULT);
+  // Previews: speed over the last few percent of size. The Average filter on every row and zlib's
+  // run-length strategy wrote the two PNGs of a 2048^2 sweep 1.7x faster than libpng's adaptive
+  // filters at level 3, and 4-8 % smaller (docs/RESULTS.md, "Where a sweep's time goes").
+  png_set_compression_level(I->png, 3);
+  png_set_filter(I->png, PNG_FILTER_TYPE_BASE, PNG_FILTER_AVG);
+  png_set_compression_strategy(I->png, Z_RLE);
+  if (n > 0) png_set_text(I->png, I->info, chunks, n);
+  png_write_info(I->png, I->info);
+  return true;
+}
 }  // namespace
 
 PngWriter::PngWriter(const std::string& path, int width, int height,
@@ -743,23 +761,13 @@ PngWriter::PngWriter(const std::string& path, int width, int height,
   I->info = png_create_info_struct(I->png);
   if (!I->info) throw Error(path, "cannot start PNG writer");
   std::vector<png_text> chunks(text.size());
-  if (setjmp(png_jmpbuf(I->png))) throw Error(path, "write failed: " + I->reason());
-  png_set_write_fn(I->png, I, png_on_write, png_on_flush);
-  png_set_IHDR(I->png, I->info, png_uint_32(width), png_uint_32(height), 8, PNG_COLOR_TYPE_RGB,
-               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
-  // Previews: speed over the last few percent of size. The Average filter on every row and zlib's
-  // run-length strategy wrote the two PNGs of a 2048^2 sweep 1.7x faster than libpng's adaptive
-  // filters at level 3, and 4-8 % smaller (docs/RESULTS.md, "Where a sweep's time goes").
-  png_set_compression_level(I->png, 3);
-  png_set_filter(I->png, PNG_FILTER_TYPE_BASE, PNG_FILTER_AVG);
-  png_set_compression_strategy(I->png, Z_RLE);
   for (size_t i = 0; i < text.size(); ++i) {
     chunks[i].compression = PNG_TEXT_COMPRESSION_NONE;
     chunks[i].key = const_cast<char*>(text[i].first.c_str());
     chunks[i].text = const_cast<char*>(text[i].second.c_str());
   }
-  if (!chunks.empty()) png_set_text(I->png, I->info, chunks.data(), int(chunks.size()));
-  png_write_info(I->png, I->info);
+  if (!png_start(I, chunks.data(), int(chunks.size())))
+    throw Error(path, "write failed: " + I->reason());
 }
 
 PngWriter::~PngWriter() = default;
