@@ -34,6 +34,12 @@ endif()
 # Results must not depend on how the compiler contracts multiply-adds (vector and scalar paths of
 # the kernels must agree bit for bit), so contraction is off everywhere.
 add_compile_options(-Wall -Wextra -ffp-contract=off)
+# GCC 12 (Debian 12's) warns -Wrestrict inside std::string's own copies, with sizes of exabytes at
+# negative offsets (its bugs 105329 and 105651, false positives). Off for GCC 12 only.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_GREATER_EQUAL 12
+   AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
+  add_compile_options(-Wno-restrict)
+endif()
 
 find_package(OpenEXR CONFIG REQUIRED)
 find_package(OpenImageIO CONFIG REQUIRED)
