@@ -904,7 +904,7 @@ struct PassReader::Impl {
   PassHeader header;
   std::unique_ptr<Imf::InputFile> file;  // the files OpenEXRCore does not decode (see above)
   exr_context_t ctx = nullptr;
-  exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
+  exr_decode_pipeline_t dec{};  // all zero, as EXR_DECODE_PIPELINE_INITIALIZER ({0}) makes it
   bool dec_ready = false;
   int chunk_lines = 1;
   int file_channels = 0;
