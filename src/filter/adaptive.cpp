@@ -1186,9 +1186,7 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
   const bool any = wide_weights(p, passes, image, o, g);
   TileWork work = adaptive_at_radius(p, passes, f, image, out);
   if (!any) return work;
-  FilterParams pw = p;
-  pw.radius = p.wide_radius;
-  pw.k_var = p.wide_k_var;
+  const FilterParams pw = p.wide_window();
   std::vector<float> wide(3 * size_t(o.area()));
   // The wide window over the smallest box around the pixels that take it, per band of rows of
   // the tile (a pixel's value does not depend on the region it is evaluated in).
@@ -1659,9 +1657,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   tw.region = o;
   tw.stride = size_t(o.width());
   for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
-  FilterParams pw = p;
-  pw.radius = p.wide_radius;
-  pw.k_var = p.wide_k_var;
+  const FilterParams pw = p.wide_window();
   reference_at_radius(pw, passes, f, image, tw);
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = o.x0; x < o.x1; ++x) {

@@ -59,8 +59,7 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
   if (p.wide() && p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
     // the two radii one after the other, the wider one the larger; beside it the weights of the
     // wide window and its output, and the noise level's planes
-    FilterParams pw = p;
-    pw.radius = p.wide_radius;
+    const FilterParams pw = p.wide_window();
     const size_t nw = size_t(w + 2 * FilterParams::kNoiseRadius),
                  nh = size_t(h + 2 * FilterParams::kNoiseRadius);
     return kernel_scratch_bytes(pw, m, passes, w, h) +

@@ -109,6 +109,13 @@ struct FilterParams {
   // the reference with 0.5, 1.5 % with 0; docs/RESULTS.md, "The noise weight in the wide window").
   float wide_k_var = 0.0f;
   bool wide() const { return wide_radius > radius; }
+  // The parameters the wide window is evaluated with: its radius and its noise weight.
+  FilterParams wide_window() const {
+    FilterParams w = *this;
+    w.radius = wide_radius;
+    w.k_var = wide_k_var;
+    return w;
+  }
   static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   static constexpr int kNoiseRadius = 6;     // the noise level is a mean over 13x13 pixels
