@@ -953,3 +953,104 @@ TEST(FilterCheapPath, WindowAgreesOnlyWithinTheTolerance) {
   copy_colour(views[0], o.tile);
   EXPECT_EQ(o.p[0][(2 - 1) * win.width() + (3 - 2)], 1e4f + 5e-3f);
 }
+
+namespace {
+// The separable steps of the energy put back over a whole w x h image, as the streaming sweep
+// runs them (rows along x, then each output row from the rows around it).
+void restore_separable(const FilterParams& p, int w, int h, const float* const mean[3],
+                       const float* const pre[3], float* const out[3]) {
+  const std::vector<float> g = restore_taps(p);
+  const int R = p.restore_radius();
+  const std::vector<float> nx = restore_norms(g, w), ny = restore_norms(g, h);
+  std::vector<float> ex(size_t(w) * h), lv(size_t(w) * h), e(static_cast<size_t>(w)),
+      l(static_cast<size_t>(w));
+  std::vector<bool> live(static_cast<size_t>(h));
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      const size_t i = size_t(y) * w + x;
+      e[x] = l[x] = 0.0f;
+      for (int c = 0; c < 3; ++c) {
+        e[x] += restore_excess(mean[c][i], pre[c][i]);
+        l[x] += pre[c][i];
+      }
+    }
+    live[y] = restore_row(g, nx.data(), e.data(), w, ex.data() + size_t(y) * w);
+    EXPECT_TRUE(restore_row(g, nx.data(), l.data(), w, lv.data() + size_t(y) * w));
+  }
+  std::vector<const float*> re(size_t(2 * R + 1)), rl(size_t(2 * R + 1));
+  std::vector<float> se(static_cast<size_t>(w)), so(static_cast<size_t>(w));
+  for (int y = 0; y < h; ++y) {
+    for (int d = -R; d <= R; ++d) {
+      const bool in = y + d >= 0 && y + d < h;
+      re[d + R] = in && live[y + d] ? ex.data() + size_t(y + d) * w : nullptr;
+      rl[d + R] = in ? lv.data() + size_t(y + d) * w : nullptr;
+    }
+    const bool any = restore_column(g, ny[y], re.data(), w, se.data());
+    restore_column(g, ny[y], rl.data(), w, so.data());
+    for (int c = 0; c < 3; ++c)
+      for (int x = 0; x < w; ++x) {
+        const size_t i = size_t(y) * w + x;
+        out[c][i] = any ? restore_share(pre[c][i], se[x], so[x]) : pre[c][i];
+      }
+  }
+}
+}  // namespace
+
+TEST(Restore, SeparableStepsMatchTheReference) {
+  // Noise with bright specks the "filter" (pre) left out, near the borders too.
+  const int w = 53, h = 41;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<float> a(3 * w * h), q(3 * w * h), o1(3 * w * h), o2(3 * w * h);
+  for (size_t i = 0; i < a.size(); ++i) {
+    q[i] = 0.3f * u(rng);
+    a[i] = u(rng) < 0.05f ? std::min(1.0f, 0.9f * u(rng) + 4.0f * q[i]) : q[i] + 0.01f * u(rng);
+  }
+  a[0] = 1.0f;  // a corner
+  const float* av[3] = {a.data(), a.data() + w * h, a.data() + 2 * w * h};
+  const float* pv[3] = {q.data(), q.data() + w * h, q.data() + 2 * w * h};
+  float* r1[3] = {o1.data(), o1.data() + w * h, o1.data() + 2 * w * h};
+  float* r2[3] = {o2.data(), o2.data() + w * h, o2.data() + 2 * w * h};
+  for (float sigma : {8.0f, 2.5f, 0.4f}) {
+    FilterParams p;
+    p.restore_sigma = sigma;
+    restore_reference(p, w, h, av, pv, r1);
+    restore_separable(p, w, h, av, pv, r2);
+    double worst = 0.0, changed = 0.0;
+    for (size_t i = 0; i < o1.size(); ++i) {
+      worst = std::max(worst, double(std::abs(o1[i] - o2[i])));
+      changed += o1[i] != q[i];
+    }
+    EXPECT_LT(worst, 2e-6) << "sigma " << sigma;
+    // the spread reached most pixels (at sigma 0.4, the specks and their 8 neighbours)
+    EXPECT_GT(changed, (sigma > 1.0f ? 0.5 : 0.2) * o1.size()) << "sigma " << sigma;
+  }
+}
+
+TEST(Restore, PutsBackWhatTheFilterTookOutAndNothingElse) {
+  // A flat 0.1 the filter kept, one pixel whose average 0.9 it took down to 0.1: the 0.8 is spread
+  // around it and added, all of it (away from the borders the normalised weights sum to 1).
+  const int w = 64, h = 64;
+  std::vector<float> a(3 * w * h, 0.1f), q(3 * w * h, 0.1f), o(3 * w * h);
+  const size_t centre = size_t(32) * w + 30;
+  for (int c = 0; c < 3; ++c) a[size_t(c) * w * h + centre] = 0.9f;
+  // Where the average is near the output (0.25 against 0.1: under 3 x 0.1 + 0.02), nothing.
+  a[size_t(5) * w + 5] = 0.25f;
+  const float* av[3] = {a.data(), a.data() + w * h, a.data() + 2 * w * h};
+  const float* pv[3] = {q.data(), q.data() + w * h, q.data() + 2 * w * h};
+  float* ov[3] = {o.data(), o.data() + w * h, o.data() + 2 * w * h};
+  FilterParams p;
+  restore_separable(p, w, h, av, pv, ov);
+  for (int c = 0; c < 3; ++c) {
+    double added = 0.0;
+    for (int i = 0; i < w * h; ++i) added += double(ov[c][i]) - double(pv[c][i]);
+    EXPECT_NEAR(added, 0.8, 1e-3);  // float sums of 0.1 + a little
+    EXPECT_GT(ov[c][centre], 0.1f + 0.8f / (2.0f * 3.1416f * 64.0f) * 0.99f);
+    EXPECT_EQ(ov[c][size_t(5) * w + 5], ov[c][size_t(5) * w + 6]);  // 0.25 left no mark
+  }
+  // Off: the output itself.
+  p.restore_sigma = 0.0f;
+  EXPECT_EQ(p.restore_radius(), 0);
+  EXPECT_FLOAT_EQ(restore_excess(0.9f, 0.1f), 0.8f);
+  EXPECT_EQ(restore_excess(0.3f, 0.1f), 0.0f);
+}

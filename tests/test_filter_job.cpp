@@ -81,7 +81,8 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
   for (const char* bad :
        {"--weights bogus", "--patch 9", "--k-colour -1", "--k-feature 0", "--k-var nan", "--tau 0",
         "--preview-compression lzma", "--resample -0.5", "--resample 5", "--resample inf",
-        "--blend-gamma 0", "--blend-slope -1", "--fold-cap two", "--wide-k-var -1"}) {
+        "--blend-gamma 0", "--blend-slope -1", "--fold-cap two", "--wide-k-var -1",
+        "--restore-sigma -1", "--restore-sigma 40"}) {
     auto r = run_cli("filter " + in + " --out " + out.path() + " " + bad);
     const std::string flag = std::string(bad).substr(0, std::string(bad).find(' '));
     EXPECT_EQ(r.code, 1) << bad << "\n" << r.output;
@@ -441,4 +442,52 @@ TEST(FilterJob, ExactShortcutsGiveTheFullPathsBits) {
       for (int c = 0; c < 3; ++c) EXPECT_EQ(a.c[c], b.c[c]) << scene << " " << mode;
     }
   }
+}
+
+TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
+  // The small Cornell box's 2-spp passes: the glass sphere's caustic comes as fireflies that the
+  // noise weight takes out. The sweep's preview is filter::restore_reference over the preview of
+  // the same sweep without it (--restore-sigma 0) and the passes' mean of LDR values, whatever
+  // the bands.
+  const std::string in = small_passes();
+  testutil::TempDir off, on, tiny;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + off.path() + " --restore-sigma 0 --quiet").code,
+            0);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + on.path() + " --quiet").code, 0);
+  const auto pre = read_rgb(off / "preview.exr");
+  filter::RgbImage avg;  // the passes' mean of LDR values
+  avg.reset(pre.width, pre.height);
+  for (int j = 0; j < 4; ++j) {
+    char name[32];
+    std::snprintf(name, sizeof name, "/pass_%04d.exr", j);
+    const auto pass = ldr(read_rgb(in + name));
+    for (int c = 0; c < 3; ++c)
+      for (size_t i = 0; i < pass.c[c].size(); ++i) avg.c[c][i] += pass.c[c][i] / 4.0f;
+  }
+  const auto got = read_rgb(on / "preview.exr");
+  filter::RgbImage want;
+  want.reset(pre.width, pre.height);
+  const float* a[3] = {avg.c[0].data(), avg.c[1].data(), avg.c[2].data()};
+  const float* p[3] = {pre.c[0].data(), pre.c[1].data(), pre.c[2].data()};
+  float* w[3] = {want.c[0].data(), want.c[1].data(), want.c[2].data()};
+  filter::restore_reference(filter::FilterParams{}, pre.width, pre.height, a, p, w);
+  double worst = 0.0, added = 0.0;
+  size_t changed = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < pre.c[c].size(); ++i) {
+      worst = std::max(worst, double(std::abs(got.c[c][i] - want.c[c][i])));
+      changed += got.c[c][i] != pre.c[c][i];
+      added += double(got.c[c][i]) - double(pre.c[c][i]);
+    }
+  EXPECT_LT(worst, 1e-5);
+  EXPECT_GT(changed, pre.c[0].size() / 10) << "the scene has no excess to put back";
+  EXPECT_GT(added, 0.0);
+  // Bands of fewer rows than the spread's reach (16) give the same bytes.
+  auto r = run_cli("filter " + in + " --out " + tiny.path() + " --mem-mb 4 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const size_t at = r.output.rfind("-row bands");
+  ASSERT_NE(at, std::string::npos) << r.output;
+  EXPECT_LT(std::stoi(r.output.substr(r.output.rfind(", ", at) + 2)), 16) << r.output;
+  for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+    EXPECT_TRUE(testutil::read_file(on / f) == testutil::read_file(tiny / f)) << f;
 }

@@ -161,6 +161,11 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "adaptive: --k-var within the wide window (0: off; there one pixel's variance "
                   "over the passes is too noisy to weigh it by)")
       ->capture_default_str();
+  app->add_option("--restore-sigma", p.restore_sigma,
+                  "adaptive: where the passes' mean is far above the output (> 3x + 0.02, LDR), "
+                  "the difference is spread by a Gaussian of this sigma (px) and put back in "
+                  "proportion to the output there (0: off)")
+      ->capture_default_str();
   app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
       ->capture_default_str();
   app->add_option("--mem-mb", o.mem_mb,

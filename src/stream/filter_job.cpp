@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -141,7 +142,8 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
                    : "") +
          (p.fold_cap != filter::FoldCap::One
               ? std::string(" cap ") + filter::fold_cap_name(p.fold_cap)
-              : "");
+              : "") +
+         (p.restore_sigma > 0.0f ? " restore " + std::to_string(p.restore_sigma) : "");
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +
@@ -159,13 +161,16 @@ const std::vector<std::string> kPreviewChannels = {"R", "G", "B"};
 
 // Buffers of one band, accounted in the budget: the previous preview's rows (the paper's fold
 // only) and two sets of output planes, so the writers stream band b to disk while band b+1 is
-// filtered.
+// filtered. Where the energy is put back (R > 0, RestoreStage) the preview's rows of a band are
+// final only once the R rows below them are filtered: a band's preview planes hold up to B + R
+// rows, [p0, p1) of the image, while its average holds the band's own.
 struct BandBuffers {
-  int W = 0, B = 0;
+  int W = 0, B = 0, R = 0;
   // The band's outputs: preview, 6 planes (the running mean's hi R,G,B and lo R,G,B); average, 3.
   struct Out {
     std::vector<float> preview, average;
     std::vector<unsigned char> png_preview, png_average;
+    int p0 = 0, p1 = 0;  // the preview's rows in this buffer
   };
   std::vector<float> prev;  // 6 planes, as the preview (folds only)
   Out out[2];
@@ -173,9 +178,10 @@ struct BandBuffers {
   // the sweep folds, the previous preview's rows and its reader's decode buffers (the preview
   // this builder wrote, so in chunks of the same compression; bands need not line up with its
   // chunks).
-  static size_t bytes_for(int W, int B, Compression previews, bool folds) {
+  static size_t bytes_for(int W, int B, Compression previews, bool folds, int R) {
     const int preview_channels = folds ? 6 : 3;
     return size_t(W) * size_t(B) * (2 * (9 * sizeof(float) + 2 * 3)) +
+           size_t(W) * size_t(R) * (2 * (6 * sizeof(float) + 3)) +
            ExrWriter::buffer_bytes(W, preview_channels, previews) +
            ExrWriter::buffer_bytes(W, 3, previews) + 2 * PngWriter::buffer_bytes(W) +
            (folds ? size_t(W) * size_t(B) * 6 * sizeof(float) +
@@ -183,19 +189,115 @@ struct BandBuffers {
                                                  is_zip(previews))
                   : 0);
   }
-  void allocate(int w, int b, bool folds) {
+  void allocate(int w, int b, bool folds, int r) {
     W = w;
     B = b;
-    const size_t n = size_t(w) * size_t(b);
+    R = r;
+    const size_t n = size_t(w) * size_t(b), np = size_t(w) * size_t(b + r);
     if (folds) prev.assign(6 * n, 0.f);
     for (Out& o : out) {
-      o.preview.assign(6 * n, 0.f);
+      o.preview.assign(6 * np, 0.f);
       o.average.assign(3 * n, 0.f);
-      o.png_preview.assign(3 * n, 0);
+      o.png_preview.assign(3 * np, 0);
       o.png_average.assign(3 * n, 0);
     }
   }
   float* plane(std::vector<float>& v, int c) { return v.data() + size_t(c) * W * B; }
+  float* preview_plane(Out& o, int c) { return o.preview.data() + size_t(c) * W * (B + R); }
+};
+
+// The energy put back (FilterParams::restore_sigma) as a stage one band behind the filter: the
+// filtered LDR rows of the band and the R rows above it wait here, with the excess of the passes'
+// mean over them and the output's level (both summed over RGB) spread along x
+// (filter::restore_row) for the 2R rows above and the band; once the band is filtered, every row
+// whose R rows below are in is finished (filter::restore_column, filter::restore_share) into the
+// band's output buffer. Slot i holds image row base + i; the band's rows start at slot 2R, and
+// before the next band the last 2R slots move to the front. The result is that of
+// filter::restore_reference up to the order of the sums, and the same bits whatever the bands.
+struct RestoreStage {
+  int W = 0, B = 0, R = 0, slots = 0, base = 0;
+  std::vector<float> pre;            // the output, 3 planes of `slots` rows
+  std::vector<float> excess, level;  // 1 plane each: the raw sums, then spread along x
+  std::vector<unsigned char> live;   // per slot: the excess row is not all zero
+  std::vector<float> g, norm_x;
+  static size_t bytes_for(int W, int B, int R, size_t threads) {
+    if (R == 0) return 0;
+    return size_t(W) * size_t(B + 2 * R) * 5 * sizeof(float) + size_t(B + 2 * R) +
+           size_t(W) * sizeof(float) + threads * 2 * size_t(W) * sizeof(float);
+  }
+  void allocate(const filter::FilterParams& p, int w, int b) {
+    W = w;
+    B = b;
+    R = p.restore_radius();
+    slots = B + 2 * R;
+    pre.assign(size_t(3) * W * slots, 0.f);
+    excess.assign(size_t(W) * slots, 0.f);
+    level.assign(size_t(W) * slots, 0.f);
+    live.assign(size_t(slots), 0);
+    g = filter::restore_taps(p);
+    norm_x = filter::restore_norms(g, W);
+  }
+  float* pre_row(int c, int y) { return pre.data() + (size_t(c) * slots + size_t(y - base)) * W; }
+  float* excess_row(int y) { return excess.data() + size_t(y - base) * W; }
+  float* level_row(int y) { return level.data() + size_t(y - base) * W; }
+  // Before the band starting at y0: rows below y0 - 2R are no longer needed.
+  void start_band(int y0) {
+    const int shift = (y0 - 2 * R) - base;
+    if (shift > 0 && shift < slots) {
+      auto move = [&](float* p0) {
+        std::memmove(p0, p0 + size_t(shift) * W, size_t(slots - shift) * W * sizeof(float));
+      };
+      for (int c = 0; c < 3; ++c) move(pre.data() + size_t(c) * slots * W);
+      move(excess.data());
+      move(level.data());
+      std::memmove(live.data(), live.data() + shift, size_t(slots - shift));
+      std::fill(live.begin() + (slots - shift), live.end(), 0);
+    } else if (shift != 0)
+      std::fill(live.begin(), live.end(), 0);
+    base = y0 - 2 * R;
+  }
+  // The band's rows [y0, y1) hold the filter's output (pre_row), the raw excess and level sums:
+  // spread those two along x.
+  void spread_band(int y0, int y1) {
+    tbb::parallel_for(y0, y1, [&](int y) {
+      std::vector<float> in(static_cast<size_t>(W));
+      std::copy_n(excess_row(y), W, in.data());
+      live[size_t(y - base)] = filter::restore_row(g, norm_x.data(), in.data(), W, excess_row(y));
+      std::copy_n(level_row(y), W, in.data());
+      if (!filter::restore_row(g, norm_x.data(), in.data(), W, level_row(y)))
+        std::fill_n(level_row(y), W, 0.0f);
+    });
+  }
+  // Finishes rows [f0, f1) (the spread rows they reach inside the image [iy0, iy1) are in) into
+  // dst(c, y), and their sRGB bytes into png(y).
+  template <class Dst, class Png>
+  void finish(int f0, int f1, int iy0, int iy1, Dst&& dst, Png&& png) {
+    tbb::parallel_for(f0, f1, [&](int y) {
+      std::vector<const float*> ex(size_t(2 * R + 1)), lv(size_t(2 * R + 1));
+      double s = 0.0;
+      for (int d = -R; d <= R; ++d) {
+        const int q = y + d;
+        const bool in = q >= iy0 && q < iy1;
+        if (in) s += g[size_t(d + R)];
+        ex[size_t(d + R)] = in && live[size_t(q - base)] ? excess_row(q) : nullptr;
+        lv[size_t(d + R)] = in ? level_row(q) : nullptr;
+      }
+      const float norm_y = float(1.0 / s);
+      std::vector<float> se(static_cast<size_t>(W)), so(static_cast<size_t>(W));
+      if (filter::restore_column(g, norm_y, ex.data(), W, se.data())) {
+        filter::restore_column(g, norm_y, lv.data(), W, so.data());
+        for (int c = 0; c < 3; ++c) {
+          const float* p = pre_row(c, y);
+          float* o = dst(c, y);
+          for (int x = 0; x < W; ++x) o[x] = filter::restore_share(p[x], se[x], so[x]);
+        }
+      } else
+        for (int c = 0; c < 3; ++c) std::copy_n(pre_row(c, y), W, dst(c, y));
+      unsigned char* p = png(y);
+      for (int x = 0; x < W; ++x)
+        for (int c = 0; c < 3; ++c) p[size_t(x) * 3 + c] = filter::srgb8(dst(c, y)[x]);
+    });
+  }
 };
 
 // Seconds spent in f, added to total.
@@ -363,8 +465,10 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
   const int W = passes[0].header.data_window.width();
+  const int Rr = restore_rows();
   return BandCache::bytes_for(headers, common_channels(passes), params_.margin(mode_), 1) +
-         BandBuffers::bytes_for(W, 1, previews_, folds()) +
+         BandBuffers::bytes_for(W, 1, previews_, folds(), Rr) +
+         RestoreStage::bytes_for(W, 1, Rr, worker_threads()) +
          kernels_bytes(params_, mode_, int(passes.size()), W, 1);
 }
 
@@ -387,11 +491,17 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     shifts.push_back(p.shift);
   }
 
+  // The energy put back: its rows (planned for whenever the weights are adaptive, so that the
+  // first progressive sweep, with the paper's weights, has the plan of the others).
+  const int Rr = restore_rows();
+  const bool restore = adaptive && Rr > 0;
+
   // Memory plan: the tallest band (<= 256 rows) whose cache, buffers and the kernels' working
   // memory (per worker thread) fit the budget.
   auto need = [&](int b) {
     return BandCache::bytes_for(headers, want, R, b) +
-           BandBuffers::bytes_for(W, b, previews_, folds()) +
+           BandBuffers::bytes_for(W, b, previews_, folds(), Rr) +
+           RestoreStage::bytes_for(W, b, Rr, worker_threads()) +
            kernels_bytes(params_, mode_, K, W, b);
   };
   if (need(1) > mem_bytes_)
@@ -413,8 +523,11 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   st.budget_bytes = mem_bytes_;
   BandCache cache(headers, shifts, want, R, B);
   BandBuffers buf;
-  buf.allocate(W, B, folds());
-  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_, folds()) +
+  buf.allocate(W, B, folds(), Rr);
+  RestoreStage stage;
+  if (restore) stage.allocate(params_, W, B);
+  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_, folds(), Rr) +
+                            RestoreStage::bytes_for(W, B, Rr, worker_threads()) +
                             kernels_bytes(params_, mode_, K, W, B);
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
@@ -447,21 +560,25 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   const int feat_terms = int(feat.albedo) + int(feat.normal) + int(feat.depth);
   std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
   auto load = [&](int l0, int l1) { timed(decode_s, [&] { cache.load(l0, l1); }); };
-  // Streams band [w0, w1) of output set o to the four files, each on its own task.
+  // Streams band [w0, w1) of output set o (its preview's rows [o->p0, o->p1)) to the four
+  // files, each on its own task.
   auto write_band = [&](tbb::task_group& g, BandBuffers::Out* o, int w0, int w1) {
     const int r0 = w0 - image.y0, r1 = w1 - image.y0;
-    g.run([&, o, r0, r1] {
-      const float* pp[6];
-      for (int c = 0; c < preview_planes; ++c) pp[c] = buf.plane(o->preview, c);
-      timed(write_s, [&] { preview_exr.write_rows(r0, r1, pp, size_t(W)); });
-    });
+    const int q0 = o->p0 - image.y0, q1 = o->p1 - image.y0;
+    if (q1 > q0) {
+      g.run([&, o, q0, q1] {
+        const float* pp[6];
+        for (int c = 0; c < preview_planes; ++c) pp[c] = buf.preview_plane(*o, c);
+        timed(write_s, [&] { preview_exr.write_rows(q0, q1, pp, size_t(W)); });
+      });
+      g.run([&, o, q0, q1] {
+        timed(write_s, [&] { preview_png.write_rows(q0, q1, o->png_preview.data()); });
+      });
+    }
     g.run([&, o, r0, r1] {
       const float* ap[3] = {buf.plane(o->average, 0), buf.plane(o->average, 1),
                             buf.plane(o->average, 2)};
       timed(write_s, [&] { average_exr.write_rows(r0, r1, ap, size_t(W)); });
-    });
-    g.run([&, o, r0, r1] {
-      timed(write_s, [&] { preview_png.write_rows(r0, r1, o->png_preview.data()); });
     });
     g.run([&, o, r0, r1] {
       timed(write_s, [&] { average_png.write_rows(r0, r1, o->png_average.data()); });
@@ -479,10 +596,13 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   } wait_on_exit{background};
   load(image.y0, std::min(image.y1, image.y0 + B));
   int band = 0;
+  int finished = image.y0;  // the energy put back: rows before this one are final
   for (int y0 = image.y0; y0 < image.y1; y0 += B, ++band) {
     if (cancelled()) throw Interrupted(cancel_flag().load());
     const int y1 = std::min(image.y1, y0 + B);
     BandBuffers::Out& out = buf.out[band % 2];
+    out.p0 = out.p1 = y0;  // without the restore stage, the band's own rows
+    if (restore) stage.start_band(y0);
     const std::vector<filter::PassView> views = cache.views();
     if (y1 < image.y1) background.run([&, y1] { load(y1, std::min(image.y1, y1 + B)); });
     if (y0 > image.y0) write_band(background, &buf.out[(band + 1) % 2], y0 - B, y0);
@@ -505,8 +625,16 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
               buf.plane(v, first_plane + c) + size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
         return o;
       };
-      const filter::TileOut avg = band_out(out.average, 0), pre = band_out(out.preview, 0),
-                            pre_lo = band_out(out.preview, 3);
+      filter::TileOut pre, pre_lo;
+      for (int c = 0; c < 3; ++c) {
+        const size_t at = size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
+        pre.rgb[c] = restore ? stage.pre_row(c, tile.y0) + (tile.x0 - image.x0)
+                             : buf.preview_plane(out, c) + at;
+        pre_lo.rgb[c] = buf.preview_plane(out, 3 + c) + at;
+      }
+      pre.region = pre_lo.region = tile;
+      pre.stride = pre_lo.stride = size_t(W);
+      const filter::TileOut avg = band_out(out.average, 0);
       for (int c = 0; c < 3; ++c)
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
       filter::average_tile(views, avg);
@@ -585,12 +713,55 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
               v = hi;
               pre_lo.row(c, y)[x] = lo;
             }
-            out.png_preview[band_i * 3 + c] = filter::srgb8(v);
+            if (!restore) out.png_preview[band_i * 3 + c] = filter::srgb8(v);
             out.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
+          }
+        }
+      // The energy put back: the excess of the passes' mean of LDR values over the output, and
+      // the output's level, each summed over RGB (RestoreStage spreads them). Non-finite samples
+      // are missing, as in the kernels.
+      if (restore)
+        for (int y = tile.y0; y < tile.y1; ++y) {
+          float* ex = stage.excess_row(y) + (tile.x0 - image.x0);
+          float* lv = stage.level_row(y) + (tile.x0 - image.x0);
+          for (int x = 0; x < tile.width(); ++x) {
+            float e = 0.0f, l = 0.0f;
+            for (int c = 0; c < 3; ++c) {
+              float sum = 0.0f;
+              int n = 0;
+              for (int j = 0; j < K; ++j) {
+                const float v = views[size_t(j)].at(Channel(c), tile.x0 + x, y);
+                if (std::isfinite(v)) {
+                  sum += filter::to_ldr(v, E);
+                  ++n;
+                }
+              }
+              const float o = pre.row(c, y)[x];
+              e += filter::restore_excess(n ? sum / float(n) : 0.0f, o);
+              l += o;
+            }
+            ex[x] = e;
+            lv[x] = l;
           }
         }
     };
     timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });
+    if (restore)
+      timed(filter_s, [&] {
+        stage.spread_band(y0, y1);
+        const int f1 = y1 == image.y1 ? image.y1 : y1 - Rr;
+        if (f1 > finished) {
+          stage.finish(
+              finished, f1, image.y0, y1,
+              [&](int c, int y) { return buf.preview_plane(out, c) + size_t(y - finished) * W; },
+              [&](int y) { return out.png_preview.data() + size_t(y - finished) * W * 3; });
+          out.p0 = finished;
+          out.p1 = finished = f1;
+        } else
+          out.p1 = out.p0 = finished;
+      });
+    else
+      out.p1 = y1;
     background.wait();
   }
   {

@@ -96,6 +96,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["wide_radius"] = p.wide_radius;
     j["wide_noise"] = p.wide_noise;
     j["wide_k_var"] = p.wide_k_var;
+    j["restore_sigma"] = p.restore_sigma;
   }
   return j;
 }

@@ -108,6 +108,22 @@ struct FilterParams {
   // the larger variance, so weighing by it darkens the output (blinds, N = 4: its mean 5.7 % under
   // the reference with 0.5, 1.5 % with 0; docs/RESULTS.md, "The noise weight in the wide window").
   float wide_k_var = 0.0f;
+  // Adaptive weights, the energy put back (restore_excess): where the passes' mean of LDR values
+  // (each pass tone-mapped, as the fold caps them) is far above the filter's output (more than
+  // kRestoreRatio times it plus kRestoreFloor), the filter took out what the passes saw: the noise
+  // weight takes a caustic's fireflies out with the noise. That excess, summed over RGB, and the
+  // output's own sum are spread by a Gaussian of restore_sigma pixels over 2 restore_sigma
+  // around (weights normalised over the pixels inside the image), and each pixel gets its share
+  // in proportion to its output: out + out * spread(excess) / max(spread(out), kRestoreMinOut),
+  // capped at 1, so the energy goes back onto what is lit there, not as a haze over the dark
+  // (docs/RESULTS.md, "Putting back the energy the filter took out"). 0: off.
+  float restore_sigma = 8.0f;
+  static constexpr float kRestoreRatio = 3.0f;
+  static constexpr float kRestoreFloor = 0.02f;
+  static constexpr float kRestoreMinOut = 3e-4f;
+  int restore_radius() const {
+    return restore_sigma > 0.0f ? int(std::ceil(2.0f * restore_sigma)) : 0;
+  }
   bool wide() const { return wide_radius > radius; }
   // The parameters the wide window is evaluated with: its radius and its noise weight.
   FilterParams wide_window() const {
@@ -264,6 +280,42 @@ inline float wide_weight(const FilterParams& p, float level) {
   const float lo = 0.5f * p.wide_noise, t = (level - lo) / (p.wide_noise - lo);
   return t > 0.0f ? (t < 1.0f ? t : 1.0f) : 0.0f;  // NaN gives 0
 }
+
+// The energy put back (FilterParams::restore_sigma): what the filter took out of one LDR value,
+// mean_ldr the passes' mean of LDR values, out_ldr the filter's; 0 unless the mean is far above.
+inline float restore_excess(float mean_ldr, float out_ldr) {
+  return mean_ldr > FilterParams::kRestoreRatio * out_ldr + FilterParams::kRestoreFloor
+             ? mean_ldr - out_ldr
+             : 0.0f;
+}
+// The spread's weights g[0..2R] (R = p.restore_radius(), g[R] the centre), exp(-d^2 / (2 sigma^2)).
+std::vector<float> restore_taps(const FilterParams& p);
+// 1 / sum_d g[R + d] over 0 <= x + d < n, for x in [0, n).
+std::vector<float> restore_norms(const std::vector<float>& g, int n);
+// One row of the spread along x: out[x] = norm[x] sum_d g[R + d] in[x + d] over 0 <= x + d < w
+// (norm from restore_norms: the weights normalised over the image). Returns whether any input
+// value is non-zero; if none is, out is left alone (the caller knows the row is zero).
+bool restore_row(const std::vector<float>& g, const float* norm, const float* in, int w,
+                 float* out);
+// The spread along y: out[x] = norm_y sum_i g[i] rows[i][x], rows[i] the row spread along x at
+// y + i - R, or null where it is outside the image or zero. Returns false (out left alone) where
+// every row is null.
+bool restore_column(const std::vector<float>& g, float norm_y, const float* const* rows, int w,
+                    float* out);
+// The share of one pixel: out = min(1, pre + pre * excess / max(level, kRestoreMinOut)), excess
+// and level the spread sums of the excess and of the output there.
+inline float restore_share(float pre, float excess, float level) {
+  const float v =
+      pre + pre * (excess /
+                   (level > FilterParams::kRestoreMinOut ? level : FilterParams::kRestoreMinOut));
+  return v < 1.0f ? v : 1.0f;
+}
+// The plain reference of the whole step over a w x h image held in memory (3 planes each, row-
+// major; mean_ldr the passes' mean of LDR values): e = sum_rgb restore_excess(mean_ldr, pre),
+// o = sum_rgb pre, each spread by sum_q G(q - p) v(q) / sum_q G(q - p) over the (2R + 1)^2
+// pixels q around p inside the image, in double precision; out = restore_share.
+void restore_reference(const FilterParams& p, int w, int h, const float* const mean_ldr[3],
+                       const float* const pre[3], float* const out[3]);
 
 // Whether pixel q's colour variance vq joins pixel p's in p's smoothed variance, as 1 or 0 (tp,
 // tq: the compressed means; vp < 0: unknown, as 0): unless q's variance is larger and its mean

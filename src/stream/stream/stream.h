@@ -165,6 +165,14 @@ class PreviewBuilder {
   bool folds() const {
     return mode_ == filter::Mode::Progressive && params_.weights == filter::Weights::Paper;
   }
+  // Rows the energy put back (FilterParams::restore_sigma) reaches, where the weights are
+  // adaptive; 0 where it is off.
+  int restore_rows() const {
+    return params_.weights == filter::Weights::Adaptive &&
+                   (mode_ == filter::Mode::Progressive || mode_ == filter::Mode::Full)
+               ? params_.restore_radius()
+               : 0;
+  }
 
  private:
   std::string out_dir_;
