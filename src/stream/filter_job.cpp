@@ -720,30 +720,34 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       // The energy put back: the excess of the passes' mean of LDR values over the output, and
       // the output's level, each summed over RGB (RestoreStage spreads them). Non-finite samples
       // are missing, as in the kernels.
-      if (restore)
+      if (restore) {
+        const int tw = tile.width(), dx = tile.x0 - image.x0;
+        std::vector<float> sum(static_cast<size_t>(tw)), cnt(static_cast<size_t>(tw));
         for (int y = tile.y0; y < tile.y1; ++y) {
-          float* ex = stage.excess_row(y) + (tile.x0 - image.x0);
-          float* lv = stage.level_row(y) + (tile.x0 - image.x0);
-          for (int x = 0; x < tile.width(); ++x) {
-            float e = 0.0f, l = 0.0f;
-            for (int c = 0; c < 3; ++c) {
-              float sum = 0.0f;
-              int n = 0;
-              for (int j = 0; j < K; ++j) {
-                const float v = views[size_t(j)].at(Channel(c), tile.x0 + x, y);
-                if (std::isfinite(v)) {
-                  sum += filter::to_ldr(v, E);
-                  ++n;
-                }
+          float* ex = stage.excess_row(y) + dx;
+          float* lv = stage.level_row(y) + dx;
+          std::fill_n(ex, tw, 0.0f);
+          std::fill_n(lv, tw, 0.0f);
+          for (int c = 0; c < 3; ++c) {
+            std::fill(sum.begin(), sum.end(), 0.0f);
+            std::fill(cnt.begin(), cnt.end(), 0.0f);
+            for (int j = 0; j < K; ++j) {
+              const filter::PassView& v = views[size_t(j)];
+              const float* r = v.row(Channel(c), y) + (tile.x0 - v.x_origin);
+              for (int x = 0; x < tw; ++x) {
+                const bool ok = std::isfinite(r[x]);
+                sum[x] += ok ? filter::to_ldr(r[x], E) : 0.0f;
+                cnt[x] += ok ? 1.0f : 0.0f;
               }
-              const float o = pre.row(c, y)[x];
-              e += filter::restore_excess(n ? sum / float(n) : 0.0f, o);
-              l += o;
             }
-            ex[x] = e;
-            lv[x] = l;
+            const float* o = pre.row(c, y);
+            for (int x = 0; x < tw; ++x) {
+              ex[x] += filter::restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
+              lv[x] += o[x];
+            }
           }
         }
+      }
     };
     timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });
     if (restore)
