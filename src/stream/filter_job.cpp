@@ -181,7 +181,7 @@ struct BandBuffers {
   static size_t bytes_for(int W, int B, Compression previews, bool folds, int R) {
     const int preview_channels = folds ? 6 : 3;
     return size_t(W) * size_t(B) * (2 * (9 * sizeof(float) + 2 * 3)) +
-           size_t(W) * size_t(R) * (2 * (6 * sizeof(float) + 3)) +
+           size_t(W) * size_t(R) * (2 * (3 * sizeof(float) + 3)) +
            ExrWriter::buffer_bytes(W, preview_channels, previews) +
            ExrWriter::buffer_bytes(W, 3, previews) + 2 * PngWriter::buffer_bytes(W) +
            (folds ? size_t(W) * size_t(B) * 6 * sizeof(float) +
@@ -196,14 +196,19 @@ struct BandBuffers {
     const size_t n = size_t(w) * size_t(b), np = size_t(w) * size_t(b + r);
     if (folds) prev.assign(6 * n, 0.f);
     for (Out& o : out) {
-      o.preview.assign(6 * np, 0.f);
+      o.preview.assign(3 * np + 3 * n, 0.f);
       o.average.assign(3 * n, 0.f);
       o.png_preview.assign(3 * np, 0);
       o.png_average.assign(3 * n, 0);
     }
   }
   float* plane(std::vector<float>& v, int c) { return v.data() + size_t(c) * W * B; }
-  float* preview_plane(Out& o, int c) { return o.preview.data() + size_t(c) * W * (B + R); }
+  // Planes 0-2, the running mean's hi part, of B + R rows; 3-5, its lo part, of the band's B (a
+  // sweep that folds never puts energy back, R = 0).
+  float* preview_plane(Out& o, int c) {
+    return o.preview.data() + size_t(c < 3 ? c : 3) * W * (B + R) +
+           size_t(c < 3 ? 0 : c - 3) * W * B;
+  }
 };
 
 // The energy put back (FilterParams::restore_sigma) as a stage one band behind the filter: the
