@@ -985,13 +985,9 @@ void restore_separable(const FilterParams& p, int w, int h, const float* const m
       re[d + R] = in && live[y + d] ? ex.data() + size_t(y + d) * w : nullptr;
       rl[d + R] = in ? lv.data() + size_t(y + d) * w : nullptr;
     }
-    const bool any = restore_column(g, ny[y], re.data(), w, se.data());
-    restore_column(g, ny[y], rl.data(), w, so.data());
-    for (int c = 0; c < 3; ++c)
-      for (int x = 0; x < w; ++x) {
-        const size_t i = size_t(y) * w + x;
-        out[c][i] = any ? restore_share(pre[c][i], se[x], so[x]) : pre[c][i];
-      }
+    const float* p3[3] = {pre[0] + size_t(y) * w, pre[1] + size_t(y) * w, pre[2] + size_t(y) * w};
+    float* o3[3] = {out[0] + size_t(y) * w, out[1] + size_t(y) * w, out[2] + size_t(y) * w};
+    restore_finish_row(g, ny[y], re.data(), rl.data(), p3, w, o3, se.data(), so.data());
   }
 }
 }  // namespace

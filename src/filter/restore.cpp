@@ -1,5 +1,6 @@
-// The energy put back after the adaptive filter (FilterParams::restore_sigma): the plain
-// average's excess over the output, spread by a normalised Gaussian. Separable row and column
+// The energy put back after the adaptive filter (FilterParams::restore_sigma): the excess of the
+// passes' mean of LDR values over the output, spread by a normalised Gaussian and shared in
+// proportion to the output. Separable row and column
 // steps for the streaming sweep, and the direct 2D reference they are tested against.
 #include <algorithm>
 #include <cmath>
@@ -17,15 +18,17 @@ std::vector<float> restore_taps(const FilterParams& p) {
   return g;
 }
 
-std::vector<float> restore_norms(const std::vector<float>& g, int n) {
+float restore_norm(const std::vector<float>& g, int x, int n) {
   const int R = int(g.size() / 2);
+  double s = 0.0;
+  for (int d = -R; d <= R; ++d)
+    if (x + d >= 0 && x + d < n) s += g[size_t(d + R)];
+  return float(1.0 / s);
+}
+
+std::vector<float> restore_norms(const std::vector<float>& g, int n) {
   std::vector<float> norm(size_t(n > 0 ? n : 0));
-  for (int x = 0; x < n; ++x) {
-    double s = 0.0;
-    for (int d = -R; d <= R; ++d)
-      if (x + d >= 0 && x + d < n) s += g[size_t(d + R)];
-    norm[size_t(x)] = float(1.0 / s);
-  }
+  for (int x = 0; x < n; ++x) norm[size_t(x)] = restore_norm(g, x, n);
   return norm;
 }
 
@@ -63,6 +66,18 @@ bool restore_column(const std::vector<float>& g, float norm_y, const float* cons
   }
   for (int x = 0; x < w; ++x) out[x] *= norm_y;
   return true;
+}
+
+void restore_finish_row(const std::vector<float>& g, float norm_y, const float* const* excess_rows,
+                        const float* const* level_rows, const float* const pre[3], int w,
+                        float* const out[3], float* se, float* so) {
+  if (!restore_column(g, norm_y, excess_rows, w, se)) {
+    for (int c = 0; c < 3; ++c) std::copy_n(pre[c], w, out[c]);
+    return;
+  }
+  restore_column(g, norm_y, level_rows, w, so);
+  for (int c = 0; c < 3; ++c)
+    for (int x = 0; x < w; ++x) out[c][x] = restore_share(pre[c][x], se[x], so[x]);
 }
 
 void restore_reference(const FilterParams& p, int w, int h, const float* const mean_ldr[3],

@@ -215,7 +215,7 @@ struct BandBuffers {
 // filtered LDR rows of the band and the R rows above it wait here, with the excess of the passes'
 // mean over them and the output's level (both summed over RGB) spread along x
 // (filter::restore_row) for the 2R rows above and the band; once the band is filtered, every row
-// whose R rows below are in is finished (filter::restore_column, filter::restore_share) into the
+// whose R rows below are in is finished (filter::restore_finish_row) into the
 // band's output buffer. Slot i holds image row base + i; the band's rows start at slot 2R, and
 // before the next band the last 2R slots move to the front. The result is that of
 // filter::restore_reference up to the order of the sums, and the same bits whatever the bands.
@@ -279,25 +279,17 @@ struct RestoreStage {
   void finish(int f0, int f1, int iy0, int iy1, Dst&& dst, Png&& png) {
     tbb::parallel_for(f0, f1, [&](int y) {
       std::vector<const float*> ex(size_t(2 * R + 1)), lv(size_t(2 * R + 1));
-      double s = 0.0;
       for (int d = -R; d <= R; ++d) {
         const int q = y + d;
         const bool in = q >= iy0 && q < iy1;
-        if (in) s += g[size_t(d + R)];
         ex[size_t(d + R)] = in && live[size_t(q - base)] ? excess_row(q) : nullptr;
         lv[size_t(d + R)] = in ? level_row(q) : nullptr;
       }
-      const float norm_y = float(1.0 / s);
       std::vector<float> se(static_cast<size_t>(W)), so(static_cast<size_t>(W));
-      if (filter::restore_column(g, norm_y, ex.data(), W, se.data())) {
-        filter::restore_column(g, norm_y, lv.data(), W, so.data());
-        for (int c = 0; c < 3; ++c) {
-          const float* p = pre_row(c, y);
-          float* o = dst(c, y);
-          for (int x = 0; x < W; ++x) o[x] = filter::restore_share(p[x], se[x], so[x]);
-        }
-      } else
-        for (int c = 0; c < 3; ++c) std::copy_n(pre_row(c, y), W, dst(c, y));
+      const float* p3[3] = {pre_row(0, y), pre_row(1, y), pre_row(2, y)};
+      float* o3[3] = {dst(0, y), dst(1, y), dst(2, y)};
+      filter::restore_finish_row(g, filter::restore_norm(g, y - iy0, iy1 - iy0), ex.data(),
+                                 lv.data(), p3, W, o3, se.data(), so.data());
       unsigned char* p = png(y);
       for (int x = 0; x < W; ++x)
         for (int c = 0; c < 3; ++c) p[size_t(x) * 3 + c] = filter::srgb8(dst(c, y)[x]);

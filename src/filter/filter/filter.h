@@ -290,7 +290,9 @@ inline float restore_excess(float mean_ldr, float out_ldr) {
 }
 // The spread's weights g[0..2R] (R = p.restore_radius(), g[R] the centre), exp(-d^2 / (2 sigma^2)).
 std::vector<float> restore_taps(const FilterParams& p);
-// 1 / sum_d g[R + d] over 0 <= x + d < n, for x in [0, n).
+// 1 / sum_d g[R + d] over 0 <= x + d < n: the normalisation at x of a spread over [0, n).
+float restore_norm(const std::vector<float>& g, int x, int n);
+// restore_norm for every x in [0, n).
 std::vector<float> restore_norms(const std::vector<float>& g, int n);
 // One row of the spread along x: out[x] = norm[x] sum_d g[R + d] in[x + d] over 0 <= x + d < w
 // (norm from restore_norms: the weights normalised over the image). Returns whether any input
@@ -310,6 +312,12 @@ inline float restore_share(float pre, float excess, float level) {
                    (level > FilterParams::kRestoreMinOut ? level : FilterParams::kRestoreMinOut));
   return v < 1.0f ? v : 1.0f;
 }
+// One output row: the excess and level rows spread along y (restore_column), then restore_share
+// per pixel and channel into out; where every excess row is null, out is pre. se, so: w floats
+// of scratch each.
+void restore_finish_row(const std::vector<float>& g, float norm_y, const float* const* excess_rows,
+                        const float* const* level_rows, const float* const pre[3], int w,
+                        float* const out[3], float* se, float* so);
 // The plain reference of the whole step over a w x h image held in memory (3 planes each, row-
 // major; mean_ldr the passes' mean of LDR values): e = sum_rgb restore_excess(mean_ldr, pre),
 // o = sum_rgb pre, each spread by sum_q G(q - p) v(q) / sum_q G(q - p) over the (2R + 1)^2
