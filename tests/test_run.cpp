@@ -211,8 +211,20 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
   ASSERT_EQ(run_cli("run --out " + b.path() + settings + b.path() + "/log.jsonl --every-pass").code,
             0);
   expect_same_outputs(a.path(), b.path());
-  const auto pa = previews_of(testutil::read_file(a.path() + "/log.jsonl"));
-  const auto pb = previews_of(testutil::read_file(b.path() + "/log.jsonl"));
+  const std::string la = testutil::read_file(a.path() + "/log.jsonl");
+  const std::string lb = testutil::read_file(b.path() + "/log.jsonl");
+  // One line per pass, in pass order (the filter and log nodes take records in order).
+  for (const std::string* l : {&la, &lb}) {
+    size_t at = 0;
+    for (int k = 0; k < 12; ++k) {
+      at = l->find("{\"pass\":", at);
+      ASSERT_NE(at, std::string::npos) << k << "\n" << *l;
+      EXPECT_EQ(std::stoi(l->substr(at + 8)), k) << *l;
+      ++at;
+    }
+  }
+  const auto pa = previews_of(la);
+  const auto pb = previews_of(lb);
   ASSERT_EQ(pa.size(), 12u);
   ASSERT_EQ(pb.size(), 12u);
   int last = 0;

@@ -2,12 +2,15 @@
 //
 //   input_node(pass index) -> limiter(2) -> render -> validate -> sequencer -> collect
 //                                 ^------------------- decrement ---------------------'|
-//                                                              log <- filter <---------'
+//                                    log <- sequencer <- filter <- sequencer <----------'
 //
 // Render and filter each run one sweep or pass at a time (their inner loops are TBB-parallel),
 // so rendering goes on while a sweep runs, on the shared cores without oversubscription; the
 // limiter keeps at most two passes in rendering; the sequencer restores index order, and collect
-// appends each validated pass to the list of passes in. A sweep takes every pass in by the time
+// appends each validated pass to the list of passes in. A serial function_node does not keep its
+// outputs in order (oneTBB spawns the next queued body before it hands the current output on), so
+// a sequencer sits in front of the filter and the log node too, and both pull (rejecting policy)
+// records in pass order. A sweep takes every pass in by the time
 // it starts (where the previews allow it, PreviewBuilder::folds): a filter slower than the
 // renderer skips previews instead of holding the renderer back, and the last sweep is the same
 // whatever was skipped. Every pass yields a record, failed or not, so the sequencer never waits.
@@ -295,8 +298,8 @@ void run_all(const RunJobOptions& o) {
     });
     return rec;
   });
-  tbb::flow::sequencer_node<PassRecord> sequencer(
-      g, [](const PassRecord& r) { return size_t(r.index); });
+  const auto by_index = [](const PassRecord& r) { return size_t(r.index); };
+  tbb::flow::sequencer_node<PassRecord> sequencer(g, by_index);
   // The passes in so far, in index order: appended by the collect node (up to the first failed
   // pass), read by the filter node.
   std::mutex in_mu;
@@ -315,43 +318,46 @@ void run_all(const RunJobOptions& o) {
       g, tbb::flow::unlimited, [](const PassRecord&) { return tbb::flow::continue_msg(); });
   const bool every_pass = o.filter.every_pass || builder.folds();
   int in_preview = resume;  // passes the preview holds (filter node only)
-  tbb::flow::function_node<PassRecord, PassRecord> filter_node(g, 1, [&](PassRecord rec) {
-    if (!rec.ok || failed) return rec;
-    std::vector<PassInput> inputs;  // the passes this sweep takes
-    double render_total = 0;
-    {
-      std::lock_guard<std::mutex> lock(in_mu);
-      const size_t L =
-          std::min(in_passes.size(), every_pass ? size_t(rec.index) + 1 : in_passes.size());
-      if (int(L) > in_preview) {
-        inputs.assign(in_passes.begin(), in_passes.begin() + L);
-        render_total = std::accumulate(in_render_s.begin(), in_render_s.begin() + L, 0.0);
-      }
-    }
-    if (inputs.empty()) {  // in the preview already (or before the restart)
-      rec.preview_passes = in_preview;
-      return rec;
-    }
-    const auto t0 = Clock::now();
-    guarded(rec, [&] {
-      rec.sweep = builder.sweep(inputs);
-      rec.swept = true;
-      in_preview = rec.preview_passes = int(inputs.size());
-      filter_total += rec.sweep.seconds;
-      if (elog) {  // here, before the next sweep replaces the previews
-        const int k = int(inputs.size());
-        const double wall = seconds_since(t_start);
-        const auto a = elog->add("average", (fs::path(o.out_dir) / "average.exr").string(), k,
-                                 render_total, 0, render_total);
-        const auto p = elog->add("progressive", (fs::path(o.out_dir) / "preview.exr").string(), k,
-                                 render_total, filter_total, wall);
-        rec.error_fields = ErrorLog::json_fields(a) + "," + ErrorLog::json_fields(p);
-      }
-    });
-    rec.filter_s = seconds_since(t0);
-    return rec;
-  });
-  tbb::flow::function_node<PassRecord, tbb::flow::continue_msg> log_node(
+  tbb::flow::sequencer_node<PassRecord> to_filter(g, by_index);
+  tbb::flow::function_node<PassRecord, PassRecord, tbb::flow::rejecting> filter_node(
+      g, 1, [&](PassRecord rec) {
+        if (!rec.ok || failed) return rec;
+        std::vector<PassInput> inputs;  // the passes this sweep takes
+        double render_total = 0;
+        {
+          std::lock_guard<std::mutex> lock(in_mu);
+          const size_t L =
+              std::min(in_passes.size(), every_pass ? size_t(rec.index) + 1 : in_passes.size());
+          if (int(L) > in_preview) {
+            inputs.assign(in_passes.begin(), in_passes.begin() + L);
+            render_total = std::accumulate(in_render_s.begin(), in_render_s.begin() + L, 0.0);
+          }
+        }
+        if (inputs.empty()) {  // in the preview already (or before the restart)
+          rec.preview_passes = in_preview;
+          return rec;
+        }
+        const auto t0 = Clock::now();
+        guarded(rec, [&] {
+          rec.sweep = builder.sweep(inputs);
+          rec.swept = true;
+          in_preview = rec.preview_passes = int(inputs.size());
+          filter_total += rec.sweep.seconds;
+          if (elog) {  // here, before the next sweep replaces the previews
+            const int k = int(inputs.size());
+            const double wall = seconds_since(t_start);
+            const auto a = elog->add("average", (fs::path(o.out_dir) / "average.exr").string(), k,
+                                     render_total, 0, render_total);
+            const auto p = elog->add("progressive", (fs::path(o.out_dir) / "preview.exr").string(),
+                                     k, render_total, filter_total, wall);
+            rec.error_fields = ErrorLog::json_fields(a) + "," + ErrorLog::json_fields(p);
+          }
+        });
+        rec.filter_s = seconds_since(t0);
+        return rec;
+      });
+  tbb::flow::sequencer_node<PassRecord> to_log(g, by_index);
+  tbb::flow::function_node<PassRecord, tbb::flow::continue_msg, tbb::flow::rejecting> log_node(
       g, 1, [&](const PassRecord& rec) {
         if (!rec.ok && !failed && rec.error != "interrupted") {
           first_error = rec.error;
@@ -416,8 +422,10 @@ void run_all(const RunJobOptions& o) {
   tbb::flow::make_edge(sequencer, collect_node);
   tbb::flow::make_edge(collect_node, rendered_node);
   tbb::flow::make_edge(rendered_node, limiter.decrementer());
-  tbb::flow::make_edge(collect_node, filter_node);
-  tbb::flow::make_edge(filter_node, log_node);
+  tbb::flow::make_edge(collect_node, to_filter);
+  tbb::flow::make_edge(to_filter, filter_node);
+  tbb::flow::make_edge(filter_node, to_log);
+  tbb::flow::make_edge(to_log, log_node);
   source.activate();
   g.wait_for_all();
   progress.done();
