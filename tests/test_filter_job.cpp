@@ -1,6 +1,7 @@
 // The filter job end to end: budgets, determinism, foreign channel names, bad input, quality.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <filesystem>
 #include <fstream>
 
@@ -150,6 +151,48 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
   EXPECT_NE(r.output.find("--mem-mb"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("at least"), std::string::npos) << r.output;
   EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+}
+
+TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
+  const auto passes = collect_inputs(small_passes());
+  const std::vector<PassInput> two(passes.begin(), passes.begin() + 2);
+  const char* files[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
+  // 7 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
+  for (const size_t budget : {size_t(7) << 20, size_t(64) << 20}) {
+    testutil::TempDir out, fresh;
+    PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
+    builder.sweep(two);
+    std::vector<std::string> before;
+    for (const char* f : files) before.push_back(testutil::read_file(out / f));
+    std::atomic<int> total{0};  // polls of a whole sweep
+    {
+      testutil::TempDir count;
+      PreviewBuilder(count.path(), filter::FilterParams{}, filter::Mode::Progressive, budget)
+          .sweep(passes, [&] { return ++total < 0; });
+    }
+    ASSERT_GE(total.load(), 4);
+    // stop before the first tile, after some, at the last tile
+    for (const int polls : {1, 2, total.load() / 2, total.load()}) {
+      std::atomic<int> n{0};
+      EXPECT_THROW(builder.sweep(passes, [&] { return ++n >= polls; }), SweepAbandoned) << polls;
+      for (int i = 0; i < 4; ++i)
+        EXPECT_TRUE(testutil::read_file(out / files[i]) == before[size_t(i)]) << files[i];
+      int entries = 0;  // no temp file left behind
+      for (const auto& e : fs::directory_iterator(out.path())) {
+        (void)e;
+        ++entries;
+      }
+      EXPECT_EQ(entries, 4) << polls;
+    }
+    // Not abandoned: the same outputs as a fresh builder's.
+    const SweepStats s = builder.sweep(passes, [] { return false; });
+    EXPECT_EQ(s.passes, 4);
+    if (budget < (size_t(64) << 20)) EXPECT_LT(s.band_rows, 40);
+    PreviewBuilder(fresh.path(), filter::FilterParams{}, filter::Mode::Progressive, budget)
+        .sweep(passes);
+    for (const char* f : files)
+      EXPECT_TRUE(testutil::read_file(out / f) == testutil::read_file(fresh / f)) << f;
+  }
 }
 
 TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {

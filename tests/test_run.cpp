@@ -187,14 +187,16 @@ TEST(Run, LogHasOneJsonObjectPerPass) {
 }
 
 // Which preview holds each pass, from a run's JSONL log (one line per pass, in order), and
-// whether the pass's record started the sweep.
-static std::vector<std::pair<int, bool>> previews_of(const std::string& log) {
-  std::vector<std::pair<int, bool>> v;
+// whether the pass's record started the sweep (-1: started one and abandoned it for the last
+// pass's).
+static std::vector<std::pair<int, int>> previews_of(const std::string& log) {
+  std::vector<std::pair<int, int>> v;
   size_t at = 0;
   while ((at = log.find("\"swept\":", at)) != std::string::npos) {
     const bool swept = log.compare(at + 8, 4, "true") == 0;
+    const bool abandoned = log.compare(at + 8 + (swept ? 4 : 5), 13, ",\"abandoned\":") == 0;
     const size_t p = log.find("\"preview_passes\":", at) + 17;
-    v.push_back({std::stoi(log.substr(p)), swept});
+    v.push_back({std::stoi(log.substr(p)), abandoned ? -1 : int(swept)});
     ++at;
   }
   return v;
@@ -228,18 +230,31 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
   ASSERT_EQ(pa.size(), 12u);
   ASSERT_EQ(pb.size(), 12u);
   int last = 0;
+  bool abandoned = false;
   for (int k = 0; k < 12; ++k) {
     EXPECT_GE(pa[k].first, k + 1) << k;
+    if (pa[k].second == -1) {  // abandoned once all 12 were in: a later sweep takes them
+      EXPECT_FALSE(abandoned) << k;
+      EXPECT_EQ(pa[k].first, 12) << k;
+      abandoned = true;
+      continue;
+    }
     EXPECT_GE(pa[k].first, last) << k;
-    if (pa[k].second) {
+    if (pa[k].second == 1) {
       EXPECT_GT(pa[k].first, last) << k;  // a sweep adds passes
+    }
+    if (abandoned) {
+      EXPECT_EQ(pa[k].second, 1) << k;  // the next record sweeps all of them
+      EXPECT_EQ(pa[k].first, 12) << k;
+      abandoned = false;
     }
     last = pa[k].first;
     EXPECT_EQ(pb[k].first, k + 1) << k;
-    EXPECT_TRUE(pb[k].second) << k;
+    EXPECT_EQ(pb[k].second, 1) << k;  // --every-pass: never abandoned
   }
+  EXPECT_FALSE(abandoned);
   EXPECT_EQ(pa.back().first, 12);
-  EXPECT_TRUE(pa.front().second);  // the first pass finds the filter free
+  EXPECT_EQ(pa.front().second, 1);  // the first pass finds the filter free
 }
 
 TEST(Run, ThePapersProgressiveFoldSweepsEveryPass) {
@@ -250,7 +265,7 @@ TEST(Run, ThePapersProgressiveFoldSweepsEveryPass) {
             0);
   const auto p = previews_of(testutil::read_file(dir.path() + "/log.jsonl"));
   ASSERT_EQ(p.size(), 4u);
-  for (int k = 0; k < 4; ++k) EXPECT_EQ(p[k], std::make_pair(k + 1, true)) << k;
+  for (int k = 0; k < 4; ++k) EXPECT_EQ(p[k], std::make_pair(k + 1, 1)) << k;
 }
 
 TEST(Watch, PassesArrivingOutOfOrderGiveTheBatchResult) {
@@ -334,6 +349,7 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
   EXPECT_GT(field("\nprogressive,4,", 4), field("\nprogressive,1,", 4));  // wall time grows
   EXPECT_NE(testutil::read_file(dir.path() + "/log.jsonl").find("\"progressive_relmse\":"),
             std::string::npos);
+  EXPECT_FALSE(fs::exists(dir / ".errors_pending"));  // the outputs kept for it are gone
 }
 
 TEST(Eval, ReferenceFolderReportsItsOwnNoise) {

@@ -6,6 +6,7 @@
 #include <tbb/task_group.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -469,7 +470,8 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const
          kernels_bytes(params_, mode_, int(passes.size()), W, 1);
 }
 
-SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
+SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
+                                 const std::function<bool()>& abandon) {
   const auto t0 = std::chrono::steady_clock::now();
   const int K = int(passes.size());
   const Region image = passes[0].header.data_window;
@@ -593,9 +595,16 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
   } wait_on_exit{background};
   load(image.y0, std::min(image.y1, image.y0 + B));
   int band = 0;
-  int finished = image.y0;  // the energy put back: rows before this one are final
+  int finished = image.y0;             // the energy put back: rows before this one are final
+  std::atomic<bool> abandoned{false};  // set by the first poll that finds `abandon` true
+  auto stop = [&] {
+    if (!abandoned.load(std::memory_order_relaxed) && abandon && abandon())
+      abandoned.store(true, std::memory_order_relaxed);
+    return abandoned.load(std::memory_order_relaxed);
+  };
   for (int y0 = image.y0; y0 < image.y1; y0 += B, ++band) {
     if (cancelled()) throw Interrupted(cancel_flag().load());
+    if (stop()) throw SweepAbandoned();
     const int y1 = std::min(image.y1, y0 + B);
     BandBuffers::Out& out = buf.out[band % 2];
     out.p0 = out.p1 = y0;  // without the restore stage, the band's own rows
@@ -611,6 +620,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
     const int tiles = band_tiles(image, y0, y1);
     all_tiles.fetch_add(tiles);
     auto tile_work = [&](int t) {
+      if (stop()) return;                           // the band is thrown away below
       const ScopedFpMode ieee(ScopedFpMode::Ieee);  // the same bits on every worker
       const Region tile = band_tile(image, y0, y1, t);
       auto band_out = [&](std::vector<float>& v, int first_plane) {
@@ -747,6 +757,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes) {
       }
     };
     timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });
+    if (abandoned) throw SweepAbandoned();  // nothing committed: the outputs stay as they were
     if (restore)
       timed(filter_s, [&] {
         stage.spread_band(y0, y1);

@@ -13,7 +13,8 @@
 // records in pass order. A sweep takes every pass in by the time
 // it starts (where the previews allow it, PreviewBuilder::folds): a filter slower than the
 // renderer skips previews instead of holding the renderer back, and the last sweep is the same
-// whatever was skipped. Every pass yields a record, failed or not, so the sequencer never waits.
+// whatever was skipped; once every pass is in, a sweep over fewer is abandoned for the final one.
+// Every pass yields a record, failed or not, so the sequencer never waits.
 #include <signal.h>
 #include <sys/resource.h>
 #include <tbb/flow_graph.h>
@@ -140,9 +141,9 @@ struct PassRecord {
   double samples = 0;
   std::optional<PassInput> input;
   bool swept = false;      // this pass's record started a sweep
+  bool abandoned = false;  // ... and stopped it: the last pass came in (see the filter node)
   int preview_passes = 0;  // passes in the preview that holds this one (0: none)
   SweepStats sweep;
-  std::string error_fields;  // JSONL fields of the error figures, with --ref
 };
 
 // Runs a node's work; an exception becomes a failure record, never an exception in the graph
@@ -233,6 +234,41 @@ void run_all(const RunJobOptions& o) {
     elog = std::make_unique<ErrorLog>(
         o.filter.ref_path, (fs::path(o.out_dir) / "errors.csv").string(), o.filter.params.exposure);
   double filter_total = 0;  // touched by the serial filter node only
+  // With --ref the outputs of every sweep are evaluated after the run, not between sweeps, so the
+  // times logged are those of a run without --ref: each sweep's average.exr and preview.exr are
+  // kept (hard links, or copies) in a hidden folder until then, with the times they came at.
+  struct Snapshot {
+    int passes;
+    double render_s, filter_s, wall_s;
+    std::string average, preview;
+  };
+  std::vector<Snapshot> snapshots;  // filter node only, until the graph is done
+  const fs::path pending = fs::path(o.out_dir) / ".errors_pending";
+  struct RemoveOnExit {
+    fs::path dir;
+    ~RemoveOnExit() {
+      std::error_code ec;
+      fs::remove_all(dir, ec);
+    }
+  } remove_pending{pending};
+  if (elog) {
+    std::error_code ec;
+    fs::remove_all(pending, ec);  // a killed run's
+    fs::create_directories(pending, ec);
+    if (ec) throw Error(pending.string(), "cannot create folder: " + ec.message());
+  }
+  auto keep = [&](const std::string& name, int k) {
+    const fs::path from = fs::path(o.out_dir) / name;
+    const fs::path to = pending / (std::to_string(k) + "_" + name);
+    std::error_code ec;
+    fs::create_hard_link(from, to, ec);
+    if (ec) {
+      ec.clear();
+      fs::copy_file(from, to, fs::copy_options::overwrite_existing, ec);
+      if (ec) throw Error(to.string(), "cannot keep for --ref: " + ec.message());
+    }
+    return to.string();
+  };
 
   std::ofstream log;
   if (!o.log_path.empty()) {
@@ -305,13 +341,15 @@ void run_all(const RunJobOptions& o) {
   std::mutex in_mu;
   std::vector<PassInput> in_passes;
   std::vector<double> in_render_s;
-  bool broken = false;  // collect node only
+  bool broken = false;            // collect node only
+  std::atomic<int> passes_in{0};  // in_passes.size(), for the filter node's sweeps to poll
   tbb::flow::function_node<PassRecord, PassRecord> collect_node(g, 1, [&](PassRecord rec) {
     if (!rec.ok) broken = true;
     if (broken) return rec;
     std::lock_guard<std::mutex> lock(in_mu);
     in_passes.push_back(*rec.input);
     in_render_s.push_back(rec.render_s);
+    passes_in.store(int(in_passes.size()));
     return rec;
   });
   tbb::flow::function_node<PassRecord, tbb::flow::continue_msg> rendered_node(
@@ -338,19 +376,28 @@ void run_all(const RunJobOptions& o) {
           return rec;
         }
         const auto t0 = Clock::now();
+        // Once every pass is in, a sweep over fewer is abandoned: the next record's sweep over
+        // all of them replaces its preview anyway, and starts now instead of after it. Not where
+        // every pass is to be swept (--every-pass, the paper's fold).
+        const int K = int(inputs.size());
+        const auto superseded = [&] { return !every_pass && K < N && passes_in.load() == N; };
         guarded(rec, [&] {
-          rec.sweep = builder.sweep(inputs);
+          try {
+            rec.sweep = builder.sweep(inputs, superseded);
+          } catch (const SweepAbandoned&) {
+            rec.abandoned = true;    // not swept: it made no preview
+            rec.preview_passes = N;  // the next record's sweep holds this pass
+            filter_total += seconds_since(t0);
+            return;
+          }
           rec.swept = true;
           in_preview = rec.preview_passes = int(inputs.size());
           filter_total += rec.sweep.seconds;
           if (elog) {  // here, before the next sweep replaces the previews
             const int k = int(inputs.size());
             const double wall = seconds_since(t_start);
-            const auto a = elog->add("average", (fs::path(o.out_dir) / "average.exr").string(), k,
-                                     render_total, 0, render_total);
-            const auto p = elog->add("progressive", (fs::path(o.out_dir) / "preview.exr").string(),
-                                     k, render_total, filter_total, wall);
-            rec.error_fields = ErrorLog::json_fields(a) + "," + ErrorLog::json_fields(p);
+            snapshots.push_back({k, render_total, filter_total, wall, keep("average.exr", k),
+                                 keep("preview.exr", k)});
           }
         });
         rec.filter_s = seconds_since(t0);
@@ -368,7 +415,10 @@ void run_all(const RunJobOptions& o) {
         const double el = seconds_since(t_start);
         if (rec.ok) {
           char prev[96];
-          if (rec.swept)
+          if (rec.abandoned)
+            std::snprintf(prev, sizeof prev, "its preview abandoned after %.2fs for the last's",
+                          rec.filter_s);
+          else if (rec.swept)
             std::snprintf(prev, sizeof prev, "preview of %d passes in %.2fs", rec.preview_passes,
                           rec.filter_s);
           else
@@ -395,6 +445,7 @@ void run_all(const RunJobOptions& o) {
           j["render_s"] = rec.render_s;
           j["filter_s"] = rec.filter_s;
           j["swept"] = rec.swept;
+          if (rec.abandoned) j["abandoned"] = true;
           j["preview_passes"] = rec.preview_passes;
           j["samples"] = rec.samples;
           j["taps"] = rec.sweep.taps;
@@ -408,9 +459,7 @@ void run_all(const RunJobOptions& o) {
           j["negative_samples"] = rec.sweep.negative_samples;
           j["peak_rss_mb"] = peak_rss_mb();
           j["elapsed_s"] = el;
-          std::string line = j.dump();
-          if (!rec.error_fields.empty()) line.insert(line.size() - 1, "," + rec.error_fields);
-          log << line << "\n";
+          log << j.dump() << "\n";
           log.flush();
         }
         return tbb::flow::continue_msg();
@@ -431,6 +480,16 @@ void run_all(const RunJobOptions& o) {
   progress.done();
 
   if (cancelled()) throw Interrupted(cancel_flag().load());
+  // The error of every sweep's outputs, at the times they came (also when a pass failed).
+  for (const Snapshot& sn : snapshots) {
+    const auto a = elog->add("average", sn.average, sn.passes, sn.render_s, 0, sn.render_s);
+    const auto p =
+        elog->add("progressive", sn.preview, sn.passes, sn.render_s, sn.filter_s, sn.wall_s);
+    if (log.is_open())
+      log << "{\"errors_after_passes\":" << sn.passes << "," << ErrorLog::json_fields(a) << ","
+          << ErrorLog::json_fields(p) << "}\n";
+  }
+  if (log.is_open()) log.flush();
   if (!first_error.empty()) throw Error(first_error);
   if (in_preview < N) throw Error("run", "internal: not every pass was folded");
   if (elog)  // the collect node has every pass's header, in order

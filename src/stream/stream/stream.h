@@ -2,7 +2,9 @@
 // renderer, the disk and the filter, and decides when; render and filter never see each other.
 #pragma once
 
+#include <functional>
 #include <optional>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -143,6 +145,11 @@ struct SweepStats {
   double filter_seconds = 0, decode_seconds = 0, write_seconds = 0;
 };
 
+// Thrown by PreviewBuilder::sweep when its `abandon` predicate asked it to stop.
+struct SweepAbandoned : std::runtime_error {
+  SweepAbandoned() : std::runtime_error("sweep abandoned") {}
+};
+
 // Writes OUTDIR/preview.{exr,png} and OUTDIR/average.{exr,png} for passes[0..k), folding pass k
 // into the running preview (progressive) or filtering all k (other modes). Outputs are atomic;
 // preview.exr, the state a later sweep or a resumed run reads, is committed last.
@@ -154,7 +161,11 @@ class PreviewBuilder {
   // (0 if none): a rerun resumes after them.
   int resume_point(const std::vector<PassInput>& passes) const;
   // Builds the outputs for passes (all of them): progressive mode folds in the last one.
-  SweepStats sweep(const std::vector<PassInput>& passes);
+  // `abandon`, where given, is polled before every tile (from any worker thread): once it returns
+  // true the sweep stops and throws SweepAbandoned, leaving every existing output as it was (run
+  // abandons a preview that the last pass's sweep is about to replace).
+  SweepStats sweep(const std::vector<PassInput>& passes,
+                   const std::function<bool()>& abandon = nullptr);
   // How many passes the existing preview.exr holds (0 if none or unreadable).
   int preview_passes() const;
   // Smallest budget (bytes) with which a sweep over `passes` can run.
