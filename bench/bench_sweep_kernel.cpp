@@ -1,12 +1,15 @@
 // The in-memory kernel time of the work of one `shiftstack filter DIR --mode full` sweep: every
 // pass of DIR is decoded whole into memory once (not timed), then the sweep's kernels (the
-// default adaptive weights over all passes, and the plain average) run over the same 128x16 tile
-// grid on all threads, writing into an image in memory. With the wall time of the filter command
-// on the same folder this gives the end-to-end / in-memory ratio (scripts/bench_e2e.sh).
+// default adaptive weights over all passes, and the plain average) run over the same tile grid
+// (kTileRows x kTileCols) on all threads, writing into an image in memory, and then the energy
+// put back (FilterParams::restore_sigma: the excess over the passes' mean of LDR values, spread
+// along rows, then columns, and shared) over the whole image. With the wall time of the filter
+// command on the same folder this gives the end-to-end / in-memory ratio (scripts/bench_e2e.sh).
 // Usage: bench_sweep_kernel PASS_DIR [Google Benchmark flags]
 #include <benchmark/benchmark.h>
 #include <tbb/parallel_for.h>
 
+#include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
@@ -56,6 +59,66 @@ Loaded load(const std::string& dir) {
   return L;
 }
 
+// The restore stage's work over the whole image in memory: per pixel the excess of the passes'
+// mean of LDR values over the output and the output's level (each summed over RGB), both spread
+// along x per row, then along y, and each pixel's share; the sweep does the same band by band.
+void restore(const Loaded& L, const ss::filter::FilterParams& params, const std::vector<float>& pre,
+             const std::vector<float>& g, const std::vector<float>& norms,
+             std::vector<float>& excess, std::vector<float>& level, std::vector<float>& ex_x,
+             std::vector<float>& lv_x, std::vector<float>& fin) {
+  const ss::Region& image = L.image;
+  const int W = image.width(), H = image.height(), R = params.restore_radius();
+  const float E = params.exposure;
+  const size_t plane = size_t(W) * H;
+  tbb::parallel_for(0, H, [&](int y) {
+    const int iy = image.y0 + y;
+    std::vector<float> sum(static_cast<size_t>(W)), cnt(static_cast<size_t>(W));
+    float* ex = excess.data() + size_t(y) * W;
+    float* lv = level.data() + size_t(y) * W;
+    std::fill_n(ex, W, 0.0f);
+    std::fill_n(lv, W, 0.0f);
+    for (int c = 0; c < 3; ++c) {
+      std::fill(sum.begin(), sum.end(), 0.0f);
+      std::fill(cnt.begin(), cnt.end(), 0.0f);
+      for (const ss::filter::PassView& v : L.views) {
+        const float* r = v.row(ss::Channel(c), iy) + (image.x0 - v.x_origin);
+        for (int x = 0; x < W; ++x) {
+          const bool ok = std::isfinite(r[x]);
+          sum[x] += ok ? ss::filter::to_ldr(r[x], E) : 0.0f;
+          cnt[x] += ok ? 1.0f : 0.0f;
+        }
+      }
+      const float* o = pre.data() + size_t(c) * plane + size_t(y) * W;
+      for (int x = 0; x < W; ++x) {
+        ex[x] += ss::filter::restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
+        lv[x] += o[x];
+      }
+    }
+    if (!ss::filter::restore_row(g, norms.data(), ex, W, ex_x.data() + size_t(y) * W))
+      std::fill_n(ex_x.data() + size_t(y) * W, W, 0.0f);
+    if (!ss::filter::restore_row(g, norms.data(), lv, W, lv_x.data() + size_t(y) * W))
+      std::fill_n(lv_x.data() + size_t(y) * W, W, 0.0f);
+  });
+  tbb::parallel_for(0, H, [&](int y) {
+    std::vector<const float*> er(size_t(2 * R + 1)), lr(size_t(2 * R + 1));
+    for (int i = 0; i <= 2 * R; ++i) {
+      const int q = y + i - R;
+      const bool in = q >= 0 && q < H;
+      er[size_t(i)] = in ? ex_x.data() + size_t(q) * W : nullptr;
+      lr[size_t(i)] = in ? lv_x.data() + size_t(q) * W : nullptr;
+    }
+    std::vector<float> se(static_cast<size_t>(W)), so(static_cast<size_t>(W));
+    const float* p3[3];
+    float* o3[3];
+    for (int c = 0; c < 3; ++c) {
+      p3[c] = pre.data() + size_t(c) * plane + size_t(y) * W;
+      o3[c] = fin.data() + size_t(c) * plane + size_t(y) * W;
+    }
+    ss::filter::restore_finish_row(g, ss::filter::restore_norm(g, y, H), er.data(), lr.data(), p3,
+                                   W, o3, se.data(), so.data());
+  });
+}
+
 void sweep_kernels(benchmark::State& state, const Loaded* L) {
   const ss::filter::FilterParams params;  // the defaults: adaptive weights, radius 3
   const ss::filter::Features feat = ss::filter::Features::from(L->want);
@@ -63,6 +126,11 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
   const int W = image.width(), H = image.height();
   std::vector<float> pre(3 * size_t(W) * H), avg(3 * size_t(W) * H);
   const int tiles = ss::stream::band_tiles(image, image.y0, image.y1);
+  const int R = params.restore_radius();
+  const std::vector<float> g = R > 0 ? ss::filter::restore_taps(params) : std::vector<float>();
+  const std::vector<float> norms = R > 0 ? ss::filter::restore_norms(g, W) : std::vector<float>();
+  std::vector<float> excess(size_t(W) * H), level(size_t(W) * H), ex_x(size_t(W) * H),
+      lv_x(size_t(W) * H), fin(3 * size_t(W) * H);
   for (auto _ : state) {
     tbb::parallel_for(0, tiles, [&](int t) {
       const ss::ScopedFpMode ieee(ss::ScopedFpMode::Ieee);
@@ -79,8 +147,13 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
       ss::filter::average_tile(L->views, out(avg));
       ss::filter::adaptive_tile(params, L->views, feat, image, out(pre));
     });
+    if (R > 0) restore(*L, params, pre, g, norms, excess, level, ex_x, lv_x, fin);
     benchmark::DoNotOptimize(pre.data());
+    benchmark::DoNotOptimize(fin.data());
   }
+  double sum = 0;  // of the final LDR values: the same as the filter command's preview.exr
+  for (float v : R > 0 ? fin : pre) sum += v;
+  state.counters["preview_sum"] = sum;
   const double px = double(W) * H * double(L->views.size());
   state.counters["Mpixel-passes/s"] =
       benchmark::Counter(px / 1e6, benchmark::Counter::kIsIterationInvariantRate);
