@@ -68,32 +68,15 @@ void restore(const Loaded& L, const ss::filter::FilterParams& params, const std:
              std::vector<float>& lv_x, std::vector<float>& fin) {
   const ss::Region& image = L.image;
   const int W = image.width(), H = image.height(), R = params.restore_radius();
-  const float E = params.exposure;
   const size_t plane = size_t(W) * H;
   tbb::parallel_for(0, H, [&](int y) {
-    const int iy = image.y0 + y;
     std::vector<float> sum(static_cast<size_t>(W)), cnt(static_cast<size_t>(W));
     float* ex = excess.data() + size_t(y) * W;
     float* lv = level.data() + size_t(y) * W;
-    std::fill_n(ex, W, 0.0f);
-    std::fill_n(lv, W, 0.0f);
-    for (int c = 0; c < 3; ++c) {
-      std::fill(sum.begin(), sum.end(), 0.0f);
-      std::fill(cnt.begin(), cnt.end(), 0.0f);
-      for (const ss::filter::PassView& v : L.views) {
-        const float* r = v.row(ss::Channel(c), iy) + (image.x0 - v.x_origin);
-        for (int x = 0; x < W; ++x) {
-          const bool ok = std::isfinite(r[x]);
-          sum[x] += ok ? ss::filter::to_ldr(r[x], E) : 0.0f;
-          cnt[x] += ok ? 1.0f : 0.0f;
-        }
-      }
-      const float* o = pre.data() + size_t(c) * plane + size_t(y) * W;
-      for (int x = 0; x < W; ++x) {
-        ex[x] += ss::filter::restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
-        lv[x] += o[x];
-      }
-    }
+    const float* o[3] = {pre.data() + size_t(y) * W, pre.data() + plane + size_t(y) * W,
+                         pre.data() + 2 * plane + size_t(y) * W};
+    ss::filter::restore_inputs_row(L.views, params.exposure, image.x0, image.y0 + y, W, o, ex, lv,
+                                   sum.data(), cnt.data());
     if (!ss::filter::restore_row(g, norms.data(), ex, W, ex_x.data() + size_t(y) * W))
       std::fill_n(ex_x.data() + size_t(y) * W, W, 0.0f);
     if (!ss::filter::restore_row(g, norms.data(), lv, W, lv_x.data() + size_t(y) * W))

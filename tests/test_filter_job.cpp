@@ -4,6 +4,7 @@
 #include <atomic>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 
 #include "core/error.h"
 #include "filter/metrics.h"
@@ -177,17 +178,16 @@ TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
       EXPECT_THROW(builder.sweep(passes, [&] { return ++n >= polls; }), SweepAbandoned) << polls;
       for (int i = 0; i < 4; ++i)
         EXPECT_TRUE(testutil::read_file(out / files[i]) == before[size_t(i)]) << files[i];
-      int entries = 0;  // no temp file left behind
-      for (const auto& e : fs::directory_iterator(out.path())) {
-        (void)e;
-        ++entries;
-      }
-      EXPECT_EQ(entries, 4) << polls;
+      // no temp file left behind
+      EXPECT_EQ(std::distance(fs::directory_iterator(out.path()), fs::directory_iterator{}), 4)
+          << polls;
     }
     // Not abandoned: the same outputs as a fresh builder's.
     const SweepStats s = builder.sweep(passes, [] { return false; });
     EXPECT_EQ(s.passes, 4);
-    if (budget < (size_t(64) << 20)) EXPECT_LT(s.band_rows, 40);
+    if (budget < (size_t(64) << 20)) {
+      EXPECT_LT(s.band_rows, 40);
+    }
     PreviewBuilder(fresh.path(), filter::FilterParams{}, filter::Mode::Progressive, budget)
         .sweep(passes);
     for (const char* f : files)

@@ -18,6 +18,29 @@ std::vector<float> restore_taps(const FilterParams& p) {
   return g;
 }
 
+void restore_inputs_row(const std::vector<PassView>& passes, float exposure, int x0, int y, int w,
+                        const float* const pre[3], float* ex, float* lv, float* sum, float* cnt) {
+  std::fill_n(ex, w, 0.0f);
+  std::fill_n(lv, w, 0.0f);
+  for (int c = 0; c < 3; ++c) {
+    std::fill_n(sum, w, 0.0f);
+    std::fill_n(cnt, w, 0.0f);
+    for (const PassView& v : passes) {
+      const float* r = v.row(Channel(c), y) + (x0 - v.x_origin);
+      for (int x = 0; x < w; ++x) {
+        const bool ok = std::isfinite(r[x]);
+        sum[x] += ok ? to_ldr(r[x], exposure) : 0.0f;
+        cnt[x] += ok ? 1.0f : 0.0f;
+      }
+    }
+    const float* o = pre[c];
+    for (int x = 0; x < w; ++x) {
+      ex[x] += restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
+      lv[x] += o[x];
+    }
+  }
+}
+
 float restore_norm(const std::vector<float>& g, int x, int n) {
   const int R = int(g.size() / 2);
   double s = 0.0;

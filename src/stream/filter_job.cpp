@@ -731,28 +731,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
         const int tw = tile.width(), dx = tile.x0 - image.x0;
         std::vector<float> sum(static_cast<size_t>(tw)), cnt(static_cast<size_t>(tw));
         for (int y = tile.y0; y < tile.y1; ++y) {
-          float* ex = stage.excess_row(y) + dx;
-          float* lv = stage.level_row(y) + dx;
-          std::fill_n(ex, tw, 0.0f);
-          std::fill_n(lv, tw, 0.0f);
-          for (int c = 0; c < 3; ++c) {
-            std::fill(sum.begin(), sum.end(), 0.0f);
-            std::fill(cnt.begin(), cnt.end(), 0.0f);
-            for (int j = 0; j < K; ++j) {
-              const filter::PassView& v = views[size_t(j)];
-              const float* r = v.row(Channel(c), y) + (tile.x0 - v.x_origin);
-              for (int x = 0; x < tw; ++x) {
-                const bool ok = std::isfinite(r[x]);
-                sum[x] += ok ? filter::to_ldr(r[x], E) : 0.0f;
-                cnt[x] += ok ? 1.0f : 0.0f;
-              }
-            }
-            const float* o = pre.row(c, y);
-            for (int x = 0; x < tw; ++x) {
-              ex[x] += filter::restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
-              lv[x] += o[x];
-            }
-          }
+          const float* o[3] = {pre.row(0, y), pre.row(1, y), pre.row(2, y)};
+          filter::restore_inputs_row(views, E, tile.x0, y, tw, o, stage.excess_row(y) + dx,
+                                     stage.level_row(y) + dx, sum.data(), cnt.data());
         }
       }
     };

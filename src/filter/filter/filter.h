@@ -288,6 +288,12 @@ inline float restore_excess(float mean_ldr, float out_ldr) {
              ? mean_ldr - out_ldr
              : 0.0f;
 }
+// The inputs of the spread along one image row y, columns [x0, x0 + w): ex[x] = sum_rgb
+// restore_excess(mean_j to_ldr(c_j), pre[c][x]) over the passes' finite samples (0 where none),
+// lv[x] = sum_rgb pre[c][x]; pre[c] the filter's LDR output for those columns. sum, cnt: w floats
+// of scratch each.
+void restore_inputs_row(const std::vector<PassView>& passes, float exposure, int x0, int y, int w,
+                        const float* const pre[3], float* ex, float* lv, float* sum, float* cnt);
 // The spread's weights g[0..2R] (R = p.restore_radius(), g[R] the centre), exp(-d^2 / (2 sigma^2)).
 std::vector<float> restore_taps(const FilterParams& p);
 // 1 / sum_d g[R + d] over 0 <= x + d < n: the normalisation at x of a spread over [0, n).
