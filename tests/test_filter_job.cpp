@@ -5,6 +5,9 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <thread>
+
+#include <tbb/global_control.h>
 
 #include "core/error.h"
 #include "filter/metrics.h"
@@ -533,4 +536,50 @@ TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
   EXPECT_LT(std::stoi(r.output.substr(r.output.rfind(", ", at) + 2)), 16) << r.output;
   for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
     EXPECT_TRUE(testutil::read_file(on / f) == testutil::read_file(tiny / f)) << f;
+}
+
+// Short of memory, a sweep decodes its passes in fewer lanes (each holds a chunk's buffers) where
+// that makes its band at least 1.5x as tall, else in one per worker thread; the outputs are the
+// same bytes whatever the plan.
+TEST(FilterJob, ShortOfMemoryASweepTradesDecodingLanesForATallerBand) {
+  if (std::thread::hardware_concurrency() < 2) GTEST_SKIP() << "one core: one lane only";
+  tbb::global_control two(tbb::global_control::max_allowed_parallelism, 2);
+  testutil::TempDir dir, big;
+  // ZIP's 16-line chunks: one lane's buffers are 2 x 16 rows of 10 channels, 500 KB at 400 wide
+  ASSERT_EQ(run_cli("render --out " + dir.path() +
+                    " --passes 3 --spp 1 --width 400 --height 120 --compression zip --quiet")
+                .code,
+            0);
+  const auto passes = collect_inputs(dir.path());
+  const filter::FilterParams params;
+  const auto mode = filter::Mode::Progressive;
+  const SweepStats whole =
+      PreviewBuilder(big.path(), params, mode, size_t(900) << 20).sweep(passes);
+  EXPECT_EQ(whole.decode_lanes, 2);
+  const size_t lo = PreviewBuilder(big.path(), params, mode, 0).minimum_bytes(passes);
+  int fewer = 0, both = 0;
+  for (size_t budget = lo; budget < lo + (size_t(12) << 20); budget += 128 << 10) {
+    const PreviewBuilder b(big.path(), params, mode, budget);
+    const auto p = b.plan(passes), p1 = b.plan(passes, 1), p2 = b.plan(passes, 2);
+    ASSERT_GT(p.band_rows, 0) << budget;
+    EXPECT_LE(p.bytes, budget);
+    EXPECT_EQ(p1.lanes, 1);
+    EXPECT_EQ(p2.lanes, 2);
+    EXPECT_GE(p1.band_rows, p2.band_rows) << budget;
+    const bool taller = p1.band_rows > p2.band_rows && 2 * p1.band_rows >= 3 * p2.band_rows;
+    EXPECT_EQ(p.lanes, taller ? 1 : 2) << budget;
+    EXPECT_EQ(p.band_rows, taller ? p1.band_rows : p2.band_rows) << budget;
+    if (p.lanes == 1 && fewer++ == 0) {  // the first such plan: a sweep follows it
+      testutil::TempDir out;
+      const SweepStats s = PreviewBuilder(out.path(), params, mode, budget).sweep(passes);
+      EXPECT_EQ(s.decode_lanes, 1);
+      EXPECT_EQ(s.band_rows, p.band_rows);
+      EXPECT_EQ(s.peak_accounted_bytes, p.bytes);
+      for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+        EXPECT_TRUE(testutil::read_file(out / f) == testutil::read_file(big / f)) << f;
+    }
+    both += p.lanes == 2 && p.band_rows < 120;
+  }
+  EXPECT_GT(fewer, 0);  // the rule took fewer lanes somewhere in this range...
+  EXPECT_GT(both, 0);   // ...and kept both somewhere short of the whole image
 }

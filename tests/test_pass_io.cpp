@@ -593,8 +593,8 @@ TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
   EXPECT_FALSE(h.zip_direct);
   const ChannelSet color = ChannelSet::of_groups({ChannelGroup::Color});
   const size_t chunk = size_t(h.chunk_lines) * W * 3 * sizeof(float);
-  EXPECT_GE(BandCache::bytes_for({h}, color, 3, 16),
-            BandCache::bytes_for({f}, color, 3, 16) + chunk);
+  EXPECT_GE(BandCache::bytes_for({h}, color, 3, 16, 1),
+            BandCache::bytes_for({f}, color, 3, 16, 1) + chunk);
   for (const PassHeader* p : {&f, &h}) {
     std::vector<float> got(px.size(), -1.0f);
     float* dst[kNumChannels] = {};
@@ -602,4 +602,70 @@ TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
     PassReader(*p).read_rows(0, H, color, dst, size_t(W));
     EXPECT_TRUE(got == px) << p->path;
   }
+}
+
+// The band cache decodes its passes in `lanes` lanes, each lending one set of chunk buffers to
+// the ZIP readers it serves: the rows are the same whatever the number of lanes, and each lane
+// beyond the first costs exactly one chunk's buffers in the plan (readers that keep their own,
+// PIZ here, cost the same in any number of lanes).
+TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
+  testutil::TempDir dir;
+  const int W = 37, H = 53, radius = 3, band = 8;
+  const PassMeta m = test_meta(W, H);
+  std::vector<PlanarImage> imgs;
+  std::vector<PassHeader> zip, piz, all;
+  for (int j = 0; j < 4; ++j) {
+    imgs.push_back(random_image(W, H, 20 + j));
+    if (j % 2)  // a run of equal values in every other row: ZIP shrinks (and inflates) those
+      for (int c = 0; c < kNumChannels; ++c)
+        for (int y = 0; y < H; y += 2) std::fill_n(imgs.back().row(channel_at(c), y), W, float(c));
+    const bool z = j < 3;
+    const std::string path = dir / ("p" + std::to_string(j) + ".exr");
+    write_pass(path, m, imgs.back(), z ? Compression::Zip : Compression::Piz, 9);
+    all.push_back(read_pass_header(path));
+    (z ? zip : piz).push_back(all.back());
+  }
+  ASSERT_TRUE(zip[0].zip_direct);
+  ASSERT_FALSE(piz[0].zip_direct);
+  const ChannelSet every = ChannelSet::all();
+  const size_t lent = ChunkBuffers::bytes_for(W, zip[0].file_channels, zip[0].chunk_lines);
+  for (int l = 2; l <= 4; ++l)
+    EXPECT_EQ(BandCache::bytes_for(all, every, radius, band, l),
+              BandCache::bytes_for(all, every, radius, band, 1) + size_t(l - 1) * lent);
+  EXPECT_EQ(BandCache::bytes_for(piz, every, radius, band, 2),
+            BandCache::bytes_for(piz, every, radius, band, 1));
+  // More lanes than passes hold no more than one lane per pass.
+  EXPECT_EQ(BandCache::bytes_for(zip, every, radius, band, 9),
+            BandCache::bytes_for(zip, every, radius, band, 3));
+  const std::vector<PassShift> shifts(all.size());
+  for (int lanes : {1, 2, 3, 4}) {
+    BandCache cache(all, shifts, every, radius, band, lanes);
+    EXPECT_EQ(cache.bytes(), BandCache::bytes_for(all, every, radius, band, lanes));
+    for (int y0 = 0; y0 < H; y0 += band) {
+      const int y1 = std::min(H, y0 + band);
+      cache.load(y0, y1);
+      const auto views = cache.views();
+      for (size_t j = 0; j < all.size(); ++j)
+        for (int c = 0; c < kNumChannels; ++c)
+          for (int y = std::max(0, y0 - radius); y < std::min(H, y1 + radius); ++y)
+            for (int x = 0; x < W; ++x)
+              ASSERT_EQ(views[j].at(channel_at(c), x, y), imgs[j].at(channel_at(c), x, y))
+                  << lanes << " lanes, pass " << j << " channel " << c << " at " << x << "," << y;
+    }
+  }
+  // A reader decodes in the buffers it is lent (and in its own without them), the same values.
+  PassReader r(zip[1]);
+  ChunkBuffers buffers;
+  std::vector<float> a(size_t(kNumChannels) * W * H), b(a.size());
+  float* da[kNumChannels] = {};
+  float* db[kNumChannels] = {};
+  for (int c = 0; c < kNumChannels; ++c) {
+    da[c] = a.data() + size_t(c) * W * H;
+    db[c] = b.data() + size_t(c) * W * H;
+  }
+  r.read_rows(0, H, every, da, size_t(W), &buffers);
+  EXPECT_GT(buffers.inflated.size(), 0u);
+  EXPECT_LE(buffers.packed.capacity() + buffers.inflated.capacity(), lent);
+  r.read_rows(0, H, every, db, size_t(W));
+  EXPECT_TRUE(a == b);
 }

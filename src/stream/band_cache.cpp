@@ -63,25 +63,38 @@ struct BandCache::Ring {
   float* plane[kNumChannels] = {};
 };
 
+namespace {
+int lane_count(size_t passes, int lanes) {
+  return std::max(1, std::min(lanes, int(passes)));
+}
+}  // namespace
+
 size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet want, int radius,
-                            int band_rows) {
-  size_t total = 0;
+                            int band_rows, int lanes) {
+  size_t total = 0, lent = 0;
   for (const auto& h : passes) {
     const size_t w = size_t(h.data_window.width());
     total += ring_bytes(size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) *
                         sizeof(float));
-    // The decoder's own buffers (the ring's reads are whole chunks).
-    total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.zip_direct);
+    // The decoder's own buffers (the ring's reads are whole chunks), or for ZIP the lanes'.
+    total +=
+        PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.zip_direct, true);
+    if (h.zip_direct)
+      lent = std::max(lent, ChunkBuffers::bytes_for(int(w), h.file_channels, h.chunk_lines));
   }
-  return total;
+  return total + size_t(lane_count(passes.size(), lanes)) * lent;
 }
 
 BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
-                     ChannelSet want, int radius, int band_rows)
-    : rings_(passes.size()), radius_(radius), band_rows_(band_rows), want_(want) {
+                     ChannelSet want, int radius, int band_rows, int lanes)
+    : rings_(passes.size()),
+      lane_buffers_(size_t(lane_count(passes.size(), lanes))),
+      radius_(radius),
+      band_rows_(band_rows),
+      want_(want) {
   if (passes.empty()) throw Error("band cache", "internal: no passes");
   image_ = passes[0].data_window;
-  bytes_ = bytes_for(passes, want, radius, band_rows);
+  bytes_ = bytes_for(passes, want, radius, band_rows, lanes);
   for (size_t j = 0; j < passes.size(); ++j) {
     Ring& r = rings_[j];
     r.reader = std::make_unique<PassReader>(passes[j]);
@@ -102,8 +115,19 @@ BandCache::~BandCache() = default;
 void BandCache::load(int y0, int y1) {
   if (y1 - y0 > band_rows_) throw Error("band cache", "internal: band larger than planned");
   const int need_hi = std::min(image_.y1, y1 + radius_);
+  // Each lane decodes the next pass not yet taken, in its own chunk buffers: at most one read per
+  // set at a time, however TBB schedules the lanes.
+  std::atomic<size_t> next{0};
+  auto lane = [&](size_t l) {
+    for (size_t j; (j = next.fetch_add(1)) < rings_.size();)
+      load_ring(j, need_hi, &lane_buffers_[l]);
+  };
+  tbb::parallel_for(size_t(0), lane_buffers_.size(), lane);
+}
+
+void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
   const size_t W = size_t(image_.width());
-  tbb::parallel_for(size_t(0), rings_.size(), [&](size_t j) {
+  {
     Ring& r = rings_[j];
     while (r.hi < need_hi) {
       const int c0 = r.hi, c1 = std::min(image_.y1, c0 + r.chunk);
@@ -111,7 +135,7 @@ void BandCache::load(int y0, int y1) {
       float* dst[kNumChannels] = {};
       for (int c = 0; c < kNumChannels; ++c)
         if (r.plane[c]) dst[c] = r.plane[c] + slot * W;
-      r.reader->read_rows(c0, c1, want_, dst, W);
+      r.reader->read_rows(c0, c1, want_, dst, W, buffers);
       long bad = 0, neg = 0;
       for (Channel c : {Channel::R, Channel::G, Channel::B}) {
         const float* p = dst[int(c)];
@@ -125,7 +149,7 @@ void BandCache::load(int y0, int y1) {
       if (neg) negative_ += neg;
       r.hi = c1;
     }
-  });
+  }
 }
 
 std::vector<filter::PassView> BandCache::views() const {

@@ -459,15 +459,63 @@ size_t kernels_bytes(const filter::FilterParams& p, Mode m, int K, int W, int b)
 }
 }  // namespace
 
+namespace {
+// The memory a sweep over `headers` holds with bands of b rows decoded in `lanes` lanes.
+size_t sweep_bytes(const std::vector<PassHeader>& headers, ChannelSet want,
+                   const filter::FilterParams& params, Mode mode, Compression previews, bool folds,
+                   int restore_rows, int b, int lanes) {
+  const int W = headers[0].data_window.width();
+  return BandCache::bytes_for(headers, want, params.margin(mode), b, lanes) +
+         BandBuffers::bytes_for(W, b, previews, folds, restore_rows) +
+         RestoreStage::bytes_for(W, b, restore_rows, worker_threads()) +
+         kernels_bytes(params, mode, int(headers.size()), W, b);
+}
+}  // namespace
+
 size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
-  const int W = passes[0].header.data_window.width();
-  const int Rr = restore_rows();
-  return BandCache::bytes_for(headers, common_channels(passes), params_.margin(mode_), 1) +
-         BandBuffers::bytes_for(W, 1, previews_, folds(), Rr) +
-         RestoreStage::bytes_for(W, 1, Rr, worker_threads()) +
-         kernels_bytes(params_, mode_, int(passes.size()), W, 1);
+  return sweep_bytes(headers, common_channels(passes), params_, mode_, previews_, folds(),
+                     restore_rows(), 1, 1);
+}
+
+PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, int lanes) const {
+  std::vector<PassHeader> headers;
+  for (auto& p : passes) headers.push_back(p.header);
+  const ChannelSet want = common_channels(passes);
+  const int W = headers[0].data_window.width(), H = headers[0].data_window.height();
+  auto need = [&](int b, int lanes) {
+    return sweep_bytes(headers, want, params_, mode_, previews_, folds(), restore_rows(), b, lanes);
+  };
+  if (need(1, 1) > mem_bytes_)
+    throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
+                                std::to_string(passes.size()) + " passes of " + std::to_string(W) +
+                                " pixels width at radius " + std::to_string(params_.margin(mode_)) +
+                                ": at least " + fmt_mb(need(1, 1)) + " MB needed");
+  // The tallest band for l lanes (0 where none fits), in whole rows of tiles from kTileRows rows
+  // on (the cheap path needs them).
+  auto tallest = [&](int l) {
+    int b = std::min(H, 256);
+    while (b > 1 && need(b, l) > mem_bytes_) --b;
+    if (need(b, l) > mem_bytes_) return 0;
+    return b >= kTileRows ? b - b % kTileRows : b;
+  };
+  // One lane per worker thread, or fewer where that makes the band at least 1.5x as tall: at
+  // 16384 wide, 4 passes, --mem-mb 256, two lanes were ~10 % faster than one at equal bands, and
+  // bands of 3, 11, 19 and 32 rows took 17.3, 10.3, 8.6 and 7.6 s (docs/RESULTS.md, "Gigapixel").
+  Plan best;
+  const int most = int(std::min(worker_threads(), passes.size()));
+  if (lanes > 0) {
+    best.lanes = std::min(lanes, most);
+    best.band_rows = tallest(best.lanes);
+  } else
+    for (int l = most; l >= 1; --l)
+      if (const int b = tallest(l); b > best.band_rows && 2 * b >= 3 * best.band_rows) {
+        best.band_rows = b;
+        best.lanes = l;
+      }
+  best.bytes = best.band_rows > 0 ? need(best.band_rows, best.lanes) : 0;
+  return best;
 }
 
 SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
@@ -495,36 +543,18 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   const int Rr = restore_rows();
   const bool restore = adaptive && Rr > 0;
 
-  // Memory plan: the tallest band (<= 256 rows) whose cache, buffers and the kernels' working
-  // memory (per worker thread) fit the budget.
-  auto need = [&](int b) {
-    return BandCache::bytes_for(headers, want, R, b) +
-           BandBuffers::bytes_for(W, b, previews_, folds(), Rr) +
-           RestoreStage::bytes_for(W, b, Rr, worker_threads()) +
-           kernels_bytes(params_, mode_, K, W, b);
-  };
-  if (need(1) > mem_bytes_)
-    throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
-                                std::to_string(K) + " passes of " + std::to_string(W) +
-                                " pixels width at radius " + std::to_string(R) + ": at least " +
-                                fmt_mb(need(1)) + " MB needed");
-  int B = 1;
-  for (int b = std::min(H, 256); b >= 1; --b)
-    if (need(b) <= mem_bytes_) {
-      B = b;
-      break;
-    }
-  if (B >= kTileRows) B -= B % kTileRows;  // whole rows of tiles (the cheap path needs them)
-
+  const Plan plan_ = plan(passes);
+  const int B = plan_.band_rows, lanes = plan_.lanes;
   SweepStats st;
   st.passes = K;
   st.band_rows = B;
   st.budget_bytes = mem_bytes_;
-  BandCache cache(headers, shifts, want, R, B);
+  BandCache cache(headers, shifts, want, R, B, lanes);
   BandBuffers buf;
   buf.allocate(W, B, folds(), Rr);
   RestoreStage stage;
   if (restore) stage.allocate(params_, W, B);
+  st.decode_lanes = lanes;
   st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_, folds(), Rr) +
                             RestoreStage::bytes_for(W, B, Rr, worker_threads()) +
                             kernels_bytes(params_, mode_, K, W, B);
@@ -815,11 +845,11 @@ void run_filter(const FilterJobOptions& o) {
                   "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB; %ld tiles: %ld of "
                   "one colour (no weights), %ld feature terms left out (one value over the "
                   "window), %ld passes agree; filtering %.2fs, beside it decoding %.2fs and "
-                  "writing %.2fs",
+                  "writing %.2fs; %d decoding lanes",
                   k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
                   fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(), s.tiles,
                   s.constant_tiles, s.terms_left_out, s.cheap_tiles, s.filter_seconds,
-                  s.decode_seconds, s.write_seconds);
+                  s.decode_seconds, s.write_seconds, s.decode_lanes);
     progress.set_status(buf);
   };
   std::unique_ptr<ErrorLog> elog;

@@ -916,7 +916,8 @@ struct PassReader::Impl {
   // and merged straight into the caller's rows, without Core's unpacked copy of the chunk
   // (docs/RESULTS.md, "Pass file compression"). Null for the other compressions.
   std::unique_ptr<detail::ZipChunkDecoder> zip;
-  std::vector<uint8_t> packed;  // the chunk as stored
+  ChunkBuffers own;            // the chunk as stored and as inflated...
+  ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
   void decode_zip_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst, size_t stride);
 
   ~Impl() {
@@ -988,11 +989,15 @@ void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::v
   if (ci.unpacked_size != size || ci.packed_size > size || ci.packed_size == 0)
     throw Error(header.path, "corrupt EXR: chunk of rows " + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + " has the wrong size");
+  std::vector<uint8_t>& packed = chunk->packed;
+  // Room for the largest chunk at once: resize() alone grows a vector to twice its size, and the
+  // packed sizes vary from chunk to chunk (the plan counts one chunk, ChunkBuffers::bytes_for).
+  if (packed.capacity() < size) packed.reserve(size);
   packed.resize(size_t(ci.packed_size));
   const exr_result_t rv = exr_read_chunk(ctx, 0, &ci, packed.data());
   if (rv != EXR_ERR_SUCCESS) fail(y0, y1, rv);
   const bool raw = ci.packed_size == size;  // deflate did not shrink it: stored as it is
-  if (!raw && !zip->inflate(packed.data(), packed.size(), size))
+  if (!raw && !zip->inflate(packed.data(), packed.size(), size, chunk->inflated))
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + ": " + zip->why());
   for (int l = 0; l < ci.height; ++l)
@@ -1003,7 +1008,7 @@ void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::v
       if (raw)
         std::memcpy(to, packed.data() + at, row);
       else
-        zip->merge(at, row, to);
+        detail::ZipChunkDecoder::merge(chunk->inflated, at, row, to);
     }
 }
 
@@ -1115,10 +1120,14 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
 
 PassReader::~PassReader() = default;
 
+size_t ChunkBuffers::bytes_for(int width, int channels, int chunk_lines) {
+  return 2 * size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
+}
+
 size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
-                                bool zip) {
+                                bool zip, bool lent) {
   const size_t chunk = size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
-  return ((zip ? 2 : 3) + (partial_chunks ? 1 : 0)) * chunk;
+  return ((zip ? (lent ? 0 : 2) : 3) + (partial_chunks ? 1 : 0)) * chunk;
 }
 
 const PassHeader& PassReader::header() const {
@@ -1156,8 +1165,15 @@ void PassReader::Impl::read_names(int y0, int y1, const std::vector<std::string>
 }
 
 void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels],
-                           size_t stride) {
+                           size_t stride, ChunkBuffers* lent) {
   auto& I = *impl_;
+  struct Lend {  // the lent buffers for this read only
+    Impl& I;
+    Lend(Impl& i, ChunkBuffers* b) : I(i) {
+      if (b) I.chunk = b;
+    }
+    ~Lend() { I.chunk = &I.own; }
+  } lend{I, lent};
   const Region dw = I.header.data_window;
   if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
     throw Error(I.header.path, "internal: rows outside the data window");

@@ -45,27 +45,29 @@ ZipChunkDecoder::~ZipChunkDecoder() {
   libdeflate_free_decompressor(inflater_);
 }
 
-bool ZipChunkDecoder::inflate(const void* packed, size_t packed_size, size_t unpacked) {
+bool ZipChunkDecoder::inflate(const void* packed, size_t packed_size, size_t unpacked,
+                              std::vector<uint8_t>& out) {
   why_.clear();
-  tmp_.resize(unpacked);
+  if (out.capacity() < unpacked) out.reserve(unpacked);  // exactly: resize() alone may double it
+  out.resize(unpacked);
   size_t got = 0;
   const libdeflate_result r =
-      libdeflate_zlib_decompress(inflater_, packed, packed_size, tmp_.data(), unpacked, &got);
+      libdeflate_zlib_decompress(inflater_, packed, packed_size, out.data(), unpacked, &got);
   if (r != LIBDEFLATE_SUCCESS || got != unpacked) {
     why_ = r == LIBDEFLATE_INSUFFICIENT_SPACE || (r == LIBDEFLATE_SUCCESS && got != unpacked)
                ? "ZIP data does not inflate to the chunk's size"
                : "corrupt ZIP data";
     return false;
   }
-  undo_predictor(tmp_.data(), unpacked);
+  undo_predictor(out.data(), unpacked);
   return true;
 }
 
-void ZipChunkDecoder::merge(size_t offset, size_t n, void* out) const {
+void ZipChunkDecoder::merge(const std::vector<uint8_t>& t, size_t offset, size_t n, void* out) {
   // Bytes 0, 2, 4, ... of the chunk were its first (size + 1) / 2, the odd ones the rest.
   const size_t i0 = offset / 2, pairs = n / 2;
-  const uint8_t* a = tmp_.data() + i0;
-  const uint8_t* b = tmp_.data() + (tmp_.size() + 1) / 2 + i0;
+  const uint8_t* a = t.data() + i0;
+  const uint8_t* b = t.data() + (t.size() + 1) / 2 + i0;
   uint8_t* o = static_cast<uint8_t*>(out);
   size_t i = 0;
 #ifdef __SSE2__

@@ -21,17 +21,17 @@ class ZipChunkDecoder {
   ~ZipChunkDecoder();
   ZipChunkDecoder(const ZipChunkDecoder&) = delete;
   ZipChunkDecoder& operator=(const ZipChunkDecoder&) = delete;
-  // Inflates `packed` bytes, which must give exactly `unpacked` bytes, and undoes the predictor;
-  // merge() then gives any range of the chunk's bytes. False (with why()) if the data is not a
-  // zlib stream of that many bytes.
-  bool inflate(const void* packed, size_t packed_size, size_t unpacked);
-  // Bytes [offset, offset + n) of the inflated chunk (offset and n even) into out.
-  void merge(size_t offset, size_t n, void* out) const;
+  // Inflates `packed` bytes, which must give exactly `unpacked` bytes, into `out` (resized to
+  // that; the caller's, so several decoders can take turns with one buffer) and undoes the
+  // predictor; merge() then gives any range of the chunk's bytes. False (with why()) if the data
+  // is not a zlib stream of that many bytes.
+  bool inflate(const void* packed, size_t packed_size, size_t unpacked, std::vector<uint8_t>& out);
+  // Bytes [offset, offset + n) (offset and n even) of the chunk `t` that inflate() gave, into out.
+  static void merge(const std::vector<uint8_t>& t, size_t offset, size_t n, void* out);
   const std::string& why() const { return why_; }
 
  private:
   libdeflate_decompressor* inflater_ = nullptr;
-  std::vector<uint8_t> tmp_;
   std::string why_;
 };
 

@@ -1,8 +1,10 @@
 // The tile cache: for a sweep down the image in bands of full-width rows, keeps for every pass
 // the rows of the current band plus a halo of `radius` rows, decoded whole EXR chunks at a time
 // into a ring of rows, so each chunk is decoded once per sweep. Room for one more band is kept
-// so the next band can be prefetched while the current one is filtered. Memory is allocated once
-// and accounted exactly.
+// so the next band can be prefetched while the current one is filtered. The passes are decoded
+// by `lanes` tasks side by side, each taking the next pass with its own chunk buffers
+// (ChunkBuffers, lent to every ZIP reader), so the decoders' memory is that of `lanes` chunks,
+// not of one per pass. Memory is allocated once and accounted exactly.
 #pragma once
 
 #include <atomic>
@@ -16,12 +18,12 @@ namespace shiftstack::stream {
 class BandCache {
  public:
   BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
-            ChannelSet want, int radius, int band_rows);
+            ChannelSet want, int radius, int band_rows, int lanes);
   ~BandCache();
   // Bytes the cache will hold for these passes and settings (ring buffers plus an upper bound on
-  // the EXR decoder's own chunk buffers).
+  // the EXR decoders' chunk buffers: the lanes' and those of the readers that keep their own).
   static size_t bytes_for(const std::vector<PassHeader>& passes, ChannelSet want, int radius,
-                          int band_rows);
+                          int band_rows, int lanes);
   // Makes rows [y0 - radius, y1 + radius) (clipped to the image) resident in every pass. Safe to
   // call for band b+1 while views of band b are being read, if both bands have <= band_rows rows.
   void load(int y0, int y1);
@@ -34,7 +36,9 @@ class BandCache {
 
  private:
   struct Ring;
+  void load_ring(size_t j, int need_hi, ChunkBuffers* buffers);
   std::vector<Ring> rings_;
+  std::vector<ChunkBuffers> lane_buffers_;
   Region image_;
   int radius_, band_rows_;
   ChannelSet want_;

@@ -118,6 +118,17 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
 bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not = nullptr,
                   bool all_stored = false);
 
+// The decoder's copies of one chunk (as stored and as inflated) for the files PassReader merges
+// straight into the caller's rows (PassHeader::zip_direct). Every reader holds its own set; a
+// caller that decodes several such files, a chunk of one at a time per thread, can lend one set
+// per thread to all of them instead (read_rows' `lent`; BandCache does).
+struct ChunkBuffers {
+  std::vector<uint8_t> packed, inflated;
+  // What one set holds for chunks of `chunk_lines` lines of `channels` FLOAT channels, `width`
+  // wide: an upper bound, for memory plans.
+  static size_t bytes_for(int width, int channels, int chunk_lines);
+};
+
 // Reads rows of a pass into caller buffers, whole chunks at a time.
 class PassReader {
  public:
@@ -128,13 +139,16 @@ class PassReader {
   // `chunk_lines` lines: the decoder's copies of one chunk (as read and inflated for scanline ZIP
   // and ZIPS, `zip`, which are merged straight into the caller's rows; as read, inflated and
   // unpacked for the rest) and, where rows asked for cover a chunk only in part, one more chunk of
-  // the channels asked for (at most `channels`). An upper bound, for memory plans.
+  // the channels asked for (at most `channels`). An upper bound, for memory plans. With `lent`,
+  // the `zip` chunk copies are the lender's (ChunkBuffers), not counted here.
   static size_t buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
-                             bool zip);
+                             bool zip, bool lent = false);
   // Decodes rows [y0, y1) (absolute) of the channels in `want` into dst[c] + (y - y0) * stride,
   // full data-window width; constant channels are filled with their value. Channels absent from
-  // the file are not touched.
-  void read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels], size_t stride);
+  // the file are not touched. Where the file is zip_direct and `lent` is given, its chunks are
+  // decoded in those buffers, which no other read may use meanwhile.
+  void read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels], size_t stride,
+                 ChunkBuffers* lent = nullptr);
   // Decodes rows [y0, y1) of channels named exactly `names` into dst[i]; a name absent from the
   // file fills its rows with 0.
   void read_named_rows(int y0, int y1, const std::vector<std::string>& names, float* const* dst,

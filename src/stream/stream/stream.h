@@ -129,6 +129,7 @@ struct FilterJobOptions {
 struct SweepStats {
   int passes = 0;  // passes in the window
   int band_rows = 0;
+  int decode_lanes = 0;  // passes decoded side by side (BandCache's lanes)
   size_t budget_bytes = 0;
   size_t peak_accounted_bytes = 0;  // cache + band buffers, the figure held to the budget
   double taps = 0;                  // weight evaluations
@@ -170,6 +171,16 @@ class PreviewBuilder {
   int preview_passes() const;
   // Smallest budget (bytes) with which a sweep over `passes` can run.
   size_t minimum_bytes(const std::vector<PassInput>& passes) const;
+  // The memory plan of a sweep over `passes` (the one sweep() follows): the tallest band that
+  // fits the budget, decoded in one lane per worker thread, or in fewer where that makes the band
+  // at least 1.5x as tall. With `lanes` > 0, that many lanes (at most one per worker thread and
+  // pass), and band_rows 0 where not one row fits with them. Throws Error("--mem-mb") naming the
+  // minimum where not one row fits in one lane.
+  struct Plan {
+    int band_rows = 0, lanes = 0;
+    size_t bytes = 0;  // the memory it accounts for (SweepStats::peak_accounted_bytes)
+  };
+  Plan plan(const std::vector<PassInput>& passes, int lanes = 0) const;
   // True where a sweep folds its last pass into the previous preview (the paper's progressive
   // preview), so every pass must be swept in turn. Otherwise the outputs for k passes depend on
   // those k passes alone, and a sweep may go straight to the latest pass in.
