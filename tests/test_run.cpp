@@ -314,6 +314,52 @@ TEST(Watch, PassesAlreadyThereGoIntoOneSweep) {
   expect_same_outputs(batch_paper.path(), paper.path());
 }
 
+// Once the last pass files are in, the sweep over fewer passes is abandoned (the previews stay as
+// they were) and the sweep over all of them starts: the result is the batch one.
+TEST(Watch, ASweepOverFewerPassesIsAbandonedOnceAllAreIn) {
+  testutil::TempDir src, watched, out, one;
+  // a sweep of 2 passes (at radius 6) takes about 0.7 s here: far longer than the 50 ms between
+  // looks at the folder
+  ASSERT_EQ(
+      run_cli("render --out " + src.path() + " --passes 4 --spp 1 --width 640 --height 480 --quiet")
+          .code,
+      0);
+  auto arrive = [&](int k) {
+    const std::string tmp = watched.path() + "/.incoming.tmp";
+    fs::copy_file(src.path() + "/" + pass_file_name(k), tmp);
+    fs::rename(tmp, watched.path() + "/" + pass_file_name(k));
+  };
+  arrive(1);
+  arrive(0);  // both in at the start: the first sweep is over 2 passes
+  const std::string log = out.path() + "/../abandon.log";
+  const pid_t pid =
+      testutil::spawn_cli("filter " + watched.path() +
+                              " --watch --passes 4 --timeout 120 --radius 6 --out " + out.path(),
+                          log);
+  // The sweep has begun once its writers' temp files are there.
+  auto sweeping = [&] {
+    std::error_code ec;
+    for (auto& e : fs::directory_iterator(out.path(), ec))
+      if (e.path().filename().string()[0] == '.') return true;
+    return false;
+  };
+  const auto t0 = std::chrono::steady_clock::now();
+  while (!sweeping() && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(60))
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  ASSERT_TRUE(sweeping());
+  arrive(3);
+  arrive(2);
+  EXPECT_EQ(testutil::wait_exit(pid), 0);
+  const std::string got = testutil::read_file(log);
+  EXPECT_NE(got.find("preview of 2/4 passes abandoned"), std::string::npos) << got;
+  EXPECT_EQ(got.find("preview of 2/4 passes in"), std::string::npos) << got;
+  EXPECT_NE(got.find("preview of 4/4 passes in"), std::string::npos) << got;
+  ASSERT_EQ(
+      run_cli("filter " + src.path() + " --watch --timeout 60 --radius 6 --out " + one.path()).code,
+      0);
+  expect_same_outputs(one.path(), out.path());
+}
+
 TEST(Watch, TimesOutWithAClearError) {
   testutil::TempDir watched, out;
   auto r =

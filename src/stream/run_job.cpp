@@ -499,6 +499,37 @@ void run_all(const RunJobOptions& o) {
            std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
 }
 
+namespace {
+// Whether pass files [first, n) are all in `dir` now, for a predicate that worker threads poll
+// before every tile: the folder is looked at most every 50 ms (by one thread at a time; the
+// others get the last answer), from the first file not seen yet, and once all are in it says so
+// without looking again.
+class AllPassesIn {
+ public:
+  AllPassesIn(std::string dir, int first, int n) : dir_(std::move(dir)), next_(first), n_(n) {}
+  bool operator()() {
+    if (all_.load(std::memory_order_relaxed)) return true;
+    std::unique_lock lock(mutex_, std::try_to_lock);
+    if (!lock.owns_lock()) return false;
+    const auto now = std::chrono::steady_clock::now();
+    if (now - last_ < std::chrono::milliseconds(50)) return false;
+    last_ = now;
+    std::error_code ec;
+    while (next_ < n_ && fs::exists(fs::path(dir_) / pass_file_name(next_), ec)) ++next_;
+    if (next_ < n_) return false;
+    all_.store(true, std::memory_order_relaxed);
+    return true;
+  }
+
+ private:
+  std::string dir_;
+  int next_, n_;
+  std::mutex mutex_;
+  std::chrono::steady_clock::time_point last_{};
+  std::atomic<bool> all_{false};
+};
+}  // namespace
+
 void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
   o.params.validate();
   if (o.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
@@ -520,12 +551,28 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
   std::vector<PassInput> inputs;
   int N = passes;
   ProgressReporter progress("watch", std::max(1, N), o.quiet);
+  // Sweeps the first k passes. Unless every pass must be swept, a sweep over fewer than N is
+  // abandoned (false; the previews stay as they were) once all N pass files are in: the sweep
+  // over all of them can start at once (as in `run`).
   auto fold = [&](size_t k) {
     const std::vector<PassInput> first(inputs.begin(), inputs.begin() + k);
-    const SweepStats s = builder.sweep(first);
+    AllPassesIn all_in(o.input, int(k), N);
+    std::function<bool()> abandon;
+    if (!every_pass && int(k) < N) abandon = [&] { return all_in(); };
+    const auto t = Clock::now();
     char buf[160];
-    std::snprintf(buf, sizeof buf, "preview of %zu/%d passes in %.2fs", k, N, s.seconds);
-    progress.set_status(buf);
+    try {
+      const SweepStats s = builder.sweep(first, abandon);
+      std::snprintf(buf, sizeof buf, "preview of %zu/%d passes in %.2fs", k, N, s.seconds);
+      progress.set_status(buf);
+      return true;
+    } catch (const SweepAbandoned&) {
+      std::snprintf(buf, sizeof buf,
+                    "preview of %zu/%d passes abandoned after %.2fs: all %d passes are in", k, N,
+                    seconds_since(t), N);
+      progress.set_status(buf);
+      return false;
+    }
   };
   while (N == 0 || int(inputs.size()) < N) {
     if (cancelled()) throw Interrupted(cancel_flag().load());
@@ -559,8 +606,11 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     if (!every_pass && n != N && fs::exists(fs::path(o.input) / pass_file_name(n), ec)) continue;
     // Every pass the preview does not hold yet (from the first if it was of other inputs), or
     // straight to the latest.
-    for (int j = every_pass ? swept + 1 : n; j <= n; ++j) fold(size_t(j));
-    swept = n;
+    if (every_pass) {
+      for (int j = swept + 1; j <= n; ++j) fold(size_t(j));
+      swept = n;
+    } else if (fold(size_t(n)))
+      swept = n;
   }
   progress.done();
 }
