@@ -127,28 +127,26 @@ void BandCache::load(int y0, int y1) {
 
 void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
   const size_t W = size_t(image_.width());
-  {
-    Ring& r = rings_[j];
-    while (r.hi < need_hi) {
-      const int c0 = r.hi, c1 = std::min(image_.y1, c0 + r.chunk);
-      const size_t slot = size_t((c0 - image_.y0) % r.cap);
-      float* dst[kNumChannels] = {};
-      for (int c = 0; c < kNumChannels; ++c)
-        if (r.plane[c]) dst[c] = r.plane[c] + slot * W;
-      r.reader->read_rows(c0, c1, want_, dst, W, buffers);
-      long bad = 0, neg = 0;
-      for (Channel c : {Channel::R, Channel::G, Channel::B}) {
-        const float* p = dst[int(c)];
-        if (!p) continue;
-        for (size_t i = 0, n = size_t(c1 - c0) * W; i < n; ++i) {
-          bad += !std::isfinite(p[i]);
-          neg += p[i] < 0.0f;
-        }
+  Ring& r = rings_[j];
+  while (r.hi < need_hi) {
+    const int c0 = r.hi, c1 = std::min(image_.y1, c0 + r.chunk);
+    const size_t slot = size_t((c0 - image_.y0) % r.cap);
+    float* dst[kNumChannels] = {};
+    for (int c = 0; c < kNumChannels; ++c)
+      if (r.plane[c]) dst[c] = r.plane[c] + slot * W;
+    r.reader->read_rows(c0, c1, want_, dst, W, buffers);
+    long bad = 0, neg = 0;
+    for (Channel c : {Channel::R, Channel::G, Channel::B}) {
+      const float* p = dst[int(c)];
+      if (!p) continue;
+      for (size_t i = 0, n = size_t(c1 - c0) * W; i < n; ++i) {
+        bad += !std::isfinite(p[i]);
+        neg += p[i] < 0.0f;
       }
-      if (bad) nonfinite_ += bad;
-      if (neg) negative_ += neg;
-      r.hi = c1;
     }
+    if (bad) nonfinite_ += bad;
+    if (neg) negative_ += neg;
+    r.hi = c1;
   }
 }
 
