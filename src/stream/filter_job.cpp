@@ -484,8 +484,8 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
   for (auto& p : passes) headers.push_back(p.header);
   const ChannelSet want = common_channels(passes);
   const int W = headers[0].data_window.width(), H = headers[0].data_window.height();
-  auto need = [&](int b, int lanes) {
-    return sweep_bytes(headers, want, params_, mode_, previews_, folds(), restore_rows(), b, lanes);
+  auto need = [&](int b, int l) {
+    return sweep_bytes(headers, want, params_, mode_, previews_, folds(), restore_rows(), b, l);
   };
   if (need(1, 1) > mem_bytes_)
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
