@@ -555,9 +555,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   RestoreStage stage;
   if (restore) stage.allocate(params_, W, B);
   st.decode_lanes = lanes;
-  st.peak_accounted_bytes = cache.bytes() + BandBuffers::bytes_for(W, B, previews_, folds(), Rr) +
-                            RestoreStage::bytes_for(W, B, Rr, worker_threads()) +
-                            kernels_bytes(params_, mode_, K, W, B);
+  st.peak_accounted_bytes = plan_.bytes;  // cache.bytes() is BandCache::bytes_for's, as planned
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
   // adaptive one is all passes so far filtered together (nothing to fold).

@@ -558,7 +558,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     const std::vector<PassInput> first(inputs.begin(), inputs.begin() + k);
     AllPassesIn all_in(o.input, int(k), N);
     std::function<bool()> abandon;
-    if (!every_pass && int(k) < N) abandon = [&] { return all_in(); };
+    if (!every_pass && int(k) < N) abandon = std::ref(all_in);
     const auto t = Clock::now();
     char buf[160];
     try {
