@@ -10,6 +10,7 @@
 #include <functional>
 #include <random>
 
+#include "core/alloc.h"
 #include "core/error.h"
 #include "core/image.h"
 #include "filter/filter.h"
@@ -464,6 +465,44 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
         }
         for (int c = 0; c < 3; ++c)
           ASSERT_EQ(whole.p[c], tiled.p[c])
+              << "tile size " << ts << " per pixel " << shifts[0].per_pixel << " order " << order;
+      }
+    }
+}
+
+// The kernels' Scratch planes are not zero-filled (kernel_common.h): every value they read must
+// have been written first. With the CLI's allocator settings, 6 MB of NaN freed onto this thread's
+// heap before every call is what its scratch is carved from; each tiling must still give the bits
+// of one call over the whole image.
+TEST(AdaptiveKernel, UnfilledScratchIsWrittenBeforeItIsRead) {
+  const int W = 37, H = 29, K = 4;
+  const auto imgs = hostile_passes(K, W, H, 21);
+  auto poison_heap = [] {
+    std::vector<std::vector<float>> junk;
+    for (int i = 0; i < 6; ++i) junk.emplace_back(size_t(1) << 18, std::nanf(""));
+  };
+  shiftstack::tune_allocator();
+  std::vector<PassShift> constant;
+  for (Shift s : random_shifts(K, 4)) constant.push_back(s);
+  const Region image = Region::of_size(W, H);
+  for (const auto& shifts : {constant, testutil::sobol_shifts(K, 5)})
+    for (int order : {0, 2}) {
+      auto views = views_of(imgs, shifts);
+      FilterParams p;
+      p.resample_order = order;
+      Out fresh(image);
+      adaptive_tile(p, views, Features{}, image, fresh.tile);
+      for (int ts : {4, 13, 64}) {
+        Out poisoned(image);
+        for (const Region& r : tile_grid(W, H, ts)) {  // on this thread: its heap was poisoned
+          TileOut o = poisoned.tile;
+          o.region = r;
+          for (int c = 0; c < 3; ++c) o.rgb[c] = poisoned.p[c].data() + r.y0 * W + r.x0;
+          poison_heap();
+          adaptive_tile(p, views, Features{}, image, o);
+        }
+        for (int c = 0; c < 3; ++c)
+          ASSERT_EQ(fresh.p[c], poisoned.p[c])
               << "tile size " << ts << " per pixel " << shifts[0].per_pixel << " order " << order;
       }
     }

@@ -26,6 +26,7 @@ using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
 using detail::kMaxWeightBytes;
+using detail::Scratch;
 using detail::spatial_weight;
 
 const char* weights_name(Weights w) {
@@ -98,9 +99,9 @@ struct Stats {
   Region win;
   int w = 0;
   std::vector<float> cnt;           // passes whose colour is finite
-  std::vector<float> m[3];          // mean colour over those (0 where none)
-  std::vector<float> t[3];          // that mean range-compressed: compress(m, exposure)
-  std::vector<float> v[3];          // variance of t (delta method); -1 where unknown (< 2 samples)
+  Scratch<float> m[3];              // mean colour over those (0 where none)
+  Scratch<float> t[3];              // that mean range-compressed: compress(m, exposure)
+  Scratch<float> v[3];              // variance of t (delta method); -1 where unknown (< 2 samples)
   std::vector<float> fm[kNumFeat];  // feature means over all passes
   std::vector<float> fv[3];         // variance of the mean, summed over the feature's channels
   void reset(const Region& r, Features f) {
@@ -108,10 +109,10 @@ struct Stats {
     w = r.width();
     const size_t n = size_t(r.area());
     cnt.assign(n, 0.0f);
-    for (int c = 0; c < 3; ++c) {
-      m[c].assign(n, 0.0f);
-      t[c].assign(n, 0.0f);
-      v[c].assign(n, -1.0f);
+    for (int c = 0; c < 3; ++c) {  // compute_stats writes these whole
+      m[c].resize(n);
+      t[c].resize(n);
+      v[c].resize(n);
     }
     const bool on[3] = {f.albedo, f.normal, f.depth};
     for (int i = 0; i < kNumFeat; ++i) fm[i].assign(on[group_of(i)] ? n : 0, 0.0f);
@@ -369,7 +370,11 @@ SHIFTSTACK_CLONES void colour_distance_row(int n, const float* __restrict cp,
 SHIFTSTACK_CLONES void box_row(int n, int taps, const float* __restrict d,
                                const float* __restrict v, float* __restrict hd,
                                float* __restrict hv) {
-  for (int t = 0; t < taps; ++t)
+  for (int x = 0; x < n; ++x) {  // [vectorised] the first tap onto 0, as a sum from 0 would
+    hd[x] = 0.0f + d[x];
+    hv[x] = 0.0f + v[x];
+  }
+  for (int t = 1; t < taps; ++t)
     for (int x = 0; x < n; ++x) {  // [vectorised]
       hd[x] += d[x + t];
       hv[x] += v[x + t];
@@ -891,7 +896,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
 
   // Noise of each neighbour against the centre's: raw variance sums (every pixel of the window)
   // and the smoothed sum at each centre; a neighbour weighs vbar_p / (vbar_p + k_var v_q).
-  std::vector<float> vraw(st.cnt.size()), vbar(tn);
+  Scratch<float> vraw(st.cnt.size()), vbar(tn);
   for (size_t i = 0; i < vraw.size(); ++i) {
     const float a = st.v[0][i], b = st.v[1][i], c = st.v[2][i];
     vraw[i] = a >= 0.0f && b >= 0.0f && c >= 0.0f ? a + b + c : -1.0f;
@@ -906,7 +911,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const float kvar = p.k_var;
 
   // Centre means over the tile, contiguous rows.
-  std::vector<float> mp(3 * tn);
+  Scratch<float> mp(3 * tn);
   for (int c = 0; c < 3; ++c)
     for (int y = o.y0; y < o.y1; ++y)
       std::copy_n(st.m[c].data() + st.idx(o.x0, y), n, mp.data() + c * tn + size_t(y - o.y0) * n);
@@ -914,14 +919,19 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // Distance maps over the tile grown by the patch (not clipped: outside the image they are 0).
   const Region pr = o.expand(F);
   const int pw = pr.width(), ph = pr.height();
-  std::vector<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
+  // Scratch: not zero-filled; what is not written below is filled where it is read.
+  Scratch<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
       hv(size_t(n) * ph), wall(size_t(D) * D * tn), wscratch(size_t(2) * n);
   // A. one weight per pixel pair and offset, shared by every pass
   for (int dy = -R; dy <= R; ++dy)
     for (int dx = -R; dx <= R; ++dx) {
-      // 1. colour distance of each pixel pair (x, x + offset) over the grown tile
-      std::fill(dmap.begin(), dmap.end(), 0.0f);
-      std::fill(vmap.begin(), vmap.end(), 0.0f);
+      // 1. colour distance of each pixel pair (x, x + offset) over the grown tile (written
+      // whole, but for pairs with a pixel outside the image: 0 there)
+      if (!image.contains(pr) ||
+          !image.contains(Region{pr.x0 + dx, pr.y0 + dy, pr.x1 + dx, pr.y1 + dy})) {
+        std::fill(dmap.begin(), dmap.end(), 0.0f);
+        std::fill(vmap.begin(), vmap.end(), 0.0f);
+      }
       for (int y = pr.y0; y < pr.y1; ++y) {
         if (y < image.y0 || y >= image.y1 || y + dy < image.y0 || y + dy >= image.y1) continue;
         const int xa = std::max({pr.x0, image.x0, image.x0 - dx}),
@@ -937,19 +947,16 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
                             vmap.data() + at);
       }
       // 2. box over the patch: horizontal, then vertical (the same order for every pixel)
-      std::fill(hd.begin(), hd.end(), 0.0f);
-      std::fill(hv.begin(), hv.end(), 0.0f);
       for (int yy = 0; yy < ph; ++yy)
         box_row(n, 2 * F + 1, dmap.data() + size_t(yy) * pw, vmap.data() + size_t(yy) * pw,
                 hd.data() + size_t(yy) * n, hv.data() + size_t(yy) * n);
       // 3. one weight per pixel pair
       float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
       for (int y = o.y0; y < o.y1; ++y) {
+        // only pixel pairs inside the image: B below reads no others
         float* w = wrow + size_t(y - o.y0) * n;
-        std::fill_n(w, n, 0.0f);
-        if (y + dy < image.y0 || y + dy >= image.y1) continue;
         const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
-        if (xa >= xb) continue;
+        if (y + dy < image.y0 || y + dy >= image.y1 || xa >= xb) continue;
         const int lx = xa - o.x0, ly = y - o.y0;
         const size_t ip = st.idx(xa, y), iq = st.idx(xa + dx, y + dy);
         const size_t ti = size_t(ly) * n + lx;
@@ -1244,7 +1251,7 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   const Region big = o.expand(FilterParams::kSelectRadius).intersect(image);
   const int bw = big.width();
   const size_t bn = size_t(big.area());
-  std::vector<float> planes(11 * bn);
+  Scratch<float> planes(11 * bn);  // adaptive_core writes every pixel's sums
   HalfSums hs;
   hs.region = big;
   hs.stride = size_t(bw);
@@ -1333,11 +1340,11 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   // Per half h the HDR values relative to the mean colour of the weighted mean (rel[h][0][c]) and
   // of the plane (rel[h][1][c]; order 0 leaves it 0) over bb (h = 0, 1) and over big (h = 2, both
   // halves' sums), and the sums of the weights w[h].
-  std::vector<float> fitp(21 * bbn);
+  Scratch<float> fitp(21 * bbn);
   auto rel = [&](int h, int plane, int c) { return fitp.data() + ((h * 2 + plane) * 3 + c) * bbn; };
   auto wsum = [&](int h) { return fitp.data() + (18 + size_t(h)) * bbn; };
   {
-    std::vector<float> mom2[6], num2[9];  // both halves' sums over big
+    Scratch<float> mom2[6], num2[9];  // both halves' sums over big
     for (auto& v : mom2) v.resize(bn);
     for (auto& v : num2) v.resize(bn);
     for (int y = big.y0; y < big.y1; ++y) {
@@ -1383,7 +1390,7 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   }
 
   // B over big: per half (2: both) its LDR value and its sum of weights.
-  std::vector<float> bl(12 * bn, 0.0f);
+  Scratch<float> bl(12 * bn);  // written whole below
   auto bval = [&](int h, int c) { return bl.data() + (size_t(h) * 3 + c) * bn; };
   auto bwt = [&](int h) { return bl.data() + (9 + size_t(h)) * bn; };
   {

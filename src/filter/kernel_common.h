@@ -6,12 +6,38 @@
 #include <cmath>
 #include <cstdint>
 #include <initializer_list>
+#include <memory>
+#include <new>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "filter/filter.h"
 
 namespace shiftstack::filter::detail {
+
+// An allocator whose value-initialisation leaves the elements as they are: a Scratch vector sized
+// with resize(n) or Scratch(n) is not zero-filled (a tile's kernels fill most of their planes
+// whole, and zero-filling them cost ~5 % of a sweep's CPU). Scratch(n, v) still fills with v.
+template <class T>
+struct NoInitAlloc : std::allocator<T> {
+  template <class U>
+  struct rebind {
+    using other = NoInitAlloc<U>;
+  };
+  NoInitAlloc() = default;
+  template <class U>
+  NoInitAlloc(const NoInitAlloc<U>&) noexcept {}
+  template <class U, class... A>
+  void construct(U* p, A&&... a) {
+    if constexpr (sizeof...(A) == 0)
+      ::new (static_cast<void*>(p)) U;  // default-initialised: left as the memory was
+    else
+      ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
+template <class T>
+using Scratch = std::vector<T, NoInitAlloc<T>>;
 
 // The value among `all` whose name is s (the parse_* functions of filter.h).
 template <class E>
