@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdint>
 #include <functional>
+#include <limits>
 #include <random>
 
 #include "core/alloc.h"
@@ -16,6 +17,7 @@
 #include "filter/filter.h"
 #include "filter/metrics.h"
 #include "filter_test_util.h"
+#include "kernel_common.h"
 
 using namespace shiftstack;
 using namespace shiftstack::filter;
@@ -468,6 +470,24 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
               << "tile size " << ts << " per pixel " << shifts[0].per_pixel << " order " << order;
       }
     }
+}
+
+// The range compression's log1p (kernel_common.h) against the double formula, over every 997th
+// finite non-negative float and the special values.
+TEST(AdaptiveKernel, Log1pIsWithinTwoTenthsOfAMillionthOfTheDoubleFormula) {
+  double worst = 0.0;
+  for (uint64_t b = 0; b < 0x7f800000u; b += 997) {
+    const float x = std::bit_cast<float>(uint32_t(b));
+    const double ref = std::log1p(double(x)), got = detail::log1p_pos(x);
+    worst = std::max(worst, ref > 0.0 ? std::abs(got - ref) / ref : std::abs(got - ref));
+  }
+  EXPECT_LT(worst, 2e-7);
+  EXPECT_EQ(detail::log1p_pos(0.0f), 0.0f);
+  EXPECT_EQ(detail::log1p_pos(1e-30f), 1e-30f);
+  EXPECT_EQ(detail::log1p_pos(std::numeric_limits<float>::infinity()),
+            std::numeric_limits<float>::infinity());
+  EXPECT_TRUE(std::isnan(detail::log1p_pos(std::nanf(""))));
+  EXPECT_NEAR(detail::log1p_pos(std::numeric_limits<float>::max()), 88.7228391, 1e-5);
 }
 
 // The kernels' Scratch planes are not zero-filled (kernel_common.h): every value they read must

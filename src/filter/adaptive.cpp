@@ -134,6 +134,17 @@ T compress_slope(T c, T exposure) {
   return exposure / (T(1) + exposure * std::abs(c));
 }
 
+// compress and compress_slope along a row in float, with log1p_pos for libm's log1p (so it
+// vectorises; the plain reference keeps the double formula).
+SHIFTSTACK_CLONES void compress_row(int n, const float* __restrict m, float exposure,
+                                    float* __restrict t, float* __restrict slope) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a = exposure * std::abs(m[x]);
+    t[x] = std::copysign(detail::log1p_pos(a), m[x]);
+    slope[x] = exposure / (1.0f + a);
+  }
+}
+
 // The row loops of compute_stats, one condition per select and restrict-qualified (so they
 // vectorise). Marks a pass's finite colour samples (o = 1, else 0) and counts them.
 SHIFTSTACK_CLONES void finite_row(int n, const float* __restrict r, const float* __restrict g,
@@ -216,10 +227,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       mean_rows(passes, r.x0, n, y, ch, ok.data(), cnt, ref.data(), have.data(), sum.data(), m);
       std::fill(ss.begin(), ss.end(), 0.0f);
       float* t = s.t[c].data() + row0;
-      for (int x = 0; x < n; ++x) {
-        t[x] = compress(m[x], exposure);
-        ref[x] = compress_slope(m[x], exposure);  // ref now holds the slope at the mean
-      }
+      compress_row(n, m, exposure, t, ref.data());  // ref now holds the slope at the mean
       // deviations scaled by the slope before squaring, so huge HDR values cannot overflow
       for (int j = 0; j < K; ++j) {
         const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
