@@ -483,6 +483,39 @@ SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict 
   finish_weights(n, arg, r.vbar, r.vrawq, r.cntq, r.kvar, w);
 }
 
+// One pass's filtered estimate folded into its half's sums (step B of adaptive_core), per pixel
+// where the pass had a finite sample in the window (den > 0): used + 1, the estimate in exposure
+// units capped at 1 added to ldr, and the estimate itself into est (-1 where none). As selects
+// and 0/1 factors (the estimate is >= 0 and never NaN, so 0 times it is +0, and ldr, a sum from
+// +0 of values >= 0, is unchanged by adding +0): the same bits as skipping the pixel, and it
+// vectorises.
+SHIFTSTACK_CLONES void fold_pass(int n, float E, const float* __restrict m0,
+                                 const float* __restrict m1, const float* __restrict m2,
+                                 const float* __restrict nr, const float* __restrict ng,
+                                 const float* __restrict nb, const float* __restrict den,
+                                 float* __restrict used, float* __restrict l0, float* __restrict l1,
+                                 float* __restrict l2, float* __restrict s0, float* __restrict s1,
+                                 float* __restrict s2) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float d = den[x];
+    const bool in = d > 0.0f;
+    const float has = in ? 1.0f : 0.0f;
+    const float e0 = exposed(m0[x] - nr[x] / d, E), e1 = exposed(m1[x] - ng[x] / d, E),
+                e2 = exposed(m2[x] - nb[x] / d, E);
+    used[x] += has;
+    l0[x] += has * (e0 < 1.0f ? e0 : 1.0f);  // = to_ldr of the estimate
+    l1[x] += has * (e1 < 1.0f ? e1 : 1.0f);
+    l2[x] += has * (e2 < 1.0f ? e2 : 1.0f);
+    s0[x] = in ? e0 : -1.0f;
+    s1[x] = in ? e1 : -1.0f;
+    s2[x] = in ? e2 : -1.0f;
+  }
+}
+// The largest estimate so far (top, from +0) with a pass's (est; -1 where none, which leaves it).
+SHIFTSTACK_CLONES void top_row(int n, const float* __restrict est, float* __restrict top) {
+  for (int x = 0; x < n; ++x) top[x] = std::max(top[x], est[x]);  // [vectorised]
+}
+
 // kS: 0 = one spatial weight ws for the row (constant shifts), 1 = per-pixel shifts with the
 // linear term, 2 = with the Gaussian. Branch-free, restrict-qualified: it vectorises.
 template <int kS>
@@ -1004,7 +1037,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   Acc acc;
   const size_t halves = sums ? 2 : 1;  // per half of the passes, or all in one sum
   std::vector<float> ldr_all(halves * 3 * tn, 0.0f), used_all(halves * tn, 0.0f);
-  std::vector<float> est(median ? size_t(K) * 3 * tn : 0, -1.0f), top(median ? 3 * tn : 0, 0.0f);
+  Scratch<float> est(median ? size_t(K) * 3 * tn : 0), own(median ? 0 : 3 * tn);  // fold_pass
+  std::vector<float> top(median ? 3 * tn : 0, 0.0f);
   for (int j = 0; j < K; ++j) {
     const PassView& v = passes[j];
     float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0);
@@ -1030,21 +1064,12 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
                           acc.den.data() + ti);
         }
       }
-    for (size_t i = 0; i < tn; ++i) {
-      const float den = acc.den[i];
-      if (!(den > 0.0f)) continue;  // no finite sample of this pass in the window
-      used[i] += 1.0f;
-      const float e[3] = {exposed(mp[i] - acc.nr[i] / den, E),
-                          exposed(mp[tn + i] - acc.ng[i] / den, E),
-                          exposed(mp[2 * tn + i] - acc.nb[i] / den, E)};
-      for (size_t c = 0; c < 3; ++c) {
-        ldr[c * tn + i] += e[c] < 1.0f ? e[c] : 1.0f;  // = to_ldr of the estimate
-        if (median) {
-          est[(size_t(j) * 3 + c) * tn + i] = e[c];
-          top[c * tn + i] = std::max(top[c * tn + i], e[c]);
-        }
-      }
-    }
+    // the estimates: this pass's planes for the median cap, else planes reused by every pass
+    float* e = median ? est.data() + size_t(j) * 3 * tn : own.data();
+    fold_pass(int(tn), E, mp.data(), mp.data() + tn, mp.data() + 2 * tn, acc.nr.data(),
+              acc.ng.data(), acc.nb.data(), acc.den.data(), used, ldr, ldr + tn, ldr + 2 * tn, e,
+              e + tn, e + 2 * tn);
+    if (median) top_row(int(3 * tn), e, top.data());
   }
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
