@@ -187,6 +187,27 @@ SHIFTSTACK_CLONES void variance_row(int n, const float* __restrict ss, const flo
   }
 }
 
+// The feature rows of compute_stats: sum of the passes' samples, their mean, the squared
+// deviations from it, and the variance of the mean added where finite.
+SHIFTSTACK_CLONES void feature_sum_row(int n, const float* __restrict pc, float* __restrict sum) {
+  for (int x = 0; x < n; ++x) sum[x] += pc[x];  // [vectorised]
+}
+SHIFTSTACK_CLONES void feature_mean_row(int n, const float* __restrict sum, float k,
+                                        float* __restrict m) {
+  for (int x = 0; x < n; ++x) m[x] = sum[x] / k;  // [vectorised]
+}
+SHIFTSTACK_CLONES void feature_dev_row(int n, const float* __restrict pc, const float* __restrict m,
+                                       float* __restrict ss) {
+  for (int x = 0; x < n; ++x) ss[x] += (pc[x] - m[x]) * (pc[x] - m[x]);  // [vectorised]
+}
+SHIFTSTACK_CLONES void feature_var_row(int n, const float* __restrict ss, float scale,
+                                       float* __restrict fv) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float v = ss[x] * scale;
+    fv[x] += (v - v) == 0.0f ? v : 0.0f;
+  }
+}
+
 // Marks every pass's finite colour samples along row y from column x0 (ok: n floats per pass)
 // and adds their count to cnt.
 void finite_rows(const std::vector<PassView>& passes, int x0, int n, int y, float* ok, float* cnt) {
@@ -243,23 +264,15 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       // A plain sum: equal samples give equal means (what the comparison needs), and a sample of
       // +inf (sky) makes the mean +inf.
       std::fill(sum.begin(), sum.end(), 0.0f);
-      for (int j = 0; j < K; ++j) {
-        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
-        for (int x = 0; x < n; ++x) sum[x] += pc[x];
-      }
+      for (int j = 0; j < K; ++j)
+        feature_sum_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), sum.data());
       float* m = s.fm[i].data() + row0;
-      for (int x = 0; x < n; ++x) m[x] = sum[x] / float(K);
+      feature_mean_row(n, sum.data(), float(K), m);
       std::fill(ss.begin(), ss.end(), 0.0f);
-      for (int j = 0; j < K; ++j) {
-        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
-        for (int x = 0; x < n; ++x) ss[x] += (pc[x] - m[x]) * (pc[x] - m[x]);
-      }
-      float* fv = s.fv[group_of(i)].data() + row0;
+      for (int j = 0; j < K; ++j)
+        feature_dev_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), m, ss.data());
       const float scale = K >= 2 ? 1.0f / (float(K - 1) * float(K)) : 0.0f;
-      for (int x = 0; x < n; ++x) {
-        const float v = ss[x] * scale;
-        fv[x] += (v - v) == 0.0f ? v : 0.0f;
-      }
+      feature_var_row(n, ss.data(), scale, s.fv[group_of(i)].data() + row0);
     }
   }
 }
@@ -274,6 +287,15 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
     const float in = known * shares_variance(tp[x], vp[x], tq[x], v);
     sum[x] += in * (v > 0.0f ? v : 0.0f);
     cnt[x] += in;
+  }
+}
+
+// o = s / c where c > 0, else -1 (the division is done everywhere, so it vectorises).
+SHIFTSTACK_CLONES void ratio_row(int n, const float* __restrict s, const float* __restrict c,
+                                 float* __restrict o) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = s[x] / c[x];
+    o[x] = c[x] > 0.0f ? q : -1.0f;
   }
 }
 
@@ -302,8 +324,7 @@ void smooth_variance(const Stats& s, const Region& inner, const Region& image,
                     s.v[c].data() + q, sum.data() + (xa - inner.x0), cnt.data() + (xa - inner.x0));
         }
       }
-      float* out = sv[c].data() + ip;
-      for (int x = 0; x < n; ++x) out[x] = cnt[x] > 0.0f ? sum[x] / cnt[x] : -1.0f;
+      ratio_row(n, sum.data(), cnt.data(), sv[c].data() + ip);
     }
   }
 }
