@@ -290,12 +290,12 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
   }
 }
 
-// o = s / c where c > 0, else -1 (the division is done everywhere, so it vectorises).
+// o = s / c where c > 0, else `none` (the division is done everywhere, so it vectorises).
 SHIFTSTACK_CLONES void ratio_row(int n, const float* __restrict s, const float* __restrict c,
-                                 float* __restrict o) {
+                                 float none, float* __restrict o) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float q = s[x] / c[x];
-    o[x] = c[x] > 0.0f ? q : -1.0f;
+    o[x] = c[x] > 0.0f ? q : none;
   }
 }
 
@@ -324,7 +324,7 @@ void smooth_variance(const Stats& s, const Region& inner, const Region& image,
                     s.v[c].data() + q, sum.data() + (xa - inner.x0), cnt.data() + (xa - inner.x0));
         }
       }
-      ratio_row(n, sum.data(), cnt.data(), sv[c].data() + ip);
+      ratio_row(n, sum.data(), cnt.data(), -1.0f, sv[c].data() + ip);
     }
   }
 }
@@ -1178,6 +1178,16 @@ SHIFTSTACK_CLONES void noise_sum_row(int n, const float* __restrict c, float exp
     sum[x] += v[x];
   }
 }
+// Adds the relative variance of the mean, ss / ((n - 1) n) / (m^2 + 0.01), where n >= 2 (r starts
+// at +0 and the terms are >= 0, so adding +0 elsewhere leaves it as skipping does).
+SHIFTSTACK_CLONES void noise_rel_row(int n, const float* __restrict ss, const float* __restrict cnt,
+                                     const float* __restrict m, float* __restrict r) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float k = cnt[x];
+    const float q = ss[x] / ((k - 1.0f) * k) / (m[x] * m[x] + 0.01f);
+    r[x] += k >= 2.0f ? q : 0.0f;
+  }
+}
 // The squared deviations of one pass's samples from the mean m, where finite.
 SHIFTSTACK_CLONES void noise_dev_row(int n, const float* __restrict v, const float* __restrict ok,
                                      const float* __restrict m, float* __restrict ss) {
@@ -1209,32 +1219,33 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
         noise_sum_row(ww, passes[j].row(channel_at(c), y) + (w.x0 - passes[j].x_origin), exposure,
                       v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, cnt.data(),
                       sum.data());
-      for (int x = 0; x < ww; ++x) m[x] = cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f;
+      ratio_row(ww, sum.data(), cnt.data(), 0.0f, m.data());
       for (int j = 0; j < K; ++j)
         noise_dev_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, m.data(),
                       ss.data());
-      for (int x = 0; x < ww; ++x) {
-        const float n = cnt[x];
-        if (n < 2.0f) continue;
-        r[x] += ss[x] / ((n - 1.0f) * n) / (m[x] * m[x] + 0.01f);
-      }
+      noise_rel_row(ww, ss.data(), cnt.data(), m.data(), r);
     }
   }
   // columns of 2R + 1 rows, then rows of 2R + 1 columns, each clipped to w (= the image near its
   // border)
+  // (as row loops over the offsets in ascending order: each sum adds the same terms in the same
+  // order as a loop over them, from 0, so the same bits, and they vectorise)
+  const int rw = region.width();
+  std::vector<float> s(size_t(rw), 0.0f);
   for (int y = region.y0; y < region.y1; ++y) {
     const int ya = std::max(w.y0, y - R), yb = std::min(w.y1, y + R + 1);
-    for (int x = 0; x < ww; ++x) {
-      float s = 0.0f;
-      for (int yy = ya; yy < yb; ++yy) s += rel[size_t(yy - w.y0) * ww + x];
-      col[size_t(y - w.y0) * ww + x] = s;
+    float* c = col.data() + size_t(y - w.y0) * ww;  // 0 from the start
+    for (int yy = ya; yy < yb; ++yy) add_row(ww, rel.data() + size_t(yy - w.y0) * ww, c);
+    std::fill(s.begin(), s.end(), 0.0f);
+    for (int d = -R; d <= R; ++d) {
+      // region column x takes w's column x + d where that lies inside w
+      const int xa = std::max(region.x0, w.x0 - d), xb = std::min(region.x1, w.x1 - d);
+      if (xa < xb) add_row(xb - xa, c + (xa + d - w.x0), s.data() + (xa - region.x0));
     }
+    float* out = level + size_t(y - region.y0) * rw;
     for (int x = region.x0; x < region.x1; ++x) {
       const int xa = std::max(w.x0, x - R), xb = std::min(w.x1, x + R + 1);
-      float s = 0.0f;
-      for (int xx = xa; xx < xb; ++xx) s += col[size_t(y - w.y0) * ww + (xx - w.x0)];
-      level[size_t(y - region.y0) * region.width() + (x - region.x0)] =
-          s / float((yb - ya) * (xb - xa));
+      out[x - region.x0] = s[size_t(x - region.x0)] / float((yb - ya) * (xb - xa));
     }
   }
 }

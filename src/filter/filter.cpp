@@ -668,23 +668,48 @@ void copy_colour(const PassView& pass, const TileOut& out) {
     }
 }
 
+namespace {
+// average_tile's rows: each pass's finite colour samples (finite3) summed and counted, as 0/1
+// selects (the sums start at +0 and so never become -0: adding +0 leaves them as skipping does),
+// then the means, 0 where there is none. Same bits as the per-pixel loop, and they vectorise.
+SHIFTSTACK_CLONES void average_add_row(int n, const float* __restrict r, const float* __restrict g,
+                                       const float* __restrict b, float* __restrict s0,
+                                       float* __restrict s1, float* __restrict s2,
+                                       float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float t = r[x] + g[x] + b[x];
+    const bool ok = (t - t) == 0.0f;
+    s0[x] += ok ? r[x] : 0.0f;
+    s1[x] += ok ? g[x] : 0.0f;
+    s2[x] += ok ? b[x] : 0.0f;
+    cnt[x] += ok ? 1.0f : 0.0f;
+  }
+}
+SHIFTSTACK_CLONES void average_out_row(int n, const float* __restrict s,
+                                       const float* __restrict cnt, float* __restrict o) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = s[x] / cnt[x];
+    o[x] = cnt[x] > 0.0f ? q : 0.0f;
+  }
+}
+}  // namespace
+
 void average_tile(const std::vector<PassView>& passes, const TileOut& out) {
-  for (int y = out.region.y0; y < out.region.y1; ++y)
-    for (int x = out.region.x0; x < out.region.x1; ++x) {
-      float sum[3] = {0, 0, 0};
-      int cnt = 0;
-      for (const PassView& v : passes) {
-        const float r = v.at(Channel::R, x, y), g = v.at(Channel::G, x, y),
-                    b = v.at(Channel::B, x, y);
-        if (!finite3(r, g, b)) continue;
-        sum[0] += r;
-        sum[1] += g;
-        sum[2] += b;
-        ++cnt;
-      }
-      for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x - out.region.x0] = cnt ? sum[c] / float(cnt) : 0.0f;
+  const Region& o = out.region;
+  const int n = o.width();
+  if (o.empty()) return;
+  std::vector<float> acc(4 * size_t(n));
+  float* sum[3] = {acc.data(), acc.data() + n, acc.data() + 2 * size_t(n)};
+  float* cnt = acc.data() + 3 * size_t(n);
+  for (int y = o.y0; y < o.y1; ++y) {
+    std::fill(acc.begin(), acc.end(), 0.0f);
+    for (const PassView& v : passes) {
+      const int off = o.x0 - v.x_origin;
+      average_add_row(n, v.row(Channel::R, y) + off, v.row(Channel::G, y) + off,
+                      v.row(Channel::B, y) + off, sum[0], sum[1], sum[2], cnt);
     }
+    for (int c = 0; c < 3; ++c) average_out_row(n, sum[c], cnt, out.row(c, y));
+  }
 }
 
 }  // namespace shiftstack::filter
