@@ -781,6 +781,46 @@ SHIFTSTACK_CLONES void fit_errors_row(int n, float E, const float* __restrict m,
     ep[x] += rel_err2(q0, q1) + rel_err2(q1, q0);
   }
 }
+// One channel's terms of the candidates' errors along a row, added to ea (each half's A against
+// the other half's B) and eb (each half's B against the other's); u: the halves' estimate counts,
+// l their sums (capped_mean), b their B.
+SHIFTSTACK_CLONES void candidate_errors_row(int n, const float* __restrict u0,
+                                            const float* __restrict u1, const float* __restrict l0,
+                                            const float* __restrict l1, const float* __restrict b0,
+                                            const float* __restrict b1, float* __restrict ea,
+                                            float* __restrict eb) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a0 = capped_mean(l0[x], u0[x]), a1 = capped_mean(l1[x], u1[x]);
+    ea[x] += rel_err2(a0, b1[x]) + rel_err2(a1, b0[x]);
+    eb[x] += rel_err2(b0[x], b1[x]) + rel_err2(b1[x], b0[x]);
+  }
+}
+// blend_beta along a row (its arithmetic, with gamma and slope as FilterParams gives them).
+SHIFTSTACK_CLONES void beta_row(int n, float gamma, float slope, const float* __restrict ea,
+                                const float* __restrict eb, float* __restrict beta) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float s = gamma * ea[x] + eb[x];
+    const float q = 0.5f + slope * (gamma * ea[x] - eb[x]) / s;
+    float b = s > 0.0f ? q : 0.0f;
+    b = b > 0.0f ? b : 0.0f;  // NaN gives 0
+    beta[x] = b < 1.0f ? b : 1.0f;
+  }
+}
+// The blend's output along a row: A over all passes (its capped mean, or the LDR mean colour
+// where no pass gave an estimate), moved by beta towards B (where B has weight).
+SHIFTSTACK_CLONES void blend_row(int n, float E, const float* __restrict beta,
+                                 const float* __restrict u0, const float* __restrict u1,
+                                 const float* __restrict l0, const float* __restrict l1,
+                                 const float* __restrict mean, const float* __restrict d,
+                                 const float* __restrict b, float* __restrict out) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float u = u0[x] + u1[x];
+    const float a = capped_mean(l0[x] + l1[x], u), m = to_ldr(mean[x], E);
+    const float av = u > 0.0f ? a : m;
+    const float bv = d[x] > 0.0f ? b[x] : av;
+    out[x] = av + beta[x] * (bv - av);
+  }
+}
 // e0, ep = 0 where either half has no weight.
 SHIFTSTACK_CLONES void mask_rows(int n, const float* __restrict w0, const float* __restrict w1,
                                  float* __restrict e0, float* __restrict ep) {
@@ -1476,38 +1516,27 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   }
 
   // Errors of each candidate against the other half's B, per pixel of the grown tile.
+  // 0 where a half has no estimate of either candidate.
   std::vector<float> err(2 * bn, 0.0f);  // e_A, then e_B
-  for (size_t i = 0; i < bn; ++i) {
-    const float u0 = hs.used[0][i], u1 = hs.used[1][i], d0 = bwt(0)[i], d1 = bwt(1)[i];
-    if (!(u0 > 0.0f && u1 > 0.0f && d0 > 0.0f && d1 > 0.0f)) continue;
-    float ea = 0.0f, eb = 0.0f;
-    for (int c = 0; c < 3; ++c) {
-      const float b0 = bval(0, c)[i], b1 = bval(1, c)[i];
-      const float a0 = capped_mean(hs.ldr[0][c][i], u0), a1 = capped_mean(hs.ldr[1][c][i], u1);
-      ea += rel_err2(a0, b1) + rel_err2(a1, b0);
-      eb += rel_err2(b0, b1) + rel_err2(b1, b0);
-    }
-    err[i] = ea;
-    err[bn + i] = eb;
-  }
+  for (int c = 0; c < 3; ++c)
+    candidate_errors_row(int(bn), hs.used[0], hs.used[1], hs.ldr[0][c], hs.ldr[1][c], bval(0, c),
+                         bval(1, c), err.data(), err.data() + bn);
+  mask_rows(int(bn), hs.used[0], hs.used[1], err.data(), err.data() + bn);
+  mask_rows(int(bn), bwt(0), bwt(1), err.data(), err.data() + bn);
   // Summed over the 5x5 pixels around each pixel of the tile (rows, then columns, in order).
   std::vector<float> esum(2 * size_t(o.area()));
   window_sums(2, err.data(), big, o, S, esum.data());
   const size_t on = size_t(o.area());
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = o.x0; x < o.x1; ++x) {
-      const size_t k = size_t(y - o.y0) * o.width() + size_t(x - o.x0);
-      const float beta = blend_beta(p, esum[k], esum[on + k]);
-      const size_t i = size_t(y - big.y0) * bw + size_t(x - big.x0);
-      const float d = bwt(2)[i], u = hs.used[0][i] + hs.used[1][i];
-      for (int c = 0; c < 3; ++c) {
-        // A over all passes
-        const float av =
-            u > 0.0f ? capped_mean(hs.ldr[0][c][i] + hs.ldr[1][c][i], u) : to_ldr(hs.mean[c][i], E);
-        const float bv = d > 0.0f ? bval(2, c)[i] : av;
-        out.row(c, y)[x - o.x0] = av + beta * (bv - av);
-      }
-    }
+  std::vector<float> beta(size_t(o.width()));
+  for (int y = o.y0; y < o.y1; ++y) {
+    const size_t k = size_t(y - o.y0) * o.width();
+    beta_row(o.width(), p.blend_gamma, p.blend_slope, esum.data() + k, esum.data() + on + k,
+             beta.data());
+    const size_t i = size_t(y - big.y0) * bw + size_t(o.x0 - big.x0);
+    for (int c = 0; c < 3; ++c)
+      blend_row(o.width(), E, beta.data(), hs.used[0] + i, hs.used[1] + i, hs.ldr[0][c] + i,
+                hs.ldr[1][c] + i, hs.mean[c] + i, bwt(2) + i, bval(2, c) + i, out.row(c, y));
+  }
   return work;
 }
 
