@@ -350,9 +350,11 @@ double gradient2(Get get, int x, int y, const Region& image) {
 }
 
 // Feature term of a pixel pair: the normalised distance (0 if the means are equal, 87 if one is
-// not finite), clamped below at 0 by the caller.
-inline float feature_term(float d2, bool equal, bool finite, float vp, float vq, float denom) {
-  const float t = (d2 - (vp + std::min(vp, vq))) / denom;
+// not finite), clamped below at 0 by the caller. inv: 1 / the centre's denominator, taken once
+// per centre pixel (a multiplication per pair instead of a division; a 0 denominator gives the
+// same infinities and NaN).
+inline float feature_term(float d2, bool equal, bool finite, float vp, float vq, float inv) {
+  const float t = (d2 - (vp + std::min(vp, vq))) * inv;
   return equal ? 0.0f : (finite ? t : 87.0f);
 }
 
@@ -976,7 +978,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
           tau *= std::isfinite(z) ? z * z : 0.0;
         }
         const double d = double(kf2) * std::max({tau, double(st.fv[g][i]), g2});
-        fden[g][size_t(y - o.y0) * n + (x - o.x0)] = float(d);
+        fden[g][size_t(y - o.y0) * n + (x - o.x0)] = float(1.0 / d);  // feature_term's inv
       }
   }
 
