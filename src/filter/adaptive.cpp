@@ -1107,10 +1107,13 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0);
     float* used = used_all.data() + (sums ? size_t(j & 1) * tn : 0);
     acc.reset(tn);
-    for (int dy = -R; dy <= R; ++dy)
-      for (int dx = -R; dx <= R; ++dx) {
-        const float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
-        for (int y = o.y0; y < o.y1; ++y) {
+    // Row by row, every offset of a row before the next row (the offsets in the same order for
+    // every pixel, so the same sums as offset by offset over the tile), so that the row's
+    // accumulators stay in the L1 cache across the offsets.
+    for (int y = o.y0; y < o.y1; ++y)
+      for (int dy = -R; dy <= R; ++dy)
+        for (int dx = -R; dx <= R; ++dx) {
+          const float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;
           const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
@@ -1126,7 +1129,6 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
                           acc.nr.data() + ti, acc.ng.data() + ti, acc.nb.data() + ti,
                           acc.den.data() + ti);
         }
-      }
     // the estimates: this pass's planes for the median cap, else planes reused by every pass
     float* e = median ? est.data() + size_t(j) * 3 * tn : own.data();
     fold_pass(int(tn), E, mp.data(), mp.data() + tn, mp.data() + 2 * tn, acc.nr.data(),
