@@ -1423,11 +1423,13 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   for (int j = 0; j < K; ++j) {
     const PassView& v = passes[j];
     const size_t h = size_t(j & 1);
-    for (int dy = -Rb; dy <= Rb; ++dy)
-      for (int dx = -Rb; dx <= Rb; ++dx) {
-        const float gs = gtab[(size_t(j) * Db + (dy + Rb)) * Db + (dx + Rb)];
-        if (gs < kResampleSkip * gmax[h] && (dx != 0 || dy != 0)) continue;
-        for (int y = bb.y0; y < bb.y1; ++y) {
+    // row by row, every offset of a row before the next (the same order for every pixel), so
+    // that the row's sums stay in the L1 cache across the offsets
+    for (int y = bb.y0; y < bb.y1; ++y)
+      for (int dy = -Rb; dy <= Rb; ++dy)
+        for (int dx = -Rb; dx <= Rb; ++dx) {
+          const float gs = gtab[(size_t(j) * Db + (dy + Rb)) * Db + (dx + Rb)];
+          if (gs < kResampleSkip * gmax[h] && (dx != 0 || dy != 0)) continue;
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;
           const int xa = std::max(bb.x0, image.x0 - dx), xb = std::min(bb.x1, image.x1 - dx);
@@ -1443,7 +1445,6 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
           resample_row(shifts.per_pixel, xb - xa, gs, ex0, ey0, sx, sy, inv_2s2, bmean[0] + i,
                        bmean[1] + i, bmean[2] + i, r, g, b, o1[h], i);
         }
-      }
   }
 
   // Per half h the HDR values relative to the mean colour of the weighted mean (rel[h][0][c]) and
