@@ -349,6 +349,40 @@ double gradient2(Get get, int x, int y, const Region& image) {
   return std::isfinite(g) ? g : 0.0;
 }
 
+// gradient2 along a row of pixels whose left and right neighbours are in the image (l, r: the
+// feature at x - 1 and x + 1; u, d: at the rows above and below as gradient2 takes them, hy apart;
+// vertical: the image is more than one row tall), added to g2; the same double arithmetic.
+SHIFTSTACK_CLONES void gradient_row(int n, const float* __restrict l, const float* __restrict r,
+                                    double hx, const float* __restrict u, const float* __restrict d,
+                                    double hy, bool vertical, double* __restrict g2) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double gx = (double(r[x]) - double(l[x])) / hx;
+    const double gy0 = (double(d[x]) - double(u[x])) / hy;
+    const double gy = vertical ? gy0 : 0.0;
+    const double g = gx * gx + gy * gy;
+    g2[x] += (g - g) == 0.0 ? g : 0.0;  // 0 where not finite
+  }
+}
+// The feature term's inverse denominator along a row: 1 / (k_f^2 max(tau, V_p, |grad_p|^2)), tau
+// scaled by the squared depth (z; 0 where it is not finite) for the depth group (z not null).
+// tau, V and the gradient are >= +0 and never NaN, so the order of the maxima does not matter.
+SHIFTSTACK_CLONES void denominator_row(int n, double tau0, double kf2, const float* __restrict z,
+                                       const float* __restrict fv, const double* __restrict g2,
+                                       float* __restrict inv) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    double tau = tau0;
+    if (z) {
+      const double zz = double(z[x]);
+      const double s = (zz - zz) == 0.0 ? zz * zz : 0.0;
+      tau = tau0 * s;
+    }
+    const double v = double(fv[x]);
+    const double m0 = tau < v ? v : tau;
+    const double m = m0 < g2[x] ? g2[x] : m0;
+    inv[x] = float(1.0 / (kf2 * m));
+  }
+}
+
 // Feature term of a pixel pair: the normalised distance (0 if the means are equal, 87 if one is
 // not finite), clamped below at 0 by the caller. inv: 1 / the centre's denominator, taken once
 // per centre pixel (a multiplication per pair instead of a division; a 0 denominator gives the
@@ -959,27 +993,36 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const int n = o.width(), h = o.height();
   const size_t tn = size_t(n) * h;
   const float kf2 = p.k_feature * p.k_feature, kc2 = p.k_colour * p.k_colour;
-  std::vector<float> fden[3];
+  Scratch<float> fden[3];
   const bool on[3] = {f.albedo, f.normal, f.depth};
-  for (int g = 0; g < 3; ++g) {
-    if (!on[g]) continue;
-    fden[g].assign(tn, 0.0f);
-    const int c0 = group_first(g), c1 = group_end(g);
-    for (int y = o.y0; y < o.y1; ++y)
-      for (int x = o.x0; x < o.x1; ++x) {
-        double g2 = 0;
-        for (int c = c0; c < c1; ++c)
-          g2 += gradient2([&](int xx, int yy) { return double(st.fm[c][st.idx(xx, yy)]); }, x, y,
-                          image);
-        const size_t i = st.idx(x, y);
-        double tau = p.tau;
-        if (g == 2) {
-          const double z = st.fm[6][i];
-          tau *= std::isfinite(z) ? z * z : 0.0;
+  {
+    // the columns whose horizontal neighbours are both inside the image: row loops; the others
+    // (at the image's left and right edges) one by one with gradient2
+    const int xi0 = std::max(o.x0, image.x0 + 1), xi1 = std::min(o.x1, image.x1 - 1);
+    std::vector<double> g2(size_t(n), 0.0);
+    for (int g = 0; g < 3; ++g) {
+      if (!on[g]) continue;
+      fden[g].resize(tn);
+      const int c0 = group_first(g), c1 = group_end(g);
+      for (int y = o.y0; y < o.y1; ++y) {
+        const int ya = std::max(image.y0, y - 1), yb = std::min(image.y1 - 1, y + 1);
+        std::fill(g2.begin(), g2.end(), 0.0);
+        for (int c = c0; c < c1; ++c) {
+          const float* fm = st.fm[c].data();
+          if (xi0 < xi1)
+            gradient_row(xi1 - xi0, fm + st.idx(xi0 - 1, y), fm + st.idx(xi0 + 1, y), 2.0,
+                         fm + st.idx(xi0, ya), fm + st.idx(xi0, yb), double(yb - ya),
+                         image.height() > 1, g2.data() + (xi0 - o.x0));
+          for (int x = o.x0; x < o.x1; ++x)
+            if (x < xi0 || x >= xi1)
+              g2[size_t(x - o.x0)] += gradient2(
+                  [&](int xx, int yy) { return double(st.fm[c][st.idx(xx, yy)]); }, x, y, image);
         }
-        const double d = double(kf2) * std::max({tau, double(st.fv[g][i]), g2});
-        fden[g][size_t(y - o.y0) * n + (x - o.x0)] = float(1.0 / d);  // feature_term's inv
+        const size_t i = st.idx(o.x0, y);
+        denominator_row(n, p.tau, double(kf2), g == 2 ? st.fm[6].data() + i : nullptr,
+                        st.fv[g].data() + i, g2.data(), fden[g].data() + size_t(y - o.y0) * n);
       }
+    }
   }
 
   // Spatial terms: per (pass, offset) for constant shifts; per-pixel shifts over the window.
