@@ -26,6 +26,7 @@ using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
 using detail::kMaxWeightBytes;
+using detail::ratio_row;
 using detail::Scratch;
 using detail::spatial_weight;
 
@@ -187,11 +188,12 @@ SHIFTSTACK_CLONES void variance_row(int n, const float* __restrict ss, const flo
   }
 }
 
-// The feature rows of compute_stats: sum of the passes' samples, their mean, the squared
-// deviations from it, and the variance of the mean added where finite.
-SHIFTSTACK_CLONES void feature_sum_row(int n, const float* __restrict pc, float* __restrict sum) {
-  for (int x = 0; x < n; ++x) sum[x] += pc[x];  // [vectorised]
+// o[x] += a[x] along a row (vectorised).
+SHIFTSTACK_CLONES void add_row(int n, const float* __restrict a, float* __restrict o) {
+  for (int x = 0; x < n; ++x) o[x] += a[x];  // [vectorised]
 }
+// The feature rows of compute_stats (their sums: add_row): the mean, the squared deviations from
+// it, and the variance of the mean added where finite.
 SHIFTSTACK_CLONES void feature_mean_row(int n, const float* __restrict sum, float k,
                                         float* __restrict m) {
   for (int x = 0; x < n; ++x) m[x] = sum[x] / k;  // [vectorised]
@@ -265,7 +267,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       // +inf (sky) makes the mean +inf.
       std::fill(sum.begin(), sum.end(), 0.0f);
       for (int j = 0; j < K; ++j)
-        feature_sum_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), sum.data());
+        add_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), sum.data());
       float* m = s.fm[i].data() + row0;
       feature_mean_row(n, sum.data(), float(K), m);
       std::fill(ss.begin(), ss.end(), 0.0f);
@@ -287,15 +289,6 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
     const float in = known * shares_variance(tp[x], vp[x], tq[x], v);
     sum[x] += in * (v > 0.0f ? v : 0.0f);
     cnt[x] += in;
-  }
-}
-
-// o = s / c where c > 0, else `none` (the division is done everywhere, so it vectorises).
-SHIFTSTACK_CLONES void ratio_row(int n, const float* __restrict s, const float* __restrict c,
-                                 float none, float* __restrict o) {
-  for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float q = s[x] / c[x];
-    o[x] = c[x] > 0.0f ? q : none;
   }
 }
 
@@ -756,11 +749,6 @@ void mean_colour(const std::vector<PassView>& passes, const Region& r, float* co
   }
 }
 
-// o[x] += a[x] along a row (vectorised).
-SHIFTSTACK_CLONES void add_row(int n, const float* __restrict a, float* __restrict o) {
-  for (int x = 0; x < n; ++x) o[x] += a[x];  // [vectorised]
-}
-
 // Sums of `planes` planes e (over region src, row-major, one after the other) over the (2S + 1)^2
 // pixels around each pixel of dst that lie in src (src must hold every such pixel inside the
 // image), into out (planes of dst's size): along rows, then columns, each in ascending order, so
@@ -831,7 +819,8 @@ SHIFTSTACK_CLONES void candidate_errors_row(int n, const float* __restrict u0,
     eb[x] += rel_err2(b0[x], b1[x]) + rel_err2(b1[x], b0[x]);
   }
 }
-// blend_beta along a row (its arithmetic, with gamma and slope as FilterParams gives them).
+// blend_beta along a row (its arithmetic, with gamma and slope as FilterParams gives them; the
+// plain reference keeps blend_beta).
 SHIFTSTACK_CLONES void beta_row(int n, float gamma, float slope, const float* __restrict ea,
                                 const float* __restrict eb, float* __restrict beta) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
@@ -1539,7 +1528,7 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
     std::vector<float> sums(2 * bn);
     window_sums(2, e1.data(), bb, big, S, sums.data());
     beta1.resize(bn);
-    for (size_t i = 0; i < bn; ++i) beta1[i] = blend_beta(p, sums[i], sums[bn + i]);
+    beta_row(int(bn), p.blend_gamma, p.blend_slope, sums.data(), sums.data() + bn, beta1.data());
   }
 
   // B over big: per half (2: both) its LDR value and its sum of weights.

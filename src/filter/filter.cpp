@@ -671,7 +671,8 @@ void copy_colour(const PassView& pass, const TileOut& out) {
 namespace {
 // average_tile's rows: each pass's finite colour samples (finite3) summed and counted, as 0/1
 // selects (the sums start at +0 and so never become -0: adding +0 leaves them as skipping does),
-// then the means, 0 where there is none. Same bits as the per-pixel loop, and they vectorise.
+// then the means (detail::ratio_row), 0 where there is none. Same bits as the per-pixel loop, and
+// they vectorise.
 SHIFTSTACK_CLONES void average_add_row(int n, const float* __restrict r, const float* __restrict g,
                                        const float* __restrict b, float* __restrict s0,
                                        float* __restrict s1, float* __restrict s2,
@@ -683,13 +684,6 @@ SHIFTSTACK_CLONES void average_add_row(int n, const float* __restrict r, const f
     s1[x] += ok ? g[x] : 0.0f;
     s2[x] += ok ? b[x] : 0.0f;
     cnt[x] += ok ? 1.0f : 0.0f;
-  }
-}
-SHIFTSTACK_CLONES void average_out_row(int n, const float* __restrict s,
-                                       const float* __restrict cnt, float* __restrict o) {
-  for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float q = s[x] / cnt[x];
-    o[x] = cnt[x] > 0.0f ? q : 0.0f;
   }
 }
 }  // namespace
@@ -708,7 +702,7 @@ void average_tile(const std::vector<PassView>& passes, const TileOut& out) {
       average_add_row(n, v.row(Channel::R, y) + off, v.row(Channel::G, y) + off,
                       v.row(Channel::B, y) + off, sum[0], sum[1], sum[2], cnt);
     }
-    for (int c = 0; c < 3; ++c) average_out_row(n, sum[c], cnt, out.row(c, y));
+    for (int c = 0; c < 3; ++c) detail::ratio_row(n, sum[c], cnt, 0.0f, out.row(c, y));
   }
 }
 

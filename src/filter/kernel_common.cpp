@@ -33,6 +33,14 @@ bool group_constant(const std::vector<PassView>& passes, const Region& win, Chan
   return true;
 }
 
+SHIFTSTACK_CLONES void ratio_row(int n, const float* __restrict s, const float* __restrict c,
+                                 float none, float* __restrict o) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = s[x] / c[x];
+    o[x] = c[x] > 0.0f ? q : none;
+  }
+}
+
 ShiftPlanes::ShiftPlanes(const std::vector<PassView>& passes, const Region& window) : win(window) {
   for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
   if (!per_pixel) return;

@@ -106,6 +106,10 @@ inline float log1p_pos(float x) {
   return x < std::numeric_limits<float>::infinity() ? r : x;
 }
 
+// o = s / c where c > 0, else `none`, along a row (the division is done everywhere, so it
+// vectorises; kernel_common.cpp).
+void ratio_row(int n, const float* s, const float* c, float none, float* o);
+
 // Weights below exp(-kMaxArg) ~ 1e-26 are 0: the products of smaller ones with a sample go
 // denormal, which costs a microcode assist per operation (kernels run with IEEE denormals).
 inline constexpr float kMaxArg = 60.0f;
