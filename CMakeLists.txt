@@ -47,7 +47,7 @@ find_package(TBB CONFIG REQUIRED)
 find_package(embree 3 CONFIG REQUIRED)
 find_package(glm CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
-# ZIP pass chunks: libdeflate inflates 2-3x faster than zlib (src/stream/zip_chunk.h)
+# ZIP pass chunks: libdeflate inflates 2-3x faster than zlib (src/stream/exr_chunk.h)
 pkg_check_modules(libdeflate REQUIRED IMPORTED_TARGET libdeflate)
 find_package(PNG REQUIRED)  # previews; see src/stream/pass_io.cpp for why not OpenImageIO
 find_package(nlohmann_json CONFIG REQUIRED)

@@ -2,6 +2,7 @@
 #include <sys/mount.h>
 #include <unistd.h>
 
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <random>
@@ -9,17 +10,19 @@
 #include <ImfChannelList.h>
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
+#include <ImfInputFile.h>
 #include <ImfOutputFile.h>
 #include <ImfStdIO.h>
 #include <half.h>
+#include <openexr.h>
 #include <sys/wait.h>
 
 #include "core/error.h"
+#include "exr_chunk.h"
 #include "stream/atomic_file.h"
 #include "stream/band_cache.h"
 #include "stream/pass_io.h"
 #include "test_util.h"
-#include "zip_chunk.h"
 
 using namespace shiftstack;
 using namespace shiftstack::stream;
@@ -501,7 +504,7 @@ TEST(PassIo, DamagedChunkDataIsAnErrorNamingTheFile) {
 }
 
 // ZIP and ZIPS chunks that deflate shrinks go through libdeflate and the predictor / merge of
-// zip_chunk.cpp (random floats would be stored raw and test neither).
+// exr_chunk.cpp (random floats would be stored raw and test neither).
 TEST(PassIo, CompressedZipChunksDecodeTheValuesWritten) {
   testutil::TempDir dir;
   const int W = 37, H = 53;
@@ -557,6 +560,140 @@ TEST(PassIo, ZipSplitAndPredictorMatchTheDefinitionAtEveryLength) {
     shiftstack::stream::detail::split_and_predict(in.data(), n, got.data());
     ASSERT_EQ(got, want) << "n = " << n;
   }
+}
+
+// OpenEXR's RLE as its encoders (ImfRle, OpenEXRCore) write it, one byte at a time: the oracle
+// for the SSE2 encoder.
+std::vector<uint8_t> plain_rle(const std::vector<uint8_t>& t) {
+  std::vector<uint8_t> out;
+  size_t i = 0;
+  const size_t n = t.size();
+  while (i < n) {
+    size_t j = i + 1;
+    while (j < n && t[j] == t[i] && j - i < 128) ++j;
+    if (j - i >= 3) {
+      out.push_back(uint8_t(j - i - 1));
+      out.push_back(t[i]);
+      i = j;
+      continue;
+    }
+    while (j < n && j - i < 127 && !(j + 2 < n && t[j] == t[j + 1] && t[j + 1] == t[j + 2])) ++j;
+    out.push_back(uint8_t(-int(j - i)));
+    out.insert(out.end(), t.begin() + long(i), t.begin() + long(j));
+    i = j;
+  }
+  return out;
+}
+
+TEST(PassIo, RleRunsAreOpenExrsChoiceAtEveryLengthAndPattern) {
+  std::mt19937 rng(9);
+  std::vector<std::vector<uint8_t>> cases;
+  for (size_t n : {1, 2, 3, 4, 5, 17, 18, 19, 127, 128, 129, 130, 255, 256, 257, 1000})
+    for (int kind = 0; kind < 4; ++kind) {
+      std::vector<uint8_t> t(n);
+      for (size_t k = 0; k < n; ++k)
+        t[k] = kind == 0   ? uint8_t(rng())                   // noise: literals only
+               : kind == 1 ? uint8_t(7)                       // one run
+               : kind == 2 ? uint8_t(rng() % 2)               // short runs everywhere
+                           : uint8_t((k / (1 + k % 5)) % 3);  // runs of 1-5 around 3
+      cases.push_back(t);
+    }
+  // Runs of every length 1-300 between noise, and runs of 3 at every offset of a 16-byte block.
+  std::vector<uint8_t> t;
+  for (size_t len = 1; len <= 300; ++len) {
+    t.insert(t.end(), len, uint8_t(len));
+    for (int k = 0; k < int(len % 37); ++k) t.push_back(uint8_t(rng()));
+  }
+  cases.push_back(t);
+  for (size_t at = 0; at < 40; ++at) {
+    std::vector<uint8_t> u(150);
+    for (size_t k = 0; k < u.size(); ++k) u[k] = uint8_t(k * 2 + 1);
+    u[at] = u[at + 1] = u[at + 2] = 0;
+    cases.push_back(u);
+    u.resize(at + 3);  // the run at the very end
+    cases.push_back(u);
+  }
+  for (const auto& c : cases) {
+    const std::vector<uint8_t> want = plain_rle(c);
+    std::vector<uint8_t> got(want.size() + 129, 0xCD);
+    const size_t n =
+        shiftstack::stream::detail::rle_runs(c.data(), c.size(), got.data(), want.size() + 1);
+    got.resize(n);
+    ASSERT_EQ(got, want) << "n = " << c.size();
+  }
+}
+
+// The writer's RLE chunks are the bytes OpenEXR writes for the same pixels (Imf::OutputFile,
+// its own encoder; compared chunk by chunk, raw), and OpenEXR decodes them to the same bits.
+TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
+  testutil::TempDir dir;
+  const int W = 301, H = 23;
+  std::mt19937 rng(4);
+  std::vector<float> px(size_t(W) * H * 3);
+  for (int c = 0; c < 3; ++c)
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        float& v = px[(size_t(c) * H + size_t(y)) * W + size_t(x)];
+        v = x < 100   ? 0.0f                                                // runs
+            : x < 200 ? float(x / 7) * 0.5f + float(c)                      // steps
+                      : std::uniform_real_distribution<float>(0, 2)(rng);   // noise
+        if (y == 5) v = 1.0f;                                               // all runs
+        if (y == 17) v = std::uniform_real_distribution<float>(0, 2)(rng);  // stored raw
+      }
+  const char* names[] = {"B", "G", "R"};  // the file's (sorted) channel order
+  {
+    ExrWriter w(dir / "ours.exr", W, H, {"B", "G", "R"}, Compression::Rle, {});
+    const float* planes[3] = {px.data(), px.data() + size_t(W) * H, px.data() + 2 * size_t(W) * H};
+    w.write_rows(0, 11, planes, W);
+    const float* rest[3] = {planes[0] + 11 * W, planes[1] + 11 * W, planes[2] + 11 * W};
+    w.write_rows(11, H, rest, W);
+    w.commit();
+  }
+  {
+    Imf::Header h(W, H);
+    h.compression() = Imf::RLE_COMPRESSION;
+    Imf::FrameBuffer fb;
+    for (int c = 0; c < 3; ++c) {
+      h.channels().insert(names[c], Imf::Channel(Imf::FLOAT));
+      fb.insert(names[c], Imf::Slice(Imf::FLOAT, (char*)(px.data() + size_t(c) * W * H),
+                                     sizeof(float), sizeof(float) * W));
+    }
+    Imf::OutputFile out((dir / "imf.exr").c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writePixels(H);
+  }
+  auto chunks = [&](const std::string& path) {
+    exr_context_t ctx = nullptr;
+    exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
+    EXPECT_EQ(exr_start_read(&ctx, path.c_str(), &init), EXR_ERR_SUCCESS) << path;
+    std::vector<std::vector<uint8_t>> all;
+    for (int y = 0; y < H; ++y) {
+      exr_chunk_info_t ci;
+      EXPECT_EQ(exr_read_scanline_chunk_info(ctx, 0, y, &ci), EXR_ERR_SUCCESS);
+      std::vector<uint8_t> b(ci.packed_size);
+      EXPECT_EQ(exr_read_chunk(ctx, 0, &ci, b.data()), EXR_ERR_SUCCESS);
+      all.push_back(b);
+    }
+    exr_finish(&ctx);
+    return all;
+  };
+  const auto ours = chunks(dir / "ours.exr"), imf = chunks(dir / "imf.exr");
+  int raw = 0, shrunk = 0;
+  for (int y = 0; y < H; ++y) {
+    ASSERT_EQ(ours[size_t(y)], imf[size_t(y)]) << "row " << y;
+    (ours[size_t(y)].size() < size_t(W) * 12 ? shrunk : raw) += 1;
+  }
+  EXPECT_GT(shrunk, 0);
+  EXPECT_GT(raw, 0);
+  Imf::InputFile in((dir / "ours.exr").c_str());
+  std::vector<float> got(px.size(), -1.0f);
+  Imf::FrameBuffer fb;
+  for (int c = 0; c < 3; ++c)
+    fb.insert(names[c], Imf::Slice(Imf::FLOAT, (char*)(got.data() + size_t(c) * W * H),
+                                   sizeof(float), sizeof(float) * W));
+  in.setFrameBuffer(fb);
+  in.readPixels(0, H - 1);
+  ASSERT_EQ(std::memcmp(got.data(), px.data(), px.size() * sizeof(float)), 0);
 }
 
 // Passes of other tools may be HALF (Blender can write them): ZIP chunks of HALF channels are not

@@ -1,7 +1,7 @@
 add_library(shiftstack_stream STATIC
   atomic_file.cpp
   pass_io.cpp
-  zip_chunk.cpp
+  exr_chunk.cpp
   render_job.cpp
   band_cache.cpp
   filter_job.cpp

@@ -29,8 +29,8 @@
 #include <vector>
 
 #include "core/error.h"
+#include "exr_chunk.h"
 #include "stream/atomic_file.h"
-#include "zip_chunk.h"
 
 namespace shiftstack::stream {
 
@@ -316,7 +316,8 @@ std::string pass_file_name(int index) {
 // ---- ExrWriter / PassWriter ---------------------------------------------------------------------
 
 // None, RLE, ZIPS and ZIP files are written with OpenEXRCore, one chunk at a time (ZIP chunks
-// deflated by libdeflate, zip_chunk.h): 2.4x zlib's speed for ZIP at the same size, and none of
+// deflated by libdeflate and RLE chunks encoded by exr_chunk.h: 2.4x zlib's speed for ZIP at the
+// same size, RLE several times Core's for the same bytes), and none of
 // Imf::OutputFile's per-value Xdr copies. PIZ goes through Imf::OutputFile. Both write through
 // FdOStream's descriptor, which records the first I/O error.
 struct ExrWriter::Impl {
@@ -332,6 +333,7 @@ struct ExrWriter::Impl {
   std::string last_error;  // Core's last message
   std::vector<int> order;  // Core's channel c is channels[order[c]]
   std::unique_ptr<detail::ZipChunkEncoder> zip;
+  std::unique_ptr<detail::RleChunkEncoder> rle;
   std::vector<float> pending;  // the rows of a chunk begun but not complete, channel by channel
   int pending_rows = 0;
   int chunk = 1;
@@ -390,19 +392,20 @@ void core_write_error(exr_const_context_t ctx, exr_result_t, const char* msg) {
     static_cast<ExrWriter::Impl*>(user)->last_error.assign(msg ? msg : "");
 }
 
-// Core's compress step for ZIP and ZIPS chunks, through the writer's ZipChunkEncoder; the
-// result stays the encoder's (compressed_alloc_size 0: Core does not free it), or the packed
-// bytes themselves where deflate does not shrink them.
-exr_result_t zip_compress(exr_encode_pipeline_t* e) {
-  auto* zip = static_cast<detail::ZipChunkEncoder*>(e->encoding_user_data);
-  const size_t n = zip->encode(e->packed_buffer, e->packed_bytes);
+// Core's compress step for ZIP, ZIPS and RLE chunks, through the writer's encoder (Enc:
+// ZipChunkEncoder or RleChunkEncoder); the result stays the encoder's (compressed_alloc_size 0:
+// Core does not free it), or the packed bytes themselves where the codec does not shrink them.
+template <class Enc>
+exr_result_t compress_with(exr_encode_pipeline_t* e) {
+  auto* enc = static_cast<Enc*>(e->encoding_user_data);
+  const size_t n = enc->encode(e->packed_buffer, e->packed_bytes);
   if (e->compressed_buffer && e->compressed_alloc_size > 0) return EXR_ERR_INVALID_ARGUMENT;
   e->compressed_alloc_size = 0;
   if (n == 0) {
     e->compressed_buffer = e->packed_buffer;
     e->compressed_bytes = e->packed_bytes;
   } else {
-    e->compressed_buffer = const_cast<uint8_t*>(zip->data());
+    e->compressed_buffer = const_cast<uint8_t*>(enc->data());
     e->compressed_bytes = n;
   }
   return EXR_ERR_SUCCESS;
@@ -432,9 +435,10 @@ void ExrWriter::Impl::encode_chunk(int cy, const float* const* planes, size_t st
     set_float_rows(ch, stride);
   }
   rv = exr_encoding_choose_default_routines(ctx, 0, &enc);
-  if (rv == EXR_ERR_SUCCESS && zip && enc.compress_fn) {
-    enc.compress_fn = &zip_compress;
-    enc.encoding_user_data = zip.get();
+  if (rv == EXR_ERR_SUCCESS && enc.compress_fn && (zip || rle)) {
+    enc.compress_fn =
+        zip ? &compress_with<detail::ZipChunkEncoder> : &compress_with<detail::RleChunkEncoder>;
+    enc.encoding_user_data = zip ? static_cast<void*>(zip.get()) : rle.get();
   }
   if (rv == EXR_ERR_SUCCESS) rv = exr_encoding_run(ctx, 0, &enc);
   if (rv != EXR_ERR_SUCCESS) write_failed(last_error);
@@ -500,6 +504,7 @@ ExrWriter::ExrWriter(const std::string& path, int width, int height,
       if (I.channels[i] == list->entries[c].name.str) I.order.push_back(int(i));
   if (I.order.size() != I.channels.size()) throw Error(path, "internal: duplicate channel names");
   if (is_zip(compression)) I.zip = std::make_unique<detail::ZipChunkEncoder>();
+  if (compression == Compression::Rle) I.rle = std::make_unique<detail::RleChunkEncoder>();
 }
 
 ExrWriter::~ExrWriter() {
@@ -912,7 +917,7 @@ struct PassReader::Impl {
   std::vector<float> scratch;  // one chunk of the channels asked for, for chunks partly asked for
   int scratch_chunk = INT32_MIN;  // the chunk (first row) scratch holds, for scratch_index
   std::vector<int> scratch_index;
-  // ZIP and ZIPS chunks: read whole by Core, inflated by libdeflate (zip_chunk.h; 2x Core's zlib)
+  // ZIP and ZIPS chunks: read whole by Core, inflated by libdeflate (exr_chunk.h; 2x Core's zlib)
   // and merged straight into the caller's rows, without Core's unpacked copy of the chunk
   // (docs/RESULTS.md, "Pass file compression"). Null for the other compressions.
   std::unique_ptr<detail::ZipChunkDecoder> zip;

@@ -1,7 +1,9 @@
-#include "zip_chunk.h"
+#include "exr_chunk.h"
 
 #include <libdeflate.h>
 
+#include <algorithm>
+#include <cstring>
 #include <new>
 
 #ifdef __SSE2__
@@ -139,6 +141,63 @@ size_t ZipChunkEncoder::encode(const void* in, size_t n) {
 
 size_t ZipChunkEncoder::buffer_bytes(size_t n) {
   return 2 * n + (size_t(1) << 20);
+}
+
+}  // namespace shiftstack::stream::detail
+
+namespace shiftstack::stream::detail {
+
+namespace {
+// The first p in [from, lim) where t[p] == t[p + 1] == t[p + 2] with p + 2 < n (where a run of 3
+// begins), or lim. Noisy floats leave runs rare, so this is where RLE's time goes.
+size_t next_run(const uint8_t* t, size_t from, size_t lim, size_t n) {
+  size_t p = from;
+#ifdef __SSE2__
+  for (; p < lim && p + 18 <= n; p += 16) {
+    const __m128i a = _mm_loadu_si128(reinterpret_cast<const __m128i*>(t + p));
+    const __m128i b = _mm_loadu_si128(reinterpret_cast<const __m128i*>(t + p + 1));
+    const __m128i c = _mm_loadu_si128(reinterpret_cast<const __m128i*>(t + p + 2));
+    const int m = _mm_movemask_epi8(_mm_and_si128(_mm_cmpeq_epi8(a, b), _mm_cmpeq_epi8(b, c)));
+    if (m) return std::min(lim, p + size_t(__builtin_ctz(unsigned(m))));
+  }
+#endif
+  for (; p < lim; ++p)
+    if (p + 2 < n && t[p] == t[p + 1] && t[p + 1] == t[p + 2]) return p;
+  return lim;
+}
+}  // namespace
+
+// OpenEXR's greedy choice: at i, the run of t[i] (at most 128 bytes) if it is 3 or longer, stored
+// as (length - 1, byte); else a literal from i up to where the next run of 3 begins, at most 127
+// bytes, stored as (-length, bytes).
+size_t rle_runs(const uint8_t* t, size_t n, uint8_t* out, size_t cap) {
+  size_t i = 0, o = 0;
+  while (i < n && o <= cap) {
+    const size_t run_end = std::min(n, i + 128);
+    size_t j = i + 1;
+    while (j < run_end && t[j] == t[i]) ++j;
+    if (j - i >= 3) {
+      out[o++] = uint8_t(j - i - 1);
+      out[o++] = t[i];
+      i = j;
+      continue;
+    }
+    const size_t end = next_run(t, j, std::min(n, i + 127), n);
+    out[o++] = uint8_t(-int(end - i));
+    std::memcpy(out + o, t + i, end - i);
+    o += end - i;
+    i = end;
+  }
+  return o;
+}
+
+size_t RleChunkEncoder::encode(const void* in, size_t n) {
+  if (n == 0) return 0;
+  tmp_.resize(n);
+  split_and_predict(static_cast<const uint8_t*>(in), n, tmp_.data());
+  out_.resize(n + 129);  // rle_runs stops once past n: the chunk is then stored raw
+  const size_t got = rle_runs(tmp_.data(), n, out_.data(), n);
+  return got < n ? got : 0;
 }
 
 }  // namespace shiftstack::stream::detail

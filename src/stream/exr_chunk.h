@@ -1,8 +1,10 @@
-// EXR's ZIP / ZIPS chunk codec (internal to the stream library): zlib data of the chunk's bytes
+// EXR chunk codecs (internal to the stream library). ZIP / ZIPS: zlib data of the chunk's bytes
 // split into even and odd halves with a delta predictor over them (OpenEXR's ImfZip), through
 // libdeflate, which inflates about 2x and deflates about 2.4x faster than zlib at the same size
 // (OpenEXR uses it itself from 3.2 on; Debian 12 has 3.1; docs/RESULTS.md, "Pass file
-// compression").
+// compression"). RLE: the same split and predictor, then runs, encoded with SSE2 searches for
+// where a run begins (OpenEXRCore 3.1 goes byte by byte: 6 % of a sweep's CPU writing noisy
+// previews; docs/RESULTS.md, "RLE previews").
 #pragma once
 
 #include <cstddef>
@@ -55,6 +57,24 @@ class ZipChunkEncoder {
   libdeflate_compressor* deflater_ = nullptr;
   std::vector<uint8_t> tmp_, out_;
 };
+
+class RleChunkEncoder {
+ public:
+  // Encodes n bytes as an RLE chunk: the bytes OpenEXR's own encoder writes (its greedy choice of
+  // runs of 3 to 128 equal bytes and literals of up to 127), returned as the size at data(), or 0
+  // where that would not be smaller than n (EXR then stores the chunk raw).
+  size_t encode(const void* in, size_t n);
+  const uint8_t* data() const { return out_.data(); }
+  // Memory held for chunks of n bytes, for memory plans: the predicted bytes and the output.
+  static size_t buffer_bytes(size_t n) { return 2 * n + 256; }
+
+ private:
+  std::vector<uint8_t> tmp_, out_;
+};
+
+// RLE's runs alone (exposed for its test): t's n bytes as runs and literals into out, stopping
+// once more than `cap` bytes are written; returns the bytes written (out holds cap + 129).
+size_t rle_runs(const uint8_t* t, size_t n, uint8_t* out, size_t cap);
 
 // ZIP's predictor undone in place (exposed for its test): t[i] += t[i - 1] - 128, in order.
 void undo_predictor(uint8_t* t, size_t n);
