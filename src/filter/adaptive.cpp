@@ -613,6 +613,80 @@ SHIFTSTACK_CLONES void accumulate_pass(int kS, int n, const float* w, float ws, 
   }
 }
 
+// One offset's inputs to accumulate_taps along a row: its weights and the pass's samples there
+// (from the first pixel of the range), and the spatial weight.
+struct Tap {
+  const float *w, *r, *g, *b;
+  float ws;
+};
+
+// accumulate_pass<0> for every offset of a row at once, where each of the pass's samples the
+// offsets read is finite: 16 (then 8) pixels at a time through all the offsets in order, the
+// sums held in registers instead of loaded and stored once per offset. The caller gives whole
+// groups of 8: a pixel's sums go offset by offset, each add waiting on the one before, so the
+// pixels of a group are what runs side by side (a lone pixel would run its 49 adds in a row). Per
+// pixel the same operations in the same order as accumulate_pass's, so the same bits: w ws times 1
+// is w ws, and a finite sample passes its mask unchanged, so neither mask is needed. (GCC vector
+// extensions: one AVX register per 8 floats in the AVX2 and AVX-512 clones, two SSE registers in
+// the default one.)
+typedef float v8 __attribute__((vector_size(32)));
+// (by reference: a vector passed by value in a function compiled without AVX changes the ABI)
+[[gnu::always_inline]] inline void load8(v8& v, const float* p) {
+  __builtin_memcpy(&v, p, sizeof v);
+}
+[[gnu::always_inline]] inline void store8(float* p, const v8& v) {
+  __builtin_memcpy(p, &v, sizeof v);
+}
+
+// accumulate_taps for G groups of 8 pixels side by side from column x.
+template <int G>
+[[gnu::always_inline]] inline void accumulate_taps_t(int x, int taps, const Tap* t,
+                                                     const float* const (&m)[3],
+                                                     float* const (&sums)[4]) {
+  v8 a[4][G];
+  for (int s = 0; s < 4; ++s)
+    for (int g = 0; g < G; ++g) load8(a[s][g], sums[s] + x + 8 * g);
+  for (int k = 0; k < taps; ++k) {
+    const Tap& q = t[k];
+    v8 wt[G];
+    for (int g = 0; g < G; ++g) {
+      load8(wt[g], q.w + x + 8 * g);
+      wt[g] *= q.ws;
+    }
+    const float* const c[3] = {q.r, q.g, q.b};
+    for (int ch = 0; ch < 3; ++ch)
+      for (int g = 0; g < G; ++g) {
+        v8 mv, cv;
+        load8(mv, m[ch] + x + 8 * g);
+        load8(cv, c[ch] + x + 8 * g);
+        a[ch][g] += wt[g] * (mv - cv);
+      }
+    for (int g = 0; g < G; ++g) a[3][g] += wt[g];
+  }
+  for (int s = 0; s < 4; ++s)
+    for (int g = 0; g < G; ++g) store8(sums[s] + x + 8 * g, a[s][g]);
+}
+
+SHIFTSTACK_CLONES void accumulate_taps(int n, int taps, const Tap* t, const float* mp0,
+                                       const float* mp1, const float* mp2, float* nr, float* ng,
+                                       float* nb, float* den) {
+  const float* const m[3] = {mp0, mp1, mp2};
+  float* const sums[4] = {nr, ng, nb, den};
+  int x = 0;
+  // 16 pixels at a time where there are: two chains of dependent adds per sum in flight
+  for (; x + 16 <= n; x += 16) accumulate_taps_t<2>(x, taps, t, m, sums);
+  for (; x + 8 <= n; x += 8) accumulate_taps_t<1>(x, taps, t, m, sums);
+  for (; x < n; ++x)  // (callers give whole groups of 8)
+    for (int k = 0; k < taps; ++k) {
+      const Tap& q = t[k];
+      const float wt = q.w[x] * q.ws;
+      nr[x] += wt * (mp0[x] - q.r[x]);
+      ng[x] += wt * (mp1[x] - q.g[x]);
+      nb[x] += wt * (mp2[x] - q.b[x]);
+      den[x] += wt;
+    }
+}
+
 // Per half of the passes (h = pass index & 1) over a region: the sum of the passes' capped
 // estimates (ldr: exposure applied, each capped as p.fold_cap says; their mean clamped to 1 is
 // the half's A) and how many passes gave one (used); and the mean colour (HDR; its LDR is the
@@ -1047,7 +1121,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const float kvar = p.k_var;
 
   // Centre means over the tile, contiguous rows.
-  Scratch<float> mp(3 * tn);
+  // (8 floats more: accumulate_taps reads whole groups of 8 columns, past the last row's end)
+  Scratch<float> mp(3 * tn + 8);
   for (int c = 0; c < 3; ++c)
     for (int y = o.y0; y < o.y1; ++y)
       std::copy_n(st.m[c].data() + st.idx(o.x0, y), n, mp.data() + c * tn + size_t(y - o.y0) * n);
@@ -1057,7 +1132,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const int pw = pr.width(), ph = pr.height();
   // Scratch: not zero-filled; what is not written below is filled where it is read.
   Scratch<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
-      hv(size_t(n) * ph), wall(size_t(D) * D * tn), wscratch(size_t(2) * n);
+      hv(size_t(n) * ph), wall(size_t(D) * D * tn + 8), wscratch(size_t(2) * n);
   // A. one weight per pixel pair and offset, shared by every pass
   for (int dy = -R; dy <= R; ++dy)
     for (int dx = -R; dx <= R; ++dx) {
@@ -1089,10 +1164,18 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       // 3. one weight per pixel pair
       float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
       for (int y = o.y0; y < o.y1; ++y) {
-        // only pixel pairs inside the image: B below reads no others
+        // only pixel pairs inside the image; in rows whose neighbours are inside the image, 0
+        // for the pairs whose neighbour is not (B's accumulate_taps reads them, times a sample
+        // of 0 beside the image; nothing reads the rows whose neighbours are all outside)
         float* w = wrow + size_t(y - o.y0) * n;
         const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
-        if (y + dy < image.y0 || y + dy >= image.y1 || xa >= xb) continue;
+        if (y + dy < image.y0 || y + dy >= image.y1) continue;
+        if (xa >= xb) {
+          std::fill_n(w, n, 0.0f);
+          continue;
+        }
+        std::fill(w, w + (xa - o.x0), 0.0f);
+        std::fill(w + (xb - o.x0), w + n, 0.0f);
         const int lx = xa - o.x0, ly = y - o.y0;
         const size_t ip = st.idx(xa, y), iq = st.idx(xa + dx, y + dy);
         const size_t ti = size_t(ly) * n + lx;
@@ -1130,43 +1213,100 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const float E = p.exposure;
   const bool median = p.fold_cap == FoldCap::Median;
   Acc acc;
+  // accumulate_taps where the shifts are constant and every sample the window reads is finite.
+  // It takes whole groups of 8 columns (nb: the last group's extra sums are thrown away; mp and
+  // wall have 8 floats to spare past the last row for them). A tile whose window (so widened)
+  // reaches past the image's left or right edge reads each pass's rows through copies with 0
+  // beside the image (padw floats per row: a row per channel and offset row), where the weights
+  // are 0 (step A.3): w 0 times that 0 adds +0 to sums that are never -0, the same bits as
+  // leaving the pair out as accumulate_pass does, given finite means (checked).
+  bool blocked = kS == 0;
+  for (int y = win.y0; y < win.y1 && blocked; ++y)
+    for (int x = win.x0; x < win.x1; ++x) blocked = blocked && st.cnt[st.idx(x, y)] == float(K);
+  const int nb = (n + 7) / 8 * 8;
+  const bool padded = blocked && (o.x0 - R < image.x0 || o.x0 + nb + R > image.x1);
+  for (size_t i = 0; padded && blocked && i < 3 * tn; ++i)
+    blocked = blocked && (mp[i] - mp[i]) == 0.0f;
+  const int padw = nb + 2 * R;
+  Scratch<float> pad(padded && blocked ? size_t(3) * D * padw : 0);
+  std::vector<Tap> taps;
+  taps.reserve(size_t(D) * D);
   const size_t halves = sums ? 2 : 1;  // per half of the passes, or all in one sum
   std::vector<float> ldr_all(halves * 3 * tn, 0.0f), used_all(halves * tn, 0.0f);
   Scratch<float> est(median ? size_t(K) * 3 * tn : 0), own(median ? 0 : 3 * tn);  // fold_pass
   std::vector<float> top(median ? 3 * tn : 0, 0.0f);
-  for (int j = 0; j < K; ++j) {
-    const PassView& v = passes[j];
-    float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0);
-    float* used = used_all.data() + (sums ? size_t(j & 1) * tn : 0);
-    acc.reset(tn);
-    // Row by row, every offset of a row before the next row (the offsets in the same order for
-    // every pixel, so the same sums as offset by offset over the tile), so that the row's
-    // accumulators stay in the L1 cache across the offsets.
-    for (int y = o.y0; y < o.y1; ++y)
-      for (int dy = -R; dy <= R; ++dy)
-        for (int dx = -R; dx <= R; ++dx) {
-          const float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
+  // Row by row, and each pass's sums over a row before the next pass's (the offsets in the same
+  // order for every pixel and the passes folded in the same order, so the same values as pass by
+  // pass over the whole tile): the row's weights for every offset (D^2 rows of n floats) stay in
+  // the L1 or L2 cache across the passes, and a pass's sums in registers (accumulate_taps) or L1
+  // (accumulate_pass, offset by offset) across the offsets.
+  for (int y = o.y0; y < o.y1; ++y) {
+    const size_t row = size_t(y - o.y0) * n;
+    for (int j = 0; j < K; ++j) {
+      const PassView& v = passes[j];
+      float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0) + row;
+      float* used = used_all.data() + (sums ? size_t(j & 1) * tn : 0) + row;
+      acc.reset(size_t(blocked ? nb : n));
+      if (blocked) {
+        taps.clear();
+        for (int dy = -R; dy <= R; ++dy) {
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;
-          const int xa = std::max(o.x0, image.x0 - dx), xb = std::min(o.x1, image.x1 - dx);
-          if (xa >= xb) continue;
-          const size_t ti = size_t(y - o.y0) * n + (xa - o.x0);
-          const int off = xa + dx - v.x_origin;
-          const float* sxp = per_pixel ? planes.x(j, xa + dx, yq) : nullptr;
-          const float* syp = per_pixel ? planes.y(j, xa + dx, yq) : nullptr;
-          accumulate_pass(kS, xb - xa, wrow + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
-                          float(dx), float(dy), sxp, syp, inv_2s2, mp.data() + ti,
-                          mp.data() + tn + ti, mp.data() + 2 * tn + ti, v.row(Channel::R, yq) + off,
-                          v.row(Channel::G, yq) + off, v.row(Channel::B, yq) + off,
-                          acc.nr.data() + ti, acc.ng.data() + ti, acc.nb.data() + ti,
-                          acc.den.data() + ti);
+          const float* rgb[3];
+          int at = o.x0 - v.x_origin;  // where column 0's offset-0 sample is in rgb
+          for (int c = 0; c < 3; ++c) rgb[c] = v.row(channel_at(c), yq);
+          if (padded) {  // columns o.x0 - R .. o.x0 + nb + R of the row, 0 outside the image
+            const int x0 = o.x0 - R, xi0 = std::max(image.x0, x0),
+                      xi1 = std::min(image.x1, o.x0 + nb + R);
+            for (int c = 0; c < 3; ++c) {
+              float* d = pad.data() + (size_t(c) * D + size_t(dy + R)) * padw;
+              std::fill(d, d + (xi0 - x0), 0.0f);
+              std::copy(rgb[c] + (xi0 - v.x_origin), rgb[c] + (xi1 - v.x_origin), d + (xi0 - x0));
+              std::fill(d + (xi1 - x0), d + padw, 0.0f);
+              rgb[c] = d;
+            }
+            at = R;
+          }
+          for (int dx = -R; dx <= R; ++dx)
+            taps.push_back(Tap{wall.data() + size_t((dy + R) * D + (dx + R)) * tn + row,
+                               rgb[0] + (at + dx), rgb[1] + (at + dx), rgb[2] + (at + dx),
+                               wg[(size_t(j) * D + (dy + R)) * D + (dx + R)]});
         }
-    // the estimates: this pass's planes for the median cap, else planes reused by every pass
-    float* e = median ? est.data() + size_t(j) * 3 * tn : own.data();
-    fold_pass(int(tn), E, mp.data(), mp.data() + tn, mp.data() + 2 * tn, acc.nr.data(),
-              acc.ng.data(), acc.nb.data(), acc.den.data(), used, ldr, ldr + tn, ldr + 2 * tn, e,
-              e + tn, e + 2 * tn);
-    if (median) top_row(int(3 * tn), e, top.data());
+        accumulate_taps(nb, int(taps.size()), taps.data(), mp.data() + row, mp.data() + tn + row,
+                        mp.data() + 2 * tn + row, acc.nr.data(), acc.ng.data(), acc.nb.data(),
+                        acc.den.data());
+      } else {
+        for (int dy = -R; dy <= R; ++dy) {
+          const int yq = y + dy;
+          if (yq < image.y0 || yq >= image.y1) continue;
+          for (int dx = -R; dx <= R; ++dx) {
+            // the tile's columns [a, b) whose neighbours at this offset are inside the image
+            const int a = std::max(o.x0, image.x0 - dx) - o.x0,
+                      b = std::min(o.x1, image.x1 - dx) - o.x0;
+            if (a >= b) continue;
+            const float* wrow = wall.data() + size_t((dy + R) * D + (dx + R)) * tn;
+            const size_t ti = row + size_t(a);
+            const int off = o.x0 + a + dx - v.x_origin;
+            const float* sxp = per_pixel ? planes.x(j, o.x0 + a + dx, yq) : nullptr;
+            const float* syp = per_pixel ? planes.y(j, o.x0 + a + dx, yq) : nullptr;
+            accumulate_pass(kS, b - a, wrow + ti, wg[(size_t(j) * D + (dy + R)) * D + (dx + R)],
+                            float(dx), float(dy), sxp, syp, inv_2s2, mp.data() + ti,
+                            mp.data() + tn + ti, mp.data() + 2 * tn + ti,
+                            v.row(Channel::R, yq) + off, v.row(Channel::G, yq) + off,
+                            v.row(Channel::B, yq) + off, acc.nr.data() + a, acc.ng.data() + a,
+                            acc.nb.data() + a, acc.den.data() + a);
+          }
+        }
+      }
+      // the estimates: this pass's planes for the median cap, else planes reused by every pass
+      float* e = (median ? est.data() + size_t(j) * 3 * tn : own.data()) + row;
+      fold_pass(n, E, mp.data() + row, mp.data() + tn + row, mp.data() + 2 * tn + row,
+                acc.nr.data(), acc.ng.data(), acc.nb.data(), acc.den.data(), used, ldr, ldr + tn,
+                ldr + 2 * tn, e, e + tn, e + 2 * tn);
+      if (median)
+        for (int c = 0; c < 3; ++c)
+          top_row(n, e + size_t(c) * tn, top.data() + size_t(c) * tn + row);
+    }
   }
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
