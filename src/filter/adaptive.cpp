@@ -386,12 +386,19 @@ inline float feature_term(float d2, bool equal, bool finite, float vp, float vq,
 }
 
 struct Acc {
-  std::vector<float> nr, ng, nb, den;
+  Scratch<float> nr, ng, nb, den;
+  void resize(size_t n) {
+    nr.resize(n);
+    ng.resize(n);
+    nb.resize(n);
+    den.resize(n);
+  }
   void reset(size_t n) {
-    nr.assign(n, 0.0f);
-    ng.assign(n, 0.0f);
-    nb.assign(n, 0.0f);
-    den.assign(n, 0.0f);
+    resize(n);
+    std::fill_n(nr.data(), n, 0.0f);
+    std::fill_n(ng.data(), n, 0.0f);
+    std::fill_n(nb.data(), n, 0.0f);
+    std::fill_n(den.data(), n, 0.0f);
   }
 };
 
@@ -511,8 +518,11 @@ SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict 
                                    float* __restrict w) {
   float* __restrict sd = scratch;
   float* __restrict sv = scratch + n;
-  for (int x = 0; x < n; ++x) sd[x] = sv[x] = 0.0f;
-  for (int t = 0; t < r.taps; ++t) {
+  for (int x = 0; x < n; ++x) {  // [vectorised] the first tap onto 0, as a sum from 0 would
+    sd[x] = 0.0f + r.hd[x];
+    sv[x] = 0.0f + r.hv[x];
+  }
+  for (int t = 1; t < r.taps; ++t) {
     const float* __restrict a = r.hd + size_t(t) * r.hstride;
     const float* __restrict b = r.hv + size_t(t) * r.hstride;
     for (int x = 0; x < n; ++x) {  // [vectorised]
@@ -620,15 +630,15 @@ struct Tap {
   float ws;
 };
 
-// accumulate_pass<0> for every offset of a row at once, where each of the pass's samples the
-// offsets read is finite: 16 (then 8) pixels at a time through all the offsets in order, the
-// sums held in registers instead of loaded and stored once per offset. The caller gives whole
-// groups of 8: a pixel's sums go offset by offset, each add waiting on the one before, so the
-// pixels of a group are what runs side by side (a lone pixel would run its 49 adds in a row). Per
-// pixel the same operations in the same order as accumulate_pass's, so the same bits: w ws times 1
-// is w ws, and a finite sample passes its mask unchanged, so neither mask is needed. (GCC vector
-// extensions: one AVX register per 8 floats in the AVX2 and AVX-512 clones, two SSE registers in
-// the default one.)
+// accumulate_pass<0> for every offset of a row at once, into sums that start at +0 (written whole),
+// where each of the pass's samples the offsets read is finite: 16 (then 8) pixels at a time through
+// all the offsets in order, the sums held in registers instead of loaded and stored once per
+// offset. The caller gives whole groups of 8: a pixel's sums go offset by offset, each add waiting
+// on the one before, so the pixels of a group are what runs side by side (a lone pixel would run
+// its 49 adds in a row). Per pixel the same operations in the same order as accumulate_pass's, so
+// the same bits: w ws times 1 is w ws, and a finite sample passes its mask unchanged, so neither
+// mask is needed. (GCC vector extensions: one AVX register per 8 floats in the AVX2 and AVX-512
+// clones, two SSE registers in the default one.)
 typedef float v8 __attribute__((vector_size(32)));
 // (by reference: a vector passed by value in a function compiled without AVX changes the ABI)
 [[gnu::always_inline]] inline void load8(v8& v, const float* p) {
@@ -645,7 +655,7 @@ template <int G>
                                                      float* const (&sums)[4]) {
   v8 a[4][G];
   for (int s = 0; s < 4; ++s)
-    for (int g = 0; g < G; ++g) load8(a[s][g], sums[s] + x + 8 * g);
+    for (int g = 0; g < G; ++g) a[s][g] = v8{} + 0.0f;  // +0, as accumulate_pass's sums start
   for (int k = 0; k < taps; ++k) {
     const Tap& q = t[k];
     v8 wt[G];
@@ -676,7 +686,8 @@ SHIFTSTACK_CLONES void accumulate_taps(int n, int taps, const Tap* t, const floa
   // 16 pixels at a time where there are: two chains of dependent adds per sum in flight
   for (; x + 16 <= n; x += 16) accumulate_taps_t<2>(x, taps, t, m, sums);
   for (; x + 8 <= n; x += 8) accumulate_taps_t<1>(x, taps, t, m, sums);
-  for (; x < n; ++x)  // (callers give whole groups of 8)
+  for (; x < n; ++x) {  // (callers give whole groups of 8)
+    nr[x] = ng[x] = nb[x] = den[x] = 0.0f;
     for (int k = 0; k < taps; ++k) {
       const Tap& q = t[k];
       const float wt = q.w[x] * q.ws;
@@ -685,6 +696,7 @@ SHIFTSTACK_CLONES void accumulate_taps(int n, int taps, const Tap* t, const floa
       nb[x] += wt * (mp2[x] - q.b[x]);
       den[x] += wt;
     }
+  }
 }
 
 // Per half of the passes (h = pass index & 1) over a region: the sum of the passes' capped
@@ -1138,24 +1150,28 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     for (int dx = -R; dx <= R; ++dx) {
       // 1. colour distance of each pixel pair (x, x + offset) over the grown tile (written
       // whole, but for pairs with a pixel outside the image: 0 there)
-      if (!image.contains(pr) ||
-          !image.contains(Region{pr.x0 + dx, pr.y0 + dy, pr.x1 + dx, pr.y1 + dy})) {
-        std::fill(dmap.begin(), dmap.end(), 0.0f);
-        std::fill(vmap.begin(), vmap.end(), 0.0f);
-      }
       for (int y = pr.y0; y < pr.y1; ++y) {
-        if (y < image.y0 || y >= image.y1 || y + dy < image.y0 || y + dy >= image.y1) continue;
-        const int xa = std::max({pr.x0, image.x0, image.x0 - dx}),
-                  xb = std::min({pr.x1, image.x1, image.x1 - dx});
+        float* drow = dmap.data() + size_t(y - pr.y0) * pw;
+        float* vrow = vmap.data() + size_t(y - pr.y0) * pw;
+        int xa = std::max({pr.x0, image.x0, image.x0 - dx}),
+            xb = std::min({pr.x1, image.x1, image.x1 - dx});
+        if (y < image.y0 || y >= image.y1 || y + dy < image.y0 || y + dy >= image.y1)
+          xa = xb = pr.x1;  // the whole row outside the image: 0
+        xa = std::min(xa, pr.x1);
+        xb = std::max(xa, xb);
+        // 0 where a pixel of the pair is outside the image
+        std::fill(drow, drow + (xa - pr.x0), 0.0f);
+        std::fill(vrow, vrow + (xa - pr.x0), 0.0f);
+        std::fill(drow + (xb - pr.x0), drow + pw, 0.0f);
+        std::fill(vrow + (xb - pr.x0), vrow + pw, 0.0f);
         if (xa >= xb) continue;
         const size_t ip = st.idx(xa, y), iq = st.idx(xa + dx, y + dy);
-        const size_t at = size_t(y - pr.y0) * pw + (xa - pr.x0);
         colour_distance_row(xb - xa, st.cnt.data() + ip, st.cnt.data() + iq, st.t[0].data() + ip,
                             st.t[1].data() + ip, st.t[2].data() + ip, st.t[0].data() + iq,
                             st.t[1].data() + iq, st.t[2].data() + iq, sv[0].data() + ip,
                             sv[1].data() + ip, sv[2].data() + ip, sv[0].data() + iq,
-                            sv[1].data() + iq, sv[2].data() + iq, kc2, dmap.data() + at,
-                            vmap.data() + at);
+                            sv[1].data() + iq, sv[2].data() + iq, kc2, drow + (xa - pr.x0),
+                            vrow + (xa - pr.x0));
       }
       // 2. box over the patch: horizontal, then vertical (the same order for every pixel)
       for (int yy = 0; yy < ph; ++yy)
@@ -1246,7 +1262,10 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       const PassView& v = passes[j];
       float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0) + row;
       float* used = used_all.data() + (sums ? size_t(j & 1) * tn : 0) + row;
-      acc.reset(size_t(blocked ? nb : n));
+      if (blocked)
+        acc.resize(size_t(nb));  // accumulate_taps writes the sums whole
+      else
+        acc.reset(size_t(n));
       if (blocked) {
         taps.clear();
         for (int dy = -R; dy <= R; ++dy) {

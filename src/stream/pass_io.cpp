@@ -317,7 +317,7 @@ std::string pass_file_name(int index) {
 
 // None, RLE, ZIPS and ZIP files are written with OpenEXRCore, one chunk at a time (ZIP chunks
 // deflated by libdeflate and RLE chunks encoded by exr_chunk.h: 2.4x zlib's speed for ZIP at the
-// same size, RLE several times Core's for the same bytes), and none of
+// same size; RLE about 14x Core 3.1's speed for the same bytes), and none of
 // Imf::OutputFile's per-value Xdr copies. PIZ goes through Imf::OutputFile. Both write through
 // FdOStream's descriptor, which records the first I/O error.
 struct ExrWriter::Impl {
