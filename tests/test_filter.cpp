@@ -967,6 +967,29 @@ TEST(ToLdr, Srgb8TableMatchesFormula) {
   EXPECT_GT(checked, 17000000);
 }
 
+// The row form the previews' PNGs go through: srgb8(to_ldr(v, exposure)) per value, RGB
+// interleaved, for any length.
+TEST(ToLdr, Srgb8RowIsSrgb8OfEachExposedValueInterleaved) {
+  std::mt19937 rng(12);
+  std::uniform_real_distribution<float> u(-0.5f, 2.0f);
+  for (int n : {0, 1, 7, 64, 133})
+    for (float E : {1.0f, 0.37f, 4.0f}) {
+      std::vector<float> c[3];
+      for (auto& v : c) {
+        v.resize(size_t(n));
+        for (auto& x : v) x = u(rng);
+      }
+      if (n > 3) c[0][1] = NAN, c[1][2] = INFINITY, c[2][3] = -INFINITY;
+      std::vector<unsigned char> got(size_t(3) * n + 1, 0xAB);
+      srgb8_row(n, c[0].data(), c[1].data(), c[2].data(), E, got.data());
+      for (int x = 0; x < n; ++x)
+        for (int k = 0; k < 3; ++k)
+          ASSERT_EQ(got[size_t(3) * x + k], srgb8(to_ldr(c[k][size_t(x)], E)))
+              << "n " << n << " E " << E << " x " << x << " channel " << k;
+      EXPECT_EQ(got[size_t(3) * n], 0xAB) << "wrote past the row";
+    }
+}
+
 TEST(Metrics, KnownValues) {
   RgbImage a, b;
   a.reset(16, 16);

@@ -115,10 +115,26 @@ const Srgb8Table kSrgb8;
 
 }  // namespace
 
-unsigned char srgb8(float ldr) {
+namespace {
+inline unsigned char srgb8_of(float ldr) {
   const float v = to_ldr(ldr, 1.0f);  // [0, 1], NaN to 0
   const int k = kSrgb8.base[int(v * float(Srgb8Table::kBuckets))];
   return static_cast<unsigned char>(k + int(v >= kSrgb8.lower[k + 1]));
+}
+}  // namespace
+
+unsigned char srgb8(float ldr) {
+  return srgb8_of(ldr);
+}
+
+void srgb8_row(int n, const float* r, const float* g, const float* b, float exposure,
+               unsigned char* rgb) {
+  // to_ldr(v, exposure) is in [0, 1], where srgb8's own to_ldr(v, 1) leaves it as it is
+  for (int x = 0; x < n; ++x) {
+    rgb[3 * x] = srgb8_of(to_ldr(r[x], exposure));
+    rgb[3 * x + 1] = srgb8_of(to_ldr(g[x], exposure));
+    rgb[3 * x + 2] = srgb8_of(to_ldr(b[x], exposure));
+  }
 }
 
 namespace {

@@ -291,9 +291,7 @@ struct RestoreStage {
       float* o3[3] = {dst(0, y), dst(1, y), dst(2, y)};
       filter::restore_finish_row(g, filter::restore_norm(g, y - iy0, iy1 - iy0), ex.data(),
                                  lv.data(), p3, W, o3, se.data(), so.data());
-      unsigned char* p = png(y);
-      for (int x = 0; x < W; ++x)
-        for (int c = 0; c < 3; ++c) p[size_t(x) * 3 + c] = filter::srgb8(dst(c, y)[x]);
+      filter::srgb8_row(W, dst(0, y), dst(1, y), dst(2, y), 1.0f, png(y));
     });
   }
 };
@@ -748,10 +746,17 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
               v = hi;
               pre_lo.row(c, y)[x] = lo;
             }
-            if (!restore) out.png_preview[band_i * 3 + c] = filter::srgb8(v);
-            out.png_average[band_i * 3 + c] = filter::srgb8(filter::to_ldr(avg.row(c, y)[x], E));
           }
         }
+      // 8-bit sRGB of the preview (here unless the restore stage changes it) and of the average
+      for (int y = tile.y0; y < tile.y1; ++y) {
+        const size_t band_i = size_t(y - y0) * W + size_t(tile.x0 - image.x0);
+        if (!restore)
+          filter::srgb8_row(tile.width(), pre.row(0, y), pre.row(1, y), pre.row(2, y), 1.0f,
+                            out.png_preview.data() + band_i * 3);
+        filter::srgb8_row(tile.width(), avg.row(0, y), avg.row(1, y), avg.row(2, y), E,
+                          out.png_average.data() + band_i * 3);
+      }
       // The energy put back: the excess of the passes' mean of LDR values over the output, and
       // the output's level, each summed over RGB (RestoreStage spreads them). Non-finite samples
       // are missing, as in the kernels.

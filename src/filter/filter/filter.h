@@ -372,6 +372,9 @@ inline float to_ldr(float v, float exposure) {
 // sRGB transfer of an LDR value in [0, 1] to 8 bits (clamped first, NaN to 0): by table, the same
 // bytes as the direct formula, srgb8_reference, for every float (tested).
 unsigned char srgb8(float ldr);
+// srgb8(to_ldr(v, exposure)) along a row of n pixels, interleaved into rgb (3n bytes).
+void srgb8_row(int n, const float* r, const float* g, const float* b, float exposure,
+               unsigned char* rgb);
 unsigned char srgb8_reference(float ldr);
 
 // Running average: mean_k = mean_{k-1} + (x - mean_{k-1}) / k, k counted from 1.
