@@ -9,6 +9,7 @@
 // whatever the tile, so results do not depend on the tiling.
 #include <algorithm>
 #include <array>
+#include <cassert>
 #include <cmath>
 #include <cstdlib>
 #include <limits>
@@ -633,12 +634,12 @@ struct Tap {
 // accumulate_pass<0> for every offset of a row at once, into sums that start at +0 (written whole),
 // where each of the pass's samples the offsets read is finite: 16 (then 8) pixels at a time through
 // all the offsets in order, the sums held in registers instead of loaded and stored once per
-// offset. The caller gives whole groups of 8: a pixel's sums go offset by offset, each add waiting
-// on the one before, so the pixels of a group are what runs side by side (a lone pixel would run
-// its 49 adds in a row). Per pixel the same operations in the same order as accumulate_pass's, so
-// the same bits: w ws times 1 is w ws, and a finite sample passes its mask unchanged, so neither
-// mask is needed. (GCC vector extensions: one AVX register per 8 floats in the AVX2 and AVX-512
-// clones, two SSE registers in the default one.)
+// offset. n is a multiple of 8 (the caller pads the row): a pixel's sums go offset by offset, each
+// add waiting on the one before, so the pixels of a group are what runs side by side (a lone pixel
+// would run its 49 adds in a row). Per pixel the same operations in the same order as
+// accumulate_pass's, so the same bits: w ws times 1 is w ws, and a finite sample passes its mask
+// unchanged, so neither mask is needed. (GCC vector extensions: one AVX register per 8 floats in
+// the AVX2 and AVX-512 clones, two SSE registers in the default one.)
 typedef float v8 __attribute__((vector_size(32)));
 // (by reference: a vector passed by value in a function compiled without AVX changes the ABI)
 [[gnu::always_inline]] inline void load8(v8& v, const float* p) {
@@ -682,21 +683,11 @@ SHIFTSTACK_CLONES void accumulate_taps(int n, int taps, const Tap* t, const floa
                                        float* nb, float* den) {
   const float* const m[3] = {mp0, mp1, mp2};
   float* const sums[4] = {nr, ng, nb, den};
+  assert(n % 8 == 0);
   int x = 0;
   // 16 pixels at a time where there are: two chains of dependent adds per sum in flight
   for (; x + 16 <= n; x += 16) accumulate_taps_t<2>(x, taps, t, m, sums);
-  for (; x + 8 <= n; x += 8) accumulate_taps_t<1>(x, taps, t, m, sums);
-  for (; x < n; ++x) {  // (callers give whole groups of 8)
-    nr[x] = ng[x] = nb[x] = den[x] = 0.0f;
-    for (int k = 0; k < taps; ++k) {
-      const Tap& q = t[k];
-      const float wt = q.w[x] * q.ws;
-      nr[x] += wt * (mp0[x] - q.r[x]);
-      ng[x] += wt * (mp1[x] - q.g[x]);
-      nb[x] += wt * (mp2[x] - q.b[x]);
-      den[x] += wt;
-    }
-  }
+  for (; x < n; x += 8) accumulate_taps_t<1>(x, taps, t, m, sums);
 }
 
 // Per half of the passes (h = pass index & 1) over a region: the sum of the passes' capped
@@ -1262,11 +1253,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       const PassView& v = passes[j];
       float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0) + row;
       float* used = used_all.data() + (sums ? size_t(j & 1) * tn : 0) + row;
-      if (blocked)
-        acc.resize(size_t(nb));  // accumulate_taps writes the sums whole
-      else
-        acc.reset(size_t(n));
       if (blocked) {
+        acc.resize(size_t(nb));  // accumulate_taps writes the sums whole
         taps.clear();
         for (int dy = -R; dy <= R; ++dy) {
           const int yq = y + dy;
@@ -1295,6 +1283,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
                         mp.data() + 2 * tn + row, acc.nr.data(), acc.ng.data(), acc.nb.data(),
                         acc.den.data());
       } else {
+        acc.reset(size_t(n));
         for (int dy = -R; dy <= R; ++dy) {
           const int yq = y + dy;
           if (yq < image.y0 || yq >= image.y1) continue;

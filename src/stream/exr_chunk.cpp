@@ -143,10 +143,6 @@ size_t ZipChunkEncoder::buffer_bytes(size_t n) {
   return 2 * n + (size_t(1) << 20);
 }
 
-}  // namespace shiftstack::stream::detail
-
-namespace shiftstack::stream::detail {
-
 namespace {
 // The first p in [from, lim) where t[p] == t[p + 1] == t[p + 2] with p + 2 < n (where a run of 3
 // begins), or lim. Noisy floats leave runs rare, so this is where RLE's time goes.

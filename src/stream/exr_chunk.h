@@ -65,11 +65,9 @@ class RleChunkEncoder {
   // where that would not be smaller than n (EXR then stores the chunk raw).
   size_t encode(const void* in, size_t n);
   const uint8_t* data() const { return out_.data(); }
-  // Memory held for chunks of n bytes, for memory plans: the predicted bytes and the output.
-  static size_t buffer_bytes(size_t n) { return 2 * n + 256; }
 
  private:
-  std::vector<uint8_t> tmp_, out_;
+  std::vector<uint8_t> tmp_, out_;  // the predicted bytes and the output (ExrWriter::buffer_bytes)
 };
 
 // RLE's runs alone (exposed for its test): t's n bytes as runs and literals into out, stopping

@@ -523,10 +523,10 @@ int ExrWriter::chunk_lines() const {
 size_t ExrWriter::buffer_bytes(int width, int channels, Compression compression) {
   const size_t chunk = size_t(imf_chunk_lines(to_imf(compression))) * size_t(width) *
                        size_t(channels) * sizeof(float);
-  // Core: a chunk begun in one band and ended in the next, the packed chunk, RLE's reordered
-  // bytes and the compressed chunk; for ZIP the encoder's predicted and compressed bytes and
-  // libdeflate's state instead of the last two. Imf (PIZ): its line buffer, the compressed chunk
-  // and the compressor's tables (within the same bound).
+  // Core: a chunk begun in one band and ended in the next, the packed chunk, and RLE's reordered
+  // bytes and compressed chunk (RleChunkEncoder's); for ZIP the encoder's predicted and compressed
+  // bytes and libdeflate's state instead of the last two. Imf (PIZ): its line buffer, the
+  // compressed chunk and the compressor's tables (within the same bound).
   if (is_zip(compression)) return 2 * chunk + detail::ZipChunkEncoder::buffer_bytes(chunk);
   return 4 * chunk + (size_t(264) << 10);
 }
