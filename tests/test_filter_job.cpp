@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <set>
 #include <thread>
 
 #include <tbb/global_control.h>
@@ -155,6 +156,63 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
   EXPECT_NE(r.output.find("--mem-mb"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("at least"), std::string::npos) << r.output;
   EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+}
+
+TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
+  const auto passes = collect_inputs(small_passes());
+  const char* files[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
+  testutil::TempDir out, fresh;
+  const size_t budget = size_t(64) << 20;  // bands of the same rows at every K
+  PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
+  EXPECT_EQ(builder.block_allocations(), 0);
+  long before = 0;
+  int rows = 0;
+  for (size_t k = 1; k <= passes.size(); ++k) {
+    const SweepStats s = builder.sweep({passes.begin(), passes.begin() + long(k)});
+    if (k == 1) rows = s.band_rows;
+    EXPECT_EQ(s.band_rows, rows);
+    // between sweeps the builder holds what the sweep used, within its plan
+    EXPECT_GT(builder.kept_bytes(), 0u);
+    EXPECT_LE(builder.kept_bytes(), s.peak_accounted_bytes);
+    const long now = builder.block_allocations();
+    // From the third sweep on, the only new block is the new pass's ring (the second also
+    // allocates the energy stage's three, which the first, with the paper's weights, has not).
+    if (k >= 3) {
+      EXPECT_EQ(now - before, 1) << k;
+    }
+    before = now;
+  }
+  // The same sweep again allocates nothing, and writes what a fresh builder writes.
+  builder.sweep(passes);
+  EXPECT_EQ(builder.block_allocations(), before);
+  PreviewBuilder(fresh.path(), filter::FilterParams{}, filter::Mode::Progressive, budget)
+      .sweep(passes);
+  for (const char* f : files)
+    EXPECT_TRUE(testutil::read_file(out / f) == testutil::read_file(fresh / f)) << f;
+  // Released, the next sweep allocates every block again: a ring per pass, the band buffers'
+  // eight, the energy stage's three.
+  builder.release_memory();
+  EXPECT_EQ(builder.kept_bytes(), 0u);
+  builder.sweep(passes);
+  EXPECT_EQ(builder.block_allocations(), before + long(passes.size()) + 8 + 3);
+  // A tight budget: the bands shrink as passes come in, so the kept blocks stop fitting; they are
+  // freed before new ones are taken, and what is kept after a sweep is that sweep's blocks alone
+  // (what a fresh builder keeps after the same sweep).
+  testutil::TempDir small, once;
+  PreviewBuilder tight(small.path(), filter::FilterParams{}, filter::Mode::Progressive,
+                       size_t(7) << 20);
+  std::set<int> tight_rows;
+  for (size_t k = 1; k <= passes.size(); ++k) {
+    const std::vector<PassInput> first(passes.begin(), passes.begin() + long(k));
+    const SweepStats s = tight.sweep(first);
+    tight_rows.insert(s.band_rows);
+    PreviewBuilder one(once.path(), filter::FilterParams{}, filter::Mode::Progressive,
+                       size_t(7) << 20);
+    one.sweep(first);
+    EXPECT_EQ(tight.kept_bytes(), one.kept_bytes()) << k;
+    EXPECT_LE(tight.kept_bytes(), s.peak_accounted_bytes) << k;
+  }
+  EXPECT_GE(tight_rows.size(), 2u);
 }
 
 TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {

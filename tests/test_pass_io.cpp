@@ -2,6 +2,7 @@
 #include <sys/mount.h>
 #include <unistd.h>
 
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -17,6 +18,7 @@
 #include <openexr.h>
 #include <sys/wait.h>
 
+#include "block_pool.h"
 #include "core/error.h"
 #include "exr_chunk.h"
 #include "stream/atomic_file.h"
@@ -775,9 +777,12 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
   EXPECT_EQ(BandCache::bytes_for(zip, every, radius, band, 9),
             BandCache::bytes_for(zip, every, radius, band, 3));
   const std::vector<PassShift> shifts(all.size());
-  for (int lanes : {1, 2, 3, 4}) {
-    BandCache cache(all, shifts, every, radius, band, lanes);
-    EXPECT_EQ(cache.bytes(), BandCache::bytes_for(all, every, radius, band, lanes));
+  // Rings of its own, then rings from a pool: each cache after the first takes the rings the one
+  // before gave back, still holding its rows from the bottom of the image.
+  BlockPool pool;
+  for (int lanes : {1, 2, 3, 4, -1, -2, -3, -4}) {
+    BandCache cache(all, shifts, every, radius, band, std::abs(lanes), lanes < 0 ? &pool : nullptr);
+    EXPECT_EQ(cache.bytes(), BandCache::bytes_for(all, every, radius, band, std::abs(lanes)));
     for (int y0 = 0; y0 < H; y0 += band) {
       const int y1 = std::min(H, y0 + band);
       cache.load(y0, y1);
@@ -790,6 +795,10 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
                   << lanes << " lanes, pass " << j << " channel " << c << " at " << x << "," << y;
     }
   }
+  EXPECT_EQ(pool.allocations(), 4);  // one ring per pass, taken again by every later cache
+  size_t rings = 0;
+  for (size_t b : BandCache::block_sizes(all, every, radius, band)) rings += block_footprint(b);
+  EXPECT_EQ(pool.kept_bytes(), rings);
   // A reader decodes in the buffers it is lent (and in its own without them), the same values.
   PassReader r(zip[1]);
   ChunkBuffers buffers;
@@ -805,4 +814,48 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
   EXPECT_LE(buffers.packed.capacity() + buffers.inflated.capacity(), lent);
   r.read_rows(0, H, every, db, size_t(W));
   EXPECT_TRUE(a == b);
+}
+
+TEST(PassIo, BlockPoolKeepsTheBlocksTheNextSweepTakesAndFreesTheRest) {
+  EXPECT_EQ(block_footprint(1000), 1000u);
+  EXPECT_EQ(block_footprint((8u << 20) + 1), 10u << 20);  // 8 MiB and more: whole 2 MiB pages
+  BlockPool pool;
+  void* a = nullptr;
+  {
+    BlockPool::Lease x = pool.take(1000), y = pool.take(1000), z = pool.take(5000);
+    a = x.get();
+    std::memset(x.get(), 1, 1000);
+    std::memset(z.get(), 2, 5000);
+    EXPECT_EQ(pool.kept_bytes(), 0u);
+    BlockPool::Lease moved = std::move(y);
+    EXPECT_EQ(y.get(), nullptr);
+    EXPECT_EQ(moved.bytes(), 1000u);
+  }
+  EXPECT_EQ(pool.allocations(), 3);
+  EXPECT_EQ(pool.kept_bytes(), 7000u);
+  {  // exactly the size asked for, or new
+    BlockPool::Lease x = pool.take(5000), y = pool.take(4000);
+    EXPECT_EQ(static_cast<unsigned char*>(x.get())[4999], 2);
+    EXPECT_EQ(pool.allocations(), 4);
+  }
+  // reserve keeps one block per size listed (a multiset) and frees the others
+  pool.reserve({1000, 4000, 123});
+  EXPECT_EQ(pool.kept_bytes(), 5000u);
+  {
+    BlockPool::Lease x = pool.take(1000);
+    EXPECT_EQ(pool.allocations(), 4);
+    EXPECT_TRUE(x.get() == a || pool.kept_bytes() == 4000u);
+    BlockPool::Lease own = BlockPool::own(64);  // no pool keeps it
+    EXPECT_EQ(pool.kept_bytes(), 4000u);
+  }
+  EXPECT_EQ(pool.kept_bytes(), 5000u);
+  pool.release();
+  EXPECT_EQ(pool.kept_bytes(), 0u);
+  PooledArray<float> f;
+  f.assign(&pool, 10, 0.5f);
+  EXPECT_EQ(f.size(), 10u);
+  EXPECT_EQ(f[9], 0.5f);
+  f.assign(&pool, 10, 0.25f);  // gives its block back and takes it again
+  EXPECT_EQ(pool.allocations(), 5);
+  EXPECT_EQ(f[0], 0.25f);
 }

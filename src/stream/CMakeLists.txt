@@ -3,6 +3,7 @@ add_library(shiftstack_stream STATIC
   pass_io.cpp
   exr_chunk.cpp
   render_job.cpp
+  block_pool.cpp
   band_cache.cpp
   filter_job.cpp
   run_job.cpp

@@ -6,10 +6,8 @@
 #include <cmath>
 #include <cstdlib>
 #include <memory>
-#if defined(__linux__)
-#include <sys/mman.h>
-#endif
 
+#include "block_pool.h"
 #include "core/error.h"
 
 namespace shiftstack::stream {
@@ -31,25 +29,9 @@ int present(const PassHeader& h, ChannelSet want) {
   return n;
 }
 
-// A ring of at least kHugeMin bytes is held in whole 2 MiB pages (Linux transparent huge pages,
-// asked for with madvise: 512x fewer page faults when the rows are first read into it, 6 % of a
-// sweep's samples with 4 KiB pages, and fewer TLB misses for the kernels that read it); its size
-// is then rounded up to whole pages, which the budget counts (ring_bytes).
-constexpr size_t kHugePage = size_t(2) << 20, kHugeMin = size_t(8) << 20;
-size_t ring_bytes(size_t bytes) {
-  return bytes >= kHugeMin ? (bytes + kHugePage - 1) / kHugePage * kHugePage : bytes;
-}
-struct FreeRing {
-  void operator()(float* p) const { std::free(p); }
-};
-float* alloc_ring(size_t bytes) {
-  const size_t n = ring_bytes(bytes);
-  void* p = n == bytes ? std::malloc(std::max<size_t>(n, 1)) : std::aligned_alloc(kHugePage, n);
-  if (!p) throw std::bad_alloc();
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-  if (n != bytes) madvise(p, n, MADV_HUGEPAGE);  // a hint: where refused, 4 KiB pages
-#endif
-  return static_cast<float*>(p);
+size_t ring_bytes(const PassHeader& h, ChannelSet want, int radius, int band_rows) {
+  return size_t(ring_rows(h, radius, band_rows)) * size_t(h.data_window.width()) *
+         size_t(present(h, want)) * sizeof(float);
 }
 }  // namespace
 
@@ -59,7 +41,7 @@ struct BandCache::Ring {
   int cap = 0, chunk = 1, hi = 0;
   // channel-major: [channel slot][ring row][x]; not zero-filled (every row is read from its pass
   // before a view shows it, and zeroing the whole budget up front took 5 % of a sweep, serially)
-  std::unique_ptr<float[], FreeRing> data;
+  BlockPool::Lease data;
   float* plane[kNumChannels] = {};
 };
 
@@ -74,8 +56,7 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
   size_t total = 0, lent = 0;
   for (const auto& h : passes) {
     const size_t w = size_t(h.data_window.width());
-    total += ring_bytes(size_t(ring_rows(h, radius, band_rows)) * w * size_t(present(h, want)) *
-                        sizeof(float));
+    total += block_footprint(ring_bytes(h, want, radius, band_rows));
     // The decoder's own buffers (the ring's reads are whole chunks), or for ZIP the lanes'.
     total +=
         PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.zip_direct, true);
@@ -85,8 +66,15 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
   return total + size_t(lane_count(passes.size(), lanes)) * lent;
 }
 
+std::vector<size_t> BandCache::block_sizes(const std::vector<PassHeader>& passes, ChannelSet want,
+                                           int radius, int band_rows) {
+  std::vector<size_t> v;
+  for (const auto& h : passes) v.push_back(ring_bytes(h, want, radius, band_rows));
+  return v;
+}
+
 BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
-                     ChannelSet want, int radius, int band_rows, int lanes)
+                     ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool)
     : rings_(passes.size()),
       lane_buffers_(size_t(lane_count(passes.size(), lanes))),
       radius_(radius),
@@ -103,10 +91,12 @@ BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Pa
     r.cap = ring_rows(passes[j], radius, band_rows);
     r.hi = image_.y0;
     const size_t plane = size_t(r.cap) * size_t(image_.width());
-    r.data.reset(alloc_ring(plane * size_t(present(passes[j], want)) * sizeof(float)));
+    const size_t bytes = ring_bytes(passes[j], want, radius, band_rows);
+    r.data = pool ? pool->take(bytes) : BlockPool::own(bytes);
+    float* data = static_cast<float*>(r.data.get());
     size_t slot = 0;
     for (Channel c : want.list())
-      if (passes[j].channels.has(c)) r.plane[int(c)] = r.data.get() + plane * slot++;
+      if (passes[j].channels.has(c)) r.plane[int(c)] = data + plane * slot++;
   }
 }
 

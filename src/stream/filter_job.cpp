@@ -16,6 +16,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 
+#include "block_pool.h"
 #include "core/cancel.h"
 #include "core/error.h"
 #include "core/fp_mode.h"
@@ -169,41 +170,50 @@ struct BandBuffers {
   int W = 0, B = 0, R = 0;
   // The band's outputs: preview, 6 planes (the running mean's hi R,G,B and lo R,G,B); average, 3.
   struct Out {
-    std::vector<float> preview, average;
-    std::vector<unsigned char> png_preview, png_average;
+    PooledArray<float> preview, average;
+    PooledArray<unsigned char> png_preview, png_average;
     int p0 = 0, p1 = 0;  // the preview's rows in this buffer
   };
-  std::vector<float> prev;  // 6 planes, as the preview (folds only)
+  PooledArray<float> prev;  // 6 planes, as the preview (folds only)
   Out out[2];
+  // The sizes of the blocks allocate() takes, in its order.
+  static std::vector<size_t> block_sizes(int W, int B, bool folds, int R) {
+    const size_t n = size_t(W) * size_t(B), np = size_t(W) * size_t(B + R);
+    std::vector<size_t> v;
+    if (folds) v.push_back(6 * n * sizeof(float));
+    for (int i = 0; i < 2; ++i)
+      for (size_t b : {(3 * np + 3 * n) * sizeof(float), 3 * n * sizeof(float), 3 * np, 3 * n})
+        v.push_back(b);
+    return v;
+  }
   // The band's planes, what the four writers hold while the sweep streams into them, and where
   // the sweep folds, the previous preview's rows and its reader's decode buffers (the preview
   // this builder wrote, so in chunks of the same compression; bands need not line up with its
   // chunks).
   static size_t bytes_for(int W, int B, Compression previews, bool folds, int R) {
     const int preview_channels = folds ? 6 : 3;
-    return size_t(W) * size_t(B) * (2 * (9 * sizeof(float) + 2 * 3)) +
-           size_t(W) * size_t(R) * (2 * (3 * sizeof(float) + 3)) +
-           ExrWriter::buffer_bytes(W, preview_channels, previews) +
+    size_t planes = 0;
+    for (size_t b : block_sizes(W, B, folds, R)) planes += block_footprint(b);
+    return planes + ExrWriter::buffer_bytes(W, preview_channels, previews) +
            ExrWriter::buffer_bytes(W, 3, previews) + 2 * PngWriter::buffer_bytes(W) +
-           (folds ? size_t(W) * size_t(B) * 6 * sizeof(float) +
-                        PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
-                                                 is_zip(previews))
+           (folds ? PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
+                                             is_zip(previews))
                   : 0);
   }
-  void allocate(int w, int b, bool folds, int r) {
+  void allocate(BlockPool* pool, int w, int b, bool folds, int r) {
     W = w;
     B = b;
     R = r;
     const size_t n = size_t(w) * size_t(b), np = size_t(w) * size_t(b + r);
-    if (folds) prev.assign(6 * n, 0.f);
+    if (folds) prev.assign(pool, 6 * n, 0.f);
     for (Out& o : out) {
-      o.preview.assign(3 * np + 3 * n, 0.f);
-      o.average.assign(3 * n, 0.f);
-      o.png_preview.assign(3 * np, 0);
-      o.png_average.assign(3 * n, 0);
+      o.preview.assign(pool, 3 * np + 3 * n, 0.f);
+      o.average.assign(pool, 3 * n, 0.f);
+      o.png_preview.assign(pool, 3 * np, 0);
+      o.png_average.assign(pool, 3 * n, 0);
     }
   }
-  float* plane(std::vector<float>& v, int c) { return v.data() + size_t(c) * W * B; }
+  float* plane(PooledArray<float>& v, int c) { return v.data() + size_t(c) * W * B; }
   // Planes 0-2, the running mean's hi part, of B + R rows; 3-5, its lo part, of the band's B (a
   // sweep that folds never puts energy back, R = 0).
   float* preview_plane(Out& o, int c) {
@@ -222,23 +232,31 @@ struct BandBuffers {
 // filter::restore_reference up to the order of the sums, and the same bits whatever the bands.
 struct RestoreStage {
   int W = 0, B = 0, R = 0, slots = 0, base = 0;
-  std::vector<float> pre;            // the output, 3 planes of `slots` rows
-  std::vector<float> excess, level;  // 1 plane each: the raw sums, then spread along x
+  PooledArray<float> pre;            // the output, 3 planes of `slots` rows
+  PooledArray<float> excess, level;  // 1 plane each: the raw sums, then spread along x
   std::vector<unsigned char> live;   // per slot: the excess row is not all zero
   std::vector<float> g, norm_x;
+  // The sizes of the blocks allocate() takes, in its order (none where R = 0).
+  static std::vector<size_t> block_sizes(int W, int B, int R) {
+    if (R == 0) return {};
+    const size_t plane = size_t(W) * size_t(B + 2 * R) * sizeof(float);
+    return {3 * plane, plane, plane};
+  }
   static size_t bytes_for(int W, int B, int R, size_t threads) {
     if (R == 0) return 0;
-    return size_t(W) * size_t(B + 2 * R) * 5 * sizeof(float) + size_t(B + 2 * R) +
-           size_t(W) * sizeof(float) + threads * 2 * size_t(W) * sizeof(float);
+    size_t planes = 0;
+    for (size_t b : block_sizes(W, B, R)) planes += block_footprint(b);
+    return planes + size_t(B + 2 * R) + size_t(W) * sizeof(float) +
+           threads * 2 * size_t(W) * sizeof(float);
   }
-  void allocate(const filter::FilterParams& p, int w, int b) {
+  void allocate(BlockPool* pool, const filter::FilterParams& p, int w, int b) {
     W = w;
     B = b;
     R = p.restore_radius();
     slots = B + 2 * R;
-    pre.assign(size_t(3) * W * slots, 0.f);
-    excess.assign(size_t(W) * slots, 0.f);
-    level.assign(size_t(W) * slots, 0.f);
+    pre.assign(pool, size_t(3) * W * slots, 0.f);
+    excess.assign(pool, size_t(W) * slots, 0.f);
+    level.assign(pool, size_t(W) * slots, 0.f);
     live.assign(size_t(slots), 0);
     g = filter::restore_taps(p);
     norm_x = filter::restore_norms(g, W);
@@ -293,6 +311,17 @@ struct RestoreStage {
                                  lv.data(), p3, W, o3, se.data(), so.data());
       filter::srgb8_row(W, dst(0, y), dst(1, y), dst(2, y), 1.0f, png(y));
     });
+  }
+};
+
+// Waits for a task group's tasks when it goes, so none is left running when a sweep throws.
+struct WaitOnExit {
+  tbb::task_group& g;
+  ~WaitOnExit() {
+    try {
+      g.wait();
+    } catch (...) {  // the first error is the one already propagating
+    }
   }
 };
 
@@ -400,7 +429,22 @@ PreviewBuilder::PreviewBuilder(std::string out_dir, const filter::FilterParams& 
       params_(params),
       mode_(mode),
       mem_bytes_(mem_bytes),
-      previews_(previews) {}
+      previews_(previews),
+      pool_(std::make_unique<BlockPool>()) {}
+
+PreviewBuilder::~PreviewBuilder() = default;
+
+void PreviewBuilder::release_memory() {
+  pool_->release();
+}
+
+size_t PreviewBuilder::kept_bytes() const {
+  return pool_->kept_bytes();
+}
+
+long PreviewBuilder::block_allocations() const {
+  return pool_->allocations();
+}
 
 namespace {
 // What an existing preview.exr says about itself; nullopt if absent or unreadable.
@@ -547,11 +591,26 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   st.passes = K;
   st.band_rows = B;
   st.budget_bytes = mem_bytes_;
-  BandCache cache(headers, shifts, want, R, B, lanes);
+  {  // the pool keeps only what this sweep takes (the memory held stays within the plan)
+    std::vector<size_t> sizes = BandCache::block_sizes(headers, want, R, B);
+    for (size_t b : BandBuffers::block_sizes(W, B, folds(), Rr)) sizes.push_back(b);
+    if (restore)
+      for (size_t b : RestoreStage::block_sizes(W, B, Rr)) sizes.push_back(b);
+    pool_->reserve(sizes);
+  }
+  BandCache cache(headers, shifts, want, R, B, lanes, pool_.get());
+  std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
+  auto load = [&](int l0, int l1) { timed(decode_s, [&] { cache.load(l0, l1); }); };
+  // The first band's decode starts now, on the other workers, while this thread sets up the
+  // buffers and the writers (where their pages are first touched, a tenth of a second at 2048
+  // wide on the dev VM).
+  tbb::task_group first_load;
+  WaitOnExit wait_first{first_load};
+  first_load.run([&] { load(image.y0, std::min(image.y1, image.y0 + B)); });
   BandBuffers buf;
-  buf.allocate(W, B, folds(), Rr);
+  buf.allocate(pool_.get(), W, B, folds(), Rr);
   RestoreStage stage;
-  if (restore) stage.allocate(params_, W, B);
+  if (restore) stage.allocate(pool_.get(), params_, W, B);
   st.decode_lanes = lanes;
   st.peak_accounted_bytes = plan_.bytes;  // cache.bytes() is BandCache::bytes_for's, as planned
 
@@ -583,8 +642,6 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   std::atomic<double> taps{0};
   std::atomic<long> cheap_tiles{0}, all_tiles{0}, constant_tiles{0}, terms_left_out{0};
   const int feat_terms = int(feat.albedo) + int(feat.normal) + int(feat.depth);
-  std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
-  auto load = [&](int l0, int l1) { timed(decode_s, [&] { cache.load(l0, l1); }); };
   // Streams band [w0, w1) of output set o (its preview's rows [o->p0, o->p1)) to the four
   // files, each on its own task.
   auto write_band = [&](tbb::task_group& g, BandBuffers::Out* o, int w0, int w1) {
@@ -610,16 +667,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     });
   };
   tbb::task_group background;  // the next band's decode and the previous band's writes
-  struct WaitOnExit {          // never leave a background task running when a band throws
-    tbb::task_group& g;
-    ~WaitOnExit() {
-      try {
-        g.wait();
-      } catch (...) {  // the first error is the one already propagating
-      }
-    }
-  } wait_on_exit{background};
-  load(image.y0, std::min(image.y1, image.y0 + B));
+  WaitOnExit wait_on_exit{background};
+  first_load.wait();
   int band = 0;
   int finished = image.y0;             // the energy put back: rows before this one are final
   std::atomic<bool> abandoned{false};  // set by the first poll that finds `abandon` true
@@ -649,7 +698,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       if (stop()) return;                           // the band is thrown away below
       const ScopedFpMode ieee(ScopedFpMode::Ieee);  // the same bits on every worker
       const Region tile = band_tile(image, y0, y1, t);
-      auto band_out = [&](std::vector<float>& v, int first_plane) {
+      auto band_out = [&](PooledArray<float>& v, int first_plane) {
         filter::TileOut o;
         o.region = tile;
         o.stride = size_t(W);
@@ -879,6 +928,7 @@ void run_filter(const FilterJobOptions& o) {
       log_errors(k, "progressive");
       progress.add(1);
     }
+    builder.release_memory();  // the final modes' builders get the whole budget
     if (elog) elog->add_final_modes(passes, o.params, size_t(o.mem_mb) * 1024 * 1024, o.out_dir, 0);
   } else {
     const SweepStats s = builder.sweep(passes);

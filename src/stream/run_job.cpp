@@ -478,6 +478,7 @@ void run_all(const RunJobOptions& o) {
   source.activate();
   g.wait_for_all();
   progress.done();
+  builder.release_memory();  // the sweeps are over: what follows gets the budget
 
   if (cancelled()) throw Interrupted(cancel_flag().load());
   // The error of every sweep's outputs, at the times they came (also when a pass failed).

@@ -15,15 +15,21 @@
 
 namespace shiftstack::stream {
 
+class BlockPool;
+
 class BandCache {
  public:
+  // The rings come from `pool` where given (and go back to it with the cache), else are owned.
   BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
-            ChannelSet want, int radius, int band_rows, int lanes);
+            ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool = nullptr);
   ~BandCache();
   // Bytes the cache will hold for these passes and settings (ring buffers plus an upper bound on
   // the EXR decoders' chunk buffers: the lanes' and those of the readers that keep their own).
   static size_t bytes_for(const std::vector<PassHeader>& passes, ChannelSet want, int radius,
                           int band_rows, int lanes);
+  // The sizes of the blocks the cache takes from its pool (one ring per pass).
+  static std::vector<size_t> block_sizes(const std::vector<PassHeader>& passes, ChannelSet want,
+                                         int radius, int band_rows);
   // Makes rows [y0 - radius, y1 + radius) (clipped to the image) resident in every pass. Safe to
   // call for band b+1 while views of band b are being read, if both bands have <= band_rows rows.
   void load(int y0, int y1);

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <functional>
+#include <memory>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -154,10 +155,15 @@ struct SweepAbandoned : std::runtime_error {
 // Writes OUTDIR/preview.{exr,png} and OUTDIR/average.{exr,png} for passes[0..k), folding pass k
 // into the running preview (progressive) or filtering all k (other modes). Outputs are atomic;
 // preview.exr, the state a later sweep or a resumed run reads, is committed last.
+class BlockPool;
+
 class PreviewBuilder {
  public:
   PreviewBuilder(std::string out_dir, const filter::FilterParams& params, filter::Mode mode,
                  size_t mem_bytes, Compression previews = kPreviewCompression);
+  ~PreviewBuilder();
+  PreviewBuilder(const PreviewBuilder&) = delete;
+  PreviewBuilder& operator=(const PreviewBuilder&) = delete;
   // Passes already folded into an existing preview made from the same inputs and settings
   // (0 if none): a rerun resumes after them.
   int resume_point(const std::vector<PassInput>& passes) const;
@@ -181,6 +187,14 @@ class PreviewBuilder {
     size_t bytes = 0;  // the memory it accounts for (SweepStats::peak_accounted_bytes)
   };
   Plan plan(const std::vector<PassInput>& passes, int lanes = 0) const;
+  // A sweep's large blocks (the rings, the band buffers) stay with the builder for the next
+  // sweep, which takes those of the sizes it needs and frees the rest before it allocates: the
+  // memory held stays within the last sweep's plan, and the next sweep does not fault its pages
+  // in again. release_memory() frees them (before other work that needs the budget);
+  // kept_bytes() is what is held between sweeps, block_allocations() the blocks allocated so far.
+  void release_memory();
+  size_t kept_bytes() const;
+  long block_allocations() const;
   // True where a sweep folds its last pass into the previous preview (the paper's progressive
   // preview), so every pass must be swept in turn. Otherwise the outputs for k passes depend on
   // those k passes alone, and a sweep may go straight to the latest pass in.
@@ -202,6 +216,7 @@ class PreviewBuilder {
   filter::Mode mode_;
   size_t mem_bytes_;
   Compression previews_;
+  std::unique_ptr<BlockPool> pool_;
 };
 
 // The `shiftstack filter` command.
