@@ -859,3 +859,33 @@ TEST(PassIo, BlockPoolKeepsTheBlocksTheNextSweepTakesAndFreesTheRest) {
   EXPECT_EQ(pool.allocations(), 5);
   EXPECT_EQ(f[0], 0.25f);
 }
+
+TEST(PassIo, AtomicFileWithWritebackHintsCommitsWhatWasWritten) {
+  testutil::TempDir dir;
+  const std::string path = dir / "out.bin";
+  std::ofstream(path) << "old";
+  std::string data(size_t(7) << 20, '\0');
+  for (size_t i = 0; i < data.size(); ++i) data[i] = char(i * 2654435761u >> 24);
+  {
+    AtomicFile af(path);
+    af.start_writeback();  // before the temp file exists: nothing to do, no error
+    std::FILE* f = std::fopen(af.temp_path().c_str(), "wb");
+    ASSERT_NE(f, nullptr);
+    for (size_t at = 0; at < data.size(); at += size_t(1) << 20) {  // 1 MiB at a time
+      ASSERT_EQ(std::fwrite(data.data() + at, 1, size_t(1) << 20, f), size_t(1) << 20);
+      std::fflush(f);
+      af.start_writeback();
+    }
+    std::fclose(f);
+    EXPECT_EQ(testutil::read_file(path), "old");  // not in place before commit
+    af.commit();
+  }
+  EXPECT_TRUE(testutil::read_file(path) == data);
+  {  // not committed: the temp file goes, the old content stays
+    AtomicFile af(path);
+    std::ofstream(af.temp_path()) << "new";
+    af.start_writeback();
+  }
+  EXPECT_TRUE(testutil::read_file(path) == data);
+  EXPECT_EQ(std::distance(fs::directory_iterator(dir.path()), fs::directory_iterator{}), 1);
+}

@@ -44,16 +44,34 @@ AtomicFile::AtomicFile(std::string final_path)
     : final_(std::move(final_path)), temp_(temp_name_for(final_)) {}
 
 AtomicFile::~AtomicFile() {
+  if (hint_fd_ >= 0) ::close(hint_fd_);
   if (!committed_) ::unlink(temp_.c_str());
 }
 
 void AtomicFile::commit() {
+  if (hint_fd_ >= 0) ::close(hint_fd_);
+  hint_fd_ = -1;
   fsync_path(temp_, false);
   if (::rename(temp_.c_str(), final_.c_str()) != 0)
     throw Error(final_, "cannot rename into place: " + errno_text(errno));
   committed_ = true;
   std::string dir = fs::path(final_).parent_path().string();
   fsync_path(dir.empty() ? "." : dir, true);
+}
+
+void AtomicFile::start_writeback() {
+#if defined(__linux__) && defined(SYNC_FILE_RANGE_WRITE)
+  // Whole MiB behind what was written, 2 MiB or more at a time: the pages being appended to are not
+  // put under writeback (a write to such a page can wait for the disk), and the calls stay few.
+  constexpr off_t kStep = off_t(2) << 20, kAlign = off_t(1) << 20;
+  if (hint_fd_ < 0) hint_fd_ = ::open(temp_.c_str(), O_RDONLY | O_CLOEXEC);
+  struct stat st {};
+  if (hint_fd_ < 0 || ::fstat(hint_fd_, &st) != 0) return;  // a hint: commit() reports errors
+  const off_t upto = st.st_size / kAlign * kAlign;
+  if (upto - hinted_ < kStep) return;
+  ::sync_file_range(hint_fd_, hinted_, upto - hinted_, SYNC_FILE_RANGE_WRITE);
+  hinted_ = upto;
+#endif
 }
 
 void write_file_atomic(const std::string& path, const std::string& data) {

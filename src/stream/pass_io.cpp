@@ -578,6 +578,7 @@ void ExrWriter::write_rows(int y0, int y1, const float* const* planes, size_t st
     }
   }
   I.next_row = y1;
+  I.atomic.start_writeback();
 }
 
 void ExrWriter::commit() {
@@ -789,6 +790,7 @@ void PngWriter::write_rows(int y0, int y1, const unsigned char* rgb) {
   for (int y = y0; y < y1; ++y)
     png_write_row(I->png, const_cast<png_bytep>(rgb + size_t(y - y0) * 3 * size_t(I->width)));
   I->next_row = y1;
+  I->atomic.start_writeback();
 }
 
 void PngWriter::commit() {

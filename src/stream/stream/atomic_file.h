@@ -18,10 +18,17 @@ class AtomicFile {
   // fsync the temp file, rename it to the final name, fsync the folder. Throws Error on failure
   // (the final name then still holds its previous content, if any).
   void commit();
+  // Starts writing what the temp file holds so far to disk, 2 MiB at a time, without waiting
+  // (Linux sync_file_range), so that commit()'s fsync has only the rest to wait for: the writers
+  // call it after every band of rows (docs/RESULTS.md, "First touch"). A hint; nothing where the
+  // system lacks it.
+  void start_writeback();
 
  private:
   std::string final_, temp_;
   bool committed_ = false;
+  int hint_fd_ = -1;  // the temp file, opened by the first start_writeback()
+  long long hinted_ = 0;
 };
 
 // Writes `data` to `path` atomically.
