@@ -535,9 +535,17 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
                                 " pixels width at radius " + std::to_string(params_.margin(mode_)) +
                                 ": at least " + fmt_mb(need(1, 1)) + " MB needed");
   // The tallest band for l lanes (0 where none fits), in whole rows of tiles from kTileRows rows
-  // on (the cheap path needs them).
+  // on (the cheap path needs them), up to the useful height: two rows of tiles, or as many as
+  // give every worker thread kTilesPerWorker tiles of a band. A taller band keeps no core busier
+  // and its rings are memory that a sweep must first touch: 4 passes of 2048^2, one sweep, took
+  // 1.77 s in 64-row bands (97 MB) against 1.86-1.91 s in 224-row ones (236 MB), 4 progressive
+  // sweeps 6.22-6.30 s against 6.46-6.47 s (docs/RESULTS.md, "First touch").
+  constexpr int kTilesPerWorker = 8;
+  const int across = (W + kTileCols - 1) / kTileCols;
+  const int useful =
+      kTileRows * std::max(2, (kTilesPerWorker * int(worker_threads()) + across - 1) / across);
   auto tallest = [&](int l) {
-    int b = std::min(H, 256);
+    int b = std::min({H, 256, useful});
     while (b > 1 && need(b, l) > mem_bytes_) --b;
     if (need(b, l) > mem_bytes_) return 0;
     return b >= kTileRows ? b - b % kTileRows : b;
