@@ -178,10 +178,11 @@ class PreviewBuilder {
   // Smallest budget (bytes) with which a sweep over `passes` can run.
   size_t minimum_bytes(const std::vector<PassInput>& passes) const;
   // The memory plan of a sweep over `passes` (the one sweep() follows): the tallest band that
-  // fits the budget, decoded in one lane per worker thread, or in fewer where that makes the band
-  // at least 1.5x as tall. With `lanes` > 0, that many lanes (at most one per worker thread and
-  // pass), and band_rows 0 where not one row fits with them. Throws Error("--mem-mb") naming the
-  // minimum where not one row fits in one lane.
+  // fits the budget, up to the useful height (two rows of tiles, or as many as give every worker
+  // thread 8 tiles of a band), decoded in one lane per worker thread, or in fewer where that makes
+  // the band at least 1.5x as tall. With `lanes` > 0, that many lanes (at most one per worker
+  // thread and pass), and band_rows 0 where not one row fits with them. Throws Error("--mem-mb")
+  // naming the minimum where not one row fits in one lane.
   struct Plan {
     int band_rows = 0, lanes = 0;
     size_t bytes = 0;  // the memory it accounts for (SweepStats::peak_accounted_bytes)
