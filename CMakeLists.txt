@@ -49,7 +49,7 @@ find_package(glm CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
 # ZIP pass chunks: libdeflate inflates 2-3x faster than zlib (src/stream/exr_chunk.h)
 pkg_check_modules(libdeflate REQUIRED IMPORTED_TARGET libdeflate)
-find_package(PNG REQUIRED)  # previews; see src/stream/pass_io.cpp for why not OpenImageIO
+find_package(PNG REQUIRED)  # the tests read the previews back with libpng (they are written by pass_io.cpp)
 find_package(nlohmann_json CONFIG REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 find_package(tinyobjloader CONFIG REQUIRED)  # OBJ/MTL scenes

@@ -2,11 +2,19 @@
 // for one rendered builtin:cornell pass, to choose the default compression by measurement.
 // BM_ReadImf is the peer of BM_Read: the same file read whole through Imf::InputFile, which
 // PassReader used for every file before it decoded scanline FLOAT files with OpenEXRCore.
+// BM_PngWrite writes the pass's colour as an 8-bit preview PNG with PngWriter, in bands of 64
+// rows as a sweep does; BM_PngWriteLibpng, its peer, with libpng and zlib at the settings
+// PngWriter used before it had its own compressor (Average filter, level 3, Z_RLE).
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
 #include <ImfInputFile.h>
 #include <benchmark/benchmark.h>
+#include <png.h>
 #include <unistd.h>
+#include <zlib.h>
+
+#include <cmath>
+#include <cstdio>
 
 #include <filesystem>
 #include <memory>
@@ -102,9 +110,76 @@ void BM_ReadImf(benchmark::State& state) {
   std::filesystem::remove(path_for(c));
 }
 
+const std::vector<unsigned char>& preview_rgb() {
+  static std::vector<unsigned char> rgb;
+  if (rgb.empty()) {
+    const PlanarImage& img = pass_pixels();
+    rgb.resize(size_t(W) * H * 3);
+    const Channel ch[3] = {Channel::R, Channel::G, Channel::B};
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x)
+        for (int c = 0; c < 3; ++c) {
+          const float v = std::min(1.0f, std::max(0.0f, img.at(ch[c], x, y)));
+          const float s = v <= 0.0031308f ? 12.92f * v : 1.055f * std::pow(v, 1 / 2.4f) - 0.055f;
+          rgb[(size_t(y) * W + x) * 3 + c] = (unsigned char)std::lround(s * 255);
+        }
+  }
+  return rgb;
+}
+
+std::string png_path() {
+  return "/tmp/shiftstack_bench_png_" + std::to_string(getpid()) + ".png";
+}
+
+void png_counters(benchmark::State& state) {
+  state.counters["Mpixel/s"] =
+      benchmark::Counter(double(W) * H / 1e6, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["file_MB"] = double(std::filesystem::file_size(png_path())) / 1e6;
+  std::filesystem::remove(png_path());
+}
+
+void BM_PngWrite(benchmark::State& state) {
+  const auto& rgb = preview_rgb();
+  for (auto _ : state) {
+    PngWriter w(png_path(), W, H, {{"Software", "shiftstack"}});
+    for (int y = 0; y < H; y += 64)
+      w.write_rows(y, std::min(H, y + 64), rgb.data() + size_t(y) * W * 3);
+    w.commit();
+  }
+  png_counters(state);
+}
+
+void BM_PngWriteLibpng(benchmark::State& state) {
+  const auto& rgb = preview_rgb();
+  for (auto _ : state) {
+    FILE* f = std::fopen(png_path().c_str(), "wb");
+    png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
+    png_infop info = png_create_info_struct(png);
+    if (!f || !png || !info || setjmp(png_jmpbuf(png))) {
+      state.SkipWithError("libpng failed");
+      break;
+    }
+    png_init_io(png, f);
+    png_set_IHDR(png, info, W, H, 8, PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE,
+                 PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+    png_set_compression_level(png, 3);
+    png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_AVG);
+    png_set_compression_strategy(png, Z_RLE);
+    png_write_info(png, info);
+    for (int y = 0; y < H; ++y)
+      png_write_row(png, const_cast<png_bytep>(rgb.data() + size_t(y) * W * 3));
+    png_write_end(png, info);
+    png_destroy_write_struct(&png, &info);
+    std::fclose(f);
+  }
+  png_counters(state);
+}
+
 }  // namespace
 
 BENCHMARK(BM_Write)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Read)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ReadImf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_PngWrite)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_PngWriteLibpng)->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();

@@ -16,11 +16,14 @@
 #include <ImfStdIO.h>
 #include <half.h>
 #include <openexr.h>
+#include <png.h>
 #include <sys/wait.h>
+#include <zlib.h>
 
 #include "block_pool.h"
 #include "core/error.h"
 #include "exr_chunk.h"
+#include "png_deflate.h"
 #include "stream/atomic_file.h"
 #include "stream/band_cache.h"
 #include "stream/pass_io.h"
@@ -146,9 +149,8 @@ TEST(PassIo, AbandonedWriterLeavesNothingAndKeepsTheOldFile) {
   EXPECT_TRUE(testutil::read_file(path) == before);
 }
 
-TEST(PassIo, PngWriterThatLibpngRefusesThrowsNamingTheFileAndLeavesNothing) {
-  // An image of width 0: libpng's header check fails inside the writer's constructor (its error
-  // path returns through setjmp); the error names the file, the old file stays, no temp file.
+TEST(PassIo, PngWriterOfNoPixelsThrowsNamingTheFileAndLeavesNothing) {
+  // An image of width 0: the error names the file, the old file stays, no temp file.
   testutil::TempDir dir;
   const std::string path = dir / "preview.png";
   std::ofstream(path) << "old";
@@ -888,4 +890,91 @@ TEST(PassIo, AtomicFileWithWritebackHintsCommitsWhatWasWritten) {
   }
   EXPECT_TRUE(testutil::read_file(path) == data);
   EXPECT_EQ(std::distance(fs::directory_iterator(dir.path()), fs::directory_iterator{}), 1);
+}
+
+TEST(PassIo, HuffmanLengthsAreCompleteCodesWithinTheirLimit) {
+  std::mt19937 rng(5);
+  for (int trial = 0; trial < 200; ++trial) {
+    const int n = trial % 3 == 0 ? 19 : 257, limit = n == 19 ? 7 : 15;
+    std::vector<uint32_t> counts(static_cast<size_t>(n), 0);
+    const int used = 1 + int(rng() % uint32_t(n));
+    for (int k = 0; k < used; ++k) {
+      const size_t s = rng() % size_t(n);
+      // Fibonacci-like counts on some trials: the unlimited Huffman tree would be too deep
+      counts[s] = trial % 2 ? uint32_t(1u << (k % 30)) : 1 + rng() % 1000;
+    }
+    std::vector<uint8_t> len(static_cast<size_t>(n));
+    detail::huffman_lengths(counts.data(), n, limit, len.data());
+    double kraft = 0;
+    int nonzero = 0;
+    for (int s = 0; s < n; ++s) {
+      EXPECT_LE(len[size_t(s)], limit);
+      if (counts[size_t(s)]) {
+        EXPECT_GT(len[size_t(s)], 0) << trial << " " << s;
+      }
+      if (len[size_t(s)]) {
+        kraft += std::ldexp(1.0, -len[size_t(s)]);
+        ++nonzero;
+      }
+    }
+    EXPECT_GE(nonzero, 2) << trial;
+    EXPECT_EQ(kraft, 1.0) << trial;  // complete: every inflater takes it
+  }
+}
+
+TEST(PassIo, PngWriterFilesDecodeToTheirPixels) {
+  testutil::TempDir dir;
+  std::mt19937 rng(9);
+  // noise, one colour (a single byte value after the filter), gradients, a width whose rows
+  // exceed a block, bands that cross the blocks
+  struct Case {
+    int w, h, band, kind;
+  };
+  for (const Case c : {Case{37, 23, 5, 0}, Case{300, 50, 5, 1}, Case{1, 1, 1, 2}, Case{1, 40, 3, 0},
+                       Case{2000, 50, 7, 2}, Case{50000, 3, 2, 0}, Case{64, 64, 64, 3}}) {
+    std::vector<unsigned char> px(size_t(c.w) * c.h * 3);
+    for (size_t i = 0; i < px.size(); ++i)
+      px[i] = c.kind == 0   ? uint8_t(rng())
+              : c.kind == 1 ? 77
+              : c.kind == 2 ? uint8_t(i / 3 % 251 + i % 3)
+                            : uint8_t(rng() % 4 ? 128 : rng());  // sparse noise
+    const std::string path = dir / ("t" + std::to_string(c.w) + "x" + std::to_string(c.h) + ".png");
+    {
+      PngWriter w(path, c.w, c.h, {{"shiftstack:passes", "4"}, {"Software", "shiftstack"}});
+      for (int y = 0; y < c.h; y += c.band) {
+        const int y1 = std::min(c.h, y + c.band);
+        w.write_rows(y, y1, px.data() + size_t(y) * c.w * 3);
+      }
+      w.commit();
+    }
+    png_image img{};
+    img.version = PNG_IMAGE_VERSION;
+    ASSERT_TRUE(png_image_begin_read_from_file(&img, path.c_str())) << path << " " << img.message;
+    EXPECT_EQ(int(img.width), c.w);
+    EXPECT_EQ(int(img.height), c.h);
+    img.format = PNG_FORMAT_RGB;
+    std::vector<unsigned char> back(PNG_IMAGE_SIZE(img));
+    ASSERT_TRUE(png_image_finish_read(&img, nullptr, back.data(), 0, nullptr)) << img.message;
+    EXPECT_TRUE(back == px) << path;
+    // every chunk's CRC, by zlib's crc32, and the chunks in order, IEND last
+    const std::string bytes = testutil::read_file(path);
+    std::string types;
+    for (size_t at = 8; at + 12 <= bytes.size();) {
+      auto be32 = [&](size_t i) {
+        return uint32_t(uint8_t(bytes[i])) << 24 | uint32_t(uint8_t(bytes[i + 1])) << 16 |
+               uint32_t(uint8_t(bytes[i + 2])) << 8 | uint32_t(uint8_t(bytes[i + 3]));
+      };
+      const uint32_t n = be32(at);
+      ASSERT_LE(at + 12 + n, bytes.size()) << path;
+      const uLong crc = crc32(0, reinterpret_cast<const Bytef*>(bytes.data() + at + 4), n + 4);
+      EXPECT_EQ(crc, be32(at + 8 + n)) << path << " " << bytes.substr(at + 4, 4);
+      types += bytes.substr(at + 4, 4) + " ";
+      at += 12 + n;
+    }
+    EXPECT_EQ(types.substr(0, 5), "IHDR ") << types;
+    EXPECT_EQ(types.substr(types.size() - 5), "IEND ") << types;
+    if (c.kind == 1) {  // one colour: runs (45,000 bytes of rows; as literals, 1 bit each at best)
+      EXPECT_LT(fs::file_size(path), 45000u / 8 / 4);
+    }
+  }
 }

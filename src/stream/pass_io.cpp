@@ -11,10 +11,9 @@
 #include <ImfStringAttribute.h>
 #include <ImfVecAttribute.h>
 #include <fcntl.h>
+#include <libdeflate.h>
 #include <openexr.h>
-#include <png.h>
 #include <unistd.h>
-#include <zlib.h>
 
 #include <algorithm>
 #include <cerrno>
@@ -30,6 +29,7 @@
 
 #include "core/error.h"
 #include "exr_chunk.h"
+#include "png_deflate.h"
 #include "stream/atomic_file.h"
 
 namespace shiftstack::stream {
@@ -700,95 +700,104 @@ struct PngWriter::Impl {
   std::string path;
   AtomicFile atomic;
   FILE* file = nullptr;
-  png_structp png = nullptr;
-  png_infop info = nullptr;
   int width, height, next_row = 0;
-  int io_errno = 0;
-  std::string png_message;
+  std::vector<uint8_t> prev, block, out;  // the row above (raw), filtered rows, the zlib stream
+  detail::LiteralDeflate deflate;
   Impl(const std::string& p, int w, int h) : path(p), atomic(p), width(w), height(h) {}
   ~Impl() {
-    if (png) png_destroy_write_struct(&png, info ? &info : nullptr);
     if (file) std::fclose(file);
   }
-  std::string reason() const {
-    return io_errno ? errno_text(io_errno) : (png_message.empty() ? "libpng error" : png_message);
+  void write(const void* data, size_t n) {
+    if (n && std::fwrite(data, 1, n, file) != n)
+      throw Error(path, "write failed: " + errno_text(errno ? errno : EIO));
   }
+  // A chunk: length, type, data, CRC-32 of type and data (big-endian).
+  void chunk(const char* type, const uint8_t* data, size_t n) {
+    auto be32 = [](uint32_t v, uint8_t* b) {
+      for (int i = 0; i < 4; ++i) b[i] = uint8_t(v >> (24 - 8 * i));
+    };
+    uint8_t head[8], tail[4];
+    be32(uint32_t(n), head);
+    std::memcpy(head + 4, type, 4);
+    uint32_t crc = uint32_t(libdeflate_crc32(0, head + 4, 4));
+    if (n) crc = uint32_t(libdeflate_crc32(crc, data, n));  // (a null buffer restarts the CRC)
+    be32(crc, tail);
+    write(head, 8);
+    write(data, n);
+    write(tail, 4);
+  }
+  // Filtered rows to the stream as one block; the stream's complete bytes in an IDAT chunk.
+  void flush_block() {
+    if (!block.empty()) deflate.block(block.data(), block.size(), out);
+    block.clear();
+    if (!out.empty()) chunk("IDAT", out.data(), out.size());
+    out.clear();
+  }
+  // Rows of a block: about kBlockBytes of filtered rows, at least one; blocks start at row 0
+  // whatever the bands, so the file's bytes depend on the image alone.
+  static constexpr size_t kBlockBytes = size_t(32) << 10;
+  static size_t block_rows(int w) { return std::max<size_t>(1, kBlockBytes / (size_t(w) * 3 + 1)); }
 };
-
-namespace {
-void png_on_error(png_structp png, png_const_charp msg) {
-  auto* I = static_cast<PngWriter::Impl*>(png_get_error_ptr(png));
-  if (I->png_message.empty()) I->png_message = msg ? msg : "";
-  png_longjmp(png, 1);
-}
-void png_on_warning(png_structp, png_const_charp) {}
-void png_on_write(png_structp png, png_bytep data, size_t n) {
-  auto* I = static_cast<PngWriter::Impl*>(png_get_io_ptr(png));
-  if (std::fwrite(data, 1, n, I->file) != n) {
-    if (!I->io_errno) I->io_errno = errno ? errno : EIO;
-    png_error(png, "write failed");
-  }
-}
-void png_on_flush(png_structp png) {
-  auto* I = static_cast<PngWriter::Impl*>(png_get_io_ptr(png));
-  if (std::fflush(I->file) != 0) {
-    if (!I->io_errno) I->io_errno = errno;
-    png_error(png, "flush failed");
-  }
-}
-// The header and the text chunks; false where libpng fails (the reason in I). No C++ object
-// with a destructor lives in this frame, which libpng's errors longjmp back to.
-bool png_start(PngWriter::Impl* I, png_text* chunks, int n) {
-  if (setjmp(png_jmpbuf(I->png))) return false;
-  png_set_write_fn(I->png, I, png_on_write, png_on_flush);
-  png_set_IHDR(I->png, I->info, png_uint_32(I->width), png_uint_32(I->height), 8,
-               PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
-               PNG_FILTER_TYPE_DEFAULT);
-  // Previews: speed over the last few percent of size. The Average filter on every row and zlib's
-  // run-length strategy wrote the two PNGs of a 2048^2 sweep 1.7x faster than libpng's adaptive
-  // filters at level 3, and 4-8 % smaller (docs/RESULTS.md, "Where a sweep's time goes").
-  png_set_compression_level(I->png, 3);
-  png_set_filter(I->png, PNG_FILTER_TYPE_BASE, PNG_FILTER_AVG);
-  png_set_compression_strategy(I->png, Z_RLE);
-  if (n > 0) png_set_text(I->png, I->info, chunks, n);
-  png_write_info(I->png, I->info);
-  return true;
-}
-}  // namespace
 
 PngWriter::PngWriter(const std::string& path, int width, int height,
                      const std::vector<std::pair<std::string, std::string>>& text)
     : impl_(std::make_unique<Impl>(path, width, height)) {
   Impl* I = impl_.get();
+  if (width <= 0 || height <= 0 || width > (1 << 24) || height > (1 << 30))
+    throw Error(path, "write failed: no PNG of " + std::to_string(width) + "x" +
+                          std::to_string(height) + " pixels");
   I->file = std::fopen(I->atomic.temp_path().c_str(), "wb");
   if (!I->file) throw Error(path, "cannot create file: " + errno_text(errno));
-  I->png = png_create_write_struct(PNG_LIBPNG_VER_STRING, I, png_on_error, png_on_warning);
-  if (!I->png) throw Error(path, "cannot start PNG writer");
-  I->info = png_create_info_struct(I->png);
-  if (!I->info) throw Error(path, "cannot start PNG writer");
-  std::vector<png_text> chunks(text.size());
-  for (size_t i = 0; i < text.size(); ++i) {
-    chunks[i].compression = PNG_TEXT_COMPRESSION_NONE;
-    chunks[i].key = const_cast<char*>(text[i].first.c_str());
-    chunks[i].text = const_cast<char*>(text[i].second.c_str());
+  static const uint8_t signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  I->write(signature, 8);
+  uint8_t ihdr[13];
+  for (int i = 0; i < 4; ++i) {
+    ihdr[i] = uint8_t(uint32_t(width) >> (24 - 8 * i));
+    ihdr[4 + i] = uint8_t(uint32_t(height) >> (24 - 8 * i));
   }
-  if (!png_start(I, chunks.data(), int(chunks.size())))
-    throw Error(path, "write failed: " + I->reason());
+  ihdr[8] = 8;   // bits per sample
+  ihdr[9] = 2;   // RGB
+  ihdr[10] = 0;  // deflate
+  ihdr[11] = 0;  // adaptive filtering (every row: Average)
+  ihdr[12] = 0;  // not interlaced
+  I->chunk("IHDR", ihdr, 13);
+  for (const auto& [key, value] : text) {
+    if (key.empty() || key.size() > 79) throw Error(path, "internal: bad PNG text keyword");
+    std::vector<uint8_t> t(key.begin(), key.end());
+    t.push_back(0);
+    t.insert(t.end(), value.begin(), value.end());
+    I->chunk("tEXt", t.data(), t.size());
+  }
+  I->prev.assign(size_t(width) * 3, 0);
+  I->block.reserve(Impl::block_rows(width) * (size_t(width) * 3 + 1));
+  I->deflate.begin(I->out);
 }
 
 PngWriter::~PngWriter() = default;
 
 size_t PngWriter::buffer_bytes(int width) {
-  // libpng's current, previous and filtered rows (RGB plus a filter byte), and zlib's state
-  return 4 * (size_t(width) * 3 + 1) + (size_t(264) << 10);
+  // the row above, a block of filtered rows, its tokens (2 bytes a byte), its coded bytes (at
+  // most 3 a token), the encoder's tables
+  const size_t row = size_t(width) * 3 + 1, block = Impl::block_rows(width) * row;
+  return row + block + 2 * block + 3 * block + (size_t(8) << 10);
 }
 
 void PngWriter::write_rows(int y0, int y1, const unsigned char* rgb) {
   Impl* I = impl_.get();
   if (y0 != I->next_row || y1 > I->height) throw Error(I->path, "internal: rows out of order");
-  if (setjmp(png_jmpbuf(I->png))) throw Error(I->path, "write failed: " + I->reason());
-  for (int y = y0; y < y1; ++y)
-    png_write_row(I->png, const_cast<png_bytep>(rgb + size_t(y - y0) * 3 * size_t(I->width)));
+  const size_t n = size_t(I->width) * 3, per_block = Impl::block_rows(I->width);
+  for (int y = y0; y < y1; ++y) {
+    const uint8_t* raw = rgb + size_t(y - y0) * n;
+    const size_t at = I->block.size();
+    I->block.resize(at + 1 + n);
+    uint8_t* f = I->block.data() + at;
+    f[0] = 3;  // the Average filter: raw - floor((left + up) / 2)
+    const uint8_t* up = I->prev.data();
+    for (size_t x = 0; x < 3 && x < n; ++x) f[1 + x] = uint8_t(raw[x] - (up[x] >> 1));
+    for (size_t x = 3; x < n; ++x) f[1 + x] = uint8_t(raw[x] - ((raw[x - 3] + up[x]) >> 1));
+    std::memcpy(I->prev.data(), raw, n);
+    if (I->block.size() >= per_block * (n + 1)) I->flush_block();
+  }
   I->next_row = y1;
   I->atomic.start_writeback();
 }
@@ -797,8 +806,10 @@ void PngWriter::commit() {
   Impl* I = impl_.get();
   if (I->next_row != I->height)
     throw Error(I->path, "internal: commit before all rows were written");
-  if (setjmp(png_jmpbuf(I->png))) throw Error(I->path, "write failed: " + I->reason());
-  png_write_end(I->png, I->info);
+  I->flush_block();
+  I->deflate.finish(I->out);
+  I->chunk("IDAT", I->out.data(), I->out.size());
+  I->chunk("IEND", nullptr, 0);
   const int rc = std::fclose(I->file);
   I->file = nullptr;
   if (rc != 0) throw Error(I->path, "write failed: " + errno_text(errno));
