@@ -79,6 +79,32 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
   }
 }
 
+TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
+  // builtin:stiff has regions of one colour: a tile whose window is one colour takes that
+  // colour, and so must a pixel whose own window is, whatever tile it is in (before, the
+  // weighted mean of equal values there was an ulp off, so 2-row bands differed from 96-row ones).
+  static testutil::TempDir dir;
+  ASSERT_EQ(run_cli("render builtin:stiff --out " + dir.path() +
+                    " --passes 5 --spp 2 --width 203 --height 97 --quiet")
+                .code,
+            0);
+  for (const std::string mode : {"full", "progressive"}) {
+    testutil::TempDir a, b;
+    auto ra =
+        run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb 8");
+    ASSERT_EQ(ra.code, 0) << ra.output;
+    const size_t at = ra.output.rfind("-row bands");
+    ASSERT_NE(at, std::string::npos) << ra.output;
+    EXPECT_LT(std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2)), 32) << ra.output;
+    ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + b.path() + " --mode " + mode +
+                      " --mem-mb 256 --quiet")
+                  .code,
+              0);
+    for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+      EXPECT_TRUE(testutil::read_file(a / f) == testutil::read_file(b / f)) << mode << " " << f;
+  }
+}
+
 TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
   const std::string in = small_passes();
   testutil::TempDir out;

@@ -1334,10 +1334,41 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       }
     }
   }
+  // A pixel whose own window is one colour gets that colour exactly, as a tile whose window is
+  // one colour does above: which pixels that shortcut covers depends on the tiles, and the
+  // weighted mean of equal values can be an ulp off them, so without this the bits depended on
+  // the band height (docs/RESULTS.md, "PNG previews without zlib"). Only where the first two
+  // passes agree at the pixel (a row loop) is the window looked at.
+  std::vector<unsigned char> one(tn, 0);
+  for (int y = o.y0; y < o.y1; ++y) {
+    const float *a[3], *b[3];
+    for (int c = 0; c < 3; ++c) {
+      a[c] = passes[0].row(channel_at(c), y) - passes[0].x_origin + o.x0;
+      b[c] = passes[1].row(channel_at(c), y) - passes[1].x_origin + o.x0;
+    }
+    unsigned char* m = one.data() + size_t(y - o.y0) * n;
+    for (int x = 0; x < n; ++x)
+      m[x] = (a[0][x] == b[0][x]) & (a[1][x] == b[1][x]) & (a[2][x] == b[2][x]);
+    for (int x = 0; x < n; ++x)
+      if (m[x])
+        m[x] = group_constant(passes,
+                              Region{o.x0 + x, y, o.x0 + x + 1, y + 1}.expand(R).intersect(image),
+                              ChannelGroup::Color, true);
+  }
+  auto one_colour = [&](int x, int y) { return one[size_t(y - o.y0) * n + size_t(x - o.x0)] != 0; };
   if (sums) {
     for (int y = o.y0; y < o.y1; ++y)
       for (int x = 0; x < n; ++x) {
         const size_t i = size_t(y - o.y0) * n + x, d = sums->at(o.x0 + x, y);
+        if (one_colour(o.x0 + x, y)) {
+          for (int c = 0; c < 3; ++c) {
+            const float v = passes[0].at(channel_at(c), o.x0 + x, y);
+            sums->ldr[0][c][d] = sums->ldr[1][c][d] = to_ldr(v, p.exposure);
+            sums->mean[c][d] = v;
+          }
+          sums->used[0][d] = sums->used[1][d] = 1.0f;
+          continue;
+        }
         for (int h = 0; h < 2; ++h) {
           for (int c = 0; c < 3; ++c) sums->ldr[h][c][d] = ldr_all[(size_t(h) * 3 + c) * tn + i];
           sums->used[h][d] = used_all[size_t(h) * tn + i];
@@ -1351,9 +1382,11 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = 0; x < n; ++x) {
       const size_t i = size_t(y - o.y0) * n + x;
+      const bool one = one_colour(o.x0 + x, y);
       for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x] =
-            used[i] > 0.0f ? capped_mean(ldr[c * tn + i], used[i]) : to_ldr(mp[c * tn + i], E);
+        out.row(c, y)[x] = one ? to_ldr(passes[0].at(channel_at(c), o.x0 + x, y), p.exposure)
+                           : used[i] > 0.0f ? capped_mean(ldr[c * tn + i], used[i])
+                                            : to_ldr(mp[c * tn + i], E);
     }
   return work;
 }
