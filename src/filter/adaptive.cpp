@@ -1562,7 +1562,8 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   const ScopedFpMode ieee(ScopedFpMode::Ieee);
   const int K = int(passes.size()), Rb = std::min(FilterParams::kResampleRadius, p.radius);
-  // One colour over the window: A is that colour exactly, and so is B (formed relative to the
+  // One colour over the window: A is that colour exactly (adaptive_core gives every pixel whose
+  // window is one colour that colour, whatever its tile), and so is B (formed relative to the
   // mean colour, which is that colour), so the blend is too: the shortcut gives the full
   // evaluation's bits.
   if (p.shortcuts &&
