@@ -976,6 +976,94 @@ SHIFTSTACK_CLONES void fit_row(int n, const float* __restrict m0, const float* _
   }
 }
 
+// flag[(y - o.y0) * o.width() + (x - o.x0)] = 1 for every pixel of o whose window (radius R,
+// clipped to the image) is one finite colour in every pass (group_constant's test for that
+// window), else 0: per pixel of the grown region whether the passes agree, then runs of equal
+// agreeing pixels along the rows and down the columns.
+void one_colour_windows(const std::vector<PassView>& passes, const Region& image, const Region& o,
+                        int R, unsigned char* flag) {
+  const Region g = o.expand(R).intersect(image);
+  const int gw = g.width(), gh = g.height(), n = o.width();
+  const Channel ch[3] = {Channel::R, Channel::G, Channel::B};
+  std::vector<const float*> v0(size_t(gh) * 3);  // pass 0's colour rows over g
+  std::vector<unsigned char> agree(size_t(gw) * gh), hc(size_t(gw) * gh);
+  for (int y = g.y0; y < g.y1; ++y) {
+    unsigned char* a = agree.data() + size_t(y - g.y0) * gw;
+    std::fill_n(a, gw, 1);
+    for (int c = 0; c < 3; ++c) {
+      const float* r0 = passes[0].row(ch[c], y) - passes[0].x_origin + g.x0;
+      v0[size_t(y - g.y0) * 3 + c] = r0;
+      for (int x = 0; x < gw; ++x) a[x] &= std::isfinite(r0[x]) ? 1 : 0;
+      for (size_t j = 1; j < passes.size(); ++j) {
+        const float* rj = passes[j].row(ch[c], y) - passes[j].x_origin + g.x0;
+        for (int x = 0; x < gw; ++x) a[x] &= rj[x] == r0[x] ? 1 : 0;
+      }
+    }
+  }
+  // Noisy passes seldom agree anywhere: then no window is one colour.
+  if (std::find(agree.begin(), agree.end(), 1) == agree.end()) {
+    std::fill_n(flag, size_t(n) * o.height(), 0);
+    return;
+  }
+  auto same = [&](int xa, int ya, int xb, int yb) {  // pass 0's colours at two pixels of g
+    for (int c = 0; c < 3; ++c)
+      if (v0[size_t(ya - g.y0) * 3 + c][xa - g.x0] != v0[size_t(yb - g.y0) * 3 + c][xb - g.x0])
+        return false;
+    return true;
+  };
+  // Along each row: hc = the pixel agrees and so does every pixel within R of it in the row, with
+  // its colour (runs of such pixels from the left and from the right).
+  std::vector<int> left(static_cast<size_t>(gw)), right(static_cast<size_t>(gw));
+  for (int y = g.y0; y < g.y1; ++y) {
+    const unsigned char* a = agree.data() + size_t(y - g.y0) * gw;
+    for (int x = 0; x < gw; ++x)
+      left[size_t(x)] =
+          a[x] ? (x > 0 && a[x - 1] && same(g.x0 + x, y, g.x0 + x - 1, y) ? left[size_t(x - 1)] + 1
+                                                                          : 1)
+               : 0;
+    for (int x = gw - 1; x >= 0; --x)
+      right[size_t(x)] = a[x] ? (x + 1 < gw && a[x + 1] && same(g.x0 + x, y, g.x0 + x + 1, y)
+                                     ? right[size_t(x + 1)] + 1
+                                     : 1)
+                              : 0;
+    unsigned char* h = hc.data() + size_t(y - g.y0) * gw;
+    for (int x = 0; x < gw; ++x) {
+      const int ix = g.x0 + x;
+      const int need_l = ix - std::max(image.x0, ix - R) + 1,
+                need_r = std::min(image.x1 - 1, ix + R) - ix + 1;
+      h[x] = left[size_t(x)] >= need_l && right[size_t(x)] >= need_r;
+    }
+  }
+  if (std::find(hc.begin(), hc.end(), 1) == hc.end()) {
+    std::fill_n(flag, size_t(n) * o.height(), 0);
+    return;
+  }
+  // Down each column of o: the same over the rows' hc.
+  std::vector<int> up(static_cast<size_t>(gh)), down(static_cast<size_t>(gh));
+  for (int x = o.x0; x < o.x1; ++x) {
+    const int gx = x - g.x0;
+    auto hcv = [&](int gy) { return hc[size_t(gy) * gw + size_t(gx)] != 0; };
+    for (int gy = 0; gy < gh; ++gy)
+      up[size_t(gy)] = hcv(gy) ? (gy > 0 && hcv(gy - 1) && same(x, g.y0 + gy, x, g.y0 + gy - 1)
+                                      ? up[size_t(gy - 1)] + 1
+                                      : 1)
+                               : 0;
+    for (int gy = gh - 1; gy >= 0; --gy)
+      down[size_t(gy)] = hcv(gy)
+                             ? (gy + 1 < gh && hcv(gy + 1) && same(x, g.y0 + gy, x, g.y0 + gy + 1)
+                                    ? down[size_t(gy + 1)] + 1
+                                    : 1)
+                             : 0;
+    for (int y = o.y0; y < o.y1; ++y) {
+      const int gy = y - g.y0;
+      const int need_u = y - std::max(image.y0, y - R) + 1,
+                need_d = std::min(image.y1 - 1, y + R) - y + 1;
+      flag[size_t(y - o.y0) * n + size_t(x - o.x0)] =
+          up[size_t(gy)] >= need_u && down[size_t(gy)] >= need_d;
+    }
+  }
+}
+
 // Candidate A (the passes filtered with the adaptive weights) over out.region: their LDR mean
 // into out, or with `sums` the per-half sums into it (out.rgb unused).
 TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -1338,23 +1426,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // one colour does above: which pixels that shortcut covers depends on the tiles, and the
   // weighted mean of equal values can be an ulp off them, so without this the bits depended on
   // the band height (docs/RESULTS.md, "PNG previews without zlib"). Only where the first two
-  // passes agree at the pixel (a row loop) is the window looked at.
+  // passes agree at the pixel is the window looked at.
   std::vector<unsigned char> one(tn, 0);
-  for (int y = o.y0; y < o.y1; ++y) {
-    const float *a[3], *b[3];
-    for (int c = 0; c < 3; ++c) {
-      a[c] = passes[0].row(channel_at(c), y) - passes[0].x_origin + o.x0;
-      b[c] = passes[1].row(channel_at(c), y) - passes[1].x_origin + o.x0;
-    }
-    unsigned char* m = one.data() + size_t(y - o.y0) * n;
-    for (int x = 0; x < n; ++x)
-      m[x] = (a[0][x] == b[0][x]) & (a[1][x] == b[1][x]) & (a[2][x] == b[2][x]);
-    for (int x = 0; x < n; ++x)
-      if (m[x])
-        m[x] = group_constant(passes,
-                              Region{o.x0 + x, y, o.x0 + x + 1, y + 1}.expand(R).intersect(image),
-                              ChannelGroup::Color, true);
-  }
+  one_colour_windows(passes, image, o, R, one.data());
   auto one_colour = [&](int x, int y) { return one[size_t(y - o.y0) * n + size_t(x - o.x0)] != 0; };
   if (sums) {
     for (int y = o.y0; y < o.y1; ++y)
