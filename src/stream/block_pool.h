@@ -86,8 +86,6 @@ class PooledArray {
   const T* data() const { return static_cast<const T*>(lease_.get()); }
   size_t size() const { return n_; }
   T& operator[](size_t i) { return data()[i]; }
-  T* begin() { return data(); }
-  T* end() { return data() + n_; }
 
  private:
   BlockPool::Lease lease_;

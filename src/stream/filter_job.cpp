@@ -176,13 +176,21 @@ struct BandBuffers {
   };
   PooledArray<float> prev;  // 6 planes, as the preview (folds only)
   Out out[2];
-  // The sizes of the blocks allocate() takes, in its order.
-  static std::vector<size_t> block_sizes(int W, int B, bool folds, int R) {
+  // Elements of each array (allocate() takes them, block_sizes() lists their bytes).
+  struct Counts {
+    size_t prev, preview, average, png_preview, png_average;
+  };
+  static Counts counts(int W, int B, bool folds, int R) {
     const size_t n = size_t(W) * size_t(B), np = size_t(W) * size_t(B + R);
+    return {folds ? 6 * n : 0, 3 * np + 3 * n, 3 * n, 3 * np, 3 * n};
+  }
+  static std::vector<size_t> block_sizes(int W, int B, bool folds, int R) {
+    const Counts k = counts(W, B, folds, R);
     std::vector<size_t> v;
-    if (folds) v.push_back(6 * n * sizeof(float));
+    if (folds) v.push_back(k.prev * sizeof(float));
     for (int i = 0; i < 2; ++i)
-      for (size_t b : {(3 * np + 3 * n) * sizeof(float), 3 * n * sizeof(float), 3 * np, 3 * n})
+      for (size_t b :
+           {k.preview * sizeof(float), k.average * sizeof(float), k.png_preview, k.png_average})
         v.push_back(b);
     return v;
   }
@@ -204,13 +212,13 @@ struct BandBuffers {
     W = w;
     B = b;
     R = r;
-    const size_t n = size_t(w) * size_t(b), np = size_t(w) * size_t(b + r);
-    if (folds) prev.assign(pool, 6 * n, 0.f);
+    const Counts k = counts(w, b, folds, r);
+    if (folds) prev.assign(pool, k.prev, 0.f);
     for (Out& o : out) {
-      o.preview.assign(pool, 3 * np + 3 * n, 0.f);
-      o.average.assign(pool, 3 * n, 0.f);
-      o.png_preview.assign(pool, 3 * np, 0);
-      o.png_average.assign(pool, 3 * n, 0);
+      o.preview.assign(pool, k.preview, 0.f);
+      o.average.assign(pool, k.average, 0.f);
+      o.png_preview.assign(pool, k.png_preview, 0);
+      o.png_average.assign(pool, k.png_average, 0);
     }
   }
   float* plane(PooledArray<float>& v, int c) { return v.data() + size_t(c) * W * B; }
@@ -236,10 +244,11 @@ struct RestoreStage {
   PooledArray<float> excess, level;  // 1 plane each: the raw sums, then spread along x
   std::vector<unsigned char> live;   // per slot: the excess row is not all zero
   std::vector<float> g, norm_x;
-  // The sizes of the blocks allocate() takes, in its order (none where R = 0).
+  // Floats of one plane of `slots` rows; the blocks allocate() takes (none where R = 0).
+  static size_t plane_floats(int W, int B, int R) { return size_t(W) * size_t(B + 2 * R); }
   static std::vector<size_t> block_sizes(int W, int B, int R) {
     if (R == 0) return {};
-    const size_t plane = size_t(W) * size_t(B + 2 * R) * sizeof(float);
+    const size_t plane = plane_floats(W, B, R) * sizeof(float);
     return {3 * plane, plane, plane};
   }
   static size_t bytes_for(int W, int B, int R, size_t threads) {
@@ -254,9 +263,10 @@ struct RestoreStage {
     B = b;
     R = p.restore_radius();
     slots = B + 2 * R;
-    pre.assign(pool, size_t(3) * W * slots, 0.f);
-    excess.assign(pool, size_t(W) * slots, 0.f);
-    level.assign(pool, size_t(W) * slots, 0.f);
+    const size_t plane = plane_floats(W, B, R);
+    pre.assign(pool, 3 * plane, 0.f);
+    excess.assign(pool, plane, 0.f);
+    level.assign(pool, plane, 0.f);
     live.assign(size_t(slots), 0);
     g = filter::restore_taps(p);
     norm_x = filter::restore_norms(g, W);

@@ -692,9 +692,10 @@ void PassWriter::write_rows(const PlanarImage& rows) {
 }
 
 // ---- PngWriter ---------------------------------------------------------------------------------
-// libpng directly, not OpenImageIO: linking OpenImageIO costs every process about 120 MB of RSS
-// at start-up (its libraries and string table), which a tool for small-memory machines cannot
-// spend on writing a preview.
+// Written here (the chunks, the Average filter) with png_deflate.h's compressor, not through
+// OpenImageIO: linking OpenImageIO costs every process about 120 MB of RSS at start-up (its
+// libraries and string table), which a tool for small-memory machines cannot spend on writing a
+// preview; libpng with zlib took 2.4x the CPU (docs/RESULTS.md, "PNG previews without zlib").
 
 struct PngWriter::Impl {
   std::string path;
@@ -702,7 +703,7 @@ struct PngWriter::Impl {
   FILE* file = nullptr;
   int width, height, next_row = 0;
   std::vector<uint8_t> prev, block, out;  // the row above (raw), filtered rows, the zlib stream
-  detail::LiteralDeflate deflate;
+  detail::PngDeflate deflate;
   Impl(const std::string& p, int w, int h) : path(p), atomic(p), width(w), height(h) {}
   ~Impl() {
     if (file) std::fclose(file);

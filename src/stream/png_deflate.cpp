@@ -76,7 +76,7 @@ constexpr int kCodeLengthOrder[19] = {16, 17, 18, 0, 8,  7, 9,  6, 10, 5,
                                       11, 4,  12, 3, 13, 2, 14, 1, 15};
 }  // namespace
 
-void LiteralDeflate::put(uint32_t value, int len, std::vector<uint8_t>& out) {
+void PngDeflate::put(uint32_t value, int len, std::vector<uint8_t>& out) {
   bits_ |= uint64_t(value) << nbits_;
   nbits_ += len;
   while (nbits_ >= 8) {
@@ -86,7 +86,7 @@ void LiteralDeflate::put(uint32_t value, int len, std::vector<uint8_t>& out) {
   }
 }
 
-void LiteralDeflate::begin(std::vector<uint8_t>& out) {
+void PngDeflate::begin(std::vector<uint8_t>& out) {
   out.push_back(0x78);  // deflate, 32 KiB window
   out.push_back(0x01);  // no dictionary, (0x78 << 8 | 0x01) % 31 == 0
   bits_ = 0;
@@ -122,7 +122,7 @@ const LengthTable& length_table() {
 }
 }  // namespace
 
-void LiteralDeflate::block(const uint8_t* data, size_t n, std::vector<uint8_t>& out) {
+void PngDeflate::block(const uint8_t* data, size_t n, std::vector<uint8_t>& out) {
   adler_ = uint32_t(libdeflate_adler32(adler_, data, n));
   const LengthTable& lt = length_table();
   // Tokens: a byte (0..255), or 256 + the length of a run repeating the byte before it
@@ -214,7 +214,7 @@ void LiteralDeflate::block(const uint8_t* data, size_t n, std::vector<uint8_t>& 
   put(code[256], len[256], out);
 }
 
-void LiteralDeflate::finish(std::vector<uint8_t>& out) {
+void PngDeflate::finish(std::vector<uint8_t>& out) {
   put(1u | 1u << 1, 3, out);  // BFINAL 1, BTYPE 1 (fixed codes)
   put(0, 7, out);             // end of block: 256 is the 7-bit code 0000000
   if (nbits_ > 0) put(0, 8 - nbits_, out);

@@ -22,7 +22,7 @@ namespace shiftstack::stream::detail {
 // least 1) until the lengths fit.
 void huffman_lengths(const uint32_t* counts, int n, int max_len, uint8_t* lengths);
 
-class LiteralDeflate {
+class PngDeflate {
  public:
   // The zlib header.
   void begin(std::vector<uint8_t>& out);

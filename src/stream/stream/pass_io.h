@@ -54,7 +54,7 @@ class ExrWriter {
   std::unique_ptr<Impl> impl_;
 };
 
-// Writes an 8-bit RGB PNG (libpng) row band by row band, atomically.
+// Writes an 8-bit RGB PNG row band by row band, atomically (its own deflate: png_deflate.h).
 class PngWriter {
  public:
   PngWriter(const std::string& path, int width, int height,
@@ -62,9 +62,10 @@ class PngWriter {
   ~PngWriter();
   void write_rows(int y0, int y1, const unsigned char* rgb);  // interleaved, width * 3 per row
   void commit();
-  // Memory the writer holds while open (libpng's rows and zlib's state): an upper bound.
+  // Memory the writer holds while open (the row above, a block of filtered rows, its tokens and
+  // coded bytes): an upper bound.
   static size_t buffer_bytes(int width);
-  struct Impl;  // public so libpng's C callbacks can reach it
+  struct Impl;
 
  private:
   std::unique_ptr<Impl> impl_;
