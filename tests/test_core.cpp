@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <cmath>
 #include <set>
 #include <vector>
 
@@ -72,6 +73,74 @@ TEST(Hammersley, CentredSetHasZeroMeanForEveryPassCount) {
   ASSERT_TRUE(parse_shift_scheme("hammersley-centred", &sc));
   EXPECT_EQ(sc, ShiftScheme::HammersleyCentred);
   EXPECT_STREQ(shift_scheme_name(sc), "hammersley-centred");
+}
+
+// Strata: the cells (two passes each for N even) tile the pixel: their shifts are the centres of
+// a grid of cells of the footprint's size, every cell taken once, so the shifts average to 0;
+// for a power-of-2 cell count the first 2^m cells (the first passes) spread as a (0,m,2)-net's
+// points do.
+TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
+  for (int n = 1; n <= 256; ++n) {
+    const int cells = strata_cells(n);
+    EXPECT_EQ(cells, n >= 2 && n % 2 == 0 ? n / 2 : n) << n;
+    const StrataGrid g = strata_grid(cells);
+    ASSERT_EQ(g.nx * g.ny, cells) << n;
+    ASSERT_GE(g.nx, g.ny) << n;
+    const Shift fp = strata_footprint(n);
+    EXPECT_FLOAT_EQ(fp.x, 1.0f / g.nx);
+    EXPECT_FLOAT_EQ(fp.y, 1.0f / g.ny);
+    std::set<std::pair<int, int>> seen;
+    double mx = 0, my = 0;
+    for (int j = 0; j < n; ++j) {
+      const PassShift p = pass_shift(ShiftScheme::Strata, j, n, 0);
+      EXPECT_EQ(p.constant, strata_shift(j, n));
+      EXPECT_EQ(p.footprint, fp);
+      EXPECT_EQ(p.cell, strata_cell(j, n));
+      EXPECT_EQ(p.cell, n >= 2 && n % 2 == 0 ? j / 2 : j);
+      // the shift is a cell's centre
+      const double cx = (p.constant.x + 0.5) * g.nx - 0.5, cy = (p.constant.y + 0.5) * g.ny - 0.5;
+      ASSERT_NEAR(cx, std::round(cx), 1e-4) << n << " " << j;
+      ASSERT_NEAR(cy, std::round(cy), 1e-4) << n << " " << j;
+      ASSERT_GE(cx, -1e-4);
+      ASSERT_LT(cx, g.nx - 1 + 1e-4);
+      ASSERT_GE(cy, -1e-4);
+      ASSERT_LT(cy, g.ny - 1 + 1e-4);
+      const auto cell = std::make_pair(int(std::lround(cx)), int(std::lround(cy)));
+      if (j % 2 == 1 && n % 2 == 0)  // the pair's second pass: its first one's cell
+        EXPECT_EQ(p.constant, strata_shift(j - 1, n)) << n << " " << j;
+      else
+        EXPECT_TRUE(seen.insert(cell).second) << "cell taken twice: n " << n << " pass " << j;
+      mx += p.constant.x;
+      my += p.constant.y;
+    }
+    EXPECT_EQ(int(seen.size()), cells) << n;
+    EXPECT_NEAR(mx / n, 0.0, 1e-6) << n;
+    EXPECT_NEAR(my / n, 0.0, 1e-6) << n;
+  }
+  // 16 cells (32 passes): the first 4 cells are one per quadrant, the first 8 one per 1/4 x 1/2
+  for (int m : {2, 3}) {
+    std::set<std::pair<int, int>> q;
+    for (int c = 0; c < (1 << m); ++c) {
+      const Shift s = strata_shift(2 * c, 32);
+      q.insert({int((s.x + 0.5) * (m == 2 ? 2 : 4)), int((s.y + 0.5) * 2)});
+    }
+    EXPECT_EQ(int(q.size()), 1 << m) << m;
+  }
+  EXPECT_EQ(strata_shift(0, 2), Shift{});  // one cell: the whole pixel
+  EXPECT_EQ(strata_footprint(2), (Shift{1.0f, 1.0f}));
+  ShiftScheme sc;
+  ASSERT_TRUE(parse_shift_scheme("strata", &sc));
+  EXPECT_EQ(sc, ShiftScheme::Strata);
+  EXPECT_STREQ(shift_scheme_name(sc), "strata");
+  PassMeta m;
+  m.scheme = ShiftScheme::Strata;
+  m.passes = 8;
+  m.index = 5;
+  m.shift = strata_shift(5, 8);
+  EXPECT_EQ(m.pixel_shift(), pass_shift(ShiftScheme::Strata, 5, 8, 0));
+  m.scheme = ShiftScheme::HammersleyCentred;
+  EXPECT_EQ(m.pixel_shift().cell, -1);
+  EXPECT_EQ(m.pixel_shift().footprint, (Shift{1.0f, 1.0f}));
 }
 
 TEST(Hammersley, NoneSchemeGivesZeroShift) {

@@ -723,6 +723,84 @@ TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOut
   EXPECT_FLOAT_EQ(fold_cap_median(c, 3), 1.0f);
 }
 
+// Strata passes (two per cell): the fast kernel against the reference, whose pooled variances,
+// cells' cap and candidate B left out are written out plainly; an odd count (one pass per cell:
+// nothing pooled) too.
+TEST(AdaptiveKernel, StrataCellsMatchReference) {
+  const int W = 21, H = 15;
+  for (int K : {4, 6, 5})
+    for (int radius : {1, 3})
+      for (int patch : {1, 2}) {
+        const unsigned seed = unsigned(K * 10 + radius + patch);
+        auto imgs = hostile_passes(K, W, H, seed);
+        std::vector<PassShift> shifts;
+        for (int j = 0; j < K; ++j) shifts.push_back(pass_shift(ShiftScheme::Strata, j, K, 0));
+        auto views = views_of(imgs, shifts);
+        FilterParams p;
+        p.radius = radius;
+        p.patch = patch;
+        p.exposure = K == 4 ? 1.6f : 1.0f;  // estimates that straddle the clamp: the cap's case
+        p.wide_noise = 0.08f;
+        for (int fm : {0, 7}) {
+          p.wide_radius = fm == 7 && radius == 1 ? radius + 2 : 0;
+          const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
+          const Region image = Region::of_size(W, H);
+          Out fast(image), ref(image);
+          adaptive_tile(p, views, f, image, fast.tile);
+          adaptive_tile_reference(p, views, f, image, ref.tile);
+          EXPECT_LE(max_rel_diff(fast, ref), 2e-4f)
+              << "K " << K << " r " << radius << " patch " << patch << " features " << fm;
+          // B is not formed for strata cells: the same as with resample 0
+          FilterParams p0 = p;
+          p0.resample = 0.0f;
+          Out a(image);
+          adaptive_tile(p0, views, f, image, a.tile);
+          if (K % 2 == 0)
+            for (int c = 0; c < 3; ++c) ASSERT_EQ(a.p[c], fast.p[c]) << K;
+        }
+      }
+}
+
+TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees) {
+  // Four passes in two cells (0, 1 and 2, 3). Left half: the cells see different values (a
+  // bright detail covering cell 0: 1.5 in both its passes, 0.1 in cell 1's), without noise;
+  // right half: one pass's outlier (50 in pass 3, 0.2 elsewhere). Each pass is one colour over
+  // its half.
+  const int W = 16, H = 9, K = 4;
+  auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
+    return x < W / 2 ? (j < 2 ? 1.5f : 0.1f) : (j == 3 ? 50.0f : 0.2f);
+  });
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, K, 0));
+  ASSERT_EQ(cells[1].cell, cells[0].cell);
+  ASSERT_NE(cells[2].cell, cells[0].cell);
+  const std::vector<PassShift> none(K);  // the same passes, no cells
+  const Region image = Region::of_size(W, H);
+  // the noise level: none on the left where the cells are known (what differs is detail), the
+  // spread of 1.5 against 0.1 where they are not
+  std::vector<float> lc(size_t(W) * H), ln(lc.size());
+  noise_level(views_of(imgs, cells), 1.0f, image, image, lc.data());
+  noise_level(views_of(imgs, none), 1.0f, image, image, ln.data());
+  const int y = H / 2;
+  EXPECT_EQ(lc[size_t(y) * W + 1], 0.0f);
+  EXPECT_GT(ln[size_t(y) * W + 1], 0.1f);
+  FilterParams p;
+  p.radius = 1;
+  p.wide_radius = 0;  // the window stays within each half
+  p.resample = 0.0f;
+  p.k_colour = 1e3f;  // every neighbour of a half weighs alike
+  Out with(image), without(image);
+  adaptive_tile(p, views_of(imgs, cells), Features{false, false, false}, image, with.tile);
+  adaptive_tile(p, views_of(imgs, none), Features{false, false, false}, image, without.tile);
+  // the detail: both passes of cell 0 reach 1.5, so nothing is capped: (1.5 + 1.5 + 0.1 +
+  // 0.1) / 4; the median cap (0.8, so 1) takes it down to (1 + 1 + 0.1 + 0.1) / 4
+  EXPECT_NEAR(with.p[1][size_t(y) * W + 2], 0.8f, 1e-5f);
+  EXPECT_NEAR(without.p[1][size_t(y) * W + 2], 0.55f, 1e-5f);
+  // the outlier: its cell's other pass has 0.2, so the cap stays 1 either way
+  EXPECT_NEAR(with.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
+  EXPECT_NEAR(without.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
+}
+
 TEST(AdaptiveKernel, ALightsNoiseDoesNotSpreadToTheDarkSideOfItsEdge) {
   // Rows 0-1: a light that half the passes see (4, as shifted passes do at a light's edge) and
   // half do not (0.15): a huge variance. Below it a dark wall (0.16, low noise). Smoothed over

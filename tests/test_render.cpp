@@ -241,6 +241,31 @@ TEST(Shift, ShiftedPassSamplesTheEdgeAtPixelPlusShift) {
   }
 }
 
+TEST(Shift, StrataPassSamplesOnlyItsCell) {
+  // The same edge: a strata pass covers [c + 1/2 + s - f/2, c + 1/2 + s + f/2) of each pixel (f
+  // its footprint's width), so the edge column's albedo is the covered fraction of that cell,
+  // and the mean over all passes is the unshifted pixel's.
+  const Scene s = edge_scene();
+  const int W = 15, H = 4, spp = 64, N = 8;  // 4 cells: 2 x 2; the edge halves column 7
+  std::vector<double> mean(W, 0.0);
+  for (int j = 0; j < N; ++j) {
+    const PassShift sh = pass_shift(ShiftScheme::Strata, j, N, 0);
+    ASSERT_EQ(sh.footprint.x, 0.5f);
+    auto img = render_full(s, {W, H, spp, 1, 0}, j, sh);
+    for (int x = 0; x < W; ++x) {
+      const double a = x + 0.5 + sh.constant.x - 0.5 * sh.footprint.x;
+      const double cover = std::clamp((W / 2.0 - a) / sh.footprint.x, 0.0, 1.0);
+      for (int y = 0; y < H; ++y)
+        EXPECT_NEAR(img.at(Channel::AlbedoR, x, y), cover, 1.0 / spp + 1e-5)
+            << "column " << x << " pass " << j;
+      mean[size_t(x)] += img.at(Channel::AlbedoR, x, 0) / N;
+    }
+  }
+  for (int x = 0; x < W; ++x)
+    EXPECT_NEAR(mean[size_t(x)], std::clamp(W / 2.0 - x, 0.0, 1.0), 1e-5) << x;
+  EXPECT_NEAR(mean[7], 0.5, 1e-5);
+}
+
 TEST(Shift, SobolShiftsEveryPixelByItsOwnPoint) {
   // The same half-plane edge: with per-pixel Sobol shifts each pixel's footprint is
   // [c + s(c, y), c + s(c, y) + 1), so each pixel of the edge column has its own coverage.

@@ -57,7 +57,8 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
   app->add_option("--width", o.settings.width, "image width")->capture_default_str();
   app->add_option("--height", o.settings.height, "image height")->capture_default_str();
   app->add_option("--shift", shift,
-                  "camera shift of each pass: hammersley-centred|hammersley|sobol (per pixel)|none")
+                  "camera shift of each pass: hammersley-centred|hammersley|sobol (per "
+                  "pixel)|strata (one cell of the pixel each)|none")
       ->capture_default_str();
   app->add_option("--seed", o.settings.seed, "random seed")->capture_default_str();
   app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
@@ -97,8 +98,9 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
   if (!(o.settings.texture_cache_mb >= 1.0f && std::isfinite(o.settings.texture_cache_mb)))
     throw ss::Error("--texture-cache-mb", "must be at least 1");
   if (!ss::parse_shift_scheme(shift, &o.shift))
-    throw ss::Error("--shift",
-                    "expected hammersley-centred, hammersley, sobol or none, got '" + shift + "'");
+    throw ss::Error(
+        "--shift",
+        "expected hammersley-centred, hammersley, sobol, strata or none, got '" + shift + "'");
   if (!ss::stream::parse_compression(compression, &o.compression))
     throw ss::Error("--compression",
                     "expected none, rle, zips, zip or piz, got '" + compression + "'");

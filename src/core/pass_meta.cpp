@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstdlib>
 
 #include "core/simd.h"
 
@@ -17,6 +18,8 @@ const char* shift_scheme_name(ShiftScheme s) {
       return "none";
     case ShiftScheme::Sobol:
       return "sobol";
+    case ShiftScheme::Strata:
+      return "strata";
   }
   return "?";
 }
@@ -36,6 +39,10 @@ bool parse_shift_scheme(const std::string& s, ShiftScheme* out) {
   }
   if (s == "sobol") {
     *out = ShiftScheme::Sobol;
+    return true;
+  }
+  if (s == "strata") {
+    *out = ShiftScheme::Strata;
     return true;
   }
   return false;
@@ -166,8 +173,63 @@ Shift hammersley_centred_shift(int j, int n) {
   return {float((j + 0.5) / n - 0.5), float(radical_inverse_base2(uint32_t(j)) - c)};
 }
 
+int strata_cells(int n) {
+  return n >= 2 && n % 2 == 0 ? n / 2 : std::max(1, n);
+}
+
+int strata_cell(int j, int n) {
+  return n >= 2 && n % 2 == 0 ? j / 2 : j;
+}
+
+StrataGrid strata_grid(int cells) {
+  StrataGrid g;
+  if (cells <= 1) return g;
+  g.nx = cells;
+  for (int d = 1; d <= cells; ++d)
+    if (cells % d == 0 && int64_t(d) * d >= cells) {
+      g.nx = d;
+      break;
+    }
+  g.ny = cells / g.nx;
+  return g;
+}
+
+Shift strata_footprint(int n) {
+  const StrataGrid g = strata_grid(strata_cells(n));
+  return {float(1.0 / g.nx), float(1.0 / g.ny)};
+}
+
+namespace {
+int log2_exact(int v) {  // k where v == 2^k, else -1
+  if (v <= 0 || (v & (v - 1))) return -1;
+  return __builtin_ctz(unsigned(v));
+}
+}  // namespace
+
+Shift strata_shift(int j, int n) {
+  const int cells = strata_cells(n), c = strata_cell(j, n);
+  if (cells <= 1 || c < 0 || c >= cells) return Shift{};
+  const StrataGrid g = strata_grid(cells);
+  int cx = 0, cy = 0;
+  const int bx = log2_exact(g.nx), by = log2_exact(g.ny);
+  if (bx >= 0 && by >= 0) {
+    cx = bx ? int(sobol_dim0(uint32_t(c)) >> (32 - bx)) : 0;
+    cy = by ? int(sobol_dim1(uint32_t(c)) >> (32 - by)) : 0;
+  } else {
+    cx = c / g.ny;
+    cy = c % g.ny;
+  }
+  return {float((cx + 0.5) / g.nx - 0.5), float((cy + 0.5) / g.ny - 0.5)};
+}
+
 PassShift pass_shift(ShiftScheme scheme, int j, int n, uint64_t seed) {
   switch (scheme) {
+    case ShiftScheme::Strata: {
+      PassShift p(strata_shift(j, n));
+      p.footprint = strata_footprint(n);
+      p.cell = strata_cell(j, n);
+      return p;
+    }
     case ShiftScheme::Hammersley:
       return hammersley_shift(j, n);
     case ShiftScheme::HammersleyCentred:

@@ -123,6 +123,53 @@ struct Stats {
   size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
 };
 
+// The passes by strata cell (filter.h: cell_groups): each group's pass indices in pass order, and
+// the degrees of freedom their pooled variance has, sum (|g| - 1).
+struct CellGroups {
+  std::vector<std::vector<int>> members;
+  int dof = 0;
+  bool on() const { return dof > 0; }
+};
+CellGroups cell_groups_of(const std::vector<PassView>& passes) {
+  CellGroups g;
+  std::vector<int> cells;
+  for (int j = 0; j < int(passes.size()); ++j) {
+    const int c = passes[size_t(j)].shift.cell;
+    size_t k = 0;
+    while (c >= 0 && k < cells.size() && cells[k] != c) ++k;
+    if (c < 0 || k == cells.size()) {
+      cells.push_back(c);
+      g.members.push_back({j});
+    } else {
+      g.members[k].push_back(j);
+      ++g.dof;
+    }
+  }
+  if (!g.on()) g.members.clear();
+  return g;
+}
+
+// The median cap where passes share cells (filter.h: cell_groups): the largest value that both
+// passes of some cell reach, max over the cells of two or more estimates of their smallest, at
+// least 1: one pass's outlier is above it, a bright detail that covers a cell is not (the median
+// would cap it, seen by the passes of that cell alone). e[j * stride] is pass j's estimate, < 0
+// where none; `none` where no cell has two.
+template <class T>
+T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, T none) {
+  T best = T(-1);
+  for (const std::vector<int>& g : groups.members) {
+    int k = 0;
+    T lo = T(0);
+    for (int j : g) {
+      const T v = e[size_t(j) * stride];
+      if (!(v >= T(0))) continue;
+      lo = k++ ? std::min(lo, v) : v;
+    }
+    if (k >= 2) best = std::max(best, lo);
+  }
+  return best >= T(0) ? std::max(T(1), best) : none;
+}
+
 // Colour differences are compared on a compressed range, log(1 + E |c|) with the sign of c (E the
 // tone mapping's exposure), and variances carried over by the delta method (times the slope
 // squared): a pixel a million times brighter than its neighbour is then far from it whatever its
@@ -235,12 +282,39 @@ void mean_rows(const std::vector<PassView>& passes, int x0, int n, int y, Channe
   for (int x = 0; x < n; ++x) m[x] = cnt[x] > 0.0f ? ref[x] + sum[x] / cnt[x] : 0.0f;
 }
 
-// Means (mean_rows), then the sum of squared deviations.
+// A group's finite samples summed (group_sum_row), their mean, and what they add to the pooled
+// variance's degrees of freedom (dof_row: count - 1 where at least 1).
+SHIFTSTACK_CLONES void group_sum_row(int n, const float* __restrict pc, const float* __restrict o,
+                                     float* __restrict sum, float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    sum[x] += o[x] != 0.0f ? pc[x] : 0.0f;
+    cnt[x] += o[x];
+  }
+}
+SHIFTSTACK_CLONES void dof_row(int n, const float* __restrict cnt, float* __restrict dof) {
+  for (int x = 0; x < n; ++x) dof[x] += cnt[x] >= 1.0f ? cnt[x] - 1.0f : 0.0f;  // [vectorised]
+}
+// The variance of the mean from squared deviations within the cells: ss / (dof cnt); -1 where
+// the cells give no degree of freedom.
+SHIFTSTACK_CLONES void pooled_variance_row(int n, const float* __restrict ss,
+                                           const float* __restrict dof, const float* __restrict cnt,
+                                           float* __restrict v) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = ss[x] / (dof[x] * cnt[x]);
+    v[x] = dof[x] >= 1.0f ? q : -1.0f;
+  }
+}
+
+// Means (mean_rows), then the sum of squared deviations: from the mean, or where passes share
+// strata cells (groups.on()) from their cell's mean, pooled (filter.h: cell_groups).
 void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s) {
   const int K = int(passes.size());
   const Region r = s.win;
   const int n = r.width();
+  const CellGroups groups = cell_groups_of(passes);
   std::vector<float> ref(n), have(n), sum(n), ss(n), ok(size_t(K) * n);
+  std::vector<float> gsum(groups.on() ? n : 0), gcnt(gsum.size()), gmean(gsum.size()),
+      dof(gsum.size());
   for (int y = r.y0; y < r.y1; ++y) {
     const size_t row0 = s.idx(r.x0, y);
     float* cnt = s.cnt.data() + row0;
@@ -253,11 +327,28 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       float* t = s.t[c].data() + row0;
       compress_row(n, m, exposure, t, ref.data());  // ref now holds the slope at the mean
       // deviations scaled by the slope before squaring, so huge HDR values cannot overflow
-      for (int j = 0; j < K; ++j) {
-        const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
-        deviation_row(n, pc, ok.data() + size_t(j) * n, m, ref.data(), ss.data());
+      if (groups.on()) {
+        std::fill(dof.begin(), dof.end(), 0.0f);
+        for (const std::vector<int>& g : groups.members) {
+          std::fill(gsum.begin(), gsum.end(), 0.0f);
+          std::fill(gcnt.begin(), gcnt.end(), 0.0f);
+          for (int j : g)
+            group_sum_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin),
+                          ok.data() + size_t(j) * n, gsum.data(), gcnt.data());
+          ratio_row(n, gsum.data(), gcnt.data(), 0.0f, gmean.data());
+          for (int j : g)
+            deviation_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin),
+                          ok.data() + size_t(j) * n, gmean.data(), ref.data(), ss.data());
+          dof_row(n, gcnt.data(), dof.data());
+        }
+        pooled_variance_row(n, ss.data(), dof.data(), cnt, s.v[c].data() + row0);
+      } else {
+        for (int j = 0; j < K; ++j) {
+          const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
+          deviation_row(n, pc, ok.data() + size_t(j) * n, m, ref.data(), ss.data());
+        }
+        variance_row(n, ss.data(), cnt, s.v[c].data() + row0);
       }
-      variance_row(n, ss.data(), cnt, s.v[c].data() + row0);
     }
     // Features: over all passes (a non-finite feature makes the mean non-finite, compared below
     // only for equality).
@@ -272,9 +363,22 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       float* m = s.fm[i].data() + row0;
       feature_mean_row(n, sum.data(), float(K), m);
       std::fill(ss.begin(), ss.end(), 0.0f);
-      for (int j = 0; j < K; ++j)
-        feature_dev_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), m, ss.data());
-      const float scale = K >= 2 ? 1.0f / (float(K - 1) * float(K)) : 0.0f;
+      if (groups.on()) {
+        for (const std::vector<int>& g : groups.members) {
+          std::fill(gsum.begin(), gsum.end(), 0.0f);
+          for (int j : g)
+            add_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), gsum.data());
+          feature_mean_row(n, gsum.data(), float(g.size()), gmean.data());
+          for (int j : g)
+            feature_dev_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), gmean.data(),
+                            ss.data());
+        }
+      } else {
+        for (int j = 0; j < K; ++j)
+          feature_dev_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin), m, ss.data());
+      }
+      const int fdof = groups.on() ? groups.dof : K - 1;
+      const float scale = fdof >= 1 ? 1.0f / (float(fdof) * float(K)) : 0.0f;
       feature_var_row(n, ss.data(), scale, s.fv[group_of(i)].data() + row0);
     }
   }
@@ -1406,6 +1510,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   }
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
+    const CellGroups groups = cell_groups_of(passes);
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
       // the cap from every pass's estimate (both halves get the same cap), summed in pass order
@@ -1414,7 +1519,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         const float e = est[size_t(j) * 3 * tn + ci];
         if (e >= 0.0f) v[m++] = e;
       }
-      const float cap = fold_cap_median(v.data(), m);
+      float cap = fold_cap_median(v.data(), m);
+      if (groups.on()) cap = fold_cap_cells(groups, est.data() + ci, 3 * tn, cap);
       for (size_t h = 0; h < halves; ++h) ldr_all[h * 3 * tn + ci] = 0.0f;
       for (int j = 0; j < K; ++j) {
         const float e = est[size_t(j) * 3 * tn + ci];
@@ -1519,6 +1625,17 @@ SHIFTSTACK_CLONES void noise_rel_row(int n, const float* __restrict ss, const fl
     r[x] += k >= 2.0f ? q : 0.0f;
   }
 }
+// The same from squared deviations within the strata cells: ss / (dof n) / (m^2 + 0.01), where
+// dof >= 1.
+SHIFTSTACK_CLONES void noise_rel_pooled_row(int n, const float* __restrict ss,
+                                            const float* __restrict dof,
+                                            const float* __restrict cnt, const float* __restrict m,
+                                            float* __restrict r) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = ss[x] / (dof[x] * cnt[x]) / (m[x] * m[x] + 0.01f);
+    r[x] += dof[x] >= 1.0f ? q : 0.0f;
+  }
+}
 // The squared deviations of one pass's samples from the mean m, where finite.
 SHIFTSTACK_CLONES void noise_dev_row(int n, const float* __restrict v, const float* __restrict ok,
                                      const float* __restrict m, float* __restrict ss) {
@@ -1540,6 +1657,8 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
   // and rows of 2R + 1 (inside the image)
   std::vector<float> rel(size_t(w.area()), 0.0f), col(size_t(w.area()), 0.0f);
   std::vector<float> v(size_t(K) * ww), ok(size_t(K) * ww), cnt(ww), sum(ww), m(ww), ss(ww);
+  const CellGroups groups = cell_groups_of(passes);  // deviations from the cells' means
+  std::vector<float> gsum(groups.on() ? ww : 0), gcnt(gsum.size()), dof(gsum.size());
   for (int y = w.y0; y < w.y1; ++y) {
     float* r = rel.data() + size_t(y - w.y0) * ww;
     for (int c = 0; c < 3; ++c) {
@@ -1551,10 +1670,27 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
                       v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, cnt.data(),
                       sum.data());
       ratio_row(ww, sum.data(), cnt.data(), 0.0f, m.data());
-      for (int j = 0; j < K; ++j)
-        noise_dev_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, m.data(),
-                      ss.data());
-      noise_rel_row(ww, ss.data(), cnt.data(), m.data(), r);
+      if (groups.on()) {
+        std::fill(dof.begin(), dof.end(), 0.0f);
+        for (const std::vector<int>& g : groups.members) {
+          std::fill(gsum.begin(), gsum.end(), 0.0f);
+          std::fill(gcnt.begin(), gcnt.end(), 0.0f);
+          for (int j : g)  // the samples as noise_sum_row left them (0 where not finite)
+            group_sum_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, gsum.data(),
+                          gcnt.data());
+          ratio_row(ww, gsum.data(), gcnt.data(), 0.0f, gsum.data());  // the cell's mean
+          for (int j : g)
+            noise_dev_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, gsum.data(),
+                          ss.data());
+          dof_row(ww, gcnt.data(), dof.data());
+        }
+        noise_rel_pooled_row(ww, ss.data(), dof.data(), cnt.data(), m.data(), r);
+      } else {
+        for (int j = 0; j < K; ++j)
+          noise_dev_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, m.data(),
+                        ss.data());
+        noise_rel_row(ww, ss.data(), cnt.data(), m.data(), r);
+      }
     }
   }
   // columns of 2R + 1 rows, then rows of 2R + 1 columns, each clipped to w (= the image near its
@@ -1630,7 +1766,8 @@ namespace {
 
 TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                             const Region& image, const TileOut& out) {
-  if (!(p.resample > 0.0f)) return adaptive_core(p, passes, f, image, out, nullptr);
+  if (!(p.resample > 0.0f) || cell_groups_of(passes).on())  // strata: nothing to resample
+    return adaptive_core(p, passes, f, image, out, nullptr);
   const Region o = out.region;
   if (o.empty()) return TileWork{};
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
@@ -1854,6 +1991,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   };
   const Region reg = region.expand(R + F + 1).intersect(image);
   const bool on[3] = {f.albedo, f.normal, f.depth};
+  const CellGroups groups = cell_groups_of(passes);
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
@@ -1872,11 +2010,27 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         double sum = 0;
         for (int j : ok) sum += passes[j].at(channel_at(c), x, y);
         s.m[c] = s.cnt ? sum / s.cnt : 0.0;
-        if (s.cnt >= 2) {
-          double ss = 0;
+        double ss = 0;
+        int dof = 0;
+        if (groups.on()) {  // deviations from each cell's own mean, pooled
+          for (const std::vector<int>& g : groups.members) {
+            double gs = 0;
+            int gn = 0;
+            for (int j : g)
+              if (std::find(ok.begin(), ok.end(), j) != ok.end()) {
+                gs += passes[j].at(channel_at(c), x, y);
+                ++gn;
+              }
+            for (int j : g)
+              if (std::find(ok.begin(), ok.end(), j) != ok.end())
+                ss += std::pow(passes[j].at(channel_at(c), x, y) - gs / gn, 2);
+            dof += std::max(0, gn - 1);
+          }
+        } else {
           for (int j : ok) ss += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
-          s.v[c] = ss / (s.cnt - 1) / s.cnt * std::pow(compress_slope(s.m[c], E), 2);
+          dof = s.cnt - 1;
         }
+        if (dof >= 1) s.v[c] = ss / dof / s.cnt * std::pow(compress_slope(s.m[c], E), 2);
         s.t[c] = compress(s.m[c], E);
       }
       for (int i = 0; i < kNumFeat; ++i) {
@@ -1885,9 +2039,20 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         for (int j = 0; j < K; ++j) sum += passes[j].at(feature_channel(i), x, y);
         s.fm[i] = sum / K;
         double ss = 0;
-        for (int j = 0; j < K; ++j)
-          ss += std::pow(passes[j].at(feature_channel(i), x, y) - s.fm[i], 2);
-        const double v = ss / (K - 1) / K;
+        int dof = K - 1;
+        if (groups.on()) {
+          for (const std::vector<int>& g : groups.members) {
+            double gs = 0;
+            for (int j : g) gs += passes[j].at(feature_channel(i), x, y);
+            for (int j : g)
+              ss += std::pow(passes[j].at(feature_channel(i), x, y) - gs / double(g.size()), 2);
+          }
+          dof = groups.dof;
+        } else {
+          for (int j = 0; j < K; ++j)
+            ss += std::pow(passes[j].at(feature_channel(i), x, y) - s.fm[i], 2);
+        }
+        const double v = ss / dof / K;
         s.fv[group_of(i)] += std::isfinite(v) ? v : 0.0;
       }
     }
@@ -1996,10 +2161,12 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
       for (int c = 0; c < 3; ++c) {
         // each pass's estimate in exposure units, capped at 1 or at max(1, their median)
-        std::vector<double> e;
+        std::vector<double> e, byj(size_t(K), -1.0);
         for (int j = 0; j < K; ++j)
-          if (den[j] > 0)
+          if (den[j] > 0) {
             e.push_back(std::max(0.0, double(float(num[j][c] / den[j])) * p.exposure));
+            byj[size_t(j)] = e.back();
+          }
         double cap = 1;
         if (p.fold_cap == FoldCap::Median && !e.empty()) {
           std::vector<double> s = e;
@@ -2007,6 +2174,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           const size_t m = s.size();
           const double med = m == 2 ? s[0] : m % 2 ? s[m / 2] : (s[m / 2 - 1] + s[m / 2]) / 2;
           cap = std::max(1.0, med);
+          if (groups.on()) cap = fold_cap_cells(groups, byj.data(), 1, cap);
         }
         size_t i = 0;
         for (int j = 0; j < K; ++j)
@@ -2029,10 +2197,25 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   if (!p.wide()) return;
   // the noise level directly: per pixel of the 13x13 around each pixel, inside the image
   const Region o = out.region;
+  const CellGroups groups = cell_groups_of(passes);
   auto rel = [&](int x, int y) {
     double r = 0;
     for (int c = 0; c < 3; ++c) {
       std::vector<double> v;
+      double within = 0;  // strata cells: squared deviations from each cell's mean
+      int dof = 0;
+      for (const std::vector<int>& g : groups.members) {
+        std::vector<double> gv;
+        for (int j : g) {
+          const float s = passes[size_t(j)].at(channel_at(c), x, y);
+          if (std::isfinite(s)) gv.push_back(to_ldr(s, p.exposure));
+        }
+        double gm = 0;
+        for (double s : gv) gm += s;
+        gm /= std::max<size_t>(1, gv.size());
+        for (double s : gv) within += (s - gm) * (s - gm);
+        dof += std::max(0, int(gv.size()) - 1);
+      }
       for (const PassView& pv : passes) {
         const float s = pv.at(channel_at(c), x, y);
         if (std::isfinite(s)) v.push_back(to_ldr(s, p.exposure));
@@ -2042,7 +2225,11 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
       for (double s : v) m += s;
       m /= double(v.size());
       for (double s : v) ss += (s - m) * (s - m);
-      r += ss / (double(v.size() - 1) * double(v.size())) / (m * m + 0.01);
+      if (groups.on()) {
+        if (dof >= 1) r += within / (double(dof) * double(v.size())) / (m * m + 0.01);
+      } else {
+        r += ss / (double(v.size() - 1) * double(v.size())) / (m * m + 0.01);
+      }
     }
     return r;
   };
@@ -2084,7 +2271,7 @@ void reference_at_radius(const FilterParams& p, const std::vector<PassView>& pas
     return u > 0 ? std::min(1.0, (r[c] + r[3 + c]) / u) : r[8 + c];
   };
   std::vector<RefSums> sums;
-  if (!(p.resample > 0.0f)) {
+  if (!(p.resample > 0.0f) || cell_groups_of(passes).on()) {
     reference_sums(p, passes, f, image, o, sums);
     for (int y = o.y0; y < o.y1; ++y)
       for (int x = o.x0; x < o.x1; ++x)

@@ -707,6 +707,8 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
   const uint64_t base = splitmix64(settings_.seed ^ splitmix64(uint64_t(pass) + 0x51ed27));
   const PassNets nets(splitmix64(base + 0x7a3d), spp);
   ChannelSet ch = out.channels();
+  const Shift fp = shift.footprint;
+  const bool fp_whole = fp.x == 1.0f && fp.y == 1.0f;
 
   tbb::parallel_for(tbb::blocked_range<int64_t>(0, reg.area(), 64), [&](const auto& r) {
     // Denormals flushed while tracing (Embree's advice), the thread's mode restored after.
@@ -747,7 +749,15 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
         float v = float(radical_inverse_base2(uint32_t(k))) + q.ry;
         u -= std::floor(u);
         v -= std::floor(v);
-        const float fx = float(x) + u + q.sh.x, fy = float(y) + v + q.sh.y;
+        // Within the pass's footprint, centred on the shift (Strata's cell; else the pixel).
+        float fx, fy;
+        if (fp_whole) {
+          fx = float(x) + u + q.sh.x;
+          fy = float(y) + v + q.sh.y;
+        } else {
+          fx = float(x) + u * fp.x + (q.sh.x + 0.5f * (1.0f - fp.x));
+          fy = float(y) + v * fp.y + (q.sh.y + 0.5f * (1.0f - fp.y));
+        }
         const float sx = (2.0f * fx / float(W) - 1.0f) * I.aspect * I.tan_half;
         const float sy = (1.0f - 2.0f * fy / float(H)) * I.tan_half;
         const vec3 dir = glm::normalize(I.cam_fwd + sx * I.cam_right + sy * I.cam_up);

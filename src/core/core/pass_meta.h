@@ -22,7 +22,13 @@ struct Shift {
 // a power of 2: the mean of its passes is that far off the pixel grid). None: unshifted. Sobol:
 // one shift per pass and pixel, point `pass` of a (0,2)-sequence scrambled per pixel (the paper's
 // proposed fix for thin objects that appear in some passes only: the artifact becomes noise).
-enum class ShiftScheme { Hammersley, None, Sobol, HammersleyCentred };
+// Strata: the pixel cut into cells, each sampled by two passes (2c and 2c + 1 share cell c; n odd:
+// one pass per cell): a pass's samples cover only its cell and its shift is the cell's centre, so
+// each pass keeps the sub-pixel detail of a smaller footprint, the passes together cover the
+// pixel evenly (their plain mean has the box pixel's footprint, as unshifted passes do, where
+// the other schemes widen it by the shifts), and the two passes of a cell measure the noise apart
+// from what differs between cells (the filter's variances; docs/RESULTS.md, "Strata").
+enum class ShiftScheme { Hammersley, None, Sobol, HammersleyCentred, Strata };
 const char* shift_scheme_name(ShiftScheme s);
 bool parse_shift_scheme(const std::string& s, ShiftScheme* out);
 
@@ -36,6 +42,21 @@ Shift hammersley_shift(int j, int n);
 // 4096, tested). For n a power of 2, radinv2(j) + 1/(2n) - 1/2: each point at the centre of its y
 // stratum, as x is. n = 1 gives no shift.
 Shift hammersley_centred_shift(int j, int n);
+
+// The strata of n passes: strata_cells(n) cells (n / 2 for n even, else n) in a grid of nx
+// columns by ny rows, nx the smallest divisor of the cell count that is at least its square root
+// (2^k cells: 2^ceil(k/2) by 2^floor(k/2)). Cell c of a power-of-2 count is the one holding point
+// c of the Sobol (0,2)-sequence (its first 2^k points put one in each cell), so the first passes
+// already spread over the pixel (the progressive previews); other counts go column by column.
+struct StrataGrid {
+  int nx = 1, ny = 1;
+};
+int strata_cells(int n);
+int strata_cell(int j, int n);  // the cell of pass j of n
+StrataGrid strata_grid(int cells);
+// Pass j's shift (its cell's centre, in [-1/2, 1/2)^2) and footprint (the cell's size).
+Shift strata_shift(int j, int n);
+Shift strata_footprint(int n);
 
 // The first two dimensions of the Sobol sequence, a (0,2)-sequence in base 2, as 32-bit fixed
 // point: dimension 0 is the van der Corput sequence, dimension 1 the Pascal-matrix dimension.
@@ -57,6 +78,12 @@ void sobol_shift_row(uint64_t seed, int y, int j, int x0, int n, float* sx, floa
 // index; nothing per pixel is stored: the filter derives it from the pass header).
 struct PassShift {
   Shift constant;
+  // The size of the part of the pixel the pass's samples cover, centred on the shift: (1, 1) but
+  // for Strata. The renderer samples it.
+  Shift footprint{1.0f, 1.0f};
+  // Strata: the pass's cell (passes of the same cell sample the same part of the pixel, so their
+  // differences are noise alone: the filter's variances); -1 for every other scheme.
+  int cell = -1;
   bool per_pixel = false;
   uint64_t seed = 0;
   int index = 0;
@@ -94,7 +121,13 @@ struct PassMeta {
   int width = 0, height = 0;
   std::string left_out;  // what the renderer skipped for this scene, and why (may be empty)
   PassShift pixel_shift() const {
-    return scheme == ShiftScheme::Sobol ? PassShift::sobol(seed, index) : PassShift(shift);
+    if (scheme == ShiftScheme::Sobol) return PassShift::sobol(seed, index);
+    PassShift p(shift);
+    if (scheme == ShiftScheme::Strata) {
+      p.footprint = strata_footprint(passes);
+      p.cell = strata_cell(index, passes);
+    }
+    return p;
   }
 };
 

@@ -239,7 +239,14 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //  - W = exp(-max(0, colour, features)), i.e. the minimum of the terms' weights (Rousselle et al.
 //    2013);
 //  - S_j: the spatial term of the distance from p's centre to where pass j sampled q (q plus the
-//    pass's shift there), so shifted passes are placed where they were taken.
+//    pass's shift there), so shifted passes are placed where they were taken;
+//  - strata passes (PassShift::cell >= 0, two or more passes in some cell: ShiftScheme::Strata):
+//    every variance above (colour, features, and noise_level's) is pooled within the cells,
+//    sum_cells sum_j (x_j - mean_cell)^2 / sum_cells (n_cell - 1), since what differs between
+//    cells is the pixel's own sub-pixel detail, not noise; the median cap becomes the largest value
+//    both passes of some cell reach (max over cells of their smallest estimate, at least 1: a
+//    bright detail within one cell is kept, one pass's outlier is not); and B is not formed (the
+//    passes' plain mean already has the pixel's footprint: nothing to resample).
 // With p.resample > 0 that mean (A) is blended with B(p) = L(sum_j,q G(p, q + s_j) c_j(q) /
 // sum G), G a Gaussian of sigma resample / N^(1/4) over the (2 r_b + 1)^2 pixels around p (r_b =
 // min(kResampleRadius, radius)), L the tone mapping (after the sum: clamping each sample first
@@ -268,7 +275,8 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
 
 // The window against the noise (FilterParams::wide_radius): the passes' relative variance of the
 // mean, sum_rgb var_j(L_j) / (K (mean_j(L_j)^2 + 0.01)) with L_j = to_ldr of pass j's colour
-// (finite samples only; 0 where fewer than 2), averaged over the 13x13 pixels (kNoiseRadius)
+// (finite samples only; 0 where fewer than 2; var pooled within the strata cells where passes
+// share them, see below), averaged over the 13x13 pixels (kNoiseRadius)
 // around each pixel of `region` inside `image`, into `level` (row-major over the region): large
 // where a whole region is that noisy, not at one firefly or edge. Reads the region grown by
 // kNoiseRadius.
