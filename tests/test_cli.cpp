@@ -22,8 +22,8 @@ TEST(CliRender, WritesOnePassFilePerPassWithItsShift) {
         shiftstack::stream::read_pass_header(dir / shiftstack::stream::pass_file_name(k));
     EXPECT_EQ(h.meta.index, k);
     EXPECT_EQ(h.meta.passes, 4);
-    EXPECT_EQ(h.meta.shift, shiftstack::hammersley_centred_shift(k, 4));  // the default
-    EXPECT_EQ(h.meta.scheme, shiftstack::ShiftScheme::HammersleyCentred);
+    EXPECT_EQ(h.meta.shift, shiftstack::strata_shift(k, 4));  // the default
+    EXPECT_EQ(h.meta.scheme, shiftstack::ShiftScheme::Strata);
   }
   EXPECT_FALSE(fs::exists(dir / "pass_0004.exr"));
 }
@@ -80,7 +80,7 @@ TEST(CliRender, HelpPrintsEveryDefault) {
   auto r = run_cli("render --help");
   EXPECT_EQ(r.code, 0);
   for (const char* s : {"--passes INT=8", "--spp INT=8", "--width INT=320", "--height INT=240",
-                        "--shift TEXT=hammersley", "--compression TEXT=zip"})
+                        "--shift TEXT=strata", "--compression TEXT=zip"})
     EXPECT_NE(r.output.find(s), std::string::npos) << s;
 }
 

@@ -282,6 +282,11 @@ TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
   }
 }
 
+// A passes.json entry's "cell" for a pass that has one (the default shifts, strata).
+std::string cell_of(const PassInput& p) {
+  return p.shift.cell >= 0 ? ", \"cell\": " + std::to_string(p.shift.cell) : "";
+}
+
 TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
   const std::string in = small_passes();
   testutil::TempDir blender, out_ours, out_blender, out_mapped;
@@ -314,20 +319,23 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
     char shift[96];
     std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.constant.x,
                   passes[j].shift.constant.y);
-    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift + "}";
+    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift +
+            cell_of(passes[j]) + "}";
     std::string map = "{";
     for (int c = 0; c < kNumChannels; ++c)
       map += std::string(c ? "," : "") + "\"" + std::string(channel_name(channel_at(c))) +
              "\": \"" + custom[c] + "\"";
     mapped += std::string(j ? "," : "") + "{\"file\": \"" + cname + "\", \"shift\": " + shift +
-              ", \"channels\": " + map + "}}";
+              cell_of(passes[j]) + ", \"channels\": " + map + "}}";
   }
   std::ofstream(blender / "passes.json") << json << "]}";
   std::ofstream(blender / "mapped.json") << mapped << "]}";
   auto js = collect_inputs(blender / "passes.json");
   ASSERT_EQ(js.size(), passes.size());
   for (size_t j = 0; j < js.size(); ++j) {
-    EXPECT_EQ(js[j].shift, passes[j].shift);
+    // what the filter takes from a pass's shift (the footprint is the renderer's)
+    EXPECT_EQ(js[j].shift.constant, passes[j].shift.constant);
+    EXPECT_EQ(js[j].shift.cell, passes[j].shift.cell);
     EXPECT_EQ(js[j].header.channels, ChannelSet::all());
   }
   for (const char* mode : {"progressive", "noshift"}) {
@@ -409,6 +417,9 @@ TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {
   cases.push_back({"malformed json", bad / "broken.json", "broken.json: malformed JSON"});
   std::ofstream(bad / "noshift.json") << R"({"passes": [{"file": "../x.exr"}]})";
   cases.push_back({"json without file", bad / "noshift.json", "x.exr"});
+  std::ofstream(bad / "badcell.json")
+      << R"({"passes": [{"file": "x.exr", "shift": [0, 0], "cell": -2}]})";
+  cases.push_back({"negative cell", bad / "badcell.json", "\"cell\" must be an integer >= 0"});
   cases.push_back({"missing input", bad / "nothing_here", "nothing_here: no such file"});
   for (const auto& c : cases) {
     auto r = run_cli("filter " + c.input + " --out " + out.path());
@@ -506,7 +517,8 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
     char shift[96];
     std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.constant.x,
                   passes[j].shift.constant.y);
-    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift + "}";
+    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift +
+            cell_of(passes[j]) + "}";
   }
   std::ofstream(tiled / "passes.json") << json << "]}";
   const auto t = collect_inputs(tiled / "passes.json");

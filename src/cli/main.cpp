@@ -57,8 +57,8 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
   app->add_option("--width", o.settings.width, "image width")->capture_default_str();
   app->add_option("--height", o.settings.height, "image height")->capture_default_str();
   app->add_option("--shift", shift,
-                  "camera shift of each pass: hammersley-centred|hammersley|sobol (per "
-                  "pixel)|strata (one cell of the pixel each)|none")
+                  "camera shift of each pass: strata (one cell of the pixel per pair of "
+                  "passes)|hammersley-centred|hammersley|sobol (per pixel)|none")
       ->capture_default_str();
   app->add_option("--seed", o.settings.seed, "random seed")->capture_default_str();
   app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
@@ -100,7 +100,7 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
   if (!ss::parse_shift_scheme(shift, &o.shift))
     throw ss::Error(
         "--shift",
-        "expected hammersley-centred, hammersley, sobol, strata or none, got '" + shift + "'");
+        "expected strata, hammersley-centred, hammersley, sobol or none, got '" + shift + "'");
   if (!ss::stream::parse_compression(compression, &o.compression))
     throw ss::Error("--compression",
                     "expected none, rle, zips, zip or piz, got '" + compression + "'");
@@ -227,7 +227,7 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", SHIFTSTACK_VERSION);
 
   ss::stream::RenderJobOptions render_opts;
-  std::string r_shift = "hammersley-centred", r_range, r_comp = "zip";
+  std::string r_shift = "strata", r_range, r_comp = "zip";
   auto* render = app.add_subcommand("render", "render N shifted passes with AOVs to EXR files");
   render
       ->add_option("scene", render_opts.scene,
@@ -262,7 +262,7 @@ int main(int argc, char** argv) {
                  std::string("with --watch: ") + every_pass_help);
 
   ss::stream::RunJobOptions run_opts;
-  std::string u_shift = "hammersley-centred", u_range, u_comp = "zip";
+  std::string u_shift = "strata", u_range, u_comp = "zip";
   FilterChoices u_choices;
   auto* run = app.add_subcommand("run", "render and filter in one flow graph; rerun to resume");
   run->add_option("scene", run_opts.render.scene,

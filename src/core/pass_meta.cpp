@@ -149,6 +149,8 @@ std::string PassShift::str() const {
   if (per_pixel)
     std::snprintf(buf, sizeof buf, "sobol(seed %llu, point %d)",
                   static_cast<unsigned long long>(seed), index);
+  else if (cell >= 0)
+    std::snprintf(buf, sizeof buf, "%.9g,%.9g cell %d", constant.x, constant.y, cell);
   else
     std::snprintf(buf, sizeof buf, "%.9g,%.9g", constant.x, constant.y);
   return buf;

@@ -51,12 +51,13 @@ std::string fmt_shift(float v) {
 }
 
 PassInput input_from_file(const std::string& path, const ChannelMap* map,
-                          const std::optional<Shift>& shift) {
+                          const std::optional<Shift>& shift, int cell) {
   PassInput in;
   in.header = read_pass_header(path, map);
-  if (shift)
+  if (shift) {
     in.shift = *shift;
-  else if (in.header.has_meta)
+    in.shift.cell = cell;
+  } else if (in.header.has_meta)
     in.shift = in.header.meta.pixel_shift();
   else
     throw Error(path, "no shiftstack/shift attribute; give its shift in a passes.json");
@@ -83,6 +84,14 @@ std::vector<PassInput> inputs_from_json(const std::string& path) {
       if (!std::isfinite(shift->x) || !std::isfinite(shift->y))
         throw Error(where, "\"shift\" must be finite");
     }
+    int cell = -1;  // passes of one cell sample the same part of the pixel (--shift strata)
+    if (e.contains("cell")) {
+      if (!shift) throw Error(where, "\"cell\" needs a \"shift\"");
+      if (!e["cell"].is_number_integer() || e["cell"].get<int64_t>() < 0 ||
+          e["cell"].get<int64_t>() > (int64_t(1) << 30))
+        throw Error(where, "\"cell\" must be an integer >= 0");
+      cell = int(e["cell"].get<int64_t>());
+    }
     ChannelMap map;
     if (e.contains("channels")) {
       if (!e["channels"].is_object()) throw Error(where, "\"channels\" must be an object");
@@ -93,7 +102,7 @@ std::vector<PassInput> inputs_from_json(const std::string& path) {
     }
     fs::path file = e["file"].get<std::string>();
     if (file.is_relative()) file = dir / file;
-    out.push_back(input_from_file(file.string(), map.empty() ? nullptr : &map, shift));
+    out.push_back(input_from_file(file.string(), map.empty() ? nullptr : &map, shift, cell));
   }
   if (out.empty()) throw Error(path, "\"passes\" is empty");
   return out;
@@ -113,7 +122,7 @@ std::vector<PassInput> inputs_from_folder(const std::string& dir) {
   std::vector<PassInput> out;
   std::map<int, std::string> by_index;
   for (auto& f : files) {
-    PassInput in = input_from_file(f, nullptr, std::nullopt);
+    PassInput in = input_from_file(f, nullptr, std::nullopt, -1);
     const int k = in.header.meta.index;
     if (auto it = by_index.find(k); it != by_index.end())
       throw Error(f, "claims pass index " + std::to_string(k) + ", as does " + it->second);
@@ -895,7 +904,7 @@ void run_filter(const FilterJobOptions& o) {
     log_line("filter: warning: the passes' shifts average (" + fmt_shift(m->x) + ", " +
              fmt_shift(m->y) +
              ") px, so the result is that far off the pixel grid (zero-mean shifts avoid it: "
-             "shiftstack's default, hammersley-centred)");
+             "shiftstack's default, strata)");
   ensure_writable_dir(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);

@@ -98,7 +98,7 @@ struct PassShift {
   }
   Shift at(int x, int y) const { return per_pixel ? sobol_shift(seed, x, y, index) : constant; }
   bool operator==(const PassShift&) const = default;
-  std::string str() const;  // "0.125,-0.25" or "sobol(seed 7, point 3)"
+  std::string str() const;  // "0.125,-0.25", "0.25,-0.25 cell 2" or "sobol(seed 7, point 3)"
 };
 
 // The shift of pass j of n for a scheme; seed is the run's seed (Sobol only).

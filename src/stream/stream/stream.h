@@ -21,7 +21,7 @@ struct RenderJobOptions {
   std::string out_dir;
   int passes = 8;
   render::RenderSettings settings;
-  ShiftScheme shift = ShiftScheme::HammersleyCentred;
+  ShiftScheme shift = ShiftScheme::Strata;  // docs/RESULTS.md, "Strata"
   int pass_begin = 0;
   int pass_end = -1;                           // exclusive; -1 = passes
   int threads = 0;                             // 0 = all cores
