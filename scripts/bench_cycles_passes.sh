@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Blender Cycles passes into shiftstack, for those who render with other tools: builtin:cornell
 # rebuilt in Blender (scripts/cycles_cornell.py) and rendered by Cycles (CPU) as N passes, each
-# with shiftstack's default camera shift (hammersley-centred) and Cycles' own Depth, Denoising
+# with the Hammersley camera shifts (hammersley-centred; strata cells, the default of shiftstack's
+# renderer, would need Cycles' box pixel filter narrowed to each cell: not done here) and Cycles' own Depth, Denoising
 # Normal and Denoising Albedo passes, in multilayer EXR as Blender writes them, listed with their
 # shifts in a passes.json; a reference of 2 unshifted Cycles renders of REFSPP samples (also a passes.json).
 # Then `shiftstack filter passes.json --mode full` with the default weights and with the paper's,

@@ -30,8 +30,8 @@ def read(path):
 rows = read(os.path.join(out, "shifts.csv"))  # every pass, against the unshifted reference
 foot = {(r["spp"], r["shift"], r["run"], r["method"]): r
         for r in read(os.path.join(out, "footprint.csv"))}
-SHIFTS = ("hammersley-centred", "hammersley", "sobol", "none")
-MARK = {"hammersley-centred": "D", "hammersley": "o", "sobol": "s", "none": "^"}
+SHIFTS = ("strata", "hammersley-centred", "hammersley", "sobol", "none")
+MARK = {"strata": "v", "hammersley-centred": "D", "hammersley": "o", "sobol": "s", "none": "^"}
 
 fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
 for ax, key, title in ((axes[0], "relmse", "relMSE (LDR), unshifted reference"),

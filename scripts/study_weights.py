@@ -7,7 +7,7 @@ only evaluated with the chosen parameters. Writes OUT/study.csv and the section
 "Adaptive weights: parameter study" of docs/RESULTS.md.
 
 Usage: scripts/study_weights.py [--scenes cornell,stiff,clay,blinds] [--held-out wires] [--size 160x120]
-                                [--spps 4,16] [--refspp 1024] [--out /tmp/shiftstack_study]
+                                [--spps 4,16] [--refspp 1024] [--shift strata] [--out /tmp/shiftstack_study]
                                 [--fix radius=3] [--score "FLAGS" [--cases]]"""
 import argparse
 import csv
@@ -29,6 +29,7 @@ ap.add_argument("--size", default="160x120")
 ap.add_argument("--spps", default="4,16")
 ap.add_argument("--passes", default="4,16")
 ap.add_argument("--refspp", type=int, default=1024)
+ap.add_argument("--shift", default="strata", help="the passes' shift scheme (render --shift)")
 ap.add_argument("--out", default="/tmp/shiftstack_study")
 ap.add_argument("--bin", default=os.environ.get("BIN", "build/shiftstack"))
 ap.add_argument("--fix", default="", metavar="K=V,...",
@@ -64,8 +65,9 @@ for scene in scenes + [args.held_out]:
     render(scene, ref, 2, args.refspp, ["--shift", "none", "--seed", "4242"])
     for spp in (int(s) for s in args.spps.split(",")):
         for n in (int(v) for v in args.passes.split(",")):
-            d = os.path.join(args.out, scene, f"n{n}_s{spp}")
-            render(scene, d, n, spp)
+            d = os.path.join(args.out, scene, f"n{n}_s{spp}" +
+                             ("" if args.shift == "hammersley-centred" else "_" + args.shift))
+            render(scene, d, n, spp, ["--shift", args.shift])
             cases.append((scene, n, spp, d, ref))
 
 # The first start: the values of Rousselle et al. (colour k 0.45, features k 0.6).
@@ -194,8 +196,8 @@ lines = ["<!-- study:weights begin -->",
          f"--size {args.size} --spps {args.spps} --passes {args.passes} --refspp {args.refspp}"
          f"{' --fix ' + args.fix if args.fix else ''}` "
          "(writes this section). Each case is `shiftstack filter --mode full` over the passes "
-         "of one scene at N passes and S samples per pass (rendered with the default shifts, "
-         "`hammersley-centred`), measured against 2 unshifted halves "
+         "of one scene at N passes and S samples per pass (rendered with "
+         f"`--shift {args.shift}`), measured against 2 unshifted halves "
          f"of {args.refspp} spp; the score is the geometric mean of relMSE and edge relMSE (LDR) "
          f"over the {len(study)} study cases. One parameter at a time over its grid "
          f"({'; '.join(k + ' ' + str(v) for k, v in GRID.items())}"
