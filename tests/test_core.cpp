@@ -75,10 +75,10 @@ TEST(Hammersley, CentredSetHasZeroMeanForEveryPassCount) {
   EXPECT_STREQ(shift_scheme_name(sc), "hammersley-centred");
 }
 
-// Strata: the cells (two passes each for N even) tile the pixel: their shifts are the centres of
-// a grid of cells of the footprint's size, every cell taken once, so the shifts average to 0;
-// for a power-of-2 cell count the first 2^m cells (the first passes) spread as a (0,m,2)-net's
-// points do.
+// Strata: the cells (two passes each for N even: the first N/2 passes take every cell once, the
+// rest again in the same order) tile the pixel: their shifts are the centres of a grid of cells
+// of the footprint's size, so the shifts average to 0; for a power-of-2 cell count the first 2^m
+// cells (the first passes) spread as a (0,m,2)-net's points do.
 TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
   for (int n = 1; n <= 256; ++n) {
     const int cells = strata_cells(n);
@@ -96,7 +96,7 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
       EXPECT_EQ(p.constant, strata_shift(j, n));
       EXPECT_EQ(p.footprint, fp);
       EXPECT_EQ(p.cell, strata_cell(j, n));
-      EXPECT_EQ(p.cell, n >= 2 && n % 2 == 0 ? j / 2 : j);
+      EXPECT_EQ(p.cell, n >= 2 && n % 2 == 0 ? j % (n / 2) : j);
       // the shift is a cell's centre
       const double cx = (p.constant.x + 0.5) * g.nx - 0.5, cy = (p.constant.y + 0.5) * g.ny - 0.5;
       ASSERT_NEAR(cx, std::round(cx), 1e-4) << n << " " << j;
@@ -106,8 +106,8 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
       ASSERT_GE(cy, -1e-4);
       ASSERT_LT(cy, g.ny - 1 + 1e-4);
       const auto cell = std::make_pair(int(std::lround(cx)), int(std::lround(cy)));
-      if (j % 2 == 1 && n % 2 == 0)  // the pair's second pass: its first one's cell
-        EXPECT_EQ(p.constant, strata_shift(j - 1, n)) << n << " " << j;
+      if (n % 2 == 0 && j >= cells)  // the pair's second pass: its first one's cell
+        EXPECT_EQ(p.constant, strata_shift(j - cells, n)) << n << " " << j;
       else
         EXPECT_TRUE(seen.insert(cell).second) << "cell taken twice: n " << n << " pass " << j;
       mx += p.constant.x;
@@ -121,7 +121,7 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
   for (int m : {2, 3}) {
     std::set<std::pair<int, int>> q;
     for (int c = 0; c < (1 << m); ++c) {
-      const Shift s = strata_shift(2 * c, 32);
+      const Shift s = strata_shift(c, 32);
       q.insert({int((s.x + 0.5) * (m == 2 ? 2 : 4)), int((s.y + 0.5) * 2)});
     }
     EXPECT_EQ(int(q.size()), 1 << m) << m;

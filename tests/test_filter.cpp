@@ -762,18 +762,18 @@ TEST(AdaptiveKernel, StrataCellsMatchReference) {
 }
 
 TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees) {
-  // Four passes in two cells (0, 1 and 2, 3). Left half: the cells see different values (a
+  // Four passes in two cells (0, 2 and 1, 3). Left half: the cells see different values (a
   // bright detail covering cell 0: 1.5 in both its passes, 0.1 in cell 1's), without noise;
   // right half: one pass's outlier (50 in pass 3, 0.2 elsewhere). Each pass is one colour over
   // its half.
   const int W = 16, H = 9, K = 4;
   auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
-    return x < W / 2 ? (j < 2 ? 1.5f : 0.1f) : (j == 3 ? 50.0f : 0.2f);
+    return x < W / 2 ? (j % 2 == 0 ? 1.5f : 0.1f) : (j == 3 ? 50.0f : 0.2f);
   });
   std::vector<PassShift> cells;
   for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, K, 0));
-  ASSERT_EQ(cells[1].cell, cells[0].cell);
-  ASSERT_NE(cells[2].cell, cells[0].cell);
+  ASSERT_EQ(cells[2].cell, cells[0].cell);
+  ASSERT_NE(cells[1].cell, cells[0].cell);
   const std::vector<PassShift> none(K);  // the same passes, no cells
   const Region image = Region::of_size(W, H);
   // the noise level: none on the left where the cells are known (what differs is detail), the

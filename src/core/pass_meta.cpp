@@ -180,7 +180,7 @@ int strata_cells(int n) {
 }
 
 int strata_cell(int j, int n) {
-  return n >= 2 && n % 2 == 0 ? j / 2 : j;
+  return n >= 2 && n % 2 == 0 ? j % (n / 2) : j;
 }
 
 StrataGrid strata_grid(int cells) {

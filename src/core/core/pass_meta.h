@@ -22,8 +22,9 @@ struct Shift {
 // a power of 2: the mean of its passes is that far off the pixel grid). None: unshifted. Sobol:
 // one shift per pass and pixel, point `pass` of a (0,2)-sequence scrambled per pixel (the paper's
 // proposed fix for thin objects that appear in some passes only: the artifact becomes noise).
-// Strata: the pixel cut into cells, each sampled by two passes (2c and 2c + 1 share cell c; n odd:
-// one pass per cell): a pass's samples cover only its cell and its shift is the cell's centre, so
+// Strata: the pixel cut into cells, each sampled by two passes (c and c + n/2 share cell c, so the
+// first n/2 passes already cover the pixel once; n odd: one pass per cell): a pass's samples
+// cover only its cell and its shift is the cell's centre, so
 // each pass keeps the sub-pixel detail of a smaller footprint, the passes together cover the
 // pixel evenly (their plain mean has the box pixel's footprint, as unshifted passes do, where
 // the other schemes widen it by the shifts), and the two passes of a cell measure the noise apart
@@ -52,7 +53,7 @@ struct StrataGrid {
   int nx = 1, ny = 1;
 };
 int strata_cells(int n);
-int strata_cell(int j, int n);  // the cell of pass j of n
+int strata_cell(int j, int n);  // the cell of pass j of n: j mod n/2 (n even), else j
 StrataGrid strata_grid(int cells);
 // Pass j's shift (its cell's centre, in [-1/2, 1/2)^2) and footprint (the cell's size).
 Shift strata_shift(int j, int n);
