@@ -66,8 +66,8 @@ struct FilterParams {
   // k_colour^2 times the two pixels' variances; feature distances in units of k_feature^2 times
   // the centre's feature variance or squared gradient (at least tau).
   // Defaults from scripts/study_weights.py (docs/RESULTS.md, "Adaptive weights: parameter study").
-  int patch = 2;
-  float k_colour = 1.0f;
+  int patch = 1;
+  float k_colour = 1.5f;
   float k_feature = 1.0f;
   float tau = 1e-3f;
   // Adaptive weights: a neighbour q weighs vbar_p / (vbar_p + k_var v_q), v_q its variance and
