@@ -75,18 +75,19 @@ TEST(Hammersley, CentredSetHasZeroMeanForEveryPassCount) {
   EXPECT_STREQ(shift_scheme_name(sc), "hammersley-centred");
 }
 
-// Strata: the cells (two passes each for N even: the first N/2 passes take every cell once, the
-// rest again in the same order) tile the pixel: their shifts are the centres of a grid of cells
-// of the footprint's size, so the shifts average to 0; for a power-of-2 cell count the first 2^m
-// cells (the first passes) spread as a (0,m,2)-net's points do.
+// Strata: N/2 cells, two passes each (the first N/2 passes take every cell once, the next N/2
+// again in the same order; for N odd the last pass takes the whole pixel, unshifted), tile the
+// pixel: their shifts are the centres of a grid of cells of the footprint's size, so the shifts
+// average to 0; for a power-of-2 cell count the first 2^m cells (the first passes) spread as a
+// (0,m,2)-net's points do.
 TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
   for (int n = 1; n <= 256; ++n) {
     const int cells = strata_cells(n);
-    EXPECT_EQ(cells, n >= 2 && n % 2 == 0 ? n / 2 : n) << n;
+    EXPECT_EQ(cells, std::max(1, n / 2)) << n;
     const StrataGrid g = strata_grid(cells);
     ASSERT_EQ(g.nx * g.ny, cells) << n;
     ASSERT_GE(g.nx, g.ny) << n;
-    const Shift fp = strata_footprint(n);
+    const Shift fp = strata_footprint(0, n);
     EXPECT_FLOAT_EQ(fp.x, 1.0f / g.nx);
     EXPECT_FLOAT_EQ(fp.y, 1.0f / g.ny);
     std::set<std::pair<int, int>> seen;
@@ -94,9 +95,16 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
     for (int j = 0; j < n; ++j) {
       const PassShift p = pass_shift(ShiftScheme::Strata, j, n, 0);
       EXPECT_EQ(p.constant, strata_shift(j, n));
-      EXPECT_EQ(p.footprint, fp);
+      EXPECT_EQ(p.footprint, strata_footprint(j, n));
       EXPECT_EQ(p.cell, strata_cell(j, n));
-      EXPECT_EQ(p.cell, n >= 2 && n % 2 == 0 ? j % (n / 2) : j);
+      if (n >= 5 && n % 2 == 1 && j == n - 1) {  // the odd one out: the whole pixel
+        EXPECT_EQ(p.cell, -1);
+        EXPECT_EQ(p.constant, Shift{});
+        EXPECT_EQ(p.footprint, (Shift{1.0f, 1.0f}));
+        continue;
+      }
+      EXPECT_EQ(p.cell, cells == 1 ? 0 : j % cells);
+      EXPECT_EQ(p.footprint, fp);
       // the shift is a cell's centre
       const double cx = (p.constant.x + 0.5) * g.nx - 0.5, cy = (p.constant.y + 0.5) * g.ny - 0.5;
       ASSERT_NEAR(cx, std::round(cx), 1e-4) << n << " " << j;
@@ -106,7 +114,7 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
       ASSERT_GE(cy, -1e-4);
       ASSERT_LT(cy, g.ny - 1 + 1e-4);
       const auto cell = std::make_pair(int(std::lround(cx)), int(std::lround(cy)));
-      if (n % 2 == 0 && j >= cells)  // the pair's second pass: its first one's cell
+      if (j >= cells)  // the pair's second pass (or n <= 3's third): its first one's cell
         EXPECT_EQ(p.constant, strata_shift(j - cells, n)) << n << " " << j;
       else
         EXPECT_TRUE(seen.insert(cell).second) << "cell taken twice: n " << n << " pass " << j;
@@ -127,7 +135,9 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
     EXPECT_EQ(int(q.size()), 1 << m) << m;
   }
   EXPECT_EQ(strata_shift(0, 2), Shift{});  // one cell: the whole pixel
-  EXPECT_EQ(strata_footprint(2), (Shift{1.0f, 1.0f}));
+  for (int j = 0; j < 3; ++j) EXPECT_EQ(strata_cell(j, 3), 0);
+  EXPECT_EQ(strata_cell(4, 5), -1);
+  EXPECT_EQ(strata_footprint(1, 2), (Shift{1.0f, 1.0f}));
   ShiftScheme sc;
   ASSERT_TRUE(parse_shift_scheme("strata", &sc));
   EXPECT_EQ(sc, ShiftScheme::Strata);

@@ -724,8 +724,8 @@ TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOut
 }
 
 // Strata passes (two per cell): the fast kernel against the reference, whose pooled variances,
-// cells' cap and candidate B left out are written out plainly; an odd count (one pass per cell:
-// nothing pooled) too.
+// cells' cap and candidate B left out are written out plainly; an odd count (its last pass the
+// whole pixel, in no cell) too.
 TEST(AdaptiveKernel, StrataCellsMatchReference) {
   const int W = 21, H = 15;
   for (int K : {4, 6, 5})
@@ -755,8 +755,7 @@ TEST(AdaptiveKernel, StrataCellsMatchReference) {
           p0.resample = 0.0f;
           Out a(image);
           adaptive_tile(p0, views, f, image, a.tile);
-          if (K % 2 == 0)
-            for (int c = 0; c < 3; ++c) ASSERT_EQ(a.p[c], fast.p[c]) << K;
+          for (int c = 0; c < 3; ++c) ASSERT_EQ(a.p[c], fast.p[c]) << K;
         }
       }
 }

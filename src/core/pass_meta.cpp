@@ -176,11 +176,14 @@ Shift hammersley_centred_shift(int j, int n) {
 }
 
 int strata_cells(int n) {
-  return n >= 2 && n % 2 == 0 ? n / 2 : std::max(1, n);
+  return std::max(1, n / 2);
 }
 
 int strata_cell(int j, int n) {
-  return n >= 2 && n % 2 == 0 ? j % (n / 2) : j;
+  const int cells = strata_cells(n);
+  if (cells == 1) return 0;                 // n <= 3: one cell, the whole pixel
+  if (n % 2 == 1 && j == n - 1) return -1;  // n odd: the last pass takes the whole pixel
+  return j % cells;
 }
 
 StrataGrid strata_grid(int cells) {
@@ -196,7 +199,8 @@ StrataGrid strata_grid(int cells) {
   return g;
 }
 
-Shift strata_footprint(int n) {
+Shift strata_footprint(int j, int n) {
+  if (strata_cell(j, n) < 0) return {1.0f, 1.0f};
   const StrataGrid g = strata_grid(strata_cells(n));
   return {float(1.0 / g.nx), float(1.0 / g.ny)};
 }
@@ -228,7 +232,7 @@ PassShift pass_shift(ShiftScheme scheme, int j, int n, uint64_t seed) {
   switch (scheme) {
     case ShiftScheme::Strata: {
       PassShift p(strata_shift(j, n));
-      p.footprint = strata_footprint(n);
+      p.footprint = strata_footprint(j, n);
       p.cell = strata_cell(j, n);
       return p;
     }

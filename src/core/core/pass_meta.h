@@ -23,12 +23,13 @@ struct Shift {
 // one shift per pass and pixel, point `pass` of a (0,2)-sequence scrambled per pixel (the paper's
 // proposed fix for thin objects that appear in some passes only: the artifact becomes noise).
 // Strata: the pixel cut into cells, each sampled by two passes (c and c + n/2 share cell c, so the
-// first n/2 passes already cover the pixel once; n odd: one pass per cell): a pass's samples
-// cover only its cell and its shift is the cell's centre, so
-// each pass keeps the sub-pixel detail of a smaller footprint, the passes together cover the
-// pixel evenly (their plain mean has the box pixel's footprint, as unshifted passes do, where
-// the other schemes widen it by the shifts), and the two passes of a cell measure the noise apart
-// from what differs between cells (the filter's variances; docs/RESULTS.md, "Strata").
+// first n/2 passes already cover the pixel once; n odd: the last pass samples the whole pixel,
+// unshifted; n <= 3: one cell, the whole pixel, all passes in it): a pass's samples cover only its
+// cell and its shift is the cell's centre, so each pass keeps the sub-pixel detail of a smaller
+// footprint, the passes together cover the pixel evenly (their plain mean has the box pixel's
+// footprint, as unshifted passes do, where the other schemes widen it by the shifts), and the two
+// passes of a cell measure the noise apart from what differs between cells (the filter's variances;
+// docs/RESULTS.md, "Strata").
 enum class ShiftScheme { Hammersley, None, Sobol, HammersleyCentred, Strata };
 const char* shift_scheme_name(ShiftScheme s);
 bool parse_shift_scheme(const std::string& s, ShiftScheme* out);
@@ -44,7 +45,7 @@ Shift hammersley_shift(int j, int n);
 // stratum, as x is. n = 1 gives no shift.
 Shift hammersley_centred_shift(int j, int n);
 
-// The strata of n passes: strata_cells(n) cells (n / 2 for n even, else n) in a grid of nx
+// The strata of n passes: strata_cells(n) cells (n / 2, at least 1) in a grid of nx
 // columns by ny rows, nx the smallest divisor of the cell count that is at least its square root
 // (2^k cells: 2^ceil(k/2) by 2^floor(k/2)). Cell c of a power-of-2 count is the one holding point
 // c of the Sobol (0,2)-sequence (its first 2^k points put one in each cell), so the first passes
@@ -53,11 +54,14 @@ struct StrataGrid {
   int nx = 1, ny = 1;
 };
 int strata_cells(int n);
-int strata_cell(int j, int n);  // the cell of pass j of n: j mod n/2 (n even), else j
+// The cell of pass j of n: j mod (n / 2); -1 for the last pass of an odd n >= 5 (the whole pixel,
+// unshifted; for n <= 3 the one cell is the whole pixel and holds every pass).
+int strata_cell(int j, int n);
 StrataGrid strata_grid(int cells);
-// Pass j's shift (its cell's centre, in [-1/2, 1/2)^2) and footprint (the cell's size).
+// Pass j's shift (its cell's centre, in [-1/2, 1/2)^2) and footprint (the cell's size; the whole
+// pixel, unshifted, for cell -1).
 Shift strata_shift(int j, int n);
-Shift strata_footprint(int n);
+Shift strata_footprint(int j, int n);
 
 // The first two dimensions of the Sobol sequence, a (0,2)-sequence in base 2, as 32-bit fixed
 // point: dimension 0 is the van der Corput sequence, dimension 1 the Pascal-matrix dimension.
@@ -125,7 +129,7 @@ struct PassMeta {
     if (scheme == ShiftScheme::Sobol) return PassShift::sobol(seed, index);
     PassShift p(shift);
     if (scheme == ShiftScheme::Strata) {
-      p.footprint = strata_footprint(passes);
+      p.footprint = strata_footprint(index, passes);
       p.cell = strata_cell(index, passes);
     }
     return p;
