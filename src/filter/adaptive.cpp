@@ -294,6 +294,23 @@ SHIFTSTACK_CLONES void group_sum_row(int n, const float* __restrict pc, const fl
 SHIFTSTACK_CLONES void dof_row(int n, const float* __restrict cnt, float* __restrict dof) {
   for (int x = 0; x < n; ++x) dof[x] += cnt[x] >= 1.0f ? cnt[x] - 1.0f : 0.0f;  // [vectorised]
 }
+// A row's sums within the strata cells, for a pooled variance: for each cell, its passes' finite
+// samples (row(j), flags at ok + j * n) averaged into mean, dev(j, mean) then adding each pass's
+// squared deviations from it, and the cell's degrees of freedom added to dof (zeroed first).
+// gsum, gcnt, mean: n floats of scratch each.
+template <class Row, class Dev>
+void cell_deviations(const CellGroups& groups, int n, Row row, const float* ok, Dev dev,
+                     float* gsum, float* gcnt, float* mean, float* dof) {
+  std::fill_n(dof, n, 0.0f);
+  for (const std::vector<int>& g : groups.members) {
+    std::fill_n(gsum, n, 0.0f);
+    std::fill_n(gcnt, n, 0.0f);
+    for (int j : g) group_sum_row(n, row(j), ok + size_t(j) * n, gsum, gcnt);
+    ratio_row(n, gsum, gcnt, 0.0f, mean);
+    for (int j : g) dev(j, mean);
+    dof_row(n, gcnt, dof);
+  }
+}
 // The variance of the mean from squared deviations within the cells: ss / (dof cnt); -1 where
 // the cells give no degree of freedom.
 SHIFTSTACK_CLONES void pooled_variance_row(int n, const float* __restrict ss,
@@ -328,19 +345,13 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
       compress_row(n, m, exposure, t, ref.data());  // ref now holds the slope at the mean
       // deviations scaled by the slope before squaring, so huge HDR values cannot overflow
       if (groups.on()) {
-        std::fill(dof.begin(), dof.end(), 0.0f);
-        for (const std::vector<int>& g : groups.members) {
-          std::fill(gsum.begin(), gsum.end(), 0.0f);
-          std::fill(gcnt.begin(), gcnt.end(), 0.0f);
-          for (int j : g)
-            group_sum_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin),
-                          ok.data() + size_t(j) * n, gsum.data(), gcnt.data());
-          ratio_row(n, gsum.data(), gcnt.data(), 0.0f, gmean.data());
-          for (int j : g)
-            deviation_row(n, passes[j].row(ch, y) + (r.x0 - passes[j].x_origin),
-                          ok.data() + size_t(j) * n, gmean.data(), ref.data(), ss.data());
-          dof_row(n, gcnt.data(), dof.data());
-        }
+        auto row = [&](int j) { return passes[j].row(ch, y) + (r.x0 - passes[j].x_origin); };
+        cell_deviations(
+            groups, n, row, ok.data(),
+            [&](int j, const float* mean) {
+              deviation_row(n, row(j), ok.data() + size_t(j) * n, mean, ref.data(), ss.data());
+            },
+            gsum.data(), gcnt.data(), gmean.data(), dof.data());
         pooled_variance_row(n, ss.data(), dof.data(), cnt, s.v[c].data() + row0);
       } else {
         for (int j = 0; j < K; ++j) {
@@ -1658,7 +1669,8 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
   std::vector<float> rel(size_t(w.area()), 0.0f), col(size_t(w.area()), 0.0f);
   std::vector<float> v(size_t(K) * ww), ok(size_t(K) * ww), cnt(ww), sum(ww), m(ww), ss(ww);
   const CellGroups groups = cell_groups_of(passes);  // deviations from the cells' means
-  std::vector<float> gsum(groups.on() ? ww : 0), gcnt(gsum.size()), dof(gsum.size());
+  std::vector<float> gsum(groups.on() ? ww : 0), gcnt(gsum.size()), gmean(gsum.size()),
+      dof(gsum.size());
   for (int y = w.y0; y < w.y1; ++y) {
     float* r = rel.data() + size_t(y - w.y0) * ww;
     for (int c = 0; c < 3; ++c) {
@@ -1671,19 +1683,14 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
                       sum.data());
       ratio_row(ww, sum.data(), cnt.data(), 0.0f, m.data());
       if (groups.on()) {
-        std::fill(dof.begin(), dof.end(), 0.0f);
-        for (const std::vector<int>& g : groups.members) {
-          std::fill(gsum.begin(), gsum.end(), 0.0f);
-          std::fill(gcnt.begin(), gcnt.end(), 0.0f);
-          for (int j : g)  // the samples as noise_sum_row left them (0 where not finite)
-            group_sum_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, gsum.data(),
-                          gcnt.data());
-          ratio_row(ww, gsum.data(), gcnt.data(), 0.0f, gsum.data());  // the cell's mean
-          for (int j : g)
-            noise_dev_row(ww, v.data() + size_t(j) * ww, ok.data() + size_t(j) * ww, gsum.data(),
-                          ss.data());
-          dof_row(ww, gcnt.data(), dof.data());
-        }
+        // the samples as noise_sum_row left them (0 where not finite)
+        auto row = [&](int j) { return v.data() + size_t(j) * ww; };
+        cell_deviations(
+            groups, ww, row, ok.data(),
+            [&](int j, const float* mean) {
+              noise_dev_row(ww, row(j), ok.data() + size_t(j) * ww, mean, ss.data());
+            },
+            gsum.data(), gcnt.data(), gmean.data(), dof.data());
         noise_rel_pooled_row(ww, ss.data(), dof.data(), cnt.data(), m.data(), r);
       } else {
         for (int j = 0; j < K; ++j)

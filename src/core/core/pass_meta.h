@@ -125,13 +125,10 @@ struct PassMeta {
   std::array<float, kNumChannels> constant_value{};
   int width = 0, height = 0;
   std::string left_out;  // what the renderer skipped for this scene, and why (may be empty)
+  // The scheme's PassShift for this pass (footprint, cell), with the shift the header stores.
   PassShift pixel_shift() const {
-    if (scheme == ShiftScheme::Sobol) return PassShift::sobol(seed, index);
-    PassShift p(shift);
-    if (scheme == ShiftScheme::Strata) {
-      p.footprint = strata_footprint(index, passes);
-      p.cell = strata_cell(index, passes);
-    }
+    PassShift p = pass_shift(scheme, index, passes, seed);
+    if (!p.per_pixel) p.constant = shift;
     return p;
   }
 };
