@@ -724,17 +724,18 @@ TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOut
 }
 
 // Strata passes (two per cell): the fast kernel against the reference, whose pooled variances,
-// cells' cap and candidate B left out are written out plainly; an odd count (its last pass the
-// whole pixel, in no cell) too.
+// cells' cap, fold weights and candidate B left out are written out plainly; an odd count (its
+// last pass the whole pixel, in no cell) too, and the first K of a run of more (a preview: 3 of 8,
+// one pass per cell, no degree of freedom; 6 of 8, two cells of two passes and two of one).
 TEST(AdaptiveKernel, StrataCellsMatchReference) {
   const int W = 21, H = 15;
-  for (int K : {4, 6, 5})
+  for (auto [K, N] : {std::pair{4, 4}, {6, 6}, {5, 5}, {3, 8}, {6, 8}})
     for (int radius : {1, 3})
       for (int patch : {1, 2}) {
-        const unsigned seed = unsigned(K * 10 + radius + patch);
+        const unsigned seed = unsigned(K * 10 + N * 100 + radius + patch);
         auto imgs = hostile_passes(K, W, H, seed);
         std::vector<PassShift> shifts;
-        for (int j = 0; j < K; ++j) shifts.push_back(pass_shift(ShiftScheme::Strata, j, K, 0));
+        for (int j = 0; j < K; ++j) shifts.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
         auto views = views_of(imgs, shifts);
         FilterParams p;
         p.radius = radius;
@@ -748,8 +749,8 @@ TEST(AdaptiveKernel, StrataCellsMatchReference) {
           Out fast(image), ref(image);
           adaptive_tile(p, views, f, image, fast.tile);
           adaptive_tile_reference(p, views, f, image, ref.tile);
-          EXPECT_LE(max_rel_diff(fast, ref), 2e-4f)
-              << "K " << K << " r " << radius << " patch " << patch << " features " << fm;
+          EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << "K " << K << " of " << N << " r " << radius
+                                                    << " patch " << patch << " features " << fm;
           // B is not formed for strata cells: the same as with resample 0
           FilterParams p0 = p;
           p0.resample = 0.0f;
@@ -798,6 +799,63 @@ TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees
   // the outlier: its cell's other pass has 0.2, so the cap stays 1 either way
   EXPECT_NEAR(with.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
   EXPECT_NEAR(without.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
+}
+
+TEST(AdaptiveKernel, StrataFoldWeighsEveryCellAlike) {
+  // The first 5 passes of 8 (four cells, cell 0 twice: a preview in the second round), each one
+  // colour: 1 in cell 0 (a detail it covers), 0.2 in the others. Every cell weighs the same in the
+  // fold: (1 + 0.2 + 0.2 + 0.2) / 4, not the passes' mean (1 + 1 + 0.2 + 0.2 + 0.2) / 5, which
+  // would weigh cell 0's part of the pixel twice. The 4 passes of one round (one each) and all 8
+  // (two each) are plain means.
+  const int W = 12, H = 9, N = 8;
+  for (int K : {5, 4, 8}) {
+    std::vector<PassShift> shifts;
+    for (int j = 0; j < K; ++j) shifts.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+    auto imgs =
+        grey_passes(K, W, H, [&](int j, int, int) { return shifts[j].cell == 0 ? 1.0f : 0.2f; });
+    FilterParams p;
+    p.radius = 1;
+    p.wide_radius = 0;
+    p.k_colour = 1e3f;
+    const Region image = Region::of_size(W, H);
+    Out out(image), ref(image);
+    adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, out.tile);
+    adaptive_tile_reference(p, views_of(imgs, shifts), Features{false, false, false}, image,
+                            ref.tile);
+    EXPECT_NEAR(out.p[1][4 * W + 6], 0.4f, 1e-5f) << K;
+    EXPECT_NEAR(ref.p[1][4 * W + 6], 0.4f, 1e-5f) << K;
+  }
+}
+
+TEST(AdaptiveKernel, StrataOutlierInAPassAloneInItsCellLosesItsWeight) {
+  // The first 5 passes of 8 (cell 0 twice, cells 1-3 once), a flat noisy grey; pass 2 (alone in
+  // its cell) has a firefly of 200. The variance pooled within cells (cell 0's two passes) does
+  // not see it; mixed with all passes' spread (CellGroups::mix) its neighbours stay near the grey.
+  const int W = 15, H = 15, K = 5, N = 8;
+  std::mt19937 rng(3);
+  std::normal_distribution<float> noise(0.0f, 0.05f);
+  std::vector<PlanarImage> imgs;
+  std::vector<PassShift> shifts;
+  for (int j = 0; j < K; ++j) {
+    shifts.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+    PlanarImage img(Region::of_size(W, H), ChannelSet::of_groups({ChannelGroup::Color}));
+    for (int i = 0; i < W * H; ++i)
+      for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] = 0.5f + noise(rng);
+    imgs.push_back(std::move(img));
+  }
+  ASSERT_EQ(shifts[4].cell, shifts[0].cell);
+  for (Channel c : {Channel::R, Channel::G, Channel::B}) imgs[2].at(c, 7, 7) = 200.0f;
+  auto views = views_of(imgs, shifts);
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  p.k_colour = 1e3f;  // the noise term alone holds it (as in OutlierInOnePassLosesItsWeight)
+  p.exposure = 1e-3f;
+  p.wide_radius = 0;
+  Out out(image), ref(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, out.tile);
+  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+  EXPECT_LT(out.p[0][7 * W + 8], 0.8e-3f);
+  EXPECT_LE(max_rel_diff(out, ref), 2e-4f);
 }
 
 TEST(AdaptiveKernel, ALightsNoiseDoesNotSpreadToTheDarkSideOfItsEdge) {

@@ -124,17 +124,31 @@ struct Stats {
 };
 
 // The passes by strata cell (filter.h: cell_groups): each group's pass indices in pass order, and
-// the degrees of freedom their pooled variance has, sum (|g| - 1).
+// the degrees of freedom their pooled variance has, sum (|g| - 1). strata: some pass has a cell
+// (then no candidate B, whatever the degrees of freedom). weight: each pass's weight in the fold,
+// C / (n_c H) for a pass of a cell of n_c passes (C cells, H = sum_c 1 / n_c) and 1 for a pass
+// of the whole pixel, so that every cell weighs the same in the mean (and with that the least
+// variance); empty (all 1) where every cell has as many passes. mix: where some cells have one
+// pass (a preview of the second round), what those passes show is in no pooled variance (a
+// firefly in one of them would not lower its weight): the colour variance is then
+// (1 - mix) pooled + mix over all passes, mix = kSingleCellMix * (cells of one pass) / cells; 0
+// where every cell has two (the final image) or none has (then all passes' spread alone).
+constexpr float kSingleCellMix = 0.5f;
 struct CellGroups {
   std::vector<std::vector<int>> members;
+  std::vector<float> weight;
   int dof = 0;
+  float mix = 0.0f;
+  bool strata = false;
   bool on() const { return dof > 0; }
+  float weight_of(int j) const { return weight.empty() ? 1.0f : weight[size_t(j)]; }
 };
 CellGroups cell_groups_of(const std::vector<PassView>& passes) {
   CellGroups g;
   std::vector<int> cells;
   for (int j = 0; j < int(passes.size()); ++j) {
     const int c = passes[size_t(j)].shift.cell;
+    g.strata = g.strata || c >= 0;
     size_t k = 0;
     while (c >= 0 && k < cells.size() && cells[k] != c) ++k;
     if (c < 0 || k == cells.size()) {
@@ -145,7 +159,27 @@ CellGroups cell_groups_of(const std::vector<PassView>& passes) {
       ++g.dof;
     }
   }
-  if (!g.on()) g.members.clear();
+  if (!g.strata) {
+    g.members.clear();
+    return g;
+  }
+  size_t lo = passes.size(), hi = 0, C = 0, singles = 0;
+  double H = 0;
+  for (size_t k = 0; k < cells.size(); ++k)
+    if (cells[k] >= 0) {
+      lo = std::min(lo, g.members[k].size());
+      hi = std::max(hi, g.members[k].size());
+      H += 1.0 / double(g.members[k].size());
+      ++C;
+      singles += g.members[k].size() == 1;
+    }
+  if (g.on() && singles > 0) g.mix = kSingleCellMix * float(singles) / float(C);
+  if (C == 0 || lo == hi) return g;
+  g.weight.assign(passes.size(), 1.0f);
+  for (size_t k = 0; k < cells.size(); ++k)
+    if (cells[k] >= 0)
+      for (int j : g.members[k])
+        g.weight[size_t(j)] = float(double(C) / (double(g.members[k].size()) * H));
   return g;
 }
 
@@ -311,6 +345,18 @@ void cell_deviations(const CellGroups& groups, int n, Row row, const float* ok, 
     dof_row(n, gcnt, dof);
   }
 }
+// (1 - mix) ss / dof + mix sa / (cnt - 1) in ss, 1 in dof, where dof >= 1 (so cnt >= 2;
+// CellGroups::mix: sa the squared deviations from the mean of all passes).
+SHIFTSTACK_CLONES void mix_deviations_row(int n, float mix, const float* __restrict sa,
+                                          const float* __restrict cnt, float* __restrict ss,
+                                          float* __restrict dof) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool in = dof[x] >= 1.0f;
+    const float m = (1.0f - mix) * (ss[x] / dof[x]) + mix * (sa[x] / (cnt[x] - 1.0f));
+    ss[x] = in ? m : ss[x];
+    dof[x] = in ? 1.0f : dof[x];
+  }
+}
 // The variance of the mean from squared deviations within the cells: ss / (dof cnt); -1 where
 // the cells give no degree of freedom.
 SHIFTSTACK_CLONES void pooled_variance_row(int n, const float* __restrict ss,
@@ -331,7 +377,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
   const CellGroups groups = cell_groups_of(passes);
   std::vector<float> ref(n), have(n), sum(n), ss(n), ok(size_t(K) * n);
   std::vector<float> gsum(groups.on() ? n : 0), gcnt(gsum.size()), gmean(gsum.size()),
-      dof(gsum.size());
+      dof(gsum.size()), sa(groups.mix > 0.0f ? n : 0);
   for (int y = r.y0; y < r.y1; ++y) {
     const size_t row0 = s.idx(r.x0, y);
     float* cnt = s.cnt.data() + row0;
@@ -352,6 +398,12 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
               deviation_row(n, row(j), ok.data() + size_t(j) * n, mean, ref.data(), ss.data());
             },
             gsum.data(), gcnt.data(), gmean.data(), dof.data());
+        if (groups.mix > 0.0f) {
+          std::fill(sa.begin(), sa.end(), 0.0f);
+          for (int j = 0; j < K; ++j)
+            deviation_row(n, row(j), ok.data() + size_t(j) * n, m, ref.data(), sa.data());
+          mix_deviations_row(n, groups.mix, sa.data(), cnt, ss.data(), dof.data());
+        }
         pooled_variance_row(n, ss.data(), dof.data(), cnt, s.v[c].data() + row0);
       } else {
         for (int j = 0; j < K; ++j) {
@@ -661,11 +713,11 @@ SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict 
 
 // One pass's filtered estimate folded into its half's sums (step B of adaptive_core), per pixel
 // where the pass had a finite sample in the window (den > 0): used + 1, the estimate in exposure
-// units capped at 1 added to ldr, and the estimate itself into est (-1 where none). As selects
-// and 0/1 factors (the estimate is >= 0 and never NaN, so 0 times it is +0, and ldr, a sum from
-// +0 of values >= 0, is unchanged by adding +0): the same bits as skipping the pixel, and it
-// vectorises.
-SHIFTSTACK_CLONES void fold_pass(int n, float E, const float* __restrict m0,
+// units capped at 1 added to ldr, each times the pass's fold weight pw (CellGroups::weight), and
+// the estimate itself into est (-1 where none). As selects and 0/1 factors (the estimate is >= 0
+// and never NaN, so 0 times it is +0, and ldr, a sum from +0 of values >= 0, is unchanged by adding
+// +0): the same bits as skipping the pixel, and it vectorises.
+SHIFTSTACK_CLONES void fold_pass(int n, float E, float pw, const float* __restrict m0,
                                  const float* __restrict m1, const float* __restrict m2,
                                  const float* __restrict nr, const float* __restrict ng,
                                  const float* __restrict nb, const float* __restrict den,
@@ -675,7 +727,7 @@ SHIFTSTACK_CLONES void fold_pass(int n, float E, const float* __restrict m0,
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float d = den[x];
     const bool in = d > 0.0f;
-    const float has = in ? 1.0f : 0.0f;
+    const float has = in ? pw : 0.0f;
     const float e0 = exposed(m0[x] - nr[x] / d, E), e1 = exposed(m1[x] - ng[x] / d, E),
                 e2 = exposed(m2[x] - nb[x] / d, E);
     used[x] += has;
@@ -1422,6 +1474,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // nothing).
   const float E = p.exposure;
   const bool median = p.fold_cap == FoldCap::Median;
+  const CellGroups groups = cell_groups_of(passes);
   Acc acc;
   // accumulate_taps where the shifts are constant and every sample the window reads is finite.
   // It takes whole groups of 8 columns (nb: the last group's extra sums are thrown away; mp and
@@ -1511,9 +1564,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       }
       // the estimates: this pass's planes for the median cap, else planes reused by every pass
       float* e = (median ? est.data() + size_t(j) * 3 * tn : own.data()) + row;
-      fold_pass(n, E, mp.data() + row, mp.data() + tn + row, mp.data() + 2 * tn + row,
-                acc.nr.data(), acc.ng.data(), acc.nb.data(), acc.den.data(), used, ldr, ldr + tn,
-                ldr + 2 * tn, e, e + tn, e + 2 * tn);
+      fold_pass(n, E, groups.weight_of(j), mp.data() + row, mp.data() + tn + row,
+                mp.data() + 2 * tn + row, acc.nr.data(), acc.ng.data(), acc.nb.data(),
+                acc.den.data(), used, ldr, ldr + tn, ldr + 2 * tn, e, e + tn, e + 2 * tn);
       if (median)
         for (int c = 0; c < 3; ++c)
           top_row(n, e + size_t(c) * tn, top.data() + size_t(c) * tn + row);
@@ -1521,7 +1574,6 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   }
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
-    const CellGroups groups = cell_groups_of(passes);
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
       // the cap from every pass's estimate (both halves get the same cap), summed in pass order
@@ -1535,7 +1587,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       for (size_t h = 0; h < halves; ++h) ldr_all[h * 3 * tn + ci] = 0.0f;
       for (int j = 0; j < K; ++j) {
         const float e = est[size_t(j) * 3 * tn + ci];
-        if (e >= 0.0f) ldr_all[(sums ? size_t(j & 1) * 3 * tn : 0) + ci] += e < cap ? e : cap;
+        if (e >= 0.0f)
+          ldr_all[(sums ? size_t(j & 1) * 3 * tn : 0) + ci] +=
+              groups.weight_of(j) * (e < cap ? e : cap);
       }
     }
   }
@@ -1773,7 +1827,7 @@ namespace {
 
 TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                             const Region& image, const TileOut& out) {
-  if (!(p.resample > 0.0f) || cell_groups_of(passes).on())  // strata: nothing to resample
+  if (!(p.resample > 0.0f) || cell_groups_of(passes).strata)  // strata: nothing to resample
     return adaptive_core(p, passes, f, image, out, nullptr);
   const Region o = out.region;
   if (o.empty()) return TileWork{};
@@ -2033,6 +2087,12 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
                 ss += std::pow(passes[j].at(channel_at(c), x, y) - gs / gn, 2);
             dof += std::max(0, gn - 1);
           }
+          if (groups.mix > 0.0f && dof >= 1 && s.cnt >= 2) {  // CellGroups::mix
+            double sa = 0;
+            for (int j : ok) sa += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
+            ss = (1.0 - groups.mix) * ss / dof + groups.mix * sa / (s.cnt - 1);
+            dof = 1;
+          }
         } else {
           for (int j : ok) ss += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
           dof = s.cnt - 1;
@@ -2185,10 +2245,10 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         }
         size_t i = 0;
         for (int j = 0; j < K; ++j)
-          if (den[j] > 0) r[3 * (j & 1) + c] += std::min(e[i++], cap);
+          if (den[j] > 0) r[3 * (j & 1) + c] += double(groups.weight_of(j)) * std::min(e[i++], cap);
       }
       for (int j = 0; j < K; ++j)
-        if (den[j] > 0) r[6 + (j & 1)] += 1;
+        if (den[j] > 0) r[6 + (j & 1)] += double(groups.weight_of(j));
       for (int c = 0; c < 3; ++c) r[8 + c] = to_ldr(float(sp.m[c]), p.exposure);
     }
 }
@@ -2278,7 +2338,7 @@ void reference_at_radius(const FilterParams& p, const std::vector<PassView>& pas
     return u > 0 ? std::min(1.0, (r[c] + r[3 + c]) / u) : r[8 + c];
   };
   std::vector<RefSums> sums;
-  if (!(p.resample > 0.0f) || cell_groups_of(passes).on()) {
+  if (!(p.resample > 0.0f) || cell_groups_of(passes).strata) {
     reference_sums(p, passes, f, image, o, sums);
     for (int y = o.y0; y < o.y1; ++y)
       for (int x = o.x0; x < o.x1; ++x)

@@ -240,13 +240,19 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //    2013);
 //  - S_j: the spatial term of the distance from p's centre to where pass j sampled q (q plus the
 //    pass's shift there), so shifted passes are placed where they were taken;
-//  - strata passes (PassShift::cell >= 0, two or more passes in some cell: ShiftScheme::Strata):
-//    every variance above (colour, features, and noise_level's) is pooled within the cells,
-//    sum_cells sum_j (x_j - mean_cell)^2 / sum_cells (n_cell - 1), since what differs between
-//    cells is the pixel's own sub-pixel detail, not noise; the median cap becomes the largest value
-//    both passes of some cell reach (max over cells of their smallest estimate, at least 1: a
-//    bright detail within one cell is kept, one pass's outlier is not); and B is not formed (the
-//    passes' plain mean already has the pixel's footprint: nothing to resample).
+//  - strata passes (PassShift::cell >= 0: ShiftScheme::Strata): where two or more passes share
+//    some cell, every variance above (colour, features, and noise_level's) is pooled within the
+//    cells, sum_cells sum_j (x_j - mean_cell)^2 / sum_cells (n_cell - 1), since what differs
+//    between cells is the pixel's own sub-pixel detail, not noise; the median cap becomes the
+//    largest value both passes of some cell reach (max over cells of their smallest estimate, at
+//    least 1: a bright detail within one cell is kept, one pass's outlier is not). B is never
+//    formed (the passes' mean already has the pixel's footprint: nothing to resample). A preview
+//    with cells of unequal counts (the second round: some cells 2 passes, some 1) folds each
+//    pass's estimate with weight C / (n_c H) (C cells, H = sum_c 1 / n_c; 1 for a pass of the
+//    whole pixel), so every cell weighs the same (unweighted, the first cells' part of the pixel
+//    counts twice), and its colour variance is (1 - m) pooled + m over all passes, m = 0.5 x the
+//    share of cells with one pass (their passes are in no pooled variance). With all N passes
+//    every cell has two: weights 1, m = 0, the same bits as without either.
 // With p.resample > 0 that mean (A) is blended with B(p) = L(sum_j,q G(p, q + s_j) c_j(q) /
 // sum G), G a Gaussian of sigma resample / N^(1/4) over the (2 r_b + 1)^2 pixels around p (r_b =
 // min(kResampleRadius, radius)), L the tone mapping (after the sum: clamping each sample first
