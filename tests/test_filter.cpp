@@ -725,11 +725,12 @@ TEST(AdaptiveKernel, MedianCapHasNoLowBiasWhereThePassesStraddleOneButHoldsAnOut
 
 // Strata passes (two per cell): the fast kernel against the reference, whose pooled variances,
 // cells' cap, fold weights and candidate B left out are written out plainly; an odd count (its
-// last pass the whole pixel, in no cell) too, and the first K of a run of more (a preview: 3 of 8,
-// one pass per cell, no degree of freedom; 6 of 8, two cells of two passes and two of one).
+// last pass the whole pixel, in no cell) too, and the first K of a run of more (a preview: 3 and
+// 5 of 8 and 16, one pass per cell, no degree of freedom, the second with the depth fit; 6 of 8,
+// two cells of two passes and two of one).
 TEST(AdaptiveKernel, StrataCellsMatchReference) {
   const int W = 21, H = 15;
-  for (auto [K, N] : {std::pair{4, 4}, {6, 6}, {5, 5}, {3, 8}, {6, 8}})
+  for (auto [K, N] : {std::pair{4, 4}, {6, 6}, {5, 5}, {3, 8}, {5, 16}, {6, 8}})
     for (int radius : {1, 3})
       for (int patch : {1, 2}) {
         const unsigned seed = unsigned(K * 10 + N * 100 + radius + patch);
@@ -856,6 +857,49 @@ TEST(AdaptiveKernel, StrataOutlierInAPassAloneInItsCellLosesItsWeight) {
   adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
   EXPECT_LT(out.p[0][7 * W + 8], 0.8e-3f);
   EXPECT_LE(max_rel_diff(out, ref), 2e-4f);
+}
+
+TEST(AdaptiveKernel, StrataDetailThePassesDepthExplainsIsNotNoise) {
+  // The first 4 passes of 8 (one per cell). Column 8 is a thin wire in front of a wall: each
+  // pass's cell sees a different part of it (coverage f_j), its colour 0.1 + 0.1 f_j and its
+  // depth 10 - 5 f_j (the means over the cell's samples); elsewhere the wall, 0.1, at depth 10;
+  // a little noise on both. The spread of the wire's passes is its sub-pixel detail: with the
+  // depth fit it is not taken for noise, so the wall does not blur into the wire; without cells
+  // (the same passes unshifted, no fit) it is, and the wire is pulled towards the wall.
+  const int W = 17, H = 9, K = 4, N = 8;
+  const float cover[K] = {0.0f, 1.0f, 0.1f, 0.9f};
+  std::mt19937 rng(9);
+  std::normal_distribution<float> noise(0.0f, 0.01f);
+  std::vector<PlanarImage> imgs;
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) {
+    cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+    PlanarImage img(Region::of_size(W, H),
+                    ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const bool wire = x == 8;
+        const float v = (wire ? 0.1f + 0.1f * cover[j] : 0.1f) + noise(rng);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+        img.at(Channel::Z, x, y) = wire ? 10.0f - 5.0f * cover[j] : 10.0f;
+      }
+    imgs.push_back(std::move(img));
+  }
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  p.radius = 2;
+  p.wide_radius = 0;
+  p.k_feature = 1e6f;  // the depth term itself left out of the weights: the colour's variance alone
+  const Features f{false, false, true};
+  Out fit(image), plain(image), ref(image);
+  adaptive_tile(p, views_of(imgs, cells), f, image, fit.tile);
+  adaptive_tile(p, views_of(imgs, std::vector<PassShift>(K)), f, image, plain.tile);
+  adaptive_tile_reference(p, views_of(imgs, cells), f, image, ref.tile);
+  const float mean = 0.15f;  // 0.1 + 0.1 x the mean coverage
+  const size_t at = size_t(H / 2) * W + 8;
+  EXPECT_NEAR(fit.p[1][at], mean, 0.01f);
+  EXPECT_LT(plain.p[1][at], mean - 0.02f);
+  EXPECT_LE(max_rel_diff(fit, ref), 2e-4f);
 }
 
 TEST(AdaptiveKernel, ALightsNoiseDoesNotSpreadToTheDarkSideOfItsEdge) {

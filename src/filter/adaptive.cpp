@@ -345,14 +345,62 @@ void cell_deviations(const CellGroups& groups, int n, Row row, const float* ok, 
     dof_row(n, gcnt, dof);
   }
 }
-// (1 - mix) ss / dof + mix sa / (cnt - 1) in ss, 1 in dof, where dof >= 1 (so cnt >= 2;
-// CellGroups::mix: sa the squared deviations from the mean of all passes).
+// What the passes' depth explains of the spread between strata cells (filter.h: the depth
+// regression): a first-order fit of each pixel's colour over its K passes on their depths, whose
+// residual is the noise where what differs between the cells is the geometry they see (a wire in
+// some cells, the wall behind in others). A pass's depth is its samples' mean, so linear in how
+// much of its cell a wire covers, even against the sky's 1e30; it is taken relative to the mean
+// (the fit does not change, and the sums stay in float's range). The rows: the depths summed with
+// their finite count (depth_sum_row), then per pass the sums of dz^2 and dc dz (depth_moment_row:
+// dz = (z - zbar) / |zbar|, or z - zbar where zbar is 0; dc the slope-scaled colour deviation, 0
+// where the colour is not finite), then the residual (residual_row): where every colour and depth
+// is finite and the depths vary (szz > 1e-8), ss - scz^2 / szz (at least 0) with K - 2 degrees of
+// freedom, else ss with cnt - 1.
+constexpr int kDepthFitMinPasses = 4;  // 2 degrees of freedom left after the fit
+SHIFTSTACK_CLONES void depth_sum_row(int n, const float* __restrict z, float* __restrict zsum,
+                                     float* __restrict zfin) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool f = (z[x] - z[x]) == 0.0f;
+    zsum[x] += f ? z[x] : 0.0f;
+    zfin[x] += f ? 1.0f : 0.0f;
+  }
+}
+SHIFTSTACK_CLONES void depth_moment_row(int n, const float* __restrict z,
+                                        const float* __restrict zbar, const float* __restrict pc,
+                                        const float* __restrict o, const float* __restrict m,
+                                        const float* __restrict slope, float* __restrict szz,
+                                        float* __restrict scz) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float fz = (z[x] - z[x]) == 0.0f ? z[x] : zbar[x];
+    const float a = std::abs(zbar[x]), k = a > 0.0f ? 1.0f / a : 1.0f;
+    const float dz = (fz - zbar[x]) * k;
+    const float d0 = (pc[x] - m[x]) * slope[x];
+    const float dc = o[x] != 0.0f ? d0 : 0.0f;
+    szz[x] += dz * dz;
+    scz[x] += dc * dz;
+  }
+}
+SHIFTSTACK_CLONES void residual_row(int n, float K, const float* __restrict ss,
+                                    const float* __restrict szz, const float* __restrict scz,
+                                    const float* __restrict zfin, const float* __restrict cnt,
+                                    float* __restrict res, float* __restrict rdof) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool fit = (zfin[x] == K) & (cnt[x] == K) & (szz[x] > 1e-8f);
+    const float r0 = ss[x] - scz[x] * scz[x] / szz[x];
+    const float r = r0 > 0.0f ? r0 : 0.0f;
+    res[x] = fit ? r : ss[x];
+    rdof[x] = fit ? K - 2.0f : cnt[x] - 1.0f;
+  }
+}
+// (1 - mix) ss / dof + mix sa / sdof in ss, 1 in dof, where dof >= 1 (so cnt >= 2;
+// CellGroups::mix: sa the squared deviations of all passes, from their mean or what the depth
+// fit leaves, with sdof degrees of freedom).
 SHIFTSTACK_CLONES void mix_deviations_row(int n, float mix, const float* __restrict sa,
-                                          const float* __restrict cnt, float* __restrict ss,
+                                          const float* __restrict sdof, float* __restrict ss,
                                           float* __restrict dof) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const bool in = dof[x] >= 1.0f;
-    const float m = (1.0f - mix) * (ss[x] / dof[x]) + mix * (sa[x] / (cnt[x] - 1.0f));
+    const float m = (1.0f - mix) * (ss[x] / dof[x]) + mix * (sa[x] / sdof[x]);
     ss[x] = in ? m : ss[x];
     dof[x] = in ? 1.0f : dof[x];
   }
@@ -370,18 +418,52 @@ SHIFTSTACK_CLONES void pooled_variance_row(int n, const float* __restrict ss,
 
 // Means (mean_rows), then the sum of squared deviations: from the mean, or where passes share
 // strata cells (groups.on()) from their cell's mean, pooled (filter.h: cell_groups).
-void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s) {
+void compute_stats(const std::vector<PassView>& passes, float exposure, bool depth, Stats& s) {
   const int K = int(passes.size());
   const Region r = s.win;
   const int n = r.width();
   const CellGroups groups = cell_groups_of(passes);
+  // the depth fit: strata passes whose cells differ (the first round, or the mix of the second)
+  const bool fit =
+      depth && K >= kDepthFitMinPasses && groups.strata && (!groups.on() || groups.mix > 0.0f);
   std::vector<float> ref(n), have(n), sum(n), ss(n), ok(size_t(K) * n);
   std::vector<float> gsum(groups.on() ? n : 0), gcnt(gsum.size()), gmean(gsum.size()),
-      dof(gsum.size()), sa(groups.mix > 0.0f ? n : 0);
+      dof(gsum.size()), sa(groups.mix > 0.0f || fit ? n : 0), sdof(sa.size());
+  std::vector<float> zbar(fit ? n : 0), zsum(zbar.size()), zfin(zbar.size()), szz(zbar.size()),
+      scz(zbar.size()), sall(zbar.size());
+  auto prow = [&](int j, Channel ch, int y) {
+    return passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
+  };
+  // sa, sdof: the squared deviations of every pass from the mean m (slope-scaled), less what the
+  // depth fit explains where it is made
+  auto all_pass = [&](int y, Channel ch, const float* m, const float* cnt) {
+    std::vector<float>& d = fit ? sall : sa;  // (residual_row's input and output are apart)
+    std::fill(d.begin(), d.end(), 0.0f);
+    for (int j = 0; j < K; ++j)
+      deviation_row(n, prow(j, ch, y), ok.data() + size_t(j) * n, m, ref.data(), d.data());
+    if (!fit) {
+      for (int x = 0; x < n; ++x) sdof[size_t(x)] = cnt[x] - 1.0f;  // [vectorised]
+      return;
+    }
+    std::fill(szz.begin(), szz.end(), 0.0f);
+    std::fill(scz.begin(), scz.end(), 0.0f);
+    for (int j = 0; j < K; ++j)
+      depth_moment_row(n, prow(j, Channel::Z, y), zbar.data(), prow(j, ch, y),
+                       ok.data() + size_t(j) * n, m, ref.data(), szz.data(), scz.data());
+    residual_row(n, float(K), sall.data(), szz.data(), scz.data(), zfin.data(), cnt, sa.data(),
+                 sdof.data());
+  };
   for (int y = r.y0; y < r.y1; ++y) {
     const size_t row0 = s.idx(r.x0, y);
     float* cnt = s.cnt.data() + row0;
     finite_rows(passes, r.x0, n, y, ok.data(), cnt);
+    if (fit) {
+      std::fill(zsum.begin(), zsum.end(), 0.0f);
+      std::fill(zfin.begin(), zfin.end(), 0.0f);
+      for (int j = 0; j < K; ++j)
+        depth_sum_row(n, prow(j, Channel::Z, y), zsum.data(), zfin.data());
+      ratio_row(n, zsum.data(), zfin.data(), 0.0f, zbar.data());
+    }
     for (int c = 0; c < 3; ++c) {
       const Channel ch = channel_at(c);
       float* m = s.m[c].data() + row0;
@@ -399,12 +481,13 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, Stats& s
             },
             gsum.data(), gcnt.data(), gmean.data(), dof.data());
         if (groups.mix > 0.0f) {
-          std::fill(sa.begin(), sa.end(), 0.0f);
-          for (int j = 0; j < K; ++j)
-            deviation_row(n, row(j), ok.data() + size_t(j) * n, m, ref.data(), sa.data());
-          mix_deviations_row(n, groups.mix, sa.data(), cnt, ss.data(), dof.data());
+          all_pass(y, ch, m, cnt);
+          mix_deviations_row(n, groups.mix, sa.data(), sdof.data(), ss.data(), dof.data());
         }
         pooled_variance_row(n, ss.data(), dof.data(), cnt, s.v[c].data() + row0);
+      } else if (fit) {  // one pass per cell: what the depth fit leaves of their spread
+        all_pass(y, ch, m, cnt);
+        pooled_variance_row(n, sa.data(), sdof.data(), cnt, s.v[c].data() + row0);
       } else {
         for (int j = 0; j < K; ++j) {
           const float* pc = passes[j].row(ch, y) + (r.x0 - passes[j].x_origin);
@@ -1274,6 +1357,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const ScopedFpMode ieee(ScopedFpMode::Ieee);
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   const Region win = o.expand(R).intersect(image);
+  // the depth fit of the variances reads the passes' depth beyond `win` (the statistics' window):
+  // whether it is made cannot depend on the shortcut below, which looks at `win` alone
+  const bool depth_fit = f.depth;
   if (p.shortcuts) {
     if (f.albedo && group_constant(passes, win, ChannelGroup::Albedo, false)) f.albedo = false;
     if (f.normal && group_constant(passes, win, ChannelGroup::Normal, false)) f.normal = false;
@@ -1306,7 +1392,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // Statistics: raw over the window grown by patch + 1, smoothed variance over it grown by patch.
   Stats st;
   st.reset(o.expand(R + F + 1).intersect(image), f);
-  compute_stats(passes, p.exposure, st);
+  compute_stats(passes, p.exposure, depth_fit, st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
 
@@ -2053,6 +2139,8 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   const Region reg = region.expand(R + F + 1).intersect(image);
   const bool on[3] = {f.albedo, f.normal, f.depth};
   const CellGroups groups = cell_groups_of(passes);
+  const bool fit = f.depth && K >= kDepthFitMinPasses && groups.strata &&
+                   (!groups.on() || groups.mix > 0.0f);  // the depth fit (compute_stats)
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
@@ -2067,6 +2155,32 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         if (std::isfinite(t)) ok.push_back(j);
       }
       s.cnt = int(ok.size());
+      // every pass's squared deviations from the mean of channel c, less what a fit on the
+      // passes' depths (relative to their mean) explains where it is made; *d its degrees of
+      // freedom (compute_stats: depth_moment_row, residual_row)
+      auto all_pass = [&](int c, int* d) {
+        double sa = 0;
+        for (int j : ok) sa += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
+        *d = s.cnt - 1;
+        if (!fit || s.cnt != K) return sa;
+        double zb = 0;
+        for (int j = 0; j < K; ++j) {
+          const double z = passes[j].at(Channel::Z, x, y);
+          if (!std::isfinite(z)) return sa;
+          zb += z;
+        }
+        zb /= K;
+        const double k = zb != 0 ? 1.0 / std::abs(zb) : 1.0;
+        double szz = 0, scz = 0;
+        for (int j = 0; j < K; ++j) {
+          const double dz = (passes[j].at(Channel::Z, x, y) - zb) * k;
+          szz += dz * dz;
+          scz += (passes[j].at(channel_at(c), x, y) - s.m[c]) * dz;
+        }
+        if (!(szz > 1e-8)) return sa;
+        *d = K - 2;
+        return std::max(0.0, sa - scz * scz / szz);
+      };
       for (int c = 0; c < 3; ++c) {
         double sum = 0;
         for (int j : ok) sum += passes[j].at(channel_at(c), x, y);
@@ -2088,11 +2202,13 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
             dof += std::max(0, gn - 1);
           }
           if (groups.mix > 0.0f && dof >= 1 && s.cnt >= 2) {  // CellGroups::mix
-            double sa = 0;
-            for (int j : ok) sa += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
-            ss = (1.0 - groups.mix) * ss / dof + groups.mix * sa / (s.cnt - 1);
+            int sd = 0;
+            const double sa = all_pass(c, &sd);
+            ss = (1.0 - groups.mix) * ss / dof + groups.mix * sa / sd;
             dof = 1;
           }
+        } else if (fit) {
+          ss = all_pass(c, &dof);
         } else {
           for (int j : ok) ss += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
           dof = s.cnt - 1;

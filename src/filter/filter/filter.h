@@ -252,7 +252,13 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //    whole pixel), so every cell weighs the same (unweighted, the first cells' part of the pixel
 //    counts twice), and its colour variance is (1 - m) pooled + m over all passes, m = 0.5 x the
 //    share of cells with one pass (their passes are in no pooled variance). With all N passes
-//    every cell has two: weights 1, m = 0, the same bits as without either.
+//    every cell has two: weights 1, m = 0, the same bits as without either. What "over all
+//    passes" takes, there and in the first round (one pass per cell, nothing to pool), is their
+//    spread less what their depths explain (the depth fit, K >= 4 passes with depth): per pixel
+//    the least-squares line of the colour on the passes' depths (relative to their mean), its
+//    residual with K - 2 degrees of freedom, since where the cells see different geometry (a
+//    wire in some, the wall behind in others) the colour differs with the depth, and that is
+//    detail, not noise; where the depths do not vary (or one is not finite), the plain spread.
 // With p.resample > 0 that mean (A) is blended with B(p) = L(sum_j,q G(p, q + s_j) c_j(q) /
 // sum G), G a Gaussian of sigma resample / N^(1/4) over the (2 r_b + 1)^2 pixels around p (r_b =
 // min(kResampleRadius, radius)), L the tone mapping (after the sum: clamping each sample first
