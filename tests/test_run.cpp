@@ -520,4 +520,26 @@ TEST(FilterWarnings, OffGridShiftsAreNamed) {
   auto all = collect_inputs(paper.path());
   ASSERT_TRUE(off_grid_mean(all));
   EXPECT_FLOAT_EQ(off_grid_mean(all)->y, -0.125f);
+  // the first 3 of 8 strata passes (cells 0-2 of 4): named as a run's passes not all in; the
+  // first 4 (one round) and 5 (cell 0 twice, each cell once in the mean) are centred
+  testutil::TempDir strata, part, out3;
+  ASSERT_EQ(run_cli("render --out " + strata.path() +
+                    " --passes 8 --spp 1 --width 24 --height 16 --quiet")
+                .code,
+            0);
+  for (int j = 0; j < 3; ++j) {
+    const std::string f = "pass_000" + std::to_string(j) + ".exr";
+    std::filesystem::copy_file(strata.path() + "/" + f, part.path() + "/" + f);
+  }
+  r = run_cli("filter " + part.path() + " --out " + out3.path() + " --mode full --quiet");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("warning: 3 of the 8 strata passes of a run, 3 of its 4 cells"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("zero-mean shifts avoid it"), std::string::npos) << r.output;
+  auto eight = collect_inputs(strata.path());
+  const std::vector<PassInput> four(eight.begin(), eight.begin() + 4),
+      five(eight.begin(), eight.begin() + 5);
+  EXPECT_FALSE(off_grid_mean(four));
+  EXPECT_FALSE(off_grid_mean(five));  // cell 0's second pass does not count again
 }

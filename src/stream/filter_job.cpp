@@ -414,8 +414,13 @@ void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
 std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes) {
   double x = 0, y = 0;
   int n = 0;
+  std::vector<int> cells;  // strata: each cell counts once (the filter weighs every cell alike)
   for (const PassInput& p : passes) {
     if (p.shift.per_pixel) continue;  // scrambled per pixel: zero mean by construction
+    if (p.shift.cell >= 0) {
+      if (std::find(cells.begin(), cells.end(), p.shift.cell) != cells.end()) continue;
+      cells.push_back(p.shift.cell);
+    }
     x += p.shift.constant.x;
     y += p.shift.constant.y;
     ++n;
@@ -900,11 +905,25 @@ void run_filter(const FilterJobOptions& o) {
   if (o.threads < 0) throw Error("--threads", "must be >= 0");
   if (o.out_dir.empty()) throw Error("--out", "an output folder is required");
   std::vector<PassInput> passes = collect_inputs(o.input);
-  if (const auto m = off_grid_mean(passes))
-    log_line("filter: warning: the passes' shifts average (" + fmt_shift(m->x) + ", " +
-             fmt_shift(m->y) +
-             ") px, so the result is that far off the pixel grid (zero-mean shifts avoid it: "
-             "shiftstack's default, strata)");
+  if (const auto m = off_grid_mean(passes)) {
+    const std::string at = "(" + fmt_shift(m->x) + ", " + fmt_shift(m->y) + ") px";
+    std::vector<int> cells;
+    for (const PassInput& p : passes)
+      if (p.shift.cell >= 0 && std::find(cells.begin(), cells.end(), p.shift.cell) == cells.end())
+        cells.push_back(p.shift.cell);
+    if (!cells.empty()) {  // strata passes of a run not all in: the cells they cover are
+      const int N = passes[0].header.meta.passes;
+      log_line("filter: warning: " + std::to_string(passes.size()) + " of the " +
+               std::to_string(N) + " strata passes of a run, " + std::to_string(cells.size()) +
+               " of its " + std::to_string(strata_cells(N)) +
+               " cells: the part of the pixel they cover is centred " + at +
+               " off it, so the result is that far off the pixel grid until the rest are in");
+    } else {
+      log_line("filter: warning: the passes' shifts average " + at +
+               ", so the result is that far off the pixel grid (zero-mean shifts avoid it: "
+               "shiftstack's default, strata)");
+    }
+  }
   ensure_writable_dir(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);

@@ -80,7 +80,8 @@ struct PassInput {
 
 // The mean of the passes' constant shifts where it is more than kOffGridShift px from zero in x or
 // y (then the filtered image is about that far off the pixel grid: `filter` warns), else nullopt;
-// per-pixel (Sobol) shifts are left out, and one pass is never off.
+// per-pixel (Sobol) shifts are left out, a strata cell counts once however many of its passes
+// are in (as the filter's fold weighs the cells), and one pass is never off.
 inline constexpr double kOffGridShift = 0.01;
 std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes);
 
