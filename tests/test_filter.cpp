@@ -859,13 +859,14 @@ TEST(AdaptiveKernel, StrataOutlierInAPassAloneInItsCellLosesItsWeight) {
   EXPECT_LE(max_rel_diff(out, ref), 2e-4f);
 }
 
-TEST(AdaptiveKernel, StrataDetailThePassesDepthExplainsIsNotNoise) {
+TEST(AdaptiveKernel, DetailThePassesDepthExplainsIsNotNoise) {
   // The first 4 passes of 8 (one per cell). Column 8 is a thin wire in front of a wall: each
   // pass's cell sees a different part of it (coverage f_j), its colour 0.1 + 0.1 f_j and its
   // depth 10 - 5 f_j (the means over the cell's samples); elsewhere the wall, 0.1, at depth 10;
   // a little noise on both. The spread of the wire's passes is its sub-pixel detail: with the
-  // depth fit it is not taken for noise, so the wall does not blur into the wire; without cells
-  // (the same passes unshifted, no fit) it is, and the wire is pulled towards the wall.
+  // depth fit it is not taken for noise, so the wall does not blur into the wire; as whole-pixel
+  // shifted passes (Hammersley, also apart) too; unshifted (no fit: there the passes' spread is
+  // noise alone) it is, and the wire is pulled towards the wall.
   const int W = 17, H = 9, K = 4, N = 8;
   const float cover[K] = {0.0f, 1.0f, 0.1f, 0.9f};
   std::mt19937 rng(9);
@@ -891,13 +892,18 @@ TEST(AdaptiveKernel, StrataDetailThePassesDepthExplainsIsNotNoise) {
   p.wide_radius = 0;
   p.k_feature = 1e6f;  // the depth term itself left out of the weights: the colour's variance alone
   const Features f{false, false, true};
-  Out fit(image), plain(image), ref(image);
+  Out fit(image), plain(image), ref(image), ham(image);
+  std::vector<PassShift> shifted;
+  for (int j = 0; j < K; ++j)
+    shifted.push_back(pass_shift(ShiftScheme::HammersleyCentred, j, K, 0));
+  adaptive_tile(p, views_of(imgs, shifted), f, image, ham.tile);
   adaptive_tile(p, views_of(imgs, cells), f, image, fit.tile);
   adaptive_tile(p, views_of(imgs, std::vector<PassShift>(K)), f, image, plain.tile);
   adaptive_tile_reference(p, views_of(imgs, cells), f, image, ref.tile);
   const float mean = 0.15f;  // 0.1 + 0.1 x the mean coverage
   const size_t at = size_t(H / 2) * W + 8;
   EXPECT_NEAR(fit.p[1][at], mean, 0.01f);
+  EXPECT_NEAR(ham.p[1][at], mean, 0.01f);
   EXPECT_LT(plain.p[1][at], mean - 0.02f);
   EXPECT_LE(max_rel_diff(fit, ref), 2e-4f);
 }

@@ -132,14 +132,16 @@ struct Stats {
 // pass (a preview of the second round), what those passes show is in no pooled variance (a
 // firefly in one of them would not lower its weight): the colour variance is then
 // (1 - mix) pooled + mix over all passes, mix = kSingleCellMix * (cells of one pass) / cells; 0
-// where every cell has two (the final image) or none has (then all passes' spread alone).
+// where every cell has two (the final image) or none has (then all passes' spread alone). apart:
+// the passes sample different parts of the pixel (per-pixel shifts, or constant shifts that
+// differ: their spread holds the pixel's detail, which the depth fit takes out).
 constexpr float kSingleCellMix = 0.5f;
 struct CellGroups {
   std::vector<std::vector<int>> members;
   std::vector<float> weight;
   int dof = 0;
   float mix = 0.0f;
-  bool strata = false;
+  bool strata = false, apart = false;
   bool on() const { return dof > 0; }
   float weight_of(int j) const { return weight.empty() ? 1.0f : weight[size_t(j)]; }
 };
@@ -147,7 +149,11 @@ CellGroups cell_groups_of(const std::vector<PassView>& passes) {
   CellGroups g;
   std::vector<int> cells;
   for (int j = 0; j < int(passes.size()); ++j) {
-    const int c = passes[size_t(j)].shift.cell;
+    const PassShift& s = passes[size_t(j)].shift;
+    const PassShift& s0 = passes[0].shift;
+    g.apart =
+        g.apart || s.per_pixel || s.constant.x != s0.constant.x || s.constant.y != s0.constant.y;
+    const int c = s.cell;
     g.strata = g.strata || c >= 0;
     size_t k = 0;
     while (c >= 0 && k < cells.size() && cells[k] != c) ++k;
@@ -423,9 +429,10 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, bool dep
   const Region r = s.win;
   const int n = r.width();
   const CellGroups groups = cell_groups_of(passes);
-  // the depth fit: strata passes whose cells differ (the first round, or the mix of the second)
+  // the depth fit: passes that sample different parts of the pixel, where no pooled variance
+  // stands alone (not strata; the first round of strata, or the mix of the second)
   const bool fit =
-      depth && K >= kDepthFitMinPasses && groups.strata && (!groups.on() || groups.mix > 0.0f);
+      depth && K >= kDepthFitMinPasses && groups.apart && (!groups.on() || groups.mix > 0.0f);
   std::vector<float> ref(n), have(n), sum(n), ss(n), ok(size_t(K) * n);
   std::vector<float> gsum(groups.on() ? n : 0), gcnt(gsum.size()), gmean(gsum.size()),
       dof(gsum.size()), sa(groups.mix > 0.0f || fit ? n : 0), sdof(sa.size());
@@ -485,7 +492,7 @@ void compute_stats(const std::vector<PassView>& passes, float exposure, bool dep
           mix_deviations_row(n, groups.mix, sa.data(), sdof.data(), ss.data(), dof.data());
         }
         pooled_variance_row(n, ss.data(), dof.data(), cnt, s.v[c].data() + row0);
-      } else if (fit) {  // one pass per cell: what the depth fit leaves of their spread
+      } else if (fit) {  // passes apart, nothing pooled: what the depth fit leaves of their spread
         all_pass(y, ch, m, cnt);
         pooled_variance_row(n, sa.data(), sdof.data(), cnt, s.v[c].data() + row0);
       } else {
@@ -2139,7 +2146,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   const Region reg = region.expand(R + F + 1).intersect(image);
   const bool on[3] = {f.albedo, f.normal, f.depth};
   const CellGroups groups = cell_groups_of(passes);
-  const bool fit = f.depth && K >= kDepthFitMinPasses && groups.strata &&
+  const bool fit = f.depth && K >= kDepthFitMinPasses && groups.apart &&
                    (!groups.on() || groups.mix > 0.0f);  // the depth fit (compute_stats)
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {

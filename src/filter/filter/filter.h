@@ -259,6 +259,9 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //    residual with K - 2 degrees of freedom, since where the cells see different geometry (a
 //    wire in some, the wall behind in others) the colour differs with the depth, and that is
 //    detail, not noise; where the depths do not vary (or one is not finite), the plain spread.
+//    The same fit gives the colour variance of passes of the other shifted schemes (whole-pixel
+//    footprints moved by differing shifts: their spread holds the detail the shifts see), not of
+//    unshifted passes (their spread is noise alone).
 // With p.resample > 0 that mean (A) is blended with B(p) = L(sum_j,q G(p, q + s_j) c_j(q) /
 // sum G), G a Gaussian of sigma resample / N^(1/4) over the (2 r_b + 1)^2 pixels around p (r_b =
 // min(kResampleRadius, radius)), L the tone mapping (after the sum: clamping each sample first
