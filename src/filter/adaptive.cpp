@@ -363,6 +363,12 @@ void cell_deviations(const CellGroups& groups, int n, Row row, const float* ok, 
 // is finite and the depths vary (szz > 1e-8), ss - scz^2 / szz (at least 0) with K - 2 degrees of
 // freedom, else ss with cnt - 1.
 constexpr int kDepthFitMinPasses = 4;  // 2 degrees of freedom left after the fit
+// Whether the depth fit is made for these K passes (depth: they have it): passes that sample
+// different parts of the pixel where no pooled variance stands alone (not strata; the first round
+// of strata, or the mix of the second).
+bool depth_fit_on(const CellGroups& groups, int K, bool depth) {
+  return depth && K >= kDepthFitMinPasses && groups.apart && (!groups.on() || groups.mix > 0.0f);
+}
 SHIFTSTACK_CLONES void depth_sum_row(int n, const float* __restrict z, float* __restrict zsum,
                                      float* __restrict zfin) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
@@ -424,15 +430,12 @@ SHIFTSTACK_CLONES void pooled_variance_row(int n, const float* __restrict ss,
 
 // Means (mean_rows), then the sum of squared deviations: from the mean, or where passes share
 // strata cells (groups.on()) from their cell's mean, pooled (filter.h: cell_groups).
-void compute_stats(const std::vector<PassView>& passes, float exposure, bool depth, Stats& s) {
+void compute_stats(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
+                   bool depth, Stats& s) {
   const int K = int(passes.size());
   const Region r = s.win;
   const int n = r.width();
-  const CellGroups groups = cell_groups_of(passes);
-  // the depth fit: passes that sample different parts of the pixel, where no pooled variance
-  // stands alone (not strata; the first round of strata, or the mix of the second)
-  const bool fit =
-      depth && K >= kDepthFitMinPasses && groups.apart && (!groups.on() || groups.mix > 0.0f);
+  const bool fit = depth_fit_on(groups, K, depth);
   std::vector<float> ref(n), have(n), sum(n), ss(n), ok(size_t(K) * n);
   std::vector<float> gsum(groups.on() ? n : 0), gcnt(gsum.size()), gmean(gsum.size()),
       dof(gsum.size()), sa(groups.mix > 0.0f || fit ? n : 0), sdof(sa.size());
@@ -1397,9 +1400,10 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   }
 
   // Statistics: raw over the window grown by patch + 1, smoothed variance over it grown by patch.
+  const CellGroups groups = cell_groups_of(passes);  // the stats' pooling and the fold's weights
   Stats st;
   st.reset(o.expand(R + F + 1).intersect(image), f);
-  compute_stats(passes, p.exposure, depth_fit, st);
+  compute_stats(passes, groups, p.exposure, depth_fit, st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
 
@@ -1567,7 +1571,6 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // nothing).
   const float E = p.exposure;
   const bool median = p.fold_cap == FoldCap::Median;
-  const CellGroups groups = cell_groups_of(passes);
   Acc acc;
   // accumulate_taps where the shifts are constant and every sample the window reads is finite.
   // It takes whole groups of 8 columns (nb: the last group's extra sums are thrown away; mp and
@@ -2146,8 +2149,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   const Region reg = region.expand(R + F + 1).intersect(image);
   const bool on[3] = {f.albedo, f.normal, f.depth};
   const CellGroups groups = cell_groups_of(passes);
-  const bool fit = f.depth && K >= kDepthFitMinPasses && groups.apart &&
-                   (!groups.on() || groups.mix > 0.0f);  // the depth fit (compute_stats)
+  const bool fit = depth_fit_on(groups, K, f.depth);
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
