@@ -437,9 +437,12 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
         img.at(Channel::AlbedoR, x, y) = img.at(Channel::AlbedoG, x, y) = 0.5f;
         img.at(Channel::AlbedoB, x, y) = 0.3f;
       }
-  std::vector<PassShift> constant;
+  std::vector<PassShift> constant, cells;
   for (Shift s : random_shifts(K, 3)) constant.push_back(s);
-  for (const auto& shifts : {constant, testutil::sobol_shifts(K, 77)})
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, K, 0));
+  // (unshifted and strata passes: the selection's blocks too)
+  for (const auto& shifts :
+       {constant, testutil::sobol_shifts(K, 77), std::vector<PassShift>(K), cells})
     for (int order : {0, 1, 2}) {
       auto views = views_of(imgs, shifts);
       FilterParams p;
@@ -461,7 +464,8 @@ TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
           constant_tiles += w.constant_colour;
           albedo_left_out += !w.terms.albedo;
         });
-        if (ts == 1) {
+        // (with the selection, unshifted and strata passes, a tile's work is its blocks')
+        if (ts == 1 && shifts.front().cell < 0 && !(shifts.front() == shifts.back())) {
           EXPECT_GT(constant_tiles.load(), 0);
           EXPECT_GT(albedo_left_out.load(), constant_tiles.load());
         }
@@ -891,6 +895,7 @@ TEST(AdaptiveKernel, DetailThePassesDepthExplainsIsNotNoise) {
   p.radius = 2;
   p.wide_radius = 0;
   p.k_feature = 1e6f;  // the depth term itself left out of the weights: the colour's variance alone
+  p.select = 0.0f;     // the default's own variance, not the feature-led candidate
   const Features f{false, false, true};
   Out fit(image), plain(image), ref(image), ham(image);
   std::vector<PassShift> shifted;
@@ -906,6 +911,125 @@ TEST(AdaptiveKernel, DetailThePassesDepthExplainsIsNotNoise) {
   EXPECT_NEAR(ham.p[1][at], mean, 0.01f);
   EXPECT_LT(plain.p[1][at], mean - 0.02f);
   EXPECT_LE(max_rel_diff(fit, ref), 2e-4f);
+}
+
+TEST(FeatureCandidate, MatchesReferenceOnHostileInputs) {
+  const int W = 23, H = 13;
+  for (unsigned seed = 1; seed <= 4; ++seed)
+    for (int radius : {1, 3}) {
+      const int K = 1 + int(seed);
+      auto imgs = hostile_passes(K, W, H, seed);
+      imgs[0].at(Channel::Z, 4, 5) = INFINITY;  // a sky sample beside a surface
+      imgs[1].at(Channel::NX, 7, 2) = NAN;      // a feature that is not a number
+      auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+      FilterParams p;
+      p.radius = radius;
+      p.spatial = seed % 2 ? Spatial::Linear : Spatial::Gauss;
+      p.exposure = seed == 3 ? 1.6f : 1.0f;
+      for (int fm = 0; fm < 8; ++fm) {
+        const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
+        const Region image = Region::of_size(W, H);
+        Out fast(image), ref(image);
+        std::vector<float> sf(size_t(W) * H, -1.0f);
+        std::vector<double> sr(size_t(W) * H, -1.0);
+        feature_candidate(p, views, f, image, fast.tile, sf.data());
+        feature_candidate_reference(p, views, f, image, ref.tile, sr.data());
+        EXPECT_LE(max_rel_diff(fast, ref), 1e-5f)
+            << "seed " << seed << " r " << radius << " f " << fm;
+        for (size_t i = 0; i < sf.size(); ++i) {
+          ASSERT_NEAR(sf[i], sr[i], 1e-5) << i;
+          ASSERT_GT(sf[i], 0.0f);
+          ASSERT_LE(sf[i], 1.0f);
+        }
+      }
+    }
+}
+
+namespace {
+// Unshifted passes of a wall (0.2, depth 10) with thin wires in front (every third column: 0.6,
+// depth 5, or depth 10 with `flat`), Gaussian noise of sigma 0.08 per pass and channel.
+std::vector<PlanarImage> wire_passes(int K, int W, int H, bool flat, std::vector<float>* truth) {
+  std::mt19937 rng(21);
+  std::normal_distribution<float> noise(0.0f, 0.08f);
+  std::vector<PlanarImage> imgs;
+  if (truth) truth->assign(size_t(W) * H, 0.0f);
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(Region::of_size(W, H),
+                    ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const bool wire = x % 3 == 0;
+        const float v = wire ? 0.6f : 0.2f;
+        if (truth) (*truth)[size_t(y) * W + x] = v;
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v + noise(rng);
+        img.at(Channel::Z, x, y) = wire && !flat ? 5.0f : 10.0f;
+      }
+    imgs.push_back(std::move(img));
+  }
+  return imgs;
+}
+double mse_against(const Out& o, const std::vector<float>& truth) {
+  double s = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < truth.size(); ++i) s += std::pow(double(o.p[c][i]) - truth[i], 2);
+  return s / (3.0 * double(truth.size()));
+}
+}  // namespace
+
+TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTheEdges) {
+  // Wires whose depth differs from the wall's: the features alone find every edge, and their
+  // filter averages the noise more than the default's colour terms allow, which SURE sees; the
+  // same wires at the wall's depth: the features say nothing, the feature-led filter blurs them,
+  // and every block keeps the default's output.
+  const int W = 140, H = 16, K = 4;  // 2 x 2 blocks of 8 x 128 (the right ones 12 wide)
+  const Region image = Region::of_size(W, H);
+  const Features f{false, false, true};
+  for (bool flat : {false, true}) {
+    std::vector<float> truth;
+    auto imgs = wire_passes(K, W, H, flat, &truth);
+    auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+    FilterParams p, off;
+    p.wide_radius = off.wide_radius = 0;
+    // the colour term out: the default's weights then hardly depend on the samples, and its SURE
+    // (which counts its weight on the pixel's own samples, not how its weights follow them) is
+    // close to its error; with colour-led weights it is lower than that (select favours them)
+    p.k_colour = off.k_colour = 1e3f;
+    off.select = 0.0f;
+    Out on(image), dflt(image), feat(image), ref(image);
+    adaptive_tile(p, views, f, image, on.tile);
+    adaptive_tile(off, views, f, image, dflt.tile);
+    feature_candidate(p, views, f, image, feat.tile, nullptr);
+    adaptive_tile_reference(p, views, f, image, ref.tile);
+    EXPECT_LE(max_rel_diff(on, ref), 2e-4f) << flat;
+    const Out& want = flat ? dflt : feat;
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], want.p[c]) << flat;
+    if (!flat) EXPECT_LT(mse_against(on, truth), 0.5 * mse_against(dflt, truth));
+    if (flat) EXPECT_LT(mse_against(dflt, truth), 0.5 * mse_against(feat, truth));
+  }
+}
+
+TEST(AdaptiveKernel, SelectionIsOffWhereThePassesSpreadHoldsTheirDetail) {
+  // Shifted whole-pixel passes (their spread holds the pixel's detail) and strata passes whose
+  // cells do not all have two: the variance SURE needs is not known, so the default's output.
+  const int W = 40, H = 16, K = 4;
+  const Region image = Region::of_size(W, H);
+  const Features f{false, false, true};
+  auto imgs = wire_passes(K, W, H, false, nullptr);
+  std::vector<PassShift> ham, cells;
+  for (int j = 0; j < K; ++j) {
+    ham.push_back(pass_shift(ShiftScheme::HammersleyCentred, j, K, 0));
+    cells.push_back(pass_shift(ShiftScheme::Strata, j, 8, 0));  // 4 of 8: one pass per cell
+  }
+  for (const auto& shifts : {ham, cells}) {
+    auto views = views_of(imgs, shifts);
+    FilterParams p, off;
+    p.k_colour = off.k_colour = 1e3f;  // where unshifted passes take the feature-led candidate
+    off.select = 0.0f;
+    Out on(image), dflt(image);
+    adaptive_tile(p, views, f, image, on.tile);
+    adaptive_tile(off, views, f, image, dflt.tile);
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], dflt.p[c]);
+  }
 }
 
 TEST(AdaptiveKernel, ALightsNoiseDoesNotSpreadToTheDarkSideOfItsEdge) {

@@ -50,7 +50,7 @@ const std::string& small_passes() {
 }  // namespace
 
 TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
-  // 400 pixels wide with one-line chunks: 5 MB (the writers' and the kernels' working memory
+  // 400 pixels wide with one-line chunks: 8 MB (the writers' and the kernels' working memory
   // are in it) forces bands of a few rows, 900 MB takes the whole image in one band.
   static testutil::TempDir wide;
   ASSERT_EQ(run_cli("render --out " + wide.path() +
@@ -65,7 +65,7 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
         "full --radius 0 --patch 0", "full --radius 1 --patch 0 --resample-order 1"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 5 --threads 1");
+                      " --mem-mb 8 --threads 1");
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
@@ -91,7 +91,7 @@ TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
   for (const std::string mode : {"full", "progressive"}) {
     testutil::TempDir a, b;
     auto ra =
-        run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb 8");
+        run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb 13");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
@@ -166,7 +166,7 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
             0);
   auto passes = collect_inputs(dir.path());
   const size_t pass_bytes = 400 * 300 * 10 * 4;  // one pass decoded whole
-  const size_t budget = 8u << 20;  // the kernels' and writers' working memory is part of it
+  const size_t budget = 12u << 20;  // the kernels' and writers' working memory is part of it
   ASSERT_LT(budget, 3 * pass_bytes);
   PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
   for (int k = 1; k <= 3; ++k) {
@@ -226,14 +226,14 @@ TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
   // (what a fresh builder keeps after the same sweep).
   testutil::TempDir small, once;
   PreviewBuilder tight(small.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(7) << 20);
+                       size_t(11) << 20);
   std::set<int> tight_rows;
   for (size_t k = 1; k <= passes.size(); ++k) {
     const std::vector<PassInput> first(passes.begin(), passes.begin() + long(k));
     const SweepStats s = tight.sweep(first);
     tight_rows.insert(s.band_rows);
     PreviewBuilder one(once.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(7) << 20);
+                       size_t(11) << 20);
     one.sweep(first);
     EXPECT_EQ(tight.kept_bytes(), one.kept_bytes()) << k;
     EXPECT_LE(tight.kept_bytes(), s.peak_accounted_bytes) << k;
@@ -245,8 +245,8 @@ TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
   const auto passes = collect_inputs(small_passes());
   const std::vector<PassInput> two(passes.begin(), passes.begin() + 2);
   const char* files[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
-  // 7 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
-  for (const size_t budget : {size_t(7) << 20, size_t(64) << 20}) {
+  // 8 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
+  for (const size_t budget : {size_t(8) << 20, size_t(64) << 20}) {
     testutil::TempDir out, fresh;
     PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
     builder.sweep(two);
@@ -524,9 +524,9 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   const auto t = collect_inputs(tiled / "passes.json");
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
-  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 8").code, 0);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 10").code, 0);
   auto r =
-      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 8");
+      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 10");
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);
@@ -552,7 +552,7 @@ TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {
   EXPECT_LE(worst, 1e-6);  // LDR values in [0, 1]: the tolerance is absolute there
   // With bands that are whole multiples of the tile height the decisions are budget-independent.
   ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + cheap_small.path() +
-                    " --agree-tol 1e-6 --mem-mb 12 --quiet")
+                    " --agree-tol 1e-6 --mem-mb 16 --quiet")
                 .code,
             0);
   EXPECT_TRUE(testutil::read_file(cheap / "preview.exr") ==
@@ -625,7 +625,7 @@ TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
   EXPECT_GT(changed, pre.c[0].size() / 10) << "the scene has no excess to put back";
   EXPECT_GT(added, 0.0);
   // Bands of fewer rows than the spread's reach (16) give the same bytes.
-  auto r = run_cli("filter " + in + " --out " + tiny.path() + " --mem-mb 4 --threads 1");
+  auto r = run_cli("filter " + in + " --out " + tiny.path() + " --mem-mb 6 --threads 1");
   ASSERT_EQ(r.code, 0) << r.output;
   const size_t at = r.output.rfind("-row bands");
   ASSERT_NE(at, std::string::npos) << r.output;

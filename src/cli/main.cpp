@@ -163,6 +163,12 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "adaptive: --k-var within the wide window (0: off; there one pixel's variance "
                   "over the passes is too noisy to weigh it by)")
       ->capture_default_str();
+  app->add_option(
+         "--select", p.select,
+         "adaptive: per block of 8x128 pixels, the cross-bilateral filter by the features "
+         "alone where its estimated error (SURE) is under this times the default's "
+         "(only where the passes measure their noise apart from the pixel's detail; 0: off)")
+      ->capture_default_str();
   app->add_option("--restore-sigma", p.restore_sigma,
                   "adaptive: where the passes' mean is far above the output (> 3x + 0.02, LDR), "
                   "the difference is spread by a Gaussian of this sigma (px) and put back in "

@@ -1326,8 +1326,38 @@ void one_colour_windows(const std::vector<PassView>& passes, const Region& image
 
 // Candidate A (the passes filtered with the adaptive weights) over out.region: their LDR mean
 // into out, or with `sums` the per-half sums into it (out.rgb unused).
+// A plane of one float per pixel of a region, `stride` floats per row, data at its first pixel:
+// where the kernels write the output's weight on the pixel's own samples (select_tile's SURE).
+struct SelfPlane {
+  float* data = nullptr;
+  size_t stride = 0;
+  explicit operator bool() const { return data != nullptr; }
+  float* row(int y_rel) const { return data + size_t(y_rel) * stride; }
+  SelfPlane shifted(int dx, int dy) const {
+    return SelfPlane{data ? data + size_t(dy) * stride + size_t(dx) : nullptr, stride};
+  }
+};
+
+// A pass's weight on the centre pixel's own sample over all its weights (den), times the pass's
+// fold weight pw, added to s: wc the centre offset's weights, ws its spatial term (constant
+// shifts) or, with per-pixel shifts (kS 1 linear, 2 Gaussian), the term of the shift (sx, sy).
+SHIFTSTACK_CLONES void self_row(int kS, int n, float pw, const float* __restrict wc, float ws,
+                                const float* __restrict sx, const float* __restrict sy,
+                                float inv_2s2, const float* __restrict den, float* __restrict s) {
+  for (int x = 0; x < n; ++x) {
+    float g = ws;
+    if (kS != 0) {
+      const float d2 = sx[x] * sx[x] + sy[x] * sy[x];
+      g = exp_neg(clamp_arg((kS == 1 ? std::sqrt(d2) : d2) * inv_2s2));
+    }
+    const float d = den[x];
+    s[x] += d > 0.0f ? pw * (wc[x] * g / d) : 0.0f;
+  }
+}
+
 TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                       const Region& image, const TileOut& out, const HalfSums* sums) {
+                       const Region& image, const TileOut& out, const HalfSums* sums,
+                       SelfPlane self = {}) {
   const Region o = out.region;
   TileWork work;
   if (o.empty()) return work;
@@ -1356,8 +1386,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         sa = sums->part(a.region);
         sb = sums->part(b.region);
       }
-      const TileWork wa = adaptive_core(p, passes, f, image, a, sums ? &sa : nullptr);
-      const TileWork wb = adaptive_core(p, passes, f, image, b, sums ? &sb : nullptr);
+      const TileWork wa = adaptive_core(p, passes, f, image, a, sums ? &sa : nullptr, self);
+      const TileWork wb = adaptive_core(p, passes, f, image, b, sums ? &sb : nullptr,
+                                        self.shifted(b.region.x0 - o.x0, b.region.y0 - o.y0));
       work.terms = {wa.terms.albedo || wb.terms.albedo, wa.terms.normal || wb.terms.normal,
                     wa.terms.depth || wb.terms.depth};
       work.constant_colour = wa.constant_colour && wb.constant_colour;
@@ -1378,6 +1409,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   work.terms = f;
   if (p.shortcuts && group_constant(passes, win, ChannelGroup::Color, true)) {
     work.constant_colour = true;
+    if (self)  // the output is every sample's value: its weight on its own is immaterial
+      for (int y = 0; y < o.height(); ++y) std::fill_n(self.row(y), o.width(), 1.0f);
     if (sums) {  // every pass's estimate is this value
       for (int y = o.y0; y < o.y1; ++y)
         for (int x = o.x0; x < o.x1; ++x) {
@@ -1594,6 +1627,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   std::vector<float> ldr_all(halves * 3 * tn, 0.0f), used_all(halves * tn, 0.0f);
   Scratch<float> est(median ? size_t(K) * 3 * tn : 0), own(median ? 0 : 3 * tn);  // fold_pass
   std::vector<float> top(median ? 3 * tn : 0, 0.0f);
+  std::vector<float> selfsum(self ? tn : 0, 0.0f);  // sum over the passes of pw times self_row's
   // Row by row, and each pass's sums over a row before the next pass's (the offsets in the same
   // order for every pixel and the passes folded in the same order, so the same values as pass by
   // pass over the whole tile): the row's weights for every offset (D^2 rows of n floats) stay in
@@ -1658,6 +1692,11 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
           }
         }
       }
+      if (self)
+        self_row(kS, n, groups.weight_of(j), wall.data() + size_t(R * D + R) * tn + row,
+                 wg[(size_t(j) * D + R) * D + R], per_pixel ? planes.x(j, o.x0, y) : nullptr,
+                 per_pixel ? planes.y(j, o.x0, y) : nullptr, inv_2s2, acc.den.data(),
+                 selfsum.data() + row);
       // the estimates: this pass's planes for the median cap, else planes reused by every pass
       float* e = (median ? est.data() + size_t(j) * 3 * tn : own.data()) + row;
       fold_pass(n, E, groups.weight_of(j), mp.data() + row, mp.data() + tn + row,
@@ -1697,6 +1736,15 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   std::vector<unsigned char> one(tn, 0);
   one_colour_windows(passes, image, o, R, one.data());
   auto one_colour = [&](int x, int y) { return one[size_t(y - o.y0) * n + size_t(x - o.x0)] != 0; };
+  if (self)  // per pixel the fold's mean of the passes' weights on their own sample
+    for (int y = o.y0; y < o.y1; ++y)
+      for (int x = 0; x < n; ++x) {
+        const size_t i = size_t(y - o.y0) * n + x;
+        self.row(y - o.y0)[x] =
+            one_colour(o.x0 + x, y) || !(used_all[i] + (sums ? used_all[tn + i] : 0.0f) > 0.0f)
+                ? 1.0f
+                : selfsum[i] / (used_all[i] + (sums ? used_all[tn + i] : 0.0f));
+      }
   if (sums) {
     for (int y = o.y0; y < o.y1; ++y)
       for (int x = 0; x < n; ++x) {
@@ -1742,9 +1790,10 @@ T blend_beta(const FilterParams& p, T ea, T eb) {
   return beta < T(1) ? beta : T(1);
 }
 
-// adaptive_tile at p.radius (filter.h: all but the wide window).
+// adaptive_tile at p.radius (filter.h: all but the wide window and the selection); self, where
+// given, gets candidate A's weight on each pixel's own samples (B's blend left out of it).
 TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                            const Region& image, const TileOut& out);
+                            const Region& image, const TileOut& out, SelfPlane self = {});
 
 // The wide window's weight per pixel of `o` (wide_weight of noise_level); false if all are 0.
 bool wide_weights(const FilterParams& p, const std::vector<PassView>& passes, const Region& image,
@@ -1874,16 +1923,19 @@ void noise_level(const std::vector<PassView>& passes, float exposure, const Regi
   }
 }
 
-TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                       const Region& image, const TileOut& out) {
+namespace {
+// adaptive_tile without the selection: at p.radius and the wide window; self as at_radius's,
+// blended as the output is.
+TileWork wide_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                   const Region& image, const TileOut& out, SelfPlane self) {
   const Region o = out.region;
-  if (!p.wide() || o.empty()) return adaptive_at_radius(p, passes, f, image, out);
+  if (!p.wide() || o.empty()) return adaptive_at_radius(p, passes, f, image, out, self);
   std::vector<float> g;
   const bool any = wide_weights(p, passes, image, o, g);
-  TileWork work = adaptive_at_radius(p, passes, f, image, out);
+  TileWork work = adaptive_at_radius(p, passes, f, image, out, self);
   if (!any) return work;
   const FilterParams pw = p.wide_window();
-  std::vector<float> wide(3 * size_t(o.area()));
+  std::vector<float> wide(3 * size_t(o.area())), wide_self;
   // The wide window over the smallest box around the pixels that take it, per band of rows of
   // the tile (a pixel's value does not depend on the region it is evaluated in).
   constexpr int kBandRows = 8;
@@ -1903,7 +1955,9 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
     tw.region = box;
     tw.stride = size_t(box.width());
     for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * box.area();
-    const TileWork ww = adaptive_at_radius(pw, passes, f, image, tw);
+    if (self) wide_self.resize(size_t(box.area()));
+    const TileWork ww = adaptive_at_radius(
+        pw, passes, f, image, tw, self ? SelfPlane{wide_self.data(), tw.stride} : SelfPlane{});
     work.terms = {work.terms.albedo || ww.terms.albedo, work.terms.normal || ww.terms.normal,
                   work.terms.depth || ww.terms.depth};
     for (int y = box.y0; y < box.y1; ++y)
@@ -1914,17 +1968,324 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
           float& v = out.row(c, y)[x - o.x0];
           v += gw * (tw.row(c, y)[x - box.x0] - v);
         }
+        if (self) {
+          float& v = self.row(y - o.y0)[x - o.x0];
+          v += gw * (wide_self[size_t(y - box.y0) * tw.stride + size_t(x - box.x0)] - v);
+        }
       }
   }
   return work;
+}
+}  // namespace
+
+namespace {
+// Whether the passes' spread at a pixel is its noise alone, not its sub-pixel detail too (the
+// selection's SURE needs that variance): strata passes whose every cell has two or more (the
+// whole-pixel pass of an odd N aside), or unshifted passes.
+bool select_noise_known(const CellGroups& groups, const std::vector<PassView>& passes) {
+  if (!groups.strata) return !groups.apart;
+  int cells = 0;
+  for (const std::vector<int>& m : groups.members) {
+    if (passes[size_t(m[0])].shift.cell < 0) continue;
+    if (m.size() < 2) return false;
+    ++cells;
+  }
+  return cells > 0;
+}
+
+// Per pixel of region g (row-major): the mean over the passes of each colour channel's LDR value
+// (exposure applied, clamped to [0, 1]; finite samples only) and the variance of that mean, pooled
+// within the strata cells (all passes one group where there are none); 0 where unknown. Plain
+// arithmetic in double: the kernel and the reference share it.
+void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
+               const Region& g, float* const mean[3], float* const var[3]) {
+  std::vector<std::vector<int>> cells;
+  if (groups.strata) {
+    for (const std::vector<int>& m : groups.members)
+      if (passes[size_t(m[0])].shift.cell >= 0) cells.push_back(m);
+  } else {
+    cells.emplace_back();
+    for (int j = 0; j < int(passes.size()); ++j) cells.back().push_back(j);
+  }
+  for (int y = g.y0; y < g.y1; ++y)
+    for (int x = g.x0; x < g.x1; ++x) {
+      const size_t i = size_t(y - g.y0) * g.width() + size_t(x - g.x0);
+      for (int c = 0; c < 3; ++c) {
+        double sum = 0, within = 0;
+        int n = 0, dof = 0;
+        for (const PassView& v : passes) {
+          const float s = v.at(channel_at(c), x, y);
+          if (std::isfinite(s)) {
+            sum += to_ldr(s, exposure);
+            ++n;
+          }
+        }
+        for (const std::vector<int>& m : cells) {
+          double cs = 0;
+          int cn = 0;
+          for (int j : m) {
+            const float s = passes[size_t(j)].at(channel_at(c), x, y);
+            if (std::isfinite(s)) {
+              cs += to_ldr(s, exposure);
+              ++cn;
+            }
+          }
+          if (cn < 2) continue;
+          const double cm = cs / cn;
+          for (int j : m) {
+            const float s = passes[size_t(j)].at(channel_at(c), x, y);
+            if (std::isfinite(s)) within += (to_ldr(s, exposure) - cm) * (to_ldr(s, exposure) - cm);
+          }
+          dof += cn - 1;
+        }
+        mean[c][i] = n > 0 ? float(sum / n) : 0.0f;
+        var[c][i] = dof > 0 ? float(within / dof / n) : 0.0f;
+      }
+    }
+}
+
+// The selection (FilterParams::select) over the blocks of region ob (a union of whole blocks of
+// the image's kSelectRows x kSelectCols grid), given per pixel of ob the default's output a and
+// its weight on the pixel's own samples sa, the feature-led candidate's fo and sf (planes of ob,
+// row-major), and the LDR mean and variance of the mean over g (ob grown by 1 inside the image).
+// Per pixel and channel the SURE term ((X - mean)^2 + 2 s_X var3) / (abar^2 + 0.01), var3 the
+// variance averaged over the 3x3 pixels around inside the image, abar the default's output
+// averaged over the 3x3 around inside ob; summed over each block in double. use[k] (blocks in
+// row-major order) is whether the block takes the feature-led candidate: its sum under
+// select x the default's.
+template <class T>
+void select_blocks(const FilterParams& p, const Region& ob, const Region& g, const T* const a[3],
+                   const T* sa, const T* const fo[3], const T* sf, const float* const mean[3],
+                   const float* const var[3], std::vector<char>& use) {
+  constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
+  const int w = ob.width();
+  auto gi = [&](int x, int y) { return size_t(y - g.y0) * g.width() + size_t(x - g.x0); };
+  auto oi = [&](int x, int y) { return size_t(y - ob.y0) * w + size_t(x - ob.x0); };
+  use.clear();
+  for (int by = ob.y0; by < ob.y1; by += BR)
+    for (int bx = ob.x0; bx < ob.x1; bx += BC) {
+      double da = 0, df = 0;
+      for (int y = by; y < std::min(ob.y1, by + BR); ++y)
+        for (int x = bx; x < std::min(ob.x1, bx + BC); ++x)
+          for (int c = 0; c < 3; ++c) {
+            double v3 = 0, ab = 0;
+            int nv = 0, na = 0;
+            for (int ty = y - 1; ty <= y + 1; ++ty)
+              for (int tx = x - 1; tx <= x + 1; ++tx) {
+                if (g.contains(tx, ty)) {
+                  v3 += var[c][gi(tx, ty)];
+                  ++nv;
+                }
+                if (ob.contains(tx, ty)) {
+                  ab += double(a[c][oi(tx, ty)]);
+                  ++na;
+                }
+              }
+            v3 /= nv;
+            ab /= na;
+            const double m = mean[c][gi(x, y)], nrm = ab * ab + 0.01;
+            const double ea = double(a[c][oi(x, y)]) - m, ef = double(fo[c][oi(x, y)]) - m;
+            da += (ea * ea + (2.0 * double(sa[oi(x, y)]) - 1.0) * v3) / nrm;
+            df += (ef * ef + (2.0 * double(sf[oi(x, y)]) - 1.0) * v3) / nrm;
+          }
+      use.push_back(df < double(p.select) * da);
+    }
+}
+
+// The region of whole selection blocks that covers o.
+Region select_region(const Region& o, const Region& image) {
+  constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
+  auto down = [](int v, int o0, int b) { return o0 + (v - o0) / b * b; };
+  return Region{down(o.x0, image.x0, BC), down(o.y0, image.y0, BR),
+                std::min(image.x1, down(o.x1 - 1, image.x0, BC) + BC),
+                std::min(image.y1, down(o.y1 - 1, image.y0, BR) + BR)};
+}
+
+// The paper's feature terms of the feature-led candidate along a row, times w (in place): albedo
+// exp(-|a_p - a_q|^2 / ka), normal max(0, 1 - |n_p - n_q| / nmax), depth max(0, 1 - dz / zmax)
+// with dz = |z_p - z_q| / max(|z_p|, |z_q|) (equal depths 1; a non-finite one 0 unless equal).
+SHIFTSTACK_CLONES void albedo_term_row(int n, float inv_ka, const float* __restrict p0,
+                                       const float* __restrict p1, const float* __restrict p2,
+                                       const float* __restrict q0, const float* __restrict q1,
+                                       const float* __restrict q2, float* __restrict w) {
+  for (int x = 0; x < n; ++x) {
+    const float d0 = p0[x] - q0[x], d1 = p1[x] - q1[x], d2 = p2[x] - q2[x];
+    const float arg = (d0 * d0 + d1 * d1 + d2 * d2) * inv_ka;
+    // a 0/1 factor, not a select on the exp_neg result (which GCC 12 leaves scalar); NaN: 0
+    w[x] *= exp_neg(clamp_arg(arg)) * (arg < detail::kMaxArg ? 1.0f : 0.0f);
+  }
+}
+SHIFTSTACK_CLONES void normal_term_row(int n, float inv_nmax, const float* __restrict p0,
+                                       const float* __restrict p1, const float* __restrict p2,
+                                       const float* __restrict q0, const float* __restrict q1,
+                                       const float* __restrict q2, float* __restrict w) {
+  for (int x = 0; x < n; ++x) {
+    const float d0 = p0[x] - q0[x], d1 = p1[x] - q1[x], d2 = p2[x] - q2[x];
+    const float t = 1.0f - std::sqrt(d0 * d0 + d1 * d1 + d2 * d2) * inv_nmax;
+    w[x] *= t > 0.0f ? t : 0.0f;  // NaN: 0
+  }
+}
+SHIFTSTACK_CLONES void depth_term_row(int n, float inv_zmax, const float* __restrict zp,
+                                      const float* __restrict zq, float* __restrict w) {
+  for (int x = 0; x < n; ++x) {
+    const float a = zp[x], b = zq[x];
+    const float t = 1.0f - std::fabs(a - b) / std::max(std::fabs(a), std::fabs(b)) * inv_zmax;
+    w[x] *= a == b ? 1.0f : (t > 0.0f ? t : 0.0f);
+  }
+}
+// Accumulates one offset's weights w (0 where the neighbour's colour is not finite) on the
+// neighbours' mean colours q relative to the centre's m: n_c += w (m_c - q_c), den += w.
+SHIFTSTACK_CLONES void feature_accumulate_row(
+    int n, const float* __restrict w, const float* __restrict m0, const float* __restrict m1,
+    const float* __restrict m2, const float* __restrict q0, const float* __restrict q1,
+    const float* __restrict q2, float* __restrict n0, float* __restrict n1, float* __restrict n2,
+    float* __restrict den) {
+  for (int x = 0; x < n; ++x) {
+    const float t = q0[x] + q1[x] + q2[x];
+    const bool ok = (t - t) == 0.0f;
+    const float wt = ok ? w[x] : 0.0f;
+    n0[x] += wt * (m0[x] - (ok ? q0[x] : 0.0f));
+    n1[x] += wt * (m1[x] - (ok ? q1[x] : 0.0f));
+    n2[x] += wt * (m2[x] - (ok ? q2[x] : 0.0f));
+    den[x] += wt;
+  }
+}
+}  // namespace
+
+void feature_candidate(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out, float* self) {
+  const Region o = out.region;
+  if (o.empty()) return;
+  const ScopedFpMode ieee(ScopedFpMode::Ieee);
+  const int R = p.radius, K = int(passes.size());
+  const Region win = o.expand(R).intersect(image);
+  const int ww = win.width(), n = o.width();
+  const size_t wn = size_t(win.area());
+  // the passes' mean colour (finite samples; NaN where none) and mean features over the window
+  const bool on[3] = {f.albedo, f.normal, f.depth};
+  std::vector<float> m(3 * wn), fm(size_t(kNumFeat) * wn);
+  for (int y = win.y0; y < win.y1; ++y)
+    for (int x = win.x0; x < win.x1; ++x) {
+      const size_t i = size_t(y - win.y0) * ww + size_t(x - win.x0);
+      double sum[3] = {0, 0, 0};
+      int cnt = 0;
+      for (const PassView& v : passes) {
+        const float c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
+        if (!std::isfinite(c[0] + c[1] + c[2])) continue;
+        for (int k = 0; k < 3; ++k) sum[k] += c[k];
+        ++cnt;
+      }
+      for (int k = 0; k < 3; ++k)
+        m[size_t(k) * wn + i] = cnt ? float(sum[k] / cnt) : std::numeric_limits<float>::quiet_NaN();
+      for (int c = 0; c < kNumFeat; ++c) {
+        if (!on[group_of(c)]) continue;
+        double s = 0;
+        for (const PassView& v : passes) s += v.at(feature_channel(c), x, y);
+        fm[size_t(c) * wn + i] = float(s / K);
+      }
+    }
+  auto at = [&](const std::vector<float>& v, int plane, int x, int y) {
+    return v.data() + size_t(plane) * wn + size_t(y - win.y0) * ww + size_t(x - win.x0);
+  };
+  const float inv_ka = 1.0f / p.ka, inv_nmax = 1.0f / p.nmax, inv_zmax = 1.0f / p.zmax;
+  std::vector<float> num(3 * size_t(n)), den(n), w(n), own(n);
+  for (int y = o.y0; y < o.y1; ++y) {
+    std::fill(num.begin(), num.end(), 0.0f);
+    std::fill(den.begin(), den.end(), 0.0f);
+    std::fill(own.begin(), own.end(), 0.0f);
+    const float* mp[3] = {at(m, 0, o.x0, y), at(m, 1, o.x0, y), at(m, 2, o.x0, y)};
+    for (int dy = -R; dy <= R; ++dy) {
+      if (y + dy < image.y0 || y + dy >= image.y1) continue;
+      for (int dx = -R; dx <= R; ++dx) {
+        // the row's columns [a, b) whose neighbour at this offset is inside the image
+        const int a = std::max(o.x0, image.x0 - dx) - o.x0,
+                  b = std::min(o.x1, image.x1 - dx) - o.x0;
+        if (a >= b) continue;
+        const int xa = o.x0 + a, qx = xa + dx, qy = y + dy, len = b - a;
+        std::fill_n(w.data() + a, len, float(spatial_weight(p, dx, dy)));
+        if (on[0])
+          albedo_term_row(len, inv_ka, at(fm, 0, xa, y), at(fm, 1, xa, y), at(fm, 2, xa, y),
+                          at(fm, 0, qx, qy), at(fm, 1, qx, qy), at(fm, 2, qx, qy), w.data() + a);
+        if (on[1])
+          normal_term_row(len, inv_nmax, at(fm, 3, xa, y), at(fm, 4, xa, y), at(fm, 5, xa, y),
+                          at(fm, 3, qx, qy), at(fm, 4, qx, qy), at(fm, 5, qx, qy), w.data() + a);
+        if (on[2]) depth_term_row(len, inv_zmax, at(fm, 6, xa, y), at(fm, 6, qx, qy), w.data() + a);
+        feature_accumulate_row(len, w.data() + a, mp[0] + a, mp[1] + a, mp[2] + a, at(m, 0, qx, qy),
+                               at(m, 1, qx, qy), at(m, 2, qx, qy), num.data() + a,
+                               num.data() + n + a, num.data() + 2 * n + a, den.data() + a);
+        if (dx == 0 && dy == 0) std::copy_n(w.data() + a, len, own.data() + a);
+      }
+    }
+    for (int x = 0; x < n; ++x) {
+      const float d = den[x];
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x] =
+            to_ldr(d > 0.0f ? mp[c][x] - num[size_t(c) * n + x] / d : mp[c][x], p.exposure);
+      if (self) self[size_t(y - o.y0) * n + x] = d > 0.0f ? own[x] / d : 1.0f;
+    }
+  }
+}
+
+namespace {
+// adaptive_tile with the selection (select_noise_known): the default and the feature-led
+// candidate over the whole blocks around the tile, each block's choice by select_blocks.
+TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
+                     const CellGroups& groups, Features f, const Region& image,
+                     const TileOut& out) {
+  const Region o = out.region, ob = select_region(o, image);
+  const int w = ob.width();
+  const size_t bn = size_t(ob.area());
+  Scratch<float> planes(8 * bn);  // written whole by the two candidates
+  TileOut ta, tf;
+  ta.region = tf.region = ob;
+  ta.stride = tf.stride = size_t(w);
+  for (int c = 0; c < 3; ++c) {
+    ta.rgb[c] = planes.data() + size_t(c) * bn;
+    tf.rgb[c] = planes.data() + size_t(3 + c) * bn;
+  }
+  float* sa = planes.data() + 6 * bn;
+  float* sf = planes.data() + 7 * bn;
+  const TileWork work = wide_tile(p, passes, f, image, ta, SelfPlane{sa, size_t(w)});
+  feature_candidate(p, passes, f, image, tf, sf);
+  const Region g = ob.expand(1).intersect(image);
+  const size_t gn = size_t(g.area());
+  std::vector<float> noise(6 * gn);
+  float* const mean[3] = {noise.data(), noise.data() + gn, noise.data() + 2 * gn};
+  float* const var[3] = {noise.data() + 3 * gn, noise.data() + 4 * gn, noise.data() + 5 * gn};
+  ldr_noise(passes, groups, p.exposure, g, mean, var);
+  const float* const a[3] = {ta.rgb[0], ta.rgb[1], ta.rgb[2]};
+  const float* const fo[3] = {tf.rgb[0], tf.rgb[1], tf.rgb[2]};
+  const float* const cm[3] = {mean[0], mean[1], mean[2]};
+  const float* const cv[3] = {var[0], var[1], var[2]};
+  std::vector<char> use;
+  select_blocks<float>(p, ob, g, a, sa, fo, sf, cm, cv, use);
+  constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
+  const int across = (w + BC - 1) / BC;
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      const size_t k = size_t((y - ob.y0) / BR) * across + size_t((x - ob.x0) / BC);
+      const TileOut& src = use[k] ? tf : ta;
+      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
+    }
+  return work;
+}
+}  // namespace
+
+TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out) {
+  if (p.select > 0.0f && passes.size() >= 2 && !out.region.empty()) {
+    const CellGroups groups = cell_groups_of(passes);
+    if (select_noise_known(groups, passes)) return select_tile(p, passes, groups, f, image, out);
+  }
+  return wide_tile(p, passes, f, image, out, {});
 }
 
 namespace {
 
 TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                            const Region& image, const TileOut& out) {
+                            const Region& image, const TileOut& out, SelfPlane self) {
   if (!(p.resample > 0.0f) || cell_groups_of(passes).strata)  // strata: nothing to resample
-    return adaptive_core(p, passes, f, image, out, nullptr);
+    return adaptive_core(p, passes, f, image, out, nullptr, self);
   const Region o = out.region;
   if (o.empty()) return TileWork{};
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
@@ -1936,7 +2297,7 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   // evaluation's bits.
   if (p.shortcuts &&
       group_constant(passes, o.expand(p.radius).intersect(image), ChannelGroup::Color, true))
-    return adaptive_core(p, passes, f, image, out, nullptr);
+    return adaptive_core(p, passes, f, image, out, nullptr, self);
 
   // Candidate A per half over the tile grown by the error sums' reach.
   const Region big = o.expand(FilterParams::kSelectRadius).intersect(image);
@@ -1953,7 +2314,13 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
   for (int c = 0; c < 3; ++c) hs.mean[c] = planes.data() + (8 + size_t(c)) * bn;
   TileOut grown;
   grown.region = big;
-  const TileWork work = adaptive_core(p, passes, f, image, grown, &hs);
+  Scratch<float> big_self(self ? bn : 0);
+  const TileWork work = adaptive_core(p, passes, f, image, grown, &hs,
+                                      self ? SelfPlane{big_self.data(), size_t(bw)} : SelfPlane{});
+  if (self)
+    for (int y = o.y0; y < o.y1; ++y)
+      std::copy_n(big_self.data() + size_t(y - big.y0) * bw + (o.x0 - big.x0), o.width(),
+                  self.row(y - o.y0));
   const float E = p.exposure;
 
   // Candidate B: per half the sums of resample_row (the weighted mean's and the plane's),
@@ -2133,8 +2500,14 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
 
 namespace {
 // Per pixel of a region: the sums of the even and the odd passes' capped estimates (0-2, 3-5; as
-// HalfSums::ldr), how many of each gave one (6, 7), and the LDR of the mean colour (8-10).
-using RefSums = std::array<double, 11>;
+// HalfSums::ldr), how many of each gave one (6, 7), the LDR of the mean colour (8-10), and the
+// sum of the passes' weights on the pixel's own sample over all theirs (11; as used's terms).
+using RefSums = std::array<double, 12>;
+// The fold's mean of the passes' weights on the pixel's own sample (1 where no pass gave one).
+double ref_self(const RefSums& r) {
+  const double u = r[6] + r[7];
+  return u > 0 ? r[11] / u : 1.0;
+}
 
 void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                     const Region& image, const Region& region, std::vector<RefSums>& sums) {
@@ -2279,7 +2652,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         fden[g] = kf2 * std::max({tau, sp.fv[g], g2});
       }
       std::vector<std::array<double, 3>> num(size_t(K), {0, 0, 0});
-      std::vector<double> den(size_t(K), 0.0);
+      std::vector<double> den(size_t(K), 0.0), own(size_t(K), 0.0);
       for (int dy = -R; dy <= R; ++dy)
         for (int dx = -R; dx <= R; ++dx) {
           const int qx = x + dx, qy = y + dy;
@@ -2348,6 +2721,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
             const double w = W * spatial_weight(p, dx + double(s.x), dy + double(s.y));
             for (int k = 0; k < 3; ++k) num[j][k] += w * c[k];
             den[j] += w;
+            if (dx == 0 && dy == 0) own[j] = w;
           }
         }
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
@@ -2373,19 +2747,26 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           if (den[j] > 0) r[3 * (j & 1) + c] += double(groups.weight_of(j)) * std::min(e[i++], cap);
       }
       for (int j = 0; j < K; ++j)
-        if (den[j] > 0) r[6 + (j & 1)] += double(groups.weight_of(j));
+        if (den[j] > 0) {
+          r[6 + (j & 1)] += double(groups.weight_of(j));
+          r[11] += double(groups.weight_of(j)) * own[j] / den[j];
+        }
       for (int c = 0; c < 3; ++c) r[8 + c] = to_ldr(float(sp.m[c]), p.exposure);
     }
 }
 
 void reference_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                         const Region& image, const TileOut& out);
+                         const Region& image, const TileOut& out,
+                         std::vector<double>* self = nullptr);
 
 }  // namespace
 
-void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                             const Region& image, const TileOut& out) {
-  reference_at_radius(p, passes, f, image, out);
+namespace {
+// adaptive_tile_reference without the selection; self as reference_at_radius's, blended as the
+// output is.
+void wide_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                    const Region& image, const TileOut& out, std::vector<double>* self) {
+  reference_at_radius(p, passes, f, image, out, self);
   if (!p.wide()) return;
   // the noise level directly: per pixel of the 13x13 around each pixel, inside the image
   const Region o = out.region;
@@ -2431,7 +2812,8 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   tw.stride = size_t(o.width());
   for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
   const FilterParams pw = p.wide_window();
-  reference_at_radius(pw, passes, f, image, tw);
+  std::vector<double> wide_self;
+  reference_at_radius(pw, passes, f, image, tw, self ? &wide_self : nullptr);
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = o.x0; x < o.x1; ++x) {
       double s = 0;
@@ -2448,15 +2830,131 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
         float& v = out.row(c, y)[x - o.x0];
         v = float(v + g * (tw.row(c, y)[x - o.x0] - v));
       }
+      if (self) {
+        const size_t i = size_t(y - o.y0) * o.width() + (x - o.x0);
+        (*self)[i] += g * (wide_self[i] - (*self)[i]);
+      }
+    }
+}
+}  // namespace
+
+void feature_candidate_reference(const FilterParams& p, const std::vector<PassView>& passes,
+                                 Features f, const Region& image, const TileOut& out,
+                                 double* self) {
+  const Region o = out.region;
+  const int R = p.radius, K = int(passes.size());
+  const bool on[3] = {f.albedo, f.normal, f.depth};
+  auto mean = [&](int x, int y, double m[3]) {
+    int cnt = 0;
+    m[0] = m[1] = m[2] = 0;
+    for (const PassView& v : passes) {
+      const double c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
+      if (!std::isfinite(c[0] + c[1] + c[2])) continue;
+      for (int k = 0; k < 3; ++k) m[k] += c[k];
+      ++cnt;
+    }
+    for (int k = 0; k < 3; ++k) m[k] = cnt ? m[k] / cnt : std::nan("");
+    return cnt > 0;
+  };
+  auto feat = [&](int x, int y, int c) {
+    double s = 0;
+    for (const PassView& v : passes) s += v.at(feature_channel(c), x, y);
+    return s / K;
+  };
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      double mp[3], num[3] = {0, 0, 0}, den = 0, own = 0;
+      mean(x, y, mp);
+      for (int dy = -R; dy <= R; ++dy)
+        for (int dx = -R; dx <= R; ++dx) {
+          const int qx = x + dx, qy = y + dy;
+          if (!image.contains(qx, qy)) continue;
+          double mq[3];
+          if (!mean(qx, qy, mq)) continue;
+          double w = spatial_weight(p, dx, dy);
+          if (on[0]) {
+            double d2 = 0;
+            for (int c = 0; c < 3; ++c) d2 += std::pow(feat(x, y, c) - feat(qx, qy, c), 2);
+            const double arg = d2 / p.ka;
+            w *= arg < kMaxArg ? std::exp(-arg) : 0.0;
+          }
+          if (on[1]) {
+            double d2 = 0;
+            for (int c = 3; c < 6; ++c) d2 += std::pow(feat(x, y, c) - feat(qx, qy, c), 2);
+            const double t = 1.0 - std::sqrt(d2) / p.nmax;
+            w *= t > 0 ? t : 0.0;
+          }
+          if (on[2]) {
+            const double a = feat(x, y, 6), b = feat(qx, qy, 6);
+            const double t = 1.0 - std::fabs(a - b) / std::max(std::fabs(a), std::fabs(b)) / p.zmax;
+            w *= a == b ? 1.0 : (t > 0 ? t : 0.0);
+          }
+          for (int c = 0; c < 3; ++c) num[c] += w * mq[c];
+          den += w;
+          if (dx == 0 && dy == 0) own = w;
+        }
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x - o.x0] = to_ldr(float(den > 0 ? num[c] / den : mp[c]), p.exposure);
+      if (self) self[size_t(y - o.y0) * o.width() + (x - o.x0)] = den > 0 ? own / den : 1.0;
+    }
+}
+
+void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                             const Region& image, const TileOut& out) {
+  const CellGroups groups = cell_groups_of(passes);
+  if (!(p.select > 0.0f && passes.size() >= 2 && !out.region.empty() &&
+        select_noise_known(groups, passes))) {
+    wide_reference(p, passes, f, image, out, nullptr);
+    return;
+  }
+  // both candidates over the whole blocks around the region, each block's choice as the kernel's
+  const Region o = out.region, ob = select_region(o, image);
+  const size_t bn = size_t(ob.area());
+  std::vector<float> planes(6 * bn);
+  TileOut ta, tf;
+  ta.region = tf.region = ob;
+  ta.stride = tf.stride = size_t(ob.width());
+  for (int c = 0; c < 3; ++c) {
+    ta.rgb[c] = planes.data() + size_t(c) * bn;
+    tf.rgb[c] = planes.data() + size_t(3 + c) * bn;
+  }
+  std::vector<double> sa, sf(bn);
+  wide_reference(p, passes, f, image, ta, &sa);
+  feature_candidate_reference(p, passes, f, image, tf, sf.data());
+  std::vector<double> a(3 * bn), fo(3 * bn);
+  for (size_t i = 0; i < 3 * bn; ++i) {
+    a[i] = planes[i];
+    fo[i] = planes[3 * bn + i];
+  }
+  const Region g = ob.expand(1).intersect(image);
+  const size_t gn = size_t(g.area());
+  std::vector<float> noise(6 * gn);
+  float* const mean[3] = {noise.data(), noise.data() + gn, noise.data() + 2 * gn};
+  float* const var[3] = {noise.data() + 3 * gn, noise.data() + 4 * gn, noise.data() + 5 * gn};
+  ldr_noise(passes, groups, p.exposure, g, mean, var);
+  const double* const ap[3] = {a.data(), a.data() + bn, a.data() + 2 * bn};
+  const double* const fp[3] = {fo.data(), fo.data() + bn, fo.data() + 2 * bn};
+  const float* const cm[3] = {mean[0], mean[1], mean[2]};
+  const float* const cv[3] = {var[0], var[1], var[2]};
+  std::vector<char> use;
+  select_blocks<double>(p, ob, g, ap, sa.data(), fp, sf.data(), cm, cv, use);
+  const int across = (ob.width() + FilterParams::kSelectCols - 1) / FilterParams::kSelectCols;
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      const size_t k = size_t((y - ob.y0) / FilterParams::kSelectRows) * across +
+                       size_t((x - ob.x0) / FilterParams::kSelectCols);
+      const TileOut& src = use[k] ? tf : ta;
+      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
     }
 }
 
 namespace {
 
 void reference_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                         const Region& image, const TileOut& out) {
+                         const Region& image, const TileOut& out, std::vector<double>* self) {
   if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
   const Region o = out.region;
+  if (self) self->assign(size_t(o.area()), 1.0);
   const int K = int(passes.size());
   auto mean_a = [](const RefSums& r, int c) {
     const double u = r[6] + r[7];
@@ -2466,10 +2964,11 @@ void reference_at_radius(const FilterParams& p, const std::vector<PassView>& pas
   if (!(p.resample > 0.0f) || cell_groups_of(passes).strata) {
     reference_sums(p, passes, f, image, o, sums);
     for (int y = o.y0; y < o.y1; ++y)
-      for (int x = o.x0; x < o.x1; ++x)
-        for (int c = 0; c < 3; ++c)
-          out.row(c, y)[x - o.x0] =
-              float(mean_a(sums[size_t(y - o.y0) * o.width() + (x - o.x0)], c));
+      for (int x = o.x0; x < o.x1; ++x) {
+        const size_t i = size_t(y - o.y0) * o.width() + (x - o.x0);
+        for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = float(mean_a(sums[i], c));
+        if (self) (*self)[i] = ref_self(sums[i]);
+      }
     return;
   }
   // Candidates A (per half and all) and B (per half, directly), errors, blend: see filter.h.
@@ -2598,6 +3097,7 @@ void reference_at_radius(const FilterParams& p, const std::vector<PassView>& pas
         const double bv = g > 0 ? to_ldr(float(bstar(cd, 2, c)), p.exposure) : av;
         out.row(c, y)[x - o.x0] = float(av + beta * (bv - av));
       }
+      if (self) (*self)[size_t(y - o.y0) * o.width() + (x - o.x0)] = ref_self(sums[aidx(x, y)]);
     }
 }
 

@@ -76,6 +76,8 @@ void FilterParams::validate() const {
   if (!positive(wide_noise)) throw Error("--wide-noise", "must be finite and > 0");
   if (!(std::isfinite(wide_k_var) && wide_k_var >= 0.0f))
     throw Error("--wide-k-var", "must be finite and >= 0");
+  if (!(std::isfinite(select) && select >= 0.0f && select <= 1.0f))
+    throw Error("--select", "must be in 0..1 (0: off)");
   if (!(std::isfinite(restore_sigma) && restore_sigma >= 0.0f && restore_sigma <= 32.0f))
     throw Error("--restore-sigma", "must be in 0..32 (0: off)");
 }

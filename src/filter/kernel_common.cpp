@@ -63,14 +63,32 @@ ShiftPlanes::ShiftPlanes(const std::vector<PassView>& passes, const Region& wind
 
 namespace shiftstack::filter {
 
+namespace {
+size_t scratch_without_selection(const FilterParams& p, Mode m, int passes, int w, int h);
+}
+
 size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, int h) {
+  size_t b = scratch_without_selection(p, m, passes, w, h);
+  if (p.weights == Weights::Adaptive && p.select > 0.0f &&
+      (m == Mode::Progressive || m == Mode::Full)) {
+    // the selection: both candidates' planes and weights on themselves, the LDR mean and variance
+    // over the tile grown by 1, the feature-led candidate's means over its window and rows
+    const size_t tn = size_t(w) * size_t(h), g = size_t(w + 2) * size_t(h + 2),
+                 win = size_t(w + 2 * p.radius) * size_t(h + 2 * p.radius);
+    b += (8 * tn + 6 * g + 10 * win + 7 * size_t(w)) * sizeof(float);
+  }
+  return b;
+}
+
+namespace {
+size_t scratch_without_selection(const FilterParams& p, Mode m, int passes, int w, int h) {
   if (p.wide() && p.weights == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full)) {
     // the two radii one after the other, the wider one the larger; beside it the weights of the
     // wide window and its output, and the noise level's planes
     const FilterParams pw = p.wide_window();
     const size_t nw = size_t(w + 2 * FilterParams::kNoiseRadius),
                  nh = size_t(h + 2 * FilterParams::kNoiseRadius);
-    return kernel_scratch_bytes(pw, m, passes, w, h) +
+    return scratch_without_selection(pw, m, passes, w, h) +
            (4 * size_t(w) * size_t(h) + 2 * nw * nh + size_t(passes)) * sizeof(float);
   }
   const size_t K = size_t(std::max(1, passes)), R = size_t(p.radius), F = size_t(p.patch);
@@ -103,5 +121,6 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
   }
   return floats * sizeof(float) + 64 * 1024;  // and the vectors' own bookkeeping, with margin
 }
+}  // namespace
 
 }  // namespace shiftstack::filter

@@ -154,7 +154,8 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
          (p.fold_cap != filter::FoldCap::One
               ? std::string(" cap ") + filter::fold_cap_name(p.fold_cap)
               : "") +
-         (p.restore_sigma > 0.0f ? " restore " + std::to_string(p.restore_sigma) : "");
+         (p.restore_sigma > 0.0f ? " restore " + std::to_string(p.restore_sigma) : "") +
+         (p.select > 0.0f ? " select " + std::to_string(p.select) : "");
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +
@@ -538,11 +539,22 @@ size_t sweep_bytes(const std::vector<PassHeader>& headers, ChannelSet want,
 }
 }  // namespace
 
+namespace {
+// The fewest rows a band may have: the adaptive kernel's selection decides per block of
+// kSelectRows rows of the image, so bands are whole blocks of rows (or the whole image).
+int least_band_rows(const filter::FilterParams& p, Mode m, int H) {
+  const bool blocks = p.weights == filter::Weights::Adaptive && p.select > 0.0f &&
+                      (m == Mode::Progressive || m == Mode::Full);
+  return blocks ? std::min(H, filter::FilterParams::kSelectRows) : 1;
+}
+}  // namespace
+
 size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
   return sweep_bytes(headers, common_channels(passes), params_, mode_, previews_, folds(),
-                     restore_rows(), 1, 1);
+                     restore_rows(),
+                     least_band_rows(params_, mode_, headers[0].data_window.height()), 1);
 }
 
 PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, int lanes) const {
@@ -553,11 +565,12 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
   auto need = [&](int b, int l) {
     return sweep_bytes(headers, want, params_, mode_, previews_, folds(), restore_rows(), b, l);
   };
-  if (need(1, 1) > mem_bytes_)
+  const int least = least_band_rows(params_, mode_, H);
+  if (need(least, 1) > mem_bytes_)
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes of " + std::to_string(W) +
                                 " pixels width at radius " + std::to_string(params_.margin(mode_)) +
-                                ": at least " + fmt_mb(need(1, 1)) + " MB needed");
+                                ": at least " + fmt_mb(need(least, 1)) + " MB needed");
   // The tallest band for l lanes (0 where none fits), in whole rows of tiles from kTileRows rows
   // on (the cheap path needs them), up to the useful height: two rows of tiles, or as many as
   // give every worker thread kTilesPerWorker tiles of a band. A taller band keeps no core busier
@@ -570,9 +583,10 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
       kTileRows * std::max(2, (kTilesPerWorker * int(worker_threads()) + across - 1) / across);
   auto tallest = [&](int l) {
     int b = std::min({H, 256, useful});
-    while (b > 1 && need(b, l) > mem_bytes_) --b;
+    while (b > least && need(b, l) > mem_bytes_) --b;
     if (need(b, l) > mem_bytes_) return 0;
-    return b >= kTileRows ? b - b % kTileRows : b;
+    if (b >= kTileRows) return b - b % kTileRows;
+    return b == H ? b : b - b % least;  // whole blocks of the selection's rows
   };
   // One lane per worker thread, or fewer where that makes the band at least 1.5x as tall: at
   // 16384 wide, 4 passes, --mem-mb 256, two lanes were ~10 % faster than one at equal bands, and

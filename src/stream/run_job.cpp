@@ -101,6 +101,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["wide_noise"] = p.wide_noise;
     j["wide_k_var"] = p.wide_k_var;
     j["restore_sigma"] = p.restore_sigma;
+    j["select"] = p.select;
   }
   return j;
 }

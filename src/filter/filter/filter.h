@@ -118,6 +118,18 @@ struct FilterParams {
   // capped at 1, so the energy goes back onto what is lit there, not as a haze over the dark
   // (docs/RESULTS.md, "Putting back the energy the filter took out"). 0: off.
   float restore_sigma = 8.0f;
+  // Adaptive weights, the feature-led candidate (feature_candidate): the cross-bilateral filter of
+  // the passes' mean colour by their features alone, with the paper's constants (ka, nmax, zmax)
+  // and spatial term. Where the passes measure their noise without the pixel's detail in it
+  // (strata passes whose every cell has two or more, or unshifted passes: select_noise_known),
+  // each block of kSelectRows x kSelectCols pixels of the image takes it instead of the default
+  // where its estimated error (SURE: the squared difference from the passes' mean plus twice its
+  // weight on the pixel's own samples times their variance of the mean, relative, summed over the
+  // block) is under `select` times the default's. On a scene whose edges the geometry tells (thin
+  // wires) the features alone do better; elsewhere the colour terms (docs/RESULTS.md, "The
+  // feature-led candidate"). 0: off.
+  float select = 0.8f;
+  static constexpr int kSelectRows = 8, kSelectCols = 128;
   static constexpr float kRestoreRatio = 3.0f;
   static constexpr float kRestoreFloor = 0.02f;
   static constexpr float kRestoreMinOut = 3e-4f;
@@ -287,6 +299,21 @@ TileWork adaptive_tile(const FilterParams& p, const std::vector<PassView>& passe
                        const Region& image, const TileOut& out);
 void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                              const Region& image, const TileOut& out);
+// With p.select > 0 and passes whose spread is their noise alone (strata passes whose every cell
+// has two or more, or unshifted passes), adaptive_tile evaluates the above and feature_candidate
+// over the whole blocks of the image's kSelectRows x kSelectCols grid around out.region, and each
+// block takes the feature-led candidate where its SURE summed over the block is under p.select
+// times the above's (FilterParams::select); results still do not depend on the tiling.
+
+// The feature-led candidate: the cross-bilateral filter of the passes' mean colour (finite
+// samples) by the passes' mean features alone, w = spatial(dx, dy) exp(-|a_p - a_q|^2 / ka)
+// max(0, 1 - |n_p - n_q| / nmax) max(0, 1 - dz / zmax) (the paper's terms and constants, the
+// features on only where f says), tone-mapped; self (row-major over out.region, or null) gets
+// each pixel's weight on itself over the sum. Reads out.region grown by p.radius.
+void feature_candidate(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                       const Region& image, const TileOut& out, float* self);
+void feature_candidate_reference(const FilterParams& p, const std::vector<PassView>& passes,
+                                 Features f, const Region& image, const TileOut& out, double* self);
 
 // The window against the noise (FilterParams::wide_radius): the passes' relative variance of the
 // mean, sum_rgb var_j(L_j) / (K (mean_j(L_j)^2 + 0.01)) with L_j = to_ldr of pass j's colour
