@@ -1995,8 +1995,22 @@ bool select_noise_known(const CellGroups& groups, const std::vector<PassView>& p
 
 // Per pixel of region g (row-major): the mean over the passes of each colour channel's LDR value
 // (exposure applied, clamped to [0, 1]; finite samples only) and the variance of that mean, pooled
-// within the strata cells (all passes one group where there are none); 0 where unknown. Plain
-// arithmetic in double: the kernel and the reference share it.
+// within the strata cells (all passes one group where there are none; per cell the sum of squares
+// about its mean, sum l^2 - (sum l)^2 / n, in double); 0 where unknown. The kernel and the
+// reference share it.
+SHIFTSTACK_CLONES void ldr_sum_row(int n, const float* __restrict r, float E,
+                                   double* __restrict sum, double* __restrict sq,
+                                   double* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {
+    const float s = r[x];
+    const bool ok = (s - s) == 0.0f;
+    const float v = s * E;
+    const double l = ok ? double(v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f) : 0.0;
+    sum[x] += l;
+    sq[x] += l * l;
+    cnt[x] += ok ? 1.0 : 0.0;
+  }
+}
 void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
                const Region& g, float* const mean[3], float* const var[3]) {
   std::vector<std::vector<int>> cells;
@@ -2007,39 +2021,34 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
     cells.emplace_back();
     for (int j = 0; j < int(passes.size()); ++j) cells.back().push_back(j);
   }
+  const int n = g.width();
+  std::vector<double> planes(7 * size_t(n));
+  double *sum = planes.data(), *cnt = sum + n, *within = cnt + n, *dof = within + n, *cs = dof + n,
+         *cq = cs + n, *cn = cq + n;
+  std::vector<double> unused(static_cast<size_t>(n));
   for (int y = g.y0; y < g.y1; ++y)
-    for (int x = g.x0; x < g.x1; ++x) {
-      const size_t i = size_t(y - g.y0) * g.width() + size_t(x - g.x0);
-      for (int c = 0; c < 3; ++c) {
-        double sum = 0, within = 0;
-        int n = 0, dof = 0;
-        for (const PassView& v : passes) {
-          const float s = v.at(channel_at(c), x, y);
-          if (std::isfinite(s)) {
-            sum += to_ldr(s, exposure);
-            ++n;
-          }
+    for (int c = 0; c < 3; ++c) {
+      std::fill(planes.begin(), planes.begin() + 4 * n, 0.0);
+      for (const PassView& v : passes)
+        ldr_sum_row(n, v.row(channel_at(c), y) + (g.x0 - v.x_origin), exposure, sum, unused.data(),
+                    cnt);
+      for (const std::vector<int>& m : cells) {
+        std::fill(planes.begin() + 4 * n, planes.end(), 0.0);
+        for (int j : m) {
+          const PassView& v = passes[size_t(j)];
+          ldr_sum_row(n, v.row(channel_at(c), y) + (g.x0 - v.x_origin), exposure, cs, cq, cn);
         }
-        for (const std::vector<int>& m : cells) {
-          double cs = 0;
-          int cn = 0;
-          for (int j : m) {
-            const float s = passes[size_t(j)].at(channel_at(c), x, y);
-            if (std::isfinite(s)) {
-              cs += to_ldr(s, exposure);
-              ++cn;
-            }
-          }
-          if (cn < 2) continue;
-          const double cm = cs / cn;
-          for (int j : m) {
-            const float s = passes[size_t(j)].at(channel_at(c), x, y);
-            if (std::isfinite(s)) within += (to_ldr(s, exposure) - cm) * (to_ldr(s, exposure) - cm);
-          }
-          dof += cn - 1;
+        for (int x = 0; x < n; ++x) {
+          const bool two = cn[x] >= 2.0;
+          within[x] += two ? cq[x] - cs[x] * cs[x] / cn[x] : 0.0;
+          dof[x] += two ? cn[x] - 1.0 : 0.0;
         }
-        mean[c][i] = n > 0 ? float(sum / n) : 0.0f;
-        var[c][i] = dof > 0 ? float(within / dof / n) : 0.0f;
+      }
+      float* mo = mean[c] + size_t(y - g.y0) * n;
+      float* vo = var[c] + size_t(y - g.y0) * n;
+      for (int x = 0; x < n; ++x) {
+        mo[x] = cnt[x] > 0.0 ? float(sum[x] / cnt[x]) : 0.0f;
+        vo[x] = dof[x] > 0.0 ? float(std::max(0.0, within[x]) / dof[x] / cnt[x]) : 0.0f;
       }
     }
 }
@@ -2150,6 +2159,25 @@ SHIFTSTACK_CLONES void feature_accumulate_row(
     den[x] += wt;
   }
 }
+// Sums of a pass's finite colours (R, G, B finite together) and their count, along a row.
+SHIFTSTACK_CLONES void colour_sum_row(int n, const float* __restrict r, const float* __restrict g,
+                                      const float* __restrict b, float* __restrict s0,
+                                      float* __restrict s1, float* __restrict s2,
+                                      float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {
+    const float t = r[x] + g[x] + b[x];
+    const bool ok = (t - t) == 0.0f;
+    s0[x] += ok ? r[x] : 0.0f;
+    s1[x] += ok ? g[x] : 0.0f;
+    s2[x] += ok ? b[x] : 0.0f;
+    cnt[x] += ok ? 1.0f : 0.0f;
+  }
+}
+// A sum over cnt values as their mean in place, NaN where cnt is 0.
+SHIFTSTACK_CLONES void mean_or_nan_row(int n, const float* __restrict cnt, float* __restrict s) {
+  for (int x = 0; x < n; ++x)
+    s[x] = cnt[x] > 0.0f ? s[x] / cnt[x] : std::numeric_limits<float>::quiet_NaN();
+}
 }  // namespace
 
 void feature_candidate(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -2163,27 +2191,27 @@ void feature_candidate(const FilterParams& p, const std::vector<PassView>& passe
   const size_t wn = size_t(win.area());
   // the passes' mean colour (finite samples; NaN where none) and mean features over the window
   const bool on[3] = {f.albedo, f.normal, f.depth};
-  std::vector<float> m(3 * wn), fm(size_t(kNumFeat) * wn);
-  for (int y = win.y0; y < win.y1; ++y)
-    for (int x = win.x0; x < win.x1; ++x) {
-      const size_t i = size_t(y - win.y0) * ww + size_t(x - win.x0);
-      double sum[3] = {0, 0, 0};
-      int cnt = 0;
-      for (const PassView& v : passes) {
-        const float c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
-        if (!std::isfinite(c[0] + c[1] + c[2])) continue;
-        for (int k = 0; k < 3; ++k) sum[k] += c[k];
-        ++cnt;
-      }
-      for (int k = 0; k < 3; ++k)
-        m[size_t(k) * wn + i] = cnt ? float(sum[k] / cnt) : std::numeric_limits<float>::quiet_NaN();
-      for (int c = 0; c < kNumFeat; ++c) {
-        if (!on[group_of(c)]) continue;
-        double s = 0;
-        for (const PassView& v : passes) s += v.at(feature_channel(c), x, y);
-        fm[size_t(c) * wn + i] = float(s / K);
-      }
+  std::vector<float> m(3 * wn), fm(size_t(kNumFeat) * wn), cnt(static_cast<size_t>(ww));
+  for (int y = win.y0; y < win.y1; ++y) {
+    const size_t i = size_t(y - win.y0) * ww;
+    float* mr[3] = {m.data() + i, m.data() + wn + i, m.data() + 2 * wn + i};
+    for (int c = 0; c < 3; ++c) std::fill_n(mr[c], ww, 0.0f);
+    std::fill(cnt.begin(), cnt.end(), 0.0f);
+    for (const PassView& v : passes) {
+      const int off = win.x0 - v.x_origin;
+      colour_sum_row(ww, v.row(Channel::R, y) + off, v.row(Channel::G, y) + off,
+                     v.row(Channel::B, y) + off, mr[0], mr[1], mr[2], cnt.data());
     }
+    for (int c = 0; c < 3; ++c) mean_or_nan_row(ww, cnt.data(), mr[c]);
+    for (int c = 0; c < kNumFeat; ++c) {
+      if (!on[group_of(c)]) continue;
+      float* fr = fm.data() + size_t(c) * wn + i;
+      std::fill_n(fr, ww, 0.0f);
+      for (const PassView& v : passes)
+        add_row(ww, v.row(feature_channel(c), y) + (win.x0 - v.x_origin), fr);
+      for (int x = 0; x < ww; ++x) fr[x] /= float(K);
+    }
+  }
   auto at = [&](const std::vector<float>& v, int plane, int x, int y) {
     return v.data() + size_t(plane) * wn + size_t(y - win.y0) * ww + size_t(x - win.x0);
   };
