@@ -1324,8 +1324,6 @@ void one_colour_windows(const std::vector<PassView>& passes, const Region& image
   }
 }
 
-// Candidate A (the passes filtered with the adaptive weights) over out.region: their LDR mean
-// into out, or with `sums` the per-half sums into it (out.rgb unused).
 // A plane of one float per pixel of a region, `stride` floats per row, data at its first pixel:
 // where the kernels write the output's weight on the pixel's own samples (select_tile's SURE).
 struct SelfPlane {
@@ -1355,6 +1353,9 @@ SHIFTSTACK_CLONES void self_row(int kS, int n, float pw, const float* __restrict
   }
 }
 
+// Candidate A (the passes filtered with the adaptive weights) over out.region: their LDR mean
+// into out, or with `sums` the per-half sums into it (out.rgb unused); with `self`, each
+// pixel's weight on its own samples (as the fold weighs the passes) into it.
 TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                        const Region& image, const TileOut& out, const HalfSums* sums,
                        SelfPlane self = {}) {
