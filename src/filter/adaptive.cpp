@@ -1983,15 +1983,33 @@ namespace {
 // Whether the passes' spread at a pixel is its noise alone, not its sub-pixel detail too (the
 // selection's SURE needs that variance): strata passes whose every cell has two or more (the
 // whole-pixel pass of an odd N aside), or unshifted passes.
+// The groups the selection pools the passes' noise over: the strata cells (the whole-pixel pass
+// of an odd N, in none, goes to `rest`), or all passes as one where there are no cells.
+struct NoiseCells {
+  std::vector<std::vector<int>> cells;
+  std::vector<int> rest;
+};
+NoiseCells noise_cells_of(const CellGroups& groups, const std::vector<PassView>& passes) {
+  NoiseCells nc;
+  if (!groups.strata) {
+    nc.cells.emplace_back();
+    for (int j = 0; j < int(passes.size()); ++j) nc.cells.back().push_back(j);
+    return nc;
+  }
+  for (const std::vector<int>& m : groups.members) {
+    if (passes[size_t(m[0])].shift.cell >= 0)
+      nc.cells.push_back(m);
+    else
+      nc.rest.insert(nc.rest.end(), m.begin(), m.end());
+  }
+  return nc;
+}
 bool select_noise_known(const CellGroups& groups, const std::vector<PassView>& passes) {
   if (!groups.strata) return !groups.apart;
-  int cells = 0;
-  for (const std::vector<int>& m : groups.members) {
-    if (passes[size_t(m[0])].shift.cell < 0) continue;
+  const NoiseCells nc = noise_cells_of(groups, passes);
+  for (const std::vector<int>& m : nc.cells)
     if (m.size() < 2) return false;
-    ++cells;
-  }
-  return cells > 0;
+  return !nc.cells.empty();
 }
 
 // Per pixel of region g (row-major): the mean over the passes of each colour channel's LDR value
@@ -2014,26 +2032,15 @@ SHIFTSTACK_CLONES void ldr_sum_row(int n, const float* __restrict r, float E,
 }
 void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
                const Region& g, float* const mean[3], float* const var[3]) {
-  std::vector<std::vector<int>> cells;
-  if (groups.strata) {
-    for (const std::vector<int>& m : groups.members)
-      if (passes[size_t(m[0])].shift.cell >= 0) cells.push_back(m);
-  } else {
-    cells.emplace_back();
-    for (int j = 0; j < int(passes.size()); ++j) cells.back().push_back(j);
-  }
+  const NoiseCells nc = noise_cells_of(groups, passes);
   const int n = g.width();
   std::vector<double> planes(7 * size_t(n));
   double *sum = planes.data(), *cnt = sum + n, *within = cnt + n, *dof = within + n, *cs = dof + n,
          *cq = cs + n, *cn = cq + n;
-  std::vector<double> unused(static_cast<size_t>(n));
   for (int y = g.y0; y < g.y1; ++y)
     for (int c = 0; c < 3; ++c) {
       std::fill(planes.begin(), planes.begin() + 4 * n, 0.0);
-      for (const PassView& v : passes)
-        ldr_sum_row(n, v.row(channel_at(c), y) + (g.x0 - v.x_origin), exposure, sum, unused.data(),
-                    cnt);
-      for (const std::vector<int>& m : cells) {
+      for (const std::vector<int>& m : nc.cells) {
         std::fill(planes.begin() + 4 * n, planes.end(), 0.0);
         for (int j : m) {
           const PassView& v = passes[size_t(j)];
@@ -2041,9 +2048,15 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
         }
         for (int x = 0; x < n; ++x) {
           const bool two = cn[x] >= 2.0;
+          sum[x] += cs[x];
+          cnt[x] += cn[x];
           within[x] += two ? cq[x] - cs[x] * cs[x] / cn[x] : 0.0;
           dof[x] += two ? cn[x] - 1.0 : 0.0;
         }
+      }
+      for (int j : nc.rest) {  // in the mean alone (cq: scratch here)
+        const PassView& v = passes[size_t(j)];
+        ldr_sum_row(n, v.row(channel_at(c), y) + (g.x0 - v.x_origin), exposure, sum, cq, cnt);
       }
       float* mo = mean[c] + size_t(y - g.y0) * n;
       float* vo = var[c] + size_t(y - g.y0) * n;
@@ -2099,6 +2112,20 @@ void select_blocks(const FilterParams& p, const Region& ob, const Region& g, con
             df += (ef * ef + (2.0 * double(sf[oi(x, y)]) - 1.0) * v3) / nrm;
           }
       use.push_back(df < double(p.select) * da);
+    }
+}
+
+// out's pixels from the candidate each block took (use, in select_blocks' order; a and f over ob).
+void write_blocks(const Region& ob, const std::vector<char>& use, const TileOut& a,
+                  const TileOut& f, const TileOut& out) {
+  constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
+  const Region& o = out.region;
+  const int across = (ob.width() + BC - 1) / BC;
+  for (int y = o.y0; y < o.y1; ++y)
+    for (int x = o.x0; x < o.x1; ++x) {
+      const size_t k = size_t((y - ob.y0) / BR) * across + size_t((x - ob.x0) / BC);
+      const TileOut& src = use[k] ? f : a;
+      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
     }
 }
 
@@ -2160,25 +2187,6 @@ SHIFTSTACK_CLONES void feature_accumulate_row(
     den[x] += wt;
   }
 }
-// Sums of a pass's finite colours (R, G, B finite together) and their count, along a row.
-SHIFTSTACK_CLONES void colour_sum_row(int n, const float* __restrict r, const float* __restrict g,
-                                      const float* __restrict b, float* __restrict s0,
-                                      float* __restrict s1, float* __restrict s2,
-                                      float* __restrict cnt) {
-  for (int x = 0; x < n; ++x) {
-    const float t = r[x] + g[x] + b[x];
-    const bool ok = (t - t) == 0.0f;
-    s0[x] += ok ? r[x] : 0.0f;
-    s1[x] += ok ? g[x] : 0.0f;
-    s2[x] += ok ? b[x] : 0.0f;
-    cnt[x] += ok ? 1.0f : 0.0f;
-  }
-}
-// A sum over cnt values as their mean in place, NaN where cnt is 0.
-SHIFTSTACK_CLONES void mean_or_nan_row(int n, const float* __restrict cnt, float* __restrict s) {
-  for (int x = 0; x < n; ++x)
-    s[x] = cnt[x] > 0.0f ? s[x] / cnt[x] : std::numeric_limits<float>::quiet_NaN();
-}
 }  // namespace
 
 void feature_candidate(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -2192,18 +2200,18 @@ void feature_candidate(const FilterParams& p, const std::vector<PassView>& passe
   const size_t wn = size_t(win.area());
   // the passes' mean colour (finite samples; NaN where none) and mean features over the window
   const bool on[3] = {f.albedo, f.normal, f.depth};
-  std::vector<float> m(3 * wn), fm(size_t(kNumFeat) * wn), cnt(static_cast<size_t>(ww));
+  std::vector<float> m(3 * wn), fm(size_t(kNumFeat) * wn), ok(size_t(K) * ww), cnt(4 * size_t(ww));
+  float *ref = cnt.data() + ww, *have = ref + ww, *sum = have + ww;
   for (int y = win.y0; y < win.y1; ++y) {
     const size_t i = size_t(y - win.y0) * ww;
-    float* mr[3] = {m.data() + i, m.data() + wn + i, m.data() + 2 * wn + i};
-    for (int c = 0; c < 3; ++c) std::fill_n(mr[c], ww, 0.0f);
-    std::fill(cnt.begin(), cnt.end(), 0.0f);
-    for (const PassView& v : passes) {
-      const int off = win.x0 - v.x_origin;
-      colour_sum_row(ww, v.row(Channel::R, y) + off, v.row(Channel::G, y) + off,
-                     v.row(Channel::B, y) + off, mr[0], mr[1], mr[2], cnt.data());
+    std::fill_n(cnt.data(), ww, 0.0f);
+    finite_rows(passes, win.x0, ww, y, ok.data(), cnt.data());
+    for (int c = 0; c < 3; ++c) {
+      float* mr = m.data() + size_t(c) * wn + i;
+      mean_rows(passes, win.x0, ww, y, channel_at(c), ok.data(), cnt.data(), ref, have, sum, mr);
+      for (int x = 0; x < ww; ++x)  // no finite sample: no weight as a neighbour (mean_rows: 0)
+        mr[x] = cnt[size_t(x)] > 0.0f ? mr[x] : std::numeric_limits<float>::quiet_NaN();
     }
-    for (int c = 0; c < 3; ++c) mean_or_nan_row(ww, cnt.data(), mr[c]);
     for (int c = 0; c < kNumFeat; ++c) {
       if (!on[group_of(c)]) continue;
       float* fr = fm.data() + size_t(c) * wn + i;
@@ -2288,14 +2296,7 @@ TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
   const float* const cv[3] = {var[0], var[1], var[2]};
   std::vector<char> use;
   select_blocks<float>(p, ob, g, a, sa, fo, sf, cm, cv, use);
-  constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
-  const int across = (w + BC - 1) / BC;
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = o.x0; x < o.x1; ++x) {
-      const size_t k = size_t((y - ob.y0) / BR) * across + size_t((x - ob.x0) / BC);
-      const TileOut& src = use[k] ? tf : ta;
-      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
-    }
+  write_blocks(ob, use, ta, tf, out);
   return work;
 }
 }  // namespace
@@ -2967,14 +2968,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   const float* const cv[3] = {var[0], var[1], var[2]};
   std::vector<char> use;
   select_blocks<double>(p, ob, g, ap, sa.data(), fp, sf.data(), cm, cv, use);
-  const int across = (ob.width() + FilterParams::kSelectCols - 1) / FilterParams::kSelectCols;
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = o.x0; x < o.x1; ++x) {
-      const size_t k = size_t((y - ob.y0) / FilterParams::kSelectRows) * across +
-                       size_t((x - ob.x0) / FilterParams::kSelectCols);
-      const TileOut& src = use[k] ? tf : ta;
-      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
-    }
+  write_blocks(ob, use, ta, tf, out);
 }
 
 namespace {
