@@ -2030,6 +2030,33 @@ SHIFTSTACK_CLONES void ldr_sum_row(int n, const float* __restrict r, float E,
     cnt[x] += ok ? 1.0 : 0.0;
   }
 }
+// A cell's sums (cs, cq: of the LDR samples and their squares, cn: their count) into the totals,
+// and its squared deviations from its mean into within, its degrees of freedom into dof, where it
+// has two samples or more.
+SHIFTSTACK_CLONES void cell_noise_row(int n, const double* __restrict cs,
+                                      const double* __restrict cq, const double* __restrict cn,
+                                      double* __restrict sum, double* __restrict cnt,
+                                      double* __restrict within, double* __restrict dof) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool two = cn[x] >= 2.0;
+    sum[x] += cs[x];
+    cnt[x] += cn[x];
+    within[x] += two ? cq[x] - cs[x] * cs[x] / cn[x] : 0.0;
+    dof[x] += two ? cn[x] - 1.0 : 0.0;
+  }
+}
+// ldr_noise's outputs along a row: the mean (0 where no sample) and the variance of the mean (0
+// where no degree of freedom).
+SHIFTSTACK_CLONES void noise_out_row(int n, const double* __restrict sum,
+                                     const double* __restrict cnt, const double* __restrict within,
+                                     const double* __restrict dof, float* __restrict mo,
+                                     float* __restrict vo) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    mo[x] = cnt[x] > 0.0 ? float(sum[x] / cnt[x]) : 0.0f;
+    vo[x] = dof[x] > 0.0 ? float(std::max(0.0, within[x]) / dof[x] / cnt[x]) : 0.0f;
+  }
+}
+
 void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
                const Region& g, float* const mean[3], float* const var[3]) {
   const NoiseCells nc = noise_cells_of(groups, passes);
@@ -2046,13 +2073,7 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
           const PassView& v = passes[size_t(j)];
           ldr_sum_row(n, v.row(channel_at(c), y) + (g.x0 - v.x_origin), exposure, cs, cq, cn);
         }
-        for (int x = 0; x < n; ++x) {
-          const bool two = cn[x] >= 2.0;
-          sum[x] += cs[x];
-          cnt[x] += cn[x];
-          within[x] += two ? cq[x] - cs[x] * cs[x] / cn[x] : 0.0;
-          dof[x] += two ? cn[x] - 1.0 : 0.0;
-        }
+        cell_noise_row(n, cs, cq, cn, sum, cnt, within, dof);
       }
       for (int j : nc.rest) {  // in the mean alone (cq: scratch here)
         const PassView& v = passes[size_t(j)];
@@ -2060,59 +2081,110 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
       }
       float* mo = mean[c] + size_t(y - g.y0) * n;
       float* vo = var[c] + size_t(y - g.y0) * n;
-      for (int x = 0; x < n; ++x) {
-        mo[x] = cnt[x] > 0.0 ? float(sum[x] / cnt[x]) : 0.0f;
-        vo[x] = dof[x] > 0.0 ? float(std::max(0.0, within[x]) / dof[x] / cnt[x]) : 0.0f;
-      }
+      noise_out_row(n, sum, cnt, within, dof, mo, vo);
     }
+}
+
+// Adds src[x] (as double) to s[x] and 1 to c[x] along a row (select_blocks' 3x3 sums).
+SHIFTSTACK_CLONES void add_counted_row(int n, const float* __restrict src, double* __restrict s,
+                                       double* __restrict c) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    s[x] += double(src[x]);
+    c[x] += 1.0;
+  }
+}
+SHIFTSTACK_CLONES void add_counted_row(int n, const double* __restrict src, double* __restrict s,
+                                       double* __restrict c) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    s[x] += src[x];
+    c[x] += 1.0;
+  }
+}
+
+// select_blocks' SURE terms of a row for one channel: the 3x3 means (sums v3, ab over nv, na
+// pixels), then ((X - m)^2 + (2 s_X - 1) var3) / (abar^2 + 0.01) for the default (a, sa) into ta
+// and the feature-led candidate (f, sf) into tf.
+SHIFTSTACK_CLONES void sure_row(int n, const double* __restrict v3, const double* __restrict nv,
+                                const double* __restrict ab, const double* __restrict na,
+                                const double* __restrict m, const double* __restrict a,
+                                const double* __restrict sa, const double* __restrict f,
+                                const double* __restrict sf, double* __restrict ta,
+                                double* __restrict tf) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double v = v3[x] / nv[x], b = ab[x] / na[x];
+    const double nrm = b * b + 0.01, ea = a[x] - m[x], ef = f[x] - m[x];
+    ta[x] = (ea * ea + (2.0 * sa[x] - 1.0) * v) / nrm;
+    tf[x] = (ef * ef + (2.0 * sf[x] - 1.0) * v) / nrm;
+  }
 }
 
 // The selection (FilterParams::select) over the blocks of region ob (a union of whole blocks of
 // the image's kSelectRows x kSelectCols grid), given per pixel of ob the default's output a and
 // its weight on the pixel's own samples sa, the feature-led candidate's fo and sf (planes of ob,
 // row-major), and the LDR mean and variance of the mean over g (ob grown by 1 inside the image).
-// Per pixel and channel the SURE term ((X - mean)^2 + 2 s_X var3) / (abar^2 + 0.01), var3 the
-// variance averaged over the 3x3 pixels around inside the image, abar the default's output
-// averaged over the 3x3 around inside ob; summed over each block in double. use[k] (blocks in
-// row-major order) is whether the block takes the feature-led candidate: its sum under
-// select x the default's.
+// Per pixel and channel the SURE term ((X - mean)^2 + (2 s_X - 1) var3) / (abar^2 + 0.01), var3
+// the variance averaged over the 3x3 pixels around inside the image, abar the default's output
+// averaged over the 3x3 around inside ob; summed over each block in double (pixels in row-major
+// order, the channels of each in turn). use[k] (blocks in row-major order) is whether the block
+// takes the feature-led candidate: its sum under select x the default's.
 template <class T>
 void select_blocks(const FilterParams& p, const Region& ob, const Region& g, const T* const a[3],
                    const T* sa, const T* const fo[3], const T* sf, const float* const mean[3],
                    const float* const var[3], std::vector<char>& use) {
   constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
-  const int w = ob.width();
+  const int w = ob.width(), across = (w + BC - 1) / BC;
   auto gi = [&](int x, int y) { return size_t(y - g.y0) * g.width() + size_t(x - g.x0); };
   auto oi = [&](int x, int y) { return size_t(y - ob.y0) * w + size_t(x - ob.x0); };
+  // row scratch: 3x3 sums and counts, the row's inputs as double, the terms per channel
+  std::vector<double> buf(size_t(w) * 17);
+  double *v3 = buf.data(), *nv = v3 + w, *ab = nv + w, *na = ab + w, *m = na + w, *ar = m + w,
+         *sar = ar + w, *fr = sar + w, *sfr = fr + w, *ta = sfr + w, *tf = ta + 3 * w;
+  std::vector<double> da(static_cast<size_t>(across)), df(static_cast<size_t>(across));
   use.clear();
-  for (int by = ob.y0; by < ob.y1; by += BR)
-    for (int bx = ob.x0; bx < ob.x1; bx += BC) {
-      double da = 0, df = 0;
-      for (int y = by; y < std::min(ob.y1, by + BR); ++y)
-        for (int x = bx; x < std::min(ob.x1, bx + BC); ++x)
-          for (int c = 0; c < 3; ++c) {
-            double v3 = 0, ab = 0;
-            int nv = 0, na = 0;
-            for (int ty = y - 1; ty <= y + 1; ++ty)
-              for (int tx = x - 1; tx <= x + 1; ++tx) {
-                if (g.contains(tx, ty)) {
-                  v3 += var[c][gi(tx, ty)];
-                  ++nv;
-                }
-                if (ob.contains(tx, ty)) {
-                  ab += double(a[c][oi(tx, ty)]);
-                  ++na;
-                }
-              }
-            v3 /= nv;
-            ab /= na;
-            const double m = mean[c][gi(x, y)], nrm = ab * ab + 0.01;
-            const double ea = double(a[c][oi(x, y)]) - m, ef = double(fo[c][oi(x, y)]) - m;
-            da += (ea * ea + (2.0 * double(sa[oi(x, y)]) - 1.0) * v3) / nrm;
-            df += (ef * ef + (2.0 * double(sf[oi(x, y)]) - 1.0) * v3) / nrm;
+  for (int by = ob.y0; by < ob.y1; by += BR) {
+    std::fill(da.begin(), da.end(), 0.0);
+    std::fill(df.begin(), df.end(), 0.0);
+    for (int y = by; y < std::min(ob.y1, by + BR); ++y) {
+      for (int x = 0; x < w; ++x) {
+        sar[x] = double(sa[oi(ob.x0 + x, y)]);
+        sfr[x] = double(sf[oi(ob.x0 + x, y)]);
+      }
+      for (int c = 0; c < 3; ++c) {
+        std::fill_n(v3, 4 * size_t(w), 0.0);  // v3, nv, ab, na
+        // the 3x3 pixels around each, rows then columns ascending, those inside g (var) and ob (a)
+        for (int ty = y - 1; ty <= y + 1; ++ty)
+          for (int dx = -1; dx <= 1; ++dx) {
+            if (ty >= g.y0 && ty < g.y1) {
+              const int xa = std::max(ob.x0, g.x0 - dx), xb = std::min(ob.x1, g.x1 - dx);
+              if (xa < xb)
+                add_counted_row(xb - xa, var[c] + gi(xa + dx, ty), v3 + (xa - ob.x0),
+                                nv + (xa - ob.x0));
+            }
+            if (ty >= ob.y0 && ty < ob.y1) {
+              const int xa = std::max(ob.x0, ob.x0 - dx), xb = std::min(ob.x1, ob.x1 - dx);
+              if (xa < xb)
+                add_counted_row(xb - xa, a[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
+                                na + (xa - ob.x0));
+            }
           }
-      use.push_back(df < double(p.select) * da);
+        for (int x = 0; x < w; ++x) {
+          m[x] = double(mean[c][gi(ob.x0 + x, y)]);
+          ar[x] = double(a[c][oi(ob.x0 + x, y)]);
+          fr[x] = double(fo[c][oi(ob.x0 + x, y)]);
+        }
+        sure_row(w, v3, nv, ab, na, m, ar, sar, fr, sfr, ta + size_t(c) * w, tf + size_t(c) * w);
+      }
+      for (int x = 0; x < w; ++x) {
+        const int k = x / BC;
+        for (int c = 0; c < 3; ++c) {
+          da[size_t(k)] += ta[size_t(c) * w + x];
+          df[size_t(k)] += tf[size_t(c) * w + x];
+        }
+      }
     }
+    for (int k = 0; k < across; ++k)
+      use.push_back(df[size_t(k)] < double(p.select) * da[size_t(k)]);
+  }
 }
 
 // out's pixels from the candidate each block took (use, in select_blocks' order; a and f over ob).
