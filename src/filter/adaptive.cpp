@@ -2020,7 +2020,7 @@ bool select_noise_known(const CellGroups& groups, const std::vector<PassView>& p
 SHIFTSTACK_CLONES void ldr_sum_row(int n, const float* __restrict r, float E,
                                    double* __restrict sum, double* __restrict sq,
                                    double* __restrict cnt) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     const float s = r[x];
     const bool ok = (s - s) == 0.0f;
     const float v = s * E;
@@ -2217,7 +2217,7 @@ SHIFTSTACK_CLONES void albedo_term_row(int n, float inv_ka, const float* __restr
                                        const float* __restrict p1, const float* __restrict p2,
                                        const float* __restrict q0, const float* __restrict q1,
                                        const float* __restrict q2, float* __restrict w) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     const float d0 = p0[x] - q0[x], d1 = p1[x] - q1[x], d2 = p2[x] - q2[x];
     const float arg = (d0 * d0 + d1 * d1 + d2 * d2) * inv_ka;
     // a 0/1 factor, not a select on the exp_neg result (which GCC 12 leaves scalar); NaN: 0
@@ -2228,7 +2228,7 @@ SHIFTSTACK_CLONES void normal_term_row(int n, float inv_nmax, const float* __res
                                        const float* __restrict p1, const float* __restrict p2,
                                        const float* __restrict q0, const float* __restrict q1,
                                        const float* __restrict q2, float* __restrict w) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     const float d0 = p0[x] - q0[x], d1 = p1[x] - q1[x], d2 = p2[x] - q2[x];
     const float t = 1.0f - std::sqrt(d0 * d0 + d1 * d1 + d2 * d2) * inv_nmax;
     w[x] *= t > 0.0f ? t : 0.0f;  // NaN: 0
@@ -2236,7 +2236,7 @@ SHIFTSTACK_CLONES void normal_term_row(int n, float inv_nmax, const float* __res
 }
 SHIFTSTACK_CLONES void depth_term_row(int n, float inv_zmax, const float* __restrict zp,
                                       const float* __restrict zq, float* __restrict w) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     const float a = zp[x], b = zq[x];
     const float t = 1.0f - std::fabs(a - b) / std::max(std::fabs(a), std::fabs(b)) * inv_zmax;
     w[x] *= a == b ? 1.0f : (t > 0.0f ? t : 0.0f);
@@ -2249,7 +2249,7 @@ SHIFTSTACK_CLONES void feature_accumulate_row(
     const float* __restrict m2, const float* __restrict q0, const float* __restrict q1,
     const float* __restrict q2, float* __restrict n0, float* __restrict n1, float* __restrict n2,
     float* __restrict den) {
-  for (int x = 0; x < n; ++x) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
     const float t = q0[x] + q1[x] + q2[x];
     const bool ok = (t - t) == 0.0f;
     const float wt = ok ? w[x] : 0.0f;
