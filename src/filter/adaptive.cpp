@@ -2136,7 +2136,7 @@ void select_blocks(const FilterParams& p, const Region& ob, const Region& g, con
   auto gi = [&](int x, int y) { return size_t(y - g.y0) * g.width() + size_t(x - g.x0); };
   auto oi = [&](int x, int y) { return size_t(y - ob.y0) * w + size_t(x - ob.x0); };
   // row scratch: 3x3 sums and counts, the row's inputs as double, the terms per channel
-  std::vector<double> buf(size_t(w) * 17);
+  std::vector<double> buf(size_t(w) * 15);
   double *v3 = buf.data(), *nv = v3 + w, *ab = nv + w, *na = ab + w, *m = na + w, *ar = m + w,
          *sar = ar + w, *fr = sar + w, *sfr = fr + w, *ta = sfr + w, *tf = ta + 3 * w;
   std::vector<double> da(static_cast<size_t>(across)), df(static_cast<size_t>(across));
