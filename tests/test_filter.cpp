@@ -1003,8 +1003,11 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
     EXPECT_LE(max_rel_diff(on, ref), 2e-4f) << flat;
     const Out& want = flat ? dflt : feat;
     for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], want.p[c]) << flat;
-    if (!flat) EXPECT_LT(mse_against(on, truth), 0.5 * mse_against(dflt, truth));
-    if (flat) EXPECT_LT(mse_against(dflt, truth), 0.5 * mse_against(feat, truth));
+    if (!flat) {
+      EXPECT_LT(mse_against(on, truth), 0.5 * mse_against(dflt, truth));
+    } else {
+      EXPECT_LT(mse_against(dflt, truth), 0.5 * mse_against(feat, truth));
+    }
   }
 }
 

@@ -27,6 +27,8 @@ using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
 using detail::kMaxWeightBytes;
+using detail::kNoiseRowScratch;
+using detail::kSelectRowScratch;
 using detail::ratio_row;
 using detail::Scratch;
 using detail::spatial_weight;
@@ -2061,7 +2063,7 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
                const Region& g, float* const mean[3], float* const var[3]) {
   const NoiseCells nc = noise_cells_of(groups, passes);
   const int n = g.width();
-  std::vector<double> planes(7 * size_t(n));
+  std::vector<double> planes(kNoiseRowScratch * size_t(n));
   double *sum = planes.data(), *cnt = sum + n, *within = cnt + n, *dof = within + n, *cs = dof + n,
          *cq = cs + n, *cn = cq + n;
   for (int y = g.y0; y < g.y1; ++y)
@@ -2101,44 +2103,43 @@ SHIFTSTACK_CLONES void add_counted_row(int n, const double* __restrict src, doub
   }
 }
 
-// select_blocks' SURE terms of a row for one channel: the 3x3 means (sums v3, ab over nv, na
-// pixels), then ((X - m)^2 + (2 s_X - 1) var3) / (abar^2 + 0.01) for the default (a, sa) into ta
-// and the feature-led candidate (f, sf) into tf.
-SHIFTSTACK_CLONES void sure_row(int n, const double* __restrict v3, const double* __restrict nv,
-                                const double* __restrict ab, const double* __restrict na,
-                                const double* __restrict m, const double* __restrict a,
-                                const double* __restrict sa, const double* __restrict f,
-                                const double* __restrict sf, double* __restrict ta,
-                                double* __restrict tf) {
+// select_blocks' SURE terms of a row for one channel: ((X - m)^2 + (2 s_X - 1) v) / (abar^2 +
+// 0.01), abar the 3x3 mean of the default's output (sum ab over na pixels), for the default (a,
+// sa) into ta and the feature-led candidate (f, sf) into tf.
+SHIFTSTACK_CLONES void sure_row(int n, const double* __restrict v, const double* __restrict ab,
+                                const double* __restrict na, const double* __restrict m,
+                                const double* __restrict a, const double* __restrict sa,
+                                const double* __restrict f, const double* __restrict sf,
+                                double* __restrict ta, double* __restrict tf) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const double v = v3[x] / nv[x], b = ab[x] / na[x];
+    const double b = ab[x] / na[x];
     const double nrm = b * b + 0.01, ea = a[x] - m[x], ef = f[x] - m[x];
-    ta[x] = (ea * ea + (2.0 * sa[x] - 1.0) * v) / nrm;
-    tf[x] = (ef * ef + (2.0 * sf[x] - 1.0) * v) / nrm;
+    ta[x] = (ea * ea + (2.0 * sa[x] - 1.0) * v[x]) / nrm;
+    tf[x] = (ef * ef + (2.0 * sf[x] - 1.0) * v[x]) / nrm;
   }
 }
 
 // The selection (FilterParams::select) over the blocks of region ob (a union of whole blocks of
 // the image's kSelectRows x kSelectCols grid), given per pixel of ob the default's output a and
-// its weight on the pixel's own samples sa, the feature-led candidate's fo and sf (planes of ob,
-// row-major), and the LDR mean and variance of the mean over g (ob grown by 1 inside the image).
-// Per pixel and channel the SURE term ((X - mean)^2 + (2 s_X - 1) var3) / (abar^2 + 0.01), var3
-// the variance averaged over the 3x3 pixels around inside the image, abar the default's output
-// averaged over the 3x3 around inside ob; summed over each block in double (pixels in row-major
+// its weight on the pixel's own samples sa, the feature-led candidate's fo and sf, and the LDR
+// mean and variance of the mean (all planes of ob, row-major). Per pixel and channel the SURE
+// term ((X - mean)^2 + (2 s_X - 1) var) / (abar^2 + 0.01), abar the default's output averaged
+// over the 3x3 pixels around inside ob, var the pixel's own (a 3x3 mean of it would move a
+// firefly's variance onto its neighbours, whose relative weights differ: docs/RESULTS.md, "The
+// selection's variance: the pixel's own"); summed over each block in double (pixels in row-major
 // order, the channels of each in turn). use[k] (blocks in row-major order) is whether the block
 // takes the feature-led candidate: its sum under select x the default's.
 template <class T>
-void select_blocks(const FilterParams& p, const Region& ob, const Region& g, const T* const a[3],
-                   const T* sa, const T* const fo[3], const T* sf, const float* const mean[3],
+void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3], const T* sa,
+                   const T* const fo[3], const T* sf, const float* const mean[3],
                    const float* const var[3], std::vector<char>& use) {
   constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
   const int w = ob.width(), across = (w + BC - 1) / BC;
-  auto gi = [&](int x, int y) { return size_t(y - g.y0) * g.width() + size_t(x - g.x0); };
   auto oi = [&](int x, int y) { return size_t(y - ob.y0) * w + size_t(x - ob.x0); };
-  // row scratch: 3x3 sums and counts, the row's inputs as double, the terms per channel
-  std::vector<double> buf(size_t(w) * 15);
-  double *v3 = buf.data(), *nv = v3 + w, *ab = nv + w, *na = ab + w, *m = na + w, *ar = m + w,
-         *sar = ar + w, *fr = sar + w, *sfr = fr + w, *ta = sfr + w, *tf = ta + 3 * w;
+  // row scratch: the 3x3 sums and counts, the row's inputs as double, the terms per channel
+  std::vector<double> buf(size_t(w) * kSelectRowScratch);
+  double *ab = buf.data(), *na = ab + w, *v = na + w, *m = v + w, *ar = m + w, *sar = ar + w,
+         *fr = sar + w, *sfr = fr + w, *ta = sfr + w, *tf = ta + 3 * w;
   std::vector<double> da(static_cast<size_t>(across)), df(static_cast<size_t>(across));
   use.clear();
   for (int by = ob.y0; by < ob.y1; by += BR) {
@@ -2150,29 +2151,23 @@ void select_blocks(const FilterParams& p, const Region& ob, const Region& g, con
         sfr[x] = double(sf[oi(ob.x0 + x, y)]);
       }
       for (int c = 0; c < 3; ++c) {
-        std::fill_n(v3, 4 * size_t(w), 0.0);  // v3, nv, ab, na
-        // the 3x3 pixels around each, rows then columns ascending, those inside g (var) and ob (a)
-        for (int ty = y - 1; ty <= y + 1; ++ty)
+        std::fill_n(ab, 2 * size_t(w), 0.0);  // ab, na
+        // the 3x3 pixels around each inside ob, rows then columns ascending
+        for (int ty = std::max(ob.y0, y - 1); ty <= std::min(ob.y1 - 1, y + 1); ++ty)
           for (int dx = -1; dx <= 1; ++dx) {
-            if (ty >= g.y0 && ty < g.y1) {
-              const int xa = std::max(ob.x0, g.x0 - dx), xb = std::min(ob.x1, g.x1 - dx);
-              if (xa < xb)
-                add_counted_row(xb - xa, var[c] + gi(xa + dx, ty), v3 + (xa - ob.x0),
-                                nv + (xa - ob.x0));
-            }
-            if (ty >= ob.y0 && ty < ob.y1) {
-              const int xa = std::max(ob.x0, ob.x0 - dx), xb = std::min(ob.x1, ob.x1 - dx);
-              if (xa < xb)
-                add_counted_row(xb - xa, a[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
-                                na + (xa - ob.x0));
-            }
+            const int xa = std::max(ob.x0, ob.x0 - dx), xb = std::min(ob.x1, ob.x1 - dx);
+            if (xa < xb)
+              add_counted_row(xb - xa, a[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
+                              na + (xa - ob.x0));
           }
         for (int x = 0; x < w; ++x) {
-          m[x] = double(mean[c][gi(ob.x0 + x, y)]);
-          ar[x] = double(a[c][oi(ob.x0 + x, y)]);
-          fr[x] = double(fo[c][oi(ob.x0 + x, y)]);
+          const size_t i = oi(ob.x0 + x, y);
+          v[x] = double(var[c][i]);
+          m[x] = double(mean[c][i]);
+          ar[x] = double(a[c][i]);
+          fr[x] = double(fo[c][i]);
         }
-        sure_row(w, v3, nv, ab, na, m, ar, sar, fr, sfr, ta + size_t(c) * w, tf + size_t(c) * w);
+        sure_row(w, v, ab, na, m, ar, sar, fr, sfr, ta + size_t(c) * w, tf + size_t(c) * w);
       }
       for (int x = 0; x < w; ++x) {
         const int k = x / BC;
@@ -2356,18 +2351,16 @@ TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
   float* sf = planes.data() + 7 * bn;
   const TileWork work = wide_tile(p, passes, f, image, ta, SelfPlane{sa, size_t(w)});
   feature_candidate(p, passes, f, image, tf, sf);
-  const Region g = ob.expand(1).intersect(image);
-  const size_t gn = size_t(g.area());
-  std::vector<float> noise(6 * gn);
-  float* const mean[3] = {noise.data(), noise.data() + gn, noise.data() + 2 * gn};
-  float* const var[3] = {noise.data() + 3 * gn, noise.data() + 4 * gn, noise.data() + 5 * gn};
-  ldr_noise(passes, groups, p.exposure, g, mean, var);
+  std::vector<float> noise(6 * bn);
+  float* const mean[3] = {noise.data(), noise.data() + bn, noise.data() + 2 * bn};
+  float* const var[3] = {noise.data() + 3 * bn, noise.data() + 4 * bn, noise.data() + 5 * bn};
+  ldr_noise(passes, groups, p.exposure, ob, mean, var);
   const float* const a[3] = {ta.rgb[0], ta.rgb[1], ta.rgb[2]};
   const float* const fo[3] = {tf.rgb[0], tf.rgb[1], tf.rgb[2]};
   const float* const cm[3] = {mean[0], mean[1], mean[2]};
   const float* const cv[3] = {var[0], var[1], var[2]};
   std::vector<char> use;
-  select_blocks<float>(p, ob, g, a, sa, fo, sf, cm, cv, use);
+  select_blocks<float>(p, ob, a, sa, fo, sf, cm, cv, use);
   write_blocks(ob, use, ta, tf, out);
   return work;
 }
@@ -3028,18 +3021,16 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
     a[i] = planes[i];
     fo[i] = planes[3 * bn + i];
   }
-  const Region g = ob.expand(1).intersect(image);
-  const size_t gn = size_t(g.area());
-  std::vector<float> noise(6 * gn);
-  float* const mean[3] = {noise.data(), noise.data() + gn, noise.data() + 2 * gn};
-  float* const var[3] = {noise.data() + 3 * gn, noise.data() + 4 * gn, noise.data() + 5 * gn};
-  ldr_noise(passes, groups, p.exposure, g, mean, var);
+  std::vector<float> noise(6 * bn);
+  float* const mean[3] = {noise.data(), noise.data() + bn, noise.data() + 2 * bn};
+  float* const var[3] = {noise.data() + 3 * bn, noise.data() + 4 * bn, noise.data() + 5 * bn};
+  ldr_noise(passes, groups, p.exposure, ob, mean, var);
   const double* const ap[3] = {a.data(), a.data() + bn, a.data() + 2 * bn};
   const double* const fp[3] = {fo.data(), fo.data() + bn, fo.data() + 2 * bn};
   const float* const cm[3] = {mean[0], mean[1], mean[2]};
   const float* const cv[3] = {var[0], var[1], var[2]};
   std::vector<char> use;
-  select_blocks<double>(p, ob, g, ap, sa.data(), fp, sf.data(), cm, cv, use);
+  select_blocks<double>(p, ob, ap, sa.data(), fp, sf.data(), cm, cv, use);
   write_blocks(ob, use, ta, tf, out);
 }
 

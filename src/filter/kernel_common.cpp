@@ -72,10 +72,14 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
   if (p.weights == Weights::Adaptive && p.select > 0.0f &&
       (m == Mode::Progressive || m == Mode::Full)) {
     // the selection: both candidates' planes and weights on themselves, the LDR mean and variance
-    // over the tile grown by 1, the feature-led candidate's means over its window and rows
-    const size_t tn = size_t(w) * size_t(h), g = size_t(w + 2) * size_t(h + 2),
+    // over the tile, the feature-led candidate's means over its window and rows, the rows of
+    // select_blocks and ldr_noise (doubles) and the blocks' sums
+    const size_t tn = size_t(w) * size_t(h),
                  win = size_t(w + 2 * p.radius) * size_t(h + 2 * p.radius);
-    b += (8 * tn + 6 * g + 10 * win + 7 * size_t(w)) * sizeof(float);
+    b += (8 * tn + 6 * tn + 10 * win + 7 * size_t(w)) * sizeof(float) +
+         ((detail::kSelectRowScratch + detail::kNoiseRowScratch) * size_t(w) +
+          2 * size_t(w / FilterParams::kSelectCols + 1)) *
+             sizeof(double);
   }
   return b;
 }
