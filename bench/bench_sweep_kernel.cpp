@@ -63,9 +63,9 @@ Loaded load(const std::string& dir) {
 // mean of LDR values over the output and the output's level (each summed over RGB), both spread
 // along x per row, then along y, and each pixel's share; the sweep does the same band by band.
 void restore(const Loaded& L, const ss::filter::FilterParams& params, const std::vector<float>& pre,
-             const std::vector<float>& g, const std::vector<float>& norms,
-             std::vector<float>& excess, std::vector<float>& level, std::vector<float>& ex_x,
-             std::vector<float>& lv_x, std::vector<float>& fin) {
+             const std::vector<unsigned char>& feature_led, const std::vector<float>& g,
+             const std::vector<float>& norms, std::vector<float>& excess, std::vector<float>& level,
+             std::vector<float>& ex_x, std::vector<float>& lv_x, std::vector<float>& fin) {
   const ss::Region& image = L.image;
   const int W = image.width(), H = image.height(), R = params.restore_radius();
   const size_t plane = size_t(W) * H;
@@ -75,8 +75,9 @@ void restore(const Loaded& L, const ss::filter::FilterParams& params, const std:
     float* lv = level.data() + size_t(y) * W;
     const float* o[3] = {pre.data() + size_t(y) * W, pre.data() + plane + size_t(y) * W,
                          pre.data() + 2 * plane + size_t(y) * W};
-    ss::filter::restore_inputs_row(L.views, params.exposure, image.x0, image.y0 + y, W, o, ex, lv,
-                                   sum.data(), cnt.data());
+    ss::filter::restore_inputs_row(L.views, params.exposure, image.x0, image.y0 + y, W, o,
+                                   feature_led.data() + size_t(y) * W, ex, lv, sum.data(),
+                                   cnt.data());
     if (!ss::filter::restore_row(g, norms.data(), ex, W, ex_x.data() + size_t(y) * W))
       std::fill_n(ex_x.data() + size_t(y) * W, W, 0.0f);
     if (!ss::filter::restore_row(g, norms.data(), lv, W, lv_x.data() + size_t(y) * W))
@@ -114,7 +115,9 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
   const std::vector<float> norms = R > 0 ? ss::filter::restore_norms(g, W) : std::vector<float>();
   std::vector<float> excess(size_t(W) * H), level(size_t(W) * H), ex_x(size_t(W) * H),
       lv_x(size_t(W) * H), fin(3 * size_t(W) * H);
+  std::vector<unsigned char> feature_led(size_t(W) * H);  // as the sweep's tiles mark them
   for (auto _ : state) {
+    std::fill(feature_led.begin(), feature_led.end(), 0);
     tbb::parallel_for(0, tiles, [&](int t) {
       const ss::ScopedFpMode ieee(ss::ScopedFpMode::Ieee);
       const ss::Region tile = ss::stream::band_tile(image, image.y0, image.y1, t);
@@ -128,9 +131,15 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
         return o;
       };
       ss::filter::average_tile(L->views, out(avg));
-      ss::filter::adaptive_tile(params, L->views, feat, image, out(pre));
+      std::vector<unsigned char> led(size_t(tile.area()), 0);
+      ss::filter::TileOut o = out(pre);
+      o.feature_led = led.data();
+      ss::filter::adaptive_tile(params, L->views, feat, image, o);
+      for (int y = tile.y0; y < tile.y1; ++y)
+        std::copy_n(led.data() + size_t(y - tile.y0) * tile.width(), tile.width(),
+                    feature_led.data() + size_t(y - image.y0) * W + size_t(tile.x0 - image.x0));
     });
-    if (R > 0) restore(*L, params, pre, g, norms, excess, level, ex_x, lv_x, fin);
+    if (R > 0) restore(*L, params, pre, feature_led, g, norms, excess, level, ex_x, lv_x, fin);
     benchmark::DoNotOptimize(pre.data());
     benchmark::DoNotOptimize(fin.data());
   }

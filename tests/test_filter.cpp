@@ -996,6 +996,11 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
     p.k_colour = off.k_colour = 1e3f;
     off.select = 0.0f;
     Out on(image), dflt(image), feat(image), ref(image);
+    // which pixels took the feature-led candidate (what the restore stage leaves out), from 2
+    std::vector<unsigned char> led(size_t(image.area()), 2), led_off(led), led_ref(led);
+    on.tile.feature_led = led.data();
+    dflt.tile.feature_led = led_off.data();
+    ref.tile.feature_led = led_ref.data();
     adaptive_tile(p, views, f, image, on.tile);
     adaptive_tile(off, views, f, image, dflt.tile);
     feature_candidate(p, views, f, image, feat.tile, nullptr);
@@ -1003,6 +1008,12 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
     EXPECT_LE(max_rel_diff(on, ref), 2e-4f) << flat;
     const Out& want = flat ? dflt : feat;
     for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], want.p[c]) << flat;
+    // set on every pixel of a block that took it, left alone elsewhere (and with no selection)
+    for (size_t i = 0; i < led.size(); ++i) {
+      ASSERT_EQ(led[i], flat ? 2 : 1) << flat << " " << i;
+      ASSERT_EQ(led_ref[i], led[i]) << flat << " " << i;
+      ASSERT_EQ(led_off[i], 2) << flat << " " << i;
+    }
     if (!flat) {
       EXPECT_LT(mse_against(on, truth), 0.5 * mse_against(dflt, truth));
     } else {
@@ -1415,6 +1426,47 @@ TEST(Restore, SeparableStepsMatchTheReference) {
     // the spread reached most pixels (at sigma 0.4, the specks and their 8 neighbours)
     EXPECT_GT(changed, (sigma > 1.0f ? 0.5 : 0.2) * o1.size()) << "sigma " << sigma;
   }
+}
+
+TEST(Restore, LeavesOutWhereTheFeatureLedCandidateWasTaken) {
+  // 4 passes of 0.05, pass 0 at 3.3 in pixel 5 (1 in LDR): the passes' mean 0.2875 against an
+  // output of 0.05 is an excess the restore stage puts back, unless pixel 5's output is the
+  // feature-led candidate's (a normalised mean of the passes' mean colour: it took nothing out).
+  const int w = 16;
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < 4; ++j) {
+    PlanarImage img(Region::of_size(w, 1), ChannelSet::of_groups({ChannelGroup::Color}));
+    for (Channel c : {Channel::R, Channel::G, Channel::B})
+      for (int x = 0; x < w; ++x) img.at(c, x, 0) = j == 0 && x == 5 ? 3.3f : 0.05f;
+    imgs.push_back(std::move(img));
+  }
+  const auto views = views_of(imgs, std::vector<Shift>(4));
+  std::vector<float> pre(static_cast<size_t>(w), 0.05f), ex(w), lv(w), sum(w), cnt(w);
+  const float* o[3] = {pre.data(), pre.data(), pre.data()};
+  std::vector<unsigned char> led(static_cast<size_t>(w), 0);
+  restore_inputs_row(views, 1.0f, 0, 0, w, o, led.data(), ex.data(), lv.data(), sum.data(),
+                     cnt.data());
+  EXPECT_NEAR(ex[5], 3.0f * (0.2875f - 0.05f), 1e-5f);
+  EXPECT_EQ(ex[4], 0.0f);
+  led[5] = 1;
+  restore_inputs_row(views, 1.0f, 0, 0, w, o, led.data(), ex.data(), lv.data(), sum.data(),
+                     cnt.data());
+  EXPECT_EQ(ex[5], 0.0f);
+  EXPECT_NEAR(lv[5], 0.15f, 1e-6f);  // its output still counts in the level the excess is shared by
+  restore_inputs_row(views, 1.0f, 0, 0, w, o, nullptr, ex.data(), lv.data(), sum.data(),
+                     cnt.data());
+  EXPECT_GT(ex[5], 0.0f);  // no mask: every pixel's excess
+  // The reference likewise: the image stays as it was with pixel 5 marked, gains without.
+  std::vector<float> mean(static_cast<size_t>(w), 0.05f), out1(3 * w), out2(3 * w);
+  mean[5] = 0.2875f;
+  const float* mv[3] = {mean.data(), mean.data(), mean.data()};
+  float* r1[3] = {out1.data(), out1.data() + w, out1.data() + 2 * w};
+  float* r2[3] = {out2.data(), out2.data() + w, out2.data() + 2 * w};
+  FilterParams p;
+  restore_reference(p, w, 1, mv, o, r1, led.data());
+  restore_reference(p, w, 1, mv, o, r2);
+  for (int i = 0; i < 3 * w; ++i) EXPECT_EQ(out1[size_t(i)], 0.05f) << i;
+  EXPECT_GT(out2[5], 0.05f);
 }
 
 TEST(Restore, PutsBackWhatTheFilterTookOutAndNothingElse) {

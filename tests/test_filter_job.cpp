@@ -71,8 +71,9 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
     EXPECT_LT(band, 120) << ra.output;  // the small budget really did split the image
     // the adaptive kernel's selection decides per 8 rows of the image: bands are whole blocks
-    if (mode.rfind("progressive", 0) == 0 || mode.rfind("full", 0) == 0)
+    if (mode.rfind("progressive", 0) == 0 || mode.rfind("full", 0) == 0) {
       EXPECT_EQ(band % filter::FilterParams::kSelectRows, 0) << ra.output;
+    }
     ASSERT_EQ(ra.code, 0) << ra.output;
     auto rb = run_cli("filter " + in + " --out " + b.path() + " --mode " + mode +
                       " --mem-mb 900 --threads 2 --quiet");

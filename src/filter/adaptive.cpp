@@ -2193,6 +2193,8 @@ void write_blocks(const Region& ob, const std::vector<char>& use, const TileOut&
       const size_t k = size_t((y - ob.y0) / BR) * across + size_t((x - ob.x0) / BC);
       const TileOut& src = use[k] ? f : a;
       for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
+      if (out.feature_led && use[k])
+        out.feature_led[size_t(y - o.y0) * size_t(o.width()) + size_t(x - o.x0)] = 1;
     }
 }
 

@@ -19,7 +19,8 @@ std::vector<float> restore_taps(const FilterParams& p) {
 }
 
 void restore_inputs_row(const std::vector<PassView>& passes, float exposure, int x0, int y, int w,
-                        const float* const pre[3], float* ex, float* lv, float* sum, float* cnt) {
+                        const float* const pre[3], const unsigned char* feature_led, float* ex,
+                        float* lv, float* sum, float* cnt) {
   std::fill_n(ex, w, 0.0f);
   std::fill_n(lv, w, 0.0f);
   for (int c = 0; c < 3; ++c) {
@@ -35,7 +36,8 @@ void restore_inputs_row(const std::vector<PassView>& passes, float exposure, int
     }
     const float* o = pre[c];
     for (int x = 0; x < w; ++x) {
-      ex[x] += restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
+      const bool keeps = feature_led && feature_led[x];
+      ex[x] += keeps ? 0.0f : restore_excess(cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f, o[x]);
       lv[x] += o[x];
     }
   }
@@ -104,14 +106,15 @@ void restore_finish_row(const std::vector<float>& g, float norm_y, const float* 
 }
 
 void restore_reference(const FilterParams& p, int w, int h, const float* const mean_ldr[3],
-                       const float* const pre[3], float* const out[3]) {
+                       const float* const pre[3], float* const out[3],
+                       const unsigned char* feature_led) {
   const int R = p.restore_radius();
   const double s2 = 2.0 * double(p.restore_sigma) * double(p.restore_sigma);
   const size_t n = size_t(w) * size_t(h);
   std::vector<double> e(n, 0.0), o(n, 0.0);
   for (int c = 0; c < 3; ++c)
     for (size_t i = 0; i < n; ++i) {
-      e[i] += restore_excess(mean_ldr[c][i], pre[c][i]);
+      e[i] += feature_led && feature_led[i] ? 0.0 : restore_excess(mean_ldr[c][i], pre[c][i]);
       o[i] += pre[c][i];
     }
   for (int y = 0; y < h; ++y)

@@ -762,6 +762,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       }
       pre.region = pre_lo.region = tile;
       pre.stride = pre_lo.stride = size_t(W);
+      // which pixels took the feature-led candidate: the restore stage puts nothing back there
+      std::vector<unsigned char> feature_led(restore ? size_t(tile.area()) : 0, 0);
+      if (restore) pre.feature_led = feature_led.data();
       const filter::TileOut avg = band_out(out.average, 0);
       for (int c = 0; c < 3; ++c)
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
@@ -860,8 +863,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
         std::vector<float> sum(static_cast<size_t>(tw)), cnt(static_cast<size_t>(tw));
         for (int y = tile.y0; y < tile.y1; ++y) {
           const float* o[3] = {pre.row(0, y), pre.row(1, y), pre.row(2, y)};
-          filter::restore_inputs_row(views, E, tile.x0, y, tw, o, stage.excess_row(y) + dx,
-                                     stage.level_row(y) + dx, sum.data(), cnt.data());
+          filter::restore_inputs_row(
+              views, E, tile.x0, y, tw, o, feature_led.data() + size_t(y - tile.y0) * size_t(tw),
+              stage.excess_row(y) + dx, stage.level_row(y) + dx, sum.data(), cnt.data());
         }
       }
     };

@@ -196,10 +196,13 @@ struct PassView {
 };
 
 // Output of one tile: 3 colour planes, row-major over `region`, `stride` floats per row.
+// feature_led (optional, `region.width()` bytes per row): adaptive_tile sets 1 on each pixel
+// whose output is the feature-led candidate's (the selection), leaves the others as they are.
 struct TileOut {
   Region region;
   float* rgb[3] = {};
   size_t stride = 0;
+  unsigned char* feature_led = nullptr;
   float* row(int c, int y) const { return rgb[c] + size_t(y - region.y0) * stride; }
 };
 
@@ -340,10 +343,13 @@ inline float restore_excess(float mean_ldr, float out_ldr) {
 }
 // The inputs of the spread along one image row y, columns [x0, x0 + w): ex[x] = sum_rgb
 // restore_excess(mean_j to_ldr(c_j), pre[c][x]) over the passes' finite samples (0 where none),
-// lv[x] = sum_rgb pre[c][x]; pre[c] the filter's LDR output for those columns. sum, cnt: w floats
-// of scratch each.
+// lv[x] = sum_rgb pre[c][x]; pre[c] the filter's LDR output for those columns. Where
+// feature_led[x] (if not null) is set, ex[x] = 0: the feature-led candidate is a normalised mean
+// of the passes' mean colour, it took none of their energy out. sum, cnt: w floats of scratch
+// each.
 void restore_inputs_row(const std::vector<PassView>& passes, float exposure, int x0, int y, int w,
-                        const float* const pre[3], float* ex, float* lv, float* sum, float* cnt);
+                        const float* const pre[3], const unsigned char* feature_led, float* ex,
+                        float* lv, float* sum, float* cnt);
 // The spread's weights g[0..2R] (R = p.restore_radius(), g[R] the centre), exp(-d^2 / (2 sigma^2)).
 std::vector<float> restore_taps(const FilterParams& p);
 // 1 / sum_d g[R + d] over 0 <= x + d < n: the normalisation at x of a spread over [0, n).
@@ -379,7 +385,8 @@ void restore_finish_row(const std::vector<float>& g, float norm_y, const float* 
 // o = sum_rgb pre, each spread by sum_q G(q - p) v(q) / sum_q G(q - p) over the (2R + 1)^2
 // pixels q around p inside the image, in double precision; out = restore_share.
 void restore_reference(const FilterParams& p, int w, int h, const float* const mean_ldr[3],
-                       const float* const pre[3], float* const out[3]);
+                       const float* const pre[3], float* const out[3],
+                       const unsigned char* feature_led = nullptr);
 
 // Whether pixel q's colour variance vq joins pixel p's in p's smoothed variance, as 1 or 0 (tp,
 // tq: the compressed means; vp < 0: unknown, as 0): unless q's variance is larger and its mean
