@@ -116,7 +116,9 @@ struct FilterParams {
   // around (weights normalised over the pixels inside the image), and each pixel gets its share
   // in proportion to its output: out + out * spread(excess) / max(spread(out), kRestoreMinOut),
   // capped at 1, so the energy goes back onto what is lit there, not as a haze over the dark
-  // (docs/RESULTS.md, "Putting back the energy the filter took out"). 0: off.
+  // (docs/RESULTS.md, "Putting back the energy the filter took out"). Pixels that took the
+  // feature-led candidate (select) add no excess: that mean took none of the passes' energy out.
+  // 0: off.
   float restore_sigma = 8.0f;
   // Adaptive weights, the feature-led candidate (feature_candidate): the cross-bilateral filter of
   // the passes' mean colour by their features alone, with the paper's constants (ka, nmax, zmax)
@@ -306,7 +308,8 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
 // has two or more, or unshifted passes), adaptive_tile evaluates the above and feature_candidate
 // over the whole blocks of the image's kSelectRows x kSelectCols grid around out.region, and each
 // block takes the feature-led candidate where its SURE summed over the block is under p.select
-// times the above's (FilterParams::select); results still do not depend on the tiling.
+// times the above's (FilterParams::select; each pixel's variance its own); results still do not
+// depend on the tiling. out.feature_led, if set, gets 1 on the pixels of those blocks.
 
 // The feature-led candidate: the cross-bilateral filter of the passes' mean colour (finite
 // samples) by the passes' mean features alone, w = spatial(dx, dy) exp(-|a_p - a_q|^2 / ka)
