@@ -249,8 +249,8 @@ TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
   const auto passes = collect_inputs(small_passes());
   const std::vector<PassInput> two(passes.begin(), passes.begin() + 2);
   const char* files[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
-  // 8 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
-  for (const size_t budget : {size_t(8) << 20, size_t(64) << 20}) {
+  // 9 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
+  for (const size_t budget : {size_t(9) << 20, size_t(64) << 20}) {
     testutil::TempDir out, fresh;
     PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
     builder.sweep(two);

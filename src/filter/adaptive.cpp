@@ -2141,13 +2141,47 @@ void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3],
   double *ab = buf.data(), *na = ab + w, *v = na + w, *m = v + w, *ar = m + w, *sar = ar + w,
          *fr = sar + w, *sfr = fr + w, *ta = sfr + w, *tf = ta + 3 * w;
   std::vector<double> da(static_cast<size_t>(across)), df(static_cast<size_t>(across));
+  // The default as the restore stage will leave it (FilterParams::restore_sigma): each block's
+  // mean excess of the passes' mean over it, shared in proportion to it, A (1 + k), k = mean
+  // excess / max(mean level, kRestoreMinOut) over the block (the stage spreads it over 2 sigma
+  // around instead), so that F is compared with what the default's pixels will be.
+  std::vector<T> restored(p.restore_sigma > 0.0f ? 3 * size_t(ob.area()) : 0);
+  std::vector<double> gain(static_cast<size_t>(across) * size_t((ob.height() + BR - 1) / BR), 1.0);
+  const T* ad[3] = {a[0], a[1], a[2]};
+  if (!restored.empty()) {
+    for (int by = ob.y0; by < ob.y1; by += BR)
+      for (int k = 0; k < across; ++k) {
+        double ex = 0.0, lv = 0.0;
+        int npx = 0;
+        for (int y = by; y < std::min(ob.y1, by + BR); ++y)
+          for (int x = ob.x0 + k * BC; x < std::min(ob.x1, ob.x0 + (k + 1) * BC); ++x, ++npx)
+            for (int c = 0; c < 3; ++c) {
+              const size_t i = oi(x, y);
+              ex += double(restore_excess(mean[c][i], float(a[c][i])));
+              lv += double(a[c][i]);
+            }
+        gain[size_t((by - ob.y0) / BR) * across + size_t(k)] =
+            1.0 + (ex / npx) / std::max(lv / npx, double(FilterParams::kRestoreMinOut));
+      }
+    const size_t bn = size_t(ob.area());
+    for (int c = 0; c < 3; ++c) {
+      for (int y = ob.y0; y < ob.y1; ++y)
+        for (int x = ob.x0; x < ob.x1; ++x) {
+          const size_t i = oi(x, y);
+          const double g = gain[size_t((y - ob.y0) / BR) * across + size_t((x - ob.x0) / BC)];
+          restored[size_t(c) * bn + i] = T(std::min(1.0, double(a[c][i]) * g));
+        }
+      ad[c] = restored.data() + size_t(c) * bn;
+    }
+  }
   use.clear();
   for (int by = ob.y0; by < ob.y1; by += BR) {
     std::fill(da.begin(), da.end(), 0.0);
     std::fill(df.begin(), df.end(), 0.0);
+    const double* grow = gain.data() + size_t((by - ob.y0) / BR) * across;
     for (int y = by; y < std::min(ob.y1, by + BR); ++y) {
       for (int x = 0; x < w; ++x) {
-        sar[x] = double(sa[oi(ob.x0 + x, y)]);
+        sar[x] = double(sa[oi(ob.x0 + x, y)]) * grow[x / BC];
         sfr[x] = double(sf[oi(ob.x0 + x, y)]);
       }
       for (int c = 0; c < 3; ++c) {
@@ -2157,14 +2191,14 @@ void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3],
           for (int dx = -1; dx <= 1; ++dx) {
             const int xa = std::max(ob.x0, ob.x0 - dx), xb = std::min(ob.x1, ob.x1 - dx);
             if (xa < xb)
-              add_counted_row(xb - xa, a[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
+              add_counted_row(xb - xa, ad[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
                               na + (xa - ob.x0));
           }
         for (int x = 0; x < w; ++x) {
           const size_t i = oi(ob.x0 + x, y);
           v[x] = double(var[c][i]);
           m[x] = double(mean[c][i]);
-          ar[x] = double(a[c][i]);
+          ar[x] = double(ad[c][i]);
           fr[x] = double(fo[c][i]);
         }
         sure_row(w, v, ab, na, m, ar, sar, fr, sfr, ta + size_t(c) * w, tf + size_t(c) * w);
