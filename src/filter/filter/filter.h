@@ -308,8 +308,9 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
 // has two or more, or unshifted passes), adaptive_tile evaluates the above and feature_candidate
 // over the whole blocks of the image's kSelectRows x kSelectCols grid around out.region, and each
 // block takes the feature-led candidate where its SURE summed over the block is under p.select
-// times the above's (FilterParams::select; each pixel's variance its own); results still do not
-// depend on the tiling. out.feature_led, if set, gets 1 on the pixels of those blocks.
+// times the above's (FilterParams::select; each pixel's variance its own, the above as the
+// restore stage will scale it, per block); results still do not depend on the tiling.
+// out.feature_led, if set, gets 1 on the pixels of those blocks.
 
 // The feature-led candidate: the cross-bilateral filter of the passes' mean colour (finite
 // samples) by the passes' mean features alone, w = spatial(dx, dy) exp(-|a_p - a_q|^2 / ka)
