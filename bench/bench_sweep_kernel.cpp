@@ -131,13 +131,11 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
         return o;
       };
       ss::filter::average_tile(L->views, out(avg));
-      std::vector<unsigned char> led(size_t(tile.area()), 0);
       ss::filter::TileOut o = out(pre);
-      o.feature_led = led.data();
+      o.feature_led =
+          feature_led.data() + size_t(tile.y0 - image.y0) * W + size_t(tile.x0 - image.x0);
+      o.feature_led_stride = size_t(W);
       ss::filter::adaptive_tile(params, L->views, feat, image, o);
-      for (int y = tile.y0; y < tile.y1; ++y)
-        std::copy_n(led.data() + size_t(y - tile.y0) * tile.width(), tile.width(),
-                    feature_led.data() + size_t(y - image.y0) * W + size_t(tile.x0 - image.x0));
     });
     if (R > 0) restore(*L, params, pre, feature_led, g, norms, excess, level, ex_x, lv_x, fin);
     benchmark::DoNotOptimize(pre.data());

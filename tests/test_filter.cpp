@@ -1001,6 +1001,7 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
     on.tile.feature_led = led.data();
     dflt.tile.feature_led = led_off.data();
     ref.tile.feature_led = led_ref.data();
+    on.tile.feature_led_stride = dflt.tile.feature_led_stride = ref.tile.feature_led_stride = W;
     adaptive_tile(p, views, f, image, on.tile);
     adaptive_tile(off, views, f, image, dflt.tile);
     feature_candidate(p, views, f, image, feat.tile, nullptr);

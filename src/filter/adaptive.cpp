@@ -1982,9 +1982,6 @@ TileWork wide_tile(const FilterParams& p, const std::vector<PassView>& passes, F
 }  // namespace
 
 namespace {
-// Whether the passes' spread at a pixel is its noise alone, not its sub-pixel detail too (the
-// selection's SURE needs that variance): strata passes whose every cell has two or more (the
-// whole-pixel pass of an odd N aside), or unshifted passes.
 // The groups the selection pools the passes' noise over: the strata cells (the whole-pixel pass
 // of an odd N, in none, goes to `rest`), or all passes as one where there are no cells.
 struct NoiseCells {
@@ -2006,6 +2003,9 @@ NoiseCells noise_cells_of(const CellGroups& groups, const std::vector<PassView>&
   }
   return nc;
 }
+// Whether the passes' spread at a pixel is its noise alone, not its sub-pixel detail too (the
+// selection's SURE needs that variance): strata passes whose every cell has two or more (the
+// whole-pixel pass of an odd N aside), or unshifted passes.
 bool select_noise_known(const CellGroups& groups, const std::vector<PassView>& passes) {
   if (!groups.strata) return !groups.apart;
   const NoiseCells nc = noise_cells_of(groups, passes);
@@ -2086,6 +2086,25 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
       noise_out_row(n, sum, cnt, within, dof, mo, vo);
     }
 }
+
+// ldr_noise over region r in planes of its own, for select_blocks.
+struct LdrNoise {
+  std::vector<float> planes;
+  const float* mean[3] = {};
+  const float* var[3] = {};
+  LdrNoise(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
+           const Region& r)
+      : planes(6 * size_t(r.area())) {
+    const size_t n = size_t(r.area());
+    float* m[3] = {planes.data(), planes.data() + n, planes.data() + 2 * n};
+    float* v[3] = {planes.data() + 3 * n, planes.data() + 4 * n, planes.data() + 5 * n};
+    ldr_noise(passes, groups, exposure, r, m, v);
+    for (int c = 0; c < 3; ++c) {
+      mean[c] = m[c];
+      var[c] = v[c];
+    }
+  }
+};
 
 // Adds src[x] (as double) to s[x] and 1 to c[x] along a row (select_blocks' 3x3 sums).
 SHIFTSTACK_CLONES void add_counted_row(int n, const float* __restrict src, double* __restrict s,
@@ -2228,7 +2247,7 @@ void write_blocks(const Region& ob, const std::vector<char>& use, const TileOut&
       const TileOut& src = use[k] ? f : a;
       for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
       if (out.feature_led && use[k])
-        out.feature_led[size_t(y - o.y0) * size_t(o.width()) + size_t(x - o.x0)] = 1;
+        out.feature_led[size_t(y - o.y0) * out.feature_led_stride + size_t(x - o.x0)] = 1;
     }
 }
 
@@ -2387,16 +2406,11 @@ TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
   float* sf = planes.data() + 7 * bn;
   const TileWork work = wide_tile(p, passes, f, image, ta, SelfPlane{sa, size_t(w)});
   feature_candidate(p, passes, f, image, tf, sf);
-  std::vector<float> noise(6 * bn);
-  float* const mean[3] = {noise.data(), noise.data() + bn, noise.data() + 2 * bn};
-  float* const var[3] = {noise.data() + 3 * bn, noise.data() + 4 * bn, noise.data() + 5 * bn};
-  ldr_noise(passes, groups, p.exposure, ob, mean, var);
+  const LdrNoise noise(passes, groups, p.exposure, ob);
   const float* const a[3] = {ta.rgb[0], ta.rgb[1], ta.rgb[2]};
   const float* const fo[3] = {tf.rgb[0], tf.rgb[1], tf.rgb[2]};
-  const float* const cm[3] = {mean[0], mean[1], mean[2]};
-  const float* const cv[3] = {var[0], var[1], var[2]};
   std::vector<char> use;
-  select_blocks<float>(p, ob, a, sa, fo, sf, cm, cv, use);
+  select_blocks<float>(p, ob, a, sa, fo, sf, noise.mean, noise.var, use);
   write_blocks(ob, use, ta, tf, out);
   return work;
 }
@@ -3057,16 +3071,11 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
     a[i] = planes[i];
     fo[i] = planes[3 * bn + i];
   }
-  std::vector<float> noise(6 * bn);
-  float* const mean[3] = {noise.data(), noise.data() + bn, noise.data() + 2 * bn};
-  float* const var[3] = {noise.data() + 3 * bn, noise.data() + 4 * bn, noise.data() + 5 * bn};
-  ldr_noise(passes, groups, p.exposure, ob, mean, var);
+  const LdrNoise noise(passes, groups, p.exposure, ob);
   const double* const ap[3] = {a.data(), a.data() + bn, a.data() + 2 * bn};
   const double* const fp[3] = {fo.data(), fo.data() + bn, fo.data() + 2 * bn};
-  const float* const cm[3] = {mean[0], mean[1], mean[2]};
-  const float* const cv[3] = {var[0], var[1], var[2]};
   std::vector<char> use;
-  select_blocks<double>(p, ob, ap, sa.data(), fp, sf.data(), cm, cv, use);
+  select_blocks<double>(p, ob, ap, sa.data(), fp, sf.data(), noise.mean, noise.var, use);
   write_blocks(ob, use, ta, tf, out);
 }
 

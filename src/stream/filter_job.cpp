@@ -763,8 +763,12 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       pre.region = pre_lo.region = tile;
       pre.stride = pre_lo.stride = size_t(W);
       // which pixels took the feature-led candidate: the restore stage puts nothing back there
-      std::vector<unsigned char> feature_led(restore ? size_t(tile.area()) : 0, 0);
-      if (restore) pre.feature_led = feature_led.data();
+      const bool marks = restore && params_.select > 0.0f;
+      std::vector<unsigned char> feature_led(marks ? size_t(tile.area()) : 0, 0);
+      if (marks) {
+        pre.feature_led = feature_led.data();
+        pre.feature_led_stride = size_t(tile.width());
+      }
       const filter::TileOut avg = band_out(out.average, 0);
       for (int c = 0; c < 3; ++c)
         for (int y = tile.y0; y < tile.y1; ++y) std::fill_n(pre_lo.row(c, y), tile.width(), 0.0f);
@@ -864,7 +868,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
         for (int y = tile.y0; y < tile.y1; ++y) {
           const float* o[3] = {pre.row(0, y), pre.row(1, y), pre.row(2, y)};
           filter::restore_inputs_row(
-              views, E, tile.x0, y, tw, o, feature_led.data() + size_t(y - tile.y0) * size_t(tw),
+              views, E, tile.x0, y, tw, o,
+              marks ? feature_led.data() + size_t(y - tile.y0) * size_t(tw) : nullptr,
               stage.excess_row(y) + dx, stage.level_row(y) + dx, sum.data(), cnt.data());
         }
       }

@@ -198,13 +198,14 @@ struct PassView {
 };
 
 // Output of one tile: 3 colour planes, row-major over `region`, `stride` floats per row.
-// feature_led (optional, `region.width()` bytes per row): adaptive_tile sets 1 on each pixel
+// feature_led (optional, `feature_led_stride` bytes per row): adaptive_tile sets 1 on each pixel
 // whose output is the feature-led candidate's (the selection), leaves the others as they are.
 struct TileOut {
   Region region;
   float* rgb[3] = {};
   size_t stride = 0;
   unsigned char* feature_led = nullptr;
+  size_t feature_led_stride = 0;
   float* row(int c, int y) const { return rgb[c] + size_t(y - region.y0) * stride; }
 };
 
