@@ -1023,6 +1023,54 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
   }
 }
 
+TEST(AdaptiveKernel, SelectionKeepsTheDefaultWhereTheFeaturesCarryTheNoise) {
+  // A wall (0.2, depth 10) that each pass's pixel sees through a speck in front (0.8, depth 5)
+  // one time in four, at random: the depth is as noisy as the colour and follows it (a partly
+  // covered edge, what is seen through glass). The feature-led filter averages the pixels whose
+  // passes saw the same specks, so it keeps the noise; its weight on the pixel alone would call
+  // that averaging, and SURE would take it. Every block keeps the default's output.
+  const int W = 140, H = 16, K = 4;
+  const Region image = Region::of_size(W, H);
+  const Features f{false, false, true};
+  std::mt19937 rng(8);
+  std::bernoulli_distribution speck(0.25);
+  std::normal_distribution<float> noise(0.0f, 0.01f);
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const bool hit = speck(rng);
+        const float v = (hit ? 0.8f : 0.2f) + noise(rng);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+        img.at(Channel::Z, x, y) = hit ? 5.0f : 10.0f;
+      }
+    imgs.push_back(std::move(img));
+  }
+  const std::vector<float> truth(size_t(image.area()), 0.2f + 0.25f * 0.6f);
+  auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+  FilterParams p, off;
+  p.wide_radius = off.wide_radius = 0;
+  p.k_colour = off.k_colour = 1e3f;  // as where the features tell the edges (above)
+  off.select = 0.0f;
+  Out on(image), dflt(image), feat(image), ref(image);
+  std::vector<unsigned char> led(size_t(image.area()), 2), led_ref(led);
+  on.tile.feature_led = led.data();
+  ref.tile.feature_led = led_ref.data();
+  on.tile.feature_led_stride = ref.tile.feature_led_stride = W;
+  adaptive_tile(p, views, f, image, on.tile);
+  adaptive_tile(off, views, f, image, dflt.tile);
+  feature_candidate(p, views, f, image, feat.tile, nullptr);
+  adaptive_tile_reference(p, views, f, image, ref.tile);
+  EXPECT_LE(max_rel_diff(on, ref), 2e-4f);
+  for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], dflt.p[c]);
+  for (size_t i = 0; i < led.size(); ++i) {
+    ASSERT_EQ(led[i], 2) << i;
+    ASSERT_EQ(led_ref[i], 2) << i;
+  }
+  EXPECT_LT(mse_against(dflt, truth), 0.75 * mse_against(feat, truth));
+}
+
 TEST(AdaptiveKernel, SelectionIsOffWhereThePassesSpreadHoldsTheirDetail) {
   // Shifted whole-pixel passes (their spread holds the pixel's detail) and strata passes whose
   // cells do not all have two: the variance SURE needs is not known, so the default's output.

@@ -26,6 +26,7 @@ namespace shiftstack::filter {
 using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
+using detail::kFeatNoiseRowScratch;
 using detail::kMaxWeightBytes;
 using detail::kNoiseRowScratch;
 using detail::kSelectRowScratch;
@@ -2386,6 +2387,141 @@ void feature_candidate(const FilterParams& p, const std::vector<PassView>& passe
 }
 
 namespace {
+// Along a row, each value's difference from the cell's first pass (0 where equal, so that equal
+// infinities add nothing) into s1 and its square into s2.
+SHIFTSTACK_CLONES void dev_sum_row(int n, const float* __restrict v, const float* __restrict v0,
+                                   double* __restrict s1, double* __restrict s2) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double d = v[x] == v0[x] ? 0.0 : double(v[x]) - double(v0[x]);
+    s1[x] += d;
+    s2[x] += d * d;
+  }
+}
+// A cell's sum of squared deviations from its mean (m passes) added to acc along a row.
+SHIFTSTACK_CLONES void dev_within_row(int n, double inv_m, const double* __restrict s1,
+                                      const double* __restrict s2, double* __restrict acc) {
+  for (int x = 0; x < n; ++x)  // [vectorised]
+    acc[x] += s2[x] - s1[x] * s1[x] * inv_m;
+}
+// Adds a pass's row to s (as double).
+SHIFTSTACK_CLONES void add_double_row(int n, const float* __restrict v, double* __restrict s) {
+  for (int x = 0; x < n; ++x) s[x] += double(v[x]);  // [vectorised]
+}
+
+// The feature terms that two pixels of one surface expect from their features' noise alone, from
+// the pooled within-cell variances of the passes' features, each of their mean (over all K
+// passes): g = exp(-2 sum va / ka) max(0, 1 - sqrt(2 sum vn) / nmax) max(0, 1 - sqrt(2 vz) /
+// |mean z| / zmax) (the terms of features left out, and the depth's where vz is 0: 1). Per
+// pixel along a row, from the groups' sums of squared deviations (a, nn, z: times scale, the
+// variance of the mean) and the passes' depth sum (mz: times inv_k); self set to 1 where g is
+// under FilterParams::kFeatureNoiseMin or not a number. The albedo's exp is exp_neg (float).
+SHIFTSTACK_CLONES void feature_noise_row(int n, const bool on[3], double inv_ka, double inv_nmax,
+                                         double inv_zmax, double scale, double inv_k,
+                                         const double* __restrict a, const double* __restrict nn,
+                                         const double* __restrict z, const double* __restrict mz,
+                                         float* __restrict self) {
+  const double t = double(FilterParams::kFeatureNoiseMin);
+  const double ua = on[0] ? 2.0 * scale * inv_ka : 0.0, un = on[1] ? 1.0 : 0.0,
+               uz = on[2] ? 1.0 : 0.0;
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double vn = 2.0 * scale * nn[x], vz = 2.0 * scale * z[x];
+    const double tn = 1.0 - un * std::sqrt(vn) * inv_nmax;
+    const double tz = 1.0 - uz * std::sqrt(vz) / std::fabs(mz[x] * inv_k) * inv_zmax;
+    const double g = double(exp_neg(clamp_arg(float(ua * a[x])))) * (tn > 0.0 ? tn : 0.0) *
+                     (z[x] == 0.0 ? 1.0 : (tz > 0.0 ? tz : 0.0));
+    // NaN: a NaN argument is clamped to 87 (g ~ 0), a NaN term fails the comparison
+    self[x] = g >= t && vn == vn && vz == vz ? self[x] : 1.0f;
+  }
+}
+
+// feature_noise_row's g for one pixel, in double (the references').
+double feature_noise_term(const FilterParams& p, const bool on[3], double va, double vn, double vz,
+                          double mz) {
+  double g = 1.0;
+  if (on[0]) g *= std::exp(-2.0 * va / p.ka);
+  if (on[1]) g *= std::max(0.0, 1.0 - std::sqrt(2.0 * vn) / p.nmax);
+  if (on[2] && vz != 0.0) g *= std::max(0.0, 1.0 - std::sqrt(2.0 * vz) / std::fabs(mz) / p.zmax);
+  return std::isnan(va + vn + vz) ? std::numeric_limits<double>::quiet_NaN() : g;
+}
+
+// Where a pixel's features are noisy at the feature-led candidate's scale (feature_noise_term
+// under FilterParams::kFeatureNoiseMin, or NaN), that candidate's weights follow the pixel's noise
+// (its features carry it), so its weight on the pixel's own samples understates how much of the
+// noise it keeps: self (the plane of ob) is set to 1 there.
+void feature_noise_self(const FilterParams& p, const std::vector<PassView>& passes,
+                        const CellGroups& groups, Features f, const Region& ob, float* self) {
+  const NoiseCells nc = noise_cells_of(groups, passes);
+  const bool on[3] = {f.albedo, f.normal, f.depth};
+  double dof = 0.0;
+  for (const std::vector<int>& m : nc.cells) dof += double(m.size()) - 1.0;
+  if (!(dof > 0.0) || !(on[0] || on[1] || on[2]) || ob.empty()) return;
+  const int n = ob.width();
+  const double K = double(passes.size()), scale = 1.0 / (dof * K);
+  std::vector<double> rows(kFeatNoiseRowScratch * size_t(n));
+  double *s1 = rows.data(), *s2 = s1 + n, *acc = s2 + n;  // acc: albedo, normal, depth, mean z
+  for (int y = ob.y0; y < ob.y1; ++y) {
+    std::fill(acc, acc + 4 * size_t(n), 0.0);
+    for (int c = 0; c < kNumFeat; ++c) {
+      if (!on[group_of(c)]) continue;
+      const Channel ch = feature_channel(c);
+      double* to = acc + size_t(group_of(c)) * n;
+      for (const std::vector<int>& m : nc.cells) {
+        std::fill(s1, s1 + 2 * size_t(n), 0.0);
+        const PassView& v0 = passes[size_t(m[0])];
+        const float* r0 = v0.row(ch, y) + (ob.x0 - v0.x_origin);
+        for (size_t k = 1; k < m.size(); ++k) {
+          const PassView& v = passes[size_t(m[k])];
+          dev_sum_row(n, v.row(ch, y) + (ob.x0 - v.x_origin), r0, s1, s2);
+        }
+        dev_within_row(n, 1.0 / double(m.size()), s1, s2, to);
+      }
+      if (c == 6)
+        for (const PassView& v : passes)
+          add_double_row(n, v.row(ch, y) + (ob.x0 - v.x_origin), acc + 3 * size_t(n));
+    }
+    feature_noise_row(n, on, 1.0 / double(p.ka), 1.0 / double(p.nmax), 1.0 / double(p.zmax), scale,
+                      1.0 / K, acc, acc + n, acc + 2 * size_t(n), acc + 3 * size_t(n),
+                      self + size_t(y - ob.y0) * n);
+  }
+}
+
+// feature_noise_self in double, one pixel at a time, for the references.
+void feature_noise_self_reference(const FilterParams& p, const std::vector<PassView>& passes,
+                                  const CellGroups& groups, Features f, const Region& ob,
+                                  double* self) {
+  const NoiseCells nc = noise_cells_of(groups, passes);
+  const bool on[3] = {f.albedo, f.normal, f.depth};
+  double dof = 0.0;
+  for (const std::vector<int>& m : nc.cells) dof += double(m.size()) - 1.0;
+  if (!(dof > 0.0) || !(on[0] || on[1] || on[2])) return;
+  const double K = double(passes.size());
+  for (int y = ob.y0; y < ob.y1; ++y)
+    for (int x = ob.x0; x < ob.x1; ++x) {
+      double v[3] = {0, 0, 0}, mz = 0;  // per group: the sum of the channels' within-cell squares
+      for (int c = 0; c < kNumFeat; ++c) {
+        if (!on[group_of(c)]) continue;
+        const Channel ch = feature_channel(c);
+        for (const std::vector<int>& m : nc.cells) {
+          const double v0 = passes[size_t(m[0])].at(ch, x, y);
+          double s1 = 0, s2 = 0;
+          for (size_t k = 1; k < m.size(); ++k) {
+            const double a = passes[size_t(m[k])].at(ch, x, y);
+            const double d = a == v0 ? 0.0 : a - v0;
+            s1 += d;
+            s2 += d * d;
+          }
+          v[group_of(c)] += s2 - s1 * s1 / double(m.size());
+        }
+        if (c == 6)
+          for (const PassView& pv : passes) mz += pv.at(ch, x, y);
+      }
+      const double g =
+          feature_noise_term(p, on, v[0] / (dof * K), v[1] / (dof * K), v[2] / (dof * K), mz / K);
+      if (!(g >= double(FilterParams::kFeatureNoiseMin)))
+        self[size_t(y - ob.y0) * ob.width() + size_t(x - ob.x0)] = 1.0;
+    }
+}
+
 // adaptive_tile with the selection (select_noise_known): the default and the feature-led
 // candidate over the whole blocks around the tile, each block's choice by select_blocks.
 TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
@@ -2406,6 +2542,7 @@ TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
   float* sf = planes.data() + 7 * bn;
   const TileWork work = wide_tile(p, passes, f, image, ta, SelfPlane{sa, size_t(w)});
   feature_candidate(p, passes, f, image, tf, sf);
+  feature_noise_self(p, passes, groups, f, ob, sf);
   const LdrNoise noise(passes, groups, p.exposure, ob);
   const float* const a[3] = {ta.rgb[0], ta.rgb[1], ta.rgb[2]};
   const float* const fo[3] = {tf.rgb[0], tf.rgb[1], tf.rgb[2]};
@@ -3066,6 +3203,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   std::vector<double> sa, sf(bn);
   wide_reference(p, passes, f, image, ta, &sa);
   feature_candidate_reference(p, passes, f, image, tf, sf.data());
+  feature_noise_self_reference(p, passes, groups, f, ob, sf.data());
   std::vector<double> a(3 * bn), fo(3 * bn);
   for (size_t i = 0; i < 3 * bn; ++i) {
     a[i] = planes[i];

@@ -73,14 +73,16 @@ size_t kernel_scratch_bytes(const FilterParams& p, Mode m, int passes, int w, in
       (m == Mode::Progressive || m == Mode::Full)) {
     // the selection: both candidates' planes and weights on themselves, the LDR mean and variance
     // over the tile, the default as the restore stage will leave it, the feature-led candidate's
-    // means over its window and rows, the rows of select_blocks and ldr_noise (doubles) and the
-    // blocks' sums and gains
+    // means over its window and rows, the rows of select_blocks, ldr_noise and feature_noise_self
+    // (doubles) and the blocks' sums and gains
     const size_t tn = size_t(w) * size_t(h),
                  win = size_t(w + 2 * p.radius) * size_t(h + 2 * p.radius);
     const size_t blocks =
         size_t(w / FilterParams::kSelectCols + 1) * size_t(h / FilterParams::kSelectRows + 1);
     b += (8 * tn + 6 * tn + 3 * tn + 10 * win + 7 * size_t(w)) * sizeof(float) +
-         ((detail::kSelectRowScratch + detail::kNoiseRowScratch) * size_t(w) + 3 * blocks) *
+         ((detail::kSelectRowScratch + detail::kNoiseRowScratch + detail::kFeatNoiseRowScratch) *
+              size_t(w) +
+          3 * blocks) *
              sizeof(double);
   }
   return b;

@@ -129,8 +129,9 @@ inline double spatial_weight(const FilterParams& p, double dx, double dy) {
 // Largest block of per-offset weights one adaptive_tile call keeps (bigger regions are split).
 inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 // Rows of doubles (tile width each) of the selection's per-row scratch (select_blocks: the 3x3
-// sums and counts, the row's inputs, the two candidates' terms per channel) and of ldr_noise's.
-inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7;
+// sums and counts, the row's inputs, the two candidates' terms per channel), of ldr_noise's and
+// of feature_noise_self's (a cell's sums, the groups' variances and the mean depth).
+inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoiseRowScratch = 6;
 
 // True if every channel of group g has one value (the same bits up to the sign of zero) over
 // `win` in every pass; false for NaN, and with `finite` for infinities too.

@@ -129,9 +129,14 @@ struct FilterParams {
   // weight on the pixel's own samples times their variance of the mean, relative, summed over the
   // block) is under `select` times the default's. On a scene whose edges the geometry tells (thin
   // wires) the features alone do better; elsewhere the colour terms (docs/RESULTS.md, "The
-  // feature-led candidate"). 0: off.
+  // feature-led candidate"). Where a pixel's features are themselves noisy at that filter's
+  // scale (the feature terms two pixels of one surface expect from the noise of their features'
+  // means alone under kFeatureNoiseMin: a partly covered edge, what is seen through glass), its
+  // weights follow the noise, and its SURE counts its weight on the pixel as 1 (docs/RESULTS.md,
+  // "Features that carry the noise"). 0: off.
   float select = 0.8f;
   static constexpr int kSelectRows = 8, kSelectCols = 128;
+  static constexpr float kFeatureNoiseMin = 0.1f;
   static constexpr float kRestoreRatio = 3.0f;
   static constexpr float kRestoreFloor = 0.02f;
   static constexpr float kRestoreMinOut = 3e-4f;
