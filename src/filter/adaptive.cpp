@@ -2397,11 +2397,14 @@ SHIFTSTACK_CLONES void dev_sum_row(int n, const float* __restrict v, const float
     s2[x] += d * d;
   }
 }
-// A cell's sum of squared deviations from its mean (m passes) added to acc along a row.
+// A cell's sum of squared deviations from its mean (m passes) added to acc along a row (one
+// rounded under 0 as 0; NaN kept).
 SHIFTSTACK_CLONES void dev_within_row(int n, double inv_m, const double* __restrict s1,
                                       const double* __restrict s2, double* __restrict acc) {
-  for (int x = 0; x < n; ++x)  // [vectorised]
-    acc[x] += s2[x] - s1[x] * s1[x] * inv_m;
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double w = s2[x] - s1[x] * s1[x] * inv_m;
+    acc[x] += w < 0.0 ? 0.0 : w;
+  }
 }
 // Adds a pass's row to s (as double).
 SHIFTSTACK_CLONES void add_double_row(int n, const float* __restrict v, double* __restrict s) {
@@ -2510,7 +2513,8 @@ void feature_noise_self_reference(const FilterParams& p, const std::vector<PassV
             s1 += d;
             s2 += d * d;
           }
-          v[group_of(c)] += s2 - s1 * s1 / double(m.size());
+          const double wc = s2 - s1 * s1 / double(m.size());
+          v[group_of(c)] += wc < 0.0 ? 0.0 : wc;
         }
         if (c == 6)
           for (const PassView& pv : passes) mz += pv.at(ch, x, y);
