@@ -766,6 +766,49 @@ TEST(AdaptiveKernel, StrataCellsMatchReference) {
       }
 }
 
+TEST(AdaptiveKernel, FirstRoundKeepsALineOneCellSeesAndTheBitsDoNotDependOnTiles) {
+  // Two strata passes of four, one per cell: their spread is the pixel's noise and the detail
+  // between the cells at once. A thin line (column 20) that one cell sees (0.9) and the other
+  // does not (the wall, 0.3): its spread continues down the column, so it is detail, and the
+  // line keeps its mean (0.6) while its neighbours stay the wall's; a lone bright sample (one
+  // pass, (8, 6)) continues along no line and keeps its variance.
+  const int W = 40, H = 24, K = 2;
+  std::mt19937 rng(12);
+  std::normal_distribution<float> noise(0.0f, 0.01f);
+  auto imgs = grey_passes(K, W, H, [&](int j, int x, int y) {
+    if (x == 20) return (j == 0 ? 0.9f : 0.3f) + noise(rng);
+    if (j == 1 && x == 8 && y == 6) return 0.95f;
+    return 0.3f + noise(rng);
+  });
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 4, 0));
+  auto views = views_of(imgs, cells);
+  FilterParams p;
+  p.wide_radius = 0;
+  const Features none{false, false, false};
+  const Region image = Region::of_size(W, H);
+  Out whole(image), ref(image);
+  adaptive_tile(p, views, none, image, whole.tile);
+  adaptive_tile_reference(p, views, none, image, ref.tile);
+  EXPECT_LE(max_rel_diff(whole, ref), 2e-4f);
+  for (int y = 3; y < H - 3; ++y) {
+    EXPECT_NEAR(whole.p[1][size_t(y) * W + 20], 0.6f, 0.05f) << y;
+    EXPECT_NEAR(whole.p[1][size_t(y) * W + 19], 0.3f, 0.03f) << y;
+    EXPECT_NEAR(whole.p[1][size_t(y) * W + 21], 0.3f, 0.03f) << y;
+  }
+  EXPECT_LT(whole.p[1][size_t(6) * W + 8], 0.5f);  // the lone sample: weighed as noise
+  for (int ts : {1, 5, 16}) {
+    Out tiled(image);
+    for (const Region& t : tile_grid(W, H, ts)) {
+      TileOut o = tiled.tile;
+      o.region = t;
+      for (int c = 0; c < 3; ++c) o.rgb[c] = tiled.p[c].data() + t.y0 * W + t.x0;
+      adaptive_tile(p, views, none, image, o);
+    }
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(tiled.p[c], whole.p[c]) << ts;
+  }
+}
+
 TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees) {
   // Four passes in two cells (0, 2 and 1, 3). Left half: the cells see different values (a
   // bright detail covering cell 0: 1.5 in both its passes, 0.1 in cell 1's), without noise;

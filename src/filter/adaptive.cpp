@@ -26,6 +26,7 @@ namespace shiftstack::filter {
 using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
+using detail::kDetailRadius;
 using detail::kFeatNoiseRowScratch;
 using detail::kMaxWeightBytes;
 using detail::kNoiseRowScratch;
@@ -553,6 +554,82 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
     const float in = known * shares_variance(tp[x], vp[x], tq[x], v);
     sum[x] += in * (v > 0.0f ? v : 0.0f);
     cnt[x] += in;
+  }
+}
+
+// The first round's detail (strata passes, no cell with two: the passes' spread at a pixel is its
+// noise and the detail between the cells at once). Where a pixel's spread continues along a line
+// (the pass farthest from the mean is off it by the same sign and at least kDetailAlong of that
+// on both sides of the pixel, along a row, a column or a diagonal), is over kDetailRatio times
+// the median of the known variances over the (2 kDetailRadius + 1)^2 pixels around (inside the
+// image), and every pass is within the display range there (exposure x value <= 1: a light's
+// edge must keep its energy), the spread is an edge the shifts moved, not noise: the pixel's
+// variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
+// line"). A lone outlier (a firefly) continues along no line and keeps its variance.
+constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
+bool first_round_detail_on(const CellGroups& groups, int K) {
+  return groups.strata && !groups.on() && K >= 2;
+}
+// The rule for one pixel (x, y) of channel c: the new variance, or v(x, y) unchanged. value(j,
+// x, y): pass j's sample; mean(x, y) and var(x, y) (< 0: unknown) the statistics' (both known
+// within kDetailRadius of the pixel inside the image).
+template <class Value, class Mean, class Var>
+double first_round_detail_at(int x, int y, int K, double exposure, const Region& image,
+                             const Value& value, const Mean& mean, const Var& var) {
+  const double vp = var(x, y);
+  if (!(vp > 0.0)) return vp;
+  int jb = -1;
+  double eb = -1.0;
+  for (int j = 0; j < K; ++j) {
+    const double a = value(j, x, y);
+    if (!(a * exposure <= 1.0)) return vp;  // outside the display range, or not finite
+    const double e = std::fabs(a - mean(x, y));
+    if (e > eb) {
+      eb = e;
+      jb = j;
+    }
+  }
+  const double ep = value(jb, x, y) - mean(x, y);
+  bool along = false;
+  const int U[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
+  for (const auto& u : U) {
+    const int x1 = x + u[0], y1 = y + u[1], x2 = x - u[0], y2 = y - u[1];
+    if (!image.contains(x1, y1) || !image.contains(x2, y2)) continue;
+    const double e1 = value(jb, x1, y1) - mean(x1, y1), e2 = value(jb, x2, y2) - mean(x2, y2);
+    along =
+        along || (e1 * ep > 0.0 && e2 * ep > 0.0 && std::fabs(e1) >= kDetailAlong * std::fabs(ep) &&
+                  std::fabs(e2) >= kDetailAlong * std::fabs(ep));
+  }
+  if (!along) return vp;
+  double nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
+  int k = 0;
+  for (int dy = -kDetailRadius; dy <= kDetailRadius; ++dy)
+    for (int dx = -kDetailRadius; dx <= kDetailRadius; ++dx)
+      if (image.contains(x + dx, y + dy)) {
+        const double q = var(x + dx, y + dy);
+        if (q >= 0.0) nb[k++] = q;
+      }
+  std::nth_element(nb, nb + k / 2, nb + k);
+  const double med = nb[k / 2];  // k >= 1: the pixel itself
+  return vp > kDetailRatio * med ? med : vp;
+}
+
+// first_round_detail_at over the pixels of `inner` (s.win holds them grown by kDetailRadius,
+// where the image goes on), every channel; the variances read are the ones compute_stats wrote.
+void first_round_detail(const std::vector<PassView>& passes, float exposure, const Region& inner,
+                        const Region& image, Stats& s) {
+  const int K = int(passes.size());
+  for (int c = 0; c < 3; ++c) {
+    const Channel ch = channel_at(c);
+    const Scratch<float>& m = s.m[c];
+    std::vector<float> v(s.v[c].begin(), s.v[c].end());  // the rule's input
+    auto value = [&](int j, int x, int y) { return double(passes[size_t(j)].at(ch, x, y)); };
+    auto mean = [&](int x, int y) { return double(m[s.idx(x, y)]); };
+    auto var = [&](int x, int y) { return double(v[s.idx(x, y)]); };
+    for (int y = inner.y0; y < inner.y1; ++y)
+      for (int x = inner.x0; x < inner.x1; ++x)
+        s.v[c][s.idx(x, y)] =
+            float(first_round_detail_at(x, y, K, double(exposure), image, value, mean, var));
   }
 }
 
@@ -1439,8 +1516,11 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // Statistics: raw over the window grown by patch + 1, smoothed variance over it grown by patch.
   const CellGroups groups = cell_groups_of(passes);  // the stats' pooling and the fold's weights
   Stats st;
-  st.reset(o.expand(R + F + 1).intersect(image), f);
+  const bool detail = first_round_detail_on(groups, K);
+  st.reset(o.expand(R + F + 1 + (detail ? kDetailRadius : 0)).intersect(image), f);
   compute_stats(passes, groups, p.exposure, depth_fit, st);
+  if (detail)
+    first_round_detail(passes, p.exposure, o.expand(R + F + 1).intersect(image), image, st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
 
@@ -2805,9 +2885,10 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
     double m[3] = {0, 0, 0}, t[3] = {0, 0, 0}, v[3] = {-1, -1, -1};
     double fm[kNumFeat] = {}, fv[3] = {};
   };
-  const Region reg = region.expand(R + F + 1).intersect(image);
   const bool on[3] = {f.albedo, f.normal, f.depth};
   const CellGroups groups = cell_groups_of(passes);
+  const bool detail = first_round_detail_on(groups, K);
+  const Region reg = region.expand(R + F + 1 + (detail ? kDetailRadius : 0)).intersect(image);
   const bool fit = depth_fit_on(groups, K, f.depth);
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
@@ -2907,6 +2988,26 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         s.fv[group_of(i)] += std::isfinite(v) ? v : 0.0;
       }
     }
+  if (detail) {  // the first round's detail (first_round_detail), from the variances as computed
+    const Region inner = region.expand(R + F + 1).intersect(image);
+    std::vector<double> nv(3 * size_t(inner.area()));
+    for (int c = 0; c < 3; ++c) {
+      auto value = [&](int j, int x, int y) {
+        return double(passes[size_t(j)].at(channel_at(c), x, y));
+      };
+      auto mean = [&](int x, int y) { return at(x, y).m[c]; };
+      auto var = [&](int x, int y) { return at(x, y).v[c]; };
+      for (int y = inner.y0; y < inner.y1; ++y)
+        for (int x = inner.x0; x < inner.x1; ++x)
+          nv[size_t(c) * inner.area() + size_t(y - inner.y0) * inner.width() +
+             size_t(x - inner.x0)] = first_round_detail_at(x, y, K, E, image, value, mean, var);
+    }
+    for (int c = 0; c < 3; ++c)
+      for (int y = inner.y0; y < inner.y1; ++y)
+        for (int x = inner.x0; x < inner.x1; ++x)
+          at(x, y).v[c] = nv[size_t(c) * inner.area() + size_t(y - inner.y0) * inner.width() +
+                             size_t(x - inner.x0)];
+  }
   auto smoothed = [&](int x, int y, int c) {
     double sum = 0;
     int n = 0;
