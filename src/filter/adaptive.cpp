@@ -614,22 +614,118 @@ double first_round_detail_at(int x, int y, int K, double exposure, const Region&
   return vp > kDetailRatio * med ? med : vp;
 }
 
+// first_round_detail's tests along a row for one pass (rows of y - 1, y, y + 1 of its samples
+// and of the mean, each at the row's first pixel, with one pixel on either side): every pass
+// within the display range (ok), and of the passes so far the one farthest from the mean (best:
+// its distance) continues along a line (along).
+SHIFTSTACK_CLONES void detail_pass_row(int n, float exposure, const float* __restrict ru,
+                                       const float* __restrict r0, const float* __restrict rd,
+                                       const float* __restrict mu, const float* __restrict m0,
+                                       const float* __restrict md, float* __restrict ok,
+                                       float* __restrict best, float* __restrict along) {
+  const float h = float(kDetailAlong);
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a = r0[x];
+    const float ep = a - m0[x], ae = std::fabs(ep), lim = h * ae;
+    // the deviations on both sides along a row, a column and the two diagonals, each side's test
+    // as a 0/1 factor (bitwise, so the loop has no branch)
+    auto side = [&](float e) { return (e * ep > 0.0f) & (std::fabs(e) >= lim); };
+    const bool l1 = side(r0[x + 1] - m0[x + 1]) & side(r0[x - 1] - m0[x - 1]);
+    const bool l2 = side(rd[x] - md[x]) & side(ru[x] - mu[x]);
+    const bool l3 = side(rd[x + 1] - md[x + 1]) & side(ru[x - 1] - mu[x - 1]);
+    const bool l4 = side(ru[x + 1] - mu[x + 1]) & side(rd[x - 1] - md[x - 1]);
+    const float l = (l1 | l2 | l3 | l4) ? 1.0f : 0.0f;
+    const bool farther = ae > best[x];
+    ok[x] = a * exposure <= 1.0f ? ok[x] : 0.0f;  // NaN: not ok
+    along[x] = farther ? l : along[x];
+    best[x] = farther ? ae : best[x];
+  }
+}
+// Counts along a row the known variances of one neighbour row (vq, at the offset) and those of
+// them under a quarter of the pixel's (vp): first_round_detail's median test.
+SHIFTSTACK_CLONES void detail_count_row(int n, const float* __restrict vp,
+                                        const float* __restrict vq, float* __restrict known,
+                                        float* __restrict below) {
+  const float r = float(1.0 / kDetailRatio);
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float q = vq[x];
+    known[x] += q >= 0.0f ? 1.0f : 0.0f;
+    below[x] += (q >= 0.0f) & (q < vp[x] * r) ? 1.0f : 0.0f;
+  }
+}
+// The pixels that take the median (1, else 0, into ok): a known variance, every pass within the
+// display range, the spread along a line, and more than half of the known variances around
+// under vp / kDetailRatio (then their median, nb[k / 2] of k, is under it).
+SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
+                                       const float* __restrict along, const float* __restrict known,
+                                       const float* __restrict below, float* __restrict ok) {
+  for (int x = 0; x < n; ++x)  // [vectorised]
+    ok[x] = (vp[x] > 0.0f) & (ok[x] > 0.0f) & (along[x] > 0.0f) & (2.0f * below[x] > known[x])
+                ? 1.0f
+                : 0.0f;
+}
+
 // first_round_detail_at over the pixels of `inner` (s.win holds them grown by kDetailRadius,
-// where the image goes on), every channel; the variances read are the ones compute_stats wrote.
+// where the image goes on), every channel, from the variances compute_stats wrote: the pixels
+// kDetailRadius or more inside the image by row loops in float (the tests for every pixel, the
+// median only where they pass: vp > 4 med where more than half of the known variances around
+// are under vp / 4), the rest one by one.
 void first_round_detail(const std::vector<PassView>& passes, float exposure, const Region& inner,
                         const Region& image, Stats& s) {
-  const int K = int(passes.size());
+  const int K = int(passes.size()), D = kDetailRadius;
+  const Region core{std::max(inner.x0, image.x0 + D), std::max(inner.y0, image.y0 + D),
+                    std::min(inner.x1, image.x1 - D), std::min(inner.y1, image.y1 - D)};
+  const int n = std::max(0, core.width());
+  std::vector<float> rows(5 * size_t(n));
+  float *ok = rows.data(), *best = ok + n, *along = best + n, *known = along + n,
+        *below = known + n;
+  std::vector<std::pair<size_t, float>> set;  // the new variances, written after the channel's
   for (int c = 0; c < 3; ++c) {
     const Channel ch = channel_at(c);
     const Scratch<float>& m = s.m[c];
-    std::vector<float> v(s.v[c].begin(), s.v[c].end());  // the rule's input
+    const Scratch<float>& v = s.v[c];  // the rule's input until `set` is written
     auto value = [&](int j, int x, int y) { return double(passes[size_t(j)].at(ch, x, y)); };
     auto mean = [&](int x, int y) { return double(m[s.idx(x, y)]); };
     auto var = [&](int x, int y) { return double(v[s.idx(x, y)]); };
-    for (int y = inner.y0; y < inner.y1; ++y)
-      for (int x = inner.x0; x < inner.x1; ++x)
-        s.v[c][s.idx(x, y)] =
-            float(first_round_detail_at(x, y, K, double(exposure), image, value, mean, var));
+    set.clear();
+    for (int y = inner.y0; y < inner.y1; ++y) {
+      const bool rowed = n > 0 && y >= core.y0 && y < core.y1;
+      for (int x = inner.x0; x < inner.x1; ++x) {
+        if (rowed && x == core.x0) x = core.x1;  // the core's pixels: below
+        if (x >= inner.x1) break;
+        const double nv = first_round_detail_at(x, y, K, double(exposure), image, value, mean, var);
+        if (nv != var(x, y)) set.emplace_back(s.idx(x, y), float(nv));
+      }
+      if (!rowed) continue;
+      std::fill(ok, ok + n, 1.0f);
+      std::fill(best, best + 2 * size_t(n), -1.0f);  // best, along (along: -1 until a pass)
+      auto mrow = [&](int yy) { return m.data() + s.idx(core.x0, yy); };
+      for (int j = 0; j < K; ++j) {
+        const PassView& pv = passes[size_t(j)];
+        auto prow = [&](int yy) { return pv.row(ch, yy) + (core.x0 - pv.x_origin); };
+        detail_pass_row(n, exposure, prow(y - 1), prow(y), prow(y + 1), mrow(y - 1), mrow(y),
+                        mrow(y + 1), ok, best, along);
+      }
+      std::fill(known, known + 2 * size_t(n), 0.0f);
+      const float* vp = v.data() + s.idx(core.x0, y);
+      for (int dy = -D; dy <= D; ++dy)
+        for (int dx = -D; dx <= D; ++dx)
+          detail_count_row(n, vp, v.data() + s.idx(core.x0 + dx, y + dy), known, below);
+      detail_take_row(n, vp, along, known, below, ok);
+      for (int i = 0; i < n; ++i) {
+        if (ok[i] == 0.0f) continue;
+        float nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
+        int k = 0;
+        for (int dy = -D; dy <= D; ++dy) {
+          const float* q = v.data() + s.idx(core.x0 + i - D, y + dy);
+          for (int dx = 0; dx <= 2 * D; ++dx)
+            if (q[dx] >= 0.0f) nb[k++] = q[dx];
+        }
+        std::nth_element(nb, nb + k / 2, nb + k);
+        set.emplace_back(s.idx(core.x0 + i, y), nb[k / 2]);
+      }
+    }
+    for (const auto& [i, nv] : set) s.v[c][i] = nv;
   }
 }
 
