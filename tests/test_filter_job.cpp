@@ -83,6 +83,33 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
   }
 }
 
+TEST(FilterJob, FirstRoundBitIdenticalAcrossBudgets) {
+  // 2 of 4 strata passes, one per cell: the first round, whose detail rule reads the statistics
+  // 2 pixels beyond the window's (FilterParams::kDetailRadius); without candidate B, the wide
+  // window and the restore stage, that sets the rows a band needs around it.
+  static testutil::TempDir first;
+  ASSERT_EQ(run_cli("render --out " + first.path() +
+                    " --passes 4 --pass-range 0:2 --spp 1 --width 400 --height 120 "
+                    "--compression zips --quiet")
+                .code,
+            0);
+  for (const std::string mode :
+       {"full", "full --resample 0 --wide-radius 0 --restore-sigma 0 --radius 1 --patch 0"}) {
+    testutil::TempDir a, b;
+    auto ra = run_cli("filter " + first.path() + " --out " + a.path() + " --mode " + mode +
+                      " --mem-mb 8 --threads 1");
+    ASSERT_EQ(ra.code, 0) << ra.output;
+    const size_t at = ra.output.rfind("-row bands");
+    ASSERT_NE(at, std::string::npos) << ra.output;
+    EXPECT_LT(std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2)), 120) << ra.output;
+    auto rb = run_cli("filter " + first.path() + " --out " + b.path() + " --mode " + mode +
+                      " --mem-mb 900 --threads 2 --quiet");
+    ASSERT_EQ(rb.code, 0) << rb.output;
+    for (const char* f : {"preview.exr", "preview.png"})
+      EXPECT_TRUE(testutil::read_file(a / f) == testutil::read_file(b / f)) << mode << " " << f;
+  }
+}
+
 TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
   // builtin:stiff has regions of one colour: a tile whose window is one colour takes that
   // colour, and so must a pixel whose own window is, whatever tile it is in (before, the

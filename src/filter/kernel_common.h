@@ -134,7 +134,7 @@ inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoiseRowScratch = 6;
 // The first round's detail rule (adaptive.cpp, first_round_detail): the reach of its median, by
 // which the statistics' window grows.
-inline constexpr int kDetailRadius = 2;
+inline constexpr int kDetailRadius = FilterParams::kDetailRadius;
 
 // True if every channel of group g has one value (the same bits up to the sign of zero) over
 // `win` in every pass; false for NaN, and with `finite` for infinities too.

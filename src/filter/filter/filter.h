@@ -151,7 +151,10 @@ struct FilterParams {
     w.k_var = wide_k_var;
     return w;
   }
-  static constexpr int kSelectRadius = 2;    // the error estimates are summed over 5x5 pixels
+  static constexpr int kSelectRadius = 2;  // the error estimates are summed over 5x5 pixels
+  // The first round's detail rule (strata passes, no cell with two): the median of the variances
+  // over (2 kDetailRadius + 1)^2 pixels, so the statistics reach this much further.
+  static constexpr int kDetailRadius = 2;
   static constexpr int kResampleRadius = 2;  // candidate B's window (at most the kernel's reach)
   static constexpr int kNoiseRadius = 6;     // the noise level is a mean over 13x13 pixels
   // A neighbour's colour variance is left out of a pixel's 3x3 smoothed variance where it is
@@ -170,8 +173,10 @@ struct FilterParams {
       // A over the tile grown by the error sums' reach (at the wider radius where that is on,
       // and then at least the noise level's reach); with order 2, B over the tile grown by
       // twice that, plus its own window
+      // (strata passes form no B: there the first round's detail rule's reach instead)
       const int r = wide() ? wide_radius : radius;
-      int a = r + patch + 1 + (resample > 0.0f ? kSelectRadius : 0);
+      const int s = resample > 0.0f ? kSelectRadius : 0;
+      int a = r + patch + 1 + (s > kDetailRadius ? s : kDetailRadius);
       if (wide() && a < kNoiseRadius) a = kNoiseRadius;
       const int b = resample > 0.0f && resample_order == 2
                         ? 2 * kSelectRadius + (radius < kResampleRadius ? radius : kResampleRadius)
