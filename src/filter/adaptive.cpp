@@ -26,7 +26,6 @@ namespace shiftstack::filter {
 using detail::clamp_arg;
 using detail::exp_neg;
 using detail::group_constant;
-using detail::kDetailRadius;
 using detail::kFeatNoiseRowScratch;
 using detail::kMaxWeightBytes;
 using detail::kNoiseRowScratch;
@@ -566,6 +565,7 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
 // edge must keep its energy), the spread is an edge the shifts moved, not noise: the pixel's
 // variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
 // line"). A lone outlier (a firefly) continues along no line and keeps its variance.
+constexpr int kDetailRadius = FilterParams::kDetailRadius;
 constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
 bool first_round_detail_on(const CellGroups& groups, int K) {
   return groups.strata && !groups.on() && K >= 2;
@@ -672,60 +672,66 @@ SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
 // are under vp / 4), the rest one by one.
 void first_round_detail(const std::vector<PassView>& passes, float exposure, const Region& inner,
                         const Region& image, Stats& s) {
-  const int K = int(passes.size()), D = kDetailRadius;
+  const int K = int(passes.size()), D = kDetailRadius, iw = inner.width();
   const Region core{std::max(inner.x0, image.x0 + D), std::max(inner.y0, image.y0 + D),
                     std::min(inner.x1, image.x1 - D), std::min(inner.y1, image.y1 - D)};
   const int n = std::max(0, core.width());
   std::vector<float> rows(5 * size_t(n));
   float *ok = rows.data(), *best = ok + n, *along = best + n, *known = along + n,
         *below = known + n;
-  std::vector<std::pair<size_t, float>> set;  // the new variances, written after the channel's
+  // the new variances of the last D + 1 rows: row y is written once no row reads it (y + D)
+  std::vector<float> pend(size_t(D + 1) * size_t(std::max(0, iw)));
   for (int c = 0; c < 3; ++c) {
     const Channel ch = channel_at(c);
     const Scratch<float>& m = s.m[c];
-    const Scratch<float>& v = s.v[c];  // the rule's input until `set` is written
+    Scratch<float>& v = s.v[c];  // the rule's input for every row not yet written back
     auto value = [&](int j, int x, int y) { return double(passes[size_t(j)].at(ch, x, y)); };
     auto mean = [&](int x, int y) { return double(m[s.idx(x, y)]); };
     auto var = [&](int x, int y) { return double(v[s.idx(x, y)]); };
-    set.clear();
+    auto slot = [&](int y) { return pend.data() + size_t((y - inner.y0) % (D + 1)) * iw; };
+    auto write_back = [&](int y) { std::copy_n(slot(y), iw, v.data() + s.idx(inner.x0, y)); };
     for (int y = inner.y0; y < inner.y1; ++y) {
+      float* out = slot(y);
+      std::copy_n(v.data() + s.idx(inner.x0, y), iw, out);
       const bool rowed = n > 0 && y >= core.y0 && y < core.y1;
       for (int x = inner.x0; x < inner.x1; ++x) {
         if (rowed && x == core.x0) x = core.x1;  // the core's pixels: below
         if (x >= inner.x1) break;
-        const double nv = first_round_detail_at(x, y, K, double(exposure), image, value, mean, var);
-        if (nv != var(x, y)) set.emplace_back(s.idx(x, y), float(nv));
+        out[x - inner.x0] =
+            float(first_round_detail_at(x, y, K, double(exposure), image, value, mean, var));
       }
-      if (!rowed) continue;
-      std::fill(ok, ok + n, 1.0f);
-      std::fill(best, best + 2 * size_t(n), -1.0f);  // best, along (along: -1 until a pass)
-      auto mrow = [&](int yy) { return m.data() + s.idx(core.x0, yy); };
-      for (int j = 0; j < K; ++j) {
-        const PassView& pv = passes[size_t(j)];
-        auto prow = [&](int yy) { return pv.row(ch, yy) + (core.x0 - pv.x_origin); };
-        detail_pass_row(n, exposure, prow(y - 1), prow(y), prow(y + 1), mrow(y - 1), mrow(y),
-                        mrow(y + 1), ok, best, along);
-      }
-      std::fill(known, known + 2 * size_t(n), 0.0f);
-      const float* vp = v.data() + s.idx(core.x0, y);
-      for (int dy = -D; dy <= D; ++dy)
-        for (int dx = -D; dx <= D; ++dx)
-          detail_count_row(n, vp, v.data() + s.idx(core.x0 + dx, y + dy), known, below);
-      detail_take_row(n, vp, along, known, below, ok);
-      for (int i = 0; i < n; ++i) {
-        if (ok[i] == 0.0f) continue;
-        float nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
-        int k = 0;
-        for (int dy = -D; dy <= D; ++dy) {
-          const float* q = v.data() + s.idx(core.x0 + i - D, y + dy);
-          for (int dx = 0; dx <= 2 * D; ++dx)
-            if (q[dx] >= 0.0f) nb[k++] = q[dx];
+      if (rowed) {
+        std::fill(ok, ok + n, 1.0f);
+        std::fill(best, best + 2 * size_t(n), -1.0f);  // best, along (along: -1 until a pass)
+        auto mrow = [&](int yy) { return m.data() + s.idx(core.x0, yy); };
+        for (int j = 0; j < K; ++j) {
+          const PassView& pv = passes[size_t(j)];
+          auto prow = [&](int yy) { return pv.row(ch, yy) + (core.x0 - pv.x_origin); };
+          detail_pass_row(n, exposure, prow(y - 1), prow(y), prow(y + 1), mrow(y - 1), mrow(y),
+                          mrow(y + 1), ok, best, along);
         }
-        std::nth_element(nb, nb + k / 2, nb + k);
-        set.emplace_back(s.idx(core.x0 + i, y), nb[k / 2]);
+        std::fill(known, known + 2 * size_t(n), 0.0f);
+        const float* vp = v.data() + s.idx(core.x0, y);
+        for (int dy = -D; dy <= D; ++dy)
+          for (int dx = -D; dx <= D; ++dx)
+            detail_count_row(n, vp, v.data() + s.idx(core.x0 + dx, y + dy), known, below);
+        detail_take_row(n, vp, along, known, below, ok);
+        for (int i = 0; i < n; ++i) {
+          if (ok[i] == 0.0f) continue;
+          float nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
+          int k = 0;
+          for (int dy = -D; dy <= D; ++dy) {
+            const float* q = v.data() + s.idx(core.x0 + i - D, y + dy);
+            for (int dx = 0; dx <= 2 * D; ++dx)
+              if (q[dx] >= 0.0f) nb[k++] = q[dx];
+          }
+          std::nth_element(nb, nb + k / 2, nb + k);
+          out[core.x0 + i - inner.x0] = nb[k / 2];
+        }
       }
+      if (y - D >= inner.y0) write_back(y - D);
     }
-    for (const auto& [i, nv] : set) s.v[c][i] = nv;
+    for (int y = std::max(inner.y0, inner.y1 - D); y < inner.y1; ++y) write_back(y);
   }
 }
 

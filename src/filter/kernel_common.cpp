@@ -113,13 +113,13 @@ size_t scratch_without_selection(const FilterParams& p, Mode m, int passes, int 
     const size_t per_pixel = D * D + (p.fold_cap == FoldCap::Median ? 3 * K : 0);
     const size_t wall =
         std::min(per_pixel * ta, std::max(per_pixel, detail::kMaxWeightBytes / sizeof(float)));
-    // (the statistics' window: grown by the first round's detail rule's reach, and one more
-    // plane for the rule's copy of a variance)
-    const size_t G = R + F + 1 + size_t(detail::kDetailRadius);
+    // (the statistics' window grown by the first round's detail rule's reach; the rule's rows:
+    // 5 of tests and counts, kDetailRadius + 1 of new variances not yet written)
+    const size_t G = R + F + 1 + size_t(FilterParams::kDetailRadius);
     const size_t grown = (wa + 2 * G) * (ha + 2 * G);
     const size_t awin = (wa + 2 * R) * (ha + 2 * R);
-    floats =
-        25 * grown + 2 * K * awin + wall + 4 * (wa + 2 * F) * (ha + 2 * F) + 28 * ta + K * D * D;
+    floats = (6 + size_t(FilterParams::kDetailRadius)) * (wa + 2 * G) + 24 * grown + 2 * K * awin +
+             wall + 4 * (wa + 2 * F) * (ha + 2 * F) + 28 * ta + K * D * D;
     // B's sums, fits and their errors over the tile grown by twice the reach (order 2; the others
     // over the grown tile: 33 + 21 + 3 + 2 planes), and over the grown tile both halves' sums,
     // beta1, B's values and the error sums (15 + 1 + 12 + 2 + 2).

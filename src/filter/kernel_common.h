@@ -132,9 +132,6 @@ inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 // sums and counts, the row's inputs, the two candidates' terms per channel), of ldr_noise's and
 // of feature_noise_self's (a cell's sums, the groups' variances and the mean depth).
 inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoiseRowScratch = 6;
-// The first round's detail rule (adaptive.cpp, first_round_detail): the reach of its median, by
-// which the statistics' window grows.
-inline constexpr int kDetailRadius = FilterParams::kDetailRadius;
 
 // True if every channel of group g has one value (the same bits up to the sign of zero) over
 // `win` in every pass; false for NaN, and with `finite` for infinities too.
