@@ -400,6 +400,7 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
         // the wide window: off, or (two feature sets of the even seeds: its reference is slow)
         // at two more than the radius from a noise level that these passes (about 0.2 / K)
         // reach in part
+        p.plane = seed == 1 ? 0.5f : 3.0f;  // the plane fit's factor: two strengths
         p.wide_noise = 0.08f;
         p.wide_k_var = seed == 2 ? 0.7f : 0.0f;  // its own noise weight: on for one seed
         for (int fm = 0; fm < 8; ++fm) {
@@ -1112,6 +1113,100 @@ TEST(AdaptiveKernel, SelectionKeepsTheDefaultWhereTheFeaturesCarryTheNoise) {
     ASSERT_EQ(led_ref[i], 2) << i;
   }
   EXPECT_LT(mse_against(dflt, truth), 0.75 * mse_against(feat, truth));
+}
+
+namespace {
+// Two surfaces meeting at a crease at x = W / 2 (normals apart, so the feature terms stop the
+// window there): on the left the colour ramps up towards the crease by `slope` per pixel, on the
+// right it is 0.9; every pass adds Gaussian noise of `sigma`. truth: the noise-free colour.
+std::vector<PlanarImage> crease_passes(int K, int W, int H, float slope, float sigma, unsigned seed,
+                                       std::vector<float>* truth) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<float> noise(0.0f, sigma);
+  const Region image = Region::of_size(W, H);
+  auto colour = [&](int x) { return x < W / 2 ? 0.3f + slope * float(x - W / 2) : 0.9f; };
+  if (truth) {
+    truth->assign(size_t(image.area()), 0.0f);
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) (*truth)[size_t(y) * W + x] = colour(x);
+  }
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Normal}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const float v = colour(x) + noise(rng);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+        const bool left = x < W / 2;
+        img.at(Channel::NX, x, y) = left ? 1.0f : 0.0f;
+        img.at(Channel::NY, x, y) = 0.0f;
+        img.at(Channel::NZ, x, y) = left ? 0.0f : 1.0f;
+      }
+    imgs.push_back(std::move(img));
+  }
+  return imgs;
+}
+// Mean squared error over the columns [x0, x1) of every row.
+double mse_columns(const Out& o, const std::vector<float>& truth, int W, int x0, int x1) {
+  double s = 0;
+  int n = 0;
+  for (size_t i = 0; i < truth.size(); ++i) {
+    const int x = int(i % size_t(W));
+    if (x < x0 || x >= x1) continue;
+    for (int c = 0; c < 3; ++c) s += std::pow(double(o.p[c][i]) - truth[i], 2);
+    n += 3;
+  }
+  return s / n;
+}
+}  // namespace
+
+TEST(AdaptiveKernel, PlaneTakesTheBiasOutOfAOneSidedWindowAndBoundsTheNoiseItAdds) {
+  // Next to the crease a pixel's window holds only its own side: the weighted mean of a ramp
+  // over a one-sided window lags the ramp, the plane's intercept does not. Where the noise is
+  // large against that bias, the James-Stein factor keeps it near the mean.
+  const int W = 48, H = 16, K = 4;
+  const Region image = Region::of_size(W, H);
+  const Features f{false, true, false};
+  FilterParams on, off;
+  on.wide_radius = off.wide_radius = 0;
+  on.select = off.select = 0.0f;
+  on.resample = off.resample = 0.0f;
+  off.plane = 0.0f;
+  // the errors with and without the plane over four seeds, next to the crease (3 columns) and
+  // inside the left surface; the kernel against its reference on every one
+  struct Errors {
+    double crease_on = 0, crease_off = 0, inside_on = 0, inside_off = 0;
+  };
+  const auto errors = [&](float slope, float sigma) {
+    Errors e;
+    for (unsigned seed = 1; seed <= 4; ++seed) {
+      std::vector<float> truth;
+      const auto imgs = crease_passes(K, W, H, slope, sigma, seed, &truth);
+      const auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+      Out a(image), b(image), ref(image);
+      adaptive_tile(on, views, f, image, a.tile);
+      adaptive_tile(off, views, f, image, b.tile);
+      adaptive_tile_reference(on, views, f, image, ref.tile);
+      EXPECT_LE(max_rel_diff(a, ref), 2e-4f) << slope << " " << seed;
+      e.crease_on += mse_columns(a, truth, W, W / 2 - 3, W / 2);
+      e.crease_off += mse_columns(b, truth, W, W / 2 - 3, W / 2);
+      e.inside_on += mse_columns(a, truth, W, 4, W / 2 - 4);
+      e.inside_off += mse_columns(b, truth, W, 4, W / 2 - 4);
+    }
+    return e;
+  };
+  // a ramp of 0.02 per pixel under noise that the colour terms do not stop at: the bias of the
+  // one-sided windows next to the crease goes (0.60 here)
+  const Errors ramp = errors(0.02f, 0.05f);
+  EXPECT_LT(ramp.crease_on, 0.7 * ramp.crease_off) << ramp.crease_on << " " << ramp.crease_off;
+  // inside the left surface the windows are whole: a symmetric window's mean has no first-order
+  // bias, and the plane changes little there
+  EXPECT_LT(ramp.inside_on, 1.1 * ramp.inside_off) << ramp.inside_on << " " << ramp.inside_off;
+  // no ramp, heavy noise: nothing to take out. What the factor lets through where the mean
+  // image's correction is large by chance is the price of the gain above: 1.26x here (without
+  // the factor, lambda 0.01: 1.83x)
+  const Errors flat = errors(0.0f, 0.1f);
+  EXPECT_LT(flat.crease_on, 1.3 * flat.crease_off) << flat.crease_on << " " << flat.crease_off;
 }
 
 TEST(AdaptiveKernel, SelectionIsOffWhereThePassesSpreadHoldsTheirDetail) {

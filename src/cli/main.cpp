@@ -169,6 +169,11 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
          "alone where its estimated error (SURE) is under this times the default's "
          "(only where the passes measure their noise apart from the pixel's detail; 0: off)")
       ->capture_default_str();
+  app->add_option("--plane", p.plane,
+                  "adaptive: each pass's estimate moved towards a weighted plane fit over the "
+                  "window where that removes more bias than the noise it adds (James-Stein "
+                  "factor with this lambda; 0: off)")
+      ->capture_default_str();
   app->add_option("--restore-sigma", p.restore_sigma,
                   "adaptive: where the passes' mean is far above the output (> 3x + 0.02, LDR), "
                   "the difference is spread by a Gaussian of this sigma (px) and put back in "

@@ -1066,6 +1066,74 @@ SHIFTSTACK_CLONES void accumulate_pass(int kS, int n, const float* w, float ws, 
   }
 }
 
+// n += shift den along a row where den > 0 (plane_correct); shift 0 leaves n's bits.
+SHIFTSTACK_CLONES void plane_shift_row(int n, const float* __restrict shift,
+                                       const float* __restrict den, float* __restrict num) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const bool on = (shift[x] != 0.0f) & (den[x] > 0.0f);
+    num[x] = on ? num[x] + shift[x] * den[x] : num[x];
+  }
+}
+// The pass-independent weights where the neighbour has a finite sample (cnt > 0), else 0.
+SHIFTSTACK_CLONES void plane_known_row(int n, const float* __restrict w,
+                                       const float* __restrict cnt, float* __restrict wt) {
+  for (int x = 0; x < n; ++x) wt[x] = w[x] * (cnt[x] > 0.0f ? 1.0f : 0.0f);  // [vectorised]
+}
+// The weights' moments: sum wt, wt dx, wt dy, wt dx^2, wt dx dy, wt dy^2 (m), and the same of
+// wt^2 (u).
+SHIFTSTACK_CLONES void plane_moments_row(int n, const float* __restrict wt, float dx, float dy,
+                                         float* __restrict m0, float* __restrict m1,
+                                         float* __restrict m2, float* __restrict m3,
+                                         float* __restrict m4, float* __restrict m5) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a = wt[x];
+    m0[x] += a;
+    m1[x] += a * dx;
+    m2[x] += a * dy;
+    m3[x] += a * (dx * dx);
+    m4[x] += a * (dx * dy);
+    m5[x] += a * (dy * dy);
+  }
+}
+SHIFTSTACK_CLONES void plane_square_row(int n, const float* __restrict wt, float* __restrict sq) {
+  for (int x = 0; x < n; ++x) sq[x] = wt[x] * wt[x];  // [vectorised]
+}
+// One channel's numerators: sum wt d, wt dx d, wt dy d for d = p - q (the centre's value less the
+// neighbour's).
+SHIFTSTACK_CLONES void plane_numerators_row(int n, const float* __restrict wt, float dx, float dy,
+                                            const float* __restrict p, const float* __restrict q,
+                                            float* __restrict n0, float* __restrict nx,
+                                            float* __restrict ny) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float d = wt[x] * (p[x] - q[x]);
+    n0[x] += d;
+    nx[x] += d * dx;
+    ny[x] += d * dy;
+  }
+}
+
+// Rows the plane fit keeps for a row of n pixels (plane_gate; kRows of them): the weights where
+// the neighbour is known and their squares, the weights' moments and their squares', the mean
+// image's numerators, and the shift per channel.
+struct PlaneRows {
+  static constexpr int kRows = 2 + 6 + 6 + 9 + 3;
+  Scratch<float> buf;
+  int n = 0;
+  float* row(int i) { return buf.data() + size_t(i) * size_t(n); }
+  float* wt() { return row(0); }
+  float* sq() { return row(1); }
+  float* gm(int k) { return row(2 + k); }                   // the weights' moments
+  float* gu(int k) { return row(8 + k); }                   // and their squares'
+  float* img(int c, int k) { return row(14 + 3 * c + k); }  // d = mean_p - mean_q
+  float* shift(int c) { return row(23 + c); }               // g D per channel
+  const float* shift(int c) const { return buf.data() + size_t(23 + c) * size_t(n); }
+  void reset(int width) {
+    n = width;
+    buf.resize(size_t(kRows) * size_t(width));
+    std::fill(buf.begin() + size_t(2) * width, buf.begin() + size_t(23) * width, 0.0f);
+  }
+};
+
 // One offset's inputs to accumulate_taps along a row: its weights and the pass's samples there
 // (from the first pixel of the range), and the spatial weight.
 struct Tap {
@@ -1252,6 +1320,133 @@ inline double plane_intercept(const double m[6], double n0, double nx, double ny
   double k[3];
   plane_coefficients(m, k);
   return k[0] * n0 + k[1] * nx + k[2] * ny;
+}
+
+// The plane fit at one pixel, from its sums in double. plane_gate_at: the James-Stein factor per
+// channel, g = max(0, 1 - lambda X s2 / (K D^2)) (0 where undefined), from the pass-independent
+// weights' moments mo and their squares' u, the mean image's numerators img (d = mean_p -
+// mean_q, times 1, dx, dy) and the passes' spread s2: k the intercept's row of the inverse
+// moments, X = sum (k . x_q - 1 / sum w)^2 w_q^2 the variance the correction adds per unit of a
+// sample's, D the correction on the mean image (the plane's intercept less the weighted mean, of
+// d = mean_p - mean_q); shift: g D per channel, what every pass's estimate moves by.
+inline void plane_gate_at(double lambda, int K, const double mo[6], const double u[6],
+                          const double img[9], const double s2[3], double g[3],
+                          double shift[3] = nullptr) {
+  g[0] = g[1] = g[2] = 0.0;
+  if (shift) shift[0] = shift[1] = shift[2] = 0.0;
+  if (!(mo[0] > 0.0)) return;
+  double k[3];
+  plane_coefficients(mo, k);
+  if (k[1] == 0.0 && k[2] == 0.0) return;  // no plane: the weighted mean
+  const double a = k[0] - 1.0 / mo[0];
+  const double X = a * a * u[0] + 2.0 * a * k[1] * u[1] + 2.0 * a * k[2] * u[2] +
+                   k[1] * k[1] * u[3] + 2.0 * k[1] * k[2] * u[4] + k[2] * k[2] * u[5];
+  for (int c = 0; c < 3; ++c) {
+    const double* n = img + 3 * c;
+    const double d = k[0] * n[0] + k[1] * n[1] + k[2] * n[2] - n[0] / mo[0];
+    if (!(s2[c] >= 0.0) || !(d * d > 0.0)) continue;
+    const double t = 1.0 - lambda * X * s2[c] / (double(K) * d * d);
+    g[c] = t > 0.0 ? std::min(t, 1.0) : 0.0;
+    if (shift) shift[c] = g[c] * d;
+  }
+}
+
+// Each pixel's spread over the passes' finite colours along row y, columns [x0, x0 + n): the
+// sample variance per channel (double), -1 where fewer than two passes are finite there.
+void plane_spread(const std::vector<PassView>& passes, int x0, int n, int y, double* out);
+// plane_spread at one pixel (the reference's).
+void plane_spread_at(const std::vector<PassView>& passes, int x, int y, double out[3]) {
+  double s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+  int cnt = 0;
+  for (const PassView& v : passes) {
+    const double t =
+        double(v.at(Channel::R, x, y)) + v.at(Channel::G, x, y) + v.at(Channel::B, x, y);
+    if (!std::isfinite(t)) continue;
+    ++cnt;
+    s1[0] += v.at(Channel::R, x, y);
+    s1[1] += v.at(Channel::G, x, y);
+    s1[2] += v.at(Channel::B, x, y);
+  }
+  for (const PassView& v : passes) {
+    const double c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
+    if (!std::isfinite(c[0] + c[1] + c[2])) continue;
+    for (int k = 0; k < 3; ++k) s2[k] += (c[k] - s1[k] / cnt) * (c[k] - s1[k] / cnt);
+  }
+  for (int k = 0; k < 3; ++k) out[k] = cnt >= 2 ? s2[k] / (cnt - 1) : -1.0;
+}
+void plane_spread(const std::vector<PassView>& passes, int x0, int n, int y, double* out) {
+  for (int x = 0; x < n; ++x) {
+    double s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+    int cnt = 0;
+    for (int pass = 0; pass < 2; ++pass)  // the mean, then the squared deviations from it
+      for (const PassView& v : passes) {
+        const double c[3] = {v.row(Channel::R, y)[x0 + x - v.x_origin],
+                             v.row(Channel::G, y)[x0 + x - v.x_origin],
+                             v.row(Channel::B, y)[x0 + x - v.x_origin]};
+        if (!std::isfinite(c[0] + c[1] + c[2])) continue;
+        cnt += pass == 0;
+        for (int k = 0; k < 3; ++k) {
+          if (pass == 0)
+            s1[k] += c[k];
+          else
+            s2[k] += (c[k] - s1[k] / cnt) * (c[k] - s1[k] / cnt);
+        }
+      }
+    for (int k = 0; k < 3; ++k) out[size_t(k) * n + x] = cnt >= 2 ? s2[k] / (cnt - 1) : -1.0;
+  }
+}
+
+// The plane fit's factors along tile row y (FilterParams::plane; plane_gate_at), into pl.g: sums
+// over the window's offsets inside the image with the pass-independent weights (wall: rows of tn
+// floats per offset, `row` the tile row's start; 0 where the neighbour has no finite sample), the
+// mean image's from st and the tile's mean colour planes mp; spread: plane_spread of the row.
+void plane_gate(float lambda, int K, int R, const Region& image, const Region& o, int y,
+                const float* wall, size_t tn, size_t row, const Stats& st, const float* mp,
+                const double* spread, PlaneRows& pl) {
+  const int n = o.width(), D = 2 * R + 1;
+  pl.reset(n);
+  for (int dy = -R; dy <= R; ++dy) {
+    const int yq = y + dy;
+    if (yq < image.y0 || yq >= image.y1) continue;
+    for (int dx = -R; dx <= R; ++dx) {
+      const int a = std::max(o.x0, image.x0 - dx) - o.x0, b = std::min(o.x1, image.x1 - dx) - o.x0;
+      if (a >= b) continue;
+      const int len = b - a;
+      const size_t k = size_t((dy + R) * D + (dx + R)), mq = st.idx(o.x0 + a + dx, yq);
+      plane_known_row(len, wall + k * tn + row + a, st.cnt.data() + mq, pl.wt() + a);
+      const float fx = float(dx), fy = float(dy);
+      plane_moments_row(len, pl.wt() + a, fx, fy, pl.gm(0) + a, pl.gm(1) + a, pl.gm(2) + a,
+                        pl.gm(3) + a, pl.gm(4) + a, pl.gm(5) + a);
+      plane_square_row(len, pl.wt() + a, pl.sq() + a);
+      plane_moments_row(len, pl.sq() + a, fx, fy, pl.gu(0) + a, pl.gu(1) + a, pl.gu(2) + a,
+                        pl.gu(3) + a, pl.gu(4) + a, pl.gu(5) + a);
+      for (int c = 0; c < 3; ++c)
+        plane_numerators_row(len, pl.wt() + a, fx, fy, mp + size_t(c) * tn + row + a,
+                             st.m[c].data() + mq, pl.img(c, 0) + a, pl.img(c, 1) + a,
+                             pl.img(c, 2) + a);
+    }
+  }
+  for (int x = 0; x < n; ++x) {
+    double mo[6], u[6], img[9], g[3];
+    for (int k = 0; k < 6; ++k) {
+      mo[k] = pl.gm(k)[x];
+      u[k] = pl.gu(k)[x];
+    }
+    for (int c = 0; c < 3; ++c)
+      for (int k = 0; k < 3; ++k) img[3 * c + k] = pl.img(c, k)[x];
+    const double s2[3] = {spread[x], spread[size_t(n) + x], spread[2 * size_t(n) + x]};
+    double shift[3];
+    plane_gate_at(lambda, K, mo, u, img, s2, g, shift);
+    for (int c = 0; c < 3; ++c) pl.shift(c)[x] = float(shift[c]);
+  }
+}
+
+// The plane fit's correction of one pass's estimate along a tile row (FilterParams::plane): the
+// correction plane_gate found on the mean image, times its factor (pl.g, per channel), moved
+// into acc's numerators (acc: the pass's estimate is mean_p - n / den, so n + shift den).
+void plane_correct(int n, const PlaneRows& pl, Acc& acc) {
+  float* nn[3] = {acc.nr.data(), acc.ng.data(), acc.nb.data()};
+  for (int c = 0; c < 3; ++c) plane_shift_row(n, pl.shift(c), acc.den.data(), nn[c]);
 }
 
 // The mean colour of the passes' finite samples over region r (relative to each pixel's first
@@ -1819,8 +2014,18 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // pass over the whole tile): the row's weights for every offset (D^2 rows of n floats) stay in
   // the L1 or L2 cache across the passes, and a pass's sums in registers (accumulate_taps) or L1
   // (accumulate_pass, offset by offset) across the offsets.
+  // The plane fit (FilterParams::plane; not with per-pixel shifts): its sums per pass and row, and
+  // the passes' spread at each pixel of the row.
+  const bool plane = p.plane > 0.0f && kS == 0 && K >= 2;
+  PlaneRows pl;
+  std::vector<double> spread(plane ? 3 * size_t(n) : 0);
   for (int y = o.y0; y < o.y1; ++y) {
     const size_t row = size_t(y - o.y0) * n;
+    if (plane) {
+      plane_spread(passes, o.x0, n, y, spread.data());
+      plane_gate(p.plane, K, R, image, o, y, wall.data(), tn, row, st, mp.data(), spread.data(),
+                 pl);
+    }
     for (int j = 0; j < K; ++j) {
       const PassView& v = passes[j];
       float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0) + row;
@@ -1878,6 +2083,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
           }
         }
       }
+      if (plane) plane_correct(n, pl, acc);
       if (self)
         self_row(kS, n, groups.weight_of(j), wall.data() + size_t(R * D + R) * tn + row,
                  wg[(size_t(j) * D + R) * D + R], per_pixel ? planes.x(j, o.x0, y) : nullptr,
@@ -2992,6 +3198,9 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   const bool detail = first_round_detail_on(groups, K);
   const Region reg = region.expand(R + F + 1 + (detail ? kDetailRadius : 0)).intersect(image);
   const bool fit = depth_fit_on(groups, K, f.depth);
+  bool per_pixel = false;
+  for (const PassView& v : passes) per_pixel = per_pixel || v.shift.per_pixel;
+  const bool plane = p.plane > 0.0f && !per_pixel && K >= 2;
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
@@ -3142,6 +3351,9 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
       }
       std::vector<std::array<double, 3>> num(size_t(K), {0, 0, 0});
       std::vector<double> den(size_t(K), 0.0), own(size_t(K), 0.0);
+      // the plane fit's sums (plane_gate), with the weights W: their moments and their squares',
+      // and per channel the mean image's numerators (d = mean_p - mean_q)
+      double gm[6] = {}, gu[6] = {}, gi[9] = {};
       for (int dy = -R; dy <= R; ++dy)
         for (int dx = -R; dx <= R; ++dx) {
           const int qx = x + dx, qy = y + dy;
@@ -3212,14 +3424,33 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
             den[j] += w;
             if (dx == 0 && dy == 0) own[j] = w;
           }
+          if (plane) {
+            const double e[2] = {double(dx), double(dy)};
+            const double mom[6] = {1.0, e[0], e[1], e[0] * e[0], e[0] * e[1], e[1] * e[1]};
+            for (int k = 0; k < 6; ++k) {
+              gm[k] += W * mom[k];
+              gu[k] += W * W * mom[k];
+            }
+            for (int k = 0; k < 3; ++k) {
+              const double dm = double(float(sp.m[k])) - double(float(sq.m[k]));
+              for (int t = 0; t < 3; ++t) gi[3 * k + t] += W * (t == 0 ? 1.0 : e[t - 1]) * dm;
+            }
+          }
         }
+      // the plane's shift of every pass's estimate per channel (0 without the plane)
+      double shift[3] = {0, 0, 0};
+      if (plane) {
+        double s2[3], g[3];
+        plane_spread_at(passes, x, y, s2);
+        plane_gate_at(p.plane, K, gm, gu, gi, s2, g, shift);
+      }
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
       for (int c = 0; c < 3; ++c) {
         // each pass's estimate in exposure units, capped at 1 or at max(1, their median)
         std::vector<double> e, byj(size_t(K), -1.0);
         for (int j = 0; j < K; ++j)
           if (den[j] > 0) {
-            e.push_back(std::max(0.0, double(float(num[j][c] / den[j])) * p.exposure));
+            e.push_back(std::max(0.0, double(float(num[j][c] / den[j] - shift[c])) * p.exposure));
             byj[size_t(j)] = e.back();
           }
         double cap = 1;

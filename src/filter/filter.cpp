@@ -78,6 +78,8 @@ void FilterParams::validate() const {
     throw Error("--wide-k-var", "must be finite and >= 0");
   if (!(std::isfinite(select) && select >= 0.0f && select <= 1.0f))
     throw Error("--select", "must be in 0..1 (0: off)");
+  if (!(std::isfinite(plane) && plane >= 0.0f && plane <= 1e6f))
+    throw Error("--plane", "must be in 0..1e6 (0: off)");
   if (!(std::isfinite(restore_sigma) && restore_sigma >= 0.0f && restore_sigma <= 32.0f))
     throw Error("--restore-sigma", "must be in 0..32 (0: off)");
 }

@@ -102,6 +102,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["wide_k_var"] = p.wide_k_var;
     j["restore_sigma"] = p.restore_sigma;
     j["select"] = p.select;
+    j["plane"] = p.plane;
   }
   return j;
 }

@@ -135,6 +135,17 @@ struct FilterParams {
   // weights follow the noise, and its SURE counts its weight on the pixel as 1 (docs/RESULTS.md,
   // "Features that carry the noise"). 0: off.
   float select = 0.8f;
+  // Adaptive weights, the plane fit (plane_gate, plane_correct): in the radius window, every
+  // pass's estimate of candidate A moves by g D: D the difference between the intercept of the
+  // weighted plane fit over the window's offsets and the weighted mean, on the passes' mean
+  // image with the pass-independent weights; g = max(0, 1 - plane X s^2 / (K D^2)), a
+  // James-Stein factor, X s^2 the variance such a correction has on one pass (s^2 the passes'
+  // spread at the pixel, X from the weights), K the passes. Where the feature terms stop the
+  // window at a crease the window is one-sided, and its mean is biased towards its centroid
+  // wherever the shading has a gradient (a room's corners, a sphere's rim); a plane has no
+  // first-order bias. Not in the wide window, nor with per-pixel shifts. (docs/RESULTS.md, "A
+  // plane fit in A".) 0: off.
+  float plane = 3.0f;
   static constexpr int kSelectRows = 8, kSelectCols = 128;
   static constexpr float kFeatureNoiseMin = 0.1f;
   static constexpr float kRestoreRatio = 3.0f;
@@ -149,6 +160,7 @@ struct FilterParams {
     FilterParams w = *this;
     w.radius = wide_radius;
     w.k_var = wide_k_var;
+    w.plane = 0.0f;
     return w;
   }
   static constexpr int kSelectRadius = 2;  // the error estimates are summed over 5x5 pixels
