@@ -1351,10 +1351,9 @@ inline void plane_gate_at(double lambda, int K, const double mo[6], const double
   }
 }
 
-// Each pixel's spread over the passes' finite colours along row y, columns [x0, x0 + n): the
-// sample variance per channel (double), -1 where fewer than two passes are finite there.
-void plane_spread(const std::vector<PassView>& passes, int x0, int n, int y, double* out);
-// plane_spread at one pixel (the reference's).
+// A pixel's spread over the passes' finite colours: the sample variance per channel (double), -1
+// where fewer than two passes are finite there (the kernel's along a row, plane_spread, and the
+// reference's).
 void plane_spread_at(const std::vector<PassView>& passes, int x, int y, double out[3]) {
   double s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
   int cnt = 0;
@@ -1376,27 +1375,13 @@ void plane_spread_at(const std::vector<PassView>& passes, int x, int y, double o
 }
 void plane_spread(const std::vector<PassView>& passes, int x0, int n, int y, double* out) {
   for (int x = 0; x < n; ++x) {
-    double s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
-    int cnt = 0;
-    for (int pass = 0; pass < 2; ++pass)  // the mean, then the squared deviations from it
-      for (const PassView& v : passes) {
-        const double c[3] = {v.row(Channel::R, y)[x0 + x - v.x_origin],
-                             v.row(Channel::G, y)[x0 + x - v.x_origin],
-                             v.row(Channel::B, y)[x0 + x - v.x_origin]};
-        if (!std::isfinite(c[0] + c[1] + c[2])) continue;
-        cnt += pass == 0;
-        for (int k = 0; k < 3; ++k) {
-          if (pass == 0)
-            s1[k] += c[k];
-          else
-            s2[k] += (c[k] - s1[k] / cnt) * (c[k] - s1[k] / cnt);
-        }
-      }
-    for (int k = 0; k < 3; ++k) out[size_t(k) * n + x] = cnt >= 2 ? s2[k] / (cnt - 1) : -1.0;
+    double s2[3];
+    plane_spread_at(passes, x0 + x, y, s2);
+    for (int k = 0; k < 3; ++k) out[size_t(k) * n + x] = s2[k];
   }
 }
 
-// The plane fit's factors along tile row y (FilterParams::plane; plane_gate_at), into pl.g: sums
+// The plane fit's shifts along tile row y (FilterParams::plane; plane_gate_at), into pl.shift: sums
 // over the window's offsets inside the image with the pass-independent weights (wall: rows of tn
 // floats per offset, `row` the tile row's start; 0 where the neighbour has no finite sample), the
 // mean image's from st and the tile's mean colour planes mp; spread: plane_spread of the row.
@@ -1442,7 +1427,7 @@ void plane_gate(float lambda, int K, int R, const Region& image, const Region& o
 }
 
 // The plane fit's correction of one pass's estimate along a tile row (FilterParams::plane): the
-// correction plane_gate found on the mean image, times its factor (pl.g, per channel), moved
+// correction plane_gate found on the mean image, times its factor (pl.shift, per channel), moved
 // into acc's numerators (acc: the pass's estimate is mean_p - n / den, so n + shift den).
 void plane_correct(int n, const PlaneRows& pl, Acc& acc) {
   float* nn[3] = {acc.nr.data(), acc.ng.data(), acc.nb.data()};
