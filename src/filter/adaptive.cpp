@@ -1117,6 +1117,7 @@ SHIFTSTACK_CLONES void plane_numerators_row(int n, const float* __restrict wt, f
 // image's numerators, and the shift per channel.
 struct PlaneRows {
   static constexpr int kRows = 2 + 6 + 6 + 9 + 3;
+  static_assert(size_t(kRows) == detail::kPlaneRowScratch, "kernel_scratch_bytes counts these");
   Scratch<float> buf;
   int n = 0;
   float* row(int i) { return buf.data() + size_t(i) * size_t(n); }
@@ -1322,18 +1323,16 @@ inline double plane_intercept(const double m[6], double n0, double nx, double ny
   return k[0] * n0 + k[1] * nx + k[2] * ny;
 }
 
-// The plane fit at one pixel, from its sums in double. plane_gate_at: the James-Stein factor per
-// channel, g = max(0, 1 - lambda X s2 / (K D^2)) (0 where undefined), from the pass-independent
-// weights' moments mo and their squares' u, the mean image's numerators img (d = mean_p -
-// mean_q, times 1, dx, dy) and the passes' spread s2: k the intercept's row of the inverse
+// The plane fit at one pixel, from its sums in double: the shift g D per channel (0 where
+// undefined), g = max(0, 1 - lambda X s2 / (K D^2)) the James-Stein factor, from the
+// pass-independent weights' moments mo and their squares' u, the mean image's numerators img (d =
+// mean_p - mean_q, times 1, dx, dy) and the passes' spread s2: k the intercept's row of the inverse
 // moments, X = sum (k . x_q - 1 / sum w)^2 w_q^2 the variance the correction adds per unit of a
 // sample's, D the correction on the mean image (the plane's intercept less the weighted mean, of
-// d = mean_p - mean_q); shift: g D per channel, what every pass's estimate moves by.
+// d = mean_p - mean_q). Every pass's estimate moves by the shift.
 inline void plane_gate_at(double lambda, int K, const double mo[6], const double u[6],
-                          const double img[9], const double s2[3], double g[3],
-                          double shift[3] = nullptr) {
-  g[0] = g[1] = g[2] = 0.0;
-  if (shift) shift[0] = shift[1] = shift[2] = 0.0;
+                          const double img[9], const double s2[3], double shift[3]) {
+  shift[0] = shift[1] = shift[2] = 0.0;
   if (!(mo[0] > 0.0)) return;
   double k[3];
   plane_coefficients(mo, k);
@@ -1346,48 +1345,34 @@ inline void plane_gate_at(double lambda, int K, const double mo[6], const double
     const double d = k[0] * n[0] + k[1] * n[1] + k[2] * n[2] - n[0] / mo[0];
     if (!(s2[c] >= 0.0) || !(d * d > 0.0)) continue;
     const double t = 1.0 - lambda * X * s2[c] / (double(K) * d * d);
-    g[c] = t > 0.0 ? std::min(t, 1.0) : 0.0;
-    if (shift) shift[c] = g[c] * d;
+    shift[c] = t > 0.0 ? std::min(t, 1.0) * d : 0.0;
   }
 }
 
-// A pixel's spread over the passes' finite colours: the sample variance per channel (double), -1
-// where fewer than two passes are finite there (the kernel's along a row, plane_spread, and the
-// reference's).
-void plane_spread_at(const std::vector<PassView>& passes, int x, int y, double out[3]) {
-  double s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+// A pixel's spread over the passes' finite colours (finite_row's test) about their mean m (the
+// statistics' mean): the sample variance per channel, -1 where fewer than two passes are finite.
+void plane_spread_at(const std::vector<PassView>& passes, int x, int y, const double m[3],
+                     double out[3]) {
+  double ss[3] = {0, 0, 0};
   int cnt = 0;
   for (const PassView& v : passes) {
-    const double t =
-        double(v.at(Channel::R, x, y)) + v.at(Channel::G, x, y) + v.at(Channel::B, x, y);
-    if (!std::isfinite(t)) continue;
+    const float c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
+    const float t = c[0] + c[1] + c[2];
+    if (!((t - t) == 0.0f)) continue;
     ++cnt;
-    s1[0] += v.at(Channel::R, x, y);
-    s1[1] += v.at(Channel::G, x, y);
-    s1[2] += v.at(Channel::B, x, y);
+    for (int k = 0; k < 3; ++k) ss[k] += (double(c[k]) - m[k]) * (double(c[k]) - m[k]);
   }
-  for (const PassView& v : passes) {
-    const double c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
-    if (!std::isfinite(c[0] + c[1] + c[2])) continue;
-    for (int k = 0; k < 3; ++k) s2[k] += (c[k] - s1[k] / cnt) * (c[k] - s1[k] / cnt);
-  }
-  for (int k = 0; k < 3; ++k) out[k] = cnt >= 2 ? s2[k] / (cnt - 1) : -1.0;
-}
-void plane_spread(const std::vector<PassView>& passes, int x0, int n, int y, double* out) {
-  for (int x = 0; x < n; ++x) {
-    double s2[3];
-    plane_spread_at(passes, x0 + x, y, s2);
-    for (int k = 0; k < 3; ++k) out[size_t(k) * n + x] = s2[k];
-  }
+  for (int k = 0; k < 3; ++k) out[k] = cnt >= 2 ? ss[k] / (cnt - 1) : -1.0;
 }
 
 // The plane fit's shifts along tile row y (FilterParams::plane; plane_gate_at), into pl.shift: sums
 // over the window's offsets inside the image with the pass-independent weights (wall: rows of tn
 // floats per offset, `row` the tile row's start; 0 where the neighbour has no finite sample), the
-// mean image's from st and the tile's mean colour planes mp; spread: plane_spread of the row.
-void plane_gate(float lambda, int K, int R, const Region& image, const Region& o, int y,
-                const float* wall, size_t tn, size_t row, const Stats& st, const float* mp,
-                const double* spread, PlaneRows& pl) {
+// mean image's from st and the tile's mean colour planes mp; s^2 by plane_spread_at.
+void plane_gate(float lambda, const std::vector<PassView>& passes, int R, const Region& image,
+                const Region& o, int y, const float* wall, size_t tn, size_t row, const Stats& st,
+                const float* mp, PlaneRows& pl) {
+  const int K = int(passes.size());
   const int n = o.width(), D = 2 * R + 1;
   pl.reset(n);
   for (int dy = -R; dy <= R; ++dy) {
@@ -1412,16 +1397,17 @@ void plane_gate(float lambda, int K, int R, const Region& image, const Region& o
     }
   }
   for (int x = 0; x < n; ++x) {
-    double mo[6], u[6], img[9], g[3];
+    double mo[6], u[6], img[9], s2[3], shift[3];
     for (int k = 0; k < 6; ++k) {
       mo[k] = pl.gm(k)[x];
       u[k] = pl.gu(k)[x];
     }
     for (int c = 0; c < 3; ++c)
       for (int k = 0; k < 3; ++k) img[3 * c + k] = pl.img(c, k)[x];
-    const double s2[3] = {spread[x], spread[size_t(n) + x], spread[2 * size_t(n) + x]};
-    double shift[3];
-    plane_gate_at(lambda, K, mo, u, img, s2, g, shift);
+    const size_t i = st.idx(o.x0 + x, y);
+    const double m[3] = {st.m[0][i], st.m[1][i], st.m[2][i]};
+    plane_spread_at(passes, o.x0 + x, y, m, s2);
+    plane_gate_at(lambda, K, mo, u, img, s2, shift);
     for (int c = 0; c < 3; ++c) pl.shift(c)[x] = float(shift[c]);
   }
 }
@@ -1999,18 +1985,13 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   // pass over the whole tile): the row's weights for every offset (D^2 rows of n floats) stay in
   // the L1 or L2 cache across the passes, and a pass's sums in registers (accumulate_taps) or L1
   // (accumulate_pass, offset by offset) across the offsets.
-  // The plane fit (FilterParams::plane; not with per-pixel shifts): its sums per pass and row, and
-  // the passes' spread at each pixel of the row.
+  // The plane fit (FilterParams::plane; not with per-pixel shifts): its shifts per row, the same
+  // for every pass.
   const bool plane = p.plane > 0.0f && kS == 0 && K >= 2;
   PlaneRows pl;
-  std::vector<double> spread(plane ? 3 * size_t(n) : 0);
   for (int y = o.y0; y < o.y1; ++y) {
     const size_t row = size_t(y - o.y0) * n;
-    if (plane) {
-      plane_spread(passes, o.x0, n, y, spread.data());
-      plane_gate(p.plane, K, R, image, o, y, wall.data(), tn, row, st, mp.data(), spread.data(),
-                 pl);
-    }
+    if (plane) plane_gate(p.plane, passes, R, image, o, y, wall.data(), tn, row, st, mp.data(), pl);
     for (int j = 0; j < K; ++j) {
       const PassView& v = passes[j];
       float* ldr = ldr_all.data() + (sums ? size_t(j & 1) * 3 * tn : 0) + row;
@@ -3425,9 +3406,11 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
       // the plane's shift of every pass's estimate per channel (0 without the plane)
       double shift[3] = {0, 0, 0};
       if (plane) {
-        double s2[3], g[3];
-        plane_spread_at(passes, x, y, s2);
-        plane_gate_at(p.plane, K, gm, gu, gi, s2, g, shift);
+        const double m[3] = {double(float(sp.m[0])), double(float(sp.m[1])),
+                             double(float(sp.m[2]))};
+        double s2[3];
+        plane_spread_at(passes, x, y, m, s2);
+        plane_gate_at(p.plane, K, gm, gu, gi, s2, shift);
       }
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
       for (int c = 0; c < 3; ++c) {

@@ -125,8 +125,8 @@ size_t scratch_without_selection(const FilterParams& p, Mode m, int passes, int 
     // beta1, B's values and the error sums (15 + 1 + 12 + 2 + 2).
     const size_t tb = (wa + 2 * S) * (ha + 2 * S);
     if (S > 0) floats += 24 * ta + 2 * K * awin + 59 * tb + 32 * ta;
-    // the plane fit's rows (PlaneRows) and the passes' spread along a row (3 doubles a pixel)
-    if (p.plane > 0.0f) floats += (26 + 6) * wa;
+    // the plane fit's rows (PlaneRows)
+    if (p.plane > 0.0f) floats += detail::kPlaneRowScratch * wa;
   } else if (m != Mode::Average) {
     // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
     // noshift_tile: its statistics planes

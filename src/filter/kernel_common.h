@@ -132,6 +132,8 @@ inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 // sums and counts, the row's inputs, the two candidates' terms per channel), of ldr_noise's and
 // of feature_noise_self's (a cell's sums, the groups' variances and the mean depth).
 inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoiseRowScratch = 6;
+// Rows of floats (tile width each) the plane fit keeps per tile row (PlaneRows in adaptive.cpp).
+inline constexpr size_t kPlaneRowScratch = 26;
 
 // True if every channel of group g has one value (the same bits up to the sign of zero) over
 // `win` in every pass; false for NaN, and with `finite` for infinities too.
