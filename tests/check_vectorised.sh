@@ -16,7 +16,7 @@ fi
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
 fail=0
-for f in filter.cpp adaptive.cpp; do
+for f in filter.cpp adaptive.cpp coarse.cpp; do
   "$CXX" "$@" -std=c++20 -DSHIFTSTACK_VERSION='"check"' -I"$SRC/src/filter" -I"$SRC/src/core" \
     -c "$SRC/src/filter/$f" -o "$TMP/$f.o" -fopt-info-vec-optimized 2> "$TMP/$f.txt"
   lines=$(grep -n '// \[vectorised\]' "$SRC/src/filter/$f" | cut -d: -f1)

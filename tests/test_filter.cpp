@@ -1683,3 +1683,141 @@ TEST(Restore, PutsBackWhatTheFilterTookOutAndNothingElse) {
   EXPECT_FLOAT_EQ(restore_excess(0.9f, 0.1f), 0.8f);
   EXPECT_EQ(restore_excess(0.3f, 0.1f), 0.0f);
 }
+
+namespace {
+// A wall of two flat surfaces meeting at a crease (normals differ) under noise whose blotches
+// are a few pixels across (white noise smoothed over 5x5 pixels, per pass) and a little white
+// noise; the left surface holds a checker of one-pixel squares where `detail` is set.
+std::vector<PlanarImage> blotch_passes(int K, int W, int H, float blotch, float white, bool detail,
+                                       unsigned seed, std::vector<float>* truth) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<float> noise(0.0f, 1.0f);
+  const Region image = Region::of_size(W, H);
+  auto colour = [&](int x, int y) {
+    if (x >= W * 2 / 3) return 0.6f;
+    return detail ? ((x + y) % 2 ? 0.2f : 0.5f) : 0.3f;
+  };
+  truth->assign(size_t(image.area()), 0.0f);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) (*truth)[size_t(y) * W + x] = colour(x, y);
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    std::vector<float> n(size_t(image.area())), s(n.size(), 0.0f);
+    for (float& v : n) v = noise(rng);
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        for (int dy = -2; dy <= 2; ++dy)
+          for (int dx = -2; dx <= 2; ++dx)
+            s[size_t(y) * W + x] +=
+                n[size_t(std::clamp(y + dy, 0, H - 1)) * W + size_t(std::clamp(x + dx, 0, W - 1))];
+      }
+    PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Normal}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        // (the box sum of 25 unit normals has a standard deviation of 5)
+        const float v =
+            colour(x, y) * (1.0f + blotch * s[size_t(y) * W + x] / 5.0f + white * noise(rng));
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+        const bool left = x < W * 2 / 3;
+        img.at(Channel::NX, x, y) = left ? 1.0f : 0.0f;
+        img.at(Channel::NY, x, y) = 0.0f;
+        img.at(Channel::NZ, x, y) = left ? 0.0f : 1.0f;
+      }
+    imgs.push_back(std::move(img));
+  }
+  return imgs;
+}
+
+// The coarse level as the sweep runs it: coarse_tile over every coarse pixel, coarse_delta_row
+// per coarse row, coarse_compose_row per row.
+void coarse_fast(const FilterParams& p, const std::vector<PassView>& views, Features f,
+                 const Region& image, const Out& pre, Out& out) {
+  const int W = image.width(), H = image.height();
+  const Region ci = coarse_image(image);
+  const size_t cn = size_t(ci.area());
+  std::vector<float> planes(10 * cn);
+  auto plane = [&](int k, int Y) {
+    return planes.data() + size_t(k) * cn + size_t(Y) * ci.width();
+  };
+  CoarseOut co;
+  for (int k = 0; k < 3; ++k) co.rgb[k] = plane(k, 0);
+  co.var = plane(9, 0);
+  co.stride = size_t(ci.width());
+  // two halves of the image as the fine regions (the results must not depend on it)
+  const int half = (H / 4) * 2;
+  for (const Region r : {Region{0, 0, W, half}, Region{0, half, W, H}}) {
+    const Region c = coarse_of(image, r);
+    CoarseOut o = co;
+    for (int k = 0; k < 3; ++k) o.rgb[k] = plane(k, c.y0);
+    o.var = plane(9, c.y0);
+    coarse_tile(p, views, f, image, r, o);
+  }
+  for (int Y = 0; Y < ci.height(); ++Y) {
+    const float* f0[3] = {pre.p[0].data() + size_t(2 * Y) * W, pre.p[1].data() + size_t(2 * Y) * W,
+                          pre.p[2].data() + size_t(2 * Y) * W};
+    const bool two = 2 * Y + 1 < H;
+    const float* f1[3] = {f0[0] + W, f0[1] + W, f0[2] + W};
+    const float* c[3] = {plane(0, Y), plane(1, Y), plane(2, Y)};
+    float* d[3] = {plane(3, Y), plane(4, Y), plane(5, Y)};
+    float* l[3] = {plane(6, Y), plane(7, Y), plane(8, Y)};
+    coarse_delta_row(p, W, f0, two ? f1 : nullptr, c, plane(9, Y), d, l);
+  }
+  for (int y = 0; y < H; ++y) {
+    const int Y0 = y % 2 == 0 ? y / 2 - 1 : (y - 1) / 2;
+    const int ya = std::clamp(Y0, 0, ci.height() - 1), yb = std::clamp(Y0 + 1, 0, ci.height() - 1);
+    const float* dr[2][3] = {{plane(3, ya), plane(4, ya), plane(5, ya)},
+                             {plane(3, yb), plane(4, yb), plane(5, yb)}};
+    const float* lr[2][3] = {{plane(6, ya), plane(7, ya), plane(8, ya)},
+                             {plane(6, yb), plane(7, yb), plane(8, yb)}};
+    const float* in[3] = {pre.p[0].data() + size_t(y) * W, pre.p[1].data() + size_t(y) * W,
+                          pre.p[2].data() + size_t(y) * W};
+    float* o3[3] = {out.p[0].data() + size_t(y) * W, out.p[1].data() + size_t(y) * W,
+                    out.p[2].data() + size_t(y) * W};
+    coarse_compose_row(W, y, H, in, dr, lr, o3);
+  }
+}
+}  // namespace
+
+TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
+  // The radius-3 window averages over blotches as large as itself; at half resolution the same
+  // window reaches twice as far. Where the passes are clean, C and D differ by more than their
+  // noise explains and the output stays as it was. The fast path (two fine regions, rows) is
+  // coarse_reference's on every case, whatever the image's parity.
+  const int K = 4;
+  const Features f{false, true, false};
+  FilterParams p;
+  p.restore_sigma = 0.0f;
+  for (const auto [W, H] : {std::pair{60, 40}, std::pair{61, 39}}) {
+    const Region image = Region::of_size(W, H);
+    double flat_on = 0, flat_off = 0, crease_on = 0, crease_off = 0, det_on = 0, det_off = 0;
+    for (unsigned seed = 1; seed <= 3; ++seed) {
+      for (const bool detail : {false, true}) {
+        std::vector<float> truth;
+        const auto imgs = blotch_passes(K, W, H, detail ? 0.002f : 0.08f, detail ? 0.001f : 0.03f,
+                                        detail, seed, &truth);
+        const auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+        Out pre(image), fast(image), ref(image);
+        adaptive_tile(p, views, f, image, pre.tile);
+        coarse_fast(p, views, f, image, pre, fast);
+        const float* pp[3] = {pre.p[0].data(), pre.p[1].data(), pre.p[2].data()};
+        float* rp[3] = {ref.p[0].data(), ref.p[1].data(), ref.p[2].data()};
+        coarse_reference(p, views, f, image, pp, rp);
+        EXPECT_LE(max_diff(fast, ref), 1e-5f) << W << " " << seed << " " << detail;
+        const int crease = W * 2 / 3;
+        if (detail) {
+          det_on += mse_columns(fast, truth, W, 0, crease);
+          det_off += mse_columns(pre, truth, W, 0, crease);
+        } else {
+          flat_on += mse_columns(fast, truth, W, 0, crease - 3);
+          flat_off += mse_columns(pre, truth, W, 0, crease - 3);
+          crease_on += mse_columns(fast, truth, W, crease - 3, crease + 3);
+          crease_off += mse_columns(pre, truth, W, crease - 3, crease + 3);
+        }
+      }
+    }
+    // (0.65x and 0.64x here; next to the crease 0.76x and 0.89x; the checker the same bits)
+    EXPECT_LT(flat_on, 0.75 * flat_off) << flat_on << " " << flat_off;
+    EXPECT_LT(crease_on, 1.05 * crease_off) << crease_on << " " << crease_off;
+    EXPECT_LT(det_on, 1.02 * det_off) << det_on << " " << det_off;
+  }
+}

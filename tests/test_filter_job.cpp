@@ -65,7 +65,7 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
         "full --radius 0 --patch 0", "full --radius 1 --patch 0 --resample-order 1"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 8 --threads 1");
+                      " --mem-mb 10 --threads 1");
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
@@ -97,7 +97,7 @@ TEST(FilterJob, FirstRoundBitIdenticalAcrossBudgets) {
        {"full", "full --resample 0 --wide-radius 0 --restore-sigma 0 --radius 1 --patch 0"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + first.path() + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 8 --threads 1");
+                      " --mem-mb 10 --threads 1");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
@@ -122,7 +122,7 @@ TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
   for (const std::string mode : {"full", "progressive"}) {
     testutil::TempDir a, b;
     auto ra =
-        run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb 13");
+        run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb 16");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
@@ -192,12 +192,12 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
   testutil::TempDir dir, out;
   // One-line chunks (zips) keep the smallest working set small.
   ASSERT_EQ(run_cli("render --out " + dir.path() +
-                    " --passes 3 --spp 1 --width 400 --height 300 --compression zips --quiet")
+                    " --passes 3 --spp 1 --width 640 --height 300 --compression zips --quiet")
                 .code,
             0);
   auto passes = collect_inputs(dir.path());
-  const size_t pass_bytes = 400 * 300 * 10 * 4;  // one pass decoded whole
-  const size_t budget = 12u << 20;  // the kernels' and writers' working memory is part of it
+  const size_t pass_bytes = 640 * 300 * 10 * 4;  // one pass decoded whole
+  const size_t budget = 16u << 20;  // the kernels' and writers' working memory is part of it
   ASSERT_LT(budget, 3 * pass_bytes);
   PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
   for (int k = 1; k <= 3; ++k) {
@@ -233,7 +233,7 @@ TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
     EXPECT_LE(builder.kept_bytes(), s.peak_accounted_bytes);
     const long now = builder.block_allocations();
     // From the third sweep on, the only new block is the new pass's ring (the second also
-    // allocates the energy stage's three, which the first, with the paper's weights, has not).
+    // allocates the finishing stage's four, which the first, with the paper's weights, has not).
     if (k >= 3) {
       EXPECT_EQ(now - before, 1) << k;
     }
@@ -247,24 +247,24 @@ TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
   for (const char* f : files)
     EXPECT_TRUE(testutil::read_file(out / f) == testutil::read_file(fresh / f)) << f;
   // Released, the next sweep allocates every block again: a ring per pass, the band buffers'
-  // eight, the energy stage's three.
+  // eight, the finishing stage's four (the output, the excess, the level, the coarse rows).
   builder.release_memory();
   EXPECT_EQ(builder.kept_bytes(), 0u);
   builder.sweep(passes);
-  EXPECT_EQ(builder.block_allocations(), before + long(passes.size()) + 8 + 3);
+  EXPECT_EQ(builder.block_allocations(), before + long(passes.size()) + 8 + 4);
   // A tight budget: the bands shrink as passes come in, so the kept blocks stop fitting; they are
   // freed before new ones are taken, and what is kept after a sweep is that sweep's blocks alone
   // (what a fresh builder keeps after the same sweep).
   testutil::TempDir small, once;
   PreviewBuilder tight(small.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(11) << 20);
+                       size_t(12) << 20);
   std::set<int> tight_rows;
   for (size_t k = 1; k <= passes.size(); ++k) {
     const std::vector<PassInput> first(passes.begin(), passes.begin() + long(k));
     const SweepStats s = tight.sweep(first);
     tight_rows.insert(s.band_rows);
     PreviewBuilder one(once.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(11) << 20);
+                       size_t(12) << 20);
     one.sweep(first);
     EXPECT_EQ(tight.kept_bytes(), one.kept_bytes()) << k;
     EXPECT_LE(tight.kept_bytes(), s.peak_accounted_bytes) << k;
@@ -276,8 +276,8 @@ TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
   const auto passes = collect_inputs(small_passes());
   const std::vector<PassInput> two(passes.begin(), passes.begin() + 2);
   const char* files[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
-  // 9 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
-  for (const size_t budget : {size_t(9) << 20, size_t(64) << 20}) {
+  // 11 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
+  for (const size_t budget : {size_t(11) << 20, size_t(64) << 20}) {
     testutil::TempDir out, fresh;
     PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
     builder.sweep(two);
@@ -555,9 +555,9 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   const auto t = collect_inputs(tiled / "passes.json");
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
-  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 10").code, 0);
+  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 12").code, 0);
   auto r =
-      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 10");
+      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 12");
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);
@@ -617,16 +617,39 @@ TEST(FilterJob, ExactShortcutsGiveTheFullPathsBits) {
   }
 }
 
+// `filter IN --out OUT FLAGS --quiet` succeeded.
+testing::AssertionResult filtered(const std::string& in, const std::string& out,
+                                  const std::string& flags) {
+  const auto r = run_cli("filter " + in + " --out " + out + " " + flags + " --quiet");
+  if (r.code == 0) return testing::AssertionSuccess();
+  return testing::AssertionFailure() << r.output;
+}
+
+// `filter IN FLAGS` in bands of at most max_rows rows (6 MB, one thread) writes the bytes that
+// the same command wrote into `whole`.
+void expect_same_bytes_in_small_bands(const std::string& in, const std::string& whole,
+                                      const std::string& flags, int max_rows) {
+  testutil::TempDir tiny;
+  auto r =
+      run_cli("filter " + in + " --out " + tiny.path() + " " + flags + " --mem-mb 6 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.output;
+  const size_t at = r.output.rfind("-row bands");
+  ASSERT_NE(at, std::string::npos) << r.output;
+  EXPECT_LE(std::stoi(r.output.substr(r.output.rfind(", ", at) + 2)), max_rows) << r.output;
+  for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
+    EXPECT_TRUE(testutil::read_file(fs::path(whole) / f) == testutil::read_file(tiny / f)) << f;
+}
+
 TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
   // The small Cornell box's 2-spp passes: the glass sphere's caustic comes as fireflies that the
   // noise weight takes out. The sweep's preview is filter::restore_reference over the preview of
   // the same sweep without it (--restore-sigma 0) and the passes' mean of LDR values, whatever
-  // the bands.
+  // the bands. (The coarse level off: it comes before this step, which measures the excess
+  // against the filter's own output; FilterJob.TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput.)
   const std::string in = small_passes();
-  testutil::TempDir off, on, tiny;
-  ASSERT_EQ(run_cli("filter " + in + " --out " + off.path() + " --restore-sigma 0 --quiet").code,
-            0);
-  ASSERT_EQ(run_cli("filter " + in + " --out " + on.path() + " --quiet").code, 0);
+  testutil::TempDir off, on;
+  ASSERT_TRUE(filtered(in, off.path(), "--restore-sigma 0 --coarse 0"));
+  ASSERT_TRUE(filtered(in, on.path(), "--coarse 0"));
   const auto pre = read_rgb(off / "preview.exr");
   filter::RgbImage avg;  // the passes' mean of LDR values
   avg.reset(pre.width, pre.height);
@@ -656,13 +679,61 @@ TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
   EXPECT_GT(changed, pre.c[0].size() / 10) << "the scene has no excess to put back";
   EXPECT_GT(added, 0.0);
   // Bands of fewer rows than the spread's reach (16) give the same bytes.
-  auto r = run_cli("filter " + in + " --out " + tiny.path() + " --mem-mb 6 --threads 1");
-  ASSERT_EQ(r.code, 0) << r.output;
-  const size_t at = r.output.rfind("-row bands");
-  ASSERT_NE(at, std::string::npos) << r.output;
-  EXPECT_LT(std::stoi(r.output.substr(r.output.rfind(", ", at) + 2)), 16) << r.output;
-  for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
-    EXPECT_TRUE(testutil::read_file(on / f) == testutil::read_file(tiny / f)) << f;
+  expect_same_bytes_in_small_bands(in, on.path(), "--coarse 0", 15);
+}
+
+TEST(FilterJob, TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput) {
+  // The small Cornell box's 2-spp passes: the sweep's preview (the energy put back off) is
+  // filter::coarse_reference over the preview of the same sweep without the coarse level and the
+  // passes, whatever the bands.
+  const std::string in = small_passes();
+  testutil::TempDir off, on;
+  ASSERT_TRUE(filtered(in, off.path(), "--restore-sigma 0 --coarse 0"));
+  ASSERT_TRUE(filtered(in, on.path(), "--restore-sigma 0"));
+  const auto pre = read_rgb(off / "preview.exr");
+  const auto passes = collect_inputs(in);
+  const ChannelSet want = common_channels(passes);
+  std::vector<PlanarImage> imgs;
+  std::vector<filter::PassView> views;
+  for (const PassInput& p : passes) {
+    const PassHeader& h = p.header;
+    imgs.emplace_back(h.data_window, want);
+    float* dst[kNumChannels];
+    for (int c = 0; c < kNumChannels; ++c) dst[c] = imgs.back().plane(channel_at(c));
+    PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, want, dst,
+                            size_t(h.data_window.width()));
+  }
+  for (size_t j = 0; j < passes.size(); ++j) {
+    filter::PassView v;
+    for (int c = 0; c < kNumChannels; ++c) v.base[c] = imgs[j].plane(channel_at(c));
+    v.row_stride = size_t(imgs[j].width());
+    v.ring_rows = imgs[j].height();
+    v.y_origin = imgs[j].region().y0;
+    v.x_origin = imgs[j].region().x0;
+    v.rows = imgs[j].region();
+    v.shift = passes[j].shift;
+    views.push_back(v);
+  }
+  filter::FilterParams params;
+  params.restore_sigma = 0.0f;
+  const auto got = read_rgb(on / "preview.exr");
+  filter::RgbImage want_img;
+  want_img.reset(pre.width, pre.height);
+  const float* p[3] = {pre.c[0].data(), pre.c[1].data(), pre.c[2].data()};
+  float* w[3] = {want_img.c[0].data(), want_img.c[1].data(), want_img.c[2].data()};
+  filter::coarse_reference(params, views, filter::Features::from(want),
+                           passes[0].header.data_window, p, w);
+  double worst = 0.0;
+  size_t changed = 0;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < pre.c[c].size(); ++i) {
+      worst = std::max(worst, double(std::abs(got.c[c][i] - want_img.c[c][i])));
+      changed += got.c[c][i] != pre.c[c][i];
+    }
+  EXPECT_LT(worst, 1e-5);
+  EXPECT_GT(changed, pre.c[0].size() / 10) << "the coarse level changed next to nothing";
+  // Bands of 8 rows (4 coarse rows; the compose reads 3 rows around) give the same bytes.
+  expect_same_bytes_in_small_bands(in, on.path(), "--restore-sigma 0", 8);
 }
 
 // Short of memory, a sweep decodes its passes in fewer lanes (each holds a chunk's buffers) where

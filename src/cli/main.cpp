@@ -174,6 +174,11 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "window where that removes more bias than the noise it adds (James-Stein "
                   "factor with this lambda; 0: off)")
       ->capture_default_str();
+  app->add_option("--coarse", p.coarse,
+                  "adaptive: the same filter at half resolution; its low frequencies are put in "
+                  "where they differ from the output's by under this times the passes' noise "
+                  "(0: off)")
+      ->capture_default_str();
   app->add_option("--restore-sigma", p.restore_sigma,
                   "adaptive: where the passes' mean is far above the output (> 3x + 0.02, LDR), "
                   "the difference is spread by a Gaussian of this sigma (px) and put back in "

@@ -80,6 +80,8 @@ void FilterParams::validate() const {
     throw Error("--select", "must be in 0..1 (0: off)");
   if (!(std::isfinite(plane) && plane >= 0.0f && plane <= 1e6f))
     throw Error("--plane", "must be in 0..1e6 (0: off)");
+  if (!(std::isfinite(coarse) && coarse >= 0.0f && coarse <= 1e6f))
+    throw Error("--coarse", "must be in 0..1e6 (0: off)");
   if (!(std::isfinite(restore_sigma) && restore_sigma >= 0.0f && restore_sigma <= 32.0f))
     throw Error("--restore-sigma", "must be in 0..32 (0: off)");
 }

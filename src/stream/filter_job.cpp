@@ -155,7 +155,9 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
               ? std::string(" cap ") + filter::fold_cap_name(p.fold_cap)
               : "") +
          (p.restore_sigma > 0.0f ? " restore " + std::to_string(p.restore_sigma) : "") +
-         (p.select > 0.0f ? " select " + std::to_string(p.select) : "");
+         (p.select > 0.0f ? " select " + std::to_string(p.select) : "") +
+         (p.plane > 0.0f ? " plane " + std::to_string(p.plane) : "") +
+         (p.coarse > 0.0f ? " coarse " + std::to_string(p.coarse) : "");
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +
@@ -173,7 +175,7 @@ const std::vector<std::string> kPreviewChannels = {"R", "G", "B"};
 
 // Buffers of one band, accounted in the budget: the previous preview's rows (the paper's fold
 // only) and two sets of output planes, so the writers stream band b to disk while band b+1 is
-// filtered. Where the energy is put back (R > 0, RestoreStage) the preview's rows of a band are
+// filtered. Where a stage follows the filter (R > 0, FinishStage) the preview's rows of a band are
 // final only once the R rows below them are filtered: a band's preview planes hold up to B + R
 // rows, [p0, p1) of the image, while its average holds the band's own.
 struct BandBuffers {
@@ -240,95 +242,178 @@ struct BandBuffers {
   }
 };
 
-// The energy put back (FilterParams::restore_sigma) as a stage one band behind the filter: the
-// filtered LDR rows of the band and the R rows above it wait here, with the excess of the passes'
-// mean over them and the output's level (both summed over RGB) spread along x
-// (filter::restore_row) for the 2R rows above and the band; once the band is filtered, every row
-// whose R rows below are in is finished (filter::restore_finish_row) into the
-// band's output buffer. Slot i holds image row base + i; the band's rows start at slot 2R, and
-// before the next band the last 2R slots move to the front. The result is that of
+// The stages one band behind the filter: the coarse level's compose (FilterParams::coarse) and
+// the energy put back (FilterParams::restore_sigma). The filtered LDR rows of the band and the 2R
+// rows above it wait here (R = PreviewBuilder::stage_rows()), with the excess of the passes' mean
+// over them and the output's level (both summed over RGB) spread along x (filter::restore_row),
+// and, for the coarse level, the coarse rows of those rows: C and V as coarse_tile leaves them,
+// then D and the gated difference (filter::coarse_delta_row) once the band's tiles are done.
+// Once the band is filtered, every row whose R rows below are in is finished: composed with the
+// coarse rows around it (filter::coarse_compose_row, in place), then given its share of the
+// energy (filter::restore_finish_row) into the band's output buffer. Slot i holds image row
+// base + i (coarse row cbase + i); the band's rows start at slot 2R, and before the next band
+// the rows still needed move to the front. The result is that of filter::coarse_reference and
 // filter::restore_reference up to the order of the sums, and the same bits whatever the bands.
-struct RestoreStage {
-  int W = 0, B = 0, R = 0, slots = 0, base = 0;
+struct FinishStage {
+  int W = 0, B = 0, R = 0, Rr = 0, slots = 0, base = 0;
+  int iy0 = 0, H = 0;                 // the image's first row and height
+  int CW = 0, cslots = 0, cbase = 0;  // coarse: width, rows held, first row held
+  bool restore = false, coarse = false;
   PooledArray<float> pre;            // the output, 3 planes of `slots` rows
   PooledArray<float> excess, level;  // 1 plane each: the raw sums, then spread along x
+  PooledArray<float> crows;          // coarse: C, D, delta (3 planes each) and V, `cslots` rows
   std::vector<unsigned char> live;   // per slot: the excess row is not all zero
   std::vector<float> g, norm_x;
+  filter::FilterParams params;
+  static int coarse_slots(int B, int R) { return (B + 1) / 2 + R + 4; }
   // Floats of one plane of `slots` rows; the blocks allocate() takes (none where R = 0).
   static size_t plane_floats(int W, int B, int R) { return size_t(W) * size_t(B + 2 * R); }
-  static std::vector<size_t> block_sizes(int W, int B, int R) {
+  static std::vector<size_t> block_sizes(const filter::FilterParams& p, int W, int B, int R) {
     if (R == 0) return {};
     const size_t plane = plane_floats(W, B, R) * sizeof(float);
-    return {3 * plane, plane, plane};
+    std::vector<size_t> v = {3 * plane};
+    if (p.restore_sigma > 0.0f) v.insert(v.end(), {plane, plane});
+    if (p.coarse > 0.0f)
+      v.push_back(10 * size_t((W + 1) / 2) * size_t(coarse_slots(B, R)) * sizeof(float));
+    return v;
   }
-  static size_t bytes_for(int W, int B, int R, size_t threads) {
+  static size_t bytes_for(const filter::FilterParams& p, int W, int B, int R, size_t threads) {
     if (R == 0) return 0;
     size_t planes = 0;
-    for (size_t b : block_sizes(W, B, R)) planes += block_footprint(b);
+    for (size_t b : block_sizes(p, W, B, R)) planes += block_footprint(b);
     return planes + size_t(B + 2 * R) + size_t(W) * sizeof(float) +
            threads * 2 * size_t(W) * sizeof(float);
   }
-  void allocate(BlockPool* pool, const filter::FilterParams& p, int w, int b) {
-    W = w;
+  void allocate(BlockPool* pool, const filter::FilterParams& p, const Region& image, int b, int r) {
+    params = p;
+    W = image.width();
+    H = image.height();
+    iy0 = image.y0;
     B = b;
-    R = p.restore_radius();
+    R = r;
+    Rr = p.restore_radius();
+    restore = Rr > 0;
+    coarse = p.coarse > 0.0f;
     slots = B + 2 * R;
     const size_t plane = plane_floats(W, B, R);
     pre.assign(pool, 3 * plane, 0.f);
-    excess.assign(pool, plane, 0.f);
-    level.assign(pool, plane, 0.f);
+    if (restore) {
+      excess.assign(pool, plane, 0.f);
+      level.assign(pool, plane, 0.f);
+      g = filter::restore_taps(p);
+      norm_x = filter::restore_norms(g, W);
+    }
     live.assign(size_t(slots), 0);
-    g = filter::restore_taps(p);
-    norm_x = filter::restore_norms(g, W);
+    if (coarse) {
+      CW = (W + 1) / 2;
+      cslots = coarse_slots(B, R);
+      crows.assign(pool, 10 * size_t(CW) * size_t(cslots), 0.f);
+    }
   }
   float* pre_row(int c, int y) { return pre.data() + (size_t(c) * slots + size_t(y - base)) * W; }
   float* excess_row(int y) { return excess.data() + size_t(y - base) * W; }
   float* level_row(int y) { return level.data() + size_t(y - base) * W; }
-  // Before the band starting at y0: rows below y0 - 2R are no longer needed.
+  // Coarse row Y (from the image's top) of plane k: 0-2 C, 3-5 D, 6-8 delta, 9 V.
+  float* coarse_row(int k, int Y) {
+    return crows.data() + (size_t(k) * cslots + size_t(Y - cbase)) * CW;
+  }
+  // Before the band starting at y0: rows below y0 - 2R are no longer needed (nor coarse rows
+  // below the one above their centres).
   void start_band(int y0) {
     const int shift = (y0 - 2 * R) - base;
     if (shift > 0 && shift < slots) {
-      auto move = [&](float* p0) {
-        std::memmove(p0, p0 + size_t(shift) * W, size_t(slots - shift) * W * sizeof(float));
+      auto move = [&](float* p0, int n, int by, int w) {
+        std::memmove(p0, p0 + size_t(by) * w, size_t(n - by) * w * sizeof(float));
       };
-      for (int c = 0; c < 3; ++c) move(pre.data() + size_t(c) * slots * W);
-      move(excess.data());
-      move(level.data());
+      for (int c = 0; c < 3; ++c) move(pre.data() + size_t(c) * slots * W, slots, shift, W);
+      if (restore) {
+        move(excess.data(), slots, shift, W);
+        move(level.data(), slots, shift, W);
+      }
       std::memmove(live.data(), live.data() + shift, size_t(slots - shift));
       std::fill(live.begin() + (slots - shift), live.end(), 0);
     } else if (shift != 0)
       std::fill(live.begin(), live.end(), 0);
     base = y0 - 2 * R;
+    if (coarse) {
+      const int cb = std::max(0, (base - iy0) / 2 - 1), cs = cb - cbase;
+      if (cs > 0 && cs < cslots)
+        for (int k = 0; k < 10; ++k) {
+          float* p0 = crows.data() + size_t(k) * cslots * CW;
+          std::memmove(p0, p0 + size_t(cs) * CW, size_t(cslots - cs) * CW * sizeof(float));
+        }
+      cbase = cb;
+    }
+  }
+  // Where coarse_tile writes the coarse pixels of fine region r (its first coarse row and column).
+  filter::CoarseOut coarse_out(const Region& image, const Region& r) {
+    const Region c = filter::coarse_of(image, r);
+    filter::CoarseOut o;
+    for (int k = 0; k < 3; ++k) o.rgb[k] = coarse_row(k, c.y0) + c.x0;
+    o.var = coarse_row(9, c.y0) + c.x0;
+    o.stride = size_t(CW);
+    return o;
   }
   // The band's rows [y0, y1) hold the filter's output (pre_row), the raw excess and level sums:
-  // spread those two along x.
+  // spread those two along x; and the coarse rows whose blocks start in the band (all of their
+  // rows are in it: bands of an even number of rows) get their D and delta.
   void spread_band(int y0, int y1) {
-    tbb::parallel_for(y0, y1, [&](int y) {
-      std::vector<float> in(static_cast<size_t>(W));
-      std::copy_n(excess_row(y), W, in.data());
-      live[size_t(y - base)] = filter::restore_row(g, norm_x.data(), in.data(), W, excess_row(y));
-      std::copy_n(level_row(y), W, in.data());
-      if (!filter::restore_row(g, norm_x.data(), in.data(), W, level_row(y)))
-        std::fill_n(level_row(y), W, 0.0f);
-    });
+    if (restore)
+      tbb::parallel_for(y0, y1, [&](int y) {
+        std::vector<float> in(static_cast<size_t>(W));
+        std::copy_n(excess_row(y), W, in.data());
+        live[size_t(y - base)] = filter::restore_row(g, norm_x.data(), in.data(), W, excess_row(y));
+        std::copy_n(level_row(y), W, in.data());
+        if (!filter::restore_row(g, norm_x.data(), in.data(), W, level_row(y)))
+          std::fill_n(level_row(y), W, 0.0f);
+      });
+    if (coarse)
+      tbb::parallel_for((y0 - iy0 + 1) / 2, (y1 - iy0 + 1) / 2, [&](int Y) {
+        const int f = iy0 + 2 * Y;
+        const float* f0[3] = {pre_row(0, f), pre_row(1, f), pre_row(2, f)};
+        const bool two = f + 1 < iy0 + H;
+        const float* f1[3] = {two ? pre_row(0, f + 1) : nullptr, two ? pre_row(1, f + 1) : nullptr,
+                              two ? pre_row(2, f + 1) : nullptr};
+        const float* c[3] = {coarse_row(0, Y), coarse_row(1, Y), coarse_row(2, Y)};
+        float* d[3] = {coarse_row(3, Y), coarse_row(4, Y), coarse_row(5, Y)};
+        float* l[3] = {coarse_row(6, Y), coarse_row(7, Y), coarse_row(8, Y)};
+        filter::coarse_delta_row(params, W, f0, two ? f1 : nullptr, c, coarse_row(9, Y), d, l);
+      });
   }
   // Finishes rows [f0, f1) (the spread rows they reach inside the image [iy0, iy1) are in) into
   // dst(c, y), and their sRGB bytes into png(y).
   template <class Dst, class Png>
-  void finish(int f0, int f1, int iy0, int iy1, Dst&& dst, Png&& png) {
+  void finish(int f0, int f1, int iy1, Dst&& dst, Png&& png) {
     tbb::parallel_for(f0, f1, [&](int y) {
-      std::vector<const float*> ex(size_t(2 * R + 1)), lv(size_t(2 * R + 1));
-      for (int d = -R; d <= R; ++d) {
-        const int q = y + d;
-        const bool in = q >= iy0 && q < iy1;
-        ex[size_t(d + R)] = in && live[size_t(q - base)] ? excess_row(q) : nullptr;
-        lv[size_t(d + R)] = in ? level_row(q) : nullptr;
+      float* p3[3] = {pre_row(0, y), pre_row(1, y), pre_row(2, y)};
+      if (coarse) {
+        const int fy = y - iy0, Hc = (H + 1) / 2;
+        const int Y0 = fy % 2 == 0 ? fy / 2 - 1 : (fy - 1) / 2;
+        const int ya = std::clamp(Y0, 0, Hc - 1), yb = std::clamp(Y0 + 1, 0, Hc - 1);
+        const float *dr[2][3], *lr[2][3];
+        for (int k = 0; k < 3; ++k) {
+          dr[0][k] = coarse_row(3 + k, ya);
+          dr[1][k] = coarse_row(3 + k, yb);
+          lr[0][k] = coarse_row(6 + k, ya);
+          lr[1][k] = coarse_row(6 + k, yb);
+        }
+        filter::coarse_compose_row(W, fy, H, p3, dr, lr, p3);
       }
-      std::vector<float> se(static_cast<size_t>(W)), so(static_cast<size_t>(W));
-      const float* p3[3] = {pre_row(0, y), pre_row(1, y), pre_row(2, y)};
       float* o3[3] = {dst(0, y), dst(1, y), dst(2, y)};
-      filter::restore_finish_row(g, filter::restore_norm(g, y - iy0, iy1 - iy0), ex.data(),
-                                 lv.data(), p3, W, o3, se.data(), so.data());
+      if (restore) {
+        std::vector<const float*> ex(size_t(2 * Rr + 1)), lv(size_t(2 * Rr + 1));
+        for (int d = -Rr; d <= Rr; ++d) {
+          const int q = y + d;
+          const bool in = q >= iy0 && q < iy1;
+          ex[size_t(d + Rr)] = in && live[size_t(q - base)] ? excess_row(q) : nullptr;
+          lv[size_t(d + Rr)] = in ? level_row(q) : nullptr;
+        }
+        std::vector<float> se(static_cast<size_t>(W)), so(static_cast<size_t>(W));
+        const float* c3[3] = {p3[0], p3[1], p3[2]};
+        filter::restore_finish_row(g, filter::restore_norm(g, y - iy0, iy1 - iy0), ex.data(),
+                                   lv.data(), c3, W, o3, se.data(), so.data());
+      } else
+        for (int c = 0; c < 3; ++c) std::copy_n(p3[c], W, o3[c]);
       filter::srgb8_row(W, dst(0, y), dst(1, y), dst(2, y), 1.0f, png(y));
     });
   }
@@ -520,9 +605,16 @@ size_t worker_threads() {
 }
 // The kernels' working memory for a sweep over K passes with bands of b rows: one tile's worth
 // per worker thread.
-size_t kernels_bytes(const filter::FilterParams& p, Mode m, int K, int W, int b) {
+// (With the coarse level, a tile of every other column also filters the coarse pixels of itself
+// and the tile to its right.)
+size_t kernels_bytes(const filter::FilterParams& p, Mode m, int K, int channels, int W, int b) {
+  const bool coarse = p.weights == filter::Weights::Adaptive &&
+                      (m == Mode::Progressive || m == Mode::Full) && p.coarse > 0.0f;
   return worker_threads() *
-         filter::kernel_scratch_bytes(p, m, K, std::min(W, kTileCols), std::min(b, kTileRows));
+         (filter::kernel_scratch_bytes(p, m, K, std::min(W, kTileCols), std::min(b, kTileRows)) +
+          (coarse ? filter::coarse_scratch_bytes(p, K, channels, std::min(W, 2 * kTileCols),
+                                                 std::min(b, kTileRows))
+                  : 0));
 }
 }  // namespace
 
@@ -530,22 +622,25 @@ namespace {
 // The memory a sweep over `headers` holds with bands of b rows decoded in `lanes` lanes.
 size_t sweep_bytes(const std::vector<PassHeader>& headers, ChannelSet want,
                    const filter::FilterParams& params, Mode mode, Compression previews, bool folds,
-                   int restore_rows, int b, int lanes) {
+                   int margin, int stage_rows, int b, int lanes) {
   const int W = headers[0].data_window.width();
-  return BandCache::bytes_for(headers, want, params.margin(mode), b, lanes) +
-         BandBuffers::bytes_for(W, b, previews, folds, restore_rows) +
-         RestoreStage::bytes_for(W, b, restore_rows, worker_threads()) +
-         kernels_bytes(params, mode, int(headers.size()), W, b);
+  return BandCache::bytes_for(headers, want, margin, b, lanes) +
+         BandBuffers::bytes_for(W, b, previews, folds, stage_rows) +
+         FinishStage::bytes_for(params, W, b, stage_rows, worker_threads()) +
+         kernels_bytes(params, mode, int(headers.size()), int(want.list().size()), W, b);
 }
 }  // namespace
 
 namespace {
 // The fewest rows a band may have: the adaptive kernel's selection decides per block of
-// kSelectRows rows of the image, so bands are whole blocks of rows (or the whole image).
+// kSelectRows rows of the image, so bands are whole blocks of rows (or the whole image); the
+// coarse level's blocks of 2x2 pixels must not straddle two bands, so its bands are of an even
+// number of rows.
 int least_band_rows(const filter::FilterParams& p, Mode m, int H) {
-  const bool blocks = p.weights == filter::Weights::Adaptive && p.select > 0.0f &&
-                      (m == Mode::Progressive || m == Mode::Full);
-  return blocks ? std::min(H, filter::FilterParams::kSelectRows) : 1;
+  const bool adaptive =
+      p.weights == filter::Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full);
+  if (adaptive && p.select > 0.0f) return std::min(H, filter::FilterParams::kSelectRows);
+  return std::min(H, adaptive && p.coarse > 0.0f ? 2 : 1);
 }
 }  // namespace
 
@@ -553,7 +648,7 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
   return sweep_bytes(headers, common_channels(passes), params_, mode_, previews_, folds(),
-                     restore_rows(),
+                     sweep_margin(), stage_rows(),
                      least_band_rows(params_, mode_, headers[0].data_window.height()), 1);
 }
 
@@ -563,13 +658,14 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
   const ChannelSet want = common_channels(passes);
   const int W = headers[0].data_window.width(), H = headers[0].data_window.height();
   auto need = [&](int b, int l) {
-    return sweep_bytes(headers, want, params_, mode_, previews_, folds(), restore_rows(), b, l);
+    return sweep_bytes(headers, want, params_, mode_, previews_, folds(), sweep_margin(),
+                       stage_rows(), b, l);
   };
   const int least = least_band_rows(params_, mode_, H);
   if (need(least, 1) > mem_bytes_)
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes of " + std::to_string(W) +
-                                " pixels width at radius " + std::to_string(params_.margin(mode_)) +
+                                " pixels width at radius " + std::to_string(sweep_margin()) +
                                 ": at least " + fmt_mb(need(least, 1)) + " MB needed");
   // The tallest band for l lanes (0 where none fits), in whole rows of tiles from kTileRows rows
   // on (the cheap path needs them), up to the useful height: two rows of tiles, or as many as
@@ -614,7 +710,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   const int W = image.width(), H = image.height();
   const ChannelSet want = common_channels(passes);
   const filter::Features feat = filter::Features::from(want);
-  const int R = params_.margin(mode_);  // rows and columns the kernel reads around a tile
+  const int R = sweep_margin();  // rows and columns the kernels read around a tile
   const int Rw = mode_ == Mode::Average ? 0 : params_.radius;  // the window's radius
   // Adaptive weights need the spread of at least 2 passes: the first preview uses the paper's.
   const bool adaptive = params_.weights == filter::Weights::Adaptive &&
@@ -626,10 +722,13 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     shifts.push_back(p.shift);
   }
 
-  // The energy put back: its rows (planned for whenever the weights are adaptive, so that the
-  // first progressive sweep, with the paper's weights, has the plan of the others).
-  const int Rr = restore_rows();
-  const bool restore = adaptive && Rr > 0;
+  // The stages one band behind the filter: their rows (planned for whenever the weights are
+  // adaptive, so that the first progressive sweep, with the paper's weights, has the plan of the
+  // others).
+  const int Rr = stage_rows();
+  const bool stage_on = adaptive && Rr > 0;
+  const bool restore = stage_on && params_.restore_sigma > 0.0f;
+  const bool coarse = stage_on && params_.coarse > 0.0f;
 
   const Plan plan_ = plan(passes);
   const int B = plan_.band_rows, lanes = plan_.lanes;
@@ -640,8 +739,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   {  // the pool keeps only what this sweep takes (the memory held stays within the plan)
     std::vector<size_t> sizes = BandCache::block_sizes(headers, want, R, B);
     for (size_t b : BandBuffers::block_sizes(W, B, folds(), Rr)) sizes.push_back(b);
-    if (restore)
-      for (size_t b : RestoreStage::block_sizes(W, B, Rr)) sizes.push_back(b);
+    if (stage_on)
+      for (size_t b : FinishStage::block_sizes(params_, W, B, Rr)) sizes.push_back(b);
     pool_->reserve(sizes);
   }
   BandCache cache(headers, shifts, want, R, B, lanes, pool_.get());
@@ -655,8 +754,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   first_load.run([&] { load(image.y0, std::min(image.y1, image.y0 + B)); });
   BandBuffers buf;
   buf.allocate(pool_.get(), W, B, folds(), Rr);
-  RestoreStage stage;
-  if (restore) stage.allocate(pool_.get(), params_, W, B);
+  FinishStage stage;
+  if (stage_on) stage.allocate(pool_.get(), params_, image, B, Rr);
   st.decode_lanes = lanes;
   st.peak_accounted_bytes = plan_.bytes;  // cache.bytes() is BandCache::bytes_for's, as planned
 
@@ -729,7 +828,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     const int y1 = std::min(image.y1, y0 + B);
     BandBuffers::Out& out = buf.out[band % 2];
     out.p0 = out.p1 = y0;  // without the restore stage, the band's own rows
-    if (restore) stage.start_band(y0);
+    if (stage_on) stage.start_band(y0);
     const std::vector<filter::PassView> views = cache.views();
     if (y1 < image.y1) background.run([&, y1] { load(y1, std::min(image.y1, y1 + B)); });
     if (y0 > image.y0) write_band(background, &buf.out[(band + 1) % 2], y0 - B, y0);
@@ -756,8 +855,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       filter::TileOut pre, pre_lo;
       for (int c = 0; c < 3; ++c) {
         const size_t at = size_t(tile.y0 - y0) * W + size_t(tile.x0 - image.x0);
-        pre.rgb[c] = restore ? stage.pre_row(c, tile.y0) + (tile.x0 - image.x0)
-                             : buf.preview_plane(out, c) + at;
+        pre.rgb[c] = stage_on ? stage.pre_row(c, tile.y0) + (tile.x0 - image.x0)
+                              : buf.preview_plane(out, c) + at;
         pre_lo.rgb[c] = buf.preview_plane(out, 3 + c) + at;
       }
       pre.region = pre_lo.region = tile;
@@ -853,14 +952,14 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       // 8-bit sRGB of the preview (here unless the restore stage changes it) and of the average
       for (int y = tile.y0; y < tile.y1; ++y) {
         const size_t band_i = size_t(y - y0) * W + size_t(tile.x0 - image.x0);
-        if (!restore)
+        if (!stage_on)
           filter::srgb8_row(tile.width(), pre.row(0, y), pre.row(1, y), pre.row(2, y), 1.0f,
                             out.png_preview.data() + band_i * 3);
         filter::srgb8_row(tile.width(), avg.row(0, y), avg.row(1, y), avg.row(2, y), E,
                           out.png_average.data() + band_i * 3);
       }
       // The energy put back: the excess of the passes' mean of LDR values over the output, and
-      // the output's level, each summed over RGB (RestoreStage spreads them). Non-finite samples
+      // the output's level, each summed over RGB (FinishStage spreads them). Non-finite samples
       // are missing, as in the kernels.
       if (restore) {
         const int tw = tile.width(), dx = tile.x0 - image.x0;
@@ -873,16 +972,23 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
               stage.excess_row(y) + dx, stage.level_row(y) + dx, sum.data(), cnt.data());
         }
       }
+      // The coarse level: a tile of an even column filters the coarse pixels of itself and of the
+      // tile to its right (fewer, larger coarse tiles: less of their margins computed twice).
+      if (coarse && (tile.x0 - image.x0) / kTileCols % 2 == 0) {
+        const Region fr{tile.x0, tile.y0, std::min(image.x1, tile.x0 + 2 * kTileCols), tile.y1};
+        filter::coarse_tile(params_, views, feat, image, fr, stage.coarse_out(image, fr));
+        taps.fetch_add(double(filter::coarse_of(image, fr).area()) * K * win);
+      }
     };
     timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });
     if (abandoned) throw SweepAbandoned();  // nothing committed: the outputs stay as they were
-    if (restore)
+    if (stage_on)
       timed(filter_s, [&] {
         stage.spread_band(y0, y1);
         const int f1 = y1 == image.y1 ? image.y1 : y1 - Rr;
         if (f1 > finished) {
           stage.finish(
-              finished, f1, image.y0, y1,
+              finished, f1, y1,
               [&](int c, int y) { return buf.preview_plane(out, c) + size_t(y - finished) * W; },
               [&](int y) { return out.png_preview.data() + size_t(y - finished) * W * 3; });
           out.p0 = finished;

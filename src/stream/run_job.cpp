@@ -103,6 +103,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["restore_sigma"] = p.restore_sigma;
     j["select"] = p.select;
     j["plane"] = p.plane;
+    j["coarse"] = p.coarse;
   }
   return j;
 }

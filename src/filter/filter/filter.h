@@ -146,6 +146,20 @@ struct FilterParams {
   // first-order bias. Not in the wide window, nor with per-pixel shifts. (docs/RESULTS.md, "A
   // plane fit in A".) 0: off.
   float plane = 3.0f;
+  // Adaptive weights, the coarse level (coarse_tile, coarse_delta_row, coarse_compose_row): the
+  // same filter (without the wide window) over the passes averaged over 2x2 pixels, C, against
+  // the output averaged alike, D; where they differ by no more than the passes' noise explains,
+  // the output takes C's low frequencies: per coarse pixel L = g (C - D), g = exp(-|C - D|^2 /
+  // (coarse V)), V the variance of the block's mean of the passes' LDR colour (summed over RGB),
+  // and per pixel out + sum_q b_q s_q L_q over the four coarse pixels around its centre, b the
+  // bilinear weights and s = exp(-|out - D_q|^2_rel / kCoarseGuide^2) (relative: over D_q^2 +
+  // 0.01), so a coarse pixel across an edge adds nothing. A radius-3 window leaves the noise's
+  // low frequencies (blotches of a few pixels on flat walls); at half resolution the same window
+  // reaches twice as far and the colour terms see a quarter of the noise (docs/RESULTS.md, "The
+  // coarse level"). 0: off.
+  float coarse = 2.0f;
+  static constexpr float kCoarseGuide = 0.1f;
+  static constexpr int kCoarseReach = 3;  // rows around a pixel that its compose reads
   static constexpr int kSelectRows = 8, kSelectCols = 128;
   static constexpr float kFeatureNoiseMin = 0.1f;
   static constexpr float kRestoreRatio = 3.0f;
@@ -155,6 +169,22 @@ struct FilterParams {
     return restore_sigma > 0.0f ? int(std::ceil(2.0f * restore_sigma)) : 0;
   }
   bool wide() const { return wide_radius > radius; }
+  // The parameters the coarse level's filter is evaluated with: the wide window, the resampling
+  // candidate and the selection off (at half resolution the passes' shifts are half as large or
+  // none, and neither candidate changed the study's score there: docs/RESULTS.md, "The coarse
+  // level").
+  FilterParams coarse_level() const {
+    FilterParams c = *this;
+    c.wide_radius = 0;
+    c.coarse = 0.0f;
+    c.resample = 0.0f;
+    c.select = 0.0f;
+    return c;
+  }
+  // Rows (and columns) around a tile whose passes the coarse level of that tile reads (0: off).
+  int coarse_margin() const {
+    return coarse > 0.0f ? 2 * coarse_level().margin(Mode::Full) + 2 : 0;
+  }
   // The parameters the wide window is evaluated with: its radius and its noise weight.
   FilterParams wide_window() const {
     FilterParams w = *this;
@@ -414,6 +444,47 @@ void restore_finish_row(const std::vector<float>& g, float norm_y, const float* 
 void restore_reference(const FilterParams& p, int w, int h, const float* const mean_ldr[3],
                        const float* const pre[3], float* const out[3],
                        const unsigned char* feature_led = nullptr);
+
+// The coarse level (FilterParams::coarse). Coarse pixel (X, Y) is the block of fine pixels
+// (image.x0 + 2X + {0, 1}, image.y0 + 2Y + {0, 1}) inside the image; coarse_image(image) is
+// [0, ceil(W / 2)) x [0, ceil(H / 2)), and coarse_of(image, r) the coarse pixels whose block
+// starts inside r.
+Region coarse_image(const Region& image);
+Region coarse_of(const Region& image, const Region& fine);
+// Output of coarse_tile over a region of coarse pixels: C (3 planes) and V (1), `stride` floats
+// per row, each pointing at the region's first pixel.
+struct CoarseOut {
+  float* rgb[3] = {};
+  float* var = nullptr;
+  size_t stride = 0;
+};
+// The coarse level of the coarse pixels coarse_of(image, fine): every pass averaged over each
+// block (its finite samples; NaN where none), with half its shift (unshifted where the passes
+// cover cells of the pixel or shift per pixel), filtered by adaptive_tile with
+// p.coarse_level() into C; V the variance of the block's mean: per fine pixel sum_rgb var_j(
+// to_ldr(c_j)) / n over its n >= 2 finite samples, summed over the block's m pixels, over m^2.
+// Reads the passes over `fine` grown by p.coarse_margin(). Results do not depend on the tiling.
+TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                     const Region& image, const Region& fine, const CoarseOut& out);
+// Working memory of coarse_tile for a fine region of w x h pixels.
+size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int w, int h);
+// One coarse row from the output's fine rows f0 (and f1 below it, or null at an image's last odd
+// row), fine_w wide, and that row's C and V: d = the output's block means, delta = g (C - d).
+void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3],
+                      const float* const f1[3], const float* const c[3], const float* var,
+                      float* const d[3], float* const delta[3]);
+// One output row fy (from the image's top) of an image fine_w x fine_h: out = clamp(pre + sum_q
+// b_q s_q delta_q, 0, 1), the coarse rows above and below the pixels' centres in d_rows[0..1] and
+// delta_rows[0..1] (the same row twice at the image's border). out may be pre.
+void coarse_compose_row(int fine_w, int fy, int fine_h, const float* const pre[3],
+                        const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                        float* const out[3]);
+// The plain reference of the whole level over an image held in memory (passes over `image`,
+// pre the output, 3 planes of the image, row-major): the blocks' means, C from adaptive_tile over
+// the whole coarse image (the fast kernel, tested against its reference elsewhere), V, the gate
+// and the compose in double precision.
+void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                      const Region& image, const float* const pre[3], float* const out[3]);
 
 // Whether pixel q's colour variance vq joins pixel p's in p's smoothed variance, as 1 or 0 (tp,
 // tq: the compressed means; vp < 0: unknown, as 0): unless q's variance is larger and its mean

@@ -203,16 +203,26 @@ class PreviewBuilder {
   bool folds() const {
     return mode_ == filter::Mode::Progressive && params_.weights == filter::Weights::Paper;
   }
-  // Rows the energy put back (FilterParams::restore_sigma) reaches, where the weights are
-  // adaptive; 0 where it is off.
-  int restore_rows() const {
-    return params_.weights == filter::Weights::Adaptive &&
-                   (mode_ == filter::Mode::Progressive || mode_ == filter::Mode::Full)
-               ? params_.restore_radius()
-               : 0;
+  // Rows the stages one band behind the filter reach (the coarse level's compose, the energy put
+  // back: FilterParams::coarse, restore_sigma), where the weights are adaptive; 0 where both are
+  // off.
+  int stage_rows() const {
+    if (!adaptive_modes()) return 0;
+    const int r = params_.restore_radius();
+    return params_.coarse > 0.0f ? std::max(r, filter::FilterParams::kCoarseReach) : r;
+  }
+  // Rows and columns around a tile whose passes a sweep reads: the kernel's margin, and where the
+  // weights are adaptive, the coarse level's.
+  int sweep_margin() const {
+    const int m = params_.margin(mode_);
+    return adaptive_modes() ? std::max(m, params_.coarse_margin()) : m;
   }
 
  private:
+  bool adaptive_modes() const {
+    return params_.weights == filter::Weights::Adaptive &&
+           (mode_ == filter::Mode::Progressive || mode_ == filter::Mode::Full);
+  }
   std::string out_dir_;
   filter::FilterParams params_;
   filter::Mode mode_;

@@ -1,0 +1,357 @@
+// The coarse level (FilterParams::coarse): the adaptive filter over the passes averaged 2x2, its
+// output's low frequencies put into the full-resolution output where they differ from the
+// output's own by no more than the passes' noise explains.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+#include "core/error.h"
+#include "core/simd.h"
+#include "filter/filter.h"
+#include "kernel_common.h"
+
+namespace shiftstack::filter {
+
+using detail::Scratch;
+
+Region coarse_image(const Region& image) {
+  return {0, 0, (image.width() + 1) / 2, (image.height() + 1) / 2};
+}
+
+Region coarse_of(const Region& image, const Region& fine) {
+  auto up = [](int v) { return (v + 1) >> 1; };  // v >= 0: ceil(v / 2)
+  return {up(fine.x0 - image.x0), up(fine.y0 - image.y0), up(fine.x1 - image.x0),
+          up(fine.y1 - image.y0)};
+}
+
+namespace {
+
+// The window of coarse pixels the coarse filter of `c` reads.
+Region coarse_window(const FilterParams& pc, const Region& c, const Region& cimage) {
+  return c.expand(pc.margin(Mode::Full)).intersect(cimage);
+}
+
+int stored_channels(const PassView& v) {
+  int n = 0;
+  for (int c = 0; c < kNumChannels; ++c) n += v.base[c] != nullptr;
+  return n;
+}
+
+// The coarse pass's shift: half the fine one where every pixel has the same whole-pixel
+// footprint; unshifted where the passes' samples cover cells of the pixel (strata: the 2x2 block
+// holds every cell's part of four pixels) or move per pixel (Sobol: four shifts averaged).
+PassShift coarse_shift(const PassShift& s) {
+  if (s.per_pixel || s.cell >= 0) return PassShift{};
+  return PassShift(Shift{0.5f * s.constant.x, 0.5f * s.constant.y});
+}
+
+// The means of n blocks of 2 x 2 samples along a row (r1 the row below, or r0 again at an
+// image's odd last row), finite samples only; NaN where none is.
+SHIFTSTACK_CLONES void block_mean_row(int n, const float* __restrict r0, const float* __restrict r1,
+                                      float* __restrict d) {
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (int X = 0; X < n; ++X) {  // [vectorised]
+    const float a = r0[2 * X], b = r0[2 * X + 1], e = r1[2 * X], g = r1[2 * X + 1];
+    const float ma = (a - a) == 0.0f ? 1.0f : 0.0f, mb = (b - b) == 0.0f ? 1.0f : 0.0f;
+    const float me = (e - e) == 0.0f ? 1.0f : 0.0f, mg = (g - g) == 0.0f ? 1.0f : 0.0f;
+    const float s = (ma > 0.0f ? a : 0.0f) + (mb > 0.0f ? b : 0.0f) + (me > 0.0f ? e : 0.0f) +
+                    (mg > 0.0f ? g : 0.0f);
+    const float k = ma + mb + me + mg;
+    d[X] = k > 0.0f ? s / k : nan;
+  }
+}
+// The same for a block of one column (an image's odd last column).
+float block_mean_edge(float a, float e) {
+  const float ma = (a - a) == 0.0f ? 1.0f : 0.0f, me = (e - e) == 0.0f ? 1.0f : 0.0f;
+  const float k = ma + me;
+  return k > 0.0f ? ((ma > 0.0f ? a : 0.0f) + (me > 0.0f ? e : 0.0f)) / k
+                  : std::numeric_limits<float>::quiet_NaN();
+}
+// Sums of one pass's finite LDR values along a row, and their count.
+SHIFTSTACK_CLONES void ldr_sum_row(int n, float E, const float* __restrict c, float* __restrict sum,
+                                   float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float v = c[x], ok = (v - v) == 0.0f ? 1.0f : 0.0f;
+    sum[x] += ok > 0.0f ? to_ldr(v, E) : 0.0f;
+    cnt[x] += ok;
+  }
+}
+SHIFTSTACK_CLONES void mean_of_row(int n, const float* __restrict sum, const float* __restrict cnt,
+                                   float* __restrict mean) {
+  for (int x = 0; x < n; ++x)  // [vectorised]
+    mean[x] = cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f;
+}
+// Squared deviations of one pass's finite LDR values from the mean along a row.
+SHIFTSTACK_CLONES void ldr_dev_row(int n, float E, const float* __restrict c,
+                                   const float* __restrict mean, float* __restrict ss) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float v = c[x], ok = (v - v) == 0.0f ? 1.0f : 0.0f, d = to_ldr(v, E) - mean[x];
+    ss[x] += ok > 0.0f ? d * d : 0.0f;
+  }
+}
+// vm += the variance of the mean, ss / (n - 1) / n, where n >= 2.
+SHIFTSTACK_CLONES void var_of_mean_row(int n, const float* __restrict ss,
+                                       const float* __restrict cnt, float* __restrict vm) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float k = cnt[x];
+    vm[x] += k > 1.5f ? ss[x] / ((k - 1.0f) * k) : 0.0f;
+  }
+}
+
+}  // namespace
+
+size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int w, int h) {
+  if (!(p.coarse > 0.0f)) return 0;
+  const FilterParams pc = p.coarse_level();
+  const int M = pc.margin(Mode::Full);
+  // the coarse pixels of the fine region and the margin
+  const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
+  return size_t(std::max(1, passes)) * size_t(channels) * size_t(cw) * size_t(ch) * sizeof(float) +
+         5 * size_t(w) * sizeof(float) +
+         kernel_scratch_bytes(pc, Mode::Full, passes, (w + 1) / 2, (h + 1) / 2);
+}
+
+TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                     const Region& image, const Region& fine, const CoarseOut& out) {
+  const Region cimage = coarse_image(image), c = coarse_of(image, fine).intersect(cimage);
+  if (c.empty() || passes.empty()) return TileWork{};
+  const FilterParams pc = p.coarse_level();
+  const Region cw = coarse_window(pc, c, cimage);
+  const int K = int(passes.size()), ww = cw.width();
+  const size_t area = size_t(cw.area());
+  const int nch = stored_channels(passes[0]);
+  Scratch<float> buf(size_t(K) * size_t(nch) * area);
+  std::vector<PassView> cv(static_cast<size_t>(K));
+  const int full = std::min(cw.x1, image.width() / 2);  // blocks of two columns: [cw.x0, full)
+  for (int j = 0; j < K; ++j) {
+    const PassView& v = passes[size_t(j)];
+    PassView& o = cv[size_t(j)];
+    o.row_stride = size_t(ww);
+    o.ring_rows = cw.height();
+    o.y_origin = cw.y0;
+    o.x_origin = cw.x0;
+    o.rows = cw;
+    o.shift = coarse_shift(v.shift);
+    int slot = 0;
+    for (int ch = 0; ch < kNumChannels; ++ch) {
+      if (!v.base[ch]) continue;
+      float* dst = buf.data() + (size_t(j) * size_t(nch) + size_t(slot++)) * area;
+      o.base[ch] = dst;
+      for (int Y = cw.y0; Y < cw.y1; ++Y) {
+        const int fy = image.y0 + 2 * Y;
+        const float* r0 = v.row(Channel(ch), fy) + (image.x0 - v.x_origin);
+        const float* r1 =
+            fy + 1 < image.y1 ? v.row(Channel(ch), fy + 1) + (image.x0 - v.x_origin) : r0;
+        float* d = dst + size_t(Y - cw.y0) * size_t(ww) - cw.x0;
+        if (full > cw.x0) block_mean_row(full - cw.x0, r0 + 2 * cw.x0, r1 + 2 * cw.x0, d + cw.x0);
+        if (full < cw.x1) d[full] = block_mean_edge(r0[2 * full], r1[2 * full]);  // odd width
+      }
+    }
+  }
+  TileOut o;
+  o.region = c;
+  o.stride = out.stride;
+  for (int k = 0; k < 3; ++k) o.rgb[k] = out.rgb[k];
+  const TileWork work = adaptive_tile(pc, cv, f, cimage, o);
+  // The variance of the block's mean: per fine pixel the passes' variance of the mean of their
+  // LDR colour, summed over RGB (finite samples; none where under 2), summed over the block's
+  // pixels and divided by their count squared.
+  const float E = p.exposure;
+  const int fx0 = 2 * c.x0, fn = std::min(image.width(), 2 * c.x1) - fx0;
+  Scratch<float> rows(5 * size_t(fn));
+  float *vm = rows.data(), *sum = vm + fn, *cnt = sum + fn, *mean = cnt + fn, *ss = mean + fn;
+  for (int Y = c.y0; Y < c.y1; ++Y) {
+    const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
+    std::fill_n(vm, fn, 0.0f);
+    for (int by = 0; by < ny; ++by)
+      for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
+        std::fill_n(sum, 2 * size_t(fn), 0.0f);
+        std::fill_n(ss, fn, 0.0f);
+        auto at = [&](int j) {  // pass j's row from the region's first fine column
+          const PassView& v = passes[size_t(j)];
+          return v.row(ch, fy + by) + (image.x0 + fx0 - v.x_origin);
+        };
+        for (int j = 0; j < K; ++j) ldr_sum_row(fn, E, at(j), sum, cnt);
+        mean_of_row(fn, sum, cnt, mean);
+        for (int j = 0; j < K; ++j) ldr_dev_row(fn, E, at(j), mean, ss);
+        var_of_mean_row(fn, ss, cnt, vm);
+      }
+    float* vr = out.var + size_t(Y - c.y0) * out.stride;
+    const float inv = 1.0f / float(ny * ny * 4), inv1 = 1.0f / float(ny * ny);
+    const int pairs = fn / 2;
+    for (int X = 0; X < pairs; ++X) vr[X] = (vm[2 * X] + vm[2 * X + 1]) * inv;
+    if (pairs < c.width()) vr[pairs] = vm[2 * pairs] * inv1;  // the image's odd last column
+  }
+  return work;
+}
+
+void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3],
+                      const float* const f1[3], const float* const c[3], const float* var,
+                      float* const d[3], float* const delta[3]) {
+  const int n = (fine_w + 1) / 2;
+  const float k = p.coarse;
+  for (int X = 0; X < n; ++X) {
+    const int x = 2 * X, nx = x + 1 < fine_w ? 2 : 1;
+    float dv[3], t = 0.0f;
+    for (int ch = 0; ch < 3; ++ch) {
+      float s = 0.0f;
+      for (int b = 0; b < nx; ++b) s += f0[ch][x + b] + (f1 ? f1[ch][x + b] : 0.0f);
+      dv[ch] = s / float(nx * (f1 ? 2 : 1));
+      const float l = c[ch][X] - dv[ch];
+      t += l * l;
+    }
+    const float v = k * var[X];
+    // exp(-t / v): 1 where the two agree, 0 where they differ by far more than the noise of the
+    // block's mean explains (and where the passes measure none)
+    const float a = t / v, g = v > 0.0f && a < 87.0f ? detail::exp_neg(a) : 0.0f;  // NaN: 0
+    for (int ch = 0; ch < 3; ++ch) {
+      d[ch][X] = dv[ch];
+      delta[ch][X] = g > 0.0f ? g * (c[ch][X] - dv[ch]) : 0.0f;
+    }
+  }
+}
+
+void coarse_compose_row(int fine_w, int fy, int fine_h, const float* const pre[3],
+                        const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                        float* const out[3]) {
+  const int cwn = (fine_w + 1) / 2, chn = (fine_h + 1) / 2;
+  // the fine pixel's centre in coarse pixels: (f + 0.5) / 2 - 0.5, between coarse f / 2 - 1 and
+  // f / 2 (f even, 3/4 of the way) or (f - 1) / 2 and (f + 1) / 2 (f odd, 1/4 of the way)
+  (void)chn;
+  const float wy1 = fy % 2 == 0 ? 0.75f : 0.25f, wy0 = 1.0f - wy1;
+  const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
+  for (int x = 0; x < fine_w; ++x) {
+    const int X0 = x % 2 == 0 ? x / 2 - 1 : (x - 1) / 2;
+    const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
+    const int xa = std::clamp(X0, 0, cwn - 1), xb = std::clamp(X0 + 1, 0, cwn - 1);
+    float acc[3] = {0.0f, 0.0f, 0.0f};
+    for (int r = 0; r < 2; ++r)
+      for (int s = 0; s < 2; ++s) {
+        const int X = s == 0 ? xa : xb;
+        const float b = (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1);
+        float dist = 0.0f;
+        for (int ch = 0; ch < 3; ++ch) {
+          const float dq = d_rows[r][ch][X], e = pre[ch][x] - dq;
+          dist += e * e / (dq * dq + 0.01f);
+        }
+        const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
+        for (int ch = 0; ch < 3; ++ch) acc[ch] += w * delta_rows[r][ch][X];
+      }
+    for (int ch = 0; ch < 3; ++ch) out[ch][x] = std::clamp(pre[ch][x] + acc[ch], 0.0f, 1.0f);
+  }
+}
+
+void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
+                      const Region& image, const float* const pre[3], float* const out[3]) {
+  const int W = image.width(), H = image.height();
+  const Region ci = coarse_image(image);
+  const int cw = ci.width(), chh = ci.height();
+  const FilterParams pc = p.coarse_level();
+  const int K = int(passes.size());
+  const double E = p.exposure;
+  // the passes averaged over 2x2 blocks (finite samples), in double
+  std::vector<std::vector<float>> planes(size_t(K) * kNumChannels);
+  std::vector<PassView> cv(static_cast<size_t>(K));
+  for (int j = 0; j < K; ++j) {
+    const PassView& v = passes[size_t(j)];
+    PassView& o = cv[size_t(j)];
+    o.row_stride = size_t(cw);
+    o.ring_rows = chh;
+    o.rows = ci;
+    o.shift = (v.shift.per_pixel || v.shift.cell >= 0)
+                  ? PassShift{}
+                  : PassShift(Shift{v.shift.constant.x / 2, v.shift.constant.y / 2});
+    for (int ch = 0; ch < kNumChannels; ++ch) {
+      if (!v.base[ch]) continue;
+      auto& pl = planes[size_t(j) * kNumChannels + size_t(ch)];
+      pl.assign(size_t(cw) * size_t(chh), 0.0f);
+      for (int Y = 0; Y < chh; ++Y)
+        for (int X = 0; X < cw; ++X) {
+          double s = 0.0;
+          int n = 0;
+          for (int y = 2 * Y; y < std::min(H, 2 * Y + 2); ++y)
+            for (int x = 2 * X; x < std::min(W, 2 * X + 2); ++x) {
+              const float a = v.at(Channel(ch), image.x0 + x, image.y0 + y);
+              if (std::isfinite(a)) s += a, ++n;
+            }
+          pl[size_t(Y) * cw + X] = n ? float(s / n) : std::numeric_limits<float>::quiet_NaN();
+        }
+      o.base[ch] = pl.data();
+    }
+  }
+  // the coarse filter over the whole coarse image (the fast kernel, tested against its own
+  // reference elsewhere: its results do not depend on the tiling)
+  std::vector<float> C(3 * size_t(cw) * chh);
+  TileOut to;
+  to.region = ci;
+  to.stride = size_t(cw);
+  for (int k = 0; k < 3; ++k) to.rgb[k] = C.data() + size_t(k) * cw * chh;
+  adaptive_tile(pc, cv, f, ci, to);
+  // per coarse pixel: the block's mean of the output (D), the variance of the block's mean, and
+  // the gated difference
+  std::vector<double> D(3 * size_t(cw) * chh), L(3 * size_t(cw) * chh);
+  for (int Y = 0; Y < chh; ++Y)
+    for (int X = 0; X < cw; ++X) {
+      const size_t i = size_t(Y) * cw + X;
+      double vs = 0.0, dv[3] = {0, 0, 0};
+      int px = 0;
+      for (int y = 2 * Y; y < std::min(H, 2 * Y + 2); ++y)
+        for (int x = 2 * X; x < std::min(W, 2 * X + 2); ++x) {
+          ++px;
+          for (int k = 0; k < 3; ++k) dv[k] += pre[k][size_t(y) * W + x];
+          for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
+            std::vector<double> l;
+            for (int j = 0; j < K; ++j) {
+              const float a = passes[size_t(j)].at(ch, image.x0 + x, image.y0 + y);
+              if (std::isfinite(a)) l.push_back(to_ldr(a, float(E)));
+            }
+            if (l.size() < 2) continue;
+            double m = 0.0, ss = 0.0;
+            for (double u : l) m += u;
+            m /= double(l.size());
+            for (double u : l) ss += (u - m) * (u - m);
+            vs += ss / double(l.size() - 1) / double(l.size());
+          }
+        }
+      vs /= double(px) * px;
+      double t = 0.0;
+      for (int k = 0; k < 3; ++k) {
+        dv[k] /= px;
+        const double l = C[size_t(k) * cw * chh + i] - dv[k];
+        t += l * l;
+      }
+      const double v = double(p.coarse) * vs, g = v > 0.0 && t / v < 87.0 ? std::exp(-t / v) : 0.0;
+      for (int k = 0; k < 3; ++k) {
+        D[size_t(k) * cw * chh + i] = dv[k];
+        L[size_t(k) * cw * chh + i] = g > 0.0 ? g * (C[size_t(k) * cw * chh + i] - dv[k]) : 0.0;
+      }
+    }
+  // per fine pixel: the bilinear weights of the four coarse pixels around its centre (clamped at
+  // the image's border) times the guide, the output's agreement with each one's D
+  const double s2 = double(FilterParams::kCoarseGuide) * FilterParams::kCoarseGuide;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const double u = (x + 0.5) / 2 - 0.5, w = (y + 0.5) / 2 - 0.5;
+      const int X0 = int(std::floor(u)), Y0 = int(std::floor(w));
+      const double fx = u - X0, fy = w - Y0;
+      double acc[3] = {0, 0, 0};
+      for (int r = 0; r < 2; ++r)
+        for (int s = 0; s < 2; ++s) {
+          const int X = std::clamp(X0 + s, 0, cw - 1), Y = std::clamp(Y0 + r, 0, chh - 1);
+          const double b = (r ? fy : 1 - fy) * (s ? fx : 1 - fx);
+          const size_t i = size_t(Y) * cw + X;
+          double dist = 0.0;
+          for (int k = 0; k < 3; ++k) {
+            const double dq = D[size_t(k) * cw * chh + i], e = pre[k][size_t(y) * W + x] - dq;
+            dist += e * e / (dq * dq + 0.01);
+          }
+          const double g = dist / s2 < 87.0 ? b * std::exp(-dist / s2) : 0.0;
+          for (int k = 0; k < 3; ++k) acc[k] += g * L[size_t(k) * cw * chh + i];
+        }
+      for (int k = 0; k < 3; ++k)
+        out[k][size_t(y) * W + x] = float(std::clamp(pre[k][size_t(y) * W + x] + acc[k], 0.0, 1.0));
+    }
+}
+
+}  // namespace shiftstack::filter
