@@ -1,14 +1,16 @@
 // The in-memory kernel time of the work of one `shiftstack filter DIR --mode full` sweep: every
 // pass of DIR is decoded whole into memory once (not timed), then the sweep's kernels (the
 // default adaptive weights over all passes, and the plain average) run over the same tile grid
-// (kTileRows x kTileCols) on all threads, writing into an image in memory, and then the energy
-// put back (FilterParams::restore_sigma: the excess over the passes' mean of LDR values, spread
-// along rows, then columns, and shared) over the whole image. With the wall time of the filter
-// command on the same folder this gives the end-to-end / in-memory ratio (scripts/bench_e2e.sh).
-// Usage: bench_sweep_kernel PASS_DIR [Google Benchmark flags]
+// (kTileRows x kTileCols) on all threads, writing into an image in memory, then the coarse
+// level (FilterParams::coarse), and then the energy put back (FilterParams::restore_sigma: the
+// excess over the passes' mean of LDR values, spread along rows, then columns, and shared) over the
+// whole image. With the wall time of the filter command on the same folder this gives the
+// end-to-end / in-memory ratio (scripts/bench_e2e.sh). Usage: bench_sweep_kernel PASS_DIR [Google
+// Benchmark flags]
 #include <benchmark/benchmark.h>
 #include <tbb/parallel_for.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <string>
@@ -61,11 +63,14 @@ Loaded load(const std::string& dir) {
 
 // The restore stage's work over the whole image in memory: per pixel the excess of the passes'
 // mean of LDR values over the output and the output's level (each summed over RGB), both spread
-// along x per row, then along y, and each pixel's share; the sweep does the same band by band.
+// along x per row, then along y, and each pixel's share of `fin_in` (the output after the coarse
+// level: the excess is measured against the kernels' own, `pre`); the sweep does the same band by
+// band.
 void restore(const Loaded& L, const ss::filter::FilterParams& params, const std::vector<float>& pre,
-             const std::vector<unsigned char>& feature_led, const std::vector<float>& g,
-             const std::vector<float>& norms, std::vector<float>& excess, std::vector<float>& level,
-             std::vector<float>& ex_x, std::vector<float>& lv_x, std::vector<float>& fin) {
+             const std::vector<float>& fin_in, const std::vector<unsigned char>& feature_led,
+             const std::vector<float>& g, const std::vector<float>& norms,
+             std::vector<float>& excess, std::vector<float>& level, std::vector<float>& ex_x,
+             std::vector<float>& lv_x, std::vector<float>& fin) {
   const ss::Region& image = L.image;
   const int W = image.width(), H = image.height(), R = params.restore_radius();
   const size_t plane = size_t(W) * H;
@@ -95,11 +100,62 @@ void restore(const Loaded& L, const ss::filter::FilterParams& params, const std:
     const float* p3[3];
     float* o3[3];
     for (int c = 0; c < 3; ++c) {
-      p3[c] = pre.data() + size_t(c) * plane + size_t(y) * W;
+      p3[c] = fin_in.data() + size_t(c) * plane + size_t(y) * W;
       o3[c] = fin.data() + size_t(c) * plane + size_t(y) * W;
     }
     ss::filter::restore_finish_row(g, ss::filter::restore_norm(g, y, H), er.data(), lr.data(), p3,
                                    W, o3, se.data(), so.data());
+  });
+}
+
+// The coarse level's work over the whole image in memory, from pre into out: coarse_tile for
+// the coarse pixels of every other tile column's pair of tiles (as the sweep's tiles do), then
+// coarse_delta_row per coarse row and coarse_compose_row per row; the sweep does the same band by
+// band.
+void coarse(const Loaded& L, const ss::filter::FilterParams& params, ss::filter::Features feat,
+            const std::vector<float>& pre, std::vector<float>& out, std::vector<float>& planes) {
+  const ss::Region& image = L.image;
+  const int W = image.width(), H = image.height();
+  const ss::Region ci = ss::filter::coarse_image(image);
+  const size_t cn = size_t(ci.area()), plane = size_t(W) * H;
+  auto row = [&](int k, int Y) { return planes.data() + size_t(k) * cn + size_t(Y) * ci.width(); };
+  const int tiles = ss::stream::band_tiles(image, image.y0, image.y1);
+  const int across = (W + ss::stream::kTileCols - 1) / ss::stream::kTileCols;
+  tbb::parallel_for(0, tiles, [&](int t) {
+    if (t % across % 2) return;
+    const ss::ScopedFpMode ieee(ss::ScopedFpMode::Ieee);
+    const ss::Region tile = ss::stream::band_tile(image, image.y0, image.y1, t);
+    const ss::Region fr{tile.x0, tile.y0, std::min(image.x1, tile.x0 + 2 * ss::stream::kTileCols),
+                        tile.y1};
+    const ss::Region c = ss::filter::coarse_of(image, fr);
+    ss::filter::CoarseOut o;
+    for (int k = 0; k < 3; ++k) o.rgb[k] = row(k, c.y0) + c.x0;
+    o.var = row(9, c.y0) + c.x0;
+    o.stride = size_t(ci.width());
+    ss::filter::coarse_tile(params, L.views, feat, image, fr, o);
+  });
+  auto fine = [&](int c, int y) { return pre.data() + size_t(c) * plane + size_t(y) * W; };
+  auto dst = [&](int c, int y) { return out.data() + size_t(c) * plane + size_t(y) * W; };
+  tbb::parallel_for(0, ci.height(), [&](int Y) {
+    const bool two = 2 * Y + 1 < H;
+    const float* f0[3] = {fine(0, 2 * Y), fine(1, 2 * Y), fine(2, 2 * Y)};
+    const float* f1[3] = {two ? fine(0, 2 * Y + 1) : nullptr, two ? fine(1, 2 * Y + 1) : nullptr,
+                          two ? fine(2, 2 * Y + 1) : nullptr};
+    const float* cc[3] = {row(0, Y), row(1, Y), row(2, Y)};
+    float* d[3] = {row(3, Y), row(4, Y), row(5, Y)};
+    float* l[3] = {row(6, Y), row(7, Y), row(8, Y)};
+    ss::filter::coarse_delta_row(params, W, f0, two ? f1 : nullptr, cc, row(9, Y), d, l);
+  });
+  tbb::parallel_for(0, H, [&](int y) {
+    const int Y0 = y % 2 == 0 ? y / 2 - 1 : (y - 1) / 2;
+    const int ya = std::clamp(Y0, 0, ci.height() - 1), yb = std::clamp(Y0 + 1, 0, ci.height() - 1);
+    const float* dr[2][3] = {{row(3, ya), row(4, ya), row(5, ya)},
+                             {row(3, yb), row(4, yb), row(5, yb)}};
+    const float* lr[2][3] = {{row(6, ya), row(7, ya), row(8, ya)},
+                             {row(6, yb), row(7, yb), row(8, yb)}};
+    const float* p3[3] = {fine(0, y), fine(1, y), fine(2, y)};
+    float* o3[3] = {dst(0, y), dst(1, y), dst(2, y)};
+    ss::filter::coarse_compose_row(W, y, H, p3, dr, lr, o3);
   });
 }
 
@@ -116,6 +172,10 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
   std::vector<float> excess(size_t(W) * H), level(size_t(W) * H), ex_x(size_t(W) * H),
       lv_x(size_t(W) * H), fin(3 * size_t(W) * H);
   std::vector<unsigned char> feature_led(size_t(W) * H);  // as the sweep's tiles mark them
+  const bool coarse_on = params.coarse > 0.0f;
+  std::vector<float> coarse_planes(coarse_on ? 10 * size_t(ss::filter::coarse_image(image).area())
+                                             : 0),
+      composed(coarse_on ? 3 * size_t(W) * H : 0);
   for (auto _ : state) {
     std::fill(feature_led.begin(), feature_led.end(), 0);
     tbb::parallel_for(0, tiles, [&](int t) {
@@ -137,12 +197,14 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
       o.feature_led_stride = size_t(W);
       ss::filter::adaptive_tile(params, L->views, feat, image, o);
     });
-    if (R > 0) restore(*L, params, pre, feature_led, g, norms, excess, level, ex_x, lv_x, fin);
+    if (coarse_on) coarse(*L, params, feat, pre, composed, coarse_planes);
+    const std::vector<float>& out = coarse_on ? composed : pre;
+    if (R > 0) restore(*L, params, pre, out, feature_led, g, norms, excess, level, ex_x, lv_x, fin);
     benchmark::DoNotOptimize(pre.data());
     benchmark::DoNotOptimize(fin.data());
   }
   double sum = 0;  // of the final LDR values: the same as the filter command's preview.exr
-  for (float v : R > 0 ? fin : pre) sum += v;
+  for (float v : R > 0 ? fin : coarse_on ? composed : pre) sum += v;
   state.counters["preview_sum"] = sum;
   const double px = double(W) * H * double(L->views.size());
   state.counters["Mpixel-passes/s"] =
