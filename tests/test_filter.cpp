@@ -1821,3 +1821,40 @@ TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
     EXPECT_LT(det_on, 1.02 * det_off) << det_on << " " << det_off;
   }
 }
+
+TEST(CoarseLevel, PassesThatAgreeEverywhereFormNoCoarseOutputAndChangeNothing) {
+  // Every pass with every pixel's colour (a region of one colour, a light that clips): V is 0, so
+  // the gate leaves the output as it is and coarse_tile does not form C; without the shortcut it
+  // does, and the output is the same bits.
+  const int W = 40, H = 20, K = 3;
+  const Region image = Region::of_size(W, H);
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Normal}));
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        // a ramp that every pass agrees on, and a light over 1 in the right half
+        const float v = x < W / 2 ? 0.01f * float(x + y) : 3.0f + float(j);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+        img.at(Channel::NZ, x, y) = 1.0f;
+      }
+    imgs.push_back(std::move(img));
+  }
+  const auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+  const Features f{false, true, false};
+  for (const bool shortcuts : {true, false}) {
+    FilterParams p;
+    p.restore_sigma = 0.0f;
+    p.shortcuts = shortcuts;
+    Out pre(image), out(image);
+    adaptive_tile(p, views, f, image, pre.tile);
+    std::vector<float> c(4 * size_t(coarse_image(image).area()), -1.0f);
+    CoarseOut co;
+    for (int k = 0; k < 3; ++k) co.rgb[k] = c.data() + size_t(k) * coarse_image(image).area();
+    co.var = c.data() + 3 * size_t(coarse_image(image).area());
+    co.stride = size_t(coarse_image(image).width());
+    EXPECT_EQ(coarse_tile(p, views, f, image, image, co).constant_colour, shortcuts);
+    coarse_fast(p, views, f, image, pre, out);
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(out.p[k], pre.p[k]) << shortcuts;
+  }
+}

@@ -68,12 +68,16 @@ float block_mean_edge(float a, float e) {
   return k > 0.0f ? ((ma > 0.0f ? a : 0.0f) + (me > 0.0f ? e : 0.0f)) / k
                   : std::numeric_limits<float>::quiet_NaN();
 }
-// Sums of one pass's finite LDR values along a row, and their count.
-SHIFTSTACK_CLONES void ldr_sum_row(int n, float E, const float* __restrict c, float* __restrict sum,
-                                   float* __restrict cnt) {
+// Sums of one pass's finite LDR values along a row relative to each pixel's first finite one
+// (ref, set here from the first), and their count: where every pass has the same value, the
+// sums, the mean and the deviations are exactly 0 (a mean of equal floats can be an ulp off them).
+SHIFTSTACK_CLONES void ldr_sum_row(int n, float E, const float* __restrict c, float* __restrict ref,
+                                   float* __restrict sum, float* __restrict cnt) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float v = c[x], ok = (v - v) == 0.0f ? 1.0f : 0.0f;
-    sum[x] += ok > 0.0f ? to_ldr(v, E) : 0.0f;
+    const float v = c[x], ok = (v - v) == 0.0f ? 1.0f : 0.0f, l = to_ldr(v, E);
+    const float first = ok * (cnt[x] == 0.0f ? 1.0f : 0.0f);
+    ref[x] = first > 0.0f ? l : ref[x];
+    sum[x] += ok > 0.0f ? l - ref[x] : 0.0f;
     cnt[x] += ok;
   }
 }
@@ -82,11 +86,14 @@ SHIFTSTACK_CLONES void mean_of_row(int n, const float* __restrict sum, const flo
   for (int x = 0; x < n; ++x)  // [vectorised]
     mean[x] = cnt[x] > 0.0f ? sum[x] / cnt[x] : 0.0f;
 }
-// Squared deviations of one pass's finite LDR values from the mean along a row.
+// Squared deviations of one pass's finite LDR values from the mean along a row (both relative
+// to ref).
 SHIFTSTACK_CLONES void ldr_dev_row(int n, float E, const float* __restrict c,
-                                   const float* __restrict mean, float* __restrict ss) {
+                                   const float* __restrict ref, const float* __restrict mean,
+                                   float* __restrict ss) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float v = c[x], ok = (v - v) == 0.0f ? 1.0f : 0.0f, d = to_ldr(v, E) - mean[x];
+    const float v = c[x], ok = (v - v) == 0.0f ? 1.0f : 0.0f;
+    const float d = (to_ldr(v, E) - ref[x]) - mean[x];
     ss[x] += ok > 0.0f ? d * d : 0.0f;
   }
 }
@@ -108,7 +115,7 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
   // the coarse pixels of the fine region and the margin
   const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
   return size_t(std::max(1, passes)) * size_t(channels) * size_t(cw) * size_t(ch) * sizeof(float) +
-         5 * size_t(w) * sizeof(float) +
+         6 * size_t(w) * sizeof(float) +
          kernel_scratch_bytes(pc, Mode::Full, passes, (w + 1) / 2, (h + 1) / 2);
 }
 
@@ -116,9 +123,53 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
                      const Region& image, const Region& fine, const CoarseOut& out) {
   const Region cimage = coarse_image(image), c = coarse_of(image, fine).intersect(cimage);
   if (c.empty() || passes.empty()) return TileWork{};
+  // The variance of the block's mean: per fine pixel the passes' variance of the mean of their
+  // LDR colour, summed over RGB (finite samples; none where under 2), summed over the block's
+  // pixels and divided by their count squared.
+  const int K = int(passes.size());
+  const float E = p.exposure;
+  bool noisy = false;
+  const int fx0 = 2 * c.x0, fn = std::min(image.width(), 2 * c.x1) - fx0;
+  Scratch<float> rows(6 * size_t(fn));
+  float *vm = rows.data(), *sum = vm + fn, *cnt = sum + fn, *mean = cnt + fn, *ss = mean + fn,
+        *ref = ss + fn;
+  for (int Y = c.y0; Y < c.y1; ++Y) {
+    const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
+    std::fill_n(vm, fn, 0.0f);
+    for (int by = 0; by < ny; ++by)
+      for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
+        std::fill_n(sum, 2 * size_t(fn), 0.0f);
+        std::fill_n(ss, 2 * size_t(fn), 0.0f);  // and ref
+        auto at = [&](int j) {  // pass j's row from the region's first fine column
+          const PassView& v = passes[size_t(j)];
+          return v.row(ch, fy + by) + (image.x0 + fx0 - v.x_origin);
+        };
+        for (int j = 0; j < K; ++j) ldr_sum_row(fn, E, at(j), ref, sum, cnt);
+        mean_of_row(fn, sum, cnt, mean);
+        for (int j = 0; j < K; ++j) ldr_dev_row(fn, E, at(j), ref, mean, ss);
+        var_of_mean_row(fn, ss, cnt, vm);
+      }
+    float* vr = out.var + size_t(Y - c.y0) * out.stride;
+    const float inv = 1.0f / float(ny * ny * 4), inv1 = 1.0f / float(ny * ny);
+    const int pairs = fn / 2;
+    for (int X = 0; X < pairs; ++X) vr[X] = (vm[2 * X] + vm[2 * X + 1]) * inv;
+    if (pairs < c.width()) vr[pairs] = vm[2 * pairs] * inv1;  // the image's odd last column
+    for (int X = 0; X < c.width(); ++X) noisy = noisy || vr[X] > 0.0f;
+  }
+  // Where every pass agrees on every pixel's LDR colour (a region of one colour, a light that
+  // clips), V is 0 and the gate leaves the output as it is whatever C: C is not formed (an exact
+  // shortcut, as the kernels' are: off with p.shortcuts false).
+  if (!noisy && p.shortcuts) {
+    for (int Y = c.y0; Y < c.y1; ++Y)
+      for (int k = 0; k < 3; ++k)
+        std::fill_n(out.rgb[k] + size_t(Y - c.y0) * out.stride, c.width(), 0.0f);
+    TileWork none;
+    none.constant_colour = true;
+    return none;
+  }
   const FilterParams pc = p.coarse_level();
   const Region cw = coarse_window(pc, c, cimage);
-  const int K = int(passes.size()), ww = cw.width();
+  const int ww = cw.width();
   const size_t area = size_t(cw.area());
   const int nch = stored_channels(passes[0]);
   Scratch<float> buf(size_t(K) * size_t(nch) * area);
@@ -154,35 +205,6 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   o.stride = out.stride;
   for (int k = 0; k < 3; ++k) o.rgb[k] = out.rgb[k];
   const TileWork work = adaptive_tile(pc, cv, f, cimage, o);
-  // The variance of the block's mean: per fine pixel the passes' variance of the mean of their
-  // LDR colour, summed over RGB (finite samples; none where under 2), summed over the block's
-  // pixels and divided by their count squared.
-  const float E = p.exposure;
-  const int fx0 = 2 * c.x0, fn = std::min(image.width(), 2 * c.x1) - fx0;
-  Scratch<float> rows(5 * size_t(fn));
-  float *vm = rows.data(), *sum = vm + fn, *cnt = sum + fn, *mean = cnt + fn, *ss = mean + fn;
-  for (int Y = c.y0; Y < c.y1; ++Y) {
-    const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
-    std::fill_n(vm, fn, 0.0f);
-    for (int by = 0; by < ny; ++by)
-      for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
-        std::fill_n(sum, 2 * size_t(fn), 0.0f);
-        std::fill_n(ss, fn, 0.0f);
-        auto at = [&](int j) {  // pass j's row from the region's first fine column
-          const PassView& v = passes[size_t(j)];
-          return v.row(ch, fy + by) + (image.x0 + fx0 - v.x_origin);
-        };
-        for (int j = 0; j < K; ++j) ldr_sum_row(fn, E, at(j), sum, cnt);
-        mean_of_row(fn, sum, cnt, mean);
-        for (int j = 0; j < K; ++j) ldr_dev_row(fn, E, at(j), mean, ss);
-        var_of_mean_row(fn, ss, cnt, vm);
-      }
-    float* vr = out.var + size_t(Y - c.y0) * out.stride;
-    const float inv = 1.0f / float(ny * ny * 4), inv1 = 1.0f / float(ny * ny);
-    const int pairs = fn / 2;
-    for (int X = 0; X < pairs; ++X) vr[X] = (vm[2 * X] + vm[2 * X + 1]) * inv;
-    if (pairs < c.width()) vr[pairs] = vm[2 * pairs] * inv1;  // the image's odd last column
-  }
   return work;
 }
 

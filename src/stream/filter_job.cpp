@@ -976,8 +976,10 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       // tile to its right (fewer, larger coarse tiles: less of their margins computed twice).
       if (coarse && (tile.x0 - image.x0) / kTileCols % 2 == 0) {
         const Region fr{tile.x0, tile.y0, std::min(image.x1, tile.x0 + 2 * kTileCols), tile.y1};
-        filter::coarse_tile(params_, views, feat, image, fr, stage.coarse_out(image, fr));
-        taps.fetch_add(double(filter::coarse_of(image, fr).area()) * K * win);
+        const filter::TileWork w =
+            filter::coarse_tile(params_, views, feat, image, fr, stage.coarse_out(image, fr));
+        if (!w.constant_colour)
+          taps.fetch_add(double(filter::coarse_of(image, fr).area()) * K * win);
       }
     };
     timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });

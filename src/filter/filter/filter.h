@@ -463,7 +463,10 @@ struct CoarseOut {
 // cover cells of the pixel or shift per pixel), filtered by adaptive_tile with
 // p.coarse_level() into C; V the variance of the block's mean: per fine pixel sum_rgb var_j(
 // to_ldr(c_j)) / n over its n >= 2 finite samples, summed over the block's m pixels, over m^2.
-// Reads the passes over `fine` grown by p.coarse_margin(). Results do not depend on the tiling.
+// Where V is 0 over the whole region (every pass has every pixel's LDR colour: a region of one
+// colour, a light that clips), the gate leaves the output as it is whatever C, so C is not formed
+// (0) and the TileWork says constant_colour (with p.shortcuts). Reads the passes over `fine` grown
+// by p.coarse_margin(). Results do not depend on the tiling.
 TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                      const Region& image, const Region& fine, const CoarseOut& out);
 // Working memory of coarse_tile for a fine region of w x h pixels.
