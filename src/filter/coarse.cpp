@@ -140,7 +140,7 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
       for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
         std::fill_n(sum, 2 * size_t(fn), 0.0f);
         std::fill_n(ss, 2 * size_t(fn), 0.0f);  // and ref
-        auto at = [&](int j) {  // pass j's row from the region's first fine column
+        auto at = [&](int j) {                  // pass j's row from the region's first fine column
           const PassView& v = passes[size_t(j)];
           return v.row(ch, fy + by) + (image.x0 + fx0 - v.x_origin);
         };
@@ -194,9 +194,10 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
         const float* r0 = v.row(Channel(ch), fy) + (image.x0 - v.x_origin);
         const float* r1 =
             fy + 1 < image.y1 ? v.row(Channel(ch), fy + 1) + (image.x0 - v.x_origin) : r0;
-        float* d = dst + size_t(Y - cw.y0) * size_t(ww) - cw.x0;
-        if (full > cw.x0) block_mean_row(full - cw.x0, r0 + 2 * cw.x0, r1 + 2 * cw.x0, d + cw.x0);
-        if (full < cw.x1) d[full] = block_mean_edge(r0[2 * full], r1[2 * full]);  // odd width
+        float* d = dst + size_t(Y - cw.y0) * size_t(ww);  // coarse column cw.x0
+        if (full > cw.x0) block_mean_row(full - cw.x0, r0 + 2 * cw.x0, r1 + 2 * cw.x0, d);
+        if (full < cw.x1)  // the image's odd last column
+          d[full - cw.x0] = block_mean_edge(r0[2 * full], r1[2 * full]);
       }
     }
   }
@@ -204,8 +205,7 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   o.region = c;
   o.stride = out.stride;
   for (int k = 0; k < 3; ++k) o.rgb[k] = out.rgb[k];
-  const TileWork work = adaptive_tile(pc, cv, f, cimage, o);
-  return work;
+  return adaptive_tile(pc, cv, f, cimage, o);
 }
 
 void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3],
