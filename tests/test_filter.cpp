@@ -1787,7 +1787,7 @@ TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
   const Features f{false, true, false};
   FilterParams p;
   p.restore_sigma = 0.0f;
-  for (const auto [W, H] : {std::pair{60, 40}, std::pair{61, 39}}) {
+  for (const auto& [W, H] : {std::pair{60, 40}, std::pair{61, 39}}) {
     const Region image = Region::of_size(W, H);
     double flat_on = 0, flat_off = 0, crease_on = 0, crease_off = 0, det_on = 0, det_off = 0;
     for (unsigned seed = 1; seed <= 3; ++seed) {

@@ -650,7 +650,7 @@ SHIFTSTACK_CLONES void detail_count_row(int n, const float* __restrict vp,
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float q = vq[x];
     known[x] += q >= 0.0f ? 1.0f : 0.0f;
-    below[x] += (q >= 0.0f) & (q < vp[x] * r) ? 1.0f : 0.0f;
+    below[x] += ((q >= 0.0f) & (q < vp[x] * r)) ? 1.0f : 0.0f;
   }
 }
 // The pixels that take the median (1, else 0, into ok): a known variance, every pass within the
@@ -660,7 +660,7 @@ SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
                                        const float* __restrict along, const float* __restrict known,
                                        const float* __restrict below, float* __restrict ok) {
   for (int x = 0; x < n; ++x)  // [vectorised]
-    ok[x] = (vp[x] > 0.0f) & (ok[x] > 0.0f) & (along[x] > 0.0f) & (2.0f * below[x] > known[x])
+    ok[x] = ((vp[x] > 0.0f) & (ok[x] > 0.0f) & (along[x] > 0.0f) & (2.0f * below[x] > known[x]))
                 ? 1.0f
                 : 0.0f;
 }
