@@ -147,15 +147,17 @@ void coarse(const Loaded& L, const ss::filter::FilterParams& params, ss::filter:
     ss::filter::coarse_delta_row(params, W, f0, two ? f1 : nullptr, cc, row(9, Y), d, l);
   });
   tbb::parallel_for(0, H, [&](int y) {
-    const int Y0 = y % 2 == 0 ? y / 2 - 1 : (y - 1) / 2;
-    const int ya = std::clamp(Y0, 0, ci.height() - 1), yb = std::clamp(Y0 + 1, 0, ci.height() - 1);
-    const float* dr[2][3] = {{row(3, ya), row(4, ya), row(5, ya)},
-                             {row(3, yb), row(4, yb), row(5, yb)}};
-    const float* lr[2][3] = {{row(6, ya), row(7, ya), row(8, ya)},
-                             {row(6, yb), row(7, yb), row(8, yb)}};
+    int ys[2];
+    ss::filter::coarse_around(y, H, ys);
+    const float *dr[2][3], *lr[2][3];
+    for (int r = 0; r < 2; ++r)
+      for (int k = 0; k < 3; ++k) {
+        dr[r][k] = row(3 + k, ys[r]);
+        lr[r][k] = row(6 + k, ys[r]);
+      }
     const float* p3[3] = {fine(0, y), fine(1, y), fine(2, y)};
     float* o3[3] = {dst(0, y), dst(1, y), dst(2, y)};
-    ss::filter::coarse_compose_row(W, y, H, p3, dr, lr, o3);
+    ss::filter::coarse_compose_row(W, y, p3, dr, lr, o3);
   });
 }
 

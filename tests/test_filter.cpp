@@ -1763,17 +1763,19 @@ void coarse_fast(const FilterParams& p, const std::vector<PassView>& views, Feat
     coarse_delta_row(p, W, f0, two ? f1 : nullptr, c, plane(9, Y), d, l);
   }
   for (int y = 0; y < H; ++y) {
-    const int Y0 = y % 2 == 0 ? y / 2 - 1 : (y - 1) / 2;
-    const int ya = std::clamp(Y0, 0, ci.height() - 1), yb = std::clamp(Y0 + 1, 0, ci.height() - 1);
-    const float* dr[2][3] = {{plane(3, ya), plane(4, ya), plane(5, ya)},
-                             {plane(3, yb), plane(4, yb), plane(5, yb)}};
-    const float* lr[2][3] = {{plane(6, ya), plane(7, ya), plane(8, ya)},
-                             {plane(6, yb), plane(7, yb), plane(8, yb)}};
+    int ys[2];
+    coarse_around(y, H, ys);
+    const float *dr[2][3], *lr[2][3];
+    for (int r = 0; r < 2; ++r)
+      for (int k = 0; k < 3; ++k) {
+        dr[r][k] = plane(3 + k, ys[r]);
+        lr[r][k] = plane(6 + k, ys[r]);
+      }
     const float* in[3] = {pre.p[0].data() + size_t(y) * W, pre.p[1].data() + size_t(y) * W,
                           pre.p[2].data() + size_t(y) * W};
     float* o3[3] = {out.p[0].data() + size_t(y) * W, out.p[1].data() + size_t(y) * W,
                     out.p[2].data() + size_t(y) * W};
-    coarse_compose_row(W, y, H, in, dr, lr, o3);
+    coarse_compose_row(W, y, in, dr, lr, o3);
   }
 }
 }  // namespace

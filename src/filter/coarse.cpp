@@ -6,7 +6,6 @@
 #include <limits>
 #include <vector>
 
-#include "core/error.h"
 #include "core/simd.h"
 #include "filter/filter.h"
 #include "kernel_common.h"
@@ -234,23 +233,20 @@ void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3
   }
 }
 
-void coarse_compose_row(int fine_w, int fy, int fine_h, const float* const pre[3],
+void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
                         const float* const d_rows[2][3], const float* const delta_rows[2][3],
                         float* const out[3]) {
-  const int cwn = (fine_w + 1) / 2, chn = (fine_h + 1) / 2;
-  // the fine pixel's centre in coarse pixels: (f + 0.5) / 2 - 0.5, between coarse f / 2 - 1 and
-  // f / 2 (f even, 3/4 of the way) or (f - 1) / 2 and (f + 1) / 2 (f odd, 1/4 of the way)
-  (void)chn;
+  // the bilinear weights of the coarse pixels on either side (coarse_around)
   const float wy1 = fy % 2 == 0 ? 0.75f : 0.25f, wy0 = 1.0f - wy1;
   const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
   for (int x = 0; x < fine_w; ++x) {
-    const int X0 = x % 2 == 0 ? x / 2 - 1 : (x - 1) / 2;
     const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
-    const int xa = std::clamp(X0, 0, cwn - 1), xb = std::clamp(X0 + 1, 0, cwn - 1);
+    int xs[2];
+    coarse_around(x, fine_w, xs);
     float acc[3] = {0.0f, 0.0f, 0.0f};
     for (int r = 0; r < 2; ++r)
       for (int s = 0; s < 2; ++s) {
-        const int X = s == 0 ? xa : xb;
+        const int X = xs[s];
         const float b = (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1);
         float dist = 0.0f;
         for (int ch = 0; ch < 3; ++ch) {
@@ -281,9 +277,7 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
     o.row_stride = size_t(cw);
     o.ring_rows = chh;
     o.rows = ci;
-    o.shift = (v.shift.per_pixel || v.shift.cell >= 0)
-                  ? PassShift{}
-                  : PassShift(Shift{v.shift.constant.x / 2, v.shift.constant.y / 2});
+    o.shift = coarse_shift(v.shift);
     for (int ch = 0; ch < kNumChannels; ++ch) {
       if (!v.base[ch]) continue;
       auto& pl = planes[size_t(j) * kNumChannels + size_t(ch)];

@@ -387,17 +387,15 @@ struct FinishStage {
     tbb::parallel_for(f0, f1, [&](int y) {
       float* p3[3] = {pre_row(0, y), pre_row(1, y), pre_row(2, y)};
       if (coarse) {
-        const int fy = y - iy0, Hc = (H + 1) / 2;
-        const int Y0 = fy % 2 == 0 ? fy / 2 - 1 : (fy - 1) / 2;
-        const int ya = std::clamp(Y0, 0, Hc - 1), yb = std::clamp(Y0 + 1, 0, Hc - 1);
+        int ys[2];
+        filter::coarse_around(y - iy0, H, ys);
         const float *dr[2][3], *lr[2][3];
-        for (int k = 0; k < 3; ++k) {
-          dr[0][k] = coarse_row(3 + k, ya);
-          dr[1][k] = coarse_row(3 + k, yb);
-          lr[0][k] = coarse_row(6 + k, ya);
-          lr[1][k] = coarse_row(6 + k, yb);
-        }
-        filter::coarse_compose_row(W, fy, H, p3, dr, lr, p3);
+        for (int r = 0; r < 2; ++r)
+          for (int k = 0; k < 3; ++k) {
+            dr[r][k] = coarse_row(3 + k, ys[r]);
+            lr[r][k] = coarse_row(6 + k, ys[r]);
+          }
+        filter::coarse_compose_row(W, y - iy0, p3, dr, lr, p3);
       }
       float* o3[3] = {dst(0, y), dst(1, y), dst(2, y)};
       if (restore) {

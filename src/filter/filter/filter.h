@@ -476,10 +476,19 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
 void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3],
                       const float* const f1[3], const float* const c[3], const float* var,
                       float* const d[3], float* const delta[3]);
-// One output row fy (from the image's top) of an image fine_w x fine_h: out = clamp(pre + sum_q
-// b_q s_q delta_q, 0, 1), the coarse rows above and below the pixels' centres in d_rows[0..1] and
-// delta_rows[0..1] (the same row twice at the image's border). out may be pre.
-void coarse_compose_row(int fine_w, int fy, int fine_h, const float* const pre[3],
+// The coarse pixels (columns, or rows) on either side of fine pixel f's centre, (f + 0.5) / 2 -
+// 0.5, along an image of fine_n pixels: f / 2 - 1 and f / 2 (f even, the second weighing 3/4) or
+// (f - 1) / 2 and (f + 1) / 2 (f odd, 1/4), clamped to the coarse image (the same one twice at
+// its border).
+inline void coarse_around(int f, int fine_n, int ab[2]) {
+  const int a = f % 2 == 0 ? f / 2 - 1 : (f - 1) / 2, last = (fine_n + 1) / 2 - 1;
+  ab[0] = a < 0 ? 0 : (a > last ? last : a);
+  ab[1] = a + 1 > last ? last : a + 1;
+}
+// One output row fy (from the image's top), fine_w wide: out = clamp(pre + sum_q b_q s_q
+// delta_q, 0, 1), the coarse rows coarse_around(fy) in d_rows[0..1] and delta_rows[0..1]. out
+// may be pre.
+void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
                         const float* const d_rows[2][3], const float* const delta_rows[2][3],
                         float* const out[3]);
 // The plain reference of the whole level over an image held in memory (passes over `image`,
