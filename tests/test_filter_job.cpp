@@ -141,11 +141,29 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
   testutil::TempDir out;
   ASSERT_EQ(run_cli("filter " + in + " --out " + out.path() + " --quiet").code, 0);
   const std::string before = testutil::read_file(out / "preview.exr");
-  for (const char* bad : {"--weights bogus", "--patch 9", "--k-colour -1", "--k-feature 0",
-                          "--k-var nan", "--tau 0", "--preview-compression lzma", "--resample -0.5",
-                          "--resample 5", "--resample inf", "--blend-gamma 0", "--blend-slope -1",
-                          "--fold-cap two", "--wide-k-var -1", "--restore-sigma -1",
-                          "--restore-sigma 40", "--select -0.1", "--select 2", "--select nan"}) {
+  for (const char* bad : {"--weights bogus",
+                          "--patch 9",
+                          "--k-colour -1",
+                          "--k-feature 0",
+                          "--k-var nan",
+                          "--tau 0",
+                          "--preview-compression lzma",
+                          "--resample -0.5",
+                          "--resample 5",
+                          "--resample inf",
+                          "--blend-gamma 0",
+                          "--blend-slope -1",
+                          "--fold-cap two",
+                          "--wide-k-var -1",
+                          "--restore-sigma -1",
+                          "--restore-sigma 40",
+                          "--select -0.1",
+                          "--select 2",
+                          "--select nan",
+                          "--plane -1",
+                          "--plane nan",
+                          "--coarse -1",
+                          "--coarse inf"}) {
     auto r = run_cli("filter " + in + " --out " + out.path() + " " + bad);
     const std::string flag = std::string(bad).substr(0, std::string(bad).find(' '));
     EXPECT_EQ(r.code, 1) << bad << "\n" << r.output;
