@@ -1365,6 +1365,89 @@ void plane_spread_at(const std::vector<PassView>& passes, int x, int y, const do
   for (int k = 0; k < 3; ++k) out[k] = cnt >= 2 ? ss[k] / (cnt - 1) : -1.0;
 }
 
+// plane_spread_at's sums along a run of n <= 64 pixels, one pass (its colour rows r, g, b) at a
+// time: where the pass's colour is finite, cnt += 1 and ss[c] += (c - mean_c)^2, in double, in the
+// passes' order, as plane_spread_at adds them.
+SHIFTSTACK_CLONES void spread_sums_row(int n, const float* __restrict r, const float* __restrict g,
+                                       const float* __restrict b, const float* const mean[3],
+                                       double (*__restrict ss)[64], double* __restrict cnt) {
+  const float* __restrict m0 = mean[0], * __restrict m1 = mean[1], * __restrict m2 = mean[2];
+  double* __restrict s0 = ss[0], * __restrict s1 = ss[1], * __restrict s2 = ss[2];
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float t = r[x] + g[x] + b[x];
+    const bool ok = (t - t) == 0.0f;
+    const double d0 = double(r[x]) - double(m0[x]), d1 = double(g[x]) - double(m1[x]),
+                 d2 = double(b[x]) - double(m2[x]);
+    s0[x] += ok ? d0 * d0 : 0.0;
+    s1[x] += ok ? d1 * d1 : 0.0;
+    s2[x] += ok ? d2 * d2 : 0.0;
+    cnt[x] += ok ? 1.0 : 0.0;
+  }
+}
+
+// The plane fit's sums along a run of pixels (PlaneRows' rows, from the run's first) and its
+// shifts, written by plane_gate_row.
+struct GateRow {
+  const float *mo[6], *u[6], *img[9];
+  float* shift[3];
+};
+// plane_gate_at along a run of n <= 64 pixels (s^2 from spread_sums_row's sums), branch-free so
+// it vectorises: the same operations in the same order, so the same bits.
+SHIFTSTACK_CLONES void plane_gate_row(int n, double lambda, int K, const GateRow& g,
+                                      const double (*__restrict ss)[64],
+                                      const double* __restrict cnt) {
+  const float* __restrict m0 = g.mo[0], * __restrict m1 = g.mo[1], * __restrict m2 = g.mo[2], * __restrict m3 = g.mo[3], * __restrict m4 = g.mo[4], * __restrict m5 = g.mo[5];
+  const float* __restrict u0 = g.u[0], * __restrict u1 = g.u[1], * __restrict u2 = g.u[2], * __restrict u3 = g.u[3], * __restrict u4 = g.u[4], * __restrict u5 = g.u[5];
+  const float* __restrict n00 = g.img[0], * __restrict n01 = g.img[1], * __restrict n02 = g.img[2], * __restrict n10 = g.img[3], * __restrict n11 = g.img[4], * __restrict n12 = g.img[5], * __restrict n20 = g.img[6], * __restrict n21 = g.img[7], * __restrict n22 = g.img[8];
+  // the shifts in a local array first: GCC does not take the restrict of pointers from a struct,
+  // and checking every pair of them at run time is more than it does
+  double res[3][64];
+  const double* __restrict s0 = ss[0], * __restrict s1 = ss[1], * __restrict s2 = ss[2];
+  const double dK = double(K);
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double a0 = m0[x], a1 = m1[x], a2 = m2[x], a3 = m3[x], a4 = m4[x], a5 = m5[x];
+    const double q0 = s0[x], q1 = s1[x], q2 = s2[x], c = cnt[x];
+    // plane_coefficients
+    const double c00 = a3 * a5 - a4 * a4, c01 = a4 * a2 - a1 * a5, c02 = a1 * a4 - a3 * a2;
+    const double det = a0 * c00 + a1 * c01 + a2 * c02;
+    // no bools (GCC leaves the loop scalar with them): each select compares again
+    const double bound = 1e-3 * a0 * a3 * a5;
+    const double safe = a0 > 0.0 ? a0 : 1.0, det1 = det > bound ? det : 1.0;
+    const double k1 = det > bound ? c01 / det1 : 0.0, k2 = det > bound ? c02 / det1 : 0.0;
+    const double k0 = det > bound ? c00 / det1 : 1.0 / safe;
+    // 1 where plane_gate_at goes on: m0 > 0 and k1 or k2 not 0
+    const double fit = (a0 > 0.0 ? 1.0 : 0.0) * (std::fabs(k1) + std::fabs(k2) > 0.0 ? 1.0 : 0.0);
+    const double a = k0 - 1.0 / safe;
+    const double X = a * a * double(u0[x]) + 2.0 * a * k1 * double(u1[x]) +
+                     2.0 * a * k2 * double(u2[x]) + k1 * k1 * double(u3[x]) +
+                     2.0 * k1 * k2 * double(u4[x]) + k2 * k2 * double(u5[x]);
+    const double c1 = c >= 2.0 ? c - 1.0 : 1.0;
+    const double v0 = c >= 2.0 ? q0 / c1 : -1.0, v1 = c >= 2.0 ? q1 / c1 : -1.0,
+                 v2 = c >= 2.0 ? q2 / c1 : -1.0;
+    const double d0 =
+        k0 * double(n00[x]) + k1 * double(n01[x]) + k2 * double(n02[x]) - double(n00[x]) / safe;
+    const double d1 =
+        k0 * double(n10[x]) + k1 * double(n11[x]) + k2 * double(n12[x]) - double(n10[x]) / safe;
+    const double d2 =
+        k0 * double(n20[x]) + k1 * double(n21[x]) + k2 * double(n22[x]) - double(n20[x]) / safe;
+    // 1 where channel c is shifted: s^2 known and D not 0 (masks multiplied, not nested selects,
+    // which GCC leaves scalar here)
+    const double g0 = fit * (v0 >= 0.0 ? 1.0 : 0.0) * (d0 * d0 > 0.0 ? 1.0 : 0.0),
+                 g1 = fit * (v1 >= 0.0 ? 1.0 : 0.0) * (d1 * d1 > 0.0 ? 1.0 : 0.0),
+                 g2 = fit * (v2 >= 0.0 ? 1.0 : 0.0) * (d2 * d2 > 0.0 ? 1.0 : 0.0);
+    const double t0 = 1.0 - lambda * X * v0 / (g0 > 0.0 ? dK * d0 * d0 : 1.0);
+    const double t1 = 1.0 - lambda * X * v1 / (g1 > 0.0 ? dK * d1 * d1 : 1.0);
+    const double t2 = 1.0 - lambda * X * v2 / (g2 > 0.0 ? dK * d2 * d2 : 1.0);
+    res[0][x] = g0 > 0.0 ? (t0 > 0.0 ? (t0 < 1.0 ? t0 : 1.0) * d0 : 0.0) : 0.0;
+    res[1][x] = g1 > 0.0 ? (t1 > 0.0 ? (t1 < 1.0 ? t1 : 1.0) * d1 : 0.0) : 0.0;
+    res[2][x] = g2 > 0.0 ? (t2 > 0.0 ? (t2 < 1.0 ? t2 : 1.0) * d2 : 0.0) : 0.0;
+  }
+  for (int c = 0; c < 3; ++c) {
+    float* __restrict o = g.shift[c];
+    for (int x = 0; x < n; ++x) o[x] = float(res[c][x]);
+  }
+}
+
 // The plane fit's shifts along tile row y (FilterParams::plane; plane_gate_at), into pl.shift: sums
 // over the window's offsets inside the image with the pass-independent weights (wall: rows of tn
 // floats per offset, `row` the tile row's start; 0 where the neighbour has no finite sample), the
@@ -1396,19 +1479,29 @@ void plane_gate(float lambda, const std::vector<PassView>& passes, int R, const 
                              pl.img(c, 2) + a);
     }
   }
-  for (int x = 0; x < n; ++x) {
-    double mo[6], u[6], img[9], s2[3], shift[3];
-    for (int k = 0; k < 6; ++k) {
-      mo[k] = pl.gm(k)[x];
-      u[k] = pl.gu(k)[x];
+  // per run of kRun pixels: s^2 (plane_spread_at's, pass by pass along the run), then the gate
+  constexpr int kRun = 64;
+  const size_t i0 = st.idx(o.x0, y);
+  for (int x0 = 0; x0 < n; x0 += kRun) {
+    const int m = std::min(kRun, n - x0);
+    double ss[3][kRun] = {}, cnt[kRun] = {};
+    const float* mean[3] = {st.m[0].data() + i0 + x0, st.m[1].data() + i0 + x0,
+                            st.m[2].data() + i0 + x0};
+    for (const PassView& v : passes) {
+      const int off = o.x0 + x0 - v.x_origin;
+      spread_sums_row(m, v.row(Channel::R, y) + off, v.row(Channel::G, y) + off,
+                      v.row(Channel::B, y) + off, mean, ss, cnt);
     }
-    for (int c = 0; c < 3; ++c)
-      for (int k = 0; k < 3; ++k) img[3 * c + k] = pl.img(c, k)[x];
-    const size_t i = st.idx(o.x0 + x, y);
-    const double m[3] = {st.m[0][i], st.m[1][i], st.m[2][i]};
-    plane_spread_at(passes, o.x0 + x, y, m, s2);
-    plane_gate_at(lambda, K, mo, u, img, s2, shift);
-    for (int c = 0; c < 3; ++c) pl.shift(c)[x] = float(shift[c]);
+    GateRow g;
+    for (int k = 0; k < 6; ++k) {
+      g.mo[k] = pl.gm(k) + x0;
+      g.u[k] = pl.gu(k) + x0;
+    }
+    for (int c = 0; c < 3; ++c) {
+      for (int k = 0; k < 3; ++k) g.img[3 * c + k] = pl.img(c, k) + x0;
+      g.shift[c] = pl.shift(c) + x0;
+    }
+    plane_gate_row(m, lambda, K, g, ss, cnt);
   }
 }
 

@@ -233,30 +233,99 @@ void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3
   }
 }
 
+namespace {
+
+// The coarse level's share of one fine pixel x at the image's left and right ends (where both
+// coarse pixels around it may be the same one: coarse_around), added to acc.
+void compose_pixel(int fine_w, int x, float wy0, float wy1, const float* const pre[3],
+                   const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                   float acc[3]) {
+  const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
+  const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
+  int xs[2];
+  coarse_around(x, fine_w, xs);
+  for (int r = 0; r < 2; ++r)
+    for (int s = 0; s < 2; ++s) {
+      const int X = xs[s];
+      const float b = (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1);
+      float dist = 0.0f;
+      for (int ch = 0; ch < 3; ++ch) {
+        const float dq = d_rows[r][ch][X], e = pre[ch][x] - dq;
+        dist += e * e / (dq * dq + 0.01f);
+      }
+      const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
+      for (int ch = 0; ch < 3; ++ch) acc[ch] += w * delta_rows[r][ch][X];
+    }
+}
+
+// One coarse row's guide weight and its delta, times the bilinear weight b, at n fine pixels
+// (stride 2 in the fine row: the odd or the even ones of a run of intervals) from coarse column
+// X (d, delta unit stride), added to acc (stride 2).
+struct ComposeRows {
+  const float* p[3];      // the fine pixels, from the run's first
+  const float* d[3];      // the coarse row's block means, from the first pixel's coarse column
+  const float* delta[3];  // its gated differences, likewise
+};
+SHIFTSTACK_CLONES void compose_side(int n, float b, ComposeRows rows, float* __restrict a0,
+                                    float* __restrict a1, float* __restrict a2) {
+  const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
+  const float* __restrict p0 = rows.p[0], * __restrict p1 = rows.p[1], * __restrict p2 = rows.p[2];
+  const float* __restrict d0 = rows.d[0], * __restrict d1 = rows.d[1], * __restrict d2 = rows.d[2];
+  const float* __restrict l0 = rows.delta[0], * __restrict l1 = rows.delta[1], * __restrict l2 = rows.delta[2];
+  for (int k = 0; k < n; ++k) {  // [vectorised]
+    const float e0 = p0[2 * k] - d0[k], e1 = p1[2 * k] - d1[k], e2 = p2[2 * k] - d2[k];
+    float dist = e0 * e0 / (d0[k] * d0[k] + 0.01f);
+    dist += e1 * e1 / (d1[k] * d1[k] + 0.01f);
+    dist += e2 * e2 / (d2[k] * d2[k] + 0.01f);
+    const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
+    a0[2 * k] += w * l0[k];
+    a1[2 * k] += w * l1[k];
+    a2[2 * k] += w * l2[k];
+  }
+}
+SHIFTSTACK_CLONES void compose_out(int n, const float* __restrict acc, const float* pre,
+                                   float* out) {
+  for (int x = 0; x < n; ++x) out[x] = std::clamp(pre[x] + acc[x], 0.0f, 1.0f);
+}
+
+}  // namespace
+
 void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
                         const float* const d_rows[2][3], const float* const delta_rows[2][3],
                         float* const out[3]) {
   // the bilinear weights of the coarse pixels on either side (coarse_around)
   const float wy1 = fy % 2 == 0 ? 0.75f : 0.25f, wy0 = 1.0f - wy1;
-  const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
-  for (int x = 0; x < fine_w; ++x) {
-    const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
-    int xs[2];
-    coarse_around(x, fine_w, xs);
-    float acc[3] = {0.0f, 0.0f, 0.0f};
-    for (int r = 0; r < 2; ++r)
-      for (int s = 0; s < 2; ++s) {
-        const int X = xs[s];
-        const float b = (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1);
-        float dist = 0.0f;
-        for (int ch = 0; ch < 3; ++ch) {
-          const float dq = d_rows[r][ch][X], e = pre[ch][x] - dq;
-          dist += e * e / (dq * dq + 0.01f);
+  // Fine pixels 2k + 1 and 2k + 2 lie between coarse columns k and k + 1 (weights 3/4, 1/4 and
+  // 1/4, 3/4), for k < n; pixel 0 and those past 2n are the ends. Chunks of kRun intervals, the
+  // sums in acc (fine pixel 1 + i at acc[.][i]), in the order of the ends' loop: row 0 left,
+  // row 0 right, row 1 left, row 1 right.
+  constexpr int kRun = 128;
+  const int n = std::max(0, (fine_w - 1) / 2);
+  float acc[3][2 * kRun];
+  for (int k0 = 0; k0 < n; k0 += kRun) {
+    const int m = std::min(kRun, n - k0), f0 = 2 * k0 + 1;
+    for (auto& a : acc) std::fill(a, a + 2 * m, 0.0f);
+    for (int r = 0; r < 2; ++r) {
+      const float by = r == 0 ? wy0 : wy1;
+      for (int s = 0; s < 2; ++s)
+        for (int odd = 0; odd < 2; ++odd) {  // odd: fine pixels 2k + 1, else 2k + 2
+          ComposeRows rows;
+          for (int ch = 0; ch < 3; ++ch) {
+            rows.p[ch] = pre[ch] + f0 + (1 - odd);
+            rows.d[ch] = d_rows[r][ch] + k0 + s;
+            rows.delta[ch] = delta_rows[r][ch] + k0 + s;
+          }
+          const float bx = (odd == 1) == (s == 0) ? 0.75f : 0.25f;
+          compose_side(m, by * bx, rows, acc[0] + (1 - odd), acc[1] + (1 - odd),
+                       acc[2] + (1 - odd));
         }
-        const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
-        for (int ch = 0; ch < 3; ++ch) acc[ch] += w * delta_rows[r][ch][X];
-      }
-    for (int ch = 0; ch < 3; ++ch) out[ch][x] = std::clamp(pre[ch][x] + acc[ch], 0.0f, 1.0f);
+    }
+    for (int ch = 0; ch < 3; ++ch) compose_out(2 * m, acc[ch], pre[ch] + f0, out[ch] + f0);
+  }
+  for (int x = 0; x < fine_w; x = x == 0 ? std::max(1, 2 * n + 1) : x + 1) {
+    float a[3] = {0.0f, 0.0f, 0.0f};
+    compose_pixel(fine_w, x, wy0, wy1, pre, d_rows, delta_rows, a);
+    for (int ch = 0; ch < 3; ++ch) out[ch][x] = std::clamp(pre[ch][x] + a[ch], 0.0f, 1.0f);
   }
 }
 
