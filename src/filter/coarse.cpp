@@ -277,7 +277,10 @@ SHIFTSTACK_CLONES void compose_side(int n, float b, ComposeRows rows, float* __r
     float dist = e0 * e0 / (d0[k] * d0[k] + 0.01f);
     dist += e1 * e1 / (d1[k] * d1[k] + 0.01f);
     dist += e2 * e2 / (d2[k] * d2[k] + 0.01f);
-    const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
+    // a 0/1 factor, not a select on the exp_neg result (which GCC leaves scalar in the AVX
+    // clones); the same bits as compose_pixel's select (b e times 1, or b times 0: +0; NaN: 0)
+    const float a = dist * inv_s2, ok = a < 87.0f ? 1.0f : 0.0f;
+    const float w = b * detail::exp_neg(a < 87.0f ? a : 0.0f) * ok;
     a0[2 * k] += w * l0[k];
     a1[2 * k] += w * l1[k];
     a2[2 * k] += w * l2[k];
