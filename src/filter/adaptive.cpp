@@ -1396,16 +1396,16 @@ struct GateRow {
 SHIFTSTACK_CLONES void plane_gate_row(int n, double lambda, int K, const GateRow& g,
                                       const double (*__restrict ss)[64],
                                       const double* __restrict cnt) {
-  const float* __restrict m0 = g.mo[0], * __restrict m1 = g.mo[1], * __restrict m2 = g.mo[2], * __restrict m3 = g.mo[3], * __restrict m4 = g.mo[4], * __restrict m5 = g.mo[5];
-  const float* __restrict u0 = g.u[0], * __restrict u1 = g.u[1], * __restrict u2 = g.u[2], * __restrict u3 = g.u[3], * __restrict u4 = g.u[4], * __restrict u5 = g.u[5];
-  const float* __restrict n00 = g.img[0], * __restrict n01 = g.img[1], * __restrict n02 = g.img[2], * __restrict n10 = g.img[3], * __restrict n11 = g.img[4], * __restrict n12 = g.img[5], * __restrict n20 = g.img[6], * __restrict n21 = g.img[7], * __restrict n22 = g.img[8];
-  // the shifts in a local array first: GCC does not take the restrict of pointers from a struct,
-  // and checking every pair of them at run time is more than it does
+  // The shifts go into a local array first, copied out after: the loop then stores only there,
+  // so its loads need no alias checks (GCC does not take the restrict of pointers from a struct,
+  // and checking every pair of them at run time is more than it does).
+  const float *const *mo = g.mo, *const *u = g.u, *const *img = g.img;
   double res[3][64];
   const double* __restrict s0 = ss[0], * __restrict s1 = ss[1], * __restrict s2 = ss[2];
   const double dK = double(K);
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const double a0 = m0[x], a1 = m1[x], a2 = m2[x], a3 = m3[x], a4 = m4[x], a5 = m5[x];
+    const double a0 = mo[0][x], a1 = mo[1][x], a2 = mo[2][x], a3 = mo[3][x], a4 = mo[4][x],
+                 a5 = mo[5][x];
     const double q0 = s0[x], q1 = s1[x], q2 = s2[x], c = cnt[x];
     // plane_coefficients
     const double c00 = a3 * a5 - a4 * a4, c01 = a4 * a2 - a1 * a5, c02 = a1 * a4 - a3 * a2;
@@ -1418,18 +1418,18 @@ SHIFTSTACK_CLONES void plane_gate_row(int n, double lambda, int K, const GateRow
     // 1 where plane_gate_at goes on: m0 > 0 and k1 or k2 not 0
     const double fit = (a0 > 0.0 ? 1.0 : 0.0) * (std::fabs(k1) + std::fabs(k2) > 0.0 ? 1.0 : 0.0);
     const double a = k0 - 1.0 / safe;
-    const double X = a * a * double(u0[x]) + 2.0 * a * k1 * double(u1[x]) +
-                     2.0 * a * k2 * double(u2[x]) + k1 * k1 * double(u3[x]) +
-                     2.0 * k1 * k2 * double(u4[x]) + k2 * k2 * double(u5[x]);
+    const double X = a * a * double(u[0][x]) + 2.0 * a * k1 * double(u[1][x]) +
+                     2.0 * a * k2 * double(u[2][x]) + k1 * k1 * double(u[3][x]) +
+                     2.0 * k1 * k2 * double(u[4][x]) + k2 * k2 * double(u[5][x]);
     const double c1 = c >= 2.0 ? c - 1.0 : 1.0;
     const double v0 = c >= 2.0 ? q0 / c1 : -1.0, v1 = c >= 2.0 ? q1 / c1 : -1.0,
                  v2 = c >= 2.0 ? q2 / c1 : -1.0;
-    const double d0 =
-        k0 * double(n00[x]) + k1 * double(n01[x]) + k2 * double(n02[x]) - double(n00[x]) / safe;
-    const double d1 =
-        k0 * double(n10[x]) + k1 * double(n11[x]) + k2 * double(n12[x]) - double(n10[x]) / safe;
-    const double d2 =
-        k0 * double(n20[x]) + k1 * double(n21[x]) + k2 * double(n22[x]) - double(n20[x]) / safe;
+    const double d0 = k0 * double(img[0][x]) + k1 * double(img[1][x]) + k2 * double(img[2][x]) -
+                      double(img[0][x]) / safe;
+    const double d1 = k0 * double(img[3][x]) + k1 * double(img[4][x]) + k2 * double(img[5][x]) -
+                      double(img[3][x]) / safe;
+    const double d2 = k0 * double(img[6][x]) + k1 * double(img[7][x]) + k2 * double(img[8][x]) -
+                      double(img[6][x]) / safe;
     // 1 where channel c is shifted: s^2 known and D not 0 (masks multiplied, not nested selects,
     // which GCC leaves scalar here)
     const double g0 = fit * (v0 >= 0.0 ? 1.0 : 0.0) * (d0 * d0 > 0.0 ? 1.0 : 0.0),

@@ -258,9 +258,9 @@ void compose_pixel(int fine_w, int x, float wy0, float wy1, const float* const p
     }
 }
 
-// One coarse row's guide weight and its delta, times the bilinear weight b, at n fine pixels
-// (stride 2 in the fine row: the odd or the even ones of a run of intervals) from coarse column
-// X (d, delta unit stride), added to acc (stride 2).
+// One coarse row's side of n intervals: per interval k its fine pixel rows.p[.][2k] (the odd or
+// the even ones of the run: stride 2) guided against coarse pixel k of the row (rows.d, rows.delta:
+// unit stride), b times the guide weight times delta added to a0..a2[2k].
 struct ComposeRows {
   const float* p[3];      // the fine pixels, from the run's first
   const float* d[3];      // the coarse row's block means, from the first pixel's coarse column
@@ -269,9 +269,10 @@ struct ComposeRows {
 SHIFTSTACK_CLONES void compose_side(int n, float b, ComposeRows rows, float* __restrict a0,
                                     float* __restrict a1, float* __restrict a2) {
   const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
-  const float* __restrict p0 = rows.p[0], * __restrict p1 = rows.p[1], * __restrict p2 = rows.p[2];
-  const float* __restrict d0 = rows.d[0], * __restrict d1 = rows.d[1], * __restrict d2 = rows.d[2];
-  const float* __restrict l0 = rows.delta[0], * __restrict l1 = rows.delta[1], * __restrict l2 = rows.delta[2];
+  // the loads need no restrict: the stores are into a0, a1, a2 alone
+  const float *p0 = rows.p[0], *p1 = rows.p[1], *p2 = rows.p[2];
+  const float *d0 = rows.d[0], *d1 = rows.d[1], *d2 = rows.d[2];
+  const float *l0 = rows.delta[0], *l1 = rows.delta[1], *l2 = rows.delta[2];
   for (int k = 0; k < n; ++k) {  // [vectorised]
     const float e0 = p0[2 * k] - d0[k], e1 = p1[2 * k] - d1[k], e2 = p2[2 * k] - d2[k];
     float dist = e0 * e0 / (d0[k] * d0[k] + 0.01f);
@@ -286,9 +287,14 @@ SHIFTSTACK_CLONES void compose_side(int n, float b, ComposeRows rows, float* __r
     a2[2 * k] += w * l2[k];
   }
 }
-SHIFTSTACK_CLONES void compose_out(int n, const float* __restrict acc, const float* pre,
-                                   float* out) {
-  for (int x = 0; x < n; ++x) out[x] = std::clamp(pre[x] + acc[x], 0.0f, 1.0f);
+// out = clamp(pre + acc, 0, 1) along a run; in place (out == pre) apart, so that neither needs a
+// run-time alias check (which fails, and leaves the loop scalar, where they are the same).
+SHIFTSTACK_CLONES void compose_out(int n, const float* __restrict acc, const float* __restrict pre,
+                                   float* __restrict out) {
+  for (int x = 0; x < n; ++x) out[x] = std::clamp(pre[x] + acc[x], 0.0f, 1.0f);  // [vectorised]
+}
+SHIFTSTACK_CLONES void compose_in_place(int n, const float* __restrict acc, float* __restrict io) {
+  for (int x = 0; x < n; ++x) io[x] = std::clamp(io[x] + acc[x], 0.0f, 1.0f);  // [vectorised]
 }
 
 }  // namespace
@@ -323,7 +329,12 @@ void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
                        acc[2] + (1 - odd));
         }
     }
-    for (int ch = 0; ch < 3; ++ch) compose_out(2 * m, acc[ch], pre[ch] + f0, out[ch] + f0);
+    for (int ch = 0; ch < 3; ++ch) {
+      if (out[ch] == pre[ch])
+        compose_in_place(2 * m, acc[ch], out[ch] + f0);
+      else
+        compose_out(2 * m, acc[ch], pre[ch] + f0, out[ch] + f0);
+    }
   }
   for (int x = 0; x < fine_w; x = x == 0 ? std::max(1, 2 * n + 1) : x + 1) {
     float a[3] = {0.0f, 0.0f, 0.0f};
