@@ -541,13 +541,17 @@ TEST(PassIo, CompressedZipChunksDecodeTheValuesWritten) {
 
 TEST(PassIo, ZipPredictorIsARunningSumAtEveryLength) {
   std::mt19937 rng(3);
-  for (size_t n : {0, 1, 2, 15, 16, 17, 31, 32, 33, 100, 4099}) {
+  // both paths (the dispatched one is AVX2 on a CPU with it), around their block sizes
+  for (size_t n : {0, 1, 2, 15, 16, 17, 31, 32, 33, 34, 63, 64, 65, 66, 97, 100, 4099}) {
     std::vector<uint8_t> t(n);
     for (auto& b : t) b = uint8_t(rng());
     std::vector<uint8_t> want = t;
     for (size_t i = 1; i < n; ++i) want[i] = uint8_t(want[i - 1] + want[i] - 128);
+    std::vector<uint8_t> t2 = t;
     shiftstack::stream::detail::undo_predictor(t.data(), n);
     ASSERT_EQ(t, want) << "n = " << n;
+    shiftstack::stream::detail::undo_predictor_sse2(t2.data(), n);
+    ASSERT_EQ(t2, want) << "SSE2, n = " << n;
   }
 }
 

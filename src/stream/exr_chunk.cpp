@@ -9,13 +9,17 @@
 #ifdef __SSE2__
 #include <emmintrin.h>
 #endif
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#endif
 
 namespace shiftstack::stream::detail {
 
 // Undoes ZIP's predictor in place: byte i was stored as t[i] - t[i - 1] + 128 (mod 256), so t is
 // a running sum. With SSE2, 16 bytes at a time: their prefix sums in four shifted adds, plus the
-// last sum before them.
-void undo_predictor(uint8_t* t, size_t n) {
+// last sum before them. The running sum is a chain from block to block (the carry), so its
+// latency sets the speed: AVX2 (below) carries once per 32 bytes.
+void undo_predictor_sse2(uint8_t* t, size_t n) {
   if (n < 2) return;
   size_t i = 1;
 #ifdef __SSE2__
@@ -37,6 +41,41 @@ void undo_predictor(uint8_t* t, size_t n) {
   }
 #endif
   for (; i < n; ++i) t[i] = uint8_t(t[i - 1] + t[i] - 128);
+}
+
+#if defined(__x86_64__) && defined(__GNUC__)
+// 32 bytes at a time: the prefix sums within each 16-byte half (AVX2's byte shifts stay in their
+// half), the first half's last sum added to the second half, then the carry, broadcast from the
+// block before's last byte.
+__attribute__((target("avx2"))) void undo_predictor_avx2(uint8_t* t, size_t n) {
+  if (n < 2) return;
+  size_t i = 1;
+  const __m256i bias = _mm256_set1_epi8(char(-128)), fifteen = _mm256_set1_epi8(15);
+  __m256i carry = _mm256_set1_epi8(char(t[0]));
+  for (; i + 32 <= n; i += 32) {
+    __m256i v = _mm256_add_epi8(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(t + i)), bias);
+    v = _mm256_add_epi8(v, _mm256_slli_si256(v, 1));
+    v = _mm256_add_epi8(v, _mm256_slli_si256(v, 2));
+    v = _mm256_add_epi8(v, _mm256_slli_si256(v, 4));
+    v = _mm256_add_epi8(v, _mm256_slli_si256(v, 8));
+    // (0, first half) with its byte 15 in every byte: the first half's total, into the second
+    const __m256i low = _mm256_permute2x128_si256(v, v, 0x08);
+    v = _mm256_add_epi8(v, _mm256_shuffle_epi8(low, fifteen));
+    v = _mm256_add_epi8(v, carry);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(t + i), v);
+    // byte 31 in every byte
+    carry = _mm256_shuffle_epi8(_mm256_permute2x128_si256(v, v, 0x11), fifteen);
+  }
+  undo_predictor_sse2(t + i - 1, n - i + 1);  // the tail, from the last sum
+}
+#endif
+
+void undo_predictor(uint8_t* t, size_t n) {
+#if defined(__x86_64__) && defined(__GNUC__)
+  static const bool avx2 = __builtin_cpu_supports("avx2");
+  if (avx2) return undo_predictor_avx2(t, n);
+#endif
+  undo_predictor_sse2(t, n);
 }
 
 ZipChunkDecoder::ZipChunkDecoder() : inflater_(libdeflate_alloc_decompressor()) {

@@ -74,8 +74,10 @@ class RleChunkEncoder {
 // once more than `cap` bytes are written; returns the bytes written (out holds cap + 129).
 size_t rle_runs(const uint8_t* t, size_t n, uint8_t* out, size_t cap);
 
-// ZIP's predictor undone in place (exposed for its test): t[i] += t[i - 1] - 128, in order.
+// ZIP's predictor undone in place (exposed for its test): t[i] += t[i - 1] - 128, in order. With
+// AVX2 where the CPU has it, else SSE2 (undo_predictor_sse2, also exposed for its test).
 void undo_predictor(uint8_t* t, size_t n);
+void undo_predictor_sse2(uint8_t* t, size_t n);
 // The encoder's first steps (exposed for its test): the sequence s of in's even bytes, then its
 // odd ones, stored as t[k] = s[k] - s[k - 1] + 128 (t[0] = s[0]).
 void split_and_predict(const uint8_t* in, size_t n, uint8_t* t);
