@@ -1780,6 +1780,62 @@ void coarse_fast(const FilterParams& p, const std::vector<PassView>& views, Feat
 }
 }  // namespace
 
+// coarse_compose_row against its definition, pixel by pixel (the bilinear weights of the two
+// coarse pixels on either side, coarse_around, each times its guide weight): the same bits at
+// widths around its runs of 128 intervals (256 fine pixels) and at the ends, in place and not.
+TEST(CoarseLevel, ComposeRowIsItsDefinitionAtEveryWidth) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f), s(-0.05f, 0.05f);
+  for (const int W : {1, 2, 3, 4, 5, 255, 256, 257, 258, 259, 513, 600}) {
+    const int cw = (W + 1) / 2;
+    for (const int fy : {0, 1}) {
+      std::vector<float> pre(3 * size_t(W)), d(6 * size_t(cw)), l(6 * size_t(cw));
+      for (auto& v : pre) v = u(rng);
+      for (auto& v : d) v = u(rng);
+      for (auto& v : l) v = s(rng);
+      const float* pr[3] = {pre.data(), pre.data() + W, pre.data() + 2 * W};
+      const float *dr[2][3], *lr[2][3];
+      for (int r = 0; r < 2; ++r)
+        for (int c = 0; c < 3; ++c) {
+          dr[r][c] = d.data() + size_t(3 * r + c) * cw;
+          lr[r][c] = l.data() + size_t(3 * r + c) * cw;
+        }
+      std::vector<float> want(3 * size_t(W));
+      const float wy1 = fy % 2 == 0 ? 0.75f : 0.25f, wy0 = 1.0f - wy1;
+      const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
+      for (int x = 0; x < W; ++x) {
+        const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
+        int xs[2];
+        coarse_around(x, W, xs);
+        float acc[3] = {0.0f, 0.0f, 0.0f};
+        for (int r = 0; r < 2; ++r)
+          for (int q = 0; q < 2; ++q) {
+            const int X = xs[q];
+            const float b = (r == 0 ? wy0 : wy1) * (q == 0 ? wx0 : wx1);
+            float dist = 0.0f;
+            for (int c = 0; c < 3; ++c) {
+              const float dq = dr[r][c][X], e = pr[c][x] - dq;
+              dist += e * e / (dq * dq + 0.01f);
+            }
+            const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
+            for (int c = 0; c < 3; ++c) acc[c] += w * lr[r][c][X];
+          }
+        for (int c = 0; c < 3; ++c)
+          want[size_t(c) * W + x] = std::clamp(pr[c][x] + acc[c], 0.0f, 1.0f);
+      }
+      std::vector<float> got(3 * size_t(W), -1.0f);
+      float* go[3] = {got.data(), got.data() + W, got.data() + 2 * W};
+      coarse_compose_row(W, fy, pr, dr, lr, go);
+      ASSERT_EQ(got, want) << "W = " << W << ", row " << fy;
+      std::vector<float> io = pre;  // in place, as the sweep composes
+      float* io3[3] = {io.data(), io.data() + W, io.data() + 2 * W};
+      const float* ioc[3] = {io3[0], io3[1], io3[2]};
+      coarse_compose_row(W, fy, ioc, dr, lr, io3);
+      ASSERT_EQ(io, want) << "in place, W = " << W << ", row " << fy;
+    }
+  }
+}
+
 TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
   // The radius-3 window averages over blotches as large as itself; at half resolution the same
   // window reaches twice as far. Where the passes are clean, C and D differ by more than their
