@@ -6,6 +6,7 @@
 #include <random>
 #include <vector>
 
+#include "core/alloc.h"
 #include "core/image.h"
 #include "filter/filter.h"
 
@@ -153,4 +154,13 @@ void adaptive_cases(benchmark::internal::Benchmark* b) {
 BENCHMARK(BM_Adaptive)->Apply(adaptive_cases);
 BENCHMARK(BM_AdaptiveNoResample)->Apply(adaptive_cases);
 BENCHMARK(BM_AdaptiveReference)->Args({3, 8})->Unit(benchmark::kMillisecond);
-BENCHMARK_MAIN();
+int main(int argc, char** argv) {
+  // as the CLI does: without it each tile's scratch is mapped and faulted in again per call once
+  // glibc's mmap threshold sits below it, and a case's figure depended on which cases ran before
+  // (BM_AdaptiveNoResample/3/8 alone 367 M taps/s, after BM_Adaptive 880 M)
+  shiftstack::tune_allocator();
+  benchmark::Initialize(&argc, argv);
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}
