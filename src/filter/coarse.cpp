@@ -235,29 +235,6 @@ void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3
 
 namespace {
 
-// The coarse level's share of one fine pixel x at the image's left and right ends (where both
-// coarse pixels around it may be the same one: coarse_around), added to acc.
-void compose_pixel(int fine_w, int x, float wy0, float wy1, const float* const pre[3],
-                   const float* const d_rows[2][3], const float* const delta_rows[2][3],
-                   float acc[3]) {
-  const float inv_s2 = 1.0f / (FilterParams::kCoarseGuide * FilterParams::kCoarseGuide);
-  const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
-  int xs[2];
-  coarse_around(x, fine_w, xs);
-  for (int r = 0; r < 2; ++r)
-    for (int s = 0; s < 2; ++s) {
-      const int X = xs[s];
-      const float b = (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1);
-      float dist = 0.0f;
-      for (int ch = 0; ch < 3; ++ch) {
-        const float dq = d_rows[r][ch][X], e = pre[ch][x] - dq;
-        dist += e * e / (dq * dq + 0.01f);
-      }
-      const float a = dist * inv_s2, w = a < 87.0f ? b * detail::exp_neg(a) : 0.0f;
-      for (int ch = 0; ch < 3; ++ch) acc[ch] += w * delta_rows[r][ch][X];
-    }
-}
-
 // One coarse row's side of n intervals: per interval k its fine pixel rows.p[.][2k] (the odd or
 // the even ones of the run: stride 2) guided against coarse pixel k of the row (rows.d, rows.delta:
 // unit stride), b times the guide weight times delta added to a0..a2[2k].
@@ -279,13 +256,33 @@ SHIFTSTACK_CLONES void compose_side(int n, float b, ComposeRows rows, float* __r
     dist += e1 * e1 / (d1[k] * d1[k] + 0.01f);
     dist += e2 * e2 / (d2[k] * d2[k] + 0.01f);
     // a 0/1 factor, not a select on the exp_neg result (which GCC leaves scalar in the AVX
-    // clones); the same bits as compose_pixel's select (b e times 1, or b times 0: +0; NaN: 0)
+    // clones): b e times 1, or b times 0 (+0; NaN: 0)
     const float a = dist * inv_s2, ok = a < 87.0f ? 1.0f : 0.0f;
     const float w = b * detail::exp_neg(a < 87.0f ? a : 0.0f) * ok;
     a0[2 * k] += w * l0[k];
     a1[2 * k] += w * l1[k];
     a2[2 * k] += w * l2[k];
   }
+}
+// The coarse level's share of one fine pixel x at the image's left and right ends (where both
+// coarse pixels around it may be the same one: coarse_around), added to acc: compose_side for
+// that pixel alone, once per coarse pixel around it, in the runs' order.
+void compose_pixel(int fine_w, int x, float wy0, float wy1, const float* const pre[3],
+                   const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                   float acc[3]) {
+  const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
+  int xs[2];
+  coarse_around(x, fine_w, xs);
+  for (int r = 0; r < 2; ++r)
+    for (int s = 0; s < 2; ++s) {
+      ComposeRows rows;
+      for (int ch = 0; ch < 3; ++ch) {
+        rows.p[ch] = pre[ch] + x;
+        rows.d[ch] = d_rows[r][ch] + xs[s];
+        rows.delta[ch] = delta_rows[r][ch] + xs[s];
+      }
+      compose_side(1, (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1), rows, acc, acc + 1, acc + 2);
+    }
 }
 // out = clamp(pre + acc, 0, 1) along a run; in place (out == pre) apart, so that neither needs a
 // run-time alias check (which fails, and leaves the loop scalar, where they are the same).
