@@ -410,6 +410,71 @@ TEST(PassIo, AnyRowRangeAndStrideDecodesTheSameValues) {
   }
 }
 
+// Uncompressed files are read many lines per preadv, each line's leader checked (PassReader::Impl::
+// read_raw): a tall file read whole and in bands that straddle the batches gives its values; one
+// whose chunks lie in decreasing order (legal: lineOrder DECREASING_Y), so that the line after a
+// chunk is not the next one, gives them too (read a line at a time once that is seen); one cut
+// short is an error naming the file.
+TEST(PassIo, UncompressedLinesReadManyAtOnceInAnyChunkOrder) {
+  testutil::TempDir dir;
+  const int W = 23, H = 203;
+  std::vector<float> px(size_t(W) * H * 3);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = float(i) * 0.25f - 100.0f;
+  const char* names[3] = {"B", "G", "R"};
+  for (Imf::LineOrder order : {Imf::INCREASING_Y, Imf::DECREASING_Y}) {
+    const std::string path = dir / (order == Imf::INCREASING_Y ? "inc.exr" : "dec.exr");
+    {
+      Imf::Header h(W, H);
+      h.compression() = Imf::NO_COMPRESSION;
+      h.lineOrder() = order;
+      for (const char* c : names) h.channels().insert(c, Imf::Channel(Imf::FLOAT));
+      Imf::FrameBuffer fb;
+      for (int c = 0; c < 3; ++c)
+        fb.insert(names[c], Imf::Slice(Imf::FLOAT, (char*)(px.data() + size_t(c) * W * H),
+                                       sizeof(float), W * sizeof(float)));
+      Imf::OutputFile out(path.c_str(), h);
+      out.setFrameBuffer(fb);
+      out.writePixels(H);
+    }
+    PassReader r(read_pass_header(path));
+    // 60..131 first: in the decreasing file the line after line 60's chunk is line 59's, which
+    // only its leader tells (0..H first would meet the file's end after line 0 and stop batching)
+    for (auto [y0, y1] : {std::pair{60, 131}, {0, H}, {131, 203}, {0, 1}, {202, 203}}) {
+      const size_t stride = W + 3;
+      std::vector<float> g(stride * size_t(y1 - y0), -7.0f), b(g);
+      float* dst[kNumChannels] = {};
+      dst[int(Channel::G)] = g.data();  // R not asked for: read past, not written anywhere
+      dst[int(Channel::B)] = b.data();
+      r.read_rows(y0, y1, ChannelSet::of_groups({ChannelGroup::Color}), dst, stride);
+      for (int y = y0; y < y1; ++y)
+        for (int x = 0; x < W; ++x) {
+          const size_t i = size_t(y - y0) * stride + x, at = size_t(y) * W + x;
+          ASSERT_EQ(b[i], px[at]) << path << " rows " << y0 << ".." << y1 << " at " << x << ","
+                                  << y;
+          ASSERT_EQ(g[i], px[size_t(W) * H + at]) << path << " " << x << "," << y;
+        }
+      for (int y = y0; y < y1; ++y)
+        for (size_t x = W; x < stride; ++x) ASSERT_EQ(g[size_t(y - y0) * stride + x], -7.0f);
+    }
+  }
+  // cut inside the last line's rows: the offsets are all there, the last line's bytes are not
+  const std::string bytes = testutil::read_file(dir / "inc.exr");
+  const std::string cut = dir / "cut.exr";
+  std::ofstream(cut, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size() - 10));
+  try {
+    PassReader r(read_pass_header(cut));
+    std::vector<float> g(size_t(W) * H);
+    float* dst[kNumChannels] = {};
+    dst[int(Channel::G)] = g.data();
+    r.read_rows(0, H, ChannelSet::of_groups({ChannelGroup::Color}), dst, W);
+    FAIL() << "a cut file read without an error";
+  } catch (const Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find(cut), std::string::npos) << msg;
+    EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+  }
+}
+
 // A data window that does not start at the origin (a border render of another tool): chunks are
 // counted from the window's first row, and rows are asked for in absolute coordinates.
 TEST(PassIo, OffsetDataWindowDecodesByAbsoluteRows) {

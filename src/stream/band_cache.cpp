@@ -119,8 +119,12 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
   const size_t W = size_t(image_.width());
   Ring& r = rings_[j];
   while (r.hi < need_hi) {
-    const int c0 = r.hi, c1 = std::min(image_.y1, c0 + r.chunk);
-    const size_t slot = size_t((c0 - image_.y0) % r.cap);
+    // whole chunks, as many as are needed and lie together in the ring (its rows from `slot` to
+    // its end), in one read: the reader takes an uncompressed file's lines with one call for many
+    const int c0 = r.hi, slot_row = (c0 - image_.y0) % r.cap;
+    const int c1 =
+        std::min({image_.y1, c0 + round_up(need_hi - c0, r.chunk), c0 + r.cap - slot_row});
+    const size_t slot = size_t(slot_row);
     float* dst[kNumChannels] = {};
     for (int c = 0; c < kNumChannels; ++c)
       if (r.plane[c]) dst[c] = r.plane[c] + slot * W;

@@ -13,10 +13,12 @@
 #include <fcntl.h>
 #include <libdeflate.h>
 #include <openexr.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <cerrno>
+#include <climits>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -938,10 +940,23 @@ struct PassReader::Impl {
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
   void decode_zip_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst, size_t stride);
+  // Uncompressed chunks (one line each: a leader of y and size, then each channel's row) are read
+  // with preadv on a descriptor of our own straight into the caller's rows, up to kRawLines lines
+  // in one call, leaders and all: Core's decode reads every channel's row with a pread of its own
+  // and copies it again (11 reads a line for 10 channels; docs/RESULTS.md, "Uncompressed passes
+  // read with preadv"). -1 for the other compressions.
+  int raw_fd = -1;
+  bool raw_contiguous = true;  // false once a file's chunks were found not to follow each other
+  std::vector<float> discard;  // the row of a channel not asked for
+  std::vector<int32_t> leaders;
+  std::vector<iovec> iov;
+  static constexpr int kRawLines = 64;
+  void read_raw(int y0, int y1, const std::vector<int>& index, float* const* dst, size_t stride);
 
   ~Impl() {
     if (dec_ready) exr_decoding_destroy(ctx, &dec);
     if (ctx) exr_finish(&ctx);
+    if (raw_fd >= 0) ::close(raw_fd);
   }
   // The context's message for rv, or the library's generic one.
   std::string why(exr_result_t rv) const {
@@ -1031,6 +1046,73 @@ void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::v
     }
 }
 
+// Rows [y0, y1) of an uncompressed file (chunks of one line): per call of preadv, from the
+// first line's data (its offset from Core's chunk table, its leader checked by Core) through as
+// many lines after it as fit, each one's leader read beside its rows and checked here. Files whose
+// chunks do not follow each other in the order of their lines (legal, if no writer we know of
+// does it) are read one line a call from then on, each placed by Core.
+void PassReader::Impl::read_raw(int y0, int y1, const std::vector<int>& index, float* const* dst,
+                                size_t stride) {
+  const size_t W = size_t(header.data_window.width()), row = W * sizeof(float);
+  const size_t C = size_t(file_channels), size = C * row;
+  std::vector<float*> to(C, nullptr);
+  for (size_t i = 0; i < index.size(); ++i)
+    if (index[i] >= 0 && size_t(index[i]) < C && dst[i]) to[size_t(index[i])] = dst[i];
+  if (std::count(to.begin(), to.end(), nullptr) > 0) discard.resize(W);
+  const int per = std::max(1, std::min(kRawLines, int(IOV_MAX / (C + 1))));
+  for (int y = y0; y < y1;) {
+    const int n = raw_contiguous ? std::min(per, y1 - y) : 1;
+    last_error.clear();
+    exr_chunk_info_t ci;
+    const exr_result_t rv = exr_read_scanline_chunk_info(ctx, 0, y, &ci);
+    if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
+    if (ci.start_y != y || ci.height != 1 || ci.packed_size != size || ci.unpacked_size != size)
+      throw Error(header.path,
+                  "corrupt EXR: chunk of row " + std::to_string(y) + " has the wrong rows or size");
+    leaders.resize(2 * size_t(n));
+    iov.clear();
+    for (int l = 0; l < n; ++l) {
+      if (l > 0) iov.push_back({&leaders[2 * size_t(l)], 2 * sizeof(int32_t)});
+      for (size_t c = 0; c < C; ++c) {
+        float* r = to[c] ? to[c] + size_t(y - y0 + l) * stride : discard.data();
+        iov.push_back({r, row});
+      }
+    }
+    // preadv may read less than asked (a signal, the file's end): go on from there; the file may
+    // end after a line that is not its last (chunks in another order), not inside the first
+    off_t at = off_t(ci.data_offset);
+    size_t first = 0, total = 0;
+    while (first < iov.size()) {
+      const ssize_t got = ::preadv(raw_fd, iov.data() + first, int(iov.size() - first), at);
+      if (got < 0 && errno == EINTR) continue;
+      if (got < 0)
+        throw Error(header.path, "cannot read rows " + std::to_string(y) + ".." +
+                                     std::to_string(y + n - 1) + ": " + errno_text(errno));
+      if (got == 0) break;
+      at += got;
+      total += size_t(got);
+      for (size_t left = size_t(got); left > 0;) {
+        const size_t take = std::min(left, iov[first].iov_len);
+        iov[first].iov_base = static_cast<char*>(iov[first].iov_base) + take;
+        iov[first].iov_len -= take;
+        left -= take;
+        if (iov[first].iov_len == 0) ++first;
+      }
+    }
+    if (total < size)
+      throw Error(header.path,
+                  "truncated EXR: row " + std::to_string(y) + " lies past the file's end");
+    // the lines read whole whose leaders say they are the next line, of the right size
+    const int whole = int(std::min<size_t>(size_t(n), 1 + (total - size) / (size + 8)));
+    int good = 1;
+    while (good < whole && leaders[2 * size_t(good)] == y + good &&
+           leaders[2 * size_t(good) + 1] == int32_t(size))
+      ++good;
+    if (good < n) raw_contiguous = false;  // the rest again, each line placed by Core
+    y += good;
+  }
+}
+
 std::vector<int> PassReader::Impl::file_index(const std::vector<std::string>& names) const {
   const exr_attr_chlist_t* list = nullptr;
   if (exr_get_channels(ctx, 0, &list) != EXR_ERR_SUCCESS || !list)
@@ -1044,6 +1126,7 @@ std::vector<int> PassReader::Impl::file_index(const std::vector<std::string>& na
 
 void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float* const* dst,
                             size_t stride) {
+  if (raw_fd >= 0) return read_raw(y0, y1, index, dst, stride);
   const size_t W = size_t(header.data_window.width());
   std::vector<float*> to(size_t(file_channels), nullptr);
   for (int y = y0; y < y1;) {
@@ -1127,6 +1210,15 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
     if (direct != header.zip_direct)  // the memory plan counted on the header's decision
       throw Error(header.path, "the file changed since its header was read");
     if (direct) I.zip = std::make_unique<detail::ZipChunkDecoder>();
+    bool raw = comp == EXR_COMPRESSION_NONE && lines == 1 &&
+               __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && list->num_channels > 0 &&
+               list->num_channels < IOV_MAX;
+    for (int c = 0; c < list->num_channels; ++c)
+      raw = raw && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
+    if (raw) {
+      I.raw_fd = ::open(header.path.c_str(), O_RDONLY | O_CLOEXEC);
+      if (I.raw_fd < 0) throw Error(header.path, "cannot open: " + errno_text(errno));
+    }
     return;
   }
   exr_finish(&I.ctx);  // the rest goes through Imf::InputFile (see above)
