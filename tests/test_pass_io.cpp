@@ -887,6 +887,43 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
   EXPECT_TRUE(a == b);
 }
 
+// The band cache counts the colour samples that are not finite and those that are negative as it
+// reads them (the sweep's report of bad input): every one once, over bands and wide rows, the
+// feature channels not counted.
+TEST(PassIo, BandCacheCountsNonFiniteAndNegativeColourSamples) {
+  testutil::TempDir dir;
+  const int W = 301, H = 40;
+  const PassMeta m = test_meta(W, H);
+  PlanarImage img(Region::of_size(W, H), ChannelSet::all());
+  long bad = 0, neg = 0;
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int i = 0; i < W * H; ++i) {
+      const bool colour =
+          channel_at(c) == Channel::R || channel_at(c) == Channel::G || channel_at(c) == Channel::B;
+      float v = 0.5f + float(i % 7);
+      if (i % 97 == c) v = NAN;
+      if (i % 101 == c) v = i % 2 ? INFINITY : -INFINITY;
+      if (i % 13 == c && std::isfinite(v)) v = -0.25f;
+      if (i % 211 == 5) v = -0.0f;  // not negative
+      img.plane(channel_at(c))[i] = v;
+      if (colour) {
+        bad += !std::isfinite(v);
+        neg += v < 0.0f;
+      }
+    }
+  ASSERT_GT(bad, 0);
+  ASSERT_GT(neg, bad);
+  for (Compression comp : {Compression::None, Compression::Zip}) {
+    const std::string path = dir / (std::string(compression_name(comp)) + ".exr");
+    write_pass(path, m, img, comp, 16);
+    const std::vector<PassHeader> h{read_pass_header(path)};
+    BandCache cache(h, std::vector<PassShift>(1), ChannelSet::all(), 2, 8, 1, nullptr);
+    for (int y0 = 0; y0 < H; y0 += 8) cache.load(y0, std::min(H, y0 + 8));
+    EXPECT_EQ(cache.nonfinite_samples(), bad) << compression_name(comp);
+    EXPECT_EQ(cache.negative_samples(), neg) << compression_name(comp);
+  }
+}
+
 TEST(PassIo, BlockPoolKeepsTheBlocksTheNextSweepTakesAndFreesTheRest) {
   EXPECT_EQ(block_footprint(1000), 1000u);
   EXPECT_EQ(block_footprint((8u << 20) + 1), 10u << 20);  // 8 MiB and more: whole 2 MiB pages

@@ -9,10 +9,23 @@
 
 #include "block_pool.h"
 #include "core/error.h"
+#include "core/simd.h"
 
 namespace shiftstack::stream {
 
 namespace {
+// Adds the counts of one row's values that are not finite and that are negative (32-bit counts,
+// so that the loop vectorises at the clone's full width; a row has at most 2^20 values).
+SHIFTSTACK_CLONES void count_bad_row(int n, const float* __restrict p, long* bad, long* neg) {
+  int b = 0, g = 0;
+  for (int i = 0; i < n; ++i) {
+    b += (p[i] - p[i]) == 0.0f ? 0 : 1;  // NaN and infinities give NaN
+    g += p[i] < 0.0f ? 1 : 0;
+  }
+  *bad += b;
+  *neg += g;
+}
+
 int round_up(int v, int m) {
   return (v + m - 1) / m * m;
 }
@@ -133,10 +146,7 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
     for (Channel c : {Channel::R, Channel::G, Channel::B}) {
       const float* p = dst[int(c)];
       if (!p) continue;
-      for (size_t i = 0, n = size_t(c1 - c0) * W; i < n; ++i) {
-        bad += !std::isfinite(p[i]);
-        neg += p[i] < 0.0f;
-      }
+      for (int y = c0; y < c1; ++y) count_bad_row(int(W), p + size_t(y - c0) * W, &bad, &neg);
     }
     if (bad) nonfinite_ += bad;
     if (neg) negative_ += neg;
