@@ -572,9 +572,10 @@ TEST(PassIo, DamagedChunkDataIsAnErrorNamingTheFile) {
   }
 }
 
-// ZIP and ZIPS chunks that deflate shrinks go through libdeflate and the predictor / merge of
-// exr_chunk.cpp (random floats would be stored raw and test neither).
-TEST(PassIo, CompressedZipChunksDecodeTheValuesWritten) {
+// ZIP and ZIPS chunks that deflate shrinks go through libdeflate, RLE chunks that shrink through
+// exr_chunk.cpp's expansion, and all through its predictor and merge (random floats would be
+// stored raw and test none of them).
+TEST(PassIo, CompressedChunksDecodeTheValuesWritten) {
   testutil::TempDir dir;
   const int W = 37, H = 53;
   const PassMeta m = test_meta(W, H);
@@ -582,12 +583,16 @@ TEST(PassIo, CompressedZipChunksDecodeTheValuesWritten) {
   for (int c = 0; c < kNumChannels; ++c)
     for (int y = 0; y < H; ++y)
       for (int x = 0; x < W; ++x)
-        img.plane(channel_at(c))[size_t(y) * W + x] = float(c) + 0.25f * float(x) - float(y * y);
-  for (Compression comp : {Compression::Zips, Compression::Zip}) {
+        // plateaus of 8 pixels of 0 or powers of 2, for RLE's runs (split and predicted, a run of
+        // such equal floats is a run of equal bytes: their bytes are 00 00 {00|80} xx)
+        img.plane(channel_at(c))[size_t(y) * W + x] =
+            (x / 8 + y / 3 + c) % 4 == 0 ? 0.0f : std::ldexp(1.0f, (x / 8 + y / 3 + c) % 4 - 2);
+  for (Compression comp : {Compression::Zips, Compression::Zip, Compression::Rle}) {
     const std::string path = dir / (std::string(compression_name(comp)) + ".exr");
     write_pass(path, m, img, comp, 11);
     const size_t raw = size_t(W) * H * kNumChannels * sizeof(float);
     ASSERT_LT(std::filesystem::file_size(path), raw / 2) << "the chunks were stored raw";
+    ASSERT_TRUE(read_pass_header(path).chunk_direct);
     PassReader r(read_pass_header(path));
     for (auto [y0, y1] : {std::pair{0, H}, {3, 29}, {52, 53}}) {
       std::vector<float> buf(size_t(kNumChannels) * W * size_t(y1 - y0));
@@ -696,6 +701,44 @@ TEST(PassIo, RleRunsAreOpenExrsChoiceAtEveryLengthAndPattern) {
   }
 }
 
+// The reader's RLE expansion (ChunkDecoder::unrle) gives back what rle_runs coded, its predictor
+// undone, for every case of the test above; takes the 128-byte literal that OpenEXR's decoder
+// takes though no encoder writes it; and refuses data that ends inside a literal or a run, or
+// expands to more or fewer bytes than the chunk's.
+TEST(PassIo, RleExpansionInvertsTheRunsAndRefusesBadData) {
+  using shiftstack::stream::detail::ChunkDecoder;
+  std::mt19937 rng(11);
+  ChunkDecoder dec;
+  std::vector<uint8_t> out;
+  for (size_t n : {1, 2, 3, 127, 128, 129, 130, 1000, 5000})
+    for (int kind = 0; kind < 3; ++kind) {
+      std::vector<uint8_t> t(n);
+      for (size_t k = 0; k < n; ++k)
+        t[k] = kind == 0 ? uint8_t(rng()) : kind == 1 ? uint8_t(7) : uint8_t(rng() % 2);
+      std::vector<uint8_t> coded(n + 129);
+      coded.resize(shiftstack::stream::detail::rle_runs(t.data(), n, coded.data(), n + 129));
+      std::vector<uint8_t> want = t;
+      shiftstack::stream::detail::undo_predictor(want.data(), want.size());
+      ASSERT_TRUE(dec.unrle(coded.data(), coded.size(), n, out)) << n << " " << dec.why();
+      ASSERT_EQ(out, want) << "n = " << n << ", kind " << kind;
+      ASSERT_FALSE(dec.unrle(coded.data(), coded.size(), n + 1, out)) << "short of the size";
+      if (n > 1) {
+        ASSERT_FALSE(dec.unrle(coded.data(), coded.size(), n - 1, out)) << "past it";
+      }
+      ASSERT_FALSE(dec.unrle(coded.data(), coded.size() - 1, n, out)) << "cut";
+    }
+  std::vector<uint8_t> lit(129);
+  lit[0] = 0x80;  // -128: 128 bytes as they are
+  for (size_t k = 1; k < lit.size(); ++k) lit[k] = uint8_t(k);
+  ASSERT_TRUE(dec.unrle(lit.data(), lit.size(), 128, out)) << dec.why();
+  std::vector<uint8_t> want(lit.begin() + 1, lit.end());
+  shiftstack::stream::detail::undo_predictor(want.data(), want.size());
+  EXPECT_EQ(out, want);
+  const uint8_t run_without_byte[] = {5};
+  EXPECT_FALSE(dec.unrle(run_without_byte, 1, 6, out));
+  EXPECT_EQ(dec.why(), "RLE data ends inside a run");
+}
+
 // The writer's RLE chunks are the bytes OpenEXR writes for the same pixels (Imf::OutputFile,
 // its own encoder; compared chunk by chunk, raw), and OpenEXR decodes them to the same bits.
 TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
@@ -770,7 +813,7 @@ TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
 }
 
 // Passes of other tools may be HALF (Blender can write them): ZIP chunks of HALF channels are not
-// merged straight into the rows, so the header says so (zip_direct), the memory plan counts the
+// merged straight into the rows, so the header says so (chunk_direct), the memory plan counts the
 // decoder's extra chunk, and the values come through exactly.
 TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
   testutil::TempDir dir;
@@ -799,8 +842,8 @@ TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
   write(dir / "float.exr", Imf::FLOAT);
   write(dir / "half.exr", Imf::HALF);
   const PassHeader f = read_pass_header(dir / "float.exr"), h = read_pass_header(dir / "half.exr");
-  EXPECT_TRUE(f.zip_direct);
-  EXPECT_FALSE(h.zip_direct);
+  EXPECT_TRUE(f.chunk_direct);
+  EXPECT_FALSE(h.chunk_direct);
   const ChannelSet color = ChannelSet::of_groups({ChannelGroup::Color});
   const size_t chunk = size_t(h.chunk_lines) * W * 3 * sizeof(float);
   EXPECT_GE(BandCache::bytes_for({h}, color, 3, 16, 1),
@@ -835,8 +878,8 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
     all.push_back(read_pass_header(path));
     (z ? zip : piz).push_back(all.back());
   }
-  ASSERT_TRUE(zip[0].zip_direct);
-  ASSERT_FALSE(piz[0].zip_direct);
+  ASSERT_TRUE(zip[0].chunk_direct);
+  ASSERT_FALSE(piz[0].chunk_direct);
   const ChannelSet every = ChannelSet::all();
   const size_t lent = ChunkBuffers::bytes_for(W, zip[0].file_channels, zip[0].chunk_lines);
   for (int l = 2; l <= 4; ++l)

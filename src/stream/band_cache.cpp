@@ -71,9 +71,9 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
     const size_t w = size_t(h.data_window.width());
     total += block_footprint(ring_bytes(h, want, radius, band_rows));
     // The decoder's own buffers (the ring's reads are whole chunks), or for ZIP the lanes'.
-    total +=
-        PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.zip_direct, true);
-    if (h.zip_direct)
+    total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.chunk_direct,
+                                      true);
+    if (h.chunk_direct)
       lent = std::max(lent, ChunkBuffers::bytes_for(int(w), h.file_channels, h.chunk_lines));
   }
   return total + size_t(lane_count(passes.size(), lanes)) * lent;

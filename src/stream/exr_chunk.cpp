@@ -78,16 +78,16 @@ void undo_predictor(uint8_t* t, size_t n) {
   undo_predictor_sse2(t, n);
 }
 
-ZipChunkDecoder::ZipChunkDecoder() : inflater_(libdeflate_alloc_decompressor()) {
+ChunkDecoder::ChunkDecoder() : inflater_(libdeflate_alloc_decompressor()) {
   if (!inflater_) throw std::bad_alloc();
 }
 
-ZipChunkDecoder::~ZipChunkDecoder() {
+ChunkDecoder::~ChunkDecoder() {
   libdeflate_free_decompressor(inflater_);
 }
 
-bool ZipChunkDecoder::inflate(const void* packed, size_t packed_size, size_t unpacked,
-                              std::vector<uint8_t>& out) {
+bool ChunkDecoder::inflate(const void* packed, size_t packed_size, size_t unpacked,
+                           std::vector<uint8_t>& out) {
   why_.clear();
   if (out.capacity() < unpacked) out.reserve(unpacked);  // exactly: resize() alone may double it
   out.resize(unpacked);
@@ -104,7 +104,39 @@ bool ZipChunkDecoder::inflate(const void* packed, size_t packed_size, size_t unp
   return true;
 }
 
-void ZipChunkDecoder::merge(const std::vector<uint8_t>& t, size_t offset, size_t n, void* out) {
+bool ChunkDecoder::unrle(const void* packed, size_t packed_size, size_t unpacked,
+                         std::vector<uint8_t>& out) {
+  why_.clear();
+  if (out.capacity() < unpacked) out.reserve(unpacked);  // exactly, as inflate()
+  out.resize(unpacked);
+  const uint8_t* in = static_cast<const uint8_t*>(packed);
+  uint8_t* t = out.data();
+  size_t i = 0, o = 0;
+  while (i < packed_size) {
+    const int c = int(int8_t(in[i++]));
+    const size_t len = c < 0 ? size_t(-c) : size_t(c) + 1;
+    const size_t takes = c < 0 ? len : 1;  // input bytes after the count
+    if (takes > packed_size - i || len > unpacked - o) {
+      why_ = takes > packed_size - i ? "RLE data ends inside a run"
+                                     : "RLE data expands past the chunk's size";
+      return false;
+    }
+    if (c < 0)
+      std::memcpy(t + o, in + i, len);
+    else
+      std::memset(t + o, in[i], len);
+    i += takes;
+    o += len;
+  }
+  if (o != unpacked) {
+    why_ = "RLE data does not expand to the chunk's size";
+    return false;
+  }
+  undo_predictor(t, unpacked);
+  return true;
+}
+
+void ChunkDecoder::merge(const std::vector<uint8_t>& t, size_t offset, size_t n, void* out) {
   // Bytes 0, 2, 4, ... of the chunk were its first (size + 1) / 2, the odd ones the rest.
   const size_t i0 = offset / 2, pairs = n / 2;
   const uint8_t* a = t.data() + i0;

@@ -17,18 +17,24 @@ struct libdeflate_decompressor;
 
 namespace shiftstack::stream::detail {
 
-class ZipChunkDecoder {
+// Decodes ZIP, ZIPS and RLE chunks for merging straight into a reader's rows.
+class ChunkDecoder {
  public:
-  ZipChunkDecoder();
-  ~ZipChunkDecoder();
-  ZipChunkDecoder(const ZipChunkDecoder&) = delete;
-  ZipChunkDecoder& operator=(const ZipChunkDecoder&) = delete;
+  ChunkDecoder();
+  ~ChunkDecoder();
+  ChunkDecoder(const ChunkDecoder&) = delete;
+  ChunkDecoder& operator=(const ChunkDecoder&) = delete;
   // Inflates `packed` bytes, which must give exactly `unpacked` bytes, into `out` (resized to
   // that; the caller's, so several decoders can take turns with one buffer) and undoes the
   // predictor; merge() then gives any range of the chunk's bytes. False (with why()) if the data
   // is not a zlib stream of that many bytes.
   bool inflate(const void* packed, size_t packed_size, size_t unpacked, std::vector<uint8_t>& out);
-  // Bytes [offset, offset + n) (offset and n even) of the chunk `t` that inflate() gave, into out.
+  // The same for an RLE chunk: OpenEXR's runs and literals (a signed count byte: n >= 0, a run of
+  // n + 1 copies of the next byte; n < 0, -n bytes as they are) expanded into `out`, which must
+  // come to exactly `unpacked` bytes, then the predictor undone. False (with why()) otherwise.
+  bool unrle(const void* packed, size_t packed_size, size_t unpacked, std::vector<uint8_t>& out);
+  // Bytes [offset, offset + n) (offset and n even) of the chunk `t` that inflate() or unrle()
+  // gave, into out.
   static void merge(const std::vector<uint8_t>& t, size_t offset, size_t n, void* out);
   const std::string& why() const { return why_; }
 

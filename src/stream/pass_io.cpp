@@ -838,14 +838,15 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
-    h.zip_direct =
+    h.chunk_direct =
         !h.tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ &&
-        (hd.compression() == Imf::ZIP_COMPRESSION || hd.compression() == Imf::ZIPS_COMPRESSION);
+        (hd.compression() == Imf::ZIP_COMPRESSION || hd.compression() == Imf::ZIPS_COMPRESSION ||
+         hd.compression() == Imf::RLE_COMPRESSION);
     for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
       ++h.file_channels;
       const Imf::Channel& ch = it.channel();
-      h.zip_direct =
-          h.zip_direct && ch.type == Imf::FLOAT && ch.xSampling == 1 && ch.ySampling == 1;
+      h.chunk_direct =
+          h.chunk_direct && ch.type == Imf::FLOAT && ch.xSampling == 1 && ch.ySampling == 1;
     }
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
     for (auto it = hd.begin(); it != hd.end(); ++it) {
@@ -933,13 +934,17 @@ struct PassReader::Impl {
   std::vector<float> scratch;  // one chunk of the channels asked for, for chunks partly asked for
   int scratch_chunk = INT32_MIN;  // the chunk (first row) scratch holds, for scratch_index
   std::vector<int> scratch_index;
-  // ZIP and ZIPS chunks: read whole by Core, inflated by libdeflate (exr_chunk.h; 2x Core's zlib)
-  // and merged straight into the caller's rows, without Core's unpacked copy of the chunk
-  // (docs/RESULTS.md, "Pass file compression"). Null for the other compressions.
-  std::unique_ptr<detail::ZipChunkDecoder> zip;
+  // ZIP, ZIPS and RLE chunks: read whole by Core, inflated by libdeflate (exr_chunk.h; 2x Core's
+  // zlib) or expanded by exr_chunk.h (RLE; Core 3.1 goes byte by byte, its predictor too) and
+  // merged straight into the caller's rows, without Core's unpacked copy of the chunk
+  // (docs/RESULTS.md, "Pass file compression", "RLE passes decoded by exr_chunk.h"). Null for
+  // the other compressions.
+  std::unique_ptr<detail::ChunkDecoder> codec;
+  bool rle = false;            // codec's chunks are RLE, not ZIP
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
-  void decode_zip_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst, size_t stride);
+  void decode_direct_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst,
+                           size_t stride);
   // Uncompressed chunks (one line each: a leader of y and size, then each channel's row) are read
   // with preadv on a descriptor of our own straight into the caller's rows, up to kRawLines lines
   // in one call, leaders and all: Core's decode reads every channel's row with a pread of its own
@@ -996,7 +1001,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
-  if (zip) return decode_zip_chunk(ci, dst, stride);
+  if (codec) return decode_direct_chunk(ci, dst, stride);
   rv = dec_ready ? exr_decoding_update(ctx, 0, &ci, &dec)
                  : exr_decoding_initialize(ctx, 0, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
@@ -1015,8 +1020,8 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
 
 // A scanline chunk holds, line by line, each channel's values in the file's channel order
 // (FLOAT, little-endian, no subsampling: the constructor's conditions for this path).
-void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst,
-                                        size_t stride) {
+void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci,
+                                           const std::vector<float*>& dst, size_t stride) {
   const int y0 = ci.start_y, y1 = ci.start_y + ci.height;
   const size_t W = size_t(header.data_window.width()), row = W * sizeof(float);
   const size_t C = dst.size(), size = size_t(ci.height) * C * row;
@@ -1031,9 +1036,10 @@ void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::v
   const exr_result_t rv = exr_read_chunk(ctx, 0, &ci, packed.data());
   if (rv != EXR_ERR_SUCCESS) fail(y0, y1, rv);
   const bool raw = ci.packed_size == size;  // deflate did not shrink it: stored as it is
-  if (!raw && !zip->inflate(packed.data(), packed.size(), size, chunk->inflated))
+  if (!raw && !(rle ? codec->unrle(packed.data(), packed.size(), size, chunk->inflated)
+                    : codec->inflate(packed.data(), packed.size(), size, chunk->inflated)))
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
-                                 std::to_string(y1 - 1) + ": " + zip->why());
+                                 std::to_string(y1 - 1) + ": " + codec->why());
   for (int l = 0; l < ci.height; ++l)
     for (size_t c = 0; c < C; ++c) {
       if (!dst[c]) continue;
@@ -1042,7 +1048,7 @@ void PassReader::Impl::decode_zip_chunk(const exr_chunk_info_t& ci, const std::v
       if (raw)
         std::memcpy(to, packed.data() + at, row);
       else
-        detail::ZipChunkDecoder::merge(chunk->inflated, at, row, to);
+        detail::ChunkDecoder::merge(chunk->inflated, at, row, to);
     }
 }
 
@@ -1203,13 +1209,15 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
       throw Error(header.path, "the file changed since its header was read");
     I.chunk_lines = std::max(1, int(lines));
     I.file_channels = list->num_channels;
-    bool direct = (comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP) &&
+    bool direct = (comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP ||
+                   comp == EXR_COMPRESSION_RLE) &&
                   __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
     for (int c = 0; c < list->num_channels; ++c)
       direct = direct && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
-    if (direct != header.zip_direct)  // the memory plan counted on the header's decision
+    if (direct != header.chunk_direct)  // the memory plan counted on the header's decision
       throw Error(header.path, "the file changed since its header was read");
-    if (direct) I.zip = std::make_unique<detail::ZipChunkDecoder>();
+    if (direct) I.codec = std::make_unique<detail::ChunkDecoder>();
+    I.rle = comp == EXR_COMPRESSION_RLE;
     bool raw = comp == EXR_COMPRESSION_NONE && lines == 1 &&
                __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && list->num_channels > 0 &&
                list->num_channels < IOV_MAX;
@@ -1236,9 +1244,9 @@ size_t ChunkBuffers::bytes_for(int width, int channels, int chunk_lines) {
 }
 
 size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
-                                bool zip, bool lent) {
+                                bool direct, bool lent) {
   const size_t chunk = size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
-  return ((zip ? (lent ? 0 : 2) : 3) + (partial_chunks ? 1 : 0)) * chunk;
+  return ((direct ? (lent ? 0 : 2) : 3) + (partial_chunks ? 1 : 0)) * chunk;
 }
 
 const PassHeader& PassReader::header() const {

@@ -99,10 +99,11 @@ struct PassHeader {
   bool tiled = false;
   std::string compression;
   int file_channels = 0;  // channels in the file, found or not (decoder buffers scale with it)
-  // Scanline ZIP / ZIPS, every channel FLOAT at full resolution, on a little-endian machine:
-  // PassReader merges its inflated chunks straight into the caller's rows (its buffer_bytes'
-  // `zip`); other files go through OpenEXR's own unpacking.
-  bool zip_direct = false;
+  // Scanline ZIP / ZIPS / RLE, every channel FLOAT at full resolution, on a little-endian
+  // machine: PassReader merges its inflated (expanded) chunks straight into the caller's rows
+  // (its buffer_bytes' `direct`); other files go through OpenEXR's own unpacking (uncompressed
+  // ones through preadv, straight into the rows too).
+  bool chunk_direct = false;
   std::map<std::string, int> int_attrs;             // every int attribute
   std::map<std::string, std::string> string_attrs;  // every string attribute
 };
@@ -120,7 +121,7 @@ bool pass_matches(const std::string& path, const PassMeta& meta, std::string* wh
                   bool all_stored = false);
 
 // The decoder's copies of one chunk (as stored and as inflated) for the files PassReader merges
-// straight into the caller's rows (PassHeader::zip_direct). Every reader holds its own set; a
+// straight into the caller's rows (PassHeader::chunk_direct). Every reader holds its own set; a
 // caller that decodes several such files, a chunk of one at a time per thread, can lend one set
 // per thread to all of them instead (read_rows' `lent`; BandCache does).
 struct ChunkBuffers {
@@ -137,16 +138,17 @@ class PassReader {
   ~PassReader();
   const PassHeader& header() const;
   // Memory a reader holds while decoding a file `width` wide with `channels` channels in chunks of
-  // `chunk_lines` lines: the decoder's copies of one chunk (as read and inflated for scanline ZIP
-  // and ZIPS, `zip`, which are merged straight into the caller's rows; as read, inflated and
-  // unpacked for the rest) and, where rows asked for cover a chunk only in part, one more chunk of
-  // the channels asked for (at most `channels`). An upper bound, for memory plans. With `lent`,
-  // the `zip` chunk copies are the lender's (ChunkBuffers), not counted here.
+  // `chunk_lines` lines: the decoder's copies of one chunk (as read and inflated or expanded for
+  // scanline ZIP, ZIPS and RLE, `direct` (PassHeader::chunk_direct), which are merged straight
+  // into the caller's rows; as read, inflated and unpacked for the rest) and, where rows asked for
+  // cover a chunk only in part, one more chunk of the channels asked for (at most `channels`). An
+  // upper bound, for memory plans. With `lent`, the `direct` chunk copies are the lender's
+  // (ChunkBuffers), not counted here.
   static size_t buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
-                             bool zip, bool lent = false);
+                             bool direct, bool lent = false);
   // Decodes rows [y0, y1) (absolute) of the channels in `want` into dst[c] + (y - y0) * stride,
   // full data-window width; constant channels are filled with their value. Channels absent from
-  // the file are not touched. Where the file is zip_direct and `lent` is given, its chunks are
+  // the file are not touched. Where the file is chunk_direct and `lent` is given, its chunks are
   // decoded in those buffers, which no other read may use meanwhile.
   void read_rows(int y0, int y1, ChannelSet want, float* const dst[kNumChannels], size_t stride,
                  ChunkBuffers* lent = nullptr);
