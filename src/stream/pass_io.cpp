@@ -1035,7 +1035,7 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci,
   packed.resize(size_t(ci.packed_size));
   const exr_result_t rv = exr_read_chunk(ctx, 0, &ci, packed.data());
   if (rv != EXR_ERR_SUCCESS) fail(y0, y1, rv);
-  const bool raw = ci.packed_size == size;  // deflate did not shrink it: stored as it is
+  const bool raw = ci.packed_size == size;  // the codec did not shrink it: stored as it is
   if (!raw && !(rle ? codec->unrle(packed.data(), packed.size(), size, chunk->inflated)
                     : codec->inflate(packed.data(), packed.size(), size, chunk->inflated)))
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
