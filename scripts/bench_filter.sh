@@ -3,19 +3,21 @@
 # taps/s and Mpixel/s, peak RSS against --mem-mb, and in the same run OpenCV's cv2.bilateralFilter
 # (same 7x7 window, float RGB, same size, in memory) as a peer. Also the in-memory kernel
 # microbenchmark (fast vs reference).
-# Usage: scripts/bench_filter.sh [build-dir] [SIZE] [N] [MEM_MB]
+# Usage: scripts/bench_filter.sh [build-dir] [SIZE] [N] [MEM_MB] [COMPRESSION (of the passes)]
 set -euo pipefail
 BUILD=${1:-build}
 SIZE=${2:-4096}
 N=${3:-8}
 MEM=${4:-256}
+COMP=${5:-zip}
 BIN=$BUILD/shiftstack
 OUT=$(mktemp -d /tmp/shiftstack_benchf_XXXXXX)
 trap 'rm -rf "$OUT"' EXIT
 R=3
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
-echo "rendering $N passes of ${SIZE}x${SIZE} at 1 spp ..." >&2
-"$BIN" render builtin:cornell --out "$OUT/passes" --passes "$N" --spp 1 --width "$SIZE" --height "$SIZE" --quiet
+echo "rendering $N passes of ${SIZE}x${SIZE} at 1 spp ($COMP) ..." >&2
+"$BIN" render builtin:cornell --out "$OUT/passes" --passes "$N" --spp 1 --width "$SIZE" --height "$SIZE" \
+  --compression "$COMP" --quiet
 
 /usr/bin/time -f "%e %M" -o "$OUT/time.txt" "$BIN" filter "$OUT/passes" --out "$OUT/f" --radius $R \
   --mem-mb "$MEM" 2> "$OUT/log.txt"
@@ -47,8 +49,8 @@ read -r CVTAPS CVS <<< "$CV"
 echo
 echo "| what | seconds | Gtaps/s | Mpixel-passes/s | peak RSS MB | --mem-mb |"
 echo "|---|---|---|---|---|---|"
-printf "| shiftstack filter, progressive, %dx%d, N=%d, r=%d, from disk | %s | %.3f | %.2f | %d | %d |\n" \
-  "$SIZE" "$SIZE" "$N" "$R" "$S" "$(echo "$OURS / 1000000000" | bc -l)" "$(echo "$MPIX / $S" | bc -l)" $((KB / 1024)) "$MEM"
+printf "| shiftstack filter, progressive, %dx%d, N=%d, r=%d, from disk (%s) | %s | %.3f | %.2f | %d | %d |\n" \
+  "$SIZE" "$SIZE" "$N" "$R" "$COMP" "$S" "$(echo "$OURS / 1000000000" | bc -l)" "$(echo "$MPIX / $S" | bc -l)" $((KB / 1024)) "$MEM"
 printf "| cv2.bilateralFilter, %dx%d float RGB, d=%d, in memory | %.2f | %.3f | | | |\n" \
   "$SIZE" "$SIZE" $((2 * R + 1)) "$CVS" "$(echo "$CVTAPS / 1000000000" | bc -l)"
 printf "\nratio shiftstack / OpenCV taps per second: %.2f\n" "$(echo "$OURS / $CVTAPS" | bc -l)"
