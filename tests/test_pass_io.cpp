@@ -545,30 +545,37 @@ TEST(PassIo, HalfChannelsAndAbsentNamesDecodeToFloat) {
 TEST(PassIo, DamagedChunkDataIsAnErrorNamingTheFile) {
   testutil::TempDir dir;
   const PassMeta m = test_meta(64, 64);
-  const std::string path = dir / "p.exr";
-  // smooth values, which deflate shrinks (a chunk that does not shrink is stored raw, without
-  // any check that could catch a flipped bit, in OpenEXR as in any reader)
+  // rows of 0 or a power of 2, which deflate and RLE shrink (a chunk that does not shrink is
+  // stored raw, without any check that could catch a flipped bit, in OpenEXR as in any reader;
+  // RLE has no check either, but flipped counts leave its runs the wrong length)
   PlanarImage img(Region::of_size(64, 64), ChannelSet::all());
   for (int c = 0; c < kNumChannels; ++c)
-    for (int i = 0; i < 64 * 64; ++i) img.plane(channel_at(c))[i] = float(i / 64 + c);
-  write_pass(path, m, img, Compression::Zip, 16);
-  std::string bytes = testutil::read_file(path);
-  for (size_t i = bytes.size() / 2; i < bytes.size() / 2 + 64; ++i) bytes[i] = char(~bytes[i]);
-  const std::string bad = dir / "bad.exr";
-  std::ofstream(bad, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size()));
-  const PassHeader h = read_pass_header(bad);  // the header and the offsets are intact
-  PassReader r(h);
-  std::vector<float> buf(size_t(64) * 64 * kNumChannels);
-  float* dst[kNumChannels];
-  for (int c = 0; c < kNumChannels; ++c) dst[c] = buf.data() + size_t(c) * 64 * 64;
-  try {
-    r.read_rows(0, 64, ChannelSet::all(), dst, 64);
-    FAIL() << "damaged data decoded without an error";
-  } catch (const Error& e) {
-    const std::string msg = e.what();
-    EXPECT_NE(msg.find(bad), std::string::npos) << msg;
-    EXPECT_NE(msg.find("cannot decode rows"), std::string::npos) << msg;
-    EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+    for (int i = 0; i < 64 * 64; ++i)
+      img.plane(channel_at(c))[i] =
+          (i / 64 + c) % 4 == 0 ? 0.0f : std::ldexp(1.0f, (i / 64 + c) % 4 - 2);
+  for (Compression comp : {Compression::Zip, Compression::Rle}) {
+    const std::string path = dir / "p.exr";
+    write_pass(path, m, img, comp, 16);
+    std::string bytes = testutil::read_file(path);
+    ASSERT_LT(bytes.size(), size_t(64) * 64 * kNumChannels * 4 / 2) << "stored raw";
+    for (size_t i = bytes.size() / 2; i < bytes.size() / 2 + 64; ++i) bytes[i] = char(~bytes[i]);
+    const std::string bad = dir / "bad.exr";
+    std::ofstream(bad, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size()));
+    const PassHeader h = read_pass_header(bad);  // the header and the offsets are intact
+    ASSERT_TRUE(h.chunk_direct) << compression_name(comp);
+    PassReader r(h);
+    std::vector<float> buf(size_t(64) * 64 * kNumChannels);
+    float* dst[kNumChannels];
+    for (int c = 0; c < kNumChannels; ++c) dst[c] = buf.data() + size_t(c) * 64 * 64;
+    try {
+      r.read_rows(0, 64, ChannelSet::all(), dst, 64);
+      FAIL() << compression_name(comp) << ": damaged data decoded without an error";
+    } catch (const Error& e) {
+      const std::string msg = e.what();
+      EXPECT_NE(msg.find(bad), std::string::npos) << msg;
+      EXPECT_NE(msg.find("cannot decode rows"), std::string::npos) << msg;
+      EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+    }
   }
 }
 
