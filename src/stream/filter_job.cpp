@@ -217,7 +217,7 @@ struct BandBuffers {
     return planes + ExrWriter::buffer_bytes(W, preview_channels, previews) +
            ExrWriter::buffer_bytes(W, 3, previews) + 2 * PngWriter::buffer_bytes(W) +
            (folds ? PassReader::buffer_bytes(W, 6, compression_chunk_lines(previews), true,
-                                             is_zip(previews) || previews == Compression::Rle)
+                                             is_direct_codec(previews))
                   : 0);
   }
   void allocate(BlockPool* pool, int w, int b, bool folds, int r) {

@@ -309,6 +309,17 @@ int compression_chunk_lines(Compression c) {
   return imf_chunk_lines(to_imf(c));
 }
 
+namespace {
+// is_direct_codec by the file's number for the codec (Imf's and OpenEXRCore's are the same).
+bool direct_codec(int c) {
+  return c == Imf::ZIP_COMPRESSION || c == Imf::ZIPS_COMPRESSION || c == Imf::RLE_COMPRESSION;
+}
+}  // namespace
+
+bool is_direct_codec(Compression c) {
+  return direct_codec(to_imf(c));
+}
+
 std::string pass_file_name(int index) {
   char buf[32];
   std::snprintf(buf, sizeof buf, "pass_%04d.exr", index);
@@ -839,9 +850,7 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
     h.chunk_direct =
-        !h.tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ &&
-        (hd.compression() == Imf::ZIP_COMPRESSION || hd.compression() == Imf::ZIPS_COMPRESSION ||
-         hd.compression() == Imf::RLE_COMPRESSION);
+        !h.tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && direct_codec(hd.compression());
     for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
       ++h.file_channels;
       const Imf::Channel& ch = it.channel();
@@ -1209,20 +1218,17 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
       throw Error(header.path, "the file changed since its header was read");
     I.chunk_lines = std::max(1, int(lines));
     I.file_channels = list->num_channels;
-    bool direct = (comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP ||
-                   comp == EXR_COMPRESSION_RLE) &&
-                  __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
+    // every channel at full resolution, its bytes in the machine's order: the direct paths' rows
+    bool plain = __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
     for (int c = 0; c < list->num_channels; ++c)
-      direct = direct && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
+      plain = plain && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
+    const bool direct = plain && direct_codec(comp);
     if (direct != header.chunk_direct)  // the memory plan counted on the header's decision
       throw Error(header.path, "the file changed since its header was read");
     if (direct) I.codec = std::make_unique<detail::ChunkDecoder>();
     I.rle = comp == EXR_COMPRESSION_RLE;
-    bool raw = comp == EXR_COMPRESSION_NONE && lines == 1 &&
-               __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && list->num_channels > 0 &&
-               list->num_channels < IOV_MAX;
-    for (int c = 0; c < list->num_channels; ++c)
-      raw = raw && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
+    const bool raw = plain && comp == EXR_COMPRESSION_NONE && lines == 1 &&
+                     list->num_channels > 0 && list->num_channels < IOV_MAX;
     if (raw) {
       I.raw_fd = ::open(header.path.c_str(), O_RDONLY | O_CLOEXEC);
       if (I.raw_fd < 0) throw Error(header.path, "cannot open: " + errno_text(errno));

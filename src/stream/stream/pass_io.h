@@ -22,6 +22,9 @@ int compression_chunk_lines(Compression c);
 inline bool is_zip(Compression c) {
   return c == Compression::Zip || c == Compression::Zips;
 }
+// ZIP, ZIPS or RLE: the codecs whose scanline FLOAT chunks PassReader merges straight into the
+// caller's rows (PassHeader::chunk_direct, on a little-endian machine).
+bool is_direct_codec(Compression c);
 
 std::string pass_file_name(int index);  // "pass_0000.exr"
 
