@@ -1686,10 +1686,10 @@ TEST(Restore, PutsBackWhatTheFilterTookOutAndNothingElse) {
 
 namespace {
 // A wall of two flat surfaces meeting at a crease (normals differ) under noise whose blotches
-// are a few pixels across (white noise smoothed over 5x5 pixels, per pass) and a little white
-// noise; the left surface holds a checker of one-pixel squares where `detail` is set.
+// are a few pixels across (white noise smoothed over (2 reach + 1)^2 pixels, per pass) and a
+// little white noise; the left surface holds a checker of one-pixel squares where `detail` is set.
 std::vector<PlanarImage> blotch_passes(int K, int W, int H, float blotch, float white, bool detail,
-                                       unsigned seed, std::vector<float>* truth) {
+                                       unsigned seed, std::vector<float>* truth, int reach = 2) {
   std::mt19937 rng(seed);
   std::normal_distribution<float> noise(0.0f, 1.0f);
   const Region image = Region::of_size(W, H);
@@ -1706,17 +1706,18 @@ std::vector<PlanarImage> blotch_passes(int K, int W, int H, float blotch, float 
     for (float& v : n) v = noise(rng);
     for (int y = 0; y < H; ++y)
       for (int x = 0; x < W; ++x) {
-        for (int dy = -2; dy <= 2; ++dy)
-          for (int dx = -2; dx <= 2; ++dx)
+        for (int dy = -reach; dy <= reach; ++dy)
+          for (int dx = -reach; dx <= reach; ++dx)
             s[size_t(y) * W + x] +=
                 n[size_t(std::clamp(y + dy, 0, H - 1)) * W + size_t(std::clamp(x + dx, 0, W - 1))];
       }
     PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Normal}));
     for (int y = 0; y < H; ++y)
       for (int x = 0; x < W; ++x) {
-        // (the box sum of 25 unit normals has a standard deviation of 5)
+        // (the box sum of (2 reach + 1)^2 unit normals has a standard deviation of 2 reach + 1)
         const float v =
-            colour(x, y) * (1.0f + blotch * s[size_t(y) * W + x] / 5.0f + white * noise(rng));
+            colour(x, y) *
+            (1.0f + blotch * s[size_t(y) * W + x] / float(2 * reach + 1) + white * noise(rng));
         for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
         const bool left = x < W * 2 / 3;
         img.at(Channel::NX, x, y) = left ? 1.0f : 0.0f;
@@ -1728,8 +1729,8 @@ std::vector<PlanarImage> blotch_passes(int K, int W, int H, float blotch, float 
   return imgs;
 }
 
-// The coarse level as the sweep runs it: coarse_tile over every coarse pixel, coarse_delta_row
-// per coarse row, coarse_compose_row per row.
+// The coarse level as the sweep runs it: coarse_tile over every coarse pixel (four regions: with
+// p's levels below nested in it), coarse_delta_row per coarse row, coarse_compose_row per row.
 void coarse_fast(const FilterParams& p, const std::vector<PassView>& views, Features f,
                  const Region& image, const Out& pre, Out& out) {
   const int W = image.width(), H = image.height();
@@ -1743,13 +1744,15 @@ void coarse_fast(const FilterParams& p, const std::vector<PassView>& views, Feat
   for (int k = 0; k < 3; ++k) co.rgb[k] = plane(k, 0);
   co.var = plane(9, 0);
   co.stride = size_t(ci.width());
-  // two halves of the image as the fine regions (the results must not depend on it)
-  const int half = (H / 4) * 2;
-  for (const Region r : {Region{0, 0, W, half}, Region{0, half, W, H}}) {
+  // four quarters of the image as the fine regions, split at an even row and an odd column (the
+  // results must not depend on it)
+  const int half = (H / 4) * 2, mid = W / 2 + 1 - (W / 2) % 2;
+  for (const Region r : {Region{0, 0, mid, half}, Region{mid, 0, W, half}, Region{0, half, mid, H},
+                         Region{mid, half, W, H}}) {
     const Region c = coarse_of(image, r);
     CoarseOut o = co;
-    for (int k = 0; k < 3; ++k) o.rgb[k] = plane(k, c.y0);
-    o.var = plane(9, c.y0);
+    for (int k = 0; k < 3; ++k) o.rgb[k] = plane(k, c.y0) + c.x0;
+    o.var = plane(9, c.y0) + c.x0;
     coarse_tile(p, views, f, image, r, o);
   }
   for (int Y = 0; Y < ci.height(); ++Y) {
@@ -1832,6 +1835,29 @@ TEST(CoarseLevel, ComposeRowIsItsDefinitionAtEveryWidth) {
       const float* ioc[3] = {io3[0], io3[1], io3[2]};
       coarse_compose_row(W, fy, ioc, dr, lr, io3);
       ASSERT_EQ(io, want) << "in place, W = " << W << ", row " << fy;
+      // Ranges of the row (as the second level composes a tile's columns), from pointers at
+      // their first pixel and coarse column: the same bits.
+      for (const int x0 : {0, 1, 2, 3, 130, 257})
+        for (const int x1 : {x0 + 1, x0 + 2, x0 + 5, x0 + 260, W}) {
+          if (x0 >= W || x1 > W || x1 <= x0) continue;
+          int lo[2];
+          coarse_around(x0, W, lo);
+          const int X0 = lo[0];
+          const float* rp[3] = {pr[0] + x0, pr[1] + x0, pr[2] + x0};
+          const float *rd[2][3], *rl[2][3];
+          for (int r = 0; r < 2; ++r)
+            for (int c = 0; c < 3; ++c) {
+              rd[r][c] = dr[r][c] + X0;
+              rl[r][c] = lr[r][c] + X0;
+            }
+          std::vector<float> part(3 * size_t(x1 - x0), -1.0f);
+          float* po[3] = {part.data(), part.data() + (x1 - x0), part.data() + 2 * (x1 - x0)};
+          coarse_compose_range(W, fy, x0, x1, rp, X0, rd, rl, po);
+          for (int c = 0; c < 3; ++c)
+            for (int x = x0; x < x1; ++x)
+              ASSERT_EQ(po[c][x - x0], want[size_t(c) * W + x])
+                  << "W = " << W << ", range " << x0 << ".." << x1 << ", x = " << x;
+        }
     }
   }
 }
@@ -1845,6 +1871,7 @@ TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
   const Features f{false, true, false};
   FilterParams p;
   p.restore_sigma = 0.0f;
+  p.coarse_levels = 1;  // one level here; two in CoarseLevel.ASecondLevelIsItsReference
   for (const auto& [W, H] : {std::pair{60, 40}, std::pair{61, 39}}) {
     const Region image = Region::of_size(W, H);
     double flat_on = 0, flat_off = 0, crease_on = 0, crease_off = 0, det_on = 0, det_off = 0;
@@ -1877,6 +1904,44 @@ TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
     EXPECT_LT(flat_on, 0.75 * flat_off) << flat_on << " " << flat_off;
     EXPECT_LT(crease_on, 1.05 * crease_off) << crease_on << " " << crease_off;
     EXPECT_LT(det_on, 1.02 * det_off) << det_on << " " << det_off;
+  }
+}
+
+TEST(CoarseLevel, ASecondLevelIsItsReferenceAndTakesOutMoreOfTheLowFrequencies) {
+  // Strong noise per pixel with small blotches (white noise over 3x3 pixels): what the half
+  // resolution's filter leaves of its low frequencies reaches further than its window, and a
+  // second level at a quarter of the resolution takes out more, and leaves the crease as it is.
+  // The fast path (four regions, the second level nested in coarse_tile) is coarse_reference's
+  // (nested by its own recursion), whatever the image's parity.
+  const int K = 4;
+  const Features f{false, true, false};
+  FilterParams p;
+  p.restore_sigma = 0.0f;
+  for (const auto& [W, H] : {std::pair{96, 64}, std::pair{97, 63}}) {
+    const Region image = Region::of_size(W, H);
+    double flat[2] = {0, 0}, crease[2] = {0, 0};
+    for (unsigned seed = 1; seed <= 3; ++seed) {
+      std::vector<float> truth;
+      const auto imgs = blotch_passes(K, W, H, 0.1f, 0.3f, false, seed, &truth, 1);
+      const auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
+      Out pre(image);
+      adaptive_tile(p, views, f, image, pre.tile);
+      for (const int levels : {1, 2}) {
+        p.coarse_levels = levels;
+        Out fast(image), ref(image);
+        coarse_fast(p, views, f, image, pre, fast);
+        const float* pp[3] = {pre.p[0].data(), pre.p[1].data(), pre.p[2].data()};
+        float* rp[3] = {ref.p[0].data(), ref.p[1].data(), ref.p[2].data()};
+        coarse_reference(p, views, f, image, pp, rp);
+        EXPECT_LE(max_diff(fast, ref), 1e-5f) << W << " " << seed << " " << levels;
+        const int c = W * 2 / 3;
+        flat[levels - 1] += mse_columns(fast, truth, W, 0, c - 3);
+        crease[levels - 1] += mse_columns(fast, truth, W, c - 3, c + 3);
+      }
+    }
+    // (0.77x and 0.78x here)
+    EXPECT_LT(flat[1], 0.85 * flat[0]) << flat[1] << " " << flat[0];
+    EXPECT_LT(crease[1], 1.05 * crease[0]) << crease[1] << " " << crease[0];
   }
 }
 

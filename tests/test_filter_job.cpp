@@ -58,14 +58,18 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
                 .code,
             0);
   const std::string in = wide.path();
-  // the modes at the default weights, and the adaptive kernel at small radii (where B's reach,
-  // not A's, sets the rows a band needs around it)
+  // the modes at the default weights (two coarse levels, which the default takes where they fit
+  // the budget: 13 MB), and the adaptive kernel at small radii (where B's reach, not A's, sets the
+  // rows a band needs around it), and with one coarse level
   for (const std::string mode :
-       {"progressive", "full", "noshift", "average", "full --radius 1 --patch 0",
-        "full --radius 0 --patch 0", "full --radius 1 --patch 0 --resample-order 1"}) {
+       {"progressive --coarse-levels 2", "full --coarse-levels 2", "noshift", "average",
+        "full --radius 1 --patch 0 --coarse-levels 2", "full --radius 0 --patch 0",
+        "full --radius 1 --patch 0 --resample-order 1 --coarse-levels 2",
+        "full --coarse-levels 1"}) {
     testutil::TempDir a, b;
-    auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 10 --threads 1");
+    const bool two = mode.find("--coarse-levels 2") != std::string::npos;
+    auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode + " --mem-mb " +
+                      (two ? "13" : "10") + " --threads 1");
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));
@@ -94,10 +98,12 @@ TEST(FilterJob, FirstRoundBitIdenticalAcrossBudgets) {
                 .code,
             0);
   for (const std::string mode :
-       {"full", "full --resample 0 --wide-radius 0 --restore-sigma 0 --radius 1 --patch 0"}) {
+       {"full --coarse-levels 2", "full --coarse-levels 1",
+        "full --resample 0 --wide-radius 0 --restore-sigma 0 --radius 1 --patch 0"}) {
     testutil::TempDir a, b;
-    auto ra = run_cli("filter " + first.path() + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 10 --threads 1");
+    auto ra =
+        run_cli("filter " + first.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb " +
+                (mode.find("levels 2") != std::string::npos ? "13" : "10") + " --threads 1");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
@@ -121,14 +127,14 @@ TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
             0);
   for (const std::string mode : {"full", "progressive"}) {
     testutil::TempDir a, b;
-    auto ra =
-        run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb 16");
+    auto ra = run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode +
+                      " --mem-mb 20 --coarse-levels 2");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     EXPECT_LT(std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2)), 32) << ra.output;
     ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + b.path() + " --mode " + mode +
-                      " --mem-mb 256 --quiet")
+                      " --mem-mb 256 --coarse-levels 2 --quiet")
                   .code,
               0);
     for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})
@@ -163,7 +169,9 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
                           "--plane -1",
                           "--plane nan",
                           "--coarse -1",
-                          "--coarse inf"}) {
+                          "--coarse inf",
+                          "--coarse-levels -1",
+                          "--coarse-levels 5"}) {
     auto r = run_cli("filter " + in + " --out " + out.path() + " " + bad);
     const std::string flag = std::string(bad).substr(0, std::string(bad).find(' '));
     EXPECT_EQ(r.code, 1) << bad << "\n" << r.output;
@@ -171,6 +179,38 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
     EXPECT_EQ(testutil::count_lines(r.output), 1) << bad << "\n" << r.output;
     EXPECT_TRUE(testutil::read_file(out / "preview.exr") == before) << bad;
   }
+}
+
+TEST(FilterJob, CoarseLevelsThatDoNotFitTheBudgetAreLeftOutOrRefusedUpFront) {
+  // The small passes on one thread: two coarse levels need 6.6 MB, one 6. At 6 MB the default
+  // (auto) takes one
+  // and says so; asked for two, the filter refuses up front, naming both minimums.
+  const std::string in = small_passes();
+  testutil::TempDir autod, one, two;
+  auto r = run_cli("filter " + in + " --out " + autod.path() + " --mem-mb 6 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("coarse levels 1, not 2, to fit --mem-mb 6"), std::string::npos)
+      << r.output;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + one.path() + " --coarse-levels 1 --quiet").code,
+            0);
+  EXPECT_TRUE(testutil::read_file(autod / "preview.exr") ==
+              testutil::read_file(one / "preview.exr"));
+  r = run_cli("filter " + in + " --out " + two.path() +
+              " --mem-mb 6 --coarse-levels 2 --threads 1");
+  EXPECT_EQ(r.code, 1) << r.output;
+  EXPECT_NE(r.output.find("MB with --coarse-levels 1"), std::string::npos) << r.output;
+  EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+  EXPECT_FALSE(fs::exists(two / "preview.exr"));
+  // With room for both, auto is two levels.
+  testutil::TempDir roomy, explicit2;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + roomy.path() + " --quiet").code, 0);
+  ASSERT_EQ(
+      run_cli("filter " + in + " --out " + explicit2.path() + " --coarse-levels 2 --quiet").code,
+      0);
+  EXPECT_TRUE(testutil::read_file(roomy / "preview.exr") ==
+              testutil::read_file(explicit2 / "preview.exr"));
+  EXPECT_FALSE(testutil::read_file(roomy / "preview.exr") ==
+               testutil::read_file(one / "preview.exr"));
 }
 
 TEST(FilterJob, PreviewCompressionChangesTheBytesNotThePixels) {
@@ -210,19 +250,19 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
   testutil::TempDir dir, out;
   // One-line chunks (zips) keep the smallest working set small.
   ASSERT_EQ(run_cli("render --out " + dir.path() +
-                    " --passes 3 --spp 1 --width 640 --height 300 --compression zips --quiet")
+                    " --passes 3 --spp 1 --width 640 --height 400 --compression zips --quiet")
                 .code,
             0);
   auto passes = collect_inputs(dir.path());
-  const size_t pass_bytes = 640 * 300 * 10 * 4;  // one pass decoded whole
-  const size_t budget = 16u << 20;  // the kernels' and writers' working memory is part of it
+  const size_t pass_bytes = 640 * 400 * 10 * 4;  // one pass decoded whole
+  const size_t budget = 24u << 20;  // the kernels' and writers' working memory is part of it
   ASSERT_LT(budget, 3 * pass_bytes);
   PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
   for (int k = 1; k <= 3; ++k) {
     const std::vector<PassInput> first(passes.begin(), passes.begin() + k);
     const SweepStats s = builder.sweep(first);
     EXPECT_LE(s.peak_accounted_bytes, budget);
-    EXPECT_LT(s.band_rows, 300);
+    EXPECT_LT(s.band_rows, 400);
     EXPECT_GT(s.band_rows, 0);
   }
   // Too small a budget is refused up front with the minimum that would do.
@@ -275,14 +315,14 @@ TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
   // (what a fresh builder keeps after the same sweep).
   testutil::TempDir small, once;
   PreviewBuilder tight(small.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(12) << 20);
+                       size_t(16) << 20);
   std::set<int> tight_rows;
   for (size_t k = 1; k <= passes.size(); ++k) {
     const std::vector<PassInput> first(passes.begin(), passes.begin() + long(k));
     const SweepStats s = tight.sweep(first);
     tight_rows.insert(s.band_rows);
     PreviewBuilder one(once.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(12) << 20);
+                       size_t(16) << 20);
     one.sweep(first);
     EXPECT_EQ(tight.kept_bytes(), one.kept_bytes()) << k;
     EXPECT_LE(tight.kept_bytes(), s.peak_accounted_bytes) << k;
@@ -294,8 +334,8 @@ TEST(FilterJob, AnAbandonedSweepLeavesEveryOutputAsItWas) {
   const auto passes = collect_inputs(small_passes());
   const std::vector<PassInput> two(passes.begin(), passes.begin() + 2);
   const char* files[] = {"preview.exr", "preview.png", "average.exr", "average.png"};
-  // 11 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
-  for (const size_t budget : {size_t(11) << 20, size_t(64) << 20}) {
+  // 12 MB: bands of a few rows, so the sweep stops with writes of earlier bands in flight.
+  for (const size_t budget : {size_t(12) << 20, size_t(64) << 20}) {
     testutil::TempDir out, fresh;
     PreviewBuilder builder(out.path(), filter::FilterParams{}, filter::Mode::Progressive, budget);
     builder.sweep(two);
@@ -573,9 +613,12 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   const auto t = collect_inputs(tiled / "passes.json");
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
-  ASSERT_EQ(run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 12").code, 0);
-  auto r =
-      run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() + " --quiet --mem-mb 12");
+  ASSERT_EQ(
+      run_cli("filter " + in + " --out " + a.path() + " --quiet --mem-mb 16 --coarse-levels 2")
+          .code,
+      0);
+  auto r = run_cli("filter " + (tiled / "passes.json") + " --out " + b.path() +
+                   " --quiet --mem-mb 16 --coarse-levels 2");
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);
@@ -601,7 +644,7 @@ TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {
   EXPECT_LE(worst, 1e-6);  // LDR values in [0, 1]: the tolerance is absolute there
   // With bands that are whole multiples of the tile height the decisions are budget-independent.
   ASSERT_EQ(run_cli("filter " + dir.path() + " --out " + cheap_small.path() +
-                    " --agree-tol 1e-6 --mem-mb 16 --quiet")
+                    " --agree-tol 1e-6 --mem-mb 24 --coarse-levels 2 --quiet")
                 .code,
             0);
   EXPECT_TRUE(testutil::read_file(cheap / "preview.exr") ==
@@ -643,13 +686,13 @@ testing::AssertionResult filtered(const std::string& in, const std::string& out,
   return testing::AssertionFailure() << r.output;
 }
 
-// `filter IN FLAGS` in bands of at most max_rows rows (6 MB, one thread) writes the bytes that
+// `filter IN FLAGS` in bands of at most max_rows rows (mem_mb, one thread) writes the bytes that
 // the same command wrote into `whole`.
 void expect_same_bytes_in_small_bands(const std::string& in, const std::string& whole,
-                                      const std::string& flags, int max_rows) {
+                                      const std::string& flags, int max_rows, int mem_mb = 6) {
   testutil::TempDir tiny;
-  auto r =
-      run_cli("filter " + in + " --out " + tiny.path() + " " + flags + " --mem-mb 6 --threads 1");
+  auto r = run_cli("filter " + in + " --out " + tiny.path() + " " + flags + " --mem-mb " +
+                   std::to_string(mem_mb) + " --threads 1");
   ASSERT_EQ(r.code, 0) << r.output;
   const size_t at = r.output.rfind("-row bands");
   ASSERT_NE(at, std::string::npos) << r.output;
@@ -703,11 +746,11 @@ TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
 TEST(FilterJob, TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput) {
   // The small Cornell box's 2-spp passes: the sweep's preview (the energy put back off) is
   // filter::coarse_reference over the preview of the same sweep without the coarse level and the
-  // passes, whatever the bands.
+  // passes, whatever the bands, with one coarse level and with two (nested in coarse_tile, and
+  // in coarse_reference by its own recursion).
   const std::string in = small_passes();
-  testutil::TempDir off, on;
+  testutil::TempDir off;
   ASSERT_TRUE(filtered(in, off.path(), "--restore-sigma 0 --coarse 0"));
-  ASSERT_TRUE(filtered(in, on.path(), "--restore-sigma 0"));
   const auto pre = read_rgb(off / "preview.exr");
   const auto passes = collect_inputs(in);
   const ChannelSet want = common_channels(passes);
@@ -732,26 +775,42 @@ TEST(FilterJob, TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput) {
     v.shift = passes[j].shift;
     views.push_back(v);
   }
-  filter::FilterParams params;
-  params.restore_sigma = 0.0f;
-  const auto got = read_rgb(on / "preview.exr");
-  filter::RgbImage want_img;
-  want_img.reset(pre.width, pre.height);
-  const float* p[3] = {pre.c[0].data(), pre.c[1].data(), pre.c[2].data()};
-  float* w[3] = {want_img.c[0].data(), want_img.c[1].data(), want_img.c[2].data()};
-  filter::coarse_reference(params, views, filter::Features::from(want),
-                           passes[0].header.data_window, p, w);
-  double worst = 0.0;
-  size_t changed = 0;
-  for (int c = 0; c < 3; ++c)
-    for (size_t i = 0; i < pre.c[c].size(); ++i) {
-      worst = std::max(worst, double(std::abs(got.c[c][i] - want_img.c[c][i])));
-      changed += got.c[c][i] != pre.c[c][i];
-    }
-  EXPECT_LT(worst, 1e-5);
-  EXPECT_GT(changed, pre.c[0].size() / 10) << "the coarse level changed next to nothing";
-  // Bands of 8 rows (4 coarse rows; the compose reads 3 rows around) give the same bytes.
-  expect_same_bytes_in_small_bands(in, on.path(), "--restore-sigma 0", 8);
+  std::vector<float> first_level;  // the one-level result, which the second must change
+  for (const int levels : {1, 2}) {
+    SCOPED_TRACE(levels);
+    const std::string flags = "--restore-sigma 0 --coarse-levels " + std::to_string(levels);
+    testutil::TempDir on;
+    ASSERT_TRUE(filtered(in, on.path(), flags));
+    filter::FilterParams params;
+    params.restore_sigma = 0.0f;
+    params.coarse_levels = levels;
+    const auto got = read_rgb(on / "preview.exr");
+    filter::RgbImage want_img;
+    want_img.reset(pre.width, pre.height);
+    const float* p[3] = {pre.c[0].data(), pre.c[1].data(), pre.c[2].data()};
+    float* w[3] = {want_img.c[0].data(), want_img.c[1].data(), want_img.c[2].data()};
+    filter::coarse_reference(params, views, filter::Features::from(want),
+                             passes[0].header.data_window, p, w);
+    double worst = 0.0;
+    size_t changed = 0, changed_by_second = 0;
+    for (int c = 0; c < 3; ++c)
+      for (size_t i = 0; i < pre.c[c].size(); ++i) {
+        worst = std::max(worst, double(std::abs(got.c[c][i] - want_img.c[c][i])));
+        changed += got.c[c][i] != pre.c[c][i];
+        if (levels == 2) changed_by_second += got.c[c][i] != first_level[c * pre.c[0].size() + i];
+      }
+    EXPECT_LT(worst, 1e-5);
+    EXPECT_GT(changed, pre.c[0].size() / 10) << "the coarse level changed next to nothing";
+    if (levels == 1)
+      for (int c = 0; c < 3; ++c)
+        first_level.insert(first_level.end(), got.c[c].begin(), got.c[c].end());
+    else
+      EXPECT_GT(changed_by_second, pre.c[0].size() / 10)
+          << "the second level changed next to nothing";
+    // Bands of 8 rows (4 coarse rows; the compose reads 3 rows around; the second level's
+    // blocks of 4 x 4 pixels straddle them) give the same bytes.
+    expect_same_bytes_in_small_bands(in, on.path(), flags, 8, levels == 2 ? 8 : 6);
+  }
 }
 
 // Short of memory, a sweep decodes its passes in fewer lanes (each holds a chunk's buffers) where

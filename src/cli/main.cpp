@@ -179,6 +179,11 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "where they differ from the output's by under this times the passes' noise "
                   "(0: off)")
       ->capture_default_str();
+  app->add_option("--coarse-levels", p.coarse_levels,
+                  "adaptive: levels of that pyramid: 1 half resolution alone, 2 also a quarter "
+                  "(put into the half's output the same way), ... up to 4; 0: 2 where they fit "
+                  "--mem-mb, else 1")
+      ->capture_default_str();
   app->add_option("--restore-sigma", p.restore_sigma,
                   "adaptive: where the passes' mean is far above the output (> 3x + 0.02, LDR), "
                   "the difference is spread by a Gaussian of this sigma (px) and put back in "

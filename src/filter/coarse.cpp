@@ -26,9 +26,14 @@ Region coarse_of(const Region& image, const Region& fine) {
 
 namespace {
 
-// The window of coarse pixels the coarse filter of `c` reads.
-Region coarse_window(const FilterParams& pc, const Region& c, const Region& cimage) {
-  return c.expand(pc.margin(Mode::Full)).intersect(cimage);
+// The coarse pixels whose filtered values the coarse level of `c` needs: c itself, or with a
+// level below (p.levels() > 1), c grown by the two on each side that its compose reads
+// (coarse_around, and their blocks' D), out to whole blocks of 2 x 2 coarse pixels, so that
+// every block the level below forms lies inside. In cimage.
+Region coarse_filtered(const FilterParams& p, const Region& c, const Region& cimage) {
+  if (p.levels() <= 1) return c;
+  const Region g = c.expand(2);
+  return Region{g.x0 & ~1, g.y0 & ~1, (g.x1 + 1) & ~1, (g.y1 + 1) & ~1}.intersect(cimage);
 }
 
 int stored_channels(const PassView& v) {
@@ -110,12 +115,21 @@ SHIFTSTACK_CLONES void var_of_mean_row(int n, const float* __restrict ss,
 size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int w, int h) {
   if (!(p.coarse > 0.0f)) return 0;
   const FilterParams pc = p.coarse_level();
-  const int M = pc.margin(Mode::Full);
+  const int M = p.coarse_reach();
   // the coarse pixels of the fine region and the margin
   const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
-  return size_t(std::max(1, passes)) * size_t(channels) * size_t(cw) * size_t(ch) * sizeof(float) +
-         6 * size_t(w) * sizeof(float) +
-         kernel_scratch_bytes(pc, Mode::Full, passes, (w + 1) / 2, (h + 1) / 2);
+  const size_t base =
+      size_t(std::max(1, passes)) * size_t(channels) * size_t(cw) * size_t(ch) * sizeof(float) +
+      6 * size_t(w) * sizeof(float);
+  if (p.levels() <= 1)
+    return base + kernel_scratch_bytes(pc, Mode::Full, passes, (w + 1) / 2, (h + 1) / 2);
+  // the coarse pixels filtered (coarse_filtered: at most 3 more on each side), their C, and the
+  // level below over them: its C, D, delta and V, and its own working memory
+  const int fw = (w + 1) / 2 + 6, fh = (h + 1) / 2 + 6;
+  return base + 3 * size_t(fw) * size_t(fh) * sizeof(float) +
+         kernel_scratch_bytes(pc, Mode::Full, passes, fw, fh) +
+         10 * size_t((fw + 1) / 2) * size_t((fh + 1) / 2) * sizeof(float) +
+         coarse_scratch_bytes(p.coarse_next(), passes, channels, fw, fh);
 }
 
 TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -167,7 +181,7 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
     return none;
   }
   const FilterParams pc = p.coarse_level();
-  const Region cw = coarse_window(pc, c, cimage);
+  const Region cw = c.expand(p.coarse_reach()).intersect(cimage);
   const int ww = cw.width();
   const size_t area = size_t(cw.area());
   const int nch = stored_channels(passes[0]);
@@ -200,37 +214,98 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
       }
     }
   }
+  if (p.levels() <= 1) {
+    TileOut o;
+    o.region = c;
+    o.stride = out.stride;
+    for (int k = 0; k < 3; ++k) o.rgb[k] = out.rgb[k];
+    return adaptive_tile(pc, cv, f, cimage, o);
+  }
+  // The levels below: this level's output over cf, then the level below, coarse_tile on the
+  // coarse passes, over cf's blocks (q), composed into it as the sweep composes this level into
+  // the fine output (coarse_delta_row per row of q, coarse_compose_row per row of c).
+  const Region cf = coarse_filtered(p, c, cimage);
+  const int fw = cf.width();
+  const size_t fa = size_t(cf.area());
+  Scratch<float> cbuf(3 * fa);
   TileOut o;
-  o.region = c;
-  o.stride = out.stride;
-  for (int k = 0; k < 3; ++k) o.rgb[k] = out.rgb[k];
-  return adaptive_tile(pc, cv, f, cimage, o);
+  o.region = cf;
+  o.stride = size_t(fw);
+  for (int k = 0; k < 3; ++k) o.rgb[k] = cbuf.data() + size_t(k) * fa;
+  const TileWork work = adaptive_tile(pc, cv, f, cimage, o);
+  const FilterParams pn = p.coarse_next();
+  const Region q = coarse_of(cimage, cf).intersect(coarse_image(cimage));
+  const int qw = q.width();
+  const size_t qa = size_t(q.area());
+  Scratch<float> qbuf(10 * qa);  // C 0-2, D 3-5, delta 6-8, V 9
+  auto qrow = [&](int k, int Y) { return qbuf.data() + size_t(k) * qa + size_t(Y - q.y0) * qw; };
+  auto crow = [&](int k, int y, int x) {
+    return cbuf.data() + size_t(k) * fa + size_t(y - cf.y0) * fw + (x - cf.x0);
+  };
+  CoarseOut qo;
+  for (int k = 0; k < 3; ++k) qo.rgb[k] = qrow(k, q.y0);
+  qo.var = qrow(9, q.y0);
+  qo.stride = size_t(qw);
+  coarse_tile(pn, cv, f, cimage, cf, qo);
+  for (int Y = q.y0; Y < q.y1; ++Y) {
+    const int y = 2 * Y;
+    const bool two = y + 1 < cimage.y1;
+    const float* f0[3] = {crow(0, y, 2 * q.x0), crow(1, y, 2 * q.x0), crow(2, y, 2 * q.x0)};
+    const float* f1[3] = {two ? crow(0, y + 1, 2 * q.x0) : nullptr,
+                          two ? crow(1, y + 1, 2 * q.x0) : nullptr,
+                          two ? crow(2, y + 1, 2 * q.x0) : nullptr};
+    const float* cq[3] = {qrow(0, Y), qrow(1, Y), qrow(2, Y)};
+    float* d[3] = {qrow(3, Y), qrow(4, Y), qrow(5, Y)};
+    float* l[3] = {qrow(6, Y), qrow(7, Y), qrow(8, Y)};
+    coarse_delta_range(pn, cimage.width(), q.x0, q.x1, f0, two ? f1 : nullptr, cq, qrow(9, Y), d,
+                       l);
+  }
+  for (int Y = c.y0; Y < c.y1; ++Y) {
+    int ys[2];
+    coarse_around(Y, cimage.height(), ys);
+    const float *dr[2][3], *lr[2][3];
+    for (int r = 0; r < 2; ++r)
+      for (int k = 0; k < 3; ++k) {
+        dr[r][k] = qrow(3 + k, ys[r]);
+        lr[r][k] = qrow(6 + k, ys[r]);
+      }
+    const float* pre[3] = {crow(0, Y, c.x0), crow(1, Y, c.x0), crow(2, Y, c.x0)};
+    float* o3[3];
+    for (int k = 0; k < 3; ++k) o3[k] = out.rgb[k] + size_t(Y - c.y0) * out.stride;
+    coarse_compose_range(cimage.width(), Y, c.x0, c.x1, pre, q.x0, dr, lr, o3);
+  }
+  return work;
+}
+
+void coarse_delta_range(const FilterParams& p, int fine_w, int X0, int X1, const float* const f0[3],
+                        const float* const f1[3], const float* const c[3], const float* var,
+                        float* const d[3], float* const delta[3]) {
+  const float k = p.coarse;
+  for (int X = X0; X < X1; ++X) {
+    const int x = 2 * X, nx = x + 1 < fine_w ? 2 : 1, i = X - X0, xi = x - 2 * X0;
+    float dv[3], t = 0.0f;
+    for (int ch = 0; ch < 3; ++ch) {
+      float s = 0.0f;
+      for (int b = 0; b < nx; ++b) s += f0[ch][xi + b] + (f1 ? f1[ch][xi + b] : 0.0f);
+      dv[ch] = s / float(nx * (f1 ? 2 : 1));
+      const float l = c[ch][i] - dv[ch];
+      t += l * l;
+    }
+    const float v = k * var[i];
+    // exp(-t / v): 1 where the two agree, 0 where they differ by far more than the noise of the
+    // block's mean explains (and where the passes measure none)
+    const float a = t / v, g = v > 0.0f && a < 87.0f ? detail::exp_neg(a) : 0.0f;  // NaN: 0
+    for (int ch = 0; ch < 3; ++ch) {
+      d[ch][i] = dv[ch];
+      delta[ch][i] = g > 0.0f ? g * (c[ch][i] - dv[ch]) : 0.0f;
+    }
+  }
 }
 
 void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3],
                       const float* const f1[3], const float* const c[3], const float* var,
                       float* const d[3], float* const delta[3]) {
-  const int n = (fine_w + 1) / 2;
-  const float k = p.coarse;
-  for (int X = 0; X < n; ++X) {
-    const int x = 2 * X, nx = x + 1 < fine_w ? 2 : 1;
-    float dv[3], t = 0.0f;
-    for (int ch = 0; ch < 3; ++ch) {
-      float s = 0.0f;
-      for (int b = 0; b < nx; ++b) s += f0[ch][x + b] + (f1 ? f1[ch][x + b] : 0.0f);
-      dv[ch] = s / float(nx * (f1 ? 2 : 1));
-      const float l = c[ch][X] - dv[ch];
-      t += l * l;
-    }
-    const float v = k * var[X];
-    // exp(-t / v): 1 where the two agree, 0 where they differ by far more than the noise of the
-    // block's mean explains (and where the passes measure none)
-    const float a = t / v, g = v > 0.0f && a < 87.0f ? detail::exp_neg(a) : 0.0f;  // NaN: 0
-    for (int ch = 0; ch < 3; ++ch) {
-      d[ch][X] = dv[ch];
-      delta[ch][X] = g > 0.0f ? g * (c[ch][X] - dv[ch]) : 0.0f;
-    }
-  }
+  coarse_delta_range(p, fine_w, 0, (fine_w + 1) / 2, f0, f1, c, var, d, delta);
 }
 
 namespace {
@@ -264,12 +339,13 @@ SHIFTSTACK_CLONES void compose_side(int n, float b, ComposeRows rows, float* __r
     a2[2 * k] += w * l2[k];
   }
 }
-// The coarse level's share of one fine pixel x at the image's left and right ends (where both
-// coarse pixels around it may be the same one: coarse_around), added to acc: compose_side for
-// that pixel alone, once per coarse pixel around it, in the runs' order.
-void compose_pixel(int fine_w, int x, float wy0, float wy1, const float* const pre[3],
-                   const float* const d_rows[2][3], const float* const delta_rows[2][3],
-                   float acc[3]) {
+// The coarse level's share of one fine pixel x (where both coarse pixels around it may be the
+// same one, at the image's ends: coarse_around), added to acc: compose_side for that pixel alone,
+// once per coarse pixel around it, in the runs' order. pre points at fine column x0, d_rows and
+// delta_rows at coarse column X0.
+void compose_pixel(int fine_w, int x, int x0, int X0, float wy0, float wy1,
+                   const float* const pre[3], const float* const d_rows[2][3],
+                   const float* const delta_rows[2][3], float acc[3]) {
   const float wx1 = x % 2 == 0 ? 0.75f : 0.25f, wx0 = 1.0f - wx1;
   int xs[2];
   coarse_around(x, fine_w, xs);
@@ -277,9 +353,9 @@ void compose_pixel(int fine_w, int x, float wy0, float wy1, const float* const p
     for (int s = 0; s < 2; ++s) {
       ComposeRows rows;
       for (int ch = 0; ch < 3; ++ch) {
-        rows.p[ch] = pre[ch] + x;
-        rows.d[ch] = d_rows[r][ch] + xs[s];
-        rows.delta[ch] = delta_rows[r][ch] + xs[s];
+        rows.p[ch] = pre[ch] + (x - x0);
+        rows.d[ch] = d_rows[r][ch] + (xs[s] - X0);
+        rows.delta[ch] = delta_rows[r][ch] + (xs[s] - X0);
       }
       compose_side(1, (r == 0 ? wy0 : wy1) * (s == 0 ? wx0 : wx1), rows, acc, acc + 1, acc + 2);
     }
@@ -296,20 +372,22 @@ SHIFTSTACK_CLONES void compose_in_place(int n, const float* __restrict acc, floa
 
 }  // namespace
 
-void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
-                        const float* const d_rows[2][3], const float* const delta_rows[2][3],
-                        float* const out[3]) {
+void coarse_compose_range(int fine_w, int fy, int x0, int x1, const float* const pre[3], int X0,
+                          const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                          float* const out[3]) {
   // the bilinear weights of the coarse pixels on either side (coarse_around)
   const float wy1 = fy % 2 == 0 ? 0.75f : 0.25f, wy0 = 1.0f - wy1;
   // Fine pixels 2k + 1 and 2k + 2 lie between coarse columns k and k + 1 (weights 3/4, 1/4 and
-  // 1/4, 3/4), for k < n; pixel 0 and those past 2n are the ends. Chunks of kRun intervals, the
-  // sums in acc (fine pixel 1 + i at acc[.][i]), in the order of the ends' loop: row 0 left,
-  // row 0 right, row 1 left, row 1 right.
+  // 1/4, 3/4), for k < n; pixel 0 and those past 2n are the ends. The intervals [k0, k1) whose
+  // two pixels are both in [x0, x1) go in chunks of kRun, the sums in acc (fine pixel 2 k + 1 + i
+  // at acc[.][i] from the chunk's first k), in the order of compose_pixel: row 0 left, row 0
+  // right, row 1 left, row 1 right; the pixels of [x0, x1) outside them one at a time.
   constexpr int kRun = 128;
   const int n = std::max(0, (fine_w - 1) / 2);
+  const int k0 = x0 / 2, k1 = std::max(k0, std::min(n, (x1 - 1) / 2));
   float acc[3][2 * kRun];
-  for (int k0 = 0; k0 < n; k0 += kRun) {
-    const int m = std::min(kRun, n - k0), f0 = 2 * k0 + 1;
+  for (int ka = k0; ka < k1; ka += kRun) {
+    const int m = std::min(kRun, k1 - ka), f0 = 2 * ka + 1;
     for (auto& a : acc) std::fill(a, a + 2 * m, 0.0f);
     for (int r = 0; r < 2; ++r) {
       const float by = r == 0 ? wy0 : wy1;
@@ -317,9 +395,9 @@ void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
         for (int odd = 0; odd < 2; ++odd) {  // odd: fine pixels 2k + 1, else 2k + 2
           ComposeRows rows;
           for (int ch = 0; ch < 3; ++ch) {
-            rows.p[ch] = pre[ch] + f0 + (1 - odd);
-            rows.d[ch] = d_rows[r][ch] + k0 + s;
-            rows.delta[ch] = delta_rows[r][ch] + k0 + s;
+            rows.p[ch] = pre[ch] + (f0 + (1 - odd) - x0);
+            rows.d[ch] = d_rows[r][ch] + (ka + s - X0);
+            rows.delta[ch] = delta_rows[r][ch] + (ka + s - X0);
           }
           const float bx = (odd == 1) == (s == 0) ? 0.75f : 0.25f;
           compose_side(m, by * bx, rows, acc[0] + (1 - odd), acc[1] + (1 - odd),
@@ -328,16 +406,29 @@ void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
     }
     for (int ch = 0; ch < 3; ++ch) {
       if (out[ch] == pre[ch])
-        compose_in_place(2 * m, acc[ch], out[ch] + f0);
+        compose_in_place(2 * m, acc[ch], out[ch] + (f0 - x0));
       else
-        compose_out(2 * m, acc[ch], pre[ch] + f0, out[ch] + f0);
+        compose_out(2 * m, acc[ch], pre[ch] + (f0 - x0), out[ch] + (f0 - x0));
     }
   }
-  for (int x = 0; x < fine_w; x = x == 0 ? std::max(1, 2 * n + 1) : x + 1) {
+  // the pixels the runs left: before 2 k0 + 1 and from 2 k1 + 1 on
+  const int run0 = 2 * k0 + 1, run1 = k1 > k0 ? 2 * k1 + 1 : run0;
+  for (int x = x0; x < x1; ++x) {
+    if (x == run0 && run1 > run0) {
+      x = run1 - 1;
+      continue;
+    }
     float a[3] = {0.0f, 0.0f, 0.0f};
-    compose_pixel(fine_w, x, wy0, wy1, pre, d_rows, delta_rows, a);
-    for (int ch = 0; ch < 3; ++ch) out[ch][x] = std::clamp(pre[ch][x] + a[ch], 0.0f, 1.0f);
+    compose_pixel(fine_w, x, x0, X0, wy0, wy1, pre, d_rows, delta_rows, a);
+    for (int ch = 0; ch < 3; ++ch)
+      out[ch][x - x0] = std::clamp(pre[ch][x - x0] + a[ch], 0.0f, 1.0f);
   }
+}
+
+void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
+                        const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                        float* const out[3]) {
+  coarse_compose_range(fine_w, fy, 0, fine_w, pre, 0, d_rows, delta_rows, out);
 }
 
 void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -384,6 +475,16 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
   to.stride = size_t(cw);
   for (int k = 0; k < 3; ++k) to.rgb[k] = C.data() + size_t(k) * cw * chh;
   adaptive_tile(pc, cv, f, ci, to);
+  if (p.levels() > 1) {  // the levels below, into C
+    const std::vector<float> c0(C);
+    const float* cp[3];
+    float* co[3];
+    for (int k = 0; k < 3; ++k) {
+      cp[k] = c0.data() + size_t(k) * cw * chh;
+      co[k] = C.data() + size_t(k) * cw * chh;
+    }
+    coarse_reference(p.coarse_next(), cv, f, ci, cp, co);
+  }
   // per coarse pixel: the block's mean of the output (D), the variance of the block's mean, and
   // the gated difference
   std::vector<double> D(3 * size_t(cw) * chh), L(3 * size_t(cw) * chh);

@@ -82,6 +82,9 @@ void FilterParams::validate() const {
     throw Error("--plane", "must be in 0..1e6 (0: off)");
   if (!(std::isfinite(coarse) && coarse >= 0.0f && coarse <= 1e6f))
     throw Error("--coarse", "must be in 0..1e6 (0: off)");
+  if (coarse_levels < 0 || coarse_levels > kMaxCoarseLevels)
+    throw Error("--coarse-levels",
+                "must be in 0.." + std::to_string(kMaxCoarseLevels) + " (0: auto)");
   if (!(std::isfinite(restore_sigma) && restore_sigma >= 0.0f && restore_sigma <= 32.0f))
     throw Error("--restore-sigma", "must be in 0..32 (0: off)");
 }

@@ -63,6 +63,7 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
     filter::FilterParams p = params;
     p.weights = v.weights;
     PreviewBuilder b(dir, p, v.mode, mem_bytes);
+    b.fit_coarse_levels(passes);  // as the run did, where the coarse levels are left to fit
     const auto t0 = std::chrono::steady_clock::now();
     if (v.mode == filter::Mode::Progressive)
       for (size_t k = 1; k <= passes.size(); ++k)

@@ -44,6 +44,14 @@ std::string fmt_mb(size_t bytes) {
   return buf;
 }
 
+// " (N MB with --coarse-levels 1)" where a budget too small for `levels` coarse levels might
+// hold one.
+std::string fewer_levels_hint(const PreviewBuilder& b, const std::vector<PassInput>& passes,
+                              int levels) {
+  if (levels <= 1) return "";
+  return " (" + fmt_mb(b.minimum_bytes(passes, 1)) + " MB with --coarse-levels 1)";
+}
+
 std::string fmt_shift(float v) {
   char buf[32];
   std::snprintf(buf, sizeof buf, "%.4g", double(v));
@@ -157,7 +165,9 @@ std::string inputs_signature(const std::vector<PassInput>& passes, size_t k,
          (p.restore_sigma > 0.0f ? " restore " + std::to_string(p.restore_sigma) : "") +
          (p.select > 0.0f ? " select " + std::to_string(p.select) : "") +
          (p.plane > 0.0f ? " plane " + std::to_string(p.plane) : "") +
-         (p.coarse > 0.0f ? " coarse " + std::to_string(p.coarse) : "");
+         (p.coarse > 0.0f
+              ? " coarse " + std::to_string(p.coarse) + " levels " + std::to_string(p.levels())
+              : "");
   for (size_t i = 0; i < k && i < passes.size(); ++i) {
     const auto& h = passes[i].header;
     s += "\n" + fs::path(h.path).filename().string() + " " + passes[i].shift.str() + " " +
@@ -642,12 +652,24 @@ int least_band_rows(const filter::FilterParams& p, Mode m, int H) {
 }
 }  // namespace
 
-size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes) const {
+size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes,
+                                     int coarse_levels) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
-  return sweep_bytes(headers, common_channels(passes), params_, mode_, previews_, folds(),
-                     sweep_margin(), stage_rows(),
-                     least_band_rows(params_, mode_, headers[0].data_window.height()), 1);
+  filter::FilterParams q = params_;
+  if (coarse_levels > 0) q.coarse_levels = coarse_levels;
+  return sweep_bytes(headers, common_channels(passes), q, mode_, previews_, folds(),
+                     sweep_margin(q), stage_rows(q),
+                     least_band_rows(q, mode_, headers[0].data_window.height()), 1);
+}
+
+int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes) {
+  if (!adaptive_modes() || !(params_.coarse > 0.0f)) return 0;
+  if (params_.coarse_levels > 0) return params_.coarse_levels;
+  int l = filter::FilterParams::kAutoCoarseLevels;
+  while (l > 1 && minimum_bytes(passes, l) > mem_bytes_) --l;
+  params_.coarse_levels = l;
+  return l;
 }
 
 PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, int lanes) const {
@@ -1059,11 +1081,18 @@ void run_filter(const FilterJobOptions& o) {
 
   PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,
                          o.preview_compression);
+  const int levels = builder.fit_coarse_levels(passes);
   const size_t min_bytes = builder.minimum_bytes(passes);
   if (min_bytes > size_t(o.mem_mb) * 1024 * 1024)
     throw Error("--mem-mb", "budget of " + std::to_string(o.mem_mb) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes: at least " +
-                                fmt_mb(min_bytes) + " MB needed");
+                                fmt_mb(min_bytes) + " MB needed" +
+                                fewer_levels_hint(builder, passes, levels));
+  if (levels > 0 && levels < o.params.levels() && !o.quiet)
+    log_line("filter: coarse levels " + std::to_string(levels) + ", not " +
+             std::to_string(o.params.levels()) + ", to fit --mem-mb " + std::to_string(o.mem_mb) +
+             " (" + std::to_string(o.params.levels()) + " need " +
+             fmt_mb(builder.minimum_bytes(passes, o.params.levels())) + " MB)");
   const int N = int(passes.size());
   ProgressReporter progress("filter", o.mode == Mode::Progressive ? N : 1, o.quiet);
   auto report = [&](const SweepStats& s, int k) {

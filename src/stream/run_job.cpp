@@ -104,6 +104,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["select"] = p.select;
     j["plane"] = p.plane;
     j["coarse"] = p.coarse;
+    j["coarse_levels"] = p.coarse_levels;
   }
   return j;
 }
@@ -223,13 +224,24 @@ void run_all(const RunJobOptions& o) {
     probe.header.chunk_lines = chunk;
     probe.header.file_channels = kNumChannels;
     probe.header.channels = ChannelSet::all();
-    const size_t need =
-        builder.minimum_bytes(std::vector<PassInput>(size_t(N), probe)) + render_bytes;
+    const std::vector<PassInput> probes(size_t(N), probe);
+    const int levels = builder.fit_coarse_levels(probes);
+    const size_t need = builder.minimum_bytes(probes) + render_bytes;
+    auto mb = [](size_t b) { return std::to_string(b / (1024 * 1024) + 1); };
     if (need > budget)
-      throw Error("--mem-mb", "budget of " + std::to_string(o.filter.mem_mb) +
-                                  " MB is too small for " + std::to_string(N) + " passes of " +
-                                  std::to_string(W) + " pixels width: at least " +
-                                  std::to_string(need / (1024 * 1024) + 1) + " MB needed");
+      throw Error("--mem-mb",
+                  "budget of " + std::to_string(o.filter.mem_mb) + " MB is too small for " +
+                      std::to_string(N) + " passes of " + std::to_string(W) +
+                      " pixels width: at least " + mb(need) + " MB needed" +
+                      (levels > 1 ? " (" + mb(builder.minimum_bytes(probes, 1) + render_bytes) +
+                                        " MB with --coarse-levels 1)"
+                                  : ""));
+    if (levels > 0 && levels < o.filter.params.levels() && !o.filter.quiet)
+      log_line("run: coarse levels " + std::to_string(levels) + ", not " +
+               std::to_string(o.filter.params.levels()) + ", to fit --mem-mb " +
+               std::to_string(o.filter.mem_mb) + " (" + std::to_string(o.filter.params.levels()) +
+               " need " +
+               mb(builder.minimum_bytes(probes, o.filter.params.levels()) + render_bytes) + " MB)");
   }
 
   std::unique_ptr<ErrorLog> elog;
@@ -598,6 +610,13 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     if (N == 0) N = h.meta.passes;
     inputs.push_back({h, h.meta.pixel_shift()});
     check_inputs(inputs, inputs.size() - 1);  // consistency with all, decode checks of the new one
+    if (k == 0) {  // the coarse levels that a sweep over all N passes fits (before any resume)
+      const int levels = builder.fit_coarse_levels(std::vector<PassInput>(size_t(N), inputs[0]));
+      if (levels > 0 && levels < o.params.levels() && !o.quiet)
+        log_line("watch: coarse levels " + std::to_string(levels) + ", not " +
+                 std::to_string(o.params.levels()) + ", to fit --mem-mb " +
+                 std::to_string(o.mem_mb));
+    }
     progress.add(1);
     const int n = int(inputs.size());
     if (n < held) continue;  // catching up with what the existing preview may already hold

@@ -158,6 +158,14 @@ struct FilterParams {
   // reaches twice as far and the colour terms see a quarter of the noise (docs/RESULTS.md, "The
   // coarse level"). 0: off.
   float coarse = 2.0f;
+  // Levels of that pyramid: 1 the half resolution alone; 2 the half resolution's output itself
+  // given the low frequencies of the quarter resolution the same way before it is put in
+  // (coarse_tile nests the levels), and so on (docs/RESULTS.md, "A second coarse level"). 0
+  // (auto, the default): kAutoCoarseLevels, where a sweep fits its memory budget with them, else
+  // fewer (PreviewBuilder::fit_coarse_levels; each level widens the rows read around a band).
+  int coarse_levels = 0;
+  static constexpr int kMaxCoarseLevels = 4, kAutoCoarseLevels = 2;
+  int levels() const { return coarse_levels > 0 ? coarse_levels : kAutoCoarseLevels; }
   static constexpr float kCoarseGuide = 0.1f;
   static constexpr int kCoarseReach = 3;  // rows around a pixel that its compose reads
   static constexpr int kSelectRows = 8, kSelectCols = 128;
@@ -181,10 +189,25 @@ struct FilterParams {
     c.select = 0.0f;
     return c;
   }
-  // Rows (and columns) around a tile whose passes the coarse level of that tile reads (0: off).
-  int coarse_margin() const {
-    return coarse > 0.0f ? 2 * coarse_level().margin(Mode::Full) + 2 : 0;
+  // The parameters of the level below the coarse one (coarse_levels > 1), as coarse_tile is
+  // called on the coarse passes: the coarse level's filter, the same gate, one level fewer.
+  FilterParams coarse_next() const {
+    FilterParams c = coarse_level();
+    c.coarse = levels() > 1 ? coarse : 0.0f;
+    c.coarse_levels = levels() > 1 ? levels() - 1 : 1;
+    return c;
   }
+  // Coarse pixels around a tile's coarse pixels that coarse_tile reads: the filter's margin, or
+  // with a level below, the coarse pixels whose output that level's compose reads (two more on
+  // each side, out to whole blocks: three) and what the level below reads around them.
+  int coarse_reach() const {
+    const int m = coarse_level().margin(Mode::Full);
+    if (levels() <= 1) return m;
+    const int n = coarse_next().coarse_margin();
+    return 3 + (m > n ? m : n);
+  }
+  // Rows (and columns) around a tile whose passes the coarse level of that tile reads (0: off).
+  int coarse_margin() const { return coarse > 0.0f ? 2 * coarse_reach() + 2 : 0; }
   // The parameters the wide window is evaluated with: its radius and its noise weight.
   FilterParams wide_window() const {
     FilterParams w = *this;
@@ -476,6 +499,11 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
 void coarse_delta_row(const FilterParams& p, int fine_w, const float* const f0[3],
                       const float* const f1[3], const float* const c[3], const float* var,
                       float* const d[3], float* const delta[3]);
+// The same for the coarse columns [X0, X1) of that row alone: f0 and f1 point at fine column
+// 2 X0, the others at coarse column X0.
+void coarse_delta_range(const FilterParams& p, int fine_w, int X0, int X1, const float* const f0[3],
+                        const float* const f1[3], const float* const c[3], const float* var,
+                        float* const d[3], float* const delta[3]);
 // The coarse pixels (columns, or rows) on either side of fine pixel f's centre, (f + 0.5) / 2 -
 // 0.5, along an image of fine_n pixels: f / 2 - 1 and f / 2 (f even, the second weighing 3/4) or
 // (f - 1) / 2 and (f + 1) / 2 (f odd, 1/4), clamped to the coarse image (the same one twice at
@@ -491,10 +519,17 @@ inline void coarse_around(int f, int fine_n, int ab[2]) {
 void coarse_compose_row(int fine_w, int fy, const float* const pre[3],
                         const float* const d_rows[2][3], const float* const delta_rows[2][3],
                         float* const out[3]);
+// The same for the fine pixels [x0, x1) of that row alone (the same bits as the whole row's):
+// pre and out point at fine column x0, d_rows and delta_rows at coarse column X0, which is at
+// most the first coarse column those pixels read (coarse_around).
+void coarse_compose_range(int fine_w, int fy, int x0, int x1, const float* const pre[3], int X0,
+                          const float* const d_rows[2][3], const float* const delta_rows[2][3],
+                          float* const out[3]);
 // The plain reference of the whole level over an image held in memory (passes over `image`,
 // pre the output, 3 planes of the image, row-major): the blocks' means, C from adaptive_tile over
-// the whole coarse image (the fast kernel, tested against its reference elsewhere), V, the gate
-// and the compose in double precision.
+// the whole coarse image (the fast kernel, tested against its reference elsewhere), with the
+// levels below put into C by coarse_reference itself on the coarse passes, V, the gate and the
+// compose in double precision.
 void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                       const Region& image, const float* const pre[3], float* const out[3]);
 

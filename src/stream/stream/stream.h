@@ -176,8 +176,14 @@ class PreviewBuilder {
                    const std::function<bool()>& abandon = nullptr);
   // How many passes the existing preview.exr holds (0 if none or unreadable).
   int preview_passes() const;
-  // Smallest budget (bytes) with which a sweep over `passes` can run.
-  size_t minimum_bytes(const std::vector<PassInput>& passes) const;
+  // Smallest budget (bytes) with which a sweep over `passes` can run; with coarse_levels > 0,
+  // that with so many coarse levels instead of the builder's.
+  size_t minimum_bytes(const std::vector<PassInput>& passes, int coarse_levels = 0) const;
+  // Where FilterParams::coarse_levels is 0 (auto, the default) and the coarse level is used: the
+  // most levels, up to FilterParams::kAutoCoarseLevels, with which a sweep over `passes` fits the
+  // budget (each level widens the rows read around a band: docs/RESULTS.md, "A second coarse
+  // level"), or else 1, set for every later sweep. Returns the levels used (0: no coarse level).
+  int fit_coarse_levels(const std::vector<PassInput>& passes);
   // The memory plan of a sweep over `passes` (the one sweep() follows): the tallest band that
   // fits the budget, up to the useful height (two rows of tiles, or as many as give every worker
   // thread 8 tiles of a band), decoded in one lane per worker thread, or in fewer where that makes
@@ -206,22 +212,24 @@ class PreviewBuilder {
   // Rows the stages one band behind the filter reach (the coarse level's compose, the energy put
   // back: FilterParams::coarse, restore_sigma), where the weights are adaptive; 0 where both are
   // off.
-  int stage_rows() const {
-    if (!adaptive_modes()) return 0;
-    const int r = params_.restore_radius();
-    return params_.coarse > 0.0f ? std::max(r, filter::FilterParams::kCoarseReach) : r;
-  }
+  int stage_rows() const { return stage_rows(params_); }
   // Rows and columns around a tile whose passes a sweep reads: the kernel's margin, and where the
   // weights are adaptive, the coarse level's.
-  int sweep_margin() const {
-    const int m = params_.margin(mode_);
-    return adaptive_modes() ? std::max(m, params_.coarse_margin()) : m;
-  }
+  int sweep_margin() const { return sweep_margin(params_); }
 
  private:
   bool adaptive_modes() const {
     return params_.weights == filter::Weights::Adaptive &&
            (mode_ == filter::Mode::Progressive || mode_ == filter::Mode::Full);
+  }
+  int stage_rows(const filter::FilterParams& p) const {
+    if (!adaptive_modes()) return 0;
+    const int r = p.restore_radius();
+    return p.coarse > 0.0f ? std::max(r, filter::FilterParams::kCoarseReach) : r;
+  }
+  int sweep_margin(const filter::FilterParams& p) const {
+    const int m = p.margin(mode_);
+    return adaptive_modes() ? std::max(m, p.coarse_margin()) : m;
   }
   std::string out_dir_;
   filter::FilterParams params_;
