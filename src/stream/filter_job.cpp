@@ -613,15 +613,15 @@ size_t worker_threads() {
 }
 // The kernels' working memory for a sweep over K passes with bands of b rows: one tile's worth
 // per worker thread.
-// (With the coarse level, a tile of every other column also filters the coarse pixels of itself
-// and the tile to its right.)
+// (With the coarse level, a tile of every other column and row also filters the coarse pixels of
+// itself and the tiles to its right and below it.)
 size_t kernels_bytes(const filter::FilterParams& p, Mode m, int K, int channels, int W, int b) {
   const bool coarse = p.weights == filter::Weights::Adaptive &&
                       (m == Mode::Progressive || m == Mode::Full) && p.coarse > 0.0f;
   return worker_threads() *
          (filter::kernel_scratch_bytes(p, m, K, std::min(W, kTileCols), std::min(b, kTileRows)) +
           (coarse ? filter::coarse_scratch_bytes(p, K, channels, std::min(W, 2 * kTileCols),
-                                                 std::min(b, kTileRows))
+                                                 std::min(b, 2 * kTileRows))
                   : 0));
 }
 }  // namespace
@@ -992,10 +992,13 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
               stage.excess_row(y) + dx, stage.level_row(y) + dx, sum.data(), cnt.data());
         }
       }
-      // The coarse level: a tile of an even column filters the coarse pixels of itself and of the
-      // tile to its right (fewer, larger coarse tiles: less of their margins computed twice).
-      if (coarse && (tile.x0 - image.x0) / kTileCols % 2 == 0) {
-        const Region fr{tile.x0, tile.y0, std::min(image.x1, tile.x0 + 2 * kTileCols), tile.y1};
+      // The coarse level: a tile of an even column and row of the band filters the coarse pixels
+      // of itself and of the tiles to its right and below it (fewer, larger coarse tiles: less of
+      // their margins computed twice).
+      if (coarse && (tile.x0 - image.x0) / kTileCols % 2 == 0 &&
+          (tile.y0 - y0) / kTileRows % 2 == 0) {
+        const Region fr{tile.x0, tile.y0, std::min(image.x1, tile.x0 + 2 * kTileCols),
+                        std::min(y1, tile.y0 + 2 * kTileRows)};
         const filter::TileWork w =
             filter::coarse_tile(params_, views, feat, image, fr, stage.coarse_out(image, fr));
         if (!w.constant_colour)
