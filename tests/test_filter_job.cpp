@@ -63,7 +63,8 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
   // rows a band needs around it), and with one coarse level
   for (const std::string mode :
        {"progressive --coarse-levels 2", "full --coarse-levels 2", "noshift", "average",
-        "full --radius 1 --patch 0 --coarse-levels 2", "full --radius 0 --patch 0",
+        "full --radius 1 --patch 0 --coarse-levels 2",
+        "full --radius 0 --patch 0 --coarse-levels 2",
         "full --radius 1 --patch 0 --resample-order 1 --coarse-levels 2",
         "full --coarse-levels 1"}) {
     testutil::TempDir a, b;
@@ -182,14 +183,16 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
 }
 
 TEST(FilterJob, CoarseLevelsThatDoNotFitTheBudgetAreLeftOutOrRefusedUpFront) {
-  // The small passes on one thread: two coarse levels need 6.6 MB, one 6. At 6 MB the default
-  // (auto) takes one
-  // and says so; asked for two, the filter refuses up front, naming both minimums.
+  // The small passes on one thread: two coarse levels need 6.7 MB, one 6. At 6 MB the default
+  // (auto) takes one and says so; asked for two, the filter refuses up front, naming both
+  // minimums. At 8 MB two fit, but in bands of 8 rows: auto takes one there too (thin bands
+  // recompute the level below), and two at the default budget (the image in one band).
   const std::string in = small_passes();
   testutil::TempDir autod, one, two;
   auto r = run_cli("filter " + in + " --out " + autod.path() + " --mem-mb 6 --threads 1");
   ASSERT_EQ(r.code, 0) << r.output;
-  EXPECT_NE(r.output.find("coarse levels 1, not 2, to fit --mem-mb 6"), std::string::npos)
+  EXPECT_NE(r.output.find("coarse levels 1, not 2, with --mem-mb 6: 2 need at least"),
+            std::string::npos)
       << r.output;
   ASSERT_EQ(run_cli("filter " + in + " --out " + one.path() + " --coarse-levels 1 --quiet").code,
             0);
@@ -201,6 +204,17 @@ TEST(FilterJob, CoarseLevelsThatDoNotFitTheBudgetAreLeftOutOrRefusedUpFront) {
   EXPECT_NE(r.output.find("MB with --coarse-levels 1"), std::string::npos) << r.output;
   EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
   EXPECT_FALSE(fs::exists(two / "preview.exr"));
+  testutil::TempDir thin;
+  r = run_cli("filter " + in + " --out " + thin.path() + " --mem-mb 8 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("with 2 its bands would be 8 rows, fewer than 32"), std::string::npos)
+      << r.output;
+  EXPECT_TRUE(testutil::read_file(thin / "preview.exr") ==
+              testutil::read_file(one / "preview.exr"));
+  ASSERT_EQ(run_cli("filter " + in + " --out " + thin.path() +
+                    " --mem-mb 8 --coarse-levels 2 --threads 1 --quiet")
+                .code,
+            0);
   // With room for both, auto is two levels.
   testutil::TempDir roomy, explicit2;
   ASSERT_EQ(run_cli("filter " + in + " --out " + roomy.path() + " --quiet").code, 0);

@@ -182,7 +182,7 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
   app->add_option("--coarse-levels", p.coarse_levels,
                   "adaptive: levels of that pyramid: 1 half resolution alone, 2 also a quarter "
                   "(put into the half's output the same way), ... up to 4; 0: 2 where they fit "
-                  "--mem-mb, else 1")
+                  "--mem-mb in bands of 32 rows or more, else 1")
       ->capture_default_str();
   app->add_option("--restore-sigma", p.restore_sigma,
                   "adaptive: where the passes' mean is far above the output (> 3x + 0.02, LDR), "

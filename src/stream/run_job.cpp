@@ -225,7 +225,8 @@ void run_all(const RunJobOptions& o) {
     probe.header.file_channels = kNumChannels;
     probe.header.channels = ChannelSet::all();
     const std::vector<PassInput> probes(size_t(N), probe);
-    const int levels = builder.fit_coarse_levels(probes);
+    std::string why;
+    const int levels = builder.fit_coarse_levels(probes, &why);
     const size_t need = builder.minimum_bytes(probes) + render_bytes;
     auto mb = [](size_t b) { return std::to_string(b / (1024 * 1024) + 1); };
     if (need > budget)
@@ -238,10 +239,9 @@ void run_all(const RunJobOptions& o) {
                                   : ""));
     if (levels > 0 && levels < o.filter.params.levels() && !o.filter.quiet)
       log_line("run: coarse levels " + std::to_string(levels) + ", not " +
-               std::to_string(o.filter.params.levels()) + ", to fit --mem-mb " +
-               std::to_string(o.filter.mem_mb) + " (" + std::to_string(o.filter.params.levels()) +
-               " need " +
-               mb(builder.minimum_bytes(probes, o.filter.params.levels()) + render_bytes) + " MB)");
+               std::to_string(o.filter.params.levels()) + ", with --mem-mb " +
+               std::to_string(o.filter.mem_mb) + " (the filter's part: " +
+               std::to_string((budget - render_bytes) / (1024 * 1024)) + " MB): " + why);
   }
 
   std::unique_ptr<ErrorLog> elog;
@@ -611,11 +611,13 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     inputs.push_back({h, h.meta.pixel_shift()});
     check_inputs(inputs, inputs.size() - 1);  // consistency with all, decode checks of the new one
     if (k == 0) {  // the coarse levels that a sweep over all N passes fits (before any resume)
-      const int levels = builder.fit_coarse_levels(std::vector<PassInput>(size_t(N), inputs[0]));
+      std::string why;
+      const int levels =
+          builder.fit_coarse_levels(std::vector<PassInput>(size_t(N), inputs[0]), &why);
       if (levels > 0 && levels < o.params.levels() && !o.quiet)
         log_line("watch: coarse levels " + std::to_string(levels) + ", not " +
-                 std::to_string(o.params.levels()) + ", to fit --mem-mb " +
-                 std::to_string(o.mem_mb));
+                 std::to_string(o.params.levels()) + ", with --mem-mb " + std::to_string(o.mem_mb) +
+                 ": " + why);
     }
     progress.add(1);
     const int n = int(inputs.size());

@@ -161,8 +161,9 @@ struct FilterParams {
   // Levels of that pyramid: 1 the half resolution alone; 2 the half resolution's output itself
   // given the low frequencies of the quarter resolution the same way before it is put in
   // (coarse_tile nests the levels), and so on (docs/RESULTS.md, "A second coarse level"). 0
-  // (auto, the default): kAutoCoarseLevels, where a sweep fits its memory budget with them, else
-  // fewer (PreviewBuilder::fit_coarse_levels; each level widens the rows read around a band).
+  // (auto, the default): kAutoCoarseLevels, where a sweep fits its memory budget with them in
+  // bands of a row of tiles, else fewer (PreviewBuilder::fit_coarse_levels; each level widens the
+  // rows read around a band).
   int coarse_levels = 0;
   static constexpr int kMaxCoarseLevels = 4, kAutoCoarseLevels = 2;
   int levels() const { return coarse_levels > 0 ? coarse_levels : kAutoCoarseLevels; }

@@ -180,10 +180,12 @@ class PreviewBuilder {
   // that with so many coarse levels instead of the builder's.
   size_t minimum_bytes(const std::vector<PassInput>& passes, int coarse_levels = 0) const;
   // Where FilterParams::coarse_levels is 0 (auto, the default) and the coarse level is used: the
-  // most levels, up to FilterParams::kAutoCoarseLevels, with which a sweep over `passes` fits the
-  // budget (each level widens the rows read around a band: docs/RESULTS.md, "A second coarse
-  // level"), or else 1, set for every later sweep. Returns the levels used (0: no coarse level).
-  int fit_coarse_levels(const std::vector<PassInput>& passes);
+  // most levels, up to FilterParams::kAutoCoarseLevels, with which the plan of a sweep over
+  // `passes` fits the budget in bands of at least a row of tiles (kTileRows, or the whole image;
+  // each level widens the rows read around a band: docs/RESULTS.md, "A second coarse level"), or
+  // else 1, set for every later sweep. Returns the levels used (0: no coarse level); `why`, where
+  // given and a level was left out, says why in a few words.
+  int fit_coarse_levels(const std::vector<PassInput>& passes, std::string* why = nullptr);
   // The memory plan of a sweep over `passes` (the one sweep() follows): the tallest band that
   // fits the budget, up to the useful height (two rows of tiles, or as many as give every worker
   // thread 8 tiles of a band), decoded in one lane per worker thread, or in fewer where that makes
