@@ -184,6 +184,9 @@ TEST(Run, LogHasOneJsonObjectPerPass) {
   for (const char* key : {"\"pass\":", "\"render_s\":", "\"filter_s\":", "\"samples\":",
                           "\"peak_rss_mb\":", "\"swept\":", "\"preview_passes\":"})
     EXPECT_NE(log.find(key), std::string::npos) << key;
+  // the coarse levels a sweep ran: two here (auto, with room), none over one pass (the mean)
+  EXPECT_NE(log.find("\"coarse_levels\":2"), std::string::npos) << log;
+  EXPECT_EQ(log.find("\"coarse_levels\":1"), std::string::npos) << log;
 }
 
 // Which preview holds each pass, from a run's JSONL log (one line per pass, in order), and

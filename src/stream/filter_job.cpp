@@ -795,6 +795,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   FinishStage stage;
   if (stage_on) stage.allocate(pool_.get(), params_, image, B, Rr);
   st.decode_lanes = lanes;
+  st.coarse_levels = coarse ? params_.levels() : 0;
   st.peak_accounted_bytes = plan_.bytes;  // cache.bytes() is BandCache::bytes_for's, as planned
 
   // The paper's progressive preview is the running mean of each pass filtered as it came in; the
@@ -1122,11 +1123,11 @@ void run_filter(const FilterJobOptions& o) {
                   "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB; %ld tiles: %ld of "
                   "one colour (no weights), %ld feature terms left out (one value over the "
                   "window), %ld passes agree; filtering %.2fs, beside it decoding %.2fs and "
-                  "writing %.2fs; %d decoding lanes",
+                  "writing %.2fs; %d decoding lanes; %d coarse levels",
                   k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
                   fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(), s.tiles,
                   s.constant_tiles, s.terms_left_out, s.cheap_tiles, s.filter_seconds,
-                  s.decode_seconds, s.write_seconds, s.decode_lanes);
+                  s.decode_seconds, s.write_seconds, s.decode_lanes, s.coarse_levels);
     progress.set_status(buf);
   };
   std::unique_ptr<ErrorLog> elog;

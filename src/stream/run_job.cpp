@@ -469,6 +469,7 @@ void run_all(const RunJobOptions& o) {
           j["tiles_left_out"] = rec.sweep.cheap_tiles;
           j["tiles_one_colour"] = rec.sweep.constant_tiles;
           j["terms_left_out"] = rec.sweep.terms_left_out;
+          if (rec.swept) j["coarse_levels"] = rec.sweep.coarse_levels;
           if (rec.input && rec.input->header.constant.count())
             j["channels_left_out"] = rec.input->header.constant.str();
           j["negative_samples"] = rec.sweep.negative_samples;

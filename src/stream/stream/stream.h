@@ -131,7 +131,8 @@ struct FilterJobOptions {
 struct SweepStats {
   int passes = 0;  // passes in the window
   int band_rows = 0;
-  int decode_lanes = 0;  // passes decoded side by side (BandCache's lanes)
+  int decode_lanes = 0;   // passes decoded side by side (BandCache's lanes)
+  int coarse_levels = 0;  // levels of the coarse pyramid the sweep ran (0: none)
   size_t budget_bytes = 0;
   size_t peak_accounted_bytes = 0;  // cache + band buffers, the figure held to the budget
   double taps = 0;                  // weight evaluations
