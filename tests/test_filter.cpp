@@ -1919,14 +1919,14 @@ TEST(CoarseLevel, ASecondLevelIsItsReferenceAndTakesOutMoreOfTheLowFrequencies) 
   p.restore_sigma = 0.0f;
   for (const auto& [W, H] : {std::pair{96, 64}, std::pair{97, 63}}) {
     const Region image = Region::of_size(W, H);
-    double flat[2] = {0, 0}, crease[2] = {0, 0};
+    double flat[3] = {0, 0, 0}, crease[3] = {0, 0, 0};
     for (unsigned seed = 1; seed <= 3; ++seed) {
       std::vector<float> truth;
       const auto imgs = blotch_passes(K, W, H, 0.1f, 0.3f, false, seed, &truth, 1);
       const auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
       Out pre(image);
       adaptive_tile(p, views, f, image, pre.tile);
-      for (const int levels : {1, 2}) {
+      for (const int levels : {1, 2, 3}) {  // (3: the nesting twice, against the reference)
         p.coarse_levels = levels;
         Out fast(image), ref(image);
         coarse_fast(p, views, f, image, pre, fast);
