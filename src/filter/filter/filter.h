@@ -188,6 +188,7 @@ struct FilterParams {
     c.coarse = 0.0f;
     c.resample = 0.0f;
     c.select = 0.0f;
+    c.cells = false;  // the coarse passes never cover cells of the pixel (coarse_tile)
     return c;
   }
   // The parameters of the level below the coarse one (coarse_levels > 1), as coarse_tile is
@@ -232,6 +233,10 @@ struct FilterParams {
   static constexpr float kVarEdgeZ2 = 2.0f;
   // The kernel's exact shortcuts (see filter_tile); off only to measure what they save.
   bool shortcuts = true;
+  // Whether the passes may cover cells of the pixel (strata, FilterParams' users: always; the
+  // coarse level's passes: never), so that the first round's detail rule may read kDetailRadius
+  // beyond the statistics' window (margin()).
+  bool cells = true;
   // Rows and columns around a tile that the kernel of this mode reads.
   int margin(Mode m) const {
     if (m == Mode::Average) return 0;
@@ -239,10 +244,11 @@ struct FilterParams {
       // A over the tile grown by the error sums' reach (at the wider radius where that is on,
       // and then at least the noise level's reach); with order 2, B over the tile grown by
       // twice that, plus its own window
-      // (strata passes form no B: there the first round's detail rule's reach instead)
+      // (strata passes form no B: there the first round's detail rule's reach instead, where
+      // the passes may cover cells of the pixel)
       const int r = wide() ? wide_radius : radius;
-      const int s = resample > 0.0f ? kSelectRadius : 0;
-      int a = r + patch + 1 + (s > kDetailRadius ? s : kDetailRadius);
+      const int s = resample > 0.0f ? kSelectRadius : 0, d = cells ? kDetailRadius : 0;
+      int a = r + patch + 1 + (s > d ? s : d);
       if (wide() && a < kNoiseRadius) a = kNoiseRadius;
       const int b = resample > 0.0f && resample_order == 2
                         ? 2 * kSelectRadius + (radius < kResampleRadius ? radius : kResampleRadius)
