@@ -183,7 +183,7 @@ TEST(FilterJob, BadFilterOptionsGiveOneLineErrorsAndLeaveOutputsIntact) {
 }
 
 TEST(FilterJob, CoarseLevelsThatDoNotFitTheBudgetAreLeftOutOrRefusedUpFront) {
-  // The small passes on one thread: two coarse levels need 6.7 MB, one 6. At 6 MB the default
+  // The small passes on one thread: two coarse levels need 6.6 MB, one 5.6. At 6 MB the default
   // (auto) takes one and says so; asked for two, the filter refuses up front, naming both
   // minimums. At 8 MB two fit, but in bands of 8 rows: auto takes one there too (thin bands
   // recompute the level below), and two at the default budget (the image in one band).
