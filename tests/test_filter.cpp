@@ -1781,6 +1781,16 @@ void coarse_fast(const FilterParams& p, const std::vector<PassView>& views, Feat
     coarse_compose_row(W, y, in, dr, lr, o3);
   }
 }
+// coarse_fast into `fast`, and its largest difference from coarse_reference on the same output.
+float coarse_fast_off_reference(const FilterParams& p, const std::vector<PassView>& views,
+                                Features f, const Region& image, const Out& pre, Out& fast) {
+  coarse_fast(p, views, f, image, pre, fast);
+  Out ref(image);
+  const float* pp[3] = {pre.p[0].data(), pre.p[1].data(), pre.p[2].data()};
+  float* rp[3] = {ref.p[0].data(), ref.p[1].data(), ref.p[2].data()};
+  coarse_reference(p, views, f, image, pp, rp);
+  return max_diff(fast, ref);
+}
 }  // namespace
 
 // coarse_compose_row against its definition, pixel by pixel (the bilinear weights of the two
@@ -1881,13 +1891,10 @@ TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
         const auto imgs = blotch_passes(K, W, H, detail ? 0.002f : 0.08f, detail ? 0.001f : 0.03f,
                                         detail, seed, &truth);
         const auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
-        Out pre(image), fast(image), ref(image);
+        Out pre(image), fast(image);
         adaptive_tile(p, views, f, image, pre.tile);
-        coarse_fast(p, views, f, image, pre, fast);
-        const float* pp[3] = {pre.p[0].data(), pre.p[1].data(), pre.p[2].data()};
-        float* rp[3] = {ref.p[0].data(), ref.p[1].data(), ref.p[2].data()};
-        coarse_reference(p, views, f, image, pp, rp);
-        EXPECT_LE(max_diff(fast, ref), 1e-5f) << W << " " << seed << " " << detail;
+        EXPECT_LE(coarse_fast_off_reference(p, views, f, image, pre, fast), 1e-5f)
+            << W << " " << seed << " " << detail;
         const int crease = W * 2 / 3;
         if (detail) {
           det_on += mse_columns(fast, truth, W, 0, crease);
@@ -1928,12 +1935,9 @@ TEST(CoarseLevel, ASecondLevelIsItsReferenceAndTakesOutMoreOfTheLowFrequencies) 
       adaptive_tile(p, views, f, image, pre.tile);
       for (const int levels : {1, 2, 3}) {  // (3: the nesting twice, against the reference)
         p.coarse_levels = levels;
-        Out fast(image), ref(image);
-        coarse_fast(p, views, f, image, pre, fast);
-        const float* pp[3] = {pre.p[0].data(), pre.p[1].data(), pre.p[2].data()};
-        float* rp[3] = {ref.p[0].data(), ref.p[1].data(), ref.p[2].data()};
-        coarse_reference(p, views, f, image, pp, rp);
-        EXPECT_LE(max_diff(fast, ref), 1e-5f) << W << " " << seed << " " << levels;
+        Out fast(image);
+        EXPECT_LE(coarse_fast_off_reference(p, views, f, image, pre, fast), 1e-5f)
+            << W << " " << seed << " " << levels;
         const int c = W * 2 / 3;
         flat[levels - 1] += mse_columns(fast, truth, W, 0, c - 3);
         crease[levels - 1] += mse_columns(fast, truth, W, c - 3, c + 3);

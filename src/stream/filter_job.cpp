@@ -663,7 +663,9 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes,
                      least_band_rows(q, mode_, headers[0].data_window.height()), 1);
 }
 
-int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std::string* why) {
+int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std::string* note,
+                                      const std::string& budget) {
+  if (note) note->clear();
   if (!adaptive_modes() || !(params_.coarse > 0.0f)) return 0;
   if (params_.coarse_levels > 0) return params_.coarse_levels;
   // Bands of at least a row of tiles: in thinner ones the levels below are computed over margins
@@ -672,21 +674,24 @@ int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std:
   // "A second coarse level").
   const int H = passes[0].header.data_window.height(), want = std::min(H, kTileRows);
   int l = filter::FilterParams::kAutoCoarseLevels;
+  std::string why;
   for (; l > 1; --l) {
     params_.coarse_levels = l;
     const size_t least = minimum_bytes(passes);
     if (least > mem_bytes_) {
-      if (why) *why = std::to_string(l) + " need at least " + fmt_mb(least) + " MB";
+      why = std::to_string(l) + " need at least " + fmt_mb(least) + " MB";
       continue;
     }
     const int rows = plan(passes).band_rows;
     if (rows >= want) break;
-    if (why)
-      *why = "with " + std::to_string(l) + " its bands would be " + std::to_string(rows) +
-             " rows, fewer than " + std::to_string(want) +
-             " (thin bands recompute the level below)";
+    why = "with " + std::to_string(l) + " its bands would be " + std::to_string(rows) +
+          " rows, fewer than " + std::to_string(want) + " (thin bands recompute the level below)";
   }
   params_.coarse_levels = l;
+  if (note && l < filter::FilterParams::kAutoCoarseLevels)
+    *note = "coarse levels " + std::to_string(l) + ", not " +
+            std::to_string(filter::FilterParams::kAutoCoarseLevels) + ", with " + budget + ": " +
+            why;
   return l;
 }
 
@@ -1103,18 +1108,16 @@ void run_filter(const FilterJobOptions& o) {
 
   PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,
                          o.preview_compression);
-  std::string why;
-  const int levels = builder.fit_coarse_levels(passes, &why);
+  std::string note;
+  const int levels =
+      builder.fit_coarse_levels(passes, &note, "--mem-mb " + std::to_string(o.mem_mb));
   const size_t min_bytes = builder.minimum_bytes(passes);
   if (min_bytes > size_t(o.mem_mb) * 1024 * 1024)
     throw Error("--mem-mb", "budget of " + std::to_string(o.mem_mb) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes: at least " +
                                 fmt_mb(min_bytes) + " MB needed" +
                                 fewer_levels_hint(builder, passes, levels));
-  if (levels > 0 && levels < o.params.levels() && !o.quiet)
-    log_line("filter: coarse levels " + std::to_string(levels) + ", not " +
-             std::to_string(o.params.levels()) + ", with --mem-mb " + std::to_string(o.mem_mb) +
-             ": " + why);
+  if (!note.empty() && !o.quiet) log_line("filter: " + note);
   const int N = int(passes.size());
   ProgressReporter progress("filter", o.mode == Mode::Progressive ? N : 1, o.quiet);
   auto report = [&](const SweepStats& s, int k) {

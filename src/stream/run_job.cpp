@@ -225,8 +225,11 @@ void run_all(const RunJobOptions& o) {
     probe.header.file_channels = kNumChannels;
     probe.header.channels = ChannelSet::all();
     const std::vector<PassInput> probes(size_t(N), probe);
-    std::string why;
-    const int levels = builder.fit_coarse_levels(probes, &why);
+    std::string note;
+    const int levels = builder.fit_coarse_levels(
+        probes, &note,
+        "--mem-mb " + std::to_string(o.filter.mem_mb) + " (the filter's part: " +
+            std::to_string((budget - render_bytes) / (1024 * 1024)) + " MB)");
     const size_t need = builder.minimum_bytes(probes) + render_bytes;
     auto mb = [](size_t b) { return std::to_string(b / (1024 * 1024) + 1); };
     if (need > budget)
@@ -237,11 +240,7 @@ void run_all(const RunJobOptions& o) {
                       (levels > 1 ? " (" + mb(builder.minimum_bytes(probes, 1) + render_bytes) +
                                         " MB with --coarse-levels 1)"
                                   : ""));
-    if (levels > 0 && levels < o.filter.params.levels() && !o.filter.quiet)
-      log_line("run: coarse levels " + std::to_string(levels) + ", not " +
-               std::to_string(o.filter.params.levels()) + ", with --mem-mb " +
-               std::to_string(o.filter.mem_mb) + " (the filter's part: " +
-               std::to_string((budget - render_bytes) / (1024 * 1024)) + " MB): " + why);
+    if (!note.empty() && !o.filter.quiet) log_line("run: " + note);
   }
 
   std::unique_ptr<ErrorLog> elog;
@@ -612,13 +611,10 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     inputs.push_back({h, h.meta.pixel_shift()});
     check_inputs(inputs, inputs.size() - 1);  // consistency with all, decode checks of the new one
     if (k == 0) {  // the coarse levels that a sweep over all N passes fits (before any resume)
-      std::string why;
-      const int levels =
-          builder.fit_coarse_levels(std::vector<PassInput>(size_t(N), inputs[0]), &why);
-      if (levels > 0 && levels < o.params.levels() && !o.quiet)
-        log_line("watch: coarse levels " + std::to_string(levels) + ", not " +
-                 std::to_string(o.params.levels()) + ", with --mem-mb " + std::to_string(o.mem_mb) +
-                 ": " + why);
+      std::string note;
+      builder.fit_coarse_levels(std::vector<PassInput>(size_t(N), inputs[0]), &note,
+                                "--mem-mb " + std::to_string(o.mem_mb));
+      if (!note.empty() && !o.quiet) log_line("watch: " + note);
     }
     progress.add(1);
     const int n = int(inputs.size());

@@ -184,9 +184,11 @@ class PreviewBuilder {
   // most levels, up to FilterParams::kAutoCoarseLevels, with which the plan of a sweep over
   // `passes` fits the budget in bands of at least a row of tiles (kTileRows, or the whole image;
   // each level widens the rows read around a band: docs/RESULTS.md, "A second coarse level"), or
-  // else 1, set for every later sweep. Returns the levels used (0: no coarse level); `why`, where
-  // given and a level was left out, says why in a few words.
-  int fit_coarse_levels(const std::vector<PassInput>& passes, std::string* why = nullptr);
+  // else 1, set for every later sweep. Returns the levels used (0: no coarse level). `note`,
+  // where given, is set to the line that says which level was left out and why, naming the
+  // budget as `budget` (e.g. "--mem-mb 256"), or cleared where none was.
+  int fit_coarse_levels(const std::vector<PassInput>& passes, std::string* note = nullptr,
+                        const std::string& budget = "the budget");
   // The memory plan of a sweep over `passes` (the one sweep() follows): the tallest band that
   // fits the budget, up to the useful height (two rows of tiles, or as many as give every worker
   // thread 8 tiles of a band), decoded in one lane per worker thread, or in fewer where that makes
