@@ -74,16 +74,19 @@ for scene in scenes + [args.held_out]:
 # The shift-aware resampling starts off (0).
 # B's fit starts as the weighted mean (order 0) and the blend at its previous default; the wide
 # window off (wide-radius 0; its k-var as the small window's); the energy put back off
-# (restore-sigma 0).
+# (restore-sigma 0), and the stages added after the first study off: the plane fit (plane 0), the
+# coarse level (coarse 0) and the feature-led candidate (select 0).
 DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radius": 3,
             "resample": 0.0, "resample-order": 0, "blend-gamma": 0.7, "wide-radius": 0,
-            "wide-noise": 0.2, "wide-k-var": 1.0, "restore-sigma": 0.0}
+            "wide-noise": 0.2, "wide-k-var": 1.0, "restore-sigma": 0.0, "plane": 0.0,
+            "coarse": 0.0, "select": 0.0}
 GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
         "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
         "resample": [0.0, 0.2, 0.25, 0.3, 0.35, 0.5], "resample-order": [0, 1, 2],
         "blend-gamma": [0.5, 0.7, 1.0], "wide-radius": [0, 5, 8, 10],
         "wide-noise": [0.1, 0.15, 0.2, 0.3, 0.5, 0.6], "wide-k-var": [0.0, 0.25, 0.5, 1.0],
-        "restore-sigma": [0.0, 4.0, 8.0, 12.0]}
+        "restore-sigma": [0.0, 4.0, 8.0, 12.0], "plane": [0.0, 1.5, 3.0, 6.0],
+        "coarse": [0.0, 1.0, 2.0, 4.0], "select": [0.0, 0.6, 0.8, 1.0]}
 # The second start: the binary's defaults before this study, as `filter --help` prints them.
 PREVIOUS = {}
 for line in sh([args.bin, "filter", "--help"]).splitlines():

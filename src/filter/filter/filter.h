@@ -156,8 +156,9 @@ struct FilterParams {
   // 0.01), so a coarse pixel across an edge adds nothing. A radius-3 window leaves the noise's
   // low frequencies (blotches of a few pixels on flat walls); at half resolution the same window
   // reaches twice as far and the colour terms see a quarter of the noise (docs/RESULTS.md, "The
-  // coarse level"). 0: off.
-  float coarse = 2.0f;
+  // coarse level"; 4 from the parameter study's rerun, "Adaptive weights: parameter study"). 0:
+  // off.
+  float coarse = 4.0f;
   // Levels of that pyramid: 1 the half resolution alone; 2 the half resolution's output itself
   // given the low frequencies of the quarter resolution the same way before it is put in
   // (coarse_tile nests the levels), and so on (docs/RESULTS.md, "A second coarse level"). 0
