@@ -162,7 +162,11 @@ void coarse(const Loaded& L, const ss::filter::FilterParams& params, ss::filter:
 }
 
 void sweep_kernels(benchmark::State& state, const Loaded* L) {
-  const ss::filter::FilterParams params;  // the defaults: adaptive weights, radius 3
+  const ss::filter::FilterParams params = [] {  // the defaults of `shiftstack filter --mode full`
+    ss::filter::FilterParams p;
+    p.radius = ss::filter::default_radius(p.weights, ss::filter::Mode::Full);
+    return p;
+  }();
   const ss::filter::Features feat = ss::filter::Features::from(L->want);
   const ss::Region& image = L->image;
   const int W = image.width(), H = image.height();

@@ -13,7 +13,7 @@ COMP=${5:-zip}
 BIN=$BUILD/shiftstack
 OUT=$(mktemp -d /tmp/shiftstack_benchf_XXXXXX)
 trap 'rm -rf "$OUT"' EXIT
-R=3
+R=${R:-3}  # the 7x7 window of the OpenCV peer; R=5 for the adaptive weights' default
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
 echo "rendering $N passes of ${SIZE}x${SIZE} at 1 spp ($COMP) ..." >&2
 "$BIN" render builtin:cornell --out "$OUT/passes" --passes "$N" --spp 1 --width "$SIZE" --height "$SIZE" \

@@ -81,7 +81,7 @@ DEFAULTS = {"k-colour": 0.45, "k-feature": 0.6, "k-var": 1.0, "patch": 1, "radiu
             "wide-noise": 0.2, "wide-k-var": 1.0, "restore-sigma": 0.0, "plane": 0.0,
             "coarse": 0.0, "select": 0.0}
 GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0],
-        "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 5],
+        "k-var": [0.0, 0.5, 1.0, 2.0, 4.0], "patch": [0, 1, 2], "radius": [3, 4, 5],
         "resample": [0.0, 0.2, 0.25, 0.3, 0.35, 0.5], "resample-order": [0, 1, 2],
         "blend-gamma": [0.5, 0.7, 1.0], "wide-radius": [0, 5, 8, 10],
         "wide-noise": [0.1, 0.15, 0.2, 0.3, 0.5, 0.6], "wide-k-var": [0.0, 0.25, 0.5, 1.0],
@@ -93,6 +93,8 @@ for line in sh([args.bin, "filter", "--help"]).splitlines():
     f = line.split()
     if f and f[0].startswith("--") and f[0][2:] in GRID and "=" in f[1]:
         PREVIOUS[f[0][2:]] = type(GRID[f[0][2:]][0])(f[1].split("=")[1])
+    elif f and f[0] == "--radius" and "radius" in GRID:  # "(default: 5 with the adaptive ...)"
+        PREVIOUS["radius"] = int(line.split("(default: ")[1].split()[0])
 if set(PREVIOUS) != set(GRID):
     sys.exit(f"{args.bin} filter --help: no default for {', '.join(set(GRID) - set(PREVIOUS))}")
 FIXED = {}

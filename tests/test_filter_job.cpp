@@ -129,7 +129,7 @@ TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
   for (const std::string mode : {"full", "progressive"}) {
     testutil::TempDir a, b;
     auto ra = run_cli("filter " + dir.path() + " --out " + a.path() + " --mode " + mode +
-                      " --mem-mb 20 --coarse-levels 2");
+                      " --mem-mb 24 --coarse-levels 2");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
@@ -700,6 +700,27 @@ testing::AssertionResult filtered(const std::string& in, const std::string& out,
   return testing::AssertionFailure() << r.output;
 }
 
+TEST(FilterJob, TheRadiusNotGivenIsTheAdaptiveWeightsOwnAndThePapersElsewhere) {
+  // No --radius: 5 with the adaptive weights in the progressive and full modes (the parameter
+  // study's), 3 (the paper's 7x7 window) with the paper's weights and in the noshift mode.
+  const std::string in = small_passes();
+  auto preview = [&](const std::string& flags) {
+    testutil::TempDir out;
+    EXPECT_TRUE(filtered(in, out.path(), flags));
+    return testutil::read_file(out / "preview.exr");
+  };
+  for (const std::string mode : {"full", "progressive"}) {
+    SCOPED_TRACE(mode);
+    const std::string given = preview("--mode " + mode);
+    EXPECT_EQ(given, preview("--mode " + mode + " --radius 5"));
+    EXPECT_NE(given, preview("--mode " + mode + " --radius 3"));
+  }
+  EXPECT_EQ(preview("--mode full --weights paper"),
+            preview("--mode full --weights paper --radius 3"));
+  EXPECT_EQ(preview("--mode noshift"), preview("--mode noshift --radius 3"));
+  EXPECT_NE(preview("--mode noshift"), preview("--mode noshift --radius 5"));
+}
+
 // `filter IN FLAGS` in bands of at most max_rows rows (mem_mb, one thread) writes the bytes that
 // the same command wrote into `whole`.
 void expect_same_bytes_in_small_bands(const std::string& in, const std::string& whole,
@@ -796,6 +817,7 @@ TEST(FilterJob, TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput) {
     testutil::TempDir on;
     ASSERT_TRUE(filtered(in, on.path(), flags));
     filter::FilterParams params;
+    params.radius = filter::default_radius(params.weights, filter::Mode::Progressive);  // the CLI's
     params.restore_sigma = 0.0f;
     params.coarse_levels = levels;
     const auto got = read_rgb(on / "preview.exr");

@@ -399,6 +399,20 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
   EXPECT_NE(testutil::read_file(dir.path() + "/log.jsonl").find("\"progressive_relmse\":"),
             std::string::npos);
   EXPECT_FALSE(fs::exists(dir / ".errors_pending"));  // the outputs kept for it are gone
+  // The paper's variants at the paper's radius (3; the run's adaptive weights take 5): the same
+  // error as `filter --weights paper --mode full` over the run's passes.
+  testutil::TempDir paper;
+  ASSERT_EQ(run_cli("filter " + dir.path() + "/passes --out " + paper.path() +
+                    " --weights paper --mode full --quiet")
+                .code,
+            0);
+  const auto e =
+      run_cli("eval " + paper.path() + "/preview.exr --ref " + ref.path() + " --ldr --json");
+  ASSERT_EQ(e.code, 0) << e.output;
+  const size_t at = e.output.find("\"relmse\":");
+  ASSERT_NE(at, std::string::npos) << e.output;
+  const double want = std::stod(e.output.substr(at + 9));
+  EXPECT_NEAR(field("\npaper_full,4,", 5), want, 1e-6 * want) << csv;
 }
 
 TEST(Eval, ReferenceFolderReportsItsOwnNoise) {

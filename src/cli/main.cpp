@@ -109,6 +109,7 @@ void finish_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, const
 
 struct FilterChoices {
   std::string mode = "progressive", spatial = "linear", weights = "adaptive", fold_cap = "median";
+  CLI::Option* radius = nullptr;  // not given: ss::filter::default_radius of the weights and mode
   std::string preview_compression = ss::stream::compression_name(ss::stream::kPreviewCompression);
 };
 
@@ -189,8 +190,12 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "the difference is spread by a Gaussian of this sigma (px) and put back in "
                   "proportion to the output there (0: off)")
       ->capture_default_str();
-  app->add_option("--radius", p.radius, "filter radius r: window (2r+1)^2 per pass")
-      ->capture_default_str();
+  ch.radius =
+      app->add_option("--radius", p.radius,
+                      "filter radius r: window (2r+1)^2 per pass (default: " +
+                          std::to_string(ss::filter::kAdaptiveRadius) +
+                          " with the adaptive weights in the progressive and full modes, " +
+                          std::to_string(ss::filter::kPaperRadius) + ", the paper's, otherwise)");
   app->add_option("--mem-mb", o.mem_mb,
                   "memory budget of the filter (cache, band buffers, writers, kernels), MB")
       ->capture_default_str();
@@ -230,6 +235,8 @@ void finish_filter_options(ss::stream::FilterJobOptions& o, const FilterChoices&
     throw ss::Error("--weights", "expected adaptive or paper, got '" + ch.weights + "'");
   if (!ss::filter::parse_mode(mode, &o.mode))
     throw ss::Error("--mode", "expected progressive, full, noshift or average, got '" + mode + "'");
+  if (ch.radius && ch.radius->count() == 0)
+    o.params.radius = ss::filter::default_radius(o.params.weights, o.mode);
   if (!ss::filter::parse_spatial(spatial, &o.params.spatial))
     throw ss::Error("--spatial", "expected linear or gauss, got '" + spatial + "'");
   if (!ss::filter::parse_fold_cap(ch.fold_cap, &o.params.fold_cap))

@@ -48,6 +48,11 @@ bool parse_spatial(const std::string& s, Spatial* out) {
   return detail::parse_named(s, {Spatial::Linear, Spatial::Gauss}, spatial_name, out);
 }
 
+int default_radius(Weights w, Mode m) {
+  return w == Weights::Adaptive && (m == Mode::Progressive || m == Mode::Full) ? kAdaptiveRadius
+                                                                               : kPaperRadius;
+}
+
 void FilterParams::validate() const {
   auto positive = [](float v) { return std::isfinite(v) && v > 0.0f; };
   if (radius < 0 || radius > 64) throw Error("--radius", "must be in 0..64");

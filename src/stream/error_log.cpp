@@ -57,11 +57,16 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
   else
     variants = {{"full", filter::Mode::Full, filter::Weights::Paper}};
   variants.push_back({"noshift", filter::Mode::NoShift, filter::Weights::Paper});
+  // A run at its weights' own radius (none given) compares each variant at that variant's own
+  // (the paper's filter at the paper's 3); a radius given for the run is kept for all of them.
+  const bool own_radius =
+      params.radius == filter::default_radius(params.weights, filter::Mode::Full);
   for (const Variant& v : variants) {
     const std::string dir = (fs::path(out_dir) / "modes" / v.name).string();
     ensure_writable_dir(dir);
     filter::FilterParams p = params;
     p.weights = v.weights;
+    if (own_radius) p.radius = filter::default_radius(v.weights, v.mode);
     PreviewBuilder b(dir, p, v.mode, mem_bytes);
     b.fit_coarse_levels(passes);  // as the run did, where the coarse levels are left to fit
     const auto t0 = std::chrono::steady_clock::now();

@@ -43,9 +43,18 @@ bool parse_fold_cap(const std::string& s, FoldCap* out);
 // estimate exceeds 1 the cap changes nothing.
 float fold_cap_median(float* v, int m);
 
+// The window radius a command takes where none is given: kAdaptiveRadius (5) for the adaptive
+// weights in the progressive and full modes, kPaperRadius (3, the paper's 7x7 window) for the
+// paper's weights and the noshift and average modes, which keep the paper's behaviour. The
+// parameter study chose 5 for the adaptive weights (docs/RESULTS.md, "Adaptive weights: parameter
+// study": its plane fit and colour terms use the larger window; 1.5x the filter time of 3).
+// FilterParams::radius itself starts at 3, for callers that set their parameters in code.
+constexpr int kPaperRadius = 3, kAdaptiveRadius = 5;
+int default_radius(Weights w, Mode m);
+
 struct FilterParams {
   Weights weights = Weights::Adaptive;
-  int radius = 3;
+  int radius = kPaperRadius;
   float kc = 0.1f;     // colour: w_c = exp(-sum_rgb (E c_i(p) - E c_j(q))^2 / kc), E = exposure
   float ka = 0.002f;   // albedo: w_a = exp(-sum_rgb (a_i(p) - a_j(q))^2 / ka)
   float zmax = 0.1f;   // depth: w_z = max(0, 1 - dz / zmax), dz = |z_p - z_q| / max(|z_p|, |z_q|)
