@@ -162,7 +162,7 @@ struct FilterParams {
   // (coarse V)), V the variance of the block's mean of the passes' LDR colour (summed over RGB),
   // and per pixel out + sum_q b_q s_q L_q over the four coarse pixels around its centre, b the
   // bilinear weights and s = exp(-|out - D_q|^2_rel / kCoarseGuide^2) (relative: over D_q^2 +
-  // 0.01), so a coarse pixel across an edge adds nothing. A radius-3 window leaves the noise's
+  // 0.01), so a coarse pixel across an edge adds nothing. A small window leaves the noise's
   // low frequencies (blotches of a few pixels on flat walls); at half resolution the same window
   // reaches twice as far and the colour terms see a quarter of the noise (docs/RESULTS.md, "The
   // coarse level"; 4 from the parameter study's rerun, "Adaptive weights: parameter study"). 0:
