@@ -30,6 +30,27 @@ void expect_same_outputs(const std::string& a, const std::string& b) {
     EXPECT_TRUE(testutil::read_file(a + "/" + f) == testutil::read_file(b + "/" + f)) << f;
 }
 
+// The relMSE (LDR) that `filter PASSES FLAGS` gives against REF, as errors.csv logs it; -1
+// where a command fails (then the caller's comparison fails too).
+double filtered_relmse(const std::string& passes, const std::string& flags,
+                       const std::string& ref) {
+  testutil::TempDir out;
+  if (run_cli("filter " + passes + " --out " + out.path() + " " + flags + " --quiet").code != 0)
+    return -1.0;
+  const auto e = run_cli("eval " + out.path() + "/preview.exr --ref " + ref + " --ldr --json");
+  const size_t at = e.output.find("\"relmse\":");
+  return e.code == 0 && at != std::string::npos ? std::stod(e.output.substr(at + 9)) : -1.0;
+}
+// Field `col` (from 0) of errors.csv's row that starts with `prefix` ("\nfull,4,"); -1 where
+// there is none.
+double csv_field(const std::string& csv, const std::string& prefix, int col) {
+  const size_t row = csv.find(prefix);
+  if (row == std::string::npos) return -1.0;
+  std::string line = csv.substr(row + 1, csv.find('\n', row + 1) - row - 1);
+  for (int i = 0; i < col; ++i) line = line.substr(line.find(',') + 1);
+  return std::stod(line.substr(0, line.find(',')));
+}
+
 // The reference: one uninterrupted run, made once.
 const std::string& reference_run(const std::string& settings) {
   static std::map<std::string, std::unique_ptr<testutil::TempDir>> runs;
@@ -387,12 +408,7 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
                         "\npaper_full,4,", "\nnoshift,4,"})
     EXPECT_NE(csv.find(m), std::string::npos) << m << "\n" << csv;
   // relMSE of the 4-pass average (6th field) against the 4-pass progressive preview.
-  auto field = [&](const std::string& prefix, int col) {
-    const size_t at = csv.find(prefix) + 1;
-    std::string line = csv.substr(at, csv.find('\n', at) - at);
-    for (int i = 0; i < col; ++i) line = line.substr(line.find(',') + 1);
-    return std::stod(line.substr(0, line.find(',')));
-  };
+  auto field = [&](const std::string& prefix, int col) { return csv_field(csv, prefix, col); };
   EXPECT_LT(field("\nprogressive,4,", 5), field("\naverage,4,", 5));
   EXPECT_LT(field("\naverage,4,", 5), field("\naverage,1,", 5));
   EXPECT_GT(field("\nprogressive,4,", 4), field("\nprogressive,1,", 4));  // wall time grows
@@ -401,18 +417,24 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
   EXPECT_FALSE(fs::exists(dir / ".errors_pending"));  // the outputs kept for it are gone
   // The paper's variants at the paper's radius (3; the run's adaptive weights take 5): the same
   // error as `filter --weights paper --mode full` over the run's passes.
-  testutil::TempDir paper;
-  ASSERT_EQ(run_cli("filter " + dir.path() + "/passes --out " + paper.path() +
-                    " --weights paper --mode full --quiet")
+  const double want =
+      filtered_relmse(dir.path() + "/passes", "--weights paper --mode full", ref.path());
+  EXPECT_NEAR(field("\npaper_full,4,", 5), want, 1e-6 * want) << csv;
+}
+
+TEST(Run, AtItsModesDefaultRadiusComparesEachModeAtItsOwn) {
+  // A noshift run (the paper's radius, 3) logs the adaptive full mode at the adaptive weights'
+  // radius (5): the same error as `filter --mode full` over the run's passes.
+  testutil::TempDir ref, dir;
+  ASSERT_EQ(run_cli("render --out " + ref.path() +
+                    " --passes 2 --spp 64 --shift none --width 64 --height 48 --quiet")
                 .code,
             0);
-  const auto e =
-      run_cli("eval " + paper.path() + "/preview.exr --ref " + ref.path() + " --ldr --json");
-  ASSERT_EQ(e.code, 0) << e.output;
-  const size_t at = e.output.find("\"relmse\":");
-  ASSERT_NE(at, std::string::npos) << e.output;
-  const double want = std::stod(e.output.substr(at + 9));
-  EXPECT_NEAR(field("\npaper_full,4,", 5), want, 1e-6 * want) << csv;
+  auto r = run_cli("run --out " + dir.path() + kSmall + " --mode noshift --ref " + ref.path());
+  ASSERT_EQ(r.code, 0) << r.output;
+  const std::string csv = testutil::read_file(dir.path() + "/errors.csv");
+  const double want = filtered_relmse(dir.path() + "/passes", "--mode full", ref.path());
+  EXPECT_NEAR(csv_field(csv, "\nfull,4,", 5), want, 1e-6 * want) << csv;
 }
 
 TEST(Eval, ReferenceFolderReportsItsOwnNoise) {

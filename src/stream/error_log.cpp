@@ -39,8 +39,8 @@ ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int 
 }
 
 void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
-                               const filter::FilterParams& params, size_t mem_bytes,
-                               const std::string& out_dir, double render_s) {
+                               const filter::FilterParams& params, filter::Mode mode,
+                               size_t mem_bytes, const std::string& out_dir, double render_s) {
   // With adaptive weights the full mode gives the last progressive preview in one sweep (what a
   // user who wants no previews pays); the paper's weights (progressive and full) are filtered
   // too, so both are always compared.
@@ -57,10 +57,10 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
   else
     variants = {{"full", filter::Mode::Full, filter::Weights::Paper}};
   variants.push_back({"noshift", filter::Mode::NoShift, filter::Weights::Paper});
-  // A run at its weights' own radius (none given) compares each variant at that variant's own
-  // (the paper's filter at the paper's 3); a radius given for the run is kept for all of them.
-  const bool own_radius =
-      params.radius == filter::default_radius(params.weights, filter::Mode::Full);
+  // A run at the default radius of its weights and mode (none given, or that one given) compares
+  // each variant at that variant's own (the paper's filter at the paper's 3); any other radius
+  // given for the run is kept for all of them.
+  const bool own_radius = params.radius == filter::default_radius(params.weights, mode);
   for (const Variant& v : variants) {
     const std::string dir = (fs::path(out_dir) / "modes" / v.name).string();
     ensure_writable_dir(dir);

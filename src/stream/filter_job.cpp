@@ -1158,7 +1158,8 @@ void run_filter(const FilterJobOptions& o) {
       progress.add(1);
     }
     builder.release_memory();  // the final modes' builders get the whole budget
-    if (elog) elog->add_final_modes(passes, o.params, size_t(o.mem_mb) * 1024 * 1024, o.out_dir, 0);
+    if (elog)
+      elog->add_final_modes(passes, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024, o.out_dir, 0);
   } else {
     const SweepStats s = builder.sweep(passes);
     filter_s += s.seconds;

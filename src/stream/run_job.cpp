@@ -509,8 +509,8 @@ void run_all(const RunJobOptions& o) {
   if (!first_error.empty()) throw Error(first_error);
   if (in_preview < N) throw Error("run", "internal: not every pass was folded");
   if (elog)  // the collect node has every pass's header, in order
-    elog->add_final_modes(in_passes, o.filter.params, budget - render_bytes, o.out_dir,
-                          std::accumulate(in_render_s.begin(), in_render_s.end(), 0.0));
+    elog->add_final_modes(in_passes, o.filter.params, o.filter.mode, budget - render_bytes,
+                          o.out_dir, std::accumulate(in_render_s.begin(), in_render_s.end(), 0.0));
   log_line("run: done, " + std::to_string(N) + " passes in " +
            std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
 }

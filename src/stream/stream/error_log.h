@@ -28,9 +28,12 @@ class ErrorLog {
                double filter_s, double wall_s);
   // After the last pass: filters all passes with the other methods into out_dir/modes/NAME and
   // adds their rows, timed: the full mode ("full", one sweep); with adaptive weights also the
-  // paper's (progressive "paper", full "paper_full"); and the no-shift mode ("noshift").
+  // paper's (progressive "paper", full "paper_full"); and the no-shift mode ("noshift"). `params`
+  // and `mode` are the run's own: at its default radius (filter::default_radius) each variant
+  // takes its own default.
   void add_final_modes(const std::vector<PassInput>& passes, const filter::FilterParams& params,
-                       size_t mem_bytes, const std::string& out_dir, double render_s);
+                       filter::Mode mode, size_t mem_bytes, const std::string& out_dir,
+                       double render_s);
   static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log
 
  private:
