@@ -3,14 +3,18 @@
 #include <gtest/gtest.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <random>
 #include <thread>
 #include <utility>
 #include <vector>
 
+#include "stream/error_log.h"
+#include "stream/eval.h"
 #include "stream/pass_io.h"
 #include "stream/stream.h"
 #include "test_util.h"
@@ -479,6 +483,85 @@ TEST(Eval, ReferenceFolderReportsItsOwnNoise) {
               "/average.exr --edges " + other.path() + "/pass_0000.exr");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("size differs"), std::string::npos) << r.output;
+}
+
+// The tone-mapped reference's own bias, from its halves: 0 where every pixel's halves lie under
+// the clamp (the clamp is linear there), and where one half has a firefly the other lacks (a
+// caustic not converged) the LDR of the mean is above the mean of the halves' LDRs: that gap is
+// what is reported, with the block it is largest in.
+TEST(Eval, ReferenceBiasInLdrFromItsHalves) {
+  testutil::TempDir dir;
+  constexpr int W = 48, H = 32;
+  auto write = [&](const std::string& name, bool fireflies, int half) {
+    std::vector<float> plane(size_t(W) * H);
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        float v = 0.3f + 0.2f * float((x * 7 + y * 3 + half * 5) % 11) / 11.0f;  // under 1
+        // The caustic: the block x in [32, 48), y in [16, 32); every other pixel's half 0 holds
+        // a firefly of 40 (mean 20.15: LDR 1), half 1 none (0.3): the halves' LDRs average 0.65.
+        if (fireflies && x >= 32 && y >= 16 && (x + y) % 2 == 0) v = half == 0 ? 40.0f : 0.3f;
+        plane[size_t(y) * W + x] = v;
+      }
+    const float* planes[3] = {plane.data(), plane.data(), plane.data()};
+    ExrWriter w(dir.path() + "/" + name, W, H, {"R", "G", "B"}, Compression::Zip, {});
+    w.write_rows(0, H, planes, size_t(W));
+    w.commit();
+  };
+  for (bool ff : {false, true}) {
+    const std::string tag = ff ? "ff" : "calm";
+    write(tag + "_0.exr", ff, 0);
+    write(tag + "_1.exr", ff, 1);
+    std::ofstream(dir.path() + "/" + tag + ".json")
+        << "{\"passes\": [{\"file\": \"" << tag << "_0.exr\", \"shift\": [0, 0]}, {\"file\": \""
+        << tag << "_1.exr\", \"shift\": [0, 0]}]}";
+  }
+  const Reference calm = load_reference(dir.path() + "/calm.json", 1.0f),
+                  ff = load_reference(dir.path() + "/ff.json", 1.0f);
+  EXPECT_EQ(calm.ldr_bias_relmse, 0.0);
+  // 128 of the 1536 pixels, each channel g = 1 - 0.65 over y = 1.
+  const double want = 128.0 * 0.35 * 0.35 / 1.01 / (W * H);
+  EXPECT_NEAR(ff.ldr_bias_relmse, want, 1e-4 * want);
+  EXPECT_EQ(ff.ldr_bias_x, 40);
+  EXPECT_EQ(ff.ldr_bias_y, 24);
+  // evaluate carries it for the LDR metrics only; the text warns where it is a notable part of
+  // the error, the JSON always has it.
+  const filter::RgbImage img = read_rgb_exr(dir.path() + "/calm_0.exr");
+  const EvalResult e = evaluate(img, ff, true, 1.0f), hdr = evaluate(img, ff, false, 1.0f),
+                   c = evaluate(img, calm, true, 1.0f);
+  EXPECT_EQ(e.ref_bias_relmse, ff.ldr_bias_relmse);
+  EXPECT_EQ(hdr.ref_bias_relmse, -1.0);
+  EXPECT_TRUE(notable_ref_bias(e));
+  EXPECT_FALSE(notable_ref_bias(c));
+  EXPECT_NE(format_eval(e, false).find("reference not converged in LDR"), std::string::npos);
+  EXPECT_NE(format_eval(e, false).find("pixel (40, 24)"), std::string::npos);
+  EXPECT_EQ(format_eval(c, false).find("not converged"), std::string::npos);
+  EXPECT_NE(format_eval(c, true).find("\"ref_bias_relmse\":0"), std::string::npos);
+  EXPECT_NE(format_eval(e, true).find("\"ref_bias_at\":[40,24]"), std::string::npos);
+  const auto cli =
+      run_cli("eval " + dir.path() + "/calm_0.exr --ref " + dir.path() + "/ff.json --ldr");
+  ASSERT_EQ(cli.code, 0) << cli.output;
+  EXPECT_NE(cli.output.find("reference not converged in LDR"), std::string::npos) << cli.output;
+
+  // errors.csv: the column, and the warning once; a log an older version began keeps its columns.
+  const std::string csv = dir.path() + "/errors.csv";
+  {
+    ErrorLog log(dir.path() + "/ff.json", csv, 1.0f);
+    log.add("a", dir.path() + "/calm_0.exr", 1, 0, 0, 0);
+  }
+  std::string text = testutil::read_file(csv);
+  EXPECT_TRUE(text.substr(0, text.find('\n')).ends_with(",ref_bias_relmse")) << text;
+  EXPECT_NEAR(csv_field(text, "\na,1,", 14), ff.ldr_bias_relmse, 1e-5 * want) << text;
+  const std::string old_header =
+      "method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,"
+      "edge_psnr,edge_ssim,ref_noise_relmse\n";
+  std::ofstream(csv) << old_header;
+  {
+    ErrorLog log(dir.path() + "/ff.json", csv, 1.0f);
+    log.add("a", dir.path() + "/calm_0.exr", 1, 0, 0, 0);
+  }
+  text = testutil::read_file(csv);
+  const std::string row = text.substr(old_header.size());
+  EXPECT_EQ(std::count(row.begin(), row.end(), ','), 13) << text;
 }
 
 // A reference rendered by another tool comes as a passes.json (shifts [0, 0]): read through the

@@ -5,21 +5,32 @@
 #include <filesystem>
 
 #include "core/error.h"
+#include "core/progress.h"
 #include "stream/atomic_file.h"
 
 namespace shiftstack::stream {
 
 namespace fs = std::filesystem;
 
+namespace {
+constexpr const char* kColumns =
+    "method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,"
+    "edge_psnr,edge_ssim,ref_noise_relmse";
+}
+
 ErrorLog::ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure)
     : ref_(load_reference(ref_path, exposure)), exposure_(exposure), csv_path_(csv_path) {
   std::error_code ec;
   const bool fresh = !fs::exists(csv_path, ec) || fs::file_size(csv_path, ec) == 0;
+  if (!fresh) {  // a resumed run: its rows keep the columns the file has (older ones lack the bias)
+    std::ifstream in(csv_path);
+    std::string header;
+    std::getline(in, header);
+    bias_column_ = header == std::string(kColumns) + ",ref_bias_relmse";
+  }
   csv_.open(csv_path, std::ios::app);
   if (!csv_) throw Error(csv_path, "cannot open for appending");
-  if (fresh)
-    csv_ << "method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,"
-            "edge_smape,edge_psnr,edge_ssim,ref_noise_relmse\n";
+  if (fresh) csv_ << kColumns << ",ref_bias_relmse\n";
 }
 
 ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int passes,
@@ -32,7 +43,16 @@ ErrorRow ErrorLog::add(const std::string& method, const std::string& image, int 
                 "%s,%d,%.4f,%.4f,%.4f,%.8g,%.8g,%.6f,%.8f,%.8g,%.8g,%.6f,%.8f,%.6g\n",
                 method.c_str(), passes, render_s, filter_s, wall_s, e.rel_mse, e.smape, e.psnr,
                 e.ssim, e.edge_rel_mse, e.edge_smape, e.edge_psnr, e.edge_ssim, e.ref_noise_relmse);
-  csv_ << buf;
+  std::string row = buf;
+  if (bias_column_) {
+    std::snprintf(buf, sizeof buf, ",%.6g", e.ref_bias_relmse);
+    row.insert(row.size() - 1, buf);  // before the newline
+  }
+  if (!bias_warned_ && notable_ref_bias(e)) {  // once per log, at the first error it matters to
+    bias_warned_ = true;
+    log_line(ref_bias_warning(e, ref_.path));
+  }
+  csv_ << row;
   csv_.flush();
   if (!csv_) throw Error(csv_path_, "write failed");
   return r;

@@ -1,5 +1,6 @@
 #include "stream/eval.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
@@ -106,6 +107,40 @@ double half_noise(const filter::RgbImage& a, const filter::RgbImage& b,
     }
   return n ? s / double(n) : 0.0;
 }
+// Reference::ldr_bias_*: the halves' Jensen gap under the tone map, over the image and per block.
+// The mean is formed in double with the halves' weights (w1 that of b), so that where the clamp is
+// linear the gap is exactly 0.
+void ldr_bias(const filter::RgbImage& a, const filter::RgbImage& b, double w1, float exposure,
+              Reference& r) {
+  constexpr int kBlock = 16;
+  const int W = a.width, H = a.height;
+  const int bw = (W + kBlock - 1) / kBlock, bh = (H + kBlock - 1) / kBlock;
+  std::vector<double> block(size_t(bw) * size_t(bh), 0.0);
+  auto ldr = [&](double v) {
+    const double x = v * exposure;
+    return x > 0.0 ? (x < 1.0 ? x : 1.0) : 0.0;  // filter::to_ldr in double (NaN to 0)
+  };
+  double s = 0;
+  for (int c = 0; c < 3; ++c)
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const size_t i = size_t(y) * W + x;
+        const double va = a.c[c][i], vb = b.c[c][i];
+        const double l = ldr((1.0 - w1) * va + w1 * vb);
+        const double g = l - ((1.0 - w1) * ldr(va) + w1 * ldr(vb));
+        s += g * g / (l * l + 0.01);
+        block[size_t(y / kBlock) * bw + x / kBlock] += std::abs(g);
+      }
+  const size_t n = size_t(W) * size_t(H) * 3;
+  r.ldr_bias_relmse = n ? s / double(n) : 0.0;
+  size_t worst = 0;
+  for (size_t i = 1; i < block.size(); ++i)
+    if (block[i] > block[worst]) worst = i;
+  if (!block.empty()) {
+    r.ldr_bias_x = std::min(W - 1, int(worst % bw) * kBlock + kBlock / 2);
+    r.ldr_bias_y = std::min(H - 1, int(worst / bw) * kBlock + kBlock / 2);
+  }
+}
 }  // namespace
 
 Reference load_reference(const std::string& path, float exposure) {
@@ -148,6 +183,7 @@ Reference load_reference(const std::string& path, float exposure) {
   r.noise_relmse = half_noise(half[0], half[1], r.hdr);
   r.noise_relmse_ldr = half_noise(tonemapped(half[0], exposure), tonemapped(half[1], exposure),
                                   tonemapped(r.hdr, exposure));
+  ldr_bias(half[0], half[1], w1, exposure, r);
   return r;
 }
 
@@ -166,6 +202,11 @@ EvalResult evaluate(const filter::RgbImage& x, const Reference& ref, bool ldr, f
   r.psnr = filter::psnr8(xl, rl);
   r.ssim = filter::ssim8(xl, rl);
   r.ref_noise_relmse = ldr ? ref.noise_relmse_ldr : ref.noise_relmse;
+  if (ldr) {
+    r.ref_bias_relmse = ref.ldr_bias_relmse;
+    r.ref_bias_x = ref.ldr_bias_x;
+    r.ref_bias_y = ref.ldr_bias_y;
+  }
   for (auto m : ref.mask) r.edge_pixels += m;
   if (r.edge_pixels > 0) {
     r.edge_rel_mse = filter::rel_mse(xa, ra, &ref.mask);
@@ -188,6 +229,21 @@ EvalResult evaluate(const EvalOptions& o) {
   return evaluate(read_rgb_exr(o.image), ref, o.ldr, o.exposure);
 }
 
+bool notable_ref_bias(const EvalResult& r) {
+  return r.ref_bias_relmse > 0 && r.ref_bias_relmse >= kNotableRefBias * r.rel_mse;
+}
+
+std::string ref_bias_warning(const EvalResult& r, const std::string& ref_path) {
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "warning: %sreference not converged in LDR: its tone-mapped bias is relMSE >= "
+                "~%.3g (%.0f%% of the error measured), the most around pixel (%d, %d); a "
+                "reference with more samples there measures the error better",
+                ref_path.empty() ? "" : (ref_path + ": ").c_str(), r.ref_bias_relmse,
+                100.0 * r.ref_bias_relmse / r.rel_mse, r.ref_bias_x, r.ref_bias_y);
+  return buf;
+}
+
 std::string format_eval(const EvalResult& r, bool json) {
   if (json) {
     nlohmann::ordered_json j;
@@ -197,6 +253,10 @@ std::string format_eval(const EvalResult& r, bool json) {
     j["ssim"] = r.ssim;
     j["pixels"] = r.pixels;
     if (r.ref_noise_relmse >= 0) j["ref_noise_relmse"] = r.ref_noise_relmse;
+    if (r.ref_bias_relmse >= 0) {
+      j["ref_bias_relmse"] = r.ref_bias_relmse;
+      j["ref_bias_at"] = {r.ref_bias_x, r.ref_bias_y};
+    }
     j["edge_pixels"] = r.edge_pixels;
     if (r.edge_pixels) {
       j["edge_relmse"] = r.edge_rel_mse;
@@ -219,6 +279,7 @@ std::string format_eval(const EvalResult& r, bool json) {
         r.ref_noise_relmse);
     s += buf;
   }
+  if (notable_ref_bias(r)) s += ref_bias_warning(r, "") + "\n";
   if (r.edge_pixels) {
     std::snprintf(buf, sizeof buf,
                   "edges: relMSE %.6g  SMAPE %.6g  PSNR %.4f dB  SSIM %.6f  (%ld pixels)\n",

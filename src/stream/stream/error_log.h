@@ -23,7 +23,8 @@ class ErrorLog {
  public:
   // Loads the reference once; rows go to csv_path (created with a header if new).
   ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure);
-  // Evaluates an image file (LDR comparison, as the previews are LDR) and appends a row.
+  // Evaluates an image file (LDR comparison, as the previews are LDR) and appends a row; the
+  // first row where the reference's own LDR bias is notable (notable_ref_bias) logs a warning.
   ErrorRow add(const std::string& method, const std::string& image, int passes, double render_s,
                double filter_s, double wall_s);
   // After the last pass: filters all passes with the other methods into out_dir/modes/NAME and
@@ -41,6 +42,8 @@ class ErrorLog {
   float exposure_;
   std::ofstream csv_;
   std::string csv_path_;
+  bool bias_column_ = true;  // the file's header has ref_bias_relmse (not: an older log resumed)
+  bool bias_warned_ = false;
 };
 
 }  // namespace shiftstack::stream

@@ -23,6 +23,9 @@ struct EvalResult {
   long edge_pixels = 0;  // 0 when the reference has no depth/normal channels
   long pixels = 0;
   double ref_noise_relmse = -1;  // of the reference, for the metric used (-1: unknown)
+  // With `ldr`: Reference::ldr_bias_relmse and where (-1: unknown, or not `ldr`).
+  double ref_bias_relmse = -1;
+  int ref_bias_x = -1, ref_bias_y = -1;
 };
 
 // A reference image: an EXR file, or >= 2 unshifted passes of one render, a folder of pass_*.exr
@@ -34,6 +37,15 @@ struct Reference {
   std::vector<unsigned char> mask;  // edge mask (empty without depth/normal AOVs)
   double noise_relmse = -1;         // estimated relMSE of the reference itself (-1: unknown)
   double noise_relmse_ldr = -1;     // the same after tone mapping
+  // The tone-mapped reference's own bias, a lower estimate from the two halves (-1: unknown).
+  // The clamp to [0, 1] is concave above 0, so the LDR of a noisy mean is biased low (Jensen),
+  // the more the fewer samples: to_ldr(mean) - mean(to_ldr(halves)) is the bias of half the
+  // samples less that of all of them, which equals the latter where the bias falls as 1 / samples
+  // and is smaller where it falls slower (a caustic's heavy tail). Its mean of g^2 / (y^2 + 0.01)
+  // (y the tone-mapped reference, as relMSE) is ~0 where the reference converged in LDR;
+  // ldr_bias_x, _y: the centre of the 16x16 block where |g| is largest.
+  double ldr_bias_relmse = -1;
+  int ldr_bias_x = -1, ldr_bias_y = -1;
 };
 Reference load_reference(const std::string& path, float exposure);
 EvalResult evaluate(const filter::RgbImage& image, const Reference& ref, bool ldr, float exposure);
@@ -47,5 +59,11 @@ std::vector<unsigned char> edge_mask(const std::string& ref_path);
 std::vector<unsigned char> edge_mask(const PassHeader& h);
 EvalResult evaluate(const EvalOptions& o);
 std::string format_eval(const EvalResult& r, bool json);
+// Whether the reference's LDR bias is worth a warning: at least kNotableRefBias of the relMSE
+// measured (format_eval's text then says so; its JSON always has the figure where known).
+constexpr double kNotableRefBias = 0.01;
+bool notable_ref_bias(const EvalResult& r);
+// The one-line warning for it, naming ref_path if not empty.
+std::string ref_bias_warning(const EvalResult& r, const std::string& ref_path);
 
 }  // namespace shiftstack::stream
