@@ -20,6 +20,7 @@
 #include <tbb/flow_graph.h>
 #include <tbb/global_control.h>
 #include <unistd.h>
+#include <cstdio>
 
 #include <atomic>
 #include <chrono>
@@ -511,8 +512,10 @@ void run_all(const RunJobOptions& o) {
   if (elog)  // the collect node has every pass's header, in order
     elog->add_final_modes(in_passes, o.filter.params, o.filter.mode, budget - render_bytes,
                           o.out_dir, std::accumulate(in_render_s.begin(), in_render_s.end(), 0.0));
-  log_line("run: done, " + std::to_string(N) + " passes in " +
-           std::to_string(seconds_since(t_start)) + "s; previews in " + o.out_dir);
+  char took[32];
+  std::snprintf(took, sizeof took, "%.2f", seconds_since(t_start));
+  log_line("run: done, " + std::to_string(N) + (N == 1 ? " pass" : " passes") + " in " + took +
+           " s; previews in " + o.out_dir);
 }
 
 namespace {
