@@ -23,11 +23,26 @@ echo "reference: 2 unshifted halves of $REFSPP spp ..." >&2
 "$BIN" eval "$OUT/ref/pass_0000.exr" --ref "$OUT/ref" --ldr | sed -n 2p >&2
 
 CSV="$OUT/quality.csv"
+COLUMNS="method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,edge_psnr,edge_ssim,ref_noise_relmse,ref_bias_relmse"
+# eval_row IMAGE METHOD: one row of quality.csv for an image filtered outside the run, in the
+# columns of the run's errors.csv (uses N, RENDER_S and FS, the filter's seconds)
+eval_row() {
+  "$BIN" eval "$1" --ref "$OUT/ref" --ldr --json | /usr/bin/python3 -c "
+import json, sys
+e = json.load(sys.stdin)
+f = [e['relmse'], e['smape'], e['psnr'], e['ssim']] + [e.get(k, 0) for k in
+     ('edge_relmse', 'edge_smape', 'edge_psnr', 'edge_ssim')] + [e.get(k, -1) for k in
+     ('ref_noise_relmse', 'ref_bias_relmse')]
+print(','.join(['$N', '$2', '$N', '$RENDER_S', '$FS', str($RENDER_S + $FS)] + [str(v) for v in f]))
+" >> "$CSV.body"
+}
 for N in 4 16; do
   echo "N=$N: run with --ref ..." >&2
   "$BIN" run "$SCENE" --out "$OUT/run$N" --passes "$N" --spp "$SPP" --ref "$OUT/ref" \
     --log "$OUT/run$N/log.jsonl" $COMMON
   # every row of the run, tagged with its N
+  [ "$(head -1 "$OUT/run$N/errors.csv")" = "$COLUMNS" ] ||
+    { echo "$OUT/run$N/errors.csv: columns are not $COLUMNS" >&2; exit 1; }
   tail -n +2 "$OUT/run$N/errors.csv" | sed "s/^/$N,/" >> "$CSV.body"
   RENDER_S=$(awk -F, '$1=="average"{r=$3} END{print r}' "$OUT/run$N/errors.csv")
 
@@ -36,8 +51,7 @@ for N in 4 16; do
   "$BIN" filter "$OUT/run$N/passes" --mode noshift --ks 1e30 --out "$OUT/bilateral$N" --quiet
   T1=$(date +%s.%N)
   FS=$(echo "$T1 - $T0" | bc -l)
-  "$BIN" eval "$OUT/bilateral$N/preview.exr" --ref "$OUT/ref" --ldr --json |
-    /usr/bin/python3 -c "import json,sys; e=json.load(sys.stdin); print(f\"$N,bilateral_1image,$N,$RENDER_S,$FS,{$RENDER_S+$FS},{e['relmse']},{e['smape']},{e['psnr']},{e['ssim']},{e.get('edge_relmse',0)},{e.get('edge_smape',0)},{e.get('edge_psnr',0)},{e.get('edge_ssim',0)},{e.get('ref_noise_relmse',-1)}\")" >> "$CSV.body"
+  eval_row "$OUT/bilateral$N/preview.exr" bilateral_1image
 
   echo "N=$N: OpenCV baselines on the tone-mapped average ..." >&2
   OPENCV_IO_ENABLE_OPENEXR=1 /usr/bin/python3 - "$OUT/run$N/average.exr" "$OUT/cv$N" <<'PY' > "$OUT/cv$N.times"
@@ -80,10 +94,9 @@ PY
     IMG="$OUT/cv$N/$METHOD.exr"
     [ "$METHOD" = nfor ] && IMG="$OUT/nfor$N/nfor.exr"
     [ "$METHOD" = adaptive_unshifted ] && IMG="$OUT/unshifted$N/preview.exr"
-    "$BIN" eval "$IMG" --ref "$OUT/ref" --ldr --json |
-      /usr/bin/python3 -c "import json,sys; e=json.load(sys.stdin); print(f\"$N,$METHOD,$N,$RENDER_S,$FS,{$RENDER_S+$FS},{e['relmse']},{e['smape']},{e['psnr']},{e['ssim']},{e.get('edge_relmse',0)},{e.get('edge_smape',0)},{e.get('edge_psnr',0)},{e.get('edge_ssim',0)},{e.get('ref_noise_relmse',-1)}\")" >> "$CSV.body"
+    eval_row "$IMG" "$METHOD"
   done < "$OUT/cv$N.times"
 done
-{ echo "run,method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,edge_psnr,edge_ssim,ref_noise_relmse"; cat "$CSV.body"; } > "$CSV"
+{ echo "run,$COLUMNS"; cat "$CSV.body"; } > "$CSV"
 rm "$CSV.body"
 /usr/bin/python3 scripts/plot_error_vs_time.py "$OUT" "$NAME" "$W" "$H" "$SPP" "$REFSPP"

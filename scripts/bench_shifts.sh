@@ -29,7 +29,7 @@ echo "footprint reference: 64 Sobol-shifted passes of $((REFSPP / 16)) spp, aver
   --seed 4243 --mode average $COMMON 2>/dev/null
 
 CSV="$OUT/shifts.csv"
-echo "spp,shift,run,method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,edge_psnr,edge_ssim,ref_noise_relmse" > "$CSV"
+echo "spp,shift,run,method,passes,render_s,filter_s,wall_s,relmse,smape,psnr,ssim,edge_relmse,edge_smape,edge_psnr,edge_ssim,ref_noise_relmse,ref_bias_relmse" > "$CSV"
 for SPP in $SPPS; do
   for SHIFT in strata hammersley-centred hammersley sobol none; do
     for N in 4 16; do

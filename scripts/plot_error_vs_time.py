@@ -20,6 +20,7 @@ for r in rows:
     for k in ("render_s", "filter_s", "wall_s", "relmse", "ssim", "edge_relmse", "edge_ssim",
               "ref_noise_relmse"):
         r[k] = float(r[k])
+    r["ref_bias_relmse"] = float(r.get("ref_bias_relmse") or -1)  # older CSVs lack it
     r["dssim"] = 1.0 - r["ssim"]  # SSIM as an error, to interpolate like the others
 
 LABEL = {"average": "plain average", "progressive": "shiftstack default (adaptive weights)",
@@ -118,7 +119,10 @@ lines = [f"<!-- quality:{tag} begin -->",
          "(this section, the plot and the crops are written by `scripts/plot_error_vs_time.py`). "
          f"Reference: 2 unshifted halves of {refspp} spp; its own remaining noise, estimated from "
          f"the halves, is relMSE {rows[0]['ref_noise_relmse']:.2g} (LDR): smaller differences are not "
-         "measurable. Errors are on the tone-mapped (LDR) images; 'edges' is the edge mask of "
+         "measurable" + (
+             f"; its tone-mapped bias (the clamp's, a lower estimate from the halves) is relMSE "
+             f"{rows[0]['ref_bias_relmse']:.2g}" if rows[0]["ref_bias_relmse"] >= 0 else "") +
+         ". Errors are on the tone-mapped (LDR) images; 'edges' is the edge mask of "
          "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores).",
          "",
          "'default at equal time' is the default's relMSE (and edge relMSE) at that method's time, "
