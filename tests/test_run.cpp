@@ -536,6 +536,7 @@ TEST(Eval, ReferenceBiasInLdrFromItsHalves) {
   EXPECT_NE(format_eval(e, false).find("pixel (40, 24)"), std::string::npos);
   EXPECT_EQ(format_eval(c, false).find("not converged"), std::string::npos);
   EXPECT_NE(format_eval(c, true).find("\"ref_bias_relmse\":0"), std::string::npos);
+  EXPECT_EQ(format_eval(c, true).find("ref_bias_at"), std::string::npos);  // nowhere to name
   EXPECT_NE(format_eval(e, true).find("\"ref_bias_at\":[40,24]"), std::string::npos);
   const auto cli =
       run_cli("eval " + dir.path() + "/calm_0.exr --ref " + dir.path() + "/ff.json --ldr");

@@ -136,7 +136,7 @@ void ldr_bias(const filter::RgbImage& a, const filter::RgbImage& b, double w1, f
   size_t worst = 0;
   for (size_t i = 1; i < block.size(); ++i)
     if (block[i] > block[worst]) worst = i;
-  if (!block.empty()) {
+  if (!block.empty() && block[worst] > 0) {  // no place to name where there is no gap
     r.ldr_bias_x = std::min(W - 1, int(worst % bw) * kBlock + kBlock / 2);
     r.ldr_bias_y = std::min(H - 1, int(worst / bw) * kBlock + kBlock / 2);
   }
@@ -255,7 +255,7 @@ std::string format_eval(const EvalResult& r, bool json) {
     if (r.ref_noise_relmse >= 0) j["ref_noise_relmse"] = r.ref_noise_relmse;
     if (r.ref_bias_relmse >= 0) {
       j["ref_bias_relmse"] = r.ref_bias_relmse;
-      j["ref_bias_at"] = {r.ref_bias_x, r.ref_bias_y};
+      if (r.ref_bias_x >= 0) j["ref_bias_at"] = {r.ref_bias_x, r.ref_bias_y};
     }
     j["edge_pixels"] = r.edge_pixels;
     if (r.edge_pixels) {

@@ -43,7 +43,7 @@ struct Reference {
   // samples less that of all of them, which equals the latter where the bias falls as 1 / samples
   // and is smaller where it falls slower (a caustic's heavy tail). Its mean of g^2 / (y^2 + 0.01)
   // (y the tone-mapped reference, as relMSE) is ~0 where the reference converged in LDR;
-  // ldr_bias_x, _y: the centre of the 16x16 block where |g| is largest.
+  // ldr_bias_x, _y: the centre of the 16x16 block where |g| is largest (-1 where g is 0).
   double ldr_bias_relmse = -1;
   int ldr_bias_x = -1, ldr_bias_y = -1;
 };
