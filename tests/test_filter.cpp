@@ -1938,6 +1938,17 @@ TEST(CoarseLevel, ASecondLevelIsItsReferenceAndTakesOutMoreOfTheLowFrequencies) 
         Out fast(image);
         EXPECT_LE(coarse_fast_off_reference(p, views, f, image, pre, fast), 1e-5f)
             << W << " " << seed << " " << levels;
+        // Over the whole image each level filters its whole coarse image, counted for the taps.
+        const Region ci = coarse_image(image);
+        std::vector<float> cbuf(4 * size_t(ci.area()));
+        CoarseOut co;
+        for (int k = 0; k < 3; ++k) co.rgb[k] = cbuf.data() + size_t(k) * ci.area();
+        co.var = cbuf.data() + 3 * size_t(ci.area());
+        co.stride = size_t(ci.width());
+        double want = 0;
+        Region level = image;
+        for (int l = 0; l < levels; ++l) want += double((level = coarse_image(level)).area());
+        EXPECT_EQ(coarse_tile(p, views, f, image, image, co).coarse_pixels, want) << levels;
         const int c = W * 2 / 3;
         flat[levels - 1] += mse_columns(fast, truth, W, 0, c - 3);
         crease[levels - 1] += mse_columns(fast, truth, W, c - 3, c + 3);

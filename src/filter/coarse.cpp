@@ -219,7 +219,9 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
     o.region = c;
     o.stride = out.stride;
     for (int k = 0; k < 3; ++k) o.rgb[k] = out.rgb[k];
-    return adaptive_tile(pc, cv, f, cimage, o);
+    TileWork w = adaptive_tile(pc, cv, f, cimage, o);
+    if (!w.constant_colour) w.coarse_pixels = double(c.area());
+    return w;
   }
   // The levels below: this level's output over cf, then the level below, coarse_tile on the
   // coarse passes, over cf's blocks (q), composed into it as the sweep composes this level into
@@ -232,7 +234,7 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   o.region = cf;
   o.stride = size_t(fw);
   for (int k = 0; k < 3; ++k) o.rgb[k] = cbuf.data() + size_t(k) * fa;
-  const TileWork work = adaptive_tile(pc, cv, f, cimage, o);
+  TileWork work = adaptive_tile(pc, cv, f, cimage, o);
   const FilterParams pn = p.coarse_next();
   const Region q = coarse_of(cimage, cf).intersect(coarse_image(cimage));
   const int qw = q.width();
@@ -246,7 +248,8 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   for (int k = 0; k < 3; ++k) qo.rgb[k] = qrow(k, q.y0);
   qo.var = qrow(9, q.y0);
   qo.stride = size_t(qw);
-  coarse_tile(pn, cv, f, cimage, cf, qo);
+  const TileWork below = coarse_tile(pn, cv, f, cimage, cf, qo);
+  work.coarse_pixels = (work.constant_colour ? 0.0 : double(c.area())) + below.coarse_pixels;
   for (int Y = q.y0; Y < q.y1; ++Y) {
     const int y = 2 * Y;
     const bool two = y + 1 < cimage.y1;

@@ -1025,8 +1025,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
                         std::min(y1, tile.y0 + 2 * kTileRows)};
         const filter::TileWork w =
             filter::coarse_tile(params_, views, feat, image, fr, stage.coarse_out(image, fr));
-        if (!w.constant_colour)
-          taps.fetch_add(double(filter::coarse_of(image, fr).area()) * K * win);
+        taps.fetch_add(w.coarse_pixels * K * win);  // every level's
       }
     };
     timed(filter_s, [&] { tbb::parallel_for(0, tiles, tile_work); });

@@ -320,6 +320,9 @@ struct Features {
 struct TileWork {
   Features terms;                // the feature terms evaluated
   bool constant_colour = false;  // no weight evaluated: the output is the centre colour
+  // coarse_tile only: the coarse pixels its levels filtered where they took weights (each
+  // level's own region, margins not counted), for the sweep's count of taps.
+  double coarse_pixels = 0;
 };
 TileWork filter_tile(const FilterParams& p, const std::vector<PassView>& passes, int target,
                      Features f, const Region& image, const TileOut& out);
@@ -505,7 +508,9 @@ struct CoarseOut {
 // to_ldr(c_j)) / n over its n >= 2 finite samples, summed over the block's m pixels, over m^2.
 // Where V is 0 over the whole region (every pass has every pixel's LDR colour: a region of one
 // colour, a light that clips), the gate leaves the output as it is whatever C, so C is not formed
-// (0) and the TileWork says constant_colour (with p.shortcuts). Reads the passes over `fine` grown
+// (0) and the TileWork says constant_colour (with p.shortcuts); else its coarse_pixels counts the
+// region's coarse pixels and those of the levels below where they took weights. Reads the passes
+// over `fine` grown
 // by p.coarse_margin(). Results do not depend on the tiling.
 TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                      const Region& image, const Region& fine, const CoarseOut& out);
