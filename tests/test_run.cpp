@@ -8,6 +8,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <random>
 #include <thread>
 #include <utility>
@@ -563,6 +564,66 @@ TEST(Eval, ReferenceBiasInLdrFromItsHalves) {
   text = testutil::read_file(csv);
   const std::string row = text.substr(old_header.size());
   EXPECT_EQ(std::count(row.begin(), row.end(), ','), 13) << text;
+}
+
+// A NaN or Inf in a reference makes every figure against it wrong: refused, naming the file and
+// the first such pixel, for a reference file and for one of a reference's passes. In the image
+// measured they are counted and reported (the LDR metrics would take them as 0 or 1 silently).
+TEST(Eval, NonFiniteReferenceIsRefusedAndNonFiniteImageSamplesReported) {
+  testutil::TempDir dir;
+  constexpr int W = 20, H = 10;
+  auto write = [&](const std::string& name, int bad_x, int bad_y, float bad) {
+    std::vector<float> plane(size_t(W) * H, 0.4f);
+    if (bad_x >= 0) plane[size_t(bad_y) * W + bad_x] = bad;
+    const float* planes[3] = {plane.data(), plane.data(), plane.data()};
+    ExrWriter w(dir.path() + "/" + name, W, H, {"R", "G", "B"}, Compression::Zip, {});
+    w.write_rows(0, H, planes, size_t(W));
+    w.commit();
+  };
+  write("good_0.exr", -1, 0, 0);
+  write("good_1.exr", -1, 0, 0);
+  write("nan.exr", 7, 3, std::numeric_limits<float>::quiet_NaN());
+  write("inf.exr", 2, 5, std::numeric_limits<float>::infinity());
+  auto json = [&](const std::string& name, const std::string& a, const std::string& b) {
+    std::ofstream(dir.path() + "/" + name)
+        << "{\"passes\": [{\"file\": \"" << a << "\", \"shift\": [0, 0]}, {\"file\": \"" << b
+        << "\", \"shift\": [0, 0]}]}";
+    return dir.path() + "/" + name;
+  };
+  const std::string good = json("good.json", "good_0.exr", "good_1.exr"),
+                    bad = json("bad.json", "good_0.exr", "inf.exr");
+  const std::string img = " " + dir.path() + "/good_0.exr --ref ";
+  auto r = run_cli("eval" + img + dir.path() + "/nan.exr");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("nan.exr: 3 non-finite colour samples (NaN or Inf), the first at pixel "
+                          "(7, 3): a reference must be finite"),
+            std::string::npos)
+      << r.output;
+  r = run_cli("eval" + img + bad + " --ldr");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("inf.exr: 3 non-finite colour samples (NaN or Inf), the first at pixel "
+                          "(2, 5)"),
+            std::string::npos)
+      << r.output;
+  // `run --ref` loads it before rendering anything: refused up front, nothing written.
+  testutil::TempDir out;
+  r = run_cli("run --out " + out.path() + "/o --passes 1 --spp 1 --width 8 --height 8 --ref " +
+              bad);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("inf.exr: 3 non-finite"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(out.path() + "/o/passes/pass_0000.exr"));
+  // The image measured: counted, the first named, in the text and the JSON.
+  r = run_cli("eval " + dir.path() + "/nan.exr --ref " + good + " --ldr");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("warning: the image has 3 non-finite colour samples (NaN or Inf), the "
+                          "first at pixel (7, 3)"),
+            std::string::npos)
+      << r.output;
+  r = run_cli("eval " + dir.path() + "/nan.exr --ref " + good + " --json");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"nonfinite\":3"), std::string::npos) << r.output;
+  r = run_cli("eval " + dir.path() + "/good_1.exr --ref " + good + " --json");
+  EXPECT_NE(r.output.find("\"nonfinite\":0"), std::string::npos) << r.output;
 }
 
 // A reference rendered by another tool comes as a passes.json (shifts [0, 0]): read through the

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
@@ -107,6 +108,33 @@ double half_noise(const filter::RgbImage& a, const filter::RgbImage& b,
     }
   return n ? s / double(n) : 0.0;
 }
+// Non-finite colour samples of an image: how many, and the first (row-major over the pixels, the
+// channels of one pixel together) in x, y.
+long count_nonfinite(const filter::RgbImage& img, int* fx = nullptr, int* fy = nullptr) {
+  long n = 0;
+  size_t first = SIZE_MAX;
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < img.c[c].size(); ++i)
+      if (!std::isfinite(img.c[c][i])) {
+        ++n;
+        first = std::min(first, i);
+      }
+  if (n && fx && fy) {
+    *fx = int(first % size_t(img.width));
+    *fy = int(first / size_t(img.width));
+  }
+  return n;
+}
+
+// A reference is what errors are measured against: one NaN or Inf there makes every figure wrong.
+void require_finite(const filter::RgbImage& img, const std::string& path) {
+  int x = 0, y = 0;
+  if (const long n = count_nonfinite(img, &x, &y))
+    throw Error(path, std::to_string(n) + " non-finite colour sample" + (n == 1 ? "" : "s") +
+                          " (NaN or Inf), the first at pixel (" + std::to_string(x) + ", " +
+                          std::to_string(y) + "): a reference must be finite");
+}
+
 // Reference::ldr_bias_*: the halves' Jensen gap under the tone map, over the image and per block.
 // The mean is formed in double with the halves' weights (w1 that of b), so that where the clamp is
 // linear the gap is exactly 0.
@@ -151,6 +179,7 @@ Reference load_reference(const std::string& path, float exposure) {
   const bool json = path.size() > 5 && path.compare(path.size() - 5, 5, ".json") == 0;
   if (!json && !std::filesystem::is_directory(path, ec)) {
     r.hdr = read_rgb_exr(path);
+    require_finite(r.hdr, path);
     r.mask = edge_mask(path);
     return r;
   }
@@ -165,6 +194,7 @@ Reference load_reference(const std::string& path, float exposure) {
   int count[2] = {0, 0};
   for (size_t j = 0; j < passes.size(); ++j) {
     const filter::RgbImage img = read_rgb(passes[j].header);
+    require_finite(img, passes[j].header.path);
     auto& h = half[j % 2];
     if (count[j % 2]++ == 0) {
       h = img;
@@ -197,6 +227,7 @@ EvalResult evaluate(const filter::RgbImage& x, const Reference& ref, bool ldr, f
   const filter::RgbImage& ra = ldr ? rl : ref.hdr;
   EvalResult r;
   r.pixels = long(x.width) * x.height;
+  r.nonfinite = count_nonfinite(x, &r.nonfinite_x, &r.nonfinite_y);
   r.rel_mse = filter::rel_mse(xa, ra);
   r.smape = filter::smape(xa, ra);
   r.psnr = filter::psnr8(xl, rl);
@@ -252,6 +283,7 @@ std::string format_eval(const EvalResult& r, bool json) {
     j["psnr"] = std::isfinite(r.psnr) ? nlohmann::json(r.psnr) : nlohmann::json("inf");
     j["ssim"] = r.ssim;
     j["pixels"] = r.pixels;
+    j["nonfinite"] = r.nonfinite;
     if (r.ref_noise_relmse >= 0) j["ref_noise_relmse"] = r.ref_noise_relmse;
     if (r.ref_bias_relmse >= 0) {
       j["ref_bias_relmse"] = r.ref_bias_relmse;
@@ -271,6 +303,13 @@ std::string format_eval(const EvalResult& r, bool json) {
   std::snprintf(buf, sizeof buf, "relMSE %.6g  SMAPE %.6g  PSNR %.4f dB  SSIM %.6f  (%ld pixels)\n",
                 r.rel_mse, r.smape, r.psnr, r.ssim, r.pixels);
   std::string s = buf;
+  if (r.nonfinite) {
+    std::snprintf(buf, sizeof buf,
+                  "warning: the image has %ld non-finite colour samples (NaN or Inf), the first at "
+                  "pixel (%d, %d); the LDR metrics and PSNR / SSIM take NaN as 0 and Inf as 1\n",
+                  r.nonfinite, r.nonfinite_x, r.nonfinite_y);
+    s += buf;
+  }
   if (r.ref_noise_relmse >= 0) {
     std::snprintf(
         buf, sizeof buf,

@@ -22,7 +22,9 @@ struct EvalResult {
   double edge_rel_mse = 0, edge_smape = 0, edge_psnr = 0, edge_ssim = 0;
   long edge_pixels = 0;  // 0 when the reference has no depth/normal channels
   long pixels = 0;
-  double ref_noise_relmse = -1;  // of the reference, for the metric used (-1: unknown)
+  long nonfinite = 0;  // the image's NaN / Inf colour samples (reported, not fixed)
+  int nonfinite_x = -1, nonfinite_y = -1;  // the first of them
+  double ref_noise_relmse = -1;            // of the reference, for the metric used (-1: unknown)
   // With `ldr`: Reference::ldr_bias_relmse and where (-1: unknown, or not `ldr`).
   double ref_bias_relmse = -1;
   int ref_bias_x = -1, ref_bias_y = -1;
@@ -30,7 +32,8 @@ struct EvalResult {
 
 // A reference image: an EXR file, or >= 2 unshifted passes of one render, a folder of pass_*.exr
 // or a passes.json (passes from another renderer; shifts [0, 0]): their mean is the reference,
-// and two halves of it estimate its own remaining noise.
+// and two halves of it estimate its own remaining noise. A non-finite colour sample in any of
+// them is refused (an Error naming the file and the first such pixel).
 struct Reference {
   std::string path;
   filter::RgbImage hdr;             // reference colour
