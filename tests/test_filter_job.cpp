@@ -489,7 +489,27 @@ TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {
               0);
     fs::copy_file(bad / "other/pass_0003.exr", d + "/pass_0003.exr",
                   fs::copy_options::overwrite_existing);
-    cases.push_back({"size", d, "data window"});
+    cases.push_back({"size", d, "pass_0003.exr: from another render than"});
+    cases.push_back({"size", d, "(size 50x40 against 96x80, spp 1 against 2)"});
+  }
+  // passes of two sizes listed in a passes.json: the data windows' check names them
+  std::ofstream(bad / "sizes.json")
+      << R"({"passes": [{"file": "size/pass_0000.exr", "shift": [0, 0]},)"
+      << R"( {"file": "other/pass_0003.exr", "shift": [0, 0]}]})";
+  cases.push_back({"sizes in a json", bad / "sizes.json", "data window"});
+  {  // a pass of another scene, rendered with the same settings
+    const std::string d = bad / "scene";
+    copy_passes(d);
+    ASSERT_EQ(run_cli("render builtin:clay --out " + bad.path() +
+                      "/clay --passes 4 --spp 2 --width 96 --height 80 --quiet")
+                  .code,
+              0);
+    fs::copy_file(bad / "clay/pass_0002.exr", d + "/pass_0002.exr",
+                  fs::copy_options::overwrite_existing);
+    cases.push_back({"scene", d, "pass_0002.exr: from another render than"});
+    cases.push_back({"scene", d,
+                     "(the scene or a render setting): a folder holds the passes of "
+                     "one render"});
   }
   {  // not an EXR
     const std::string d = bad / "fake";

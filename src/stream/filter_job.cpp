@@ -140,6 +140,34 @@ std::vector<PassInput> inputs_from_folder(const std::string& dir) {
   std::sort(out.begin(), out.end(), [](const PassInput& a, const PassInput& b) {
     return a.header.meta.index < b.header.meta.index;
   });
+  // One render's passes: its shifts, cells and noise are one set. Passes of another render (or
+  // scene, or settings) put in the same folder are refused, naming what differs.
+  const PassInput* first = nullptr;
+  for (const PassInput& in : out) {
+    const PassMeta& m = in.header.meta;
+    if (m.scene_hash.empty()) continue;  // not a shiftstack pass: nothing to compare
+    if (!first) {
+      first = &in;
+      continue;
+    }
+    const PassMeta& f = first->header.meta;
+    if (m.scene_hash == f.scene_hash) continue;
+    std::string what;
+    auto differs = [&](const char* name, const std::string& a, const std::string& b) {
+      if (a != b)
+        what += (what.empty() ? "" : ", ") + std::string(name) + " " + a + " against " + b;
+    };
+    differs("size", std::to_string(m.width) + "x" + std::to_string(m.height),
+            std::to_string(f.width) + "x" + std::to_string(f.height));
+    differs("passes", std::to_string(m.passes), std::to_string(f.passes));
+    differs("spp", std::to_string(m.spp), std::to_string(f.spp));
+    differs("seed", std::to_string(m.seed), std::to_string(f.seed));
+    differs("shift", shift_scheme_name(m.scheme), shift_scheme_name(f.scheme));
+    differs("version", m.version, f.version);
+    if (what.empty()) what = "the scene or a render setting";
+    throw Error(in.header.path, "from another render than " + first->header.path + " (" + what +
+                                    "): a folder holds the passes of one render");
+  }
   return out;
 }
 
