@@ -480,15 +480,19 @@ TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {
     fs::resize_file(d + "/pass_0002.exr", fs::file_size(d + "/pass_0002.exr") / 3);
     cases.push_back({"truncated", d, "pass_0002.exr"});
   }
-  {  // a pass of another size
-    const std::string d = bad / "size";
+  // The passes with pass k taken from another render, `render ARGS --out bad/OTHER --passes 4`.
+  auto with_foreign_pass = [&](const std::string& name, const std::string& other,
+                               const std::string& args, int k) {
+    const std::string d = bad / name;
     copy_passes(d);
-    ASSERT_EQ(run_cli("render --out " + bad.path() +
-                      "/other --passes 4 --spp 1 --width 50 --height 40 --quiet")
-                  .code,
-              0);
-    fs::copy_file(bad / "other/pass_0003.exr", d + "/pass_0003.exr",
+    const auto r = run_cli("render " + args + " --out " + (bad / other) + " --passes 4 --quiet");
+    EXPECT_EQ(r.code, 0) << r.output;
+    fs::copy_file(bad / (other + "/" + pass_file_name(k)), d + "/" + pass_file_name(k),
                   fs::copy_options::overwrite_existing);
+    return d;
+  };
+  {  // a pass of another size
+    const std::string d = with_foreign_pass("size", "other", "--spp 1 --width 50 --height 40", 3);
     cases.push_back({"size", d, "pass_0003.exr: from another render than"});
     cases.push_back({"size", d, "(size 50x40 against 96x80, spp 1 against 2)"});
   }
@@ -498,18 +502,11 @@ TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {
       << R"( {"file": "other/pass_0003.exr", "shift": [0, 0]}]})";
   cases.push_back({"sizes in a json", bad / "sizes.json", "data window"});
   {  // a pass of another scene, rendered with the same settings
-    const std::string d = bad / "scene";
-    copy_passes(d);
-    ASSERT_EQ(run_cli("render builtin:clay --out " + bad.path() +
-                      "/clay --passes 4 --spp 2 --width 96 --height 80 --quiet")
-                  .code,
-              0);
-    fs::copy_file(bad / "clay/pass_0002.exr", d + "/pass_0002.exr",
-                  fs::copy_options::overwrite_existing);
+    const std::string d =
+        with_foreign_pass("scene", "clay", "builtin:clay --spp 2 --width 96 --height 80", 2);
     cases.push_back({"scene", d, "pass_0002.exr: from another render than"});
-    cases.push_back({"scene", d,
-                     "(the scene or a render setting): a folder holds the passes of "
-                     "one render"});
+    cases.push_back(
+        {"scene", d, "(the scene or a render setting): a folder holds the passes of one render"});
   }
   {  // not an EXR
     const std::string d = bad / "fake";
