@@ -258,10 +258,15 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
        "texture " + dir / "nothere.png" + " not found"},
       {"bad.gltf", "{\"asset\": {\"version\": \"2.0\"}, \"nodes\": [", "bad.gltf"},
       {"empty.obj", "# nothing\n", "no triangles"},
+      // a coordinate over float's range: named as the vertex's fault, not the camera's framed
+      // from it
+      {"inf.obj", "mtllib lit.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 1e39\nusemtl l\nf 1 2 3\n",
+       "mesh 0 has a non-finite vertex (vertex 2 of 3)"},
       {"bad.json", "{\"meshes\": 3}", "needs a \"meshes\" array"},
       {"scene.txt", "x", "unknown scene"},
   };
   write(dir / "notex.mtl", "newmtl a\nKd 1 1 1\nmap_Kd nothere.png\n");
+  write(dir / "lit.mtl", "newmtl l\nKe 1 1 1\n");
   for (const auto& c : cases) {
     if (!c.text.empty()) write(dir / c.file, c.text);
     auto r = run_cli("render " + dir / c.file + " --out " + dir / "out --passes 1 --spp 1");

@@ -83,16 +83,6 @@ void Scene::validate(const std::string& where) const {
   auto fail = [&](const std::string& why) { throw Error(where, why); };
   if (materials.empty()) fail("scene has no materials");
   if (meshes.empty() && spheres.empty()) fail("scene has no geometry");
-  if (!finite3(camera.position) || !finite3(camera.look_at) || !finite3(camera.up))
-    fail("camera has a non-finite coordinate");
-  const glm::vec3 f = camera.look_at - camera.position;
-  if (glm::length(f) <= 0.0f) fail("camera position equals look-at point");
-  if (glm::length(glm::cross(f, camera.up)) <= 1e-12f * glm::length(f) * glm::length(camera.up))
-    fail("camera up vector is parallel to the view direction");
-  if (!(camera.vfov_degrees > 0.0f && camera.vfov_degrees < 180.0f))
-    fail("camera field of view must be in (0, 180) degrees");
-  if (!finite3(environment) || environment.x < 0 || environment.y < 0 || environment.z < 0)
-    fail("environment radiance must be finite and >= 0");
   for (size_t i = 0; i < materials.size(); ++i) {
     auto& m = materials[i];
     const std::string id = "material " + std::to_string(i);
@@ -108,8 +98,10 @@ void Scene::validate(const std::string& where) const {
     auto& m = meshes[i];
     const std::string id = "mesh " + std::to_string(i);
     if (m.material < 0 || m.material >= int(materials.size())) fail(id + " has no valid material");
-    for (auto& p : m.positions)
-      if (!finite3(p)) fail(id + " has a non-finite vertex");
+    for (size_t v = 0; v < m.positions.size(); ++v)
+      if (!finite3(m.positions[v]))
+        fail(id + " has a non-finite vertex (vertex " + std::to_string(v) + " of " +
+             std::to_string(m.positions.size()) + ")");
     for (auto& t : m.triangles)
       if (t.x >= m.positions.size() || t.y >= m.positions.size() || t.z >= m.positions.size())
         fail(id + " has a triangle index out of range");
@@ -124,6 +116,18 @@ void Scene::validate(const std::string& where) const {
     if (!finite3(s.center) || !(s.radius > 0.0f && std::isfinite(s.radius)))
       fail(id + " has an invalid center or radius");
   }
+  // After the geometry: a camera framed from the geometry's bounds takes their fault, which is
+  // the one to name.
+  if (!finite3(camera.position) || !finite3(camera.look_at) || !finite3(camera.up))
+    fail("camera has a non-finite coordinate");
+  const glm::vec3 f = camera.look_at - camera.position;
+  if (glm::length(f) <= 0.0f) fail("camera position equals look-at point");
+  if (glm::length(glm::cross(f, camera.up)) <= 1e-12f * glm::length(f) * glm::length(camera.up))
+    fail("camera up vector is parallel to the view direction");
+  if (!(camera.vfov_degrees > 0.0f && camera.vfov_degrees < 180.0f))
+    fail("camera field of view must be in (0, 180) degrees");
+  if (!finite3(environment) || environment.x < 0 || environment.y < 0 || environment.z < 0)
+    fail("environment radiance must be finite and >= 0");
 }
 
 std::shared_ptr<const Scene> load_scene(const std::string& spec) {
