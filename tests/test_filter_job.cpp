@@ -2,9 +2,11 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <limits>
 #include <set>
 #include <thread>
 
@@ -457,6 +459,41 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
       EXPECT_EQ(a.c[ch], c.c[ch]) << mode;
     }
   }
+}
+
+// NaN / Inf colour samples (from another renderer) are missing samples and negative ones are
+// kept; the log counts them and names the passes that hold them; the preview stays finite.
+TEST(FilterJob, NonFiniteSamplesAreMissingAndTheLogNamesTheirPasses) {
+  testutil::TempDir dir;
+  constexpr int W = 24, H = 16;
+  std::string json = "{\"passes\": [";
+  for (int j = 0; j < 3; ++j) {
+    std::vector<float> plane(size_t(W) * H);
+    for (size_t i = 0; i < plane.size(); ++i) plane[i] = 0.3f + 0.01f * float((i * 7 + j) % 5);
+    if (j == 1) {
+      plane[size_t(3) * W + 4] = std::numeric_limits<float>::quiet_NaN();
+      plane[size_t(9) * W + 20] = std::numeric_limits<float>::infinity();
+      plane[size_t(5) * W + 5] = -0.5f;
+    }
+    const float* planes[3] = {plane.data(), plane.data(), plane.data()};
+    const std::string name = "p" + std::to_string(j) + ".exr";
+    ExrWriter w(dir / name, W, H, {"R", "G", "B"}, Compression::Zip, {});
+    w.write_rows(0, H, planes, size_t(W));
+    w.commit();
+    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": [" +
+            std::to_string(0.25 * (j - 1)) + ", 0]}";
+  }
+  std::ofstream(dir / "passes.json") << json << "]}";
+  const auto r = run_cli("filter " + dir / "passes.json" + " --out " + dir / "out --mode full");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("6 NaN/Inf colour values treated as missing samples, 3 negative values "
+                          "kept, in 3 passes (" +
+                          dir / "p1.exr: 6 and 3)"),
+            std::string::npos)
+      << r.output;
+  const filter::RgbImage out = read_rgb(dir / "out/preview.exr");
+  for (int c = 0; c < 3; ++c)
+    for (float v : out.c[c]) ASSERT_TRUE(std::isfinite(v));
 }
 
 TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {

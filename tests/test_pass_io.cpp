@@ -971,6 +971,8 @@ TEST(PassIo, BandCacheCountsNonFiniteAndNegativeColourSamples) {
     for (int y0 = 0; y0 < H; y0 += 8) cache.load(y0, std::min(H, y0 + 8));
     EXPECT_EQ(cache.nonfinite_samples(), bad) << compression_name(comp);
     EXPECT_EQ(cache.negative_samples(), neg) << compression_name(comp);
+    EXPECT_EQ(cache.nonfinite_samples(0), bad) << compression_name(comp);  // its one pass's
+    EXPECT_EQ(cache.negative_samples(0), neg) << compression_name(comp);
   }
 }
 

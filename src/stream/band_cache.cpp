@@ -56,6 +56,7 @@ struct BandCache::Ring {
   // before a view shows it, and zeroing the whole budget up front took 5 % of a sweep, serially)
   BlockPool::Lease data;
   float* plane[kNumChannels] = {};
+  long nonfinite = 0, negative = 0;  // this pass's share of the counts (one lane loads a ring)
 };
 
 namespace {
@@ -150,8 +151,18 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
     }
     if (bad) nonfinite_ += bad;
     if (neg) negative_ += neg;
+    r.nonfinite += bad;
+    r.negative += neg;
     r.hi = c1;
   }
+}
+
+long BandCache::nonfinite_samples(size_t j) const {
+  return rings_[j].nonfinite;
+}
+
+long BandCache::negative_samples(size_t j) const {
+  return rings_[j].negative;
 }
 
 std::vector<filter::PassView> BandCache::views() const {

@@ -1092,11 +1092,26 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   st.tiles = all_tiles;
   st.nonfinite_samples = cache.nonfinite_samples();
   st.negative_samples = cache.negative_samples();
-  if (st.nonfinite_samples || st.negative_samples)
+  if (st.nonfinite_samples || st.negative_samples) {
+    // the passes that hold them, so that a user can find the file: the first three by name
+    std::string where;
+    int named = 0, more = 0;
+    for (size_t j = 0; j < size_t(K); ++j) {
+      const long b = cache.nonfinite_samples(j), n = cache.negative_samples(j);
+      if (!b && !n) continue;
+      if (named == 3) {
+        ++more;
+        continue;
+      }
+      where += std::string(named++ ? "; " : "") + passes[j].header.path + ": " + std::to_string(b) +
+               " and " + std::to_string(n);
+    }
+    if (more) where += "; and " + std::to_string(more) + " more passes";
     log_line("filter: " + std::to_string(st.nonfinite_samples) +
              " NaN/Inf colour values treated as missing samples, " +
              std::to_string(st.negative_samples) + " negative values kept, in " +
-             std::to_string(K) + " passes");
+             std::to_string(K) + " passes (" + where + ")");
+  }
   st.filter_seconds = filter_s;
   st.decode_seconds = decode_s;
   st.write_seconds = write_s;

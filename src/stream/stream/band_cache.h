@@ -39,6 +39,9 @@ class BandCache {
   // that are negative (kept as they are); each chunk is counted once per sweep.
   long nonfinite_samples() const { return nonfinite_; }
   long negative_samples() const { return negative_; }
+  // The same for pass j alone (not to be read while a load runs).
+  long nonfinite_samples(size_t j) const;
+  long negative_samples(size_t j) const;
 
  private:
   struct Ring;
