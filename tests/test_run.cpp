@@ -56,6 +56,15 @@ double csv_field(const std::string& csv, const std::string& prefix, int col) {
   return std::stod(line.substr(0, line.find(',')));
 }
 
+// A reference for --ref: 2 unshifted passes of `spp` samples of the default scene.
+bool render_reference(const std::string& dir, int spp, int w, int h) {
+  const auto r = run_cli("render --out " + dir + " --passes 2 --spp " + std::to_string(spp) +
+                         " --shift none --width " + std::to_string(w) + " --height " +
+                         std::to_string(h) + " --quiet");
+  EXPECT_EQ(r.code, 0) << r.output;
+  return r.code == 0;
+}
+
 // The reference: one uninterrupted run, made once.
 const std::string& reference_run(const std::string& settings) {
   static std::map<std::string, std::unique_ptr<testutil::TempDir>> runs;
@@ -399,10 +408,7 @@ TEST(Watch, TimesOutWithAClearError) {
 
 TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
   testutil::TempDir ref, dir;
-  ASSERT_EQ(run_cli("render --out " + ref.path() +
-                    " --passes 2 --spp 128 --shift none --width 64 --height 48 --quiet")
-                .code,
-            0);
+  ASSERT_TRUE(render_reference(ref.path(), 128, 64, 48));
   auto r = run_cli("run --out " + dir.path() + kSmall + " --ref " + ref.path() +
                    " --every-pass --log " + dir.path() + "/log.jsonl");
   ASSERT_EQ(r.code, 0) << r.output;
@@ -427,14 +433,36 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
   EXPECT_NEAR(field("\npaper_full,4,", 5), want, 1e-6 * want) << csv;
 }
 
+// A reference of another size is refused before anything is rendered or filtered (it had been
+// found at the first evaluation, after the whole render).
+TEST(Run, ARefOfAnotherSizeIsRefusedBeforeRendering) {
+  testutil::TempDir ref, dir;
+  ASSERT_TRUE(render_reference(ref.path(), 2, 16, 12));
+  auto r = run_cli("run --out " + dir.path() + "/run --passes 2 --spp 1 --width 32 --height 24 " +
+                   "--quiet --ref " + ref.path());
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find(ref.path() + ": reference size 16x12 differs from the image's 32x24"),
+            std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(dir.path() + "/run/passes/pass_0000.exr"));
+  EXPECT_FALSE(fs::exists(dir.path() + "/run/preview.exr"));
+  ASSERT_EQ(run_cli("render --out " + dir.path() +
+                    "/p --passes 2 --spp 1 --width 32 --height 24 "
+                    "--quiet")
+                .code,
+            0);
+  r = run_cli("filter " + dir.path() + "/p --out " + dir.path() + "/f --quiet --ref " + ref.path());
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("reference size 16x12 differs from the image's 32x24"), std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(dir.path() + "/f/preview.exr"));
+}
+
 TEST(Run, AtItsModesDefaultRadiusComparesEachModeAtItsOwn) {
   // A noshift run (the paper's radius, 3) logs the adaptive full mode at the adaptive weights'
   // radius (5): the same error as `filter --mode full` over the run's passes.
   testutil::TempDir ref, dir;
-  ASSERT_EQ(run_cli("render --out " + ref.path() +
-                    " --passes 2 --spp 64 --shift none --width 64 --height 48 --quiet")
-                .code,
-            0);
+  ASSERT_TRUE(render_reference(ref.path(), 64, 64, 48));
   auto r = run_cli("run --out " + dir.path() + kSmall + " --mode noshift --ref " + ref.path());
   ASSERT_EQ(r.code, 0) << r.output;
   const std::string csv = testutil::read_file(dir.path() + "/errors.csv");
@@ -444,10 +472,7 @@ TEST(Run, AtItsModesDefaultRadiusComparesEachModeAtItsOwn) {
 
 TEST(Eval, ReferenceFolderReportsItsOwnNoise) {
   testutil::TempDir ref, img;
-  ASSERT_EQ(run_cli("render --out " + ref.path() +
-                    " --passes 2 --spp 16 --shift none --width 40 --height 30 --quiet")
-                .code,
-            0);
+  ASSERT_TRUE(render_reference(ref.path(), 16, 40, 30));
   auto r = run_cli("eval " + ref.path() + "/pass_0000.exr --ref " + ref.path() + " --json");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("\"ref_noise_relmse\":"), std::string::npos) << r.output;
@@ -630,10 +655,7 @@ TEST(Eval, NonFiniteReferenceIsRefusedAndNonFiniteImageSamplesReported) {
 // pass headers, so a channel map applies, and the same figures as our own folder of its passes.
 TEST(Eval, ReferenceFromAPassesJsonWithAChannelMap) {
   testutil::TempDir ref, img, other;
-  ASSERT_EQ(run_cli("render --out " + ref.path() +
-                    " --passes 2 --spp 8 --shift none --width 40 --height 30 --quiet")
-                .code,
-            0);
+  ASSERT_TRUE(render_reference(ref.path(), 8, 40, 30));
   ASSERT_EQ(
       run_cli("render --out " + img.path() + " --passes 2 --spp 4 --width 40 --height 30 --quiet")
           .code,

@@ -103,6 +103,13 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
   }
 }
 
+void ErrorLog::require_size(int width, int height) const {
+  if (width != ref_.hdr.width || height != ref_.hdr.height)
+    throw Error(ref_.path, "reference size " + std::to_string(ref_.hdr.width) + "x" +
+                               std::to_string(ref_.hdr.height) + " differs from the image's " +
+                               std::to_string(width) + "x" + std::to_string(height));
+}
+
 std::string ErrorLog::json_fields(const ErrorRow& r) {
   char buf[256];
   std::snprintf(buf, sizeof buf, "\"%s_relmse\":%.8g,\"%s_ssim\":%.8f,\"%s_edge_relmse\":%.8g",

@@ -36,6 +36,9 @@ class ErrorLog {
                        filter::Mode mode, size_t mem_bytes, const std::string& out_dir,
                        double render_s);
   static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log
+  // Refuses (an Error naming the reference) images of another size than the reference's: called
+  // before any pass is rendered or filtered, not at the first row.
+  void require_size(int width, int height) const;
 
  private:
   Reference ref_;
