@@ -307,8 +307,11 @@ int main(int argc, char** argv) {
   ss::stream::EvalOptions eval_opts;
   auto* eval = app.add_subcommand("eval", "error of an image against a reference, also on edges");
   eval->add_option("image", eval_opts.image, "EXR to measure")->required();
-  eval->add_option("--ref", eval_opts.ref,
-                   "reference EXR (its depth/normal AOVs give the edge mask)")
+  eval->add_option(
+          "--ref", eval_opts.ref,
+          "reference: an EXR, or a folder or passes.json of >= 2 unshifted passes (their halves "
+          "estimate its noise and, with --ldr, its tone-mapped bias); its depth/normal AOVs "
+          "give the edge mask")
       ->required();
   eval->add_flag("--ldr", eval_opts.ldr, "tone-map both (exposure, clamp) before relMSE and SMAPE");
   eval->add_option("--exposure", eval_opts.exposure, "exposure of the tone mapping")
