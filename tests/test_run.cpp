@@ -560,6 +560,9 @@ TEST(Eval, ReferenceBiasInLdrFromItsHalves) {
   EXPECT_FALSE(notable_ref_bias(c));
   EXPECT_NE(format_eval(e, false).find("reference not converged in LDR"), std::string::npos);
   EXPECT_NE(format_eval(e, false).find("pixel (40, 24)"), std::string::npos);
+  // the reference measured against itself: no error to compare the bias with
+  EXPECT_NE(format_eval(evaluate(ff.hdr, ff, true, 1.0f), false).find("(the error measured is 0)"),
+            std::string::npos);
   EXPECT_EQ(format_eval(c, false).find("not converged"), std::string::npos);
   EXPECT_NE(format_eval(c, true).find("\"ref_bias_relmse\":0"), std::string::npos);
   EXPECT_EQ(format_eval(c, true).find("ref_bias_at"), std::string::npos);  // nowhere to name

@@ -265,13 +265,17 @@ bool notable_ref_bias(const EvalResult& r) {
 }
 
 std::string ref_bias_warning(const EvalResult& r, const std::string& ref_path) {
+  char share[64] = "the error measured is 0";
+  if (r.rel_mse > 0)
+    std::snprintf(share, sizeof share, "%.0f%% of the error measured",
+                  100.0 * r.ref_bias_relmse / r.rel_mse);
   char buf[512];
   std::snprintf(buf, sizeof buf,
                 "warning: %sreference not converged in LDR: its tone-mapped bias is relMSE >= "
-                "~%.3g (%.0f%% of the error measured), the most around pixel (%d, %d); a "
-                "reference with more samples there measures the error better",
-                ref_path.empty() ? "" : (ref_path + ": ").c_str(), r.ref_bias_relmse,
-                100.0 * r.ref_bias_relmse / r.rel_mse, r.ref_bias_x, r.ref_bias_y);
+                "~%.3g (%s), the most around pixel (%d, %d); a reference with more samples there "
+                "measures the error better",
+                ref_path.empty() ? "" : (ref_path + ": ").c_str(), r.ref_bias_relmse, share,
+                r.ref_bias_x, r.ref_bias_y);
   return buf;
 }
 
