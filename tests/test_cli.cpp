@@ -65,11 +65,13 @@ TEST(CliRender, BadArgumentsGiveOneLineErrorsAndNonZeroExit) {
       {"render --out " + dir.path() + " --pass-range 5:2", "--pass-range"},
       {"render --out " + dir.path() + " --pass-range x", "--pass-range"},
       {"render --out " + dir.path() + " --shift sideways", "--shift"},
+      {"render --out " + dir.path() + " --seed -1", "--seed: must be >= 0"},  // not 2^64 - 1
+      {"render --out " + dir.path() + " --spp many", "shiftstack: error: Could not convert"},
       {"render --out /proc/shiftstack_cannot_write_here", "/proc/shiftstack_cannot_write_here"},
   };
   for (const auto& c : cases) {
     auto r = run_cli(c.args);
-    EXPECT_NE(r.code, 0) << c.args;
+    EXPECT_NE(r.code, 0) << c.args;  // (2 where the command line does not parse, else 1)
     EXPECT_NE(r.output.find(c.must_contain), std::string::npos) << c.args << "\n" << r.output;
     EXPECT_EQ(testutil::count_lines(r.output), 1) << c.args << "\n" << r.output;
   }

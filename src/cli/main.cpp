@@ -60,7 +60,11 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
                   "camera shift of each pass: strata (one cell of the pixel per pair of "
                   "passes)|hammersley-centred|hammersley|sobol (per pixel)|none")
       ->capture_default_str();
-  app->add_option("--seed", o.settings.seed, "random seed")->capture_default_str();
+  app->add_option("--seed", o.settings.seed, "random seed, an integer in 0 .. 2^64 - 1")
+      ->check(CLI::Validator(  // "-1" would wrap to 2^64 - 1
+          [](std::string& v) { return v.rfind('-', 0) == 0 ? std::string("must be >= 0") : ""; },
+          ""))
+      ->capture_default_str();
   app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
   app->add_option("--threads", o.threads, "worker threads, 0 = all cores")->capture_default_str();
   app->add_option("--max-depth", o.settings.max_depth, "path vertices after the camera")
@@ -323,7 +327,10 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;  // --help and --version exit 0, usage errors 2
+    if (e.get_exit_code() == 0) return app.exit(e);  // --help and --version: printed, exit 0
+    // a usage error: one line, as every other error, and exit 2
+    std::fprintf(stderr, "shiftstack: error: %s (--help lists the options)\n", e.what());
+    return 2;
   }
 
   try {
