@@ -2,6 +2,7 @@
 // SIGTERM, settings mismatch, concurrent preview readers, passes arriving out of order.
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -14,6 +15,7 @@
 #include <utility>
 #include <vector>
 
+#include "stream/atomic_file.h"
 #include "stream/error_log.h"
 #include "stream/eval.h"
 #include "stream/pass_io.h"
@@ -378,7 +380,7 @@ TEST(Watch, ASweepOverFewerPassesIsAbandonedOnceAllAreIn) {
   auto sweeping = [&] {
     std::error_code ec;
     for (auto& e : fs::directory_iterator(out.path(), ec))
-      if (e.path().filename().string()[0] == '.') return true;
+      if (e.path().filename().string().find(".tmp") != std::string::npos) return true;
     return false;
   };
   const auto t0 = std::chrono::steady_clock::now();
@@ -456,6 +458,39 @@ TEST(Run, ARefOfAnotherSizeIsRefusedBeforeRendering) {
   EXPECT_NE(r.output.find("reference size 16x12 differs from the image's 32x24"), std::string::npos)
       << r.output;
   EXPECT_FALSE(fs::exists(dir.path() + "/f/preview.exr"));
+}
+
+// One process at a time in an output folder: a second `run` or `filter` on a folder that another
+// holds is refused at once, naming its pid, and touches nothing; once the holder is gone the same
+// command runs (and a holder killed with -9 leaves no lock behind: the resume tests).
+TEST(Run, ASecondProcessOnTheSameFolderIsRefused) {
+  testutil::TempDir dir;
+  const std::string out = dir.path() + "/o";
+  fs::create_directories(out);
+  {
+    const FolderLock held(out);  // as a running shiftstack holds it
+    const std::string pid = "(pid " + std::to_string(::getpid()) + ")";
+    auto r = run_cli("run --out " + out + kSmall);
+    EXPECT_EQ(r.code, 1);
+    EXPECT_NE(r.output.find(out + ": in use by another shiftstack process " + pid),
+              std::string::npos)
+        << r.output;
+    EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+    EXPECT_FALSE(fs::exists(out + "/passes/pass_0000.exr"));
+    EXPECT_FALSE(fs::exists(out + "/run.json"));
+    ASSERT_EQ(run_cli("render --out " + dir.path() +
+                      "/p --passes 2 --spp 1 --width 16 --height 8 "
+                      "--quiet")
+                  .code,
+              0);
+    r = run_cli("filter " + dir.path() + "/p --out " + out + " --quiet");
+    EXPECT_EQ(r.code, 1);
+    EXPECT_NE(r.output.find("in use by another shiftstack process " + pid), std::string::npos)
+        << r.output;
+    EXPECT_FALSE(fs::exists(out + "/preview.exr"));
+  }
+  const auto r = run_cli("run --out " + out + kSmall);
+  EXPECT_EQ(r.code, 0) << r.output;
 }
 
 TEST(Run, AtItsModesDefaultRadiusComparesEachModeAtItsOwn) {

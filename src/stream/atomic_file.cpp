@@ -1,6 +1,7 @@
 #include "stream/atomic_file.h"
 
 #include <fcntl.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -11,6 +12,7 @@
 #include <filesystem>
 
 #include "core/error.h"
+#include "core/progress.h"
 
 namespace shiftstack::stream {
 
@@ -92,6 +94,35 @@ void ensure_writable_dir(const std::string& dir) {
   if (!fs::is_directory(dir)) throw Error(dir, "not a folder");
   if (::access(dir.c_str(), W_OK | X_OK) != 0)
     throw Error(dir, "output folder is not writable: " + errno_text(errno));
+}
+
+FolderLock::FolderLock(const std::string& dir) {
+  const std::string path = (fs::path(dir) / ".shiftstack.lock").string();
+  fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (fd_ < 0) throw Error(path, "cannot open the folder's lock: " + errno_text(errno));
+  if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+    const int err = errno;
+    char pid[32] = {};
+    const ssize_t n = ::pread(fd_, pid, sizeof pid - 1, 0);
+    ::close(fd_);
+    fd_ = -1;
+    if (err != EWOULDBLOCK) {  // a file system without flock (some network ones): go on unlocked
+      log_line("warning: " + dir + ": cannot lock the folder (" + errno_text(err) +
+               "): a second process on it would not be refused");
+      return;
+    }
+    std::string holder = n > 0 ? std::string(pid, size_t(n)) : std::string("unknown");
+    while (!holder.empty() && (holder.back() == '\n' || holder.back() == ' ')) holder.pop_back();
+    throw Error(dir, "in use by another shiftstack process (pid " + holder +
+                         "); wait for it to end, or use another --out");
+  }
+  // The pid is for a second process's message only: the lock holds without it ("unknown").
+  const std::string me = std::to_string(::getpid()) + "\n";
+  if (::ftruncate(fd_, 0) == 0) (void)!::pwrite(fd_, me.data(), me.size(), 0);
+}
+
+FolderLock::~FolderLock() {
+  if (fd_ >= 0) ::close(fd_);  // releases the flock
 }
 
 }  // namespace shiftstack::stream

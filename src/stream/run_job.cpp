@@ -187,6 +187,7 @@ void run_all(const RunJobOptions& o) {
   if (o.filter.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
   auto scene = prepare_scene(ro);
   ensure_writable_dir(o.out_dir);
+  const FolderLock lock(o.out_dir);
   ensure_writable_dir(ro.out_dir);
   std::optional<tbb::global_control> limit;
   if (ro.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, ro.threads);
@@ -560,6 +561,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
   std::error_code ec;
   if (!fs::is_directory(o.input, ec)) throw Error(o.input, "--watch needs a folder of pass files");
   ensure_writable_dir(o.out_dir);
+  const FolderLock lock(o.out_dir);
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
   PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,

@@ -35,6 +35,23 @@ class AtomicFile {
 void write_file_atomic(const std::string& path, const std::string& data);
 // Creates the folder (and parents) if needed and checks that it is writable; throws Error.
 void ensure_writable_dir(const std::string& dir);
+// One process at a time in an output folder: `run`, `filter` and `filter --watch` hold an
+// exclusive flock on DIR/.shiftstack.lock (the holder's pid written in it) while they write there,
+// so that a second one started on the same folder (a batch job relaunched while the first still
+// runs) is refused, naming the pid, instead of rendering and writing the same files beside it.
+// The kernel drops the lock when the process ends, however it ends (kill -9 too), so a rerun
+// resumes; the file stays. Where the file system has no flock, a warning, and no lock.
+class FolderLock {
+ public:
+  explicit FolderLock(const std::string& dir);  // throws Error if another process holds it
+  ~FolderLock();
+  FolderLock(const FolderLock&) = delete;
+  FolderLock& operator=(const FolderLock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
+
 // strerror(errno) as std::string.
 std::string errno_text(int err);
 
