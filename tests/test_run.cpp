@@ -458,6 +458,8 @@ TEST(Run, ARefOfAnotherSizeIsRefusedBeforeRendering) {
   EXPECT_NE(r.output.find("reference size 16x12 differs from the image's 32x24"), std::string::npos)
       << r.output;
   EXPECT_FALSE(fs::exists(dir.path() + "/f/preview.exr"));
+  EXPECT_FALSE(fs::exists(dir.path() + "/f/errors.csv"));  // not begun either
+  EXPECT_FALSE(fs::exists(dir.path() + "/run/errors.csv"));
 }
 
 // One process at a time in an output folder: a second `run` or `filter` on a folder that another

@@ -18,8 +18,13 @@ constexpr const char* kColumns =
     "edge_psnr,edge_ssim,ref_noise_relmse";
 }
 
-ErrorLog::ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure)
+ErrorLog::ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure,
+                   int width, int height)
     : ref_(load_reference(ref_path, exposure)), exposure_(exposure), csv_path_(csv_path) {
+  if (width > 0 && (width != ref_.hdr.width || height != ref_.hdr.height))
+    throw Error(ref_.path, "reference size " + std::to_string(ref_.hdr.width) + "x" +
+                               std::to_string(ref_.hdr.height) + " differs from the image's " +
+                               std::to_string(width) + "x" + std::to_string(height));
   std::error_code ec;
   const bool fresh = !fs::exists(csv_path, ec) || fs::file_size(csv_path, ec) == 0;
   if (!fresh) {  // a resumed run: its rows keep the columns the file has (older ones lack the bias)
@@ -101,13 +106,6 @@ void ErrorLog::add_final_modes(const std::vector<PassInput>& passes,
     add(v.name, (fs::path(dir) / "preview.exr").string(), int(passes.size()), render_s, s,
         render_s + s);
   }
-}
-
-void ErrorLog::require_size(int width, int height) const {
-  if (width != ref_.hdr.width || height != ref_.hdr.height)
-    throw Error(ref_.path, "reference size " + std::to_string(ref_.hdr.width) + "x" +
-                               std::to_string(ref_.hdr.height) + " differs from the image's " +
-                               std::to_string(width) + "x" + std::to_string(height));
 }
 
 std::string ErrorLog::json_fields(const ErrorRow& r) {

@@ -1179,9 +1179,8 @@ void run_filter(const FilterJobOptions& o) {
   std::unique_ptr<ErrorLog> elog;
   if (!o.ref_path.empty())
     elog = std::make_unique<ErrorLog>(o.ref_path, (fs::path(o.out_dir) / "errors.csv").string(),
-                                      o.params.exposure);
-  if (elog)
-    elog->require_size(passes[0].header.data_window.width(), passes[0].header.data_window.height());
+                                      o.params.exposure, passes[0].header.data_window.width(),
+                                      passes[0].header.data_window.height());
   double filter_s = 0;
   auto log_errors = [&](int k, const char* method) {
     if (!elog) return;

@@ -247,9 +247,9 @@ void run_all(const RunJobOptions& o) {
 
   std::unique_ptr<ErrorLog> elog;
   if (!o.filter.ref_path.empty())
-    elog = std::make_unique<ErrorLog>(
-        o.filter.ref_path, (fs::path(o.out_dir) / "errors.csv").string(), o.filter.params.exposure);
-  if (elog) elog->require_size(W, H);
+    elog =
+        std::make_unique<ErrorLog>(o.filter.ref_path, (fs::path(o.out_dir) / "errors.csv").string(),
+                                   o.filter.params.exposure, W, H);
   double filter_total = 0;  // touched by the serial filter node only
   // With --ref the outputs of every sweep are evaluated after the run, not between sweeps, so the
   // times logged are those of a run without --ref: each sweep's average.exr and preview.exr are

@@ -22,7 +22,11 @@ struct ErrorRow {
 class ErrorLog {
  public:
   // Loads the reference once; rows go to csv_path (created with a header if new).
-  ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure);
+  // `width` x `height` (if > 0): the images' size, refused (an Error naming the reference) where
+  // the reference's differs, before csv_path is touched, so that `run` and `filter` stop before
+  // any pass is rendered or filtered.
+  ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure, int width = 0,
+           int height = 0);
   // Evaluates an image file (LDR comparison, as the previews are LDR) and appends a row; the
   // first row where the reference's own LDR bias is notable (notable_ref_bias) logs a warning.
   ErrorRow add(const std::string& method, const std::string& image, int passes, double render_s,
@@ -36,9 +40,6 @@ class ErrorLog {
                        filter::Mode mode, size_t mem_bytes, const std::string& out_dir,
                        double render_s);
   static std::string json_fields(const ErrorRow& r);  // "k":v,... for the JSONL log
-  // Refuses (an Error naming the reference) images of another size than the reference's: called
-  // before any pass is rendered or filtered, not at the first row.
-  void require_size(int width, int height) const;
 
  private:
   Reference ref_;
