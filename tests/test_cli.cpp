@@ -67,6 +67,8 @@ TEST(CliRender, BadArgumentsGiveOneLineErrorsAndNonZeroExit) {
       {"render --out " + dir.path() + " --shift sideways", "--shift"},
       {"render --out " + dir.path() + " --seed -1", "--seed: must be >= 0"},  // not 2^64 - 1
       {"render --out " + dir.path() + " --spp many", "shiftstack: error: Could not convert"},
+      {"rendr --out " + dir.path(),
+       "shiftstack: error: rendr: unknown command (the commands: render, filter, run, eval)"},
       {"render --out /proc/shiftstack_cannot_write_here", "/proc/shiftstack_cannot_write_here"},
   };
   for (const auto& c : cases) {

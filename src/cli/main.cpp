@@ -324,6 +324,19 @@ int main(int argc, char** argv) {
   eval->add_option("--edges", eval_opts.edges,
                    "EXR whose depth/normal AOVs give the edge mask (default: the reference)");
 
+  if (argc > 1 && argv[1][0] != '-') {  // a first word that names no command: say so
+    std::string names;
+    bool known = false;
+    for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; })) {
+      known = known || sub->get_name() == argv[1];
+      names += (names.empty() ? "" : ", ") + sub->get_name();
+    }
+    if (!known) {
+      std::fprintf(stderr, "shiftstack: error: %s: unknown command (the commands: %s)\n", argv[1],
+                   names.c_str());
+      return 2;
+    }
+  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
