@@ -2,6 +2,7 @@
 // SIGTERM, settings mismatch, concurrent preview readers, passes arriving out of order.
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -129,10 +130,11 @@ TEST(Run, ResumesAfterKillAtRandomMomentsBitIdentical) {
     auto r = run_cli("run --out " + dir.path() + settings);
     ASSERT_EQ(r.code, 0) << r.output;
     expect_same_outputs(ref, dir.path());
-    // No temp files left behind under final names; stray temps are hidden dot files only.
+    // No temp files left behind: the killed runs' were removed by the last one.
     for (auto& e : fs::directory_iterator(dir.path() + "/passes"))
-      EXPECT_TRUE(e.path().filename().string().rfind("pass_", 0) == 0 ||
-                  e.path().filename().string()[0] == '.');
+      EXPECT_EQ(e.path().filename().string().rfind("pass_", 0), 0u) << e.path();
+    for (auto& e : fs::directory_iterator(dir.path()))
+      EXPECT_EQ(e.path().filename().string().find(".tmp-"), std::string::npos) << e.path();
   }
 }
 
@@ -493,6 +495,40 @@ TEST(Run, ASecondProcessOnTheSameFolderIsRefused) {
   }
   const auto r = run_cli("run --out " + out + kSmall);
   EXPECT_EQ(r.code, 0) << r.output;
+}
+
+// The temp files of a killed process (kill -9 leaves its writers no time to remove them) are
+// removed by the next process in the folder: a long run killed again and again does not fill the
+// disk. Those of a live process, or of another machine sharing the folder, stay.
+TEST(Run, TempFilesOfKilledProcessesAreRemoved) {
+  testutil::TempDir dir;
+  const std::string out = dir.path() + "/o";
+  fs::create_directories(out + "/passes");
+  const AtomicFile probe(out + "/x.exr");  // a temp name of this (live) process
+  const std::string live = probe.temp_path(), me = "-" + std::to_string(::getpid()) + "-";
+  const pid_t child = ::fork();  // a pid that is gone
+  if (child == 0) ::_exit(0);
+  ASSERT_GT(child, 0);
+  ::waitpid(child, nullptr, 0);
+  const size_t at = live.rfind(me);
+  ASSERT_NE(at, std::string::npos) << live;
+  const std::string host_and = live.substr(live.rfind(".tmp-"), at - live.rfind(".tmp-"));
+  const std::string dead = out + "/.preview.exr" + host_and + "-" + std::to_string(child) + "-0",
+                    dead_pass = out + "/passes/.pass_0001.exr" + host_and + "-" +
+                                std::to_string(child) + "-3",
+                    other_host = out + "/.average.exr.tmp-zzzzzzzz-" + std::to_string(child) + "-0";
+  for (const std::string& f : {live, dead, dead_pass, other_host})
+    std::ofstream(f) << std::string(1000, 'x');
+  const auto r = run_cli("run --out " + out + kSmall);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("run: removed 1 temp file (0.0 MB) that killed processes left in " + out),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("left in " + out + "/passes"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dead));
+  EXPECT_FALSE(fs::exists(dead_pass));
+  EXPECT_TRUE(fs::exists(live));
+  EXPECT_TRUE(fs::exists(other_host));
 }
 
 TEST(Run, AtItsModesDefaultRadiusComparesEachModeAtItsOwn) {

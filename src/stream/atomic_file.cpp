@@ -1,6 +1,7 @@
 #include "stream/atomic_file.h"
 
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -12,6 +13,7 @@
 #include <filesystem>
 
 #include "core/error.h"
+#include "core/pass_meta.h"
 #include "core/progress.h"
 
 namespace shiftstack::stream {
@@ -23,11 +25,27 @@ std::string errno_text(int err) {
 }
 
 namespace {
+// This machine, as a temp file name holds it: 8 hex digits of its host name's hash (a name may
+// hold dots and dashes; the hash holds neither).
+const std::string& host_tag() {
+  static const std::string tag = [] {
+    char host[256] = {};
+    if (::gethostname(host, sizeof host - 1) != 0) host[0] = 0;
+    char hex[16];
+    std::snprintf(hex, sizeof hex, "%08x",
+                  unsigned(fnv1a64(host, std::strlen(host)) & 0xffffffffu));
+    return std::string(hex);
+  }();
+  return tag;
+}
+
+// ".NAME.tmp-HOST-PID-N": the writer's machine and process, so that a later process can tell the
+// temp file of one that was killed (remove_stale_temps).
 std::string temp_name_for(const std::string& final_path) {
   static std::atomic<unsigned> counter{0};
   fs::path p(final_path);
-  const std::string name = "." + p.filename().string() + ".tmp" + std::to_string(getpid()) + "_" +
-                           std::to_string(counter.fetch_add(1));
+  const std::string name = "." + p.filename().string() + ".tmp-" + host_tag() + "-" +
+                           std::to_string(getpid()) + "-" + std::to_string(counter.fetch_add(1));
   return (p.parent_path() / name).string();
 }
 
@@ -123,6 +141,45 @@ FolderLock::FolderLock(const std::string& dir) {
 
 FolderLock::~FolderLock() {
   if (fd_ >= 0) ::close(fd_);  // releases the flock
+}
+
+StaleTemps remove_stale_temps(const std::string& dir, const char* who) {
+  StaleTemps removed;
+  std::error_code ec;
+  const std::string mine = ".tmp-" + host_tag() + "-";
+  for (const auto& e : fs::directory_iterator(dir, ec)) {
+    const std::string name = e.path().filename().string();
+    const size_t at = name.rfind(mine);
+    if (name.empty() || name[0] != '.' || at == std::string::npos) continue;
+    // the pid between the host and the counter
+    const size_t p0 = at + mine.size(), p1 = name.find('-', p0);
+    if (p1 == std::string::npos || p1 == p0) continue;
+    long pid = 0;
+    for (size_t i = p0; i < p1; ++i) {
+      if (name[i] < '0' || name[i] > '9') {
+        pid = -1;
+        break;
+      }
+      pid = pid * 10 + (name[i] - '0');
+      if (pid > 1L << 30) break;
+    }
+    if (pid <= 0 || pid == long(::getpid())) continue;
+    if (::kill(pid_t(pid), 0) == 0 || errno != ESRCH) continue;  // alive (or not ours to ask)
+    std::error_code size_ec;
+    const auto bytes = fs::file_size(e.path(), size_ec);
+    if (::unlink(e.path().c_str()) == 0) {
+      ++removed.files;
+      removed.bytes += size_ec ? 0 : double(bytes);
+    }
+  }
+  if (who && removed.files) {
+    char mb[32];
+    std::snprintf(mb, sizeof mb, "%.1f", removed.bytes / (1024.0 * 1024.0));
+    log_line(std::string(who) + ": removed " + std::to_string(removed.files) + " temp file" +
+             (removed.files == 1 ? "" : "s") + " (" + mb + " MB) that killed processes left in " +
+             dir);
+  }
+  return removed;
 }
 
 }  // namespace shiftstack::stream

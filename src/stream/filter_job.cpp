@@ -1146,6 +1146,7 @@ void run_filter(const FilterJobOptions& o) {
   }
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
+  remove_stale_temps(o.out_dir, "filter");
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
 

@@ -60,6 +60,7 @@ void run_render(const RenderJobOptions& opts) {
   RenderJobOptions o = opts;
   auto scene = prepare_scene(o);
   ensure_writable_dir(o.out_dir);
+  remove_stale_temps(o.out_dir, "render");
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
   render::Renderer renderer(scene, o.settings);

@@ -189,6 +189,8 @@ void run_all(const RunJobOptions& o) {
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
   ensure_writable_dir(ro.out_dir);
+  remove_stale_temps(o.out_dir, "run");
+  remove_stale_temps(ro.out_dir, "run");
   std::optional<tbb::global_control> limit;
   if (ro.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, ro.threads);
 
@@ -562,6 +564,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
   if (!fs::is_directory(o.input, ec)) throw Error(o.input, "--watch needs a folder of pass files");
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
+  remove_stale_temps(o.out_dir, "watch");
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
   PreviewBuilder builder(o.out_dir, o.params, o.mode, size_t(o.mem_mb) * 1024 * 1024,

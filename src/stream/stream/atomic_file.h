@@ -52,6 +52,18 @@ class FolderLock {
   int fd_ = -1;
 };
 
+// Temp files that a process of this machine, now gone (killed: its AtomicFile could not remove
+// them), left in `dir`: removed, so that a long run killed again and again does not fill the
+// disk with them (a pass at 16384^2 is gigabytes). A temp file names its writer's host and pid;
+// one of a live process, of another machine sharing the folder, or of an older version's naming
+// is left alone.
+struct StaleTemps {
+  int files = 0;
+  double bytes = 0;
+};
+// With `who`, a log line "WHO: removed N temp files (X MB) ..." where any were.
+StaleTemps remove_stale_temps(const std::string& dir, const char* who = nullptr);
+
 // strerror(errno) as std::string.
 std::string errno_text(int err);
 
