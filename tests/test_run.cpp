@@ -516,8 +516,10 @@ TEST(Run, TempFilesOfKilledProcessesAreRemoved) {
   const std::string dead = out + "/.preview.exr" + host_and + "-" + std::to_string(child) + "-0",
                     dead_pass = out + "/passes/.pass_0001.exr" + host_and + "-" +
                                 std::to_string(child) + "-3",
-                    other_host = out + "/.average.exr.tmp-zzzzzzzz-" + std::to_string(child) + "-0";
-  for (const std::string& f : {live, dead, dead_pass, other_host})
+                    other_host = out + "/.average.exr.tmp-zzzzzzzz-" + std::to_string(child) + "-0",
+                    not_a_pid = out + "/.a.exr" + host_and + "-99999999999999999999-0",
+                    not_digits = out + "/.b.exr" + host_and + "-12ab-0";
+  for (const std::string& f : {live, dead, dead_pass, other_host, not_a_pid, not_digits})
     std::ofstream(f) << std::string(1000, 'x');
   const auto r = run_cli("run --out " + out + kSmall);
   ASSERT_EQ(r.code, 0) << r.output;
@@ -529,6 +531,8 @@ TEST(Run, TempFilesOfKilledProcessesAreRemoved) {
   EXPECT_FALSE(fs::exists(dead_pass));
   EXPECT_TRUE(fs::exists(live));
   EXPECT_TRUE(fs::exists(other_host));
+  EXPECT_TRUE(fs::exists(not_a_pid));
+  EXPECT_TRUE(fs::exists(not_digits));
 }
 
 TEST(Run, AtItsModesDefaultRadiusComparesEachModeAtItsOwn) {

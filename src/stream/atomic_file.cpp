@@ -154,15 +154,9 @@ StaleTemps remove_stale_temps(const std::string& dir, const char* who) {
     // the pid between the host and the counter
     const size_t p0 = at + mine.size(), p1 = name.find('-', p0);
     if (p1 == std::string::npos || p1 == p0) continue;
-    long pid = 0;
-    for (size_t i = p0; i < p1; ++i) {
-      if (name[i] < '0' || name[i] > '9') {
-        pid = -1;
-        break;
-      }
-      pid = pid * 10 + (name[i] - '0');
-      if (pid > 1L << 30) break;
-    }
+    long pid = 0;  // -1: not a pid (not digits, or more than a pid_t holds)
+    for (size_t i = p0; i < p1 && pid >= 0; ++i)
+      pid = name[i] < '0' || name[i] > '9' || pid > (1L << 30) ? -1 : pid * 10 + (name[i] - '0');
     if (pid <= 0 || pid == long(::getpid())) continue;
     if (::kill(pid_t(pid), 0) == 0 || errno != ESRCH) continue;  // alive (or not ours to ask)
     std::error_code size_ec;
