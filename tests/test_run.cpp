@@ -438,8 +438,9 @@ TEST(Run, WithARefLogsErrorAgainstTimeForEveryPassAndMode) {
 }
 
 // A reference of another size is refused before anything is rendered or filtered (it had been
-// found at the first evaluation, after the whole render).
-TEST(Run, ARefOfAnotherSizeIsRefusedBeforeRendering) {
+// found at the first evaluation, after the whole render); a --log that cannot be opened before
+// run.json or the passes' folder is written.
+TEST(Run, ABadRefOrLogIsRefusedBeforeAnythingIsWritten) {
   testutil::TempDir ref, dir;
   ASSERT_TRUE(render_reference(ref.path(), 2, 16, 12));
   auto r = run_cli("run --out " + dir.path() + "/run --passes 2 --spp 1 --width 32 --height 24 " +
@@ -462,6 +463,13 @@ TEST(Run, ARefOfAnotherSizeIsRefusedBeforeRendering) {
   EXPECT_FALSE(fs::exists(dir.path() + "/f/preview.exr"));
   EXPECT_FALSE(fs::exists(dir.path() + "/f/errors.csv"));  // not begun either
   EXPECT_FALSE(fs::exists(dir.path() + "/run/errors.csv"));
+  r = run_cli("run --out " + dir.path() + "/run2" + kSmall + " --log " + dir.path() +
+              "/no_such_folder/log.jsonl");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("log.jsonl: cannot open log file for appending"), std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(dir.path() + "/run2/run.json"));
+  EXPECT_FALSE(fs::exists(dir.path() + "/run2/passes"));
 }
 
 // One process at a time in an output folder: a second `run` or `filter` on a folder that another

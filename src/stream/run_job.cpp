@@ -188,6 +188,11 @@ void run_all(const RunJobOptions& o) {
   auto scene = prepare_scene(ro);
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
+  std::ofstream log;  // opened first: a bad --log path is refused before anything is written
+  if (!o.log_path.empty()) {
+    log.open(o.log_path, std::ios::app);
+    if (!log) throw Error(o.log_path, "cannot open log file for appending");
+  }
   ensure_writable_dir(ro.out_dir);
   remove_stale_temps(o.out_dir, "run");
   remove_stale_temps(ro.out_dir, "run");
@@ -288,12 +293,6 @@ void run_all(const RunJobOptions& o) {
     }
     return to.string();
   };
-
-  std::ofstream log;
-  if (!o.log_path.empty()) {
-    log.open(o.log_path, std::ios::app);
-    if (!log) throw Error(o.log_path, "cannot open log file for appending");
-  }
 
   // Which passes the previews already hold (resume): only a prefix of complete, matching passes.
   int resume = 0;
