@@ -13,6 +13,7 @@
 #include <tbb/global_control.h>
 
 #include "core/error.h"
+#include "exr_test_util.h"
 #include "filter/metrics.h"
 #include "stream/eval.h"
 #include "stream/pass_io.h"
@@ -466,7 +467,7 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
 TEST(FilterJob, NonFiniteSamplesAreMissingAndTheLogNamesTheirPasses) {
   testutil::TempDir dir;
   constexpr int W = 24, H = 16;
-  std::string json = "{\"passes\": [";
+  std::vector<std::string> files;
   for (int j = 0; j < 3; ++j) {
     std::vector<float> plane(size_t(W) * H);
     for (size_t i = 0; i < plane.size(); ++i) plane[i] = 0.3f + 0.01f * float((i * 7 + j) % 5);
@@ -475,15 +476,10 @@ TEST(FilterJob, NonFiniteSamplesAreMissingAndTheLogNamesTheirPasses) {
       plane[size_t(9) * W + 20] = std::numeric_limits<float>::infinity();
       plane[size_t(5) * W + 5] = -0.5f;
     }
-    const float* planes[3] = {plane.data(), plane.data(), plane.data()};
-    const std::string name = "p" + std::to_string(j) + ".exr";
-    ExrWriter w(dir / name, W, H, {"R", "G", "B"}, Compression::Zip, {});
-    w.write_rows(0, H, planes, size_t(W));
-    w.commit();
-    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": [" +
-            std::to_string(0.25 * (j - 1)) + ", 0]}";
+    files.push_back("p" + std::to_string(j) + ".exr");
+    testutil::write_grey_exr(dir / files.back(), W, H, plane);
   }
-  std::ofstream(dir / "passes.json") << json << "]}";
+  testutil::write_passes_json(dir / "passes.json", files, {-0.25, 0.0, 0.25});
   const auto r = run_cli("filter " + dir / "passes.json" + " --out " + dir / "out --mode full");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("6 NaN/Inf colour values treated as missing samples, 3 negative values "

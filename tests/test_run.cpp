@@ -16,6 +16,7 @@
 #include <utility>
 #include <vector>
 
+#include "exr_test_util.h"
 #include "stream/atomic_file.h"
 #include "stream/error_log.h"
 #include "stream/eval.h"
@@ -613,18 +614,13 @@ TEST(Eval, ReferenceBiasInLdrFromItsHalves) {
         if (fireflies && x >= 32 && y >= 16 && (x + y) % 2 == 0) v = half == 0 ? 40.0f : 0.3f;
         plane[size_t(y) * W + x] = v;
       }
-    const float* planes[3] = {plane.data(), plane.data(), plane.data()};
-    ExrWriter w(dir.path() + "/" + name, W, H, {"R", "G", "B"}, Compression::Zip, {});
-    w.write_rows(0, H, planes, size_t(W));
-    w.commit();
+    testutil::write_grey_exr(dir.path() + "/" + name, W, H, plane);
   };
   for (bool ff : {false, true}) {
     const std::string tag = ff ? "ff" : "calm";
     write(tag + "_0.exr", ff, 0);
     write(tag + "_1.exr", ff, 1);
-    std::ofstream(dir.path() + "/" + tag + ".json")
-        << "{\"passes\": [{\"file\": \"" << tag << "_0.exr\", \"shift\": [0, 0]}, {\"file\": \""
-        << tag << "_1.exr\", \"shift\": [0, 0]}]}";
+    testutil::write_passes_json(dir.path() + "/" + tag + ".json", {tag + "_0.exr", tag + "_1.exr"});
   }
   const Reference calm = load_reference(dir.path() + "/calm.json", 1.0f),
                   ff = load_reference(dir.path() + "/ff.json", 1.0f);
@@ -688,19 +684,14 @@ TEST(Eval, NonFiniteReferenceIsRefusedAndNonFiniteImageSamplesReported) {
   auto write = [&](const std::string& name, int bad_x, int bad_y, float bad) {
     std::vector<float> plane(size_t(W) * H, 0.4f);
     if (bad_x >= 0) plane[size_t(bad_y) * W + bad_x] = bad;
-    const float* planes[3] = {plane.data(), plane.data(), plane.data()};
-    ExrWriter w(dir.path() + "/" + name, W, H, {"R", "G", "B"}, Compression::Zip, {});
-    w.write_rows(0, H, planes, size_t(W));
-    w.commit();
+    testutil::write_grey_exr(dir.path() + "/" + name, W, H, plane);
   };
   write("good_0.exr", -1, 0, 0);
   write("good_1.exr", -1, 0, 0);
   write("nan.exr", 7, 3, std::numeric_limits<float>::quiet_NaN());
   write("inf.exr", 2, 5, std::numeric_limits<float>::infinity());
   auto json = [&](const std::string& name, const std::string& a, const std::string& b) {
-    std::ofstream(dir.path() + "/" + name)
-        << "{\"passes\": [{\"file\": \"" << a << "\", \"shift\": [0, 0]}, {\"file\": \"" << b
-        << "\", \"shift\": [0, 0]}]}";
+    testutil::write_passes_json(dir.path() + "/" + name, {a, b});
     return dir.path() + "/" + name;
   };
   const std::string good = json("good.json", "good_0.exr", "good_1.exr"),

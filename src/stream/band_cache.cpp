@@ -3,6 +3,7 @@
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <memory>
@@ -149,12 +150,22 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
       if (!p) continue;
       for (int y = c0; y < c1; ++y) count_bad_row(int(W), p + size_t(y - c0) * W, &bad, &neg);
     }
-    if (bad) nonfinite_ += bad;
-    if (neg) negative_ += neg;
     r.nonfinite += bad;
     r.negative += neg;
     r.hi = c1;
   }
+}
+
+long BandCache::nonfinite_samples() const {
+  long n = 0;
+  for (const Ring& r : rings_) n += r.nonfinite;
+  return n;
+}
+
+long BandCache::negative_samples() const {
+  long n = 0;
+  for (const Ring& r : rings_) n += r.negative;
+  return n;
 }
 
 long BandCache::nonfinite_samples(size_t j) const {

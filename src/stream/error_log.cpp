@@ -21,10 +21,7 @@ constexpr const char* kColumns =
 ErrorLog::ErrorLog(const std::string& ref_path, const std::string& csv_path, float exposure,
                    int width, int height)
     : ref_(load_reference(ref_path, exposure)), exposure_(exposure), csv_path_(csv_path) {
-  if (width > 0 && (width != ref_.hdr.width || height != ref_.hdr.height))
-    throw Error(ref_.path, "reference size " + std::to_string(ref_.hdr.width) + "x" +
-                               std::to_string(ref_.hdr.height) + " differs from the image's " +
-                               std::to_string(width) + "x" + std::to_string(height));
+  if (width > 0) require_size(ref_, width, height);
   std::error_code ec;
   const bool fresh = !fs::exists(csv_path, ec) || fs::file_size(csv_path, ec) == 0;
   if (!fresh) {  // a resumed run: its rows keep the columns the file has (older ones lack the bias)

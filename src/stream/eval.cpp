@@ -217,11 +217,15 @@ Reference load_reference(const std::string& path, float exposure) {
   return r;
 }
 
-EvalResult evaluate(const filter::RgbImage& x, const Reference& ref, bool ldr, float exposure) {
-  if (x.width != ref.hdr.width || x.height != ref.hdr.height)
+void require_size(const Reference& ref, int width, int height) {
+  if (width != ref.hdr.width || height != ref.hdr.height)
     throw Error(ref.path, "reference size " + std::to_string(ref.hdr.width) + "x" +
                               std::to_string(ref.hdr.height) + " differs from the image's " +
-                              std::to_string(x.width) + "x" + std::to_string(x.height));
+                              std::to_string(width) + "x" + std::to_string(height));
+}
+
+EvalResult evaluate(const filter::RgbImage& x, const Reference& ref, bool ldr, float exposure) {
+  require_size(ref, x.width, x.height);
   const filter::RgbImage xl = tonemapped(x, exposure), rl = tonemapped(ref.hdr, exposure);
   const filter::RgbImage& xa = ldr ? xl : x;
   const filter::RgbImage& ra = ldr ? rl : ref.hdr;

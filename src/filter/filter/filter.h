@@ -510,8 +510,7 @@ struct CoarseOut {
 // colour, a light that clips), the gate leaves the output as it is whatever C, so C is not formed
 // (0) and the TileWork says constant_colour (with p.shortcuts); else its coarse_pixels counts the
 // region's coarse pixels and those of the levels below where they took weights. Reads the passes
-// over `fine` grown
-// by p.coarse_margin(). Results do not depend on the tiling.
+// over `fine` grown by p.coarse_margin(). Results do not depend on the tiling.
 TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes, Features f,
                      const Region& image, const Region& fine, const CoarseOut& out);
 // Working memory of coarse_tile for a fine region of w x h pixels.

@@ -7,7 +7,6 @@
 // not of one per pass. Memory is allocated once and accounted exactly.
 #pragma once
 
-#include <atomic>
 #include <vector>
 
 #include "filter/filter.h"
@@ -36,10 +35,10 @@ class BandCache {
   std::vector<filter::PassView> views() const;
   size_t bytes() const { return bytes_; }
   // Colour samples decoded so far that are NaN or +-Inf (treated as missing by the filter) and
-  // that are negative (kept as they are); each chunk is counted once per sweep.
-  long nonfinite_samples() const { return nonfinite_; }
-  long negative_samples() const { return negative_; }
-  // The same for pass j alone (not to be read while a load runs).
+  // that are negative (kept as they are); each chunk is counted once per sweep. Over every pass,
+  // and for pass j alone; not to be read while a load runs.
+  long nonfinite_samples() const;
+  long negative_samples() const;
   long nonfinite_samples(size_t j) const;
   long negative_samples(size_t j) const;
 
@@ -52,7 +51,6 @@ class BandCache {
   int radius_, band_rows_;
   ChannelSet want_;
   size_t bytes_ = 0;
-  std::atomic<long> nonfinite_{0}, negative_{0};
 };
 
 }  // namespace shiftstack::stream

@@ -51,6 +51,8 @@ struct Reference {
   int ldr_bias_x = -1, ldr_bias_y = -1;
 };
 Reference load_reference(const std::string& path, float exposure);
+// Refuses (an Error naming the reference) an image of another size than the reference's.
+void require_size(const Reference& ref, int width, int height);
 EvalResult evaluate(const filter::RgbImage& image, const Reference& ref, bool ldr, float exposure);
 
 // Reads the colour of an EXR (any channel naming stream understands) into an RgbImage.
