@@ -179,6 +179,10 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
       lv_x(size_t(W) * H), fin(3 * size_t(W) * H);
   std::vector<unsigned char> feature_led(size_t(W) * H);  // as the sweep's tiles mark them
   const bool coarse_on = params.coarse > 0.0f;
+  // the sweep's allocator setting for its tiles' scratch (core/alloc.h), so both sides of the
+  // end-to-end ratio allocate alike
+  ss::keep_free_heap(ss::stream::tile_kernel_bytes(
+      params, ss::filter::Mode::Full, int(L->views.size()), int(L->want.list().size()), W, H));
   std::vector<float> coarse_planes(coarse_on ? 10 * size_t(ss::filter::coarse_image(image).area())
                                              : 0),
       composed(coarse_on ? 3 * size_t(W) * H : 0);

@@ -4,14 +4,17 @@
 # on builtin:cornell at 1 spp per pass. --mode full is one sweep over all N passes (the unit of
 # work); the progressive curve gives the time of each sweep k (one preview per pass), which should
 # grow linearly in k.
-# Usage: scripts/bench_scale.sh [build-dir] [MEM_MB] [SIZES] [NS] [RADII] [PROGRESSIVE_N]
-#   defaults: build 256 "1024 2048 4096 8192" "1 2 4 8 16 32 64" "0 1 2 3 4 6 8" 16
+# The resolution, passes and progressive curves run at radius R (environment; default 5, the
+# filter's default with the adaptive weights).
+# Usage: [R=5] scripts/bench_scale.sh [build-dir] [MEM_MB] [SIZES] [NS] [RADII] [PROGRESSIVE_N]
+#   defaults: build 256 "1024 2048 4096 8192" "1 2 4 8 16 32 64" "0 1 2 3 4 5 6 8" 16
 set -euo pipefail
 BUILD=${1:-build}
 MEM=${2:-256}
 SIZES=${3:-1024 2048 4096 8192}
 NS=${4:-1 2 4 8 16 32 64}
-RADII=${5:-0 1 2 3 4 6 8}
+RADII=${5:-0 1 2 3 4 5 6 8}
+R=${R:-5}
 PN=${6:-16}
 BIN=$BUILD/shiftstack
 . "$(dirname "$0")/sweep_log.sh"
@@ -37,7 +40,7 @@ filt() {
 }
 
 echo
-echo "Resolution (N = 4, r = 3, --mode full):"
+echo "Resolution (N = 4, r = $R, --mode full):"
 echo
 echo "| size | pass file MB | render s | filter s | Mpixel-passes/s | filter peak RSS MB | band rows |"
 echo "|---|---|---|---|---|---|---|"
@@ -47,31 +50,27 @@ for S in $SIZES; do
   render "$OUT/p" "$S" 4
   RS=$(echo "$(date +%s.%N) - $T0" | bc)
   MB=$(($(stat -c %s "$OUT/p/pass_0000.exr") / 1000000))
-  read -r FS KB ROWS <<< "$(filt "$OUT/p" 3 --mode full)"
+  read -r FS KB ROWS <<< "$(filt "$OUT/p" "$R" --mode full)"
   printf "| %d^2 | %d | %.1f | %s | %.2f | %d | %s |\n" "$S" "$MB" "$RS" "$FS" \
     "$(echo "$S * $S * 4 / 1000000 / $FS" | bc -l)" "$KB" "$ROWS"
 done
 rm -rf "$OUT/p"
 
-MAXN=8  # the radius curve uses 8
-for N in $NS; do [ "$N" -gt "$MAXN" ] && MAXN=$N; done
-[ "$PN" -gt "$MAXN" ] && MAXN=$PN
-echo "rendering $MAXN passes of 1024x1024 ..." >&2
-render "$OUT/all" 1024 "$MAXN"
-subset() {  # N: a folder with the first N passes (links)
-  rm -rf "$OUT/sub"
-  mkdir "$OUT/sub"
-  for ((i = 0; i < $1; i++)); do ln -s "$OUT/all/$(printf 'pass_%04d.exr' "$i")" "$OUT/sub/"; done
+# passes N: a render of N passes of 1024x1024 (not the first N of a larger render: strata passes
+# are cells of the pixel laid out for their N, so the first 16 of 64 are one pass in each of 16
+# cells of 32, which the filter treats as the first round of a larger run)
+passes() {
+  [ -d "$OUT/n$1" ] || { echo "rendering $1 passes of 1024x1024 ..." >&2; render "$OUT/n$1" 1024 "$1"; }
 }
 
 echo
-echo "Passes (1024^2, r = 3, --mode full):"
+echo "Passes (1024^2, r = $R, --mode full):"
 echo
 echo "| N | filter s | s per pass | Mpixel-passes/s | peak RSS MB | band rows |"
 echo "|---|---|---|---|---|---|"
 for N in $NS; do
-  subset "$N"
-  read -r FS KB ROWS <<< "$(filt "$OUT/sub" 3 --mode full)"
+  passes "$N"
+  read -r FS KB ROWS <<< "$(filt "$OUT/n$N" "$R" --mode full)"
   printf "| %d | %s | %.3f | %.2f | %d | %s |\n" "$N" "$FS" "$(echo "$FS / $N" | bc -l)" \
     "$(echo "1024 * 1024 * $N / 1000000 / $FS" | bc -l)" "$KB" "$ROWS"
 done
@@ -81,19 +80,19 @@ echo "Radius (1024^2, N = 8, --mode full):"
 echo
 echo "| r | window | filter s | Mtaps/s | peak RSS MB | band rows |"
 echo "|---|---|---|---|---|---|"
-subset 8
-for R in $RADII; do
-  read -r FS KB ROWS <<< "$(filt "$OUT/sub" "$R" --mode full)"
-  D=$((2 * R + 1))
-  printf "| %d | %dx%d | %s | %.1f | %d | %s |\n" "$R" "$D" "$D" "$FS" \
+passes 8
+for RR in $RADII; do
+  read -r FS KB ROWS <<< "$(filt "$OUT/n8" "$RR" --mode full)"
+  D=$((2 * RR + 1))
+  printf "| %d | %dx%d | %s | %.1f | %d | %s |\n" "$RR" "$D" "$D" "$FS" \
     "$(echo "1024 * 1024 * 8 * $D * $D / 1000000 / $FS" | bc -l)" "$KB" "$ROWS"
 done
 
 echo
-echo "Progressive (1024^2, N = $PN, r = 3): sweep k filters all k passes"
+echo "Progressive (1024^2, N = $PN, r = $R): sweep k filters all k passes"
 echo
-subset "$PN"
-read -r FS KB ROWS <<< "$(filt "$OUT/sub" 3)"
+passes "$PN"
+read -r FS KB ROWS <<< "$(filt "$OUT/n$PN" "$R")"
 echo "| sweep k | wall s | filtering s | decoding s (beside) | writing s (beside) |"
 echo "|---|---|---|---|---|"
 sweep_rows "$OUT/log.txt" | while read -r K S F D W; do echo "| $K | $S | $F | $D | $W |"; done

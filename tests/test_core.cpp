@@ -3,9 +3,16 @@
 #include <algorithm>
 #include <bit>
 #include <cmath>
+#include <cstdlib>
+#include <cstring>
 #include <set>
 #include <vector>
 
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
+
+#include "core/alloc.h"
 #include "core/channels.h"
 #include "core/pass_meta.h"
 #include "core/region.h"
@@ -278,3 +285,37 @@ TEST(ChannelSet, GroupsAndNames) {
   EXPECT_EQ(channel_name(Channel::NY), "N.Y");
   EXPECT_EQ(channel_name(Channel::AlbedoB), "albedo.B");
 }
+
+#if defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#define SHIFTSTACK_ASAN 1
+#endif
+#endif
+#if defined(__SANITIZE_ADDRESS__)
+#define SHIFTSTACK_ASAN 1
+#endif
+#if defined(__GLIBC__) && !defined(SHIFTSTACK_ASAN)  // ASan has its own allocator
+// The free heap top an arena keeps after a tile's blocks are freed: tune_allocator's 8 MiB at
+// least, and with keep_free_heap as much as asked (so the next tile does not fault it in again).
+// Blocks of 1 MiB (under the mmap threshold: from the heap), 12 MiB of them, freed in reverse.
+TEST(Allocator, KeepFreeHeapKeepsATilesScratchResident) {
+  auto freed_top = [] {
+    std::vector<void*> blocks;
+    blocks.reserve(12);  // allocated before the blocks, not between them
+    for (int i = 0; i < 12; ++i) {
+      blocks.push_back(std::malloc(size_t(1) << 20));
+      std::memset(blocks.back(), 1, size_t(1) << 20);
+    }
+    for (auto it = blocks.rbegin(); it != blocks.rend(); ++it) std::free(*it);
+    return mallinfo2().keepcost;  // the releasable top of the main arena
+  };
+  const size_t MiB = size_t(1) << 20;
+  shiftstack::tune_allocator();
+  EXPECT_LT(freed_top(), 8 * MiB);  // over 8 MiB free at the top: trimmed
+  shiftstack::keep_free_heap(16 * MiB);
+  EXPECT_GE(freed_top(), 12 * MiB);
+  shiftstack::keep_free_heap(0);  // back to the least
+  EXPECT_LT(freed_top(), 8 * MiB);
+  shiftstack::tune_allocator();
+}
+#endif

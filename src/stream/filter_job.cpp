@@ -17,6 +17,7 @@
 #include <optional>
 
 #include "block_pool.h"
+#include "core/alloc.h"
 #include "core/cancel.h"
 #include "core/error.h"
 #include "core/fp_mode.h"
@@ -509,6 +510,19 @@ Region band_tile(const Region& image, int y0, int y1, int t) {
           std::min(y1, y0 + (ty + 1) * kTileRows)};
 }
 
+// (With the coarse level, a tile of every other column and row also filters the coarse pixels of
+// itself and the tiles to its right and below it.)
+size_t tile_kernel_bytes(const filter::FilterParams& p, Mode m, int K, int channels, int width,
+                         int band_rows) {
+  const bool coarse = p.weights == filter::Weights::Adaptive &&
+                      (m == Mode::Progressive || m == Mode::Full) && p.coarse > 0.0f;
+  return filter::kernel_scratch_bytes(p, m, K, std::min(width, kTileCols),
+                                      std::min(band_rows, kTileRows)) +
+         (coarse ? filter::coarse_scratch_bytes(p, K, channels, std::min(width, 2 * kTileCols),
+                                                std::min(band_rows, 2 * kTileRows))
+                 : 0);
+}
+
 void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
   if (passes.empty()) throw Error("filter", "no passes");
   const PassHeader& first = passes[0].header;
@@ -641,16 +655,8 @@ size_t worker_threads() {
 }
 // The kernels' working memory for a sweep over K passes with bands of b rows: one tile's worth
 // per worker thread.
-// (With the coarse level, a tile of every other column and row also filters the coarse pixels of
-// itself and the tiles to its right and below it.)
 size_t kernels_bytes(const filter::FilterParams& p, Mode m, int K, int channels, int W, int b) {
-  const bool coarse = p.weights == filter::Weights::Adaptive &&
-                      (m == Mode::Progressive || m == Mode::Full) && p.coarse > 0.0f;
-  return worker_threads() *
-         (filter::kernel_scratch_bytes(p, m, K, std::min(W, kTileCols), std::min(b, kTileRows)) +
-          (coarse ? filter::coarse_scratch_bytes(p, K, channels, std::min(W, 2 * kTileCols),
-                                                 std::min(b, 2 * kTileRows))
-                  : 0));
+  return worker_threads() * tile_kernel_bytes(p, m, K, channels, W, b);
 }
 }  // namespace
 
@@ -803,6 +809,8 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
 
   const Plan plan_ = plan(passes);
   const int B = plan_.band_rows, lanes = plan_.lanes;
+  // one worker's tile scratch stays on the heap from tile to tile (core/alloc.h)
+  keep_free_heap(tile_kernel_bytes(params_, mode_, K, int(want.list().size()), W, B));
   SweepStats st;
   st.passes = K;
   st.band_rows = B;

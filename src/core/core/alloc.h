@@ -7,6 +7,17 @@
 // arena (docs/RESULTS.md, "Allocator settings"). No-op where the C library is not glibc.
 #pragma once
 
+#include <cstddef>
+
 namespace shiftstack {
 void tune_allocator();
-}
+
+// Lets each arena keep up to `bytes` of free heap top resident (never less than tune_allocator's
+// 8 MiB; blocks of 8 MiB or more still come from mmap and go back when freed). A sweep passes one
+// worker's planned kernel scratch: where a tile's scratch is more than the 8 MiB, the
+// heap top freed at the tile's end was returned to the kernel and the next tile faulted it in
+// again (16 passes of 1024^2: 131 k page faults against 9 k, 1.4x the sweep's time;
+// docs/RESULTS.md, "Allocator settings"). That memory is within the sweep's budget, which counts
+// the scratch of every worker. No-op where the C library is not glibc.
+void keep_free_heap(size_t bytes);
+}  // namespace shiftstack

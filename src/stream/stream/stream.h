@@ -96,6 +96,12 @@ ChannelSet common_channels(const std::vector<PassInput>& passes);
 inline constexpr int kTileRows = 32, kTileCols = 128;
 int band_tiles(const Region& image, int y0, int y1);
 Region band_tile(const Region& image, int y0, int y1, int t);
+// The kernels' working memory of one worker thread filtering a tile of that grid: K passes of
+// `channels` stored channels, `width` pixels wide, in bands of `band_rows` (with the coarse level
+// where the weights and mode have one). The sweep plans this per worker, and lets it stay on
+// the heap from tile to tile (core/alloc.h: keep_free_heap).
+size_t tile_kernel_bytes(const filter::FilterParams& p, filter::Mode m, int K, int channels,
+                         int width, int band_rows);
 
 // The previews' EXR compression unless told otherwise: rewritten after every pass, they are
 // written for speed; RLE encodes them 2.4-3.3x faster than ZIP for 4-6% more bytes with the
