@@ -462,6 +462,55 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
   }
 }
 
+// The whole default sweep (strata cells, the selection, the plane fit, the coarse levels, the
+// restore stage) is scale-free: colour times 1e20 or 1e-20 with the exposure divided by as much,
+// or depth times 1e6 or 1e-6 (the sky's 1e30 still finite), give the same preview to float
+// rounding. Past that the depth terms' float squares overflow or underflow (docs/RESULTS.md,
+// "Robustness": the range measured).
+TEST(FilterJob, ColourAndDepthScalesGiveTheSamePreview) {
+  const std::string in = small_passes();
+  testutil::TempDir base_out;
+  ASSERT_EQ(run_cli("filter " + in + " --out " + base_out.path() + " --quiet").code, 0);
+  const auto base = read_rgb(base_out / "preview.exr");
+  struct Scale {
+    float colour, depth;
+    const char* exposure;
+  };
+  for (const Scale sc : {Scale{1e20f, 1.0f, "1e-20"}, Scale{1e-20f, 1.0f, "1e20"},
+                         Scale{1.0f, 1e6f, "1"}, Scale{1.0f, 1e-6f, "1"}}) {
+    testutil::TempDir scaled, out;
+    for (const PassInput& p : collect_inputs(in)) {
+      const PassHeader& h = p.header;
+      ASSERT_TRUE(h.has_meta);
+      PlanarImage img(h.data_window, ChannelSet::all());
+      float* dst[kNumChannels];
+      for (int c = 0; c < kNumChannels; ++c) dst[c] = img.plane(channel_at(c));
+      PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, ChannelSet::all(), dst,
+                              size_t(h.data_window.width()));
+      for (int i = 0; i < img.width() * img.height(); ++i) {
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] *= sc.colour;
+        img.plane(Channel::Z)[i] *= sc.depth;
+      }
+      PassMeta meta = h.meta;
+      meta.constant = ChannelSet();  // every channel stored, scaled
+      PassWriter w(scaled / fs::path(h.path).filename().string(), meta, Compression::Zip);
+      w.write_rows(img);
+      w.commit();
+    }
+    auto r = run_cli("filter " + scaled.path() + " --out " + out.path() + " --quiet --exposure " +
+                     sc.exposure);
+    ASSERT_EQ(r.code, 0) << r.output;
+    const auto o = read_rgb(out / "preview.exr");
+    float most = 0.0f;
+    for (int ch = 0; ch < 3; ++ch) {
+      ASSERT_EQ(o.c[ch].size(), base.c[ch].size());
+      for (size_t i = 0; i < o.c[ch].size(); ++i)
+        most = std::max(most, std::abs(o.c[ch][i] - base.c[ch][i]));
+    }
+    EXPECT_LE(most, 1e-5f) << "colour x" << sc.colour << ", depth x" << sc.depth;
+  }
+}
+
 // NaN / Inf colour samples (from another renderer) are missing samples and negative ones are
 // kept; the log counts them and names the passes that hold them; the preview stays finite.
 TEST(FilterJob, NonFiniteSamplesAreMissingAndTheLogNamesTheirPasses) {

@@ -1114,11 +1114,12 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       where += std::string(named++ ? "; " : "") + passes[j].header.path + ": " + std::to_string(b) +
                " and " + std::to_string(n);
     }
-    if (more) where += "; and " + std::to_string(more) + " more passes";
+    if (more)
+      where += "; and " + std::to_string(more) + (more == 1 ? " more pass" : " more passes");
     log_line("filter: " + std::to_string(st.nonfinite_samples) +
              " NaN/Inf colour values treated as missing samples, " +
              std::to_string(st.negative_samples) + " negative values kept, in " +
-             std::to_string(K) + " passes (" + where + ")");
+             std::to_string(K) + (K == 1 ? " pass (" : " passes (") + where + ")");
   }
   st.filter_seconds = filter_s;
   st.decode_seconds = decode_s;
