@@ -231,15 +231,17 @@ TEST(Run, LogHasOneJsonObjectPerPass) {
 
 // Which preview holds each pass, from a run's JSONL log (one line per pass, in order), and
 // whether the pass's record started the sweep (-1: started one and abandoned it for the last
-// pass's).
+// pass's; -2: started none, the last pass being due before it would end).
 static std::vector<std::pair<int, int>> previews_of(const std::string& log) {
   std::vector<std::pair<int, int>> v;
   size_t at = 0;
   while ((at = log.find("\"swept\":", at)) != std::string::npos) {
     const bool swept = log.compare(at + 8, 4, "true") == 0;
-    const bool abandoned = log.compare(at + 8 + (swept ? 4 : 5), 13, ",\"abandoned\":") == 0;
+    const size_t after = at + 8 + (swept ? 4 : 5);
+    const bool abandoned = log.compare(after, 13, ",\"abandoned\":") == 0;
+    const bool skipped = log.compare(after, 11, ",\"skipped\":") == 0;
     const size_t p = log.find("\"preview_passes\":", at) + 17;
-    v.push_back({std::stoi(log.substr(p)), abandoned ? -1 : int(swept)});
+    v.push_back({std::stoi(log.substr(p)), abandoned ? -1 : skipped ? -2 : int(swept)});
     ++at;
   }
   return v;
@@ -273,9 +275,19 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
   ASSERT_EQ(pa.size(), 12u);
   ASSERT_EQ(pb.size(), 12u);
   int last = 0;
-  bool abandoned = false;
+  bool abandoned = false, skipping = false;
   for (int k = 0; k < 12; ++k) {
     EXPECT_GE(pa[k].first, k + 1) << k;
+    if (pa[k].second == -2) {  // the last pass due first: no sweep over fewer from here on
+      EXPECT_FALSE(abandoned) << k;
+      EXPECT_EQ(pa[k].first, 12) << k;
+      skipping = true;
+      continue;
+    }
+    if (skipping) {  // until the last sweep, which holds them all
+      EXPECT_EQ(pa[k].first, 12) << k;
+      EXPECT_NE(pa[k].second, -1) << k;
+    }
     if (pa[k].second == -1) {  // abandoned once all 12 were in: a later sweep takes them
       EXPECT_FALSE(abandoned) << k;
       EXPECT_EQ(pa[k].first, 12) << k;

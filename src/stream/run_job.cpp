@@ -147,6 +147,8 @@ struct PassRecord {
   std::optional<PassInput> input;
   bool swept = false;      // this pass's record started a sweep
   bool abandoned = false;  // ... and stopped it: the last pass came in (see the filter node)
+  bool skipped = false;    // no sweep: the last pass is due before it would end (the last
+                           // sweep holds this pass; see the filter node)
   int preview_passes = 0;  // passes in the preview that holds this one (0: none)
   SweepStats sweep;
 };
@@ -359,6 +361,9 @@ void run_all(const RunJobOptions& o) {
   std::mutex in_mu;
   std::vector<PassInput> in_passes;
   std::vector<double> in_render_s;
+  double rendered_s = 0;          // render seconds of the passes in that were rendered, not reused
+  int rendered = 0;               // ... and their number
+  Clock::time_point last_in{};    // when the last pass came in
   bool broken = false;            // collect node only
   std::atomic<int> passes_in{0};  // in_passes.size(), for the filter node's sweeps to poll
   tbb::flow::function_node<PassRecord, PassRecord> collect_node(g, 1, [&](PassRecord rec) {
@@ -367,6 +372,11 @@ void run_all(const RunJobOptions& o) {
     std::lock_guard<std::mutex> lock(in_mu);
     in_passes.push_back(*rec.input);
     in_render_s.push_back(rec.render_s);
+    if (!rec.reused) {
+      rendered_s += rec.render_s;
+      ++rendered;
+    }
+    last_in = Clock::now();
     passes_in.store(int(in_passes.size()));
     return rec;
   });
@@ -374,12 +384,15 @@ void run_all(const RunJobOptions& o) {
       g, tbb::flow::unlimited, [](const PassRecord&) { return tbb::flow::continue_msg(); });
   const bool every_pass = o.filter.every_pass || builder.folds();
   int in_preview = resume;  // passes the preview holds (filter node only)
+  double last_sweep_s = 0;  // the last sweep's seconds and passes (filter node only)
+  int last_sweep_k = 0;
+  bool final_only = false;  // no more sweeps over fewer than N: the last pass is due first
   tbb::flow::sequencer_node<PassRecord> to_filter(g, by_index);
   tbb::flow::function_node<PassRecord, PassRecord, tbb::flow::rejecting> filter_node(
       g, 1, [&](PassRecord rec) {
         if (!rec.ok || failed) return rec;
         std::vector<PassInput> inputs;  // the passes this sweep takes
-        double render_total = 0;
+        double render_total = 0, render_left = -1;
         {
           std::lock_guard<std::mutex> lock(in_mu);
           const size_t L =
@@ -388,9 +401,29 @@ void run_all(const RunJobOptions& o) {
             inputs.assign(in_passes.begin(), in_passes.begin() + L);
             render_total = std::accumulate(in_render_s.begin(), in_render_s.begin() + L, 0.0);
           }
+          // the render's time left: the passes not in at the mean time of those rendered, less
+          // what the one rendering now has had (-1: not known)
+          if (rendered > 0)
+            render_left = double(N - int(in_passes.size())) * (rendered_s / rendered) -
+                          seconds_since(last_in);
         }
         if (inputs.empty()) {  // in the preview already (or before the restart)
           rec.preview_passes = in_preview;
+          return rec;
+        }
+        // Where the last pass is due before a sweep over these passes would end (the last
+        // sweep's time, scaled to these passes, against the render's time left), this sweep and
+        // every later one over fewer than N are left out: each would be abandoned for the last
+        // pass's, or end just before it, and meanwhile take the cores from the render (a filter
+        // slower than the renderer's passes, near the end of a run). The last sweep holds these
+        // passes. Not with every pass swept, nor before a sweep is timed.
+        if (!every_pass && int(inputs.size()) < N &&
+            (final_only ||
+             (last_sweep_k > 0 && render_left >= 0 &&
+              last_sweep_s * double(inputs.size()) / double(last_sweep_k) > render_left))) {
+          final_only = true;
+          rec.skipped = true;
+          rec.preview_passes = N;  // the last sweep's
           return rec;
         }
         const auto t0 = Clock::now();
@@ -411,6 +444,8 @@ void run_all(const RunJobOptions& o) {
           rec.swept = true;
           in_preview = rec.preview_passes = int(inputs.size());
           filter_total += rec.sweep.seconds;
+          last_sweep_s = rec.sweep.seconds;
+          last_sweep_k = int(inputs.size());
           if (elog) {  // here, before the next sweep replaces the previews
             const int k = int(inputs.size());
             const double wall = seconds_since(t_start);
@@ -436,6 +471,9 @@ void run_all(const RunJobOptions& o) {
           if (rec.abandoned)
             std::snprintf(prev, sizeof prev, "its preview abandoned after %.2fs for the last's",
                           rec.filter_s);
+          else if (rec.skipped)
+            std::snprintf(prev, sizeof prev,
+                          "for the last preview (due before a sweep over fewer would end)");
           else if (rec.swept)
             std::snprintf(prev, sizeof prev, "preview of %d passes in %.2fs", rec.preview_passes,
                           rec.filter_s);
@@ -464,6 +502,7 @@ void run_all(const RunJobOptions& o) {
           j["filter_s"] = rec.filter_s;
           j["swept"] = rec.swept;
           if (rec.abandoned) j["abandoned"] = true;
+          if (rec.skipped) j["skipped"] = true;
           j["preview_passes"] = rec.preview_passes;
           j["samples"] = rec.samples;
           j["taps"] = rec.sweep.taps;
