@@ -758,8 +758,9 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
     int b = std::min({H, 256, useful});
     while (b > least && need(b, l) > mem_bytes_) --b;
     if (need(b, l) > mem_bytes_) return 0;
+    if (b == H) return b;  // the whole image in one band: its tiles are the grid's all the same
     if (b >= kTileRows) return b - b % kTileRows;
-    return b == H ? b : b - b % least;  // whole blocks of the selection's rows
+    return b - b % least;  // whole blocks of the selection's rows
   };
   // One lane per worker thread, or fewer where that makes the band at least 1.5x as tall: at
   // 16384 wide, 4 passes, --mem-mb 256, two lanes were ~10 % faster than one at equal bands, and
@@ -961,10 +962,11 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
         else
           taps.fetch_add(tile_taps);
       };
-      // Tiles are a fixed grid of the image when bands are whole multiples of kTileRows rows;
-      // only then is the cheap path taken, so its decisions do not depend on the budget.
+      // Tiles are a fixed grid of the image when bands are whole multiples of kTileRows rows (or
+      // the whole image); only then is the cheap path taken, so its decisions do not depend on
+      // the budget.
       const bool cheap =
-          (mode_ == Mode::Progressive || mode_ == Mode::Full) && B % kTileRows == 0 &&
+          (mode_ == Mode::Progressive || mode_ == Mode::Full) && (B % kTileRows == 0 || B == H) &&
           filter::window_agrees(views, tile.expand(Rw).intersect(image), params_.agree_tol);
       if (cheap) cheap_tiles.fetch_add(1);
       bool in_ldr = false;  // pre already holds LDR values (full mode's mean of LDR outputs)
