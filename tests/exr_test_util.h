@@ -1,5 +1,5 @@
 // Small EXR inputs written by the tests: an RGB file of one plane, and the passes.json that lists
-// such files (shifts in x only).
+// such files (shifts in x only); a pass read whole.
 #pragma once
 
 #include <fstream>
@@ -17,6 +17,18 @@ inline void write_grey_exr(const std::string& path, int W, int H, const std::vec
                                   {});
   w.write_rows(0, H, planes, size_t(W));
   w.commit();
+}
+
+// Pass `h` read whole: the channels of `want` (constant ones filled with their value).
+inline shiftstack::PlanarImage read_pass(const shiftstack::stream::PassHeader& h,
+                                         shiftstack::ChannelSet want) {
+  shiftstack::PlanarImage img(h.data_window, want);
+  float* dst[shiftstack::kNumChannels] = {};
+  for (int c = 0; c < shiftstack::kNumChannels; ++c)
+    if (want.has(shiftstack::channel_at(c))) dst[c] = img.plane(shiftstack::channel_at(c));
+  shiftstack::stream::PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, want, dst,
+                                              size_t(h.data_window.width()));
+  return img;
 }
 
 // `path`: a passes.json listing `files` (relative to it), file i shifted by (shift_x[i], 0), or

@@ -401,10 +401,7 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
   for (size_t j = 0; j < passes.size(); ++j) {
     const PassHeader& h = passes[j].header;
     const int W = h.data_window.width(), H = h.data_window.height();
-    PlanarImage img(h.data_window, ChannelSet::all());
-    float* dst[kNumChannels];
-    for (int c = 0; c < kNumChannels; ++c) dst[c] = img.plane(channel_at(c));
-    PassReader(h).read_rows(0, H, ChannelSet::all(), dst, size_t(W));
+    const PlanarImage img = testutil::read_pass(h, ChannelSet::all());
     const std::vector<std::string> cycles = {
         "ViewLayer.Combined.R",         "ViewLayer.Combined.G",
         "ViewLayer.Combined.B",         "ViewLayer.Depth.Z",
@@ -482,11 +479,7 @@ TEST(FilterJob, ColourAndDepthScalesGiveTheSamePreview) {
     for (const PassInput& p : collect_inputs(in)) {
       const PassHeader& h = p.header;
       ASSERT_TRUE(h.has_meta);
-      PlanarImage img(h.data_window, ChannelSet::all());
-      float* dst[kNumChannels];
-      for (int c = 0; c < kNumChannels; ++c) dst[c] = img.plane(channel_at(c));
-      PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, ChannelSet::all(), dst,
-                              size_t(h.data_window.width()));
+      PlanarImage img = testutil::read_pass(h, ChannelSet::all());
       for (int i = 0; i < img.width() * img.height(); ++i) {
         for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] *= sc.colour;
         img.plane(Channel::Z)[i] *= sc.depth;
@@ -890,14 +883,7 @@ TEST(FilterJob, TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput) {
   const ChannelSet want = common_channels(passes);
   std::vector<PlanarImage> imgs;
   std::vector<filter::PassView> views;
-  for (const PassInput& p : passes) {
-    const PassHeader& h = p.header;
-    imgs.emplace_back(h.data_window, want);
-    float* dst[kNumChannels];
-    for (int c = 0; c < kNumChannels; ++c) dst[c] = imgs.back().plane(channel_at(c));
-    PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, want, dst,
-                            size_t(h.data_window.width()));
-  }
+  for (const PassInput& p : passes) imgs.push_back(testutil::read_pass(p.header, want));
   for (size_t j = 0; j < passes.size(); ++j) {
     filter::PassView v;
     for (int c = 0; c < kNumChannels; ++c) v.base[c] = imgs[j].plane(channel_at(c));
