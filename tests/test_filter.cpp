@@ -850,6 +850,22 @@ TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees
   EXPECT_NEAR(without.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
 }
 
+// The fast kernel's and the reference's green at (6, 4) of W x H passes of one colour each, every
+// neighbour weighed alike (radius 1, k_colour 1e3, no features): the fold's weighted mean.
+std::pair<float, float> fold_of_flat_passes(const std::vector<PlanarImage>& imgs,
+                                            const std::vector<PassShift>& shifts, int W, int H) {
+  FilterParams p;
+  p.radius = 1;
+  p.wide_radius = 0;
+  p.k_colour = 1e3f;
+  const Region image = Region::of_size(W, H);
+  Out out(image), ref(image);
+  adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, out.tile);
+  adaptive_tile_reference(p, views_of(imgs, shifts), Features{false, false, false}, image,
+                          ref.tile);
+  return {out.p[1][4 * W + 6], ref.p[1][4 * W + 6]};
+}
+
 TEST(AdaptiveKernel, StrataFoldWeighsEveryCellAlike) {
   // The first 5 passes of 8 (four cells, cell 0 twice: a preview in the second round), each one
   // colour: 1 in cell 0 (a detail it covers), 0.2 in the others. Every cell weighs the same in the
@@ -862,18 +878,83 @@ TEST(AdaptiveKernel, StrataFoldWeighsEveryCellAlike) {
     for (int j = 0; j < K; ++j) shifts.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
     auto imgs =
         grey_passes(K, W, H, [&](int j, int, int) { return shifts[j].cell == 0 ? 1.0f : 0.2f; });
-    FilterParams p;
-    p.radius = 1;
-    p.wide_radius = 0;
-    p.k_colour = 1e3f;
-    const Region image = Region::of_size(W, H);
-    Out out(image), ref(image);
-    adaptive_tile(p, views_of(imgs, shifts), Features{false, false, false}, image, out.tile);
-    adaptive_tile_reference(p, views_of(imgs, shifts), Features{false, false, false}, image,
-                            ref.tile);
-    EXPECT_NEAR(out.p[1][4 * W + 6], 0.4f, 1e-5f) << K;
-    EXPECT_NEAR(ref.p[1][4 * W + 6], 0.4f, 1e-5f) << K;
+    const auto [fast, ref] = fold_of_flat_passes(imgs, shifts, W, H);
+    EXPECT_NEAR(fast, 0.4f, 1e-5f) << K;
+    EXPECT_NEAR(ref, 0.4f, 1e-5f) << K;
   }
+}
+
+TEST(StrataCellWeights, FootprintMarginalsAsEvenAsTheCellsAllow) {
+  // The first 5 of 16 strata passes: cells (0, 0), (2, 1), (1, 1), (3, 0), (0, 1) of the 4 x 2
+  // grid. Column 0 holds two cells, so an even mean would give it 2/5 of the pixel for its 1/4;
+  // the weights bring every column near 1/4 and both rows near 1/2, the fifth cell nearly out.
+  std::vector<int> gx, gy;
+  for (int j = 0; j < 5; ++j) {
+    const Shift s = strata_shift(j, 16), f = strata_footprint(j, 16);
+    ASSERT_FLOAT_EQ(f.x, 0.25f);
+    ASSERT_FLOAT_EQ(f.y, 0.5f);
+    gx.push_back(int(std::lround((s.x + 0.5) * 4 - 0.5)));
+    gy.push_back(int(std::lround((s.y + 0.5) * 2 - 0.5)));
+  }
+  ASSERT_EQ(gx, (std::vector<int>{0, 2, 1, 3, 0}));
+  ASSERT_EQ(gy, (std::vector<int>{0, 1, 1, 0, 1}));
+  const std::vector<double> w = strata_cell_weights(gx, gy, 4, 2);
+  ASSERT_EQ(w.size(), 5u);
+  double sum = 0, col[4] = {}, row[2] = {};
+  for (size_t i = 0; i < 5; ++i) {
+    EXPECT_GE(w[i], 0.0);
+    sum += w[i];
+    col[gx[i]] += w[i];
+    row[gy[i]] += w[i];
+  }
+  EXPECT_NEAR(sum, 1.0, 1e-12);
+  for (double c : col) EXPECT_NEAR(c, 0.25, 0.03);  // even: 0.4 for column 0
+  for (double r : row) EXPECT_NEAR(r, 0.5, 0.03);   // even: 0.4 and 0.6
+  EXPECT_LT(w[4], 0.08);
+  // six cells: columns 0 and 2 hold two each, so each of those four cells gets about 1/8
+  gx.push_back(2);
+  gy.push_back(0);
+  const std::vector<double> w6 = strata_cell_weights(gx, gy, 4, 2);
+  for (size_t i : {0u, 1u, 4u, 5u}) EXPECT_NEAR(w6[i], 0.125, 0.02) << i;
+  for (size_t i : {2u, 3u}) EXPECT_NEAR(w6[i], 0.25, 0.02) << i;
+  // every cell of the grid present: equal weights; one cell: all of it
+  EXPECT_EQ(strata_cell_weights({0, 1, 1, 0}, {0, 0, 1, 1}, 2, 2), std::vector<double>(4, 0.25));
+  EXPECT_EQ(strata_cell_weights({3}, {1}, 4, 2), std::vector<double>(1, 1.0));
+  // one row of cells (a grid of 2 x 1 never misses one; 4 x 1): the missing column 3 goes to 2
+  const std::vector<double> w3 = strata_cell_weights({0, 2, 1}, {0, 0, 0}, 4, 1);
+  EXPECT_NEAR(w3[0], 0.25, 0.03);
+  EXPECT_NEAR(w3[2], 0.25, 0.03);
+  EXPECT_GT(w3[1], 0.4);
+  EXPECT_THROW(strata_cell_weights({4}, {0}, 4, 2), Error);
+}
+
+TEST(AdaptiveKernel, StrataPreviewKeepsThePixelsFootprint) {
+  // The first K of 16 strata passes, K = 5, 6, 7 (cells that do not cover the 4 x 2 grid), each
+  // one colour: 1 in the cells of column 0 (a detail a quarter of the pixel wide), 0.2 in the
+  // others, so the pixel is 0.4; then 1 in row 0's cells (half the pixel: 0.6). The passes' even
+  // mean is off by the cells' count per column or row (K = 5: column 0 holds 2 of 5 cells, 0.52);
+  // the fold's footprint weights come within 0.03 of the pixel, in the fast kernel and the
+  // reference alike.
+  const int W = 12, H = 9, N = 16;
+  for (int K : {5, 6, 7})
+    for (int axis : {0, 1}) {
+      std::vector<PassShift> shifts;
+      for (int j = 0; j < K; ++j) shifts.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+      auto lit = [&](int j) {
+        const Shift s = shifts[size_t(j)].constant;
+        return axis == 0 ? s.x < -0.25f : s.y < 0.0f;
+      };
+      auto imgs = grey_passes(K, W, H, [&](int j, int, int) { return lit(j) ? 1.0f : 0.2f; });
+      double even = 0;
+      for (int j = 0; j < K; ++j) even += (lit(j) ? 1.0 : 0.2) / K;
+      const float pixel = axis == 0 ? 0.4f : 0.6f;
+      const auto [fast, ref] = fold_of_flat_passes(imgs, shifts, W, H);
+      EXPECT_NEAR(fast, pixel, 0.03f) << K << " axis " << axis;
+      EXPECT_NEAR(ref, fast, 1e-5f) << K << " axis " << axis;
+      if (K == 5) {
+        EXPECT_GT(std::abs(even - pixel), 0.07) << axis;  // the even mean is off
+      }
+    }
 }
 
 TEST(AdaptiveKernel, StrataOutlierInAPassAloneInItsCellLosesItsWeight) {

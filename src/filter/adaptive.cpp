@@ -64,6 +64,98 @@ float fold_cap_median(float* v, int m) {
 }
 
 namespace {
+// Each present position's share of n slots [0, n): a slot goes to the nearest present position,
+// split evenly where two are as near.
+std::vector<double> slot_shares(const std::vector<int>& pos, int n) {
+  std::vector<char> present(size_t(n), 0);
+  for (int q : pos) present[size_t(q)] = 1;
+  std::vector<double> share(size_t(n), 0.0);
+  for (int s = 0; s < n; ++s) {
+    int d = 0;
+    while (!(s - d >= 0 && present[size_t(s - d)]) && !(s + d < n && present[size_t(s + d)])) ++d;
+    const bool lo = s - d >= 0 && present[size_t(s - d)],
+               hi = d > 0 && s + d < n && present[size_t(s + d)];
+    const double part = 1.0 / double(n) / double(int(lo) + int(hi));
+    if (lo) share[size_t(s - d)] += part;
+    if (hi) share[size_t(s + d)] += part;
+  }
+  return share;
+}
+}  // namespace
+
+std::vector<double> strata_cell_weights(const std::vector<int>& grid_x,
+                                        const std::vector<int>& grid_y, int nx, int ny) {
+  const size_t M = grid_x.size();
+  if (M == 0 || grid_y.size() != M || nx < 1 || ny < 1)
+    throw Error("strata_cell_weights", "no cells, or a grid of no cells");
+  std::vector<double> W(M, 1.0 / double(M));
+  std::vector<char> seen(size_t(nx) * size_t(ny), 0);
+  size_t distinct = 0;
+  for (size_t i = 0; i < M; ++i) {
+    if (grid_x[i] < 0 || grid_x[i] >= nx || grid_y[i] < 0 || grid_y[i] >= ny)
+      throw Error("strata_cell_weights", "a cell outside the grid");
+    char& c = seen[size_t(grid_y[i]) * size_t(nx) + size_t(grid_x[i])];
+    distinct += c == 0;
+    c = 1;
+  }
+  if (distinct == size_t(nx) * size_t(ny) || M == 1) return W;  // the pixel covered: equal
+  const std::vector<double> tx = slot_shares(grid_x, nx), ty = slot_shares(grid_y, ny);
+  // The quadratic problem by coordinate descent, the columns' and rows' sums kept as it goes
+  // (strictly convex: it converges to the one minimum from any start; a few sweeps for the
+  // cell counts of a run).
+  std::vector<double> col(size_t(nx), 0.0), row(size_t(ny), 0.0);
+  for (size_t i = 0; i < M; ++i) {
+    col[size_t(grid_x[i])] += W[i];
+    row[size_t(grid_y[i])] += W[i];
+  }
+  const double u = 1.0 / double(M), ax = nx > 1 ? 1.0 : 0.0, ay = ny > 1 ? 1.0 : 0.0;
+  for (int sweep = 0; sweep < 10000; ++sweep) {
+    double moved = 0;
+    for (size_t i = 0; i < M; ++i) {
+      double& cs = col[size_t(grid_x[i])];
+      double& rs = row[size_t(grid_y[i])];
+      // the objective's gradient along W_i and its curvature (the column and the row each hold W_i)
+      const double g = ax * (cs - tx[size_t(grid_x[i])]) + ay * (rs - ty[size_t(grid_y[i])]) +
+                       kFootprintRidge * (W[i] - u);
+      const double w = std::max(0.0, W[i] - g / (ax + ay + kFootprintRidge));
+      cs += w - W[i];
+      rs += w - W[i];
+      moved = std::max(moved, std::abs(w - W[i]));
+      W[i] = w;
+    }
+    if (moved < 1e-12) break;
+  }
+  double sum = 0;
+  for (double w : W) sum += w;
+  for (double& w : W) w /= sum;
+  return W;
+}
+
+std::vector<double> strata_footprint_weights(const std::vector<PassShift>& cells) {
+  if (cells.empty()) return {};
+  std::vector<int> gx, gy;
+  long nx = 0, ny = 0;
+  for (const PassShift& s : cells) {
+    if (s.cell < 0 || s.per_pixel) return {};
+    const long cx = std::lround(1.0 / double(s.footprint.x)),
+               cy = std::lround(1.0 / double(s.footprint.y));
+    if (cx < 1 || cy < 1 || cx > 4096 || cy > 4096 ||
+        std::abs(double(cx) * s.footprint.x - 1.0) > 1e-4 ||
+        std::abs(double(cy) * s.footprint.y - 1.0) > 1e-4 || (nx && (cx != nx || cy != ny)))
+      return {};  // not one grid of cells that divides the pixel
+    nx = cx;
+    ny = cy;
+    const long x = std::lround((double(s.constant.x) + 0.5) * double(nx) - 0.5),
+               y = std::lround((double(s.constant.y) + 0.5) * double(ny) - 0.5);
+    if (x < 0 || x >= nx || y < 0 || y >= ny) return {};
+    gx.push_back(int(x));
+    gy.push_back(int(y));
+  }
+  if (gx.size() >= size_t(nx * ny)) return {};  // every cell present: equal
+  return strata_cell_weights(gx, gy, int(nx), int(ny));
+}
+
+namespace {
 
 constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
 // A pass's estimate in exposure units, negative and NaN values as 0: to_ldr before its clamp to 1.
@@ -139,6 +231,24 @@ struct Stats {
 // the passes sample different parts of the pixel (per-pixel shifts, or constant shifts that
 // differ: their spread holds the pixel's detail, which the depth fit takes out).
 constexpr float kSingleCellMix = 0.5f;
+
+// strata_footprint_weights of the cells (cells[k] >= 0, in order; members[k][0] a pass of each)
+// of `passes`, kept per thread for the last cells asked (every tile of a sweep asks for the same).
+const std::vector<double>& footprint_weights(const std::vector<PassView>& passes,
+                                             const std::vector<int>& cells,
+                                             const std::vector<std::vector<int>>& members) {
+  std::vector<PassShift> key;
+  for (size_t k = 0; k < cells.size(); ++k)
+    if (cells[k] >= 0) key.push_back(passes[size_t(members[k][0])].shift);
+  thread_local std::vector<PassShift> last_key;
+  thread_local std::vector<double> last;
+  if (key != last_key) {
+    last = strata_footprint_weights(key);
+    last_key = std::move(key);
+  }
+  return last;
+}
+
 struct CellGroups {
   std::vector<std::vector<int>> members;
   std::vector<float> weight;
@@ -183,7 +293,21 @@ CellGroups cell_groups_of(const std::vector<PassView>& passes) {
       singles += g.members[k].size() == 1;
     }
   if (g.on() && singles > 0) g.mix = kSingleCellMix * float(singles) / float(C);
-  if (C == 0 || lo == hi) return g;
+  if (C == 0) return g;
+  // Cells that do not cover the pixel's grid (the first round at a count no power of 2): each
+  // cell's weight from strata_cell_weights, shared by its passes.
+  const std::vector<double>& fw = footprint_weights(passes, cells, g.members);
+  if (!fw.empty()) {
+    g.weight.assign(passes.size(), 1.0f);
+    for (size_t k = 0, i = 0; k < cells.size(); ++k)
+      if (cells[k] >= 0) {
+        for (int j : g.members[k])
+          g.weight[size_t(j)] = float(double(C) * fw[i] / double(g.members[k].size()));
+        ++i;
+      }
+    return g;
+  }
+  if (lo == hi) return g;
   g.weight.assign(passes.size(), 1.0f);
   for (size_t k = 0; k < cells.size(); ++k)
     if (cells[k] >= 0)

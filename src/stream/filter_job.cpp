@@ -548,20 +548,31 @@ void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
 }
 
 std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes) {
-  double x = 0, y = 0;
-  int n = 0;
-  std::vector<int> cells;  // strata: each cell counts once (the filter weighs every cell alike)
+  double x = 0, y = 0, n = 0;
+  int count = 0;
+  std::vector<int> cells;  // strata: each cell once, weighed as the filter's fold weighs it
+  std::vector<PassShift> cell_shifts;
   for (const PassInput& p : passes) {
     if (p.shift.per_pixel) continue;  // scrambled per pixel: zero mean by construction
+    ++count;
     if (p.shift.cell >= 0) {
       if (std::find(cells.begin(), cells.end(), p.shift.cell) != cells.end()) continue;
       cells.push_back(p.shift.cell);
+      cell_shifts.push_back(p.shift);
+      continue;
     }
     x += p.shift.constant.x;
     y += p.shift.constant.y;
-    ++n;
+    n += 1;
   }
-  if (n < 2) return std::nullopt;
+  if (count < 2) return std::nullopt;
+  const std::vector<double> w = filter::strata_footprint_weights(cell_shifts);
+  for (size_t i = 0; i < cell_shifts.size(); ++i) {
+    const double c = w.empty() ? 1.0 : w[i] * double(cell_shifts.size());
+    x += c * cell_shifts[i].constant.x;
+    y += c * cell_shifts[i].constant.y;
+    n += c;
+  }
   x /= n;
   y /= n;
   if (std::abs(x) <= kOffGridShift && std::abs(y) <= kOffGridShift) return std::nullopt;

@@ -43,6 +43,26 @@ bool parse_fold_cap(const std::string& s, FoldCap* out);
 // estimate exceeds 1 the cap changes nothing.
 float fold_cap_median(float* v, int m);
 
+// The fold's weight of each strata cell in a preview whose cells do not cover the pixel's grid
+// (the first round at a pass count that is no power of 2: 5 of 16 passes hold cells (0, 0), (2,
+// 1), (1, 1), (3, 0) and (0, 1) of the 4 x 2 grid, so an even mean weighs column 0 twice).
+// grid_x, grid_y: each cell's column and row in a grid of nx by ny; the result, one weight per
+// cell (summing to 1), is the W >= 0 that minimises sum_columns (W's sum over the column - t_x)^2 +
+// sum_rows (... - t_y)^2 + kFootprintRidge sum_cells (W - 1 / cells)^2: the footprint's marginals
+// along x and y as close as the cells allow to the pixel's (t: each column's share of the pixel,
+// a missing column's split between the nearest present ones; rows alike), held toward equal
+// weights, which have the least variance. Where every cell of the grid is present, equal weights.
+// docs/RESULTS.md, "Strata previews: weights that keep the pixel's footprint".
+constexpr double kFootprintRidge = 0.3;
+std::vector<double> strata_cell_weights(const std::vector<int>& grid_x,
+                                        const std::vector<int>& grid_y, int nx, int ny);
+// strata_cell_weights of strata cells given by one pass each (their shifts: the cell's centre,
+// and its footprint, the grid's step), in that order: what adaptive_tile's fold weighs each cell
+// by, times the cell count (shared by the cell's passes). Empty where the fold weighs every cell
+// alike: the cells cover the grid, or do not lie on one grid (footprints that differ or do not
+// divide the pixel, a pass of no cell).
+std::vector<double> strata_footprint_weights(const std::vector<PassShift>& cells);
+
 // The window radius a command takes where none is given: kAdaptiveRadius (5) for the adaptive
 // weights in the progressive and full modes, kPaperRadius (3, the paper's 7x7 window) for the
 // paper's weights and the noshift and average modes, which keep the paper's behaviour. The

@@ -81,7 +81,8 @@ struct PassInput {
 // The mean of the passes' constant shifts where it is more than kOffGridShift px from zero in x or
 // y (then the filtered image is about that far off the pixel grid: `filter` warns), else nullopt;
 // per-pixel (Sobol) shifts are left out, a strata cell counts once however many of its passes
-// are in (as the filter's fold weighs the cells), and one pass is never off.
+// are in, with the filter's fold weight (filter::strata_footprint_weights), and one pass is never
+// off.
 inline constexpr double kOffGridShift = 0.01;
 std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes);
 
