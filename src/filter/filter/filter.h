@@ -383,7 +383,10 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //    with cells of unequal counts (the second round: some cells 2 passes, some 1) folds each
 //    pass's estimate with weight C / (n_c H) (C cells, H = sum_c 1 / n_c; 1 for a pass of the
 //    whole pixel), so every cell weighs the same (unweighted, the first cells' part of the pixel
-//    counts twice), and its colour variance is (1 - m) pooled + m over all passes, m = 0.5 x the
+//    counts twice); a preview whose cells do not cover the grid (the first round at a count no
+//    power of 2) weighs each cell by strata_footprint_weights instead (times the cell count, so
+//    that its footprint's marginals are the pixel's as nearly as its cells allow),
+//    and its colour variance is (1 - m) pooled + m over all passes, m = 0.5 x the
 //    share of cells with one pass (their passes are in no pooled variance). With all N passes
 //    every cell has two: weights 1, m = 0, the same bits as without either. What "over all
 //    passes" takes, there and in the first round (one pass per cell, nothing to pool), is their
