@@ -928,6 +928,69 @@ TEST(StrataCellWeights, FootprintMarginalsAsEvenAsTheCellsAllow) {
   EXPECT_THROW(strata_cell_weights({4}, {0}, 4, 2), Error);
 }
 
+TEST(StrataCellWeights, MatchTheNormalEquationsWhereNoWeightIsZero) {
+  // The plain reference: where the minimum has every weight > 0, it solves (A^T A + r I) W = A^T t
+  // + r u (A: one row per column and per row of the grid, 1 where the cell lies in it; t their
+  // shares of the pixel; r kFootprintRidge, u equal weights), by Gaussian elimination in double,
+  // the shares counted by hand for the 4 x 2 grid. The first 5, 6 and 7 cells of 16 passes' Sobol
+  // order, and 3 cells of a 4 x 1 grid.
+  struct Case {
+    std::vector<int> gx, gy;
+    int nx, ny;
+    std::vector<double> tx, ty;
+  };
+  const std::vector<Case> cases = {
+      {{0, 2, 1, 3, 0}, {0, 1, 1, 0, 1}, 4, 2, {0.25, 0.25, 0.25, 0.25}, {0.5, 0.5}},
+      {{0, 2, 1, 3, 0, 2}, {0, 1, 1, 0, 1, 0}, 4, 2, {0.25, 0.25, 0.25, 0.25}, {0.5, 0.5}},
+      {{0, 2, 1, 3, 0, 2, 1}, {0, 1, 1, 0, 1, 0, 0}, 4, 2, {0.25, 0.25, 0.25, 0.25}, {0.5, 0.5}},
+      // columns 0, 1, 2 present: column 3's share goes to 2
+      {{0, 2, 1}, {0, 0, 0}, 4, 1, {0.25, 0.25, 0.5, 0.0}, {1.0}},
+  };
+  for (const Case& c : cases) {
+    const size_t M = c.gx.size();
+    std::vector<std::vector<double>> rows;  // A's rows with their targets appended
+    for (int X = 0; X < c.nx && c.nx > 1; ++X) {
+      std::vector<double> r(M + 1, 0.0);
+      for (size_t i = 0; i < M; ++i) r[i] = c.gx[i] == X ? 1.0 : 0.0;
+      r[M] = c.tx[size_t(X)];
+      rows.push_back(r);
+    }
+    for (int Y = 0; Y < c.ny && c.ny > 1; ++Y) {
+      std::vector<double> r(M + 1, 0.0);
+      for (size_t i = 0; i < M; ++i) r[i] = c.gy[i] == Y ? 1.0 : 0.0;
+      r[M] = c.ty[size_t(Y)];
+      rows.push_back(r);
+    }
+    std::vector<std::vector<double>> a(M, std::vector<double>(M + 1, 0.0));
+    for (size_t i = 0; i < M; ++i) {
+      for (size_t k = 0; k < M; ++k)
+        for (const auto& r : rows) a[i][k] += r[i] * r[k];
+      for (const auto& r : rows) a[i][M] += r[i] * r[M];
+      a[i][i] += kFootprintRidge;
+      a[i][M] += kFootprintRidge / double(M);
+    }
+    for (size_t i = 0; i < M; ++i)  // the matrix is positive definite: no pivoting needed
+      for (size_t k = i + 1; k < M; ++k) {
+        const double f = a[k][i] / a[i][i];
+        for (size_t l = i; l <= M; ++l) a[k][l] -= f * a[i][l];
+      }
+    std::vector<double> w(M);
+    for (size_t i = M; i-- > 0;) {
+      double v = a[i][M];
+      for (size_t k = i + 1; k < M; ++k) v -= a[i][k] * w[k];
+      w[i] = v / a[i][i];
+    }
+    double sum = 0;
+    for (double v : w) {
+      ASSERT_GT(v, 0.0) << "the reference holds where no weight is zero";
+      sum += v;
+    }
+    const std::vector<double> got = strata_cell_weights(c.gx, c.gy, c.nx, c.ny);
+    ASSERT_EQ(got.size(), M);
+    for (size_t i = 0; i < M; ++i) EXPECT_NEAR(got[i], w[i] / sum, 1e-9) << M << " cells, " << i;
+  }
+}
+
 TEST(AdaptiveKernel, StrataPreviewKeepsThePixelsFootprint) {
   // The first K of 16 strata passes, K = 5, 6, 7 (cells that do not cover the 4 x 2 grid), each
   // one colour: 1 in the cells of column 0 (a detail a quarter of the pixel wide), 0.2 in the
