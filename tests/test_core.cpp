@@ -141,6 +141,20 @@ TEST(Strata, CellsTileThePixelInPairsAndTheFirstOnesSpread) {
     }
     EXPECT_EQ(int(q.size()), 1 << m) << m;
   }
+  // Grids whose sides are not powers of 2 (6 of 12 passes' 3 x 2, 24's 4 x 3, a prime count's
+  // p x 1): every prefix of k cells covers at least 2/3 of min(k, nx) columns and of min(k, ny)
+  // rows. The column-by-column order before covered k / ny columns (1 of 11 at 242 passes).
+  for (int cells = 2; cells <= 128; ++cells) {
+    const StrataGrid g = strata_grid(cells);
+    std::set<int> cols, rows;
+    for (int k = 1; k <= cells; ++k) {
+      const Shift s = strata_shift(k - 1, 2 * cells);
+      cols.insert(int(std::lround((s.x + 0.5) * g.nx - 0.5)));
+      rows.insert(int(std::lround((s.y + 0.5) * g.ny - 0.5)));
+      EXPECT_GE(3 * int(cols.size()), 2 * std::min(k, g.nx)) << cells << " cells, first " << k;
+      EXPECT_GE(3 * int(rows.size()), 2 * std::min(k, g.ny)) << cells << " cells, first " << k;
+    }
+  }
   EXPECT_EQ(strata_shift(0, 2), Shift{});  // one cell: the whole pixel
   for (int j = 0; j < 3; ++j) EXPECT_EQ(strata_cell(j, 3), 0);
   EXPECT_EQ(strata_cell(4, 5), -1);

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
+#include <vector>
 
 #include "core/simd.h"
 
@@ -222,8 +223,25 @@ Shift strata_shift(int j, int n) {
     cx = bx ? int(sobol_dim0(uint32_t(c)) >> (32 - bx)) : 0;
     cy = by ? int(sobol_dim1(uint32_t(c)) >> (32 - by)) : 0;
   } else {
-    cx = c / g.ny;
-    cy = c % g.ny;
+    // The c-th distinct cell that the sequence's points fall in (for sides that are powers of 2
+    // that is the cell of point c, above), so that the first cells spread over the pixel as the
+    // sequence's first points do; column by column, the order before, put them all in the left
+    // columns. Every cell is reached within the first 4 nx' ny' points (nx', ny' the sides rounded
+    // up to powers of 2): those put one point in each box of 1 / (2 nx') by 1 / (2 ny'), and each
+    // cell holds such a box.
+    std::vector<char> taken(size_t(cells), 0);
+    int found = -1;
+    for (uint32_t i = 0; found < c; ++i) {
+      const int x = int((uint64_t(sobol_dim0(i)) * uint64_t(g.nx)) >> 32),
+                y = int((uint64_t(sobol_dim1(i)) * uint64_t(g.ny)) >> 32);
+      char& t = taken[size_t(y) * size_t(g.nx) + size_t(x)];
+      if (t) continue;
+      t = 1;
+      if (++found == c) {
+        cx = x;
+        cy = y;
+      }
+    }
   }
   return {float((cx + 0.5) / g.nx - 0.5), float((cy + 0.5) / g.ny - 0.5)};
 }

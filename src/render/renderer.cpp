@@ -404,6 +404,11 @@ std::string Renderer::settings_hash(ShiftScheme scheme, int passes) const {
     // samples from the pass's Sobol nets), so a resumed render re-renders passes of an older
     // sampler instead of mixing them in (a pass is bit-identical for the same hash).
     << " sampler 2";
+  // Strata grids whose sides are not powers of 2 took their cells column by column before
+  // (pass_meta.h: strata_grid): passes of the two orders must not be mixed in one folder.
+  const StrataGrid g = strata_grid(strata_cells(passes));
+  if (scheme == ShiftScheme::Strata && ((g.nx & (g.nx - 1)) || (g.ny & (g.ny - 1))))
+    o << " cells 2";
   return hex64(fnv1a64(o.str()));
 }
 

@@ -49,7 +49,9 @@ Shift hammersley_centred_shift(int j, int n);
 // columns by ny rows, nx the smallest divisor of the cell count that is at least its square root
 // (2^k cells: 2^ceil(k/2) by 2^floor(k/2)). Cell c of a power-of-2 count is the one holding point
 // c of the Sobol (0,2)-sequence (its first 2^k points put one in each cell), so the first passes
-// already spread over the pixel (the progressive previews); other counts go column by column.
+// already spread over the pixel (the progressive previews); for other grids cell c is the c-th
+// distinct cell the sequence's points fall in (each prefix of k cells then covers at least 2/3
+// of min(k, nx) columns and of min(k, ny) rows, tested up to 128 cells).
 struct StrataGrid {
   int nx = 1, ny = 1;
 };
