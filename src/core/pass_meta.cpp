@@ -229,19 +229,23 @@ Shift strata_shift(int j, int n) {
     // columns. Every cell is reached within the first 4 nx' ny' points (nx', ny' the sides rounded
     // up to powers of 2): those put one point in each box of 1 / (2 nx') by 1 / (2 ny'), and each
     // cell holds such a box.
-    std::vector<char> taken(size_t(cells), 0);
-    int found = -1;
-    for (uint32_t i = 0; found < c; ++i) {
-      const int x = int((uint64_t(sobol_dim0(i)) * uint64_t(g.nx)) >> 32),
-                y = int((uint64_t(sobol_dim1(i)) * uint64_t(g.ny)) >> 32);
-      char& t = taken[size_t(y) * size_t(g.nx) + size_t(x)];
-      if (t) continue;
-      t = 1;
-      if (++found == c) {
-        cx = x;
-        cy = y;
+    // (The order of the last grid asked for is kept per thread: every pass of a run asks.)
+    thread_local int order_of = 0;
+    thread_local std::vector<int> order;  // cell k at y * nx + x = order[k]
+    if (order_of != cells) {
+      order.clear();
+      std::vector<char> taken(size_t(cells), 0);
+      for (uint32_t i = 0; int(order.size()) < cells; ++i) {
+        const int x = int((uint64_t(sobol_dim0(i)) * uint64_t(g.nx)) >> 32),
+                  y = int((uint64_t(sobol_dim1(i)) * uint64_t(g.ny)) >> 32);
+        char& t = taken[size_t(y) * size_t(g.nx) + size_t(x)];
+        if (!t) order.push_back(y * g.nx + x);
+        t = 1;
       }
+      order_of = cells;
     }
+    cx = order[size_t(c)] % g.nx;
+    cy = order[size_t(c)] / g.nx;
   }
   return {float((cx + 0.5) / g.nx - 0.5), float((cy + 0.5) / g.ny - 0.5)};
 }
