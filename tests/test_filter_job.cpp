@@ -120,6 +120,35 @@ TEST(FilterJob, FirstRoundBitIdenticalAcrossBudgets) {
   }
 }
 
+TEST(FilterJob, FootprintWeightedPreviewBitIdenticalAcrossBudgets) {
+  // 5 of 16 strata passes: cells that do not cover the 4 x 2 grid, so the fold weighs each by
+  // strata_cell_weights. The same bytes in 8-row bands on one thread as in one band on two, and
+  // the off-grid warning gives the weighted footprint's centre, within 0.02 px of the pixel's
+  // (the passes' even mean is (-0.075, 0.05) px off).
+  static testutil::TempDir five;
+  ASSERT_EQ(run_cli("render --out " + five.path() +
+                    " --passes 16 --pass-range 0:5 --spp 1 --width 300 --height 100 --quiet")
+                .code,
+            0);
+  testutil::TempDir a, b;
+  auto ra = run_cli("filter " + five.path() + " --out " + a.path() +
+                    " --mode full --coarse-levels 1 --mem-mb 13 --threads 1");
+  ASSERT_EQ(ra.code, 0) << ra.output;
+  EXPECT_NE(ra.output.find(" 8-row bands"), std::string::npos) << ra.output;
+  const std::string centred = "5 of its 8 cells: the part of the pixel they cover is centred (";
+  const size_t at = ra.output.find(centred);
+  ASSERT_NE(at, std::string::npos) << ra.output;
+  const std::string rest = ra.output.substr(at + centred.size());
+  const float cx = std::stof(rest), cy = std::stof(rest.substr(rest.find(", ") + 2));
+  EXPECT_LT(std::abs(cx), 0.02f) << rest;
+  EXPECT_LT(std::abs(cy), 0.02f) << rest;
+  auto rb = run_cli("filter " + five.path() + " --out " + b.path() +
+                    " --mode full --coarse-levels 1 --mem-mb 900 --threads 2 --quiet");
+  ASSERT_EQ(rb.code, 0) << rb.output;
+  for (const char* f : {"preview.exr", "preview.png"})
+    EXPECT_TRUE(testutil::read_file(a / f) == testutil::read_file(b / f)) << f;
+}
+
 TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
   // builtin:stiff has regions of one colour: a tile whose window is one colour takes that
   // colour, and so must a pixel whose own window is, whatever tile it is in (before, the
