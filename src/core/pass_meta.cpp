@@ -218,8 +218,8 @@ Shift strata_shift(int j, int n) {
   if (cells <= 1 || c < 0 || c >= cells) return Shift{};
   const StrataGrid g = strata_grid(cells);
   int cx = 0, cy = 0;
-  const int bx = log2_exact(g.nx), by = log2_exact(g.ny);
-  if (bx >= 0 && by >= 0) {
+  if (g.powers_of_2()) {
+    const int bx = log2_exact(g.nx), by = log2_exact(g.ny);
     cx = bx ? int(sobol_dim0(uint32_t(c)) >> (32 - bx)) : 0;
     cy = by ? int(sobol_dim1(uint32_t(c)) >> (32 - by)) : 0;
   } else {

@@ -406,8 +406,7 @@ std::string Renderer::settings_hash(ShiftScheme scheme, int passes) const {
     << " sampler 2";
   // Strata grids whose sides are not powers of 2 took their cells column by column before
   // (pass_meta.h: strata_grid): passes of the two orders must not be mixed in one folder.
-  const StrataGrid g = strata_grid(strata_cells(passes));
-  if (scheme == ShiftScheme::Strata && ((g.nx & (g.nx - 1)) || (g.ny & (g.ny - 1))))
+  if (scheme == ShiftScheme::Strata && !strata_grid(strata_cells(passes)).powers_of_2())
     o << " cells 2";
   return hex64(fnv1a64(o.str()));
 }

@@ -550,15 +550,14 @@ void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
 std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes) {
   double x = 0, y = 0, n = 0;
   int count = 0;
-  std::vector<int> cells;  // strata: each cell once, weighed as the filter's fold weighs it
-  std::vector<PassShift> cell_shifts;
+  std::vector<PassShift> cell_shifts;  // strata: each cell once, weighed as the fold weighs it
   for (const PassInput& p : passes) {
     if (p.shift.per_pixel) continue;  // scrambled per pixel: zero mean by construction
     ++count;
     if (p.shift.cell >= 0) {
-      if (std::find(cells.begin(), cells.end(), p.shift.cell) != cells.end()) continue;
-      cells.push_back(p.shift.cell);
-      cell_shifts.push_back(p.shift);
+      if (std::none_of(cell_shifts.begin(), cell_shifts.end(),
+                       [&](const PassShift& s) { return s.cell == p.shift.cell; }))
+        cell_shifts.push_back(p.shift);
       continue;
     }
     x += p.shift.constant.x;

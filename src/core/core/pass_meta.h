@@ -54,6 +54,8 @@ Shift hammersley_centred_shift(int j, int n);
 // of min(k, nx) columns and of min(k, ny) rows, tested up to 128 cells).
 struct StrataGrid {
   int nx = 1, ny = 1;
+  // Both sides powers of 2: cell c is then the one holding point c of the sequence.
+  bool powers_of_2() const { return !(nx & (nx - 1)) && !(ny & (ny - 1)); }
 };
 int strata_cells(int n);
 // The cell of pass j of n: j mod (n / 2); -1 for the last pass of an odd n >= 5 (the whole pixel,
