@@ -36,15 +36,37 @@ f = [e['relmse'], e['smape'], e['psnr'], e['ssim']] + [e.get(k, 0) for k in
 print(','.join(['$N', '$2', '$N', '$RENDER_S', '$FS', str($RENDER_S + $FS)] + [str(v) for v in f]))
 " >> "$CSV.body"
 }
+# render_s DIR ARGS...: renders (shiftstack render, the same passes as the run's: the same seed)
+# and prints its own figure for the passes' time, timed as `run` times its passes (the scene's
+# build before them not counted)
+render_s() {
+  local dir=$1
+  shift
+  "$BIN" render "$SCENE" --out "$dir" --width "$W" --height "$H" "$@" 2>&1 >/dev/null |
+    sed -n 's/^render: done, .* in \([0-9.]*\) s .*/\1/p'
+}
 for N in 4 16; do
+  # The baselines' render time is that of the passes rendered alone: in the run, the default's
+  # previews and the pass checks share the cores with the render and slow it (1.0-1.8x at these
+  # sizes), a cost of the default that a baseline does not pay.
+  echo "N=$N: the passes rendered alone (the baselines' render time) ..." >&2
+  RENDER_S=$(render_s "$OUT/alone$N" --passes "$N" --spp "$SPP")
+  [ -n "$RENDER_S" ] || { echo "bench_quality.sh: no render time from shiftstack render" >&2; exit 1; }
+  rm -rf "$OUT/alone$N"
   echo "N=$N: run with --ref ..." >&2
   "$BIN" run "$SCENE" --out "$OUT/run$N" --passes "$N" --spp "$SPP" --ref "$OUT/ref" \
     --log "$OUT/run$N/log.jsonl" $COMMON
-  # every row of the run, tagged with its N
+  # every row of the run, tagged with its N; all but the default's previews (the plain average
+  # after every sweep, the final modes after the run) charged the render alone's time: render_s
+  # scaled by its ratio to the run's (wall_s = render_s + filter_s)
   [ "$(head -1 "$OUT/run$N/errors.csv")" = "$COLUMNS" ] ||
     { echo "$OUT/run$N/errors.csv: columns are not $COLUMNS" >&2; exit 1; }
-  tail -n +2 "$OUT/run$N/errors.csv" | sed "s/^/$N,/" >> "$CSV.body"
-  RENDER_S=$(awk -F, '$1=="average"{r=$3} END{print r}' "$OUT/run$N/errors.csv")
+  RUN_RENDER_S=$(awk -F, '$1=="average"{r=$3} END{print r}' "$OUT/run$N/errors.csv")
+  tail -n +2 "$OUT/run$N/errors.csv" | awk -F, -v OFS=, -v n="$N" -v a="$RENDER_S" -v b="$RUN_RENDER_S" \
+    'BEGIN { s = a / b }
+     { if ($1 != "progressive") { $3 = sprintf("%.4f", $3 * s); $5 = sprintf("%.4f", $3 + $4) }
+       print n, $0 }' >> "$CSV.body"
+  echo "N=$N: render alone $RENDER_S s, in the run $RUN_RENDER_S s" >&2
 
   echo "N=$N: single-image cross-bilateral on the average ..." >&2
   T0=$(date +%s.%N)
@@ -78,18 +100,17 @@ PY
   # gets N unshifted passes of the same samples per pass, and their render time.
   echo "N=$N: NFOR baseline (numpy, scripts/nfor_baseline.py) on unshifted passes ..." >&2
   mkdir -p "$OUT/nfor$N"
-  T0=$(date +%s.%N)
-  "$BIN" render "$SCENE" --out "$OUT/nfor$N/passes" --passes "$N" --spp "$SPP" --shift none $COMMON
-  T1=$(date +%s.%N)
+  UNSHIFTED_S=$(render_s "$OUT/nfor$N/passes" --passes "$N" --spp "$SPP" --shift none)
+  [ -n "$UNSHIFTED_S" ] || { echo "bench_quality.sh: no render time from shiftstack render" >&2; exit 1; }
   NFOR_S=$(/usr/bin/python3 scripts/nfor_baseline.py "$OUT/nfor$N/passes" "$OUT/nfor$N/nfor.exr")
-  # the time column adds the run's render time: charge the difference of the two renders here
-  echo "nfor $(echo "$NFOR_S + ($T1 - $T0) - $RENDER_S" | bc -l)" >> "$OUT/cv$N.times"
+  # the time column adds the shifted passes' render time: charge the difference of the two here
+  echo "nfor $(echo "$NFOR_S + $UNSHIFTED_S - $RENDER_S" | bc -l)" >> "$OUT/cv$N.times"
   # and shiftstack's own filter on those unshifted passes (against an unshifted reference a
   # shift widens every pixel's footprint: this row shows what the shifts cost or gain)
   T2=$(date +%s.%N)
   "$BIN" filter "$OUT/nfor$N/passes" --mode full --out "$OUT/unshifted$N" --quiet
   T3=$(date +%s.%N)
-  echo "adaptive_unshifted $(echo "($T3 - $T2) + ($T1 - $T0) - $RENDER_S" | bc -l)" >> "$OUT/cv$N.times"
+  echo "adaptive_unshifted $(echo "($T3 - $T2) + $UNSHIFTED_S - $RENDER_S" | bc -l)" >> "$OUT/cv$N.times"
   while read -r METHOD FS; do
     IMG="$OUT/cv$N/$METHOD.exr"
     [ "$METHOD" = nfor ] && IMG="$OUT/nfor$N/nfor.exr"

@@ -123,7 +123,11 @@ lines = [f"<!-- quality:{tag} begin -->",
              f"; its tone-mapped bias (the clamp's, a lower estimate from the halves) is relMSE "
              f"{rows[0]['ref_bias_relmse']:.2g}" if rows[0]["ref_bias_relmse"] >= 0 else "") +
          ". Errors are on the tone-mapped (LDR) images; 'edges' is the edge mask of "
-         "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores).",
+         "`shiftstack eval`. Time is wall time of render + filter on this machine (2 cores): "
+         "the default's previews at their times in its run (`shiftstack run`, whose previews "
+         "share the cores with the render); every other row, the plain average included, "
+         "charged the render time of the same passes rendered alone (`shiftstack render`) "
+         "plus its own filter's.",
          "",
          "'default at equal time' is the default's relMSE (and edge relMSE) at that method's time, "
          "the better of its two runs (their previews after every sweep), held at its last value "

@@ -26,6 +26,24 @@ TEST(CliRender, WritesOnePassFilePerPassWithItsShift) {
     EXPECT_EQ(h.meta.scheme, shiftstack::ShiftScheme::Strata);
   }
   EXPECT_FALSE(fs::exists(dir / "pass_0004.exr"));
+  EXPECT_EQ(r.output.find("render: done"), std::string::npos) << r.output;  // --quiet
+  // without --quiet its last line gives the passes' time (as `run` times its passes), which
+  // scripts/bench_quality.sh charges its baselines; a rerun says what it reused
+  testutil::TempDir other;
+  r = run_cli("render builtin:cornell --out " + other.path() +
+              " --passes 2 --spp 2 --width 40 --height 30");
+  ASSERT_EQ(r.code, 0) << r.output;
+  double s = -1;
+  const size_t at = r.output.find("render: done, 2 passes in ");
+  ASSERT_NE(at, std::string::npos) << r.output;
+  ASSERT_EQ(std::sscanf(r.output.c_str() + at, "render: done, 2 passes in %lf s", &s), 1);
+  EXPECT_GT(s, 0.0);
+  EXPECT_LT(s, 60.0);
+  r = run_cli("render builtin:cornell --out " + other.path() +
+              " --passes 2 --spp 2 --width 40 --height 30");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("render: done, 0 passes in "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("2 complete ones reused"), std::string::npos) << r.output;
 }
 
 TEST(CliRender, PassRangeInAnotherProcessGivesIdenticalFiles) {

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <array>
+#include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <future>
 #include <memory>
@@ -68,8 +70,19 @@ void run_render(const RenderJobOptions& opts) {
   if (!o.quiet && !left_out.empty()) log_line("render: left out for " + o.scene + ": " + left_out);
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
   ProgressReporter progress("render", int64_t(end - o.pass_begin) * o.settings.height, o.quiet);
-  render_passes(renderer, o, &progress);
+  const auto t0 = std::chrono::steady_clock::now();  // as `run` times its passes: after the scene
+  const int n = render_passes(renderer, o, &progress);
   progress.done();
+  if (!o.quiet) {
+    char took[32];
+    std::snprintf(took, sizeof took, "%.4f",
+                  std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    const int reused = end - o.pass_begin - n;
+    log_line("render: done, " + std::to_string(n) + (n == 1 ? " pass" : " passes") + " in " + took +
+             " s (the scene's build before them not counted" +
+             (reused > 0 ? ", " + std::to_string(reused) + " complete ones reused" : "") +
+             "); passes in " + o.out_dir);
+  }
 }
 
 PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& o, int k) {
@@ -226,8 +239,8 @@ std::vector<ChannelGroup> render_pass_once(const render::Renderer& renderer,
 
 }  // namespace
 
-void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
-                   ProgressReporter* progress_or_null) {
+int render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
+                  ProgressReporter* progress_or_null) {
   ProgressReporter quiet("render", 1, true);
   ProgressReporter& progress = progress_or_null ? *progress_or_null : quiet;
   const int H = o.settings.height;
@@ -235,6 +248,7 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
 
   const PassMeta base = pass_meta(renderer, o, 0);
   const int strip_h = strip_rows(o);
+  int rendered = 0;
 
   for (int k = o.pass_begin; k < end; ++k) {
     PassMeta meta = base;
@@ -269,7 +283,9 @@ void render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
                " not one value over the whole pass after all; rendering the pass again with "
                "them stored");
     }
+    ++rendered;
   }
+  return rendered;
 }
 
 }  // namespace shiftstack::stream

@@ -49,9 +49,10 @@ inline constexpr int kMaxImageSide = 1 << 20;
 void run_render(const RenderJobOptions& opts);
 
 // Renders passes [pass_begin, pass_end) of opts with an already built renderer (whose settings
-// must be opts.settings), reusing complete matching pass files; progress may be null.
-void render_passes(const render::Renderer& renderer, const RenderJobOptions& opts,
-                   shiftstack::ProgressReporter* progress);
+// must be opts.settings), reusing complete matching pass files; progress may be null. Returns how
+// many it rendered (not reused).
+int render_passes(const render::Renderer& renderer, const RenderJobOptions& opts,
+                  shiftstack::ProgressReporter* progress);
 
 // The metadata pass k of these options is written with (settings hash, shift, what was left out).
 PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& opts, int k);
