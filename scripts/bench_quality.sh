@@ -5,6 +5,8 @@
 # average, a numpy NFOR on the passes), at N = 4 and 16 passes; then plots, crops, and the table
 # in docs/RESULTS.md (written by scripts/plot_error_vs_time.py, not by hand).
 # Usage: scripts/bench_quality.sh [SCENE] [WIDTH] [HEIGHT] [SPP_PER_PASS] [REF_SPP_PER_HALF]
+#   env: BIN (default build/shiftstack), OUT (default /tmp/shiftstack_quality_SCENE_sSPP),
+#   RUN_FLAGS (more options for the default's `shiftstack run`, e.g. --preview-share 0.5)
 set -euo pipefail
 SCENE=${1:-builtin:cornell}
 W=${2:-160}
@@ -55,7 +57,7 @@ for N in 4 16; do
   rm -rf "$OUT/alone$N"
   echo "N=$N: run with --ref ..." >&2
   "$BIN" run "$SCENE" --out "$OUT/run$N" --passes "$N" --spp "$SPP" --ref "$OUT/ref" \
-    --log "$OUT/run$N/log.jsonl" $COMMON
+    --log "$OUT/run$N/log.jsonl" $COMMON ${RUN_FLAGS:-}
   # every row of the run, tagged with its N; all but the default's previews (the plain average
   # after every sweep, the final modes after the run) charged the render alone's time: render_s
   # scaled by its ratio to the run's (wall_s = render_s + filter_s)

@@ -240,8 +240,12 @@ static std::vector<std::pair<int, int>> previews_of(const std::string& log) {
     const size_t after = at + 8 + (swept ? 4 : 5);
     const bool abandoned = log.compare(after, 13, ",\"abandoned\":") == 0;
     const bool skipped = log.compare(after, 11, ",\"skipped\":") == 0;
+    const bool deferred = log.compare(after, 12, ",\"deferred\":") == 0;
     const size_t p = log.find("\"preview_passes\":", at) + 17;
-    v.push_back({std::stoi(log.substr(p)), abandoned ? -1 : skipped ? -2 : int(swept)});
+    v.push_back({std::stoi(log.substr(p)), abandoned  ? -1
+                                           : skipped  ? -2
+                                           : deferred ? -3
+                                                      : int(swept)});
     ++at;
   }
   return v;
@@ -250,9 +254,10 @@ static std::vector<std::pair<int, int>> previews_of(const std::string& log) {
 TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
   // A filter far slower than the renderer (radius 8, 12 passes of 1 spp): sweeps take several
   // passes at once, so the preview that holds a pass may be a later one, never an earlier one;
-  // the last holds them all, with the bits of one sweep after every pass.
+  // the last holds them all, with the bits of one sweep after every pass. (--preview-share 1:
+  // a sweep whenever the filter is free; the default's share is APreviewShareHolds...'s.)
   const std::string settings =
-      " --passes 12 --spp 1 --width 96 --height 64 --radius 8 --quiet --log ";
+      " --passes 12 --spp 1 --width 96 --height 64 --radius 8 --quiet --preview-share 1 --log ";
   testutil::TempDir a, b;
   ASSERT_EQ(run_cli("run --out " + a.path() + settings + a.path() + "/log.jsonl").code, 0);
   ASSERT_EQ(run_cli("run --out " + b.path() + settings + b.path() + "/log.jsonl --every-pass").code,
@@ -310,6 +315,41 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
   EXPECT_FALSE(abandoned);
   EXPECT_EQ(pa.back().first, 12);
   EXPECT_EQ(pa.front().second, 1);  // the first pass finds the filter free
+}
+
+TEST(Run, APreviewShareHoldsSweepsBackAndTheFinalIsTheSame) {
+  // --preview-share 0.01: after the first sweep (never held: nothing is timed before it) the
+  // sweeps would take far more than 1 % of the run's time, so every record until the last pass
+  // waits (deferred; or skipped, the last pass due first) and the last sweep holds all 12, with
+  // the bits of the default's run. A share outside (0, 1] is refused before anything is written.
+  const std::string settings =
+      " --passes 12 --spp 1 --width 96 --height 64 --radius 8 --quiet --log ";
+  testutil::TempDir a, b;
+  ASSERT_EQ(run_cli("run --out " + a.path() + settings + a.path() + "/log.jsonl").code, 0);
+  const auto r =
+      run_cli("run --out " + b.path() + settings + b.path() + "/log.jsonl --preview-share 0.01");
+  ASSERT_EQ(r.code, 0) << r.output;
+  expect_same_outputs(a.path(), b.path());
+  const auto pb = previews_of(testutil::read_file(b.path() + "/log.jsonl"));
+  ASSERT_EQ(pb.size(), 12u);
+  EXPECT_EQ(pb.front(), std::make_pair(1, 1));  // the first pass's sweep
+  int deferred = 0;
+  for (int k = 1; k < 11; ++k) {
+    EXPECT_TRUE(pb[k].second == -3 || pb[k].second == -2) << k << ": " << pb[k].second;
+    deferred += pb[k].second == -3;
+    if (pb[k].second == -3) {
+      EXPECT_EQ(pb[k].first, 0) << k;  // its preview is a later one
+    }
+  }
+  EXPECT_GT(deferred, 0);
+  EXPECT_EQ(pb.back(), std::make_pair(12, 1));
+  for (const char* bad : {"0", "1.5", "-1", "nan"}) {
+    testutil::TempDir c;
+    const auto e = run_cli("run --out " + c.path() + kSmall + " --preview-share " + bad);
+    EXPECT_NE(e.code, 0) << bad;
+    EXPECT_NE(e.output.find("--preview-share"), std::string::npos) << e.output;
+    EXPECT_FALSE(fs::exists(fs::path(c.path()) / "passes")) << bad;
+  }
 }
 
 TEST(Run, ThePapersProgressiveFoldSweepsEveryPass) {

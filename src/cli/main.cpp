@@ -307,6 +307,11 @@ int main(int argc, char** argv) {
   run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
   run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
   run->add_flag("--every-pass", run_opts.filter.every_pass, every_pass_help);
+  run->add_option("--preview-share", run_opts.preview_share,
+                  "the share of the run's wall time the previews before the last may take (1: a "
+                  "sweep whenever a pass is in and the filter is free; less: fewer previews, the "
+                  "render slowed less, the final sooner; its bits the same)")
+      ->capture_default_str();
 
   ss::stream::EvalOptions eval_opts;
   auto* eval = app.add_subcommand("eval", "error of an image against a reference, also on edges");

@@ -149,6 +149,8 @@ struct PassRecord {
   bool abandoned = false;  // ... and stopped it: the last pass came in (see the filter node)
   bool skipped = false;    // no sweep: the last pass is due before it would end (the last
                            // sweep holds this pass; see the filter node)
+  bool deferred = false;   // no sweep: the previews had their share of the run's time
+                           // (--preview-share; a later sweep holds this pass)
   int preview_passes = 0;  // passes in the preview that holds this one (0: none)
   SweepStats sweep;
 };
@@ -187,6 +189,9 @@ void run_all(const RunJobOptions& o) {
   ro.quiet = true;
   o.filter.params.validate();
   if (o.filter.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
+  if (!(o.preview_share > 0.0 && o.preview_share <= 1.0))
+    throw Error("--preview-share",
+                "expected a share in (0, 1], got " + std::to_string(o.preview_share));
   auto scene = prepare_scene(ro);
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
@@ -426,6 +431,17 @@ void run_all(const RunJobOptions& o) {
           rec.preview_passes = N;  // the last sweep's
           return rec;
         }
+        // --preview-share S < 1: a sweep over fewer than N passes only where the sweeps so far
+        // (abandoned ones too) took at most S of the run's wall time so far; else its passes wait
+        // for a later sweep, and the render keeps the cores meanwhile. So the previews overrun
+        // their share by one sweep at most, with no estimate of the next one's time. Never the
+        // first sweep nor the last.
+        if (!every_pass && int(inputs.size()) < N && o.preview_share < 1.0 && last_sweep_k > 0 &&
+            filter_total > o.preview_share * seconds_since(t_start)) {
+          rec.deferred = true;
+          rec.preview_passes = 0;  // a later preview's, not known yet
+          return rec;
+        }
         const auto t0 = Clock::now();
         // Once every pass is in, a sweep over fewer is abandoned: the next record's sweep over
         // all of them replaces its preview anyway, and starts now instead of after it. Not where
@@ -474,6 +490,8 @@ void run_all(const RunJobOptions& o) {
           else if (rec.skipped)
             std::snprintf(prev, sizeof prev,
                           "for the last preview (due before a sweep over fewer would end)");
+          else if (rec.deferred)
+            std::snprintf(prev, sizeof prev, "for a later preview (--preview-share)");
           else if (rec.swept)
             std::snprintf(prev, sizeof prev, "preview of %d passes in %.2fs", rec.preview_passes,
                           rec.filter_s);
@@ -503,6 +521,7 @@ void run_all(const RunJobOptions& o) {
           j["swept"] = rec.swept;
           if (rec.abandoned) j["abandoned"] = true;
           if (rec.skipped) j["skipped"] = true;
+          if (rec.deferred) j["deferred"] = true;
           j["preview_passes"] = rec.preview_passes;
           j["samples"] = rec.samples;
           j["taps"] = rec.sweep.taps;

@@ -265,6 +265,12 @@ struct RunJobOptions {
   std::string out_dir;
   std::string log_path;  // --log FILE.jsonl (empty: none)
   bool force = false;    // replace a run of other settings in out_dir
+  // The share of the run's wall time that the sweeps before the last may take (--preview-share;
+  // 1: a sweep whenever a pass is in and the filter is free). Below 1 a sweep over fewer than N
+  // passes waits where it would take the sweeps past that share: fewer previews, each holding
+  // more passes, and the render slowed less, so the final comes sooner. Only when previews come;
+  // the final image is the same bits whatever it is.
+  double preview_share = 0.5;
 };
 
 // `shiftstack run`: a oneTBB flow graph renders passes into out_dir/passes, validates each, and
