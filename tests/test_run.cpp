@@ -319,9 +319,10 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
 
 TEST(Run, APreviewShareHoldsSweepsBackAndTheFinalIsTheSame) {
   // --preview-share 0.01: after the first sweep (never held: nothing is timed before it) the
-  // sweeps would take far more than 1 % of the run's time, so every record until the last pass
-  // waits (deferred; or skipped, the last pass due first) and the last sweep holds all 12, with
-  // the bits of the default's run. A share outside (0, 1] is refused before anything is written.
+  // sweeps have taken far more than 1 % of the run's time, so the next record waits (deferred,
+  // checked before the last-pass rule), and so does every one until the last pass (or is
+  // skipped, the last pass due first); the last sweep holds all 12, with the bits of the
+  // default's run. A share outside (0, 1] is refused before anything is written.
   const std::string settings =
       " --passes 12 --spp 1 --width 96 --height 64 --radius 8 --quiet --log ";
   testutil::TempDir a, b;
@@ -341,6 +342,7 @@ TEST(Run, APreviewShareHoldsSweepsBackAndTheFinalIsTheSame) {
       EXPECT_EQ(pb[k].first, 0) << k;  // its preview is a later one
     }
   }
+  EXPECT_EQ(pb[1].second, -3);  // the second pass's record: deferred
   EXPECT_GT(deferred, 0);
   EXPECT_EQ(pb.back(), std::make_pair(12, 1));
   for (const char* bad : {"0", "1.5", "-1", "nan"}) {

@@ -416,30 +416,30 @@ void run_all(const RunJobOptions& o) {
           rec.preview_passes = in_preview;
           return rec;
         }
+        const bool fewer = !every_pass && int(inputs.size()) < N;
+        // --preview-share S < 1: a sweep over fewer than N passes only where the sweeps so far
+        // (abandoned ones too) took at most S of the run's wall time so far; else its passes wait
+        // for a later sweep, and the render keeps the cores meanwhile. So the previews overrun
+        // their share by one sweep at most, with no estimate of the next one's time. Never the
+        // first sweep nor the last. Before the rule below, which holds for good once it holds.
+        if (fewer && !final_only && o.preview_share < 1.0 && last_sweep_k > 0 &&
+            filter_total > o.preview_share * seconds_since(t_start)) {
+          rec.deferred = true;
+          rec.preview_passes = 0;  // a later preview's, not known yet
+          return rec;
+        }
         // Where the last pass is due before a sweep over these passes would end (the last
         // sweep's time, scaled to these passes, against the render's time left), this sweep and
         // every later one over fewer than N are left out: each would be abandoned for the last
         // pass's, or end just before it, and meanwhile take the cores from the render (a filter
         // slower than the renderer's passes, near the end of a run). The last sweep holds these
         // passes. Not with every pass swept, nor before a sweep is timed.
-        if (!every_pass && int(inputs.size()) < N &&
-            (final_only ||
-             (last_sweep_k > 0 && render_left >= 0 &&
-              last_sweep_s * double(inputs.size()) / double(last_sweep_k) > render_left))) {
+        if (fewer && (final_only || (last_sweep_k > 0 && render_left >= 0 &&
+                                     last_sweep_s * double(inputs.size()) / double(last_sweep_k) >
+                                         render_left))) {
           final_only = true;
           rec.skipped = true;
           rec.preview_passes = N;  // the last sweep's
-          return rec;
-        }
-        // --preview-share S < 1: a sweep over fewer than N passes only where the sweeps so far
-        // (abandoned ones too) took at most S of the run's wall time so far; else its passes wait
-        // for a later sweep, and the render keeps the cores meanwhile. So the previews overrun
-        // their share by one sweep at most, with no estimate of the next one's time. Never the
-        // first sweep nor the last.
-        if (!every_pass && int(inputs.size()) < N && o.preview_share < 1.0 && last_sweep_k > 0 &&
-            filter_total > o.preview_share * seconds_since(t_start)) {
-          rec.deferred = true;
-          rec.preview_passes = 0;  // a later preview's, not known yet
           return rec;
         }
         const auto t0 = Clock::now();

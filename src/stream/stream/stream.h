@@ -267,9 +267,10 @@ struct RunJobOptions {
   bool force = false;    // replace a run of other settings in out_dir
   // The share of the run's wall time that the sweeps before the last may take (--preview-share;
   // 1: a sweep whenever a pass is in and the filter is free). Below 1 a sweep over fewer than N
-  // passes waits where it would take the sweeps past that share: fewer previews, each holding
-  // more passes, and the render slowed less, so the final comes sooner. Only when previews come;
-  // the final image is the same bits whatever it is.
+  // passes waits while the sweeps so far took more than that share of the run's time so far:
+  // fewer previews, each holding more passes, and the render slowed less, so the final comes
+  // sooner. Not with every pass swept (--every-pass, the paper's fold); the final image is the
+  // same bits whatever it is.
   double preview_share = 0.5;
 };
 
