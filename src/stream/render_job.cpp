@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <array>
-#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <future>
@@ -70,13 +69,12 @@ void run_render(const RenderJobOptions& opts) {
   if (!o.quiet && !left_out.empty()) log_line("render: left out for " + o.scene + ": " + left_out);
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
   ProgressReporter progress("render", int64_t(end - o.pass_begin) * o.settings.height, o.quiet);
-  const auto t0 = std::chrono::steady_clock::now();  // as `run` times its passes: after the scene
   const int n = render_passes(renderer, o, &progress);
-  progress.done();
+  const double seconds = progress.elapsed_seconds();  // since just above: after the scene's build,
+  progress.done();                                    // as `run` times its passes
   if (!o.quiet) {
     char took[32];
-    std::snprintf(took, sizeof took, "%.4f",
-                  std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    std::snprintf(took, sizeof took, "%.4f", seconds);
     const int reused = end - o.pass_begin - n;
     log_line("render: done, " + std::to_string(n) + (n == 1 ? " pass" : " passes") + " in " + took +
              " s (the scene's build before them not counted" +

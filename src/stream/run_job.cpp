@@ -446,8 +446,7 @@ void run_all(const RunJobOptions& o) {
         // Once every pass is in, a sweep over fewer is abandoned: the next record's sweep over
         // all of them replaces its preview anyway, and starts now instead of after it. Not where
         // every pass is to be swept (--every-pass, the paper's fold).
-        const int K = int(inputs.size());
-        const auto superseded = [&] { return !every_pass && K < N && passes_in.load() == N; };
+        const auto superseded = [&] { return fewer && passes_in.load() == N; };
         guarded(rec, [&] {
           try {
             rec.sweep = builder.sweep(inputs, superseded);
