@@ -350,8 +350,41 @@ TEST(Run, APreviewShareHoldsSweepsBackAndTheFinalIsTheSame) {
     const auto e = run_cli("run --out " + c.path() + kSmall + " --preview-share " + bad);
     EXPECT_NE(e.code, 0) << bad;
     EXPECT_NE(e.output.find("--preview-share"), std::string::npos) << e.output;
+    EXPECT_NE(e.output.find(std::string("got ") + bad), std::string::npos) << e.output;  // as given
     EXPECT_FALSE(fs::exists(fs::path(c.path()) / "passes")) << bad;
   }
+}
+
+// The next sweep's time, from the sweeps so far: a line through those over two passes or more once
+// they span two pass counts (a sweep's fixed part kept, not scaled with the passes), else the last
+// one's time in proportion to the passes.
+TEST(Run, SweepTimesFitsALineThroughTheSweepsOverTwoPassesOrMore) {
+  stream::SweepTimes t;
+  EXPECT_EQ(t.estimate(4), -1.0);  // nothing timed
+  t.add(1, 0.015);                 // the first sweep: the paper's path, in proportion only
+  EXPECT_NEAR(t.estimate(4), 0.06, 1e-12);
+  t.add(3, 0.045);  // one sweep over two or more: in proportion to it
+  EXPECT_NEAR(t.estimate(8), 0.12, 1e-12);
+  t.add(5, 0.055);  // two pass counts: the line 0.03 + 0.005 K, the first sweep not in it
+  EXPECT_NEAR(t.estimate(8), 0.07, 1e-12);
+  EXPECT_NEAR(t.estimate(16), 0.11, 1e-12);
+  t.add(7, 0.065);  // on the line: the same
+  EXPECT_NEAR(t.estimate(16), 0.11, 1e-12);
+  t.add(9, 0.095);  // off it: least squares (K 3 5 7 9, t .045 .055 .065 .095: b 0.008, a 0.017)
+  EXPECT_NEAR(t.estimate(10), 0.097, 1e-12);
+
+  stream::SweepTimes down;  // times that fall with the passes (a busy machine): their mean
+  down.add(2, 0.06);
+  down.add(4, 0.04);
+  EXPECT_NEAR(down.estimate(16), 0.05, 1e-12);
+  stream::SweepTimes through0;  // a line whose intercept would be negative: through 0
+  through0.add(2, 0.01);
+  through0.add(4, 0.05);
+  EXPECT_NEAR(through0.estimate(10), 10 * (2 * 0.01 + 4 * 0.05) / 20.0, 1e-12);
+  stream::SweepTimes same;  // one pass count twice: in proportion to the last
+  same.add(4, 0.04);
+  same.add(4, 0.08);
+  EXPECT_NEAR(same.estimate(8), 0.16, 1e-12);
 }
 
 TEST(Run, ThePapersProgressiveFoldSweepsEveryPass) {

@@ -170,6 +170,13 @@ void guarded(PassRecord& rec, F body) {
   }
 }
 
+// A share as given (1.5, 0.25), for the error that refuses it.
+std::string share_text(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", v);
+  return buf;
+}
+
 }  // namespace
 
 void install_signal_handlers() {
@@ -179,6 +186,42 @@ void install_signal_handlers() {
   sa.sa_flags = SA_RESETHAND;  // a second signal terminates at once
   sigaction(SIGINT, &sa, nullptr);
   sigaction(SIGTERM, &sa, nullptr);
+}
+
+void SweepTimes::add(int passes, double seconds) {
+  sweeps_.push_back({passes, seconds});
+}
+
+double SweepTimes::estimate(int passes) const {
+  if (sweeps_.empty()) return -1.0;
+  // the fit's points: the sweeps over two passes or more
+  double n = 0, sk = 0, st = 0, skk = 0, skt = 0;
+  int k_lo = 0, k_hi = 0;
+  for (const auto& [k, t] : sweeps_) {
+    if (k < 2) continue;
+    k_lo = n == 0 ? k : std::min(k_lo, k);
+    k_hi = n == 0 ? k : std::max(k_hi, k);
+    n += 1;
+    sk += k;
+    st += t;
+    skk += double(k) * k;
+    skt += k * t;
+  }
+  if (k_hi == k_lo) {  // one pass count (or none) over two passes: in proportion to the last
+    auto last = sweeps_.rbegin();
+    while (n > 0 && last->first < 2) ++last;
+    return last->second * double(passes) / double(std::max(1, last->first));
+  }
+  const double det = n * skk - sk * sk;  // > 0: two pass counts at least
+  double b = (n * skt - sk * st) / det, a = (st - b * sk) / n;
+  if (b < 0) {  // no part per pass: their mean
+    b = 0;
+    a = st / n;
+  } else if (a < 0) {  // no fixed part: the line through 0
+    a = 0;
+    b = skt / skk;
+  }
+  return a + b * double(passes);
 }
 
 void run_all(const RunJobOptions& o) {
@@ -191,7 +234,7 @@ void run_all(const RunJobOptions& o) {
   if (o.filter.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
   if (!(o.preview_share > 0.0 && o.preview_share <= 1.0))
     throw Error("--preview-share",
-                "expected a share in (0, 1], got " + std::to_string(o.preview_share));
+                "expected a share in (0, 1], got " + share_text(o.preview_share));
   auto scene = prepare_scene(ro);
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
@@ -389,8 +432,8 @@ void run_all(const RunJobOptions& o) {
       g, tbb::flow::unlimited, [](const PassRecord&) { return tbb::flow::continue_msg(); });
   const bool every_pass = o.filter.every_pass || builder.folds();
   int in_preview = resume;  // passes the preview holds (filter node only)
-  double last_sweep_s = 0;  // the last sweep's seconds and passes (filter node only)
-  int last_sweep_k = 0;
+  SweepTimes sweep_times;   // the sweeps' passes and seconds, to estimate the next's (filter node)
+  int last_sweep_k = 0;     // the last sweep's passes (0: none yet)
   bool final_only = false;  // no more sweeps over fewer than N: the last pass is due first
   tbb::flow::sequencer_node<PassRecord> to_filter(g, by_index);
   tbb::flow::function_node<PassRecord, PassRecord, tbb::flow::rejecting> filter_node(
@@ -428,15 +471,14 @@ void run_all(const RunJobOptions& o) {
           rec.preview_passes = 0;  // a later preview's, not known yet
           return rec;
         }
-        // Where the last pass is due before a sweep over these passes would end (the last
-        // sweep's time, scaled to these passes, against the render's time left), this sweep and
-        // every later one over fewer than N are left out: each would be abandoned for the last
-        // pass's, or end just before it, and meanwhile take the cores from the render (a filter
-        // slower than the renderer's passes, near the end of a run). The last sweep holds these
-        // passes. Not with every pass swept, nor before a sweep is timed.
+        // Where the last pass is due before a sweep over these passes would end (its time as
+        // SweepTimes estimates it from the sweeps so far, against the render's time left), this
+        // sweep and every later one over fewer than N are left out: each would be abandoned for
+        // the last pass's, or end just before it, and meanwhile take the cores from the render (a
+        // filter slower than the renderer's passes, near the end of a run). The last sweep holds
+        // these passes. Not with every pass swept, nor before a sweep is timed.
         if (fewer && (final_only || (last_sweep_k > 0 && render_left >= 0 &&
-                                     last_sweep_s * double(inputs.size()) / double(last_sweep_k) >
-                                         render_left))) {
+                                     sweep_times.estimate(int(inputs.size())) > render_left))) {
           final_only = true;
           rec.skipped = true;
           rec.preview_passes = N;  // the last sweep's
@@ -459,7 +501,7 @@ void run_all(const RunJobOptions& o) {
           rec.swept = true;
           in_preview = rec.preview_passes = int(inputs.size());
           filter_total += rec.sweep.seconds;
-          last_sweep_s = rec.sweep.seconds;
+          sweep_times.add(int(inputs.size()), rec.sweep.seconds);
           last_sweep_k = int(inputs.size());
           if (elog) {  // here, before the next sweep replaces the previews
             const int k = int(inputs.size());

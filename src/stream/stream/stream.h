@@ -7,6 +7,7 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/pass_meta.h"
@@ -272,6 +273,23 @@ struct RunJobOptions {
   // sooner. Not with every pass swept (--every-pass, the paper's fold); the final image is the
   // same bits whatever it is.
   double preview_share = 0.5;
+};
+
+// The seconds a sweep over K passes is expected to take, from the sweeps so far (run's rule
+// that leaves out sweeps the last pass would come before). A sweep's time is a part per pass (the
+// taps) and a part that is not (the statistics, the coarse levels, the preview files), which at
+// small sizes is most of it (docs/RESULTS.md, "The last pass due first: a line through the
+// sweeps' times"). So: the least-squares line t = a + b K (a, b >= 0) through the sweeps over two
+// passes or more, once they span two pass counts; before that the last such sweep's time scaled
+// in proportion to K (an upper estimate where a part is fixed); before any, the first sweep's
+// (over one pass, by the paper's weights: another path) scaled so. -1 before any sweep.
+class SweepTimes {
+ public:
+  void add(int passes, double seconds);
+  double estimate(int passes) const;
+
+ private:
+  std::vector<std::pair<int, double>> sweeps_;  // (passes, seconds), in the order swept
 };
 
 // `shiftstack run`: a oneTBB flow graph renders passes into out_dir/passes, validates each, and
