@@ -771,13 +771,15 @@ TEST(AdaptiveKernel, FirstRoundKeepsALineOneCellSeesAndTheBitsDoNotDependOnTiles
   // Two strata passes of four, one per cell: their spread is the pixel's noise and the detail
   // between the cells at once. A thin line (column 20) that one cell sees (0.9) and the other
   // does not (the wall, 0.3): its spread continues down the column, so it is detail, and the
-  // line keeps its mean (0.6) while its neighbours stay the wall's; a lone bright sample (one
-  // pass, (8, 6)) continues along no line and keeps its variance.
+  // line keeps its mean (0.6) while its neighbours stay the wall's. So does a line that ends
+  // (column 30, rows 0 to 11), at its tip too, where its spread continues on one side only (with
+  // the rule of both sides the tip came out 0.34, the pixel above it 0.50). A lone bright sample
+  // (one pass, (8, 6)) continues along no line and keeps its variance.
   const int W = 40, H = 24, K = 2;
   std::mt19937 rng(12);
   std::normal_distribution<float> noise(0.0f, 0.01f);
   auto imgs = grey_passes(K, W, H, [&](int j, int x, int y) {
-    if (x == 20) return (j == 0 ? 0.9f : 0.3f) + noise(rng);
+    if (x == 20 || (x == 30 && y < 12)) return (j == 0 ? 0.9f : 0.3f) + noise(rng);
     if (j == 1 && x == 8 && y == 6) return 0.95f;
     return 0.3f + noise(rng);
   });
@@ -797,6 +799,8 @@ TEST(AdaptiveKernel, FirstRoundKeepsALineOneCellSeesAndTheBitsDoNotDependOnTiles
     EXPECT_NEAR(whole.p[1][size_t(y) * W + 19], 0.3f, 0.03f) << y;
     EXPECT_NEAR(whole.p[1][size_t(y) * W + 21], 0.3f, 0.03f) << y;
   }
+  for (int y = 3; y < 12; ++y) EXPECT_NEAR(whole.p[1][size_t(y) * W + 30], 0.6f, 0.05f) << y;
+  for (int y = 12; y < H - 3; ++y) EXPECT_NEAR(whole.p[1][size_t(y) * W + 30], 0.3f, 0.03f) << y;
   EXPECT_LT(whole.p[1][size_t(6) * W + 8], 0.5f);  // the lone sample: weighed as noise
   for (int ts : {1, 5, 16}) {
     Out tiled(image);

@@ -683,13 +683,16 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
 // The first round's detail (strata passes, no cell with two: the passes' spread at a pixel is its
 // noise and the detail between the cells at once). Where a pixel's spread continues along a line
 // (the pass farthest from the mean is off it by the same sign and at least kDetailAlong of that
-// on both sides of the pixel, along a row, a column or a diagonal), is over kDetailRatio times
+// on both sides of the pixel along a row, a column or a diagonal, or on one side at the next two
+// pixels: where a line ends, at a wire's tip or a bar's end), is over kDetailRatio times
 // the median of the known variances over the (2 kDetailRadius + 1)^2 pixels around (inside the
 // image), and every pass is within the display range there (exposure x value <= 1: a light's
 // edge must keep its energy), the spread is an edge the shifts moved, not noise: the pixel's
 // variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
-// line"). A lone outlier (a firefly) continues along no line and keeps its variance.
+// line", and "... where a line ends"). A lone outlier (a firefly) continues along no line and
+// keeps its variance.
 constexpr int kDetailRadius = FilterParams::kDetailRadius;
+static_assert(kDetailRadius >= 2, "first_round_detail's rows reach two pixels on");
 constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
 bool first_round_detail_on(const CellGroups& groups, int K) {
   return groups.strata && !groups.on() && K >= 2;
@@ -714,15 +717,19 @@ double first_round_detail_at(int x, int y, int K, double exposure, const Region&
     }
   }
   const double ep = value(jb, x, y) - mean(x, y);
+  // pass jb at i steps of u from the pixel: inside the image, off its mean by the same sign and
+  // at least kDetailAlong |ep|
+  auto side = [&](int ux, int uy, int i) {
+    const int xi = x + i * ux, yi = y + i * uy;
+    if (!image.contains(xi, yi)) return false;
+    const double e = value(jb, xi, yi) - mean(xi, yi);
+    return e * ep > 0.0 && std::fabs(e) >= kDetailAlong * std::fabs(ep);
+  };
   bool along = false;
   const int U[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
   for (const auto& u : U) {
-    const int x1 = x + u[0], y1 = y + u[1], x2 = x - u[0], y2 = y - u[1];
-    if (!image.contains(x1, y1) || !image.contains(x2, y2)) continue;
-    const double e1 = value(jb, x1, y1) - mean(x1, y1), e2 = value(jb, x2, y2) - mean(x2, y2);
-    along =
-        along || (e1 * ep > 0.0 && e2 * ep > 0.0 && std::fabs(e1) >= kDetailAlong * std::fabs(ep) &&
-                  std::fabs(e2) >= kDetailAlong * std::fabs(ep));
+    const bool s1 = side(u[0], u[1], 1), s2 = side(-u[0], -u[1], 1);
+    along = along || (s1 && s2) || (s1 && side(u[0], u[1], 2)) || (s2 && side(-u[0], -u[1], 2));
   }
   if (!along) return vp;
   double nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
@@ -738,26 +745,34 @@ double first_round_detail_at(int x, int y, int K, double exposure, const Region&
   return vp > kDetailRatio * med ? med : vp;
 }
 
-// first_round_detail's tests along a row for one pass (rows of y - 1, y, y + 1 of its samples
-// and of the mean, each at the row's first pixel, with one pixel on either side): every pass
-// within the display range (ok), and of the passes so far the one farthest from the mean (best:
-// its distance) continues along a line (along).
-SHIFTSTACK_CLONES void detail_pass_row(int n, float exposure, const float* __restrict ru,
-                                       const float* __restrict r0, const float* __restrict rd,
-                                       const float* __restrict mu, const float* __restrict m0,
-                                       const float* __restrict md, float* __restrict ok,
+// first_round_detail's tests along a row for one pass (r[i], mr[i]: rows y - 2 + i of its
+// samples and of the mean, each at the row's first pixel, with two pixels on either side): every
+// pass within the display range (ok), and of the passes so far the one farthest from the mean
+// (best: its distance) continues along a line (along).
+SHIFTSTACK_CLONES void detail_pass_row(int n, float exposure, const float* const* r,
+                                       const float* const* mr, float* __restrict ok,
                                        float* __restrict best, float* __restrict along) {
   const float h = float(kDetailAlong);
+  const float* __restrict uu = r[0], * __restrict ru = r[1], * __restrict r0 = r[2], * __restrict rd = r[3], * __restrict dd = r[4];
+  const float* __restrict muu = mr[0], * __restrict mu = mr[1], * __restrict m0 = mr[2], * __restrict md = mr[3], * __restrict mdd = mr[4];
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float a = r0[x];
     const float ep = a - m0[x], ae = std::fabs(ep), lim = h * ae;
-    // the deviations on both sides along a row, a column and the two diagonals, each side's test
-    // as a 0/1 factor (bitwise, so the loop has no branch)
+    // the deviations on both sides along a row, a column and the two diagonals (one and two
+    // pixels on), each side's test as a 0/1 factor (bitwise, so the loop has no branch)
     auto side = [&](float e) { return (e * ep > 0.0f) & (std::fabs(e) >= lim); };
-    const bool l1 = side(r0[x + 1] - m0[x + 1]) & side(r0[x - 1] - m0[x - 1]);
-    const bool l2 = side(rd[x] - md[x]) & side(ru[x] - mu[x]);
-    const bool l3 = side(rd[x + 1] - md[x + 1]) & side(ru[x - 1] - mu[x - 1]);
-    const bool l4 = side(ru[x + 1] - mu[x + 1]) & side(rd[x - 1] - md[x - 1]);
+    // a line through the pixel, or one that ends at it: both sides, or one side twice
+    auto line = [](bool s1, bool t1, bool s2, bool t2) {
+      return (s1 & s2) | (s1 & t1) | (s2 & t2);
+    };
+    const bool l1 = line(side(r0[x + 1] - m0[x + 1]), side(r0[x + 2] - m0[x + 2]),
+                         side(r0[x - 1] - m0[x - 1]), side(r0[x - 2] - m0[x - 2]));
+    const bool l2 =
+        line(side(rd[x] - md[x]), side(dd[x] - mdd[x]), side(ru[x] - mu[x]), side(uu[x] - muu[x]));
+    const bool l3 = line(side(rd[x + 1] - md[x + 1]), side(dd[x + 2] - mdd[x + 2]),
+                         side(ru[x - 1] - mu[x - 1]), side(uu[x - 2] - muu[x - 2]));
+    const bool l4 = line(side(ru[x + 1] - mu[x + 1]), side(uu[x + 2] - muu[x + 2]),
+                         side(rd[x - 1] - md[x - 1]), side(dd[x - 2] - mdd[x - 2]));
     const float l = (l1 | l2 | l3 | l4) ? 1.0f : 0.0f;
     const bool farther = ae > best[x];
     ok[x] = a * exposure <= 1.0f ? ok[x] : 0.0f;  // NaN: not ok
@@ -827,12 +842,13 @@ void first_round_detail(const std::vector<PassView>& passes, float exposure, con
       if (rowed) {
         std::fill(ok, ok + n, 1.0f);
         std::fill(best, best + 2 * size_t(n), -1.0f);  // best, along (along: -1 until a pass)
-        auto mrow = [&](int yy) { return m.data() + s.idx(core.x0, yy); };
+        const float* mr[5];  // rows y - 2 .. y + 2 (the core is D = 2 inside the image)
+        for (int i = 0; i < 5; ++i) mr[i] = m.data() + s.idx(core.x0, y - 2 + i);
         for (int j = 0; j < K; ++j) {
           const PassView& pv = passes[size_t(j)];
-          auto prow = [&](int yy) { return pv.row(ch, yy) + (core.x0 - pv.x_origin); };
-          detail_pass_row(n, exposure, prow(y - 1), prow(y), prow(y + 1), mrow(y - 1), mrow(y),
-                          mrow(y + 1), ok, best, along);
+          const float* r[5];
+          for (int i = 0; i < 5; ++i) r[i] = pv.row(ch, y - 2 + i) + (core.x0 - pv.x_origin);
+          detail_pass_row(n, exposure, r, mr, ok, best, along);
         }
         std::fill(known, known + 2 * size_t(n), 0.0f);
         const float* vp = v.data() + s.idx(core.x0, y);
