@@ -854,6 +854,36 @@ TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees
   EXPECT_NEAR(without.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
 }
 
+TEST(AdaptiveKernel, FirstRoundCapKeepsADetailTwoCellsSeeAndCapsOnePassOutlier) {
+  // Six strata passes of sixteen, one per cell (the first round). Left half: a bright detail
+  // (50) that two cells see, passes 0 and 1, the wall (0.2) in the others; right half: one pass's
+  // outlier (50 in pass 3). The cap is the largest value two passes reach: the detail is kept
+  // (the mean clamps to 1; with the median of the six, 0.2, as the cap it came out 0.41), the
+  // outlier is capped at 1, as before.
+  const int W = 16, H = 9, K = 6;
+  auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
+    if (x < W / 2) return j <= 1 ? 50.0f : 0.2f;
+    return j == 3 ? 50.0f : 0.2f;
+  });
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
+  FilterParams p;
+  p.radius = 1;
+  p.wide_radius = 0;  // the window stays within each half
+  p.resample = 0.0f;
+  p.k_colour = 1e3f;  // every neighbour of a half weighs alike
+  const Region image = Region::of_size(W, H);
+  const auto views = views_of(imgs, cells);
+  Out fast(image), ref(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
+  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f);
+  const int y = H / 2;
+  EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f);
+  EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f);
+  EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f);  // the outlier's pass capped at 1, not left out
+}
+
 // The fast kernel's and the reference's green at (6, 4) of W x H passes of one colour each, every
 // neighbour weighed alike (radius 1, k_colour 1e3, no features): the fold's weighted mean.
 std::pair<float, float> fold_of_flat_passes(const std::vector<PlanarImage>& imgs,

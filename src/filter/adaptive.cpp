@@ -337,6 +337,19 @@ T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, T none) {
   return best >= T(0) ? std::max(T(1), best) : none;
 }
 
+// The median cap in the first round of strata passes (one pass per cell, none with two): the
+// largest value that two passes reach, the second largest of the m estimates v[0..m) (reordered),
+// at least 1; v[0] where m = 1. A bright detail that two cells see is then kept (a light smaller
+// than the pixel, seen by 2 of 6 cells, was capped at 1 by the median of the six), one pass's
+// outlier is capped at the next value as before; for m <= 3 it is the median (docs/RESULTS.md,
+// "The first round's cap: a value two passes reach").
+template <class T>
+T fold_cap_two(T* v, int m) {
+  if (m >= 2) std::nth_element(v, v + (m - 2), v + m);
+  const T c = m >= 2 ? v[m - 2] : v[0];
+  return c > T(1) ? c : T(1);
+}
+
 // Colour differences are compared on a compressed range, log(1 + E |c|) with the sign of c (E the
 // tone mapping's exposure), and variances carried over by the delta method (times the slope
 // squared): a pixel a million times brighter than its neighbour is then far from it whatever its
@@ -2299,6 +2312,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     }
   }
   if (median) {
+    const bool first_round = groups.strata && !groups.on();  // the cap two passes reach
     std::vector<float> v(static_cast<size_t>(K));
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
@@ -2308,7 +2322,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         const float e = est[size_t(j) * 3 * tn + ci];
         if (e >= 0.0f) v[m++] = e;
       }
-      float cap = fold_cap_median(v.data(), m);
+      float cap = first_round ? fold_cap_two(v.data(), m) : fold_cap_median(v.data(), m);
       if (groups.on()) cap = fold_cap_cells(groups, est.data() + ci, 3 * tn, cap);
       for (size_t h = 0; h < halves; ++h) ldr_all[h * 3 * tn + ci] = 0.0f;
       for (int j = 0; j < K; ++j) {
@@ -3660,7 +3674,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           std::sort(s.begin(), s.end());
           const size_t m = s.size();
           const double med = m == 2 ? s[0] : m % 2 ? s[m / 2] : (s[m / 2 - 1] + s[m / 2]) / 2;
-          cap = std::max(1.0, med);
+          cap = std::max(1.0, groups.strata && !groups.on() && m >= 2 ? s[m - 2] : med);
           if (groups.on()) cap = fold_cap_cells(groups, byj.data(), 1, cap);
         }
         size_t i = 0;

@@ -34,7 +34,8 @@ bool parse_weights(const std::string& s, Weights* out);
 // Adaptive weights: where each pass's filtered estimate is capped before the passes are averaged
 // (adaptive_tile). One: at 1, i.e. each pass tone-mapped before the fold, as the paper folds its
 // passes. Median (the default): at the larger of 1 and the median of the passes' estimates at
-// that pixel and channel (the smaller of two), the mean then clamped to 1.
+// that pixel and channel (the smaller of two), the mean then clamped to 1; with strata passes the
+// largest value both passes of a cell reach, or before any cell has two, two passes reach.
 enum class FoldCap { One, Median };
 const char* fold_cap_name(FoldCap c);
 bool parse_fold_cap(const std::string& s, FoldCap* out);
