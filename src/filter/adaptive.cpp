@@ -766,8 +766,17 @@ SHIFTSTACK_CLONES void detail_pass_row(int n, float exposure, const float* const
                                        const float* const* mr, float* __restrict ok,
                                        float* __restrict best, float* __restrict along) {
   const float h = float(kDetailAlong);
-  const float* __restrict uu = r[0], * __restrict ru = r[1], * __restrict r0 = r[2], * __restrict rd = r[3], * __restrict dd = r[4];
-  const float* __restrict muu = mr[0], * __restrict mu = mr[1], * __restrict m0 = mr[2], * __restrict md = mr[3], * __restrict mdd = mr[4];
+  // rows y - 2 .. y + 2 of the pass (uu, ru, r0, rd, dd) and of the mean (muu ... mdd)
+  const float* __restrict uu = r[0];
+  const float* __restrict ru = r[1];
+  const float* __restrict r0 = r[2];
+  const float* __restrict rd = r[3];
+  const float* __restrict dd = r[4];
+  const float* __restrict muu = mr[0];
+  const float* __restrict mu = mr[1];
+  const float* __restrict m0 = mr[2];
+  const float* __restrict md = mr[3];
+  const float* __restrict mdd = mr[4];
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float a = r0[x];
     const float ep = a - m0[x], ae = std::fabs(ep), lim = h * ae;
