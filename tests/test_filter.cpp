@@ -814,6 +814,37 @@ TEST(AdaptiveKernel, FirstRoundKeepsALineOneCellSeesAndTheBitsDoNotDependOnTiles
   }
 }
 
+TEST(AdaptiveKernel, FirstRoundKeepsALineOnAWhiteJustOverOne) {
+  // The first round's line rule needs every pass within the display range (a light's edge keeps
+  // its energy), up to kDetailRange = 1.1: a dark line (0.5) that one cell sees on a white wall of
+  // 1.05 (builtin:wires' is (1, 1, 1.05)) is detail and keeps its mean, 0.775 (1, the wall's, with
+  // the top at 1); the same line on a light of 10 is left to the filter, the light's energy kept.
+  const int W = 40, H = 24, K = 2;
+  for (const float wall : {1.05f, 10.0f}) {
+    std::mt19937 rng(7);
+    std::normal_distribution<float> noise(0.0f, 0.005f);
+    auto imgs = grey_passes(
+        K, W, H, [&](int j, int x, int) { return (x == 20 && j == 0 ? 0.5f : wall) + noise(rng); });
+    std::vector<PassShift> cells;
+    for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 4, 0));
+    const auto views = views_of(imgs, cells);
+    FilterParams p;
+    p.wide_radius = 0;
+    const Region image = Region::of_size(W, H);
+    Out fast(image), ref(image);
+    adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
+    adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+    EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << wall;
+    for (int y = 3; y < H - 3; ++y) {
+      const float v = fast.p[1][size_t(y) * W + 20];
+      if (wall < 2.0f)
+        EXPECT_NEAR(v, 0.775f, 0.03f) << y;
+      else
+        EXPECT_GT(v, 0.99f) << y;  // the light's mean, (0.5 + 10) / 2, clamps to 1
+    }
+  }
+}
+
 TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees) {
   // Four passes in two cells (0, 2 and 1, 3). Left half: the cells see different values (a
   // bright detail covering cell 0: 1.5 in both its passes, 0.1 in cell 1's), without noise;

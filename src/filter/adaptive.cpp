@@ -699,14 +699,18 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
 // on both sides of the pixel along a row, a column or a diagonal, or on one side at the next two
 // pixels: where a line ends, at a wire's tip or a bar's end), is over kDetailRatio times
 // the median of the known variances over the (2 kDetailRadius + 1)^2 pixels around (inside the
-// image), and every pass is within the display range there (exposure x value <= 1: a light's
-// edge must keep its energy), the spread is an edge the shifts moved, not noise: the pixel's
-// variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
+// image), and every pass is within the display range there (exposure x value <= kDetailRange:
+// a light's edge must keep its energy), the spread is an edge the shifts moved, not noise: the
+// pixel's variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
 // line", and "... where a line ends"). A lone outlier (a firefly) continues along no line and
 // keeps its variance.
 constexpr int kDetailRadius = FilterParams::kDetailRadius;
 static_assert(kDetailRadius >= 2, "first_round_detail's rows reach two pixels on");
 constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
+// The display range's top for that test, in exposure units: a white a little over 1 (builtin:wires'
+// wall is (1, 1, 1.05)) is in it, where the clamp takes little; a light's edge (passes of 10 and
+// 0.4) is not (docs/RESULTS.md, "The first round: the display range's top").
+constexpr double kDetailRange = 1.1;
 bool first_round_detail_on(const CellGroups& groups, int K) {
   return groups.strata && !groups.on() && K >= 2;
 }
@@ -722,7 +726,7 @@ double first_round_detail_at(int x, int y, int K, double exposure, const Region&
   double eb = -1.0;
   for (int j = 0; j < K; ++j) {
     const double a = value(j, x, y);
-    if (!(a * exposure <= 1.0)) return vp;  // outside the display range, or not finite
+    if (!(a * exposure <= kDetailRange)) return vp;  // outside the display range, or not finite
     const double e = std::fabs(a - mean(x, y));
     if (e > eb) {
       eb = e;
@@ -766,6 +770,7 @@ SHIFTSTACK_CLONES void detail_pass_row(int n, float exposure, const float* const
                                        const float* const* mr, float* __restrict ok,
                                        float* __restrict best, float* __restrict along) {
   const float h = float(kDetailAlong);
+  const float dr = float(kDetailRange);
   // rows y - 2 .. y + 2 of the pass (uu, ru, r0, rd, dd) and of the mean (muu ... mdd)
   const float* __restrict uu = r[0];
   const float* __restrict ru = r[1];
@@ -797,7 +802,7 @@ SHIFTSTACK_CLONES void detail_pass_row(int n, float exposure, const float* const
                          side(rd[x - 1] - md[x - 1]), side(dd[x - 2] - mdd[x - 2]));
     const float l = (l1 | l2 | l3 | l4) ? 1.0f : 0.0f;
     const bool farther = ae > best[x];
-    ok[x] = a * exposure <= 1.0f ? ok[x] : 0.0f;  // NaN: not ok
+    ok[x] = a * exposure <= dr ? ok[x] : 0.0f;  // NaN: not ok
     along[x] = farther ? l : along[x];
     best[x] = farther ? ae : best[x];
   }
