@@ -34,8 +34,18 @@ for _ in $(seq 1 600); do
 done
 [ -n "$VICTIM" ] || { echo "FAIL: no array task was ever seen running"; exit 1; }
 scontrol requeue "$VICTIM"
-sleep 0.5
-scontrol update JobId="$VICTIM" StartTime=now
+# Once it is pending for its begin time, set that to now; again while it still waits for it (an
+# update made before the requeue is through does not hold, and then the task waited 2 minutes).
+pending=""
+for _ in $(seq 1 200); do
+  state=$(squeue -h -j "$VICTIM" -o "%T %r" 2>/dev/null || true)
+  case "$state" in
+    PENDING*BeginTime*) pending=1; scontrol update JobId="$VICTIM" StartTime=now 2>/dev/null || true ;;
+    PENDING*) pending=1 ;;
+    *) [ -n "$pending" ] && break ;;  # running again (or done)
+  esac
+  sleep 0.1
+done
 echo "requeued $VICTIM mid-pass"
 
 for _ in $(seq 1 300); do
