@@ -490,6 +490,44 @@ TEST(Watch, ASweepOverFewerPassesIsAbandonedOnceAllAreIn) {
   expect_same_outputs(one.path(), out.path());
 }
 
+// --preview-share with --watch, as in `run`: after the first sweep, one over fewer than N waits
+// while the sweeps so far took more than that share of the watch's time; the last is made, and the
+// previews are the batch filter's bits. Refused without --watch and outside (0, 1].
+TEST(Watch, APreviewShareDefersSweepsAndTheFinalIsTheSame) {
+  testutil::TempDir src, watched, out, batch;
+  ASSERT_EQ(run_cli("render --out " + src.path() + kSmall).code, 0);
+  const std::string log = out.path() + "/../share.log";
+  const pid_t pid = testutil::spawn_cli("filter " + watched.path() +
+                                            " --watch --passes 4 --timeout 60 --preview-share "
+                                            "0.01 --out " +
+                                            out.path(),
+                                        log);
+  for (int k = 0; k < 4; ++k) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    const std::string tmp = watched.path() + "/.incoming.tmp";
+    fs::copy_file(src.path() + "/" + pass_file_name(k), tmp);
+    fs::rename(tmp, watched.path() + "/" + pass_file_name(k));
+  }
+  EXPECT_EQ(testutil::wait_exit(pid), 0);
+  const std::string got = testutil::read_file(log);
+  EXPECT_NE(got.find("preview of 1/4 passes in"), std::string::npos) << got;  // never held
+  EXPECT_NE(got.find("pass 2/4 in, its preview deferred"), std::string::npos) << got;
+  EXPECT_NE(got.find("pass 3/4 in, its preview deferred"), std::string::npos) << got;
+  EXPECT_EQ(got.find("preview of 2/4"), std::string::npos) << got;
+  EXPECT_NE(got.find("preview of 4/4 passes in"), std::string::npos) << got;  // never held
+  ASSERT_EQ(run_cli("filter " + src.path() + " --out " + batch.path() + " --quiet").code, 0);
+  expect_same_outputs(batch.path(), out.path());
+  testutil::TempDir c;
+  auto r = run_cli("filter " + src.path() + " --preview-share 0.5 --out " + c.path());
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--watch"), std::string::npos) << r.output;
+  r = run_cli("filter " + src.path() + " --watch --timeout 5 --preview-share 2 --out " + c.path());
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.output.find("--preview-share"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("got 2"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(fs::path(c.path()) / "preview.exr"));
+}
+
 TEST(Watch, TimesOutWithAClearError) {
   testutil::TempDir watched, out;
   auto r =

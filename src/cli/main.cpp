@@ -280,8 +280,9 @@ int main(int argc, char** argv) {
 
   bool watch = false;
   int watch_passes = 0;
-  double watch_timeout = 3600;
-  filt->add_flag("--watch", watch, "keep running and fold in pass files as they appear");
+  double watch_timeout = 3600, watch_share = 1.0;
+  auto* watch_flag =
+      filt->add_flag("--watch", watch, "keep running and fold in pass files as they appear");
   filt->add_option("--passes", watch_passes,
                    "with --watch: passes to wait for (0: from the headers)")
       ->capture_default_str();
@@ -292,6 +293,13 @@ int main(int argc, char** argv) {
       "(default: one sweep takes them all; always with --weights paper --mode progressive)";
   filt->add_flag("--every-pass", filter_opts.every_pass,
                  std::string("with --watch: ") + every_pass_help);
+  const char* share_help =
+      "the share of the wall time the previews before the last may take (1: a sweep whenever a "
+      "pass is in and the filter is free; less: fewer previews, the cores left to the renderer, "
+      "the final sooner; its bits the same)";
+  filt->add_option("--preview-share", watch_share, std::string("with --watch: ") + share_help)
+      ->needs(watch_flag)
+      ->capture_default_str();
 
   ss::stream::RunJobOptions run_opts;
   std::string u_shift = "strata", u_range, u_comp = "zip";
@@ -307,11 +315,7 @@ int main(int argc, char** argv) {
   run->add_option("--log", run_opts.log_path, "append one JSON object per pass to this file");
   run->add_flag("--force", run_opts.force, "replace a run of other settings in --out");
   run->add_flag("--every-pass", run_opts.filter.every_pass, every_pass_help);
-  run->add_option("--preview-share", run_opts.preview_share,
-                  "the share of the run's wall time the previews before the last may take (1: a "
-                  "sweep whenever a pass is in and the filter is free; less: fewer previews, the "
-                  "render slowed less, the final sooner; its bits the same)")
-      ->capture_default_str();
+  run->add_option("--preview-share", run_opts.preview_share, share_help)->capture_default_str();
 
   ss::stream::EvalOptions eval_opts;
   auto* eval = app.add_subcommand("eval", "error of an image against a reference, also on edges");
@@ -360,7 +364,7 @@ int main(int argc, char** argv) {
       finish_filter_options(filter_opts, f_choices);
       if (watch) {
         ss::stream::install_signal_handlers();
-        ss::stream::run_watch(filter_opts, watch_passes, watch_timeout);
+        ss::stream::run_watch(filter_opts, watch_passes, watch_timeout, watch_share);
       } else {
         ss::stream::run_filter(filter_opts);
       }

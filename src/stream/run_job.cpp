@@ -651,10 +651,12 @@ class AllPassesIn {
 };
 }  // namespace
 
-void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
+void run_watch(const FilterJobOptions& o, int passes, double timeout_s, double preview_share) {
   o.params.validate();
   if (o.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
   if (!(timeout_s > 0)) throw Error("--timeout", "must be positive");
+  if (!(preview_share > 0.0 && preview_share <= 1.0))
+    throw Error("--preview-share", "expected a share in (0, 1], got " + share_text(preview_share));
   if (passes < 0) throw Error("--passes", "must be >= 0");
   if (o.mode != filter::Mode::Progressive)
     throw Error("--watch", "works with --mode progressive only");
@@ -669,7 +671,9 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
                          o.preview_compression);
   const int held = builder.preview_passes();  // what an earlier run left in the preview
   const bool every_pass = o.every_pass || builder.folds();
-  int swept = 0;  // passes of `inputs` the preview holds
+  int swept = 0;            // passes of `inputs` the preview holds
+  double filter_total = 0;  // the sweeps' seconds so far (abandoned ones too)
+  bool timed = false;       // a sweep made here (the share holds none back before it)
   const auto t0 = Clock::now();
   std::vector<PassInput> inputs;
   int N = passes;
@@ -686,10 +690,13 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     char buf[160];
     try {
       const SweepStats s = builder.sweep(first, abandon);
+      filter_total += s.seconds;
+      timed = true;
       std::snprintf(buf, sizeof buf, "preview of %zu/%d passes in %.2fs", k, N, s.seconds);
       progress.set_status(buf);
       return true;
     } catch (const SweepAbandoned&) {
+      filter_total += seconds_since(t);
       std::snprintf(buf, sizeof buf,
                     "preview of %zu/%d passes abandoned after %.2fs: all %d passes are in", k, N,
                     seconds_since(t), N);
@@ -738,6 +745,12 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s) {
     if (every_pass) {
       for (int j = swept + 1; j <= n; ++j) fold(size_t(j));
       swept = n;
+    } else if (n != N && timed && preview_share < 1.0 &&
+               filter_total > preview_share * seconds_since(t0)) {
+      // as in `run`: over its share, a sweep over fewer than N waits for a later pass, and the
+      // cores stay with the renderer; never the first sweep nor the last
+      progress.set_status("pass " + std::to_string(n) + "/" + std::to_string(N) +
+                          " in, its preview deferred (--preview-share)");
     } else if (fold(size_t(n)))
       swept = n;
   }

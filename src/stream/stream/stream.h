@@ -299,7 +299,10 @@ void run_all(const RunJobOptions& opts);
 
 // `shiftstack filter --watch`: folds passes into the previews as they appear in `dir`, in index
 // order, until `passes` are in (0: the count their headers give) or `timeout_s` pass.
-void run_watch(const FilterJobOptions& opts, int passes, double timeout_s);
+// preview_share (--preview-share, default 1) as RunJobOptions::preview_share, of the watch's wall
+// time: the renderer is another process on the same cores, or not.
+void run_watch(const FilterJobOptions& opts, int passes, double timeout_s,
+               double preview_share = 1.0);
 
 // Installs SIGINT/SIGTERM handlers that set cancel_flag() (a second signal kills at once).
 void install_signal_handlers();
