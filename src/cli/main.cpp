@@ -280,7 +280,7 @@ int main(int argc, char** argv) {
 
   bool watch = false;
   int watch_passes = 0;
-  double watch_timeout = 3600, watch_share = 1.0;
+  double watch_timeout = 3600, watch_share = 0.5;
   auto* watch_flag =
       filt->add_flag("--watch", watch, "keep running and fold in pass files as they appear");
   filt->add_option("--passes", watch_passes,

@@ -299,10 +299,10 @@ void run_all(const RunJobOptions& opts);
 
 // `shiftstack filter --watch`: folds passes into the previews as they appear in `dir`, in index
 // order, until `passes` are in (0: the count their headers give) or `timeout_s` pass.
-// preview_share (--preview-share, default 1) as RunJobOptions::preview_share, of the watch's wall
-// time: the renderer is another process on the same cores, or not.
+// preview_share (--preview-share, 0.5 as in `run`) as RunJobOptions::preview_share, of the
+// watch's wall time: where the renderer is another process on the same cores it keeps them.
 void run_watch(const FilterJobOptions& opts, int passes, double timeout_s,
-               double preview_share = 1.0);
+               double preview_share = 0.5);
 
 // Installs SIGINT/SIGTERM handlers that set cancel_flag() (a second signal kills at once).
 void install_signal_handlers();
