@@ -256,6 +256,8 @@ struct CellGroups {
   float mix = 0.0f;
   bool strata = false, apart = false;
   bool on() const { return dof > 0; }
+  // the first round: strata passes, no cell with two yet (the detail rule's and the cap's)
+  bool first_round() const { return strata && !on(); }
   float weight_of(int j) const { return weight.empty() ? 1.0f : weight[size_t(j)]; }
 };
 CellGroups cell_groups_of(const std::vector<PassView>& passes) {
@@ -712,7 +714,7 @@ constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
 // 0.4) is not (docs/RESULTS.md, "The first round: the display range's top").
 constexpr double kDetailRange = 1.1;
 bool first_round_detail_on(const CellGroups& groups, int K) {
-  return groups.strata && !groups.on() && K >= 2;
+  return groups.first_round() && K >= 2;
 }
 // The rule for one pixel (x, y) of channel c: the new variance, or v(x, y) unchanged. value(j,
 // x, y): pass j's sample; mean(x, y) and var(x, y) (< 0: unknown) the statistics' (both known
@@ -2326,7 +2328,6 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     }
   }
   if (median) {
-    const bool first_round = groups.strata && !groups.on();  // the cap two passes reach
     std::vector<float> v(static_cast<size_t>(K));
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
@@ -2336,7 +2337,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         const float e = est[size_t(j) * 3 * tn + ci];
         if (e >= 0.0f) v[m++] = e;
       }
-      float cap = first_round ? fold_cap_two(v.data(), m) : fold_cap_median(v.data(), m);
+      float cap = groups.first_round() ? fold_cap_two(v.data(), m) : fold_cap_median(v.data(), m);
       if (groups.on()) cap = fold_cap_cells(groups, est.data() + ci, 3 * tn, cap);
       for (size_t h = 0; h < halves; ++h) ldr_all[h * 3 * tn + ci] = 0.0f;
       for (int j = 0; j < K; ++j) {
@@ -3688,7 +3689,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           std::sort(s.begin(), s.end());
           const size_t m = s.size();
           const double med = m == 2 ? s[0] : m % 2 ? s[m / 2] : (s[m / 2 - 1] + s[m / 2]) / 2;
-          cap = std::max(1.0, groups.strata && !groups.on() && m >= 2 ? s[m - 2] : med);
+          cap = std::max(1.0, groups.first_round() && m >= 2 ? s[m - 2] : med);
           if (groups.on()) cap = fold_cap_cells(groups, byj.data(), 1, cap);
         }
         size_t i = 0;

@@ -170,11 +170,12 @@ void guarded(PassRecord& rec, F body) {
   }
 }
 
-// A share as given (1.5, 0.25), for the error that refuses it.
-std::string share_text(double v) {
+// --preview-share (run's and the watch's): a share in (0, 1], refused as given (1.5, 0.25).
+void check_preview_share(double v) {
+  if (v > 0.0 && v <= 1.0) return;
   char buf[32];
   std::snprintf(buf, sizeof buf, "%g", v);
-  return buf;
+  throw Error("--preview-share", std::string("expected a share in (0, 1], got ") + buf);
 }
 
 }  // namespace
@@ -232,9 +233,7 @@ void run_all(const RunJobOptions& o) {
   ro.quiet = true;
   o.filter.params.validate();
   if (o.filter.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
-  if (!(o.preview_share > 0.0 && o.preview_share <= 1.0))
-    throw Error("--preview-share",
-                "expected a share in (0, 1], got " + share_text(o.preview_share));
+  check_preview_share(o.preview_share);
   auto scene = prepare_scene(ro);
   ensure_writable_dir(o.out_dir);
   const FolderLock lock(o.out_dir);
@@ -433,7 +432,6 @@ void run_all(const RunJobOptions& o) {
   const bool every_pass = o.filter.every_pass || builder.folds();
   int in_preview = resume;  // passes the preview holds (filter node only)
   SweepTimes sweep_times;   // the sweeps' passes and seconds, to estimate the next's (filter node)
-  int last_sweep_k = 0;     // the last sweep's passes (0: none yet)
   bool final_only = false;  // no more sweeps over fewer than N: the last pass is due first
   tbb::flow::sequencer_node<PassRecord> to_filter(g, by_index);
   tbb::flow::function_node<PassRecord, PassRecord, tbb::flow::rejecting> filter_node(
@@ -465,7 +463,7 @@ void run_all(const RunJobOptions& o) {
         // for a later sweep, and the render keeps the cores meanwhile. So the previews overrun
         // their share by one sweep at most, with no estimate of the next one's time. Never the
         // first sweep nor the last. Before the rule below, which holds for good once it holds.
-        if (fewer && !final_only && o.preview_share < 1.0 && last_sweep_k > 0 &&
+        if (fewer && !final_only && o.preview_share < 1.0 && !sweep_times.empty() &&
             filter_total > o.preview_share * seconds_since(t_start)) {
           rec.deferred = true;
           rec.preview_passes = 0;  // a later preview's, not known yet
@@ -477,7 +475,7 @@ void run_all(const RunJobOptions& o) {
         // the last pass's, or end just before it, and meanwhile take the cores from the render (a
         // filter slower than the renderer's passes, near the end of a run). The last sweep holds
         // these passes. Not with every pass swept, nor before a sweep is timed.
-        if (fewer && (final_only || (last_sweep_k > 0 && render_left >= 0 &&
+        if (fewer && (final_only || (!sweep_times.empty() && render_left >= 0 &&
                                      sweep_times.estimate(int(inputs.size())) > render_left))) {
           final_only = true;
           rec.skipped = true;
@@ -502,7 +500,6 @@ void run_all(const RunJobOptions& o) {
           in_preview = rec.preview_passes = int(inputs.size());
           filter_total += rec.sweep.seconds;
           sweep_times.add(int(inputs.size()), rec.sweep.seconds);
-          last_sweep_k = int(inputs.size());
           if (elog) {  // here, before the next sweep replaces the previews
             const int k = int(inputs.size());
             const double wall = seconds_since(t_start);
@@ -655,8 +652,7 @@ void run_watch(const FilterJobOptions& o, int passes, double timeout_s, double p
   o.params.validate();
   if (o.mem_mb <= 0) throw Error("--mem-mb", "must be positive");
   if (!(timeout_s > 0)) throw Error("--timeout", "must be positive");
-  if (!(preview_share > 0.0 && preview_share <= 1.0))
-    throw Error("--preview-share", "expected a share in (0, 1], got " + share_text(preview_share));
+  check_preview_share(preview_share);
   if (passes < 0) throw Error("--passes", "must be >= 0");
   if (o.mode != filter::Mode::Progressive)
     throw Error("--watch", "works with --mode progressive only");

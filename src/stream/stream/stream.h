@@ -287,6 +287,7 @@ class SweepTimes {
  public:
   void add(int passes, double seconds);
   double estimate(int passes) const;
+  bool empty() const { return sweeps_.empty(); }  // no sweep timed yet
 
  private:
   std::vector<std::pair<int, double>> sweeps_;  // (passes, seconds), in the order swept
