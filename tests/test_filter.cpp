@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <functional>
 #include <limits>
+#include <map>
 #include <random>
 
 #include "core/alloc.h"
@@ -2121,6 +2122,69 @@ TEST(CoarseLevel, TakesTheBlotchesOutOfAFlatWallAndLeavesCleanDetailAlone) {
     EXPECT_LT(crease_on, 1.05 * crease_off) << crease_on << " " << crease_off;
     EXPECT_LT(det_on, 1.02 * det_off) << det_on << " " << det_off;
   }
+}
+
+TEST(CoarseLevel, TheGateMeasuresStrataPassesNoiseWithinTheirCells) {
+  // 4 strata passes, two cells of two: vertical lines two pixels wide (one coarse pixel) that
+  // one cell's half of the pixel sees (0.9 there, 0.5 in the other cell's passes) on a grey wall,
+  // and a little noise of each pass's own. Between the cells the passes differ by the lines, which
+  // is no noise: measured within the cells, the gate's variance leaves the output on the lines as
+  // it was, and the fast path is coarse_reference's. Measured over all passes (the same passes
+  // numbered as no cell's) it took the lines for noise and put the coarse level's blur on them;
+  // so it still does after 3 of the 4 passes, one cell of two with a pair (too little of the
+  // pixel to measure its noise by).
+  const int K = 4, W = 61, H = 40;
+  const Region image = Region::of_size(W, H);
+  const Features f{false, false, false};
+  FilterParams p;
+  p.restore_sigma = 0.0f;
+  p.coarse_levels = 1;
+  std::vector<PassShift> strata, none;
+  for (int j = 0; j < K; ++j) {
+    strata.push_back(pass_shift(ShiftScheme::Strata, j, K, 0));
+    none.push_back(strata.back());
+    none.back().cell = -1;
+  }
+  std::map<int, int> cells;
+  for (const PassShift& s : strata) ++cells[s.cell];
+  ASSERT_EQ(cells, (std::map<int, int>{{0, 2}, {1, 2}}));
+  ASSERT_NE(strata[0].cell, strata[1].cell);  // the first 3 passes: one cell with two
+  auto line = [](int x) { return x % 8 == 2 || x % 8 == 3; };
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(-0.002f, 0.002f);
+  std::vector<float> noise(size_t(K) * W * H);
+  for (float& v : noise) v = u(rng);
+  const auto imgs = grey_passes(K, W, H, [&](int j, int x, int y) {
+    const float n = noise[(size_t(j) * H + size_t(y)) * W + size_t(x)];
+    return (line(x) && strata[size_t(j)].cell == 0 ? 0.9f : 0.5f) + n;
+  });
+  // the coarse level's largest and mean change of the lines' pixels (R), its fast path checked
+  auto moved = [&](const std::vector<PassView>& views, double* mean) {
+    Out pre(image), out(image);
+    adaptive_tile(p, views, f, image, pre.tile);
+    EXPECT_LE(coarse_fast_off_reference(p, views, f, image, pre, out), 1e-5f);
+    double most = 0.0, sum = 0.0;
+    int n = 0;
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        if (!line(x)) continue;
+        const double d =
+            std::abs(out.p[0][size_t(y) * W + size_t(x)] - pre.p[0][size_t(y) * W + size_t(x)]);
+        most = std::max(most, d);
+        sum += d;
+        ++n;
+      }
+    *mean = sum / n;
+    return most;
+  };
+  const auto sv = views_of(imgs, strata), nv = views_of(imgs, none);
+  const std::vector<PassView> three(sv.begin(), sv.begin() + 3);
+  double within = 0.0, across = 0.0, first3 = 0.0;
+  EXPECT_LT(moved(sv, &within), 0.002) << within;
+  moved(nv, &across);
+  EXPECT_GT(across, 0.01);
+  moved(three, &first3);
+  EXPECT_GT(first3, 0.01);
 }
 
 TEST(CoarseLevel, ASecondLevelIsItsReferenceAndTakesOutMoreOfTheLowFrequencies) {

@@ -62,7 +62,7 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
             0);
   const std::string in = wide.path();
   // the modes at the default weights (two coarse levels, which the default takes where they fit
-  // the budget: 13 MB), and the adaptive kernel at small radii (where B's reach, not A's, sets the
+  // the budget: 14 MB), and the adaptive kernel at small radii (where B's reach, not A's, sets the
   // rows a band needs around it), and with one coarse level
   for (const std::string mode :
        {"progressive --coarse-levels 2", "full --coarse-levels 2", "noshift", "average",
@@ -73,7 +73,7 @@ TEST(FilterJob, OutputsBitIdenticalAcrossBudgetsAndThreads) {
     testutil::TempDir a, b;
     const bool two = mode.find("--coarse-levels 2") != std::string::npos;
     auto ra = run_cli("filter " + in + " --out " + a.path() + " --mode " + mode + " --mem-mb " +
-                      (two ? "13" : "10") + " --threads 1");
+                      (two ? "14" : "10") + " --threads 1");
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
     const int band = std::stoi(ra.output.substr(ra.output.rfind(", ", at) + 2));

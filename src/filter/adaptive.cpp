@@ -2722,6 +2722,27 @@ struct LdrNoise {
     }
   }
 };
+}  // namespace
+
+bool detail::cell_noise_of_mean(const std::vector<PassView>& passes, float exposure,
+                                const Region& g, float* var) {
+  const CellGroups groups = cell_groups_of(passes);
+  if (!groups.strata) return false;
+  const NoiseCells nc = noise_cells_of(groups, passes);
+  size_t two = 0;
+  for (const std::vector<int>& m : nc.cells) two += m.size() >= 2;
+  // at least half the cells and two of them (every cell where there are fewer): fewer pairs
+  // measure too little of the pixel, with too few degrees of freedom (N = 4 after 3 passes, one
+  // pair of the two cells: the study scenes' previews 1.003-1.009x the error)
+  const size_t C = nc.cells.size(), least = std::min(C, std::max<size_t>(2, (C + 1) / 2));
+  if (two == 0 || two < least) return false;
+  const LdrNoise noise(passes, groups, exposure, g);
+  const size_t n = size_t(g.area());
+  for (size_t i = 0; i < n; ++i) var[i] = noise.var[0][i] + noise.var[1][i] + noise.var[2][i];
+  return true;
+}
+
+namespace {
 
 // Adds src[x] (as double) to s[x] and 1 to c[x] along a row (select_blocks' 3x3 sums).
 SHIFTSTACK_CLONES void add_counted_row(int n, const float* __restrict src, double* __restrict s,

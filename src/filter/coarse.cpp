@@ -118,9 +118,10 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
   const int M = p.coarse_reach();
   // the coarse pixels of the fine region and the margin
   const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
+  // (the rows of the variance: 8 of floats, and cell_noise_of_mean's over two rows)
   const size_t base =
       size_t(std::max(1, passes)) * size_t(channels) * size_t(cw) * size_t(ch) * sizeof(float) +
-      6 * size_t(w) * sizeof(float);
+      (8 + 12) * size_t(w) * sizeof(float) + detail::kNoiseRowScratch * size_t(w) * sizeof(double);
   if (p.levels() <= 1)
     return base + kernel_scratch_bytes(pc, Mode::Full, passes, (w + 1) / 2, (h + 1) / 2);
   // the coarse pixels filtered (coarse_filtered: at most 3 more on each side), their C, and the
@@ -138,30 +139,39 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   if (c.empty() || passes.empty()) return TileWork{};
   // The variance of the block's mean: per fine pixel the passes' variance of the mean of their
   // LDR colour, summed over RGB (finite samples; none where under 2), summed over the block's
-  // pixels and divided by their count squared.
+  // pixels and divided by their count squared. Strata passes, half their cells or more with two,
+  // measure it within the cells (cell_noise_of_mean): their spread across cells holds the
+  // pixel's sub-pixel detail too, and a gate that took thin wires for noise put the coarse
+  // level's blur on them (docs/RESULTS.md, "The coarse gate's noise: within the strata cells").
   const int K = int(passes.size());
   const float E = p.exposure;
   bool noisy = false;
   const int fx0 = 2 * c.x0, fn = std::min(image.width(), 2 * c.x1) - fx0;
-  Scratch<float> rows(6 * size_t(fn));
+  Scratch<float> rows(8 * size_t(fn));
   float *vm = rows.data(), *sum = vm + fn, *cnt = sum + fn, *mean = cnt + fn, *ss = mean + fn,
-        *ref = ss + fn;
+        *ref = ss + fn, *cellv = ref + fn;  // cellv: two rows
   for (int Y = c.y0; Y < c.y1; ++Y) {
     const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
     std::fill_n(vm, fn, 0.0f);
-    for (int by = 0; by < ny; ++by)
-      for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
-        std::fill_n(sum, 2 * size_t(fn), 0.0f);
-        std::fill_n(ss, 2 * size_t(fn), 0.0f);  // and ref
-        auto at = [&](int j) {                  // pass j's row from the region's first fine column
-          const PassView& v = passes[size_t(j)];
-          return v.row(ch, fy + by) + (image.x0 + fx0 - v.x_origin);
-        };
-        for (int j = 0; j < K; ++j) ldr_sum_row(fn, E, at(j), ref, sum, cnt);
-        mean_of_row(fn, sum, cnt, mean);
-        for (int j = 0; j < K; ++j) ldr_dev_row(fn, E, at(j), ref, mean, ss);
-        var_of_mean_row(fn, ss, cnt, vm);
-      }
+    const Region strip{image.x0 + fx0, fy, image.x0 + fx0 + fn, fy + ny};
+    if (detail::cell_noise_of_mean(passes, E, strip, cellv)) {
+      for (int by = 0; by < ny; ++by)
+        for (int x = 0; x < fn; ++x) vm[x] += cellv[size_t(by) * fn + size_t(x)];
+    } else {
+      for (int by = 0; by < ny; ++by)
+        for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
+          std::fill_n(sum, 2 * size_t(fn), 0.0f);
+          std::fill_n(ss, 2 * size_t(fn), 0.0f);  // and ref
+          auto at = [&](int j) {  // pass j's row from the region's first fine column
+            const PassView& v = passes[size_t(j)];
+            return v.row(ch, fy + by) + (image.x0 + fx0 - v.x_origin);
+          };
+          for (int j = 0; j < K; ++j) ldr_sum_row(fn, E, at(j), ref, sum, cnt);
+          mean_of_row(fn, sum, cnt, mean);
+          for (int j = 0; j < K; ++j) ldr_dev_row(fn, E, at(j), ref, mean, ss);
+          var_of_mean_row(fn, ss, cnt, vm);
+        }
+    }
     float* vr = out.var + size_t(Y - c.y0) * out.stride;
     const float inv = 1.0f / float(ny * ny * 4), inv1 = 1.0f / float(ny * ny);
     const int pairs = fn / 2;
@@ -488,6 +498,24 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
     }
     coarse_reference(p.coarse_next(), cv, f, ci, cp, co);
   }
+  // strata passes, half their cells or more with two passes: the variance within the cells (by
+  // the passes' cell numbers; a pass of none, the whole-pixel pass of an odd N, and the passes of
+  // a cell of one, in the mean alone)
+  std::vector<std::vector<int>> cells;
+  for (int j = 0; j < K; ++j) {
+    const int c = passes[size_t(j)].shift.cell;
+    if (c < 0) continue;
+    size_t k = 0;
+    while (k < cells.size() && passes[size_t(cells[k][0])].shift.cell != c) ++k;
+    if (k == cells.size()) cells.emplace_back();
+    cells[k].push_back(j);
+  }
+  size_t two = 0;
+  for (const std::vector<int>& m : cells) two += m.size() >= 2;
+  // where at least half the cells, and two of them (every cell where there are fewer), hold two
+  // passes or more
+  const bool within =
+      two > 0 && two >= std::min(cells.size(), std::max<size_t>(2, (cells.size() + 1) / 2));
   // per coarse pixel: the block's mean of the output (D), the variance of the block's mean, and
   // the gated difference
   std::vector<double> D(3 * size_t(cw) * chh), L(3 * size_t(cw) * chh);
@@ -501,6 +529,30 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
           ++px;
           for (int k = 0; k < 3; ++k) dv[k] += pre[k][size_t(y) * W + x];
           for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
+            auto ldr = [&](int j, double* u) {
+              const float a = passes[size_t(j)].at(ch, image.x0 + x, image.y0 + y);
+              *u = to_ldr(a, float(E));
+              return std::isfinite(a);
+            };
+            if (within) {
+              double ss = 0.0, dof = 0.0, n = 0.0;
+              for (const std::vector<int>& m : cells) {
+                std::vector<double> l;
+                for (int j : m)
+                  if (double u; ldr(j, &u)) l.push_back(u);
+                n += double(l.size());
+                if (l.size() < 2) continue;
+                double cm = 0.0;
+                for (double u : l) cm += u;
+                cm /= double(l.size());
+                for (double u : l) ss += (u - cm) * (u - cm);
+                dof += double(l.size() - 1);
+              }
+              for (int j = 0; j < K; ++j)
+                if (double u; passes[size_t(j)].shift.cell < 0 && ldr(j, &u)) n += 1.0;
+              if (dof > 0.0) vs += ss / dof / n;
+              continue;
+            }
             std::vector<double> l;
             for (int j = 0; j < K; ++j) {
               const float a = passes[size_t(j)].at(ch, image.x0 + x, image.y0 + y);

@@ -132,6 +132,16 @@ inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 // sums and counts, the row's inputs, the two candidates' terms per channel), of ldr_noise's and
 // of feature_noise_self's (a cell's sums, the groups' variances and the mean depth).
 inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoiseRowScratch = 6;
+// Per pixel of region g (row-major), the variance of the passes' mean of LDR colour (exposure
+// applied, clamped) summed over RGB, pooled within the strata cells of two passes or more (the
+// others in the mean alone), as the selection measures the noise (ldr_noise), where the passes
+// are strata and at least half their cells, and two of them or more (every cell where there
+// are fewer), hold two passes. Between cells strata passes also differ by the pixel's sub-pixel
+// detail (a thin wire one cell sees), which is not noise. False, var not written, where the passes
+// do not measure it so (no cells, or too few of them with two). Working memory: 6 g.area() floats
+// and kNoiseRowScratch g.width() doubles.
+bool cell_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& g,
+                        float* var);
 // Rows of floats (tile width each) the plane fit keeps per tile row (PlaneRows in adaptive.cpp).
 inline constexpr size_t kPlaneRowScratch = 26;
 
