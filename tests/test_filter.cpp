@@ -2132,8 +2132,9 @@ TEST(CoarseLevel, TheGateMeasuresStrataPassesNoiseWithinTheirCells) {
   // it was, and the fast path is coarse_reference's. Measured over all passes (the same passes
   // numbered as no cell's) it took the lines for noise and put the coarse level's blur on them;
   // so it still does after 3 of the 4 passes, one cell of two with a pair (too little of the
-  // pixel to measure its noise by).
-  const int K = 4, W = 61, H = 40;
+  // pixel to measure its noise by). After 2 passes, one per cell, the first round's detail rule
+  // tells the lines from noise.
+  const int K = 4, W = 63, H = 40;  // the last line 4 pixels from the border (the rule's reach)
   const Region image = Region::of_size(W, H);
   const Features f{false, false, false};
   FilterParams p;
@@ -2185,6 +2186,14 @@ TEST(CoarseLevel, TheGateMeasuresStrataPassesNoiseWithinTheirCells) {
   EXPECT_GT(across, 0.01);
   moved(three, &first3);
   EXPECT_GT(first3, 0.01);
+  // The first 2 passes, one per cell (the first round): the lines continue along their columns,
+  // so the first round's detail rule takes their spread for detail, not noise, there too.
+  const std::vector<PassView> first(sv.begin(), sv.begin() + 2),
+      first_none(nv.begin(), nv.begin() + 2);
+  double first2 = 0.0, first2_none = 0.0;
+  EXPECT_LT(moved(first, &first2), 0.002) << first2;
+  moved(first_none, &first2_none);
+  EXPECT_GT(first2_none, 0.01);
 }
 
 TEST(CoarseLevel, ASecondLevelIsItsReferenceAndTakesOutMoreOfTheLowFrequencies) {

@@ -833,6 +833,44 @@ SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
                 : 0.0f;
 }
 
+// first_round_noise_of_mean's rows: one pass's finite samples into the sums of HDR values (hs),
+// of LDR values and their squares (sl, ql) and the count (cn).
+SHIFTSTACK_CLONES void first_round_sum_row(int n, float exposure, const float* __restrict r,
+                                           float* __restrict hs, double* __restrict sl,
+                                           double* __restrict ql, double* __restrict cn) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a = r[x];
+    const bool ok = (a - a) == 0.0f;
+    const float e = a * exposure;
+    const double l = ok ? double(e > 0.0f ? (e < 1.0f ? e : 1.0f) : 0.0f) : 0.0;
+    hs[x] += ok ? a : 0.0f;
+    sl[x] += l;
+    ql[x] += l * l;
+    cn[x] += ok ? 1.0 : 0.0;
+  }
+}
+// The mean of the HDR values (0 where none), the LDR values' variance (-1 where under 2) and
+// the count.
+SHIFTSTACK_CLONES void first_round_stats_row(int n, const float* __restrict hs,
+                                             const double* __restrict sl,
+                                             const double* __restrict ql,
+                                             const double* __restrict cn, float* __restrict m,
+                                             float* __restrict v, float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double k = cn[x];
+    cnt[x] = float(k);
+    m[x] = k > 0.0 ? float(double(hs[x]) / k) : 0.0f;
+    const double ss = ql[x] - sl[x] * sl[x] / (k > 0.0 ? k : 1.0);
+    v[x] = k >= 2.0 ? float((ss > 0.0 ? ss : 0.0) / (k - 1.0)) : -1.0f;
+  }
+}
+// out += v / n where v > 0 (a variance of the samples into one of their mean).
+SHIFTSTACK_CLONES void var_over_count_row(int n, const float* __restrict v,
+                                          const float* __restrict cnt, float* __restrict out) {
+  for (int x = 0; x < n; ++x)  // [vectorised]
+    out[x] += v[x] > 0.0f ? v[x] / cnt[x] : 0.0f;
+}
+
 // first_round_detail_at over the pixels of `inner` (s.win holds them grown by kDetailRadius,
 // where the image goes on), every channel, from the variances compute_stats wrote: the pixels
 // kDetailRadius or more inside the image by row loops in float (the tests for every pixel, the
@@ -2723,6 +2761,77 @@ struct LdrNoise {
   }
 };
 }  // namespace
+
+bool detail::first_round_noise_of_mean(const std::vector<PassView>& passes, float exposure,
+                                       const Region& image, const Region& g, float* var) {
+  const int K = int(passes.size());
+  if (!first_round_detail_on(cell_groups_of(passes), K) || g.empty()) return false;
+  // over g grown by the rule's reach: m the passes' mean, v their LDR variance, t their count
+  Stats st;
+  st.reset(g.expand(kDetailRadius).intersect(image), Features{false, false, false});
+  const Region& w = st.win;
+  const int ww = w.width(), gw = g.width();
+  std::vector<double> acc(3 * size_t(ww));
+  double *sl = acc.data(), *ql = sl + ww, *cn = ql + ww;
+  std::vector<float> hs(static_cast<size_t>(ww));
+  for (int c = 0; c < 3; ++c) {
+    const Channel ch = channel_at(c);
+    for (int y = w.y0; y < w.y1; ++y) {
+      std::fill(acc.begin(), acc.end(), 0.0);
+      std::fill(hs.begin(), hs.end(), 0.0f);
+      for (const PassView& v : passes)
+        first_round_sum_row(ww, exposure, v.row(ch, y) + (w.x0 - v.x_origin), hs.data(), sl, ql,
+                            cn);
+      first_round_stats_row(ww, hs.data(), sl, ql, cn, st.m[c].data() + st.idx(w.x0, y),
+                            st.v[c].data() + st.idx(w.x0, y), st.t[c].data() + st.idx(w.x0, y));
+    }
+  }
+  first_round_detail(passes, exposure, g, image, st);
+  std::fill_n(var, size_t(g.area()), 0.0f);
+  for (int y = g.y0; y < g.y1; ++y)  // t: each channel's count of finite samples here
+    for (int c = 0; c < 3; ++c)
+      var_over_count_row(gw, st.v[c].data() + st.idx(g.x0, y), st.t[c].data() + st.idx(g.x0, y),
+                         var + size_t(y - g.y0) * gw);
+  return true;
+}
+
+double detail::first_round_ldr_variance_reference(const std::vector<PassView>& passes,
+                                                  double exposure, const Region& image, int x,
+                                                  int y, Channel ch) {
+  const int K = int(passes.size());
+  // the passes' mean (finite samples) and their LDR values' variance (-1 where under 2), at any
+  // pixel, in double
+  auto stats = [&](int px, int py, double* mean, double* var) {
+    std::vector<double> a, l;
+    for (const PassView& v : passes) {
+      const double s = v.at(ch, px, py);
+      if (!std::isfinite(s)) continue;
+      a.push_back(s);
+      const double e = s * exposure;
+      l.push_back(e > 0.0 ? (e < 1.0 ? e : 1.0) : 0.0);
+    }
+    double m = 0.0, ml = 0.0, q = 0.0;
+    for (size_t i = 0; i < a.size(); ++i) m += a[i], ml += l[i];
+    if (!a.empty()) m /= double(a.size()), ml /= double(a.size());
+    for (double u : l) q += (u - ml) * (u - ml);
+    *mean = m;
+    *var = a.size() >= 2 ? q / double(a.size() - 1) : -1.0;
+  };
+  const auto value = [&](int j, int px, int py) {
+    return double(passes[size_t(j)].at(ch, px, py));
+  };
+  const auto m = [&](int px, int py) {
+    double a, b;
+    stats(px, py, &a, &b);
+    return a;
+  };
+  const auto v = [&](int px, int py) {
+    double a, b;
+    stats(px, py, &a, &b);
+    return b;
+  };
+  return first_round_detail_at(x, y, K, exposure, image, value, m, v);
+}
 
 bool detail::cell_noise_of_mean(const std::vector<PassView>& passes, float exposure,
                                 const Region& g, float* var) {

@@ -118,10 +118,15 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
   const int M = p.coarse_reach();
   // the coarse pixels of the fine region and the margin
   const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
-  // (the rows of the variance: 8 of floats, and cell_noise_of_mean's over two rows)
+  // (the variance: 6 rows of floats, the pooled one's plane over the fine region, and the
+  // working memory of cell_noise_of_mean or first_round_noise_of_mean: 6 planes, or 10 over the
+  // region grown by kDetailRadius, and their rows)
+  const size_t D = FilterParams::kDetailRadius, gw = size_t(w) + 2 * D,
+               fine = size_t(w) * size_t(h), grown = gw * (size_t(h) + 2 * D);
   const size_t base =
       size_t(std::max(1, passes)) * size_t(channels) * size_t(cw) * size_t(ch) * sizeof(float) +
-      (8 + 12) * size_t(w) * sizeof(float) + detail::kNoiseRowScratch * size_t(w) * sizeof(double);
+      (6 * size_t(w) + fine + std::max(6 * fine, 10 * grown) + 9 * gw) * sizeof(float) +
+      std::max(detail::kNoiseRowScratch * size_t(w), 3 * gw) * sizeof(double);
   if (p.levels() <= 1)
     return base + kernel_scratch_bytes(pc, Mode::Full, passes, (w + 1) / 2, (h + 1) / 2);
   // the coarse pixels filtered (coarse_filtered: at most 3 more on each side), their C, and the
@@ -143,20 +148,29 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   // measure it within the cells (cell_noise_of_mean): their spread across cells holds the
   // pixel's sub-pixel detail too, and a gate that took thin wires for noise put the coarse
   // level's blur on them (docs/RESULTS.md, "The coarse gate's noise: within the strata cells").
+  // In the first round (one pass per cell) each channel's variance is the one the first round's
+  // detail rule leaves (first_round_noise_of_mean): where the spread continues along a line it
+  // is detail, and the median of the variances around is the noise.
   const int K = int(passes.size());
   const float E = p.exposure;
   bool noisy = false;
   const int fx0 = 2 * c.x0, fn = std::min(image.width(), 2 * c.x1) - fx0;
-  Scratch<float> rows(8 * size_t(fn));
+  Scratch<float> rows(6 * size_t(fn));
   float *vm = rows.data(), *sum = vm + fn, *cnt = sum + fn, *mean = cnt + fn, *ss = mean + fn,
-        *ref = ss + fn, *cellv = ref + fn;  // cellv: two rows
+        *ref = ss + fn;
+  // the fine pixels of c: the variance of the mean per pixel, where the cells or the first
+  // round's rule measure it
+  const Region G{image.x0 + fx0, image.y0 + 2 * c.y0, image.x0 + fx0 + fn,
+                 std::min(image.y1, image.y0 + 2 * c.y1)};
+  Scratch<float> gate(size_t(G.area()));
+  const bool pooled = detail::cell_noise_of_mean(passes, E, G, gate.data()) ||
+                      detail::first_round_noise_of_mean(passes, E, image, G, gate.data());
   for (int Y = c.y0; Y < c.y1; ++Y) {
     const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
     std::fill_n(vm, fn, 0.0f);
-    const Region strip{image.x0 + fx0, fy, image.x0 + fx0 + fn, fy + ny};
-    if (detail::cell_noise_of_mean(passes, E, strip, cellv)) {
+    if (pooled) {
       for (int by = 0; by < ny; ++by)
-        for (int x = 0; x < fn; ++x) vm[x] += cellv[size_t(by) * fn + size_t(x)];
+        for (int x = 0; x < fn; ++x) vm[x] += gate[size_t(fy + by - G.y0) * fn + size_t(x)];
     } else {
       for (int by = 0; by < ny; ++by)
         for (Channel ch : {Channel::R, Channel::G, Channel::B}) {
@@ -516,6 +530,9 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
   // passes or more
   const bool within =
       two > 0 && two >= std::min(cells.size(), std::max<size_t>(2, (cells.size() + 1) / 2));
+  // the first round (strata passes, no cell with two): each channel's variance after the
+  // first round's detail rule
+  const bool first_round = !cells.empty() && two == 0 && K >= 2;
   // per coarse pixel: the block's mean of the output (D), the variance of the block's mean, and
   // the gated difference
   std::vector<double> D(3 * size_t(cw) * chh), L(3 * size_t(cw) * chh);
@@ -534,6 +551,15 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
               *u = to_ldr(a, float(E));
               return std::isfinite(a);
             };
+            if (first_round) {
+              int n = 0;
+              for (int j = 0; j < K; ++j)
+                n += std::isfinite(passes[size_t(j)].at(ch, image.x0 + x, image.y0 + y));
+              const double d = detail::first_round_ldr_variance_reference(
+                  passes, E, image, image.x0 + x, image.y0 + y, ch);
+              if (d > 0.0) vs += d / n;
+              continue;
+            }
             if (within) {
               double ss = 0.0, dof = 0.0, n = 0.0;
               for (const std::vector<int>& m : cells) {
