@@ -2130,10 +2130,10 @@ TEST(CoarseLevel, TheGateMeasuresStrataPassesNoiseWithinTheirCells) {
   // and a little noise of each pass's own. Between the cells the passes differ by the lines, which
   // is no noise: measured within the cells, the gate's variance leaves the output on the lines as
   // it was, and the fast path is coarse_reference's. Measured over all passes (the same passes
-  // numbered as no cell's) it took the lines for noise and put the coarse level's blur on them;
-  // so it still does after 3 of the 4 passes, one cell of two with a pair (too little of the
-  // pixel to measure its noise by). After 2 passes, one per cell, the first round's detail rule
-  // tells the lines from noise.
+  // numbered as no cell's) it took the lines for noise and put the coarse level's blur on them.
+  // After 3 of the 4 passes (one cell of two with a pair: too little of the pixel to measure its
+  // noise by) and after 2, one per cell (the first round), the first round's detail rule tells
+  // the lines from noise in the variance over all passes.
   const int K = 4, W = 63, H = 40;  // the last line 4 pixels from the border (the rule's reach)
   const Region image = Region::of_size(W, H);
   const Features f{false, false, false};
@@ -2184,8 +2184,7 @@ TEST(CoarseLevel, TheGateMeasuresStrataPassesNoiseWithinTheirCells) {
   EXPECT_LT(moved(sv, &within), 0.002) << within;
   moved(nv, &across);
   EXPECT_GT(across, 0.01);
-  moved(three, &first3);
-  EXPECT_GT(first3, 0.01);
+  EXPECT_LT(moved(three, &first3), 0.002) << first3;
   // The first 2 passes, one per cell (the first round): the lines continue along their columns,
   // so the first round's detail rule takes their spread for detail, not noise, there too.
   const std::vector<PassView> first(sv.begin(), sv.begin() + 2),

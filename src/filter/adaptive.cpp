@@ -2762,10 +2762,10 @@ struct LdrNoise {
 };
 }  // namespace
 
-bool detail::first_round_noise_of_mean(const std::vector<PassView>& passes, float exposure,
-                                       const Region& image, const Region& g, float* var) {
+bool detail::detail_noise_of_mean(const std::vector<PassView>& passes, float exposure,
+                                  const Region& image, const Region& g, float* var) {
   const int K = int(passes.size());
-  if (!first_round_detail_on(cell_groups_of(passes), K) || g.empty()) return false;
+  if (!cell_groups_of(passes).strata || K < 2 || g.empty()) return false;
   // over g grown by the rule's reach: m the passes' mean, v their LDR variance, t their count
   Stats st;
   st.reset(g.expand(kDetailRadius).intersect(image), Features{false, false, false});
@@ -2795,9 +2795,8 @@ bool detail::first_round_noise_of_mean(const std::vector<PassView>& passes, floa
   return true;
 }
 
-double detail::first_round_ldr_variance_reference(const std::vector<PassView>& passes,
-                                                  double exposure, const Region& image, int x,
-                                                  int y, Channel ch) {
+double detail::detail_ldr_variance_reference(const std::vector<PassView>& passes, double exposure,
+                                             const Region& image, int x, int y, Channel ch) {
   const int K = int(passes.size());
   // the passes' mean (finite samples) and their LDR values' variance (-1 where under 2), at any
   // pixel, in double

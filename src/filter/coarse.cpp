@@ -119,7 +119,7 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
   // the coarse pixels of the fine region and the margin
   const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
   // (the variance: 6 rows of floats, the pooled one's plane over the fine region, and the
-  // working memory of cell_noise_of_mean or first_round_noise_of_mean: 6 planes, or 10 over the
+  // working memory of cell_noise_of_mean or detail_noise_of_mean: 6 planes, or 10 over the
   // region grown by kDetailRadius, and their rows)
   const size_t D = FilterParams::kDetailRadius, gw = size_t(w) + 2 * D,
                fine = size_t(w) * size_t(h), grown = gw * (size_t(h) + 2 * D);
@@ -148,9 +148,10 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   // measure it within the cells (cell_noise_of_mean): their spread across cells holds the
   // pixel's sub-pixel detail too, and a gate that took thin wires for noise put the coarse
   // level's blur on them (docs/RESULTS.md, "The coarse gate's noise: within the strata cells").
-  // In the first round (one pass per cell) each channel's variance is the one the first round's
-  // detail rule leaves (first_round_noise_of_mean): where the spread continues along a line it
-  // is detail, and the median of the variances around is the noise.
+  // Other strata passes (the first round, one pass per cell, or too few cells with two) take
+  // each channel's variance over all passes as the first round's detail rule leaves it
+  // (detail_noise_of_mean): where the spread continues along a line it is detail, and the
+  // median of the variances around is the noise.
   const int K = int(passes.size());
   const float E = p.exposure;
   bool noisy = false;
@@ -164,7 +165,7 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
                  std::min(image.y1, image.y0 + 2 * c.y1)};
   Scratch<float> gate(size_t(G.area()));
   const bool pooled = detail::cell_noise_of_mean(passes, E, G, gate.data()) ||
-                      detail::first_round_noise_of_mean(passes, E, image, G, gate.data());
+                      detail::detail_noise_of_mean(passes, E, image, G, gate.data());
   for (int Y = c.y0; Y < c.y1; ++Y) {
     const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
     std::fill_n(vm, fn, 0.0f);
@@ -530,9 +531,9 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
   // passes or more
   const bool within =
       two > 0 && two >= std::min(cells.size(), std::max<size_t>(2, (cells.size() + 1) / 2));
-  // the first round (strata passes, no cell with two): each channel's variance after the
-  // first round's detail rule
-  const bool first_round = !cells.empty() && two == 0 && K >= 2;
+  // other strata passes (the first round, or too few cells with two): each channel's variance
+  // over all passes after the first round's detail rule
+  const bool by_rule = !cells.empty() && !within && K >= 2;
   // per coarse pixel: the block's mean of the output (D), the variance of the block's mean, and
   // the gated difference
   std::vector<double> D(3 * size_t(cw) * chh), L(3 * size_t(cw) * chh);
@@ -551,12 +552,12 @@ void coarse_reference(const FilterParams& p, const std::vector<PassView>& passes
               *u = to_ldr(a, float(E));
               return std::isfinite(a);
             };
-            if (first_round) {
+            if (by_rule) {
               int n = 0;
               for (int j = 0; j < K; ++j)
                 n += std::isfinite(passes[size_t(j)].at(ch, image.x0 + x, image.y0 + y));
-              const double d = detail::first_round_ldr_variance_reference(
-                  passes, E, image, image.x0 + x, image.y0 + y, ch);
+              const double d = detail::detail_ldr_variance_reference(passes, E, image, image.x0 + x,
+                                                                     image.y0 + y, ch);
               if (d > 0.0) vs += d / n;
               continue;
             }

@@ -142,20 +142,21 @@ inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoise
 // and kNoiseRowScratch g.width() doubles.
 bool cell_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& g,
                         float* var);
-// The first round's (strata passes, no cell with two yet) per pixel of region g (row-major): the
+// For strata passes whose cells do not measure the noise (the first round, no cell with two
+// yet, or too few cells with two for cell_noise_of_mean), per pixel of region g (row-major): the
 // variance of the passes' mean of LDR colour summed over RGB as above, each channel's variance
-// of the LDR samples after the first round's detail rule (first_round_detail_at: where the
-// passes' spread continues along a line it is an edge the shifts moved, and the pixel's variance
-// is the median of those around), over its finite samples; the rule's tests on the samples
-// themselves. Reads kDetailRadius pixels around g (inside image). False, var not written, for
-// other passes.
-bool first_round_noise_of_mean(const std::vector<PassView>& passes, float exposure,
-                               const Region& image, const Region& g, float* var);
-// Its plain form for one pixel and channel (the passes all first-round strata passes): the LDR
+// of the LDR samples over all passes after the first round's detail rule (first_round_detail_at:
+// where the passes' spread continues along a line it is an edge the shifts moved, and the
+// pixel's variance is the median of those around), over its finite samples; the rule's tests on
+// the samples themselves. Reads kDetailRadius pixels around g (inside image). False, var not
+// written, for passes without cells or fewer than 2.
+bool detail_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& image,
+                          const Region& g, float* var);
+// Its plain form for one pixel and channel (strata passes, 2 or more): the LDR
 // samples' variance after the detail rule (< 0 where under 2 finite samples), in double, every
 // statistic from the passes themselves (coarse_reference's).
-double first_round_ldr_variance_reference(const std::vector<PassView>& passes, double exposure,
-                                          const Region& image, int x, int y, Channel ch);
+double detail_ldr_variance_reference(const std::vector<PassView>& passes, double exposure,
+                                     const Region& image, int x, int y, Channel ch);
 // Rows of floats (tile width each) the plane fit keeps per tile row (PlaneRows in adaptive.cpp).
 inline constexpr size_t kPlaneRowScratch = 26;
 
