@@ -833,7 +833,7 @@ SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
                 : 0.0f;
 }
 
-// first_round_noise_of_mean's rows: one pass's finite samples into the sums of HDR values (hs),
+// detail_noise_of_mean's rows: one pass's finite samples into the sums of HDR values (hs),
 // of LDR values and their squares (sl, ql) and the count (cn).
 SHIFTSTACK_CLONES void first_round_sum_row(int n, float exposure, const float* __restrict r,
                                            float* __restrict hs, double* __restrict sl,
