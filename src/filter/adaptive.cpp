@@ -833,44 +833,6 @@ SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
                 : 0.0f;
 }
 
-// detail_noise_of_mean's rows: one pass's finite samples into the sums of HDR values (hs),
-// of LDR values and their squares (sl, ql) and the count (cn).
-SHIFTSTACK_CLONES void first_round_sum_row(int n, float exposure, const float* __restrict r,
-                                           float* __restrict hs, double* __restrict sl,
-                                           double* __restrict ql, double* __restrict cn) {
-  for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float a = r[x];
-    const bool ok = (a - a) == 0.0f;
-    const float e = a * exposure;
-    const double l = ok ? double(e > 0.0f ? (e < 1.0f ? e : 1.0f) : 0.0f) : 0.0;
-    hs[x] += ok ? a : 0.0f;
-    sl[x] += l;
-    ql[x] += l * l;
-    cn[x] += ok ? 1.0 : 0.0;
-  }
-}
-// The mean of the HDR values (0 where none), the LDR values' variance (-1 where under 2) and
-// the count.
-SHIFTSTACK_CLONES void first_round_stats_row(int n, const float* __restrict hs,
-                                             const double* __restrict sl,
-                                             const double* __restrict ql,
-                                             const double* __restrict cn, float* __restrict m,
-                                             float* __restrict v, float* __restrict cnt) {
-  for (int x = 0; x < n; ++x) {  // [vectorised]
-    const double k = cn[x];
-    cnt[x] = float(k);
-    m[x] = k > 0.0 ? float(double(hs[x]) / k) : 0.0f;
-    const double ss = ql[x] - sl[x] * sl[x] / (k > 0.0 ? k : 1.0);
-    v[x] = k >= 2.0 ? float((ss > 0.0 ? ss : 0.0) / (k - 1.0)) : -1.0f;
-  }
-}
-// out += v / n where v > 0 (a variance of the samples into one of their mean).
-SHIFTSTACK_CLONES void var_over_count_row(int n, const float* __restrict v,
-                                          const float* __restrict cnt, float* __restrict out) {
-  for (int x = 0; x < n; ++x)  // [vectorised]
-    out[x] += v[x] > 0.0f ? v[x] / cnt[x] : 0.0f;
-}
-
 // first_round_detail_at over the pixels of `inner` (s.win holds them grown by kDetailRadius,
 // where the image goes on), every channel, from the variances compute_stats wrote: the pixels
 // kDetailRadius or more inside the image by row loops in float (the tests for every pixel, the
@@ -2760,13 +2722,53 @@ struct LdrNoise {
     }
   }
 };
-}  // namespace
 
-bool detail::detail_noise_of_mean(const std::vector<PassView>& passes, float exposure,
-                                  const Region& image, const Region& g, float* var) {
-  const int K = int(passes.size());
-  if (!cell_groups_of(passes).strata || K < 2 || g.empty()) return false;
-  // over g grown by the rule's reach: m the passes' mean, v their LDR variance, t their count
+// The gate's variance where the cells do not measure the noise (gate_noise_of_mean): along a
+// row, one pass's finite HDR samples into hs (its LDR sums: ldr_sum_row).
+SHIFTSTACK_CLONES void hdr_sum_row(int n, const float* __restrict r, float* __restrict hs) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float a = r[x];
+    hs[x] += (a - a) == 0.0f ? a : 0.0f;
+  }
+}
+// The mean of the HDR values (0 where none), the LDR values' variance (-1 where under 2) and
+// the count.
+SHIFTSTACK_CLONES void detail_stats_row(int n, const float* __restrict hs,
+                                        const double* __restrict sl, const double* __restrict ql,
+                                        const double* __restrict cn, float* __restrict m,
+                                        float* __restrict v, float* __restrict cnt) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const double k = cn[x];
+    cnt[x] = float(k);
+    m[x] = k > 0.0 ? float(double(hs[x]) / k) : 0.0f;
+    const double ss = ql[x] - sl[x] * sl[x] / (k > 0.0 ? k : 1.0);
+    v[x] = k >= 2.0 ? float((ss > 0.0 ? ss : 0.0) / (k - 1.0)) : -1.0f;
+  }
+}
+// out += v / n where v > 0 (a variance of the samples into one of their mean).
+SHIFTSTACK_CLONES void var_over_count_row(int n, const float* __restrict v,
+                                          const float* __restrict cnt, float* __restrict out) {
+  for (int x = 0; x < n; ++x)  // [vectorised]
+    out[x] += v[x] > 0.0f ? v[x] / cnt[x] : 0.0f;
+}
+
+// Whether strata cells measure the noise for the gate: at least half the cells and two of them
+// (every cell where there are fewer) hold two passes. Fewer pairs measure too little of the
+// pixel, with too few degrees of freedom (N = 4 after 3 passes, one pair of the two cells: the
+// study scenes' previews 1.003-1.009x the error).
+bool cells_measure_noise(const CellGroups& groups, const std::vector<PassView>& passes) {
+  const NoiseCells nc = noise_cells_of(groups, passes);
+  size_t two = 0;
+  for (const std::vector<int>& m : nc.cells) two += m.size() >= 2;
+  const size_t C = nc.cells.size(), least = std::min(C, std::max<size_t>(2, (C + 1) / 2));
+  return two > 0 && two >= least;
+}
+
+// gate_noise_of_mean by the first round's detail rule: each channel's variance of the LDR
+// samples over all passes after first_round_detail (on a Stats over g grown by its reach: m the
+// passes' HDR mean, v that variance, t the count), over the count.
+void detail_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& image,
+                          const Region& g, float* var) {
   Stats st;
   st.reset(g.expand(kDetailRadius).intersect(image), Features{false, false, false});
   const Region& w = st.win;
@@ -2779,19 +2781,35 @@ bool detail::detail_noise_of_mean(const std::vector<PassView>& passes, float exp
     for (int y = w.y0; y < w.y1; ++y) {
       std::fill(acc.begin(), acc.end(), 0.0);
       std::fill(hs.begin(), hs.end(), 0.0f);
-      for (const PassView& v : passes)
-        first_round_sum_row(ww, exposure, v.row(ch, y) + (w.x0 - v.x_origin), hs.data(), sl, ql,
-                            cn);
-      first_round_stats_row(ww, hs.data(), sl, ql, cn, st.m[c].data() + st.idx(w.x0, y),
-                            st.v[c].data() + st.idx(w.x0, y), st.t[c].data() + st.idx(w.x0, y));
+      for (const PassView& v : passes) {
+        const float* r = v.row(ch, y) + (w.x0 - v.x_origin);
+        ldr_sum_row(ww, r, exposure, sl, ql, cn);
+        hdr_sum_row(ww, r, hs.data());
+      }
+      detail_stats_row(ww, hs.data(), sl, ql, cn, st.m[c].data() + st.idx(w.x0, y),
+                       st.v[c].data() + st.idx(w.x0, y), st.t[c].data() + st.idx(w.x0, y));
     }
   }
   first_round_detail(passes, exposure, g, image, st);
   std::fill_n(var, size_t(g.area()), 0.0f);
-  for (int y = g.y0; y < g.y1; ++y)  // t: each channel's count of finite samples here
+  for (int y = g.y0; y < g.y1; ++y)
     for (int c = 0; c < 3; ++c)
       var_over_count_row(gw, st.v[c].data() + st.idx(g.x0, y), st.t[c].data() + st.idx(g.x0, y),
                          var + size_t(y - g.y0) * gw);
+}
+}  // namespace
+
+bool detail::gate_noise_of_mean(const std::vector<PassView>& passes, float exposure,
+                                const Region& image, const Region& g, float* var) {
+  const CellGroups groups = cell_groups_of(passes);
+  if (!groups.strata || passes.size() < 2 || g.empty()) return false;
+  if (cells_measure_noise(groups, passes)) {
+    const LdrNoise noise(passes, groups, exposure, g);
+    const size_t n = size_t(g.area());
+    for (size_t i = 0; i < n; ++i) var[i] = noise.var[0][i] + noise.var[1][i] + noise.var[2][i];
+  } else {
+    detail_noise_of_mean(passes, exposure, image, g, var);
+  }
   return true;
 }
 
@@ -2830,24 +2848,6 @@ double detail::detail_ldr_variance_reference(const std::vector<PassView>& passes
     return b;
   };
   return first_round_detail_at(x, y, K, exposure, image, value, m, v);
-}
-
-bool detail::cell_noise_of_mean(const std::vector<PassView>& passes, float exposure,
-                                const Region& g, float* var) {
-  const CellGroups groups = cell_groups_of(passes);
-  if (!groups.strata) return false;
-  const NoiseCells nc = noise_cells_of(groups, passes);
-  size_t two = 0;
-  for (const std::vector<int>& m : nc.cells) two += m.size() >= 2;
-  // at least half the cells and two of them (every cell where there are fewer): fewer pairs
-  // measure too little of the pixel, with too few degrees of freedom (N = 4 after 3 passes, one
-  // pair of the two cells: the study scenes' previews 1.003-1.009x the error)
-  const size_t C = nc.cells.size(), least = std::min(C, std::max<size_t>(2, (C + 1) / 2));
-  if (two == 0 || two < least) return false;
-  const LdrNoise noise(passes, groups, exposure, g);
-  const size_t n = size_t(g.area());
-  for (size_t i = 0; i < n; ++i) var[i] = noise.var[0][i] + noise.var[1][i] + noise.var[2][i];
-  return true;
 }
 
 namespace {

@@ -119,7 +119,7 @@ size_t coarse_scratch_bytes(const FilterParams& p, int passes, int channels, int
   // the coarse pixels of the fine region and the margin
   const int cw = (w + 1) / 2 + 2 * M, ch = (h + 1) / 2 + 2 * M;
   // (the variance: 6 rows of floats, the pooled one's plane over the fine region, and the
-  // working memory of cell_noise_of_mean or detail_noise_of_mean: 6 planes, or 10 over the
+  // working memory of gate_noise_of_mean: 6 planes, or 10 over the
   // region grown by kDetailRadius, and their rows)
   const size_t D = FilterParams::kDetailRadius, gw = size_t(w) + 2 * D,
                fine = size_t(w) * size_t(h), grown = gw * (size_t(h) + 2 * D);
@@ -145,12 +145,12 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   // The variance of the block's mean: per fine pixel the passes' variance of the mean of their
   // LDR colour, summed over RGB (finite samples; none where under 2), summed over the block's
   // pixels and divided by their count squared. Strata passes, half their cells or more with two,
-  // measure it within the cells (cell_noise_of_mean): their spread across cells holds the
+  // measure it within the cells (gate_noise_of_mean): their spread across cells holds the
   // pixel's sub-pixel detail too, and a gate that took thin wires for noise put the coarse
   // level's blur on them (docs/RESULTS.md, "The coarse gate's noise: within the strata cells").
   // Other strata passes (the first round, one pass per cell, or too few cells with two) take
   // each channel's variance over all passes as the first round's detail rule leaves it
-  // (detail_noise_of_mean): where the spread continues along a line it is detail, and the
+  // (gate_noise_of_mean too): where the spread continues along a line it is detail, and the
   // median of the variances around is the noise.
   const int K = int(passes.size());
   const float E = p.exposure;
@@ -164,8 +164,7 @@ TileWork coarse_tile(const FilterParams& p, const std::vector<PassView>& passes,
   const Region G{image.x0 + fx0, image.y0 + 2 * c.y0, image.x0 + fx0 + fn,
                  std::min(image.y1, image.y0 + 2 * c.y1)};
   Scratch<float> gate(size_t(G.area()));
-  const bool pooled = detail::cell_noise_of_mean(passes, E, G, gate.data()) ||
-                      detail::detail_noise_of_mean(passes, E, image, G, gate.data());
+  const bool pooled = detail::gate_noise_of_mean(passes, E, image, G, gate.data());
   for (int Y = c.y0; Y < c.y1; ++Y) {
     const int fy = image.y0 + 2 * Y, ny = fy + 1 < image.y1 ? 2 : 1;
     std::fill_n(vm, fn, 0.0f);

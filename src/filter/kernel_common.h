@@ -132,27 +132,22 @@ inline constexpr size_t kMaxWeightBytes = size_t(8) << 20;
 // sums and counts, the row's inputs, the two candidates' terms per channel), of ldr_noise's and
 // of feature_noise_self's (a cell's sums, the groups' variances and the mean depth).
 inline constexpr size_t kSelectRowScratch = 14, kNoiseRowScratch = 7, kFeatNoiseRowScratch = 6;
-// Per pixel of region g (row-major), the variance of the passes' mean of LDR colour (exposure
-// applied, clamped) summed over RGB, pooled within the strata cells of two passes or more (the
-// others in the mean alone), as the selection measures the noise (ldr_noise), where the passes
-// are strata and at least half their cells, and two of them or more (every cell where there
-// are fewer), hold two passes. Between cells strata passes also differ by the pixel's sub-pixel
-// detail (a thin wire one cell sees), which is not noise. False, var not written, where the passes
-// do not measure it so (no cells, or too few of them with two). Working memory: 6 g.area() floats
-// and kNoiseRowScratch g.width() doubles.
-bool cell_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& g,
-                        float* var);
-// For strata passes whose cells do not measure the noise (the first round, no cell with two
-// yet, or too few cells with two for cell_noise_of_mean), per pixel of region g (row-major): the
-// variance of the passes' mean of LDR colour summed over RGB as above, each channel's variance
-// of the LDR samples over all passes after the first round's detail rule (first_round_detail_at:
-// where the passes' spread continues along a line it is an edge the shifts moved, and the
-// pixel's variance is the median of those around), over its finite samples; the rule's tests on
-// the samples themselves. Reads kDetailRadius pixels around g (inside image). False, var not
-// written, for passes without cells or fewer than 2.
-bool detail_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& image,
-                          const Region& g, float* var);
-// Its plain form for one pixel and channel (strata passes, 2 or more): the LDR
+// The coarse gate's variance for strata passes (2 or more), per pixel of region g (row-major):
+// the variance of the passes' mean of LDR colour (exposure applied, clamped) summed over RGB.
+// Between cells strata passes also differ by the pixel's sub-pixel detail (a thin wire one cell
+// sees), which is not noise. So where at least half their cells, and two of them or more (every
+// cell where there are fewer), hold two passes, it is pooled within the cells of two or more
+// (the others in the mean alone), as the selection measures the noise (ldr_noise). Elsewhere
+// (the first round, no cell with two yet, or too few pairs) each channel's variance of the LDR
+// samples over all passes after the first round's detail rule (first_round_detail_at: where
+// the passes' spread continues along a line it is an edge the shifts moved, and the pixel's
+// variance is the median of those around; the rule's tests on the samples themselves), over
+// its finite samples; that reads kDetailRadius pixels around g (inside image). False, var not
+// written, for other passes. Working memory: 6 g.area() floats and kNoiseRowScratch g.width()
+// doubles, or 10 floats per pixel of g grown by kDetailRadius and its rows.
+bool gate_noise_of_mean(const std::vector<PassView>& passes, float exposure, const Region& image,
+                        const Region& g, float* var);
+// The detail rule's plain form for one pixel and channel (strata passes, 2 or more): the LDR
 // samples' variance after the detail rule (< 0 where under 2 finite samples), in double, every
 // statistic from the passes themselves (coarse_reference's).
 double detail_ldr_variance_reference(const std::vector<PassView>& passes, double exposure,
