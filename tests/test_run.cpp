@@ -318,17 +318,17 @@ TEST(Run, ASweepTakesEveryPassInAndTheLastPreviewIsTheSame) {
 }
 
 TEST(Run, APreviewShareHoldsSweepsBackAndTheFinalIsTheSame) {
-  // --preview-share 0.01: after the first sweep (never held: nothing is timed before it) the
-  // sweeps have taken far more than 1 % of the run's time, so the next record waits (deferred,
-  // checked before the last-pass rule), and so does every one until the last pass (or is
-  // skipped, the last pass due first); the last sweep holds all 12, with the bits of the
-  // default's run. A share outside (0, 1] is refused before anything is written.
+  // --preview-share 0.0001: after the first sweep (never held: nothing is timed before it) the
+  // sweeps have taken far more than 0.01 % of the run's time (whatever the machine), so the next
+  // record waits (deferred, checked before the last-pass rule), and so does every one until the
+  // last pass (or is skipped, the last pass due first); the last sweep holds all 12, with the bits
+  // of the default's run. A share outside (0, 1] is refused before anything is written.
   const std::string settings =
       " --passes 12 --spp 1 --width 96 --height 64 --radius 8 --quiet --log ";
   testutil::TempDir a, b;
   ASSERT_EQ(run_cli("run --out " + a.path() + settings + a.path() + "/log.jsonl").code, 0);
   const auto r =
-      run_cli("run --out " + b.path() + settings + b.path() + "/log.jsonl --preview-share 0.01");
+      run_cli("run --out " + b.path() + settings + b.path() + "/log.jsonl --preview-share 0.0001");
   ASSERT_EQ(r.code, 0) << r.output;
   expect_same_outputs(a.path(), b.path());
   const auto pb = previews_of(testutil::read_file(b.path() + "/log.jsonl"));
@@ -492,14 +492,16 @@ TEST(Watch, ASweepOverFewerPassesIsAbandonedOnceAllAreIn) {
 
 // --preview-share with --watch, as in `run`: after the first sweep, one over fewer than N waits
 // while the sweeps so far took more than that share of the watch's time; the last is made, and the
-// previews are the batch filter's bits. Refused without --watch and outside (0, 1].
+// previews are the batch filter's bits. Refused without --watch and outside (0, 1]. The share is
+// 0.0001 so that the rule holds whatever the machine: at 0.01 a CI run's first sweep (under 6 ms)
+// fell under 1 % of the third pass's arrival (0.6 s), and that preview was made.
 TEST(Watch, APreviewShareDefersSweepsAndTheFinalIsTheSame) {
   testutil::TempDir src, watched, out, batch;
   ASSERT_EQ(run_cli("render --out " + src.path() + kSmall).code, 0);
   const std::string log = out.path() + "/../share.log";
   const pid_t pid = testutil::spawn_cli("filter " + watched.path() +
                                             " --watch --passes 4 --timeout 60 --preview-share "
-                                            "0.01 --out " +
+                                            "0.0001 --out " +
                                             out.path(),
                                         log);
   for (int k = 0; k < 4; ++k) {
