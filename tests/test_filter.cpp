@@ -1167,6 +1167,73 @@ TEST(AdaptiveKernel, DetailThePassesDepthExplainsIsNotNoise) {
   EXPECT_LE(max_rel_diff(fit, ref), 2e-4f);
 }
 
+// Three passes (3 of 4 strata passes: a cell of two and one of one; 3 of 8: one per cell): the
+// depth fit leaves one degree of freedom. A wire the cells see in part (its colour and depth both
+// linear in the share of the cell it covers) is detail the fit explains, so the wire keeps the
+// passes' mean as at radius 0, where unshifted passes (no fit) blur it. A firefly in one pass on a
+// flat wall whose cells' depths differ by the perspective alone (0.1 %) is not: a line through
+// three points would take all of it (the firefly's pass the one whose depth differs), so there the
+// fit is not made, and the output is that of the same passes with one depth.
+TEST(AdaptiveKernel, ThreePassesDepthFitTakesAWireNotAFirefly) {
+  const int W = 17, H = 9, K = 3;
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  p.radius = 2;
+  p.wide_radius = 0;
+  p.k_feature = 1e6f;  // the depth term itself left out of the weights: the colour's variance alone
+  p.select = 0.0f;
+  const Features f{false, false, true};
+  auto passes = [&](auto colour, auto depth) {
+    std::mt19937 rng(11);
+    std::normal_distribution<float> noise(0.0f, 0.01f);
+    std::vector<PlanarImage> imgs;
+    for (int j = 0; j < K; ++j) {
+      PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
+      for (int y = 0; y < H; ++y)
+        for (int x = 0; x < W; ++x) {
+          const float v = colour(j, x, y) + noise(rng);
+          for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+          img.at(Channel::Z, x, y) = depth(j, x, y);
+        }
+      imgs.push_back(std::move(img));
+    }
+    return imgs;
+  };
+  const int fx = 8, fy = 4;  // the firefly, in pass 2, whose depth is 0.1 % farther
+  auto firefly = [&](int j, int x, int y) { return j == 2 && x == fx && y == fy ? 3.0f : 0.1f; };
+  const auto tilted = passes(firefly, [](int j, int, int) { return j == 2 ? 10.01f : 10.0f; });
+  const auto flat = passes(firefly, [](int, int, int) { return 10.0f; });
+  const size_t at = size_t(fy) * W + fx;
+  for (int N : {4, 8}) {
+    std::vector<PassShift> cells;
+    for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+    // how much of each cell the wire covers (the passes of a cell see the same part)
+    const float share[4] = {0.0f, 1.0f, 0.5f, 0.2f};
+    auto cover = [&](int j) { return share[cells[size_t(j)].cell]; };
+    const auto wire =
+        passes([&](int j, int x, int) { return x == 8 ? 0.1f + 0.1f * cover(j) : 0.1f; },
+               [&](int j, int x, int) { return x == 8 ? 10.0f - 5.0f * cover(j) : 10.0f; });
+    Out fit(image), ref(image), plain(image), mean(image);
+    adaptive_tile(p, views_of(wire, cells), f, image, fit.tile);
+    adaptive_tile_reference(p, views_of(wire, cells), f, image, ref.tile);
+    adaptive_tile(p, views_of(wire, std::vector<PassShift>(K)), f, image, plain.tile);
+    FilterParams p0 = p;
+    p0.radius = 0;
+    adaptive_tile(p0, views_of(wire, cells), f, image, mean.tile);
+    EXPECT_NEAR(fit.p[1][at], mean.p[1][at], 0.01f) << N;
+    EXPECT_LT(plain.p[1][at], mean.p[1][at] - 0.02f) << N;
+    EXPECT_LE(max_rel_diff(fit, ref), 2e-4f) << N;
+    Out a(image), b(image), ra(image);
+    adaptive_tile(p, views_of(tilted, cells), f, image, a.tile);
+    adaptive_tile(p, views_of(flat, cells), f, image, b.tile);
+    adaptive_tile_reference(p, views_of(tilted, cells), f, image, ra.tile);
+    for (int c = 0; c < 3; ++c)
+      for (size_t i = 0; i < size_t(W) * H; ++i)
+        ASSERT_EQ(a.p[c][i], b.p[c][i]) << N << " channel " << c << " pixel " << i;
+    EXPECT_LE(max_rel_diff(a, ra), 2e-4f) << N;
+  }
+}
+
 TEST(FeatureCandidate, MatchesReferenceOnHostileInputs) {
   const int W = 23, H = 13;
   for (unsigned seed = 1; seed <= 4; ++seed)

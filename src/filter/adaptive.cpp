@@ -502,9 +502,20 @@ void cell_deviations(const CellGroups& groups, int n, Row row, const float* ok, 
 // their finite count (depth_sum_row), then per pass the sums of dz^2 and dc dz (depth_moment_row:
 // dz = (z - zbar) / |zbar|, or z - zbar where zbar is 0; dc the slope-scaled colour deviation, 0
 // where the colour is not finite), then the residual (residual_row): where every colour and depth
-// is finite and the depths vary (szz > 1e-8), ss - scz^2 / szz (at least 0) with K - 2 degrees of
-// freedom, else ss with cnt - 1.
-constexpr int kDepthFitMinPasses = 4;  // 2 degrees of freedom left after the fit
+// is finite and the depths vary (szz > depth_fit_least_szz(K)), ss - scz^2 / szz (at least 0) with
+// K - 2 degrees of freedom, else ss with cnt - 1.
+constexpr int kDepthFitMinPasses = 3;
+// How much the depths must vary for the fit (szz, the sum of the squared relative deviations). From
+// 4 passes on, any variation (2 degrees of freedom and more are left). With 3 the fit leaves one,
+// and a line through three points takes much of a lone outlier's deviation wherever the depths
+// differ at all: a firefly on a flat wall, whose cells' depths differ by the perspective's 0.1 %
+// (builtin:cornell's previews after 3 passes 1.7-2.1x their error with any variation). So with 3
+// the depths must differ by about 2 % rms, as where the cells see a wire and the wall behind it
+// (docs/RESULTS.md, "The depth fit from three passes").
+constexpr float kDepthFitLeastSzz = 1e-8f, kDepthFitLeastSzz3 = 1e-3f;
+float depth_fit_least_szz(int K) {
+  return K == 3 ? kDepthFitLeastSzz3 : kDepthFitLeastSzz;
+}
 // Whether the depth fit is made for these K passes (depth: they have it): passes that sample
 // different parts of the pixel where no pooled variance stands alone (not strata; the first round
 // of strata, or the mix of the second).
@@ -534,12 +545,12 @@ SHIFTSTACK_CLONES void depth_moment_row(int n, const float* __restrict z,
     scz[x] += dc * dz;
   }
 }
-SHIFTSTACK_CLONES void residual_row(int n, float K, const float* __restrict ss,
+SHIFTSTACK_CLONES void residual_row(int n, float K, float least, const float* __restrict ss,
                                     const float* __restrict szz, const float* __restrict scz,
                                     const float* __restrict zfin, const float* __restrict cnt,
                                     float* __restrict res, float* __restrict rdof) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const bool fit = (zfin[x] == K) & (cnt[x] == K) & (szz[x] > 1e-8f);
+    const bool fit = (zfin[x] == K) & (cnt[x] == K) & (szz[x] > least);
     const float r0 = ss[x] - scz[x] * scz[x] / szz[x];
     const float r = r0 > 0.0f ? r0 : 0.0f;
     res[x] = fit ? r : ss[x];
@@ -602,8 +613,8 @@ void compute_stats(const std::vector<PassView>& passes, const CellGroups& groups
     for (int j = 0; j < K; ++j)
       depth_moment_row(n, prow(j, Channel::Z, y), zbar.data(), prow(j, ch, y),
                        ok.data() + size_t(j) * n, m, ref.data(), szz.data(), scz.data());
-    residual_row(n, float(K), sall.data(), szz.data(), scz.data(), zfin.data(), cnt, sa.data(),
-                 sdof.data());
+    residual_row(n, float(K), depth_fit_least_szz(K), sall.data(), szz.data(), scz.data(),
+                 zfin.data(), cnt, sa.data(), sdof.data());
   };
   for (int y = r.y0; y < r.y1; ++y) {
     const size_t row0 = s.idx(r.x0, y);
@@ -3594,7 +3605,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           szz += dz * dz;
           scz += (passes[j].at(channel_at(c), x, y) - s.m[c]) * dz;
         }
-        if (!(szz > 1e-8)) return sa;
+        if (!(szz > double(depth_fit_least_szz(K)))) return sa;
         *d = K - 2;
         return std::max(0.0, sa - scz * scz / szz);
       };

@@ -391,11 +391,14 @@ void filter_tile_reference(const FilterParams& p, const std::vector<PassView>& p
 //    share of cells with one pass (their passes are in no pooled variance). With all N passes
 //    every cell has two: weights 1, m = 0, the same bits as without either. What "over all
 //    passes" takes, there and in the first round (one pass per cell, nothing to pool), is their
-//    spread less what their depths explain (the depth fit, K >= 4 passes with depth): per pixel
+//    spread less what their depths explain (the depth fit, K >= 3 passes with depth): per pixel
 //    the least-squares line of the colour on the passes' depths (relative to their mean), its
 //    residual with K - 2 degrees of freedom, since where the cells see different geometry (a
 //    wire in some, the wall behind in others) the colour differs with the depth, and that is
 //    detail, not noise; where the depths do not vary (or one is not finite), the plain spread.
+//    With K = 3 (one degree of freedom left) the depths must vary by about 2 % rms (the sum of
+//    their squared relative deviations over 1e-3): a line through three points would take a
+//    firefly's deviation where a flat wall's cells differ by the perspective alone.
 //    The same fit gives the colour variance of passes of the other shifted schemes (whole-pixel
 //    footprints moved by differing shifts: their spread holds the detail the shifts see), not of
 //    unshifted passes (their spread is noise alone).
