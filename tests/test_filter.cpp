@@ -85,6 +85,24 @@ struct Out {
   }
 };
 
+// K grey passes of colour and depth, sample(j, x, y) -> {colour, depth}, called pass by pass,
+// row by row (so a sample that draws from a generator draws in that order).
+template <class Sample>
+std::vector<PlanarImage> grey_depth_passes(int K, Region image, Sample sample) {
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
+    for (int y = image.y0; y < image.y1; ++y)
+      for (int x = image.x0; x < image.x1; ++x) {
+        const auto [v, z] = sample(j, x, y);
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
+        img.at(Channel::Z, x, y) = z;
+      }
+    imgs.push_back(std::move(img));
+  }
+  return imgs;
+}
+
 float max_diff(const Out& a, const Out& b) {
   float m = 0;
   for (int c = 0; c < 3; ++c)
@@ -1129,22 +1147,14 @@ TEST(AdaptiveKernel, DetailThePassesDepthExplainsIsNotNoise) {
   const float cover[K] = {0.0f, 1.0f, 0.1f, 0.9f};
   std::mt19937 rng(9);
   std::normal_distribution<float> noise(0.0f, 0.01f);
-  std::vector<PlanarImage> imgs;
   std::vector<PassShift> cells;
-  for (int j = 0; j < K; ++j) {
-    cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
-    PlanarImage img(Region::of_size(W, H),
-                    ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
-    for (int y = 0; y < H; ++y)
-      for (int x = 0; x < W; ++x) {
-        const bool wire = x == 8;
-        const float v = (wire ? 0.1f + 0.1f * cover[j] : 0.1f) + noise(rng);
-        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
-        img.at(Channel::Z, x, y) = wire ? 10.0f - 5.0f * cover[j] : 10.0f;
-      }
-    imgs.push_back(std::move(img));
-  }
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
   const Region image = Region::of_size(W, H);
+  const auto imgs = grey_depth_passes(K, image, [&](int j, int x, int) {
+    const bool wire = x == 8;
+    const float v = (wire ? 0.1f + 0.1f * cover[j] : 0.1f) + noise(rng);
+    return std::pair{v, wire ? 10.0f - 5.0f * cover[j] : 10.0f};
+  });
   FilterParams p;
   p.radius = 2;
   p.wide_radius = 0;
@@ -1186,18 +1196,9 @@ TEST(AdaptiveKernel, ThreePassesDepthFitTakesAWireNotAFirefly) {
   auto passes = [&](auto colour, auto depth) {
     std::mt19937 rng(11);
     std::normal_distribution<float> noise(0.0f, 0.01f);
-    std::vector<PlanarImage> imgs;
-    for (int j = 0; j < K; ++j) {
-      PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
-      for (int y = 0; y < H; ++y)
-        for (int x = 0; x < W; ++x) {
-          const float v = colour(j, x, y) + noise(rng);
-          for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
-          img.at(Channel::Z, x, y) = depth(j, x, y);
-        }
-      imgs.push_back(std::move(img));
-    }
-    return imgs;
+    return grey_depth_passes(K, image, [&](int j, int x, int y) {
+      return std::pair{colour(j, x, y) + noise(rng), depth(j, x, y)};
+    });
   };
   const int fx = 8, fy = 4;  // the firefly, in pass 2, whose depth is 0.1 % farther
   auto firefly = [&](int j, int x, int y) { return j == 2 && x == fx && y == fy ? 3.0f : 0.1f; };
@@ -1356,18 +1357,11 @@ TEST(AdaptiveKernel, SelectionKeepsTheDefaultWhereTheFeaturesCarryTheNoise) {
   std::mt19937 rng(8);
   std::bernoulli_distribution speck(0.25);
   std::normal_distribution<float> noise(0.0f, 0.01f);
-  std::vector<PlanarImage> imgs;
-  for (int j = 0; j < K; ++j) {
-    PlanarImage img(image, ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Depth}));
-    for (int y = 0; y < H; ++y)
-      for (int x = 0; x < W; ++x) {
-        const bool hit = speck(rng);
-        const float v = (hit ? 0.8f : 0.2f) + noise(rng);
-        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = v;
-        img.at(Channel::Z, x, y) = hit ? 5.0f : 10.0f;
-      }
-    imgs.push_back(std::move(img));
-  }
+  const auto imgs = grey_depth_passes(K, image, [&](int, int, int) {
+    const bool hit = speck(rng);
+    const float v = (hit ? 0.8f : 0.2f) + noise(rng);
+    return std::pair{v, hit ? 5.0f : 10.0f};
+  });
   const std::vector<float> truth(size_t(image.area()), 0.2f + 0.25f * 0.6f);
   auto views = views_of(imgs, std::vector<PassShift>(size_t(K)));
   FilterParams p, off;
