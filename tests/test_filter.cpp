@@ -1235,6 +1235,54 @@ TEST(AdaptiveKernel, ThreePassesDepthFitTakesAWireNotAFirefly) {
   }
 }
 
+// The first round (2 of 4 strata passes, one per cell): a fence of lines every other column, each
+// thinner than half a pixel, so that one cell sees it and the other the wall behind (colour 0.3
+// against 0.8, depth 5 against 10). Every pixel of the 5x5 around a line is a line's or a wall's
+// beside it, so the median of their variances is a line's own spread, and the line rule's median
+// test cannot pass. Where the passes' depths are apart, the variance is at most the lower
+// quartile of the variances around whose depths are not: the wall's noise. So each line keeps
+// the passes' mean (radius 0's) where with one depth (nothing apart) it blurs into the wall.
+TEST(AdaptiveKernel, FirstRoundFenceOfLinesKeepsItsMeanWhereTheDepthsAreApart) {
+  const int W = 26, H = 12, K = 2, N = 4;
+  const Region image = Region::of_size(W, H);
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+  auto line_of = [](int j, int x) { return x >= 5 && x <= 20 && x % 2 == 1 && (x / 2) % 2 == j; };
+  auto fence = [&](bool depth) {
+    std::mt19937 rng(5);
+    std::normal_distribution<float> noise(0.0f, 0.01f);
+    return grey_depth_passes(K, image, [&, depth](int j, int x, int) {
+      const bool on = line_of(j, x);
+      return std::pair{(on ? 0.3f : 0.8f) + noise(rng), on && depth ? 5.0f : 10.0f};
+    });
+  };
+  FilterParams p;
+  p.radius = 2;
+  p.wide_radius = 0;
+  p.k_feature = 1e6f;  // the depth term left out of the weights: the colour's variance alone
+  p.select = 0.0f;
+  p.coarse = 0.0f;
+  const Features f{false, false, true};
+  FilterParams p0 = p;
+  p0.radius = 0;
+  const auto apart = fence(true), flat = fence(false);
+  Out out(image), ref(image), one(image), mean(image);
+  adaptive_tile(p, views_of(apart, cells), f, image, out.tile);
+  adaptive_tile_reference(p, views_of(apart, cells), f, image, ref.tile);
+  adaptive_tile(p, views_of(flat, cells), f, image, one.tile);
+  adaptive_tile(p0, views_of(apart, cells), f, image, mean.tile);
+  float kept = 0, blurred = 1;
+  for (int x = 7; x <= 18; x += 2)
+    for (int y = 4; y < H - 4; ++y) {
+      const size_t at = size_t(y) * W + x;
+      kept = std::max(kept, std::abs(out.p[1][at] - mean.p[1][at]));
+      blurred = std::min(blurred, std::abs(one.p[1][at] - mean.p[1][at]));
+    }
+  EXPECT_LT(kept, 0.02f) << blurred;
+  EXPECT_GT(blurred, 0.05f) << kept;
+  EXPECT_LE(max_rel_diff(out, ref), 2e-4f);
+}
+
 TEST(FeatureCandidate, MatchesReferenceOnHostileInputs) {
   const int W = 23, H = 13;
   for (unsigned seed = 1; seed <= 4; ++seed)

@@ -512,9 +512,10 @@ constexpr int kDepthFitMinPasses = 3;
 // (builtin:cornell's previews after 3 passes 1.7-2.1x their error with any variation). So with 3
 // the depths must differ by about 2 % rms, as where the cells see a wire and the wall behind it
 // (docs/RESULTS.md, "The depth fit from three passes").
-constexpr float kDepthFitLeastSzz = 1e-8f, kDepthFitLeastSzz3 = 1e-3f;
+// kDepthsApart is also where first_round_detail takes the cells for seeing different geometry.
+constexpr float kDepthFitLeastSzz = 1e-8f, kDepthsApart = 1e-3f;
 float depth_fit_least_szz(int K) {
-  return K == 3 ? kDepthFitLeastSzz3 : kDepthFitLeastSzz;
+  return K == 3 ? kDepthsApart : kDepthFitLeastSzz;
 }
 // Whether the depth fit is made for these K passes (depth: they have it): passes that sample
 // different parts of the pixel where no pooled variance stands alone (not strata; the first round
@@ -716,7 +717,13 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
 // a light's edge must keep its energy), the spread is an edge the shifts moved, not noise: the
 // pixel's variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
 // line", and "... where a line ends"). A lone outlier (a firefly) continues along no line and
-// keeps its variance.
+// keeps its variance. Where the spread continues along a line (and is in the display range) but
+// the pixels around are as spread (a fence of wires, each seen by one cell), the median is no
+// measure of the noise; there, where the passes' depths are apart (szz, the depth fit's sum of
+// squared relative deviations, over kDepthsApart: the cells see different geometry), the variance
+// is at most the lower quartile of the known variances of the pixels around whose depths are not
+// apart (a quartile, not the median: the wall beside a wire holds its shadow, detail the depths do
+// not show; docs/RESULTS.md, "The first round: a fence of lines, by the depths").
 constexpr int kDetailRadius = FilterParams::kDetailRadius;
 static_assert(kDetailRadius >= 2, "first_round_detail's rows reach two pixels on");
 constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
@@ -729,10 +736,11 @@ bool first_round_detail_on(const CellGroups& groups, int K) {
 }
 // The rule for one pixel (x, y) of channel c: the new variance, or v(x, y) unchanged. value(j,
 // x, y): pass j's sample; mean(x, y) and var(x, y) (< 0: unknown) the statistics' (both known
-// within kDetailRadius of the pixel inside the image).
-template <class Value, class Mean, class Var>
+// within kDetailRadius of the pixel inside the image); szz(x, y) the passes' depths' spread (< 0:
+// a depth not finite, or no depths).
+template <class Value, class Mean, class Var, class Szz>
 double first_round_detail_at(int x, int y, int K, double exposure, const Region& image,
-                             const Value& value, const Mean& mean, const Var& var) {
+                             const Value& value, const Mean& mean, const Var& var, const Szz& szz) {
   const double vp = var(x, y);
   if (!(vp > 0.0)) return vp;
   int jb = -1;
@@ -772,7 +780,34 @@ double first_round_detail_at(int x, int y, int K, double exposure, const Region&
       }
   std::nth_element(nb, nb + k / 2, nb + k);
   const double med = nb[k / 2];  // k >= 1: the pixel itself
-  return vp > kDetailRatio * med ? med : vp;
+  const double out = vp > kDetailRatio * med ? med : vp;
+  if (!(szz(x, y) > double(kDepthsApart))) return out;
+  k = 0;  // the pixels around whose depths are not apart
+  for (int dy = -kDetailRadius; dy <= kDetailRadius; ++dy)
+    for (int dx = -kDetailRadius; dx <= kDetailRadius; ++dx)
+      if (image.contains(x + dx, y + dy)) {
+        const double q = var(x + dx, y + dy), z = szz(x + dx, y + dy);
+        if (q >= 0.0 && z >= 0.0 && z <= double(kDepthsApart)) nb[k++] = q;
+      }
+  if (k == 0) return out;
+  std::nth_element(nb, nb + k / 4, nb + k);
+  return std::min(out, nb[k / 4]);
+}
+// The passes' depths' spread at (x, y) for first_round_detail_at, in double: the depth fit's szz
+// (depth_moment_row), -1 where a depth is not finite.
+double depth_spread_reference(const std::vector<PassView>& passes, int x, int y) {
+  const int K = int(passes.size());
+  double zb = 0;
+  for (int j = 0; j < K; ++j) {
+    const double z = passes[size_t(j)].at(Channel::Z, x, y);
+    if (!std::isfinite(z)) return -1.0;
+    zb += z;
+  }
+  zb /= K;
+  const double k = zb != 0 ? 1.0 / std::abs(zb) : 1.0;
+  double q = 0;
+  for (int j = 0; j < K; ++j) q += std::pow((passes[size_t(j)].at(Channel::Z, x, y) - zb) * k, 2);
+  return q;
 }
 
 // first_round_detail's tests along a row for one pass (r[i], mr[i]: rows y - 2 + i of its
@@ -832,6 +867,31 @@ SHIFTSTACK_CLONES void detail_count_row(int n, const float* __restrict vp,
     below[x] += ((q >= 0.0f) & (q < vp[x] * r)) ? 1.0f : 0.0f;
   }
 }
+// The passes' depths' spread along a row (zbar their mean, from depth_sum_row's sums): the depth
+// fit's szz summed over the passes (depth_spread_row), then -1 where a depth is not finite.
+SHIFTSTACK_CLONES void depth_spread_row(int n, const float* __restrict z,
+                                        const float* __restrict zbar, float* __restrict q) {
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float fz = (z[x] - z[x]) == 0.0f ? z[x] : zbar[x];
+    const float a = std::abs(zbar[x]), k = a > 0.0f ? 1.0f / a : 1.0f;
+    const float dz = (fz - zbar[x]) * k;
+    q[x] += dz * dz;
+  }
+}
+SHIFTSTACK_CLONES void depth_spread_finish_row(int n, float K, const float* __restrict zfin,
+                                               float* __restrict q) {
+  for (int x = 0; x < n; ++x) q[x] = zfin[x] == K ? q[x] : -1.0f;  // [vectorised]
+}
+// The pixels whose depths are apart where the spread is along a line in the display range (1,
+// else 0, into apart; before detail_take_row overwrites ok): first_round_detail's depth test.
+SHIFTSTACK_CLONES void detail_apart_row(int n, const float* __restrict vp,
+                                        const float* __restrict along, const float* __restrict ok,
+                                        const float* __restrict zz, float* __restrict apart) {
+  for (int x = 0; x < n; ++x)  // [vectorised]
+    apart[x] = ((vp[x] > 0.0f) & (ok[x] > 0.0f) & (along[x] > 0.0f) & (zz[x] > kDepthsApart))
+                   ? 1.0f
+                   : 0.0f;
+}
 // The pixels that take the median (1, else 0, into ok): a known variance, every pass within the
 // display range, the spread along a line, and more than half of the known variances around
 // under vp / kDetailRatio (then their median, nb[k / 2] of k, is under it).
@@ -847,17 +907,39 @@ SHIFTSTACK_CLONES void detail_take_row(int n, const float* __restrict vp,
 // first_round_detail_at over the pixels of `inner` (s.win holds them grown by kDetailRadius,
 // where the image goes on), every channel, from the variances compute_stats wrote: the pixels
 // kDetailRadius or more inside the image by row loops in float (the tests for every pixel, the
-// median only where they pass: vp > 4 med where more than half of the known variances around
-// are under vp / 4), the rest one by one.
+// median and the quartile only where they pass: vp > 4 med where more than half of the known
+// variances around are under vp / 4; the depths apart), the rest one by one. depth: the passes'
+// depths are used (without them the depth test never passes).
 void first_round_detail(const std::vector<PassView>& passes, float exposure, const Region& inner,
-                        const Region& image, Stats& s) {
+                        const Region& image, bool depth, Stats& s) {
   const int K = int(passes.size()), D = kDetailRadius, iw = inner.width();
   const Region core{std::max(inner.x0, image.x0 + D), std::max(inner.y0, image.y0 + D),
                     std::min(inner.x1, image.x1 - D), std::min(inner.y1, image.y1 - D)};
   const int n = std::max(0, core.width());
-  std::vector<float> rows(5 * size_t(n));
+  std::vector<float> rows(6 * size_t(n));
   float *ok = rows.data(), *best = ok + n, *along = best + n, *known = along + n,
-        *below = known + n;
+        *below = known + n, *apart = below + n;
+  // the depths' spread over inner grown by D (inside the image), -1 where unknown
+  const Region zw = inner.expand(D).intersect(image);
+  const int zn = zw.width();
+  std::vector<float> zz(depth ? size_t(zw.area()) : 0);
+  if (depth) {
+    std::vector<float> zsum(static_cast<size_t>(zn)), zfin(zsum.size()), zbar(zsum.size());
+    for (int y = zw.y0; y < zw.y1; ++y) {
+      std::fill(zsum.begin(), zsum.end(), 0.0f);
+      std::fill(zfin.begin(), zfin.end(), 0.0f);
+      for (const PassView& pv : passes)
+        depth_sum_row(zn, pv.row(Channel::Z, y) + (zw.x0 - pv.x_origin), zsum.data(), zfin.data());
+      ratio_row(zn, zsum.data(), zfin.data(), 0.0f, zbar.data());
+      float* q = zz.data() + size_t(y - zw.y0) * zn;
+      for (const PassView& pv : passes)
+        depth_spread_row(zn, pv.row(Channel::Z, y) + (zw.x0 - pv.x_origin), zbar.data(), q);
+      depth_spread_finish_row(zn, float(K), zfin.data(), q);
+    }
+  }
+  auto szz = [&](int x, int y) {
+    return depth ? double(zz[size_t(y - zw.y0) * zn + size_t(x - zw.x0)]) : -1.0;
+  };
   // the new variances of the last D + 1 rows: row y is written once no row reads it (y + D)
   std::vector<float> pend(size_t(D + 1) * size_t(std::max(0, iw)));
   for (int c = 0; c < 3; ++c) {
@@ -877,7 +959,7 @@ void first_round_detail(const std::vector<PassView>& passes, float exposure, con
         if (rowed && x == core.x0) x = core.x1;  // the core's pixels: below
         if (x >= inner.x1) break;
         out[x - inner.x0] =
-            float(first_round_detail_at(x, y, K, double(exposure), image, value, mean, var));
+            float(first_round_detail_at(x, y, K, double(exposure), image, value, mean, var, szz));
       }
       if (rowed) {
         std::fill(ok, ok + n, 1.0f);
@@ -895,18 +977,38 @@ void first_round_detail(const std::vector<PassView>& passes, float exposure, con
         for (int dy = -D; dy <= D; ++dy)
           for (int dx = -D; dx <= D; ++dx)
             detail_count_row(n, vp, v.data() + s.idx(core.x0 + dx, y + dy), known, below);
+        if (depth)
+          detail_apart_row(n, vp, along, ok,
+                           zz.data() + size_t(y - zw.y0) * zn + size_t(core.x0 - zw.x0), apart);
+        else
+          std::fill(apart, apart + n, 0.0f);
         detail_take_row(n, vp, along, known, below, ok);
         for (int i = 0; i < n; ++i) {
-          if (ok[i] == 0.0f) continue;
+          if (ok[i] == 0.0f && apart[i] == 0.0f) continue;
           float nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
           int k = 0;
+          if (ok[i] != 0.0f) {
+            for (int dy = -D; dy <= D; ++dy) {
+              const float* q = v.data() + s.idx(core.x0 + i - D, y + dy);
+              for (int dx = 0; dx <= 2 * D; ++dx)
+                if (q[dx] >= 0.0f) nb[k++] = q[dx];
+            }
+            std::nth_element(nb, nb + k / 2, nb + k);
+            out[core.x0 + i - inner.x0] = nb[k / 2];
+          }
+          if (apart[i] == 0.0f) continue;
+          k = 0;  // the pixels around whose depths are not apart
           for (int dy = -D; dy <= D; ++dy) {
             const float* q = v.data() + s.idx(core.x0 + i - D, y + dy);
+            const float* z =
+                zz.data() + size_t(y + dy - zw.y0) * zn + size_t(core.x0 + i - D - zw.x0);
             for (int dx = 0; dx <= 2 * D; ++dx)
-              if (q[dx] >= 0.0f) nb[k++] = q[dx];
+              if (q[dx] >= 0.0f && z[dx] >= 0.0f && z[dx] <= kDepthsApart) nb[k++] = q[dx];
           }
-          std::nth_element(nb, nb + k / 2, nb + k);
-          out[core.x0 + i - inner.x0] = nb[k / 2];
+          if (k == 0) continue;
+          std::nth_element(nb, nb + k / 4, nb + k);
+          float& o = out[core.x0 + i - inner.x0];
+          o = std::min(o, nb[k / 4]);
         }
       }
       if (y - D >= inner.y0) write_back(y - D);
@@ -2061,7 +2163,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   st.reset(o.expand(R + F + 1 + (detail ? kDetailRadius : 0)).intersect(image), f);
   compute_stats(passes, groups, p.exposure, depth_fit, st);
   if (detail)
-    first_round_detail(passes, p.exposure, o.expand(R + F + 1).intersect(image), image, st);
+    first_round_detail(passes, p.exposure, o.expand(R + F + 1).intersect(image), image, depth_fit,
+                       st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
 
@@ -2775,6 +2878,13 @@ bool cells_measure_noise(const CellGroups& groups, const std::vector<PassView>& 
   return two > 0 && two >= least;
 }
 
+// Whether every pass holds depth (the gate's detail rule then tests it).
+bool have_depth(const std::vector<PassView>& passes) {
+  for (const PassView& v : passes)
+    if (!v.base[int(Channel::Z)]) return false;
+  return !passes.empty();
+}
+
 // gate_noise_of_mean by the first round's detail rule: each channel's variance of the LDR
 // samples over all passes after first_round_detail (on a Stats over g grown by its reach: m the
 // passes' HDR mean, v that variance, t the count), over the count.
@@ -2801,7 +2911,7 @@ void detail_noise_of_mean(const std::vector<PassView>& passes, float exposure, c
                        st.v[c].data() + st.idx(w.x0, y), st.t[c].data() + st.idx(w.x0, y));
     }
   }
-  first_round_detail(passes, exposure, g, image, st);
+  first_round_detail(passes, exposure, g, image, have_depth(passes), st);
   std::fill_n(var, size_t(g.area()), 0.0f);
   for (int y = g.y0; y < g.y1; ++y)
     for (int c = 0; c < 3; ++c)
@@ -2858,7 +2968,11 @@ double detail::detail_ldr_variance_reference(const std::vector<PassView>& passes
     stats(px, py, &a, &b);
     return b;
   };
-  return first_round_detail_at(x, y, K, exposure, image, value, m, v);
+  const bool depth = have_depth(passes);
+  const auto szz = [&](int px, int py) {
+    return depth ? depth_spread_reference(passes, px, py) : -1.0;
+  };
+  return first_round_detail_at(x, y, K, exposure, image, value, m, v, szz);
 }
 
 namespace {
@@ -3669,6 +3783,9 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
     }
   if (detail) {  // the first round's detail (first_round_detail), from the variances as computed
     const Region inner = region.expand(R + F + 1).intersect(image);
+    const auto szz = [&](int x, int y) {
+      return f.depth ? depth_spread_reference(passes, x, y) : -1.0;
+    };
     std::vector<double> nv(3 * size_t(inner.area()));
     for (int c = 0; c < 3; ++c) {
       auto value = [&](int j, int x, int y) {
@@ -3679,7 +3796,8 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
       for (int y = inner.y0; y < inner.y1; ++y)
         for (int x = inner.x0; x < inner.x1; ++x)
           nv[size_t(c) * inner.area() + size_t(y - inner.y0) * inner.width() +
-             size_t(x - inner.x0)] = first_round_detail_at(x, y, K, E, image, value, mean, var);
+             size_t(x - inner.x0)] =
+              first_round_detail_at(x, y, K, E, image, value, mean, var, szz);
     }
     for (int c = 0; c < 3; ++c)
       for (int y = inner.y0; y < inner.y1; ++y)
