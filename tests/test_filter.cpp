@@ -1241,19 +1241,21 @@ TEST(AdaptiveKernel, ThreePassesDepthFitTakesAWireNotAFirefly) {
 // beside it, so the median of their variances is a line's own spread, and the line rule's median
 // test cannot pass. Where the passes' depths are apart, the variance is at most the lower
 // quartile of the variances around whose depths are not: the wall's noise. So each line keeps
-// the passes' mean (radius 0's) where with one depth (nothing apart) it blurs into the wall.
+// the passes' mean (radius 0's) where with one depth (nothing apart) it blurs into the wall; also
+// in front of a sky written as +inf.
 TEST(AdaptiveKernel, FirstRoundFenceOfLinesKeepsItsMeanWhereTheDepthsAreApart) {
   const int W = 26, H = 12, K = 2, N = 4;
   const Region image = Region::of_size(W, H);
   std::vector<PassShift> cells;
   for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
   auto line_of = [](int j, int x) { return x >= 5 && x <= 20 && x % 2 == 1 && (x / 2) % 2 == j; };
-  auto fence = [&](bool depth) {
+  // the wall's depth behind the lines (the lines at 5 where `lines_apart`)
+  auto fence = [&](bool lines_apart, float wall) {
     std::mt19937 rng(5);
     std::normal_distribution<float> noise(0.0f, 0.01f);
-    return grey_depth_passes(K, image, [&, depth](int j, int x, int) {
+    return grey_depth_passes(K, image, [&](int j, int x, int) {
       const bool on = line_of(j, x);
-      return std::pair{(on ? 0.3f : 0.8f) + noise(rng), on && depth ? 5.0f : 10.0f};
+      return std::pair{(on ? 0.3f : 0.8f) + noise(rng), on && lines_apart ? 5.0f : wall};
     });
   };
   FilterParams p;
@@ -1265,22 +1267,28 @@ TEST(AdaptiveKernel, FirstRoundFenceOfLinesKeepsItsMeanWhereTheDepthsAreApart) {
   const Features f{false, false, true};
   FilterParams p0 = p;
   p0.radius = 0;
-  const auto apart = fence(true), flat = fence(false);
-  Out out(image), ref(image), one(image), mean(image);
-  adaptive_tile(p, views_of(apart, cells), f, image, out.tile);
-  adaptive_tile_reference(p, views_of(apart, cells), f, image, ref.tile);
+  const auto flat = fence(false, 10.0f);
+  Out one(image), mean(image);
   adaptive_tile(p, views_of(flat, cells), f, image, one.tile);
-  adaptive_tile(p0, views_of(apart, cells), f, image, mean.tile);
-  float kept = 0, blurred = 1;
-  for (int x = 7; x <= 18; x += 2)
-    for (int y = 4; y < H - 4; ++y) {
-      const size_t at = size_t(y) * W + x;
-      kept = std::max(kept, std::abs(out.p[1][at] - mean.p[1][at]));
-      blurred = std::min(blurred, std::abs(one.p[1][at] - mean.p[1][at]));
-    }
-  EXPECT_LT(kept, 0.02f) << blurred;
-  EXPECT_GT(blurred, 0.05f) << kept;
-  EXPECT_LE(max_rel_diff(out, ref), 2e-4f);
+  adaptive_tile(p0, views_of(flat, cells), f, image, mean.tile);
+  // against a wall at 10, and against a sky written as +inf (some depths infinite, the rest
+  // finite: apart too)
+  for (const float wall : {10.0f, INFINITY}) {
+    const auto apart = fence(true, wall);
+    Out out(image), ref(image);
+    adaptive_tile(p, views_of(apart, cells), f, image, out.tile);
+    adaptive_tile_reference(p, views_of(apart, cells), f, image, ref.tile);
+    float kept = 0, blurred = 1;
+    for (int x = 7; x <= 18; x += 2)
+      for (int y = 4; y < H - 4; ++y) {
+        const size_t at = size_t(y) * W + x;
+        kept = std::max(kept, std::abs(out.p[1][at] - mean.p[1][at]));
+        blurred = std::min(blurred, std::abs(one.p[1][at] - mean.p[1][at]));
+      }
+    EXPECT_LT(kept, 0.02f) << "wall " << wall << ", with one depth " << blurred;
+    EXPECT_GT(blurred, 0.05f) << kept;
+    EXPECT_LE(max_rel_diff(out, ref), 2e-4f) << wall;
+  }
 }
 
 TEST(FeatureCandidate, MatchesReferenceOnHostileInputs) {

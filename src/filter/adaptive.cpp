@@ -720,7 +720,8 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
 // keeps its variance. Where the spread continues along a line (and is in the display range) but
 // the pixels around are as spread (a fence of wires, each seen by one cell), the median is no
 // measure of the noise; there, where the passes' depths are apart (szz, the depth fit's sum of
-// squared relative deviations, over kDepthsApart: the cells see different geometry), the variance
+// squared relative deviations, over kDepthsApart, or some depths infinite, a sky written as inf,
+// and the others finite: the cells see different geometry), the variance
 // is at most the lower quartile of the known variances of the pixels around whose depths are not
 // apart (a quartile, not the median: the wall beside a wire holds its shadow, detail the depths do
 // not show; docs/RESULTS.md, "The first round: a fence of lines, by the depths").
@@ -736,8 +737,9 @@ bool first_round_detail_on(const CellGroups& groups, int K) {
 }
 // The rule for one pixel (x, y) of channel c: the new variance, or v(x, y) unchanged. value(j,
 // x, y): pass j's sample; mean(x, y) and var(x, y) (< 0: unknown) the statistics' (both known
-// within kDetailRadius of the pixel inside the image); szz(x, y) the passes' depths' spread (< 0:
-// a depth not finite, or no depths).
+// within kDetailRadius of the pixel inside the image); szz(x, y) the passes' depths' spread
+// (depth_spread_reference's: < 0 where a depth is not a number or there are none, +inf where some
+// are infinite and the others finite).
 template <class Value, class Mean, class Var, class Szz>
 double first_round_detail_at(int x, int y, int K, double exposure, const Region& image,
                              const Value& value, const Mean& mean, const Var& var, const Szz& szz) {
@@ -794,15 +796,19 @@ double first_round_detail_at(int x, int y, int K, double exposure, const Region&
   return std::min(out, nb[k / 4]);
 }
 // The passes' depths' spread at (x, y) for first_round_detail_at, in double: the depth fit's szz
-// (depth_moment_row), -1 where a depth is not finite.
+// (depth_moment_row) where every depth is finite; where some are infinite (a sky written as inf)
+// and the rest finite, +inf (apart); where all are infinite, 0; -1 where one is not a number.
 double depth_spread_reference(const std::vector<PassView>& passes, int x, int y) {
   const int K = int(passes.size());
   double zb = 0;
+  int finite = 0;
   for (int j = 0; j < K; ++j) {
     const double z = passes[size_t(j)].at(Channel::Z, x, y);
-    if (!std::isfinite(z)) return -1.0;
-    zb += z;
+    if (std::isnan(z)) return -1.0;
+    if (std::isfinite(z)) ++finite, zb += z;
   }
+  if (finite == 0) return 0.0;
+  if (finite < K) return INFINITY;
   zb /= K;
   const double k = zb != 0 ? 1.0 / std::abs(zb) : 1.0;
   double q = 0;
@@ -867,20 +873,27 @@ SHIFTSTACK_CLONES void detail_count_row(int n, const float* __restrict vp,
     below[x] += ((q >= 0.0f) & (q < vp[x] * r)) ? 1.0f : 0.0f;
   }
 }
-// The passes' depths' spread along a row (zbar their mean, from depth_sum_row's sums): the depth
-// fit's szz summed over the passes (depth_spread_row), then -1 where a depth is not finite.
+// The passes' depths' spread along a row (zbar the mean of the finite ones, from depth_sum_row's
+// sums): the depth fit's szz summed over the passes, with the count of depths that are not a
+// number (depth_spread_row); then depth_spread_reference's cases for the depths not finite.
 SHIFTSTACK_CLONES void depth_spread_row(int n, const float* __restrict z,
-                                        const float* __restrict zbar, float* __restrict q) {
+                                        const float* __restrict zbar, float* __restrict q,
+                                        float* __restrict znan) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
     const float fz = (z[x] - z[x]) == 0.0f ? z[x] : zbar[x];
     const float a = std::abs(zbar[x]), k = a > 0.0f ? 1.0f / a : 1.0f;
     const float dz = (fz - zbar[x]) * k;
     q[x] += dz * dz;
+    znan[x] += z[x] != z[x] ? 1.0f : 0.0f;
   }
 }
 SHIFTSTACK_CLONES void depth_spread_finish_row(int n, float K, const float* __restrict zfin,
-                                               float* __restrict q) {
-  for (int x = 0; x < n; ++x) q[x] = zfin[x] == K ? q[x] : -1.0f;  // [vectorised]
+                                               const float* __restrict znan, float* __restrict q) {
+  for (int x = 0; x < n; ++x) {                           // [vectorised]
+    const float some = zfin[x] > 0.0f ? INFINITY : 0.0f;  // some finite, the rest infinite
+    const float v = zfin[x] == K ? q[x] : some;
+    q[x] = znan[x] > 0.0f ? -1.0f : v;
+  }
 }
 // The pixels whose depths are apart where the spread is along a line in the display range (1,
 // else 0, into apart; before detail_take_row overwrites ok): first_round_detail's depth test.
@@ -919,22 +932,26 @@ void first_round_detail(const std::vector<PassView>& passes, float exposure, con
   std::vector<float> rows(6 * size_t(n));
   float *ok = rows.data(), *best = ok + n, *along = best + n, *known = along + n,
         *below = known + n, *apart = below + n;
-  // the depths' spread over inner grown by D (inside the image), -1 where unknown
+  // the depths' spread over inner grown by D (inside the image), -1 where unknown, +inf where
+  // some depths are infinite and the others not
   const Region zw = inner.expand(D).intersect(image);
   const int zn = zw.width();
   std::vector<float> zz(depth ? size_t(zw.area()) : 0);
   if (depth) {
-    std::vector<float> zsum(static_cast<size_t>(zn)), zfin(zsum.size()), zbar(zsum.size());
+    std::vector<float> zsum(static_cast<size_t>(zn)), zfin(zsum.size()), zbar(zsum.size()),
+        znan(zsum.size());
     for (int y = zw.y0; y < zw.y1; ++y) {
       std::fill(zsum.begin(), zsum.end(), 0.0f);
       std::fill(zfin.begin(), zfin.end(), 0.0f);
+      std::fill(znan.begin(), znan.end(), 0.0f);
       for (const PassView& pv : passes)
         depth_sum_row(zn, pv.row(Channel::Z, y) + (zw.x0 - pv.x_origin), zsum.data(), zfin.data());
       ratio_row(zn, zsum.data(), zfin.data(), 0.0f, zbar.data());
       float* q = zz.data() + size_t(y - zw.y0) * zn;
       for (const PassView& pv : passes)
-        depth_spread_row(zn, pv.row(Channel::Z, y) + (zw.x0 - pv.x_origin), zbar.data(), q);
-      depth_spread_finish_row(zn, float(K), zfin.data(), q);
+        depth_spread_row(zn, pv.row(Channel::Z, y) + (zw.x0 - pv.x_origin), zbar.data(), q,
+                         znan.data());
+      depth_spread_finish_row(zn, float(K), zfin.data(), znan.data(), q);
     }
   }
   auto szz = [&](int x, int y) {
