@@ -531,15 +531,20 @@ SHIFTSTACK_CLONES void depth_sum_row(int n, const float* __restrict z, float* __
     zfin[x] += f ? 1.0f : 0.0f;
   }
 }
+// A pass's depth relative to the passes' mean zbar: (z - zbar) / |zbar| (z - zbar where zbar is
+// 0), 0 where z is not finite. depth_moment_row's and depth_spread_row's, inlined into their loops.
+inline float relative_depth_dev(float z, float zbar) {
+  const float fz = (z - z) == 0.0f ? z : zbar;
+  const float a = std::abs(zbar), k = a > 0.0f ? 1.0f / a : 1.0f;
+  return (fz - zbar) * k;
+}
 SHIFTSTACK_CLONES void depth_moment_row(int n, const float* __restrict z,
                                         const float* __restrict zbar, const float* __restrict pc,
                                         const float* __restrict o, const float* __restrict m,
                                         const float* __restrict slope, float* __restrict szz,
                                         float* __restrict scz) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float fz = (z[x] - z[x]) == 0.0f ? z[x] : zbar[x];
-    const float a = std::abs(zbar[x]), k = a > 0.0f ? 1.0f / a : 1.0f;
-    const float dz = (fz - zbar[x]) * k;
+    const float dz = relative_depth_dev(z[x], zbar[x]);
     const float d0 = (pc[x] - m[x]) * slope[x];
     const float dc = o[x] != 0.0f ? d0 : 0.0f;
     szz[x] += dz * dz;
@@ -880,9 +885,7 @@ SHIFTSTACK_CLONES void depth_spread_row(int n, const float* __restrict z,
                                         const float* __restrict zbar, float* __restrict q,
                                         float* __restrict znan) {
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const float fz = (z[x] - z[x]) == 0.0f ? z[x] : zbar[x];
-    const float a = std::abs(zbar[x]), k = a > 0.0f ? 1.0f / a : 1.0f;
-    const float dz = (fz - zbar[x]) * k;
+    const float dz = relative_depth_dev(z[x], zbar[x]);
     q[x] += dz * dz;
     znan[x] += z[x] != z[x] ? 1.0f : 0.0f;
   }
