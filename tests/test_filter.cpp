@@ -1291,6 +1291,51 @@ TEST(AdaptiveKernel, FirstRoundFenceOfLinesKeepsItsMeanWhereTheDepthsAreApart) {
   }
 }
 
+// The fast kernel against the reference where the bright structures' rule is on (two and three
+// passes; the rule's effect on a render: FilterJob.TwoPassesKeepTheMirrorsLightEdgesOutOfTheDark):
+// a disc of 6 (a light) on a dark ground of 0.3 seen by strata passes, each the coverage of its
+// cell, so that the pixels on the disc's edge straddle it; a lone bright sample (in no
+// structure) on a noisy part of the ground.
+TEST(AdaptiveKernel, BrightStructuresMatchReference) {
+  const int W = 22, H = 16, N = 16;
+  const Region image = Region::of_size(W, H);
+  const float cx = 9.3f, cy = 7.6f, rad = 4.4f;
+  for (int K = 2; K <= 3; ++K) {
+    std::vector<PassShift> cells;
+    for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, N, 0));
+    // pass j's coverage of the disc over its cell (8 x 8 samples of the cell's part of the pixel)
+    auto cover = [&](int j, int x, int y) {
+      const PassShift& s = cells[size_t(j)];
+      int in = 0;
+      for (int v = 0; v < 8; ++v)
+        for (int u = 0; u < 8; ++u) {
+          const float px = x + 0.5f + s.constant.x + ((u + 0.5f) / 8 - 0.5f) * s.footprint.x;
+          const float py = y + 0.5f + s.constant.y + ((v + 0.5f) / 8 - 0.5f) * s.footprint.y;
+          in += (px - cx) * (px - cx) + (py - cy) * (py - cy) < rad * rad;
+        }
+      return in / 64.0f;
+    };
+    std::mt19937 rng(9);
+    std::normal_distribution<float> noise(0.0f, 1.0f);
+    auto passes = grey_depth_passes(K, image, [&](int j, int x, int y) {
+      // the ground noisier right of the disc (sigma 5 %, 40 % from x = 16), the firefly there
+      const float c = cover(j, x, y), firefly = j == 0 && x == 18 && y == 3 ? 6.0f : 0.0f;
+      const float e = noise(rng) * (x >= 16 ? 0.4f : 0.05f);
+      return std::pair{std::max(0.0f, (6.0f * c + 0.3f * (1 - c)) * (1 + e)) + firefly, 10.0f};
+    });
+    for (const float exposure : {1.0f, 0.4f}) {
+      FilterParams p;
+      p.radius = 3;
+      p.exposure = exposure;
+      Out out(image), ref(image);
+      const auto views = views_of(passes, cells);
+      adaptive_tile(p, views, Features{false, false, true}, image, out.tile);
+      adaptive_tile_reference(p, views, Features{false, false, true}, image, ref.tile);
+      EXPECT_LE(max_rel_diff(out, ref), 2e-4f) << K << " passes, exposure " << exposure;
+    }
+  }
+}
+
 TEST(FeatureCandidate, MatchesReferenceOnHostileInputs) {
   const int W = 23, H = 13;
   for (unsigned seed = 1; seed <= 4; ++seed)

@@ -149,6 +149,39 @@ TEST(FilterJob, FootprintWeightedPreviewBitIdenticalAcrossBudgets) {
     EXPECT_TRUE(testutil::read_file(a / f) == testutil::read_file(b / f)) << f;
 }
 
+// builtin:stiff's mirror after the first two of 16 strata passes at 64 spp (docs/RESULTS.md,
+// "The first passes: a light's edge must match at the pixel"): the mirror's dark pixels beside
+// the edges of the lights it reflects keep their mean. Before the bright structures' rule, the
+// patch took a pixel that straddles such an edge (one pass on the light, one off it) for a match
+// of the dark pixel beside it, and the dark pixels' outputs rose by up to 0.52 above their mean
+// (LDR; 10 by more than 0.2). With the rule: 0.29 and 4.
+TEST(FilterJob, TwoPassesKeepTheMirrorsLightEdgesOutOfTheDark) {
+  testutil::TempDir dir, out, mean;
+  ASSERT_EQ(run_cli("render builtin:stiff --out " + dir.path() +
+                    " --passes 16 --pass-range 0:2 --spp 64 --width 160 --height 120 --quiet")
+                .code,
+            0);
+  for (const auto& [o, flags] : {std::pair{&out, ""}, std::pair{&mean, " --radius 0"}}) {
+    const auto r = run_cli("filter " + dir.path() + " --out " + o->path() + " --mode full" + flags +
+                           " --quiet");
+    ASSERT_EQ(r.code, 0) << r.output;
+  }
+  const auto a = read_rgb(dir / "pass_0000.exr"), b = read_rgb(dir / "pass_0001.exr"),
+             f = ldr(read_rgb(out / "preview.exr")), m = ldr(read_rgb(mean / "preview.exr"));
+  float rise = 0;
+  int dark = 0, risen = 0;
+  for (size_t i = 0; i < a.c[1].size(); ++i) {
+    if (!(std::max(a.c[1][i], b.c[1][i]) < 0.25f)) continue;  // both passes dark
+    ++dark;
+    const float d = f.c[1][i] - m.c[1][i];
+    rise = std::max(rise, d);
+    risen += d > 0.2f;
+  }
+  EXPECT_GT(dark, 5000);
+  EXPECT_LT(rise, 0.4f) << risen;
+  EXPECT_LE(risen, 6) << rise;
+}
+
 TEST(FilterJob, OneColourRegionsGiveTheSameBitsInBandsOfAnyHeight) {
   // builtin:stiff has regions of one colour: a tile whose window is one colour takes that
   // colour, and so must a pixel whose own window is, whatever tile it is in (before, the

@@ -1067,6 +1067,107 @@ void smooth_variance(const Stats& s, const Region& inner, const Region& image,
   }
 }
 
+// With two or three passes (kBrightMatchMaxPasses), a neighbour in a bright structure beside a
+// centre that is not in one must match the centre at the pixel itself, not only over the patch:
+// its colour term is at least the pixel pair's own (weights_row, reference_sums). A pixel is in a
+// bright structure where its mean is over the display range (its largest channel, in exposure
+// units, over kDetailRange) and, in one of the passes, it and at least kBrightAround of its 8
+// neighbours (inside the image) are over it. Why: the patch's mean takes a pixel that straddles a
+// light's edge (in builtin:stiff's mirror, one pass of 5.5, the other 0.07: its spread is the
+// edge's move between the cells, with one degree of freedom) for a match of a dark pixel beside
+// it, since the patch's other pairs agree along the edge; its HDR mean then leaks into the dark
+// pixel (0.55 where the reference is 0.09). A lone bright sample (a firefly) is in no structure:
+// it keeps the patch's test, and its energy stays the region's. From four passes on the
+// variances tell the edge from the noise well enough (there the rule cost 1-3 %; docs/RESULTS.md,
+// "The first passes: a light's edge must match at the pixel").
+constexpr int kBrightMatchMaxPasses = 3, kBrightAround = 3;
+bool bright_match_on(int K) {
+  return K >= 2 && K <= kBrightMatchMaxPasses;
+}
+// Whether a colour is over the display range: its largest channel in exposure units over
+// kDetailRange (1, else 0; NaN in the first channel: 0).
+inline float over_range(float r, float g, float b, float exposure) {
+  return std::max(std::max(r, g), b) * exposure > float(kDetailRange) ? 1.0f : 0.0f;
+}
+// over_range of a pass's samples along a row.
+SHIFTSTACK_CLONES void over_range_row(int n, float exposure, const float* __restrict r,
+                                      const float* __restrict g, const float* __restrict b,
+                                      float* __restrict o) {
+  for (int x = 0; x < n; ++x) o[x] = over_range(r[x], g[x], b[x], exposure);  // [vectorised]
+}
+// The bright structure's test along a row from one pass's over_range rows (u, c, d: rows y - 1,
+// y, y + 1, each at the row's first pixel with one pixel on either side, 0 outside the image):
+// lit = 1 where the pixel and at least kBrightAround of its neighbours are over (else lit stays).
+SHIFTSTACK_CLONES void bright_pass_row(int n, const float* __restrict u, const float* __restrict c,
+                                       const float* __restrict d, float* __restrict lit) {
+  const float least = float(kBrightAround);
+  for (int x = 0; x < n; ++x) {  // [vectorised]
+    const float around =
+        u[x - 1] + u[x] + u[x + 1] + c[x - 1] + c[x + 1] + d[x - 1] + d[x] + d[x + 1];
+    lit[x] = ((c[x] > 0.0f) & (around >= least)) ? 1.0f : lit[x];
+  }
+}
+// lit = 0 along a row where the mean (m0, m1, m2) is not over the display range.
+SHIFTSTACK_CLONES void bright_mean_row(int n, float exposure, const float* __restrict m0,
+                                       const float* __restrict m1, const float* __restrict m2,
+                                       float* __restrict lit) {
+  for (int x = 0; x < n; ++x) lit[x] *= over_range(m0[x], m1[x], m2[x], exposure);  // [vectorised]
+}
+// The bright structures over `inner` (inside s.win shrunk by 1 where the image goes on) into lit
+// (s.win's layout, 1 or 0; 0 outside inner).
+void bright_structures(const std::vector<PassView>& passes, float exposure, const Region& inner,
+                       const Region& image, const Stats& s, std::vector<float>& lit) {
+  lit.assign(s.cnt.size(), 0.0f);
+  const int n = inner.width();
+  if (n <= 0 || inner.height() <= 0) return;
+  // each pass's over-range rows y - 1 .. y + 1, a pixel on either side, 0 outside the image
+  const int rw = n + 2;
+  std::vector<float> over(3 * size_t(rw));
+  const int xa = std::max(inner.x0 - 1, image.x0), xb = std::min(inner.x1 + 1, image.x1);
+  for (const PassView& pv : passes)
+    for (int y = inner.y0; y < inner.y1; ++y) {
+      for (int i = 0; i < 3; ++i) {
+        float* o = over.data() + size_t(i) * rw;
+        std::fill(o, o + rw, 0.0f);
+        const int yy = y - 1 + i;
+        if (yy < image.y0 || yy >= image.y1) continue;
+        const int off = xa - pv.x_origin;
+        over_range_row(xb - xa, exposure, pv.row(Channel::R, yy) + off,
+                       pv.row(Channel::G, yy) + off, pv.row(Channel::B, yy) + off,
+                       o + (xa - (inner.x0 - 1)));
+      }
+      bright_pass_row(n, over.data() + 1, over.data() + rw + 1, over.data() + 2 * size_t(rw) + 1,
+                      lit.data() + s.idx(inner.x0, y));
+    }
+  for (int y = inner.y0; y < inner.y1; ++y) {
+    const size_t i = s.idx(inner.x0, y);
+    bright_mean_row(n, exposure, s.m[0].data() + i, s.m[1].data() + i, s.m[2].data() + i,
+                    lit.data() + i);
+  }
+}
+// The same for one pixel, in double, for the reference (value(j, c, x, y): pass j's channel c;
+// mean(c): the pixel's mean).
+template <class Value, class Mean>
+bool bright_structure_at(int x, int y, int K, double exposure, const Region& image,
+                         const Value& value, const Mean& mean) {
+  auto over = [&](double a, double b, double c) {
+    return std::max({a, b, c}) * exposure > kDetailRange;
+  };
+  if (!over(mean(0), mean(1), mean(2))) return false;
+  for (int j = 0; j < K; ++j) {
+    auto at = [&](int xx, int yy) {
+      return image.contains(xx, yy) &&
+             over(value(j, 0, xx, yy), value(j, 1, xx, yy), value(j, 2, xx, yy));
+    };
+    if (!at(x, y)) continue;
+    int around = 0;
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) around += (dx != 0 || dy != 0) && at(x + dx, y + dy);
+    if (around >= kBrightAround) return true;
+  }
+  return false;
+}
+
 // Squared gradient magnitude of a feature mean at (x, y): central differences, one-sided at the
 // image border, 0 where not finite.
 template <class Get>
@@ -1193,7 +1294,9 @@ SHIFTSTACK_CLONES void box_row(int n, int taps, const float* __restrict d,
 
 // What one row of weights reads: patch sums (rows hstride apart), the features at the centres
 // and at the neighbours, their variances and the centres' denominators, the neighbours' counts and
-// variances, the centres' smoothed variances.
+// variances, the centres' smoothed variances; where the bright structures' rule is on (dc not
+// null: bright_match_on), the pixel pairs' own colour terms and the structures at the centres and
+// at the neighbours.
 struct WeightRow {
   const float *hd = nullptr, *hv = nullptr;
   size_t hstride = 0;
@@ -1203,6 +1306,7 @@ struct WeightRow {
   const float *fvp[3] = {}, *fvq[3] = {}, *fden[3] = {};
   const float *cntq = nullptr, *vbar = nullptr, *vrawq = nullptr;
   float kvar = 0.0f;
+  const float *dc = nullptr, *litp = nullptr, *litq = nullptr;
 };
 
 // arg = max(arg, feature term) over a row for a group of C channels (feature means at the centres
@@ -1277,6 +1381,13 @@ SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict 
   }
   float* __restrict arg = sd;  // the colour term, then the maximum with every feature term
   for (int x = 0; x < n; ++x) arg[x] = sv[x] > 0.0f ? sd[x] / sv[x] : 0.0f;  // [vectorised]
+  if (r.dc) {  // a neighbour in a bright structure, a centre not in one: at least the pair's own
+    const float* __restrict dc = r.dc;
+    const float* __restrict lp = r.litp;
+    const float* __restrict lq = r.litq;
+    for (int x = 0; x < n; ++x)  // [vectorised]
+      arg[x] = lq[x] > lp[x] ? std::max(arg[x], dc[x]) : arg[x];
+  }
   for (int g = 0; g < 3; ++g) {
     if (!r.on[g]) continue;
     const int c0 = group_first(g);
@@ -2187,6 +2298,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
                        st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
+  const bool bright = bright_match_on(K);
+  std::vector<float> lit;  // the bright structures over the window (bright_match_on)
+  if (bright) bright_structures(passes, p.exposure, o.expand(R).intersect(image), image, st, lit);
 
   // Per centre pixel: feature denominators k_f^2 max(tau, V_p, |grad_p|^2).
   const int n = o.width(), h = o.height();
@@ -2340,6 +2454,11 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         r.vbar = vbar.data() + ti;
         r.vrawq = vraw.data() + iq;
         r.kvar = kvar;
+        if (bright) {
+          r.dc = dmap.data() + size_t(y - pr.y0) * pw + size_t(xa - pr.x0);
+          r.litp = lit.data() + ip;
+          r.litq = lit.data() + iq;
+        }
         weights_row(xb - xa, r, wscratch.data(), w + lx);
       }
     }
@@ -3841,9 +3960,33 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
     return n ? sum / n : -1.0;
   };
   const double kc2 = double(p.k_colour) * p.k_colour, kf2 = double(p.k_feature) * p.k_feature;
+  // the colour term of the pixel pair (a, b) (colour_distance_row's); false where undefined
+  auto pair_term = [&](int ax, int ay, int bx, int by, double* d) {
+    const Px &a = at(ax, ay), &b = at(bx, by);
+    if (a.cnt == 0 || b.cnt == 0) return false;
+    *d = 0;
+    for (int c = 0; c < 3; ++c) {
+      const double va = smoothed(ax, ay, c), vb = smoothed(bx, by, c);
+      if (va < 0 || vb < 0) return false;
+      *d += (std::pow(a.t[c] - b.t[c], 2) - (va + std::min(va, vb))) / (kEps + kc2 * (va + vb));
+    }
+    *d /= 3;
+    return true;
+  };
+  const bool bright = bright_match_on(K);
+  auto lit = [&](int x, int y) {
+    const Px& s = at(x, y);
+    return bright_structure_at(
+        x, y, K, E, image,
+        [&](int j, int c, int xx, int yy) {
+          return double(passes[size_t(j)].at(channel_at(c), xx, yy));
+        },
+        [&](int c) { return double(float(s.m[c])); });
+  };
   for (int y = region.y0; y < region.y1; ++y)
     for (int x = region.x0; x < region.x1; ++x) {
       const Px& sp = at(x, y);
+      const bool lit_p = bright && lit(x, y);
       double fden[3] = {};
       for (int g = 0; g < 3; ++g) {
         if (!on[g]) continue;
@@ -3873,21 +4016,15 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
             for (int tx = -F; tx <= F; ++tx) {
               const int ax = x + tx, ay = y + ty, bx = qx + tx, by = qy + ty;
               if (!image.contains(ax, ay) || !image.contains(bx, by)) continue;
-              const Px &a = at(ax, ay), &b = at(bx, by);
-              if (a.cnt == 0 || b.cnt == 0) continue;
-              double d = 0;
-              bool ok = true;
-              for (int c = 0; c < 3; ++c) {
-                const double va = smoothed(ax, ay, c), vb = smoothed(bx, by, c);
-                if (va < 0 || vb < 0) ok = false;
-                d += (std::pow(a.t[c] - b.t[c], 2) - (va + std::min(va, vb))) /
-                     (kEps + kc2 * (va + vb));
-              }
-              if (!ok) continue;
-              sd += d / 3;
+              double d;
+              if (!pair_term(ax, ay, bx, by, &d)) continue;
+              sd += d;
               ++nv;
             }
           double arg = nv ? sd / nv : 0.0;
+          double pair;  // a neighbour in a bright structure, a centre not in one (bright_match_on)
+          if (bright && !lit_p && lit(qx, qy) && pair_term(x, y, qx, qy, &pair))
+            arg = std::max(arg, pair);
           for (int g = 0; g < 3; ++g) {
             if (!on[g]) continue;
             const int c0 = group_first(g), c1 = group_end(g);
