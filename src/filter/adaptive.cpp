@@ -1114,12 +1114,13 @@ SHIFTSTACK_CLONES void bright_mean_row(int n, float exposure, const float* __res
   for (int x = 0; x < n; ++x) lit[x] *= over_range(m0[x], m1[x], m2[x], exposure);  // [vectorised]
 }
 // The bright structures over `inner` (inside s.win shrunk by 1 where the image goes on) into lit
-// (s.win's layout, 1 or 0; 0 outside inner).
-void bright_structures(const std::vector<PassView>& passes, float exposure, const Region& inner,
+// (s.win's layout, 1 or 0; 0 outside inner); whether there is one (where none is, the rule changes
+// no weight, and the weights leave it out).
+bool bright_structures(const std::vector<PassView>& passes, float exposure, const Region& inner,
                        const Region& image, const Stats& s, std::vector<float>& lit) {
   lit.assign(s.cnt.size(), 0.0f);
   const int n = inner.width();
-  if (n <= 0 || inner.height() <= 0) return;
+  if (n <= 0 || inner.height() <= 0) return false;
   // each pass's over-range rows y - 1 .. y + 1, a pixel on either side, 0 outside the image
   const int rw = n + 2;
   std::vector<float> over(3 * size_t(rw));
@@ -1144,6 +1145,7 @@ void bright_structures(const std::vector<PassView>& passes, float exposure, cons
     bright_mean_row(n, exposure, s.m[0].data() + i, s.m[1].data() + i, s.m[2].data() + i,
                     lit.data() + i);
   }
+  return std::any_of(lit.begin(), lit.end(), [](float v) { return v > 0.0f; });
 }
 // The same for one pixel, in double, for the reference (value(j, c, x, y): pass j's channel c;
 // mean(c): the pixel's mean).
@@ -2298,9 +2300,10 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
                        st);
   std::vector<float> sv[3];
   smooth_variance(st, o.expand(R + F).intersect(image), image, sv);
-  const bool bright = bright_match_on(K);
   std::vector<float> lit;  // the bright structures over the window (bright_match_on)
-  if (bright) bright_structures(passes, p.exposure, o.expand(R).intersect(image), image, st, lit);
+  const bool bright =
+      bright_match_on(K) &&
+      bright_structures(passes, p.exposure, o.expand(R).intersect(image), image, st, lit);
 
   // Per centre pixel: feature denominators k_f^2 max(tau, V_p, |grad_p|^2).
   const int n = o.width(), h = o.height();
