@@ -22,7 +22,10 @@ OUT=$("$SRC/scripts/slurm/submit.sh" builtin:cornell "$T/out" --passes 4 --limit
 echo "$OUT"
 ARRAY=$(echo "$OUT" | sed -n 's/^render job \([0-9]*\):.*/\1/p')
 FILTER=$(echo "$OUT" | sed -n 's/^filter job \([0-9]*\):.*/\1/p')
-[ -n "$ARRAY" ] && [ -n "$FILTER" ] || { echo "FAIL: could not read the job ids"; exit 1; }
+if [ -z "$ARRAY" ] || [ -z "$FILTER" ]; then
+  echo "FAIL: could not read the job ids"
+  exit 1
+fi
 
 # Kill one task once, mid-pass: requeue the first task seen running, then let it start again at
 # once (Slurm delays requeued jobs by two minutes).
