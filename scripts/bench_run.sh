@@ -19,7 +19,7 @@ echo "|---|---|---|---|---|---|---|"
 for c in "${CASES[@]}"; do
   IFS=: read -r S1 S2 W H N SPP <<<"$c"
   SCENE="$S1:$S2"
-  for rep in $(seq "$REPS"); do
+  for _ in $(seq "$REPS"); do
     for mode in default every-pass; do
       EXTRA=""
       [ "$mode" = every-pass ] && EXTRA="--every-pass"

@@ -13,5 +13,6 @@ for h in fuzz_pass_header fuzz_passes_json fuzz_scene_file; do
   "build-fuzz/$h" -max_total_time="$SECS" -max_len=65536 -timeout=20 -print_final_stats=1 \
     -artifact_prefix=build-fuzz/fuzz/ "build-fuzz/fuzz/corpus_$h" "fuzz/corpus/$h" 2>&1 |
     grep -E "stat::number_of_executed_units|stat::peak_rss|ERROR|SUMMARY|Done" || true
-  ls build-fuzz/fuzz/ | grep -E "^(crash|leak|timeout|oom)-" || echo "no findings"
+  found=$(find build-fuzz/fuzz/ -maxdepth 1 -regextype egrep -regex '.*/(crash|leak|timeout|oom)-.*' -printf '%f\n')
+  echo "${found:-no findings}"
 done

@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Sourced by the Cycles benchmarks: installs Debian's `blender` if it is missing and this runs as
 # root (only these benchmarks use it), else stops with a one-line error naming the caller.
 if ! command -v blender > /dev/null; then

@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Sourced by the bench scripts. sweep_rows LOG: one line "k wall filtering decoding writing" (in
 # seconds) per sweep status line that `shiftstack filter` wrote to LOG.
 sweep_rows() {
