@@ -1121,25 +1121,22 @@ bool bright_structures(const std::vector<PassView>& passes, float exposure, cons
   lit.assign(s.cnt.size(), 0.0f);
   const int n = inner.width();
   if (n <= 0 || inner.height() <= 0) return false;
-  // each pass's over-range rows y - 1 .. y + 1, a pixel on either side, 0 outside the image
+  // each pass's over_range over inner grown by 1 (rows inner.y0 - 1 .. inner.y1, rw floats
+  // each), every row once; 0 outside the image
   const int rw = n + 2;
-  std::vector<float> over(3 * size_t(rw));
+  std::vector<float> over(size_t(inner.height() + 2) * rw);
   const int xa = std::max(inner.x0 - 1, image.x0), xb = std::min(inner.x1 + 1, image.x1);
-  for (const PassView& pv : passes)
-    for (int y = inner.y0; y < inner.y1; ++y) {
-      for (int i = 0; i < 3; ++i) {
-        float* o = over.data() + size_t(i) * rw;
-        std::fill(o, o + rw, 0.0f);
-        const int yy = y - 1 + i;
-        if (yy < image.y0 || yy >= image.y1) continue;
-        const int off = xa - pv.x_origin;
-        over_range_row(xb - xa, exposure, pv.row(Channel::R, yy) + off,
-                       pv.row(Channel::G, yy) + off, pv.row(Channel::B, yy) + off,
-                       o + (xa - (inner.x0 - 1)));
-      }
-      bright_pass_row(n, over.data() + 1, over.data() + rw + 1, over.data() + 2 * size_t(rw) + 1,
+  auto row = [&](int y) { return over.data() + size_t(y - (inner.y0 - 1)) * rw; };
+  for (const PassView& pv : passes) {
+    std::fill(over.begin(), over.end(), 0.0f);
+    const int off = xa - pv.x_origin;
+    for (int y = std::max(inner.y0 - 1, image.y0); y < std::min(inner.y1 + 1, image.y1); ++y)
+      over_range_row(xb - xa, exposure, pv.row(Channel::R, y) + off, pv.row(Channel::G, y) + off,
+                     pv.row(Channel::B, y) + off, row(y) + (xa - (inner.x0 - 1)));
+    for (int y = inner.y0; y < inner.y1; ++y)
+      bright_pass_row(n, row(y - 1) + 1, row(y) + 1, row(y + 1) + 1,
                       lit.data() + s.idx(inner.x0, y));
-    }
+  }
   for (int y = inner.y0; y < inner.y1; ++y) {
     const size_t i = s.idx(inner.x0, y);
     bright_mean_row(n, exposure, s.m[0].data() + i, s.m[1].data() + i, s.m[2].data() + i,
@@ -3976,15 +3973,21 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
     *d /= 3;
     return true;
   };
+  // the bright structures over the neighbours' reach (bright_match_on), once per pixel
   const bool bright = bright_match_on(K);
+  const Region lr = region.expand(R).intersect(image);
+  std::vector<char> lit_plane(bright ? size_t(lr.area()) : 0);
+  if (bright)
+    for (int y = lr.y0; y < lr.y1; ++y)
+      for (int x = lr.x0; x < lr.x1; ++x)
+        lit_plane[size_t(y - lr.y0) * lr.width() + size_t(x - lr.x0)] = bright_structure_at(
+            x, y, K, E, image,
+            [&](int j, int c, int xx, int yy) {
+              return double(passes[size_t(j)].at(channel_at(c), xx, yy));
+            },
+            [&](int c) { return double(float(at(x, y).m[c])); });
   auto lit = [&](int x, int y) {
-    const Px& s = at(x, y);
-    return bright_structure_at(
-        x, y, K, E, image,
-        [&](int j, int c, int xx, int yy) {
-          return double(passes[size_t(j)].at(channel_at(c), xx, yy));
-        },
-        [&](int c) { return double(float(s.m[c])); });
+    return lit_plane[size_t(y - lr.y0) * lr.width() + size_t(x - lr.x0)] != 0;
   };
   for (int y = region.y0; y < region.y1; ++y)
     for (int x = region.x0; x < region.x1; ++x) {
