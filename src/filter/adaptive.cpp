@@ -352,6 +352,66 @@ T fold_cap_two(T* v, int m) {
   return c > T(1) ? c : T(1);
 }
 
+// In the first round a pass's estimate over the cap is one pass's outlier or a detail that its
+// cell alone sees; which one, the passes' first hits tell. An outlier is a rare path beyond the
+// same first hit as the other passes' (the same surface); a detail is other geometry or another
+// material (a light smaller than the pixel against the sky, a sphere's edge over the floor, a
+// checker's white square). So a pass whose features at the pixel differ from those of every other
+// pass there is not capped (docs/RESULTS.md, "The first round's cap: what the first hits tell").
+// Differ: the depths by more than kDistinctDepth of the larger (one of them infinite and the other
+// not), an albedo channel by more than kDistinctAlbedo of the larger plus kDistinctAlbedoFloor, or
+// the normals' directions by more than kDistinctNormal in 1 - cos (one of them zero, a miss, and
+// the other not). NaN features tell nothing. One decision for both paths (float, as the passes
+// hold them), like the caps above.
+constexpr float kDistinctDepth = 0.02f, kDistinctAlbedo = 0.6f, kDistinctAlbedoFloor = 0.02f,
+                kDistinctNormal = 0.05f;
+
+bool first_hits_differ(const PassView& a, const PassView& b, Features f, int x, int y) {
+  if (f.depth && a.base[int(Channel::Z)] && b.base[int(Channel::Z)]) {
+    const float za = a.at(Channel::Z, x, y), zb = b.at(Channel::Z, x, y);
+    if (!std::isnan(za) && !std::isnan(zb)) {
+      if (std::isinf(za) || std::isinf(zb)) {
+        if (za != zb) return true;
+      } else if (std::fabs(za - zb) > kDistinctDepth * std::max(std::fabs(za), std::fabs(zb))) {
+        return true;
+      }
+    }
+  }
+  if (f.albedo && a.base[int(Channel::AlbedoR)] && b.base[int(Channel::AlbedoR)])
+    for (Channel c : {Channel::AlbedoR, Channel::AlbedoG, Channel::AlbedoB}) {
+      const float u = a.at(c, x, y), w = b.at(c, x, y);
+      if (std::fabs(u - w) >
+          kDistinctAlbedo * std::max(std::fabs(u), std::fabs(w)) + kDistinctAlbedoFloor)
+        return true;  // false where either is NaN
+    }
+  if (f.normal && a.base[int(Channel::NX)] && b.base[int(Channel::NX)]) {
+    float d = 0.0f, la = 0.0f, lb = 0.0f;
+    for (Channel c : {Channel::NX, Channel::NY, Channel::NZ}) {
+      const float u = a.at(c, x, y), w = b.at(c, x, y);
+      d += u * w;
+      la += u * u;
+      lb += w * w;
+    }
+    if (std::isfinite(d) && std::isfinite(la) && std::isfinite(lb)) {
+      if ((la > 0.0f) != (lb > 0.0f)) return true;
+      if (la > 0.0f && 1.0f - d / std::sqrt(la * lb) > kDistinctNormal) return true;
+    }
+  }
+  return false;
+}
+
+// distinct[j] = 1 for each of the K passes whose first hit at (x, y) differs from every other
+// pass's (first_hits_differ), else 0.
+void distinct_first_hits(const std::vector<PassView>& passes, Features f, int x, int y,
+                         unsigned char* distinct) {
+  const int K = int(passes.size());
+  std::fill(distinct, distinct + K, static_cast<unsigned char>(K >= 2));
+  for (int a = 0; a < K; ++a)
+    for (int b = a + 1; b < K; ++b)
+      if ((distinct[a] || distinct[b]) && !first_hits_differ(passes[a], passes[b], f, x, y))
+        distinct[a] = distinct[b] = 0;
+}
+
 // Colour differences are compared on a compressed range, log(1 + E |c|) with the sign of c (E the
 // tone mapping's exposure), and variances carried over by the delta method (times the slope
 // squared): a pixel a million times brighter than its neighbour is then far from it whatever its
@@ -2582,6 +2642,23 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   }
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
+    // the first round's passes whose first hit differs from every other's, per pixel, formed
+    // where an estimate is first found over the cap (state 1: formed)
+    const bool hits = groups.first_round() && K >= 2 && (f.depth || f.normal || f.albedo);
+    std::vector<unsigned char> distinct, formed;
+    if (hits) {
+      distinct.resize(size_t(K) * tn);
+      formed.assign(tn, 0);
+    }
+    auto uncapped = [&](int j, size_t i) {
+      if (!hits) return false;
+      if (!formed[i]) {
+        distinct_first_hits(passes, f, o.x0 + int(i % size_t(n)), o.y0 + int(i / size_t(n)),
+                            distinct.data() + i * size_t(K));
+        formed[i] = 1;
+      }
+      return distinct[i * size_t(K) + size_t(j)] != 0;
+    };
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
       // the cap from every pass's estimate (both halves get the same cap), summed in pass order
@@ -2597,7 +2674,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         const float e = est[size_t(j) * 3 * tn + ci];
         if (e >= 0.0f)
           ldr_all[(sums ? size_t(j & 1) * 3 * tn : 0) + ci] +=
-              groups.weight_of(j) * (e < cap ? e : cap);
+              groups.weight_of(j) * (e < cap || uncapped(j, ci % tn) ? e : cap);
       }
     }
   }
@@ -4096,6 +4173,11 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         plane_gate_at(p.plane, K, gm, gu, gi, s2, shift);
       }
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
+      // in the first round with the median cap, the passes whose first hit differs from every
+      // other's are not capped
+      std::vector<unsigned char> distinct(size_t(K), 0);
+      if (p.fold_cap == FoldCap::Median && groups.first_round())
+        distinct_first_hits(passes, f, x, y, distinct.data());
       for (int c = 0; c < 3; ++c) {
         // each pass's estimate in exposure units, capped at 1 or at max(1, their median)
         std::vector<double> e, byj(size_t(K), -1.0);
@@ -4115,7 +4197,11 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         }
         size_t i = 0;
         for (int j = 0; j < K; ++j)
-          if (den[j] > 0) r[3 * (j & 1) + c] += double(groups.weight_of(j)) * std::min(e[i++], cap);
+          if (den[j] > 0) {
+            const double v = distinct[size_t(j)] ? e[i] : std::min(e[i], cap);
+            r[3 * (j & 1) + c] += double(groups.weight_of(j)) * v;
+            ++i;
+          }
       }
       for (int j = 0; j < K; ++j)
         if (den[j] > 0) {
