@@ -934,51 +934,53 @@ TEST(AdaptiveKernel, FirstRoundCapKeepsADetailTwoCellsSeeAndCapsOnePassOutlier) 
   EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f);  // the outlier's pass capped at 1, not left out
 }
 
-TEST(AdaptiveKernel, FirstRoundKeepsWhatOneCellSeesOfOtherGeometryAndCapsAnOutlier) {
-  // Four strata passes of sixteen (the first round). Left half: pass 0 sees a bright detail
-  // (50) with another first hit than the other passes' (another depth, albedo or normal: a light
+TEST(AdaptiveKernel, StrataCapKeepsWhatOnePassSeesOfOtherGeometryAndCapsAnOutlier) {
+  // Strata passes of sixteen: 4 (the first round, one per cell) and 9 (the second round: cell 0
+  // has passes 0 and 8, the other cells one each). Left half: pass 1 sees a bright detail (50)
+  // with another first hit than the other passes' (another depth, albedo or normal: a light
   // against the sky, a checker's white square, a sphere's edge); right half: pass 3's outlier (50)
-  // on the same surface as the others. The detail is not capped (the mean clamps to 1; capped at
-  // the second largest value, as a one-pass outlier, it came out 0.4); the outlier is (0.4).
-  const int W = 16, H = 9, K = 4;
-  for (int which = 0; which < 3; ++which) {
-    std::vector<PlanarImage> imgs;
-    std::vector<PassShift> cells;
-    for (int j = 0; j < K; ++j) {
-      cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
-      PlanarImage img(Region::of_size(W, H), ChannelSet::all());
-      for (int y = 0; y < H; ++y)
-        for (int x = 0; x < W; ++x) {
-          const bool detail = x < W / 2 && j == 0, outlier = x >= W / 2 && j == 3;
-          for (Channel c : {Channel::R, Channel::G, Channel::B})
-            img.at(c, x, y) = detail || outlier ? 50.0f : 0.2f;
-          img.at(Channel::Z, x, y) = detail && which == 0 ? 2.0f : 10.0f;
-          for (Channel c : {Channel::AlbedoR, Channel::AlbedoG, Channel::AlbedoB})
-            img.at(c, x, y) = detail && which == 1 ? 0.8f : 0.1f;
-          img.at(Channel::NX, x, y) = detail && which == 2 ? 0.6f : 0.0f;
-          img.at(Channel::NY, x, y) = detail && which == 2 ? 0.8f : 1.0f;
-          img.at(Channel::NZ, x, y) = 0.0f;
-        }
-      imgs.push_back(std::move(img));
+  // on the same surface as the others. The detail is not capped (the mean clamps to 1; capped as
+  // a one-pass outlier it came out 0.4 and 0.3); the outlier is (0.4, 0.3).
+  const int W = 16, H = 9;
+  for (int K : {4, 9})
+    for (int which = 0; which < 3; ++which) {
+      std::vector<PlanarImage> imgs;
+      std::vector<PassShift> cells;
+      for (int j = 0; j < K; ++j) {
+        cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
+        PlanarImage img(Region::of_size(W, H), ChannelSet::all());
+        for (int y = 0; y < H; ++y)
+          for (int x = 0; x < W; ++x) {
+            const bool detail = x < W / 2 && j == 1, outlier = x >= W / 2 && j == 3;
+            for (Channel c : {Channel::R, Channel::G, Channel::B})
+              img.at(c, x, y) = detail || outlier ? 50.0f : 0.2f;
+            img.at(Channel::Z, x, y) = detail && which == 0 ? 2.0f : 10.0f;
+            for (Channel c : {Channel::AlbedoR, Channel::AlbedoG, Channel::AlbedoB})
+              img.at(c, x, y) = detail && which == 1 ? 0.8f : 0.1f;
+            img.at(Channel::NX, x, y) = detail && which == 2 ? 0.6f : 0.0f;
+            img.at(Channel::NY, x, y) = detail && which == 2 ? 0.8f : 1.0f;
+            img.at(Channel::NZ, x, y) = 0.0f;
+          }
+        imgs.push_back(std::move(img));
+      }
+      FilterParams p;
+      p.radius = 1;
+      p.wide_radius = 0;  // the window stays within each half
+      p.resample = 0.0f;
+      p.k_colour = 1e3f;  // every neighbour of a half weighs alike in colour
+      const Region image = Region::of_size(W, H);
+      const auto views = views_of(imgs, cells);
+      const Features all{true, true, true};
+      Out fast(image), ref(image);
+      adaptive_tile(p, views, all, image, fast.tile);
+      adaptive_tile_reference(p, views, all, image, ref.tile);
+      EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << K << " " << which;
+      const int y = H / 2;
+      EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f) << K << " " << which;
+      EXPECT_GE(ref.p[1][size_t(y) * W + 2], 0.999f) << K << " " << which;
+      EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f) << K << " " << which;
+      EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f) << K << " " << which;  // capped at 1
     }
-    FilterParams p;
-    p.radius = 1;
-    p.wide_radius = 0;  // the window stays within each half
-    p.resample = 0.0f;
-    p.k_colour = 1e3f;  // every neighbour of a half weighs alike in colour
-    const Region image = Region::of_size(W, H);
-    const auto views = views_of(imgs, cells);
-    const Features all{true, true, true};
-    Out fast(image), ref(image);
-    adaptive_tile(p, views, all, image, fast.tile);
-    adaptive_tile_reference(p, views, all, image, ref.tile);
-    EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << which;
-    const int y = H / 2;
-    EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f) << which;
-    EXPECT_GE(ref.p[1][size_t(y) * W + 2], 0.999f) << which;
-    EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f) << which;
-    EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f) << which;  // capped at 1, not left out
-  }
 }
 
 // The fast kernel's and the reference's green at (6, 4) of W x H passes of one colour each, every

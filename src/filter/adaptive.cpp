@@ -352,12 +352,15 @@ T fold_cap_two(T* v, int m) {
   return c > T(1) ? c : T(1);
 }
 
-// In the first round a pass's estimate over the cap is one pass's outlier or a detail that its
-// cell alone sees; which one, the passes' first hits tell. An outlier is a rare path beyond the
-// same first hit as the other passes' (the same surface); a detail is other geometry or another
-// material (a light smaller than the pixel against the sky, a sphere's edge over the floor, a
-// checker's white square). So a pass whose features at the pixel differ from those of every other
-// pass there is not capped (docs/RESULTS.md, "The first round's cap: what the first hits tell").
+// With strata passes a pass's estimate over the cap (the first round's or the cells') is one
+// pass's outlier or a detail that it alone sees (its cell, in the first round or where the cell
+// has one pass so far); which one, the passes' first hits tell. An outlier is a rare path beyond
+// the same first hit as the other passes' (the same surface); a detail is other geometry or
+// another material (a light smaller than the pixel against the sky, a sphere's edge over the
+// floor, a checker's white square). So a pass whose features at the pixel differ from those of
+// every other pass there is not capped (docs/RESULTS.md, "The strata cap: what the first hits
+// tell"). Not with the other shifts: there the median cap is what keeps fireflies out, and the
+// rule let them in at edges (Hammersley passes of builtin:stiff, 3 of 3 at 16 spp: 1.46x).
 // Differ: the depths by more than kDistinctDepth of the larger (one of them infinite and the other
 // not), an albedo channel by more than kDistinctAlbedo of the larger plus kDistinctAlbedoFloor, or
 // the normals' directions by more than kDistinctNormal in 1 - cos (one of them zero, a miss, and
@@ -2642,9 +2645,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   }
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
-    // the first round's passes whose first hit differs from every other's, per pixel, formed
-    // where an estimate is first found over the cap (state 1: formed)
-    const bool hits = groups.first_round() && K >= 2 && (f.depth || f.normal || f.albedo);
+    // strata passes whose first hit differs from every other pass's, per pixel, formed where an
+    // estimate is first found over the cap (state 1: formed)
+    const bool hits = groups.strata && K >= 2 && (f.depth || f.normal || f.albedo);
     std::vector<unsigned char> distinct, formed;
     if (hits) {
       distinct.resize(size_t(K) * tn);
@@ -4173,10 +4176,10 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
         plane_gate_at(p.plane, K, gm, gu, gi, s2, shift);
       }
       RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
-      // in the first round with the median cap, the passes whose first hit differs from every
-      // other's are not capped
+      // strata passes with the median cap: those whose first hit differs from every other
+      // pass's are not capped
       std::vector<unsigned char> distinct(size_t(K), 0);
-      if (p.fold_cap == FoldCap::Median && groups.first_round())
+      if (p.fold_cap == FoldCap::Median && groups.strata)
         distinct_first_hits(passes, f, x, y, distinct.data());
       for (int c = 0; c < 3; ++c) {
         // each pass's estimate in exposure units, capped at 1 or at max(1, their median)
