@@ -934,6 +934,36 @@ TEST(AdaptiveKernel, FirstRoundCapKeepsADetailTwoCellsSeeAndCapsOnePassOutlier) 
   EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f);  // the outlier's pass capped at 1, not left out
 }
 
+TEST(AdaptiveKernel, SecondRoundCapKeepsADetailTwoSingleCellsSeeAndCapsOnePassOutlier) {
+  // Nine strata passes of sixteen (the second round: cell 0 has passes 0 and 8, cells 1-7 one
+  // each), all on one surface. Left half: a bright detail (50) that passes 1 and 2 see (two cells
+  // of one pass), the wall (0.2) in the others; right half: pass 3's outlier (50). The cap also
+  // takes a value two single cells reach: the detail is kept (the mean clamps to 1; capped at the
+  // one full cell's value, 1, it came out 0.3), the outlier is capped at 1 (0.3).
+  const int W = 16, H = 9, K = 9;
+  auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
+    if (x < W / 2) return j == 1 || j == 2 ? 50.0f : 0.2f;
+    return j == 3 ? 50.0f : 0.2f;
+  });
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
+  FilterParams p;
+  p.radius = 1;
+  p.wide_radius = 0;  // the window stays within each half
+  p.resample = 0.0f;
+  p.k_colour = 1e3f;  // every neighbour of a half weighs alike
+  const Region image = Region::of_size(W, H);
+  const auto views = views_of(imgs, cells);
+  Out fast(image), ref(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
+  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f);
+  const int y = H / 2;
+  EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f);
+  EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f);
+  EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f);
+}
+
 TEST(AdaptiveKernel, StrataCapKeepsWhatOnePassSeesOfOtherGeometryAndCapsAnOutlier) {
   // Strata passes of sixteen: 4 (the first round, one per cell) and 9 (the second round: cell 0
   // has passes 0 and 8, the other cells one each). Left half: pass 1 sees a bright detail (50)

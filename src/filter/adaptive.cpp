@@ -321,11 +321,14 @@ CellGroups cell_groups_of(const std::vector<PassView>& passes) {
 // The median cap where passes share cells (filter.h: cell_groups): the largest value that both
 // passes of some cell reach, max over the cells of two or more estimates of their smallest, at
 // least 1: one pass's outlier is above it, a bright detail that covers a cell is not (the median
-// would cap it, seen by the passes of that cell alone). e[j * stride] is pass j's estimate, < 0
-// where none; `none` where no cell has two.
+// would cap it, seen by the passes of that cell alone). In the second round, where some cells
+// have one pass so far, also the second largest of those cells' estimates: a value two cells
+// reach is not one pass's outlier either (a detail that four single cells of nine passes saw was
+// capped at the one full cell's dark value). e[j * stride] is pass j's estimate, < 0 where none;
+// `none` where no cell has two.
 template <class T>
 T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, T none) {
-  T best = T(-1);
+  T best = T(-1), one[2] = {T(-1), T(-1)};  // one: the two largest of the cells of one estimate
   for (const std::vector<int>& g : groups.members) {
     int k = 0;
     T lo = T(0);
@@ -335,7 +338,18 @@ T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, T none) {
       lo = k++ ? std::min(lo, v) : v;
     }
     if (k >= 2) best = std::max(best, lo);
+    if (k == 1) {
+      if (lo > one[0]) {
+        one[1] = one[0];
+        one[0] = lo;
+      } else if (lo > one[1]) {
+        one[1] = lo;
+      }
+    }
   }
+  // and, in the second round, a value that two cells of one pass each reach (as the first
+  // round's cap: "The second round's cap: two cells of one pass")
+  if (best >= T(0)) best = std::max(best, one[1]);
   return best >= T(0) ? std::max(T(1), best) : none;
 }
 
