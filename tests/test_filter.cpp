@@ -904,15 +904,14 @@ TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees
   EXPECT_NEAR(without.p[1][size_t(y) * W + 12], 0.4f, 1e-5f);
 }
 
-TEST(AdaptiveKernel, FirstRoundCapKeepsADetailTwoCellsSeeAndCapsOnePassOutlier) {
-  // Six strata passes of sixteen, one per cell (the first round). Left half: a bright detail
-  // (50) that two cells see, passes 0 and 1, the wall (0.2) in the others; right half: one pass's
-  // outlier (50 in pass 3). The cap is the largest value two passes reach: the detail is kept
-  // (the mean clamps to 1; with the median of the six, 0.2, as the cap it came out 0.41), the
-  // outlier is capped at 1, as before.
-  const int W = 16, H = 9, K = 6;
+// K strata passes of sixteen, all on one surface. Left half: a bright detail (50) that passes
+// `a` and `b` see, the wall (0.2) in the others; right half: pass 3's outlier (50). The cap must
+// keep the detail (the mean clamps to 1) and cap the outlier at 1 (between 0.2 and 0.5: capped,
+// not left out); the fast kernel within 2e-4 of the reference.
+void expect_cap_keeps_detail_and_caps_outlier(int K, int a, int b) {
+  const int W = 16, H = 9;
   auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
-    if (x < W / 2) return j <= 1 ? 50.0f : 0.2f;
+    if (x < W / 2) return j == a || j == b ? 50.0f : 0.2f;
     return j == 3 ? 50.0f : 0.2f;
   });
   std::vector<PassShift> cells;
@@ -927,41 +926,25 @@ TEST(AdaptiveKernel, FirstRoundCapKeepsADetailTwoCellsSeeAndCapsOnePassOutlier) 
   Out fast(image), ref(image);
   adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
   adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
-  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f);
+  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << K;
   const int y = H / 2;
-  EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f);
-  EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f);
-  EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f);  // the outlier's pass capped at 1, not left out
+  EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f) << K;
+  EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f) << K;
+  EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f) << K;
+}
+
+TEST(AdaptiveKernel, FirstRoundCapKeepsADetailTwoCellsSeeAndCapsOnePassOutlier) {
+  // Six passes, one per cell (the first round), the detail in passes 0 and 1. The cap is the
+  // largest value two passes reach (with the median of the six, 0.2, as the cap the detail came
+  // out 0.41).
+  expect_cap_keeps_detail_and_caps_outlier(6, 0, 1);
 }
 
 TEST(AdaptiveKernel, SecondRoundCapKeepsADetailTwoSingleCellsSeeAndCapsOnePassOutlier) {
-  // Nine strata passes of sixteen (the second round: cell 0 has passes 0 and 8, cells 1-7 one
-  // each), all on one surface. Left half: a bright detail (50) that passes 1 and 2 see (two cells
-  // of one pass), the wall (0.2) in the others; right half: pass 3's outlier (50). The cap also
-  // takes a value two single cells reach: the detail is kept (the mean clamps to 1; capped at the
-  // one full cell's value, 1, it came out 0.3), the outlier is capped at 1 (0.3).
-  const int W = 16, H = 9, K = 9;
-  auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
-    if (x < W / 2) return j == 1 || j == 2 ? 50.0f : 0.2f;
-    return j == 3 ? 50.0f : 0.2f;
-  });
-  std::vector<PassShift> cells;
-  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
-  FilterParams p;
-  p.radius = 1;
-  p.wide_radius = 0;  // the window stays within each half
-  p.resample = 0.0f;
-  p.k_colour = 1e3f;  // every neighbour of a half weighs alike
-  const Region image = Region::of_size(W, H);
-  const auto views = views_of(imgs, cells);
-  Out fast(image), ref(image);
-  adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
-  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
-  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f);
-  const int y = H / 2;
-  EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f);
-  EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f);
-  EXPECT_GT(fast.p[1][size_t(y) * W + 12], 0.2f);
+  // Nine passes (the second round: cell 0 has passes 0 and 8, cells 1-7 one each), the detail in
+  // passes 1 and 2, two cells of one pass. The cap also takes a value two single cells reach
+  // (capped at the one full cell's value, 1, the detail came out 0.3).
+  expect_cap_keeps_detail_and_caps_outlier(9, 1, 2);
 }
 
 TEST(AdaptiveKernel, StrataCapKeepsWhatOnePassSeesOfOtherGeometryAndCapsAnOutlier) {
