@@ -2660,21 +2660,16 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   if (median) {
     std::vector<float> v(static_cast<size_t>(K));
     // strata passes whose first hit differs from every other pass's, per pixel, formed where an
-    // estimate is first found over the cap (state 1: formed)
+    // estimate is first found over the cap (kUnformed until then)
     const bool hits = groups.strata && K >= 2 && (f.depth || f.normal || f.albedo);
-    std::vector<unsigned char> distinct, formed;
-    if (hits) {
-      distinct.resize(size_t(K) * tn);
-      formed.assign(tn, 0);
-    }
+    constexpr unsigned char kUnformed = 2;
+    std::vector<unsigned char> distinct(hits ? size_t(K) * tn : 0, kUnformed);
     auto uncapped = [&](int j, size_t i) {
       if (!hits) return false;
-      if (!formed[i]) {
-        distinct_first_hits(passes, f, o.x0 + int(i % size_t(n)), o.y0 + int(i / size_t(n)),
-                            distinct.data() + i * size_t(K));
-        formed[i] = 1;
-      }
-      return distinct[i * size_t(K) + size_t(j)] != 0;
+      unsigned char* d = distinct.data() + i * size_t(K);
+      if (d[0] == kUnformed)
+        distinct_first_hits(passes, f, o.x0 + int(i % size_t(n)), o.y0 + int(i / size_t(n)), d);
+      return d[j] != 0;
     };
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;

@@ -127,8 +127,8 @@ size_t scratch_without_selection(const FilterParams& p, Mode m, int passes, int 
     if (S > 0) floats += 24 * ta + 2 * K * awin + 59 * tb + 32 * ta;
     // the plane fit's rows (PlaneRows)
     if (p.plane > 0.0f) floats += detail::kPlaneRowScratch * wa;
-    // the strata cap's first-hit flags, K a pixel and one more (bytes)
-    if (p.fold_cap == FoldCap::Median) floats += ((K + 1) * ta + sizeof(float) - 1) / sizeof(float);
+    // the strata cap's first-hit flags, K bytes a pixel
+    if (p.fold_cap == FoldCap::Median) floats += (K * ta + sizeof(float) - 1) / sizeof(float);
   } else if (m != Mode::Average) {
     // filter_tile: shift planes, spatial table, accumulators (the full mode's tile copy);
     // noshift_tile: its statistics planes
