@@ -1740,6 +1740,41 @@ TEST(AdaptiveKernel, NoisyFeaturesDoNotStopAveragingAndTrueEdgesHold) {
   }
 }
 
+TEST(AdaptiveKernel, ADarkPixelBesideAnAlbedoStepKeepsItsValue) {
+  // A dark surface (0.002, albedo 0) beside a bright, noisy one (two passes of 0.3 and 2.7 in
+  // either order, albedo 0.4) across a sharp albedo step at x = 10 (builtin:stiff's black checks
+  // seen through the glass sphere). The bright side's variance shrinks its colour terms, so the
+  // albedo's feature term is what keeps it out. Scaled by the central difference at x = 9 (half
+  // the step), every bright neighbour came in at exp(-4) and the dark pixels there came out
+  // 0.0135; the mean of the squares of the central difference and of minmod (0 on the step's
+  // flat side) halves that scale (exp(-8)): under 0.004. On a ramp the two are the same.
+  const int W = 20, H = 12, K = 2;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<PlanarImage> imgs;
+  for (int j = 0; j < K; ++j)
+    imgs.emplace_back(Region::of_size(W, H),
+                      ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Albedo}));
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const bool bright = x >= 10, swap = u(rng) < 0.5f;
+      for (int j = 0; j < K; ++j) {
+        const float c = bright ? ((j == 0) == swap ? 0.3f : 2.7f) : 0.002f;
+        for (Channel ch : {Channel::R, Channel::G, Channel::B}) imgs[size_t(j)].at(ch, x, y) = c;
+        for (Channel ch : {Channel::AlbedoR, Channel::AlbedoG, Channel::AlbedoB})
+          imgs[size_t(j)].at(ch, x, y) = bright ? 0.4f : 0.0f;
+      }
+    }
+  auto views = views_of(imgs, std::vector<Shift>(K));
+  const Region image = Region::of_size(W, H);
+  FilterParams p;
+  Out o(image), ref(image);
+  adaptive_tile(p, views, Features{true, false, false}, image, o.tile);
+  for (int y = 2; y < H - 2; ++y) EXPECT_LT(o.p[1][y * W + 9], 0.004f) << y;
+  adaptive_tile_reference(p, views, Features{true, false, false}, image, ref.tile);
+  EXPECT_LE(max_rel_diff(o, ref), 2e-4f);
+}
+
 TEST(AdaptiveKernel, ColourAndDepthScaleFree) {
   // Colour weights in units of the measured variance (on the range the exposure shows), depth
   // relative to the centre's: scaling the colour by 1000 and the exposure by 1/1000, or the

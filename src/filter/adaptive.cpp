@@ -1244,37 +1244,52 @@ bool bright_structure_at(int x, int y, int K, double exposure, const Region& ima
   return false;
 }
 
-// Squared gradient magnitude of a feature mean at (x, y): central differences, one-sided at the
-// image border, 0 where not finite.
+// The squared slope of a feature across a pixel from its one-sided differences a (from the
+// previous pixel) and b (to the next): the mean of the squares of the central difference and of
+// minmod(a, b) (the smaller of the two where they have the same sign, else 0). On a ramp both are
+// the ramp's slope. At a step the central difference is half the step, and as the feature term's
+// scale it lets the pixels across the step in (term 4 at the step's full height); minmod is 0 on
+// the step's flat side. Their mean halves that scale there (term 8) and keeps the ramps'
+// (docs/RESULTS.md, "The feature scale at a step").
+inline double slope2(double a, double b) {
+  const double c = 0.5 * (a + b);
+  const double m2 = a * b > 0.0 ? std::min(a * a, b * b) : 0.0;  // minmod(a, b)^2
+  return 0.5 * (c * c + m2);
+}
+// Squared gradient magnitude of a feature mean at (x, y): slope2 along x and y, the one
+// difference there is at the image border, 0 where not finite.
 template <class Get>
 double gradient2(Get get, int x, int y, const Region& image) {
-  auto diff = [&](int ax, int ay, int bx, int by, double h) {
-    return (get(bx, by) - get(ax, ay)) / h;
+  auto axis = [&](bool prev, bool next, auto at) {  // at(-1), at(0), at(1) along the axis
+    if (prev && next) return slope2(at(0) - at(-1), at(1) - at(0));
+    const double e = prev ? at(0) - at(-1) : (next ? at(1) - at(0) : 0.0);
+    return e * e;
   };
-  double gx = 0, gy = 0;
-  if (image.width() > 1) {
-    const int a = std::max(image.x0, x - 1), b = std::min(image.x1 - 1, x + 1);
-    gx = diff(a, y, b, y, double(b - a));
-  }
-  if (image.height() > 1) {
-    const int a = std::max(image.y0, y - 1), b = std::min(image.y1 - 1, y + 1);
-    gy = diff(x, a, x, b, double(b - a));
-  }
-  const double g = gx * gx + gy * gy;
+  double g = 0;
+  if (image.width() > 1)
+    g += axis(x - 1 >= image.x0, x + 1 < image.x1, [&](int d) { return double(get(x + d, y)); });
+  if (image.height() > 1)
+    g += axis(y - 1 >= image.y0, y + 1 < image.y1, [&](int d) { return double(get(x, y + d)); });
   return std::isfinite(g) ? g : 0.0;
 }
 
-// gradient2 along a row of pixels whose left and right neighbours are in the image (l, r: the
-// feature at x - 1 and x + 1; u, d: at the rows above and below as gradient2 takes them, hy apart;
-// vertical: the image is more than one row tall), added to g2; the same double arithmetic.
-SHIFTSTACK_CLONES void gradient_row(int n, const float* __restrict l, const float* __restrict r,
-                                    double hx, const float* __restrict u, const float* __restrict d,
-                                    double hy, bool vertical, double* __restrict g2) {
+// gradient2 along a row of pixels whose left and right neighbours are in the image (l, c, r: the
+// feature at x - 1, x and x + 1; u, d: at the rows above and below, either one c where that row
+// is outside the image (up, down false: the one difference there is); vertical: the image is more
+// than one row tall), added to g2; the same double arithmetic.
+SHIFTSTACK_CLONES void gradient_row(int n, const float* __restrict l, const float* __restrict c,
+                                    const float* __restrict r, const float* __restrict u,
+                                    const float* __restrict d, bool up, bool down, bool vertical,
+                                    double* __restrict g2) {
+  // the vertical term's cases as factors 1 or 0 (a select on a bool does not vectorise): both
+  // rows, slope2; one, its difference squared (the other difference is 0); none, 0
+  const double both = vertical && up && down ? 1.0 : 0.0;
+  const double one = vertical && (up != down) ? 1.0 : 0.0;
   for (int x = 0; x < n; ++x) {  // [vectorised]
-    const double gx = (double(r[x]) - double(l[x])) / hx;
-    const double gy0 = (double(d[x]) - double(u[x])) / hy;
-    const double gy = vertical ? gy0 : 0.0;
-    const double g = gx * gx + gy * gy;
+    const double f0 = double(c[x]);
+    const double gx = slope2(f0 - double(l[x]), double(r[x]) - f0);
+    const double a = f0 - double(u[x]), b = double(d[x]) - f0;
+    const double g = gx + both * slope2(a, b) + one * (a * a + b * b);
     g2[x] += (g - g) == 0.0 ? g : 0.0;  // 0 where not finite
   }
 }
@@ -2400,9 +2415,9 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
         for (int c = c0; c < c1; ++c) {
           const float* fm = st.fm[c].data();
           if (xi0 < xi1)
-            gradient_row(xi1 - xi0, fm + st.idx(xi0 - 1, y), fm + st.idx(xi0 + 1, y), 2.0,
-                         fm + st.idx(xi0, ya), fm + st.idx(xi0, yb), double(yb - ya),
-                         image.height() > 1, g2.data() + (xi0 - o.x0));
+            gradient_row(xi1 - xi0, fm + st.idx(xi0 - 1, y), fm + st.idx(xi0, y),
+                         fm + st.idx(xi0 + 1, y), fm + st.idx(xi0, ya), fm + st.idx(xi0, yb),
+                         ya<y, yb> y, image.height() > 1, g2.data() + (xi0 - o.x0));
           for (int x = o.x0; x < o.x1; ++x)
             if (x < xi0 || x >= xi1)
               g2[size_t(x - o.x0)] += gradient2(
