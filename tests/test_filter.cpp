@@ -947,6 +947,38 @@ TEST(AdaptiveKernel, SecondRoundCapKeepsADetailTwoSingleCellsSeeAndCapsOnePassOu
   expect_cap_keeps_detail_and_caps_outlier(9, 1, 2);
 }
 
+TEST(AdaptiveKernel, CapsHoldTwoPassesFirefliesBesideAPixelNotAtIt) {
+  // Strata passes of sixteen: 6 (the first round) and 9 (the second: cell 0 has passes 0 and 8,
+  // the others one each). A flat 0.2 where passes 1 and 2 each have a firefly (500) two pixels
+  // to either side of the centre: each of their estimates there is a window's mean (about 20),
+  // so each pass "reaches" 20 and the cap that rests on a value two passes reach let both in (the
+  // centre 1.0; builtin:stiff's caustic at 640x480). What a pass's own samples reach around the
+  // pixel (3x3) is 0.2: the cap holds both at 1, and the centre is under 0.6. Fast within 2e-4 of
+  // the reference.
+  const int W = 17, H = 9, xc = 8, yc = 4;
+  for (int K : {6, 9}) {
+    auto imgs = grey_passes(K, W, H, [&](int j, int x, int y) {
+      return (j == 1 && x == xc - 2 && y == yc) || (j == 2 && x == xc + 2 && y == yc) ? 500.0f
+                                                                                      : 0.2f;
+    });
+    std::vector<PassShift> cells;
+    for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
+    FilterParams p;
+    p.radius = 2;
+    p.wide_radius = 0;
+    p.resample = 0.0f;
+    p.k_colour = 1e3f;  // every neighbour weighs alike
+    p.k_var = 0.0f;
+    const Region image = Region::of_size(W, H);
+    const auto views = views_of(imgs, cells);
+    Out fast(image), ref(image);
+    adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
+    adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+    EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << K;
+    EXPECT_LT(fast.p[1][size_t(yc) * W + xc], 0.6f) << K;
+  }
+}
+
 TEST(AdaptiveKernel, StrataCapKeepsWhatOnePassSeesOfOtherGeometryAndCapsAnOutlier) {
   // Strata passes of sixteen: 4 (the first round, one per cell) and 9 (the second round: cell 0
   // has passes 0 and 8, the other cells one each). Left half: pass 1 sees a bright detail (50)

@@ -259,6 +259,13 @@ struct CellGroups {
   // the first round: strata passes, no cell with two yet (the detail rule's and the cap's)
   bool first_round() const { return strata && !on(); }
   float weight_of(int j) const { return weight.empty() ? 1.0f : weight[size_t(j)]; }
+  // strata passes alone in their cell so far (the caps' own_reach is theirs)
+  bool some_alone() const {
+    if (!strata) return false;
+    for (const std::vector<int>& m : members)
+      if (m.size() == 1) return true;
+    return false;
+  }
 };
 CellGroups cell_groups_of(const std::vector<PassView>& passes) {
   CellGroups g;
@@ -324,21 +331,24 @@ CellGroups cell_groups_of(const std::vector<PassView>& passes) {
 // would cap it, seen by the passes of that cell alone). In the second round, where some cells
 // have one pass so far, also the second largest of those cells' estimates: a value two cells
 // reach is not one pass's outlier either (a detail that four single cells of nine passes saw was
-// capped at the one full cell's dark value). e[j * stride] is pass j's estimate, < 0 where none;
-// `none` where no cell has two.
+// capped at the one full cell's dark value), where each pass's own samples reach it too
+// (own_reach). e[j * stride] is pass j's estimate, < 0 where none; own[j] its own_reach; `none`
+// where no cell has two.
 template <class T>
-T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, T none) {
+T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, const T* own, T none) {
   T best = T(-1), one[2] = {T(-1), T(-1)};  // one: the two largest of the cells of one estimate
   for (const std::vector<int>& g : groups.members) {
-    int k = 0;
+    int k = 0, last = -1;
     T lo = T(0);
     for (int j : g) {
       const T v = e[size_t(j) * stride];
       if (!(v >= T(0))) continue;
       lo = k++ ? std::min(lo, v) : v;
+      last = j;
     }
     if (k >= 2) best = std::max(best, lo);
     if (k == 1) {
+      lo = std::min(lo, own[last]);  // a cell of one: what its own samples reach too
       if (lo > one[0]) {
         one[1] = one[0];
         one[0] = lo;
@@ -353,12 +363,33 @@ T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, T none) {
   return best >= T(0) ? std::max(T(1), best) : none;
 }
 
+// What a pass's own samples reach at a pixel, for the caps that rest on one pass per cell (the
+// first round's, and the second round's single cells in fold_cap_cells): the largest of its
+// finite samples over the 3x3 pixels around (x, y) inside the image, in exposure units, 0 where
+// none. A value counts as reached by a pass where its estimate and this both reach it. Why: an
+// estimate is a window's weighted mean, so a firefly nearby lifts it, and where fireflies are
+// dense (builtin:stiff's caustic under the glass sphere, 640x480, 16 spp: 14 of 3125-31250 in 31x15
+// pixels of 9 passes) two passes' estimates each reach a value no pass saw at the pixel: a blotch
+// at 1 where the reference is 0.015. A detail two cells see is in their samples at the pixel or
+// one beside it (docs/RESULTS.md, "The caps: what a pass's own samples reach").
+template <class T>
+T own_reach(const PassView& v, Channel c, int x, int y, const Region& image, T exposure) {
+  T top = T(0);
+  for (int dy = -1; dy <= 1; ++dy)
+    for (int dx = -1; dx <= 1; ++dx)
+      if (image.contains(x + dx, y + dy)) {
+        const T s = T(v.at(c, x + dx, y + dy)) * exposure;
+        if (std::isfinite(s) && s > top) top = s;
+      }
+  return top;
+}
+
 // The median cap in the first round of strata passes (one pass per cell, none with two): the
-// largest value that two passes reach, the second largest of the m estimates v[0..m) (reordered),
-// at least 1; v[0] where m = 1. A bright detail that two cells see is then kept (a light smaller
-// than the pixel, seen by 2 of 6 cells, was capped at 1 by the median of the six), one pass's
-// outlier is capped at the next value as before; for m <= 3 it is the median (docs/RESULTS.md,
-// "The first round's cap: a value two passes reach").
+// largest value that two passes reach, the second largest of the m values v[0..m) (reordered:
+// each pass's estimate, at most its own_reach), at least 1; v[0] where m = 1. A bright detail that
+// two cells see is then kept (a light smaller than the pixel, seen by 2 of 6 cells, was capped at 1
+// by the median of the six), one pass's outlier is capped at the next value as before; for m <= 3
+// it is the median (docs/RESULTS.md, "The first round's cap: a value two passes reach").
 template <class T>
 T fold_cap_two(T* v, int m) {
   if (m >= 2) std::nth_element(v, v + (m - 2), v + m);
@@ -2673,7 +2704,8 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     }
   }
   if (median) {
-    std::vector<float> v(static_cast<size_t>(K));
+    const bool alone = groups.some_alone();
+    std::vector<float> v(static_cast<size_t>(K)), own(v.size(), INFINITY);
     // strata passes whose first hit differs from every other pass's, per pixel, formed where an
     // estimate is first found over the cap (kUnformed until then)
     const bool hits = groups.strata && K >= 2 && (f.depth || f.normal || f.albedo);
@@ -2689,13 +2721,23 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
       // the cap from every pass's estimate (both halves get the same cap), summed in pass order
+      // what the samples of each pass alone in its cell reach (own_reach), for the caps that
+      // rest on such passes; +inf (no bound) for the others
+      if (alone) {
+        const size_t i = ci % tn;
+        const int x = o.x0 + int(i % size_t(n)), y = o.y0 + int(i / size_t(n));
+        for (const std::vector<int>& g : groups.members)
+          if (g.size() == 1)
+            own[size_t(g[0])] =
+                own_reach(passes[size_t(g[0])], channel_at(int(ci / tn)), x, y, image, E);
+      }
       int m = 0;
       for (int j = 0; j < K; ++j) {
         const float e = est[size_t(j) * 3 * tn + ci];
-        if (e >= 0.0f) v[m++] = e;
+        if (e >= 0.0f) v[m++] = groups.first_round() ? std::min(e, own[size_t(j)]) : e;
       }
       float cap = groups.first_round() ? fold_cap_two(v.data(), m) : fold_cap_median(v.data(), m);
-      if (groups.on()) cap = fold_cap_cells(groups, est.data() + ci, 3 * tn, cap);
+      if (groups.on()) cap = fold_cap_cells(groups, est.data() + ci, 3 * tn, own.data(), cap);
       for (size_t h = 0; h < halves; ++h) ldr_all[h * 3 * tn + ci] = 0.0f;
       for (int j = 0; j < K; ++j) {
         const float e = est[size_t(j) * 3 * tn + ci];
@@ -4215,12 +4257,23 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           }
         double cap = 1;
         if (p.fold_cap == FoldCap::Median && !e.empty()) {
-          std::vector<double> s = e;
+          // own_reach of each pass alone in its cell (strata), +inf for the others
+          std::vector<double> own(size_t(K), INFINITY);
+          if (groups.strata)
+            for (const std::vector<int>& g : groups.members)
+              if (g.size() == 1)
+                own[size_t(g[0])] =
+                    own_reach(passes[size_t(g[0])], channel_at(c), x, y, image, double(p.exposure));
+          std::vector<double> s;
+          for (int j = 0; j < K; ++j)
+            if (byj[size_t(j)] >= 0)
+              s.push_back(groups.first_round() ? std::min(byj[size_t(j)], own[size_t(j)])
+                                               : byj[size_t(j)]);
           std::sort(s.begin(), s.end());
           const size_t m = s.size();
           const double med = m == 2 ? s[0] : m % 2 ? s[m / 2] : (s[m / 2 - 1] + s[m / 2]) / 2;
           cap = std::max(1.0, groups.first_round() && m >= 2 ? s[m - 2] : med);
-          if (groups.on()) cap = fold_cap_cells(groups, byj.data(), 1, cap);
+          if (groups.on()) cap = fold_cap_cells(groups, byj.data(), 1, own.data(), cap);
         }
         size_t i = 0;
         for (int j = 0; j < K; ++j)
