@@ -908,25 +908,36 @@ TEST(AdaptiveKernel, StrataCellsMeasureNoiseWithinCellsAndKeepADetailOneCellSees
 // `a` and `b` see, the wall (0.2) in the others; right half: pass 3's outlier (50). The cap must
 // keep the detail (the mean clamps to 1) and cap the outlier at 1 (between 0.2 and 0.5: capped,
 // not left out); the fast kernel within 2e-4 of the reference.
+// K strata passes of sixteen (pass_shift's cells) filtered with every neighbour weighing alike
+// (k_colour 1e3) over the radius, no wide window, no resampling; the fast kernel checked against
+// the reference; its output.
+Out cap_test_filtered(const std::vector<PlanarImage>& imgs, int radius, float k_var) {
+  const int K = int(imgs.size());
+  std::vector<PassShift> cells;
+  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
+  FilterParams p;
+  p.radius = radius;
+  p.wide_radius = 0;
+  p.resample = 0.0f;
+  p.k_colour = 1e3f;
+  p.k_var = k_var;
+  const Region image = imgs[0].region();
+  const auto views = views_of(imgs, cells);
+  Out fast(image), ref(image);
+  adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
+  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
+  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << K;
+  return fast;
+}
+
 void expect_cap_keeps_detail_and_caps_outlier(int K, int a, int b) {
   const int W = 16, H = 9;
   auto imgs = grey_passes(K, W, H, [&](int j, int x, int) {
     if (x < W / 2) return j == a || j == b ? 50.0f : 0.2f;
     return j == 3 ? 50.0f : 0.2f;
   });
-  std::vector<PassShift> cells;
-  for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
-  FilterParams p;
-  p.radius = 1;
-  p.wide_radius = 0;  // the window stays within each half
-  p.resample = 0.0f;
-  p.k_colour = 1e3f;  // every neighbour of a half weighs alike
-  const Region image = Region::of_size(W, H);
-  const auto views = views_of(imgs, cells);
-  Out fast(image), ref(image);
-  adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
-  adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
-  EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << K;
+  // radius 1: the window stays within each half
+  const Out fast = cap_test_filtered(imgs, 1, FilterParams{}.k_var);
   const int y = H / 2;
   EXPECT_GE(fast.p[1][size_t(y) * W + 2], 0.999f) << K;
   EXPECT_LT(fast.p[1][size_t(y) * W + 12], 0.5f) << K;
@@ -961,20 +972,7 @@ TEST(AdaptiveKernel, CapsHoldTwoPassesFirefliesBesideAPixelNotAtIt) {
       return (j == 1 && x == xc - 2 && y == yc) || (j == 2 && x == xc + 2 && y == yc) ? 500.0f
                                                                                       : 0.2f;
     });
-    std::vector<PassShift> cells;
-    for (int j = 0; j < K; ++j) cells.push_back(pass_shift(ShiftScheme::Strata, j, 16, 0));
-    FilterParams p;
-    p.radius = 2;
-    p.wide_radius = 0;
-    p.resample = 0.0f;
-    p.k_colour = 1e3f;  // every neighbour weighs alike
-    p.k_var = 0.0f;
-    const Region image = Region::of_size(W, H);
-    const auto views = views_of(imgs, cells);
-    Out fast(image), ref(image);
-    adaptive_tile(p, views, Features{false, false, false}, image, fast.tile);
-    adaptive_tile_reference(p, views, Features{false, false, false}, image, ref.tile);
-    EXPECT_LE(max_rel_diff(fast, ref), 2e-4f) << K;
+    const Out fast = cap_test_filtered(imgs, 2, 0.0f);
     EXPECT_LT(fast.p[1][size_t(yc) * W + xc], 0.6f) << K;
   }
 }
