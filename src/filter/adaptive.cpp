@@ -384,6 +384,14 @@ T own_reach(const PassView& v, Channel c, int x, int y, const Region& image, T e
   return top;
 }
 
+// own_reach of every pass alone in its cell (own[j]); the others' are left as they are (+inf).
+template <class T>
+void own_reaches(const CellGroups& groups, const std::vector<PassView>& passes, Channel c, int x,
+                 int y, const Region& image, T exposure, T* own) {
+  for (const std::vector<int>& g : groups.members)
+    if (g.size() == 1) own[g[0]] = own_reach(passes[size_t(g[0])], c, x, y, image, exposure);
+}
+
 // The median cap in the first round of strata passes (one pass per cell, none with two): the
 // largest value that two passes reach, the second largest of the m values v[0..m) (reordered:
 // each pass's estimate, at most its own_reach), at least 1; v[0] where m = 1. A bright detail that
@@ -2442,13 +2450,14 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
       const int c0 = group_first(g), c1 = group_end(g);
       for (int y = o.y0; y < o.y1; ++y) {
         const int ya = std::max(image.y0, y - 1), yb = std::min(image.y1 - 1, y + 1);
+        const bool up = (ya < y), down = (yb > y);  // rows above, below inside the image
         std::fill(g2.begin(), g2.end(), 0.0);
         for (int c = c0; c < c1; ++c) {
           const float* fm = st.fm[c].data();
           if (xi0 < xi1)
             gradient_row(xi1 - xi0, fm + st.idx(xi0 - 1, y), fm + st.idx(xi0, y),
-                         fm + st.idx(xi0 + 1, y), fm + st.idx(xi0, ya), fm + st.idx(xi0, yb),
-                         ya<y, yb> y, image.height() > 1, g2.data() + (xi0 - o.x0));
+                         fm + st.idx(xi0 + 1, y), fm + st.idx(xi0, ya), fm + st.idx(xi0, yb), up,
+                         down, image.height() > 1, g2.data() + (xi0 - o.x0));
           for (int x = o.x0; x < o.x1; ++x)
             if (x < xi0 || x >= xi1)
               g2[size_t(x - o.x0)] += gradient2(
@@ -2720,17 +2729,14 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     };
     for (size_t ci = 0; ci < 3 * tn; ++ci) {
       if (!(top[ci] > 1.0f)) continue;
-      // the cap from every pass's estimate (both halves get the same cap), summed in pass order
       // what the samples of each pass alone in its cell reach (own_reach), for the caps that
       // rest on such passes; +inf (no bound) for the others
       if (alone) {
         const size_t i = ci % tn;
-        const int x = o.x0 + int(i % size_t(n)), y = o.y0 + int(i / size_t(n));
-        for (const std::vector<int>& g : groups.members)
-          if (g.size() == 1)
-            own[size_t(g[0])] =
-                own_reach(passes[size_t(g[0])], channel_at(int(ci / tn)), x, y, image, E);
+        own_reaches(groups, passes, channel_at(int(ci / tn)), o.x0 + int(i % size_t(n)),
+                    o.y0 + int(i / size_t(n)), image, E, own.data());
       }
+      // the cap from every pass's estimate (both halves get the same cap), summed in pass order
       int m = 0;
       for (int j = 0; j < K; ++j) {
         const float e = est[size_t(j) * 3 * tn + ci];
@@ -4260,10 +4266,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
           // own_reach of each pass alone in its cell (strata), +inf for the others
           std::vector<double> own(size_t(K), INFINITY);
           if (groups.strata)
-            for (const std::vector<int>& g : groups.members)
-              if (g.size() == 1)
-                own[size_t(g[0])] =
-                    own_reach(passes[size_t(g[0])], channel_at(c), x, y, image, double(p.exposure));
+            own_reaches(groups, passes, channel_at(c), x, y, image, double(p.exposure), own.data());
           std::vector<double> s;
           for (int j = 0; j < K; ++j)
             if (byj[size_t(j)] >= 0)
