@@ -7,6 +7,9 @@
 # Usage: scripts/bench_quality.sh [SCENE] [WIDTH] [HEIGHT] [SPP_PER_PASS] [REF_SPP_PER_HALF]
 #   env: BIN (default build/shiftstack), OUT (default /tmp/shiftstack_quality_SCENE_sSPP),
 #   RUN_FLAGS (more options for the default's `shiftstack run`, e.g. --preview-share 0.5)
+#   REF (a reference folder rendered before with this script's command for it, copied in; the
+#   render below then resumes it, so one whose settings differ is refused: the three spp tables
+#   of a scene can share one reference of many samples)
 set -euo pipefail
 SCENE=${1:-builtin:cornell}
 W=${2:-160}
@@ -21,6 +24,7 @@ mkdir -p "$OUT"
 COMMON="--width $W --height $H --quiet"
 
 echo "reference: 2 unshifted halves of $REFSPP spp ..." >&2
+if [ -n "${REF:-}" ]; then cp -r "$REF" "$OUT/ref"; fi
 "$BIN" render "$SCENE" --out "$OUT/ref" --passes 2 --spp "$REFSPP" --shift none --seed 4242 $COMMON
 "$BIN" eval "$OUT/ref/pass_0000.exr" --ref "$OUT/ref" --ldr | sed -n 2p >&2
 

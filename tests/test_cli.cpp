@@ -4,6 +4,7 @@
 #include <filesystem>
 #include <fstream>
 
+#include "exr_test_util.h"
 #include "stream/eval.h"
 #include "stream/pass_io.h"
 #include "stream/stream.h"
@@ -66,6 +67,71 @@ TEST(CliRender, RerunReusesCompletePasses) {
   auto r = run_cli(cmd);
   ASSERT_EQ(r.code, 0);
   EXPECT_NE(r.output.find("reused"), std::string::npos) << r.output;
+}
+
+// A rerun with other settings must not render over the passes there (hours of samples lost to a
+// mistyped --spp): it is refused up front, naming the file and what differs, unless --force.
+TEST(CliRender, RefusesPassesOfOtherSettingsUnlessForced) {
+  testutil::TempDir dir;
+  const std::string out = " --out " + dir.path() + " --width 16 --height 16 --quiet";
+  ASSERT_EQ(run_cli("render builtin:cornell --passes 2 --spp 1" + out).code, 0);
+  const std::string p0 = testutil::read_file(dir / "pass_0000.exr"),
+                    p1 = testutil::read_file(dir / "pass_0001.exr");
+  struct Case {
+    std::string args, file, must_contain;
+  };
+  const Case cases[] = {
+      {"--passes 2 --spp 2", "pass_0000.exr", "--spp 1 there, 2 asked"},
+      {"--passes 2 --spp 1 --seed 3", "pass_0000.exr", "--seed 0 there, 3 asked"},
+      {"--passes 2 --spp 1 --shift none", "pass_0000.exr", "--shift strata there, none asked"},
+      {"--passes 4 --spp 1", "pass_0000.exr", "--passes 2 there, 4 asked"},
+      {"--passes 2 --spp 1 --max-depth 2", "pass_0000.exr", "the scene or a setting"},
+      {"--passes 2 --spp 2 --pass-range 1:2", "pass_0001.exr", "--spp 1 there, 2 asked"},
+  };
+  for (const auto& c : cases) {
+    auto r = run_cli("render builtin:cornell " + c.args + out);
+    EXPECT_EQ(r.code, 1) << c.args << "\n" << r.output;
+    EXPECT_NE(
+        r.output.find(dir / c.file + ": a pass of other settings is there: " + c.must_contain),
+        std::string::npos)
+        << c.args << "\n"
+        << r.output;
+    EXPECT_NE(r.output.find("--force to replace it"), std::string::npos) << r.output;
+    EXPECT_EQ(testutil::count_lines(r.output), 1) << c.args << "\n" << r.output;
+    EXPECT_TRUE(testutil::read_file(dir / "pass_0000.exr") == p0) << c.args;
+    EXPECT_TRUE(testutil::read_file(dir / "pass_0001.exr") == p1) << c.args;
+  }
+  // an EXR shiftstack did not write is not rendered over either
+  testutil::TempDir foreign;
+  testutil::write_grey_exr(foreign / "pass_0000.exr", 16, 16, std::vector<float>(256, 0.5f));
+  const std::string theirs = testutil::read_file(foreign / "pass_0000.exr");
+  auto r = run_cli("render builtin:cornell --passes 1 --spp 1 --out " + foreign.path() +
+                   " --width 16 --height 16 --quiet");
+  EXPECT_EQ(r.code, 1) << r.output;
+  EXPECT_NE(r.output.find("pass_0000.exr: an EXR that shiftstack did not write is there"),
+            std::string::npos)
+      << r.output;
+  EXPECT_TRUE(testutil::read_file(foreign / "pass_0000.exr") == theirs);
+  // --force replaces them
+  r = run_cli("render builtin:cornell --passes 2 --spp 2 --force" + out);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(shiftstack::stream::read_pass_header(dir / "pass_0000.exr").meta.spp, 2);
+  EXPECT_EQ(shiftstack::stream::read_pass_header(dir / "pass_0001.exr").meta.spp, 2);
+  // a file that is no EXR at all (nothing in it to keep) is rendered again
+  { std::ofstream(dir / "pass_0001.exr", std::ios::trunc) << "not an EXR"; }
+  r = run_cli("render builtin:cornell --passes 2 --spp 2" + out);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(shiftstack::stream::read_pass_header(dir / "pass_0001.exr").meta.spp, 2);
+  // the same pass with its constant AOVs stored (--keep-constant-aovs) holds the same pixels: no
+  // refusal (builtin:clay's albedo is one value at this size)
+  testutil::TempDir clay;
+  const std::string c =
+      " --passes 1 --spp 1 --out " + clay.path() + " --width 16 --height 16 --quiet";
+  ASSERT_EQ(run_cli("render builtin:clay" + c).code, 0);
+  ASSERT_TRUE(shiftstack::stream::read_pass_header(clay / "pass_0000.exr").constant.count() > 0);
+  r = run_cli("render builtin:clay --keep-constant-aovs" + c);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(shiftstack::stream::read_pass_header(clay / "pass_0000.exr").constant.count(), 0u);
 }
 
 TEST(CliRender, BadArgumentsGiveOneLineErrorsAndNonZeroExit) {

@@ -268,6 +268,8 @@ int main(int argc, char** argv) {
   render->add_option("--out", render_opts.out_dir, "output folder")->required();
   CameraArgs r_cam, u_cam;
   add_render_options(render, render_opts, r_shift, r_range, r_comp, r_cam);
+  render->add_flag("--force", render_opts.force,
+                   "replace pass files of other settings in --out (refused otherwise)");
 
   ss::stream::FilterJobOptions filter_opts;
   FilterChoices f_choices;

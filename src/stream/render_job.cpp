@@ -57,6 +57,55 @@ std::shared_ptr<const render::Scene> prepare_scene(RenderJobOptions& o) {
   return scene;
 }
 
+namespace {
+
+// What differs between the pass file at `path` (header h) and pass k of these options (meta), for
+// the refusal's message; empty where they are the same pass (a file that leaves constant AOVs out
+// where --keep-constant-aovs now asks for them holds the same pixels: rendered again).
+std::string pass_differences(const PassHeader& h, const PassMeta& meta) {
+  std::string d;
+  auto add = [&](const std::string& what, const std::string& was, const std::string& now) {
+    if (was != now) d += (d.empty() ? "" : ", ") + what + " " + was + " there, " + now + " asked";
+  };
+  const PassMeta& m = h.meta;
+  add("--spp", std::to_string(m.spp), std::to_string(meta.spp));
+  add("--passes", std::to_string(m.passes), std::to_string(meta.passes));
+  add("--seed", std::to_string(m.seed), std::to_string(meta.seed));
+  add("--shift", shift_scheme_name(m.scheme), shift_scheme_name(meta.scheme));
+  add("size", std::to_string(h.data_window.width()) + "x" + std::to_string(h.data_window.height()),
+      std::to_string(meta.width) + "x" + std::to_string(meta.height));
+  add("pass index", std::to_string(m.index), std::to_string(meta.index));
+  if (d.empty() && !(h.channels == meta.channels)) d = "its channels differ";
+  if (d.empty() && (m.scene_hash != meta.scene_hash || !(m.shift == meta.shift)))
+    d = "the scene or a setting that changes its pixels differs (--max-depth, the camera, the "
+        "scene's content)";
+  return d;
+}
+
+// Refuses (throws) where a pass file in the range is there with other settings, before anything is
+// rendered: rendering over it would lose its samples to a mistyped option.
+void check_existing_passes(const render::Renderer& renderer, const RenderJobOptions& o) {
+  const int end = o.pass_end < 0 ? o.passes : o.pass_end;
+  for (int k = o.pass_begin; k < end; ++k) {
+    const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
+    std::error_code ec;
+    if (!fs::exists(path, ec)) continue;
+    PassMeta meta = pass_meta(renderer, o, k);
+    PassHeader h;
+    try {
+      h = read_pass_header(path);
+    } catch (const Error&) {
+      continue;  // unreadable: nothing in it to keep; rendered again
+    }
+    const std::string use = " (use another --out, or --force to replace it)";
+    if (!h.has_meta) throw Error(path, "an EXR that shiftstack did not write is there" + use);
+    const std::string d = pass_differences(h, meta);
+    if (!d.empty()) throw Error(path, "a pass of other settings is there: " + d + use);
+  }
+}
+
+}  // namespace
+
 void run_render(const RenderJobOptions& opts) {
   RenderJobOptions o = opts;
   auto scene = prepare_scene(o);
@@ -65,6 +114,7 @@ void run_render(const RenderJobOptions& opts) {
   std::optional<tbb::global_control> limit;
   if (o.threads > 0) limit.emplace(tbb::global_control::max_allowed_parallelism, o.threads);
   render::Renderer renderer(scene, o.settings);
+  if (!o.force) check_existing_passes(renderer, o);
   const std::string left_out = render::left_out_summary(renderer.features());
   if (!o.quiet && !left_out.empty()) log_line("render: left out for " + o.scene + ": " + left_out);
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;

@@ -31,6 +31,8 @@ struct RenderJobOptions {
   // Store every AOV even where it has one value over the whole pass (for tools that expect them);
   // by default such channels are left out of the file and their value kept in its header.
   bool keep_constant_aovs = false;
+  // Replace pass files of other settings in out_dir (run_render refuses them otherwise).
+  bool force = false;
   render::CameraOverride camera;  // --camera-pos, --look-at, --up, --fov
   // Which of these were set by the caller; those that were not take a scene file's hints.
   struct Given {
@@ -46,7 +48,10 @@ std::shared_ptr<const render::Scene> prepare_scene(RenderJobOptions& opts);
 inline constexpr int kMaxImageSide = 1 << 20;
 
 // Renders passes [pass_begin, pass_end) into out_dir/pass_NNNN.exr. Complete passes already there
-// with matching settings are kept. Throws shiftstack::Error on bad options or I/O failure.
+// with matching settings are kept; a pass file of other settings there (or an EXR shiftstack did
+// not write) is refused up front, before anything is rendered, naming it and the differences,
+// unless opts.force (an unreadable one is rendered again). Throws shiftstack::Error on bad options,
+// such a file, or I/O failure.
 void run_render(const RenderJobOptions& opts);
 
 // Renders passes [pass_begin, pass_end) of opts with an already built renderer (whose settings
