@@ -180,6 +180,31 @@ TEST(Run, OtherSettingsInTheSameFolderAreRefusedUnlessForced) {
   EXPECT_FALSE(testutil::read_file(dir.path() + "/preview.exr") == before);
 }
 
+// Passes that a `render` of other settings left in DIR/passes (no run.json there to compare) are
+// not rendered over either: refused before anything is written, unless --force.
+TEST(Run, PassesOfOtherSettingsInItsPassesFolderAreRefusedUnlessForced) {
+  testutil::TempDir dir;
+  const std::string passes = dir.path() + "/passes";
+  ASSERT_EQ(
+      run_cli("render --out " + passes + " --passes 4 --spp 3 --width 64 --height 48 --quiet").code,
+      0);
+  const std::string p0 = testutil::read_file(passes + "/pass_0000.exr");
+  auto r = run_cli("run --out " + dir.path() + kSmall);
+  EXPECT_EQ(r.code, 1) << r.output;
+  EXPECT_NE(r.output.find(passes + "/pass_0000.exr: a pass of other settings is there: --spp 3 "
+                                   "there, 2 asked"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+  EXPECT_TRUE(testutil::read_file(passes + "/pass_0000.exr") == p0);
+  EXPECT_FALSE(fs::exists(dir.path() + "/run.json"));
+  EXPECT_FALSE(fs::exists(dir.path() + "/preview.exr"));
+  r = run_cli("run --out " + dir.path() + kSmall + " --force");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_TRUE(testutil::read_file(dir.path() + "/preview.exr") ==
+              testutil::read_file(reference_run(kSmall) + "/preview.exr"));
+}
+
 TEST(Run, ConcurrentReaderAlwaysDecodesThePreview) {
   testutil::TempDir dir;
   std::atomic<bool> stop{false};

@@ -82,8 +82,8 @@ std::string pass_differences(const PassHeader& h, const PassMeta& meta) {
   return d;
 }
 
-// Refuses (throws) where a pass file in the range is there with other settings, before anything is
-// rendered: rendering over it would lose its samples to a mistyped option.
+}  // namespace
+
 void check_existing_passes(const render::Renderer& renderer, const RenderJobOptions& o) {
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
   for (int k = o.pass_begin; k < end; ++k) {
@@ -103,8 +103,6 @@ void check_existing_passes(const render::Renderer& renderer, const RenderJobOpti
     if (!d.empty()) throw Error(path, "a pass of other settings is there: " + d + use);
   }
 }
-
-}  // namespace
 
 void run_render(const RenderJobOptions& opts) {
   RenderJobOptions o = opts;

@@ -259,6 +259,7 @@ void run_all(const RunJobOptions& o) {
   const auto settings = run_settings(effective, scene_hash);
   const std::string settings_path = (fs::path(o.out_dir) / "run.json").string();
   check_run_settings(settings_path, settings, o.force);
+  if (!o.force) check_existing_passes(renderer, ro);  // passes a `render` left in DIR/passes
   if (o.force) {
     std::error_code ec;
     for (const char* f : {"preview.exr", "preview.png", "average.exr", "average.png"})

@@ -54,6 +54,12 @@ inline constexpr int kMaxImageSide = 1 << 20;
 // such a file, or I/O failure.
 void run_render(const RenderJobOptions& opts);
 
+// Throws Error, naming the file and what differs, where a pass file of [pass_begin, pass_end) is in
+// out_dir with other settings than these options give it (or is an EXR shiftstack did not write):
+// rendering over it would lose its samples to a mistyped option. Unreadable files pass (nothing
+// in them to keep), and so does the same pass with its constant AOVs left out.
+void check_existing_passes(const render::Renderer& renderer, const RenderJobOptions& opts);
+
 // Renders passes [pass_begin, pass_end) of opts with an already built renderer (whose settings
 // must be opts.settings), reusing complete matching pass files; progress may be null. Returns how
 // many it rendered (not reused).
