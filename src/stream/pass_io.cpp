@@ -911,6 +911,15 @@ bool pass_matches(const std::string& path, const PassMeta& meta, std::string* wh
   } catch (const Error& e) {
     return no(e.what());
   }
+  return pass_matches(h, meta, why_not, all_stored);
+}
+
+bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_not,
+                  bool all_stored) {
+  auto no = [&](const std::string& w) {
+    if (why_not) *why_not = w;
+    return false;
+  };
   if (!h.has_meta) return no("not written by shiftstack");
   if (h.meta.scene_hash != meta.scene_hash) return no("scene or settings differ");
   if (h.meta.index != meta.index || h.meta.passes != meta.passes) return no("pass index differs");

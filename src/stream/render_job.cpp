@@ -59,9 +59,9 @@ std::shared_ptr<const render::Scene> prepare_scene(RenderJobOptions& o) {
 
 namespace {
 
-// What differs between the pass file at `path` (header h) and pass k of these options (meta), for
-// the refusal's message; empty where they are the same pass (a file that leaves constant AOVs out
-// where --keep-constant-aovs now asks for them holds the same pixels: rendered again).
+// What differs between a pass file's header h and the pass these options would write (meta), for
+// the refusal's message (pass_matches decides whether they differ): the settings the header
+// names, else its version, else what only the settings hash tells.
 std::string pass_differences(const PassHeader& h, const PassMeta& meta) {
   std::string d;
   auto add = [&](const std::string& what, const std::string& was, const std::string& now) {
@@ -75,8 +75,9 @@ std::string pass_differences(const PassHeader& h, const PassMeta& meta) {
   add("size", std::to_string(h.data_window.width()) + "x" + std::to_string(h.data_window.height()),
       std::to_string(meta.width) + "x" + std::to_string(meta.height));
   add("pass index", std::to_string(m.index), std::to_string(meta.index));
+  if (d.empty()) add("shiftstack", m.version, meta.version);  // another sampler, other pixels
   if (d.empty() && !(h.channels == meta.channels)) d = "its channels differ";
-  if (d.empty() && (m.scene_hash != meta.scene_hash || !(m.shift == meta.shift)))
+  if (d.empty())
     d = "the scene or a setting that changes its pixels differs (--max-depth, the camera, the "
         "scene's content)";
   return d;
@@ -90,7 +91,6 @@ void check_existing_passes(const render::Renderer& renderer, const RenderJobOpti
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
     std::error_code ec;
     if (!fs::exists(path, ec)) continue;
-    PassMeta meta = pass_meta(renderer, o, k);
     PassHeader h;
     try {
       h = read_pass_header(path);
@@ -99,8 +99,11 @@ void check_existing_passes(const render::Renderer& renderer, const RenderJobOpti
     }
     const std::string use = " (use another --out, or --force to replace it)";
     if (!h.has_meta) throw Error(path, "an EXR that shiftstack did not write is there" + use);
-    const std::string d = pass_differences(h, meta);
-    if (!d.empty()) throw Error(path, "a pass of other settings is there: " + d + use);
+    // the same pass, whichever AOVs it left out as constant (--keep-constant-aovs renders it again
+    // with them: the same pixels)
+    const PassMeta meta = pass_meta(renderer, o, k);
+    if (!pass_matches(h, meta))
+      throw Error(path, "a pass of other settings is there: " + pass_differences(h, meta) + use);
   }
 }
 
@@ -302,8 +305,7 @@ int render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
     const PassShift shift = pass_shift(o.shift, k, o.passes, o.settings.seed);
     meta.shift = shift.constant;  // the rest is the same for every pass
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
-    std::string why;
-    if (pass_matches(path, meta, &why, o.keep_constant_aovs)) {
+    if (pass_matches(path, meta, nullptr, o.keep_constant_aovs)) {
       progress.add(H);
       progress.set_status("pass " + std::to_string(k + 1) + "/" + std::to_string(o.passes) +
                           " reused (complete, same settings)");

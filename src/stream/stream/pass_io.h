@@ -122,6 +122,9 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
 // with all_stored, also one that stores every channel (none left out as constant).
 bool pass_matches(const std::string& path, const PassMeta& meta, std::string* why_not = nullptr,
                   bool all_stored = false);
+// The same for a header already read.
+bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_not = nullptr,
+                  bool all_stored = false);
 
 // The decoder's copies of one chunk (as stored and as inflated) for the files PassReader merges
 // straight into the caller's rows (PassHeader::chunk_direct). Every reader holds its own set; a
