@@ -86,7 +86,7 @@ GRID = {"k-colour": [0.3, 0.45, 0.7, 1.0, 1.5], "k-feature": [0.3, 0.6, 1.0, 2.0
         "blend-gamma": [0.5, 0.7, 1.0], "wide-radius": [0, 5, 8, 10],
         "wide-noise": [0.1, 0.15, 0.2, 0.3, 0.5, 0.6], "wide-k-var": [0.0, 0.25, 0.5, 1.0],
         "restore-sigma": [0.0, 4.0, 8.0, 12.0], "plane": [0.0, 1.5, 3.0, 6.0],
-        "coarse": [0.0, 1.0, 2.0, 4.0], "select": [0.0, 0.6, 0.8, 1.0]}
+        "coarse": [0.0, 2.0, 4.0, 8.0, 16.0], "select": [0.0, 0.6, 0.8, 1.0]}
 # The second start: the binary's defaults before this study, as `filter --help` prints them.
 PREVIOUS = {}
 for line in sh([args.bin, "filter", "--help"]).splitlines():

@@ -186,9 +186,10 @@ struct FilterParams {
   // 0.01), so a coarse pixel across an edge adds nothing. A small window leaves the noise's
   // low frequencies (blotches of a few pixels on flat walls); at half resolution the same window
   // reaches twice as far and the colour terms see a quarter of the noise (docs/RESULTS.md, "The
-  // coarse level"; 4 from the parameter study's rerun, "Adaptive weights: parameter study"). 0:
-  // off.
-  float coarse = 4.0f;
+  // coarse level"; 8 from the defaults rechecked against 16384 spp references, "The defaults
+  // rechecked against the 16384 spp references"; 4 before, from references as noisy as the
+  // differences). 0: off.
+  float coarse = 8.0f;
   // Levels of that pyramid: 1 the half resolution alone; 2 the half resolution's output itself
   // given the low frequencies of the quarter resolution the same way before it is put in
   // (coarse_tile nests the levels), and so on (docs/RESULTS.md, "A second coarse level"). 0
