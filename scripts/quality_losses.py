@@ -4,6 +4,12 @@ docs/RESULTS.md (written by scripts/bench_quality.sh) and lists every row whose 
 default at that method's own wall time (the tables' last column) in relMSE, edge relMSE or SSIM.
 shiftstack's own rows (the default, `--mode full`, the unshifted run) and NFOR are left out: the
 quality issue (#11) asks for a win against the baselines. Prints one line per such row and their count.
+Each row is also marked by what the default's final (its last preview, the same N) does against
+it on the measures where it is behind: "final ahead" where it wins on all of them (so the row is
+lost to time alone: the default's filter costs more than the baseline's and its better image comes
+later), "final behind" where it loses on one at least (a loss of quality, not of time), "final
+level" where it is neither (equal on one at least to the tables' digits), with the final's
+figures; the closing lines count the three.
 
 Usage: scripts/quality_losses.py [--rev GIT_REV] [RESULTS.md]"""
 import argparse
@@ -27,25 +33,39 @@ else:
 
 SKIP = ("shiftstack default", "shiftstack --mode full", "NFOR")
 total = 0
+quality = 0  # rows where the default's final is behind too
+levels = 0  # ... level with the baseline (to the tables' digits), behind on nothing
 for m in re.finditer(r"<!-- quality:(\S+) begin -->(.*?)<!-- quality:\S+ end -->", text, re.S):
-    for line in m.group(2).splitlines():
-        if not re.match(r"\| \d+ \|", line):
-            continue
-        c = [x.strip() for x in line.strip("|").split("|")]
+    table = [[x.strip() for x in line.strip("|").split("|")] for line in m.group(2).splitlines()
+             if re.match(r"\| \d+ \|", line)]
+    final = {c[0]: c for c in table if c[1].startswith("shiftstack default")}
+    for c in table:
         n, method = c[0], c[1]
         if method.startswith(SKIP):
             continue
         rel, ssim, edge = float(c[3]), float(c[4]), float(c[5])
         d = [float(x) for x in c[8].split("/")]  # the default at this method's time
-        behind = []
+        f = final[n]  # the default's final: time, relMSE, SSIM, edge relMSE
+        frel, fssim, fedge = float(f[3]), float(f[4]), float(f[5])
+        behind, worse, level = [], [], []
         if d[0] > rel:
             behind.append(f"relMSE {d[0]:.5f} > {rel:.5f}")
+            (worse if frel > rel else level if frel == rel else []).append(f"relMSE {frel:.5f}")
         if d[1] > edge:
             behind.append(f"edges {d[1]:.5f} > {edge:.5f}")
+            (worse if fedge > edge else level if fedge == edge else []).append(f"edges {fedge:.5f}")
         if d[2] < ssim:
             behind.append(f"SSIM {d[2]:.4f} < {ssim:.4f}")
+            (worse if fssim < ssim else level if fssim == ssim else []).append(f"SSIM {fssim:.4f}")
         if behind:
             total += 1
-            print(f"{m.group(1)} N={n} {method} at {c[2]} s: " + ", ".join(behind))
+            quality += bool(worse)
+            levels += bool(level) and not worse
+            mark = (f"final behind at {f[2]} s: " + ", ".join(worse) if worse else
+                    f"final level at {f[2]} s: " + ", ".join(level) if level else
+                    f"final ahead at {f[2]} s")
+            print(f"{m.group(1)} N={n} {method} at {c[2]} s: " + ", ".join(behind) + f" [{mark}]")
+print(f"of them, the default's final behind too (quality): {quality}; level: {levels}; final "
+      f"ahead (time): {total - quality - levels}")
 print(f"rows where the default is behind at equal time: {total}")
 sys.exit(0)
