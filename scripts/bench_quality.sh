@@ -5,7 +5,8 @@
 # average, a numpy NFOR on the passes), at N = 4 and 16 passes; then plots, crops, and the table
 # in docs/RESULTS.md (written by scripts/plot_error_vs_time.py, not by hand).
 # Usage: scripts/bench_quality.sh [SCENE] [WIDTH] [HEIGHT] [SPP_PER_PASS] [REF_SPP_PER_HALF]
-#   env: BIN (default build/shiftstack), OUT (default /tmp/shiftstack_quality_SCENE_sSPP),
+#   env: BIN (default build/shiftstack), OUT (default /tmp/shiftstack_quality_SCENE_sSPP, with
+#   _WxH after it beyond 160x120, whose table is a section of its own),
 #   RUN_FLAGS (more options for the default's `shiftstack run`, e.g. --preview-share 0.5)
 #   REF (a reference folder rendered before with this script's command for it, copied in; the
 #   render below then resumes it, so one whose settings differ is refused: the three spp tables
@@ -18,7 +19,8 @@ SPP=${4:-4}
 REFSPP=${5:-1024}
 BIN=${BIN:-build/shiftstack}
 NAME=${SCENE#builtin:}
-OUT=${OUT:-/tmp/shiftstack_quality_${NAME}_s$SPP}
+SIZE=$([ "${W}x$H" = 160x120 ] || echo "_${W}x$H")
+OUT=${OUT:-/tmp/shiftstack_quality_${NAME}_s$SPP$SIZE}
 rm -rf "$OUT"
 mkdir -p "$OUT"
 COMMON="--width $W --height $H --quiet"

@@ -34,4 +34,4 @@ for spp in $SPPS; do
   done
 done
 echo "done ($(date +%T))" >&2
-/usr/bin/python3 scripts/quality_losses.py | tail -2
+/usr/bin/python3 scripts/quality_losses.py | grep -E "^(of them|by size|rows where)"

@@ -11,6 +11,10 @@ import sys
 from plot_common import crop_grid, load, plt, replace_section
 
 out, name, width, height, spp, refspp = sys.argv[1:7]
+# The table's tag (its markers in RESULTS.md and its images' names): the scene, "-sSPP" beyond 4
+# spp per pass, "-WxH" beyond the tables' 160x120, so a run at another size adds its own table.
+tag = name + ("" if spp == "4" else f"-s{spp}") + (
+    "" if (width, height) == ("160", "120") else f"-{width}x{height}")
 root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 docs = os.path.join(root, "docs")
 rows = list(csv.DictReader(open(os.path.join(out, "quality.csv"))))
@@ -64,7 +68,7 @@ for ax, key, title in ((axes[0], "relmse", "relMSE (LDR)"), (axes[1], "edge_relm
 axes[1].legend(fontsize=7, loc="upper right")
 fig.suptitle(f"builtin:{name}, {width}x{height}, {spp} spp per pass")
 fig.tight_layout()
-plot_path = os.path.join(docs, f"quality_{name if spp == '4' else name + '-s' + spp}.png")
+plot_path = os.path.join(docs, f"quality_{tag}.png")
 fig.savefig(plot_path, dpi=110)
 
 # Crops: tone-mapped images around an edge and a caustic.
@@ -78,7 +82,7 @@ images = [("reference", ref), ("plain average", load(f"{out}/run16/average.exr")
           ("OpenCV NL-means", load(f"{out}/cv16/opencv_nlmeans.exr")),
           ("NFOR (numpy)", load(f"{out}/nfor16/nfor.exr"))]
 boxes = [("sphere edge", (0.18, 0.55, 0.45, 0.85)), ("caustic", (0.55, 0.68, 0.85, 0.98))]
-crop_grid(images, boxes, os.path.join(docs, f"crops_{name if spp == '4' else name + '-s' + spp}.png"),
+crop_grid(images, boxes, os.path.join(docs, f"crops_{tag}.png"),
           size=(2.0, 2.2))
 
 # Table at equal time: each method's point against the plain average and against the default
@@ -110,7 +114,6 @@ def default_at(t, key):
     return min(curve_at(series("progressive", n), t, key, False) for n in (4, 16))
 
 
-tag = name if spp == "4" else f"{name}-s{spp}"
 
 lines = [f"<!-- quality:{tag} begin -->",
          f"### builtin:{name}, {width}x{height}, {spp} spp per pass",

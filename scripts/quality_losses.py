@@ -13,6 +13,7 @@ figures; the closing lines count the three.
 
 Usage: scripts/quality_losses.py [--rev GIT_REV] [RESULTS.md]"""
 import argparse
+import collections
 import os
 import re
 import subprocess
@@ -33,6 +34,7 @@ else:
 
 SKIP = ("shiftstack default", "shiftstack --mode full", "NFOR")
 total = 0
+by_size = collections.Counter()  # rows behind per image size (the tag's -WxH; none: 160x120)
 quality = 0  # rows where the default's final is behind too
 levels = 0  # ... level with the baseline (to the tables' digits), behind on nothing
 for m in re.finditer(r"<!-- quality:(\S+) begin -->(.*?)<!-- quality:\S+ end -->", text, re.S):
@@ -59,6 +61,8 @@ for m in re.finditer(r"<!-- quality:(\S+) begin -->(.*?)<!-- quality:\S+ end -->
             (worse if fssim < ssim else level if fssim == ssim else []).append(f"SSIM {fssim:.4f}")
         if behind:
             total += 1
+            size = re.search(r"-(\d+x\d+)$", m.group(1))
+            by_size[size.group(1) if size else "160x120"] += 1
             quality += bool(worse)
             levels += bool(level) and not worse
             mark = (f"final behind at {f[2]} s: " + ", ".join(worse) if worse else
@@ -67,5 +71,7 @@ for m in re.finditer(r"<!-- quality:(\S+) begin -->(.*?)<!-- quality:\S+ end -->
             print(f"{m.group(1)} N={n} {method} at {c[2]} s: " + ", ".join(behind) + f" [{mark}]")
 print(f"of them, the default's final behind too (quality): {quality}; level: {levels}; final "
       f"ahead (time): {total - quality - levels}")
+if len(by_size) > 1:
+    print("by size: " + ", ".join(f"{k} {v}" for k, v in sorted(by_size.items())))
 print(f"rows where the default is behind at equal time: {total}")
 sys.exit(0)
