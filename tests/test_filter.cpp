@@ -1522,9 +1522,37 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
     feature_candidate(p, views, f, image, feat.tile, nullptr);
     adaptive_tile_reference(p, views, f, image, ref.tile);
     EXPECT_LE(max_rel_diff(on, ref), 2e-4f) << flat;
-    const Out& want = flat ? dflt : feat;
-    for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], want.p[c]) << flat;
-    // set on every pixel of a block that took it, left alone elsewhere (and with no selection)
+    if (flat) {
+      for (int c = 0; c < 3; ++c) ASSERT_EQ(on.p[c], dflt.p[c]) << flat;  // no share of F
+    } else {
+      // every block a blend A + t (F - A) of one share t (select_share) over its pixels, at
+      // least half the feature-led candidate's
+      constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
+      for (int by = 0; by < H; by += BR)
+        for (int bx = 0; bx < W; bx += BC) {
+          double num = 0, den = 0;
+          auto each = [&](auto fn) {
+            for (int y = by; y < std::min(H, by + BR); ++y)
+              for (int x = bx; x < std::min(W, bx + BC); ++x)
+                for (int c = 0; c < 3; ++c) fn(size_t(y) * W + size_t(x), c);
+          };
+          each([&](size_t i, int c) {
+            const double d = double(feat.p[c][i]) - dflt.p[c][i];
+            num += (double(on.p[c][i]) - dflt.p[c][i]) * d;
+            den += d * d;
+          });
+          ASSERT_GT(den, 0.0);
+          const double t = num / den;
+          EXPECT_GE(t, 0.5) << bx << " " << by;
+          EXPECT_LE(t, 1.0 + 1e-6) << bx << " " << by;
+          each([&](size_t i, int c) {
+            const double want = dflt.p[c][i] + t * (double(feat.p[c][i]) - dflt.p[c][i]);
+            ASSERT_NEAR(on.p[c][i], want, 2e-6) << bx << " " << by;
+          });
+        }
+    }
+    // set on every pixel of a block that took at least half of it, left alone elsewhere (and
+    // with no selection)
     for (size_t i = 0; i < led.size(); ++i) {
       ASSERT_EQ(led[i], flat ? 2 : 1) << flat << " " << i;
       ASSERT_EQ(led_ref[i], led[i]) << flat << " " << i;
@@ -1535,6 +1563,30 @@ TEST(AdaptiveKernel, SelectionTakesTheFeatureLedCandidateWhereTheGeometryTellsTh
     } else {
       EXPECT_LT(mse_against(dflt, truth), 0.5 * mse_against(feat, truth));
     }
+  }
+}
+
+TEST(AdaptiveKernel, SelectionShareIsARampAroundTheMarginWithoutAJump) {
+  // 1 well under the margin, 0 well over it, 1/2 at it; continuous and never rising: a small
+  // change of a block's estimates moves its share a little (docs/RESULTS.md, "The selection's
+  // margin": the hard choice flipped a row of blocks of wires with --k-colour 1.45 against 1.5).
+  const float s = 0.8f;
+  const double b = FilterParams::kSelectBlend;
+  EXPECT_EQ(select_share(0.0, s), 1.0);
+  EXPECT_EQ(select_share(s * (1 - b), s), 1.0);
+  EXPECT_NEAR(select_share(s, s), 0.5, 1e-12);
+  EXPECT_EQ(select_share(s * (1 + b), s), 0.0);
+  EXPECT_EQ(select_share(10.0, s), 0.0);
+  EXPECT_EQ(select_share(HUGE_VAL, s), 0.0);
+  EXPECT_EQ(select_share(std::nan(""), s), 0.0);
+  EXPECT_EQ(select_share(0.0, 0.0f), 0.0);  // off
+  const double step = 1e-4, slope = 1.0 / (2.0 * s * b);
+  double last = select_share(0.0, s);
+  for (double r = step; r < 2.0; r += step) {
+    const double t = select_share(r, s);
+    EXPECT_LE(t, last) << r;
+    EXPECT_LE(last - t, slope * step * (1 + 1e-9)) << r;
+    last = t;
   }
 }
 

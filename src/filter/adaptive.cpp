@@ -3305,15 +3305,27 @@ SHIFTSTACK_CLONES void sure_row(int n, const double* __restrict v, const double*
 // its weight on the pixel's own samples sa, the feature-led candidate's fo and sf, and the LDR
 // mean and variance of the mean (all planes of ob, row-major). Per pixel and channel the SURE
 // term ((X - mean)^2 + (2 s_X - 1) var) / (abar^2 + 0.01), abar the default's output averaged
-// over the 3x3 pixels around inside ob, var the pixel's own (a 3x3 mean of it would move a
+// over the 3x3 pixels around inside its block, var the pixel's own (a 3x3 mean of it would move a
 // firefly's variance onto its neighbours, whose relative weights differ: docs/RESULTS.md, "The
 // selection's variance: the pixel's own"); summed over each block in double (pixels in row-major
-// order, the channels of each in turn). use[k] (blocks in row-major order) is whether the block
-// takes the feature-led candidate: its sum under select x the default's.
+// order, the channels of each in turn). use[k] (blocks in row-major order) is the block's share of
+// the feature-led candidate: select_share of its sum over the default's.
+}  // namespace
+
+double select_share(double r, float s) {
+  if (!(s > 0.0f) || !(r == r)) return 0.0;
+  const double b = FilterParams::kSelectBlend, lo = double(s) * (1.0 - b),
+               hi = double(s) * (1.0 + b);
+  if (r <= lo) return 1.0;
+  if (r >= hi) return 0.0;
+  return (hi - r) / (hi - lo);
+}
+
+namespace {
 template <class T>
 void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3], const T* sa,
                    const T* const fo[3], const T* sf, const float* const mean[3],
-                   const float* const var[3], std::vector<char>& use) {
+                   const float* const var[3], std::vector<float>& use) {
   constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
   const int w = ob.width(), across = (w + BC - 1) / BC;
   auto oi = [&](int x, int y) { return size_t(y - ob.y0) * w + size_t(x - ob.x0); };
@@ -3360,20 +3372,25 @@ void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3],
     std::fill(da.begin(), da.end(), 0.0);
     std::fill(df.begin(), df.end(), 0.0);
     const double* grow = gain.data() + size_t((by - ob.y0) / BR) * across;
-    for (int y = by; y < std::min(ob.y1, by + BR); ++y) {
+    const int by_end = std::min(ob.y1, by + BR);
+    for (int y = by; y < by_end; ++y) {
       for (int x = 0; x < w; ++x) {
         sar[x] = double(sa[oi(ob.x0 + x, y)]) * grow[x / BC];
         sfr[x] = double(sf[oi(ob.x0 + x, y)]);
       }
       for (int c = 0; c < 3; ++c) {
         std::fill_n(ab, 2 * size_t(w), 0.0);  // ab, na
-        // the 3x3 pixels around each inside ob, rows then columns ascending
-        for (int ty = std::max(ob.y0, y - 1); ty <= std::min(ob.y1 - 1, y + 1); ++ty)
-          for (int dx = -1; dx <= 1; ++dx) {
-            const int xa = std::max(ob.x0, ob.x0 - dx), xb = std::min(ob.x1, ob.x1 - dx);
-            if (xa < xb)
-              add_counted_row(xb - xa, ad[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
-                              na + (xa - ob.x0));
+        // the 3x3 pixels around each inside its block, rows then columns ascending: a block's
+        // sums are its own pixels' alone, whatever blocks ob holds around it (the tiling's)
+        for (int ty = std::max(by, y - 1); ty <= std::min(by_end - 1, y + 1); ++ty)
+          for (int bx = ob.x0; bx < ob.x1; bx += BC) {
+            const int bx_end = std::min(ob.x1, bx + BC);
+            for (int dx = -1; dx <= 1; ++dx) {
+              const int xa = std::max(bx, bx - dx), xb = std::min(bx_end, bx_end - dx);
+              if (xa < xb)
+                add_counted_row(xb - xa, ad[c] + oi(xa + dx, ty), ab + (xa - ob.x0),
+                                na + (xa - ob.x0));
+            }
           }
         for (int x = 0; x < w; ++x) {
           const size_t i = oi(ob.x0 + x, y);
@@ -3392,13 +3409,18 @@ void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3],
         }
       }
     }
-    for (int k = 0; k < across; ++k)
-      use.push_back(df[size_t(k)] < double(p.select) * da[size_t(k)]);
+    for (int k = 0; k < across; ++k) {
+      const double A = da[size_t(k)], F = df[size_t(k)];
+      // where A's estimate is 0 nothing is to be gained: A, as F < s A never holds there
+      const double r = A > 0.0 ? F / A : HUGE_VAL;
+      use.push_back(float(select_share(r, p.select)));
+    }
   }
 }
 
-// out's pixels from the candidate each block took (use, in select_blocks' order; a and f over ob).
-void write_blocks(const Region& ob, const std::vector<char>& use, const TileOut& a,
+// out's pixels: a + t (f - a), t the share of f of each pixel's block (use, in select_blocks'
+// order; a and f over ob; exactly a or f where t is 0 or 1); feature_led where t >= 1/2.
+void write_blocks(const Region& ob, const std::vector<float>& use, const TileOut& a,
                   const TileOut& f, const TileOut& out) {
   constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
   const Region& o = out.region;
@@ -3406,9 +3428,12 @@ void write_blocks(const Region& ob, const std::vector<char>& use, const TileOut&
   for (int y = o.y0; y < o.y1; ++y)
     for (int x = o.x0; x < o.x1; ++x) {
       const size_t k = size_t((y - ob.y0) / BR) * across + size_t((x - ob.x0) / BC);
-      const TileOut& src = use[k] ? f : a;
-      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = src.row(c, y)[x - ob.x0];
-      if (out.feature_led && use[k])
+      const float t = use[k];
+      for (int c = 0; c < 3; ++c) {
+        const float av = a.row(c, y)[x - ob.x0], fv = f.row(c, y)[x - ob.x0];
+        out.row(c, y)[x - o.x0] = t >= 1.0f ? fv : t <= 0.0f ? av : av + t * (fv - av);
+      }
+      if (out.feature_led && use[k] >= 0.5f)
         out.feature_led[size_t(y - o.y0) * out.feature_led_stride + size_t(x - o.x0)] = 1;
     }
 }
@@ -3711,7 +3736,7 @@ TileWork select_tile(const FilterParams& p, const std::vector<PassView>& passes,
   const LdrNoise noise(passes, groups, p.exposure, ob);
   const float* const a[3] = {ta.rgb[0], ta.rgb[1], ta.rgb[2]};
   const float* const fo[3] = {tf.rgb[0], tf.rgb[1], tf.rgb[2]};
-  std::vector<char> use;
+  std::vector<float> use;
   select_blocks<float>(p, ob, a, sa, fo, sf, noise.mean, noise.var, use);
   write_blocks(ob, use, ta, tf, out);
   return work;
@@ -4470,7 +4495,7 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
   const LdrNoise noise(passes, groups, p.exposure, ob);
   const double* const ap[3] = {a.data(), a.data() + bn, a.data() + 2 * bn};
   const double* const fp[3] = {fo.data(), fo.data() + bn, fo.data() + 2 * bn};
-  std::vector<char> use;
+  std::vector<float> use;
   select_blocks<double>(p, ob, ap, sa.data(), fp, sf.data(), noise.mean, noise.var, use);
   write_blocks(ob, use, ta, tf, out);
 }

@@ -157,7 +157,9 @@ struct FilterParams {
   // each block of kSelectRows x kSelectCols pixels of the image takes it instead of the default
   // where its estimated error (SURE: the squared difference from the passes' mean plus twice its
   // weight on the pixel's own samples times their variance of the mean, relative, summed over the
-  // block) is under `select` times the default's. On a scene whose edges the geometry tells (thin
+  // block) is under `select` times the default's; near that margin a blend of the two
+  // (select_share: a block's decision does not jump with a small change of the weights; docs/
+  // RESULTS.md, "The selection's margin"). On a scene whose edges the geometry tells (thin
   // wires) the features alone do better; elsewhere the colour terms (docs/RESULTS.md, "The
   // feature-led candidate"). Where a pixel's features are themselves noisy at that filter's
   // scale (the feature terms two pixels of one surface expect from the noise of their features'
@@ -202,6 +204,8 @@ struct FilterParams {
   static constexpr float kCoarseGuide = 0.1f;
   static constexpr int kCoarseReach = 3;  // rows around a pixel that its compose reads
   static constexpr int kSelectRows = 8, kSelectCols = 128;
+  // The width of select_share's ramp, relative to `select`.
+  static constexpr double kSelectBlend = 0.5;
   static constexpr float kFeatureNoiseMin = 0.1f;
   static constexpr float kRestoreRatio = 3.0f;
   static constexpr float kRestoreFloor = 0.02f;
@@ -431,10 +435,16 @@ void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>&
 // With p.select > 0 and passes whose spread is their noise alone (strata passes whose every cell
 // has two or more, or unshifted passes), adaptive_tile evaluates the above and feature_candidate
 // over the whole blocks of the image's kSelectRows x kSelectCols grid around out.region, and each
-// block takes the feature-led candidate where its SURE summed over the block is under p.select
-// times the above's (FilterParams::select; each pixel's variance its own, the above as the
-// restore stage will scale it, per block); results still do not depend on the tiling.
-// out.feature_led, if set, gets 1 on the pixels of those blocks.
+// block's output is A + t (F - A), A the above, F the feature-led candidate, t = select_share(
+// e_F / e_A, p.select), e the SURE summed over the block (FilterParams::select; each pixel's
+// variance its own, its 3x3 mean output taken within the block, the above as the restore stage
+// will scale it, per block); results still do not depend on the tiling. out.feature_led, if set,
+// gets 1 on the pixels of the blocks where t >= 1/2.
+//
+// The feature-led candidate's share of a block, from the ratio r of its estimated error to the
+// default's: 1 where r <= s (1 - b), 0 where r >= s (1 + b), linear between (1/2 at r = s), b =
+// FilterParams::kSelectBlend; 0 where r is not finite or s is not > 0.
+double select_share(double r, float s);
 
 // The feature-led candidate: the cross-bilateral filter of the passes' mean colour (finite
 // samples) by the passes' mean features alone, w = spatial(dx, dy) exp(-|a_p - a_q|^2 / ka)
