@@ -3300,18 +3300,9 @@ SHIFTSTACK_CLONES void sure_row(int n, const double* __restrict v, const double*
   }
 }
 
-// The selection (FilterParams::select) over the blocks of region ob (a union of whole blocks of
-// the image's kSelectRows x kSelectCols grid), given per pixel of ob the default's output a and
-// its weight on the pixel's own samples sa, the feature-led candidate's fo and sf, and the LDR
-// mean and variance of the mean (all planes of ob, row-major). Per pixel and channel the SURE
-// term ((X - mean)^2 + (2 s_X - 1) var) / (abar^2 + 0.01), abar the default's output averaged
-// over the 3x3 pixels around inside its block, var the pixel's own (a 3x3 mean of it would move a
-// firefly's variance onto its neighbours, whose relative weights differ: docs/RESULTS.md, "The
-// selection's variance: the pixel's own"); summed over each block in double (pixels in row-major
-// order, the channels of each in turn). use[k] (blocks in row-major order) is the block's share of
-// the feature-led candidate: select_share of its sum over the default's.
 }  // namespace
 
+// (filter.h)
 double select_share(double r, float s) {
   if (!(s > 0.0f) || !(r == r)) return 0.0;
   const double b = FilterParams::kSelectBlend, lo = double(s) * (1.0 - b),
@@ -3322,6 +3313,16 @@ double select_share(double r, float s) {
 }
 
 namespace {
+// The selection (FilterParams::select) over the blocks of region ob (a union of whole blocks of
+// the image's kSelectRows x kSelectCols grid), given per pixel of ob the default's output a and
+// its weight on the pixel's own samples sa, the feature-led candidate's fo and sf, and the LDR
+// mean and variance of the mean (all planes of ob, row-major). Per pixel and channel the SURE
+// term ((X - mean)^2 + (2 s_X - 1) var) / (abar^2 + 0.01), abar the default's output averaged
+// over the 3x3 pixels around inside its block, var the pixel's own (a 3x3 mean of it would move a
+// firefly's variance onto its neighbours, whose relative weights differ: docs/RESULTS.md, "The
+// selection's variance: the pixel's own"); summed over each block in double (pixels in row-major
+// order, the channels of each in turn). use[k] (blocks in row-major order) is the block's share of
+// the feature-led candidate: select_share of its sum over the default's.
 template <class T>
 void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3], const T* sa,
                    const T* const fo[3], const T* sf, const float* const mean[3],
