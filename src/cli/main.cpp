@@ -171,8 +171,9 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
   app->add_option(
          "--select", p.select,
          "adaptive: per block of 8x128 pixels, the cross-bilateral filter by the features "
-         "alone where its estimated error (SURE) is under this times the default's "
-         "(only where the passes measure their noise apart from the pixel's detail; 0: off)")
+         "alone where its estimated error (SURE) is under this times the default's, a blend "
+         "of the two near that margin (only where the passes measure their noise apart from "
+         "the pixel's detail; 0: off)")
       ->capture_default_str();
   app->add_option("--plane", p.plane,
                   "adaptive: each pass's estimate moved towards a weighted plane fit over the "
