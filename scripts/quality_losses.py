@@ -45,20 +45,22 @@ for m in re.finditer(r"<!-- quality:(\S+) begin -->(.*?)<!-- quality:\S+ end -->
         n, method = c[0], c[1]
         if method.startswith(SKIP):
             continue
-        rel, ssim, edge = float(c[3]), float(c[4]), float(c[5])
         d = [float(x) for x in c[8].split("/")]  # the default at this method's time
         f = final[n]  # the default's final: time, relMSE, SSIM, edge relMSE
-        frel, fssim, fedge = float(f[3]), float(f[4]), float(f[5])
         behind, worse, level = [], [], []
-        if d[0] > rel:
-            behind.append(f"relMSE {d[0]:.5f} > {rel:.5f}")
-            (worse if frel > rel else level if frel == rel else []).append(f"relMSE {frel:.5f}")
-        if d[1] > edge:
-            behind.append(f"edges {d[1]:.5f} > {edge:.5f}")
-            (worse if fedge > edge else level if fedge == edge else []).append(f"edges {fedge:.5f}")
-        if d[2] < ssim:
-            behind.append(f"SSIM {d[2]:.4f} < {ssim:.4f}")
-            (worse if fssim < ssim else level if fssim == ssim else []).append(f"SSIM {fssim:.4f}")
+        # (name, the method's, the default's at its time, the default's final, digits, sign):
+        # sign 1 where lower is better, -1 where higher is
+        for name, base, at, fin, digits, sign in (
+                ("relMSE", float(c[3]), d[0], float(f[3]), 5, 1),
+                ("edges", float(c[5]), d[1], float(f[5]), 5, 1),
+                ("SSIM", float(c[4]), d[2], float(f[4]), 4, -1)):
+            if sign * at > sign * base:
+                op = ">" if sign > 0 else "<"
+                behind.append(f"{name} {at:.{digits}f} {op} {base:.{digits}f}")
+                if sign * fin > sign * base:
+                    worse.append(f"{name} {fin:.{digits}f}")
+                elif fin == base:
+                    level.append(f"{name} {fin:.{digits}f}")
         if behind:
             total += 1
             size = re.search(r"-(\d+x\d+)$", m.group(1))

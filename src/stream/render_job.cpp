@@ -295,15 +295,13 @@ int render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
   const int H = o.settings.height;
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
 
-  const PassMeta base = pass_meta(renderer, o, 0);
   const int strip_h = strip_rows(o);
   int rendered = 0;
 
   for (int k = o.pass_begin; k < end; ++k) {
-    PassMeta meta = base;
-    meta.index = k;
+    // what check_existing_passes compares with too
+    const PassMeta meta = pass_meta(renderer, o, k);
     const PassShift shift = pass_shift(o.shift, k, o.passes, o.settings.seed);
-    meta.shift = shift.constant;  // the rest is the same for every pass
     const std::string path = (fs::path(o.out_dir) / pass_file_name(k)).string();
     if (pass_matches(path, meta, nullptr, o.keep_constant_aovs)) {
       progress.add(H);
