@@ -3,9 +3,14 @@
 #include <algorithm>
 #include <bit>
 #include <cmath>
+#include <cstdint>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <set>
+#include <string>
+#include <thread>
 #include <vector>
 
 #if defined(__GLIBC__)
@@ -330,6 +335,52 @@ TEST(Allocator, KeepFreeHeapKeepsATilesScratchResident) {
   EXPECT_GE(freed_top(), 12 * MiB);
   shiftstack::keep_free_heap(0);  // back to the least
   EXPECT_LT(freed_top(), 8 * MiB);
+  shiftstack::tune_allocator();
+}
+
+// Whether the mapping that holds address a is advised for transparent huge pages ("hg" among
+// its VmFlags in /proc/self/smaps).
+static bool advised_huge(const void* a) {
+  std::ifstream f("/proc/self/smaps");
+  const auto at = reinterpret_cast<uintptr_t>(a);
+  bool inside = false;
+  for (std::string line; std::getline(f, line);) {
+    unsigned long lo = 0, hi = 0;
+    if (std::sscanf(line.c_str(), "%lx-%lx ", &lo, &hi) == 2 && line.find(':') > line.find(' '))
+      inside = at >= lo && at < hi;
+    else if (inside && line.rfind("VmFlags:", 0) == 0)
+      return (line + " ").find(" hg ") != std::string::npos;
+  }
+  return false;
+}
+
+// advise_thread_heap marks the free top of the calling thread's arena for huge pages, where the
+// next blocks under the mmap threshold are carved from; a thread that does not call it gets
+// ordinary pages there. Only where the kernel gives huge pages on advice ("madvise" mode).
+TEST(Allocator, AdviseThreadHeapAsksForHugePagesWhereTheThreadsNextBlocksGo) {
+  std::ifstream mode("/sys/kernel/mm/transparent_hugepage/enabled");
+  std::string m;
+  std::getline(mode, m);
+  if (m.find("[madvise]") == std::string::npos)
+    GTEST_SKIP() << "transparent huge pages not in madvise mode here: " << m;
+  const size_t MiB = size_t(1) << 20;
+  shiftstack::tune_allocator();
+  shiftstack::keep_free_heap(32 * MiB);
+  auto block_advised = [&](bool advise) {
+    bool r = false;
+    std::thread t([&] {
+      if (advise) shiftstack::advise_thread_heap(24 * MiB);
+      char* p = static_cast<char*>(std::malloc(6 * MiB));
+      std::memset(p, 1, 6 * MiB);
+      r = advised_huge(p + 3 * MiB);  // a whole 2 MiB page of it
+      std::free(p);
+    });
+    t.join();
+    return r;
+  };
+  EXPECT_FALSE(block_advised(false));
+  EXPECT_TRUE(block_advised(true));
+  shiftstack::keep_free_heap(0);
   shiftstack::tune_allocator();
 }
 #endif

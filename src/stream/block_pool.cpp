@@ -27,6 +27,10 @@ size_t block_footprint(size_t bytes) {
   return bytes >= kHugeMin ? (bytes + kHugePage - 1) / kHugePage * kHugePage : bytes;
 }
 
+bool block_from_heap(size_t bytes) {
+  return std::max<size_t>(bytes, 1) < kHugeMin;
+}
+
 BlockPool::Lease& BlockPool::Lease::operator=(Lease&& o) noexcept {
   if (this != &o) {
     reset();

@@ -21,6 +21,8 @@ namespace shiftstack::stream {
 // transparent huge pages, asked for with madvise: 512x fewer page faults on first touch, fewer
 // TLB misses), so its size is rounded up to whole pages; smaller ones come from the heap.
 size_t block_footprint(size_t bytes);
+// Whether a block of `bytes` comes from the heap (under 8 MiB) rather than huge pages of its own.
+bool block_from_heap(size_t bytes);
 
 class BlockPool {
  public:

@@ -820,8 +820,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
 
   const Plan plan_ = plan(passes);
   const int B = plan_.band_rows, lanes = plan_.lanes;
-  // one worker's tile scratch stays on the heap from tile to tile (core/alloc.h)
-  keep_free_heap(tile_kernel_bytes(params_, mode_, K, int(want.list().size()), W, B));
+  const size_t kernel_bytes = tile_kernel_bytes(params_, mode_, K, int(want.list().size()), W, B);
   SweepStats st;
   st.passes = K;
   st.band_rows = B;
@@ -832,6 +831,13 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     if (stage_on)
       for (size_t b : FinishStage::block_sizes(params_, W, B, Rr)) sizes.push_back(b);
     pool_->reserve(sizes);
+    // This thread allocates the new blocks under the mmap threshold below, and may take tiles:
+    // their first touch in huge pages (core/alloc.h), the advice kept until they are allocated.
+    size_t heap_blocks = 0;
+    for (size_t b : sizes)
+      if (block_from_heap(b)) heap_blocks += b;
+    keep_free_heap(heap_blocks + kernel_bytes);
+    advise_thread_heap(heap_blocks + kernel_bytes);
   }
   BandCache cache(headers, shifts, want, R, B, lanes, pool_.get());
   std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
@@ -846,6 +852,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   buf.allocate(pool_.get(), W, B, folds(), Rr);
   FinishStage stage;
   if (stage_on) stage.allocate(pool_.get(), params_, image, B, Rr);
+  keep_free_heap(kernel_bytes);  // one worker's tile scratch stays on the heap from tile to tile
   st.decode_lanes = lanes;
   st.coarse_levels = coarse ? params_.levels() : 0;
   st.peak_accounted_bytes = plan_.bytes;  // cache.bytes() is BandCache::bytes_for's, as planned
@@ -932,6 +939,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     all_tiles.fetch_add(tiles);
     auto tile_work = [&](int t) {
       if (stop()) return;                           // the band is thrown away below
+      advise_thread_heap(kernel_bytes);             // once per thread and size
       const ScopedFpMode ieee(ScopedFpMode::Ieee);  // the same bits on every worker
       const Region tile = band_tile(image, y0, y1, t);
       auto band_out = [&](PooledArray<float>& v, int first_plane) {

@@ -14,10 +14,22 @@ void tune_allocator();
 
 // Lets each arena keep up to `bytes` of free heap top resident (never less than tune_allocator's
 // 8 MiB; blocks of 8 MiB or more still come from mmap and go back when freed). A sweep passes one
-// worker's planned kernel scratch: where a tile's scratch is more than the 8 MiB, the
+// worker's planned kernel scratch (and, until its blocks are allocated, those too: see
+// advise_thread_heap): where a tile's scratch is more than the 8 MiB, the
 // heap top freed at the tile's end was returned to the kernel and the next tile faulted it in
 // again (16 passes of 1024^2: 131 k page faults against 9 k, 1.4x the sweep's time;
 // docs/RESULTS.md, "Allocator settings"). That memory is within the sweep's budget, which counts
 // the scratch of every worker. No-op where the C library is not glibc.
 void keep_free_heap(size_t bytes);
+
+// Advises the next `bytes` of this thread's malloc arena (the free space at its top, where a
+// sweep's first blocks and a tile's scratch are carved from) to be mapped in 2 MiB transparent
+// huge pages when first touched, instead of one 4 KiB page fault at a time. Nothing is touched or
+// kept: the memory is the heap's, free, as before. On the 2-core dev VM a 4 KiB fault costs 8-16
+// us, and the first sweep of a small run faulted some thousand pages in (docs/RESULTS.md, "First
+// touch in small runs"). Once per thread for a size (a thread-local high-water mark); a no-op
+// unless the kernel gives huge pages on advice only ("madvise" mode: "always" needs no advice,
+// "never" takes none) and tune_allocator has run (blocks under 8 MiB from the heap). Callers
+// keep the advised bytes within what keep_free_heap lets the arena keep.
+void advise_thread_heap(size_t bytes);
 }  // namespace shiftstack
