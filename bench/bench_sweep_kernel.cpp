@@ -179,16 +179,19 @@ void sweep_kernels(benchmark::State& state, const Loaded* L) {
       lv_x(size_t(W) * H), fin(3 * size_t(W) * H);
   std::vector<unsigned char> feature_led(size_t(W) * H);  // as the sweep's tiles mark them
   const bool coarse_on = params.coarse > 0.0f;
-  // the sweep's allocator setting for its tiles' scratch (core/alloc.h), so both sides of the
+  // the sweep's allocator settings for its tiles' scratch (core/alloc.h: the free heap top kept,
+  // its huge pages advised on each thread before its first tile), so both sides of the
   // end-to-end ratio allocate alike
-  ss::keep_free_heap(ss::stream::tile_kernel_bytes(
-      params, ss::filter::Mode::Full, int(L->views.size()), int(L->want.list().size()), W, H));
+  const size_t kernel_bytes = ss::stream::tile_kernel_bytes(
+      params, ss::filter::Mode::Full, int(L->views.size()), int(L->want.list().size()), W, H);
+  ss::keep_free_heap(kernel_bytes);
   std::vector<float> coarse_planes(coarse_on ? 10 * size_t(ss::filter::coarse_image(image).area())
                                              : 0),
       composed(coarse_on ? 3 * size_t(W) * H : 0);
   for (auto _ : state) {
     std::fill(feature_led.begin(), feature_led.end(), 0);
     tbb::parallel_for(0, tiles, [&](int t) {
+      ss::advise_thread_heap(kernel_bytes);
       const ss::ScopedFpMode ieee(ss::ScopedFpMode::Ieee);
       const ss::Region tile = ss::stream::band_tile(image, image.y0, image.y1, t);
       auto out = [&](std::vector<float>& v) {
