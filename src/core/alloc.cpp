@@ -18,9 +18,8 @@
 namespace shiftstack {
 
 namespace {
-constexpr size_t kMiB = size_t(1) << 20;
-constexpr size_t kLeastKept = 8 * kMiB;
-constexpr size_t kHugePage = 2 * kMiB;
+constexpr size_t kLeastKept = kHeapBlockMax;  // the mmap threshold and the least free top kept
+constexpr size_t kHugePage = kHugePageBytes;
 // Set by tune_allocator where the kernel gives transparent huge pages only to memory advised so
 // (and blocks under kLeastKept come from the heap, as advise_thread_heap needs).
 std::atomic<bool> g_advise{false};

@@ -2,6 +2,8 @@
 
 #include <cstdlib>
 #include <new>
+
+#include "core/alloc.h"
 #if defined(__linux__)
 #include <sys/mman.h>
 #endif
@@ -9,7 +11,7 @@
 namespace shiftstack::stream {
 
 namespace {
-constexpr size_t kHugePage = size_t(2) << 20, kHugeMin = size_t(8) << 20;
+constexpr size_t kHugePage = kHugePageBytes, kHugeMin = kHeapBlockMax;  // core/alloc.h
 
 void* allocate(size_t bytes) {
   const size_t n = block_footprint(bytes);

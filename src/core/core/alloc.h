@@ -10,6 +10,10 @@
 #include <cstddef>
 
 namespace shiftstack {
+// Blocks under kHeapBlockMax come from the heap once tune_allocator has run (its mmap threshold);
+// larger ones from mmap, held in whole kHugePageBytes pages where they are the stream's pool's.
+inline constexpr size_t kHeapBlockMax = size_t(8) << 20, kHugePageBytes = size_t(2) << 20;
+
 void tune_allocator();
 
 // Lets each arena keep up to `bytes` of free heap top resident (never less than tune_allocator's
