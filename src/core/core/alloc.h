@@ -29,11 +29,11 @@ void keep_free_heap(size_t bytes);
 // Advises the next `bytes` of this thread's malloc arena (the free space at its top, where a
 // sweep's first blocks and a tile's scratch are carved from) to be mapped in 2 MiB transparent
 // huge pages when first touched, instead of one 4 KiB page fault at a time. Nothing is touched or
-// kept: the memory is the heap's, free, as before. On the 2-core dev VM a 4 KiB fault costs 8-16
-// us, and the first sweep of a small run faulted some thousand pages in (docs/RESULTS.md, "First
-// touch in small runs"). Once per thread for a size (a thread-local high-water mark); a no-op
-// unless the kernel gives huge pages on advice only ("madvise" mode: "always" needs no advice,
-// "never" takes none) and tune_allocator has run (blocks under 8 MiB from the heap). Callers
-// keep the advised bytes within what keep_free_heap lets the arena keep.
+// kept: the memory is the heap's, free, as before. On the 2-core dev VM a 4 KiB fault costs ~8
+// us (build/bench_first_touch), and the first sweep of a small run faulted some thousand pages in
+// (docs/RESULTS.md, "First touch in small runs"). Once per thread for a size (a thread-local
+// high-water mark); a no-op unless the kernel gives huge pages on advice only ("madvise" mode:
+// "always" needs no advice, "never" takes none) and tune_allocator has run (blocks under 8 MiB from
+// the heap). Callers keep the advised bytes within what keep_free_heap lets the arena keep.
 void advise_thread_heap(size_t bytes);
 }  // namespace shiftstack
