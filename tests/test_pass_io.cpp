@@ -819,26 +819,40 @@ TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
   ASSERT_EQ(std::memcmp(got.data(), px.data(), px.size() * sizeof(float)), 0);
 }
 
-// Passes of other tools may be HALF (Blender can write them): ZIP chunks of HALF channels are not
-// merged straight into the rows, so the header says so (chunk_direct), the memory plan counts the
-// decoder's extra chunk, and the values come through exactly.
-TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
+// Files with HALF channels, as Blender and compositors write AOVs (here FLOAT colour beside HALF
+// depth, normals and albedo), are decoded on the direct path in every codec it serves (Core reads
+// the chunks, exr_chunk.h inflates or expands them and converts HALF to float), PIZ through
+// Imf::InputFile: every row range gives the values Imf::InputFile itself gives, and the plan
+// counts no more than for the same file all FLOAT.
+TEST(PassIo, HalfChannelsAreDecodedOnTheDirectPathInEveryCodec) {
   testutil::TempDir dir;
-  const int W = 70, H = 45;
-  std::vector<float> px(size_t(W) * H * 3);
+  const int W = 1100, H = 45;  // wider than the decoder's 512-value pieces of a HALF row
+  const std::vector<std::string> names = {"R",   "G",   "B",        "Z",        "N.X",
+                                          "N.Y", "N.Z", "albedo.R", "albedo.G", "albedo.B"};
+  const size_t C = names.size(), plane = size_t(W) * H;
+  std::vector<float> px(C * plane);
   std::mt19937 rng(3);
-  for (auto& v : px) v = float(half(std::uniform_real_distribution<float>(0, 4)(rng)));
-  auto write = [&](const std::string& path, Imf::PixelType type) {
+  std::uniform_real_distribution<float> u(-4, 4);
+  const float special[] = {0.0f, -0.0f, 6e-8f, -3e-5f, 65504.0f, 1e-3f, 0.5f, 1.0f};
+  for (size_t c = 0; c < C; ++c)
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        // runs in every third row (ZIP and RLE shrink those chunks), noise and specials elsewhere
+        float v = y % 3 == 0 ? float(c) + 0.25f * float(x / 64) : u(rng);
+        if (y % 7 == 1 && x % 5 == 0) v = special[size_t(x / 5) % 8];
+        px[c * plane + size_t(y) * W + x] = c >= 3 ? float(half(v)) : v;
+      }
+  auto write = [&](const std::string& path, Imf::Compression comp, bool halves) {
     Imf::Header h(W, H);
-    h.compression() = Imf::ZIP_COMPRESSION;
+    h.compression() = comp;
     std::vector<half> hp(px.size());
     for (size_t i = 0; i < px.size(); ++i) hp[i] = half(px[i]);
     Imf::FrameBuffer fb;
-    const char* names[] = {"R", "G", "B"};
-    for (int c = 0; c < 3; ++c) {
+    for (size_t c = 0; c < C; ++c) {
+      const Imf::PixelType type = halves && c >= 3 ? Imf::HALF : Imf::FLOAT;
       h.channels().insert(names[c], Imf::Channel(type));
-      char* base = type == Imf::HALF ? (char*)(hp.data() + size_t(c) * W * H)
-                                     : (char*)(px.data() + size_t(c) * W * H);
+      char* base =
+          type == Imf::HALF ? (char*)(hp.data() + c * plane) : (char*)(px.data() + c * plane);
       const size_t sz = type == Imf::HALF ? sizeof(half) : sizeof(float);
       fb.insert(names[c], Imf::Slice(type, base, sz, sz * W));
     }
@@ -846,21 +860,73 @@ TEST(PassIo, HalfZipPassesAreDecodedAndPlannedWithTheirDecoderChunk) {
     out.setFrameBuffer(fb);
     out.writePixels(H);
   };
-  write(dir / "float.exr", Imf::FLOAT);
-  write(dir / "half.exr", Imf::HALF);
-  const PassHeader f = read_pass_header(dir / "float.exr"), h = read_pass_header(dir / "half.exr");
-  EXPECT_TRUE(f.chunk_direct);
-  EXPECT_FALSE(h.chunk_direct);
-  const ChannelSet color = ChannelSet::of_groups({ChannelGroup::Color});
-  const size_t chunk = size_t(h.chunk_lines) * W * 3 * sizeof(float);
-  EXPECT_GE(BandCache::bytes_for({h}, color, 3, 16, 1),
-            BandCache::bytes_for({f}, color, 3, 16, 1) + chunk);
-  for (const PassHeader* p : {&f, &h}) {
-    std::vector<float> got(px.size(), -1.0f);
-    float* dst[kNumChannels] = {};
-    for (int c = 0; c < 3; ++c) dst[c] = got.data() + size_t(c) * W * H;
-    PassReader(*p).read_rows(0, H, color, dst, size_t(W));
-    EXPECT_TRUE(got == px) << p->path;
+  const ChannelSet every = ChannelSet::all();
+  for (Imf::Compression comp : {Imf::NO_COMPRESSION, Imf::RLE_COMPRESSION, Imf::ZIPS_COMPRESSION,
+                                Imf::ZIP_COMPRESSION, Imf::PIZ_COMPRESSION}) {
+    const std::string hp = dir / ("half" + std::to_string(int(comp)) + ".exr");
+    const std::string fp = dir / ("float" + std::to_string(int(comp)) + ".exr");
+    write(hp, comp, true);
+    write(fp, comp, false);
+    const PassHeader h = read_pass_header(hp), f = read_pass_header(fp);
+    EXPECT_EQ(h.chunk_direct, comp != Imf::PIZ_COMPRESSION) << hp;
+    EXPECT_LE(BandCache::bytes_for({h}, every, 3, 16, 1),
+              BandCache::bytes_for({f}, every, 3, 16, 1))
+        << hp;
+    // the oracle: Imf::InputFile's own HALF to FLOAT
+    std::vector<float> want(px.size());
+    {
+      Imf::InputFile in(hp.c_str());
+      Imf::FrameBuffer fb;
+      for (size_t c = 0; c < C; ++c)
+        fb.insert(names[c], Imf::Slice(Imf::FLOAT, (char*)(want.data() + c * plane), sizeof(float),
+                                       sizeof(float) * W));
+      in.setFrameBuffer(fb);
+      in.readPixels(0, H - 1);
+    }
+    ASSERT_TRUE(want == px) << hp;
+    PassReader r(h);
+    for (auto [y0, y1] : {std::pair{0, H}, std::pair{3, 20}, std::pair{17, 18}, std::pair{31, H}}) {
+      std::vector<float> got(C * plane, -1.0f);
+      float* dst[kNumChannels] = {};
+      for (size_t c = 0; c < C; ++c)
+        for (int k = 0; k < kNumChannels; ++k)
+          if (h.channels.has(channel_at(k)) && h.names[k] == names[c])
+            dst[k] = got.data() + c * plane;
+      for (size_t c = 0; c < C; ++c) ASSERT_TRUE(dst[c] != nullptr) << names[c];
+      r.read_rows(y0, y1, every, dst, size_t(W));
+      for (size_t c = 0; c < C; ++c)
+        for (int y = y0; y < y1; ++y)
+          for (int x = 0; x < W; ++x)
+            ASSERT_EQ(got[c * plane + size_t(y - y0) * W + x], want[c * plane + size_t(y) * W + x])
+                << hp << " channel " << names[c] << " at " << x << "," << y << " reading rows "
+                << y0 << ".." << y1;
+    }
+  }
+}
+
+// Every HALF value converts to the float Imath gives (NaNs to NaNs), with F16C and without.
+TEST(PassIo, HalfToFloatIsImathsForEveryValue) {
+  std::vector<uint16_t> all(65536);
+  for (size_t i = 0; i < all.size(); ++i) all[i] = uint16_t(i);
+  std::vector<float> a(all.size()), b(all.size());
+  // odd offsets and lengths: the vector loop's tail too
+  shiftstack::stream::detail::half_to_float(all.data(), 3, a.data());
+  shiftstack::stream::detail::half_to_float(all.data() + 3, all.size() - 3, a.data() + 3);
+  shiftstack::stream::detail::half_to_float_scalar(all.data(), all.size(), b.data());
+  for (size_t i = 0; i < all.size(); ++i) {
+    half h;
+    h.setBits(uint16_t(i));
+    const float want = float(h);
+    if (std::isnan(want)) {
+      ASSERT_TRUE(std::isnan(a[i]) && std::isnan(b[i])) << i;
+      continue;
+    }
+    uint32_t wb, ab, bb;
+    std::memcpy(&wb, &want, 4);
+    std::memcpy(&ab, &a[i], 4);
+    std::memcpy(&bb, &b[i], 4);
+    ASSERT_EQ(ab, wb) << "half bits " << i;
+    ASSERT_EQ(bb, wb) << "half bits " << i << " (scalar)";
   }
 }
 

@@ -78,6 +78,50 @@ void undo_predictor(uint8_t* t, size_t n) {
   undo_predictor_sse2(t, n);
 }
 
+void half_to_float_scalar(const uint16_t* in, size_t n, float* out) {
+  for (size_t i = 0; i < n; ++i) {
+    const uint32_t h = in[i], sign = (h & 0x8000u) << 16, e = (h >> 10) & 0x1f, m = h & 0x3ff;
+    uint32_t bits;
+    if (e == 0x1f) {
+      bits = sign | 0x7f800000u | (m << 13);  // infinity, or NaN with its payload
+    } else if (e != 0) {
+      bits = sign | ((e + 112) << 23) | (m << 13);  // normal: exponent bias 15 -> 127
+    } else if (m == 0) {
+      bits = sign;  // +-0
+    } else {        // subnormal: m * 2^-24, normalised
+      int shift = 0;
+      uint32_t mm = m;
+      while (!(mm & 0x400u)) {
+        mm <<= 1;
+        ++shift;
+      }
+      bits = sign | (uint32_t(113 - shift) << 23) | ((mm & 0x3ffu) << 13);
+    }
+    std::memcpy(out + i, &bits, sizeof bits);
+  }
+}
+
+#if defined(__x86_64__) && defined(__GNUC__)
+namespace {
+__attribute__((target("avx,f16c"))) void half_to_float_f16c(const uint16_t* in, size_t n,
+                                                            float* out) {
+  size_t i = 0;
+  for (; i + 8 <= n; i += 8)
+    _mm256_storeu_ps(out + i,
+                     _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(in + i))));
+  half_to_float_scalar(in + i, n - i, out + i);
+}
+}  // namespace
+#endif
+
+void half_to_float(const uint16_t* in, size_t n, float* out) {
+#if defined(__x86_64__) && defined(__GNUC__)
+  static const bool f16c = __builtin_cpu_supports("f16c") && __builtin_cpu_supports("avx");
+  if (f16c) return half_to_float_f16c(in, n, out);
+#endif
+  half_to_float_scalar(in, n, out);
+}
+
 ChunkDecoder::ChunkDecoder() : inflater_(libdeflate_alloc_decompressor()) {
   if (!inflater_) throw std::bad_alloc();
 }

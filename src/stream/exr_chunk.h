@@ -88,4 +88,10 @@ void undo_predictor_sse2(uint8_t* t, size_t n);
 // odd ones, stored as t[k] = s[k] - s[k - 1] + 128 (t[0] = s[0]).
 void split_and_predict(const uint8_t* in, size_t n, uint8_t* t);
 
+// HALF values (IEEE 754 binary16, as EXR stores them) to float, exactly (subnormals, infinities
+// and NaNs included): with F16C where the CPU has it, else half_to_float_scalar (exposed for its
+// test).
+void half_to_float(const uint16_t* in, size_t n, float* out);
+void half_to_float_scalar(const uint16_t* in, size_t n, float* out);
+
 }  // namespace shiftstack::stream::detail

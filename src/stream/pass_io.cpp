@@ -314,6 +314,14 @@ namespace {
 bool direct_codec(int c) {
   return c == Imf::ZIP_COMPRESSION || c == Imf::ZIPS_COMPRESSION || c == Imf::RLE_COMPRESSION;
 }
+
+// PassHeader::chunk_direct, for the header and for PassReader alike: scanline chunks of FLOAT and
+// HALF channels at full resolution (`plain`) on a little-endian machine, ZIP / ZIPS / RLE, or
+// uncompressed with a HALF channel (uncompressed FLOAT files are read with preadv instead).
+bool direct_layout(bool tiled, int compression, bool plain, bool all_float) {
+  return !tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && plain &&
+         (direct_codec(compression) || (compression == Imf::NO_COMPRESSION && !all_float));
+}
 }  // namespace
 
 bool is_direct_codec(Compression c) {
@@ -849,14 +857,15 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
-    h.chunk_direct =
-        !h.tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && direct_codec(hd.compression());
+    bool plain = true, all_float = true;
     for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
       ++h.file_channels;
       const Imf::Channel& ch = it.channel();
-      h.chunk_direct =
-          h.chunk_direct && ch.type == Imf::FLOAT && ch.xSampling == 1 && ch.ySampling == 1;
+      plain = plain && (ch.type == Imf::FLOAT || ch.type == Imf::HALF) && ch.xSampling == 1 &&
+              ch.ySampling == 1;
+      all_float = all_float && ch.type == Imf::FLOAT;
     }
+    h.chunk_direct = direct_layout(h.tiled, hd.compression(), plain, all_float);
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
     for (auto it = hd.begin(); it != hd.end(); ++it) {
       if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))
@@ -936,10 +945,13 @@ bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_no
 // decoded with OpenEXRCore, chunk by chunk, straight into the caller's planes: Imf::InputFile
 // (3.1) copies every value out of its line buffer through a per-value Xdr call, ~40 % of the
 // decode in perf. Core reads them 1.6x (ZIP) to 6x (NONE) faster, PIZ 1.6x slower (both readers
-// in one process on one pass of `shiftstack render --compression X` at 1024^2). Everything else
-// goes through Imf::InputFile: tiled files, PIZ and the lossy codecs, and files with HALF or UINT
-// channels (OpenEXRCore 3.1 picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes through
-// the null pointer of a channel not asked for: it crashed on an RGB HALF file read for G alone).
+// in one process on one pass of `shiftstack render --compression X` at 1024^2). Scanline files
+// with HALF channels (as Blender and compositors write AOVs) take the same direct path, Core
+// reading the chunks and exr_chunk.h decoding them and converting HALF to float (F16C), never
+// Core's own unpacking: OpenEXRCore 3.1 picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes
+// through the null pointer of a channel not asked for (it crashed on an RGB HALF file read for G
+// alone). Everything else goes through Imf::InputFile: tiled files, PIZ and the lossy codecs,
+// and files with UINT or subsampled channels.
 struct PassReader::Impl {
   PassHeader header;
   std::unique_ptr<Imf::InputFile> file;  // the files OpenEXRCore does not decode (see above)
@@ -958,7 +970,9 @@ struct PassReader::Impl {
   // (docs/RESULTS.md, "Pass file compression", "RLE passes decoded by exr_chunk.h"). Null for
   // the other compressions.
   std::unique_ptr<detail::ChunkDecoder> codec;
-  bool rle = false;            // codec's chunks are RLE, not ZIP
+  bool rle = false;     // codec's chunks are RLE, not ZIP
+  bool direct = false;  // PassHeader::chunk_direct: codec's chunks, or uncompressed ones with HALF
+  std::vector<bool> half;      // for direct files, per channel in the file's order: HALF, not FLOAT
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
   void decode_direct_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst,
@@ -1019,7 +1033,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
-  if (codec) return decode_direct_chunk(ci, dst, stride);
+  if (direct) return decode_direct_chunk(ci, dst, stride);
   rv = dec_ready ? exr_decoding_update(ctx, 0, &ci, &dec)
                  : exr_decoding_initialize(ctx, 0, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
@@ -1037,12 +1051,16 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
 }
 
 // A scanline chunk holds, line by line, each channel's values in the file's channel order
-// (FLOAT, little-endian, no subsampling: the constructor's conditions for this path).
+// (FLOAT or HALF, little-endian, no subsampling: the constructor's conditions for this path).
 void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci,
                                            const std::vector<float*>& dst, size_t stride) {
   const int y0 = ci.start_y, y1 = ci.start_y + ci.height;
-  const size_t W = size_t(header.data_window.width()), row = W * sizeof(float);
-  const size_t C = dst.size(), size = size_t(ci.height) * C * row;
+  const size_t W = size_t(header.data_window.width()), C = dst.size();
+  if (half.size() != C)
+    throw Error(header.path, "internal: channel count differs between the header and the reader");
+  size_t line = 0;  // bytes of one line of every channel
+  for (size_t c = 0; c < C; ++c) line += W * (half[c] ? 2 : 4);
+  const size_t size = size_t(ci.height) * line;
   if (ci.unpacked_size != size || ci.packed_size > size || ci.packed_size == 0)
     throw Error(header.path, "corrupt EXR: chunk of rows " + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + " has the wrong size");
@@ -1054,20 +1072,37 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci,
   const exr_result_t rv = exr_read_chunk(ctx, 0, &ci, packed.data());
   if (rv != EXR_ERR_SUCCESS) fail(y0, y1, rv);
   const bool raw = ci.packed_size == size;  // the codec did not shrink it: stored as it is
+  if (!raw && !codec)                       // uncompressed, so it must be stored whole
+    throw Error(header.path, "corrupt EXR: chunk of rows " + std::to_string(y0) + ".." +
+                                 std::to_string(y1 - 1) + " has the wrong size");
   if (!raw && !(rle ? codec->unrle(packed.data(), packed.size(), size, chunk->inflated)
                     : codec->inflate(packed.data(), packed.size(), size, chunk->inflated)))
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + ": " + codec->why());
-  for (int l = 0; l < ci.height; ++l)
-    for (size_t c = 0; c < C; ++c) {
+  for (int l = 0; l < ci.height; ++l) {
+    size_t at = size_t(l) * line;
+    for (size_t c = 0; c < C; at += W * (half[c] ? 2 : 4), ++c) {
       if (!dst[c]) continue;
       float* to = dst[c] + size_t(l) * stride;
-      const size_t at = (size_t(l) * C + c) * row;
-      if (raw)
-        std::memcpy(to, packed.data() + at, row);
-      else
-        detail::ChunkDecoder::merge(chunk->inflated, at, row, to);
+      if (!half[c]) {
+        if (raw)
+          std::memcpy(to, packed.data() + at, W * sizeof(float));
+        else
+          detail::ChunkDecoder::merge(chunk->inflated, at, W * sizeof(float), to);
+        continue;
+      }
+      // HALF: a piece of the row at a time through a buffer on the stack, then to float
+      uint16_t h[512];
+      for (size_t x = 0; x < W; x += 512) {
+        const size_t n = std::min<size_t>(512, W - x);
+        if (raw)
+          std::memcpy(h, packed.data() + at + 2 * x, 2 * n);
+        else
+          detail::ChunkDecoder::merge(chunk->inflated, at + 2 * x, 2 * n, h);
+        detail::half_to_float(h, n, to + x);
+      }
     }
+  }
 }
 
 // Rows [y0, y1) of an uncompressed file (chunks of one line): per call of preadv, from the
@@ -1214,11 +1249,21 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
   if (rv != EXR_ERR_SUCCESS || !list) throw Error(header.path, "cannot open: " + I.why(rv));
   if (Region{box.min.x, box.min.y, box.max.x + 1, box.max.y + 1} != header.data_window)
     throw Error(header.path, "the file changed since its header was read");
-  bool core = storage == EXR_STORAGE_SCANLINE &&
-              (comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
-               comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP);
-  for (int c = 0; c < list->num_channels; ++c)
-    core = core && list->entries[c].pixel_type == EXR_PIXEL_FLOAT;
+  // every channel FLOAT or HALF at full resolution: the direct paths' rows
+  bool plain = true, all_float = true;
+  for (int c = 0; c < list->num_channels; ++c) {
+    const exr_attr_chlist_entry_t& e = list->entries[c];
+    plain = plain && (e.pixel_type == EXR_PIXEL_FLOAT || e.pixel_type == EXR_PIXEL_HALF) &&
+            e.x_sampling == 1 && e.y_sampling == 1;
+    all_float = all_float && e.pixel_type == EXR_PIXEL_FLOAT;
+  }
+  const bool direct = direct_layout(storage != EXR_STORAGE_SCANLINE, int(comp), plain, all_float);
+  // Core's own unpacking (the rest of this path) only for FLOAT channels (see above)
+  const bool core = direct || (storage == EXR_STORAGE_SCANLINE && all_float &&
+                               (comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
+                                comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP));
+  if (direct != header.chunk_direct)  // the memory plan counted on the header's decision
+    throw Error(header.path, "the file changed since its header was read");
   if (core) {
     int32_t lines = 0;
     rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
@@ -1227,17 +1272,17 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
       throw Error(header.path, "the file changed since its header was read");
     I.chunk_lines = std::max(1, int(lines));
     I.file_channels = list->num_channels;
-    // every channel at full resolution, its bytes in the machine's order: the direct paths' rows
-    bool plain = __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
-    for (int c = 0; c < list->num_channels; ++c)
-      plain = plain && list->entries[c].x_sampling == 1 && list->entries[c].y_sampling == 1;
-    const bool direct = plain && direct_codec(comp);
-    if (direct != header.chunk_direct)  // the memory plan counted on the header's decision
-      throw Error(header.path, "the file changed since its header was read");
-    if (direct) I.codec = std::make_unique<detail::ChunkDecoder>();
+    if (direct) {
+      I.direct = true;
+      if (comp != EXR_COMPRESSION_NONE) I.codec = std::make_unique<detail::ChunkDecoder>();
+      I.half.resize(size_t(list->num_channels));
+      for (int c = 0; c < list->num_channels; ++c)
+        I.half[size_t(c)] = list->entries[c].pixel_type == EXR_PIXEL_HALF;
+    }
     I.rle = comp == EXR_COMPRESSION_RLE;
-    const bool raw = plain && comp == EXR_COMPRESSION_NONE && lines == 1 &&
-                     list->num_channels > 0 && list->num_channels < IOV_MAX;
+    const bool raw = !direct && plain && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ &&
+                     comp == EXR_COMPRESSION_NONE && lines == 1 && list->num_channels > 0 &&
+                     list->num_channels < IOV_MAX;
     if (raw) {
       I.raw_fd = ::open(header.path.c_str(), O_RDONLY | O_CLOEXEC);
       if (I.raw_fd < 0) throw Error(header.path, "cannot open: " + errno_text(errno));
