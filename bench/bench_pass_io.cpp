@@ -2,13 +2,19 @@
 // for one rendered builtin:cornell pass, to choose the default compression by measurement.
 // BM_ReadImf is the peer of BM_Read: the same file read whole through Imf::InputFile, which
 // PassReader used for every file before it decoded scanline FLOAT files with OpenEXRCore.
+// BM_ReadHalf reads the same pass written with every channel HALF (as Blender's "Float (Half)"
+// writes them) with PassReader, BM_ReadHalfImf with Imf::InputFile, which PassReader used for
+// HALF files before they took its direct path.
 // BM_PngWrite writes the pass's colour as an 8-bit preview PNG with PngWriter, in bands of 64
 // rows as a sweep does; BM_PngWriteLibpng, its peer, with libpng and zlib at the settings
 // PngWriter used before it had its own compressor (Average filter, level 3, Z_RLE).
+#include <ImfChannelList.h>
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
 #include <ImfInputFile.h>
+#include <ImfOutputFile.h>
 #include <benchmark/benchmark.h>
+#include <half.h>
 #include <png.h>
 #include <unistd.h>
 #include <zlib.h>
@@ -110,6 +116,79 @@ void BM_ReadImf(benchmark::State& state) {
   std::filesystem::remove(path_for(c));
 }
 
+std::string half_path_for(Compression c) {
+  return "/tmp/shiftstack_bench_half_" + std::string(compression_name(c)) + "_" +
+         std::to_string(getpid()) + ".exr";
+}
+
+// The pass with every channel HALF, by Imf::OutputFile (another tool's file); returns the names.
+std::vector<std::string> write_half(Compression c) {
+  const PlanarImage& img = pass_pixels();
+  Imf::Header h(W, H);
+  h.compression() = Imf::Compression(c == Compression::None   ? Imf::NO_COMPRESSION
+                                     : c == Compression::Rle  ? Imf::RLE_COMPRESSION
+                                     : c == Compression::Zips ? Imf::ZIPS_COMPRESSION
+                                     : c == Compression::Zip  ? Imf::ZIP_COMPRESSION
+                                                              : Imf::PIZ_COMPRESSION);
+  std::vector<std::vector<half>> planes;
+  std::vector<std::string> names;
+  Imf::FrameBuffer fb;
+  for (int i = 0; i < kNumChannels; ++i) {
+    const Channel ch = channel_at(i);
+    names.emplace_back(channel_name(ch));
+    planes.emplace_back(img.plane(ch), img.plane(ch) + size_t(W) * H);
+  }
+  for (size_t i = 0; i < names.size(); ++i) {
+    h.channels().insert(names[i], Imf::Channel(Imf::HALF));
+    fb.insert(names[i], Imf::Slice(Imf::HALF, reinterpret_cast<char*>(planes[i].data()),
+                                   sizeof(half), sizeof(half) * size_t(W)));
+  }
+  Imf::OutputFile out(half_path_for(c).c_str(), h);
+  out.setFrameBuffer(fb);
+  out.writePixels(H);
+  return names;
+}
+
+void half_counters(benchmark::State& state, Compression c) {
+  const double bytes = double(W) * H * kNumChannels * sizeof(half);
+  state.counters["raw_MB/s"] =
+      benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["file_MB"] = double(std::filesystem::file_size(half_path_for(c))) / 1e6;
+  std::filesystem::remove(half_path_for(c));
+}
+
+void BM_ReadHalf(benchmark::State& state) {
+  const auto c = Compression(state.range(0));
+  const std::vector<std::string> names = write_half(c);
+  std::vector<float> back(size_t(W) * H * names.size());
+  std::vector<float*> dst;
+  for (size_t i = 0; i < names.size(); ++i) dst.push_back(back.data() + i * size_t(W) * H);
+  for (auto _ : state) {
+    PassReader r(read_pass_header(half_path_for(c)));
+    r.read_named_rows(0, H, names, dst.data(), W);
+  }
+  state.SetLabel(std::string(compression_name(c)) + ", HALF");
+  half_counters(state, c);
+}
+
+void BM_ReadHalfImf(benchmark::State& state) {
+  const auto c = Compression(state.range(0));
+  const std::vector<std::string> names = write_half(c);
+  std::vector<float> back(size_t(W) * H * names.size());
+  for (auto _ : state) {
+    Imf::InputFile in(half_path_for(c).c_str(), 0);
+    Imf::FrameBuffer fb;
+    for (size_t i = 0; i < names.size(); ++i)
+      fb.insert(names[i],
+                Imf::Slice::Make(Imf::FLOAT, back.data() + i * size_t(W) * H, Imath::V2i(0, 0), W,
+                                 H, sizeof(float), sizeof(float) * size_t(W)));
+    in.setFrameBuffer(fb);
+    in.readPixels(0, H - 1);
+  }
+  state.SetLabel(std::string(compression_name(c)) + ", HALF, Imf::InputFile");
+  half_counters(state, c);
+}
+
 const std::vector<unsigned char>& preview_rgb() {
   static std::vector<unsigned char> rgb;
   if (rgb.empty()) {
@@ -180,6 +259,8 @@ void BM_PngWriteLibpng(benchmark::State& state) {
 BENCHMARK(BM_Write)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Read)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ReadImf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ReadHalf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ReadHalfImf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_PngWrite)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_PngWriteLibpng)->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();
