@@ -10,6 +10,7 @@
 #include <emmintrin.h>
 #endif
 #if defined(__x86_64__) && defined(__GNUC__)
+#include <cpuid.h>
 #include <immintrin.h>
 #endif
 
@@ -116,7 +117,12 @@ __attribute__((target("avx,f16c"))) void half_to_float_f16c(const uint16_t* in, 
 
 void half_to_float(const uint16_t* in, size_t n, float* out) {
 #if defined(__x86_64__) && defined(__GNUC__)
-  static const bool f16c = __builtin_cpu_supports("f16c") && __builtin_cpu_supports("avx");
+  // F16C by CPUID (leaf 1, ECX bit 29: clang's __builtin_cpu_supports does not know it); "avx"
+  // also says that the OS saves the YMM state
+  static const bool f16c = [] {
+    unsigned a = 0, b = 0, c = 0, d = 0;
+    return __builtin_cpu_supports("avx") && __get_cpuid(1, &a, &b, &c, &d) && (c & (1u << 29));
+  }();
   if (f16c) return half_to_float_f16c(in, n, out);
 #endif
   half_to_float_scalar(in, n, out);
