@@ -14,6 +14,7 @@
 #include <ImfInputFile.h>
 #include <ImfOutputFile.h>
 #include <ImfStdIO.h>
+#include <ImfTiledOutputFile.h>
 #include <half.h>
 #include <openexr.h>
 #include <png.h>
@@ -819,12 +820,13 @@ TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
   ASSERT_EQ(std::memcmp(got.data(), px.data(), px.size() * sizeof(float)), 0);
 }
 
-// Files with HALF channels, as Blender and compositors write AOVs (here FLOAT colour beside HALF
-// depth, normals and albedo), are decoded on the direct path in every codec it serves (Core reads
-// the chunks, exr_chunk.h inflates or expands them and converts HALF to float), PIZ through
-// Imf::InputFile: every row range gives the values Imf::InputFile itself gives, and the plan
-// counts no more than for the same file all FLOAT.
-TEST(PassIo, HalfChannelsAreDecodedOnTheDirectPathInEveryCodec) {
+// Files of other tools: FLOAT colour beside HALF depth, normals and albedo (as Blender and
+// compositors write AOVs), in scanlines or in tiles (as many renderers write them; tiles that do
+// not divide the image, one level or mipmapped), take the direct path in every codec it serves
+// (Core reads the chunks, exr_chunk.h inflates or expands them and converts HALF to float), PIZ
+// through Imf::InputFile: every row range gives the values Imf::InputFile itself gives, and the
+// plan counts no more than for the same scanline file all FLOAT.
+TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
   testutil::TempDir dir;
   const int W = 1100, H = 45;  // wider than the decoder's 512-value pieces of a HALF row
   const std::vector<std::string> names = {"R",   "G",   "B",        "Z",        "N.X",
@@ -842,11 +844,18 @@ TEST(PassIo, HalfChannelsAreDecodedOnTheDirectPathInEveryCodec) {
         if (y % 7 == 1 && x % 5 == 0) v = special[size_t(x / 5) % 8];
         px[c * plane + size_t(y) * W + x] = c >= 3 ? float(half(v)) : v;
       }
-  auto write = [&](const std::string& path, Imf::Compression comp, bool halves) {
+  std::vector<half> hp(px.size());
+  for (size_t i = 0; i < px.size(); ++i) hp[i] = half(px[i]);
+  // tiles: 0 scanlines; else width x height and level mode
+  struct Layout {
+    int tw, th;
+    Imf::LevelMode level;
+  };
+  const Layout layouts[] = {
+      {0, 0, Imf::ONE_LEVEL}, {32, 16, Imf::ONE_LEVEL}, {100, 7, Imf::MIPMAP_LEVELS}};
+  auto write = [&](const std::string& path, Imf::Compression comp, bool halves, Layout t) {
     Imf::Header h(W, H);
     h.compression() = comp;
-    std::vector<half> hp(px.size());
-    for (size_t i = 0; i < px.size(); ++i) hp[i] = half(px[i]);
     Imf::FrameBuffer fb;
     for (size_t c = 0; c < C; ++c) {
       const Imf::PixelType type = halves && c >= 3 ? Imf::HALF : Imf::FLOAT;
@@ -856,52 +865,80 @@ TEST(PassIo, HalfChannelsAreDecodedOnTheDirectPathInEveryCodec) {
       const size_t sz = type == Imf::HALF ? sizeof(half) : sizeof(float);
       fb.insert(names[c], Imf::Slice(type, base, sz, sz * W));
     }
-    Imf::OutputFile out(path.c_str(), h);
+    if (t.tw == 0) {
+      Imf::OutputFile out(path.c_str(), h);
+      out.setFrameBuffer(fb);
+      out.writePixels(H);
+      return;
+    }
+    h.setTileDescription(Imf::TileDescription(t.tw, t.th, t.level, Imf::ROUND_UP));
+    Imf::TiledOutputFile out(path.c_str(), h);
     out.setFrameBuffer(fb);
-    out.writePixels(H);
+    out.writeTiles(0, out.numXTiles(0) - 1, 0, out.numYTiles(0) - 1, 0);
+    for (int l = 1; l < out.numLevels(); ++l) {  // the smaller levels: any values will do
+      std::vector<float> f(size_t(out.levelWidth(l)) * out.levelHeight(l), 0.5f);
+      std::vector<half> g(f.size(), half(0.5f));
+      Imf::FrameBuffer lf;
+      for (size_t c = 0; c < C; ++c) {
+        const bool hc = halves && c >= 3;
+        lf.insert(names[c],
+                  Imf::Slice(hc ? Imf::HALF : Imf::FLOAT, hc ? (char*)g.data() : (char*)f.data(),
+                             hc ? sizeof(half) : sizeof(float),
+                             (hc ? sizeof(half) : sizeof(float)) * out.levelWidth(l)));
+      }
+      out.setFrameBuffer(lf);
+      out.writeTiles(0, out.numXTiles(l) - 1, 0, out.numYTiles(l) - 1, l);
+    }
   };
   const ChannelSet every = ChannelSet::all();
-  for (Imf::Compression comp : {Imf::NO_COMPRESSION, Imf::RLE_COMPRESSION, Imf::ZIPS_COMPRESSION,
-                                Imf::ZIP_COMPRESSION, Imf::PIZ_COMPRESSION}) {
-    const std::string hp = dir / ("half" + std::to_string(int(comp)) + ".exr");
-    const std::string fp = dir / ("float" + std::to_string(int(comp)) + ".exr");
-    write(hp, comp, true);
-    write(fp, comp, false);
-    const PassHeader h = read_pass_header(hp), f = read_pass_header(fp);
-    EXPECT_EQ(h.chunk_direct, comp != Imf::PIZ_COMPRESSION) << hp;
-    EXPECT_LE(BandCache::bytes_for({h}, every, 3, 16, 1),
-              BandCache::bytes_for({f}, every, 3, 16, 1))
-        << hp;
-    // the oracle: Imf::InputFile's own HALF to FLOAT
-    std::vector<float> want(px.size());
-    {
-      Imf::InputFile in(hp.c_str());
-      Imf::FrameBuffer fb;
-      for (size_t c = 0; c < C; ++c)
-        fb.insert(names[c], Imf::Slice(Imf::FLOAT, (char*)(want.data() + c * plane), sizeof(float),
-                                       sizeof(float) * W));
-      in.setFrameBuffer(fb);
-      in.readPixels(0, H - 1);
+  for (const Layout& t : layouts)
+    for (Imf::Compression comp : {Imf::NO_COMPRESSION, Imf::RLE_COMPRESSION, Imf::ZIPS_COMPRESSION,
+                                  Imf::ZIP_COMPRESSION, Imf::PIZ_COMPRESSION}) {
+      const std::string tag =
+          std::to_string(t.tw) + "x" + std::to_string(t.th) + "_" + std::to_string(int(comp));
+      const std::string hpath = dir / ("half" + tag + ".exr"), fpath = dir / "float.exr";
+      write(hpath, comp, true, t);
+      write(fpath, comp, false, Layout{0, 0, Imf::ONE_LEVEL});
+      const PassHeader h = read_pass_header(hpath), f = read_pass_header(fpath);
+      EXPECT_EQ(h.tiled, t.tw > 0) << hpath;
+      EXPECT_EQ(h.chunk_direct, comp != Imf::PIZ_COMPRESSION) << hpath;
+      if (t.tw == 0 || t.th <= f.chunk_lines) {
+        EXPECT_LE(BandCache::bytes_for({h}, every, 3, 16, 1),
+                  BandCache::bytes_for({f}, every, 3, 16, 1))
+            << hpath;
+      }
+      // the oracle: Imf::InputFile's own HALF to FLOAT
+      std::vector<float> want(px.size());
+      {
+        Imf::InputFile in(hpath.c_str());
+        Imf::FrameBuffer fb;
+        for (size_t c = 0; c < C; ++c)
+          fb.insert(names[c], Imf::Slice(Imf::FLOAT, (char*)(want.data() + c * plane),
+                                         sizeof(float), sizeof(float) * W));
+        in.setFrameBuffer(fb);
+        in.readPixels(0, H - 1);
+      }
+      ASSERT_TRUE(want == px) << hpath;
+      PassReader r(h);
+      for (auto [y0, y1] :
+           {std::pair{0, H}, std::pair{3, 20}, std::pair{17, 18}, std::pair{31, H}}) {
+        std::vector<float> got(C * plane, -1.0f);
+        float* dst[kNumChannels] = {};
+        for (size_t c = 0; c < C; ++c)
+          for (int k = 0; k < kNumChannels; ++k)
+            if (h.channels.has(channel_at(k)) && h.names[k] == names[c])
+              dst[k] = got.data() + c * plane;
+        for (int k = 0; k < kNumChannels; ++k) ASSERT_TRUE(dst[k] != nullptr) << k;
+        r.read_rows(y0, y1, every, dst, size_t(W));
+        for (size_t c = 0; c < C; ++c)
+          for (int y = y0; y < y1; ++y)
+            for (int x = 0; x < W; ++x)
+              ASSERT_EQ(got[c * plane + size_t(y - y0) * W + x],
+                        want[c * plane + size_t(y) * W + x])
+                  << hpath << " channel " << names[c] << " at " << x << "," << y << " reading rows "
+                  << y0 << ".." << y1;
+      }
     }
-    ASSERT_TRUE(want == px) << hp;
-    PassReader r(h);
-    for (auto [y0, y1] : {std::pair{0, H}, std::pair{3, 20}, std::pair{17, 18}, std::pair{31, H}}) {
-      std::vector<float> got(C * plane, -1.0f);
-      float* dst[kNumChannels] = {};
-      for (size_t c = 0; c < C; ++c)
-        for (int k = 0; k < kNumChannels; ++k)
-          if (h.channels.has(channel_at(k)) && h.names[k] == names[c])
-            dst[k] = got.data() + c * plane;
-      for (size_t c = 0; c < C; ++c) ASSERT_TRUE(dst[c] != nullptr) << names[c];
-      r.read_rows(y0, y1, every, dst, size_t(W));
-      for (size_t c = 0; c < C; ++c)
-        for (int y = y0; y < y1; ++y)
-          for (int x = 0; x < W; ++x)
-            ASSERT_EQ(got[c * plane + size_t(y - y0) * W + x], want[c * plane + size_t(y) * W + x])
-                << hp << " channel " << names[c] << " at " << x << "," << y << " reading rows "
-                << y0 << ".." << y1;
-    }
-  }
 }
 
 // Every HALF value converts to the float Imath gives (NaNs to NaNs), with F16C and without.

@@ -8,6 +8,7 @@
 #include <ImfInputFile.h>
 #include <ImfIntAttribute.h>
 #include <ImfOutputFile.h>
+#include <ImfPartType.h>
 #include <ImfStringAttribute.h>
 #include <ImfVecAttribute.h>
 #include <fcntl.h>
@@ -315,12 +316,14 @@ bool direct_codec(int c) {
   return c == Imf::ZIP_COMPRESSION || c == Imf::ZIPS_COMPRESSION || c == Imf::RLE_COMPRESSION;
 }
 
-// PassHeader::chunk_direct, for the header and for PassReader alike: scanline chunks of FLOAT and
-// HALF channels at full resolution (`plain`) on a little-endian machine, ZIP / ZIPS / RLE, or
-// uncompressed with a HALF channel (uncompressed FLOAT files are read with preadv instead).
-bool direct_layout(bool tiled, int compression, bool plain, bool all_float) {
-  return !tiled && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && plain &&
-         (direct_codec(compression) || (compression == Imf::NO_COMPRESSION && !all_float));
+// PassHeader::chunk_direct, for the header and for PassReader alike: chunks of FLOAT and HALF
+// channels at full resolution (`plain`) on a little-endian machine, ZIP / ZIPS / RLE or
+// uncompressed, scanline or tiled (uncompressed scanline FLOAT files are read with preadv instead).
+bool direct_layout(bool scanline, bool tiled, int compression, bool plain, bool all_float) {
+  if (!plain || __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__) return false;
+  const bool none = compression == Imf::NO_COMPRESSION;
+  return (scanline && (direct_codec(compression) || (none && !all_float))) ||
+         (tiled && (direct_codec(compression) || none));
 }
 }  // namespace
 
@@ -865,7 +868,10 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
               ch.ySampling == 1;
       all_float = all_float && ch.type == Imf::FLOAT;
     }
-    h.chunk_direct = direct_layout(h.tiled, hd.compression(), plain, all_float);
+    const std::string type = hd.hasType() ? hd.type() : std::string();
+    const bool deep = type == Imf::DEEPSCANLINE || type == Imf::DEEPTILE;
+    h.chunk_direct =
+        direct_layout(!h.tiled && !deep, h.tiled && !deep, hd.compression(), plain, all_float);
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
     for (auto it = hd.begin(); it != hd.end(); ++it) {
       if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))
@@ -945,13 +951,14 @@ bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_no
 // decoded with OpenEXRCore, chunk by chunk, straight into the caller's planes: Imf::InputFile
 // (3.1) copies every value out of its line buffer through a per-value Xdr call, ~40 % of the
 // decode in perf. Core reads them 1.6x (ZIP) to 6x (NONE) faster, PIZ 1.6x slower (both readers
-// in one process on one pass of `shiftstack render --compression X` at 1024^2). Scanline files
-// with HALF channels (as Blender and compositors write AOVs) take the same direct path, Core
-// reading the chunks and exr_chunk.h decoding them and converting HALF to float (F16C), never
-// Core's own unpacking: OpenEXRCore 3.1 picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes
-// through the null pointer of a channel not asked for (it crashed on an RGB HALF file read for G
-// alone). Everything else goes through Imf::InputFile: tiled files, PIZ and the lossy codecs,
-// and files with UINT or subsampled channels.
+// in one process on one pass of `shiftstack render --compression X` at 1024^2). Files of other
+// tools in those codecs, with HALF channels (as Blender and compositors write AOVs) or in tiles
+// (as many renderers write), take the same direct path, Core reading each chunk (a tile: its
+// level 0) and exr_chunk.h decoding it and converting HALF to float (F16C), never Core's own
+// unpacking: OpenEXRCore 3.1 picks a 3- or 4-channel HALF-to-FLOAT unpacker that writes through
+// the null pointer of a channel not asked for (it crashed on an RGB HALF file read for G alone).
+// Everything else goes through Imf::InputFile: PIZ and the lossy codecs, deep files, and files
+// with UINT or subsampled channels.
 struct PassReader::Impl {
   PassHeader header;
   std::unique_ptr<Imf::InputFile> file;  // the files OpenEXRCore does not decode (see above)
@@ -975,8 +982,11 @@ struct PassReader::Impl {
   std::vector<bool> half;      // for direct files, per channel in the file's order: HALF, not FLOAT
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
-  void decode_direct_chunk(const exr_chunk_info_t& ci, const std::vector<float*>& dst,
-                           size_t stride);
+  // One chunk of a direct file, its first row y0 (a scanline chunk, or a tile `width` pixels
+  // wide whose first column goes to dst[c] + x), its values at full resolution.
+  void decode_direct_chunk(const exr_chunk_info_t& ci, int y0, const std::vector<float*>& dst,
+                           size_t stride, size_t x, size_t width);
+  int tile_w = 0, tiles_x = 0;  // a tiled direct file's tile width and tiles per row of tiles
   // Uncompressed chunks (one line each: a leader of y and size, then each channel's row) are read
   // with preadv on a descriptor of our own straight into the caller's rows, up to kRawLines lines
   // in one call, leaders and all: Core's decode reads every channel's row with a pread of its own
@@ -1029,11 +1039,29 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
                                     int* c1) {
   last_error.clear();
   exr_chunk_info_t ci;
-  exr_result_t rv = exr_read_scanline_chunk_info(ctx, 0, y, &ci);
+  exr_result_t rv;
+  if (tiles_x > 0) {  // a tiled direct file: the row of tiles holding y, tile by tile
+    const int ty = (y - header.data_window.y0) / chunk_lines;
+    *c0 = header.data_window.y0 + ty * chunk_lines;
+    *c1 = std::min(header.data_window.y1, *c0 + chunk_lines);
+    for (int tx = 0; tx < tiles_x; ++tx) {
+      rv = exr_read_tile_chunk_info(ctx, 0, tx, ty, 0, 0, &ci);
+      if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
+      const size_t x = size_t(tx) * size_t(tile_w);
+      if (ci.height != *c1 - *c0 || ci.width <= 0 ||
+          x + size_t(ci.width) > size_t(header.data_window.width()))
+        throw Error(header.path, "corrupt EXR: tile " + std::to_string(tx) + "," +
+                                     std::to_string(ty) + " has the wrong size");
+      decode_direct_chunk(ci, *c0, dst, stride, x, size_t(ci.width));
+    }
+    return;
+  }
+  rv = exr_read_scanline_chunk_info(ctx, 0, y, &ci);
   if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
-  if (direct) return decode_direct_chunk(ci, dst, stride);
+  if (direct)
+    return decode_direct_chunk(ci, *c0, dst, stride, 0, size_t(header.data_window.width()));
   rv = dec_ready ? exr_decoding_update(ctx, 0, &ci, &dec)
                  : exr_decoding_initialize(ctx, 0, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
@@ -1050,12 +1078,13 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
 }
 
-// A scanline chunk holds, line by line, each channel's values in the file's channel order
-// (FLOAT or HALF, little-endian, no subsampling: the constructor's conditions for this path).
-void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci,
-                                           const std::vector<float*>& dst, size_t stride) {
-  const int y0 = ci.start_y, y1 = ci.start_y + ci.height;
-  const size_t W = size_t(header.data_window.width()), C = dst.size();
+// A scanline chunk (or a tile) holds, line by line, each channel's values in the file's channel
+// order (FLOAT or HALF, little-endian, no subsampling: the constructor's conditions for this path).
+void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci, int y0,
+                                           const std::vector<float*>& dst, size_t stride, size_t x0,
+                                           size_t W) {
+  const int y1 = y0 + ci.height;
+  const size_t C = dst.size();
   if (half.size() != C)
     throw Error(header.path, "internal: channel count differs between the header and the reader");
   size_t line = 0;  // bytes of one line of every channel
@@ -1083,7 +1112,7 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci,
     size_t at = size_t(l) * line;
     for (size_t c = 0; c < C; at += W * (half[c] ? 2 : 4), ++c) {
       if (!dst[c]) continue;
-      float* to = dst[c] + size_t(l) * stride;
+      float* to = dst[c] + size_t(l) * stride + x0;
       if (!half[c]) {
         if (raw)
           std::memcpy(to, packed.data() + at, W * sizeof(float));
@@ -1257,7 +1286,8 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
             e.x_sampling == 1 && e.y_sampling == 1;
     all_float = all_float && e.pixel_type == EXR_PIXEL_FLOAT;
   }
-  const bool direct = direct_layout(storage != EXR_STORAGE_SCANLINE, int(comp), plain, all_float);
+  const bool direct = direct_layout(storage == EXR_STORAGE_SCANLINE, storage == EXR_STORAGE_TILED,
+                                    int(comp), plain, all_float);
   // Core's own unpacking (the rest of this path) only for FLOAT channels (see above)
   const bool core = direct || (storage == EXR_STORAGE_SCANLINE && all_float &&
                                (comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
@@ -1266,7 +1296,19 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
     throw Error(header.path, "the file changed since its header was read");
   if (core) {
     int32_t lines = 0;
-    rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
+    if (storage == EXR_STORAGE_TILED) {  // direct: its level 0 (full resolution) row of tiles
+      uint32_t xs = 0, ys = 0;
+      exr_tile_level_mode_t level{};
+      exr_tile_round_mode_t round{};
+      rv = exr_get_tile_descriptor(I.ctx, 0, &xs, &ys, &level, &round);
+      if (rv == EXR_ERR_SUCCESS && (xs == 0 || ys == 0 || xs > (1u << 16) || ys > (1u << 16)))
+        rv = EXR_ERR_INVALID_ATTR;
+      lines = int32_t(ys);
+      I.tile_w = int(xs);
+      I.tiles_x = int((uint64_t(header.data_window.width()) + xs - 1) / xs);
+    } else {
+      rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
+    }
     if (rv != EXR_ERR_SUCCESS) throw Error(header.path, "cannot open: " + I.why(rv));
     if (lines != header.chunk_lines)
       throw Error(header.path, "the file changed since its header was read");

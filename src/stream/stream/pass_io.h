@@ -102,11 +102,11 @@ struct PassHeader {
   bool tiled = false;
   std::string compression;
   int file_channels = 0;  // channels in the file, found or not (decoder buffers scale with it)
-  // Scanline ZIP / ZIPS / RLE, every channel FLOAT or HALF at full resolution, on a
-  // little-endian machine (and uncompressed scanline files with a HALF channel): PassReader
-  // merges its inflated (expanded) chunks straight into the caller's rows, HALF converted to
-  // float (its buffer_bytes' `direct`); other files go through OpenEXR's own unpacking
-  // (uncompressed FLOAT ones through preadv, straight into the rows too).
+  // ZIP / ZIPS / RLE, scanline or tiled, every channel FLOAT or HALF at full resolution, on a
+  // little-endian machine (and uncompressed files so, but for scanline ones all FLOAT):
+  // PassReader merges its inflated (expanded) chunks straight into the caller's rows, HALF
+  // converted to float (its buffer_bytes' `direct`); other files go through OpenEXR's own
+  // unpacking (uncompressed scanline FLOAT ones through preadv, straight into the rows too).
   bool chunk_direct = false;
   std::map<std::string, int> int_attrs;             // every int attribute
   std::map<std::string, std::string> string_attrs;  // every string attribute
