@@ -977,8 +977,8 @@ struct PassReader::Impl {
   // (docs/RESULTS.md, "Pass file compression", "RLE passes decoded by exr_chunk.h"). Null for
   // the other compressions.
   std::unique_ptr<detail::ChunkDecoder> codec;
-  bool rle = false;     // codec's chunks are RLE, not ZIP
-  bool direct = false;  // PassHeader::chunk_direct: codec's chunks, or uncompressed ones with HALF
+  bool rle = false;            // codec's chunks are RLE, not ZIP
+  bool direct = false;         // PassHeader::chunk_direct: decode_direct_chunk for every chunk
   std::vector<bool> half;      // for direct files, per channel in the file's order: HALF, not FLOAT
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
@@ -1048,8 +1048,8 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
       rv = exr_read_tile_chunk_info(ctx, 0, tx, ty, 0, 0, &ci);
       if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
       const size_t x = size_t(tx) * size_t(tile_w);
-      if (ci.height != *c1 - *c0 || ci.width <= 0 ||
-          x + size_t(ci.width) > size_t(header.data_window.width()))
+      if (ci.height != *c1 - *c0 ||
+          size_t(ci.width) != std::min(size_t(tile_w), size_t(header.data_window.width()) - x))
         throw Error(header.path, "corrupt EXR: tile " + std::to_string(tx) + "," +
                                      std::to_string(ty) + " has the wrong size");
       decode_direct_chunk(ci, *c0, dst, stride, x, size_t(ci.width));
