@@ -12,7 +12,10 @@
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
 #include <ImfInputFile.h>
+#include <ImfMultiPartOutputFile.h>
 #include <ImfOutputFile.h>
+#include <ImfOutputPart.h>
+#include <ImfPartType.h>
 #include <ImfStdIO.h>
 #include <ImfTiledOutputFile.h>
 #include <half.h>
@@ -939,6 +942,57 @@ TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
                   << y0 << ".." << y1;
       }
     }
+}
+
+// A multi-part file (colour in one part, the AOVs in another, as some compositors write them) is
+// refused in one line naming the file, with the command that makes it one part; that command's
+// file is read with every channel.
+TEST(PassIo, MultiPartFileIsRefusedWithTheCommandThatJoinsItsParts) {
+  testutil::TempDir dir;
+  const std::string path = dir / "two_parts.exr", one = dir / "one.exr";
+  const int W = 6, H = 4;
+  std::vector<float> px(size_t(W) * H, 0.5f);
+  {
+    std::vector<Imf::Header> headers(2, Imf::Header(W, H));
+    headers[0].setName("beauty");
+    headers[1].setName("aovs");
+    headers[0].setType(Imf::SCANLINEIMAGE);
+    headers[1].setType(Imf::SCANLINEIMAGE);
+    for (const char* c : {"R", "G", "B"}) headers[0].channels().insert(c, Imf::Channel(Imf::FLOAT));
+    for (const char* c : {"Z", "N.X", "N.Y", "N.Z"})
+      headers[1].channels().insert(c, Imf::Channel(Imf::FLOAT));
+    Imf::MultiPartOutputFile out(path.c_str(), headers.data(), 2);
+    for (int p = 0; p < 2; ++p) {
+      Imf::OutputPart part(out, p);
+      Imf::FrameBuffer fb;
+      for (auto it = headers[size_t(p)].channels().begin();
+           it != headers[size_t(p)].channels().end(); ++it)
+        fb.insert(it.name(),
+                  Imf::Slice(Imf::FLOAT, (char*)px.data(), sizeof(float), sizeof(float) * W));
+      part.setFrameBuffer(fb);
+      part.writePixels(H);
+    }
+  }
+  std::string msg;
+  try {
+    read_pass_header(path);
+  } catch (const Error& e) {
+    msg = e.what();
+  }
+  ASSERT_NE(msg.find(path), std::string::npos) << msg;
+  EXPECT_NE(msg.find("multi-part"), std::string::npos) << msg;
+  EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+  // the command the message gives, FILE and ONE.exr filled in
+  const std::string marker = "(two parts: ";
+  const size_t at = msg.find(marker);
+  ASSERT_NE(at, std::string::npos) << msg;
+  std::string cmd = msg.substr(at + marker.size(), msg.rfind(')') - at - marker.size());
+  for (size_t p; (p = cmd.find("FILE")) != std::string::npos;) cmd.replace(p, 4, path);
+  cmd.replace(cmd.find("ONE.exr"), 7, one);
+  ASSERT_EQ(std::system((cmd + " 2>&1").c_str()), 0) << cmd;
+  const PassHeader h = read_pass_header(one);
+  EXPECT_TRUE(h.channels.has(Channel::R) && h.channels.has(Channel::B));
+  EXPECT_TRUE(h.channels.has(Channel::Z) && h.channels.has(Channel::NZ));
 }
 
 // Every HALF value converts to the float Imath gives (NaNs to NaNs), with F16C and without.

@@ -219,7 +219,10 @@ void check_attribute_layout(const std::string& path) {
   if (!f.read(reinterpret_cast<char*>(magic), 8) || magic[0] != 0x76 || magic[1] != 0x2f ||
       magic[2] != 0x31 || magic[3] != 0x01)
     throw Error(path, "not an EXR file (no EXR magic number)");
-  if (magic[5] & 0x10) throw Error(path, "multi-part EXR files are not supported");
+  if (magic[5] & 0x10)
+    throw Error(path,
+                "multi-part EXR files are not supported; one part with every part's channels is "
+                "(two parts: oiiotool FILE --subimage 0 FILE --subimage 1 --chappend -o ONE.exr)");
   auto bad = [&](const std::string& why) { return Error(path, "corrupt EXR header: " + why); };
   auto read_name = [&](std::string* out) {
     out->clear();
