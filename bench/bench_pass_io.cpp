@@ -3,8 +3,9 @@
 // BM_ReadImf is the peer of BM_Read: the same file read whole through Imf::InputFile, which
 // PassReader used for every file before it decoded scanline FLOAT files with OpenEXRCore.
 // BM_ReadHalf reads the same pass written with every channel HALF (as Blender's "Float (Half)"
-// writes them) with PassReader, BM_ReadHalfImf with Imf::InputFile, which PassReader used for
-// HALF files before they took its direct path.
+// writes them), in scanlines or in 64x64 tiles (the second argument, as many renderers write),
+// with PassReader, BM_ReadHalfImf with Imf::InputFile, which PassReader used for HALF and tiled
+// files before they took its direct path.
 // BM_PngWrite writes the pass's colour as an 8-bit preview PNG with PngWriter, in bands of 64
 // rows as a sweep does; BM_PngWriteLibpng, its peer, with libpng and zlib at the settings
 // PngWriter used before it had its own compressor (Average filter, level 3, Z_RLE).
@@ -13,6 +14,7 @@
 #include <ImfHeader.h>
 #include <ImfInputFile.h>
 #include <ImfOutputFile.h>
+#include <ImfTiledOutputFile.h>
 #include <benchmark/benchmark.h>
 #include <half.h>
 #include <png.h>
@@ -116,13 +118,14 @@ void BM_ReadImf(benchmark::State& state) {
   std::filesystem::remove(path_for(c));
 }
 
-std::string half_path_for(Compression c) {
-  return "/tmp/shiftstack_bench_half_" + std::string(compression_name(c)) + "_" +
-         std::to_string(getpid()) + ".exr";
+std::string half_path_for(Compression c, bool tiled) {
+  return "/tmp/shiftstack_bench_half_" + std::string(compression_name(c)) +
+         (tiled ? "_tiled_" : "_") + std::to_string(getpid()) + ".exr";
 }
 
-// The pass with every channel HALF, by Imf::OutputFile (another tool's file); returns the names.
-std::vector<std::string> write_half(Compression c) {
+// The pass with every channel HALF, by Imf::OutputFile or Imf::TiledOutputFile (64x64 tiles):
+// another tool's file; returns the names.
+std::vector<std::string> write_half(Compression c, bool tiled) {
   const PlanarImage& img = pass_pixels();
   Imf::Header h(W, H);
   h.compression() = Imf::Compression(c == Compression::None   ? Imf::NO_COMPRESSION
@@ -143,40 +146,49 @@ std::vector<std::string> write_half(Compression c) {
     fb.insert(names[i], Imf::Slice(Imf::HALF, reinterpret_cast<char*>(planes[i].data()),
                                    sizeof(half), sizeof(half) * size_t(W)));
   }
-  Imf::OutputFile out(half_path_for(c).c_str(), h);
-  out.setFrameBuffer(fb);
-  out.writePixels(H);
+  if (tiled) {
+    h.setTileDescription(Imf::TileDescription(64, 64, Imf::ONE_LEVEL));
+    Imf::TiledOutputFile out(half_path_for(c, true).c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writeTiles(0, out.numXTiles() - 1, 0, out.numYTiles() - 1);
+  } else {
+    Imf::OutputFile out(half_path_for(c, false).c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writePixels(H);
+  }
   return names;
 }
 
-void half_counters(benchmark::State& state, Compression c) {
+void half_counters(benchmark::State& state, Compression c, bool tiled) {
   const double bytes = double(W) * H * kNumChannels * sizeof(half);
   state.counters["raw_MB/s"] =
       benchmark::Counter(bytes / 1e6, benchmark::Counter::kIsIterationInvariantRate);
-  state.counters["file_MB"] = double(std::filesystem::file_size(half_path_for(c))) / 1e6;
-  std::filesystem::remove(half_path_for(c));
+  state.counters["file_MB"] = double(std::filesystem::file_size(half_path_for(c, tiled))) / 1e6;
+  std::filesystem::remove(half_path_for(c, tiled));
 }
 
 void BM_ReadHalf(benchmark::State& state) {
   const auto c = Compression(state.range(0));
-  const std::vector<std::string> names = write_half(c);
+  const bool tiled = state.range(1) != 0;
+  const std::vector<std::string> names = write_half(c, tiled);
   std::vector<float> back(size_t(W) * H * names.size());
   std::vector<float*> dst;
   for (size_t i = 0; i < names.size(); ++i) dst.push_back(back.data() + i * size_t(W) * H);
   for (auto _ : state) {
-    PassReader r(read_pass_header(half_path_for(c)));
+    PassReader r(read_pass_header(half_path_for(c, tiled)));
     r.read_named_rows(0, H, names, dst.data(), W);
   }
-  state.SetLabel(std::string(compression_name(c)) + ", HALF");
-  half_counters(state, c);
+  state.SetLabel(std::string(compression_name(c)) + (tiled ? ", HALF, tiled" : ", HALF"));
+  half_counters(state, c, tiled);
 }
 
 void BM_ReadHalfImf(benchmark::State& state) {
   const auto c = Compression(state.range(0));
-  const std::vector<std::string> names = write_half(c);
+  const bool tiled = state.range(1) != 0;
+  const std::vector<std::string> names = write_half(c, tiled);
   std::vector<float> back(size_t(W) * H * names.size());
   for (auto _ : state) {
-    Imf::InputFile in(half_path_for(c).c_str(), 0);
+    Imf::InputFile in(half_path_for(c, tiled).c_str(), 0);
     Imf::FrameBuffer fb;
     for (size_t i = 0; i < names.size(); ++i)
       fb.insert(names[i],
@@ -185,8 +197,9 @@ void BM_ReadHalfImf(benchmark::State& state) {
     in.setFrameBuffer(fb);
     in.readPixels(0, H - 1);
   }
-  state.SetLabel(std::string(compression_name(c)) + ", HALF, Imf::InputFile");
-  half_counters(state, c);
+  state.SetLabel(std::string(compression_name(c)) + (tiled ? ", HALF, tiled" : ", HALF") +
+                 ", Imf::InputFile");
+  half_counters(state, c, tiled);
 }
 
 const std::vector<unsigned char>& preview_rgb() {
@@ -259,8 +272,8 @@ void BM_PngWriteLibpng(benchmark::State& state) {
 BENCHMARK(BM_Write)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Read)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ReadImf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_ReadHalf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_ReadHalfImf)->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ReadHalf)->ArgsProduct({{0, 1, 2, 3, 4}, {0, 1}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ReadHalfImf)->ArgsProduct({{0, 1, 2, 3, 4}, {0, 1}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_PngWrite)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_PngWriteLibpng)->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();
