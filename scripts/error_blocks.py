@@ -8,11 +8,10 @@ Usage: scripts/error_blocks.py A.exr B.exr REF.exr [--block 8] [--top 8]
   A, B: preview.exr files of `shiftstack filter`; REF: the reference's plain average
   (`shiftstack filter REF_PASSES --out R --mode average`, R/preview.exr)."""
 import argparse
-import os
 
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+
+from exr_ldr import read
 
 ap = argparse.ArgumentParser()
 ap.add_argument("a")
@@ -21,13 +20,6 @@ ap.add_argument("ref")
 ap.add_argument("--block", type=int, default=8)
 ap.add_argument("--top", type=int, default=8)
 args = ap.parse_args()
-
-
-def read(path):
-    im = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if im is None:
-        raise SystemExit(f"{path}: cannot read")
-    return np.clip(im[..., 2::-1].astype(np.float64), 0.0, 1.0)  # BGR(A) -> RGB, LDR
 
 
 a, b, r = read(args.a), read(args.b), read(args.ref)

@@ -10,11 +10,11 @@ Usage: scripts/ssim_regions.py A.exr B.exr REF.exr [--dark 0.4]
   A, B: preview.exr files (or any EXR of the same size); REF: the reference's plain average
   (`shiftstack filter REF_PASSES --out R --mode average`, R/preview.exr)."""
 import argparse
-import os
 
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
+
+from exr_ldr import read, srgb
 
 ap = argparse.ArgumentParser()
 ap.add_argument("a")
@@ -22,17 +22,6 @@ ap.add_argument("b")
 ap.add_argument("ref")
 ap.add_argument("--dark", type=float, default=0.4)
 args = ap.parse_args()
-
-
-def read(path):
-    im = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if im is None:
-        raise SystemExit(f"{path}: cannot read")
-    return np.clip(im[..., 2::-1].astype(np.float64), 0.0, 1.0)  # BGR(A) -> RGB, LDR
-
-
-def srgb(x):
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
 def blur(v, sigma):

@@ -980,9 +980,12 @@ struct PassReader::Impl {
   // (docs/RESULTS.md, "Pass file compression", "RLE passes decoded by exr_chunk.h"). Null for
   // the other compressions.
   std::unique_ptr<detail::ChunkDecoder> codec;
-  bool rle = false;            // codec's chunks are RLE, not ZIP
-  bool direct = false;         // PassHeader::chunk_direct: decode_direct_chunk for every chunk
-  std::vector<bool> half;      // for direct files, per channel in the file's order: HALF, not FLOAT
+  bool rle = false;     // codec's chunks are RLE, not ZIP
+  bool direct = false;  // PassHeader::chunk_direct: decode_direct_chunk for every chunk
+  // for direct files, per channel in the file's order: its bytes a value (2 HALF, 4 FLOAT), and
+  // their sum, a pixel's bytes over every channel
+  std::vector<uint8_t> value_bytes;
+  size_t pixel_bytes = 0;
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
   // One chunk of a direct file, its first row y0 (a scanline chunk, or a tile `width` pixels
@@ -1088,10 +1091,9 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci, int y0,
                                            size_t W) {
   const int y1 = y0 + ci.height;
   const size_t C = dst.size();
-  if (half.size() != C)
+  if (value_bytes.size() != C)
     throw Error(header.path, "internal: channel count differs between the header and the reader");
-  size_t line = 0;  // bytes of one line of every channel
-  for (size_t c = 0; c < C; ++c) line += W * (half[c] ? 2 : 4);
+  const size_t line = W * pixel_bytes;  // bytes of one line of every channel
   const size_t size = size_t(ci.height) * line;
   if (ci.unpacked_size != size || ci.packed_size > size || ci.packed_size == 0)
     throw Error(header.path, "corrupt EXR: chunk of rows " + std::to_string(y0) + ".." +
@@ -1113,10 +1115,10 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci, int y0,
                                  std::to_string(y1 - 1) + ": " + codec->why());
   for (int l = 0; l < ci.height; ++l) {
     size_t at = size_t(l) * line;
-    for (size_t c = 0; c < C; at += W * (half[c] ? 2 : 4), ++c) {
+    for (size_t c = 0; c < C; at += W * value_bytes[c], ++c) {
       if (!dst[c]) continue;
       float* to = dst[c] + size_t(l) * stride + x0;
-      if (!half[c]) {
+      if (value_bytes[c] == 4) {
         if (raw)
           std::memcpy(to, packed.data() + at, W * sizeof(float));
         else
@@ -1320,9 +1322,10 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
     if (direct) {
       I.direct = true;
       if (comp != EXR_COMPRESSION_NONE) I.codec = std::make_unique<detail::ChunkDecoder>();
-      I.half.resize(size_t(list->num_channels));
-      for (int c = 0; c < list->num_channels; ++c)
-        I.half[size_t(c)] = list->entries[c].pixel_type == EXR_PIXEL_HALF;
+      for (int c = 0; c < list->num_channels; ++c) {
+        I.value_bytes.push_back(list->entries[c].pixel_type == EXR_PIXEL_HALF ? 2 : 4);
+        I.pixel_bytes += I.value_bytes.back();
+      }
     }
     I.rle = comp == EXR_COMPRESSION_RLE;
     const bool raw = !direct && plain && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ &&
