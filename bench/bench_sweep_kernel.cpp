@@ -37,7 +37,7 @@ Loaded load(const std::string& dir) {
   const std::vector<ss::stream::PassInput> passes = ss::stream::collect_inputs(dir);
   Loaded L;
   L.image = passes[0].header.data_window;
-  L.want = ss::stream::common_channels(passes);
+  L.want = ss::stream::common_channels(passes, ss::filter::FilterParams{});
   const size_t W = size_t(L.image.width()), H = size_t(L.image.height());
   const std::vector<ss::Channel> chans = L.want.list();
   L.data.resize(passes.size());

@@ -1,6 +1,7 @@
 // End-to-end tests of the shiftstack binary: what a user types, what a user sees.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 
@@ -199,11 +200,14 @@ TEST(CliRender, ChannelsWithOneValueAreLeftOutAndTheFilterGivesTheSameBits) {
     EXPECT_TRUE(h.channels.has(shiftstack::ChannelGroup::Albedo));  // logically present
     EXPECT_EQ(h.file_channels, 7);
     EXPECT_FLOAT_EQ(h.constant_value[int(shiftstack::Channel::AlbedoG)], 0.73f);
-    EXPECT_NE(h.string_attrs.at("shiftstack/leftOut").find("albedo channels (one value"),
+    // (and the diffuse channel: every surface is diffuse)
+    EXPECT_TRUE(h.constant.has(shiftstack::ChannelGroup::Diffuse));
+    EXPECT_EQ(h.constant_value[int(shiftstack::Channel::Diffuse)], 1.0f);
+    EXPECT_NE(h.string_attrs.at("shiftstack/leftOut").find("albedo, diffuse channels (one value"),
               std::string::npos);
     const auto f =
         shiftstack::stream::read_pass_header(full / shiftstack::stream::pass_file_name(k));
-    EXPECT_EQ(f.file_channels, 10);
+    EXPECT_EQ(f.file_channels, 11);
     EXPECT_EQ(f.constant.count(), 0);
   }
   for (const char* mode : {"progressive", "full", "noshift"}) {
@@ -232,10 +236,60 @@ TEST(CliRender, ChannelsWithOneValueAreLeftOutAndTheFilterGivesTheSameBits) {
               testutil::read_file(full / "pass_0001.exr"));
 }
 
+// The diffuse channel: 1 where every sample's first hit is diffuse or the sky, 0 on the glass and
+// metal spheres of builtin:cornell, a fraction between on their edges; stored there, left out
+// (one value, 1) where every surface is diffuse (the clay test above).
+TEST(CliRender, DiffuseChannelMarksGlassAndMetal) {
+  testutil::TempDir dir;
+  ASSERT_EQ(run_cli("render builtin:cornell --out " + dir.path() +
+                    " --passes 1 --spp 4 --width 64 --height 48 --quiet")
+                .code,
+            0);
+  const auto h = shiftstack::stream::read_pass_header(dir / "pass_0000.exr");
+  ASSERT_FALSE(h.constant.has(shiftstack::ChannelGroup::Diffuse));
+  EXPECT_EQ(h.file_channels, 11);
+  const auto img = testutil::read_pass(h, shiftstack::ChannelSet::all());
+  const float* d = img.plane(shiftstack::Channel::Diffuse);
+  const size_t n = size_t(h.data_window.area());
+  size_t ones = 0, zeros = 0, between = 0;
+  for (size_t i = 0; i < n; ++i) {
+    ASSERT_GE(d[i], 0.0f);
+    ASSERT_LE(d[i], 1.0f);
+    ones += d[i] == 1.0f;
+    zeros += d[i] == 0.0f;
+    between += d[i] > 0.0f && d[i] < 1.0f;
+  }
+  EXPECT_GT(ones, n * 6 / 10);  // the box
+  EXPECT_GT(zeros, n / 30);     // the spheres
+  EXPECT_GT(between, 0u);       // their edges
+  // the spheres' rows: the lower half of the image, where the spheres stand on the floor
+  size_t low_zeros = 0;
+  for (int y = h.data_window.height() / 2; y < h.data_window.height(); ++y)
+    for (int x = 0; x < h.data_window.width(); ++x)
+      low_zeros += d[size_t(y) * h.data_window.width() + x] == 0.0f;
+  EXPECT_GT(low_zeros, zeros * 8 / 10);
+}
+
+// Passes a and b hold the same pixels in every channel (a constant one as its value) and differ
+// in their file at most by the channels that a leaves out as one value: `left_out` of them.
+void expect_same_pass(const fs::path& a, const fs::path& b, int left_out) {
+  const auto ha = shiftstack::stream::read_pass_header(a.string()),
+             hb = shiftstack::stream::read_pass_header(b.string());
+  EXPECT_EQ(ha.file_channels + left_out, hb.file_channels);
+  const auto pa = testutil::read_pass(ha, shiftstack::ChannelSet::all()),
+             pb = testutil::read_pass(hb, shiftstack::ChannelSet::all());
+  const size_t n = size_t(ha.data_window.area());
+  for (int c = 0; c < shiftstack::kNumChannels; ++c) {
+    const float *x = pa.plane(shiftstack::channel_at(c)), *y = pb.plane(shiftstack::channel_at(c));
+    EXPECT_TRUE(std::equal(x, x + n, y)) << a << " " << c;
+  }
+}
+
 TEST(CliRender, ProbeRowsCatchAFirstStripOfSky) {
   // At 1024 wide a strip is 16 rows: builtin:wires' first strip is all sky (one depth, normal and
   // albedo), the rest is not. The probe rows spread over the rest see the wires, so the pass is
-  // rendered once, with the channels stored: the very file that --keep-constant-aovs writes.
+  // rendered once, with the channels stored: the pixels that --keep-constant-aovs writes, and the
+  // same file but for the diffuse channel (every surface diffuse: one value, left out).
   EXPECT_EQ(shiftstack::stream::probe_rows(96, 16), (std::vector<int>{24, 40, 56, 72, 88}));
   EXPECT_TRUE(shiftstack::stream::probe_rows(120, 112).empty());
   testutil::TempDir a, b;
@@ -247,7 +301,7 @@ TEST(CliRender, ProbeRowsCatchAFirstStripOfSky) {
       run_cli("render builtin:wires --out " + b.path() + common + " --keep-constant-aovs --quiet")
           .code,
       0);
-  EXPECT_TRUE(testutil::read_file(a / "pass_0000.exr") == testutil::read_file(b / "pass_0000.exr"));
+  expect_same_pass(a / "pass_0000.exr", b / "pass_0000.exr", 1);
   EXPECT_EQ(shiftstack::stream::read_pass_header(a / "pass_0000.exr").file_channels, 10);
 }
 
@@ -255,7 +309,7 @@ TEST(CliRender, AWrongGuessIsRenderedAgainWithTheChannels) {
   // One small triangle against the sky, seen only on rows 29-33 of 96: neither the first strip
   // (rows 0-15) nor a probe row (24, 40, ...) sees it, so depth, normal and albedo are guessed to
   // have one value; strip 16-31 breaks the guess and the pass is rendered again with them,
-  // giving the very file that --keep-constant-aovs writes.
+  // giving the pixels that --keep-constant-aovs writes (the diffuse channel, 1, left out).
   testutil::TempDir dir, a, b;
   {
     std::ofstream f(dir / "tri.obj");
@@ -273,6 +327,6 @@ TEST(CliRender, AWrongGuessIsRenderedAgainWithTheChannels) {
                     " --keep-constant-aovs --quiet")
                 .code,
             0);
-  EXPECT_TRUE(testutil::read_file(a / "pass_0000.exr") == testutil::read_file(b / "pass_0000.exr"));
+  expect_same_pass(a / "pass_0000.exr", b / "pass_0000.exr", 1);
   EXPECT_EQ(shiftstack::stream::read_pass_header(a / "pass_0000.exr").file_channels, 10);
 }

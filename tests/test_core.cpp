@@ -296,11 +296,13 @@ TEST(Region, HalfOpenOperations) {
 TEST(ChannelSet, GroupsAndNames) {
   ChannelSet s = ChannelSet::all();
   EXPECT_EQ(s.count(), kNumChannels);
-  EXPECT_EQ(s.str(), "color,depth,normal,albedo");
+  EXPECT_EQ(s.str(), "color,depth,normal,albedo,diffuse");
   s.remove(ChannelGroup::Albedo);
   EXPECT_FALSE(s.has(Channel::AlbedoG));
   EXPECT_TRUE(s.has(ChannelGroup::Normal));
-  EXPECT_EQ(s.count(), 7);
+  EXPECT_TRUE(s.has(ChannelGroup::Diffuse));
+  EXPECT_EQ(s.count(), 8);
+  EXPECT_EQ(channel_name(Channel::Diffuse), "diffuse");
   EXPECT_EQ(channel_name(Channel::NY), "N.Y");
   EXPECT_EQ(channel_name(Channel::AlbedoB), "albedo.B");
 }

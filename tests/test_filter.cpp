@@ -443,6 +443,138 @@ TEST(AdaptiveKernel, MatchesReferenceForEveryFeatureSetPatchAndShift) {
       }
 }
 
+// Passes of a curved diffuse surface (FilterParams::normal_slopes): normals of a sphere seen from
+// the front (no noise: first hits), shading that follows them, noisy colour; diffuse 1 but in a
+// band of columns (glass) and on one pixel of a pass. `truth` (optional) gets the noiseless
+// colour.
+std::vector<PlanarImage> curved_passes(int K, int W, int H, unsigned seed,
+                                       std::vector<float>* truth = nullptr) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<float> noise(0.0f, 0.12f);
+  std::vector<PlanarImage> v;
+  if (truth) truth->assign(size_t(W) * H, 0.0f);
+  for (int j = 0; j < K; ++j) {
+    PlanarImage img(Region::of_size(W, H), ChannelSet::all());
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const float nx = 0.9f * (x - 0.5f * W) / W, ny = 0.9f * (y - 0.5f * H) / H;
+        const float nz = std::sqrt(1.0f - nx * nx - ny * ny);
+        const float shade = 0.2f + 0.6f * std::max(0.0f, 0.5f * nx + 0.3f * ny + 0.8f * nz);
+        if (truth) (*truth)[size_t(y) * W + x] = shade;
+        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.at(c, x, y) = shade + noise(rng);
+        img.at(Channel::NX, x, y) = nx;
+        img.at(Channel::NY, x, y) = ny;
+        img.at(Channel::NZ, x, y) = nz;
+        img.at(Channel::Z, x, y) = 3.0f - nz;
+        for (Channel c : {Channel::AlbedoR, Channel::AlbedoG, Channel::AlbedoB})
+          img.at(c, x, y) = 0.7f;
+        const bool glass = x >= W - 6 && x < W - 3;
+        img.at(Channel::Diffuse, x, y) = glass ? 0.0f : (j == 1 && x == 5 && y == 4 ? 0.75f : 1.0f);
+      }
+    v.push_back(std::move(img));
+  }
+  return v;
+}
+
+// The normals' slopes: the fast kernel against the reference, where they are gated in and out;
+// a pixel whose diffuse channel is under 1 in some pass, and passes without the channel, as
+// without the slopes, bit for bit; and on the curved surface they let the window follow it
+// (lower error against the noiseless shading than the plain term gives).
+TEST(AdaptiveKernel, NormalSlopesMatchReferenceAndFollowCurvedSurfaces) {
+  const int W = 23, H = 17;
+  const Region image = Region::of_size(W, H);
+  for (unsigned seed = 1; seed <= 3; ++seed)
+    for (int radius : {1, 3}) {
+      const int patch = int(seed + unsigned(radius)) % 2;
+      const int K = 2 + int(seed);
+      auto imgs = curved_passes(K, W, H, seed);
+      std::vector<PassShift> shifts;
+      for (Shift s : random_shifts(K, seed * 5)) shifts.push_back(s);
+      if (seed == 2) shifts = testutil::sobol_shifts(K, seed * 13);
+      if (seed == 3)
+        for (int j = 0; j < K; ++j) shifts[j] = pass_shift(ShiftScheme::Strata, j, K, 0);
+      const auto views = views_of(imgs, shifts);
+      FilterParams p;
+      p.radius = radius;
+      p.patch = patch;
+      p.resample = seed == 1 ? 0.0f : 0.35f;
+      for (int fm : {7, 2, 3}) {  // all features; normals alone; normals and depth
+        const Features f{bool(fm & 4), bool(fm & 2), bool(fm & 1)};
+        p.normal_slopes = true;
+        Out fast(image), ref(image), plain(image);
+        adaptive_tile(p, views, f, image, fast.tile);
+        adaptive_tile_reference(p, views, f, image, ref.tile);
+        EXPECT_LE(max_rel_diff(fast, ref), 2e-4f)
+            << "seed " << seed << " r " << radius << " patch " << patch << " features " << fm;
+        p.normal_slopes = false;
+        adaptive_tile(p, views, f, image, plain.tile);
+        // the slopes change the sphere's pixels, not those whose diffuse channel is under 1
+        float changed = 0.0f;
+        for (int y = 0; y < H; ++y)
+          for (int x = 0; x < W; ++x)
+            for (int c = 0; c < 3; ++c) {
+              const size_t i = size_t(y) * W + x;
+              if (x >= W - 6 && x < W - 3) {
+                // (the weights at a gated-out centre are the plain ones: with radius 1 and no
+                // candidate B nothing else reaches it)
+                if (radius == 1 && p.resample == 0.0f)
+                  EXPECT_EQ(fast.p[c][i], plain.p[c][i]) << x << " " << y;
+              } else {
+                changed = std::max(changed, std::abs(fast.p[c][i] - plain.p[c][i]));
+              }
+            }
+        EXPECT_GT(changed, 1e-3f) << "seed " << seed << " r " << radius << " features " << fm;
+      }
+      // gated out everywhere (diffuse under 1 in one pass), or no diffuse channel: the plain
+      // term, bit for bit
+      auto dark = imgs;
+      for (int y = 0; y < H; ++y)
+        for (int x = 0; x < W; ++x) dark[0].at(Channel::Diffuse, x, y) = 0.999f;
+      std::vector<PlanarImage> none;
+      ChannelSet no_diffuse = ChannelSet::all();
+      no_diffuse.remove(ChannelGroup::Diffuse);
+      for (const auto& img : imgs) {
+        PlanarImage c(image, no_diffuse);
+        for (Channel ch : no_diffuse.list()) std::copy_n(img.plane(ch), size_t(W) * H, c.plane(ch));
+        none.push_back(std::move(c));
+      }
+      const Features all{true, true, true};
+      p.normal_slopes = false;
+      Out plain(image);
+      adaptive_tile(p, views, all, image, plain.tile);
+      p.normal_slopes = true;
+      for (const auto* set : {&dark, &none}) {
+        Out a(image), b(image);
+        adaptive_tile(p, views_of(*set, shifts), all, image, a.tile);
+        adaptive_tile_reference(p, views_of(*set, shifts), all, image, b.tile);
+        for (int c = 0; c < 3; ++c) {
+          EXPECT_EQ(a.p[c], plain.p[c]) << "seed " << seed << " r " << radius;
+          EXPECT_LE(max_rel_diff(b, plain), 2e-4f);
+        }
+      }
+    }
+  // What the slopes are for: 8 passes of the sphere, radius 5 (the default), against the
+  // noiseless shading; the glass band left out of the error
+  std::vector<float> truth;
+  const int W2 = 48, H2 = 40;
+  const Region im2 = Region::of_size(W2, H2);
+  auto imgs = curved_passes(8, W2, H2, 7, &truth);
+  const auto views = views_of(imgs, std::vector<Shift>(8));
+  double err[2] = {0, 0};
+  for (int on = 0; on < 2; ++on) {
+    FilterParams p;
+    p.normal_slopes = on;
+    Out o(im2);
+    adaptive_tile(p, views, Features{true, true, true}, im2, o.tile);
+    for (int y = 0; y < H2; ++y)
+      for (int x = 0; x < W2; ++x)
+        if (x < W2 - 12)
+          err[on] +=
+              std::pow(o.p[1][size_t(y) * W2 + x] - std::min(1.0f, truth[size_t(y) * W2 + x]), 2);
+  }
+  EXPECT_LT(err[1], 0.85 * err[0]) << err[0] << " " << err[1];  // (0.78 when written)
+}
+
 TEST(AdaptiveKernel, TilingAndShortcutsDoNotChangeABit) {
   const int W = 40, H = 31, K = 4;
   auto imgs = hostile_passes(K, W, H, 9);

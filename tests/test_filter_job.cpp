@@ -107,7 +107,7 @@ TEST(FilterJob, FirstRoundBitIdenticalAcrossBudgets) {
     testutil::TempDir a, b;
     auto ra =
         run_cli("filter " + first.path() + " --out " + a.path() + " --mode " + mode + " --mem-mb " +
-                (mode.find("levels 2") != std::string::npos ? "13" : "10") + " --threads 1");
+                (mode.find("levels 2") != std::string::npos ? "13" : "11") + " --threads 1");
     ASSERT_EQ(ra.code, 0) << ra.output;
     const size_t at = ra.output.rfind("-row bands");
     ASSERT_NE(at, std::string::npos) << ra.output;
@@ -392,17 +392,18 @@ TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
   EXPECT_EQ(builder.block_allocations(), before + long(passes.size()) + 8 + 4);
   // A tight budget: the bands shrink as passes come in, so the kept blocks stop fitting; they are
   // freed before new ones are taken, and what is kept after a sweep is that sweep's blocks alone
-  // (what a fresh builder keeps after the same sweep).
+  // (what a fresh builder keeps after the same sweep). (18 MB: 24-row bands for 1 and 2 passes,
+  // 16 for 3 and 4.)
   testutil::TempDir small, once;
   PreviewBuilder tight(small.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(16) << 20);
+                       size_t(18) << 20);
   std::set<int> tight_rows;
   for (size_t k = 1; k <= passes.size(); ++k) {
     const std::vector<PassInput> first(passes.begin(), passes.begin() + long(k));
     const SweepStats s = tight.sweep(first);
     tight_rows.insert(s.band_rows);
     PreviewBuilder one(once.path(), filter::FilterParams{}, filter::Mode::Progressive,
-                       size_t(16) << 20);
+                       size_t(18) << 20);
     one.sweep(first);
     EXPECT_EQ(tight.kept_bytes(), one.kept_bytes()) << k;
     EXPECT_LE(tight.kept_bytes(), s.peak_accounted_bytes) << k;
@@ -471,8 +472,10 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
         "ViewLayer.Denoising Normal.X", "ViewLayer.Denoising Normal.Y",
         "ViewLayer.Denoising Normal.Z", "ViewLayer.Denoising Albedo.R",
         "ViewLayer.Denoising Albedo.G", "ViewLayer.Denoising Albedo.B"};
-    const std::vector<std::string> custom = {"beauty.r", "beauty.g", "beauty.b", "depth", "nrm.x",
-                                             "nrm.y",    "nrm.z",    "alb.r",    "alb.g", "alb.b"};
+    // (Cycles has no diffuse channel: its files hold the other ten)
+    const std::vector<std::string> custom = {"beauty.r", "beauty.g", "beauty.b", "depth",
+                                             "nrm.x",    "nrm.y",    "nrm.z",    "alb.r",
+                                             "alb.g",    "alb.b",    "notspec"};
     std::vector<const float*> planes;
     for (int c = 0; c < kNumChannels; ++c) planes.push_back(img.plane(channel_at(c)));
     const std::string name = "cycles_" + std::to_string(j) + ".exr";
@@ -502,11 +505,20 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
     // what the filter takes from a pass's shift (the footprint is the renderer's)
     EXPECT_EQ(js[j].shift.constant, passes[j].shift.constant);
     EXPECT_EQ(js[j].shift.cell, passes[j].shift.cell);
-    EXPECT_EQ(js[j].header.channels, ChannelSet::all());
+    ChannelSet cycles_channels = ChannelSet::all();
+    cycles_channels.remove(ChannelGroup::Diffuse);
+    EXPECT_EQ(js[j].header.channels, cycles_channels);
   }
+  // Cycles' passes as ours without their diffuse channel (--normal-slopes false: its one use);
+  // the mapped ones, which have it, as ours
+  testutil::TempDir out_plain;
   for (const char* mode : {"progressive", "noshift"}) {
     ASSERT_EQ(
         run_cli("filter " + in + " --out " + out_ours.path() + " --quiet --mode " + mode).code, 0);
+    ASSERT_EQ(run_cli("filter " + in + " --out " + out_plain.path() + " --quiet --mode " + mode +
+                      " --normal-slopes false")
+                  .code,
+              0);
     auto r = run_cli("filter " + (blender / "passes.json") + " --out " + out_blender.path() +
                      " --quiet --mode " + mode);
     ASSERT_EQ(r.code, 0) << r.output;
@@ -514,9 +526,9 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
                      " --quiet --mode " + mode);
     ASSERT_EQ(m.code, 0) << m.output;
     const auto a = read_rgb(out_ours / "preview.exr"), b = read_rgb(out_blender / "preview.exr"),
-               c = read_rgb(out_mapped / "preview.exr");
+               c = read_rgb(out_mapped / "preview.exr"), d = read_rgb(out_plain / "preview.exr");
     for (int ch = 0; ch < 3; ++ch) {
-      EXPECT_EQ(a.c[ch], b.c[ch]) << mode;
+      EXPECT_EQ(d.c[ch], b.c[ch]) << mode;
       EXPECT_EQ(a.c[ch], c.c[ch]) << mode;
     }
   }
@@ -943,7 +955,7 @@ TEST(FilterJob, TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput) {
   ASSERT_TRUE(filtered(in, off.path(), "--restore-sigma 0 --coarse 0"));
   const auto pre = read_rgb(off / "preview.exr");
   const auto passes = collect_inputs(in);
-  const ChannelSet want = common_channels(passes);
+  const ChannelSet want = common_channels(passes, filter::FilterParams{});
   std::vector<PlanarImage> imgs;
   std::vector<filter::PassView> views;
   for (const PassInput& p : passes) imgs.push_back(testutil::read_pass(p.header, want));

@@ -931,7 +931,9 @@ TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
           for (int k = 0; k < kNumChannels; ++k)
             if (h.channels.has(channel_at(k)) && h.names[k] == names[c])
               dst[k] = got.data() + c * plane;
-        for (int k = 0; k < kNumChannels; ++k) ASSERT_TRUE(dst[k] != nullptr) << k;
+        // (every channel but the diffuse one, which other renderers do not write)
+        for (int k = 0; k < kNumChannels; ++k)
+          ASSERT_EQ(dst[k] != nullptr, channel_at(k) != Channel::Diffuse) << k;
         r.read_rows(y0, y1, every, dst, size_t(W));
         for (size_t c = 0; c < C; ++c)
           for (int y = y0; y < y1; ++y)

@@ -136,6 +136,10 @@ void add_filter_options(CLI::App* app, ss::stream::FilterJobOptions& o, FilterCh
                   "adaptive: neighbour weight vbar_p / (vbar_p + k v_q) for its noise (0: off)")
       ->capture_default_str();
   app->add_option("--tau", p.tau, "adaptive: floor of the feature scale")->capture_default_str();
+  app->add_option("--normal-slopes", p.normal_slopes,
+                  "adaptive: a neighbour's normal against the centre's extrapolated along the "
+                  "normals' slopes, where the passes' diffuse channel is 1 (true / false)")
+      ->capture_default_str();
   app->add_option("--resample", p.resample,
                   "adaptive: blend in the passes resampled where they were taken, sigma = r / "
                   "N^(1/4) px, by errors estimated from two halves of the passes (0: off)")

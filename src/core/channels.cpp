@@ -4,11 +4,11 @@ namespace shiftstack {
 
 namespace {
 constexpr std::array<std::string_view, kNumChannels> kNames = {
-    "R", "G", "B", "Z", "N.X", "N.Y", "N.Z", "albedo.R", "albedo.G", "albedo.B"};
+    "R", "G", "B", "Z", "N.X", "N.Y", "N.Z", "albedo.R", "albedo.G", "albedo.B", "diffuse"};
 constexpr std::array<std::string_view, kNumGroups> kGroupNames = {"color", "depth", "normal",
-                                                                  "albedo"};
+                                                                  "albedo", "diffuse"};
 constexpr std::array<std::pair<int, int>, kNumGroups> kGroupRange = {
-    std::pair{0, 3}, std::pair{3, 4}, std::pair{4, 7}, std::pair{7, 10}};
+    std::pair{0, 3}, std::pair{3, 4}, std::pair{4, 7}, std::pair{7, 10}, std::pair{10, 11}};
 }  // namespace
 
 bool channel_from_name(std::string_view name, Channel* out) {

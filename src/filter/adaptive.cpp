@@ -1312,6 +1312,47 @@ double gradient2(Get get, int x, int y, const Region& image) {
   return std::isfinite(g) ? g : 0.0;
 }
 
+// The first-order normals term (FilterParams::normal_slopes): a neighbour's normal is compared
+// with the centre's extrapolated along the normals' slopes, n_p + s_x dx + s_y dy, so that on a
+// smooth curved surface the window is not held to the pixel or two that the gradient-scaled
+// denominator lets in (docs/RESULTS.md, "The normals' slopes"). A slope is the minmod of the four
+// one-sided differences from x - 2 to x + 2 (the one of least magnitude where all have the same
+// sign, else 0): 0 within two pixels of a step (an antialiased edge is not extrapolated across),
+// at the image border (a difference missing) and where a feature is not finite.
+inline double minmod4(double a, double b, double c, double d) {
+  if (a > 0.0 && b > 0.0 && c > 0.0 && d > 0.0) return std::min(std::min(a, b), std::min(c, d));
+  if (a < 0.0 && b < 0.0 && c < 0.0 && d < 0.0) return std::max(std::max(a, b), std::max(c, d));
+  return 0.0;  // mixed signs, a zero or a NaN
+}
+// The slopes of a feature mean at (x, y) along x (*sx) and y (*sy); get(xx, yy) its value.
+template <class Get>
+void wide_slopes(Get get, int x, int y, const Region& image, float* sx, float* sy) {
+  auto axis = [&](bool inside, auto at) {  // at(d), d in [-2, 2] along the axis
+    if (!inside) return 0.0f;
+    const double f0 = at(-2), f1 = at(-1), f2 = at(0), f3 = at(1), f4 = at(2);
+    const double s = minmod4(f1 - f0, f2 - f1, f3 - f2, f4 - f3);
+    return std::isfinite(s) ? float(s) : 0.0f;
+  };
+  *sx = axis(x - 2 >= image.x0 && x + 2 < image.x1, [&](int d) { return double(get(x + d, y)); });
+  *sy = axis(y - 2 >= image.y0 && y + 2 < image.y1, [&](int d) { return double(get(x, y + d)); });
+}
+// Where the slopes are used: where the radiance can follow the first hit's normals, which the
+// diffuse channel tells (channels.h): at pixels where every sample of every pass saw a diffuse
+// surface or the environment first (diffuse 1 in every pass). At glass, a mirror or a glossy
+// metal what is seen in or through the surface changes faster than its normals do (a reflected
+// checker, a highlight), and there the strict term is what holds the window; passes without the
+// channel (other renderers') keep the strict term everywhere.
+bool slopes_gate(const std::vector<PassView>& passes, int x, int y) {
+  for (const PassView& v : passes)
+    if (!(v.at(Channel::Diffuse, x, y) >= 1.0f)) return false;
+  return true;
+}
+bool have_diffuse(const std::vector<PassView>& passes) {
+  for (const PassView& v : passes)
+    if (!v.base[int(Channel::Diffuse)]) return false;
+  return true;
+}
+
 // gradient2 along a row of pixels whose left and right neighbours are in the image (l, c, r: the
 // feature at x - 1, x and x + 1; u, d: at the rows above and below, either one c where that row
 // is outside the image (up, down false: the one difference there is); vertical: the image is more
@@ -1437,6 +1478,9 @@ struct WeightRow {
   const float *cntq = nullptr, *vbar = nullptr, *vrawq = nullptr;
   float kvar = 0.0f;
   const float *dc = nullptr, *litp = nullptr, *litq = nullptr;
+  // the normals' slopes at the centres (normal_slopes; null: off) and the offset (dx, dy)
+  const float *nsx[3] = {}, *nsy[3] = {};
+  float odx = 0.0f, ody = 0.0f;
 };
 
 // arg = max(arg, feature term) over a row for a group of C channels (feature means at the centres
@@ -1467,6 +1511,15 @@ template <int C>
   }
 }
 
+// The centres' values of one normal channel extrapolated to the neighbour at (dx, dy) along a
+// row, p + (sx dx + sy dy) (normal_slopes), for feature_row.
+[[gnu::always_inline]] inline void extrapolate_row(int n, const float* __restrict p,
+                                                   const float* __restrict sx,
+                                                   const float* __restrict sy, float dx, float dy,
+                                                   float* __restrict e) {
+  for (int x = 0; x < n; ++x) e[x] = p[x] + (sx[x] * dx + sy[x] * dy);  // [vectorised]
+}
+
 // w = exp(-max(0, arg)) times the noise factor, 0 where the neighbour has no finite sample or the
 // weight would be under exp(-kMaxArg); branch-free.
 [[gnu::always_inline]] inline void finish_weights(int n, const float* __restrict arg,
@@ -1492,7 +1545,7 @@ template <int C>
   }
 }
 
-// One weight per pixel pair along a row (see adaptive_tile); scratch holds 2n floats.
+// One weight per pixel pair along a row (see adaptive_tile); scratch holds 5n floats.
 SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict scratch,
                                    float* __restrict w) {
   float* __restrict sd = scratch;
@@ -1521,7 +1574,15 @@ SHIFTSTACK_CLONES void weights_row(int n, const WeightRow& r, float* __restrict 
   for (int g = 0; g < 3; ++g) {
     if (!r.on[g]) continue;
     const int c0 = group_first(g);
-    if (group_end(g) - c0 == 3)
+    if (g == 1 && r.nsx[0]) {  // the centres' normals extrapolated to the neighbours
+      const float* e[3];
+      for (int c = 0; c < 3; ++c) {
+        float* ec = scratch + size_t(2 + c) * n;
+        extrapolate_row(n, r.fp[c0 + c], r.nsx[c], r.nsy[c], r.odx, r.ody, ec);
+        e[c] = ec;
+      }
+      feature_row<3>(n, e, r.fq + c0, r.fvp[g], r.fvq[g], r.fden[g], arg);
+    } else if (group_end(g) - c0 == 3)
       feature_row<3>(n, r.fp + c0, r.fq + c0, r.fvp[g], r.fvq[g], r.fden[g], arg);
     else
       feature_row<1>(n, r.fp + c0, r.fq + c0, r.fvp[g], r.fvq[g], r.fden[g], arg);
@@ -2470,6 +2531,28 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
     }
   }
 
+  // The normals' slopes at the centres (normal_slopes), 0 where not gated in; a row whose
+  // slopes are all 0 takes the plain term (the same values: p + 0 dx + 0 dy is p).
+  Scratch<float> nslope[6];  // sx of NX, NY, NZ, then sy
+  std::vector<char> row_sloped(size_t(h), 0);
+  if (p.normal_slopes && f.normal && R > 0 && have_diffuse(passes)) {
+    for (auto& pl : nslope) pl.resize(tn);
+    for (int y = o.y0; y < o.y1; ++y)
+      for (int x = o.x0; x < o.x1; ++x) {
+        const size_t ti = size_t(y - o.y0) * n + size_t(x - o.x0);
+        const bool gate = slopes_gate(passes, x, y);
+        for (int c = 0; c < 3; ++c) {
+          float sx = 0.0f, sy = 0.0f;
+          if (gate)
+            wide_slopes([&](int xx, int yy) { return st.fm[3 + c][st.idx(xx, yy)]; }, x, y, image,
+                        &sx, &sy);
+          nslope[c][ti] = sx;
+          nslope[3 + c][ti] = sy;
+          row_sloped[size_t(y - o.y0)] |= sx != 0.0f || sy != 0.0f;
+        }
+      }
+  }
+
   // Spatial terms: per (pass, offset) for constant shifts; per-pixel shifts over the window.
   const detail::ShiftPlanes planes(passes, win);
   const bool per_pixel = planes.per_pixel;
@@ -2514,7 +2597,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   const int pw = pr.width(), ph = pr.height();
   // Scratch: not zero-filled; what is not written below is filled where it is read.
   Scratch<float> dmap(size_t(pw) * ph), vmap(size_t(pw) * ph), hd(size_t(n) * ph),
-      hv(size_t(n) * ph), wall(size_t(D) * D * tn + 8), wscratch(size_t(2) * n);
+      hv(size_t(n) * ph), wall(size_t(D) * D * tn + 8), wscratch(size_t(5) * n);
   // A. one weight per pixel pair and offset, shared by every pass
   for (int dy = -R; dy <= R; ++dy)
     for (int dx = -R; dx <= R; ++dx) {
@@ -2582,6 +2665,14 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
             r.fp[c] = st.fm[c].data() + ip;
             r.fq[c] = st.fm[c].data() + iq;
           }
+        if (on[1] && row_sloped[size_t(ly)]) {
+          for (int c = 0; c < 3; ++c) {
+            r.nsx[c] = nslope[c].data() + ti;
+            r.nsy[c] = nslope[3 + c].data() + ti;
+          }
+          r.odx = float(dx);
+          r.ody = float(dy);
+        }
         r.cntq = st.cnt.data() + iq;
         r.vbar = vbar.data() + ti;
         r.vrawq = vraw.data() + iq;
@@ -4000,6 +4091,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   bool per_pixel = false;
   for (const PassView& v : passes) per_pixel = per_pixel || v.shift.per_pixel;
   const bool plane = p.plane > 0.0f && !per_pixel && K >= 2;
+  const bool sloped = p.normal_slopes && f.normal && R > 0 && have_diffuse(passes);
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
@@ -4182,6 +4274,12 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
             g == 2 ? p.tau * (std::isfinite(sp.fm[6]) ? sp.fm[6] * sp.fm[6] : 0.0) : double(p.tau);
         fden[g] = kf2 * std::max({tau, sp.fv[g], g2});
       }
+      // the normals' slopes (normal_slopes, where gated in): x, y of each channel
+      float ns[3][2] = {};
+      if (sloped && slopes_gate(passes, x, y))
+        for (int c = 0; c < 3; ++c)
+          wide_slopes([&](int xx, int yy) { return at(xx, yy).fm[3 + c]; }, x, y, image, &ns[c][0],
+                      &ns[c][1]);
       std::vector<std::array<double, 3>> num(size_t(K), {0, 0, 0});
       std::vector<double> den(size_t(K), 0.0), own(size_t(K), 0.0);
       // the plane fit's sums (plane_gate), with the weights W: their moments and their squares',
@@ -4215,8 +4313,11 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
             double d2 = 0;
             bool equal = true;
             for (int c = c0; c < c1; ++c) {
-              equal = equal && sp.fm[c] == sq.fm[c];
-              d2 += std::pow(sp.fm[c] - sq.fm[c], 2);
+              const double e =  // the centre's value, extrapolated for the normals
+                  g == 1 ? sp.fm[c] + (double(ns[c - 3][0]) * dx + double(ns[c - 3][1]) * dy)
+                         : sp.fm[c];
+              equal = equal && e == sq.fm[c];
+              d2 += std::pow(e - sq.fm[c], 2);
             }
             double t;
             if (equal)

@@ -127,6 +127,8 @@ size_t scratch_without_selection(const FilterParams& p, Mode m, int passes, int 
     if (S > 0) floats += 24 * ta + 2 * K * awin + 59 * tb + 32 * ta;
     // the plane fit's rows (PlaneRows)
     if (p.plane > 0.0f) floats += detail::kPlaneRowScratch * wa;
+    // the normals' slopes (6 planes), their rows' flags and the extrapolated normals' rows
+    if (p.normal_slopes) floats += 6 * ta + ha + 3 * wa;
     // the strata cap's first-hit flags, K bytes a pixel
     if (p.fold_cap == FoldCap::Median) floats += (K * ta + sizeof(float) - 1) / sizeof(float);
   } else if (m != Mode::Average) {

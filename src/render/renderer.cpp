@@ -595,6 +595,9 @@ struct Tracer {
     float depth = 0;
     vec3 normal{0.0f};
     vec3 albedo{0.0f};
+    // not a conductor's or a dielectric's first hit (Channel::Diffuse): a diffuse surface or
+    // the environment
+    bool diffuse = true;
   };
 
   // One path from org along dir; `first`, if given, is the camera ray already intersected.
@@ -618,6 +621,7 @@ struct Tracer {
         out.hit = true;
         out.depth = h.t * glm::dot(dir, I.cam_fwd);
         out.normal = h.ns;
+        out.diffuse = s.materials[h.material].type == Material::Type::Diffuse;
       }
       if ((h.front || m.two_sided_emission) && m.emits()) {
         if (prev_delta || h.light < 0) {
@@ -728,7 +732,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
       float rx = 0, ry = 0;
       Shift sh;
       double c[3] = {0, 0, 0}, n[3] = {0, 0, 0}, a[3] = {0, 0, 0}, z = 0;
-      int hits = 0;
+      int hits = 0, diffuse = 0;
     };
     const int64_t np = int64_t(r.size()), total = np * spp;
     std::vector<Px> px(static_cast<size_t>(np));
@@ -787,6 +791,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
           q.z += smp.depth;
           ++q.hits;
         }
+        q.diffuse += smp.diffuse;
       }
     }
     const double inv = 1.0 / spp;
@@ -805,6 +810,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
       put(Channel::AlbedoR, q.a[0] * inv);
       put(Channel::AlbedoG, q.a[1] * inv);
       put(Channel::AlbedoB, q.a[2] * inv);
+      put(Channel::Diffuse, double(q.diffuse) / spp);  // all the samples: exactly 1
     }
   });
   (void)H;

@@ -491,10 +491,13 @@ void verify_ends_readable(const PassHeader& h) {
 
 }  // namespace
 
-ChannelSet common_channels(const std::vector<PassInput>& passes) {
+ChannelSet common_channels(const std::vector<PassInput>& passes, const filter::FilterParams& p) {
   ChannelSet s = ChannelSet::of_groups({ChannelGroup::Color});
   for (auto g : {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo})
     if (passes[0].header.channels.has(g)) s.add(g);
+  if (s.has(ChannelGroup::Normal) && passes[0].header.channels.has(ChannelGroup::Diffuse) &&
+      p.weights == filter::Weights::Adaptive && p.normal_slopes)
+    s.add(ChannelGroup::Diffuse);
   return s;
 }
 
@@ -533,7 +536,8 @@ void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
     if (!(h.data_window == first.data_window))
       throw Error(h.path, "data window " + h.data_window.str() + " differs from " +
                               first.data_window.str() + " of " + first.path);
-    for (auto g : {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo})
+    for (auto g :
+         {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo, ChannelGroup::Diffuse})
       if (h.channels.has(g) != first.channels.has(g))
         throw Error(h.channels.has(g) ? first.path : h.path,
                     std::string("missing the ") + std::string(group_name(g)) +
@@ -702,7 +706,7 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes,
   for (auto& p : passes) headers.push_back(p.header);
   filter::FilterParams q = params_;
   if (coarse_levels > 0) q.coarse_levels = coarse_levels;
-  return sweep_bytes(headers, common_channels(passes), q, mode_, previews_, folds(),
+  return sweep_bytes(headers, common_channels(passes, q), q, mode_, previews_, folds(),
                      sweep_margin(q), stage_rows(q),
                      least_band_rows(q, mode_, headers[0].data_window.height()), 1);
 }
@@ -742,7 +746,7 @@ int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std:
 PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, int lanes) const {
   std::vector<PassHeader> headers;
   for (auto& p : passes) headers.push_back(p.header);
-  const ChannelSet want = common_channels(passes);
+  const ChannelSet want = common_channels(passes, params_);
   const int W = headers[0].data_window.width(), H = headers[0].data_window.height();
   auto need = [&](int b, int l) {
     return sweep_bytes(headers, want, params_, mode_, previews_, folds(), sweep_margin(),
@@ -796,7 +800,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   const int K = int(passes.size());
   const Region image = passes[0].header.data_window;
   const int W = image.width(), H = image.height();
-  const ChannelSet want = common_channels(passes);
+  const ChannelSet want = common_channels(passes, params_);
   const filter::Features feat = filter::Features::from(want);
   const int R = sweep_margin();  // rows and columns the kernels read around a tile
   const int Rw = mode_ == Mode::Average ? 0 : params_.radius;  // the window's radius

@@ -154,6 +154,7 @@ void find_channels(const Imf::ChannelList& list, const std::string& path, PassHe
       {{"albedo.R", "Albedo.R"}, {".Denoising Albedo.R"}},
       {{"albedo.G", "Albedo.G"}, {".Denoising Albedo.G"}},
       {{"albedo.B", "Albedo.B"}, {".Denoising Albedo.B"}},
+      {{"diffuse"}, {}},  // (shiftstack's own; other renderers' passes have no such channel)
   }};
   for (int c = 0; c < kNumChannels; ++c) {
     std::string found;

@@ -315,7 +315,8 @@ int render_passes(const render::Renderer& renderer, const RenderJobOptions& o,
     // the prediction is kept and the pass rendered again, so the file depends only on the pass.
     std::vector<ChannelGroup> candidates;
     if (!o.keep_constant_aovs)
-      candidates = {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo};
+      candidates = {ChannelGroup::Depth, ChannelGroup::Normal, ChannelGroup::Albedo,
+                    ChannelGroup::Diffuse};
     for (;;) {
       const std::vector<ChannelGroup> broken =
           render_pass_once(renderer, o, shift, strip_h, candidates, path, meta, progress);

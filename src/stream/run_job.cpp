@@ -92,6 +92,7 @@ nlohmann::ordered_json run_settings(const RunJobOptions& o, const std::string& s
     j["k_colour"] = p.k_colour;
     j["k_feature"] = p.k_feature;
     j["tau"] = p.tau;
+    j["normal_slopes"] = p.normal_slopes;
     j["k_var"] = p.k_var;
     j["resample"] = p.resample;
     j["resample_order"] = p.resample_order;

@@ -11,11 +11,14 @@
 
 namespace shiftstack {
 
-enum class Channel : int { R, G, B, Z, NX, NY, NZ, AlbedoR, AlbedoG, AlbedoB };
-inline constexpr int kNumChannels = 10;
+enum class Channel : int { R, G, B, Z, NX, NY, NZ, AlbedoR, AlbedoG, AlbedoB, Diffuse };
+inline constexpr int kNumChannels = 11;
 
 // Canonical names written by `shiftstack render`: R,G,B, Z, N.X,N.Y,N.Z,
-// albedo.R,albedo.G,albedo.B.
+// albedo.R,albedo.G,albedo.B, diffuse. diffuse: the fraction of the pixel's samples whose first
+// hit is not glass, a mirror or a metal (a diffuse surface, or a miss that sees the environment):
+// where it is 1 the radiance can follow the first hit's normals, which tells the filter where it
+// may follow the normals' slopes (filter.h: FilterParams::normal_slopes).
 std::string_view channel_name(Channel c);
 inline Channel channel_at(int i) {
   return static_cast<Channel>(i);
@@ -24,8 +27,8 @@ inline Channel channel_at(int i) {
 bool channel_from_name(std::string_view name, Channel* out);
 
 // Groups of channels that are present or absent together.
-enum class ChannelGroup : int { Color, Depth, Normal, Albedo };
-inline constexpr int kNumGroups = 4;
+enum class ChannelGroup : int { Color, Depth, Normal, Albedo, Diffuse };
+inline constexpr int kNumGroups = 5;
 std::string_view group_name(ChannelGroup g);
 
 class ChannelSet {

@@ -100,6 +100,11 @@ struct FilterParams {
   float k_colour = 1.5f;
   float k_feature = 1.0f;
   float tau = 1e-3f;
+  // Adaptive weights: the normals' term compares a neighbour's normal with the centre's
+  // extrapolated along the normals' slopes (first order), at the pixels whose diffuse channel is
+  // 1 in every pass (channels.h; adaptive.cpp: wide_slopes, slopes_gate). Passes without that
+  // channel keep the plain term.
+  bool normal_slopes = true;
   // Adaptive weights: a neighbour q weighs vbar_p / (vbar_p + k_var v_q), v_q its variance and
   // vbar_p the centre's smoothed one, so outliers (fireflies) in one pass lose their weight.
   // 0: off.

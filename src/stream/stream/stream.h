@@ -100,8 +100,9 @@ inline constexpr double kOffGridShift = 0.01;
 std::optional<Shift> off_grid_mean(const std::vector<PassInput>& passes);
 
 // The channels the filter reads from these passes: colour and the AOV groups the first has (all
-// have the same, check_inputs sees to it).
-ChannelSet common_channels(const std::vector<PassInput>& passes);
+// have the same, check_inputs sees to it); the diffuse channel only where `p` reads it (the
+// adaptive weights' normal_slopes, with normals to follow).
+ChannelSet common_channels(const std::vector<PassInput>& passes, const filter::FilterParams& p);
 
 // The sweep's tile grid: each band of rows [y0, y1) of the image in tiles of kTileRows x
 // kTileCols, numbered row by row. 32 rows, not 16: the resampling blend computes its first
