@@ -1315,7 +1315,7 @@ double gradient2(Get get, int x, int y, const Region& image) {
 // The first-order normals term (FilterParams::normal_slopes): a neighbour's normal is compared
 // with the centre's extrapolated along the normals' slopes, n_p + s_x dx + s_y dy, so that on a
 // smooth curved surface the window is not held to the pixel or two that the gradient-scaled
-// denominator lets in (docs/RESULTS.md, "The normals' slopes"). A slope is the minmod of the four
+// denominator lets in (docs/RESULTS.md, "Normal slopes"). A slope is the minmod of the four
 // one-sided differences from x - 2 to x + 2 (the one of least magnitude where all have the same
 // sign, else 0): 0 within two pixels of a step (an antialiased edge is not extrapolated across),
 // at the image border (a difference missing) and where a feature is not finite.
