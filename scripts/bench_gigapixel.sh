@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Out of core at gigapixel size: renders N passes of builtin:cornell at SIZE x SIZE (1 spp) and
 # filters them progressively with --mem-mb MEM, each process under /usr/bin/time -v: wall time
-# and peak RSS against the size of one pass held whole (SIZE^2 x 10 channels x 4 bytes).
+# and peak RSS against the size of one pass held whole (SIZE^2 x 11 channels x 4 bytes).
 # Usage: scripts/bench_gigapixel.sh [SIZE] [N] [MEM_MB] [OUT]
 set -euo pipefail
 SIZE=${1:-16384}
@@ -17,7 +17,7 @@ echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -
 /usr/bin/time -v -o "$OUT/filter.time" "$BIN" filter "$OUT/passes" --out "$OUT/f" \
   --mem-mb "$MEM" 2> "$OUT/filter.log"
 field() { grep "$2" "$1" | sed 's/.*: //'; }
-PASS_MB=$(echo "$SIZE * $SIZE * 10 * 4 / 1048576" | bc)
+PASS_MB=$(echo "$SIZE * $SIZE * 11 * 4 / 1048576" | bc)
 FILE_MB=$(du -cm "$OUT"/passes/pass_*.exr | tail -1 | cut -f1)
 for step in render filter; do
   RSS_MB=$(( $(field "$OUT/$step.time" "Maximum resident set size") / 1024 ))

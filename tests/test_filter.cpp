@@ -517,8 +517,9 @@ TEST(AdaptiveKernel, NormalSlopesMatchReferenceAndFollowCurvedSurfaces) {
               if (x >= W - 6 && x < W - 3) {
                 // (the weights at a gated-out centre are the plain ones: with radius 1 and no
                 // candidate B nothing else reaches it)
-                if (radius == 1 && p.resample == 0.0f)
+                if (radius == 1 && p.resample == 0.0f) {
                   EXPECT_EQ(fast.p[c][i], plain.p[c][i]) << x << " " << y;
+                }
               } else {
                 changed = std::max(changed, std::abs(fast.p[c][i] - plain.p[c][i]));
               }
