@@ -1347,7 +1347,10 @@ bool slopes_gate(const std::vector<PassView>& passes, int x, int y) {
     if (!(v.at(Channel::Diffuse, x, y) >= 1.0f)) return false;
   return true;
 }
-bool have_diffuse(const std::vector<PassView>& passes) {
+// Whether a tile takes the slopes at all: on, the normals' term evaluated, a window to follow and
+// the diffuse channel in every pass (one rule for the fast path and the reference).
+bool slopes_on(const FilterParams& p, Features f, const std::vector<PassView>& passes) {
+  if (!p.normal_slopes || !f.normal || p.radius <= 0) return false;
   for (const PassView& v : passes)
     if (!v.base[int(Channel::Diffuse)]) return false;
   return true;
@@ -2533,9 +2536,10 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
 
   // The normals' slopes at the centres (normal_slopes), 0 where not gated in; a row whose
   // slopes are all 0 takes the plain term (the same values: p + 0 dx + 0 dy is p).
-  Scratch<float> nslope[6];  // sx of NX, NY, NZ, then sy
-  std::vector<char> row_sloped(size_t(h), 0);
-  if (p.normal_slopes && f.normal && R > 0 && have_diffuse(passes)) {
+  Scratch<float> nslope[6];      // sx of NX, NY, NZ, then sy
+  std::vector<char> row_sloped;  // per tile row: some slope not 0 (empty: no slopes)
+  if (slopes_on(p, f, passes)) {
+    row_sloped.assign(size_t(h), 0);
     for (auto& pl : nslope) pl.resize(tn);
     for (int y = o.y0; y < o.y1; ++y)
       for (int x = o.x0; x < o.x1; ++x) {
@@ -2665,7 +2669,7 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
             r.fp[c] = st.fm[c].data() + ip;
             r.fq[c] = st.fm[c].data() + iq;
           }
-        if (on[1] && row_sloped[size_t(ly)]) {
+        if (on[1] && !row_sloped.empty() && row_sloped[size_t(ly)]) {
           for (int c = 0; c < 3; ++c) {
             r.nsx[c] = nslope[c].data() + ti;
             r.nsy[c] = nslope[3 + c].data() + ti;
@@ -4091,7 +4095,7 @@ void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, 
   bool per_pixel = false;
   for (const PassView& v : passes) per_pixel = per_pixel || v.shift.per_pixel;
   const bool plane = p.plane > 0.0f && !per_pixel && K >= 2;
-  const bool sloped = p.normal_slopes && f.normal && R > 0 && have_diffuse(passes);
+  const bool sloped = slopes_on(p, f, passes);
   std::vector<Px> px(size_t(reg.area()));
   auto at = [&](int x, int y) -> Px& {
     return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];

@@ -621,7 +621,7 @@ struct Tracer {
         out.hit = true;
         out.depth = h.t * glm::dot(dir, I.cam_fwd);
         out.normal = h.ns;
-        out.diffuse = s.materials[h.material].type == Material::Type::Diffuse;
+        out.diffuse = m.type == Material::Type::Diffuse;
       }
       if ((h.front || m.two_sided_emission) && m.emits()) {
         if (prev_delta || h.light < 0) {
