@@ -457,6 +457,22 @@ std::string cell_of(const PassInput& p) {
   return p.shift.cell >= 0 ? ", \"cell\": " + std::to_string(p.shift.cell) : "";
 }
 
+// A passes.json entry for `file` with pass p's shift and cell, its closing brace left to the
+// caller (who may add a channel map).
+std::string entry_of(const std::string& file, const PassInput& p) {
+  char shift[96];
+  std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", p.shift.constant.x, p.shift.constant.y);
+  return "{\"file\": \"" + file + "\", \"shift\": " + shift + cell_of(p);
+}
+
+// `path`: a ZIP EXR of `planes` (W x H) called `names`, as ExrWriter writes passes.
+void write_planes(const std::string& path, int W, int H, const std::vector<std::string>& names,
+                  const std::vector<const float*>& planes) {
+  ExrWriter w(path, W, H, names, Compression::Zip, {});
+  w.write_rows(0, H, planes.data(), size_t(W));
+  w.commit();
+}
+
 TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
   const std::string in = small_passes();
   testutil::TempDir blender, out_ours, out_blender, out_mapped;
@@ -480,22 +496,15 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
     for (int c = 0; c < kNumChannels; ++c) planes.push_back(img.plane(channel_at(c)));
     const std::string name = "cycles_" + std::to_string(j) + ".exr";
     const std::string cname = "custom_" + std::to_string(j) + ".exr";
-    for (auto [file, names] : {std::pair{name, cycles}, std::pair{cname, custom}}) {
-      ExrWriter w(blender / file, W, H, names, Compression::Zip, {});
-      w.write_rows(0, H, planes.data(), size_t(W));
-      w.commit();
-    }
-    char shift[96];
-    std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.constant.x,
-                  passes[j].shift.constant.y);
-    json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift +
-            cell_of(passes[j]) + "}";
+    for (auto [file, names] : {std::pair{name, cycles}, std::pair{cname, custom}})
+      write_planes(blender / file, W, H, names, planes);
+    json += std::string(j ? "," : "") + entry_of(name, passes[j]) + "}";
     std::string map = "{";
     for (int c = 0; c < kNumChannels; ++c)
       map += std::string(c ? "," : "") + "\"" + std::string(channel_name(channel_at(c))) +
              "\": \"" + custom[c] + "\"";
-    mapped += std::string(j ? "," : "") + "{\"file\": \"" + cname + "\", \"shift\": " + shift +
-              cell_of(passes[j]) + ", \"channels\": " + map + "}}";
+    mapped +=
+        std::string(j ? "," : "") + entry_of(cname, passes[j]) + ", \"channels\": " + map + "}}";
   }
   std::ofstream(blender / "passes.json") << json << "]}";
   std::ofstream(blender / "mapped.json") << mapped << "]}";
@@ -531,6 +540,65 @@ TEST(FilterJob, BlenderChannelNamesAndPassesJsonGiveTheSameResult) {
       EXPECT_EQ(d.c[ch], b.c[ch]) << mode;
       EXPECT_EQ(a.c[ch], c.c[ch]) << mode;
     }
+  }
+}
+
+// Our passes written as multi-part files (colour in part "rgba", the AOVs in part "aovs" as HALF
+// tiles; a compositor's layout) and listed in a passes.json filter to the same preview as the
+// passes themselves; with a tight budget too (bands of a few rows, chunks read in part).
+TEST(FilterJob, MultiPartPassesGiveTheSamePreview) {
+  const std::string in = small_passes();
+  testutil::TempDir parts_dir, out_ours, out_parts;
+  const auto passes = collect_inputs(in);
+  std::string json = "{\"passes\": [";
+  for (size_t j = 0; j < passes.size(); ++j) {
+    const PassHeader& h = passes[j].header;
+    const int W = h.data_window.width(), H = h.data_window.height();
+    PlanarImage img = testutil::read_pass(h, ChannelSet::all());
+    // the AOVs in HALF as such files have them: ours rounded the same way, for the reference
+    for (int c = 3; c < kNumChannels; ++c)
+      for (int i = 0; i < W * H; ++i) {
+        float& v = img.plane(channel_at(c))[i];
+        v = std::isfinite(float(half(v))) ? float(half(v)) : v;
+      }
+    std::vector<std::string> names;
+    std::vector<const float*> planes;
+    for (int c = 0; c < kNumChannels; ++c) {
+      names.emplace_back(channel_name(channel_at(c)));
+      planes.push_back(img.plane(channel_at(c)));
+    }
+    testutil::ExrPart rgba("rgba", {names.begin(), names.begin() + 3},
+                           {planes.begin(), planes.begin() + 3});
+    testutil::ExrPart aovs("aovs", {names.begin() + 3, names.end()},
+                           {planes.begin() + 3, planes.end()}, Imf::ZIPS_COMPRESSION);
+    // HALF but depth (the sky's 1e30 is past HALF's range)
+    aovs.half_from = 1;
+    aovs.tile_w = 32;
+    aovs.tile_h = 16;
+    const std::string name = "parts_" + std::to_string(j) + ".exr";
+    testutil::write_multipart_exr(parts_dir / name, W, H, {rgba, aovs});
+    // the reference: the same values as one part, in our layout
+    write_planes(parts_dir / ("one_" + std::to_string(j) + ".exr"), W, H, names, planes);
+    json += std::string(j ? "," : "") + entry_of(name, passes[j]) + "}";
+  }
+  std::ofstream(parts_dir / "parts.json") << json << "]}";
+  std::string one_json = json;
+  for (size_t p; (p = one_json.find("parts_")) != std::string::npos;)
+    one_json.replace(p, 6, "one_");
+  std::ofstream(parts_dir / "one.json") << one_json << "]}";
+  const auto js = collect_inputs(parts_dir / "parts.json");
+  ASSERT_EQ(js.size(), passes.size());
+  EXPECT_EQ(js[0].header.channels, ChannelSet::all());
+  EXPECT_FALSE(js[0].header.part_channels.empty());
+  for (const char* budget : {"", " --mem-mb 12"}) {
+    auto a = run_cli("filter " + (parts_dir / "one.json") + " --out " + out_ours.path() +
+                     " --quiet" + budget);
+    ASSERT_EQ(a.code, 0) << a.output;
+    auto b = run_cli("filter " + (parts_dir / "parts.json") + " --out " + out_parts.path() +
+                     " --quiet" + budget);
+    ASSERT_EQ(b.code, 0) << b.output;
+    const auto x = read_rgb(out_ours / "preview.exr"), y = read_rgb(out_parts / "preview.exr");
+    for (int ch = 0; ch < 3; ++ch) EXPECT_EQ(x.c[ch], y.c[ch]) << budget;
   }
 }
 

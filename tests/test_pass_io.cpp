@@ -27,6 +27,7 @@
 #include "block_pool.h"
 #include "core/error.h"
 #include "exr_chunk.h"
+#include "exr_test_util.h"
 #include "png_deflate.h"
 #include "stream/atomic_file.h"
 #include "stream/band_cache.h"
@@ -823,6 +824,18 @@ TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
   ASSERT_EQ(std::memcmp(got.data(), px.data(), px.size() * sizeof(float)), 0);
 }
 
+// The channels other tools' files have, ours without the diffuse one.
+const std::vector<std::string> kOtherToolsNames = {
+    "R", "G", "B", "Z", "N.X", "N.Y", "N.Z", "albedo.R", "albedo.G", "albedo.B"};
+
+// dst[k] for each channel k that h found under the name names[c]: plane c of `got`.
+void planes_by_name(const PassHeader& h, const std::vector<std::string>& names,
+                    std::vector<float>& got, size_t plane, float* dst[kNumChannels]) {
+  for (size_t c = 0; c < names.size(); ++c)
+    for (int k = 0; k < kNumChannels; ++k)
+      if (h.channels.has(channel_at(k)) && h.names[k] == names[c]) dst[k] = got.data() + c * plane;
+}
+
 // Files of other tools: FLOAT colour beside HALF depth, normals and albedo (as Blender and
 // compositors write AOVs), in scanlines or in tiles (as many renderers write them; tiles that do
 // not divide the image, one level or mipmapped), take the direct path in every codec it serves
@@ -832,8 +845,7 @@ TEST(PassIo, RleChunksAreTheBytesOpenExrWrites) {
 TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
   testutil::TempDir dir;
   const int W = 1100, H = 45;  // wider than the decoder's 512-value pieces of a HALF row
-  const std::vector<std::string> names = {"R",   "G",   "B",        "Z",        "N.X",
-                                          "N.Y", "N.Z", "albedo.R", "albedo.G", "albedo.B"};
+  const std::vector<std::string>& names = kOtherToolsNames;
   const size_t C = names.size(), plane = size_t(W) * H;
   std::vector<float> px(C * plane);
   std::mt19937 rng(3);
@@ -927,10 +939,7 @@ TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
            {std::pair{0, H}, std::pair{3, 20}, std::pair{17, 18}, std::pair{31, H}}) {
         std::vector<float> got(C * plane, -1.0f);
         float* dst[kNumChannels] = {};
-        for (size_t c = 0; c < C; ++c)
-          for (int k = 0; k < kNumChannels; ++k)
-            if (h.channels.has(channel_at(k)) && h.names[k] == names[c])
-              dst[k] = got.data() + c * plane;
+        planes_by_name(h, names, got, plane, dst);
         // (every channel but the diffuse one, which other renderers do not write)
         for (int k = 0; k < kNumChannels; ++k)
           ASSERT_EQ(dst[k] != nullptr, channel_at(k) != Channel::Diffuse) << k;
@@ -946,55 +955,163 @@ TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
     }
 }
 
-// A multi-part file (colour in one part, the AOVs in another, as some compositors write them) is
-// refused in one line naming the file, with the command that makes it one part; that command's
-// file is read with every channel.
-TEST(PassIo, MultiPartFileIsRefusedWithTheCommandThatJoinsItsParts) {
-  testutil::TempDir dir;
-  const std::string path = dir / "two_parts.exr", one = dir / "one.exr";
-  const int W = 6, H = 4;
-  std::vector<float> px(size_t(W) * H, 0.5f);
-  {
-    std::vector<Imf::Header> headers(2, Imf::Header(W, H));
-    headers[0].setName("beauty");
-    headers[1].setName("aovs");
-    headers[0].setType(Imf::SCANLINEIMAGE);
-    headers[1].setType(Imf::SCANLINEIMAGE);
-    for (const char* c : {"R", "G", "B"}) headers[0].channels().insert(c, Imf::Channel(Imf::FLOAT));
-    for (const char* c : {"Z", "N.X", "N.Y", "N.Z"})
-      headers[1].channels().insert(c, Imf::Channel(Imf::FLOAT));
-    Imf::MultiPartOutputFile out(path.c_str(), headers.data(), 2);
-    for (int p = 0; p < 2; ++p) {
-      Imf::OutputPart part(out, p);
-      Imf::FrameBuffer fb;
-      for (auto it = headers[size_t(p)].channels().begin();
-           it != headers[size_t(p)].channels().end(); ++it)
-        fb.insert(it.name(),
-                  Imf::Slice(Imf::FLOAT, (char*)px.data(), sizeof(float), sizeof(float) * W));
-      part.setFrameBuffer(fb);
-      part.writePixels(H);
-    }
-  }
+// f() throws an Error of one line that names `path` and says `why`.
+template <class F>
+void expect_one_line_error(F&& f, const std::string& path, const std::string& why) {
   std::string msg;
   try {
-    read_pass_header(path);
+    f();
   } catch (const Error& e) {
     msg = e.what();
   }
-  ASSERT_NE(msg.find(path), std::string::npos) << msg;
-  EXPECT_NE(msg.find("multi-part"), std::string::npos) << msg;
+  EXPECT_NE(msg.find(path), std::string::npos) << msg;
+  EXPECT_NE(msg.find(why), std::string::npos) << msg;
   EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
-  // the command the message gives, FILE and ONE.exr filled in
-  const std::string marker = "(two parts: ";
-  const size_t at = msg.find(marker);
-  ASSERT_NE(at, std::string::npos) << msg;
-  std::string cmd = msg.substr(at + marker.size(), msg.rfind(')') - at - marker.size());
-  for (size_t p; (p = cmd.find("FILE")) != std::string::npos;) cmd.replace(p, 4, path);
-  cmd.replace(cmd.find("ONE.exr"), 7, one);
-  ASSERT_EQ(std::system((cmd + " 2>&1").c_str()), 0) << cmd;
-  const PassHeader h = read_pass_header(one);
-  EXPECT_TRUE(h.channels.has(Channel::R) && h.channels.has(Channel::B));
-  EXPECT_TRUE(h.channels.has(Channel::Z) && h.channels.has(Channel::NZ));
+}
+
+// A multi-part file (colour in one part, the AOVs in others, as compositors and some renderers
+// write them) is read part by part, each through the path its layout takes: PIZ through
+// Imf::InputPart, uncompressed FLOAT lines with preadv (their leaders carry the part's number),
+// ZIP / RLE scanlines and ZIP tiles of HALF channels straight into the rows; every row range the
+// values written, with and without lent chunk buffers. A file with a deep part too is refused.
+TEST(PassIo, MultiPartFilesAreReadPartByPart) {
+  testutil::TempDir dir;
+  const int W = 70, H = 37;
+  const std::vector<std::string>& names = kOtherToolsNames;
+  const size_t C = names.size(), plane = size_t(W) * H;
+  std::vector<float> px(C * plane);
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-4, 4);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = (i / 97) % 3 == 0 ? float(i / plane) : u(rng);
+  auto planes = [&](size_t c0, size_t c1) {
+    std::vector<const float*> p;
+    for (size_t c = c0; c < c1; ++c) p.push_back(px.data() + c * plane);
+    return p;
+  };
+  auto names_of = [&](size_t c0, size_t c1) {
+    return std::vector<std::string>(names.begin() + long(c0), names.begin() + long(c1));
+  };
+  struct Case {
+    Imf::Compression beauty, geometry, shading;
+    bool direct;  // every part on the direct path (the plan lends chunk buffers then)
+  };
+  for (const Case k :
+       {Case{Imf::PIZ_COMPRESSION, Imf::NO_COMPRESSION, Imf::ZIP_COMPRESSION, false},
+        Case{Imf::ZIP_COMPRESSION, Imf::RLE_COMPRESSION, Imf::ZIP_COMPRESSION, true},
+        Case{Imf::ZIPS_COMPRESSION, Imf::PIZ_COMPRESSION, Imf::RLE_COMPRESSION, false}}) {
+    const std::string path = dir / ("parts" + std::to_string(int(k.beauty)) + ".exr");
+    std::vector<testutil::ExrPart> parts(4);
+    parts[0] = {"rgba", names_of(0, 3), planes(0, 3), k.beauty};
+    parts[1] = {"geometry", names_of(3, 7), planes(3, 7), k.geometry};
+    parts[2] = {"shading", names_of(7, 10), planes(7, 10), k.shading};
+    parts[2].half_from = 0;  // HALF tiles
+    parts[2].tile_w = 16;
+    parts[2].tile_h = 8;
+    // a deep part beside them: the file refused in one line (OpenEXRCore 3.1 refuses it)
+    parts[3] = {"deep", names_of(0, 4), planes(4, 8), Imf::ZIPS_COMPRESSION};
+    parts[3].deep = true;
+    testutil::write_multipart_exr(path, W, H, parts);
+    expect_one_line_error([&] { read_pass_header(path); }, path, "deep and flat parts");
+    parts.pop_back();
+    testutil::write_multipart_exr(path, W, H, parts);
+    const PassHeader h = read_pass_header(path);
+    EXPECT_EQ(h.channels, [] {
+      ChannelSet s = ChannelSet::all();
+      s.remove(ChannelGroup::Diffuse);
+      return s;
+    }()) << path;
+    EXPECT_EQ(h.data_window, Region::of_size(W, H));
+    EXPECT_EQ(h.part_channels.size(), C);
+    EXPECT_EQ(h.part_channels.at("N.Y"), (std::pair<int, std::string>{1, "N.Y"}));
+    EXPECT_EQ(h.file_channels, int(C));
+    EXPECT_EQ(h.chunk_direct, k.direct) << path;
+    EXPECT_TRUE(h.tiled);
+    EXPECT_GE(h.chunk_lines, 8);
+    PassReader r(h);
+    ChunkBuffers lent;
+    for (const bool lend : {false, true})
+      for (auto [y0, y1] :
+           {std::pair{0, H}, std::pair{3, 20}, std::pair{17, 18}, std::pair{31, H}}) {
+        std::vector<float> got(C * plane, -1.0f);
+        float* dst[kNumChannels] = {};
+        planes_by_name(h, names, got, plane, dst);
+        r.read_rows(y0, y1, h.channels, dst, size_t(W), lend && h.chunk_direct ? &lent : nullptr);
+        for (size_t c = 0; c < C; ++c)
+          for (int y = y0; y < y1; ++y)
+            for (int x = 0; x < W; ++x) {
+              const float v = px[c * plane + size_t(y) * W + x];
+              ASSERT_EQ(got[c * plane + size_t(y - y0) * W + x], c >= 7 ? float(half(v)) : v)
+                  << path << " " << names[c] << " at " << x << "," << y << " rows " << y0 << ".."
+                  << y1 << (lend ? " lent" : "");
+            }
+      }
+    // by name too, one absent (zeros)
+    std::vector<float> a(plane * 2, -1.0f);
+    float* two[2] = {a.data(), a.data() + plane};
+    r.read_named_rows(0, H, {"albedo.G", "no.such"}, two, size_t(W));
+    for (size_t i = 0; i < plane; ++i) {
+      ASSERT_EQ(a[i], float(half(px[8 * plane + i])));
+      ASSERT_EQ(a[plane + i], 0.0f);
+    }
+  }
+}
+
+// Names two parts share are known by "part.name" (a channel map picks them), a part of another
+// data window among those read is refused, and so is a truncated file: in one line naming the
+// file and the reason; parts whose channels are not used may have any window.
+TEST(PassIo, MultiPartSharedNamesDataWindowsAndTruncation) {
+  testutil::TempDir dir;
+  const int W = 24, H = 18;
+  std::vector<float> beauty(size_t(W) * H * 3), diffuse(beauty.size()), z(size_t(W) * H);
+  for (size_t i = 0; i < beauty.size(); ++i) {
+    beauty[i] = float(i);
+    diffuse[i] = -float(i);
+  }
+  for (size_t i = 0; i < z.size(); ++i) z[i] = 1.0f + float(i % 7);
+  const size_t P = size_t(W) * H;
+  const std::vector<std::string> rgb = {"R", "G", "B"};
+  auto thirds = [&](const std::vector<float>& v) {
+    return std::vector<const float*>{v.data(), v.data() + P, v.data() + 2 * P};
+  };
+  const std::string shared = dir / "shared.exr";
+  testutil::write_multipart_exr(
+      shared, W, H, {{"beauty", rgb, thirds(beauty)}, {"diffuse", rgb, thirds(diffuse)}});
+  EXPECT_FALSE(read_pass_header(shared).channels.has(Channel::R));  // "R" alone names no channel
+  const ChannelMap map = {{"R", "diffuse.R"}, {"G", "diffuse.G"}, {"B", "diffuse.B"}};
+  const PassHeader h = read_pass_header(shared, &map);
+  ASSERT_TRUE(h.channels.has(Channel::R) && h.channels.has(Channel::B));
+  EXPECT_EQ(h.names[int(Channel::R)], "diffuse.R");
+  const PlanarImage img = testutil::read_pass(h, ChannelSet::of_groups({ChannelGroup::Color}));
+  for (size_t i = 0; i < P; ++i) {
+    ASSERT_EQ(img.plane(Channel::R)[i], diffuse[i]);
+    ASSERT_EQ(img.plane(Channel::B)[i], diffuse[2 * P + i]);
+  }
+  // depth in a part of other pixels: refused; a part of other pixels whose channels are not
+  // used (a matte) is not read
+  const std::string windows = dir / "windows.exr", matte = dir / "matte.exr";
+  std::vector<testutil::ExrPart> parts = {{"beauty", rgb, thirds(beauty)},
+                                          {"depth", {"Z"}, {z.data()}}};
+  parts[1].data_window = Imath::Box2i({2, 3}, {10, 12});
+  testutil::write_multipart_exr(windows, W, H, parts);
+  expect_one_line_error([&] { read_pass_header(windows); }, windows, "data window");
+  parts[1].channels = {"matte.A"};
+  testutil::write_multipart_exr(matte, W, H, parts);
+  const PassHeader m = read_pass_header(matte);
+  EXPECT_EQ(m.data_window, Region::of_size(W, H));
+  EXPECT_TRUE(m.channels.has(Channel::G));
+  EXPECT_EQ(testutil::read_pass(m, m.channels).plane(Channel::G)[5], beauty[P + 5]);
+  // truncated: refused when its header is read or its rows are
+  const std::string cut = dir / "cut.exr";
+  testutil::write_multipart_exr(cut, W, H,
+                                {{"beauty", rgb, thirds(beauty), Imf::NO_COMPRESSION},
+                                 {"depth", {"Z"}, {z.data()}, Imf::NO_COMPRESSION}});
+  fs::resize_file(cut, fs::file_size(cut) * 3 / 5);
+  expect_one_line_error(
+      [&] {
+        const PassHeader c = read_pass_header(cut);
+        testutil::read_pass(c, c.channels);
+      },
+      cut, "");
 }
 
 // Every HALF value converts to the float Imath gives (NaNs to NaNs), with F16C and without.

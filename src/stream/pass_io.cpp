@@ -6,7 +6,9 @@
 #include <ImfHeader.h>
 #include <ImfIO.h>
 #include <ImfInputFile.h>
+#include <ImfInputPart.h>
 #include <ImfIntAttribute.h>
+#include <ImfMultiPartInputFile.h>
 #include <ImfOutputFile.h>
 #include <ImfPartType.h>
 #include <ImfStringAttribute.h>
@@ -211,7 +213,10 @@ void apply_channel_map(const Imf::ChannelList& list, const std::string& path, co
 // makes it parse garbage as a size (a fuzzed file made it allocate 2 GB). This walks the
 // attribute list the same way and refuses any attribute whose size field is not what its type
 // says, or larger than the rest of the file, before OpenEXR allocates anything.
-void check_attribute_layout(const std::string& path) {
+constexpr int kMaxParts = 4096;  // parts of a multi-part file, at most
+
+// Returns the version field's flags byte (bit 4: multi-part, bit 3: deep data in some part).
+int check_attribute_layout(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   f.seekg(0, std::ios::end);
   const int64_t file_size = int64_t(f.tellg());
@@ -220,10 +225,7 @@ void check_attribute_layout(const std::string& path) {
   if (!f.read(reinterpret_cast<char*>(magic), 8) || magic[0] != 0x76 || magic[1] != 0x2f ||
       magic[2] != 0x31 || magic[3] != 0x01)
     throw Error(path, "not an EXR file (no EXR magic number)");
-  if (magic[5] & 0x10)
-    throw Error(path,
-                "multi-part EXR files are not supported; one part with every part's channels is "
-                "(two parts: oiiotool FILE --subimage 0 FILE --subimage 1 --chappend -o ONE.exr)");
+  const bool multi = magic[5] & 0x10;  // headers one after another, an empty one last
   auto bad = [&](const std::string& why) { return Error(path, "corrupt EXR header: " + why); };
   auto read_name = [&](std::string* out) {
     out->clear();
@@ -248,9 +250,16 @@ void check_attribute_layout(const std::string& path) {
                                                     {"keycode", 28},    {"timecode", 8},
                                                     {"rational", 8},    {"tiledesc", 9}};
   std::string name, type;
-  for (int n = 0; n < 100000; ++n) {
+  for (int n = 0, parts = 1; n < 100000; ++n) {
     read_name(&name);
-    if (name.empty()) return;  // end of the header
+    if (name.empty()) {  // end of the header
+      if (!multi) return magic[5];
+      const int next = f.peek();
+      if (next == EOF) throw bad("truncated");
+      if (next == 0) return magic[5];  // the empty header after the last part's
+      if (++parts > kMaxParts) throw bad("more than " + std::to_string(kMaxParts) + " parts");
+      continue;
+    }
     read_name(&type);
     unsigned char b[4];
     if (!f.read(reinterpret_cast<char*>(b), 4)) throw bad("truncated");
@@ -276,8 +285,10 @@ void check_attribute_layout(const std::string& path) {
   throw bad("too many attributes");
 }
 
-void precheck_header(const std::string& path) {
-  check_attribute_layout(path);
+// Returns whether the file is multi-part.
+bool precheck_header(const std::string& path) {
+  const int flags = check_attribute_layout(path);
+  const bool multi = flags & 0x10;
   exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
   init.max_image_width = 1 << 20;
   init.max_image_height = 1 << 20;
@@ -287,11 +298,19 @@ void precheck_header(const std::string& path) {
   exr_context_t ctx = nullptr;
   const exr_result_t rv = exr_start_read(&ctx, path.c_str(), &init);
   if (ctx) exr_finish(&ctx);
+  // OpenEXRCore 3.1 wants a 'version' attribute in every part of a file with deep data, and
+  // OpenEXR writes it in the deep parts alone
+  if (rv == EXR_ERR_MISSING_REQ_ATTR && multi && (flags & 0x08))
+    throw Error(path,
+                "a multi-part file with deep and flat parts, which OpenEXR 3.1's reader refuses "
+                "(no 'version' attribute in a flat part); write the flat parts to a file of their "
+                "own (oiiotool FILE --subimage N -o PART.exr for each)");
   if (rv != EXR_ERR_SUCCESS)
     throw Error(path,
                 rv == EXR_ERR_FILE_BAD_HEADER
                     ? std::string("not an EXR file, or a corrupt header")
                     : std::string("not a readable EXR file: ") + exr_get_default_error_message(rv));
+  return multi;
 }
 
 }  // namespace
@@ -847,67 +866,169 @@ void PngWriter::commit() {
 
 // ---- headers -----------------------------------------------------------------------------------
 
+namespace {
+bool is_deep(const Imf::Header& hd) {
+  const std::string type = hd.hasType() ? hd.type() : std::string();
+  return type == Imf::DEEPSCANLINE || type == Imf::DEEPTILE;
+}
+
+// The layout of one part (or a single-part file) for the memory plan and the reader's path.
+struct PartLayout {
+  bool tiled = false;
+  int chunk_lines = 1;
+  int channels = 0;
+  bool direct = false;  // PassHeader::chunk_direct
+};
+
+PartLayout layout_of(const Imf::Header& hd) {
+  PartLayout l;
+  l.tiled = hd.hasTileDescription();
+  l.chunk_lines = l.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
+  bool plain = true, all_float = true;
+  for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
+    ++l.channels;
+    const Imf::Channel& ch = it.channel();
+    plain = plain && (ch.type == Imf::FLOAT || ch.type == Imf::HALF) && ch.xSampling == 1 &&
+            ch.ySampling == 1;
+    all_float = all_float && ch.type == Imf::FLOAT;
+  }
+  const bool deep = is_deep(hd);
+  l.direct = direct_layout(!l.tiled && !deep, l.tiled && !deep, hd.compression(), plain, all_float);
+  return l;
+}
+
+// Every int and string attribute of `hd`, and the shiftstack ones, into h.
+void read_attributes(const Imf::Header& hd, const std::string& path, PassHeader* h) {
+  for (auto it = hd.begin(); it != hd.end(); ++it) {
+    if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))
+      h->int_attrs[it.name()] = ia->value();
+    else if (auto* sa = dynamic_cast<const Imf::StringAttribute*>(&it.attribute()))
+      h->string_attrs[it.name()] = sa->value();
+  }
+  auto* a = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPass);
+  if (!a) return;
+  h->has_meta = true;
+  PassMeta& m = h->meta;
+  m.index = a->value();
+  if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPasses)) m.passes = b->value();
+  if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
+    m.shift = {b->value().x, b->value().y};
+  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))
+    if (!parse_shift_scheme(b->value(), &m.scheme))
+      throw Error(path, "unknown shift scheme '" + b->value() + "' in " + kAttrScheme);
+  if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrSpp)) m.spp = b->value();
+  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrSeed))
+    m.seed = std::stoull(b->value());
+  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScene)) m.scene_hash = b->value();
+  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrVersion)) m.version = b->value();
+  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrConstants))
+    parse_constants(b->value(), path, h);
+  m.channels = h->channels;
+  m.constant = h->constant;
+  m.constant_value = h->constant_value;
+  m.width = h->data_window.width();
+  m.height = h->data_window.height();
+}
+
+std::string part_label(const Imf::Header& hd, int p) {
+  return "part " + std::to_string(p) + (hd.hasName() ? " ('" + hd.name() + "')" : std::string());
+}
+
+// A multi-part file (OpenEXR 2.0, as compositors and some renderers write AOVs, a part each):
+// the channels of its flat parts (deep ones are left out) are found as in one part, each by its
+// own name, or by "part.name" where two parts have a channel of that name; the parts holding a
+// channel found must be complete and share one data window (the others are not read).
+void read_multipart_header(const std::string& path, const ChannelMap* channel_map, PassHeader* h) {
+  Imf::MultiPartInputFile in(path.c_str(), 0);
+  const int np = in.parts();
+  std::map<std::string, int> shared;  // a channel's own name -> flat parts that have one
+  for (int p = 0; p < np; ++p)
+    if (!is_deep(in.header(p)))
+      for (auto it = in.header(p).channels().begin(); it != in.header(p).channels().end(); ++it)
+        ++shared[it.name()];
+  Imf::ChannelList merged;
+  for (int p = 0; p < np; ++p) {
+    const Imf::Header& hd = in.header(p);
+    if (is_deep(hd)) continue;
+    for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
+      std::string name = it.name();
+      if (shared[name] > 1) {
+        if (!hd.hasName())
+          throw Error(path, "two parts have a channel '" + name + "' and " + part_label(hd, p) +
+                                " has no name to tell them apart");
+        name = hd.name() + "." + name;
+      }
+      if (h->part_channels.count(name))
+        throw Error(path, "two parts have a channel that can only be called '" + name +
+                              "' (rename one, or join the parts with oiiotool --chappend)");
+      merged.insert(name, it.channel());
+      h->part_channels[name] = {p, it.name()};
+    }
+  }
+  find_channels(merged, path, h);
+  if (channel_map) apply_channel_map(merged, path, *channel_map, h);
+  std::vector<int> used;  // the parts that hold a channel found, in the file's order
+  for (int c = 0; c < kNumChannels; ++c)
+    if (h->channels.has(channel_at(c))) used.push_back(h->part_channels.at(h->names[c]).first);
+  std::sort(used.begin(), used.end());
+  used.erase(std::unique(used.begin(), used.end()), used.end());
+  if (used.empty()) used.push_back(0);  // no channel found: refused by the caller's checks
+  const Imath::Box2i dw = in.header(used[0]).dataWindow();
+  h->data_window = {dw.min.x, dw.min.y, dw.max.x + 1, dw.max.y + 1};
+  h->chunk_direct = true;
+  std::vector<std::string> codecs;
+  for (int p : used) {
+    const Imf::Header& hd = in.header(p);
+    if (!in.partComplete(p))
+      throw Error(path, "incomplete EXR file: " + part_label(hd, p) +
+                            " was not finished by its writer (delete it or re-render)");
+    if (hd.dataWindow() != dw)
+      throw Error(path, part_label(hd, p) + " has another data window than " +
+                            part_label(in.header(used[0]), used[0]) +
+                            " (their channels must cover the same pixels)");
+    const PartLayout l = layout_of(hd);
+    h->tiled = h->tiled || l.tiled;
+    h->chunk_lines = std::max(h->chunk_lines, l.chunk_lines);
+    h->file_channels += l.channels;
+    h->chunk_direct = h->chunk_direct && l.direct;
+    const std::string codec = imf_compression_name(hd.compression());
+    if (std::find(codecs.begin(), codecs.end(), codec) == codecs.end()) codecs.push_back(codec);
+  }
+  for (size_t i = 0; i < codecs.size(); ++i) h->compression += (i ? "+" : "") + codecs[i];
+  // the names found that are in no part read stay out of the reader's map
+  for (auto it = h->part_channels.begin(); it != h->part_channels.end();)
+    it = std::find(used.begin(), used.end(), it->second.first) == used.end()
+             ? h->part_channels.erase(it)
+             : std::next(it);
+  read_attributes(in.header(used[0]), path, h);
+}
+}  // namespace
+
 PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_map) {
   PassHeader h;
   h.path = path;
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) throw Error(path, "no such file");
   try {
-    precheck_header(path);
+    if (precheck_header(path)) {
+      read_multipart_header(path, channel_map, &h);
+      return h;
+    }
     Imf::InputFile in(path.c_str(), 0);
     if (!in.isComplete())
       throw Error(path, "incomplete EXR file (its writer did not finish; delete it or re-render)");
     const Imf::Header& hd = in.header();
     const Imath::Box2i dw = hd.dataWindow();
     h.data_window = {dw.min.x, dw.min.y, dw.max.x + 1, dw.max.y + 1};
-    h.tiled = hd.hasTileDescription();
-    h.chunk_lines = h.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
+    const PartLayout l = layout_of(hd);
+    h.tiled = l.tiled;
+    h.chunk_lines = l.chunk_lines;
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
-    bool plain = true, all_float = true;
-    for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
-      ++h.file_channels;
-      const Imf::Channel& ch = it.channel();
-      plain = plain && (ch.type == Imf::FLOAT || ch.type == Imf::HALF) && ch.xSampling == 1 &&
-              ch.ySampling == 1;
-      all_float = all_float && ch.type == Imf::FLOAT;
-    }
-    const std::string type = hd.hasType() ? hd.type() : std::string();
-    const bool deep = type == Imf::DEEPSCANLINE || type == Imf::DEEPTILE;
-    h.chunk_direct =
-        direct_layout(!h.tiled && !deep, h.tiled && !deep, hd.compression(), plain, all_float);
+    h.file_channels = l.channels;
+    h.chunk_direct = l.direct;
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
-    for (auto it = hd.begin(); it != hd.end(); ++it) {
-      if (auto* ia = dynamic_cast<const Imf::IntAttribute*>(&it.attribute()))
-        h.int_attrs[it.name()] = ia->value();
-      else if (auto* sa = dynamic_cast<const Imf::StringAttribute*>(&it.attribute()))
-        h.string_attrs[it.name()] = sa->value();
-    }
-    if (auto* a = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPass)) {
-      h.has_meta = true;
-      h.meta.index = a->value();
-      if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPasses))
-        h.meta.passes = b->value();
-      if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
-        h.meta.shift = {b->value().x, b->value().y};
-      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))
-        if (!parse_shift_scheme(b->value(), &h.meta.scheme))
-          throw Error(path, "unknown shift scheme '" + b->value() + "' in " + kAttrScheme);
-      if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrSpp)) h.meta.spp = b->value();
-      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrSeed))
-        h.meta.seed = std::stoull(b->value());
-      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScene))
-        h.meta.scene_hash = b->value();
-      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrVersion))
-        h.meta.version = b->value();
-      if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrConstants))
-        parse_constants(b->value(), path, &h);
-      h.meta.channels = h.channels;
-      h.meta.constant = h.constant;
-      h.meta.constant_value = h.constant_value;
-      h.meta.width = h.data_window.width();
-      h.meta.height = h.data_window.height();
-    }
+    read_attributes(hd, path, &h);
   } catch (const Error&) {
     throw;
   } catch (const std::exception& e) {
@@ -965,7 +1086,16 @@ bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_no
 // with UINT or subsampled channels.
 struct PassReader::Impl {
   PassHeader header;
+  int part = 0;  // the part this reads of a multi-part file (Core's and Imf's number), else 0
   std::unique_ptr<Imf::InputFile> file;  // the files OpenEXRCore does not decode (see above)
+  std::unique_ptr<Imf::MultiPartInputFile> mfile;  // the same for a part of a multi-part file...
+  std::unique_ptr<Imf::InputPart> ipart;           // ...through its file
+  // A multi-part file: a reader of each part that holds a channel found (header.part_channels),
+  // in the file's order; this one sends each read's channels to theirs.
+  std::vector<std::unique_ptr<Impl>> parts;
+  // Opens part `part` of the file: the checks against the header (a part of a multi-part file:
+  // that the plan, its most lines a chunk and its all-direct decision, still holds), the path.
+  void open(bool multi);
   exr_context_t ctx = nullptr;
   exr_decode_pipeline_t dec{};  // all zero, as EXR_DECODE_PIPELINE_INITIALIZER ({0}) makes it
   bool dec_ready = false;
@@ -1003,6 +1133,7 @@ struct PassReader::Impl {
   bool raw_contiguous = true;  // false once a file's chunks were found not to follow each other
   std::vector<float> discard;  // the row of a channel not asked for
   std::vector<int32_t> leaders;
+  int leader_ints = 2;  // a line's leader: y and size; the part's number before them in multi-part
   std::vector<iovec> iov;
   static constexpr int kRawLines = 64;
   void read_raw(int y0, int y1, const std::vector<int>& index, float* const* dst, size_t stride);
@@ -1052,7 +1183,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
     *c0 = header.data_window.y0 + ty * chunk_lines;
     *c1 = std::min(header.data_window.y1, *c0 + chunk_lines);
     for (int tx = 0; tx < tiles_x; ++tx) {
-      rv = exr_read_tile_chunk_info(ctx, 0, tx, ty, 0, 0, &ci);
+      rv = exr_read_tile_chunk_info(ctx, part, tx, ty, 0, 0, &ci);
       if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
       const size_t x = size_t(tx) * size_t(tile_w);
       if (ci.height != *c1 - *c0 ||
@@ -1063,14 +1194,14 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
     }
     return;
   }
-  rv = exr_read_scanline_chunk_info(ctx, 0, y, &ci);
+  rv = exr_read_scanline_chunk_info(ctx, part, y, &ci);
   if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
   if (direct)
     return decode_direct_chunk(ci, *c0, dst, stride, 0, size_t(header.data_window.width()));
-  rv = dec_ready ? exr_decoding_update(ctx, 0, &ci, &dec)
-                 : exr_decoding_initialize(ctx, 0, &ci, &dec);
+  rv = dec_ready ? exr_decoding_update(ctx, part, &ci, &dec)
+                 : exr_decoding_initialize(ctx, part, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
   dec_ready = true;
   if (size_t(dec.channel_count) != dst.size())
@@ -1080,8 +1211,8 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
     ch.decode_to_ptr = reinterpret_cast<uint8_t*>(dst[size_t(c)]);
     set_float_rows(ch, stride);
   }
-  rv = exr_decoding_choose_default_routines(ctx, 0, &dec);
-  if (rv == EXR_ERR_SUCCESS) rv = exr_decoding_run(ctx, 0, &dec);
+  rv = exr_decoding_choose_default_routines(ctx, part, &dec);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_decoding_run(ctx, part, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
 }
 
@@ -1104,7 +1235,7 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci, int y0,
   // packed sizes vary from chunk to chunk (the plan counts one chunk, ChunkBuffers::bytes_for).
   if (packed.capacity() < size) packed.reserve(size);
   packed.resize(size_t(ci.packed_size));
-  const exr_result_t rv = exr_read_chunk(ctx, 0, &ci, packed.data());
+  const exr_result_t rv = exr_read_chunk(ctx, part, &ci, packed.data());
   if (rv != EXR_ERR_SUCCESS) fail(y0, y1, rv);
   const bool raw = ci.packed_size == size;  // the codec did not shrink it: stored as it is
   if (!raw && !codec)                       // uncompressed, so it must be stored whole
@@ -1158,15 +1289,16 @@ void PassReader::Impl::read_raw(int y0, int y1, const std::vector<int>& index, f
     const int n = raw_contiguous ? std::min(per, y1 - y) : 1;
     last_error.clear();
     exr_chunk_info_t ci;
-    const exr_result_t rv = exr_read_scanline_chunk_info(ctx, 0, y, &ci);
+    const exr_result_t rv = exr_read_scanline_chunk_info(ctx, part, y, &ci);
     if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
     if (ci.start_y != y || ci.height != 1 || ci.packed_size != size || ci.unpacked_size != size)
       throw Error(header.path,
                   "corrupt EXR: chunk of row " + std::to_string(y) + " has the wrong rows or size");
-    leaders.resize(2 * size_t(n));
+    const size_t L = size_t(leader_ints), lead = L * sizeof(int32_t);
+    leaders.resize(L * size_t(n));
     iov.clear();
     for (int l = 0; l < n; ++l) {
-      if (l > 0) iov.push_back({&leaders[2 * size_t(l)], 2 * sizeof(int32_t)});
+      if (l > 0) iov.push_back({&leaders[L * size_t(l)], lead});
       for (size_t c = 0; c < C; ++c) {
         float* r = to[c] ? to[c] + size_t(y - y0 + l) * stride : discard.data();
         iov.push_back({r, row});
@@ -1197,10 +1329,11 @@ void PassReader::Impl::read_raw(int y0, int y1, const std::vector<int>& index, f
       throw Error(header.path,
                   "truncated EXR: row " + std::to_string(y) + " lies past the file's end");
     // the lines read whole whose leaders say they are the next line, of the right size
-    const int whole = int(std::min<size_t>(size_t(n), 1 + (total - size) / (size + 8)));
+    const int whole = int(std::min<size_t>(size_t(n), 1 + (total - size) / (size + lead)));
     int good = 1;
-    while (good < whole && leaders[2 * size_t(good)] == y + good &&
-           leaders[2 * size_t(good) + 1] == int32_t(size))
+    while (good < whole && (L == 2 || leaders[L * size_t(good)] == part) &&
+           leaders[L * size_t(good) + L - 2] == y + good &&
+           leaders[L * size_t(good) + L - 1] == int32_t(size))
       ++good;
     if (good < n) raw_contiguous = false;  // the rest again, each line placed by Core
     y += good;
@@ -1209,7 +1342,7 @@ void PassReader::Impl::read_raw(int y0, int y1, const std::vector<int>& index, f
 
 std::vector<int> PassReader::Impl::file_index(const std::vector<std::string>& names) const {
   const exr_attr_chlist_t* list = nullptr;
-  if (exr_get_channels(ctx, 0, &list) != EXR_ERR_SUCCESS || !list)
+  if (exr_get_channels(ctx, part, &list) != EXR_ERR_SUCCESS || !list)
     throw Error(header.path, "cannot read the channel list");
   std::vector<int> index(names.size(), -1);
   for (size_t i = 0; i < names.size(); ++i)
@@ -1266,6 +1399,26 @@ void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float
 PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>()) {
   auto& I = *impl_;
   I.header = header;
+  if (header.part_channels.empty()) {
+    I.open(false);
+    return;
+  }
+  std::vector<int> used;
+  for (const auto& [name, where] : header.part_channels) used.push_back(where.first);
+  std::sort(used.begin(), used.end());
+  used.erase(std::unique(used.begin(), used.end()), used.end());
+  for (int p : used) {
+    I.parts.push_back(std::make_unique<Impl>());
+    Impl& sub = *I.parts.back();
+    sub.header = header;
+    sub.header.part_channels.clear();
+    sub.part = p;
+    sub.open(true);
+  }
+}
+
+void PassReader::Impl::open(bool multi) {
+  Impl& I = *this;
   exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
   init.max_image_width = 1 << 20;
   init.max_image_height = 1 << 20;
@@ -1277,10 +1430,10 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
   exr_compression_t comp = EXR_COMPRESSION_LAST_TYPE;
   exr_attr_box2i_t box{};
   const exr_attr_chlist_t* list = nullptr;
-  if (rv == EXR_ERR_SUCCESS) rv = exr_get_storage(I.ctx, 0, &storage);
-  if (rv == EXR_ERR_SUCCESS) rv = exr_get_compression(I.ctx, 0, &comp);
-  if (rv == EXR_ERR_SUCCESS) rv = exr_get_data_window(I.ctx, 0, &box);
-  if (rv == EXR_ERR_SUCCESS) rv = exr_get_channels(I.ctx, 0, &list);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_storage(I.ctx, I.part, &storage);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_compression(I.ctx, I.part, &comp);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_data_window(I.ctx, I.part, &box);
+  if (rv == EXR_ERR_SUCCESS) rv = exr_get_channels(I.ctx, I.part, &list);
   if (rv != EXR_ERR_SUCCESS || !list) throw Error(header.path, "cannot open: " + I.why(rv));
   if (Region{box.min.x, box.min.y, box.max.x + 1, box.max.y + 1} != header.data_window)
     throw Error(header.path, "the file changed since its header was read");
@@ -1298,7 +1451,8 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
   const bool core = direct || (storage == EXR_STORAGE_SCANLINE && all_float &&
                                (comp == EXR_COMPRESSION_NONE || comp == EXR_COMPRESSION_RLE ||
                                 comp == EXR_COMPRESSION_ZIPS || comp == EXR_COMPRESSION_ZIP));
-  if (direct != header.chunk_direct)  // the memory plan counted on the header's decision
+  // the memory plan counted on the header's decision (a multi-part file's: every part direct)
+  if (multi ? header.chunk_direct && !direct : direct != header.chunk_direct)
     throw Error(header.path, "the file changed since its header was read");
   if (core) {
     int32_t lines = 0;
@@ -1306,19 +1460,20 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
       uint32_t xs = 0, ys = 0;
       exr_tile_level_mode_t level{};
       exr_tile_round_mode_t round{};
-      rv = exr_get_tile_descriptor(I.ctx, 0, &xs, &ys, &level, &round);
+      rv = exr_get_tile_descriptor(I.ctx, I.part, &xs, &ys, &level, &round);
       if (rv == EXR_ERR_SUCCESS && (xs == 0 || ys == 0 || xs > (1u << 16) || ys > (1u << 16)))
         rv = EXR_ERR_INVALID_ATTR;
       lines = int32_t(ys);
       I.tile_w = int(xs);
       I.tiles_x = int((uint64_t(header.data_window.width()) + xs - 1) / xs);
     } else {
-      rv = exr_get_scanlines_per_chunk(I.ctx, 0, &lines);
+      rv = exr_get_scanlines_per_chunk(I.ctx, I.part, &lines);
     }
     if (rv != EXR_ERR_SUCCESS) throw Error(header.path, "cannot open: " + I.why(rv));
-    if (lines != header.chunk_lines)
+    if (multi ? lines > header.chunk_lines || lines < 1 : lines != header.chunk_lines)
       throw Error(header.path, "the file changed since its header was read");
     I.chunk_lines = std::max(1, int(lines));
+    I.header.chunk_lines = I.chunk_lines;  // a part's own
     I.file_channels = list->num_channels;
     if (direct) {
       I.direct = true;
@@ -1335,12 +1490,18 @@ PassReader::PassReader(const PassHeader& header) : impl_(std::make_unique<Impl>(
     if (raw) {
       I.raw_fd = ::open(header.path.c_str(), O_RDONLY | O_CLOEXEC);
       if (I.raw_fd < 0) throw Error(header.path, "cannot open: " + errno_text(errno));
+      I.leader_ints = multi ? 3 : 2;
     }
     return;
   }
   exr_finish(&I.ctx);  // the rest goes through Imf::InputFile (see above)
   try {
-    I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+    if (multi) {
+      I.mfile = std::make_unique<Imf::MultiPartInputFile>(header.path.c_str(), 0);
+      I.ipart = std::make_unique<Imf::InputPart>(*I.mfile, part);
+    } else {
+      I.file = std::make_unique<Imf::InputFile>(header.path.c_str(), 0);
+    }
   } catch (const std::exception& e) {
     throw Error(header.path, std::string("cannot open: ") + e.what());
   }
@@ -1368,7 +1529,28 @@ void PassReader::Impl::read_names(int y0, int y1, const std::vector<std::string>
   if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)
     throw Error(header.path, "internal: rows outside the data window");
   if (names.empty()) return;
-  if (!file) {
+  if (!parts.empty()) {  // a multi-part file: each name to its part's reader, by its name there
+    for (size_t i = 0; i < names.size(); ++i) {
+      if (header.part_channels.count(names[i])) continue;
+      if (absent_is_error) throw Error(header.path, "channel '" + names[i] + "' not in the file");
+      for (int y = y0; y < y1; ++y) std::fill_n(dst[i] + size_t(y - y0) * stride, dw.width(), 0.0f);
+    }
+    std::vector<std::string> own;
+    std::vector<float*> to;
+    for (auto& sub : parts) {
+      own.clear();
+      to.clear();
+      for (size_t i = 0; i < names.size(); ++i) {
+        auto it = header.part_channels.find(names[i]);
+        if (it == header.part_channels.end() || it->second.first != sub->part) continue;
+        own.push_back(it->second.second);
+        to.push_back(dst[i]);
+      }
+      sub->read_names(y0, y1, own, to.data(), stride, true);
+    }
+    return;
+  }
+  if (!file && !ipart) {
     const std::vector<int> index = file_index(names);
     for (size_t i = 0; i < names.size(); ++i) {
       if (index[i] >= 0) continue;
@@ -1384,8 +1566,13 @@ void PassReader::Impl::read_names(int y0, int y1, const std::vector<std::string>
               Imf::Slice::Make(Imf::FLOAT, dst[i], Imath::V2i(dw.x0, y0), dw.width(), y1 - y0,
                                sizeof(float), sizeof(float) * stride, 1, 1, 0.0));
   try {
-    file->setFrameBuffer(fb);
-    file->readPixels(y0, y1 - 1);
+    if (file) {
+      file->setFrameBuffer(fb);
+      file->readPixels(y0, y1 - 1);
+    } else {
+      ipart->setFrameBuffer(fb);
+      ipart->readPixels(y0, y1 - 1);
+    }
   } catch (const std::exception& e) {
     throw Error(header.path, std::string("cannot decode rows ") + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + ": " + e.what());
@@ -1398,9 +1585,14 @@ void PassReader::read_rows(int y0, int y1, ChannelSet want, float* const dst[kNu
   struct Lend {  // the lent buffers for this read only
     Impl& I;
     Lend(Impl& i, ChunkBuffers* b) : I(i) {
-      if (b) I.chunk = b;
+      if (!b) return;
+      I.chunk = b;
+      for (auto& p : I.parts) p->chunk = b;  // a multi-part file's parts, one after another
     }
-    ~Lend() { I.chunk = &I.own; }
+    ~Lend() {
+      I.chunk = &I.own;
+      for (auto& p : I.parts) p->chunk = &p->own;
+    }
   } lend{I, lent};
   const Region dw = I.header.data_window;
   if (y0 < dw.y0 || y1 > dw.y1 || y0 >= y1)

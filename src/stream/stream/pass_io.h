@@ -6,6 +6,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/image.h"
@@ -108,6 +109,10 @@ struct PassHeader {
   // converted to float (its buffer_bytes' `direct`); other files go through OpenEXR's own
   // unpacking (uncompressed scanline FLOAT ones through preadv, straight into the rows too).
   bool chunk_direct = false;
+  // A multi-part file (OpenEXR 2.0): each channel of the parts read (those holding a channel
+  // found), by the name it is found by (its own, or "part.channel" where two parts have one of
+  // that name: `names` above are these), -> its part and its name there. Empty for one part.
+  std::map<std::string, std::pair<int, std::string>> part_channels;
   std::map<std::string, int> int_attrs;             // every int attribute
   std::map<std::string, std::string> string_attrs;  // every string attribute
 };
