@@ -1412,3 +1412,23 @@ TEST(PassIo, PngWriterFilesDecodeToTheirPixels) {
     }
   }
 }
+
+// A pass whose count or index is out of range (1..kMaxPasses, an index below the count) is
+// refused in one line naming the file: its shifts are computed from the count (a fuzzed count of
+// 1.7e9 strata passes took minutes and GBs), and its index picks one of them.
+TEST(PassIo, PassCountsOutOfRangeAreRefused) {
+  testutil::TempDir dir;
+  const std::vector<float> plane(12, 0.5f);
+  const float* planes[3] = {plane.data(), plane.data(), plane.data()};
+  for (const auto& [index, passes] : {std::pair{0, 1660944385}, std::pair{0, 0}, std::pair{3, 3},
+                                      std::pair{-1, 4}, std::pair{0, kMaxPasses + 1}}) {
+    const std::string path = dir / "pass_0000.exr";
+    ExrAttributes a;
+    a.ints = {{"shiftstack/pass", index}, {"shiftstack/passes", passes}};
+    a.strings = {{"shiftstack/shiftScheme", "strata"}};
+    ExrWriter w(path, 4, 3, {"R", "G", "B"}, Compression::Zip, a);
+    w.write_rows(0, 3, planes, 4);
+    w.commit();
+    expect_one_line_error([&] { read_pass_header(path); }, path, "passes");
+  }
+}

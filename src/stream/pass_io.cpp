@@ -911,6 +911,11 @@ void read_attributes(const Imf::Header& hd, const std::string& path, PassHeader*
   PassMeta& m = h->meta;
   m.index = a->value();
   if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrPasses)) m.passes = b->value();
+  // (the shifts of a run are computed from its pass count: a fuzzed 1.7e9 took minutes and GBs)
+  if (m.passes < 1 || m.passes > kMaxPasses || m.index < 0 || m.index >= m.passes)
+    throw Error(path, "pass " + std::to_string(m.index) + " of " + std::to_string(m.passes) +
+                          " in " + kAttrPass + " / " + kAttrPasses + ": expected 1.." +
+                          std::to_string(kMaxPasses) + " passes and an index below their count");
   if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
     m.shift = {b->value().x, b->value().y};
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))

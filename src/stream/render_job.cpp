@@ -31,7 +31,8 @@ void validate_render_options(const RenderJobOptions& o) {
   if (s.spp > (1 << 24)) throw Error("--spp", "at most 16777216 samples per pixel");
   if (s.max_depth < 1 || s.max_depth > 1024) throw Error("--max-depth", "must be in 1..1024");
   if (o.passes <= 0) throw Error("--passes", "must be positive");
-  if (o.passes > 65536) throw Error("--passes", "at most 65536 passes");
+  if (o.passes > kMaxPasses)
+    throw Error("--passes", "at most " + std::to_string(kMaxPasses) + " passes");
   const int end = o.pass_end < 0 ? o.passes : o.pass_end;
   if (o.pass_begin < 0 || end > o.passes || o.pass_begin >= end)
     throw Error("--pass-range", "must satisfy 0 <= A < B <= passes (" + std::to_string(o.passes) +

@@ -113,6 +113,9 @@ struct PassShift {
 // The shift of pass j of n for a scheme; seed is the run's seed (Sobol only).
 PassShift pass_shift(ShiftScheme scheme, int j, int n, uint64_t seed);
 
+// The most passes a run has (the renderer's --passes, and what a pass file may claim).
+constexpr int kMaxPasses = 65536;
+
 struct PassMeta {
   int index = 0;   // pass number, from 0
   int passes = 1;  // N, the number of passes in the run
