@@ -1076,7 +1076,9 @@ TEST(PassIo, MultiPartSharedNamesDataWindowsAndTruncation) {
   const std::string shared = dir / "shared.exr";
   testutil::write_multipart_exr(
       shared, W, H, {{"beauty", rgb, thirds(beauty)}, {"diffuse", rgb, thirds(diffuse)}});
-  EXPECT_FALSE(read_pass_header(shared).channels.has(Channel::R));  // "R" alone names no channel
+  // "R" alone names no channel: refused, the names to map given
+  expect_one_line_error([&] { read_pass_header(shared); }, shared,
+                        "beauty.B, beauty.G, beauty.R, diffuse.B");
   const ChannelMap map = {{"R", "diffuse.R"}, {"G", "diffuse.G"}, {"B", "diffuse.B"}};
   const PassHeader h = read_pass_header(shared, &map);
   ASSERT_TRUE(h.channels.has(Channel::R) && h.channels.has(Channel::B));

@@ -972,12 +972,22 @@ void read_multipart_header(const std::string& path, const ChannelMap* channel_ma
   }
   find_channels(merged, path, h);
   if (channel_map) apply_channel_map(merged, path, *channel_map, h);
+  if (!h->channels.has(ChannelGroup::Color)) {  // the names to map, as this reader knows them
+    std::string names;
+    int listed = 0;
+    for (auto it = merged.begin(); it != merged.end() && listed < 16; ++it, ++listed)
+      names += (listed ? ", " : "") + std::string(it.name());
+    if (h->part_channels.size() > 16) names += ", ...";
+    throw Error(path,
+                "missing colour channels (R, G, B or <layer>.Combined.R/G/B) among this "
+                "multi-part file's " +
+                    names + " (name them in a passes.json \"channels\" map)");
+  }
   std::vector<int> used;  // the parts that hold a channel found, in the file's order
   for (int c = 0; c < kNumChannels; ++c)
     if (h->channels.has(channel_at(c))) used.push_back(h->part_channels.at(h->names[c]).first);
   std::sort(used.begin(), used.end());
   used.erase(std::unique(used.begin(), used.end()), used.end());
-  if (used.empty()) used.push_back(0);  // no channel found: refused by the caller's checks
   const Imath::Box2i dw = in.header(used[0]).dataWindow();
   h->data_window = {dw.min.x, dw.min.y, dw.max.x + 1, dw.max.y + 1};
   h->chunk_direct = true;
