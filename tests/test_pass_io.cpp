@@ -1415,10 +1415,11 @@ TEST(PassIo, PngWriterFilesDecodeToTheirPixels) {
   }
 }
 
-// A pass whose count or index is out of range (1..kMaxPasses, an index below the count) is
-// refused in one line naming the file: its shifts are computed from the count (a fuzzed count of
-// 1.7e9 strata passes took minutes and GBs), and its index picks one of them.
-TEST(PassIo, PassCountsOutOfRangeAreRefused) {
+// A pass whose count or index is out of range (1..kMaxPasses, an index below the count), or
+// whose shift is not finite or not within the pixel, is refused in one line naming the file: its
+// shifts are computed from the count (a fuzzed count of 1.7e9 strata passes took minutes and GBs),
+// and its index picks one of them.
+TEST(PassIo, PassCountsAndShiftsOutOfRangeAreRefused) {
   testutil::TempDir dir;
   const std::vector<float> plane(12, 0.5f);
   const float* planes[3] = {plane.data(), plane.data(), plane.data()};
@@ -1432,5 +1433,16 @@ TEST(PassIo, PassCountsOutOfRangeAreRefused) {
     w.write_rows(0, 3, planes, 4);
     w.commit();
     expect_one_line_error([&] { read_pass_header(path); }, path, "passes");
+  }
+  // and so is a shift that is not finite or beyond the pixel (every scheme's lie within it)
+  for (const Shift shift : {Shift{std::nanf(""), 0.0f}, Shift{0.0f, INFINITY}, Shift{5.0f, 0.0f}}) {
+    const std::string path = dir / "pass_0000.exr";
+    ExrAttributes a;
+    a.ints = {{"shiftstack/pass", 0}, {"shiftstack/passes", 4}};
+    a.v2f = {{"shiftstack/shift", shift}};
+    ExrWriter w(path, 4, 3, {"R", "G", "B"}, Compression::Zip, a);
+    w.write_rows(0, 3, planes, 4);
+    w.commit();
+    expect_one_line_error([&] { read_pass_header(path); }, path, "shiftstack/shift");
   }
 }

@@ -916,8 +916,13 @@ void read_attributes(const Imf::Header& hd, const std::string& path, PassHeader*
     throw Error(path, "pass " + std::to_string(m.index) + " of " + std::to_string(m.passes) +
                           " in " + kAttrPass + " / " + kAttrPasses + ": expected 1.." +
                           std::to_string(kMaxPasses) + " passes and an index below their count");
-  if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift))
+  if (auto* b = hd.findTypedAttribute<Imf::V2fAttribute>(kAttrShift)) {
     m.shift = {b->value().x, b->value().y};
+    // every scheme's shifts lie within the pixel (a NaN one was filtered as if it were one)
+    if (!(std::abs(m.shift.x) <= 1.0f && std::abs(m.shift.y) <= 1.0f))
+      throw Error(path, "shift (" + std::to_string(m.shift.x) + ", " + std::to_string(m.shift.y) +
+                            ") in " + kAttrShift + ": expected finite, within the pixel");
+  }
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScheme))
     if (!parse_shift_scheme(b->value(), &m.scheme))
       throw Error(path, "unknown shift scheme '" + b->value() + "' in " + kAttrScheme);
