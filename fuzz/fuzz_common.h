@@ -17,8 +17,10 @@ inline const std::string& scratch_dir() {
   return dir;
 }
 
+// `name` may be in a folder of the scratch folder (made if need be).
 inline std::string write_input(const std::string& name, const uint8_t* data, size_t size) {
   const std::string path = scratch_dir() + "/" + name;
+  std::filesystem::create_directories(std::filesystem::path(path).parent_path());
   FILE* f = std::fopen(path.c_str(), "wb");
   if (f) {
     std::fwrite(data, 1, size, f);
