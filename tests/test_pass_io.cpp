@@ -1416,7 +1416,8 @@ TEST(PassIo, PngWriterFilesDecodeToTheirPixels) {
 }
 
 // A pass whose count or index is out of range (1..kMaxPasses, an index below the count), or
-// whose shift is not finite or not within the pixel, is refused in one line naming the file: its
+// whose shift is not finite or not within the pixel, or whose seed is not a number, is refused in
+// one line naming the file: its
 // shifts are computed from the count (a fuzzed count of 1.7e9 strata passes took minutes and GBs),
 // and its index picks one of them.
 TEST(PassIo, PassCountsAndShiftsOutOfRangeAreRefused) {
@@ -1444,5 +1445,16 @@ TEST(PassIo, PassCountsAndShiftsOutOfRangeAreRefused) {
     w.write_rows(0, 3, planes, 4);
     w.commit();
     expect_one_line_error([&] { read_pass_header(path); }, path, "shiftstack/shift");
+  }
+  // a seed that is not a decimal integer
+  for (const char* seed : {"abc", "-1", "12x", "99999999999999999999999"}) {
+    const std::string path = dir / "pass_0000.exr";
+    ExrAttributes a;
+    a.ints = {{"shiftstack/pass", 0}, {"shiftstack/passes", 4}};
+    a.strings = {{"shiftstack/seed", seed}};
+    ExrWriter w(path, 4, 3, {"R", "G", "B"}, Compression::Zip, a);
+    w.write_rows(0, 3, planes, 4);
+    w.commit();
+    expect_one_line_error([&] { read_pass_header(path); }, path, "shiftstack/seed");
   }
 }

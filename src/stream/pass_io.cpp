@@ -20,6 +20,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <climits>
 #include <cmath>
@@ -927,8 +928,14 @@ void read_attributes(const Imf::Header& hd, const std::string& path, PassHeader*
     if (!parse_shift_scheme(b->value(), &m.scheme))
       throw Error(path, "unknown shift scheme '" + b->value() + "' in " + kAttrScheme);
   if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrSpp)) m.spp = b->value();
-  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrSeed))
-    m.seed = std::stoull(b->value());
+  if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrSeed)) {
+    const std::string& v = b->value();
+    char* end = nullptr;
+    errno = 0;
+    m.seed = std::strtoull(v.c_str(), &end, 10);
+    if (v.empty() || !std::isdigit(static_cast<unsigned char>(v[0])) || *end || errno == ERANGE)
+      throw Error(path, "seed '" + v + "' in " + kAttrSeed + ": expected a decimal integer");
+  }
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScene)) m.scene_hash = b->value();
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrVersion)) m.version = b->value();
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrConstants))
