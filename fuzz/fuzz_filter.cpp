@@ -1,7 +1,8 @@
 // Fuzzes the whole filter on one pass: any bytes named pass_0000.exr that are a small pass (at
 // most 64 x 64) are filtered with the default weights (the strata, the selection, the plane fit,
-// the coarse levels: what the header's shift and channels lead to), and must give the outputs or
-// a shiftstack::Error, never a crash, a hang or a sanitizer report.
+// the coarse levels: what the header's shift and channels lead to), or in the full or noshift
+// mode, or with the paper's weights (by the input's size), and must give the outputs or a
+// shiftstack::Error, never a crash, a hang or a sanitizer report.
 #include <cstdint>
 #include <filesystem>
 
@@ -21,6 +22,20 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     o.mem_mb = 64;
     o.threads = 1;
     o.quiet = true;
+    // the mode and weights by the input's size, so that the corpus reaches every one
+    switch (size % 4) {
+      case 1:
+        o.mode = shiftstack::filter::Mode::Full;
+        break;
+      case 2:
+        o.mode = shiftstack::filter::Mode::NoShift;
+        break;
+      case 3:
+        o.params.weights = shiftstack::filter::Weights::Paper;
+        break;
+      default:
+        break;  // the default: progressive, adaptive
+    }
     shiftstack::stream::run_filter(o);
   } catch (const shiftstack::Error&) {
   }
