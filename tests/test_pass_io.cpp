@@ -1458,3 +1458,22 @@ TEST(PassIo, PassCountsAndShiftsOutOfRangeAreRefused) {
     expect_one_line_error([&] { read_pass_header(path); }, path, "shiftstack/seed");
   }
 }
+
+// A header that gives an attribute twice is refused before OpenEXR reads it: OpenEXRCore and
+// Imf take different copies (a fuzzed file's second dataWindow, 71 million pixels wide, passed
+// Core's size limits and made Imf::InputFile ask for 3 GB).
+TEST(PassIo, AnAttributeGivenTwiceIsRefused) {
+  testutil::TempDir dir;
+  const std::string good = dir / "good.exr", bad = dir / "pass_0000.exr";
+  const std::vector<float> plane(12, 0.5f);
+  testutil::write_grey_exr(good, 4, 3, plane);
+  std::string bytes = testutil::read_file(good);
+  const std::string attr = std::string("compression\0compression\0", 24);
+  const size_t at = bytes.find(attr);
+  ASSERT_NE(at, std::string::npos);
+  const std::string copy = bytes.substr(at, attr.size() + 4 + 1);  // its size (1) and value
+  bytes.insert(at + copy.size(), copy);
+  std::ofstream(bad, std::ios::binary) << bytes;
+  expect_one_line_error([&] { read_pass_header(bad); }, bad, "'compression' given twice");
+  EXPECT_NO_THROW(read_pass_header(good));
+}

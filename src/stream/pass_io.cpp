@@ -31,6 +31,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <set>
 #include <vector>
 
 #include "core/error.h"
@@ -251,9 +252,14 @@ int check_attribute_layout(const std::string& path) {
                                                     {"keycode", 28},    {"timecode", 8},
                                                     {"rational", 8},    {"tiledesc", 9}};
   std::string name, type;
+  // a header's attributes so far: OpenEXRCore and Imf take different copies of an attribute
+  // given twice (a fuzzed file's second dataWindow, 71 million pixels wide, passed Core's size
+  // limits and made Imf::InputFile ask for 3 GB)
+  std::set<std::string> seen;
   for (int n = 0, parts = 1; n < 100000; ++n) {
     read_name(&name);
     if (name.empty()) {  // end of the header
+      seen.clear();
       if (!multi) return magic[5];
       const int next = f.peek();
       if (next == EOF) throw bad("truncated");
@@ -261,6 +267,7 @@ int check_attribute_layout(const std::string& path) {
       if (++parts > kMaxParts) throw bad("more than " + std::to_string(kMaxParts) + " parts");
       continue;
     }
+    if (!seen.insert(name).second) throw bad("attribute '" + name + "' given twice");
     read_name(&type);
     unsigned char b[4];
     if (!f.read(reinterpret_cast<char*>(b), 4)) throw bad("truncated");
