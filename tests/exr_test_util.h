@@ -21,11 +21,12 @@
 
 namespace testutil {
 
-// `path`: a ZIP EXR with channels R, G and B, each `plane` (W x H, row-major).
-inline void write_grey_exr(const std::string& path, int W, int H, const std::vector<float>& plane) {
+// `path`: a ZIP EXR with channels R, G and B, each `plane` (W x H, row-major), and `attrs`.
+inline void write_grey_exr(const std::string& path, int W, int H, const std::vector<float>& plane,
+                           const shiftstack::stream::ExrAttributes& attrs = {}) {
   const float* planes[3] = {plane.data(), plane.data(), plane.data()};
   shiftstack::stream::ExrWriter w(path, W, H, {"R", "G", "B"}, shiftstack::stream::Compression::Zip,
-                                  {});
+                                  attrs);
   w.write_rows(0, H, planes, size_t(W));
   w.commit();
 }

@@ -1422,40 +1422,32 @@ TEST(PassIo, PngWriterFilesDecodeToTheirPixels) {
 // and its index picks one of them.
 TEST(PassIo, PassCountsAndShiftsOutOfRangeAreRefused) {
   testutil::TempDir dir;
-  const std::vector<float> plane(12, 0.5f);
-  const float* planes[3] = {plane.data(), plane.data(), plane.data()};
+  const std::string path = dir / "pass_0000.exr";
+  // a 4x3 pass with these attributes is refused, the error saying `why`
+  auto refused = [&](const ExrAttributes& a, const std::string& why) {
+    testutil::write_grey_exr(path, 4, 3, std::vector<float>(12, 0.5f), a);
+    expect_one_line_error([&] { read_pass_header(path); }, path, why);
+  };
   for (const auto& [index, passes] : {std::pair{0, 1660944385}, std::pair{0, 0}, std::pair{3, 3},
                                       std::pair{-1, 4}, std::pair{0, kMaxPasses + 1}}) {
-    const std::string path = dir / "pass_0000.exr";
     ExrAttributes a;
     a.ints = {{"shiftstack/pass", index}, {"shiftstack/passes", passes}};
     a.strings = {{"shiftstack/shiftScheme", "strata"}};
-    ExrWriter w(path, 4, 3, {"R", "G", "B"}, Compression::Zip, a);
-    w.write_rows(0, 3, planes, 4);
-    w.commit();
-    expect_one_line_error([&] { read_pass_header(path); }, path, "passes");
+    refused(a, "passes");
   }
   // and so is a shift that is not finite or beyond the pixel (every scheme's lie within it)
   for (const Shift shift : {Shift{std::nanf(""), 0.0f}, Shift{0.0f, INFINITY}, Shift{5.0f, 0.0f}}) {
-    const std::string path = dir / "pass_0000.exr";
     ExrAttributes a;
     a.ints = {{"shiftstack/pass", 0}, {"shiftstack/passes", 4}};
     a.v2f = {{"shiftstack/shift", shift}};
-    ExrWriter w(path, 4, 3, {"R", "G", "B"}, Compression::Zip, a);
-    w.write_rows(0, 3, planes, 4);
-    w.commit();
-    expect_one_line_error([&] { read_pass_header(path); }, path, "shiftstack/shift");
+    refused(a, "shiftstack/shift");
   }
   // a seed that is not a decimal integer
   for (const char* seed : {"abc", "-1", "12x", "99999999999999999999999"}) {
-    const std::string path = dir / "pass_0000.exr";
     ExrAttributes a;
     a.ints = {{"shiftstack/pass", 0}, {"shiftstack/passes", 4}};
     a.strings = {{"shiftstack/seed", seed}};
-    ExrWriter w(path, 4, 3, {"R", "G", "B"}, Compression::Zip, a);
-    w.write_rows(0, 3, planes, 4);
-    w.commit();
-    expect_one_line_error([&] { read_pass_header(path); }, path, "shiftstack/seed");
+    refused(a, "shiftstack/seed");
   }
 }
 
