@@ -602,6 +602,36 @@ TEST(FilterJob, MultiPartPassesGiveTheSamePreview) {
   }
 }
 
+// The passes of `in` with their colour times `colour` and their depth times `depth`, every
+// channel stored, written into `dir` under the same names.
+void write_scaled_passes(const std::string& in, const std::string& dir, float colour, float depth) {
+  for (const PassInput& p : collect_inputs(in)) {
+    const PassHeader& h = p.header;
+    ASSERT_TRUE(h.has_meta);
+    PlanarImage img = testutil::read_pass(h, ChannelSet::all());
+    for (int i = 0; i < img.width() * img.height(); ++i) {
+      for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] *= colour;
+      img.plane(Channel::Z)[i] *= depth;
+    }
+    PassMeta meta = h.meta;
+    meta.constant = ChannelSet();  // every channel stored, scaled
+    PassWriter w((fs::path(dir) / fs::path(h.path).filename()).string(), meta, Compression::Zip);
+    w.write_rows(img);
+    w.commit();
+  }
+}
+
+// The largest difference between two previews' values (the same size).
+float most_apart(const filter::RgbImage& a, const filter::RgbImage& b) {
+  float most = 0.0f;
+  for (int ch = 0; ch < 3; ++ch) {
+    EXPECT_EQ(a.c[ch].size(), b.c[ch].size());
+    for (size_t i = 0; i < std::min(a.c[ch].size(), b.c[ch].size()); ++i)
+      most = std::max(most, std::abs(a.c[ch][i] - b.c[ch][i]));
+  }
+  return most;
+}
+
 // The whole default sweep (strata cells, the selection, the plane fit, the coarse levels, the
 // restore stage) is scale-free: colour times 1e20 or 1e-20 with the exposure divided by as much,
 // or depth times 1e6 or 1e-6 (the sky's 1e30 still finite), give the same preview to float
@@ -619,31 +649,41 @@ TEST(FilterJob, ColourAndDepthScalesGiveTheSamePreview) {
   for (const Scale sc : {Scale{1e20f, 1.0f, "1e-20"}, Scale{1e-20f, 1.0f, "1e20"},
                          Scale{1.0f, 1e6f, "1"}, Scale{1.0f, 1e-6f, "1"}}) {
     testutil::TempDir scaled, out;
-    for (const PassInput& p : collect_inputs(in)) {
-      const PassHeader& h = p.header;
-      ASSERT_TRUE(h.has_meta);
-      PlanarImage img = testutil::read_pass(h, ChannelSet::all());
-      for (int i = 0; i < img.width() * img.height(); ++i) {
-        for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] *= sc.colour;
-        img.plane(Channel::Z)[i] *= sc.depth;
-      }
-      PassMeta meta = h.meta;
-      meta.constant = ChannelSet();  // every channel stored, scaled
-      PassWriter w(scaled / fs::path(h.path).filename().string(), meta, Compression::Zip);
-      w.write_rows(img);
-      w.commit();
-    }
+    write_scaled_passes(in, scaled.path(), sc.colour, sc.depth);
     auto r = run_cli("filter " + scaled.path() + " --out " + out.path() + " --quiet --exposure " +
                      sc.exposure);
     ASSERT_EQ(r.code, 0) << r.output;
-    const auto o = read_rgb(out / "preview.exr");
-    float most = 0.0f;
-    for (int ch = 0; ch < 3; ++ch) {
-      ASSERT_EQ(o.c[ch].size(), base.c[ch].size());
-      for (size_t i = 0; i < o.c[ch].size(); ++i)
-        most = std::max(most, std::abs(o.c[ch][i] - base.c[ch][i]));
-    }
-    EXPECT_LE(most, 1e-5f) << "colour x" << sc.colour << ", depth x" << sc.depth;
+    EXPECT_LE(most_apart(read_rgb(out / "preview.exr"), base), 1e-5f)
+        << "colour x" << sc.colour << ", depth x" << sc.depth;
+  }
+}
+
+// Every mode and both weights are scale-free in colour, the paper's constants too (they apply
+// after the exposure): colour times 1e30 or 1e-30 with the exposure divided by as much gives the
+// same preview to float rounding. Before, the paper's weights folded the exposure's square into
+// their constants (overflowing float from 1.8e19) and the no-shift variant's floor weights times
+// colours 1e-20 small underflowed to 0 (black pixels where a firefly's spread put every tap at
+// the floor).
+TEST(FilterJob, EveryModeIsScaleFreeInColour) {
+  const std::string in = small_passes();
+  testutil::TempDir up, down;
+  write_scaled_passes(in, up.path(), 1e30f, 1.0f);
+  write_scaled_passes(in, down.path(), 1e-30f, 1.0f);
+  for (const char* mode : {"--mode noshift", "--weights paper", "--weights paper --mode full",
+                           "--mode average", "--mode full"}) {
+    testutil::TempDir base_out, up_out, down_out;
+    ASSERT_EQ(run_cli("filter " + in + " --out " + base_out.path() + " --quiet " + mode).code, 0);
+    const auto base = read_rgb(base_out / "preview.exr");
+    auto r = run_cli("filter " + up.path() + " --out " + up_out.path() +
+                     " --quiet --exposure 1e-30 " + mode);
+    ASSERT_EQ(r.code, 0) << r.output;
+    EXPECT_LE(most_apart(read_rgb(up_out / "preview.exr"), base), 1e-5f)
+        << mode << ", colour x1e30";
+    r = run_cli("filter " + down.path() + " --out " + down_out.path() +
+                " --quiet --exposure 1e30 " + mode);
+    ASSERT_EQ(r.code, 0) << r.output;
+    EXPECT_LE(most_apart(read_rgb(down_out / "preview.exr"), base), 1e-5f)
+        << mode << ", colour x1e-30";
   }
 }
 

@@ -157,14 +157,20 @@ using detail::clamp_arg;
 using detail::exp_neg;
 using detail::kMaxArg;
 
+// The colour constants apply to colour differences after the exposure: each difference is scaled
+// by e before it is squared, not its square by e^2 (which overflows float from e = 1.8e19 and
+// underflows the squares of colours 1e-20 small), so the paper's weights are scale-free over
+// float's range as the adaptive ones are (FilterJob.EveryModeIsScaleFreeInColour). At e = 1 the
+// same bits as the square times 1 / kc.
 struct Consts {
-  float inv_kc, inv_ka, inv_nmax, inv_zmax, inv_ks;
+  float e, inv_kc, inv_ka, inv_nmax, inv_zmax, inv_ks;
   explicit Consts(const FilterParams& p)
-      : inv_kc(p.exposure * p.exposure / p.kc),
+      : e(p.exposure),
+        inv_kc(1.0f / p.kc),
         inv_ka(1.0f / p.ka),
         inv_nmax(1.0f / p.nmax),
         inv_zmax(1.0f / p.zmax),
-        inv_ks(p.exposure * p.exposure / p.ks) {}
+        inv_ks(1.0f / p.ks) {}
 };
 
 using detail::group_constant;
@@ -212,7 +218,8 @@ template <bool kA, bool kN, bool kZ, int kS>
     const bool cok = (cs - cs) == 0.0f;
     const float cr = cok ? c.r[x] : 0.0f, cg = cok ? c.g[x] : 0.0f, cb = cok ? c.b[x] : 0.0f;
     const float dr = cr - qr, dg = cg - qg, db = cb - qb;
-    const float dc = (dr * dr + dg * dg + db * db) * k.inv_kc;
+    const float er = dr * k.e, eg = dg * k.e, eb = db * k.e;
+    const float dc = (er * er + eg * eg + eb * eb) * k.inv_kc;
     float arg = cok ? dc : 0.0f;
     if constexpr (kA) {
       const float ar = c.ar[x] - q.ar[x], ag = c.ag[x] - q.ag[x], ab = c.ab[x] - q.ab[x];
@@ -499,7 +506,8 @@ struct Stats {
   size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
 };
 
-void compute_stats(const std::vector<PassView>& passes, Features f, Stats& s) {
+// spread2: the square of the largest spread after the exposure e (scaled before it is squared).
+void compute_stats(const std::vector<PassView>& passes, Features f, float e, Stats& s) {
   const int K = int(passes.size());
   for (int y = s.win.y0; y < s.win.y1; ++y)
     for (int x = s.win.x0; x < s.win.x1; ++x) {
@@ -534,6 +542,7 @@ void compute_stats(const std::vector<PassView>& passes, Features f, Stats& s) {
         if (cnt) sp = std::max(sp, hi[c] - lo[c]);
       }
       s.z[i] = zs / float(K);
+      sp = sp * e;
       s.spread2[i] = sp * sp;
       s.valid[i] = cnt ? 1.0f : 0.0f;
     }
@@ -550,7 +559,7 @@ void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Fe
   const ScopedFpMode ieee(ScopedFpMode::Ieee);
   Stats s;
   s.reset(o.expand(R).intersect(image));
-  compute_stats(passes, f, s);
+  compute_stats(passes, f, k.e, s);
   std::vector<float> wg(size_t(D) * D);
   for (int dy = -R; dy <= R; ++dy)
     for (int dx = -R; dx <= R; ++dx) wg[(dy + R) * D + dx + R] = float(spatial_weight(p, dx, dy));
@@ -567,7 +576,10 @@ void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Fe
           const size_t iq = s.idx(qx, qy);
           if (s.valid[iq] == 0.0f) continue;
           float dc = 0;
-          for (int c = 0; c < 3; ++c) dc += (s.c[c][ip] - s.c[c][iq]) * (s.c[c][ip] - s.c[c][iq]);
+          for (int c = 0; c < 3; ++c) {
+            const float d = (s.c[c][ip] - s.c[c][iq]) * k.e;
+            dc += d * d;
+          }
           float arg = dc * k.inv_kc + s.spread2[iq] * k.inv_ks;
           if (f.albedo) {
             float da = 0;
@@ -587,11 +599,15 @@ void noshift_tile(const FilterParams& p, const std::vector<PassView>& passes, Fe
             const float t = 1.0f - std::abs(zp - zq) / m * k.inv_zmax;
             w = w * (zp == zq ? 1.0f : (t > 0.0f ? t : 0.0f));
           }
-          for (int c = 0; c < 3; ++c) num[c] += w * s.c[c][iq];
+          // Summed after the exposure: where every weight is at the floor (a firefly, its spread
+          // on the centre tap too), the products of the floor with colours 1e-20 small would
+          // underflow to 0 (the output black), where after the exposure they do not.
+          for (int c = 0; c < 3; ++c) num[c] += w * (s.c[c][iq] * k.e);
           den += w;
         }
       }
-      for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = den > 0.0f ? num[c] / den : s.c[c][ip];
+      for (int c = 0; c < 3; ++c)
+        out.row(c, y)[x - o.x0] = den > 0.0f ? num[c] / den / k.e : s.c[c][ip];
     }
 }
 
