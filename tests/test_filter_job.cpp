@@ -15,6 +15,7 @@
 #include "core/error.h"
 #include "exr_test_util.h"
 #include "filter/metrics.h"
+#include "render/render.h"
 #include "stream/eval.h"
 #include "stream/pass_io.h"
 #include "stream/stream.h"
@@ -602,7 +603,8 @@ TEST(FilterJob, MultiPartPassesGiveTheSamePreview) {
   }
 }
 
-// The passes of `in` with their colour times `colour` and their depth times `depth`, every
+// The passes of `in` with their colour times `colour` and their surfaces' depth times `depth` (the
+// renderer's miss depth, kMissDepth, kept: a scene in other units has the same sky), every
 // channel stored, written into `dir` under the same names.
 void write_scaled_passes(const std::string& in, const std::string& dir, float colour, float depth) {
   for (const PassInput& p : collect_inputs(in)) {
@@ -611,7 +613,8 @@ void write_scaled_passes(const std::string& in, const std::string& dir, float co
     PlanarImage img = testutil::read_pass(h, ChannelSet::all());
     for (int i = 0; i < img.width() * img.height(); ++i) {
       for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] *= colour;
-      img.plane(Channel::Z)[i] *= depth;
+      float& z = img.plane(Channel::Z)[i];
+      if (z != render::kMissDepth) z *= depth;
     }
     PassMeta meta = h.meta;
     meta.constant = ChannelSet();  // every channel stored, scaled
@@ -634,9 +637,9 @@ float most_apart(const filter::RgbImage& a, const filter::RgbImage& b) {
 
 // The whole default sweep (strata cells, the selection, the plane fit, the coarse levels, the
 // restore stage) is scale-free: colour times 1e20 or 1e-20 with the exposure divided by as much,
-// or depth times 1e6 or 1e-6 (the sky's 1e30 still finite), give the same preview to float
-// rounding. Past that the depth terms' float squares overflow or underflow (docs/RESULTS.md,
-// "Robustness": the range measured).
+// or the surfaces' depth times 1e15 or 1e-15 (nanometres to light years in metres, the sky at
+// 1e30), give the same preview to float rounding. Past 1e18 and under 1e-18 the depth terms' float
+// squares overflow or underflow (docs/RESULTS.md, "Scale-free": the range measured).
 TEST(FilterJob, ColourAndDepthScalesGiveTheSamePreview) {
   const std::string in = small_passes();
   testutil::TempDir base_out;
@@ -647,7 +650,7 @@ TEST(FilterJob, ColourAndDepthScalesGiveTheSamePreview) {
     const char* exposure;
   };
   for (const Scale sc : {Scale{1e20f, 1.0f, "1e-20"}, Scale{1e-20f, 1.0f, "1e20"},
-                         Scale{1.0f, 1e6f, "1"}, Scale{1.0f, 1e-6f, "1"}}) {
+                         Scale{1.0f, 1e15f, "1"}, Scale{1.0f, 1e-15f, "1"}}) {
     testutil::TempDir scaled, out;
     write_scaled_passes(in, scaled.path(), sc.colour, sc.depth);
     auto r = run_cli("filter " + scaled.path() + " --out " + out.path() + " --quiet --exposure " +
