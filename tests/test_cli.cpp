@@ -151,6 +151,8 @@ TEST(CliRender, BadArgumentsGiveOneLineErrorsAndNonZeroExit) {
       {"render --out " + dir.path() + " --pass-range x", "--pass-range"},
       {"render --out " + dir.path() + " --shift sideways", "--shift"},
       {"render --out " + dir.path() + " --seed -1", "--seed: must be >= 0"},  // not 2^64 - 1
+      // not saturated to 2^64 - 1 (the same passes as that seed's)
+      {"render --out " + dir.path() + " --seed 18446744073709551616", "past 2^64 - 1"},
       {"render --out " + dir.path() + " --spp many", "shiftstack: error: Could not convert"},
       {"rendr --out " + dir.path(),
        "shiftstack: error: rendr: unknown command (the commands: render, filter, run, eval)"},

@@ -1,7 +1,9 @@
 // The thin CLI: parses options into one options struct per command and calls stream.
 #include <CLI/CLI.hpp>
+#include <cerrno>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <string>
 
 #include "core/alloc.h"
@@ -61,8 +63,17 @@ void add_render_options(CLI::App* app, ss::stream::RenderJobOptions& o, std::str
                   "passes)|hammersley-centred|hammersley|sobol (per pixel)|none")
       ->capture_default_str();
   app->add_option("--seed", o.settings.seed, "random seed, an integer in 0 .. 2^64 - 1")
-      ->check(CLI::Validator(  // "-1" would wrap to 2^64 - 1
-          [](std::string& v) { return v.rfind('-', 0) == 0 ? std::string("must be >= 0") : ""; },
+      ->check(CLI::Validator(
+          // "-1" would wrap to 2^64 - 1, and CLI11 saturates a number past 2^64 - 1 there, so two
+          // different large seeds would give the same passes
+          [](std::string& v) {
+            if (v.rfind('-', 0) == 0) return std::string("must be >= 0");
+            char* end = nullptr;
+            errno = 0;
+            std::strtoull(v.c_str(), &end, 10);
+            if (errno == ERANGE) return "'" + v + "' is past 2^64 - 1 (18446744073709551615)";
+            return std::string();
+          },
           ""))
       ->capture_default_str();
   app->add_option("--pass-range", range, "render only passes A..B-1, as A:B (default: all)");
