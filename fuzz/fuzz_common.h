@@ -1,4 +1,5 @@
-// Shared by the harnesses: a per-process scratch folder, and writing the input into it.
+// Shared by the harnesses: a per-process scratch folder, writing the input into it, the filter's
+// options.
 #pragma once
 
 #include <unistd.h>
@@ -7,6 +8,8 @@
 #include <cstdio>
 #include <filesystem>
 #include <string>
+
+#include "stream/stream.h"
 
 inline const std::string& scratch_dir() {
   static const std::string dir = [] {
@@ -27,4 +30,21 @@ inline std::string write_input(const std::string& name, const uint8_t* data, siz
     std::fclose(f);
   }
   return path;
+}
+
+// The filter's options the filter harnesses run with (`in` into `out`, one thread, --mem-mb 64,
+// quiet), in one of four modes: 0 the default (progressive, adaptive), 1 full, 2 noshift, 3 the
+// paper's weights.
+inline shiftstack::stream::FilterJobOptions fuzz_filter_options(const std::string& in,
+                                                                const std::string& out, int mode) {
+  shiftstack::stream::FilterJobOptions o;
+  o.input = in;
+  o.out_dir = out;
+  o.mem_mb = 64;
+  o.threads = 1;
+  o.quiet = true;
+  if (mode == 1) o.mode = shiftstack::filter::Mode::Full;
+  if (mode == 2) o.mode = shiftstack::filter::Mode::NoShift;
+  if (mode == 3) o.params.weights = shiftstack::filter::Weights::Paper;
+  return o;
 }

@@ -16,26 +16,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     const auto passes = shiftstack::stream::collect_inputs(scratch_dir() + "/in");
     const auto& h = passes[0].header;
     if (h.data_window.width() > 64 || h.data_window.height() > 64) return 0;
-    shiftstack::stream::FilterJobOptions o;
-    o.input = scratch_dir() + "/in";
-    o.out_dir = scratch_dir() + "/out";
-    o.mem_mb = 64;
-    o.threads = 1;
-    o.quiet = true;
     // the mode and weights by the input's size, so that the corpus reaches every one
-    switch (size % 4) {
-      case 1:
-        o.mode = shiftstack::filter::Mode::Full;
-        break;
-      case 2:
-        o.mode = shiftstack::filter::Mode::NoShift;
-        break;
-      case 3:
-        o.params.weights = shiftstack::filter::Weights::Paper;
-        break;
-      default:
-        break;  // the default: progressive, adaptive
-    }
+    const auto o =
+        fuzz_filter_options(scratch_dir() + "/in", scratch_dir() + "/out", int(size % 4));
     shiftstack::stream::run_filter(o);
   } catch (const shiftstack::Error&) {
   }

@@ -121,26 +121,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       w.write_rows(img);
       w.commit();
     }
-    ss::stream::FilterJobOptions o;
-    o.input = in;
-    o.out_dir = out;
-    o.mem_mb = 64;
-    o.threads = 1;
-    o.quiet = true;
-    switch (mode) {
-      case 1:
-        o.mode = ss::filter::Mode::Full;
-        break;
-      case 2:
-        o.mode = ss::filter::Mode::NoShift;
-        break;
-      case 3:
-        o.params.weights = ss::filter::Weights::Paper;
-        break;
-      default:
-        break;  // the default: progressive, adaptive
-    }
-    ss::stream::run_filter(o);
+    ss::stream::run_filter(fuzz_filter_options(in, out, mode));
   } catch (const ss::Error& e) {
     std::fprintf(stderr, "valid passes refused: %s\n", e.what());
     std::abort();
