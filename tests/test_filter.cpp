@@ -2197,6 +2197,21 @@ TEST(Metrics, KnownValues) {
   EXPECT_NEAR(ssim8(b, b), 1.0, 1e-12);
   EXPECT_EQ(psnr8(b, b), INFINITY);
   EXPECT_LT(ssim8(a, b), 1.0);
+  // A sample not finite: the largest error (relMSE +inf, SMAPE 1 for that value), never NaN; the
+  // same infinity in both, none.
+  RgbImage c = a;
+  c.c[1][5] = NAN;
+  EXPECT_EQ(rel_mse(c, b), INFINITY);
+  EXPECT_NEAR(smape(c, b), (0.1 / 1.11 * (3 * 256 - 1) + 1.0) / (3 * 256), 1e-6);
+  c.c[1][5] = INFINITY;
+  EXPECT_EQ(rel_mse(c, b), INFINITY);
+  EXPECT_NEAR(smape(c, b), (0.1 / 1.11 * (3 * 256 - 1) + 1.0) / (3 * 256), 1e-6);
+  RgbImage d = b;
+  d.c[1][5] = INFINITY;
+  c = b;
+  c.c[1][5] = INFINITY;
+  EXPECT_EQ(rel_mse(c, d), 0.0);
+  EXPECT_EQ(smape(c, d), 0.0);
 }
 
 TEST(FilterCheapPath, WindowAgreesOnlyWithinTheTolerance) {

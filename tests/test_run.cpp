@@ -878,6 +878,9 @@ TEST(Eval, NonFiniteReferenceIsRefusedAndNonFiniteImageSamplesReported) {
   r = run_cli("eval " + dir.path() + "/nan.exr --ref " + good + " --json");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("\"nonfinite\":3"), std::string::npos) << r.output;
+  // HDR: an infinite relMSE (JSON's "inf", not null), SMAPE a number (1 for those samples)
+  EXPECT_NE(r.output.find("\"relmse\":\"inf\""), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("null"), std::string::npos) << r.output;
   r = run_cli("eval " + dir.path() + "/good_1.exr --ref " + good + " --json");
   EXPECT_NE(r.output.find("\"nonfinite\":0"), std::string::npos) << r.output;
 }

@@ -74,13 +74,19 @@ double masked_mean(const RgbImage& x, const RgbImage& ref, const std::vector<uns
 }
 }  // namespace
 
+// A pair of samples of which one is not finite: the same value (two infinities of one sign) is no
+// error, any other pair the largest (relMSE's +inf, SMAPE's 1, its limit as a sample goes to
+// infinity), where the plain formulas would give NaN (inf / inf, NaN) and take the mean with them.
 double rel_mse(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask) {
-  return masked_mean(x, ref, mask,
-                     [](double a, double y) { return (a - y) * (a - y) / (y * y + 0.01); });
+  return masked_mean(x, ref, mask, [](double a, double y) {
+    if (!std::isfinite(a) || !std::isfinite(y)) return a == y ? 0.0 : INFINITY;
+    return (a - y) * (a - y) / (y * y + 0.01);
+  });
 }
 
 double smape(const RgbImage& x, const RgbImage& ref, const std::vector<unsigned char>* mask) {
   return masked_mean(x, ref, mask, [](double a, double b) {
+    if (!std::isfinite(a) || !std::isfinite(b)) return a == b ? 0.0 : 1.0;
     return std::abs(a - b) / (std::abs(a) + std::abs(b) + 0.01);
   });
 }

@@ -286,7 +286,12 @@ std::string ref_bias_warning(const EvalResult& r, const std::string& ref_path) {
 std::string format_eval(const EvalResult& r, bool json) {
   if (json) {
     nlohmann::ordered_json j;
-    j["relmse"] = r.rel_mse;
+    // JSON has no infinity: an infinite error (an image with Inf or NaN samples) is "inf", as
+    // PSNR's is for no error at all
+    auto number = [](double v) {
+      return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(v > 0 ? "inf" : "nan");
+    };
+    j["relmse"] = number(r.rel_mse);
     j["smape"] = r.smape;
     j["psnr"] = std::isfinite(r.psnr) ? nlohmann::json(r.psnr) : nlohmann::json("inf");
     j["ssim"] = r.ssim;
@@ -299,7 +304,7 @@ std::string format_eval(const EvalResult& r, bool json) {
     }
     j["edge_pixels"] = r.edge_pixels;
     if (r.edge_pixels) {
-      j["edge_relmse"] = r.edge_rel_mse;
+      j["edge_relmse"] = number(r.edge_rel_mse);
       j["edge_smape"] = r.edge_smape;
       j["edge_psnr"] =
           std::isfinite(r.edge_psnr) ? nlohmann::json(r.edge_psnr) : nlohmann::json("inf");

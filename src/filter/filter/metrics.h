@@ -22,7 +22,8 @@ struct RgbImage {
 // per pixel) restricts the mean to pixels where it is non-zero.
 double rel_mse(const RgbImage& x, const RgbImage& ref,
                const std::vector<unsigned char>* mask = nullptr);
-// SMAPE = mean |x - y| / (|x| + |y| + 0.01).
+// SMAPE = mean |x - y| / (|x| + |y| + 0.01). A pair with a sample not finite counts as no error
+// where the two are the same infinity, else as the largest (relMSE +inf, SMAPE 1), never NaN.
 double smape(const RgbImage& x, const RgbImage& ref,
              const std::vector<unsigned char>* mask = nullptr);
 // PSNR in dB and SSIM (Gaussian window sigma 1.5, 11 taps, K1 = 0.01, K2 = 0.03, data range 255)
