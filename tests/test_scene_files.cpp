@@ -248,6 +248,75 @@ TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
   EXPECT_FALSE(std::filesystem::exists(dir / "a/pass_0002.exr"));
 }
 
+// A reflectance outside [0, 1] (a surface giving back more light than it gets, or a negative
+// colour, which gave negative samples) and a negative emission are clamped, with a warning naming
+// the file, the material and the value; OBJ's Kd, Ks and Ke, glTF's baseColorFactor and emission.
+TEST(SceneFiles, MaterialColoursOutsideTheirRangeAreClampedWithAWarning) {
+  testutil::TempDir dir;
+  write(dir / "m.mtl",
+        "newmtl wall\nKd 1.5 0.5 -0.2\nnewmtl metal\nKd 0 0 0\nKs 1.2 0.9 0.9\nNs 100\n"
+        "newmtl light\nKd 0 0 0\nKe -1 2 2\n");
+  write(dir / "m.obj",
+        "mtllib m.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nv -1 -1 -1\nv 1 -1 -1\n"
+        "usemtl wall\nf 1 2 3\nusemtl metal\nf 1 3 4\nusemtl light\nf 1 5 6\n");
+  const Scene o = load_obj(dir / "m.obj");
+  ASSERT_GE(o.materials.size(), 3u);
+  EXPECT_EQ(o.materials[0].albedo, vec3(1.0f, 0.5f, 0.0f));
+  EXPECT_EQ(o.materials[1].type, Material::Type::Conductor);
+  EXPECT_EQ(o.materials[1].albedo, vec3(1.0f, 0.9f, 0.9f));
+  EXPECT_EQ(o.materials[2].emission, vec3(0.0f, 2.0f, 2.0f));
+  auto r = run_cli("render " + dir / "m.obj" + " --out " + dir / "out" +
+                   " --passes 1 --spp 1 --width 8 --height 8 --camera-pos 0,0,3 --look-at 0,0,0");
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const std::string w :
+       {": material 'wall': Kd 1.5 0.5 -0.2 outside [0, 1], clamped to 1 0.5 0",
+        ": material 'metal': Ks 1.2 0.9 0.9 outside [0, 1], clamped to 1 0.9 0.9",
+        ": material 'light': Ke -1 2 2 is negative, clamped to 0 2 2"})
+    EXPECT_NE(r.output.find("warning: " + dir / "m.obj" + w), std::string::npos) << r.output;
+  // No negative sample from a negative colour.
+  const auto h = stream::read_pass_header(dir / "out/pass_0000.exr");
+  PlanarImage img(h.data_window, ChannelSet::of_groups({ChannelGroup::Color}));
+  float* dst[kNumChannels] = {};
+  for (Channel c : {Channel::R, Channel::G, Channel::B}) dst[int(c)] = img.plane(c);
+  stream::PassReader(h).read_rows(0, 8, ChannelSet::of_groups({ChannelGroup::Color}), dst, 8);
+  for (Channel c : {Channel::R, Channel::G, Channel::B})
+    for (int i = 0; i < 64; ++i) EXPECT_GE(img.plane(c)[i], 0.0f);
+
+  const float P[] = {-1, -1, 0, 1, -1, 0, 1, 1, 0};
+  const uint16_t I[] = {0, 1, 2};
+  std::string bytes(reinterpret_cast<const char*>(P), sizeof P);
+  bytes += std::string(reinterpret_cast<const char*>(I), sizeof I);
+  std::ofstream(dir / "t.bin", std::ios::binary) << bytes;
+  write(dir / "t.gltf", R"({
+    "asset": {"version": "2.0"},
+    "buffers": [{"uri": "t.bin", "byteLength": )" +
+                            std::to_string(bytes.size()) + R"(}],
+    "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
+                    {"buffer": 0, "byteOffset": 36, "byteLength": 6}],
+    "accessors": [
+      {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [-1,-1,0], "max": [1,1,0]},
+      {"bufferView": 1, "componentType": 5123, "count": 3, "type": "SCALAR"}],
+    "materials": [{"name": "hot", "pbrMetallicRoughness": {"baseColorFactor": [2, 0.5, -1, 1]},
+                   "emissiveFactor": [1, -0.5, 1]}],
+    "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1, "material": 0}]}],
+    "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0})");
+  const Scene g = load_gltf(dir / "t.gltf");
+  ASSERT_FALSE(g.materials.empty());
+  const Material& m = g.materials[g.meshes.at(0).material];
+  EXPECT_EQ(m.albedo, vec3(1.0f, 0.5f, 0.0f));
+  EXPECT_EQ(m.emission, vec3(1.0f, 0.0f, 1.0f));
+  r = run_cli("render " + dir / "t.gltf" + " --out " + dir / "out2 --passes 1 --spp 1 --width 8" +
+              " --height 8");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("material 0 'hot': baseColorFactor 2 0.5 -1 outside [0, 1], clamped to "
+                          "1 0.5 0"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("material 0 'hot': emission 1 -0.5 1 is negative, clamped to 1 0 1"),
+            std::string::npos)
+      << r.output;
+}
+
 TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
   testutil::TempDir dir;
   struct Case {

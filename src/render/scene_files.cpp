@@ -46,6 +46,40 @@ std::string first_line(const std::string& s) {
 }
 
 // An image texture for `file`, which must exist; `where` names the referring file.
+bool finite_vec3(vec3 v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
+
+std::string vec3_text(vec3 v) {
+  char buf[96];
+  std::snprintf(buf, sizeof buf, "%g %g %g", double(v.x), double(v.y), double(v.z));
+  return buf;
+}
+
+// A reflectance (Kd, Ks as a conductor's F0, baseColorFactor) as the renderer takes it: in [0, 1]
+// per channel. Above 1 a surface reflects more light than it receives (the paths' throughput then
+// grows without bound), below 0 is no colour (it gave negative samples); outside, it is clamped
+// as pbrt-v4 clamps reflectances, with a warning naming the material and the value. Not a number
+// stays for Scene::validate to refuse.
+vec3 reflectance(vec3 v, const std::string& where, const std::string& id, const char* what) {
+  if (!finite_vec3(v)) return v;
+  const vec3 c = glm::clamp(v, vec3(0.0f), vec3(1.0f));
+  if (c != v)
+    warn(where,
+         id + ": " + what + " " + vec3_text(v) + " outside [0, 1], clamped to " + vec3_text(c));
+  return c;
+}
+
+// An emission as the renderer takes it: >= 0 per channel; a negative one is clamped to 0, with a
+// warning.
+vec3 emission(vec3 v, const std::string& where, const std::string& id, const char* what) {
+  if (!finite_vec3(v)) return v;
+  const vec3 c = glm::max(v, vec3(0.0f));
+  if (c != v)
+    warn(where, id + ": " + what + " " + vec3_text(v) + " is negative, clamped to " + vec3_text(c));
+  return c;
+}
+
 Texture image_texture(const fs::path& file, const std::string& where, vec3 factor) {
   struct stat st {};
   if (::stat(file.c_str(), &st) != 0 || !S_ISREG(st.st_mode))
@@ -136,14 +170,14 @@ Material obj_material(const tinyobj::material_t& t, const fs::path& dir, const s
     if (!(t.ior > 1.0001f)) warn(where, id + " is transparent without Ni > 1: using 1.5");
   } else if (smax > kmax && smax > 0.0f) {
     m.type = Material::Type::Conductor;
-    m.albedo = ks;
+    m.albedo = reflectance(ks, where, id, "Ks");
     m.roughness = std::sqrt(2.0f / (std::max(0.0f, float(t.shininess)) + 2.0f));
   } else {
-    m.albedo = kd;
+    m.albedo = reflectance(kd, where, id, "Kd");
     if (smax > 0.05f)
       warn(where, id + " has both Kd and Ks: rendered as diffuse (no layered materials)");
   }
-  m.emission = glm::max(ke, vec3(0.0f));
+  m.emission = emission(ke, where, id, "Ke");
   m.two_sided_emission = true;  // OBJ says nothing about which side of a face emits
   if (!t.diffuse_texname.empty() && m.type != Material::Type::Dielectric) {
     s.textures.push_back(image_texture(dir / t.diffuse_texname, where, m.albedo));
@@ -416,7 +450,10 @@ struct GltfLoader {
     if (mi < 0) return m;
     const auto& gm = g.materials.at(size_t(mi));
     const auto& pbr = gm.pbrMetallicRoughness;
-    const vec3 base(pbr.baseColorFactor[0], pbr.baseColorFactor[1], pbr.baseColorFactor[2]);
+    const std::string id = "material " + std::to_string(mi) + " '" + gm.name + "'";
+    const vec3 base =
+        reflectance(vec3(pbr.baseColorFactor[0], pbr.baseColorFactor[1], pbr.baseColorFactor[2]),
+                    where, id, "baseColorFactor");
     m.albedo = base;
     if (pbr.metallicFactor >= 0.5) {
       m.type = Material::Type::Conductor;
@@ -432,7 +469,7 @@ struct GltfLoader {
     if (auto it = gm.extensions.find("KHR_materials_emissive_strength"); it != gm.extensions.end())
       if (it->second.Has("emissiveStrength"))
         e *= float(it->second.Get("emissiveStrength").GetNumberAsDouble());
-    m.emission = glm::max(e, vec3(0.0f));
+    m.emission = emission(e, where, id, "emission");
     m.two_sided_emission = gm.doubleSided;
     if (gm.emissiveTexture.index >= 0)
       warn_once("emissive textures are not supported (the emissive factor is used)");
