@@ -331,11 +331,17 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
       // from it
       {"inf.obj", "mtllib lit.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 1e39\nusemtl l\nf 1 2 3\n",
        "mesh 0 has a non-finite vertex (vertex 2 of 3)"},
+      // values tinyobjloader would read as 0 without a word
+      {"nan.obj", "v 0 0 0\nv 1 0 0\n# a comment\nv 0 1 nan\nf 1 2 3\n",
+       "nan.obj:4: v has 'nan', not a finite number"},
+      {"word.obj", "mtllib word.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl w\nf 1 2 3\n",
+       "word.mtl:2: Kd has 'O.5', not a finite number"},
       {"bad.json", "{\"meshes\": 3}", "needs a \"meshes\" array"},
       {"scene.txt", "x", "unknown scene"},
   };
   write(dir / "notex.mtl", "newmtl a\nKd 1 1 1\nmap_Kd nothere.png\n");
   write(dir / "lit.mtl", "newmtl l\nKe 1 1 1\n");
+  write(dir / "word.mtl", "newmtl w\nKd 0.5 O.5 0.5 # a letter O\nKe 1 1 1\n");
   for (const auto& c : cases) {
     if (!c.text.empty()) write(dir / c.file, c.text);
     auto r = run_cli("render " + dir / c.file + " --out " + dir / "out --passes 1 --spp 1");

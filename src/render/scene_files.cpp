@@ -192,6 +192,39 @@ Material obj_material(const tinyobj::material_t& t, const fs::path& dir, const s
   return m;
 }
 
+// tinyobjloader reads a number it cannot parse ("nan", "inf", "1.5.5", a stray word) as 0 and
+// says nothing, so a corrupt file would render as another scene. Every value of the lines named in
+// `keys` (up to a '#') must be a finite number: else an Error naming the file, the line and the
+// value. Lines of MTL's spectral and CIE XYZ colours, which tinyobjloader does not read either,
+// are a warning.
+void check_numbers(const std::string& path, const std::set<std::string>& keys,
+                   std::vector<std::string>* mtllibs) {
+  std::ifstream in(path);
+  std::string line;
+  for (size_t no = 1; std::getline(in, line); ++no) {
+    const size_t hash = line.find('#');
+    std::istringstream ls(hash == std::string::npos ? line : line.substr(0, hash));
+    std::string key;
+    if (!(ls >> key)) continue;
+    if (mtllibs && key == "mtllib") {
+      for (std::string name; ls >> name;) mtllibs->push_back(name);
+      continue;
+    }
+    if (!keys.count(key)) continue;
+    const std::string at = path + ":" + std::to_string(no);
+    for (std::string tok; ls >> tok;) {
+      if (tok == "spectral" || tok == "xyz") {
+        warn(at, key + " " + tok + " colours are not supported (read as 0)");
+        break;
+      }
+      char* end = nullptr;
+      const double v = std::strtod(tok.c_str(), &end);
+      if (end != tok.c_str() + tok.size() || !std::isfinite(v))
+        throw Error(at, key + " has '" + tok + "', not a finite number");
+    }
+  }
+}
+
 }  // namespace
 
 Scene load_obj(const std::string& path) {
@@ -202,6 +235,12 @@ Scene load_obj(const std::string& path) {
   cfg.mtl_search_path = dir.string();
   tinyobj::ObjReader reader;
   if (!fs::is_regular_file(path)) throw Error(path, "no such file");
+  std::vector<std::string> mtllibs;
+  check_numbers(path, {"v", "vn", "vt"}, &mtllibs);
+  for (const std::string& m : mtllibs)
+    if (fs::is_regular_file(dir / m))
+      check_numbers((dir / m).string(), {"Kd", "Ka", "Ks", "Ke", "Tf", "Ni", "Ns", "d", "Tr"},
+                    nullptr);
   if (!reader.ParseFromFile(path, cfg))
     throw Error(path, reader.Error().empty() ? "cannot parse" : first_line(reader.Error()));
   std::istringstream ws(reader.Warning());
