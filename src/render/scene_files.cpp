@@ -201,18 +201,28 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
                    std::vector<std::string>* mtllibs) {
   std::ifstream in(path);
   std::string line;
+  auto space = [](char c) { return c == ' ' || c == '\t' || c == '\r'; };
   for (size_t no = 1; std::getline(in, line); ++no) {
     const size_t hash = line.find('#');
-    std::istringstream ls(hash == std::string::npos ? line : line.substr(0, hash));
-    std::string key;
-    if (!(ls >> key)) continue;
+    const size_t n = hash == std::string::npos ? line.size() : hash;
+    size_t i = 0;
+    while (i < n && space(line[i])) ++i;
+    const size_t k0 = i;
+    while (i < n && !space(line[i])) ++i;
+    const std::string key = line.substr(k0, i - k0);
     if (mtllibs && key == "mtllib") {
+      std::istringstream ls(line.substr(i, n - i));
       for (std::string name; ls >> name;) mtllibs->push_back(name);
       continue;
     }
-    if (!keys.count(key)) continue;
-    const std::string at = path + ":" + std::to_string(no);
-    for (std::string tok; ls >> tok;) {
+    if (key.empty() || !keys.count(key)) continue;  // faces, groups, ...: one lookup a line
+    for (;;) {
+      while (i < n && space(line[i])) ++i;
+      if (i >= n) break;
+      const size_t t0 = i;
+      while (i < n && !space(line[i])) ++i;
+      const std::string tok = line.substr(t0, i - t0);
+      const std::string at = path + ":" + std::to_string(no);
       if (tok == "spectral" || tok == "xyz") {
         warn(at, key + " " + tok + " colours are not supported (read as 0)");
         break;
