@@ -231,9 +231,9 @@ TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
   testutil::TempDir dir;
   write_obj_of(cornell_quads(), dir.path());
   write(dir / "scene.json", R"({"meshes": ["cornell.obj"],
-    "camera": {"position": [0, 0, 3.9], "look_at": [0, 0, 0], "fov": 39},
+    "camera": {"position": [0, 0, 3.9], "look_at": [0, 0, 0], "fov": 39, "lookat": [1, 1, 1]},
     "environment": [0.1, 0.1, 0.1],
-    "render": {"width": 20, "height": 10, "spp": 2, "passes": 2},
+    "render": {"width": 20, "height": 10, "spp": 2, "passes": 2, "sppp": 4},
     "colour": "blue"})");
   const Scene s = load_scene_json(dir / "scene.json");
   EXPECT_EQ(s.camera.position, vec3(0, 0, 3.9f));
@@ -242,6 +242,12 @@ TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
   auto r = run_cli("render " + dir / "scene.json" + " --out " + dir / "a" + " --height 12");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("unknown key \"colour\""), std::string::npos) << r.output;
+  // typos inside the objects too, each named where it is
+  EXPECT_NE(r.output.find("scene.json: camera: unknown key \"lookat\" (ignored)"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("scene.json: render: unknown key \"sppp\" (ignored)"), std::string::npos)
+      << r.output;
   const auto h = stream::read_pass_header(dir / "a/pass_0001.exr");  // passes: 2 from the file
   EXPECT_EQ(h.data_window.width(), 20);                              // from the file
   EXPECT_EQ(h.data_window.height(), 12);                             // the flag wins

@@ -677,14 +677,20 @@ vec3 json_vec3(const nlohmann::json& j, const std::string& where) {
   return {j[0].get<float>(), j[1].get<float>(), j[2].get<float>()};
 }
 
+// A key of object `o` that the scene file does not know (a typo: "positon") is a warning naming
+// where it is, at every level, not only the top.
+void warn_unknown_keys(const nlohmann::json& o, const std::set<std::string>& known,
+                       const std::string& where) {
+  for (auto it = o.begin(); it != o.end(); ++it)
+    if (!known.count(it.key())) warn(where, "unknown key \"" + it.key() + "\" (ignored)");
+}
+
 }  // namespace
 
 Scene load_scene_json(const std::string& path) {
   const nlohmann::json j = read_json_file(path);
   if (!j.is_object()) throw Error(path, "expected a JSON object");
-  static const std::set<std::string> known = {"meshes", "camera", "environment", "render"};
-  for (auto it = j.begin(); it != j.end(); ++it)
-    if (!known.count(it.key())) warn(path, "unknown key \"" + it.key() + "\" (ignored)");
+  warn_unknown_keys(j, {"meshes", "camera", "environment", "render"}, path);
   if (!j.contains("meshes") || !j["meshes"].is_array() || j["meshes"].empty())
     throw Error(path, "needs a \"meshes\" array of mesh files");
   const fs::path dir = fs::path(path).parent_path();
@@ -697,9 +703,10 @@ Scene load_scene_json(const std::string& path) {
     std::string file;
     if (e.is_string())
       file = e.get<std::string>();
-    else if (e.is_object() && e.contains("file") && e["file"].is_string())
+    else if (e.is_object() && e.contains("file") && e["file"].is_string()) {
       file = e["file"].get<std::string>();
-    else
+      warn_unknown_keys(e, {"file"}, where);
+    } else
       throw Error(where, "expected a file name or {\"file\": ...}");
     fs::path p = file;
     if (p.is_relative()) p = dir / p;
@@ -717,6 +724,7 @@ Scene load_scene_json(const std::string& path) {
     const auto& c = j["camera"];
     const std::string w = path + ": camera";
     if (!c.is_object()) throw Error(w, "expected an object");
+    warn_unknown_keys(c, {"position", "look_at", "up", "fov"}, w);
     Camera cam = framing_camera(s);
     if (c.contains("position")) cam.position = json_vec3(c["position"], w + ".position");
     if (c.contains("look_at")) cam.look_at = json_vec3(c["look_at"], w + ".look_at");
@@ -732,6 +740,7 @@ Scene load_scene_json(const std::string& path) {
     const auto& r = j["render"];
     const std::string w = path + ": render";
     if (!r.is_object()) throw Error(w, "expected an object");
+    warn_unknown_keys(r, {"width", "height", "spp", "passes", "max_depth"}, w);
     auto get = [&](const char* key, int* out) {
       if (!r.contains(key)) return;
       if (!r[key].is_number_integer() || r[key].get<int>() <= 0)
