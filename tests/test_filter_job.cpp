@@ -720,6 +720,27 @@ TEST(FilterJob, NonFiniteSamplesAreMissingAndTheLogNamesTheirPasses) {
     for (float v : out.c[c]) ASSERT_TRUE(std::isfinite(v));
 }
 
+// A passes.json key that is not known (a typo) is a warning naming where it is; the run goes on.
+TEST(FilterJob, PassesJsonUnknownKeysAreWarnedAbout) {
+  testutil::TempDir dir;
+  constexpr int W = 8, H = 6;
+  for (const char* f : {"p0.exr", "p1.exr"})
+    testutil::write_grey_exr(dir / f, W, H, std::vector<float>(size_t(W) * H, 0.4f));
+  std::ofstream(dir / "passes.json") << R"({"passes": [{"file": "p0.exr", "shift": [-0.25, 0]},
+                        {"file": "p1.exr", "shift": [0.25, 0], "shfit": [0.1, 0]}],
+             "chanels": {}})";
+  const auto r = run_cli("filter " + dir / "passes.json" + " --out " + dir / "out --quiet");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("warning: " + dir / "passes.json" +
+                          ": passes[1]: unknown key \"shfit\" (ignored)"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find(dir / "passes.json" + ": unknown key \"chanels\" (ignored)"),
+            std::string::npos)
+      << r.output;
+  EXPECT_TRUE(fs::exists(dir / "out/preview.exr"));
+}
+
 TEST(FilterJob, BadInputIsRefusedNamingTheFileAndKeepsOutputs) {
   const std::string in = small_passes();
   testutil::TempDir out, bad;

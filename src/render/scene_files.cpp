@@ -677,14 +677,6 @@ vec3 json_vec3(const nlohmann::json& j, const std::string& where) {
   return {j[0].get<float>(), j[1].get<float>(), j[2].get<float>()};
 }
 
-// A key of object `o` that the scene file does not know (a typo: "positon") is a warning naming
-// where it is, at every level, not only the top.
-void warn_unknown_keys(const nlohmann::json& o, const std::set<std::string>& known,
-                       const std::string& where) {
-  for (auto it = o.begin(); it != o.end(); ++it)
-    if (!known.count(it.key())) warn(where, "unknown key \"" + it.key() + "\" (ignored)");
-}
-
 }  // namespace
 
 Scene load_scene_json(const std::string& path) {

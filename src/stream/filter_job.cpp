@@ -15,6 +15,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 
 #include "block_pool.h"
 #include "core/alloc.h"
@@ -77,6 +78,7 @@ std::vector<PassInput> inputs_from_json(const std::string& path) {
   const nlohmann::json j = read_json_file(path);
   if (!j.is_object() || !j.contains("passes") || !j["passes"].is_array())
     throw Error(path, "expected an object with a \"passes\" array");
+  warn_unknown_keys(j, {"passes"}, path);
   const fs::path dir = fs::path(path).parent_path();
   std::vector<PassInput> out;
   int i = 0;
@@ -84,6 +86,7 @@ std::vector<PassInput> inputs_from_json(const std::string& path) {
     const std::string where = path + ": passes[" + std::to_string(i++) + "]";
     if (!e.is_object() || !e.contains("file") || !e["file"].is_string())
       throw Error(where, "needs a \"file\" string");
+    warn_unknown_keys(e, {"file", "shift", "cell", "channels"}, where);
     std::optional<Shift> shift;
     if (e.contains("shift")) {
       const auto& s = e["shift"];
