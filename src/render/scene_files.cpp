@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cctype>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -45,7 +46,6 @@ std::string first_line(const std::string& s) {
   return l;
 }
 
-// An image texture for `file`, which must exist; `where` names the referring file.
 bool finite_vec3(vec3 v) {
   return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
 }
@@ -80,6 +80,7 @@ vec3 emission(vec3 v, const std::string& where, const std::string& id, const cha
   return c;
 }
 
+// An image texture for `file`, which must exist; `where` names the referring file.
 Texture image_texture(const fs::path& file, const std::string& where, vec3 factor) {
   struct stat st {};
   if (::stat(file.c_str(), &st) != 0 || !S_ISREG(st.st_mode))
@@ -195,8 +196,8 @@ Material obj_material(const tinyobj::material_t& t, const fs::path& dir, const s
 // tinyobjloader reads a number it cannot parse ("nan", "inf", "1.5.5", a stray word) as 0 and
 // says nothing, so a corrupt file would render as another scene. Every value of the lines named in
 // `keys` (up to a '#') must be a finite number: else an Error naming the file, the line and the
-// value. Lines of MTL's spectral and CIE XYZ colours, which tinyobjloader does not read either,
-// are a warning.
+// value. Lines of MTL's spectral and CIE XYZ colours and its options ("d -halo"), which
+// tinyobjloader does not read either, are a warning.
 void check_numbers(const std::string& path, const std::set<std::string>& keys,
                    std::vector<std::string>* mtllibs) {
   std::ifstream in(path);
@@ -225,6 +226,10 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       const std::string at = path + ":" + std::to_string(no);
       if (tok == "spectral" || tok == "xyz") {
         warn(at, key + " " + tok + " colours are not supported (read as 0)");
+        break;
+      }
+      if (tok.size() > 1 && tok[0] == '-' && std::isalpha(static_cast<unsigned char>(tok[1]))) {
+        warn(at, key + " " + tok + " is not supported (ignored)");  // MTL's "d -halo 0.5"
         break;
       }
       char* end = nullptr;
