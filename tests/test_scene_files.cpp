@@ -329,6 +329,9 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
     std::string file, text, expect;
   } cases[] = {
       {"missing.obj", "", "no such file"},
+      // a name past NAME_MAX (255 bytes): "no such file", not std::filesystem's exception
+      {std::string(300, 'n') + ".obj", "", "no such file"},
+      {std::string(300, 'g') + ".gltf", "", "no such file"},
       {"notex.obj", "mtllib notex.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n",
        "texture " + dir / "nothere.png" + " not found"},
       {"bad.gltf", "{\"asset\": {\"version\": \"2.0\"}, \"nodes\": [", "bad.gltf"},
@@ -356,7 +359,16 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
     EXPECT_NE(r.output.find(c.expect), std::string::npos) << c.file << "\n" << r.output;
     EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << r.output;
   }
-  auto r = run_cli("render builtin:cornell --out " + dir / "out" + " --camera-pos 1,2");
+  // An mtllib name past NAME_MAX (found by fuzz_scene_file: std::filesystem threw, the process
+  // aborted): tinyobjloader's warning, the default material.
+  write(dir / "long.obj", "mtllib " + std::string(300, 'm') +
+                              ".mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\n"
+                              "f 1 2 3\n");
+  auto r = run_cli("render " + dir / "long.obj" + " --out " + dir / "out_long" +
+                   " --passes 1 --spp 1 --width 4 --height 4 --quiet");
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("Failed to load material file"), std::string::npos) << r.output;
+  r = run_cli("render builtin:cornell --out " + dir / "out" + " --camera-pos 1,2");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("--camera-pos: expected X,Y,Z"), std::string::npos) << r.output;
   r = run_cli("render builtin:cornell --out " + dir / "out" +

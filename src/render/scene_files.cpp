@@ -249,11 +249,12 @@ Scene load_obj(const std::string& path) {
   const fs::path dir = fs::path(path).parent_path();
   cfg.mtl_search_path = dir.string();
   tinyobj::ObjReader reader;
-  if (!fs::is_regular_file(path)) throw Error(path, "no such file");
+  std::error_code ec;  // the error_code forms: a name past NAME_MAX must not throw
+  if (!fs::is_regular_file(path, ec)) throw Error(path, "no such file");
   std::vector<std::string> mtllibs;
   check_numbers(path, {"v", "vn", "vt"}, &mtllibs);
   for (const std::string& m : mtllibs)
-    if (fs::is_regular_file(dir / m))
+    if (fs::is_regular_file(dir / m, ec))
       check_numbers((dir / m).string(), {"Kd", "Ka", "Ks", "Ke", "Tf", "Ni", "Ns", "d", "Tr"},
                     nullptr);
   if (!reader.ParseFromFile(path, cfg))
@@ -634,7 +635,8 @@ struct GltfLoader {
 }  // namespace
 
 Scene load_gltf(const std::string& path) {
-  if (!fs::is_regular_file(path)) throw Error(path, "no such file");
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) throw Error(path, "no such file");
   tinygltf::Model model;
   tinygltf::TinyGLTF loader;
   ImageBytes images;
