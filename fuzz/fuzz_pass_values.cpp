@@ -18,6 +18,7 @@
 
 #include "core/error.h"
 #include "fuzz_common.h"
+#include "stream/eval.h"
 #include "stream/pass_io.h"
 #include "stream/stream.h"
 
@@ -42,19 +43,13 @@ float plain_value(ss::Channel c) {
 }
 
 void check_preview(const std::string& path) {
-  const ss::stream::PassHeader h = ss::stream::read_pass_header(path);
-  const ss::ChannelSet rgb = ss::ChannelSet::of_groups({ss::ChannelGroup::Color});
-  ss::PlanarImage img(h.data_window, rgb);
-  float* dst[ss::kNumChannels] = {};
-  for (ss::Channel c : {ss::Channel::R, ss::Channel::G, ss::Channel::B}) dst[int(c)] = img.plane(c);
-  ss::stream::PassReader(h).read_rows(h.data_window.y0, h.data_window.y1, rgb, dst,
-                                      size_t(h.data_window.width()));
-  for (ss::Channel c : {ss::Channel::R, ss::Channel::G, ss::Channel::B})
-    for (int i = 0; i < img.width() * img.height(); ++i) {
-      const float v = img.plane(c)[i];
+  const ss::filter::RgbImage img = ss::stream::read_rgb_exr(path);
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < img.c[c].size(); ++i) {
+      const float v = img.c[c][i];
       if (!(v >= 0.0f && v <= 1.0f)) {
-        std::fprintf(stderr, "%s: %s value %g at pixel %d, not in [0, 1]\n", path.c_str(),
-                     std::string(ss::channel_name(c)).c_str(), double(v), i);
+        std::fprintf(stderr, "%s: channel %d value %g at pixel %zu, not in [0, 1]\n", path.c_str(),
+                     c, double(v), i);
         std::abort();
       }
     }

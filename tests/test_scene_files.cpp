@@ -5,6 +5,7 @@
 #include <cmath>
 #include <fstream>
 
+#include "exr_test_util.h"
 #include "render/render.h"
 #include "stream/pass_io.h"
 #include "test_util.h"
@@ -280,11 +281,8 @@ TEST(SceneFiles, MaterialColoursOutsideTheirRangeAreClampedWithAWarning) {
         ": material 'light': Ke -1 2 2 is negative, clamped to 0 2 2"})
     EXPECT_NE(r.output.find("warning: " + dir / "m.obj" + w), std::string::npos) << r.output;
   // No negative sample from a negative colour.
-  const auto h = stream::read_pass_header(dir / "out/pass_0000.exr");
-  PlanarImage img(h.data_window, ChannelSet::of_groups({ChannelGroup::Color}));
-  float* dst[kNumChannels] = {};
-  for (Channel c : {Channel::R, Channel::G, Channel::B}) dst[int(c)] = img.plane(c);
-  stream::PassReader(h).read_rows(0, 8, ChannelSet::of_groups({ChannelGroup::Color}), dst, 8);
+  const PlanarImage img = testutil::read_pass(stream::read_pass_header(dir / "out/pass_0000.exr"),
+                                              ChannelSet::of_groups({ChannelGroup::Color}));
   for (Channel c : {Channel::R, Channel::G, Channel::B})
     for (int i = 0; i < 64; ++i) EXPECT_GE(img.plane(c)[i], 0.0f);
 

@@ -126,9 +126,6 @@ float max3(vec3 v) {
 float luminance(vec3 c) {
   return 0.2126f * c.x + 0.7152f * c.y + 0.0722f * c.z;
 }
-bool finite3(vec3 v) {
-  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
-}
 
 // Orthonormal basis around unit n (Duff et al. 2017).
 struct Frame {

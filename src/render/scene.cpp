@@ -12,9 +12,6 @@ namespace {
 void put(std::ostringstream& o, glm::vec3 v) {
   o << v.x << ' ' << v.y << ' ' << v.z << ' ';
 }
-bool finite3(glm::vec3 v) {
-  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
-}
 }  // namespace
 
 void add_quad(Mesh& m, glm::vec3 p0, glm::vec3 p1, glm::vec3 p2, glm::vec3 p3) {

@@ -46,38 +46,32 @@ std::string first_line(const std::string& s) {
   return l;
 }
 
-bool finite_vec3(vec3 v) {
-  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
-}
-
 std::string vec3_text(vec3 v) {
   char buf[96];
   std::snprintf(buf, sizeof buf, "%g %g %g", double(v.x), double(v.y), double(v.z));
   return buf;
 }
 
-// A reflectance (Kd, Ks as a conductor's F0, baseColorFactor) as the renderer takes it: in [0, 1]
-// per channel. Above 1 a surface reflects more light than it receives (the paths' throughput then
-// grows without bound), below 0 is no colour (it gave negative samples); outside, it is clamped
-// as pbrt-v4 clamps reflectances, with a warning naming the material and the value. Not a number
-// stays for Scene::validate to refuse.
-vec3 reflectance(vec3 v, const std::string& where, const std::string& id, const char* what) {
-  if (!finite_vec3(v)) return v;
-  const vec3 c = glm::clamp(v, vec3(0.0f), vec3(1.0f));
+// A colour as the renderer takes it: a reflectance (Kd, Ks as a conductor's F0,
+// baseColorFactor; hi = 1) in [0, 1] per channel, an emission (hi = +inf) >= 0. A reflectance
+// above 1 reflects more light than the surface receives (the paths' throughput then grows without
+// bound), a negative colour gave negative samples; outside, the value is clamped as pbrt-v4 clamps
+// reflectances, with a warning naming the material and the value. Not a number stays for
+// Scene::validate to refuse.
+vec3 in_range(vec3 v, float hi, const std::string& where, const std::string& id, const char* what) {
+  if (!finite3(v)) return v;
+  const vec3 c = glm::clamp(v, vec3(0.0f), vec3(hi));
   if (c != v)
-    warn(where,
-         id + ": " + what + " " + vec3_text(v) + " outside [0, 1], clamped to " + vec3_text(c));
+    warn(where, id + ": " + what + " " + vec3_text(v) +
+                    (std::isinf(hi) ? " is negative" : " outside [0, 1]") + ", clamped to " +
+                    vec3_text(c));
   return c;
 }
-
-// An emission as the renderer takes it: >= 0 per channel; a negative one is clamped to 0, with a
-// warning.
+vec3 reflectance(vec3 v, const std::string& where, const std::string& id, const char* what) {
+  return in_range(v, 1.0f, where, id, what);
+}
 vec3 emission(vec3 v, const std::string& where, const std::string& id, const char* what) {
-  if (!finite_vec3(v)) return v;
-  const vec3 c = glm::max(v, vec3(0.0f));
-  if (c != v)
-    warn(where, id + ": " + what + " " + vec3_text(v) + " is negative, clamped to " + vec3_text(c));
-  return c;
+  return in_range(v, INFINITY, where, id, what);
 }
 
 // An image texture for `file`, which must exist; `where` names the referring file.
@@ -222,20 +216,21 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       if (i >= n) break;
       const size_t t0 = i;
       while (i < n && !space(line[i])) ++i;
-      const std::string tok = line.substr(t0, i - t0);
-      const std::string at = path + ":" + std::to_string(no);
-      if (tok == "spectral" || tok == "xyz") {
-        warn(at, key + " " + tok + " colours are not supported (read as 0)");
+      const char* tok = line.c_str() + t0;  // the value is [tok, tok + (i - t0)), parsed in place
+      const auto is = [&](const char* w) { return line.compare(t0, i - t0, w) == 0; };
+      const auto at = [&] { return path + ":" + std::to_string(no); };
+      if (is("spectral") || is("xyz")) {
+        warn(at(), key + " " + line.substr(t0, i - t0) + " colours are not supported (read as 0)");
         break;
       }
-      if (tok.size() > 1 && tok[0] == '-' && std::isalpha(static_cast<unsigned char>(tok[1]))) {
-        warn(at, key + " " + tok + " is not supported (ignored)");  // MTL's "d -halo 0.5"
-        break;
+      if (i - t0 > 1 && tok[0] == '-' && std::isalpha(static_cast<unsigned char>(tok[1]))) {
+        warn(at(), key + " " + line.substr(t0, i - t0) + " is not supported (ignored)");
+        break;  // MTL's "d -halo 0.5"
       }
       char* end = nullptr;
-      const double v = std::strtod(tok.c_str(), &end);
-      if (end != tok.c_str() + tok.size() || !std::isfinite(v))
-        throw Error(at, key + " has '" + tok + "', not a finite number");
+      const double v = std::strtod(tok, &end);
+      if (end != line.c_str() + i || !std::isfinite(v))
+        throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a finite number");
     }
   }
 }

@@ -286,14 +286,14 @@ std::string ref_bias_warning(const EvalResult& r, const std::string& ref_path) {
 std::string format_eval(const EvalResult& r, bool json) {
   if (json) {
     nlohmann::ordered_json j;
-    // JSON has no infinity: an infinite error (an image with Inf or NaN samples) is "inf", as
-    // PSNR's is for no error at all
+    // JSON has no infinity: an infinite figure is "inf" (an image with Inf or NaN samples has an
+    // infinite relMSE; two equal images an infinite PSNR)
     auto number = [](double v) {
       return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(v > 0 ? "inf" : "nan");
     };
     j["relmse"] = number(r.rel_mse);
     j["smape"] = r.smape;
-    j["psnr"] = std::isfinite(r.psnr) ? nlohmann::json(r.psnr) : nlohmann::json("inf");
+    j["psnr"] = number(r.psnr);
     j["ssim"] = r.ssim;
     j["pixels"] = r.pixels;
     j["nonfinite"] = r.nonfinite;
@@ -306,8 +306,7 @@ std::string format_eval(const EvalResult& r, bool json) {
     if (r.edge_pixels) {
       j["edge_relmse"] = number(r.edge_rel_mse);
       j["edge_smape"] = r.edge_smape;
-      j["edge_psnr"] =
-          std::isfinite(r.edge_psnr) ? nlohmann::json(r.edge_psnr) : nlohmann::json("inf");
+      j["edge_psnr"] = number(r.edge_psnr);
       j["edge_ssim"] = r.edge_ssim;
     }
     return j.dump() + "\n";

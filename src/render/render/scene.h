@@ -2,12 +2,18 @@
 // renderer compiles it for Embree and never needs to know where it came from.
 #pragma once
 
+#include <cmath>
 #include <glm/glm.hpp>
 #include <memory>
 #include <string>
 #include <vector>
 
 namespace shiftstack::render {
+
+// Every component of v is finite (the loaders' and the renderer's checks).
+inline bool finite3(glm::vec3 v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
 
 struct Camera {
   glm::vec3 position{0, 0, 5};
