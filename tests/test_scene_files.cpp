@@ -343,6 +343,13 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
        "nan.obj:4: v has 'nan', not a finite number"},
       {"word.obj", "mtllib word.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl w\nf 1 2 3\n",
        "word.mtl:2: Kd has 'O.5', not a finite number"},
+      // face corners tinyobjloader reads as 3 without a word
+      {"frac.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3.5\n",
+       "frac.obj:5: f has '3.5', not a vertex index"},
+      {"exp.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1e1 # n\n",
+       "exp.obj:5: f has '3//1e1', not a vertex index"},
+      {"suffix.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nl 1 2x\n",
+       "suffix.obj:5: l has '2x', not a vertex index"},
       {"bad.json", "{\"meshes\": 3}", "needs a \"meshes\" array"},
       {"scene.txt", "x", "unknown scene"},
   };
@@ -366,6 +373,14 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
                    " --passes 1 --spp 1 --width 4 --height 4 --quiet");
   EXPECT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("Failed to load material file"), std::string::npos) << r.output;
+  // tinyobjloader's "Degenerated face found\n." is one warning, not a second one of "."
+  write(dir / "degenerate.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\nf 1 2 3\n");
+  r = run_cli("render " + dir / "degenerate.obj" + " --out " + dir / "out_degenerate" +
+              " --passes 1 --spp 1 --width 4 --height 4 --quiet");
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("degenerate.obj: Degenerated face found\n"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("degenerate.obj: .\n"), std::string::npos) << r.output;
   r = run_cli("render builtin:cornell --out " + dir / "out" + " --camera-pos 1,2");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.output.find("--camera-pos: expected X,Y,Z"), std::string::npos) << r.output;

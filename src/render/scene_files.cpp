@@ -191,9 +191,30 @@ Material obj_material(const tinyobj::material_t& t, const fs::path& dir, const s
 // says nothing, so a corrupt file would render as another scene. Every value of the lines named in
 // `keys` (up to a '#') must be a finite number: else an Error naming the file, the line and the
 // value. Lines of MTL's spectral and CIE XYZ colours and its options ("d -halo"), which
-// tinyobjloader does not read either, are a warning.
+// tinyobjloader does not read either, are a warning. With `faces`, each corner of an OBJ's f / l /
+// p lines must be whole integers too (v, v/t, v//n or v/t/n): tinyobjloader reads "3.5", "3x"
+// and "3e1" as 3 (a zero or a word it refuses itself).
+// Whether [p, e) is an OBJ face corner: up to three '/'-separated integers, the first present,
+// the others present or empty (strtol's whole-token parse; the range and 0 are tinyobjloader's).
+bool face_corner(const char* p, const char* e) {
+  for (int part = 0; part < 3; ++part) {
+    const char* q = p;
+    while (q < e && *q != '/') ++q;
+    if (q == p) {
+      if (part == 0) return false;
+    } else {
+      char* end = nullptr;
+      std::strtol(p, &end, 10);
+      if (end != q || std::isspace(static_cast<unsigned char>(*p))) return false;
+    }
+    if (q == e) return true;
+    p = q + 1;
+  }
+  return false;  // a fourth part
+}
+
 void check_numbers(const std::string& path, const std::set<std::string>& keys,
-                   std::vector<std::string>* mtllibs) {
+                   std::vector<std::string>* mtllibs, bool faces = false) {
   std::ifstream in(path);
   std::string line;
   auto space = [](char c) { return c == ' ' || c == '\t' || c == '\r'; };
@@ -210,15 +231,21 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       for (std::string name; ls >> name;) mtllibs->push_back(name);
       continue;
     }
-    if (key.empty() || !keys.count(key)) continue;  // faces, groups, ...: one lookup a line
+    const bool face = faces && (key == "f" || key == "l" || key == "p");
+    if (!face && (key.empty() || !keys.count(key))) continue;  // groups, ...: one lookup a line
     for (;;) {
       while (i < n && space(line[i])) ++i;
       if (i >= n) break;
       const size_t t0 = i;
       while (i < n && !space(line[i])) ++i;
       const char* tok = line.c_str() + t0;  // the value is [tok, tok + (i - t0)), parsed in place
-      const auto is = [&](const char* w) { return line.compare(t0, i - t0, w) == 0; };
       const auto at = [&] { return path + ":" + std::to_string(no); };
+      if (face) {
+        if (!face_corner(tok, line.c_str() + i))
+          throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a vertex index");
+        continue;
+      }
+      const auto is = [&](const char* w) { return line.compare(t0, i - t0, w) == 0; };
       if (is("spectral") || is("xyz")) {
         warn(at(), key + " " + line.substr(t0, i - t0) + " colours are not supported (read as 0)");
         break;
@@ -247,7 +274,7 @@ Scene load_obj(const std::string& path) {
   std::error_code ec;  // the error_code forms: a name past NAME_MAX must not throw
   if (!fs::is_regular_file(path, ec)) throw Error(path, "no such file");
   std::vector<std::string> mtllibs;
-  check_numbers(path, {"v", "vn", "vt"}, &mtllibs);
+  check_numbers(path, {"v", "vn", "vt"}, &mtllibs, true);
   for (const std::string& m : mtllibs)
     if (fs::is_regular_file(dir / m, ec))
       check_numbers((dir / m).string(), {"Kd", "Ka", "Ks", "Ke", "Tf", "Ni", "Ns", "d", "Tr"},
@@ -255,8 +282,10 @@ Scene load_obj(const std::string& path) {
   if (!reader.ParseFromFile(path, cfg))
     throw Error(path, reader.Error().empty() ? "cannot parse" : first_line(reader.Error()));
   std::istringstream ws(reader.Warning());
-  for (std::string line; std::getline(ws, line);)
-    if (!line.empty()) warn(path, first_line(line));
+  for (std::string line; std::getline(ws, line);)  // a line without a letter ends the one
+    if (std::any_of(line.begin(), line.end(),      // before ("Degenerated face found\n.")
+                    [](char c) { return std::isalpha(static_cast<unsigned char>(c)); }))
+      warn(path, first_line(line));
   const auto& a = reader.GetAttrib();
   Scene s;
   s.name = fs::path(path).filename().string();
@@ -642,8 +671,10 @@ Scene load_gltf(const std::string& path) {
                          : loader.LoadASCIIFromFile(&model, &err, &warning, path);
   if (!ok) throw Error(path, err.empty() ? "cannot parse" : first_line(err));
   std::istringstream ws(warning);
-  for (std::string line; std::getline(ws, line);)
-    if (!line.empty()) warn(path, first_line(line));
+  for (std::string line; std::getline(ws, line);)  // a line without a letter ends the one
+    if (std::any_of(line.begin(), line.end(),      // before ("Degenerated face found\n.")
+                    [](char c) { return std::isalpha(static_cast<unsigned char>(c)); }))
+      warn(path, first_line(line));
   GltfLoader L{model, path, fs::path(path).parent_path(), images, {}, {}, false, {}, {}, {}};
   L.s.name = fs::path(path).filename().string();
   for (const auto& e : model.extensionsUsed)
