@@ -7,6 +7,16 @@
 // filtered in one of four modes (by the fourth byte) with the default parameters, and must give
 // previews whose every value is a number in [0, 1] (the previews are LDR), never a crash, a hang or
 // a sanitizer report; a shiftstack::Error is a failure too (the passes are valid).
+// Then, where every finite colour value is 0 or of a magnitude in [2^-60, 2^60], the same passes
+// with their colour times 2^k (k in [-20, 20] but 0, from the first byte) filtered with exposure
+// 2^-k must give the same preview, bit for bit (and average.exr 2^k times the other): the sweep
+// hands the filter colour in display units (stream::colour_scale_for: the colour times the power of
+// two nearest the exposure), so both runs must give every kernel the same numbers, and a stage that
+// read colour past that normalisation, or a sweep output left in display units, would differ.
+// (Before the normalisation this found the filter's own loss of bits where a pass's weights sum to
+// near float's smallest normal: seed regression_scale_weight_floor,
+// FilterJob.PowerOfTwoColourScalesGiveTheSameBits. A range check alone passed the no-shift mode's
+// black pixels at colour 1e-10.)
 
 #include <cmath>
 #include <cstdint>
@@ -42,8 +52,8 @@ float plain_value(ss::Channel c) {
   }
 }
 
-void check_preview(const std::string& path) {
-  const ss::filter::RgbImage img = ss::stream::read_rgb_exr(path);
+ss::filter::RgbImage check_preview(const std::string& path) {
+  ss::filter::RgbImage img = ss::stream::read_rgb_exr(path);
   for (int c = 0; c < 3; ++c)
     for (size_t i = 0; i < img.c[c].size(); ++i) {
       const float v = img.c[c][i];
@@ -53,6 +63,14 @@ void check_preview(const std::string& path) {
         std::abort();
       }
     }
+  return img;
+}
+
+// Whether a colour value keeps the scaled run exact: a non-number or 0 (the same after scaling),
+// or a magnitude in [2^-60, 2^60] (2^-80 .. 2^80 scaled, far from float's under- and overflow).
+bool scales_exactly(float v) {
+  const float a = std::fabs(v);
+  return !std::isfinite(v) || a == 0.0f || (a >= 0x1p-60f && a <= 0x1p60f);
 }
 
 }  // namespace
@@ -77,13 +95,17 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (data[3] & 64) channels.add(ss::ChannelGroup::Albedo);
   if (data[3] & 128) channels.add(ss::ChannelGroup::Diffuse);
   const uint8_t* values = data + 4;
-  size_t left = (size - 4) / 4;
+  const size_t left = (size - 4) / 4;
 
   const std::string in = scratch_dir() + "/in", out = scratch_dir() + "/out";
-  std::filesystem::remove_all(in);
-  std::filesystem::remove_all(out);
-  std::filesystem::create_directories(in);
-  try {
+  // Writes the K passes into `dir`, colour times `scale`; whether every colour value scales
+  // exactly.
+  const auto write_passes = [&](const std::string& dir, float scale) {
+    std::filesystem::remove_all(dir);
+    std::filesystem::create_directories(dir);
+    const uint8_t* next = values;
+    size_t rest = left;
+    bool exact = true;
     for (int k = 0; k < K; ++k) {
       ss::PassMeta m;
       m.index = k;
@@ -100,27 +122,75 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       for (int c = 0; c < ss::kNumChannels; ++c) {
         const ss::Channel ch = ss::channel_at(c);
         if (!channels.has(ch)) continue;
+        const bool colour = ch == ss::Channel::R || ch == ss::Channel::G || ch == ss::Channel::B;
         for (int i = 0; i < W * H; ++i) {
           float v = plain_value(ch);
-          if (left > 0) {
-            std::memcpy(&v, values, 4);
-            values += 4;
-            --left;
+          if (rest > 0) {
+            std::memcpy(&v, next, 4);
+            next += 4;
+            --rest;
+          }
+          if (colour) {
+            exact = exact && scales_exactly(v);
+            v *= scale;
           }
           img.plane(ch)[i] = v;
         }
       }
       char name[32];
       std::snprintf(name, sizeof name, "/pass_%04d.exr", k);
-      ss::stream::PassWriter w(in + name, m, ss::stream::Compression::None);
+      ss::stream::PassWriter w(dir + name, m, ss::stream::Compression::None);
       w.write_rows(img);
       w.commit();
     }
+    return exact;
+  };
+  const int e = int(data[0] / 3) % 40 - 20, scale_exp = e >= 0 ? e + 1 : e;  // [-20, 20] but 0
+  bool exact = false;
+  try {
+    std::filesystem::remove_all(out);
+    exact = write_passes(in, 1.0f);
     ss::stream::run_filter(fuzz_filter_options(in, out, mode));
   } catch (const ss::Error& e) {
     std::fprintf(stderr, "valid passes refused: %s\n", e.what());
     std::abort();
   }
-  check_preview(out + "/preview.exr");
+  const ss::filter::RgbImage base = check_preview(out + "/preview.exr");
+  if (!exact) return 0;
+  const std::string in2 = scratch_dir() + "/in_scaled", out2 = scratch_dir() + "/out_scaled";
+  try {
+    std::filesystem::remove_all(out2);
+    write_passes(in2, std::ldexp(1.0f, scale_exp));
+    ss::stream::FilterJobOptions o = fuzz_filter_options(in2, out2, mode);
+    o.params.exposure = std::ldexp(1.0f, -scale_exp);
+    ss::stream::run_filter(o);
+  } catch (const ss::Error& e) {
+    std::fprintf(stderr, "valid passes refused (colour x 2^%d): %s\n", scale_exp, e.what());
+    std::abort();
+  }
+  const ss::filter::RgbImage scaled = check_preview(out2 + "/preview.exr");
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < base.c[c].size(); ++i)
+      if (!(scaled.c[c][i] == base.c[c][i])) {
+        std::fprintf(stderr,
+                     "colour x 2^%d, exposure 2^%d: channel %d at pixel %zu is %.9g, unscaled "
+                     "%.9g (mode %d)\n",
+                     scale_exp, -scale_exp, c, i, double(scaled.c[c][i]), double(base.c[c][i]),
+                     mode);
+        std::abort();
+      }
+  // average.exr (HDR, in the files' units): the scaled run's exactly 2^k times the other's
+  const ss::filter::RgbImage avg = ss::stream::read_rgb_exr(out + "/average.exr"),
+                             avg2 = ss::stream::read_rgb_exr(out2 + "/average.exr");
+  for (int c = 0; c < 3; ++c)
+    for (size_t i = 0; i < avg.c[c].size(); ++i) {
+      const float a = avg.c[c][i], b = std::ldexp(avg2.c[c][i], -scale_exp);
+      if (!(a == b || (std::isnan(a) && std::isnan(b)))) {
+        std::fprintf(stderr,
+                     "colour x 2^%d: average channel %d at pixel %zu is %.9g, unscaled %.9g\n",
+                     scale_exp, c, i, double(b), double(a));
+        std::abort();
+      }
+    }
   return 0;
 }

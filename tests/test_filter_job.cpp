@@ -690,6 +690,80 @@ TEST(FilterJob, EveryModeIsScaleFreeInColour) {
   }
 }
 
+// Colour times a power of two with the exposure divided by it gives the same preview, bit for bit,
+// in every mode, and average.exr exactly as much brighter: the sweep hands the filter colour in
+// display units (stream::colour_scale_for), whatever units the passes are in. The case of
+// fuzz_pass_values that found it (its seed regression_scale_weight_floor): three Sobol-shifted
+// passes of 7 x 6 with colour and normal and albedo, pass 0's first red values NaN, 0.5 and
+// -1e8-odd, the rest a plain scene; in full mode at radius 3, pixel (4, 0)'s pass 0 has no sample
+// of its own and its neighbours' weights sum to 2^-121, so its weighted colour sums, near float's
+// smallest normal, lost bits to denormals at colour x 2^-20: 0.39975 against 0.4 at exposure 2^20.
+TEST(FilterJob, PowerOfTwoColourScalesGiveTheSameBits) {
+  testutil::TempDir floor_in;
+  {
+    constexpr int K = 3, W = 7, H = 6;
+    const ChannelSet channels =
+        ChannelSet::of_groups({ChannelGroup::Color, ChannelGroup::Normal, ChannelGroup::Albedo});
+    const float nan = std::numeric_limits<float>::quiet_NaN();
+    const float red0[] = {0.2f,          0.2f,          nan,           nan,
+                          nan,           0.49999997f,   -107606624.0f, 0.19999808f,
+                          -107898472.0f, -107606624.0f, -428329344.0f, -199544000.0f};
+    for (int k = 0; k < K; ++k) {
+      PassMeta m;
+      m.index = k;
+      m.passes = K;
+      m.scheme = ShiftScheme::Sobol;
+      m.shift = pass_shift(ShiftScheme::Sobol, k, K, 7).constant;
+      m.seed = 7;
+      m.spp = 1;
+      m.scene_hash = "floor";
+      m.channels = channels;
+      m.width = W;
+      m.height = H;
+      PlanarImage img(Region::of_size(W, H), channels);
+      for (Channel c : channels.list())
+        for (int i = 0; i < W * H; ++i)
+          img.plane(c)[i] = c == Channel::NZ                         ? 1.0f
+                            : (c == Channel::NX || c == Channel::NY) ? 0.0f
+                                                                     : 0.5f;
+      if (k == 0) std::copy(std::begin(red0), std::end(red0), img.plane(Channel::R));
+      PassWriter w(floor_in / ("pass_000" + std::to_string(k) + ".exr"), m, Compression::None);
+      w.write_rows(img);
+      w.commit();
+    }
+  }
+  struct Case {
+    std::string in, args;
+    float colour;
+    const char* exposure;
+  };
+  const std::string small = small_passes();
+  std::vector<Case> cases = {{floor_in.path(), "--mode full --radius 3", 0x1p-20f, "1048576"}};
+  for (const char* mode :
+       {"", "--mode full", "--mode noshift", "--weights paper", "--mode average"})
+    for (auto [colour, exposure] :
+         {std::pair{0x1p-40f, "1099511627776"}, std::pair{0x1p33f, "1.1641532182693481e-10"}})
+      cases.push_back({small, mode, colour, exposure});
+  for (const Case& c : cases) {
+    testutil::TempDir scaled, base_out, out;
+    write_scaled_passes(c.in, scaled.path(), c.colour, 1.0f);
+    ASSERT_EQ(run_cli("filter " + c.in + " --out " + base_out.path() + " --quiet " + c.args).code,
+              0);
+    auto r = run_cli("filter " + scaled.path() + " --out " + out.path() + " --quiet " + c.args +
+                     " --exposure " + c.exposure);
+    ASSERT_EQ(r.code, 0) << r.output;
+    const auto base = read_rgb(base_out / "preview.exr"), got = read_rgb(out / "preview.exr");
+    EXPECT_EQ(most_apart(got, base), 0.0f) << c.in << " " << c.args << ", colour x" << c.colour;
+    const auto base_avg = read_rgb(base_out / "average.exr"), avg = read_rgb(out / "average.exr");
+    for (int ch = 0; ch < 3; ++ch)
+      for (size_t i = 0; i < base_avg.c[ch].size(); ++i) {
+        const float a = base_avg.c[ch][i], b = avg.c[ch][i] / c.colour;
+        ASSERT_TRUE(a == b || (std::isnan(a) && std::isnan(b)))
+            << c.args << ": average " << b << " against " << a << " at " << i;
+      }
+  }
+}
+
 // NaN / Inf colour samples (from another renderer) are missing samples and negative ones are
 // kept; the log counts them and names the passes that hold them; the preview stays finite.
 TEST(FilterJob, NonFiniteSamplesAreMissingAndTheLogNamesTheirPasses) {

@@ -6,6 +6,7 @@
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 #include <memory>
 
 #include "block_pool.h"
@@ -25,6 +26,16 @@ SHIFTSTACK_CLONES void count_bad_row(int n, const float* __restrict p, long* bad
   }
   *bad += b;
   *neg += g;
+}
+
+// Multiplies one row's values by s (a power of two); a finite value that overflows becomes
+// +-FLT_MAX, so that a sample the file holds as a number stays one.
+SHIFTSTACK_CLONES void scale_row(int n, float s, float* __restrict p) {
+  for (int i = 0; i < n; ++i) {
+    const float v = p[i] * s;
+    const bool over = (v - v) != 0.0f && (p[i] - p[i]) == 0.0f;
+    p[i] = over ? std::copysign(std::numeric_limits<float>::max(), p[i]) : v;
+  }
 }
 
 int round_up(int v, int m) {
@@ -89,12 +100,14 @@ std::vector<size_t> BandCache::block_sizes(const std::vector<PassHeader>& passes
 }
 
 BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
-                     ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool)
+                     ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool,
+                     float colour_scale)
     : rings_(passes.size()),
       lane_buffers_(size_t(lane_count(passes.size(), lanes))),
       radius_(radius),
       band_rows_(band_rows),
-      want_(want) {
+      want_(want),
+      colour_scale_(colour_scale) {
   if (passes.empty()) throw Error("band cache", "internal: no passes");
   image_ = passes[0].data_window;
   bytes_ = bytes_for(passes, want, radius, band_rows, lanes);
@@ -146,9 +159,12 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
     r.reader->read_rows(c0, c1, want_, dst, W, buffers);
     long bad = 0, neg = 0;
     for (Channel c : {Channel::R, Channel::G, Channel::B}) {
-      const float* p = dst[int(c)];
+      float* p = dst[int(c)];
       if (!p) continue;
-      for (int y = c0; y < c1; ++y) count_bad_row(int(W), p + size_t(y - c0) * W, &bad, &neg);
+      for (int y = c0; y < c1; ++y) {
+        count_bad_row(int(W), p + size_t(y - c0) * W, &bad, &neg);
+        if (colour_scale_ != 1.0f) scale_row(int(W), colour_scale_, p + size_t(y - c0) * W);
+      }
     }
     r.nonfinite += bad;
     r.negative += neg;
@@ -189,6 +205,12 @@ std::vector<filter::PassView> BandCache::views() const {
     v[j].shift = r.shift;
   }
   return v;
+}
+
+float colour_scale_for(float exposure) {
+  if (!(exposure > 0.0f) || !std::isfinite(exposure)) return 1.0f;  // refused where it is set
+  const int k = int(std::lround(std::log2(double(exposure))));
+  return std::ldexp(1.0f, std::clamp(k, -100, 100));
 }
 
 }  // namespace shiftstack::stream

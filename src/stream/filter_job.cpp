@@ -15,6 +15,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <span>
 
 #include "block_pool.h"
 #include "core/alloc.h"
@@ -824,6 +825,12 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   const bool restore = stage_on && params_.restore_sigma > 0.0f;
   const bool coarse = stage_on && params_.coarse > 0.0f;
 
+  // The kernels' parameters: colour in display units (BandCache's colour_scale_for; the average's
+  // HDR values put back in the files' units before they are written), the exposure with it.
+  const float scale = colour_scale_for(params_.exposure);
+  filter::FilterParams kp = params_;
+  kp.exposure = params_.exposure / scale;
+
   const Plan plan_ = plan(passes);
   const int B = plan_.band_rows, lanes = plan_.lanes;
   const size_t kernel_bytes = tile_kernel_bytes(params_, mode_, K, int(want.list().size()), W, B);
@@ -845,7 +852,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     keep_free_heap(heap_blocks + kernel_bytes);
     advise_thread_heap(heap_blocks + kernel_bytes);
   }
-  BandCache cache(headers, shifts, want, R, B, lanes, pool_.get());
+  BandCache cache(headers, shifts, want, R, B, lanes, pool_.get(), scale);
   std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
   auto load = [&](int l0, int l1) { timed(decode_s, [&] { cache.load(l0, l1); }); };
   // The first band's decode starts now, on the other workers, while this thread sets up the
@@ -857,7 +864,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   BandBuffers buf;
   buf.allocate(pool_.get(), W, B, folds(), Rr);
   FinishStage stage;
-  if (stage_on) stage.allocate(pool_.get(), params_, image, B, Rr);
+  if (stage_on) stage.allocate(pool_.get(), kp, image, B, Rr);
   keep_free_heap(kernel_bytes);  // one worker's tile scratch stays on the heap from tile to tile
   st.decode_lanes = lanes;
   st.coarse_levels = coarse ? params_.levels() : 0;
@@ -887,7 +894,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   PngWriter preview_png((dir / "preview.png").string(), W, H, text);
   PngWriter average_png((dir / "average.png").string(), W, H, text);
 
-  const float E = params_.exposure;
+  const float E = kp.exposure;
   std::atomic<double> taps{0};
   std::atomic<long> cheap_tiles{0}, all_tiles{0}, constant_tiles{0}, terms_left_out{0};
   const int feat_terms = int(feat.albedo) + int(feat.normal) + int(feat.depth);
@@ -991,6 +998,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
       // the budget.
       const bool cheap =
           (mode_ == Mode::Progressive || mode_ == Mode::Full) && (B % kTileRows == 0 || B == H) &&
+          // (the views' colour is in display units: the tolerance's floor of 1 is one such unit)
           filter::window_agrees(views, tile.expand(Rw).intersect(image), params_.agree_tol);
       if (cheap) cheap_tiles.fetch_add(1);
       bool in_ldr = false;  // pre already holds LDR values (full mode's mean of LDR outputs)
@@ -998,7 +1006,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
         if (cheap) {
           filter::copy_colour(views[K - 1], pre);
         } else {
-          count(filter::adaptive_tile(params_, views, feat, image, pre), tile_px * K * win);
+          count(filter::adaptive_tile(kp, views, feat, image, pre), tile_px * K * win);
           in_ldr = true;
         }
       } else
@@ -1008,10 +1016,10 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
               filter::copy_colour(views[K - 1], pre);
               break;
             }
-            count(filter::filter_tile(params_, views, K - 1, feat, image, pre), tile_px * K * win);
+            count(filter::filter_tile(kp, views, K - 1, feat, image, pre), tile_px * K * win);
             break;
           case Mode::NoShift:
-            filter::noshift_tile(params_, views, feat, image, pre);
+            filter::noshift_tile(kp, views, feat, image, pre);
             taps.fetch_add(tile_px * win);
             break;
           case Mode::Average:
@@ -1029,7 +1037,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
               if (cheap)
                 filter::copy_colour(views[i], f);
               else
-                count(filter::filter_tile(params_, views, i, feat, image, f), tile_px * K * win);
+                count(filter::filter_tile(kp, views, i, feat, image, f), tile_px * K * win);
               for (int c = 0; c < 3; ++c)
                 for (int y = tile.y0; y < tile.y1; ++y)
                   for (int x = 0; x < tile.width(); ++x)
@@ -1063,6 +1071,9 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
                             out.png_preview.data() + band_i * 3);
         filter::srgb8_row(tile.width(), avg.row(0, y), avg.row(1, y), avg.row(2, y), E,
                           out.png_average.data() + band_i * 3);
+        if (scale != 1.0f)  // average.exr in the files' units (exact: a power of two)
+          for (int c = 0; c < 3; ++c)
+            for (float& v : std::span(avg.row(c, y), size_t(tile.width()))) v /= scale;
       }
       // The energy put back: the excess of the passes' mean of LDR values over the output, and
       // the output's level, each summed over RGB (FinishStage spreads them). Non-finite samples
@@ -1086,7 +1097,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
         const Region fr{tile.x0, tile.y0, std::min(image.x1, tile.x0 + 2 * kTileCols),
                         std::min(y1, tile.y0 + 2 * kTileRows)};
         const filter::TileWork w =
-            filter::coarse_tile(params_, views, feat, image, fr, stage.coarse_out(image, fr));
+            filter::coarse_tile(kp, views, feat, image, fr, stage.coarse_out(image, fr));
         taps.fetch_add(w.coarse_pixels * K * win);  // every level's
       }
     };

@@ -19,8 +19,12 @@ class BlockPool;
 class BandCache {
  public:
   // The rings come from `pool` where given (and go back to it with the cache), else are owned.
+  // colour_scale (a power of two) multiplies every colour sample as it is decoded (a finite one
+  // that would overflow becomes +-FLT_MAX), so the views hold colour in the units the filter is
+  // given (colour_scale_for); 1 leaves the decoded bits.
   BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
-            ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool = nullptr);
+            ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool = nullptr,
+            float colour_scale = 1.0f);
   ~BandCache();
   // Bytes the cache will hold for these passes and settings (ring buffers plus an upper bound on
   // the EXR decoders' chunk buffers: the lanes' and those of the readers that keep their own).
@@ -35,7 +39,8 @@ class BandCache {
   std::vector<filter::PassView> views() const;
   size_t bytes() const { return bytes_; }
   // Colour samples decoded so far that are NaN or +-Inf (treated as missing by the filter) and
-  // that are negative (kept as they are); each chunk is counted once per sweep. Over every pass,
+  // that are negative (kept as they are), as the files hold them; each chunk is counted once per
+  // sweep. Over every pass,
   // and for pass j alone; not to be read while a load runs.
   long nonfinite_samples() const;
   long negative_samples() const;
@@ -50,7 +55,15 @@ class BandCache {
   Region image_;
   int radius_, band_rows_;
   ChannelSet want_;
+  float colour_scale_ = 1.0f;
   size_t bytes_ = 0;
 };
+
+// The power of two nearest the exposure E (2^k, k = round(log2 E)): the sweep hands the filter
+// colour times it and the exposure E / 2^k, in [2^-0.5, 2^0.5], so that the filter's float
+// arithmetic works on colour in display units whatever the scene's units, and a scene's colour
+// times 2^j with the exposure divided by 2^j gives the filter the same numbers, bit for bit. 1 for
+// E in [2^-0.5, 2^0.5) (the default E = 1: the decoded bits as they are).
+float colour_scale_for(float exposure);
 
 }  // namespace shiftstack::stream
