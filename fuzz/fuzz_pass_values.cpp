@@ -7,16 +7,17 @@
 // filtered in one of four modes (by the fourth byte) with the default parameters, and must give
 // previews whose every value is a number in [0, 1] (the previews are LDR), never a crash, a hang or
 // a sanitizer report; a shiftstack::Error is a failure too (the passes are valid).
-// Then, where every finite colour value is 0 or of a magnitude in [2^-60, 2^60], the same passes
-// with their colour times 2^k (k in [-20, 20] but 0, from the first byte) filtered with exposure
-// 2^-k must give the same preview, bit for bit (and average.exr 2^k times the other): the sweep
-// hands the filter colour in display units (stream::colour_scale_for: the colour times the power of
-// two nearest the exposure), so both runs must give every kernel the same numbers, and a stage that
-// read colour past that normalisation, or a sweep output left in display units, would differ.
-// (Before the normalisation this found the filter's own loss of bits where a pass's weights sum to
-// near float's smallest normal: seed regression_scale_weight_floor,
-// FilterJob.PowerOfTwoColourScalesGiveTheSameBits. A range check alone passed the no-shift mode's
-// black pixels at colour 1e-10.)
+// Then, where every finite colour value is 0 or of a magnitude in [2^-60, 2^60] (and every depth
+// in [2^-40, 2^40]), the same passes with their colour times 2^k (k in [-20, 20] but 0, from the
+// first byte) and their depth times 2^m (m in [-10, 10], from the second: every depth term is
+// relative) filtered with exposure 2^-k must give the same preview, bit for bit (and average.exr
+// 2^k times the other): the sweep hands the filter colour in display units
+// (stream::colour_scale_for: the colour times the power of two nearest the exposure), so both runs
+// must give every kernel the same numbers, and a stage that read colour past that normalisation, or
+// a sweep output left in display units, would differ. (Before the normalisation this found the
+// filter's own loss of bits where a pass's weights sum to near float's smallest normal: seed
+// regression_scale_weight_floor, FilterJob.PowerOfTwoColourScalesGiveTheSameBits. A range check
+// alone passed the no-shift mode's black pixels at colour 1e-10.)
 
 #include <cmath>
 #include <cstdint>
@@ -68,9 +69,10 @@ ss::filter::RgbImage check_preview(const std::string& path) {
 
 // Whether a colour value keeps the scaled run exact: a non-number or 0 (the same after scaling),
 // or a magnitude in [2^-60, 2^60] (2^-80 .. 2^80 scaled, far from float's under- and overflow).
-bool scales_exactly(float v) {
+// A depth the same way within [2^-40, 2^40] (its squares and their sums stay far from both).
+bool scales_exactly(float v, float lo = 0x1p-60f, float hi = 0x1p60f) {
   const float a = std::fabs(v);
-  return !std::isfinite(v) || a == 0.0f || (a >= 0x1p-60f && a <= 0x1p60f);
+  return !std::isfinite(v) || a == 0.0f || (a >= lo && a <= hi);
 }
 
 }  // namespace
@@ -98,9 +100,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const size_t left = (size - 4) / 4;
 
   const std::string in = scratch_dir() + "/in", out = scratch_dir() + "/out";
-  // Writes the K passes into `dir`, colour times `scale`; whether every colour value scales
-  // exactly.
-  const auto write_passes = [&](const std::string& dir, float scale) {
+  // Writes the K passes into `dir`, colour times `scale` and depth times `zscale`; whether every
+  // colour and depth value scales exactly.
+  const auto write_passes = [&](const std::string& dir, float scale, float zscale) {
     std::filesystem::remove_all(dir);
     std::filesystem::create_directories(dir);
     const uint8_t* next = values;
@@ -133,6 +135,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
           if (colour) {
             exact = exact && scales_exactly(v);
             v *= scale;
+          } else if (ch == ss::Channel::Z) {
+            exact = exact && scales_exactly(v, 0x1p-40f, 0x1p40f);
+            v *= zscale;
           }
           img.plane(ch)[i] = v;
         }
@@ -146,10 +151,11 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     return exact;
   };
   const int e = int(data[0] / 3) % 40 - 20, scale_exp = e >= 0 ? e + 1 : e;  // [-20, 20] but 0
+  const int depth_exp = int(data[1] / 10) % 21 - 10;                         // [-10, 10]
   bool exact = false;
   try {
     std::filesystem::remove_all(out);
-    exact = write_passes(in, 1.0f);
+    exact = write_passes(in, 1.0f, 1.0f);
     ss::stream::run_filter(fuzz_filter_options(in, out, mode));
   } catch (const ss::Error& e) {
     std::fprintf(stderr, "valid passes refused: %s\n", e.what());
@@ -160,12 +166,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string in2 = scratch_dir() + "/in_scaled", out2 = scratch_dir() + "/out_scaled";
   try {
     std::filesystem::remove_all(out2);
-    write_passes(in2, std::ldexp(1.0f, scale_exp));
+    write_passes(in2, std::ldexp(1.0f, scale_exp), std::ldexp(1.0f, depth_exp));
     ss::stream::FilterJobOptions o = fuzz_filter_options(in2, out2, mode);
     o.params.exposure = std::ldexp(1.0f, -scale_exp);
     ss::stream::run_filter(o);
   } catch (const ss::Error& e) {
-    std::fprintf(stderr, "valid passes refused (colour x 2^%d): %s\n", scale_exp, e.what());
+    std::fprintf(stderr, "valid passes refused (colour x 2^%d, depth x 2^%d): %s\n", scale_exp,
+                 depth_exp, e.what());
     std::abort();
   }
   const ss::filter::RgbImage scaled = check_preview(out2 + "/preview.exr");
@@ -173,10 +180,10 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     for (size_t i = 0; i < base.c[c].size(); ++i)
       if (!(scaled.c[c][i] == base.c[c][i])) {
         std::fprintf(stderr,
-                     "colour x 2^%d, exposure 2^%d: channel %d at pixel %zu is %.9g, unscaled "
-                     "%.9g (mode %d)\n",
-                     scale_exp, -scale_exp, c, i, double(scaled.c[c][i]), double(base.c[c][i]),
-                     mode);
+                     "colour x 2^%d, exposure 2^%d, depth x 2^%d: channel %d at pixel %zu is "
+                     "%.9g, unscaled %.9g (mode %d)\n",
+                     scale_exp, -scale_exp, depth_exp, c, i, double(scaled.c[c][i]),
+                     double(base.c[c][i]), mode);
         std::abort();
       }
   // average.exr (HDR, in the files' units): the scaled run's exactly 2^k times the other's
