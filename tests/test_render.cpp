@@ -312,6 +312,54 @@ TEST(Determinism, SameBitsWhateverTheThreadCountOrStripSplit) {
   }
 }
 
+// The renderer traces a scene in its units times the power of two nearest 1 / its extent (the
+// depth put back in the scene's units), so a scene times 2^j renders the same bits (depth 2^j
+// times) over float's whole range, and any other scale the same image to float rounding. Before,
+// normalize(cross(e1, e2)) overflowed from coordinates of about 1e10 (black walls: no normals, no
+// light area), and the framing camera of an OBJ kept 1e-6 units away from scenes smaller than
+// that (docs/RESULTS.md, "Scale-free in the scene's units").
+TEST(Scale, SceneTimesAPowerOfTwoRendersTheSameBits) {
+  const Scene base = builtin_scene("cornell");  // meshes, spheres (glass, metal), an area light
+  RenderSettings st{32, 24, 4, 6, 5};
+  const PlanarImage ref = render_full(base, st, 1, PassShift(hammersley_shift(1, 4)));
+  auto scaled = [&](float k) {
+    Scene s = base;
+    for (Mesh& m : s.meshes)
+      for (vec3& p : m.positions) p *= k;
+    for (Sphere& sp : s.spheres) {
+      sp.center *= k;
+      sp.radius *= k;
+    }
+    s.camera.position *= k;
+    s.camera.look_at *= k;
+    s.validate("scaled");
+    return render_full(s, st, 1, PassShift(hammersley_shift(1, 4)));
+  };
+  for (int j : {40, -40, 110, -110}) {
+    const float k = std::ldexp(1.0f, j);
+    const PlanarImage img = scaled(k);
+    for (int c = 0; c < kNumChannels; ++c) {
+      const Channel ch = channel_at(c);
+      for (int i = 0; i < st.width * st.height; ++i) {
+        const float a = ref.plane(ch)[i], b = img.plane(ch)[i];
+        if (ch == Channel::Z && a != kMissDepth)
+          ASSERT_EQ(b, a * k) << "depth, 2^" << j << ", pixel " << i;
+        else
+          ASSERT_EQ(b, a) << "channel " << c << ", 2^" << j << ", pixel " << i;
+      }
+    }
+  }
+  for (float k : {1e-30f, 1e30f}) {  // not powers of two: the vertices round, the image does not
+    const PlanarImage img = scaled(k);
+    double err = 0, sum = 0;
+    for (int i = 0; i < st.width * st.height; ++i) {
+      err += std::abs(double(img.plane(Channel::R)[i]) - ref.plane(Channel::R)[i]);
+      sum += ref.plane(Channel::R)[i];
+    }
+    EXPECT_LT(err, 1e-4 * sum) << "x" << k;
+  }
+}
+
 TEST(Cornell, EveryChannelIsFiniteAndAlbedoWithinRange) {
   auto img = render_full(builtin_scene("cornell"), {40, 30, 8, 8, 5});
   for (int c = 0; c < kNumChannels; ++c)

@@ -100,6 +100,29 @@ TEST(SceneFiles, ObjCornellBoxRendersLikeTheBuiltinOne) {
   EXPECT_TRUE(std::filesystem::exists(dir / "out/pass_0000.exr"));
 }
 
+// An OBJ without a camera is framed from its bounds at any scale: the camera kept 1e-6 units away
+// from scenes smaller than that (a dot in the middle of the image at 1e-8 units), and the camera
+// check's float squares overflowed for a far one.
+TEST(SceneFiles, ObjIsFramedAtAnyScale) {
+  testutil::TempDir dir;
+  Scene ref = cornell_quads();
+  write_obj_of(ref, dir.path());
+  const Scene unit = load_obj(dir / "cornell.obj");
+  const float d = glm::length(unit.camera.position - unit.camera.look_at);
+  for (float k : {1e-12f, 1e-8f, 1e20f, 1e35f}) {
+    Scene s = ref;
+    for (Mesh& m : s.meshes)
+      for (glm::vec3& p : m.positions) p *= k;
+    testutil::TempDir sub;
+    write_obj_of(s, sub.path());
+    const Scene o = load_obj(sub / "cornell.obj");
+    EXPECT_NO_THROW(o.validate("scaled")) << k;
+    const double dk = glm::length(glm::dvec3(o.camera.position) - glm::dvec3(o.camera.look_at));
+    EXPECT_NEAR(dk / (double(d) * k), 1.0, 1e-5) << k;
+    EXPECT_NEAR(o.camera.look_at.x / k, unit.camera.look_at.x, 1e-5) << k;
+  }
+}
+
 TEST(SceneFiles, TexturedGltfRendersLikeTheBuiltinChecker) {
   // A floor with a checker image texture, lit by an emissive quad (emissive strength extension),
   // seen by the file's camera: the builtin equivalent has the procedural checker of the same

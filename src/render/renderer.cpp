@@ -240,6 +240,16 @@ struct Renderer::Impl {
   std::vector<float> light_cdf;  // inclusive, normalised to 1
   std::vector<float> light_pmf;
   float extent = 1.0f;
+  // The scene is traced in its units times `unit`, the power of two nearest 1 / (the scene's
+  // extent), and the depth AOV put back in the scene's units (times to_scene = 1 / unit): so
+  // every float computation (Embree's, the normals' and the lights' cross products, the pdfs'
+  // squared distances) works near 1 whatever units the scene is in, and a scene times 2^j renders
+  // the same bits (depth 2^j times). vertices: per mesh, its positions so scaled, in Embree's
+  // vertex buffer (the one copy); spheres: the spheres so scaled.
+  float unit = 1.0f;
+  double to_scene = 1.0;
+  std::vector<const float*> vertices;
+  std::vector<Sphere> spheres;
   uint64_t scene_digest = 0;  // hash of the scene description, computed once (it is O(scene))
   // camera
   vec3 cam_pos, cam_fwd, cam_right, cam_up;
@@ -247,6 +257,11 @@ struct Renderer::Impl {
   // image textures (through the OpenImageIO plugin, opened only if the scene has any)
   std::unique_ptr<ImageSampler> images;
   std::vector<int> image_of_texture;  // per texture: index in `images`, or -1
+
+  vec3 vertex(size_t mesh, unsigned i) const {
+    const float* p = vertices[mesh] + 3 * size_t(i);
+    return {p[0], p[1], p[2]};
+  }
 
   ~Impl() {
     if (rtc) rtcReleaseScene(rtc);
@@ -278,16 +293,27 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   I.rtc = rtcNewScene(I.device);
   rtcSetSceneBuildQuality(I.rtc, RTC_BUILD_QUALITY_HIGH);
 
+  {
+    vec3 lo, hi;
+    s.bounds(&lo, &hi);
+    const double extent = glm::length(glm::dvec3(hi) - glm::dvec3(lo));  // no float overflow
+    const int k = extent > 0.0 && std::isfinite(extent)
+                      ? std::clamp(int(std::lround(std::log2(extent))), -100, 100)
+                      : 0;
+    I.unit = std::ldexp(1.0f, -k);
+    I.to_scene = std::ldexp(1.0, k);
+  }
   for (size_t mi = 0; mi < s.meshes.size(); ++mi) {
     const Mesh& m = s.meshes[mi];
     RTCGeometry g = rtcNewGeometry(I.device, RTC_GEOMETRY_TYPE_TRIANGLE);
     auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(
         g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), m.positions.size()));
     for (size_t i = 0; i < m.positions.size(); ++i) {
-      v[3 * i] = m.positions[i].x;
-      v[3 * i + 1] = m.positions[i].y;
-      v[3 * i + 2] = m.positions[i].z;
+      v[3 * i] = m.positions[i].x * I.unit;
+      v[3 * i + 1] = m.positions[i].y * I.unit;
+      v[3 * i + 2] = m.positions[i].z * I.unit;
     }
+    I.vertices.push_back(v);
     auto* idx = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
         g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), m.triangles.size()));
     for (size_t i = 0; i < m.triangles.size(); ++i) {
@@ -307,9 +333,9 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
       I.mesh_light_offset.back() = int(I.lights.size());
       for (auto& t : m.triangles) {
         LightTri L;
-        L.p0 = m.positions[t.x];
-        L.e1 = m.positions[t.y] - L.p0;
-        L.e2 = m.positions[t.z] - L.p0;
+        L.p0 = I.vertex(mi, t.x);
+        L.e1 = I.vertex(mi, t.y) - L.p0;
+        L.e2 = I.vertex(mi, t.z) - L.p0;
         const vec3 c = glm::cross(L.e1, L.e2);
         L.area = 0.5f * glm::length(c);
         L.n = L.area > 0 ? glm::normalize(c) : vec3(0, 0, 1);
@@ -320,7 +346,10 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
     }
   }
   for (size_t si = 0; si < s.spheres.size(); ++si) {
-    const Sphere& sp = s.spheres[si];
+    Sphere sp = s.spheres[si];
+    sp.center *= I.unit;
+    sp.radius *= I.unit;
+    I.spheres.push_back(sp);
     RTCGeometry g = rtcNewGeometry(I.device, RTC_GEOMETRY_TYPE_SPHERE_POINT);
     auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
                                                           RTC_FORMAT_FLOAT4, 4 * sizeof(float), 1));
@@ -356,10 +385,10 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   I.scene_digest = fnv1a64(s.description());
   vec3 lo, hi;
   s.bounds(&lo, &hi);
-  I.extent = std::max(glm::length(hi - lo), 1e-30f);
+  I.extent = std::max(glm::length(hi * I.unit - lo * I.unit), 1e-30f);
 
-  I.cam_pos = s.camera.position;
-  I.cam_fwd = glm::normalize(s.camera.look_at - s.camera.position);
+  I.cam_pos = s.camera.position * I.unit;
+  I.cam_fwd = glm::normalize(s.camera.look_at * I.unit - I.cam_pos);
   I.cam_right = glm::normalize(glm::cross(I.cam_fwd, s.camera.up));
   I.cam_up = glm::cross(I.cam_right, I.cam_fwd);
   I.tan_half = std::tan(0.5f * s.camera.vfov_degrees * kPi / 180.0f);
@@ -450,7 +479,8 @@ struct Tracer {
       const Mesh& m = s.meshes[obj];
       const glm::uvec3 tri = m.triangles[rh.hit.primID];
       const float u = rh.hit.u, v = rh.hit.v, w = 1.0f - u - v;
-      const vec3 p0 = m.positions[tri.x], p1 = m.positions[tri.y], p2 = m.positions[tri.z];
+      const vec3 p0 = I.vertex(size_t(obj), tri.x), p1 = I.vertex(size_t(obj), tri.y),
+                 p2 = I.vertex(size_t(obj), tri.z);
       hit->p = w * p0 + u * p1 + v * p2;
       vec3 ng = glm::normalize(glm::cross(p1 - p0, p2 - p0));
       vec3 ns = ng;
@@ -470,7 +500,7 @@ struct Tracer {
       hit->ns = ns;
       if (I.mesh_light_offset[obj] >= 0) hit->light = I.mesh_light_offset[obj] + int(rh.hit.primID);
     } else {
-      const Sphere& sp = s.spheres[-obj - 1];
+      const Sphere& sp = I.spheres[size_t(-obj - 1)];
       const vec3 p = org + rh.ray.tfar * dir;
       vec3 n = p - sp.center;
       const float len = glm::length(n);
@@ -800,7 +830,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
       put(Channel::R, q.c[0] * inv);
       put(Channel::G, q.c[1] * inv);
       put(Channel::B, q.c[2] * inv);
-      put(Channel::Z, q.hits ? q.z / q.hits : double(kMissDepth));
+      put(Channel::Z, q.hits ? q.z / q.hits * I.to_scene : double(kMissDepth));
       put(Channel::NX, q.n[0] * inv);
       put(Channel::NY, q.n[1] * inv);
       put(Channel::NZ, q.n[2] * inv);

@@ -117,9 +117,11 @@ void Scene::validate(const std::string& where) const {
   // the one to name.
   if (!finite3(camera.position) || !finite3(camera.look_at) || !finite3(camera.up))
     fail("camera has a non-finite coordinate");
-  const glm::vec3 f = camera.look_at - camera.position;
-  if (glm::length(f) <= 0.0f) fail("camera position equals look-at point");
-  if (glm::length(glm::cross(f, camera.up)) <= 1e-12f * glm::length(f) * glm::length(camera.up))
+  // in double: the squares of a far camera's float coordinates (past 1.8e19) overflow float
+  const glm::dvec3 f = glm::dvec3(camera.look_at) - glm::dvec3(camera.position),
+                   up = glm::dvec3(camera.up);
+  if (glm::length(f) <= 0.0) fail("camera position equals look-at point");
+  if (glm::length(glm::cross(f, up)) <= 1e-12 * glm::length(f) * glm::length(up))
     fail("camera up vector is parallel to the view direction");
   if (!(camera.vfov_degrees > 0.0f && camera.vfov_degrees < 180.0f))
     fail("camera field of view must be in (0, 180) degrees");

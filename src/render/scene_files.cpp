@@ -99,8 +99,13 @@ bool has_light(const Scene& s) {
 Camera framing_camera(const Scene& s) {
   vec3 lo, hi;
   s.bounds(&lo, &hi);
-  const vec3 c = 0.5f * (lo + hi);
-  const float r = std::max(1e-6f, 0.5f * glm::length(hi - lo));
+  const vec3 c = 0.5f * lo + 0.5f * hi;
+  // the bounds' half diagonal (in double: no float overflow), at least what float resolves
+  // around c (a scene of one point), whatever the scene's units
+  const double half = 0.5 * glm::length(glm::dvec3(hi) - glm::dvec3(lo)),
+               least = 1e-6 * std::max({std::abs(double(c.x)), std::abs(double(c.y)),
+                                        std::abs(double(c.z)), 1e-30});
+  const float r = float(std::max(half, least));
   Camera cam;
   cam.vfov_degrees = 40.0f;
   cam.look_at = c;
