@@ -373,6 +373,9 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
        "exp.obj:5: f has '3//1e1', not a vertex index"},
       {"suffix.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nl 1 2x\n",
        "suffix.obj:5: l has '2x', not a vertex index"},
+      // bounds near float's largest: no camera framing them lies within float
+      {"huge.obj", "v -3e38 -3e38 -1e38\nv 3e38 -3e38 -1e38\nv 0 3e38 -1e38\nf 1 2 3\n",
+       "huge.obj: the scene is too large to frame a camera for it in float"},
       {"bad.json", "{\"meshes\": 3}", "needs a \"meshes\" array"},
       {"scene.txt", "x", "unknown scene"},
   };

@@ -116,7 +116,15 @@ Camera framing_camera(const Scene& s) {
 
 void finish(Scene& s, const std::string& where, bool has_camera) {
   if (s.meshes.empty()) throw Error(where, "no triangles in the file");
-  if (!has_camera) s.camera = framing_camera(s);
+  if (!has_camera) {
+    s.camera = framing_camera(s);
+    vec3 lo, hi;  // (non-finite bounds: validate names the vertex, whose fault it is)
+    s.bounds(&lo, &hi);
+    if (!finite3(s.camera.position) && finite3(lo) && finite3(hi))
+      throw Error(where,
+                  "the scene is too large to frame a camera for it in float (from its "
+                  "bounds the camera would lie past 3.4e38)");
+  }
 }
 
 }  // namespace
