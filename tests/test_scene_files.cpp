@@ -5,6 +5,7 @@
 #include <cmath>
 #include <fstream>
 
+#include "core/error.h"
 #include "exr_test_util.h"
 #include "render/render.h"
 #include "stream/pass_io.h"
@@ -281,6 +282,35 @@ TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
 // A reflectance outside [0, 1] (a surface giving back more light than it gets, or a negative
 // colour, which gave negative samples) and a negative emission are clamped, with a warning naming
 // the file, the material and the value; OBJ's Kd, Ks and Ke, glTF's baseColorFactor and emission.
+// An MTL colour of one value is that value for all three (the MTL format's rule): tinyobjloader
+// read "Kd 0.5" as 0.5 0 0, a red, without a word. Two values, four, or none are an error.
+TEST(SceneFiles, MtlColourOfOneValueIsGrey) {
+  testutil::TempDir dir;
+  write(dir / "g.mtl", "newmtl grey\nKd 0.5 # one value: grey\nnewmtl lamp\nKd 0 0 0\nKe 2\n");
+  write(dir / "g.obj",
+        "mtllib g.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nusemtl grey\nf 1 2 3\n"
+        "usemtl lamp\nf 1 2 4\n");
+  const Scene s = load_obj(dir / "g.obj");
+  ASSERT_EQ(s.meshes.size(), 2u);
+  for (const Mesh& m : s.meshes) {
+    const Material& mat = s.materials[size_t(m.material)];
+    if (mat.emits())
+      EXPECT_EQ(mat.emission, vec3(2.0f));
+    else
+      EXPECT_EQ(mat.albedo, vec3(0.5f));
+  }
+  for (const char* bad : {"Kd 0.5 0.2", "Kd 0.5 0.2 0.1 0.9", "Kd"}) {
+    write(dir / "b.mtl", std::string("newmtl b\n") + bad + "\n");
+    write(dir / "b.obj", "mtllib b.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl b\nf 1 2 3\n");
+    try {
+      load_obj(dir / "b.obj");
+      ADD_FAILURE() << bad << " was read";
+    } catch (const shiftstack::Error& e) {
+      EXPECT_NE(std::string(e.what()).find("b.mtl:2: Kd has"), std::string::npos) << e.what();
+    }
+  }
+}
+
 TEST(SceneFiles, MaterialColoursOutsideTheirRangeAreClampedWithAWarning) {
   testutil::TempDir dir;
   write(dir / "m.mtl",

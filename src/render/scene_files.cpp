@@ -200,13 +200,6 @@ Material obj_material(const tinyobj::material_t& t, const fs::path& dir, const s
   return m;
 }
 
-// tinyobjloader reads a number it cannot parse ("nan", "inf", "1.5.5", a stray word) as 0 and
-// says nothing, so a corrupt file would render as another scene. Every value of the lines named in
-// `keys` (up to a '#') must be a finite number: else an Error naming the file, the line and the
-// value. Lines of MTL's spectral and CIE XYZ colours and its options ("d -halo"), which
-// tinyobjloader does not read either, are a warning. With `faces`, each corner of an OBJ's f / l /
-// p lines must be whole integers too (v, v/t, v//n or v/t/n): tinyobjloader reads "3.5", "3x"
-// and "3e1" as 3 (a zero or a word it refuses itself).
 // Whether [p, e) is an OBJ face corner: up to three '/'-separated integers, the first present,
 // the others present or empty (strtol's whole-token parse; the range and 0 are tinyobjloader's).
 bool face_corner(const char* p, const char* e) {
@@ -226,8 +219,21 @@ bool face_corner(const char* p, const char* e) {
   return false;  // a fourth part
 }
 
+// tinyobjloader reads a number it cannot parse ("nan", "inf", "1.5.5", a stray word) as 0 and
+// says nothing, so a corrupt file would render as another scene. Every value of the lines named in
+// `keys` (up to a '#') must be a finite number: else an Error naming the file, the line and the
+// value. Lines of MTL's spectral and CIE XYZ colours and its options ("d -halo"), which
+// tinyobjloader does not read either, are a warning. With `faces`, each corner of an OBJ's f / l /
+// p lines must be whole integers too (v, v/t, v//n or v/t/n): tinyobjloader reads "3.5", "3x"
+// and "3e1" as 3 (a zero or a word it refuses itself). With `single`, an MTL's colour lines (Kd,
+// Ka, Ks, Ke, Tf) must hold three values or one, which the MTL format means for all three
+// (tinyobjloader reads "Kd 0.5" as 0.5 0 0, a red): each one-value line's material (its newmtl
+// name), key and value go into *single, to be put back after tinyobjloader (one_value_colours).
+using SingleColours = std::map<std::string, std::map<std::string, float>>;
 void check_numbers(const std::string& path, const std::set<std::string>& keys,
-                   std::vector<std::string>* mtllibs, bool faces = false) {
+                   std::vector<std::string>* mtllibs, bool faces = false,
+                   SingleColours* single = nullptr) {
+  std::string material;  // the MTL's current newmtl name
   std::ifstream in(path);
   std::string line;
   auto space = [](char c) { return c == ' ' || c == '\t' || c == '\r'; };
@@ -239,6 +245,12 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
     const size_t k0 = i;
     while (i < n && !space(line[i])) ++i;
     const std::string key = line.substr(k0, i - k0);
+    if (single && key == "newmtl") {  // the name as tinyobjloader takes it: all the line after
+      material = k0 + 7 <= line.size() ? line.substr(k0 + 7) : std::string();  // "newmtl "
+      while (!material.empty() && (material.back() == '\r' || material.back() == '\n'))
+        material.pop_back();
+      continue;
+    }
     if (mtllibs && key == "mtllib") {
       std::istringstream ls(line.substr(i, n - i));
       for (std::string name; ls >> name;) mtllibs->push_back(name);
@@ -246,6 +258,11 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
     }
     const bool face = faces && (key == "f" || key == "l" || key == "p");
     if (!face && (key.empty() || !keys.count(key))) continue;  // groups, ...: one lookup a line
+    const bool colour =
+        single && (key == "Kd" || key == "Ka" || key == "Ks" || key == "Ke" || key == "Tf");
+    int values = 0;  // the line's numbers (a colour line's)
+    double first = 0;
+    bool other = false;  // a colour line of another form (spectral, xyz), warned about
     for (;;) {
       while (i < n && space(line[i])) ++i;
       if (i >= n) break;
@@ -261,6 +278,7 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       const auto is = [&](const char* w) { return line.compare(t0, i - t0, w) == 0; };
       if (is("spectral") || is("xyz")) {
         warn(at(), key + " " + line.substr(t0, i - t0) + " colours are not supported (read as 0)");
+        other = true;
         break;
       }
       if (i - t0 > 1 && tok[0] == '-' && std::isalpha(static_cast<unsigned char>(tok[1]))) {
@@ -271,6 +289,29 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       const double v = std::strtod(tok, &end);
       if (end != line.c_str() + i || !std::isfinite(v))
         throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a finite number");
+      if (values++ == 0) first = v;
+    }
+    if (!colour || other || values == 3) continue;
+    if (values != 1)
+      throw Error(
+          path + ":" + std::to_string(no),
+          key + " has " + std::to_string(values) + " values, not three (r g b) or one (all three)");
+    (*single)[material][key] = float(first);
+  }
+}
+
+// The one-value colour lines of check_numbers put back: tinyobjloader read "Kd 0.5" as 0.5 0 0.
+void one_value_colours(const SingleColours& single, std::vector<tinyobj::material_t>& mats) {
+  for (tinyobj::material_t& t : mats) {
+    const auto it = single.find(t.name);
+    if (it == single.end()) continue;
+    for (const auto& [key, v] : it->second) {
+      tinyobj::real_t* c = key == "Kd"   ? t.diffuse
+                           : key == "Ka" ? t.ambient
+                           : key == "Ks" ? t.specular
+                           : key == "Ke" ? t.emission
+                                         : t.transmittance;
+      c[0] = c[1] = c[2] = v;
     }
   }
 }
@@ -288,10 +329,11 @@ Scene load_obj(const std::string& path) {
   if (!fs::is_regular_file(path, ec)) throw Error(path, "no such file");
   std::vector<std::string> mtllibs;
   check_numbers(path, {"v", "vn", "vt"}, &mtllibs, true);
+  SingleColours single;
   for (const std::string& m : mtllibs)
     if (fs::is_regular_file(dir / m, ec))
       check_numbers((dir / m).string(), {"Kd", "Ka", "Ks", "Ke", "Tf", "Ni", "Ns", "d", "Tr"},
-                    nullptr);
+                    nullptr, false, &single);
   if (!reader.ParseFromFile(path, cfg))
     throw Error(path, reader.Error().empty() ? "cannot parse" : first_line(reader.Error()));
   std::istringstream ws(reader.Warning());
@@ -302,7 +344,9 @@ Scene load_obj(const std::string& path) {
   const auto& a = reader.GetAttrib();
   Scene s;
   s.name = fs::path(path).filename().string();
-  for (const auto& t : reader.GetMaterials()) s.materials.push_back(obj_material(t, dir, path, s));
+  std::vector<tinyobj::material_t> mats = reader.GetMaterials();
+  one_value_colours(single, mats);
+  for (const auto& t : mats) s.materials.push_back(obj_material(t, dir, path, s));
   const int fallback = int(s.materials.size());
   s.materials.push_back(Material{});  // for faces without a material
   for (const auto& shape : reader.GetShapes()) {
