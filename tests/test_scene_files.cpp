@@ -283,7 +283,8 @@ TEST(SceneFiles, JsonSceneFileSetsCameraEnvironmentAndRenderHints) {
 // colour, which gave negative samples) and a negative emission are clamped, with a warning naming
 // the file, the material and the value; OBJ's Kd, Ks and Ke, glTF's baseColorFactor and emission.
 // An MTL colour of one value is that value for all three (the MTL format's rule): tinyobjloader
-// read "Kd 0.5" as 0.5 0 0, a red, without a word. Two values, four, or none are an error.
+// read "Kd 0.5" as 0.5 0 0, a red, without a word. Two values, four, or none are an error, and a
+// scalar line (d, Ns, ...) of other than one value.
 TEST(SceneFiles, MtlColourOfOneValueIsGrey) {
   testutil::TempDir dir;
   write(dir / "g.mtl", "newmtl grey\nKd 0.5 # one value: grey\nnewmtl lamp\nKd 0 0 0\nKe 2\n");
@@ -299,14 +300,17 @@ TEST(SceneFiles, MtlColourOfOneValueIsGrey) {
     else
       EXPECT_EQ(mat.albedo, vec3(0.5f));
   }
-  for (const char* bad : {"Kd 0.5 0.2", "Kd 0.5 0.2 0.1 0.9", "Kd"}) {
+  for (const char* bad : {"Kd 0.5 0.2", "Kd 0.5 0.2 0.1 0.9", "Kd", "d 0.5 0.7", "Ns"}) {
     write(dir / "b.mtl", std::string("newmtl b\n") + bad + "\n");
     write(dir / "b.obj", "mtllib b.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl b\nf 1 2 3\n");
     try {
       load_obj(dir / "b.obj");
       ADD_FAILURE() << bad << " was read";
     } catch (const shiftstack::Error& e) {
-      EXPECT_NE(std::string(e.what()).find("b.mtl:2: Kd has"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(
+                    "b.mtl:2: " + std::string(bad).substr(0, std::string(bad).find(' ')) + " has"),
+                std::string::npos)
+          << e.what();
     }
   }
 }

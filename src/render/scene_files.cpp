@@ -228,7 +228,9 @@ bool face_corner(const char* p, const char* e) {
 // and "3e1" as 3 (a zero or a word it refuses itself). With `single`, an MTL's colour lines (Kd,
 // Ka, Ks, Ke, Tf) must hold three values or one, which the MTL format means for all three
 // (tinyobjloader reads "Kd 0.5" as 0.5 0 0, a red): each one-value line's material (its newmtl
-// name), key and value go into *single, to be put back after tinyobjloader (one_value_colours).
+// name), key and value go into *single, to be put back after tinyobjloader (one_value_colours);
+// and its scalar lines (Ni, Ns, d, Tr) one value (tinyobjloader takes the first of several and
+// leaves a line of none as it was).
 using SingleColours = std::map<std::string, std::map<std::string, float>>;
 void check_numbers(const std::string& path, const std::set<std::string>& keys,
                    std::vector<std::string>* mtllibs, bool faces = false,
@@ -260,6 +262,7 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
     if (!face && (key.empty() || !keys.count(key))) continue;  // groups, ...: one lookup a line
     const bool colour =
         single && (key == "Kd" || key == "Ka" || key == "Ks" || key == "Ke" || key == "Tf");
+    const bool scalar = single && (key == "Ni" || key == "Ns" || key == "d" || key == "Tr");
     int values = 0;  // the line's numbers (a colour line's)
     double first = 0;
     bool other = false;  // a colour line of another form (spectral, xyz), warned about
@@ -283,6 +286,7 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       }
       if (i - t0 > 1 && tok[0] == '-' && std::isalpha(static_cast<unsigned char>(tok[1]))) {
         warn(at(), key + " " + line.substr(t0, i - t0) + " is not supported (ignored)");
+        other = true;
         break;  // MTL's "d -halo 0.5"
       }
       char* end = nullptr;
@@ -291,6 +295,9 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
         throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a finite number");
       if (values++ == 0) first = v;
     }
+    if (scalar && !other && values != 1)
+      throw Error(path + ":" + std::to_string(no),
+                  key + " has " + std::to_string(values) + " values, not one");
     if (!colour || other || values == 3) continue;
     if (values != 1)
       throw Error(
