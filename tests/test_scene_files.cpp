@@ -300,7 +300,8 @@ TEST(SceneFiles, MtlColourOfOneValueIsGrey) {
     else
       EXPECT_EQ(mat.albedo, vec3(0.5f));
   }
-  for (const char* bad : {"Kd 0.5 0.2", "Kd 0.5 0.2 0.1 0.9", "Kd", "d 0.5 0.7", "Ns"}) {
+  for (const char* bad :
+       {"Kd 0.5 0.2", "Kd 0.5 0.2 0.1 0.9", "Kd", "d 0.5 0.7", "Ns", "illum 4.5", "illum x"}) {
     write(dir / "b.mtl", std::string("newmtl b\n") + bad + "\n");
     write(dir / "b.obj", "mtllib b.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl b\nf 1 2 3\n");
     try {

@@ -229,8 +229,8 @@ bool face_corner(const char* p, const char* e) {
 // Ka, Ks, Ke, Tf) must hold three values or one, which the MTL format means for all three
 // (tinyobjloader reads "Kd 0.5" as 0.5 0 0, a red): each one-value line's material (its newmtl
 // name), key and value go into *single, to be put back after tinyobjloader (one_value_colours);
-// and its scalar lines (Ni, Ns, d, Tr) one value (tinyobjloader takes the first of several and
-// leaves a line of none as it was).
+// and its scalar lines (Ni, Ns, d, Tr, illum: a whole number) one value (tinyobjloader takes the
+// first of several and leaves a line of none as it was).
 using SingleColours = std::map<std::string, std::map<std::string, float>>;
 void check_numbers(const std::string& path, const std::set<std::string>& keys,
                    std::vector<std::string>* mtllibs, bool faces = false,
@@ -262,7 +262,8 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
     if (!face && (key.empty() || !keys.count(key))) continue;  // groups, ...: one lookup a line
     const bool colour =
         single && (key == "Kd" || key == "Ka" || key == "Ks" || key == "Ke" || key == "Tf");
-    const bool scalar = single && (key == "Ni" || key == "Ns" || key == "d" || key == "Tr");
+    const bool scalar =
+        single && (key == "Ni" || key == "Ns" || key == "d" || key == "Tr" || key == "illum");
     int values = 0;  // the line's numbers (a colour line's)
     double first = 0;
     bool other = false;  // a colour line of another form (spectral, xyz), warned about
@@ -293,6 +294,8 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       const double v = std::strtod(tok, &end);
       if (end != line.c_str() + i || !std::isfinite(v))
         throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a finite number");
+      if (key == "illum" && v != std::floor(v))  // tinyobjloader reads "illum 4.5" as 4: glass
+        throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a whole number");
       if (values++ == 0) first = v;
     }
     if (scalar && !other && values != 1)
@@ -339,8 +342,9 @@ Scene load_obj(const std::string& path) {
   SingleColours single;
   for (const std::string& m : mtllibs)
     if (fs::is_regular_file(dir / m, ec))
-      check_numbers((dir / m).string(), {"Kd", "Ka", "Ks", "Ke", "Tf", "Ni", "Ns", "d", "Tr"},
-                    nullptr, false, &single);
+      check_numbers((dir / m).string(),
+                    {"Kd", "Ka", "Ks", "Ke", "Tf", "Ni", "Ns", "d", "Tr", "illum"}, nullptr, false,
+                    &single);
   if (!reader.ParseFromFile(path, cfg))
     throw Error(path, reader.Error().empty() ? "cannot parse" : first_line(reader.Error()));
   std::istringstream ws(reader.Warning());
