@@ -401,6 +401,10 @@ TEST(SceneFiles, BrokenInputGivesOneLineErrors) {
        "nan.obj:4: v has 'nan', not a finite number"},
       {"word.obj", "mtllib word.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl w\nf 1 2 3\n",
        "word.mtl:2: Kd has 'O.5', not a finite number"},
+      // a vertex or normal short of a coordinate (tinyobjloader: 0)
+      {"short.obj", "v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", "short.obj:2: v has 2 values, not x y z"},
+      {"shortn.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 1\nf 1//1 2//1 3//1\n",
+       "shortn.obj:4: vn has 2 values, not x y z"},
       // face corners tinyobjloader reads as 3 without a word
       {"frac.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3.5\n",
        "frac.obj:5: f has '3.5', not a vertex index"},

@@ -298,6 +298,16 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
         throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a whole number");
       if (values++ == 0) first = v;
     }
+    // an OBJ's v: x y z [w] (or with a vertex colour, x y z r g b [?]); vn: x y z; vt: u [v [w]]
+    // (tinyobjloader reads the missing ones as 0)
+    const bool counted = key == "v"    ? values == 3 || values == 4 || values == 6 || values == 7
+                         : key == "vn" ? values == 3
+                         : key == "vt" ? values >= 1 && values <= 3
+                                       : true;
+    if (!counted)
+      throw Error(path + ":" + std::to_string(no), key + " has " + std::to_string(values) +
+                                                       " values, not " +
+                                                       (key == "vt" ? "u v" : "x y z"));
     if (scalar && !other && values != 1)
       throw Error(path + ":" + std::to_string(no),
                   key + " has " + std::to_string(values) + " values, not one");
