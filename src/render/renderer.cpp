@@ -293,13 +293,11 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   I.rtc = rtcNewScene(I.device);
   rtcSetSceneBuildQuality(I.rtc, RTC_BUILD_QUALITY_HIGH);
 
+  vec3 lo, hi;
+  s.bounds(&lo, &hi);
   {
-    vec3 lo, hi;
-    s.bounds(&lo, &hi);
-    const double extent = glm::length(glm::dvec3(hi) - glm::dvec3(lo));  // no float overflow
-    const int k = extent > 0.0 && std::isfinite(extent)
-                      ? std::clamp(int(std::lround(std::log2(extent))), -100, 100)
-                      : 0;
+    // the extent in double: no float overflow
+    const int k = nearest_power_of_two_exponent(glm::length(glm::dvec3(hi) - glm::dvec3(lo)));
     I.unit = std::ldexp(1.0f, -k);
     I.to_scene = std::ldexp(1.0, k);
   }
@@ -383,8 +381,6 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   if (!I.light_cdf.empty()) I.light_cdf.back() = 1.0f;
 
   I.scene_digest = fnv1a64(s.description());
-  vec3 lo, hi;
-  s.bounds(&lo, &hi);
   I.extent = std::max(glm::length(hi * I.unit - lo * I.unit), 1e-30f);
 
   I.cam_pos = s.camera.position * I.unit;

@@ -46,6 +46,16 @@ std::string first_line(const std::string& s) {
   return l;
 }
 
+// A loader's warnings, one per line, each naming `path`; a line without a letter ends the one
+// before it (tinyobjloader's "Degenerated face found\n.") and is not one of its own.
+void warn_lines(const std::string& path, const std::string& text) {
+  std::istringstream ws(text);
+  for (std::string line; std::getline(ws, line);)
+    if (std::any_of(line.begin(), line.end(),
+                    [](char c) { return std::isalpha(static_cast<unsigned char>(c)); }))
+      warn(path, first_line(line));
+}
+
 std::string vec3_text(vec3 v) {
   char buf[96];
   std::snprintf(buf, sizeof buf, "%g %g %g", double(v.x), double(v.y), double(v.z));
@@ -95,10 +105,8 @@ bool has_light(const Scene& s) {
   return false;
 }
 
-// A camera that sees the whole scene from +z, for files that bring none.
-Camera framing_camera(const Scene& s) {
-  vec3 lo, hi;
-  s.bounds(&lo, &hi);
+// A camera that sees the whole scene (its bounds lo, hi) from +z, for files that bring none.
+Camera framing_camera(vec3 lo, vec3 hi) {
   const vec3 c = 0.5f * lo + 0.5f * hi;
   // the bounds' half diagonal (in double: no float overflow), at least what float resolves
   // around c (a scene of one point), whatever the scene's units
@@ -114,17 +122,28 @@ Camera framing_camera(const Scene& s) {
   return cam;
 }
 
+Camera framing_camera(const Scene& s) {
+  vec3 lo, hi;
+  s.bounds(&lo, &hi);
+  return framing_camera(lo, hi);
+}
+
+// The framing camera of a file (`where`) that brings none, or an Error where its bounds put it
+// past float's range (non-finite bounds: Scene::validate names the vertex, whose fault it is).
+Camera framed(const Scene& s, const std::string& where) {
+  vec3 lo, hi;
+  s.bounds(&lo, &hi);
+  const Camera cam = framing_camera(lo, hi);
+  if (!finite3(cam.position) && finite3(lo) && finite3(hi))
+    throw Error(where,
+                "the scene is too large to frame a camera for it in float (from its bounds the "
+                "camera would lie past 3.4e38)");
+  return cam;
+}
+
 void finish(Scene& s, const std::string& where, bool has_camera) {
   if (s.meshes.empty()) throw Error(where, "no triangles in the file");
-  if (!has_camera) {
-    s.camera = framing_camera(s);
-    vec3 lo, hi;  // (non-finite bounds: validate names the vertex, whose fault it is)
-    s.bounds(&lo, &hi);
-    if (!finite3(s.camera.position) && finite3(lo) && finite3(hi))
-      throw Error(where,
-                  "the scene is too large to frame a camera for it in float (from its "
-                  "bounds the camera would lie past 3.4e38)");
-  }
+  if (!has_camera) s.camera = framed(s, where);
 }
 
 }  // namespace
@@ -258,13 +277,14 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       for (std::string name; ls >> name;) mtllibs->push_back(name);
       continue;
     }
+    const auto at = [&] { return path + ":" + std::to_string(no); };  // made only for a message
     const bool face = faces && (key == "f" || key == "l" || key == "p");
     if (!face && (key.empty() || !keys.count(key))) continue;  // groups, ...: one lookup a line
     const bool colour =
         single && (key == "Kd" || key == "Ka" || key == "Ks" || key == "Ke" || key == "Tf");
     const bool scalar =
         single && (key == "Ni" || key == "Ns" || key == "d" || key == "Tr" || key == "illum");
-    int values = 0;  // the line's numbers (a colour line's)
+    int values = 0;  // the line's numbers
     double first = 0;
     bool other = false;  // a colour line of another form (spectral, xyz), warned about
     for (;;) {
@@ -273,7 +293,6 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
       const size_t t0 = i;
       while (i < n && !space(line[i])) ++i;
       const char* tok = line.c_str() + t0;  // the value is [tok, tok + (i - t0)), parsed in place
-      const auto at = [&] { return path + ":" + std::to_string(no); };
       if (face) {
         if (!face_corner(tok, line.c_str() + i))
           throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a vertex index");
@@ -298,6 +317,7 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
         throw Error(at(), key + " has '" + line.substr(t0, i - t0) + "', not a whole number");
       if (values++ == 0) first = v;
     }
+    if (face) continue;
     // an OBJ's v: x y z [w] (or with a vertex colour, x y z r g b [?]); vn: x y z; vt: u [v [w]]
     // (tinyobjloader reads the missing ones as 0)
     const bool counted = key == "v"    ? values == 3 || values == 4 || values == 6 || values == 7
@@ -305,17 +325,14 @@ void check_numbers(const std::string& path, const std::set<std::string>& keys,
                          : key == "vt" ? values >= 1 && values <= 3
                                        : true;
     if (!counted)
-      throw Error(path + ":" + std::to_string(no), key + " has " + std::to_string(values) +
-                                                       " values, not " +
-                                                       (key == "vt" ? "u v" : "x y z"));
+      throw Error(at(), key + " has " + std::to_string(values) + " values, not " +
+                            (key == "vt" ? "u v" : "x y z"));
     if (scalar && !other && values != 1)
-      throw Error(path + ":" + std::to_string(no),
-                  key + " has " + std::to_string(values) + " values, not one");
+      throw Error(at(), key + " has " + std::to_string(values) + " values, not one");
     if (!colour || other || values == 3) continue;
     if (values != 1)
-      throw Error(
-          path + ":" + std::to_string(no),
-          key + " has " + std::to_string(values) + " values, not three (r g b) or one (all three)");
+      throw Error(at(), key + " has " + std::to_string(values) +
+                            " values, not three (r g b) or one (all three)");
     (*single)[material][key] = float(first);
   }
 }
@@ -357,11 +374,7 @@ Scene load_obj(const std::string& path) {
                     &single);
   if (!reader.ParseFromFile(path, cfg))
     throw Error(path, reader.Error().empty() ? "cannot parse" : first_line(reader.Error()));
-  std::istringstream ws(reader.Warning());
-  for (std::string line; std::getline(ws, line);)  // a line without a letter ends the one
-    if (std::any_of(line.begin(), line.end(),      // before ("Degenerated face found\n.")
-                    [](char c) { return std::isalpha(static_cast<unsigned char>(c)); }))
-      warn(path, first_line(line));
+  warn_lines(path, reader.Warning());
   const auto& a = reader.GetAttrib();
   Scene s;
   s.name = fs::path(path).filename().string();
@@ -748,11 +761,7 @@ Scene load_gltf(const std::string& path) {
   const bool ok = binary ? loader.LoadBinaryFromFile(&model, &err, &warning, path)
                          : loader.LoadASCIIFromFile(&model, &err, &warning, path);
   if (!ok) throw Error(path, err.empty() ? "cannot parse" : first_line(err));
-  std::istringstream ws(warning);
-  for (std::string line; std::getline(ws, line);)  // a line without a letter ends the one
-    if (std::any_of(line.begin(), line.end(),      // before ("Degenerated face found\n.")
-                    [](char c) { return std::isalpha(static_cast<unsigned char>(c)); }))
-      warn(path, first_line(line));
+  warn_lines(path, warning);
   GltfLoader L{model, path, fs::path(path).parent_path(), images, {}, {}, false, {}, {}, {}};
   L.s.name = fs::path(path).filename().string();
   for (const auto& e : model.extensionsUsed)
@@ -857,7 +866,7 @@ Scene load_scene_json(const std::string& path) {
     get("max_depth", &s.hints.max_depth);
   }
   if (!j.contains("environment")) light_fallback(s, path);
-  if (!has_camera && !camera_from_file) s.camera = framing_camera(s);
+  if (!has_camera && !camera_from_file) s.camera = framed(s, path);
   return s;
 }
 

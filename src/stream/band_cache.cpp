@@ -11,6 +11,7 @@
 
 #include "block_pool.h"
 #include "core/error.h"
+#include "core/fp_mode.h"
 #include "core/simd.h"
 
 namespace shiftstack::stream {
@@ -208,9 +209,7 @@ std::vector<filter::PassView> BandCache::views() const {
 }
 
 float colour_scale_for(float exposure) {
-  if (!(exposure > 0.0f) || !std::isfinite(exposure)) return 1.0f;  // refused where it is set
-  const int k = int(std::lround(std::log2(double(exposure))));
-  return std::ldexp(1.0f, std::clamp(k, -100, 100));
+  return std::ldexp(1.0f, nearest_power_of_two_exponent(exposure));
 }
 
 }  // namespace shiftstack::stream

@@ -7,7 +7,18 @@
 
 #include <xmmintrin.h>
 
+#include <algorithm>
+#include <cmath>
+
 namespace shiftstack {
+
+// k of the power of two 2^k nearest v (round(log2 v)), within [-100, 100]; 0 where v is not a
+// positive finite number. The exact rescalings that keep float arithmetic near 1 take it: the
+// renderer's scene units (v the scene's extent), the sweep's display units (v the exposure).
+inline int nearest_power_of_two_exponent(double v) {
+  if (!(v > 0.0) || !std::isfinite(v)) return 0;
+  return std::clamp(int(std::lround(std::log2(v))), -100, 100);
+}
 
 class ScopedFpMode {
  public:
