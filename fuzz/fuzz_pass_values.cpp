@@ -9,12 +9,14 @@
 // a sanitizer report; a shiftstack::Error is a failure too (the passes are valid).
 // Then, where every finite colour value is 0 or of a magnitude in [2^-60, 2^60] (and every depth
 // in [2^-40, 2^40]), the same passes with their colour times 2^k (k in [-20, 20] but 0, from the
-// first byte) and their depth times 2^m (m in [-10, 10], from the second: every depth term is
-// relative) filtered with exposure 2^-k must give the same preview, bit for bit (and average.exr
-// 2^k times the other): the sweep hands the filter colour in display units
-// (stream::colour_scale_for: the colour times the power of two nearest the exposure), so both runs
-// must give every kernel the same numbers, and a stage that read colour past that normalisation, or
-// a sweep output left in display units, would differ. (Before the normalisation this found the
+// first byte) and their depth times 2^(m + u) (m in [-10, 10], from the second: every depth term
+// is relative) with depth unit 2^u (u in [-70, 70], from the third) filtered with exposure 2^-k
+// must give the same preview, bit for bit (and average.exr 2^k times the other): the sweep hands
+// the filter colour in display units (stream::colour_scale_for: the colour times the power of two
+// nearest the exposure) and depth in the passes' depth unit (PassMeta::depth_unit), so both runs
+// must give every kernel the same numbers but for depth times 2^m, and a stage that read colour or
+// depth past those normalisations, or a sweep output left in display units, would differ. (Before
+// the normalisation this found the
 // filter's own loss of bits where a pass's weights sum to near float's smallest normal: seed
 // regression_scale_weight_floor, FilterJob.PowerOfTwoColourScalesGiveTheSameBits. A range check
 // alone passed the no-shift mode's black pixels at colour 1e-10.)
@@ -100,9 +102,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const size_t left = (size - 4) / 4;
 
   const std::string in = scratch_dir() + "/in", out = scratch_dir() + "/out";
-  // Writes the K passes into `dir`, colour times `scale` and depth times `zscale`; whether every
-  // colour and depth value scales exactly.
-  const auto write_passes = [&](const std::string& dir, float scale, float zscale) {
+  // Writes the K passes into `dir`, colour times `scale` and depth times `zscale` (depth unit
+  // 2^unit); whether every colour and depth value scales exactly.
+  const auto write_passes = [&](const std::string& dir, float scale, float zscale, int unit) {
     std::filesystem::remove_all(dir);
     std::filesystem::create_directories(dir);
     const uint8_t* next = values;
@@ -120,6 +122,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       m.channels = channels;
       m.width = W;
       m.height = H;
+      m.depth_unit = unit;
       ss::PlanarImage img(ss::Region::of_size(W, H), channels);
       for (int c = 0; c < ss::kNumChannels; ++c) {
         const ss::Channel ch = ss::channel_at(c);
@@ -152,10 +155,11 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   };
   const int e = int(data[0] / 3) % 40 - 20, scale_exp = e >= 0 ? e + 1 : e;  // [-20, 20] but 0
   const int depth_exp = int(data[1] / 10) % 21 - 10;                         // [-10, 10]
+  const int unit_exp = int(data[2] >> 3) * 9 % 141 - 70;                     // [-70, 70]
   bool exact = false;
   try {
     std::filesystem::remove_all(out);
-    exact = write_passes(in, 1.0f, 1.0f);
+    exact = write_passes(in, 1.0f, 1.0f, 0);
     ss::stream::run_filter(fuzz_filter_options(in, out, mode));
   } catch (const ss::Error& e) {
     std::fprintf(stderr, "valid passes refused: %s\n", e.what());
@@ -166,13 +170,14 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string in2 = scratch_dir() + "/in_scaled", out2 = scratch_dir() + "/out_scaled";
   try {
     std::filesystem::remove_all(out2);
-    write_passes(in2, std::ldexp(1.0f, scale_exp), std::ldexp(1.0f, depth_exp));
+    write_passes(in2, std::ldexp(1.0f, scale_exp), std::ldexp(1.0f, depth_exp + unit_exp),
+                 unit_exp);
     ss::stream::FilterJobOptions o = fuzz_filter_options(in2, out2, mode);
     o.params.exposure = std::ldexp(1.0f, -scale_exp);
     ss::stream::run_filter(o);
   } catch (const ss::Error& e) {
-    std::fprintf(stderr, "valid passes refused (colour x 2^%d, depth x 2^%d): %s\n", scale_exp,
-                 depth_exp, e.what());
+    std::fprintf(stderr, "valid passes refused (colour x 2^%d, depth x 2^%d, unit 2^%d): %s\n",
+                 scale_exp, depth_exp + unit_exp, unit_exp, e.what());
     std::abort();
   }
   const ss::filter::RgbImage scaled = check_preview(out2 + "/preview.exr");
@@ -180,10 +185,10 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     for (size_t i = 0; i < base.c[c].size(); ++i)
       if (!(scaled.c[c][i] == base.c[c][i])) {
         std::fprintf(stderr,
-                     "colour x 2^%d, exposure 2^%d, depth x 2^%d: channel %d at pixel %zu is "
-                     "%.9g, unscaled %.9g (mode %d)\n",
-                     scale_exp, -scale_exp, depth_exp, c, i, double(scaled.c[c][i]),
-                     double(base.c[c][i]), mode);
+                     "colour x 2^%d, exposure 2^%d, depth x 2^%d, unit 2^%d: channel %d at "
+                     "pixel %zu is %.9g, unscaled %.9g (mode %d)\n",
+                     scale_exp, -scale_exp, depth_exp + unit_exp, unit_exp, c, i,
+                     double(scaled.c[c][i]), double(base.c[c][i]), mode);
         std::abort();
       }
   // average.exr (HDR, in the files' units): the scaled run's exactly 2^k times the other's

@@ -2,7 +2,7 @@
 // .mtl beside it), FILE.gltf or FILE.json (chosen by the first byte) must give a scene or a
 // shiftstack::Error, never a crash, a hang or a sanitizer report; a scene loaded is rendered
 // (4 x 3 pixels, 2 samples, one thread) and every value of the pass must be what a pass may hold:
-// colour finite and >= 0, depth finite and >= 0 (render::kMissDepth where nothing was hit),
+// colour finite and >= 0, depth finite and >= 0 (miss_depth of its unit where nothing was hit),
 // normal components and albedo, diffuse in their ranges ([-1, 1], [0, 1]).
 #include <tbb/task_arena.h>
 

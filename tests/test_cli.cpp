@@ -102,6 +102,26 @@ TEST(CliRender, RefusesPassesOfOtherSettingsUnlessForced) {
     EXPECT_TRUE(testutil::read_file(dir / "pass_0000.exr") == p0) << c.args;
     EXPECT_TRUE(testutil::read_file(dir / "pass_0001.exr") == p1) << c.args;
   }
+  // a pass of an older shiftstack, which wrote no depth unit (its sky at 1e30 scene units), is
+  // not mixed in with the new ones
+  {
+    namespace st = shiftstack::stream;
+    const st::PassHeader h = st::read_pass_header(dir / "pass_0001.exr");
+    ASSERT_EQ(h.meta.depth_unit, 2);  // the Cornell box's extent: 2^2
+    shiftstack::PassMeta meta = h.meta;
+    meta.depth_unit = 0;
+    st::PassWriter w(dir / "pass_0001.exr", meta, st::Compression::Zip);
+    w.write_rows(testutil::read_pass(h, h.channels));
+    w.commit();
+    const std::string old = testutil::read_file(dir / "pass_0001.exr");
+    auto r = run_cli("render builtin:cornell --passes 2 --spp 1" + out);
+    EXPECT_EQ(r.code, 1) << r.output;
+    EXPECT_NE(r.output.find("pass_0001.exr: a pass of other settings is there: its depth unit "
+                            "differs (2^0 there, 2^2 now: an older shiftstack wrote it)"),
+              std::string::npos)
+        << r.output;
+    EXPECT_TRUE(testutil::read_file(dir / "pass_0001.exr") == old);
+  }
   // an EXR shiftstack did not write is not rendered over either
   testutil::TempDir foreign;
   testutil::write_grey_exr(foreign / "pass_0000.exr", 16, 16, std::vector<float>(256, 0.5f));

@@ -604,19 +604,23 @@ TEST(FilterJob, MultiPartPassesGiveTheSamePreview) {
 }
 
 // The passes of `in` with their colour times `colour` and their surfaces' depth times `depth` (the
-// renderer's miss depth, kMissDepth, kept: a scene in other units has the same sky), every
-// channel stored, written into `dir` under the same names.
-void write_scaled_passes(const std::string& in, const std::string& dir, float colour, float depth) {
+// sky, miss_depth of the passes' depth unit, kept), every channel stored, written into
+// `dir` under the same names. unit_exp: the passes' depth unit times 2^unit_exp and the sky
+// moved with it, as the renderer writes the scene times 2^unit_exp (depth the same power of two).
+void write_scaled_passes(const std::string& in, const std::string& dir, float colour, float depth,
+                         int unit_exp = 0) {
   for (const PassInput& p : collect_inputs(in)) {
     const PassHeader& h = p.header;
     ASSERT_TRUE(h.has_meta);
     PlanarImage img = testutil::read_pass(h, ChannelSet::all());
+    const float sky = miss_depth(h.meta.depth_unit);
     for (int i = 0; i < img.width() * img.height(); ++i) {
       for (Channel c : {Channel::R, Channel::G, Channel::B}) img.plane(c)[i] *= colour;
       float& z = img.plane(Channel::Z)[i];
-      if (z != render::kMissDepth) z *= depth;
+      z = z == sky ? miss_depth(h.meta.depth_unit + unit_exp) : z * depth;
     }
     PassMeta meta = h.meta;
+    meta.depth_unit += unit_exp;
     meta.constant = ChannelSet();  // every channel stored, scaled
     PassWriter w((fs::path(dir) / fs::path(h.path).filename()).string(), meta, Compression::Zip);
     w.write_rows(img);
@@ -762,6 +766,64 @@ TEST(FilterJob, PowerOfTwoColourScalesGiveTheSameBits) {
             << c.args << ": average " << b << " against " << a << " at " << i;
       }
   }
+}
+
+// Depth in any units filters to the same bits where the passes say their unit: the sweep reads
+// depth in the passes' depth unit (stream::depth_scale_for), which the renderer records as the
+// power of two nearest the scene's extent, so the scene times 2^j (its depth and unit 2^j times,
+// the sky with them; where the sky's 1e30 units pass float, in scenes past 1e8 units, it is
+// written as FLT_MAX, which the sweep reads as the sky) gives the filter the same numbers. Before,
+// the adaptive weights' float squares of depth overflowed past 1e18 units and underflowed under
+// 1e-18: a box room at 2^70 (1.2e21) units filtered 1.5e-4 relMSE away from the same room at 1
+// unit, at 2^110 6.6e-4, at 2^-110 6.9e-5 (docs/RESULTS.md, "Depth in the scene's unit").
+TEST(FilterJob, DepthInItsUnitGivesTheSameBitsAtAnyScale) {
+  static testutil::TempDir stiff;
+  ASSERT_EQ(run_cli("render builtin:stiff --out " + stiff.path() +
+                    " --passes 4 --spp 2 --width 64 --height 48 --quiet")
+                .code,
+            0);
+  struct Case {
+    std::string in;
+    int j;
+    const char* args;
+  };
+  const std::string cornell = small_passes();  // depth unit 2^2 (stiff 2^3); both see the sky
+  for (const Case& c : {Case{cornell, 24, ""}, Case{cornell, -100, ""},
+                        Case{cornell, 24, "--mode full"}, Case{cornell, -60, "--weights paper"},
+                        Case{stiff.path(), 24, ""}, Case{stiff.path(), -100, ""},
+                        Case{stiff.path(), -100, "--mode noshift"}, Case{cornell, 60, ""},
+                        Case{stiff.path(), 97, ""}, Case{stiff.path(), 97, "--weights paper"}}) {
+    testutil::TempDir scaled, base_out, out;
+    write_scaled_passes(c.in, scaled.path(), 1.0f, std::ldexp(1.0f, c.j), c.j);
+    ASSERT_EQ(run_cli("filter " + c.in + " --out " + base_out.path() + " --quiet " + c.args).code,
+              0);
+    auto r = run_cli("filter " + scaled.path() + " --out " + out.path() + " --quiet " + c.args);
+    ASSERT_EQ(r.code, 0) << r.output;
+    EXPECT_EQ(most_apart(read_rgb(out / "preview.exr"), read_rgb(base_out / "preview.exr")), 0.0f)
+        << c.in << " " << c.args << ", depth x 2^" << c.j;
+  }
+}
+
+// Passes whose depth units differ are refused up front, naming the pass (the sweep reads depth
+// in one unit).
+TEST(FilterJob, PassesOfDifferentDepthUnitsAreRefused) {
+  testutil::TempDir mixed, out;
+  write_scaled_passes(small_passes(), mixed.path(), 1.0f, 1.0f);
+  const fs::path last = fs::path(mixed.path()) / "pass_0003.exr";
+  {
+    PassHeader h = read_pass_header(last.string());
+    PlanarImage img = testutil::read_pass(h, ChannelSet::all());
+    PassMeta meta = h.meta;
+    meta.depth_unit += 1;
+    PassWriter w(last.string(), meta, Compression::Zip);
+    w.write_rows(img);
+    w.commit();
+  }
+  auto r = run_cli("filter " + mixed.path() + " --out " + out.path() + " --quiet");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("pass_0003.exr"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("depth unit"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(out / "preview.exr"));
 }
 
 // NaN / Inf colour samples (from another renderer) are missing samples and negative ones are

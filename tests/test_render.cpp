@@ -22,6 +22,11 @@ PlanarImage render_full(const Scene& scene, RenderSettings st, int pass = 0,
   return img;
 }
 
+// The renderer's depth unit for a scene (the power of two nearest its extent).
+int depth_unit_of(const Scene& scene) {
+  return Renderer(std::make_shared<Scene>(scene), RenderSettings{1, 1, 1, 1, 0}).depth_unit();
+}
+
 struct MeanSe {
   double mean = 0, se = 0;
 };
@@ -172,6 +177,9 @@ TEST(Aov, SphereNormalsMatchAnalyticNormalsAndMissesAreMarked) {
   s.camera.vfov_degrees = 40;
   const int W = 64, H = 64;
   auto img = render_full(s, {W, H, 16, 2, 0});
+  // the unit sphere's box has a diagonal of 2 sqrt(3): depth unit 2^2, misses at 4e30
+  ASSERT_EQ(depth_unit_of(s), 2);
+  const float miss = miss_depth(2);
   const vec3 cam(0, 0, 4);
   const float th = std::tan(0.5f * 40.0f * float(M_PI) / 180.0f);
   int checked = 0, misses = 0;
@@ -180,12 +188,12 @@ TEST(Aov, SphereNormalsMatchAnalyticNormalsAndMissesAreMarked) {
       bool all_hit = true, all_miss = true;
       for (int dy = -1; dy <= 1; ++dy)
         for (int dx = -1; dx <= 1; ++dx) {
-          const bool hit = img.at(Channel::Z, x + dx, y + dy) < kMissDepth;
+          const bool hit = img.at(Channel::Z, x + dx, y + dy) < miss;
           all_hit &= hit;
           all_miss &= !hit;
         }
       if (all_miss) {
-        EXPECT_EQ(img.at(Channel::Z, x, y), kMissDepth);
+        EXPECT_EQ(img.at(Channel::Z, x, y), miss);
         EXPECT_EQ(img.at(Channel::NX, x, y), 0.0f);
         EXPECT_EQ(img.at(Channel::AlbedoG, x, y), 0.0f);
         ++misses;
@@ -314,7 +322,8 @@ TEST(Determinism, SameBitsWhateverTheThreadCountOrStripSplit) {
 
 // The renderer traces a scene in its units times the power of two nearest 1 / its extent (the
 // depth put back in the scene's units), so a scene times 2^j renders the same bits (depth 2^j
-// times) over float's whole range, and any other scale the same image to float rounding. Before,
+// times, its depth unit 2^j times, the sky at kMissDepth tracing units while that fits a float)
+// over float's whole range, and any other scale the same image to float rounding. Before,
 // normalize(cross(e1, e2)) overflowed from coordinates of about 1e10 (black walls: no normals, no
 // light area), and the framing camera of an OBJ kept 1e-6 units away from scenes smaller than
 // that (docs/RESULTS.md, "Scale-free in the scene's units").
@@ -322,7 +331,7 @@ TEST(Scale, SceneTimesAPowerOfTwoRendersTheSameBits) {
   const Scene base = builtin_scene("cornell");  // meshes, spheres (glass, metal), an area light
   RenderSettings st{32, 24, 4, 6, 5};
   const PlanarImage ref = render_full(base, st, 1, PassShift(hammersley_shift(1, 4)));
-  auto scaled = [&](float k) {
+  auto scaled_scene = [&](float k) {
     Scene s = base;
     for (Mesh& m : s.meshes)
       for (vec3& p : m.positions) p *= k;
@@ -333,16 +342,24 @@ TEST(Scale, SceneTimesAPowerOfTwoRendersTheSameBits) {
     s.camera.position *= k;
     s.camera.look_at *= k;
     s.validate("scaled");
-    return render_full(s, st, 1, PassShift(hammersley_shift(1, 4)));
+    return s;
   };
+  auto scaled = [&](float k) {
+    return render_full(scaled_scene(k), st, 1, PassShift(hammersley_shift(1, 4)));
+  };
+  const int u = depth_unit_of(base);
   for (int j : {40, -40, 110, -110}) {
     const float k = std::ldexp(1.0f, j);
     const PlanarImage img = scaled(k);
+    const int uj = std::clamp(u + j, -100, 100);  // (nearest_power_of_two_exponent's range)
+    ASSERT_EQ(depth_unit_of(scaled_scene(k)), uj);
     for (int c = 0; c < kNumChannels; ++c) {
       const Channel ch = channel_at(c);
       for (int i = 0; i < st.width * st.height; ++i) {
         const float a = ref.plane(ch)[i], b = img.plane(ch)[i];
-        if (ch == Channel::Z && a != kMissDepth)
+        if (ch == Channel::Z && a == miss_depth(u))
+          ASSERT_EQ(b, miss_depth(uj)) << "sky, 2^" << j << ", pixel " << i;
+        else if (ch == Channel::Z)
           ASSERT_EQ(b, a * k) << "depth, 2^" << j << ", pixel " << i;
         else
           ASSERT_EQ(b, a) << "channel " << c << ", 2^" << j << ", pixel " << i;
@@ -366,7 +383,7 @@ TEST(Cornell, EveryChannelIsFiniteAndAlbedoWithinRange) {
     for (int i = 0; i < 40 * 30; ++i) {
       const float v = img.plane(channel_at(c))[i];
       if (channel_at(c) == Channel::Z)
-        EXPECT_TRUE(std::isfinite(v) || v == kMissDepth);
+        EXPECT_TRUE(std::isfinite(v));
       else
         EXPECT_TRUE(std::isfinite(v)) << c;
       if (c >= int(Channel::AlbedoR)) {

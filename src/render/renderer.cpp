@@ -248,6 +248,8 @@ struct Renderer::Impl {
   // vertex buffer (the one copy); spheres: the spheres so scaled.
   float unit = 1.0f;
   double to_scene = 1.0;
+  int unit_exponent = 0;           // to_scene = 2^unit_exponent
+  double miss_depth = kMissDepth;  // depth written where every sample misses (core: miss_depth)
   std::vector<const float*> vertices;
   std::vector<Sphere> spheres;
   uint64_t scene_digest = 0;  // hash of the scene description, computed once (it is O(scene))
@@ -300,6 +302,8 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
     const int k = nearest_power_of_two_exponent(glm::length(glm::dvec3(hi) - glm::dvec3(lo)));
     I.unit = std::ldexp(1.0f, -k);
     I.to_scene = std::ldexp(1.0, k);
+    I.unit_exponent = k;
+    I.miss_depth = miss_depth(k);
   }
   for (size_t mi = 0; mi < s.meshes.size(); ++mi) {
     const Mesh& m = s.meshes[mi];
@@ -403,6 +407,10 @@ SceneFeatures Renderer::features() const {
     f.conductors |= m.type == Material::Type::Conductor;
   }
   return f;
+}
+
+int Renderer::depth_unit() const {
+  return std::clamp(impl_->unit_exponent, -kMaxDepthUnit, kMaxDepthUnit);
 }
 
 std::string left_out_summary(const SceneFeatures& f) {
@@ -826,7 +834,7 @@ void Renderer::render_rows(int pass, const PassShift& shift, PlanarImage& out) c
       put(Channel::R, q.c[0] * inv);
       put(Channel::G, q.c[1] * inv);
       put(Channel::B, q.c[2] * inv);
-      put(Channel::Z, q.hits ? q.z / q.hits * I.to_scene : double(kMissDepth));
+      put(Channel::Z, q.hits ? q.z / q.hits * I.to_scene : I.miss_depth);
       put(Channel::NX, q.n[0] * inv);
       put(Channel::NY, q.n[1] * inv);
       put(Channel::NZ, q.n[2] * inv);

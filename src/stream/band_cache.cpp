@@ -39,6 +39,18 @@ SHIFTSTACK_CLONES void scale_row(int n, float s, float* __restrict p) {
   }
 }
 
+// Depth samples into the depth unit: each times s (a power of two; a finite one that would
+// overflow becomes +-FLT_MAX), but FLT_MAX itself becomes sky (render's sky of a scene whose
+// kMissDepth units pass float, kMissDepth in the unit: the same number as any other scale's).
+SHIFTSTACK_CLONES void depth_row(int n, float s, float sky, float* __restrict p) {
+  for (int i = 0; i < n; ++i) {
+    const float v = p[i] * s;
+    const bool over = (v - v) != 0.0f && (p[i] - p[i]) == 0.0f;
+    const float u = over ? std::copysign(std::numeric_limits<float>::max(), p[i]) : v;
+    p[i] = p[i] == std::numeric_limits<float>::max() ? sky : u;
+  }
+}
+
 int round_up(int v, int m) {
   return (v + m - 1) / m * m;
 }
@@ -111,6 +123,13 @@ BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Pa
       colour_scale_(colour_scale) {
   if (passes.empty()) throw Error("band cache", "internal: no passes");
   image_ = passes[0].data_window;
+  // depth in the passes' unit (check_inputs: they share it); FLT_MAX is the sky where the unit's
+  // kMissDepth passes float (miss_depth)
+  const int u = passes[0].meta.depth_unit;
+  depth_scale_ = std::ldexp(1.0f, -u);
+  depth_sky_ = miss_depth(u) == std::numeric_limits<float>::max()
+                   ? kMissDepth
+                   : std::numeric_limits<float>::max() * depth_scale_;
   bytes_ = bytes_for(passes, want, radius, band_rows, lanes);
   for (size_t j = 0; j < passes.size(); ++j) {
     Ring& r = rings_[j];
@@ -167,6 +186,9 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
         if (colour_scale_ != 1.0f) scale_row(int(W), colour_scale_, p + size_t(y - c0) * W);
       }
     }
+    if (float* p = dst[int(Channel::Z)]; p && depth_scale_ != 1.0f)
+      for (int y = c0; y < c1; ++y)
+        depth_row(int(W), depth_scale_, depth_sky_, p + size_t(y - c0) * W);
     r.nonfinite += bad;
     r.negative += neg;
     r.hi = c1;

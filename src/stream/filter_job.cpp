@@ -547,6 +547,10 @@ void check_inputs(const std::vector<PassInput>& passes, size_t verified) {
                         " channels that other passes have");
     if (h.data_window.width() > (1 << 20) || h.data_window.height() > (1 << 20))
       throw Error(h.path, "image too large (each side at most 1048576 pixels)");
+    if (h.meta.depth_unit != first.meta.depth_unit)  // (the sweep reads depth in one unit)
+      throw Error(h.path, "depth unit 2^" + std::to_string(h.meta.depth_unit) + " (" +
+                              "shiftstack/depthUnit) differs from 2^" +
+                              std::to_string(first.meta.depth_unit) + " of " + first.path);
   }
   // A file truncated after it was completed still has its offset table: decoding its first and
   // last chunks (whichever order it was written in, truncation cuts one of them) finds it now,

@@ -53,6 +53,7 @@ constexpr const char* kAttrScene = "shiftstack/scene";
 constexpr const char* kAttrVersion = "shiftstack/version";
 constexpr const char* kAttrChannels = "shiftstack/channels";
 constexpr const char* kAttrConstants = "shiftstack/constants";
+constexpr const char* kAttrDepthUnit = "shiftstack/depthUnit";
 
 // An OStream over a file descriptor that remembers the first error: OpenEXR's OutputFile
 // destructor writes the line-offset table and swallows exceptions, so the writer must ask.
@@ -717,6 +718,7 @@ ExrAttributes pass_attributes(const PassMeta& m) {
                {kAttrVersion, m.version},
                {kAttrChannels, m.channels.str()}};
   if (!m.left_out.empty()) a.strings.emplace_back("shiftstack/leftOut", m.left_out);
+  if (m.depth_unit != 0) a.ints.emplace_back(kAttrDepthUnit, m.depth_unit);
   if (m.constant.count()) a.strings.emplace_back(kAttrConstants, format_constants(m));
   return a;
 }
@@ -944,6 +946,13 @@ void read_attributes(const Imf::Header& hd, const std::string& path, PassHeader*
       throw Error(path, "seed '" + v + "' in " + kAttrSeed + ": expected a decimal integer");
   }
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrScene)) m.scene_hash = b->value();
+  if (auto* b = hd.findTypedAttribute<Imf::IntAttribute>(kAttrDepthUnit)) {
+    m.depth_unit = b->value();
+    if (m.depth_unit < -kMaxDepthUnit || m.depth_unit > kMaxDepthUnit)
+      throw Error(path, "depth unit 2^" + std::to_string(m.depth_unit) + " in " + kAttrDepthUnit +
+                            ": expected 2^-" + std::to_string(kMaxDepthUnit) + " .. 2^" +
+                            std::to_string(kMaxDepthUnit));
+  }
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrVersion)) m.version = b->value();
   if (auto* b = hd.findTypedAttribute<Imf::StringAttribute>(kAttrConstants))
     parse_constants(b->value(), path, h);
@@ -1098,6 +1107,7 @@ bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_no
   if (h.meta.scene_hash != meta.scene_hash) return no("scene or settings differ");
   if (h.meta.index != meta.index || h.meta.passes != meta.passes) return no("pass index differs");
   if (!(h.meta.shift == meta.shift)) return no("shift differs");
+  if (h.meta.depth_unit != meta.depth_unit) return no("depth unit differs");
   if (h.data_window != Region::of_size(meta.width, meta.height)) return no("size differs");
   if (!(h.channels == meta.channels)) return no("channels differ");
   if (all_stored && h.constant.count()) return no("constant channels left out of the file");

@@ -78,6 +78,10 @@ std::string pass_differences(const PassHeader& h, const PassMeta& meta) {
   add("pass index", std::to_string(m.index), std::to_string(meta.index));
   if (d.empty()) add("shiftstack", m.version, meta.version);  // another sampler, other pixels
   if (d.empty() && !(h.channels == meta.channels)) d = "its channels differ";
+  // the same scene and settings: a shiftstack before the depth unit (0) wrote it
+  if (d.empty() && m.scene_hash == meta.scene_hash && m.depth_unit != meta.depth_unit)
+    d = "its depth unit differs (2^" + std::to_string(m.depth_unit) + " there, 2^" +
+        std::to_string(meta.depth_unit) + " now: an older shiftstack wrote it)";
   if (d.empty())
     d = "the scene or a setting that changes its pixels differs (--max-depth, the camera, the "
         "scene's content)";
@@ -148,6 +152,7 @@ PassMeta pass_meta(const render::Renderer& renderer, const RenderJobOptions& o, 
   m.width = o.settings.width;
   m.height = o.settings.height;
   m.left_out = render::left_out_summary(renderer.features());
+  m.depth_unit = renderer.depth_unit();
   return m;
 }
 

@@ -3,7 +3,10 @@
 // filter receives the shifts.
 #pragma once
 
+#include <algorithm>
 #include <array>
+#include <cfloat>
+#include <cmath>
 #include <cstdint>
 #include <string>
 
@@ -113,6 +116,20 @@ struct PassShift {
 // The shift of pass j of n for a scheme; seed is the run's seed (Sobol only).
 PassShift pass_shift(ShiftScheme scheme, int j, int n, uint64_t seed);
 
+// The largest |depth_unit| (2^-126 .. 2^126: a normal float either way).
+constexpr int kMaxDepthUnit = 126;
+
+// Depth (Z) the renderer writes for a pixel whose samples all miss, in its tracing units (the depth
+// unit): far beyond any scene yet finite, so pass files hold no Inf (the filter's relative depth
+// test still tells sky from surfaces), and the same number to the filter, which reads depth in the
+// depth unit, whatever the scene's units.
+inline constexpr float kMissDepth = 1e30f;
+// What a pass of depth unit 2^u holds there: kMissDepth times 2^u, or FLT_MAX where that is
+// larger (scenes past 1e8 units; the sweep reads FLT_MAX in such a pass as kMissDepth units).
+inline float miss_depth(int u) {
+  return float(std::min(double(kMissDepth) * std::ldexp(1.0, u), double(FLT_MAX)));
+}
+
 // The most passes a run has (the renderer's --passes, and what a pass file may claim).
 constexpr int kMaxPasses = 65536;
 
@@ -132,6 +149,12 @@ struct PassMeta {
   std::array<float, kNumChannels> constant_value{};
   int width = 0, height = 0;
   std::string left_out;  // what the renderer skipped for this scene, and why (may be empty)
+  // The depth (Z, in the scene's units) is best read in units of 2^depth_unit: the renderer's
+  // tracing unit, the power of two nearest the scene's extent (0 where unknown, as for other
+  // tools' passes). The filter reads depth times 2^-depth_unit, so that its float arithmetic on
+  // depth (squared differences and variances) works near 1 whatever the scene's units, and a
+  // scene times 2^j filters to the same bits. Within [-kMaxDepthUnit, kMaxDepthUnit].
+  int depth_unit = 0;
   // The scheme's PassShift for this pass (footprint, cell), with the shift the header stores.
   PassShift pixel_shift() const {
     PassShift p = pass_shift(scheme, index, passes, seed);

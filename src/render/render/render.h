@@ -51,6 +51,9 @@ class Renderer {
   const RenderSettings& settings() const { return settings_; }
   const Scene& scene() const { return *scene_; }
   SceneFeatures features() const;
+  // The power of two (its exponent) the depth AOV is best read in: the unit the scene is traced
+  // in (nearest its extent; PassMeta::depth_unit), within +-kMaxDepthUnit.
+  int depth_unit() const;
   // Hash of the scene description and every setting that changes the pixels (not the pass index).
   std::string settings_hash(ShiftScheme scheme, int passes) const;
 
@@ -61,9 +64,5 @@ class Renderer {
   RenderSettings settings_;
   std::unique_ptr<Impl> impl_;
 };
-
-// Depth (Z) written for a pixel whose samples all miss: far beyond any scene yet finite, so pass
-// files hold no Inf (the filter's relative depth test still tells sky from surfaces).
-inline constexpr float kMissDepth = 1e30f;
 
 }  // namespace shiftstack::render

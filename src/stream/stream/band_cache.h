@@ -21,7 +21,12 @@ class BandCache {
   // The rings come from `pool` where given (and go back to it with the cache), else are owned.
   // colour_scale (a power of two) multiplies every colour sample as it is decoded (a finite one
   // that would overflow becomes +-FLT_MAX), so the views hold colour in the units the filter is
-  // given (colour_scale_for); 1 leaves the decoded bits.
+  // given (colour_scale_for); 1 leaves the decoded bits. Every depth sample is multiplied by
+  // 2^-u, 2^u the passes' depth unit (PassMeta::depth_unit; the first pass's, the filter's
+  // check_inputs refuses passes whose units differ), so that the filter's float arithmetic on
+  // depth (squares, variances) works near 1 whatever the scene's units, and a scene times 2^j (its
+  // unit 2^j times) gives the filter the same numbers; FLT_MAX in a pass whose unit's kMissDepth
+  // passes float (the renderer's sky there: miss_depth) becomes kMissDepth, as any other scale's.
   BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
             ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool = nullptr,
             float colour_scale = 1.0f);
@@ -55,7 +60,7 @@ class BandCache {
   Region image_;
   int radius_, band_rows_;
   ChannelSet want_;
-  float colour_scale_ = 1.0f;
+  float colour_scale_ = 1.0f, depth_scale_ = 1.0f, depth_sky_ = 0.0f;
   size_t bytes_ = 0;
 };
 
