@@ -804,6 +804,43 @@ TEST(FilterJob, DepthInItsUnitGivesTheSameBitsAtAnyScale) {
   }
 }
 
+// Every numeric filter option at the ends of float's range (the smallest denormal and 3.4e38,
+// where the option allows them) gives a preview of numbers in [0, 1], or a one-line error naming
+// the option: no weight overflows into NaN or underflows into an empty sum. The default sweep
+// for every option, the no-shift variant and the paper's weights for the paper's constants.
+TEST(FilterJob, ExtremeParametersGiveAPreviewInRangeOrAOneLineError) {
+  const std::string in = small_passes();
+  const char* adaptive[] = {"--k-colour",      "--k-feature",   "--tau",      "--k-var",
+                            "--wide-noise",    "--wide-k-var",  "--plane",    "--coarse",
+                            "--blend-gamma",   "--blend-slope", "--resample", "--select",
+                            "--restore-sigma", "--agree-tol"};
+  const char* paper[] = {"--kc", "--ka", "--zmax", "--nmax", "--ks", "--sigma", "--exposure"};
+  struct Case {
+    std::string option, mode;
+  };
+  std::vector<Case> cases;
+  for (const char* o : adaptive) cases.push_back({o, ""});
+  for (const char* o : paper)
+    for (const char* m : {"", " --mode noshift", " --weights paper"}) cases.push_back({o, m});
+  int previews = 0;
+  for (const Case& c : cases)
+    for (const char* v : {"1e-45", "3.4e38"}) {
+      testutil::TempDir out;
+      const std::string args = c.option + " " + v + c.mode;
+      auto r = run_cli("filter " + in + " --out " + out.path() + " --quiet " + args);
+      if (r.code != 0) {
+        EXPECT_EQ(testutil::count_lines(r.output), 1) << args << "\n" << r.output;
+        EXPECT_NE(r.output.find(c.option), std::string::npos) << args << "\n" << r.output;
+        continue;
+      }
+      ++previews;
+      const auto img = read_rgb(out / "preview.exr");
+      for (int ch = 0; ch < 3; ++ch)
+        for (float x : img.c[ch]) ASSERT_TRUE(x >= 0.0f && x <= 1.0f) << args << ": " << x;
+    }
+  EXPECT_GT(previews, int(cases.size()));  // most of them are allowed (at least one end each)
+}
+
 // Passes whose depth units differ are refused up front, naming the pass (the sweep reads depth
 // in one unit).
 TEST(FilterJob, PassesOfDifferentDepthUnitsAreRefused) {
