@@ -177,6 +177,10 @@ TEST(CliRender, BadArgumentsGiveOneLineErrorsAndNonZeroExit) {
       {"rendr --out " + dir.path(),
        "shiftstack: error: rendr: unknown command (the commands: render, filter, run, eval)"},
       {"render --out /proc/shiftstack_cannot_write_here", "/proc/shiftstack_cannot_write_here"},
+      // past the ray origins Embree takes (its own check aborted the process: an assertion)
+      {"render --out " + dir.path() + " --camera-pos 0,1,1e30",
+       "--camera-pos/--look-at/--up/--fov: camera is 2.5e+29 times the scene's size from the "
+       "origin, past the 1.84e+18 the ray tracer takes: place it nearer"},
   };
   for (const auto& c : cases) {
     auto r = run_cli(c.args);

@@ -327,6 +327,28 @@ TEST(Determinism, SameBitsWhateverTheThreadCountOrStripSplit) {
 // normalize(cross(e1, e2)) overflowed from coordinates of about 1e10 (black walls: no normals, no
 // light area), and the framing camera of an OBJ kept 1e-6 units away from scenes smaller than
 // that (docs/RESULTS.md, "Scale-free in the scene's units").
+// The camera's up vector times any power of two renders the same bits, from float's smallest
+// denormal to its largest power of two: the renderer brings the up vector (and the view
+// direction) into float's range before it normalises them. Before, normalize(cross(fwd, up))
+// underflowed to NaN for an up of 1e-38 (Embree's ray check then aborted the process) and
+// overflowed to 0 for 1e38 (every ray along the view direction).
+TEST(Scale, UpVectorOfAnyScaleRendersTheSameBits) {
+  const Scene base = builtin_scene("cornell");
+  RenderSettings st{24, 18, 2, 3, 1};
+  const PlanarImage ref = render_full(base, st);
+  for (int j : {-149, -140, -126, -64, 64, 127}) {
+    Scene s = base;
+    s.camera.up = base.camera.up * std::ldexp(1.0f, j);
+    ASSERT_NE(s.camera.up, glm::vec3(0.0f)) << j;
+    s.validate("scaled up");
+    const PlanarImage img = render_full(s, st);
+    for (int c = 0; c < kNumChannels; ++c)
+      ASSERT_EQ(0, std::memcmp(ref.plane(channel_at(c)), img.plane(channel_at(c)),
+                               sizeof(float) * st.width * st.height))
+          << "up x 2^" << j << ", channel " << c;
+  }
+}
+
 TEST(Scale, SceneTimesAPowerOfTwoRendersTheSameBits) {
   const Scene base = builtin_scene("cornell");  // meshes, spheres (glass, metal), an area light
   RenderSettings st{32, 24, 4, 6, 5};

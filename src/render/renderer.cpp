@@ -24,6 +24,20 @@ constexpr float kPi = 3.14159265358979323846f;
 constexpr float kInvPi = 1.0f / kPi;
 constexpr float kMinAlpha = 1e-4f;
 
+// v times the power of two that brings its largest component into [1, 2) (exact; v itself where it
+// is 0 or not finite): a direction whose squares neither underflow nor overflow float.
+vec3 in_range(vec3 v) {
+  const float m = std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
+  if (!(m > 0.0f) || !std::isfinite(m)) return v;
+  const int e = std::ilogb(m);
+  return {std::ldexp(v.x, -e), std::ldexp(v.y, -e), std::ldexp(v.z, -e)};
+}
+// normalize(v) for any finite v != 0 (an up vector of 1e-38 or 1e38 included): the same bits as
+// glm::normalize where its squares stay in float's range (scaling by 2^-e moves none of them).
+vec3 unit_vector(vec3 v) {
+  return glm::normalize(in_range(v));
+}
+
 uint64_t splitmix64(uint64_t x) {
   x += 0x9e3779b97f4a7c15ull;
   x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
@@ -299,7 +313,7 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   s.bounds(&lo, &hi);
   {
     // the extent in double: no float overflow
-    const int k = nearest_power_of_two_exponent(glm::length(glm::dvec3(hi) - glm::dvec3(lo)));
+    const int k = Scene::unit_exponent(lo, hi);
     I.unit = std::ldexp(1.0f, -k);
     I.to_scene = std::ldexp(1.0, k);
     I.unit_exponent = k;
@@ -388,8 +402,8 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   I.extent = std::max(glm::length(hi * I.unit - lo * I.unit), 1e-30f);
 
   I.cam_pos = s.camera.position * I.unit;
-  I.cam_fwd = glm::normalize(s.camera.look_at * I.unit - I.cam_pos);
-  I.cam_right = glm::normalize(glm::cross(I.cam_fwd, s.camera.up));
+  I.cam_fwd = unit_vector(s.camera.look_at * I.unit - I.cam_pos);
+  I.cam_right = unit_vector(glm::cross(I.cam_fwd, in_range(s.camera.up)));
   I.cam_up = glm::cross(I.cam_right, I.cam_fwd);
   I.tan_half = std::tan(0.5f * s.camera.vfov_degrees * kPi / 180.0f);
   I.aspect = float(settings.width) / float(settings.height);

@@ -1,9 +1,11 @@
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <sstream>
 
 #include "core/error.h"
+#include "core/fp_mode.h"
 #include "render/scene.h"
 
 namespace shiftstack::render {
@@ -76,6 +78,10 @@ void Scene::bounds(glm::vec3* lo, glm::vec3* hi) const {
   *hi = b;
 }
 
+int Scene::unit_exponent(const glm::vec3& lo, const glm::vec3& hi) {
+  return nearest_power_of_two_exponent(glm::length(glm::dvec3(hi) - glm::dvec3(lo)));
+}
+
 void Scene::validate(const std::string& where) const {
   auto fail = [&](const std::string& why) { throw Error(where, why); };
   if (materials.empty()) fail("scene has no materials");
@@ -125,6 +131,20 @@ void Scene::validate(const std::string& where) const {
     fail("camera up vector is parallel to the view direction");
   if (!(camera.vfov_degrees > 0.0f && camera.vfov_degrees < 180.0f))
     fail("camera field of view must be in (0, 180) degrees");
+  {  // the camera, in the unit the scene is traced in, where the ray tracer takes a ray's origin
+    glm::vec3 lo, hi;
+    bounds(&lo, &hi);
+    const glm::dvec3 c = glm::abs(glm::dvec3(camera.position));
+    const double far = std::max({c.x, c.y, c.z}) * std::ldexp(1.0, -unit_exponent(lo, hi));
+    if (!(far <= double(kMaxTracedCoordinate))) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf,
+                    "camera is %.3g times the scene's size from the origin, past the %.3g the ray "
+                    "tracer takes: place it nearer",
+                    far, double(kMaxTracedCoordinate));
+      fail(buf);
+    }
+  }
   if (!finite3(environment) || environment.x < 0 || environment.y < 0 || environment.z < 0)
     fail("environment radiance must be finite and >= 0");
 }

@@ -84,9 +84,16 @@ struct Scene {
   std::string description() const;
   // Axis-aligned bounds of all geometry.
   void bounds(glm::vec3* lo, glm::vec3* hi) const;
+  // The exponent k of the unit 2^k the renderer traces in: the power of two nearest the length of
+  // the bounds' diagonal (in double), within +-100 (nearest_power_of_two_exponent).
+  static int unit_exponent(const glm::vec3& lo, const glm::vec3& hi);
   // Throws shiftstack::Error naming `where` if indices, sizes or values are invalid.
   void validate(const std::string& where) const;
 };
+
+// The largest coordinate, in the tracing unit, of a ray origin that Embree traces (its FLT_LARGE:
+// a camera past it fails Embree's own check of the ray).
+inline constexpr float kMaxTracedCoordinate = 1.844e18f;
 
 // Adds an axis-aligned-ish quad p0,p1,p2,p3 (counter-clockwise seen from the front) with uvs.
 void add_quad(Mesh& m, glm::vec3 p0, glm::vec3 p1, glm::vec3 p2, glm::vec3 p3);
