@@ -1,6 +1,7 @@
 # libFuzzer harnesses. Short, seeded runs are CTest tests; scripts/fuzz.sh runs them long.
 # New inputs go to a corpus folder in the build tree, the committed seeds are read only.
-foreach(name fuzz_pass_header fuzz_passes_json fuzz_scene_file fuzz_filter fuzz_pass_values)
+foreach(name fuzz_pass_header fuzz_passes_json fuzz_scene_file fuzz_filter fuzz_pass_values
+             fuzz_camera)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE shiftstack_stream OpenEXR::OpenEXR)
   target_link_options(${name} PRIVATE -fsanitize=fuzzer)

@@ -1,14 +1,17 @@
 // Shared by the harnesses: a per-process scratch folder, writing the input into it, the filter's
-// options.
+// options, the check of a rendered pass's values.
 #pragma once
 
 #include <unistd.h>
 
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <string>
 
+#include "core/image.h"
 #include "stream/stream.h"
 
 inline const std::string& scratch_dir() {
@@ -47,4 +50,27 @@ inline shiftstack::stream::FilterJobOptions fuzz_filter_options(const std::strin
   if (mode == 2) o.mode = shiftstack::filter::Mode::NoShift;
   if (mode == 3) o.params.weights = shiftstack::filter::Weights::Paper;
   return o;
+}
+
+// Aborts (a finding) unless every value of a rendered pass is what a pass may hold: colour finite
+// and >= 0, depth finite and >= 0 (miss_depth of its unit where nothing was hit), normal
+// components in [-1, 1], albedo and diffuse in [0, 1]. `where` names the input in the message.
+inline void check_pass_values(const std::string& where, const shiftstack::PlanarImage& img) {
+  namespace ss = shiftstack;
+  for (int c = 0; c < ss::kNumChannels; ++c) {
+    const ss::Channel ch = ss::channel_at(c);
+    const bool colour = ch == ss::Channel::R || ch == ss::Channel::G || ch == ss::Channel::B;
+    const bool normal = ch == ss::Channel::NX || ch == ss::Channel::NY || ch == ss::Channel::NZ;
+    for (int i = 0; i < img.width() * img.height(); ++i) {
+      const float v = img.plane(ch)[i];
+      const bool ok = colour                 ? std::isfinite(v) && v >= 0.0f
+                      : ch == ss::Channel::Z ? std::isfinite(v) && v >= 0.0f
+                      : normal               ? v >= -1.0f && v <= 1.0f
+                                             : v >= 0.0f && v <= 1.0f;  // albedo, diffuse
+      if (!ok) {
+        std::fprintf(stderr, "%s: channel %d is %g at pixel %d\n", where.c_str(), c, double(v), i);
+        std::abort();
+      }
+    }
+  }
 }

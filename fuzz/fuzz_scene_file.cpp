@@ -17,30 +17,7 @@
 #include "render/render.h"
 #include "render/scene.h"
 
-namespace {
-
 namespace ss = shiftstack;
-
-void check_pass(const std::string& where, const ss::PlanarImage& img) {
-  for (int c = 0; c < ss::kNumChannels; ++c) {
-    const ss::Channel ch = ss::channel_at(c);
-    const bool colour = ch == ss::Channel::R || ch == ss::Channel::G || ch == ss::Channel::B;
-    const bool normal = ch == ss::Channel::NX || ch == ss::Channel::NY || ch == ss::Channel::NZ;
-    for (int i = 0; i < img.width() * img.height(); ++i) {
-      const float v = img.plane(ch)[i];
-      const bool ok = colour                 ? std::isfinite(v) && v >= 0.0f
-                      : ch == ss::Channel::Z ? std::isfinite(v) && v >= 0.0f
-                      : normal               ? v >= -1.0f && v <= 1.0f
-                                             : v >= 0.0f && v <= 1.0f;  // albedo, diffuse
-      if (!ok) {
-        std::fprintf(stderr, "%s: channel %d is %g at pixel %d\n", where.c_str(), c, double(v), i);
-        std::abort();
-      }
-    }
-  }
-}
-
-}  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 1) return 0;
@@ -61,7 +38,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       ss::render::Renderer r(scene, st);
       r.render_rows(0, ss::PassShift(ss::hammersley_shift(0, 2)), img);
     });
-    check_pass(path, img);
+    check_pass_values(path, img);
   } catch (const ss::Error&) {  // e.g. a texture that cannot be read
   }
   return 0;

@@ -347,6 +347,18 @@ TEST(Scale, UpVectorOfAnyScaleRendersTheSameBits) {
                                sizeof(float) * st.width * st.height))
           << "up x 2^" << j << ", channel " << c;
   }
+  // An up vector parallel to the view direction in float but not in double (its float rounding
+  // off it by 1e-8, so Scene::validate takes it): float's cross product is 0 (NaN rays, which
+  // Embree's own check of a ray aborted on), the renderer's right vector comes from double.
+  Scene s = builtin_scene("blinds");  // a view direction along no axis
+  s.camera.up = glm::normalize(s.camera.look_at - s.camera.position) * 2.0f;
+  ASSERT_EQ(glm::cross(glm::normalize(s.camera.look_at - s.camera.position), s.camera.up),
+            glm::vec3(0.0f));
+  s.validate("up along the view direction in float");
+  const PlanarImage img = render_full(s, st);
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int i = 0; i < st.width * st.height; ++i)
+      ASSERT_TRUE(std::isfinite(img.plane(channel_at(c))[i])) << "channel " << c << ", pixel " << i;
 }
 
 TEST(Scale, SceneTimesAPowerOfTwoRendersTheSameBits) {

@@ -6,6 +6,7 @@
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
+#include <cfloat>
 #include <cmath>
 #include <sstream>
 
@@ -36,6 +37,30 @@ vec3 in_range(vec3 v) {
 // glm::normalize where its squares stay in float's range (scaling by 2^-e moves none of them).
 vec3 unit_vector(vec3 v) {
   return glm::normalize(in_range(v));
+}
+glm::dvec3 unit_vector(glm::dvec3 v) {  // (the same in double)
+  const double m = std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
+  if (!(m > 0.0) || !std::isfinite(m)) return v;
+  const int e = std::ilogb(m);
+  return glm::normalize(glm::dvec3(std::ldexp(v.x, -e), std::ldexp(v.y, -e), std::ldexp(v.z, -e)));
+}
+float largest(vec3 v) {
+  return std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
+}
+
+// The camera's view direction and right vector in the tracing unit (`unit` times the scene's), for
+// any camera Scene::validate takes: in float, the bits every pass was rendered with, where float
+// holds them (the view vector a normal float, the cross product with the up vector at least 2^-10
+// long: an angle of 0.06 degrees); else in double, where float lost them (a camera 1e-45 from its
+// look-at point is 0 apart in float; an up vector within 1e-9 of the view direction gives a cross
+// product of rounding noise, not a right vector).
+void camera_basis(const Camera& c, float unit, vec3* fwd, vec3* right) {
+  const vec3 d = c.look_at * unit - c.position * unit;
+  const glm::dvec3 fd = unit_vector(glm::dvec3(c.look_at) - glm::dvec3(c.position));
+  *fwd = largest(d) >= FLT_MIN && std::isfinite(largest(d)) ? unit_vector(d) : vec3(fd);
+  const vec3 r = glm::cross(*fwd, in_range(c.up));
+  *right =
+      largest(r) >= 0x1p-10f ? unit_vector(r) : vec3(unit_vector(glm::cross(fd, glm::dvec3(c.up))));
 }
 
 uint64_t splitmix64(uint64_t x) {
@@ -402,8 +427,7 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
   I.extent = std::max(glm::length(hi * I.unit - lo * I.unit), 1e-30f);
 
   I.cam_pos = s.camera.position * I.unit;
-  I.cam_fwd = unit_vector(s.camera.look_at * I.unit - I.cam_pos);
-  I.cam_right = unit_vector(glm::cross(I.cam_fwd, in_range(s.camera.up)));
+  camera_basis(s.camera, I.unit, &I.cam_fwd, &I.cam_right);
   I.cam_up = glm::cross(I.cam_right, I.cam_fwd);
   I.tan_half = std::tan(0.5f * s.camera.vfov_degrees * kPi / 180.0f);
   I.aspect = float(settings.width) / float(settings.height);
