@@ -172,7 +172,8 @@ void ldr_bias(const filter::RgbImage& a, const filter::RgbImage& b, double w1, f
 }  // namespace
 
 Reference load_reference(const std::string& path, float exposure) {
-  if (!(exposure > 0 && std::isfinite(exposure))) throw Error("--exposure", "must be > 0");
+  if (!(exposure > 0 && std::isfinite(exposure)))
+    throw Error("--exposure", "must be finite and > 0");
   Reference r;
   r.path = path;
   std::error_code ec;
