@@ -25,27 +25,25 @@ constexpr float kPi = 3.14159265358979323846f;
 constexpr float kInvPi = 1.0f / kPi;
 constexpr float kMinAlpha = 1e-4f;
 
+// The largest |component| of v (glm::vec3 or glm::dvec3).
+template <class V>
+auto largest(V v) {
+  return std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
+}
 // v times the power of two that brings its largest component into [1, 2) (exact; v itself where it
-// is 0 or not finite): a direction whose squares neither underflow nor overflow float.
-vec3 in_range(vec3 v) {
-  const float m = std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
-  if (!(m > 0.0f) || !std::isfinite(m)) return v;
+// is 0 or not finite): a direction whose squares neither underflow nor overflow.
+template <class V>
+V in_range(V v) {
+  const auto m = largest(v);
+  if (!(m > 0) || !std::isfinite(m)) return v;
   const int e = std::ilogb(m);
-  return {std::ldexp(v.x, -e), std::ldexp(v.y, -e), std::ldexp(v.z, -e)};
+  return V(std::ldexp(v.x, -e), std::ldexp(v.y, -e), std::ldexp(v.z, -e));
 }
 // normalize(v) for any finite v != 0 (an up vector of 1e-38 or 1e38 included): the same bits as
-// glm::normalize where its squares stay in float's range (scaling by 2^-e moves none of them).
-vec3 unit_vector(vec3 v) {
+// glm::normalize where its squares stay in range (scaling by 2^-e moves none of them).
+template <class V>
+V unit_vector(V v) {
   return glm::normalize(in_range(v));
-}
-glm::dvec3 unit_vector(glm::dvec3 v) {  // (the same in double)
-  const double m = std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
-  if (!(m > 0.0) || !std::isfinite(m)) return v;
-  const int e = std::ilogb(m);
-  return glm::normalize(glm::dvec3(std::ldexp(v.x, -e), std::ldexp(v.y, -e), std::ldexp(v.z, -e)));
-}
-float largest(vec3 v) {
-  return std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)});
 }
 
 // The camera's view direction and right vector in the tracing unit (`unit` times the scene's), for
