@@ -29,26 +29,25 @@ SHIFTSTACK_CLONES void count_bad_row(int n, const float* __restrict p, long* bad
   *neg += g;
 }
 
-// Multiplies one row's values by s (a power of two); a finite value that overflows becomes
-// +-FLT_MAX, so that a sample the file holds as a number stays one.
-SHIFTSTACK_CLONES void scale_row(int n, float s, float* __restrict p) {
-  for (int i = 0; i < n; ++i) {
-    const float v = p[i] * s;
-    const bool over = (v - v) != 0.0f && (p[i] - p[i]) == 0.0f;
-    p[i] = over ? std::copysign(std::numeric_limits<float>::max(), p[i]) : v;
-  }
+// x times s (a power of two); a finite value that overflows becomes +-FLT_MAX, so that a sample
+// the file holds as a number stays one.
+inline float scaled(float x, float s) {
+  const float v = x * s;
+  const bool over = (v - v) != 0.0f && (x - x) == 0.0f;
+  return over ? std::copysign(std::numeric_limits<float>::max(), x) : v;
 }
 
-// Depth samples into the depth unit: each times s (a power of two; a finite one that would
-// overflow becomes +-FLT_MAX), but FLT_MAX itself becomes sky (render's sky of a scene whose
-// kMissDepth units pass float, kMissDepth in the unit: the same number as any other scale's).
+// Colour samples into display units: one row's values scaled.
+SHIFTSTACK_CLONES void scale_row(int n, float s, float* __restrict p) {
+  for (int i = 0; i < n; ++i) p[i] = scaled(p[i], s);
+}
+
+// Depth samples into the depth unit: each scaled, but FLT_MAX itself becomes sky (render's sky of
+// a scene whose kMissDepth units pass float, kMissDepth in the unit: the same number as any other
+// scale's).
 SHIFTSTACK_CLONES void depth_row(int n, float s, float sky, float* __restrict p) {
-  for (int i = 0; i < n; ++i) {
-    const float v = p[i] * s;
-    const bool over = (v - v) != 0.0f && (p[i] - p[i]) == 0.0f;
-    const float u = over ? std::copysign(std::numeric_limits<float>::max(), p[i]) : v;
-    p[i] = p[i] == std::numeric_limits<float>::max() ? sky : u;
-  }
+  for (int i = 0; i < n; ++i)
+    p[i] = p[i] == std::numeric_limits<float>::max() ? sky : scaled(p[i], s);
 }
 
 int round_up(int v, int m) {
