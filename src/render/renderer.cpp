@@ -285,7 +285,6 @@ struct Renderer::Impl {
   // vertex buffer (the one copy); spheres: the spheres so scaled.
   float unit = 1.0f;
   double to_scene = 1.0;
-  int unit_exponent = 0;           // to_scene = 2^unit_exponent
   double miss_depth = kMissDepth;  // depth written where every sample misses (core: miss_depth)
   std::vector<const float*> vertices;
   std::vector<Sphere> spheres;
@@ -339,7 +338,6 @@ Renderer::Renderer(std::shared_ptr<const Scene> scene, const RenderSettings& set
     const int k = Scene::unit_exponent(lo, hi);
     I.unit = std::ldexp(1.0f, -k);
     I.to_scene = std::ldexp(1.0, k);
-    I.unit_exponent = k;
     I.miss_depth = miss_depth(k);
   }
   for (size_t mi = 0; mi < s.meshes.size(); ++mi) {
@@ -446,7 +444,7 @@ SceneFeatures Renderer::features() const {
 }
 
 int Renderer::depth_unit() const {
-  return std::clamp(impl_->unit_exponent, -kMaxDepthUnit, kMaxDepthUnit);
+  return std::ilogb(impl_->to_scene);  // (to_scene = 2^k, k within +-100: Scene::unit_exponent)
 }
 
 std::string left_out_summary(const SceneFeatures& f) {

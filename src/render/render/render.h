@@ -52,7 +52,7 @@ class Renderer {
   const Scene& scene() const { return *scene_; }
   SceneFeatures features() const;
   // The power of two (its exponent) the depth AOV is best read in: the unit the scene is traced
-  // in (nearest its extent; PassMeta::depth_unit), within +-kMaxDepthUnit.
+  // in (nearest its extent, Scene::unit_exponent; PassMeta::depth_unit).
   int depth_unit() const;
   // Hash of the scene description and every setting that changes the pixels (not the pass index).
   std::string settings_hash(ShiftScheme scheme, int passes) const;
