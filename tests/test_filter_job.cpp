@@ -346,12 +346,32 @@ TEST(FilterJob, AccountedMemoryStaysWithinBudgetOnAnImageMuchLargerThanIt) {
     EXPECT_LT(s.band_rows, 400);
     EXPECT_GT(s.band_rows, 0);
   }
-  // Too small a budget is refused up front with the minimum that would do.
-  auto r = run_cli("filter " + small_passes() + " --out " + out.path() + " --mem-mb 1 --radius 16");
-  EXPECT_EQ(r.code, 1);
-  EXPECT_NE(r.output.find("--mem-mb"), std::string::npos) << r.output;
-  EXPECT_NE(r.output.find("at least"), std::string::npos) << r.output;
-  EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+  // Too small a budget is refused up front with the minimum that would do: the whole MB at or
+  // above it runs, one MB less is refused again (the passes of the test above and smaller ones,
+  // at radii whose minima lay just above a tenth of a MB when this test was written: rounded to the
+  // nearest tenth, the message said "10.0" for one between 10.0 and 10.05 MB, and --mem-mb 10 was
+  // refused).
+  const std::pair<std::string, int> cases[] = {{small_passes(), 6},
+                                               {small_passes(), 12},
+                                               {small_passes(), 16},
+                                               {dir.path(), 4},
+                                               {dir.path(), 7}};
+  for (const auto& [in, radius] : cases) {
+    const std::string cmd = "filter " + in + " --mode full --radius " + std::to_string(radius);
+    auto r = run_cli(cmd + " --out " + out.path() + " --mem-mb 1");
+    EXPECT_EQ(r.code, 1);
+    EXPECT_NE(r.output.find("--mem-mb"), std::string::npos) << r.output;
+    const size_t at = r.output.find("at least ");
+    ASSERT_NE(at, std::string::npos) << r.output;
+    EXPECT_EQ(testutil::count_lines(r.output), 1) << r.output;
+    const int least = int(std::ceil(std::stod(r.output.substr(at + 9))));
+    testutil::TempDir o;
+    const std::string run = cmd + " --out " + o.path() + " --quiet --mem-mb ";
+    EXPECT_EQ(run_cli(run + std::to_string(least)).code, 0) << r.output;
+    const auto less = run_cli(run + std::to_string(least - 1));
+    EXPECT_EQ(less.code, 1) << r.output;
+    EXPECT_NE(less.output.find("at least"), std::string::npos) << less.output;
+  }
 }
 
 TEST(FilterJob, LaterSweepsTakeTheMemoryOfEarlierOnesAndGiveTheSameBytes) {
@@ -603,10 +623,10 @@ TEST(FilterJob, MultiPartPassesGiveTheSamePreview) {
   }
 }
 
-// The passes of `in` with their colour times `colour` and their surfaces' depth times `depth` (the
-// sky, miss_depth of the passes' depth unit, kept), every channel stored, written into
-// `dir` under the same names. unit_exp: the passes' depth unit times 2^unit_exp and the sky
-// moved with it, as the renderer writes the scene times 2^unit_exp (depth the same power of two).
+// The passes of `in` with their colour times `colour` and their surfaces' depth times `depth`
+// (the sky, miss_depth of the passes' depth unit, kept), every channel stored, written into `dir`
+// under the same names. unit_exp: the passes' depth unit times 2^unit_exp and the sky moved with
+// it, as the renderer writes the scene times 2^unit_exp (depth the same power of two).
 void write_scaled_passes(const std::string& in, const std::string& dir, float colour, float depth,
                          int unit_exp = 0) {
   for (const PassInput& p : collect_inputs(in)) {
@@ -642,8 +662,8 @@ float most_apart(const filter::RgbImage& a, const filter::RgbImage& b) {
 // The whole default sweep (strata cells, the selection, the plane fit, the coarse levels, the
 // restore stage) is scale-free: colour times 1e20 or 1e-20 with the exposure divided by as much,
 // or the surfaces' depth times 1e15 or 1e-15 (nanometres to light years in metres, the sky at
-// 1e30), give the same preview to float rounding. Past 1e18 and under 1e-18 the depth terms' float
-// squares overflow or underflow (docs/RESULTS.md, "Scale-free": the range measured).
+// 1e30), give the same preview to float rounding. Past 1e18 and under 1e-18 the depth terms'
+// float squares overflow or underflow (docs/RESULTS.md, "Scale-free": the range measured).
 TEST(FilterJob, ColourAndDepthScalesGiveTheSamePreview) {
   const std::string in = small_passes();
   testutil::TempDir base_out;
@@ -694,14 +714,15 @@ TEST(FilterJob, EveryModeIsScaleFreeInColour) {
   }
 }
 
-// Colour times a power of two with the exposure divided by it gives the same preview, bit for bit,
-// in every mode, and average.exr exactly as much brighter: the sweep hands the filter colour in
-// display units (stream::colour_scale_for), whatever units the passes are in. The case of
+// Colour times a power of two with the exposure divided by it gives the same preview, bit for
+// bit, in every mode, and average.exr exactly as much brighter: the sweep hands the filter colour
+// in display units (stream::colour_scale_for), whatever units the passes are in. The case of
 // fuzz_pass_values that found it (its seed regression_scale_weight_floor): three Sobol-shifted
 // passes of 7 x 6 with colour and normal and albedo, pass 0's first red values NaN, 0.5 and
 // -1e8-odd, the rest a plain scene; in full mode at radius 3, pixel (4, 0)'s pass 0 has no sample
 // of its own and its neighbours' weights sum to 2^-121, so its weighted colour sums, near float's
-// smallest normal, lost bits to denormals at colour x 2^-20: 0.39975 against 0.4 at exposure 2^20.
+// smallest normal, lost bits to denormals at colour x 2^-20: 0.39975 against 0.4 at exposure
+// 2^20.
 TEST(FilterJob, PowerOfTwoColourScalesGiveTheSameBits) {
   testutil::TempDir floor_in;
   {
@@ -772,10 +793,10 @@ TEST(FilterJob, PowerOfTwoColourScalesGiveTheSameBits) {
 // depth in the passes' depth unit (stream::depth_scale_for), which the renderer records as the
 // power of two nearest the scene's extent, so the scene times 2^j (its depth and unit 2^j times,
 // the sky with them; where the sky's 1e30 units pass float, in scenes past 1e8 units, it is
-// written as FLT_MAX, which the sweep reads as the sky) gives the filter the same numbers. Before,
-// the adaptive weights' float squares of depth overflowed past 1e18 units and underflowed under
-// 1e-18: a box room at 2^70 (1.2e21) units filtered 1.5e-4 relMSE away from the same room at 1
-// unit, at 2^110 6.6e-4, at 2^-110 6.9e-5 (docs/RESULTS.md, "Depth in the scene's unit").
+// written as FLT_MAX, which the sweep reads as the sky) gives the filter the same numbers.
+// Before, the adaptive weights' float squares of depth overflowed past 1e18 units and underflowed
+// under 1e-18: a box room at 2^70 (1.2e21) units filtered 1.5e-4 relMSE away from the same room
+// at 1 unit, at 2^110 6.6e-4, at 2^-110 6.9e-5 (docs/RESULTS.md, "Depth in the scene's unit").
 TEST(FilterJob, DepthInItsUnitGivesTheSameBitsAtAnyScale) {
   static testutil::TempDir stiff;
   ASSERT_EQ(run_cli("render builtin:stiff --out " + stiff.path() +
@@ -1213,7 +1234,8 @@ TEST(FilterJob, TheEnergyPutBackIsTheReferenceStepOnTheFiltersOutput) {
   // noise weight takes out. The sweep's preview is filter::restore_reference over the preview of
   // the same sweep without it (--restore-sigma 0) and the passes' mean of LDR values, whatever
   // the bands. (The coarse level off: it comes before this step, which measures the excess
-  // against the filter's own output; FilterJob.TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput.)
+  // against the filter's own output;
+  // FilterJob.TheCoarseLevelIsTheReferenceStepOnTheFiltersOutput.)
   const std::string in = small_passes();
   testutil::TempDir off, on;
   ASSERT_TRUE(filtered(in, off.path(), "--restore-sigma 0 --coarse 0"));

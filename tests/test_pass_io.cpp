@@ -841,7 +841,9 @@ void planes_by_name(const PassHeader& h, const std::vector<std::string>& names,
 // not divide the image, one level or mipmapped), take the direct path in every codec it serves
 // (Core reads the chunks, exr_chunk.h inflates or expands them and converts HALF to float), PIZ
 // through Imf::InputFile: every row range gives the values Imf::InputFile itself gives, and the
-// plan counts no more than for the same scanline file all FLOAT.
+// plan counts no more than for the same scanline file all FLOAT: a chunk's buffers at the size
+// it is stored at (2 bytes a HALF value, a tile's width), which the buffers lent to the reader
+// never outgrow.
 TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
   testutil::TempDir dir;
   const int W = 1100, H = 45;  // wider than the decoder's 512-value pieces of a HALF row
@@ -922,6 +924,15 @@ TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
                   BandCache::bytes_for({f}, every, 3, 16, 1))
             << hpath;
       }
+      // a chunk's buffers as stored: the HALF channels' 2 bytes, a tile's width
+      EXPECT_EQ(h.chunk_width, t.tw > 0 ? t.tw : W) << hpath;
+      EXPECT_EQ(h.chunk_pixel_bytes, int(3 * 4 + (C - 3) * 2)) << hpath;
+      EXPECT_EQ(f.chunk_pixel_bytes, int(C * 4));
+      if (h.chunk_direct) {
+        EXPECT_EQ(ChunkBuffers::bytes_for(h),
+                  2 * size_t(h.chunk_lines) * size_t(h.chunk_width) * size_t(h.chunk_pixel_bytes))
+            << hpath;
+      }
       // the oracle: Imf::InputFile's own HALF to FLOAT
       std::vector<float> want(px.size());
       {
@@ -943,7 +954,12 @@ TEST(PassIo, OtherToolsFilesTakeTheDirectPathInEveryCodec) {
         // (every channel but the diffuse one, which other renderers do not write)
         for (int k = 0; k < kNumChannels; ++k)
           ASSERT_EQ(dst[k] != nullptr, channel_at(k) != Channel::Diffuse) << k;
-        r.read_rows(y0, y1, every, dst, size_t(W));
+        // the chunk buffers lent to the reader (as the band cache's lanes lend them) grow to no
+        // more than the plan counts
+        ChunkBuffers lent;
+        r.read_rows(y0, y1, every, dst, size_t(W), h.chunk_direct ? &lent : nullptr);
+        EXPECT_LE(lent.packed.capacity() + lent.inflated.capacity(), ChunkBuffers::bytes_for(h))
+            << hpath << " reading rows " << y0 << ".." << y1;
         for (size_t c = 0; c < C; ++c)
           for (int y = y0; y < y1; ++y)
             for (int x = 0; x < W; ++x)
@@ -1166,7 +1182,7 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
   ASSERT_TRUE(zip[0].chunk_direct);
   ASSERT_FALSE(piz[0].chunk_direct);
   const ChannelSet every = ChannelSet::all();
-  const size_t lent = ChunkBuffers::bytes_for(W, zip[0].file_channels, zip[0].chunk_lines);
+  const size_t lent = ChunkBuffers::bytes_for(zip[0]);
   for (int l = 2; l <= 4; ++l)
     EXPECT_EQ(BandCache::bytes_for(all, every, radius, band, l),
               BandCache::bytes_for(all, every, radius, band, 1) + size_t(l - 1) * lent);

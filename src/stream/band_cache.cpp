@@ -98,8 +98,7 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
     // The decoder's own buffers (the ring's reads are whole chunks), or for ZIP the lanes'.
     total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.chunk_direct,
                                       true);
-    if (h.chunk_direct)
-      lent = std::max(lent, ChunkBuffers::bytes_for(int(w), h.file_channels, h.chunk_lines));
+    if (h.chunk_direct) lent = std::max(lent, ChunkBuffers::bytes_for(h));
   }
   return total + size_t(lane_count(passes.size(), lanes)) * lent;
 }

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -45,13 +46,21 @@ std::string fmt_mb(size_t bytes) {
   std::snprintf(buf, sizeof buf, "%.1f", double(bytes) / (1024.0 * 1024.0));
   return buf;
 }
+// A least budget in MB, rounded up at its last digit, so that it does hold what it says: e.g.
+// 13.04 MB is "13.1" (to the nearest, "13.0", and --mem-mb 13 would be refused again).
+std::string fmt_mb_up(size_t bytes) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.1f",
+                std::ceil(double(bytes) / (1024.0 * 1024.0) * 10.0) / 10.0);
+  return buf;
+}
 
 // " (N MB with --coarse-levels 1)" where a budget too small for `levels` coarse levels might
 // hold one.
 std::string fewer_levels_hint(const PreviewBuilder& b, const std::vector<PassInput>& passes,
                               int levels) {
   if (levels <= 1) return "";
-  return " (" + fmt_mb(b.minimum_bytes(passes, 1)) + " MB with --coarse-levels 1)";
+  return " (" + fmt_mb_up(b.minimum_bytes(passes, 1)) + " MB with --coarse-levels 1)";
 }
 
 std::string fmt_shift(float v) {
@@ -734,7 +743,7 @@ int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std:
     params_.coarse_levels = l;
     const size_t least = minimum_bytes(passes);
     if (least > mem_bytes_) {
-      why = std::to_string(l) + " need at least " + fmt_mb(least) + " MB";
+      why = std::to_string(l) + " need at least " + fmt_mb_up(least) + " MB";
       continue;
     }
     const int rows = plan(passes).band_rows;
@@ -764,7 +773,7 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes of " + std::to_string(W) +
                                 " pixels width at radius " + std::to_string(sweep_margin()) +
-                                ": at least " + fmt_mb(need(least, 1)) + " MB needed");
+                                ": at least " + fmt_mb_up(need(least, 1)) + " MB needed");
   // The tallest band for l lanes (0 where none fits), in whole rows of tiles from kTileRows rows
   // on (the cheap path needs them), up to the useful height: two rows of tiles, or as many as
   // give every worker thread kTilesPerWorker tiles of a band. A taller band keeps no core busier
@@ -1209,7 +1218,7 @@ void run_filter(const FilterJobOptions& o) {
   if (min_bytes > size_t(o.mem_mb) * 1024 * 1024)
     throw Error("--mem-mb", "budget of " + std::to_string(o.mem_mb) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes: at least " +
-                                fmt_mb(min_bytes) + " MB needed" +
+                                fmt_mb_up(min_bytes) + " MB needed" +
                                 fewer_levels_hint(builder, passes, levels));
   if (!note.empty() && !o.quiet) log_line("filter: " + note);
   const int N = int(passes.size());

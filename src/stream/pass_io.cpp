@@ -886,7 +886,9 @@ bool is_deep(const Imf::Header& hd) {
 struct PartLayout {
   bool tiled = false;
   int chunk_lines = 1;
+  int chunk_width = 0;  // PassHeader::chunk_width
   int channels = 0;
+  int pixel_bytes = 0;  // PassHeader::chunk_pixel_bytes
   bool direct = false;  // PassHeader::chunk_direct
 };
 
@@ -894,10 +896,14 @@ PartLayout layout_of(const Imf::Header& hd) {
   PartLayout l;
   l.tiled = hd.hasTileDescription();
   l.chunk_lines = l.tiled ? int(hd.tileDescription().ySize) : imf_chunk_lines(hd.compression());
+  const Imath::Box2i dw = hd.dataWindow();
+  const int64_t width = int64_t(dw.max.x) - dw.min.x + 1;
+  l.chunk_width = int(l.tiled ? std::min<int64_t>(hd.tileDescription().xSize, width) : width);
   bool plain = true, all_float = true;
   for (auto it = hd.channels().begin(); it != hd.channels().end(); ++it) {
     ++l.channels;
     const Imf::Channel& ch = it.channel();
+    l.pixel_bytes += ch.type == Imf::HALF ? 2 : 4;
     plain = plain && (ch.type == Imf::FLOAT || ch.type == Imf::HALF) && ch.xSampling == 1 &&
             ch.ySampling == 1;
     all_float = all_float && ch.type == Imf::FLOAT;
@@ -1032,7 +1038,9 @@ void read_multipart_header(const std::string& path, const ChannelMap* channel_ma
     const PartLayout l = layout_of(hd);
     h->tiled = h->tiled || l.tiled;
     h->chunk_lines = std::max(h->chunk_lines, l.chunk_lines);
+    h->chunk_width = std::max(h->chunk_width, l.chunk_width);
     h->file_channels += l.channels;
+    h->chunk_pixel_bytes += l.pixel_bytes;
     h->chunk_direct = h->chunk_direct && l.direct;
     const std::string codec = imf_compression_name(hd.compression());
     if (std::find(codecs.begin(), codecs.end(), codec) == codecs.end()) codecs.push_back(codec);
@@ -1066,9 +1074,11 @@ PassHeader read_pass_header(const std::string& path, const ChannelMap* channel_m
     const PartLayout l = layout_of(hd);
     h.tiled = l.tiled;
     h.chunk_lines = l.chunk_lines;
+    h.chunk_width = l.chunk_width;
     h.compression = imf_compression_name(hd.compression());
     find_channels(hd.channels(), path, &h);
     h.file_channels = l.channels;
+    h.chunk_pixel_bytes = l.pixel_bytes;
     h.chunk_direct = l.direct;
     if (channel_map) apply_channel_map(hd.channels(), path, *channel_map, &h);
     read_attributes(hd, path, &h);
@@ -1526,6 +1536,12 @@ void PassReader::Impl::open(bool multi) {
         I.value_bytes.push_back(list->entries[c].pixel_type == EXR_PIXEL_HALF ? 2 : 4);
         I.pixel_bytes += I.value_bytes.back();
       }
+      // the plan's chunk (ChunkBuffers::bytes_for) holds this one's
+      const int width = I.tiles_x > 0 ? std::min(I.tile_w, header.data_window.width())
+                                      : header.data_window.width();
+      if ((header.chunk_width > 0 && width > header.chunk_width) ||
+          (header.chunk_pixel_bytes > 0 && I.pixel_bytes > size_t(header.chunk_pixel_bytes)))
+        throw Error(header.path, "the file changed since its header was read");
     }
     I.rle = comp == EXR_COMPRESSION_RLE;
     const bool raw = !direct && plain && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ &&
@@ -1553,8 +1569,11 @@ void PassReader::Impl::open(bool multi) {
 
 PassReader::~PassReader() = default;
 
-size_t ChunkBuffers::bytes_for(int width, int channels, int chunk_lines) {
-  return 2 * size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
+size_t ChunkBuffers::bytes_for(const PassHeader& h) {
+  const size_t width = size_t(h.chunk_width > 0 ? h.chunk_width : h.data_window.width());
+  const size_t pixel = h.chunk_pixel_bytes > 0 ? size_t(h.chunk_pixel_bytes)
+                                               : size_t(h.file_channels) * sizeof(float);
+  return 2 * size_t(std::max(1, h.chunk_lines)) * width * pixel;
 }
 
 size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,

@@ -103,6 +103,14 @@ struct PassHeader {
   bool tiled = false;
   std::string compression;
   int file_channels = 0;  // channels in the file, found or not (decoder buffers scale with it)
+  // The widest chunk in pixels (a tiled file's tile width, at most the data window's; else the
+  // data window's width) and a pixel's bytes over every channel as stored (2 a HALF value, 4 a
+  // FLOAT or UINT one): with chunk_lines, what a chunk_direct chunk holds
+  // (ChunkBuffers::bytes_for). Of a multi-part file, the used parts' widest chunk and their
+  // channels together (an upper bound, as chunk_lines). 0: not read from a file (counted as
+  // file_channels FLOAT values over the data window's width).
+  int chunk_width = 0;
+  int chunk_pixel_bytes = 0;
   // ZIP / ZIPS / RLE, scanline or tiled, every channel FLOAT or HALF at full resolution, on a
   // little-endian machine (and uncompressed files so, but for scanline ones all FLOAT):
   // PassReader merges its inflated (expanded) chunks straight into the caller's rows, HALF
@@ -138,9 +146,10 @@ bool pass_matches(const PassHeader& h, const PassMeta& meta, std::string* why_no
 // per thread to all of them instead (read_rows' `lent`; BandCache does).
 struct ChunkBuffers {
   std::vector<uint8_t> packed, inflated;
-  // What one set holds for chunks of `chunk_lines` lines of `channels` FLOAT channels, `width`
-  // wide: an upper bound, for memory plans.
-  static size_t bytes_for(int width, int channels, int chunk_lines);
+  // What one set holds for the chunks of the file `h` (chunk_lines, chunk_width and
+  // chunk_pixel_bytes: its largest chunk as stored and as inflated, each at most that): exact for
+  // one part, an upper bound for multi-part files; for memory plans.
+  static size_t bytes_for(const PassHeader& h);
 };
 
 // Reads rows of a pass into caller buffers, whole chunks at a time.
