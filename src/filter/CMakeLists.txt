@@ -1,4 +1,4 @@
-add_library(shiftstack_filter STATIC filter.cpp adaptive.cpp kernel_common.cpp metrics.cpp restore.cpp coarse.cpp)
+add_library(shiftstack_filter STATIC filter.cpp adaptive.cpp adaptive_reference.cpp kernel_common.cpp metrics.cpp restore.cpp coarse.cpp)
 target_link_libraries(shiftstack_filter PUBLIC shiftstack_core PRIVATE TBB::tbb)
 # -fno-math-errno / -fno-trapping-math let GCC vectorise sqrt and the branch-free selects; they
 # change no result (IEEE semantics stay, only errno and FP-exception flags are not kept).

@@ -7,6 +7,8 @@
 // (kept for all offsets); then per pass the samples accumulated with those weights, tone-mapped,
 // and averaged over the passes. Each pixel's values and sums are formed in the same order
 // whatever the tile, so results do not depend on the tiling.
+// The per-pixel rules the kernel shares with its plain reference (adaptive_reference.cpp) are in
+// adaptive_rules.h.
 #include <algorithm>
 #include <array>
 #include <cassert>
@@ -15,6 +17,7 @@
 #include <limits>
 #include <vector>
 
+#include "adaptive_rules.h"
 #include "core/error.h"
 #include "core/fp_mode.h"
 #include "core/simd.h"
@@ -33,6 +36,7 @@ using detail::kSelectRowScratch;
 using detail::ratio_row;
 using detail::Scratch;
 using detail::spatial_weight;
+using namespace rules;
 
 const char* weights_name(Weights w) {
   return w == Weights::Paper ? "paper" : "adaptive";
@@ -157,40 +161,6 @@ std::vector<double> strata_footprint_weights(const std::vector<PassShift>& cells
 
 namespace {
 
-constexpr float kEps = 1e-10f;  // keeps a colour distance finite where both variances are 0
-// A pass's estimate in exposure units, negative and NaN values as 0: to_ldr before its clamp to 1.
-inline float exposed(float v, float E) {
-  const float x = v * E;
-  return x > 0.0f ? x : 0.0f;
-}
-// Candidate A from a sum of capped estimates (HalfSums::ldr) over `used` > 0 passes.
-inline float capped_mean(float sum, float used) {
-  return std::min(1.0f, sum / used);
-}
-// Candidate B leaves out a (pass, offset) whose Gaussian weight is under this fraction of the
-// largest of its half: it adds under 1e-4 of any LDR value, and kept, a sample 1e4 times
-// brighter than the pixel's own (a small light next to it) would swamp the mean, in both halves
-// alike, so that their errors could not tell (builtin:stiff, RESULTS "B as a plane").
-constexpr float kResampleSkip = 1e-4f;
-constexpr int kNumFeat = 7;  // feature channels: albedo R, G, B, normal x, y, z, depth
-using detail::kMaxArg;
-
-// Feature group g (0 albedo, 1 normal, 2 depth) holds feature channels [first, end).
-constexpr int group_of(int i) {
-  return i < 3 ? 0 : (i < 6 ? 1 : 2);
-}
-constexpr int group_first(int g) {
-  return g * 3;
-}
-constexpr int group_end(int g) {
-  return g == 2 ? kNumFeat : g * 3 + 3;
-}
-
-Channel feature_channel(int i) {
-  return channel_at(int(i < 3 ? Channel::AlbedoR : (i < 6 ? Channel::NX : Channel::Z)) +
-                    (i < 6 ? i % 3 : 0));
-}
-
 // Per-pixel statistics of the passes over a region, one plane per quantity.
 struct Stats {
   Region win;
@@ -218,18 +188,6 @@ struct Stats {
   size_t idx(int x, int y) const { return size_t(y - win.y0) * w + size_t(x - win.x0); }
 };
 
-// The passes by strata cell (filter.h: cell_groups): each group's pass indices in pass order, and
-// the degrees of freedom their pooled variance has, sum (|g| - 1). strata: some pass has a cell
-// (then no candidate B, whatever the degrees of freedom). weight: each pass's weight in the fold,
-// C / (n_c H) for a pass of a cell of n_c passes (C cells, H = sum_c 1 / n_c) and 1 for a pass
-// of the whole pixel, so that every cell weighs the same in the mean (and with that the least
-// variance); empty (all 1) where every cell has as many passes. mix: where some cells have one
-// pass (a preview of the second round), what those passes show is in no pooled variance (a
-// firefly in one of them would not lower its weight): the colour variance is then
-// (1 - mix) pooled + mix over all passes, mix = kSingleCellMix * (cells of one pass) / cells; 0
-// where every cell has two (the final image) or none has (then all passes' spread alone). apart:
-// the passes sample different parts of the pixel (per-pixel shifts, or constant shifts that
-// differ: their spread holds the pixel's detail, which the depth fit takes out).
 constexpr float kSingleCellMix = 0.5f;
 
 // strata_footprint_weights of the cells (cells[k] >= 0, in order; members[k][0] a pass of each)
@@ -249,24 +207,9 @@ const std::vector<double>& footprint_weights(const std::vector<PassView>& passes
   return last;
 }
 
-struct CellGroups {
-  std::vector<std::vector<int>> members;
-  std::vector<float> weight;
-  int dof = 0;
-  float mix = 0.0f;
-  bool strata = false, apart = false;
-  bool on() const { return dof > 0; }
-  // the first round: strata passes, no cell with two yet (the detail rule's and the cap's)
-  bool first_round() const { return strata && !on(); }
-  float weight_of(int j) const { return weight.empty() ? 1.0f : weight[size_t(j)]; }
-  // strata passes alone in their cell so far (the caps' own_reach is theirs)
-  bool some_alone() const {
-    if (!strata) return false;
-    for (const std::vector<int>& m : members)
-      if (m.size() == 1) return true;
-    return false;
-  }
-};
+}  // namespace
+
+namespace rules {
 CellGroups cell_groups_of(const std::vector<PassView>& passes) {
   CellGroups g;
   std::vector<int> cells;
@@ -324,86 +267,9 @@ CellGroups cell_groups_of(const std::vector<PassView>& passes) {
         g.weight[size_t(j)] = float(double(C) / (double(g.members[k].size()) * H));
   return g;
 }
+}  // namespace rules
 
-// The median cap where passes share cells (filter.h: cell_groups): the largest value that both
-// passes of some cell reach, max over the cells of two or more estimates of their smallest, at
-// least 1: one pass's outlier is above it, a bright detail that covers a cell is not (the median
-// would cap it, seen by the passes of that cell alone). In the second round, where some cells
-// have one pass so far, also the second largest of those cells' estimates: a value two cells
-// reach is not one pass's outlier either (a detail that four single cells of nine passes saw was
-// capped at the one full cell's dark value), where each pass's own samples reach it too
-// (own_reach). e[j * stride] is pass j's estimate, < 0 where none; own[j] its own_reach; `none`
-// where no cell has two.
-template <class T>
-T fold_cap_cells(const CellGroups& groups, const T* e, size_t stride, const T* own, T none) {
-  T best = T(-1), one[2] = {T(-1), T(-1)};  // one: the two largest of the cells of one estimate
-  for (const std::vector<int>& g : groups.members) {
-    int k = 0, last = -1;
-    T lo = T(0);
-    for (int j : g) {
-      const T v = e[size_t(j) * stride];
-      if (!(v >= T(0))) continue;
-      lo = k++ ? std::min(lo, v) : v;
-      last = j;
-    }
-    if (k >= 2) best = std::max(best, lo);
-    if (k == 1) {
-      lo = std::min(lo, own[last]);  // a cell of one: what its own samples reach too
-      if (lo > one[0]) {
-        one[1] = one[0];
-        one[0] = lo;
-      } else if (lo > one[1]) {
-        one[1] = lo;
-      }
-    }
-  }
-  // and, in the second round, a value that two cells of one pass each reach (as the first
-  // round's cap: "The second round's cap: two cells of one pass")
-  if (best >= T(0)) best = std::max(best, one[1]);
-  return best >= T(0) ? std::max(T(1), best) : none;
-}
-
-// What a pass's own samples reach at a pixel, for the caps that rest on one pass per cell (the
-// first round's, and the second round's single cells in fold_cap_cells): the largest of its
-// finite samples over the 3x3 pixels around (x, y) inside the image, in exposure units, 0 where
-// none. A value counts as reached by a pass where its estimate and this both reach it. Why: an
-// estimate is a window's weighted mean, so a firefly nearby lifts it, and where fireflies are
-// dense (builtin:stiff's caustic under the glass sphere, 640x480, 16 spp: 14 of 3125-31250 in 31x15
-// pixels of 9 passes) two passes' estimates each reach a value no pass saw at the pixel: a blotch
-// at 1 where the reference is 0.015. A detail two cells see is in their samples at the pixel or
-// one beside it (docs/RESULTS.md, "The caps: what a pass's own samples reach").
-template <class T>
-T own_reach(const PassView& v, Channel c, int x, int y, const Region& image, T exposure) {
-  T top = T(0);
-  for (int dy = -1; dy <= 1; ++dy)
-    for (int dx = -1; dx <= 1; ++dx)
-      if (image.contains(x + dx, y + dy)) {
-        const T s = T(v.at(c, x + dx, y + dy)) * exposure;
-        if (std::isfinite(s) && s > top) top = s;
-      }
-  return top;
-}
-
-// own_reach of every pass alone in its cell (own[j]); the others' are left as they are (+inf).
-template <class T>
-void own_reaches(const CellGroups& groups, const std::vector<PassView>& passes, Channel c, int x,
-                 int y, const Region& image, T exposure, T* own) {
-  for (const std::vector<int>& g : groups.members)
-    if (g.size() == 1) own[g[0]] = own_reach(passes[size_t(g[0])], c, x, y, image, exposure);
-}
-
-// The median cap in the first round of strata passes (one pass per cell, none with two): the
-// largest value that two passes reach, the second largest of the m values v[0..m) (reordered:
-// each pass's estimate, at most its own_reach), at least 1; v[0] where m = 1. A bright detail that
-// two cells see is then kept (a light smaller than the pixel, seen by 2 of 6 cells, was capped at 1
-// by the median of the six), one pass's outlier is capped at the next value as before; for m <= 3
-// it is the median (docs/RESULTS.md, "The first round's cap: a value two passes reach").
-template <class T>
-T fold_cap_two(T* v, int m) {
-  if (m >= 2) std::nth_element(v, v + (m - 2), v + m);
-  const T c = m >= 2 ? v[m - 2] : v[0];
-  return c > T(1) ? c : T(1);
-}
+namespace {
 
 // With strata passes a pass's estimate over the cap (the first round's or the cells') is one
 // pass's outlier or a detail that it alone sees (its cell, in the first round or where the cell
@@ -456,6 +322,9 @@ bool first_hits_differ(const PassView& a, const PassView& b, Features f, int x, 
   return false;
 }
 
+}  // namespace
+
+namespace rules {
 // distinct[j] = 1 for each of the K passes whose first hit at (x, y) differs from every other
 // pass's (first_hits_differ), else 0.
 void distinct_first_hits(const std::vector<PassView>& passes, Features f, int x, int y,
@@ -467,19 +336,9 @@ void distinct_first_hits(const std::vector<PassView>& passes, Features f, int x,
       if ((distinct[a] || distinct[b]) && !first_hits_differ(passes[a], passes[b], f, x, y))
         distinct[a] = distinct[b] = 0;
 }
+}  // namespace rules
 
-// Colour differences are compared on a compressed range, log(1 + E |c|) with the sign of c (E the
-// tone mapping's exposure), and variances carried over by the delta method (times the slope
-// squared): a pixel a million times brighter than its neighbour is then far from it whatever its
-// noise, as it must be for the clamped LDR output, while differences below 1 / E stay as they are.
-template <class T>
-T compress(T c, T exposure) {
-  return std::copysign(std::log1p(exposure * std::abs(c)), c);
-}
-template <class T>
-T compress_slope(T c, T exposure) {
-  return exposure / (T(1) + exposure * std::abs(c));
-}
+namespace {
 
 // compress and compress_slope along a row in float, with log1p_pos for libm's log1p (so it
 // vectorises; the plain reference keeps the double formula).
@@ -608,36 +467,6 @@ void cell_deviations(const CellGroups& groups, int n, Row row, const float* ok, 
     for (int j : g) dev(j, mean);
     dof_row(n, gcnt, dof);
   }
-}
-// What the passes' depth explains of the spread between strata cells (filter.h: the depth
-// regression): a first-order fit of each pixel's colour over its K passes on their depths, whose
-// residual is the noise where what differs between the cells is the geometry they see (a wire in
-// some cells, the wall behind in others). A pass's depth is its samples' mean, so linear in how
-// much of its cell a wire covers, even against the sky's 1e30; it is taken relative to the mean
-// (the fit does not change, and the sums stay in float's range). The rows: the depths summed with
-// their finite count (depth_sum_row), then per pass the sums of dz^2 and dc dz (depth_moment_row:
-// dz = (z - zbar) / |zbar|, or z - zbar where zbar is 0; dc the slope-scaled colour deviation, 0
-// where the colour is not finite), then the residual (residual_row): where every colour and depth
-// is finite and the depths vary (szz > depth_fit_least_szz(K)), ss - scz^2 / szz (at least 0) with
-// K - 2 degrees of freedom, else ss with cnt - 1.
-constexpr int kDepthFitMinPasses = 3;
-// How much the depths must vary for the fit (szz, the sum of the squared relative deviations). From
-// 4 passes on, any variation (2 degrees of freedom and more are left). With 3 the fit leaves one,
-// and a line through three points takes much of a lone outlier's deviation wherever the depths
-// differ at all: a firefly on a flat wall, whose cells' depths differ by the perspective's 0.1 %
-// (builtin:cornell's previews after 3 passes 1.7-2.1x their error with any variation). So with 3
-// the depths must differ by about 2 % rms, as where the cells see a wire and the wall behind it
-// (docs/RESULTS.md, "The depth fit from three passes").
-// kDepthsApart is also where first_round_detail takes the cells for seeing different geometry.
-constexpr float kDepthFitLeastSzz = 1e-8f, kDepthsApart = 1e-3f;
-float depth_fit_least_szz(int K) {
-  return K == 3 ? kDepthsApart : kDepthFitLeastSzz;
-}
-// Whether the depth fit is made for these K passes (depth: they have it): passes that sample
-// different parts of the pixel where no pooled variance stands alone (not strata; the first round
-// of strata, or the mix of the second).
-bool depth_fit_on(const CellGroups& groups, int K, bool depth) {
-  return depth && K >= kDepthFitMinPasses && groups.apart && (!groups.on() || groups.mix > 0.0f);
 }
 SHIFTSTACK_CLONES void depth_sum_row(int n, const float* __restrict z, float* __restrict zsum,
                                      float* __restrict zfin) {
@@ -826,115 +655,6 @@ SHIFTSTACK_CLONES void share_row(int n, const float* __restrict tp, const float*
     sum[x] += in * (v > 0.0f ? v : 0.0f);
     cnt[x] += in;
   }
-}
-
-// The first round's detail (strata passes, no cell with two: the passes' spread at a pixel is its
-// noise and the detail between the cells at once). Where a pixel's spread continues along a line
-// (the pass farthest from the mean is off it by the same sign and at least kDetailAlong of that
-// on both sides of the pixel along a row, a column or a diagonal, or on one side at the next two
-// pixels: where a line ends, at a wire's tip or a bar's end), is over kDetailRatio times
-// the median of the known variances over the (2 kDetailRadius + 1)^2 pixels around (inside the
-// image), and every pass is within the display range there (exposure x value <= kDetailRange:
-// a light's edge must keep its energy), the spread is an edge the shifts moved, not noise: the
-// pixel's variance is that median (docs/RESULTS.md, "The first round: detail that continues along a
-// line", and "... where a line ends"). A lone outlier (a firefly) continues along no line and
-// keeps its variance. Where the spread continues along a line (and is in the display range) but
-// the pixels around are as spread (a fence of wires, each seen by one cell), the median is no
-// measure of the noise; there, where the passes' depths are apart (szz, the depth fit's sum of
-// squared relative deviations, over kDepthsApart, or some depths infinite, a sky written as inf,
-// and the others finite: the cells see different geometry), the variance
-// is at most the lower quartile of the known variances of the pixels around whose depths are not
-// apart (a quartile, not the median: the wall beside a wire holds its shadow, detail the depths do
-// not show; docs/RESULTS.md, "The first round: a fence of lines, by the depths").
-constexpr int kDetailRadius = FilterParams::kDetailRadius;
-static_assert(kDetailRadius >= 2, "first_round_detail's rows reach two pixels on");
-constexpr double kDetailRatio = 4.0, kDetailAlong = 0.5;
-// The display range's top for that test, in exposure units: a white a little over 1 (builtin:wires'
-// wall is (1, 1, 1.05)) is in it, where the clamp takes little; a light's edge (passes of 10 and
-// 0.4) is not (docs/RESULTS.md, "The first round: the display range's top").
-constexpr double kDetailRange = 1.1;
-bool first_round_detail_on(const CellGroups& groups, int K) {
-  return groups.first_round() && K >= 2;
-}
-// The rule for one pixel (x, y) of channel c: the new variance, or v(x, y) unchanged. value(j,
-// x, y): pass j's sample; mean(x, y) and var(x, y) (< 0: unknown) the statistics' (both known
-// within kDetailRadius of the pixel inside the image); szz(x, y) the passes' depths' spread
-// (depth_spread_reference's: < 0 where a depth is not a number or there are none, +inf where some
-// are infinite and the others finite).
-template <class Value, class Mean, class Var, class Szz>
-double first_round_detail_at(int x, int y, int K, double exposure, const Region& image,
-                             const Value& value, const Mean& mean, const Var& var, const Szz& szz) {
-  const double vp = var(x, y);
-  if (!(vp > 0.0)) return vp;
-  int jb = -1;
-  double eb = -1.0;
-  for (int j = 0; j < K; ++j) {
-    const double a = value(j, x, y);
-    if (!(a * exposure <= kDetailRange)) return vp;  // outside the display range, or not finite
-    const double e = std::fabs(a - mean(x, y));
-    if (e > eb) {
-      eb = e;
-      jb = j;
-    }
-  }
-  const double ep = value(jb, x, y) - mean(x, y);
-  // pass jb at i steps of u from the pixel: inside the image, off its mean by the same sign and
-  // at least kDetailAlong |ep|
-  auto side = [&](int ux, int uy, int i) {
-    const int xi = x + i * ux, yi = y + i * uy;
-    if (!image.contains(xi, yi)) return false;
-    const double e = value(jb, xi, yi) - mean(xi, yi);
-    return e * ep > 0.0 && std::fabs(e) >= kDetailAlong * std::fabs(ep);
-  };
-  bool along = false;
-  const int U[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
-  for (const auto& u : U) {
-    const bool s1 = side(u[0], u[1], 1), s2 = side(-u[0], -u[1], 1);
-    along = along || (s1 && s2) || (s1 && side(u[0], u[1], 2)) || (s2 && side(-u[0], -u[1], 2));
-  }
-  if (!along) return vp;
-  double nb[(2 * kDetailRadius + 1) * (2 * kDetailRadius + 1)];
-  int k = 0;
-  for (int dy = -kDetailRadius; dy <= kDetailRadius; ++dy)
-    for (int dx = -kDetailRadius; dx <= kDetailRadius; ++dx)
-      if (image.contains(x + dx, y + dy)) {
-        const double q = var(x + dx, y + dy);
-        if (q >= 0.0) nb[k++] = q;
-      }
-  std::nth_element(nb, nb + k / 2, nb + k);
-  const double med = nb[k / 2];  // k >= 1: the pixel itself
-  const double out = vp > kDetailRatio * med ? med : vp;
-  if (!(szz(x, y) > double(kDepthsApart))) return out;
-  k = 0;  // the pixels around whose depths are not apart
-  for (int dy = -kDetailRadius; dy <= kDetailRadius; ++dy)
-    for (int dx = -kDetailRadius; dx <= kDetailRadius; ++dx)
-      if (image.contains(x + dx, y + dy)) {
-        const double q = var(x + dx, y + dy), z = szz(x + dx, y + dy);
-        if (q >= 0.0 && z >= 0.0 && z <= double(kDepthsApart)) nb[k++] = q;
-      }
-  if (k == 0) return out;
-  std::nth_element(nb, nb + k / 4, nb + k);
-  return std::min(out, nb[k / 4]);
-}
-// The passes' depths' spread at (x, y) for first_round_detail_at, in double: the depth fit's szz
-// (depth_moment_row) where every depth is finite; where some are infinite (a sky written as inf)
-// and the rest finite, +inf (apart); where all are infinite, 0; -1 where one is not a number.
-double depth_spread_reference(const std::vector<PassView>& passes, int x, int y) {
-  const int K = int(passes.size());
-  double zb = 0;
-  int finite = 0;
-  for (int j = 0; j < K; ++j) {
-    const double z = passes[size_t(j)].at(Channel::Z, x, y);
-    if (std::isnan(z)) return -1.0;
-    if (std::isfinite(z)) ++finite, zb += z;
-  }
-  if (finite == 0) return 0.0;
-  if (finite < K) return INFINITY;
-  zb /= K;
-  const double k = zb != 0 ? 1.0 / std::abs(zb) : 1.0;
-  double q = 0;
-  for (int j = 0; j < K; ++j) q += std::pow((passes[size_t(j)].at(Channel::Z, x, y) - zb) * k, 2);
-  return q;
 }
 
 // first_round_detail's tests along a row for one pass (r[i], mr[i]: rows y - 2 + i of its
@@ -1183,23 +903,6 @@ void smooth_variance(const Stats& s, const Region& inner, const Region& image,
   }
 }
 
-// With two or three passes (kBrightMatchMaxPasses), a neighbour in a bright structure beside a
-// centre that is not in one must match the centre at the pixel itself, not only over the patch:
-// its colour term is at least the pixel pair's own (weights_row, reference_sums). A pixel is in a
-// bright structure where its mean is over the display range (its largest channel, in exposure
-// units, over kDetailRange) and, in one of the passes, it and at least kBrightAround of its 8
-// neighbours (inside the image) are over it. Why: the patch's mean takes a pixel that straddles a
-// light's edge (in builtin:stiff's mirror, one pass of 5.5, the other 0.07: its spread is the
-// edge's move between the cells, with one degree of freedom) for a match of a dark pixel beside
-// it, since the patch's other pairs agree along the edge; its HDR mean then leaks into the dark
-// pixel (0.55 where the reference is 0.09). A lone bright sample (a firefly) is in no structure:
-// it keeps the patch's test, and its energy stays the region's. From four passes on the
-// variances tell the edge from the noise well enough (there the rule cost 1-3 %; docs/RESULTS.md,
-// "The first passes: a light's edge must match at the pixel").
-constexpr int kBrightMatchMaxPasses = 3, kBrightAround = 3;
-bool bright_match_on(int K) {
-  return K >= 2 && K <= kBrightMatchMaxPasses;
-}
 // Whether a colour is over the display range: its largest channel in exposure units over
 // kDetailRange (1, else 0; NaN in the first channel: 0).
 inline float over_range(float r, float g, float b, float exposure) {
@@ -1259,101 +962,6 @@ bool bright_structures(const std::vector<PassView>& passes, float exposure, cons
                     lit.data() + i);
   }
   return std::any_of(lit.begin(), lit.end(), [](float v) { return v > 0.0f; });
-}
-// The same for one pixel, in double, for the reference (value(j, c, x, y): pass j's channel c;
-// mean(c): the pixel's mean).
-template <class Value, class Mean>
-bool bright_structure_at(int x, int y, int K, double exposure, const Region& image,
-                         const Value& value, const Mean& mean) {
-  auto over = [&](double a, double b, double c) {
-    return std::max({a, b, c}) * exposure > kDetailRange;
-  };
-  if (!over(mean(0), mean(1), mean(2))) return false;
-  for (int j = 0; j < K; ++j) {
-    auto at = [&](int xx, int yy) {
-      return image.contains(xx, yy) &&
-             over(value(j, 0, xx, yy), value(j, 1, xx, yy), value(j, 2, xx, yy));
-    };
-    if (!at(x, y)) continue;
-    int around = 0;
-    for (int dy = -1; dy <= 1; ++dy)
-      for (int dx = -1; dx <= 1; ++dx) around += (dx != 0 || dy != 0) && at(x + dx, y + dy);
-    if (around >= kBrightAround) return true;
-  }
-  return false;
-}
-
-// The squared slope of a feature across a pixel from its one-sided differences a (from the
-// previous pixel) and b (to the next): the mean of the squares of the central difference and of
-// minmod(a, b) (the smaller of the two where they have the same sign, else 0). On a ramp both are
-// the ramp's slope. At a step the central difference is half the step, and as the feature term's
-// scale it lets the pixels across the step in (term 4 at the step's full height); minmod is 0 on
-// the step's flat side. Their mean halves that scale there (term 8) and keeps the ramps'
-// (docs/RESULTS.md, "The feature scale at a step").
-inline double slope2(double a, double b) {
-  const double c = 0.5 * (a + b);
-  const double m2 = a * b > 0.0 ? std::min(a * a, b * b) : 0.0;  // minmod(a, b)^2
-  return 0.5 * (c * c + m2);
-}
-// Squared gradient magnitude of a feature mean at (x, y): slope2 along x and y, the one
-// difference there is at the image border, 0 where not finite.
-template <class Get>
-double gradient2(Get get, int x, int y, const Region& image) {
-  auto axis = [&](bool prev, bool next, auto at) {  // at(-1), at(0), at(1) along the axis
-    if (prev && next) return slope2(at(0) - at(-1), at(1) - at(0));
-    const double e = prev ? at(0) - at(-1) : (next ? at(1) - at(0) : 0.0);
-    return e * e;
-  };
-  double g = 0;
-  if (image.width() > 1)
-    g += axis(x - 1 >= image.x0, x + 1 < image.x1, [&](int d) { return double(get(x + d, y)); });
-  if (image.height() > 1)
-    g += axis(y - 1 >= image.y0, y + 1 < image.y1, [&](int d) { return double(get(x, y + d)); });
-  return std::isfinite(g) ? g : 0.0;
-}
-
-// The first-order normals term (FilterParams::normal_slopes): a neighbour's normal is compared
-// with the centre's extrapolated along the normals' slopes, n_p + s_x dx + s_y dy, so that on a
-// smooth curved surface the window is not held to the pixel or two that the gradient-scaled
-// denominator lets in (docs/RESULTS.md, "Normal slopes"). A slope is the minmod of the four
-// one-sided differences from x - 2 to x + 2 (the one of least magnitude where all have the same
-// sign, else 0): 0 within two pixels of a step (an antialiased edge is not extrapolated across),
-// at the image border (a difference missing) and where a feature is not finite.
-inline double minmod4(double a, double b, double c, double d) {
-  if (a > 0.0 && b > 0.0 && c > 0.0 && d > 0.0) return std::min(std::min(a, b), std::min(c, d));
-  if (a < 0.0 && b < 0.0 && c < 0.0 && d < 0.0) return std::max(std::max(a, b), std::max(c, d));
-  return 0.0;  // mixed signs, a zero or a NaN
-}
-// The slopes of a feature mean at (x, y) along x (*sx) and y (*sy); get(xx, yy) its value.
-template <class Get>
-void wide_slopes(Get get, int x, int y, const Region& image, float* sx, float* sy) {
-  auto axis = [&](bool inside, auto at) {  // at(d), d in [-2, 2] along the axis
-    if (!inside) return 0.0f;
-    const double f0 = at(-2), f1 = at(-1), f2 = at(0), f3 = at(1), f4 = at(2);
-    const double s = minmod4(f1 - f0, f2 - f1, f3 - f2, f4 - f3);
-    return std::isfinite(s) ? float(s) : 0.0f;
-  };
-  *sx = axis(x - 2 >= image.x0 && x + 2 < image.x1, [&](int d) { return double(get(x + d, y)); });
-  *sy = axis(y - 2 >= image.y0 && y + 2 < image.y1, [&](int d) { return double(get(x, y + d)); });
-}
-// Where the slopes are used: where the radiance can follow the first hit's normals, which the
-// diffuse channel tells (channels.h): at pixels where every sample of every pass saw a diffuse
-// surface or the environment first (diffuse 1 in every pass). At glass, a mirror or a glossy
-// metal what is seen in or through the surface changes faster than its normals do (a reflected
-// checker, a highlight), and there the strict term is what holds the window; passes without the
-// channel (other renderers') keep the strict term everywhere.
-bool slopes_gate(const std::vector<PassView>& passes, int x, int y) {
-  for (const PassView& v : passes)
-    if (!(v.at(Channel::Diffuse, x, y) >= 1.0f)) return false;
-  return true;
-}
-// Whether a tile takes the slopes at all: on, the normals' term evaluated, a window to follow and
-// the diffuse channel in every pass (one rule for the fast path and the reference).
-bool slopes_on(const FilterParams& p, Features f, const std::vector<PassView>& passes) {
-  if (!p.normal_slopes || !f.normal || p.radius <= 0) return false;
-  for (const PassView& v : passes)
-    if (!v.base[int(Channel::Diffuse)]) return false;
-  return true;
 }
 
 // gradient2 along a row of pixels whose left and right neighbours are in the image (l, c, r: the
@@ -1906,72 +1514,6 @@ SHIFTSTACK_CLONES void resample_row(bool per_pixel, int n, float gs, float ex0, 
                           m[0] + i, m[1] + i, m[2] + i, m[3] + i, m[4] + i, m[5] + i);
 }
 
-// The value at the centre of the weighted plane fit d ~ c0 + cx ex + cy ey is k0 n0 + k1 nx +
-// k2 ny, n0 = sum w d, nx = sum w ex d, ny = sum w ey d, with k the first row of the inverse of
-// the moments' matrix (Cramer's rule on the normal equations). Where the sample positions hardly
-// fix a plane (det(M) under 1e-3 m0 m3 m5: their weighted spread nearly collinear), the weighted
-// mean n0 / m0. m0 > 0 is the caller's.
-inline void plane_coefficients(const double m[6], double k[3]) {
-  const double c00 = m[3] * m[5] - m[4] * m[4], c01 = m[4] * m[2] - m[1] * m[5],
-               c02 = m[1] * m[4] - m[3] * m[2];
-  const double det = m[0] * c00 + m[1] * c01 + m[2] * c02;
-  if (!(det > 1e-3 * m[0] * m[3] * m[5])) {
-    k[0] = 1.0 / m[0];
-    k[1] = k[2] = 0.0;
-    return;
-  }
-  k[0] = c00 / det;
-  k[1] = c01 / det;
-  k[2] = c02 / det;
-}
-inline double plane_intercept(const double m[6], double n0, double nx, double ny) {
-  double k[3];
-  plane_coefficients(m, k);
-  return k[0] * n0 + k[1] * nx + k[2] * ny;
-}
-
-// The plane fit at one pixel, from its sums in double: the shift g D per channel (0 where
-// undefined), g = max(0, 1 - lambda X s2 / (K D^2)) the James-Stein factor, from the
-// pass-independent weights' moments mo and their squares' u, the mean image's numerators img (d =
-// mean_p - mean_q, times 1, dx, dy) and the passes' spread s2: k the intercept's row of the inverse
-// moments, X = sum (k . x_q - 1 / sum w)^2 w_q^2 the variance the correction adds per unit of a
-// sample's, D the correction on the mean image (the plane's intercept less the weighted mean, of
-// d = mean_p - mean_q). Every pass's estimate moves by the shift.
-inline void plane_gate_at(double lambda, int K, const double mo[6], const double u[6],
-                          const double img[9], const double s2[3], double shift[3]) {
-  shift[0] = shift[1] = shift[2] = 0.0;
-  if (!(mo[0] > 0.0)) return;
-  double k[3];
-  plane_coefficients(mo, k);
-  if (k[1] == 0.0 && k[2] == 0.0) return;  // no plane: the weighted mean
-  const double a = k[0] - 1.0 / mo[0];
-  const double X = a * a * u[0] + 2.0 * a * k[1] * u[1] + 2.0 * a * k[2] * u[2] +
-                   k[1] * k[1] * u[3] + 2.0 * k[1] * k[2] * u[4] + k[2] * k[2] * u[5];
-  for (int c = 0; c < 3; ++c) {
-    const double* n = img + 3 * c;
-    const double d = k[0] * n[0] + k[1] * n[1] + k[2] * n[2] - n[0] / mo[0];
-    if (!(s2[c] >= 0.0) || !(d * d > 0.0)) continue;
-    const double t = 1.0 - lambda * X * s2[c] / (double(K) * d * d);
-    shift[c] = t > 0.0 ? std::min(t, 1.0) * d : 0.0;
-  }
-}
-
-// A pixel's spread over the passes' finite colours (finite_row's test) about their mean m (the
-// statistics' mean): the sample variance per channel, -1 where fewer than two passes are finite.
-void plane_spread_at(const std::vector<PassView>& passes, int x, int y, const double m[3],
-                     double out[3]) {
-  double ss[3] = {0, 0, 0};
-  int cnt = 0;
-  for (const PassView& v : passes) {
-    const float c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
-    const float t = c[0] + c[1] + c[2];
-    if (!((t - t) == 0.0f)) continue;
-    ++cnt;
-    for (int k = 0; k < 3; ++k) ss[k] += (double(c[k]) - m[k]) * (double(c[k]) - m[k]);
-  }
-  for (int k = 0; k < 3; ++k) out[k] = cnt >= 2 ? ss[k] / (cnt - 1) : -1.0;
-}
-
 // plane_spread_at's sums along a run of n <= 64 pixels, one pass (its colour rows r, g, b) at a
 // time: where the pass's colour is finite, cnt += 1 and ss[c] += (c - mean_c)^2, in double, in the
 // passes' order, as plane_spread_at adds them.
@@ -2166,11 +1708,6 @@ void window_sums(int planes, const float* e, const Region& src, const Region& ds
     }
 }
 
-// The relative squared difference the blends' errors sum.
-template <class T>
-T rel_err2(T a, T b) {
-  return (a - b) * (a - b) / (b * b + T(0.01));
-}
 // o = a + b along a row.
 SHIFTSTACK_CLONES void sum_rows(int n, const float* __restrict a, const float* __restrict b,
                                 float* __restrict o) {
@@ -2900,16 +2437,6 @@ TileWork adaptive_core(const FilterParams& p, const std::vector<PassView>& passe
   return work;
 }
 
-// The blend of candidate B into A (filter.h): the estimated errors e_A, e_B of a pixel (summed
-// over its 5x5 neighbours) give beta.
-template <class T>
-T blend_beta(const FilterParams& p, T ea, T eb) {
-  const T g = T(p.blend_gamma), s = g * ea + eb;
-  T beta = s > T(0) ? T(0.5) + T(p.blend_slope) * (g * ea - eb) / s : T(0);
-  beta = beta > T(0) ? beta : T(0);  // NaN gives 0
-  return beta < T(1) ? beta : T(1);
-}
-
 // adaptive_tile at p.radius (filter.h: all but the wide window and the selection); self, where
 // given, gets candidate A's weight on each pixel's own samples (B's blend left out of it).
 TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
@@ -3099,37 +2626,6 @@ TileWork wide_tile(const FilterParams& p, const std::vector<PassView>& passes, F
 }  // namespace
 
 namespace {
-// The groups the selection pools the passes' noise over: the strata cells (the whole-pixel pass
-// of an odd N, in none, goes to `rest`), or all passes as one where there are no cells.
-struct NoiseCells {
-  std::vector<std::vector<int>> cells;
-  std::vector<int> rest;
-};
-NoiseCells noise_cells_of(const CellGroups& groups, const std::vector<PassView>& passes) {
-  NoiseCells nc;
-  if (!groups.strata) {
-    nc.cells.emplace_back();
-    for (int j = 0; j < int(passes.size()); ++j) nc.cells.back().push_back(j);
-    return nc;
-  }
-  for (const std::vector<int>& m : groups.members) {
-    if (passes[size_t(m[0])].shift.cell >= 0)
-      nc.cells.push_back(m);
-    else
-      nc.rest.insert(nc.rest.end(), m.begin(), m.end());
-  }
-  return nc;
-}
-// Whether the passes' spread at a pixel is its noise alone, not its sub-pixel detail too (the
-// selection's SURE needs that variance): strata passes whose every cell has two or more (the
-// whole-pixel pass of an odd N aside), or unshifted passes.
-bool select_noise_known(const CellGroups& groups, const std::vector<PassView>& passes) {
-  if (!groups.strata) return !groups.apart;
-  const NoiseCells nc = noise_cells_of(groups, passes);
-  for (const std::vector<int>& m : nc.cells)
-    if (m.size() < 2) return false;
-  return !nc.cells.empty();
-}
 
 // Per pixel of region g (row-major): the mean over the passes of each colour channel's LDR value
 // (exposure applied, clamped to [0, 1]; finite samples only) and the variance of that mean, pooled
@@ -3204,24 +2700,22 @@ void ldr_noise(const std::vector<PassView>& passes, const CellGroups& groups, fl
     }
 }
 
-// ldr_noise over region r in planes of its own, for select_blocks.
-struct LdrNoise {
-  std::vector<float> planes;
-  const float* mean[3] = {};
-  const float* var[3] = {};
-  LdrNoise(const std::vector<PassView>& passes, const CellGroups& groups, float exposure,
-           const Region& r)
-      : planes(6 * size_t(r.area())) {
-    const size_t n = size_t(r.area());
-    float* m[3] = {planes.data(), planes.data() + n, planes.data() + 2 * n};
-    float* v[3] = {planes.data() + 3 * n, planes.data() + 4 * n, planes.data() + 5 * n};
-    ldr_noise(passes, groups, exposure, r, m, v);
-    for (int c = 0; c < 3; ++c) {
-      mean[c] = m[c];
-      var[c] = v[c];
-    }
+}  // namespace
+
+rules::LdrNoise::LdrNoise(const std::vector<PassView>& passes, const CellGroups& groups,
+                          float exposure, const Region& r)
+    : planes(6 * size_t(r.area())) {
+  const size_t n = size_t(r.area());
+  float* m[3] = {planes.data(), planes.data() + n, planes.data() + 2 * n};
+  float* v[3] = {planes.data() + 3 * n, planes.data() + 4 * n, planes.data() + 5 * n};
+  ldr_noise(passes, groups, exposure, r, m, v);
+  for (int c = 0; c < 3; ++c) {
+    mean[c] = m[c];
+    var[c] = v[c];
   }
-};
+}
+
+namespace {
 
 // The gate's variance where the cells do not measure the noise (gate_noise_of_mean): along a
 // row, one pass's finite HDR samples into hs (its LDR sums: ldr_sum_row).
@@ -3262,13 +2756,6 @@ bool cells_measure_noise(const CellGroups& groups, const std::vector<PassView>& 
   for (const std::vector<int>& m : nc.cells) two += m.size() >= 2;
   const size_t C = nc.cells.size(), least = std::min(C, std::max<size_t>(2, (C + 1) / 2));
   return two > 0 && two >= least;
-}
-
-// Whether every pass holds depth (the gate's detail rule then tests it).
-bool have_depth(const std::vector<PassView>& passes) {
-  for (const PassView& v : passes)
-    if (!v.base[int(Channel::Z)]) return false;
-  return !passes.empty();
 }
 
 // gate_noise_of_mean by the first round's detail rule: each channel's variance of the LDR
@@ -3320,47 +2807,6 @@ bool detail::gate_noise_of_mean(const std::vector<PassView>& passes, float expos
   return true;
 }
 
-double detail::detail_ldr_variance_reference(const std::vector<PassView>& passes, double exposure,
-                                             const Region& image, int x, int y, Channel ch) {
-  const int K = int(passes.size());
-  // the passes' mean (finite samples) and their LDR values' variance (-1 where under 2), at any
-  // pixel, in double
-  auto stats = [&](int px, int py, double* mean, double* var) {
-    std::vector<double> a, l;
-    for (const PassView& v : passes) {
-      const double s = v.at(ch, px, py);
-      if (!std::isfinite(s)) continue;
-      a.push_back(s);
-      const double e = s * exposure;
-      l.push_back(e > 0.0 ? (e < 1.0 ? e : 1.0) : 0.0);
-    }
-    double m = 0.0, ml = 0.0, q = 0.0;
-    for (size_t i = 0; i < a.size(); ++i) m += a[i], ml += l[i];
-    if (!a.empty()) m /= double(a.size()), ml /= double(a.size());
-    for (double u : l) q += (u - ml) * (u - ml);
-    *mean = m;
-    *var = a.size() >= 2 ? q / double(a.size() - 1) : -1.0;
-  };
-  const auto value = [&](int j, int px, int py) {
-    return double(passes[size_t(j)].at(ch, px, py));
-  };
-  const auto m = [&](int px, int py) {
-    double a, b;
-    stats(px, py, &a, &b);
-    return a;
-  };
-  const auto v = [&](int px, int py) {
-    double a, b;
-    stats(px, py, &a, &b);
-    return b;
-  };
-  const bool depth = have_depth(passes);
-  const auto szz = [&](int px, int py) {
-    return depth ? depth_spread_reference(passes, px, py) : -1.0;
-  };
-  return first_round_detail_at(x, y, K, exposure, image, value, m, v, szz);
-}
-
 namespace {
 
 // Adds src[x] (as double) to s[x] and 1 to c[x] along a row (select_blocks' 3x3 sums).
@@ -3407,17 +2853,8 @@ double select_share(double r, float s) {
   return (hi - r) / (hi - lo);
 }
 
-namespace {
-// The selection (FilterParams::select) over the blocks of region ob (a union of whole blocks of
-// the image's kSelectRows x kSelectCols grid), given per pixel of ob the default's output a and
-// its weight on the pixel's own samples sa, the feature-led candidate's fo and sf, and the LDR
-// mean and variance of the mean (all planes of ob, row-major). Per pixel and channel the SURE
-// term ((X - mean)^2 + (2 s_X - 1) var) / (abar^2 + 0.01), abar the default's output averaged
-// over the 3x3 pixels around inside its block, var the pixel's own (a 3x3 mean of it would move a
-// firefly's variance onto its neighbours, whose relative weights differ: docs/RESULTS.md, "The
-// selection's variance: the pixel's own"); summed over each block in double (pixels in row-major
-// order, the channels of each in turn). use[k] (blocks in row-major order) is the block's share of
-// the feature-led candidate: select_share of its sum over the default's.
+namespace rules {
+// select_blocks, write_blocks, select_region: see adaptive_rules.h
 template <class T>
 void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3], const T* sa,
                    const T* const fo[3], const T* sf, const float* const mean[3],
@@ -3514,8 +2951,6 @@ void select_blocks(const FilterParams& p, const Region& ob, const T* const a[3],
   }
 }
 
-// out's pixels: a + t (f - a), t the share of f of each pixel's block (use, in select_blocks'
-// order; a and f over ob; exactly a or f where t is 0 or 1); feature_led where t >= 1/2.
 void write_blocks(const Region& ob, const std::vector<float>& use, const TileOut& a,
                   const TileOut& f, const TileOut& out) {
   constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
@@ -3534,7 +2969,6 @@ void write_blocks(const Region& ob, const std::vector<float>& use, const TileOut
     }
 }
 
-// The region of whole selection blocks that covers o.
 Region select_region(const Region& o, const Region& image) {
   constexpr int BR = FilterParams::kSelectRows, BC = FilterParams::kSelectCols;
   auto down = [](int v, int o0, int b) { return o0 + (v - o0) / b * b; };
@@ -3542,6 +2976,18 @@ Region select_region(const Region& o, const Region& image) {
                 std::min(image.x1, down(o.x1 - 1, image.x0, BC) + BC),
                 std::min(image.y1, down(o.y1 - 1, image.y0, BR) + BR)};
 }
+
+template void select_blocks<float>(const FilterParams&, const Region&, const float* const[3],
+                                   const float*, const float* const[3], const float*,
+                                   const float* const[3], const float* const[3],
+                                   std::vector<float>&);
+template void select_blocks<double>(const FilterParams&, const Region&, const double* const[3],
+                                    const double*, const double* const[3], const double*,
+                                    const float* const[3], const float* const[3],
+                                    std::vector<float>&);
+}  // namespace rules
+
+namespace {
 
 // The paper's feature terms of the feature-led candidate along a row, times w (in place): albedo
 // exp(-|a_p - a_q|^2 / ka), normal max(0, 1 - |n_p - n_q| / nmax), depth max(0, 1 - dz / zmax)
@@ -3719,16 +3165,6 @@ SHIFTSTACK_CLONES void feature_noise_row(int n, const bool on[3], double inv_ka,
   }
 }
 
-// feature_noise_row's g for one pixel, in double (the references').
-double feature_noise_term(const FilterParams& p, const bool on[3], double va, double vn, double vz,
-                          double mz) {
-  double g = 1.0;
-  if (on[0]) g *= std::exp(-2.0 * va / p.ka);
-  if (on[1]) g *= std::max(0.0, 1.0 - std::sqrt(2.0 * vn) / p.nmax);
-  if (on[2] && vz != 0.0) g *= std::max(0.0, 1.0 - std::sqrt(2.0 * vz) / std::fabs(mz) / p.zmax);
-  return std::isnan(va + vn + vz) ? std::numeric_limits<double>::quiet_NaN() : g;
-}
-
 // Where a pixel's features are noisy at the feature-led candidate's scale (feature_noise_term
 // under FilterParams::kFeatureNoiseMin, or NaN), that candidate's weights follow the pixel's noise
 // (its features carry it), so its weight on the pixel's own samples understates how much of the
@@ -3768,44 +3204,6 @@ void feature_noise_self(const FilterParams& p, const std::vector<PassView>& pass
                       1.0 / K, acc, acc + n, acc + 2 * size_t(n), acc + 3 * size_t(n),
                       self + size_t(y - ob.y0) * n);
   }
-}
-
-// feature_noise_self in double, one pixel at a time, for the references.
-void feature_noise_self_reference(const FilterParams& p, const std::vector<PassView>& passes,
-                                  const CellGroups& groups, Features f, const Region& ob,
-                                  double* self) {
-  const NoiseCells nc = noise_cells_of(groups, passes);
-  const bool on[3] = {f.albedo, f.normal, f.depth};
-  double dof = 0.0;
-  for (const std::vector<int>& m : nc.cells) dof += double(m.size()) - 1.0;
-  if (!(dof > 0.0) || !(on[0] || on[1] || on[2])) return;
-  const double K = double(passes.size());
-  for (int y = ob.y0; y < ob.y1; ++y)
-    for (int x = ob.x0; x < ob.x1; ++x) {
-      double v[3] = {0, 0, 0}, mz = 0;  // per group: the sum of the channels' within-cell squares
-      for (int c = 0; c < kNumFeat; ++c) {
-        if (!on[group_of(c)]) continue;
-        const Channel ch = feature_channel(c);
-        for (const std::vector<int>& m : nc.cells) {
-          const double v0 = passes[size_t(m[0])].at(ch, x, y);
-          double s1 = 0, s2 = 0;
-          for (size_t k = 1; k < m.size(); ++k) {
-            const double a = passes[size_t(m[k])].at(ch, x, y);
-            const double d = a == v0 ? 0.0 : a - v0;
-            s1 += d;
-            s2 += d * d;
-          }
-          const double wc = s2 - s1 * s1 / double(m.size());
-          v[group_of(c)] += wc < 0.0 ? 0.0 : wc;
-        }
-        if (c == 6)
-          for (const PassView& pv : passes) mz += pv.at(ch, x, y);
-      }
-      const double g =
-          feature_noise_term(p, on, v[0] / (dof * K), v[1] / (dof * K), v[2] / (dof * K), mz / K);
-      if (!(g >= double(FilterParams::kFeatureNoiseMin)))
-        self[size_t(y - ob.y0) * ob.width() + size_t(x - ob.x0)] = 1.0;
-    }
 }
 
 // adaptive_tile with the selection (select_noise_known): the default and the feature-led
@@ -4060,703 +3458,6 @@ TileWork adaptive_at_radius(const FilterParams& p, const std::vector<PassView>& 
                 hs.ldr[1][c] + i, hs.mean[c] + i, bwt(2) + i, bval(2, c) + i, out.row(c, y));
   }
   return work;
-}
-
-}  // namespace
-
-// ---- plain reference -------------------------------------------------------------------------
-
-namespace {
-// Per pixel of a region: the sums of the even and the odd passes' capped estimates (0-2, 3-5; as
-// HalfSums::ldr), how many of each gave one (6, 7), the LDR of the mean colour (8-10), and the
-// sum of the passes' weights on the pixel's own sample over all theirs (11; as used's terms).
-using RefSums = std::array<double, 12>;
-// The fold's mean of the passes' weights on the pixel's own sample (1 where no pass gave one).
-double ref_self(const RefSums& r) {
-  const double u = r[6] + r[7];
-  return u > 0 ? r[11] / u : 1.0;
-}
-
-void reference_sums(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                    const Region& image, const Region& region, std::vector<RefSums>& sums) {
-  const int R = p.radius, F = p.patch, K = int(passes.size());
-  const double E = p.exposure;
-  sums.assign(size_t(region.area()), RefSums{});
-  struct Px {
-    int cnt = 0;
-    double m[3] = {0, 0, 0}, t[3] = {0, 0, 0}, v[3] = {-1, -1, -1};
-    double fm[kNumFeat] = {}, fv[3] = {};
-  };
-  const bool on[3] = {f.albedo, f.normal, f.depth};
-  const CellGroups groups = cell_groups_of(passes);
-  const bool detail = first_round_detail_on(groups, K);
-  const Region reg = region.expand(R + F + 1 + (detail ? kDetailRadius : 0)).intersect(image);
-  const bool fit = depth_fit_on(groups, K, f.depth);
-  bool per_pixel = false;
-  for (const PassView& v : passes) per_pixel = per_pixel || v.shift.per_pixel;
-  const bool plane = p.plane > 0.0f && !per_pixel && K >= 2;
-  const bool sloped = slopes_on(p, f, passes);
-  std::vector<Px> px(size_t(reg.area()));
-  auto at = [&](int x, int y) -> Px& {
-    return px[size_t(y - reg.y0) * reg.width() + size_t(x - reg.x0)];
-  };
-  for (int y = reg.y0; y < reg.y1; ++y)
-    for (int x = reg.x0; x < reg.x1; ++x) {
-      Px& s = at(x, y);
-      std::vector<int> ok;
-      for (int j = 0; j < K; ++j) {
-        const double t = double(passes[j].at(Channel::R, x, y)) + passes[j].at(Channel::G, x, y) +
-                         passes[j].at(Channel::B, x, y);
-        if (std::isfinite(t)) ok.push_back(j);
-      }
-      s.cnt = int(ok.size());
-      // every pass's squared deviations from the mean of channel c, less what a fit on the
-      // passes' depths (relative to their mean) explains where it is made; *d its degrees of
-      // freedom (compute_stats: depth_moment_row, residual_row)
-      auto all_pass = [&](int c, int* d) {
-        double sa = 0;
-        for (int j : ok) sa += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
-        *d = s.cnt - 1;
-        if (!fit || s.cnt != K) return sa;
-        double zb = 0;
-        for (int j = 0; j < K; ++j) {
-          const double z = passes[j].at(Channel::Z, x, y);
-          if (!std::isfinite(z)) return sa;
-          zb += z;
-        }
-        zb /= K;
-        const double k = zb != 0 ? 1.0 / std::abs(zb) : 1.0;
-        double szz = 0, scz = 0;
-        for (int j = 0; j < K; ++j) {
-          const double dz = (passes[j].at(Channel::Z, x, y) - zb) * k;
-          szz += dz * dz;
-          scz += (passes[j].at(channel_at(c), x, y) - s.m[c]) * dz;
-        }
-        if (!(szz > double(depth_fit_least_szz(K)))) return sa;
-        *d = K - 2;
-        return std::max(0.0, sa - scz * scz / szz);
-      };
-      for (int c = 0; c < 3; ++c) {
-        double sum = 0;
-        for (int j : ok) sum += passes[j].at(channel_at(c), x, y);
-        s.m[c] = s.cnt ? sum / s.cnt : 0.0;
-        double ss = 0;
-        int dof = 0;
-        if (groups.on()) {  // deviations from each cell's own mean, pooled
-          for (const std::vector<int>& g : groups.members) {
-            double gs = 0;
-            int gn = 0;
-            for (int j : g)
-              if (std::find(ok.begin(), ok.end(), j) != ok.end()) {
-                gs += passes[j].at(channel_at(c), x, y);
-                ++gn;
-              }
-            for (int j : g)
-              if (std::find(ok.begin(), ok.end(), j) != ok.end())
-                ss += std::pow(passes[j].at(channel_at(c), x, y) - gs / gn, 2);
-            dof += std::max(0, gn - 1);
-          }
-          if (groups.mix > 0.0f && dof >= 1 && s.cnt >= 2) {  // CellGroups::mix
-            int sd = 0;
-            const double sa = all_pass(c, &sd);
-            ss = (1.0 - groups.mix) * ss / dof + groups.mix * sa / sd;
-            dof = 1;
-          }
-        } else if (fit) {
-          ss = all_pass(c, &dof);
-        } else {
-          for (int j : ok) ss += std::pow(passes[j].at(channel_at(c), x, y) - s.m[c], 2);
-          dof = s.cnt - 1;
-        }
-        if (dof >= 1) s.v[c] = ss / dof / s.cnt * std::pow(compress_slope(s.m[c], E), 2);
-        s.t[c] = compress(s.m[c], E);
-      }
-      for (int i = 0; i < kNumFeat; ++i) {
-        if (!on[group_of(i)]) continue;  // the passes may not hold it
-        double sum = 0;
-        for (int j = 0; j < K; ++j) sum += passes[j].at(feature_channel(i), x, y);
-        s.fm[i] = sum / K;
-        double ss = 0;
-        int dof = K - 1;
-        if (groups.on()) {
-          for (const std::vector<int>& g : groups.members) {
-            double gs = 0;
-            for (int j : g) gs += passes[j].at(feature_channel(i), x, y);
-            for (int j : g)
-              ss += std::pow(passes[j].at(feature_channel(i), x, y) - gs / double(g.size()), 2);
-          }
-          dof = groups.dof;
-        } else {
-          for (int j = 0; j < K; ++j)
-            ss += std::pow(passes[j].at(feature_channel(i), x, y) - s.fm[i], 2);
-        }
-        const double v = ss / dof / K;
-        s.fv[group_of(i)] += std::isfinite(v) ? v : 0.0;
-      }
-    }
-  if (detail) {  // the first round's detail (first_round_detail), from the variances as computed
-    const Region inner = region.expand(R + F + 1).intersect(image);
-    const auto szz = [&](int x, int y) {
-      return f.depth ? depth_spread_reference(passes, x, y) : -1.0;
-    };
-    std::vector<double> nv(3 * size_t(inner.area()));
-    for (int c = 0; c < 3; ++c) {
-      auto value = [&](int j, int x, int y) {
-        return double(passes[size_t(j)].at(channel_at(c), x, y));
-      };
-      auto mean = [&](int x, int y) { return at(x, y).m[c]; };
-      auto var = [&](int x, int y) { return at(x, y).v[c]; };
-      for (int y = inner.y0; y < inner.y1; ++y)
-        for (int x = inner.x0; x < inner.x1; ++x)
-          nv[size_t(c) * inner.area() + size_t(y - inner.y0) * inner.width() +
-             size_t(x - inner.x0)] =
-              first_round_detail_at(x, y, K, E, image, value, mean, var, szz);
-    }
-    for (int c = 0; c < 3; ++c)
-      for (int y = inner.y0; y < inner.y1; ++y)
-        for (int x = inner.x0; x < inner.x1; ++x)
-          at(x, y).v[c] = nv[size_t(c) * inner.area() + size_t(y - inner.y0) * inner.width() +
-                             size_t(x - inner.x0)];
-  }
-  auto smoothed = [&](int x, int y, int c) {
-    double sum = 0;
-    int n = 0;
-    const Px& sp = at(x, y);
-    for (int ty = -1; ty <= 1; ++ty)
-      for (int tx = -1; tx <= 1; ++tx)
-        if (image.contains(x + tx, y + ty)) {
-          const Px& q = at(x + tx, y + ty);
-          if (q.v[c] >= 0 && shares_variance(sp.t[c], sp.v[c], q.t[c], q.v[c]) > 0) {
-            sum += q.v[c];
-            ++n;
-          }
-        }
-    return n ? sum / n : -1.0;
-  };
-  const double kc2 = double(p.k_colour) * p.k_colour, kf2 = double(p.k_feature) * p.k_feature;
-  // the colour term of the pixel pair (a, b) (colour_distance_row's); false where undefined
-  auto pair_term = [&](int ax, int ay, int bx, int by, double* d) {
-    const Px &a = at(ax, ay), &b = at(bx, by);
-    if (a.cnt == 0 || b.cnt == 0) return false;
-    *d = 0;
-    for (int c = 0; c < 3; ++c) {
-      const double va = smoothed(ax, ay, c), vb = smoothed(bx, by, c);
-      if (va < 0 || vb < 0) return false;
-      *d += (std::pow(a.t[c] - b.t[c], 2) - (va + std::min(va, vb))) / (kEps + kc2 * (va + vb));
-    }
-    *d /= 3;
-    return true;
-  };
-  // the bright structures over the neighbours' reach (bright_match_on), once per pixel
-  const bool bright = bright_match_on(K);
-  const Region lr = region.expand(R).intersect(image);
-  std::vector<char> lit_plane(bright ? size_t(lr.area()) : 0);
-  if (bright)
-    for (int y = lr.y0; y < lr.y1; ++y)
-      for (int x = lr.x0; x < lr.x1; ++x)
-        lit_plane[size_t(y - lr.y0) * lr.width() + size_t(x - lr.x0)] = bright_structure_at(
-            x, y, K, E, image,
-            [&](int j, int c, int xx, int yy) {
-              return double(passes[size_t(j)].at(channel_at(c), xx, yy));
-            },
-            [&](int c) { return double(float(at(x, y).m[c])); });
-  auto lit = [&](int x, int y) {
-    return lit_plane[size_t(y - lr.y0) * lr.width() + size_t(x - lr.x0)] != 0;
-  };
-  for (int y = region.y0; y < region.y1; ++y)
-    for (int x = region.x0; x < region.x1; ++x) {
-      const Px& sp = at(x, y);
-      const bool lit_p = bright && lit(x, y);
-      double fden[3] = {};
-      for (int g = 0; g < 3; ++g) {
-        if (!on[g]) continue;
-        const int c0 = group_first(g), c1 = group_end(g);
-        double g2 = 0;
-        for (int c = c0; c < c1; ++c)
-          g2 += gradient2([&](int xx, int yy) { return at(xx, yy).fm[c]; }, x, y, image);
-        const double tau =
-            g == 2 ? p.tau * (std::isfinite(sp.fm[6]) ? sp.fm[6] * sp.fm[6] : 0.0) : double(p.tau);
-        fden[g] = kf2 * std::max({tau, sp.fv[g], g2});
-      }
-      // the normals' slopes (normal_slopes, where gated in): x, y of each channel
-      float ns[3][2] = {};
-      if (sloped && slopes_gate(passes, x, y))
-        for (int c = 0; c < 3; ++c)
-          wide_slopes([&](int xx, int yy) { return at(xx, yy).fm[3 + c]; }, x, y, image, &ns[c][0],
-                      &ns[c][1]);
-      std::vector<std::array<double, 3>> num(size_t(K), {0, 0, 0});
-      std::vector<double> den(size_t(K), 0.0), own(size_t(K), 0.0);
-      // the plane fit's sums (plane_gate), with the weights W: their moments and their squares',
-      // and per channel the mean image's numerators (d = mean_p - mean_q)
-      double gm[6] = {}, gu[6] = {}, gi[9] = {};
-      for (int dy = -R; dy <= R; ++dy)
-        for (int dx = -R; dx <= R; ++dx) {
-          const int qx = x + dx, qy = y + dy;
-          if (!image.contains(qx, qy)) continue;
-          const Px& sq = at(qx, qy);
-          if (sq.cnt == 0) continue;
-          // colour: mean over the patch pairs where both pixels have a mean and a variance
-          double sd = 0;
-          int nv = 0;
-          for (int ty = -F; ty <= F; ++ty)
-            for (int tx = -F; tx <= F; ++tx) {
-              const int ax = x + tx, ay = y + ty, bx = qx + tx, by = qy + ty;
-              if (!image.contains(ax, ay) || !image.contains(bx, by)) continue;
-              double d;
-              if (!pair_term(ax, ay, bx, by, &d)) continue;
-              sd += d;
-              ++nv;
-            }
-          double arg = nv ? sd / nv : 0.0;
-          double pair;  // a neighbour in a bright structure, a centre not in one (bright_match_on)
-          if (bright && !lit_p && lit(qx, qy) && pair_term(x, y, qx, qy, &pair))
-            arg = std::max(arg, pair);
-          for (int g = 0; g < 3; ++g) {
-            if (!on[g]) continue;
-            const int c0 = group_first(g), c1 = group_end(g);
-            double d2 = 0;
-            bool equal = true;
-            for (int c = c0; c < c1; ++c) {
-              const double e =  // the centre's value, extrapolated for the normals
-                  g == 1 ? sp.fm[c] + (double(ns[c - 3][0]) * dx + double(ns[c - 3][1]) * dy)
-                         : sp.fm[c];
-              equal = equal && e == sq.fm[c];
-              d2 += std::pow(e - sq.fm[c], 2);
-            }
-            double t;
-            if (equal)
-              t = 0;
-            else if (!std::isfinite(d2))
-              t = 87;
-            else
-              t = (d2 - (sp.fv[g] + std::min(sp.fv[g], sq.fv[g]))) / fden[g];
-            if (std::isnan(t)) t = 0;
-            arg = std::max(arg, t);
-          }
-          double W = arg < kMaxArg ? std::exp(-std::max(arg, 0.0)) : 0.0;
-          if (p.k_var > 0) {
-            double vb = 0, vq = 0;
-            bool known = true;
-            for (int c = 0; c < 3; ++c) {
-              const double a = smoothed(x, y, c);
-              known = known && a >= 0 && sq.v[c] >= 0;
-              vb += a;
-              vq += sq.v[c];
-            }
-            if (known && vb + p.k_var * vq > 0) W *= vb / (vb + p.k_var * vq);
-          }
-          for (int j = 0; j < K; ++j) {
-            const PassView& v = passes[j];
-            const double c[3] = {v.at(Channel::R, qx, qy), v.at(Channel::G, qx, qy),
-                                 v.at(Channel::B, qx, qy)};
-            if (!std::isfinite(c[0] + c[1] + c[2])) continue;
-            const Shift s = v.shift.at(qx, qy);
-            const double w = W * spatial_weight(p, dx + double(s.x), dy + double(s.y));
-            for (int k = 0; k < 3; ++k) num[j][k] += w * c[k];
-            den[j] += w;
-            if (dx == 0 && dy == 0) own[j] = w;
-          }
-          if (plane) {
-            const double e[2] = {double(dx), double(dy)};
-            const double mom[6] = {1.0, e[0], e[1], e[0] * e[0], e[0] * e[1], e[1] * e[1]};
-            for (int k = 0; k < 6; ++k) {
-              gm[k] += W * mom[k];
-              gu[k] += W * W * mom[k];
-            }
-            for (int k = 0; k < 3; ++k) {
-              const double dm = double(float(sp.m[k])) - double(float(sq.m[k]));
-              for (int t = 0; t < 3; ++t) gi[3 * k + t] += W * (t == 0 ? 1.0 : e[t - 1]) * dm;
-            }
-          }
-        }
-      // the plane's shift of every pass's estimate per channel (0 without the plane)
-      double shift[3] = {0, 0, 0};
-      if (plane) {
-        const double m[3] = {double(float(sp.m[0])), double(float(sp.m[1])),
-                             double(float(sp.m[2]))};
-        double s2[3];
-        plane_spread_at(passes, x, y, m, s2);
-        plane_gate_at(p.plane, K, gm, gu, gi, s2, shift);
-      }
-      RefSums& r = sums[size_t(y - region.y0) * region.width() + size_t(x - region.x0)];
-      // strata passes with the median cap: those whose first hit differs from every other
-      // pass's are not capped
-      std::vector<unsigned char> distinct(size_t(K), 0);
-      if (p.fold_cap == FoldCap::Median && groups.strata)
-        distinct_first_hits(passes, f, x, y, distinct.data());
-      for (int c = 0; c < 3; ++c) {
-        // each pass's estimate in exposure units, capped at 1 or at max(1, their median)
-        std::vector<double> e, byj(size_t(K), -1.0);
-        for (int j = 0; j < K; ++j)
-          if (den[j] > 0) {
-            e.push_back(std::max(0.0, double(float(num[j][c] / den[j] - shift[c])) * p.exposure));
-            byj[size_t(j)] = e.back();
-          }
-        double cap = 1;
-        if (p.fold_cap == FoldCap::Median && !e.empty()) {
-          // own_reach of each pass alone in its cell (strata), +inf for the others
-          std::vector<double> own(size_t(K), INFINITY);
-          if (groups.strata)
-            own_reaches(groups, passes, channel_at(c), x, y, image, double(p.exposure), own.data());
-          std::vector<double> s;
-          for (int j = 0; j < K; ++j)
-            if (byj[size_t(j)] >= 0)
-              s.push_back(groups.first_round() ? std::min(byj[size_t(j)], own[size_t(j)])
-                                               : byj[size_t(j)]);
-          std::sort(s.begin(), s.end());
-          const size_t m = s.size();
-          const double med = m == 2 ? s[0] : m % 2 ? s[m / 2] : (s[m / 2 - 1] + s[m / 2]) / 2;
-          cap = std::max(1.0, groups.first_round() && m >= 2 ? s[m - 2] : med);
-          if (groups.on()) cap = fold_cap_cells(groups, byj.data(), 1, own.data(), cap);
-        }
-        size_t i = 0;
-        for (int j = 0; j < K; ++j)
-          if (den[j] > 0) {
-            const double v = distinct[size_t(j)] ? e[i] : std::min(e[i], cap);
-            r[3 * (j & 1) + c] += double(groups.weight_of(j)) * v;
-            ++i;
-          }
-      }
-      for (int j = 0; j < K; ++j)
-        if (den[j] > 0) {
-          r[6 + (j & 1)] += double(groups.weight_of(j));
-          r[11] += double(groups.weight_of(j)) * own[j] / den[j];
-        }
-      for (int c = 0; c < 3; ++c) r[8 + c] = to_ldr(float(sp.m[c]), p.exposure);
-    }
-}
-
-void reference_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                         const Region& image, const TileOut& out,
-                         std::vector<double>* self = nullptr);
-
-}  // namespace
-
-namespace {
-// adaptive_tile_reference without the selection; self as reference_at_radius's, blended as the
-// output is.
-void wide_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                    const Region& image, const TileOut& out, std::vector<double>* self) {
-  reference_at_radius(p, passes, f, image, out, self);
-  if (!p.wide()) return;
-  // the noise level directly: per pixel of the 13x13 around each pixel, inside the image
-  const Region o = out.region;
-  const CellGroups groups = cell_groups_of(passes);
-  auto rel = [&](int x, int y) {
-    double r = 0;
-    for (int c = 0; c < 3; ++c) {
-      std::vector<double> v;
-      double within = 0;  // strata cells: squared deviations from each cell's mean
-      int dof = 0;
-      for (const std::vector<int>& g : groups.members) {
-        std::vector<double> gv;
-        for (int j : g) {
-          const float s = passes[size_t(j)].at(channel_at(c), x, y);
-          if (std::isfinite(s)) gv.push_back(to_ldr(s, p.exposure));
-        }
-        double gm = 0;
-        for (double s : gv) gm += s;
-        gm /= std::max<size_t>(1, gv.size());
-        for (double s : gv) within += (s - gm) * (s - gm);
-        dof += std::max(0, int(gv.size()) - 1);
-      }
-      for (const PassView& pv : passes) {
-        const float s = pv.at(channel_at(c), x, y);
-        if (std::isfinite(s)) v.push_back(to_ldr(s, p.exposure));
-      }
-      if (v.size() < 2) continue;
-      double m = 0, ss = 0;
-      for (double s : v) m += s;
-      m /= double(v.size());
-      for (double s : v) ss += (s - m) * (s - m);
-      if (groups.on()) {
-        if (dof >= 1) r += within / (double(dof) * double(v.size())) / (m * m + 0.01);
-      } else {
-        r += ss / (double(v.size() - 1) * double(v.size())) / (m * m + 0.01);
-      }
-    }
-    return r;
-  };
-  std::vector<float> wide(3 * size_t(o.area()));
-  TileOut tw;
-  tw.region = o;
-  tw.stride = size_t(o.width());
-  for (int c = 0; c < 3; ++c) tw.rgb[c] = wide.data() + size_t(c) * o.area();
-  const FilterParams pw = p.wide_window();
-  std::vector<double> wide_self;
-  reference_at_radius(pw, passes, f, image, tw, self ? &wide_self : nullptr);
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = o.x0; x < o.x1; ++x) {
-      double s = 0;
-      int n = 0;
-      constexpr int R = FilterParams::kNoiseRadius;
-      for (int yy = y - R; yy <= y + R; ++yy)
-        for (int xx = x - R; xx <= x + R; ++xx)
-          if (image.contains(xx, yy)) {
-            s += rel(xx, yy);
-            ++n;
-          }
-      const double g = wide_weight(p, float(s / n));
-      for (int c = 0; c < 3; ++c) {
-        float& v = out.row(c, y)[x - o.x0];
-        v = float(v + g * (tw.row(c, y)[x - o.x0] - v));
-      }
-      if (self) {
-        const size_t i = size_t(y - o.y0) * o.width() + (x - o.x0);
-        (*self)[i] += g * (wide_self[i] - (*self)[i]);
-      }
-    }
-}
-}  // namespace
-
-void feature_candidate_reference(const FilterParams& p, const std::vector<PassView>& passes,
-                                 Features f, const Region& image, const TileOut& out,
-                                 double* self) {
-  const Region o = out.region;
-  const int R = p.radius, K = int(passes.size());
-  const bool on[3] = {f.albedo, f.normal, f.depth};
-  auto mean = [&](int x, int y, double m[3]) {
-    int cnt = 0;
-    m[0] = m[1] = m[2] = 0;
-    for (const PassView& v : passes) {
-      const double c[3] = {v.at(Channel::R, x, y), v.at(Channel::G, x, y), v.at(Channel::B, x, y)};
-      if (!std::isfinite(c[0] + c[1] + c[2])) continue;
-      for (int k = 0; k < 3; ++k) m[k] += c[k];
-      ++cnt;
-    }
-    for (int k = 0; k < 3; ++k) m[k] = cnt ? m[k] / cnt : std::nan("");
-    return cnt > 0;
-  };
-  auto feat = [&](int x, int y, int c) {
-    double s = 0;
-    for (const PassView& v : passes) s += v.at(feature_channel(c), x, y);
-    return s / K;
-  };
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = o.x0; x < o.x1; ++x) {
-      double mp[3], num[3] = {0, 0, 0}, den = 0, own = 0;
-      mean(x, y, mp);
-      for (int dy = -R; dy <= R; ++dy)
-        for (int dx = -R; dx <= R; ++dx) {
-          const int qx = x + dx, qy = y + dy;
-          if (!image.contains(qx, qy)) continue;
-          double mq[3];
-          if (!mean(qx, qy, mq)) continue;
-          double w = spatial_weight(p, dx, dy);
-          if (on[0]) {
-            double d2 = 0;
-            for (int c = 0; c < 3; ++c) d2 += std::pow(feat(x, y, c) - feat(qx, qy, c), 2);
-            const double arg = d2 / p.ka;
-            w *= arg < kMaxArg ? std::exp(-arg) : 0.0;
-          }
-          if (on[1]) {
-            double d2 = 0;
-            for (int c = 3; c < 6; ++c) d2 += std::pow(feat(x, y, c) - feat(qx, qy, c), 2);
-            const double t = 1.0 - std::sqrt(d2) / p.nmax;
-            w *= t > 0 ? t : 0.0;
-          }
-          if (on[2]) {
-            const double a = feat(x, y, 6), b = feat(qx, qy, 6);
-            const double t = 1.0 - std::fabs(a - b) / std::max(std::fabs(a), std::fabs(b)) / p.zmax;
-            w *= a == b ? 1.0 : (t > 0 ? t : 0.0);
-          }
-          for (int c = 0; c < 3; ++c) num[c] += w * mq[c];
-          den += w;
-          if (dx == 0 && dy == 0) own = w;
-        }
-      for (int c = 0; c < 3; ++c)
-        out.row(c, y)[x - o.x0] = to_ldr(float(den > 0 ? num[c] / den : mp[c]), p.exposure);
-      if (self) self[size_t(y - o.y0) * o.width() + (x - o.x0)] = den > 0 ? own / den : 1.0;
-    }
-}
-
-void adaptive_tile_reference(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                             const Region& image, const TileOut& out) {
-  const CellGroups groups = cell_groups_of(passes);
-  if (!(p.select > 0.0f && passes.size() >= 2 && !out.region.empty() &&
-        select_noise_known(groups, passes))) {
-    wide_reference(p, passes, f, image, out, nullptr);
-    return;
-  }
-  // both candidates over the whole blocks around the region, each block's choice as the kernel's
-  const Region o = out.region, ob = select_region(o, image);
-  const size_t bn = size_t(ob.area());
-  std::vector<float> planes(6 * bn);
-  TileOut ta, tf;
-  ta.region = tf.region = ob;
-  ta.stride = tf.stride = size_t(ob.width());
-  for (int c = 0; c < 3; ++c) {
-    ta.rgb[c] = planes.data() + size_t(c) * bn;
-    tf.rgb[c] = planes.data() + size_t(3 + c) * bn;
-  }
-  std::vector<double> sa, sf(bn);
-  wide_reference(p, passes, f, image, ta, &sa);
-  feature_candidate_reference(p, passes, f, image, tf, sf.data());
-  feature_noise_self_reference(p, passes, groups, f, ob, sf.data());
-  std::vector<double> a(3 * bn), fo(3 * bn);
-  for (size_t i = 0; i < 3 * bn; ++i) {
-    a[i] = planes[i];
-    fo[i] = planes[3 * bn + i];
-  }
-  const LdrNoise noise(passes, groups, p.exposure, ob);
-  const double* const ap[3] = {a.data(), a.data() + bn, a.data() + 2 * bn};
-  const double* const fp[3] = {fo.data(), fo.data() + bn, fo.data() + 2 * bn};
-  std::vector<float> use;
-  select_blocks<double>(p, ob, ap, sa.data(), fp, sf.data(), noise.mean, noise.var, use);
-  write_blocks(ob, use, ta, tf, out);
-}
-
-namespace {
-
-void reference_at_radius(const FilterParams& p, const std::vector<PassView>& passes, Features f,
-                         const Region& image, const TileOut& out, std::vector<double>* self) {
-  if (passes.size() < 2) throw Error("filter", "adaptive weights need at least 2 passes");
-  const Region o = out.region;
-  if (self) self->assign(size_t(o.area()), 1.0);
-  const int K = int(passes.size());
-  auto mean_a = [](const RefSums& r, int c) {
-    const double u = r[6] + r[7];
-    return u > 0 ? std::min(1.0, (r[c] + r[3 + c]) / u) : r[8 + c];
-  };
-  std::vector<RefSums> sums;
-  if (!(p.resample > 0.0f) || cell_groups_of(passes).strata) {
-    reference_sums(p, passes, f, image, o, sums);
-    for (int y = o.y0; y < o.y1; ++y)
-      for (int x = o.x0; x < o.x1; ++x) {
-        const size_t i = size_t(y - o.y0) * o.width() + (x - o.x0);
-        for (int c = 0; c < 3; ++c) out.row(c, y)[x - o.x0] = float(mean_a(sums[i], c));
-        if (self) (*self)[i] = ref_self(sums[i]);
-      }
-    return;
-  }
-  // Candidates A (per half and all) and B (per half, directly), errors, blend: see filter.h.
-  const int S = FilterParams::kSelectRadius, Rb = std::min(FilterParams::kResampleRadius, p.radius);
-  const Region big = o.expand(S).intersect(image);
-  reference_sums(p, passes, f, image, big, sums);
-  const double sb = double(p.resample) / std::pow(double(K), 0.25);
-  struct Cand {
-    double num[2][3] = {}, gsum[2] = {}, ea = 0, eb = 0;  // B's HDR sums per half
-    // per half the sums times ex and ey, and the moments sum w ex, w ey, w ex^2, w ex ey, w ey^2
-    double numx[2][3] = {}, numy[2][3] = {}, mom[2][5] = {};
-    double e0 = 0, e1 = 0, beta1 = 0;  // order 2: the errors of the mean and the plane, the blend
-  };
-  // B of half h (2: both) for channel c: the weighted mean (plane false) or the weighted plane's
-  // value at the centre.
-  auto bvalue = [&](const Cand& cd, int h, int c, bool plane) {
-    auto sum = [&](const auto& a) { return h < 2 ? a[h] : a[0] + a[1]; };
-    const double n0 = h < 2 ? cd.num[h][c] : cd.num[0][c] + cd.num[1][c];
-    const double g = sum(cd.gsum);
-    if (!plane) return n0 / g;
-    double m[6] = {g};
-    for (int k = 0; k < 5; ++k) m[1 + k] = h < 2 ? cd.mom[h][k] : cd.mom[0][k] + cd.mom[1][k];
-    const double nx = h < 2 ? cd.numx[h][c] : cd.numx[0][c] + cd.numx[1][c];
-    const double ny = h < 2 ? cd.numy[h][c] : cd.numy[0][c] + cd.numy[1][c];
-    return plane_intercept(m, n0, nx, ny);
-  };
-  // The B the blend with A takes: order 0 the mean, 1 the plane, 2 the mean blended towards the
-  // plane by beta1.
-  auto bstar = [&](const Cand& cd, int h, int c) {
-    if (p.resample_order == 0) return bvalue(cd, h, c, false);
-    if (p.resample_order == 1) return bvalue(cd, h, c, true);
-    const double b0 = bvalue(cd, h, c, false);
-    return b0 + cd.beta1 * (bvalue(cd, h, c, true) - b0);
-  };
-  // B's sums over big, grown by the error sums' reach for order 2.
-  const Region r2 = p.resample_order == 2 ? o.expand(2 * S).intersect(image) : big;
-  // The fast kernel's skip rule (kResampleSkip): per half the largest weight an offset can have,
-  // and an offset whose bound stays under that fraction of it is left out.
-  bool per_pixel = false;
-  for (const PassView& v : passes) per_pixel |= v.shift.per_pixel;
-  auto bound = [&](int j, int dx, int dy) {
-    if (per_pixel) {
-      auto near = [](int d) { return std::max(0.0, std::abs(d) - 0.5); };
-      return std::exp(-(near(dx) * near(dx) + near(dy) * near(dy)) / (2 * sb * sb));
-    }
-    const double ex = dx + double(passes[j].shift.constant.x),
-                 ey = dy + double(passes[j].shift.constant.y);
-    return std::exp(-(ex * ex + ey * ey) / (2 * sb * sb));
-  };
-  double gmax[2] = {0, 0};
-  for (int j = 0; j < K; ++j)
-    for (int dy = -Rb; dy <= Rb; ++dy)
-      for (int dx = -Rb; dx <= Rb; ++dx) gmax[j & 1] = std::max(gmax[j & 1], bound(j, dx, dy));
-  if (per_pixel) gmax[0] = gmax[1] = std::exp(-0.5 / (2 * sb * sb));
-  auto skipped = [&](int j, int dx, int dy) {
-    return (dx != 0 || dy != 0) && float(bound(j, dx, dy)) < kResampleSkip * float(gmax[j & 1]);
-  };
-  std::vector<Cand> cand(size_t(r2.area()));
-  auto idx = [&](int x, int y) { return size_t(y - r2.y0) * r2.width() + size_t(x - r2.x0); };
-  auto aidx = [&](int x, int y) { return size_t(y - big.y0) * big.width() + size_t(x - big.x0); };
-  for (int y = r2.y0; y < r2.y1; ++y)
-    for (int x = r2.x0; x < r2.x1; ++x) {
-      Cand& cd = cand[idx(x, y)];
-      for (int j = 0; j < K; ++j)
-        for (int dy = -Rb; dy <= Rb; ++dy)
-          for (int dx = -Rb; dx <= Rb; ++dx) {
-            const int qx = x + dx, qy = y + dy;
-            if (!image.contains(qx, qy) || skipped(j, dx, dy)) continue;
-            const PassView& v = passes[j];
-            const double c[3] = {v.at(Channel::R, qx, qy), v.at(Channel::G, qx, qy),
-                                 v.at(Channel::B, qx, qy)};
-            if (!std::isfinite(c[0] + c[1] + c[2])) continue;
-            const Shift s = v.shift.at(qx, qy);
-            const double ex = dx + double(s.x), ey = dy + double(s.y);
-            const double w = std::exp(-(ex * ex + ey * ey) / (2 * sb * sb));
-            const int h = j & 1;
-            for (int k = 0; k < 3; ++k) {
-              cd.num[h][k] += w * c[k];
-              cd.numx[h][k] += w * ex * c[k];
-              cd.numy[h][k] += w * ey * c[k];
-            }
-            cd.gsum[h] += w;
-            const double mom[5] = {w * ex, w * ey, w * ex * ex, w * ex * ey, w * ey * ey};
-            for (int k = 0; k < 5; ++k) cd.mom[h][k] += mom[k];
-          }
-      if (p.resample_order != 2 || !(cd.gsum[0] > 0 && cd.gsum[1] > 0)) continue;
-      for (int c = 0; c < 3; ++c) {
-        auto ldr = [&](double v) { return double(to_ldr(float(v), p.exposure)); };
-        const double m0 = ldr(bvalue(cd, 0, c, false)), m1 = ldr(bvalue(cd, 1, c, false));
-        const double q0 = ldr(bvalue(cd, 0, c, true)), q1 = ldr(bvalue(cd, 1, c, true));
-        cd.e0 += rel_err2(m0, q1) + rel_err2(m1, q0);
-        cd.e1 += rel_err2(q0, q1) + rel_err2(q1, q0);
-      }
-    }
-  auto window = [&](int x, int y, auto get) {
-    double e = 0;
-    for (int yy = y - S; yy <= y + S; ++yy)
-      for (int xx = x - S; xx <= x + S; ++xx)
-        if (image.contains(xx, yy)) e += get(cand[idx(xx, yy)]);
-    return e;
-  };
-  for (int y = big.y0; y < big.y1; ++y)
-    for (int x = big.x0; x < big.x1; ++x) {
-      Cand& cd = cand[idx(x, y)];
-      if (p.resample_order == 2)
-        cd.beta1 = blend_beta(p, window(x, y, [](const Cand& c) { return c.e0; }),
-                              window(x, y, [](const Cand& c) { return c.e1; }));
-      const RefSums& r = sums[aidx(x, y)];
-      if (!(r[6] > 0 && r[7] > 0 && cd.gsum[0] > 0 && cd.gsum[1] > 0)) continue;
-      for (int c = 0; c < 3; ++c) {
-        const double a0 = std::min(1.0, r[c] / r[6]), a1 = std::min(1.0, r[3 + c] / r[7]);
-        const double b0 = to_ldr(float(bstar(cd, 0, c)), p.exposure),
-                     b1 = to_ldr(float(bstar(cd, 1, c)), p.exposure);
-        cd.ea += rel_err2(a0, b1) + rel_err2(a1, b0);
-        cd.eb += rel_err2(b0, b1) + rel_err2(b1, b0);
-      }
-    }
-  for (int y = o.y0; y < o.y1; ++y)
-    for (int x = o.x0; x < o.x1; ++x) {
-      const double beta = blend_beta(p, window(x, y, [](const Cand& c) { return c.ea; }),
-                                     window(x, y, [](const Cand& c) { return c.eb; }));
-      const Cand& cd = cand[idx(x, y)];
-      const double g = cd.gsum[0] + cd.gsum[1];
-      for (int c = 0; c < 3; ++c) {
-        const double av = mean_a(sums[aidx(x, y)], c);
-        const double bv = g > 0 ? to_ldr(float(bstar(cd, 2, c)), p.exposure) : av;
-        out.row(c, y)[x - o.x0] = float(av + beta * (bv - av));
-      }
-      if (self) (*self)[size_t(y - o.y0) * o.width() + (x - o.x0)] = ref_self(sums[aidx(x, y)]);
-    }
 }
 
 }  // namespace
