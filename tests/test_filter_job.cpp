@@ -1100,15 +1100,17 @@ TEST(FilterQuality, DefaultPreviewBeatsThePlainAverageAndThePapersWeights) {
   }
 }
 
-TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
-  const std::string in = small_passes();
-  testutil::TempDir tiled, a, b;
-  auto passes = collect_inputs(in);
+namespace {
+// The passes of folder `in` converted by `oiiotool IN ARGS -o OUT` into folder `to`, listed with
+// their shifts and cells in to/passes.json (oiiotool keeps no shiftstack attribute it does not
+// know to keep, so the list gives them).
+void convert_passes(const std::string& in, const std::string& args, const testutil::TempDir& to) {
+  const auto passes = collect_inputs(in);
   std::string json = "{\"passes\": [";
   for (size_t j = 0; j < passes.size(); ++j) {
-    const std::string name = "tiled_" + std::to_string(j) + ".exr";
+    const std::string name = "converted_" + std::to_string(j) + ".exr";
     const std::string cmd =
-        "oiiotool " + passes[j].header.path + " --tile 32 32 -o " + (tiled / name) + " 2>&1";
+        "oiiotool " + passes[j].header.path + " " + args + " -o " + (to / name) + " 2>&1";
     ASSERT_EQ(std::system(cmd.c_str()), 0) << cmd;
     char shift[96];
     std::snprintf(shift, sizeof shift, "[%.9g, %.9g]", passes[j].shift.constant.x,
@@ -1116,7 +1118,14 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
     json += std::string(j ? "," : "") + "{\"file\": \"" + name + "\", \"shift\": " + shift +
             cell_of(passes[j]) + "}";
   }
-  std::ofstream(tiled / "passes.json") << json << "]}";
+  std::ofstream(to / "passes.json") << json << "]}";
+}
+}  // namespace
+
+TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
+  const std::string in = small_passes();
+  testutil::TempDir tiled, a, b;
+  convert_passes(in, "--tile 32 32", tiled);
   const auto t = collect_inputs(tiled / "passes.json");
   EXPECT_TRUE(t[0].header.tiled);
   EXPECT_EQ(t[0].header.chunk_lines, 32);
@@ -1129,6 +1138,36 @@ TEST(FilterJob, TiledPassFilesGiveTheSameResult) {
   ASSERT_EQ(r.code, 0) << r.output;
   const auto pa = read_rgb(a / "preview.exr"), pb = read_rgb(b / "preview.exr");
   for (int c = 0; c < 3; ++c) EXPECT_EQ(pa.c[c], pb.c[c]);
+}
+
+// Where rings of whole chunks do not fit the budget (a row of 64-line tiles in every pass's
+// ring), the sweep keeps the rows its bands need alone and decodes a chunk for each band it
+// meets: the least budget a refusal states is that one, and at it the previews are those of a
+// roomy budget (the same coarse levels; --coarse-levels auto may take fewer in a tight one).
+TEST(FilterJob, ATightBudgetReadsChunksInPartAndGivesTheSamePreviews) {
+  testutil::TempDir in, tiled, roomy, tight;
+  ASSERT_EQ(
+      run_cli("render --out " + in.path() + " --passes 4 --spp 1 --width 256 --height 80 --quiet")
+          .code,
+      0);
+  convert_passes(
+      in.path(),
+      "-d half -d R=float -d G=float -d B=float -d Z=float --compression zip --tile 64 64", tiled);
+  const std::string cmd = "filter " + (tiled / "passes.json") + " --coarse-levels 1 --out ";
+  auto r = run_cli(cmd + roomy.path() + " --mem-mb 256");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(r.output.find("rings of the rows needed"), std::string::npos) << r.output;
+  r = run_cli(cmd + tight.path() + " --mem-mb 1");
+  const size_t at = r.output.find("at least ");
+  ASSERT_NE(at, std::string::npos) << r.output;
+  const int least = int(std::ceil(std::stod(r.output.substr(at + 9))));
+  r = run_cli(cmd + tight.path() + " --mem-mb " + std::to_string(least));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("rings of the rows needed"), std::string::npos) << r.output;
+  for (const char* f : {"preview.exr", "average.exr"}) {
+    const auto a = read_rgb(roomy / f), b = read_rgb(tight / f);
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(a.c[c], b.c[c]) << f;
+  }
 }
 
 TEST(FilterJob, CheapPathOnAgreeingTilesStaysWithinItsTolerance) {

@@ -1161,7 +1161,8 @@ TEST(PassIo, HalfToFloatIsImathsForEveryValue) {
 // The band cache decodes its passes in `lanes` lanes, each lending one set of chunk buffers to
 // the ZIP readers it serves: the rows are the same whatever the number of lanes, and each lane
 // beyond the first costs exactly one chunk's buffers in the plan (readers that keep their own,
-// PIZ here, cost the same in any number of lanes).
+// PIZ here, cost the same in any number of lanes). The same rows in rings of whole chunks and in
+// rings of the rows needed alone (the ZIP passes then read chunks in part).
 TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
   testutil::TempDir dir;
   const int W = 37, H = 53, radius = 3, band = 8;
@@ -1192,12 +1193,22 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
   EXPECT_EQ(BandCache::bytes_for(zip, every, radius, band, 9),
             BandCache::bytes_for(zip, every, radius, band, 3));
   const std::vector<PassShift> shifts(all.size());
+  // Rings of the rows needed alone (where memory is short of whole chunks: the ZIP passes', read
+  // in part; the PIZ pass keeps its chunks whole) are smaller and hold the same rows.
+  EXPECT_LT(BandCache::bytes_for(all, every, radius, band, 1, false),
+            BandCache::bytes_for(all, every, radius, band, 1));
+  EXPECT_EQ(BandCache::bytes_for(piz, every, radius, band, 1, false),
+            BandCache::bytes_for(piz, every, radius, band, 1));
   // Rings of its own, then rings from a pool: each cache after the first takes the rings the one
-  // before gave back, still holding its rows from the bottom of the image.
-  BlockPool pool;
-  for (int lanes : {1, 2, 3, 4, -1, -2, -3, -4}) {
-    BandCache cache(all, shifts, every, radius, band, std::abs(lanes), lanes < 0 ? &pool : nullptr);
-    EXPECT_EQ(cache.bytes(), BandCache::bytes_for(all, every, radius, band, std::abs(lanes)));
+  // before gave back, still holding its rows from the bottom of the image; whole chunks, then
+  // rows alone.
+  BlockPool pool, rows_pool;
+  for (int lanes : {1, 2, 3, 4, -1, -2, -3, -4, 10, 20, 30, 40, -10, -20, -30, -40}) {
+    const bool whole = std::abs(lanes) < 10;
+    const int l = whole ? std::abs(lanes) : std::abs(lanes) / 10;
+    BandCache cache(all, shifts, every, radius, band, l,
+                    lanes < 0 ? (whole ? &pool : &rows_pool) : nullptr, 1.0f, whole);
+    EXPECT_EQ(cache.bytes(), BandCache::bytes_for(all, every, radius, band, l, whole));
     for (int y0 = 0; y0 < H; y0 += band) {
       const int y1 = std::min(H, y0 + band);
       cache.load(y0, y1);
@@ -1211,9 +1222,13 @@ TEST(PassIo, BandCacheGivesTheSameRowsInAnyNumberOfDecodingLanes) {
     }
   }
   EXPECT_EQ(pool.allocations(), 4);  // one ring per pass, taken again by every later cache
-  size_t rings = 0;
+  EXPECT_EQ(rows_pool.allocations(), 4);
+  size_t rings = 0, rows_rings = 0;
   for (size_t b : BandCache::block_sizes(all, every, radius, band)) rings += block_footprint(b);
+  for (size_t b : BandCache::block_sizes(all, every, radius, band, false))
+    rows_rings += block_footprint(b);
   EXPECT_EQ(pool.kept_bytes(), rings);
+  EXPECT_EQ(rows_pool.kept_bytes(), rows_rings);
   // A reader decodes in the buffers it is lent (and in its own without them), the same values.
   PassReader r(zip[1]);
   ChunkBuffers buffers;

@@ -54,10 +54,18 @@ int round_up(int v, int m) {
   return (v + m - 1) / m * m;
 }
 
-int ring_rows(const PassHeader& h, int radius, int band_rows) {
-  const int chunk = std::max(1, h.chunk_lines);
-  const int need = 2 * band_rows + 2 * radius + chunk - 1;
-  return std::min(round_up(need, chunk), round_up(h.data_window.height(), chunk));
+// Whether a pass's ring is read in whole chunks (BandCache: whole_chunks, or a file whose
+// chunks only OpenEXR's own unpacking reads).
+bool whole_reads(const PassHeader& h, bool whole_chunks) {
+  return whole_chunks || !h.chunk_direct;
+}
+
+int ring_rows(const PassHeader& h, int radius, int band_rows, bool whole_chunks) {
+  // two bands (the one filtered and the next, loading) and their halos
+  const int need = 2 * band_rows + 2 * radius;
+  if (!whole_reads(h, whole_chunks)) return std::min(need, h.data_window.height());
+  const int chunk = std::max(1, h.chunk_lines);  // and the rest of the last chunk read
+  return std::min(round_up(need + chunk - 1, chunk), round_up(h.data_window.height(), chunk));
 }
 
 int present(const PassHeader& h, ChannelSet want) {
@@ -66,8 +74,9 @@ int present(const PassHeader& h, ChannelSet want) {
   return n;
 }
 
-size_t ring_bytes(const PassHeader& h, ChannelSet want, int radius, int band_rows) {
-  return size_t(ring_rows(h, radius, band_rows)) * size_t(h.data_window.width()) *
+size_t ring_bytes(const PassHeader& h, ChannelSet want, int radius, int band_rows,
+                  bool whole_chunks) {
+  return size_t(ring_rows(h, radius, band_rows, whole_chunks)) * size_t(h.data_window.width()) *
          size_t(present(h, want)) * sizeof(float);
 }
 }  // namespace
@@ -76,6 +85,7 @@ struct BandCache::Ring {
   std::unique_ptr<PassReader> reader;
   PassShift shift;
   int cap = 0, chunk = 1, hi = 0;
+  bool whole = true;  // reads whole chunks (whole_reads)
   // channel-major: [channel slot][ring row][x]; not zero-filled (every row is read from its pass
   // before a view shows it, and zeroing the whole budget up front took 5 % of a sweep, serially)
   BlockPool::Lease data;
@@ -90,11 +100,11 @@ int lane_count(size_t passes, int lanes) {
 }  // namespace
 
 size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet want, int radius,
-                            int band_rows, int lanes) {
+                            int band_rows, int lanes, bool whole_chunks) {
   size_t total = 0, lent = 0;
   for (const auto& h : passes) {
     const size_t w = size_t(h.data_window.width());
-    total += block_footprint(ring_bytes(h, want, radius, band_rows));
+    total += block_footprint(ring_bytes(h, want, radius, band_rows, whole_chunks));
     // The decoder's own buffers (the ring's reads are whole chunks), or for ZIP the lanes'.
     total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.chunk_direct,
                                       true);
@@ -104,15 +114,15 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
 }
 
 std::vector<size_t> BandCache::block_sizes(const std::vector<PassHeader>& passes, ChannelSet want,
-                                           int radius, int band_rows) {
+                                           int radius, int band_rows, bool whole_chunks) {
   std::vector<size_t> v;
-  for (const auto& h : passes) v.push_back(ring_bytes(h, want, radius, band_rows));
+  for (const auto& h : passes) v.push_back(ring_bytes(h, want, radius, band_rows, whole_chunks));
   return v;
 }
 
 BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
                      ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool,
-                     float colour_scale)
+                     float colour_scale, bool whole_chunks)
     : rings_(passes.size()),
       lane_buffers_(size_t(lane_count(passes.size(), lanes))),
       radius_(radius),
@@ -128,16 +138,17 @@ BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Pa
   depth_sky_ = miss_depth(u) == std::numeric_limits<float>::max()
                    ? kMissDepth
                    : std::numeric_limits<float>::max() * depth_scale_;
-  bytes_ = bytes_for(passes, want, radius, band_rows, lanes);
+  bytes_ = bytes_for(passes, want, radius, band_rows, lanes, whole_chunks);
   for (size_t j = 0; j < passes.size(); ++j) {
     Ring& r = rings_[j];
     r.reader = std::make_unique<PassReader>(passes[j]);
     r.shift = shifts[j];
     r.chunk = std::max(1, passes[j].chunk_lines);
-    r.cap = ring_rows(passes[j], radius, band_rows);
+    r.whole = whole_reads(passes[j], whole_chunks);
+    r.cap = ring_rows(passes[j], radius, band_rows, whole_chunks);
     r.hi = image_.y0;
     const size_t plane = size_t(r.cap) * size_t(image_.width());
-    const size_t bytes = ring_bytes(passes[j], want, radius, band_rows);
+    const size_t bytes = ring_bytes(passes[j], want, radius, band_rows, whole_chunks);
     r.data = pool ? pool->take(bytes) : BlockPool::own(bytes);
     float* data = static_cast<float*>(r.data.get());
     size_t slot = 0;
@@ -165,11 +176,12 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
   const size_t W = size_t(image_.width());
   Ring& r = rings_[j];
   while (r.hi < need_hi) {
-    // whole chunks, as many as are needed and lie together in the ring (its rows from `slot` to
-    // its end), in one read: the reader takes an uncompressed file's lines with one call for many
+    // whole chunks (or, where the ring holds the rows needed alone, those rows), as many as are
+    // needed and lie together in the ring (its rows from `slot` to its end), in one read: the
+    // reader takes an uncompressed file's lines with one call for many
     const int c0 = r.hi, slot_row = (c0 - image_.y0) % r.cap;
-    const int c1 =
-        std::min({image_.y1, c0 + round_up(need_hi - c0, r.chunk), c0 + r.cap - slot_row});
+    const int c1 = std::min({image_.y1, r.whole ? c0 + round_up(need_hi - c0, r.chunk) : need_hi,
+                             c0 + r.cap - slot_row});
     const size_t slot = size_t(slot_row);
     float* dst[kNumChannels] = {};
     for (int c = 0; c < kNumChannels; ++c)

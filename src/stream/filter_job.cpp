@@ -694,9 +694,9 @@ namespace {
 // The memory a sweep over `headers` holds with bands of b rows decoded in `lanes` lanes.
 size_t sweep_bytes(const std::vector<PassHeader>& headers, ChannelSet want,
                    const filter::FilterParams& params, Mode mode, Compression previews, bool folds,
-                   int margin, int stage_rows, int b, int lanes) {
+                   int margin, int stage_rows, int b, int lanes, bool whole_chunks) {
   const int W = headers[0].data_window.width();
-  return BandCache::bytes_for(headers, want, margin, b, lanes) +
+  return BandCache::bytes_for(headers, want, margin, b, lanes, whole_chunks) +
          BandBuffers::bytes_for(W, b, previews, folds, stage_rows) +
          FinishStage::bytes_for(params, W, b, stage_rows, worker_threads()) +
          kernels_bytes(params, mode, int(headers.size()), int(want.list().size()), W, b);
@@ -722,9 +722,16 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes,
   for (auto& p : passes) headers.push_back(p.header);
   filter::FilterParams q = params_;
   if (coarse_levels > 0) q.coarse_levels = coarse_levels;
-  return sweep_bytes(headers, common_channels(passes, q), q, mode_, previews_, folds(),
-                     sweep_margin(q), stage_rows(q),
-                     least_band_rows(q, mode_, headers[0].data_window.height()), 1);
+  // the smaller of the two kinds of rings: of whole chunks, or of the rows needed alone
+  const int least = least_band_rows(q, mode_, headers[0].data_window.height());
+  const ChannelSet want = common_channels(passes, q);
+  size_t most = 0;
+  for (bool whole : {true, false}) {
+    const size_t b = sweep_bytes(headers, want, q, mode_, previews_, folds(), sweep_margin(q),
+                                 stage_rows(q), least, 1, whole);
+    most = whole ? b : std::min(most, b);
+  }
+  return most;
 }
 
 int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std::string* note,
@@ -764,11 +771,16 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
   for (auto& p : passes) headers.push_back(p.header);
   const ChannelSet want = common_channels(passes, params_);
   const int W = headers[0].data_window.width(), H = headers[0].data_window.height();
+  // Rings of whole chunks where they fit the budget; where they do not, rings of the rows the
+  // bands need alone (BandCache: whole_chunks; a chunk two bands share is then decoded for each,
+  // so only where memory is that short: tall chunks, a row of 64-line tiles, at a tight budget).
+  bool whole = true;
   auto need = [&](int b, int l) {
     return sweep_bytes(headers, want, params_, mode_, previews_, folds(), sweep_margin(),
-                       stage_rows(), b, l);
+                       stage_rows(), b, l, whole);
   };
   const int least = least_band_rows(params_, mode_, H);
+  if (need(least, 1) > mem_bytes_) whole = false;
   if (need(least, 1) > mem_bytes_)
     throw Error("--mem-mb", "budget of " + fmt_mb(mem_bytes_) + " MB is too small for " +
                                 std::to_string(passes.size()) + " passes of " + std::to_string(W) +
@@ -807,6 +819,7 @@ PreviewBuilder::Plan PreviewBuilder::plan(const std::vector<PassInput>& passes, 
         best.lanes = l;
       }
   best.bytes = best.band_rows > 0 ? need(best.band_rows, best.lanes) : 0;
+  best.whole_chunks = whole;
   return best;
 }
 
@@ -852,7 +865,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   st.band_rows = B;
   st.budget_bytes = mem_bytes_;
   {  // the pool keeps only what this sweep takes (the memory held stays within the plan)
-    std::vector<size_t> sizes = BandCache::block_sizes(headers, want, R, B);
+    std::vector<size_t> sizes = BandCache::block_sizes(headers, want, R, B, plan_.whole_chunks);
     for (size_t b : BandBuffers::block_sizes(W, B, folds(), Rr)) sizes.push_back(b);
     if (stage_on)
       for (size_t b : FinishStage::block_sizes(params_, W, B, Rr)) sizes.push_back(b);
@@ -865,7 +878,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
     keep_free_heap(heap_blocks + kernel_bytes);
     advise_thread_heap(heap_blocks + kernel_bytes);
   }
-  BandCache cache(headers, shifts, want, R, B, lanes, pool_.get(), scale);
+  BandCache cache(headers, shifts, want, R, B, lanes, pool_.get(), scale, plan_.whole_chunks);
   std::atomic<double> filter_s{0}, decode_s{0}, write_s{0};
   auto load = [&](int l0, int l1) { timed(decode_s, [&] { cache.load(l0, l1); }); };
   // The first band's decode starts now, on the other workers, while this thread sets up the
@@ -880,6 +893,7 @@ SweepStats PreviewBuilder::sweep(const std::vector<PassInput>& passes,
   if (stage_on) stage.allocate(pool_.get(), kp, image, B, Rr);
   keep_free_heap(kernel_bytes);  // one worker's tile scratch stays on the heap from tile to tile
   st.decode_lanes = lanes;
+  st.whole_chunks = plan_.whole_chunks;
   st.coarse_levels = coarse ? params_.levels() : 0;
   st.peak_accounted_bytes = plan_.bytes;  // cache.bytes() is BandCache::bytes_for's, as planned
 
@@ -1225,15 +1239,17 @@ void run_filter(const FilterJobOptions& o) {
   ProgressReporter progress("filter", o.mode == Mode::Progressive ? N : 1, o.quiet);
   auto report = [&](const SweepStats& s, int k) {
     char buf[512];
-    std::snprintf(buf, sizeof buf,
-                  "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands, %s of %s MB; %ld tiles: %ld of "
-                  "one colour (no weights), %ld feature terms left out (one value over the "
-                  "window), %ld passes agree; filtering %.2fs, beside it decoding %.2fs and "
-                  "writing %.2fs; %d decoding lanes; %d coarse levels",
-                  k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
-                  fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(), s.tiles,
-                  s.constant_tiles, s.terms_left_out, s.cheap_tiles, s.filter_seconds,
-                  s.decode_seconds, s.write_seconds, s.decode_lanes, s.coarse_levels);
+    std::snprintf(
+        buf, sizeof buf,
+        "pass %d/%d in %.2fs, %.1f Mtaps/s, %d-row bands%s, %s of %s MB; %ld tiles: %ld of "
+        "one colour (no weights), %ld feature terms left out (one value over the "
+        "window), %ld passes agree; filtering %.2fs, beside it decoding %.2fs and "
+        "writing %.2fs; %d decoding lanes; %d coarse levels",
+        k, N, s.seconds, s.taps / std::max(1e-9, s.seconds) / 1e6, s.band_rows,
+        s.whole_chunks ? "" : " (rings of the rows needed: chunks decoded per band)",
+        fmt_mb(s.peak_accounted_bytes).c_str(), fmt_mb(s.budget_bytes).c_str(), s.tiles,
+        s.constant_tiles, s.terms_left_out, s.cheap_tiles, s.filter_seconds, s.decode_seconds,
+        s.write_seconds, s.decode_lanes, s.coarse_levels);
     progress.set_status(buf);
   };
   std::unique_ptr<ErrorLog> elog;

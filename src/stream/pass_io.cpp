@@ -1175,8 +1175,9 @@ struct PassReader::Impl {
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
   // One chunk of a direct file, its first row y0 (a scanline chunk, or a tile `width` pixels
   // wide whose first column goes to dst[c] + x), its values at full resolution.
+  // Its rows [r0, r1) alone (within the chunk) go to dst[c] + (y - r0) * stride + x.
   void decode_direct_chunk(const exr_chunk_info_t& ci, int y0, const std::vector<float*>& dst,
-                           size_t stride, size_t x, size_t width);
+                           size_t stride, size_t x, size_t width, int r0, int r1);
   int tile_w = 0, tiles_x = 0;  // a tiled direct file's tile width and tiles per row of tiles
   // Uncompressed chunks (one line each: a leader of y and size, then each channel's row) are read
   // with preadv on a descriptor of our own straight into the caller's rows, up to kRawLines lines
@@ -1208,7 +1209,11 @@ struct PassReader::Impl {
   // Decodes the chunk holding row y; channel i of the file's list goes to dst[i] (rows of
   // `stride` floats from the chunk's first row), or nowhere where dst[i] is null. The chunk's rows
   // are returned in [*c0, *c1).
-  void decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0, int* c1);
+  // Of a direct file, rows [r0, r1) of the chunk alone (clamped to it) may be asked for: they go
+  // to dst[i] + (y - max(r0, *c0)) * stride, the rest of the chunk is inflated but not kept, so a
+  // chunk asked for in part needs no rows of its own. The other files' chunks are decoded whole.
+  void decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0, int* c1,
+                    int r0 = INT32_MIN, int r1 = INT32_MAX);
   // Index in the file's channel list (Core's order) of each name; -1 where absent.
   std::vector<int> file_index(const std::vector<std::string>& names) const;
   void read(int y0, int y1, const std::vector<int>& index, float* const* dst, size_t stride);
@@ -1228,7 +1233,7 @@ void core_error(exr_const_context_t ctx, exr_result_t, const char* msg) {
 }  // namespace
 
 void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0,
-                                    int* c1) {
+                                    int* c1, int r0, int r1) {
   last_error.clear();
   exr_chunk_info_t ci;
   exr_result_t rv;
@@ -1244,7 +1249,8 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
           size_t(ci.width) != std::min(size_t(tile_w), size_t(header.data_window.width()) - x))
         throw Error(header.path, "corrupt EXR: tile " + std::to_string(tx) + "," +
                                      std::to_string(ty) + " has the wrong size");
-      decode_direct_chunk(ci, *c0, dst, stride, x, size_t(ci.width));
+      decode_direct_chunk(ci, *c0, dst, stride, x, size_t(ci.width), std::max(r0, *c0),
+                          std::min(r1, *c1));
     }
     return;
   }
@@ -1253,7 +1259,9 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
   if (direct)
-    return decode_direct_chunk(ci, *c0, dst, stride, 0, size_t(header.data_window.width()));
+    return decode_direct_chunk(ci, *c0, dst, stride, 0, size_t(header.data_window.width()),
+                               std::max(r0, *c0), std::min(r1, *c1));
+  if (r0 > *c0 || r1 < *c1) throw Error(header.path, "internal: part of a chunk asked for");
   rv = dec_ready ? exr_decoding_update(ctx, part, &ci, &dec)
                  : exr_decoding_initialize(ctx, part, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
@@ -1274,7 +1282,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
 // order (FLOAT or HALF, little-endian, no subsampling: the constructor's conditions for this path).
 void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci, int y0,
                                            const std::vector<float*>& dst, size_t stride, size_t x0,
-                                           size_t W) {
+                                           size_t W, int r0, int r1) {
   const int y1 = y0 + ci.height;
   const size_t C = dst.size();
   if (value_bytes.size() != C)
@@ -1299,11 +1307,11 @@ void PassReader::Impl::decode_direct_chunk(const exr_chunk_info_t& ci, int y0,
                     : codec->inflate(packed.data(), packed.size(), size, chunk->inflated)))
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + ": " + codec->why());
-  for (int l = 0; l < ci.height; ++l) {
+  for (int l = r0 - y0; l < r1 - y0; ++l) {
     size_t at = size_t(l) * line;
     for (size_t c = 0; c < C; at += W * value_bytes[c], ++c) {
       if (!dst[c]) continue;
-      float* to = dst[c] + size_t(l) * stride + x0;
+      float* to = dst[c] + size_t(l - (r0 - y0)) * stride + x0;
       if (value_bytes[c] == 4) {
         if (raw)
           std::memcpy(to, packed.data() + at, W * sizeof(float));
@@ -1416,8 +1424,22 @@ void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float
     const int cs = header.data_window.y0 + (y - header.data_window.y0) / chunk_lines * chunk_lines;
     const int ce = std::min(header.data_window.y1, cs + chunk_lines);
     const bool whole = cs >= y0 && ce <= y1;
-    // A chunk asked for in part is kept in scratch, so the next rows of it (a caller going down
-    // the file in bands that do not line up with its chunks) are not decoded again.
+    if (!whole && direct) {  // the rows asked for alone, straight into dst (decode_chunk)
+      const int r0 = std::max(y0, cs), r1 = std::min(y1, ce);
+      std::fill(to.begin(), to.end(), nullptr);
+      for (size_t i = 0; i < index.size(); ++i)
+        if (index[i] >= 0 && index[i] < int(to.size()) && dst[i])
+          to[size_t(index[i])] = dst[i] + size_t(r0 - y0) * stride;
+      int c0 = 0, c1 = 0;
+      decode_chunk(y, to, stride, &c0, &c1, r0, r1);
+      if (c0 != cs || c1 != ce)
+        throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
+                                     std::to_string(c0) + ".." + std::to_string(c1 - 1));
+      y = ce;
+      continue;
+    }
+    // Another file's chunk asked for in part is kept in scratch, so the next rows of it (a caller
+    // going down the file in bands that do not line up with its chunks) are not decoded again.
     const bool cached = !whole && scratch_chunk == cs && scratch_index == index;
     if (!cached) {
       if (!whole) {
@@ -1579,7 +1601,8 @@ size_t ChunkBuffers::bytes_for(const PassHeader& h) {
 size_t PassReader::buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
                                 bool direct, bool lent) {
   const size_t chunk = size_t(std::max(1, chunk_lines)) * size_t(width) * size_t(channels) * 4;
-  return ((direct ? (lent ? 0 : 2) : 3) + (partial_chunks ? 1 : 0)) * chunk;
+  // (a direct file's chunk asked for in part is merged into the caller's rows as a whole one)
+  return ((direct ? (lent ? 0 : 2) : 3) + (partial_chunks && !direct ? 1 : 0)) * chunk;
 }
 
 const PassHeader& PassReader::header() const {

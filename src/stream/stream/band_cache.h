@@ -1,7 +1,11 @@
 // The tile cache: for a sweep down the image in bands of full-width rows, keeps for every pass
 // the rows of the current band plus a halo of `radius` rows, decoded whole EXR chunks at a time
 // into a ring of rows, so each chunk is decoded once per sweep. Room for one more band is kept
-// so the next band can be prefetched while the current one is filtered. The passes are decoded
+// so the next band can be prefetched while the current one is filtered. Where memory is too
+// short for rings of whole chunks (`whole_chunks` false: tall chunks, a row of 64-line tiles,
+// in a tight budget), the rings of the files whose chunks are merged straight into the rows
+// (PassHeader::chunk_direct) hold the rows the bands need alone, and a chunk that two bands
+// share is decoded for each. The passes are decoded
 // by `lanes` tasks side by side, each taking the next pass with its own chunk buffers
 // (ChunkBuffers, lent to every ZIP reader), so the decoders' memory is that of `lanes` chunks,
 // not of one per pass. Memory is allocated once and accounted exactly.
@@ -29,15 +33,15 @@ class BandCache {
   // passes float (the renderer's sky there: miss_depth) becomes kMissDepth, as any other scale's.
   BandCache(const std::vector<PassHeader>& passes, const std::vector<PassShift>& shifts,
             ChannelSet want, int radius, int band_rows, int lanes, BlockPool* pool = nullptr,
-            float colour_scale = 1.0f);
+            float colour_scale = 1.0f, bool whole_chunks = true);
   ~BandCache();
   // Bytes the cache will hold for these passes and settings (ring buffers plus an upper bound on
   // the EXR decoders' chunk buffers: the lanes' and those of the readers that keep their own).
   static size_t bytes_for(const std::vector<PassHeader>& passes, ChannelSet want, int radius,
-                          int band_rows, int lanes);
+                          int band_rows, int lanes, bool whole_chunks = true);
   // The sizes of the blocks the cache takes from its pool (one ring per pass).
   static std::vector<size_t> block_sizes(const std::vector<PassHeader>& passes, ChannelSet want,
-                                         int radius, int band_rows);
+                                         int radius, int band_rows, bool whole_chunks = true);
   // Makes rows [y0 - radius, y1 + radius) (clipped to the image) resident in every pass. Safe to
   // call for band b+1 while views of band b are being read, if both bands have <= band_rows rows.
   void load(int y0, int y1);

@@ -161,9 +161,10 @@ class PassReader {
   // Memory a reader holds while decoding a file `width` wide with `channels` channels in chunks of
   // `chunk_lines` lines: the decoder's copies of one chunk (as read and inflated or expanded for
   // scanline ZIP, ZIPS and RLE, `direct` (PassHeader::chunk_direct), which are merged straight
-  // into the caller's rows; as read, inflated and unpacked for the rest) and, where rows asked for
-  // cover a chunk only in part, one more chunk of the channels asked for (at most `channels`). An
-  // upper bound, for memory plans. With `lent`, the `direct` chunk copies are the lender's
+  // into the caller's rows, the rows asked for alone where a chunk is asked for in part; as read,
+  // inflated and unpacked for the rest) and for those, where rows asked for cover a chunk only in
+  // part, one more chunk of the channels asked for (at most `channels`). An upper bound, for
+  // memory plans. With `lent`, the `direct` chunk copies are the lender's
   // (ChunkBuffers), not counted here.
   static size_t buffer_bytes(int width, int channels, int chunk_lines, bool partial_chunks,
                              bool direct, bool lent = false);

@@ -152,8 +152,9 @@ struct FilterJobOptions {
 struct SweepStats {
   int passes = 0;  // passes in the window
   int band_rows = 0;
-  int decode_lanes = 0;   // passes decoded side by side (BandCache's lanes)
-  int coarse_levels = 0;  // levels of the coarse pyramid the sweep ran (0: none)
+  int decode_lanes = 0;      // passes decoded side by side (BandCache's lanes)
+  bool whole_chunks = true;  // the rings' kind (Plan::whole_chunks)
+  int coarse_levels = 0;     // levels of the coarse pyramid the sweep ran (0: none)
   size_t budget_bytes = 0;
   size_t peak_accounted_bytes = 0;  // cache + band buffers, the figure held to the budget
   double taps = 0;                  // weight evaluations
@@ -219,6 +220,9 @@ class PreviewBuilder {
   struct Plan {
     int band_rows = 0, lanes = 0;
     size_t bytes = 0;  // the memory it accounts for (SweepStats::peak_accounted_bytes)
+    // rings of whole chunks, or (where those do not fit the budget) of the rows needed alone
+    // (BandCache's whole_chunks)
+    bool whole_chunks = true;
   };
   Plan plan(const std::vector<PassInput>& passes, int lanes = 0) const;
   // A sweep's large blocks (the rings, the band buffers) stay with the builder for the next
