@@ -282,6 +282,7 @@ void run_all(const RunJobOptions& o) {
     PassInput probe;
     probe.header.data_window = Region::of_size(W, H);
     probe.header.chunk_lines = chunk;
+    probe.header.chunk_direct = is_direct_codec(ro.compression);  // as the render's will be
     probe.header.file_channels = kNumChannels;
     probe.header.channels = ChannelSet::all();
     const std::vector<PassInput> probes(size_t(N), probe);
