@@ -985,6 +985,45 @@ void expect_one_line_error(F&& f, const std::string& path, const std::string& wh
   EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
 }
 
+// The memory plan counts a direct file's chunk at the size its header says (a tile's width, 2
+// bytes a HALF value): a file replaced between the header's reading and its reader's opening by
+// one whose chunks are wider or hold more bytes is refused, not read into buffers the plan did
+// not count.
+TEST(PassIo, AFileWhoseChunksOutgrewItsHeaderIsRefused) {
+  testutil::TempDir dir;
+  const int W = 40, H = 20;
+  const std::vector<std::string>& names = kOtherToolsNames;
+  auto write = [&](const std::string& path, Imf::PixelType aovs, int tile_w) {
+    Imf::Header h(W, H);
+    h.compression() = Imf::ZIP_COMPRESSION;
+    h.setTileDescription(Imf::TileDescription(tile_w, 16));  // 16 lines: the chunks' count
+    std::vector<float> f(size_t(W) * H, 0.5f);
+    std::vector<half> g(f.size(), half(0.5f));
+    Imf::FrameBuffer fb;
+    for (size_t c = 0; c < names.size(); ++c) {
+      const Imf::PixelType t = c >= 4 ? aovs : Imf::FLOAT;
+      h.channels().insert(names[c], Imf::Channel(t));
+      fb.insert(names[c], t == Imf::HALF ? Imf::Slice(Imf::HALF, (char*)g.data(), sizeof(half),
+                                                      sizeof(half) * W)
+                                         : Imf::Slice(Imf::FLOAT, (char*)f.data(), 4, 4 * W));
+    }
+    Imf::TiledOutputFile out(path.c_str(), h);
+    out.setFrameBuffer(fb);
+    out.writeTiles(0, out.numXTiles() - 1, 0, out.numYTiles() - 1);
+  };
+  const std::string path = dir / "pass.exr";
+  write(path, Imf::HALF, 16);
+  const PassHeader h = read_pass_header(path);
+  ASSERT_TRUE(h.chunk_direct);
+  EXPECT_EQ(h.chunk_width, 16);
+  EXPECT_NO_THROW(PassReader{h});
+  for (auto [aovs, tile_w] : {std::pair{Imf::FLOAT, 16}, std::pair{Imf::HALF, 32}}) {
+    write(path, aovs, tile_w);
+    expect_one_line_error([&] { PassReader r(h); }, path,
+                          "the file changed since its header was read");
+  }
+}
+
 // A multi-part file (colour in one part, the AOVs in others, as compositors and some renderers
 // write them) is read part by part, each through the path its layout takes: PIZ through
 // Imf::InputPart, uncompressed FLOAT lines with preadv (their leaders carry the part's number),
