@@ -105,7 +105,8 @@ size_t BandCache::bytes_for(const std::vector<PassHeader>& passes, ChannelSet wa
   for (const auto& h : passes) {
     const size_t w = size_t(h.data_window.width());
     total += block_footprint(ring_bytes(h, want, radius, band_rows, whole_chunks));
-    // The decoder's own buffers (the ring's reads are whole chunks), or for ZIP the lanes'.
+    // The decoder's own buffers (no chunk of rows of their own: the ring's reads are whole
+    // chunks, or rows a direct file merges straight in), or for the direct files the lanes'.
     total += PassReader::buffer_bytes(int(w), h.file_channels, h.chunk_lines, false, h.chunk_direct,
                                       true);
     if (h.chunk_direct) lent = std::max(lent, ChunkBuffers::bytes_for(h));

@@ -725,13 +725,13 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes,
   // the smaller of the two kinds of rings: of whole chunks, or of the rows needed alone
   const int least = least_band_rows(q, mode_, headers[0].data_window.height());
   const ChannelSet want = common_channels(passes, q);
-  size_t most = 0;
+  size_t fewest = 0;
   for (bool whole : {true, false}) {
     const size_t b = sweep_bytes(headers, want, q, mode_, previews_, folds(), sweep_margin(q),
                                  stage_rows(q), least, 1, whole);
-    most = whole ? b : std::min(most, b);
+    fewest = whole ? b : std::min(fewest, b);
   }
-  return most;
+  return fewest;
 }
 
 int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std::string* note,
