@@ -15,9 +15,6 @@
 
 namespace shiftstack::filter {
 
-using detail::clamp_arg;
-using detail::exp_neg;
-using detail::group_constant;
 using detail::spatial_weight;
 using namespace rules;
 
