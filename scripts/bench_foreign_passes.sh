@@ -6,8 +6,9 @@
 # with `shiftstack filter DIR --out F --mode MODE --mem-mb MEM`, REPS times (default 3), the
 # variants alternating within each repetition so a busy spell of a shared machine falls on all.
 # Prints the bytes of a pass, the smallest --mem-mb the filter takes for it (its refusal's "at
-# least ... MB needed"), the band rows and planned MB at MEM, the median wall time, peak RSS and
-# the time against the peer's.
+# least ... MB needed"), the band rows (and "rows alone" where the rings hold the rows needed
+# alone, not whole chunks) and planned MB at MEM, the median wall time, peak RSS and the time
+# against the peer's.
 # Usage: [REPS=3] [MODE=full] scripts/bench_foreign_passes.sh [build-dir] [SIZE] [N] [MEM_MB]
 set -euo pipefail
 BUILD=${1:-build}
@@ -52,12 +53,16 @@ for ((r = 1; r <= REPS; r++)); do
     read -r T KB < "$OUT/time.txt"
     TIMES[$v]="${TIMES[$v]:-} $T"
     RSS[$v]=$((KB / 1024))
-    BANDS[$v]=$(grep -o '[0-9]*-row bands, [0-9.]* of' "$OUT/log.txt" | tail -1 | sed 's/-row bands, /, /; s/ of$//')
+    # "N-row bands[ (rings of the rows needed: ...)], X of Y MB" -> "N[ rows alone], X"
+    BANDS[$v]=$(grep -o '[0-9]*-row bands[^,]*, [0-9.]* of' "$OUT/log.txt" | tail -1 |
+      sed 's/-row bands (rings[^)]*)/ rows alone/; s/-row bands//; s/ of$//')
   done
 done
 median() { printf "%s\n" "$@" | sort -g | awk '{v[NR] = $1} END {print v[int((NR + 1) / 2)]}'; }
+# the peer's median (none where its budget was refused: no ratios then)
+PEER=""
 # shellcheck disable=SC2086
-PEER=$(median ${TIMES[float]})
+[ -n "${TIMES[float]:-}" ] && PEER=$(median ${TIMES[float]})
 printf "\nshiftstack filter --mode %s, %dx%d, N=%d, --mem-mb %d, ZIP passes, %d reps\n" \
   "$MODE" "$SIZE" "$SIZE" "$N" "$MEM" "$REPS"
 echo
@@ -71,6 +76,8 @@ for v in "${VARIANTS[@]}"; do
   fi
   # shellcheck disable=SC2086
   M=$(median ${TIMES[$v]})
-  printf "| %s | %s | %s | %s | %s | %s | %d | %.2f |\n" "$v" "$MB" "${MINMB[$v]}" "${BANDS[$v]}" \
-    "$(echo "${TIMES[$v]}" | xargs | tr ' ' ',')" "$M" "${RSS[$v]}" "$(echo "$M / $PEER" | bc -l)"
+  RATIO=-
+  [ -n "$PEER" ] && RATIO=$(printf "%.2f" "$(echo "$M / $PEER" | bc -l)")
+  printf "| %s | %s | %s | %s | %s | %s | %d | %s |\n" "$v" "$MB" "${MINMB[$v]}" "${BANDS[$v]}" \
+    "$(echo "${TIMES[$v]}" | xargs | tr ' ' ',')" "$M" "${RSS[$v]}" "$RATIO"
 done
