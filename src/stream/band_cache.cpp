@@ -54,18 +54,18 @@ int round_up(int v, int m) {
   return (v + m - 1) / m * m;
 }
 
-// Whether a pass's ring is read in whole chunks (BandCache: whole_chunks, or a file whose
-// chunks only OpenEXR's own unpacking reads).
-bool whole_reads(const PassHeader& h, bool whole_chunks) {
-  return whole_chunks || !h.chunk_direct;
+// The rows a pass's reads are whole multiples of: its chunks' (BandCache: whole_chunks, or a file
+// whose chunks only OpenEXR's own unpacking reads), else 1 (rows alone).
+int read_unit(const PassHeader& h, bool whole_chunks) {
+  return whole_chunks || !h.chunk_direct ? std::max(1, h.chunk_lines) : 1;
 }
 
 int ring_rows(const PassHeader& h, int radius, int band_rows, bool whole_chunks) {
-  // two bands (the one filtered and the next, loading) and their halos
-  const int need = 2 * band_rows + 2 * radius;
-  if (!whole_reads(h, whole_chunks)) return std::min(need, h.data_window.height());
-  const int chunk = std::max(1, h.chunk_lines);  // and the rest of the last chunk read
-  return std::min(round_up(need + chunk - 1, chunk), round_up(h.data_window.height(), chunk));
+  // two bands (the one filtered and the next, loading) and their halos, and the rest of the last
+  // unit read
+  const int unit = read_unit(h, whole_chunks);
+  const int need = 2 * band_rows + 2 * radius + unit - 1;
+  return std::min(round_up(need, unit), round_up(h.data_window.height(), unit));
 }
 
 int present(const PassHeader& h, ChannelSet want) {
@@ -84,8 +84,7 @@ size_t ring_bytes(const PassHeader& h, ChannelSet want, int radius, int band_row
 struct BandCache::Ring {
   std::unique_ptr<PassReader> reader;
   PassShift shift;
-  int cap = 0, chunk = 1, hi = 0;
-  bool whole = true;  // reads whole chunks (whole_reads)
+  int cap = 0, unit = 1, hi = 0;  // unit: read_unit
   // channel-major: [channel slot][ring row][x]; not zero-filled (every row is read from its pass
   // before a view shows it, and zeroing the whole budget up front took 5 % of a sweep, serially)
   BlockPool::Lease data;
@@ -144,8 +143,7 @@ BandCache::BandCache(const std::vector<PassHeader>& passes, const std::vector<Pa
     Ring& r = rings_[j];
     r.reader = std::make_unique<PassReader>(passes[j]);
     r.shift = shifts[j];
-    r.chunk = std::max(1, passes[j].chunk_lines);
-    r.whole = whole_reads(passes[j], whole_chunks);
+    r.unit = read_unit(passes[j], whole_chunks);
     r.cap = ring_rows(passes[j], radius, band_rows, whole_chunks);
     r.hi = image_.y0;
     const size_t plane = size_t(r.cap) * size_t(image_.width());
@@ -177,12 +175,12 @@ void BandCache::load_ring(size_t j, int need_hi, ChunkBuffers* buffers) {
   const size_t W = size_t(image_.width());
   Ring& r = rings_[j];
   while (r.hi < need_hi) {
-    // whole chunks (or, where the ring holds the rows needed alone, those rows), as many as are
-    // needed and lie together in the ring (its rows from `slot` to its end), in one read: the
-    // reader takes an uncompressed file's lines with one call for many
+    // whole read units (chunks, or rows alone), as many as are needed and lie together in the
+    // ring (its rows from `slot` to its end), in one read: the reader takes an uncompressed
+    // file's lines with one call for many
     const int c0 = r.hi, slot_row = (c0 - image_.y0) % r.cap;
-    const int c1 = std::min({image_.y1, r.whole ? c0 + round_up(need_hi - c0, r.chunk) : need_hi,
-                             c0 + r.cap - slot_row});
+    const int c1 =
+        std::min({image_.y1, c0 + round_up(need_hi - c0, r.unit), c0 + r.cap - slot_row});
     const size_t slot = size_t(slot_row);
     float* dst[kNumChannels] = {};
     for (int c = 0; c < kNumChannels; ++c)

@@ -41,18 +41,16 @@ constexpr const char* kAttrPassesIn = "shiftstack/passesIn";
 constexpr const char* kAttrInputs = "shiftstack/inputs";
 constexpr const char* kAttrMode = "shiftstack/mode";
 
-std::string fmt_mb(size_t bytes) {
+// MB to a tenth; `up`: rounded up at it, for a least budget, so that it does hold what it says
+// (e.g. 13.04 MB is "13.1": to the nearest, "13.0", and --mem-mb 13 would be refused again).
+std::string fmt_mb(size_t bytes, bool up = false) {
+  const double mb = double(bytes) / (1024.0 * 1024.0);
   char buf[32];
-  std::snprintf(buf, sizeof buf, "%.1f", double(bytes) / (1024.0 * 1024.0));
+  std::snprintf(buf, sizeof buf, "%.1f", up ? std::ceil(mb * 10.0) / 10.0 : mb);
   return buf;
 }
-// A least budget in MB, rounded up at its last digit, so that it does hold what it says: e.g.
-// 13.04 MB is "13.1" (to the nearest, "13.0", and --mem-mb 13 would be refused again).
 std::string fmt_mb_up(size_t bytes) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.1f",
-                std::ceil(double(bytes) / (1024.0 * 1024.0) * 10.0) / 10.0);
-  return buf;
+  return fmt_mb(bytes, true);
 }
 
 // " (N MB with --coarse-levels 1)" where a budget too small for `levels` coarse levels might
@@ -722,16 +720,11 @@ size_t PreviewBuilder::minimum_bytes(const std::vector<PassInput>& passes,
   for (auto& p : passes) headers.push_back(p.header);
   filter::FilterParams q = params_;
   if (coarse_levels > 0) q.coarse_levels = coarse_levels;
-  // the smaller of the two kinds of rings: of whole chunks, or of the rows needed alone
-  const int least = least_band_rows(q, mode_, headers[0].data_window.height());
-  const ChannelSet want = common_channels(passes, q);
-  size_t fewest = 0;
-  for (bool whole : {true, false}) {
-    const size_t b = sweep_bytes(headers, want, q, mode_, previews_, folds(), sweep_margin(q),
-                                 stage_rows(q), least, 1, whole);
-    fewest = whole ? b : std::min(fewest, b);
-  }
-  return fewest;
+  // with rings of the rows needed alone (never larger than rings of whole chunks: plan takes them
+  // where those do not fit)
+  return sweep_bytes(headers, common_channels(passes, q), q, mode_, previews_, folds(),
+                     sweep_margin(q), stage_rows(q),
+                     least_band_rows(q, mode_, headers[0].data_window.height()), 1, false);
 }
 
 int PreviewBuilder::fit_coarse_levels(const std::vector<PassInput>& passes, std::string* note,

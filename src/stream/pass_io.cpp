@@ -1174,8 +1174,8 @@ struct PassReader::Impl {
   ChunkBuffers own;            // the chunk as stored and as inflated...
   ChunkBuffers* chunk = &own;  // ...or a caller's (read_rows' `lent`), for the current read
   // One chunk of a direct file, its first row y0 (a scanline chunk, or a tile `width` pixels
-  // wide whose first column goes to dst[c] + x), its values at full resolution.
-  // Its rows [r0, r1) alone (within the chunk) go to dst[c] + (y - r0) * stride + x.
+  // wide whose first column goes to dst[c] + x), its values at full resolution: its rows [r0,
+  // r1) (within the chunk) to dst[c] + (y - r0) * stride + x.
   void decode_direct_chunk(const exr_chunk_info_t& ci, int y0, const std::vector<float*>& dst,
                            size_t stride, size_t x, size_t width, int r0, int r1);
   int tile_w = 0, tiles_x = 0;  // a tiled direct file's tile width and tiles per row of tiles
@@ -1202,6 +1202,10 @@ struct PassReader::Impl {
   std::string why(exr_result_t rv) const {
     return last_error.empty() ? std::string(exr_get_default_error_message(rv)) : last_error;
   }
+  [[noreturn]] void wrong_chunk(int y, int c0, int c1) const {
+    throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
+                                 std::to_string(c0) + ".." + std::to_string(c1 - 1));
+  }
   [[noreturn]] void fail(int y0, int y1, exr_result_t rv) const {
     throw Error(header.path, "cannot decode rows " + std::to_string(y0) + ".." +
                                  std::to_string(y1 - 1) + ": " + why(rv));
@@ -1209,11 +1213,11 @@ struct PassReader::Impl {
   // Decodes the chunk holding row y; channel i of the file's list goes to dst[i] (rows of
   // `stride` floats from the chunk's first row), or nowhere where dst[i] is null. The chunk's rows
   // are returned in [*c0, *c1).
-  // Of a direct file, rows [r0, r1) of the chunk alone (clamped to it) may be asked for: they go
-  // to dst[i] + (y - max(r0, *c0)) * stride, the rest of the chunk is inflated but not kept, so a
-  // chunk asked for in part needs no rows of its own. The other files' chunks are decoded whole.
-  void decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0, int* c1,
-                    int r0 = INT32_MIN, int r1 = INT32_MAX);
+  // [r0, r1): the chunk's rows asked for; a direct file's rows asked for alone go to dst[i] + (y -
+  // r0) * stride (the rest is inflated but not kept, so a chunk asked for in part needs no rows
+  // of its own), the other files' chunks are decoded whole.
+  void decode_chunk(int y, const std::vector<float*>& dst, size_t stride, int* c0, int* c1, int r0,
+                    int r1);
   // Index in the file's channel list (Core's order) of each name; -1 where absent.
   std::vector<int> file_index(const std::vector<std::string>& names) const;
   void read(int y0, int y1, const std::vector<int>& index, float* const* dst, size_t stride);
@@ -1249,8 +1253,7 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
           size_t(ci.width) != std::min(size_t(tile_w), size_t(header.data_window.width()) - x))
         throw Error(header.path, "corrupt EXR: tile " + std::to_string(tx) + "," +
                                      std::to_string(ty) + " has the wrong size");
-      decode_direct_chunk(ci, *c0, dst, stride, x, size_t(ci.width), std::max(r0, *c0),
-                          std::min(r1, *c1));
+      decode_direct_chunk(ci, *c0, dst, stride, x, size_t(ci.width), r0, r1);
     }
     return;
   }
@@ -1258,10 +1261,10 @@ void PassReader::Impl::decode_chunk(int y, const std::vector<float*>& dst, size_
   if (rv != EXR_ERR_SUCCESS) fail(y, y + 1, rv);
   *c0 = ci.start_y;
   *c1 = ci.start_y + ci.height;
-  if (direct)
-    return decode_direct_chunk(ci, *c0, dst, stride, 0, size_t(header.data_window.width()),
-                               std::max(r0, *c0), std::min(r1, *c1));
-  if (r0 > *c0 || r1 < *c1) throw Error(header.path, "internal: part of a chunk asked for");
+  if (direct) {
+    if (r0 < *c0 || r1 > *c1) wrong_chunk(y, *c0, *c1);  // before a row is merged (read: the rest)
+    return decode_direct_chunk(ci, *c0, dst, stride, 0, size_t(header.data_window.width()), r0, r1);
+  }
   rv = dec_ready ? exr_decoding_update(ctx, part, &ci, &dec)
                  : exr_decoding_initialize(ctx, part, &ci, &dec);
   if (rv != EXR_ERR_SUCCESS) fail(*c0, *c1, rv);
@@ -1419,52 +1422,41 @@ void PassReader::Impl::read(int y0, int y1, const std::vector<int>& index, float
   const size_t W = size_t(header.data_window.width());
   std::vector<float*> to(size_t(file_channels), nullptr);
   for (int y = y0; y < y1;) {
-    // The chunk holding y: decoded straight into dst where all of it is asked for, else into
+    // The chunk holding y, its rows [r0, r1) asked for: decoded straight into dst where all of it
+    // is asked for or the file is direct (decode_chunk merges the rows asked for alone), else into
     // the scratch rows and copied from there.
     const int cs = header.data_window.y0 + (y - header.data_window.y0) / chunk_lines * chunk_lines;
     const int ce = std::min(header.data_window.y1, cs + chunk_lines);
-    const bool whole = cs >= y0 && ce <= y1;
-    if (!whole && direct) {  // the rows asked for alone, straight into dst (decode_chunk)
-      const int r0 = std::max(y0, cs), r1 = std::min(y1, ce);
-      std::fill(to.begin(), to.end(), nullptr);
-      for (size_t i = 0; i < index.size(); ++i)
-        if (index[i] >= 0 && index[i] < int(to.size()) && dst[i])
-          to[size_t(index[i])] = dst[i] + size_t(r0 - y0) * stride;
-      int c0 = 0, c1 = 0;
-      decode_chunk(y, to, stride, &c0, &c1, r0, r1);
-      if (c0 != cs || c1 != ce)
-        throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
-                                     std::to_string(c0) + ".." + std::to_string(c1 - 1));
-      y = ce;
-      continue;
-    }
-    // Another file's chunk asked for in part is kept in scratch, so the next rows of it (a caller
-    // going down the file in bands that do not line up with its chunks) are not decoded again.
-    const bool cached = !whole && scratch_chunk == cs && scratch_index == index;
+    const int r0 = std::max(y0, cs), r1 = std::min(y1, ce);
+    const bool straight = direct || (r0 == cs && r1 == ce);
+    // A chunk read in part into scratch is kept there, so the next rows of it (a caller going
+    // down the file in bands that do not line up with its chunks) are not decoded again.
+    const bool cached = !straight && scratch_chunk == cs && scratch_index == index;
     if (!cached) {
-      if (!whole) {
+      if (!straight) {
         scratch.resize(index.size() * size_t(chunk_lines) * W);
         scratch_chunk = INT32_MIN;  // until the decode succeeds
       }
       std::fill(to.begin(), to.end(), nullptr);
       for (size_t i = 0; i < index.size(); ++i)
         if (index[i] >= 0 && index[i] < int(to.size()) && dst[i])
-          to[size_t(index[i])] = whole ? dst[i] + size_t(cs - y0) * stride
-                                       : scratch.data() + i * size_t(chunk_lines) * W;
+          to[size_t(index[i])] = straight ? dst[i] + size_t(r0 - y0) * stride
+                                          : scratch.data() + i * size_t(chunk_lines) * W;
       int c0 = 0, c1 = 0;
-      decode_chunk(y, to, whole ? stride : W, &c0, &c1);
-      if (c0 != cs || c1 != ce)
-        throw Error(header.path, "corrupt EXR: chunk of row " + std::to_string(y) + " holds rows " +
-                                     std::to_string(c0) + ".." + std::to_string(c1 - 1));
-      if (!whole) {
+      if (straight)
+        decode_chunk(y, to, stride, &c0, &c1, r0, r1);
+      else
+        decode_chunk(y, to, W, &c0, &c1, cs, ce);
+      if (c0 != cs || c1 != ce) wrong_chunk(y, c0, c1);
+      if (!straight) {
         scratch_chunk = cs;
         scratch_index = index;
       }
     }
-    if (!whole)
+    if (!straight)
       for (size_t i = 0; i < index.size(); ++i) {
         if (index[i] < 0 || !dst[i]) continue;
-        for (int r = std::max(y0, cs); r < std::min(y1, ce); ++r)
+        for (int r = r0; r < r1; ++r)
           std::copy_n(scratch.data() + i * size_t(chunk_lines) * W + size_t(r - cs) * W, W,
                       dst[i] + size_t(r - y0) * stride);
       }
